@@ -1,0 +1,36 @@
+# Two entry points for a fresh machine: `make serve` and `make test`.
+# Both bootstrap .venv from nothing (python3 -m venv + pip install -e .[dev]) first.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+export WARP_CACHE_PATH := $(CURDIR)/.warp_cache
+HOST ?= 127.0.0.1
+PORT ?= 8000
+
+.PHONY: venv serve test lint bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+serve: $(STAMP)
+	$(BIN)/gabortex-server --host $(HOST) --port $(PORT)
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_noise.py
+
+clean:
+	rm -rf $(VENV) .warp_cache .pytest_cache

@@ -1,0 +1,1 @@
+"""gabortex's HTTP service (FastAPI)."""

@@ -1,0 +1,810 @@
+"""Filtered random-phase Gabor noise as Warp kernels: planar, solid and surface.
+
+Lagae & Drettakis, "Filtering Solid Gabor Noise" (SIGGRAPH 2011) and its supplement
+(report CW605), cited as "Eqn N". The noise is a sum of phase-augmented Gabor kernels
+g(x; a, omega, phi) = exp(-pi a^2 |x|^2) cos(2 pi omega.x + phi) (Eqn 5) over a Poisson
+process of density lambda with phases uniform in [0, 2 pi) (Eqn 10), evaluated by sparse
+convolution: space is cut into cells of size >= the kernel radius r, each cell's impulses
+are drawn from a PRNG seeded by a hash of its integer coordinates, and a point sums the
+impulses of the cells its (filtered) kernels can reach.
+
+Filtering convolves every kernel with a Gaussian pixel filter N(0, J J^T). The result is
+again a Gabor kernel (`analytic.filtered_kernel` derives it):
+c exp(-x^T C^-1 x / 2) cos(2 pi omega'.x + phi) with C = p I + J J^T. Every matrix there
+is written through the 2x2 G = p I + J^T J (Eqn 16 with Woodbury), so the rank-2 Sigma_f
+of a surface footprint in 3D is never inverted.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+import warp as wp
+
+from . import _runtime, analytic
+
+MODES = ("planar", "solid", "surface")
+SPECTRUM_IDS = {name: i for i, name in enumerate(analytic.SPECTRA)}
+# Past this many cells in one point's neighbourhood the filtered noise is dropped (value
+# 0): only footprints hundreds of cells wide get there, where c is negligible for every
+# spectrum but the most degenerate (tests/test_gabor_filter.py measures it).
+MAX_BOX_CELLS = 1 << 16
+TWO_PI = 2.0 * math.pi
+
+
+@wp.struct
+class GaborParams:
+    p: float  # 1 / (2 pi a^2): exp(-pi a^2 |x|^2) = exp(-|x|^2 / 2p)
+    frequency: float
+    freq_min: float  # smallest |omega| of the spectrum
+    spectrum: int
+    direction: wp.vec3
+    frame_u: wp.vec3  # (frame_u, frame_v, direction) is orthonormal
+    frame_v: wp.vec3
+    base_angle: float  # angle of direction.xy, for planar spectra
+    angle: float
+    cos_angle: float
+    band: float  # octaves of the `band` spectrum
+    cell: wp.vec3
+    inv_cell: wp.vec3
+    period_cells: wp.vec3i  # 0 on an axis that does not repeat
+    cell_mean: float  # expected impulses per cell: lambda * cell volume
+    q_max: float  # -2 ln t: a kernel is cut where x^T C^-1 x exceeds it
+    truncation: float
+    seed: int
+
+
+@wp.struct
+class GaborFilter:
+    """A footprint reduced to what the per-impulse loop needs (all zero: unfiltered)."""
+
+    j0: wp.vec3
+    j1: wp.vec3
+    g_inv: wp.mat22  # (p I + J^T J)^-1
+    kappa: float  # sqrt(det P / det C)
+    weight: float  # fade to zero where the filtered noise is negligible
+    half: wp.vec3  # half extents of the support's bounding box, world units
+
+
+# ---------------------------------------------------------------------------------------
+# hashing and impulses
+
+
+@wp.func
+def gabor_mix(h: wp.uint32) -> wp.uint32:
+    # lowbias32 integer finaliser (C. Wellons): full avalanche, no short period
+    h = h ^ (h >> wp.uint32(16))
+    h = h * wp.uint32(0x21F0AAAD)
+    h = h ^ (h >> wp.uint32(15))
+    h = h * wp.uint32(0x735A2D97)
+    h = h ^ (h >> wp.uint32(15))
+    return h
+
+
+@wp.func
+def gabor_wrap(i: int, n: int) -> int:
+    if n <= 0:
+        return i
+    r = i % n
+    if r < 0:
+        r = r + n
+    return r
+
+
+@wp.func
+def gabor_cell_seed(prm: GaborParams, i: int, j: int, k: int) -> int:
+    i = gabor_wrap(i, prm.period_cells[0])
+    j = gabor_wrap(j, prm.period_cells[1])
+    k = gabor_wrap(k, prm.period_cells[2])
+    h = gabor_mix(wp.uint32(i) ^ wp.uint32(prm.seed))
+    h = gabor_mix(h ^ wp.uint32(j))
+    h = gabor_mix(h ^ wp.uint32(k))
+    return wp.int32(h)
+
+
+@wp.func
+def gabor_cell_count(prm: GaborParams, cell_seed: int) -> int:
+    state = wp.rand_init(cell_seed)
+    return wp.int32(wp.poisson(state, prm.cell_mean))
+
+
+@wp.func
+def gabor_omega3(prm: GaborParams, u0: float, u1: float, u2: float) -> wp.vec3:
+    # inverse-CDF map of analytic.omega_from_uniform (dim 3)
+    mag = prm.frequency
+    if prm.spectrum == 3:
+        mag = prm.frequency * wp.pow(2.0, prm.band * (u2 - 0.5))
+    phi = TWO_PI * u1
+    if prm.spectrum == 1:
+        return prm.direction * mag
+    if prm.spectrum == 2:
+        return (wp.cos(phi) * prm.frame_u + wp.sin(phi) * prm.frame_v) * mag
+    if prm.spectrum == 4:
+        z = 1.0 - u0 * (1.0 - prm.cos_angle)
+        s = wp.sqrt(wp.max(0.0, 1.0 - z * z))
+        w = s * wp.cos(phi) * prm.frame_u + s * wp.sin(phi) * prm.frame_v
+        return (w + z * prm.direction) * mag
+    z = 1.0 - 2.0 * u0
+    s = wp.sqrt(wp.max(0.0, 1.0 - z * z))
+    return wp.vec3(s * wp.cos(phi), s * wp.sin(phi), z) * mag
+
+
+@wp.func
+def gabor_omega2(prm: GaborParams, u0: float, u2: float) -> wp.vec2:
+    # inverse-CDF map of analytic.omega_from_uniform (dim 2)
+    mag = prm.frequency
+    if prm.spectrum == 3:
+        mag = prm.frequency * wp.pow(2.0, prm.band * (u2 - 0.5))
+    theta = TWO_PI * u0
+    if prm.spectrum == 1:
+        theta = prm.base_angle
+    elif prm.spectrum == 2:
+        theta = prm.base_angle + 0.5 * wp.pi + wp.pi * wp.floor(2.0 * u0)
+    elif prm.spectrum == 4:
+        theta = prm.base_angle + prm.angle * (2.0 * u0 - 1.0)
+    return wp.vec2(wp.cos(theta), wp.sin(theta)) * mag
+
+
+# ---------------------------------------------------------------------------------------
+# the footprint
+
+
+@wp.func
+def gabor_energy_bound(prm: GaborParams, alpha_min: float, quad_aniso: float, solid: int) -> float:
+    # upper bound of E_omega[exp(-4 pi^2 omega^T M omega)], M = P - P C^-1 P (Eqn 16):
+    # M's smallest non-zero eigenvalue is p alpha / (p + alpha), alpha from J^T J
+    if prm.spectrum == 1:
+        return wp.exp(-4.0 * wp.pi * wp.pi * quad_aniso)
+    m = prm.p * alpha_min / (prm.p + alpha_min)
+    beta = 4.0 * wp.pi * wp.pi * prm.freq_min * prm.freq_min * m
+    if solid == 0:
+        return wp.exp(-beta)
+    if prm.spectrum == 0 or prm.spectrum == 3:
+        # uniform directions, M null along one axis: E <= int_0^1 exp(-beta (1 - z^2)) dz
+        if beta < 1.0e-6:
+            return 1.0
+        return (1.0 - wp.exp(-beta)) / beta
+    return 1.0
+
+
+@wp.func
+def gabor_footprint(prm: GaborParams, j0: wp.vec3, j1: wp.vec3, solid: int) -> GaborFilter:
+    # G = p I + J^T J, kappa = p / sqrt(det G) = sqrt(det P / det C)
+    a00 = wp.dot(j0, j0)
+    a01 = wp.dot(j0, j1)
+    a11 = wp.dot(j1, j1)
+    g = wp.mat22(prm.p + a00, a01, a01, prm.p + a11)
+    det = wp.determinant(g)
+    f = GaborFilter()
+    f.j0 = j0
+    f.j1 = j1
+    f.g_inv = wp.inverse(g)
+    f.kappa = prm.p / wp.sqrt(det)
+    # how much of the noise survives the filter (analytic.filtered_variance_ratio)
+    half_tr = 0.5 * (a00 + a11)
+    alpha_min = wp.max(
+        0.0, half_tr - wp.sqrt(wp.max(0.0, half_tr * half_tr - (a00 * a11 - a01 * a01)))
+    )
+    v = wp.vec2(wp.dot(j0, prm.direction), wp.dot(j1, prm.direction)) * prm.frequency
+    quad = prm.p * wp.dot(v, f.g_inv * v)
+    ratio = wp.sqrt(f.kappa * gabor_energy_bound(prm, alpha_min, quad, solid))
+    f.weight = wp.smoothstep(prm.truncation, 2.0 * prm.truncation, ratio)
+    # bounding box of x^T C^-1 x <= q_max, C = p I + J J^T
+    f.half = wp.vec3(
+        wp.sqrt(prm.q_max * (prm.p + j0[0] * j0[0] + j1[0] * j1[0])),
+        wp.sqrt(prm.q_max * (prm.p + j0[1] * j0[1] + j1[1] * j1[1])),
+        wp.sqrt(prm.q_max * (prm.p + j0[2] * j0[2] + j1[2] * j1[2])),
+    )
+    return f
+
+
+@wp.func
+def gabor_quad(prm: GaborParams, f: GaborFilter, d: wp.vec3) -> float:
+    # x^T C^-1 x = (|x|^2 - u^T G^-1 u) / p with u = J^T x
+    u = wp.vec2(wp.dot(f.j0, d), wp.dot(f.j1, d))
+    return (wp.dot(d, d) - wp.dot(u, f.g_inv * u)) / prm.p
+
+
+@wp.func
+def gabor_filtered(
+    prm: GaborParams, f: GaborFilter, omega: wp.vec3, d: wp.vec3, q: float, phase: float
+) -> float:
+    # c exp(-q / 2) cos(2 pi omega'.x + phi), omega' = omega - J G^-1 J^T omega
+    v = wp.vec2(wp.dot(f.j0, omega), wp.dot(f.j1, omega))
+    w = f.g_inv * v
+    omega_f = omega - f.j0 * w[0] - f.j1 * w[1]
+    c = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w))
+    return c * wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega_f, d) + phase)
+
+
+@wp.func
+def gabor_cell_range(f: float, half: float, inv_cell: float) -> wp.vec2i:
+    return wp.vec2i(int(wp.floor(f - half * inv_cell)), int(wp.floor(f + half * inv_cell)))
+
+
+@wp.func
+def gabor_box_cells(rx: wp.vec2i, ry: wp.vec2i, rz: wp.vec2i) -> float:
+    return float(rx[1] - rx[0] + 1) * float(ry[1] - ry[0] + 1) * float(rz[1] - rz[0] + 1)
+
+
+# ---------------------------------------------------------------------------------------
+# the noise at one point
+
+
+@wp.func
+def gabor_solid_at(
+    prm: GaborParams,
+    x: wp.vec3,
+    f: GaborFilter,
+    plane_n: wp.vec3,
+    plane_reach: float,
+    max_cells: float,
+) -> float:
+    if f.weight <= 0.0:
+        return 0.0
+    xc = wp.cw_mul(x, prm.inv_cell)
+    base = wp.vec3(wp.floor(xc[0]), wp.floor(xc[1]), wp.floor(xc[2]))
+    frac = xc - base
+    bi = int(base[0])
+    bj = int(base[1])
+    bk = int(base[2])
+    rx = gabor_cell_range(frac[0], f.half[0], prm.inv_cell[0])
+    ry = gabor_cell_range(frac[1], f.half[1], prm.inv_cell[1])
+    rz = gabor_cell_range(frac[2], f.half[2], prm.inv_cell[2])
+    if gabor_box_cells(rx, ry, rz) > max_cells:
+        return 0.0
+    total = 0.0
+    for ci in range(rx[0], rx[1] + 1):
+        for cj in range(ry[0], ry[1] + 1):
+            for ck in range(rz[0], rz[1] + 1):
+                offset = wp.vec3(float(ci), float(cj), float(ck))
+                # cull cells that the flat support of a surface footprint cannot reach
+                centre = wp.cw_mul(offset + wp.vec3(0.5) - frac, prm.cell)
+                if wp.abs(wp.dot(centre, plane_n)) > plane_reach:
+                    continue
+                seed = gabor_cell_seed(prm, bi + ci, bj + cj, bk + ck)
+                count = gabor_cell_count(prm, seed)
+                for m in range(count):
+                    s = wp.rand_init(seed, m + 1)
+                    pos = wp.vec3(wp.randf(s), wp.randf(s), wp.randf(s))
+                    # x - x_i, cell-relative so float32 holds far from the origin
+                    d = wp.cw_mul(frac - offset - pos, prm.cell)
+                    q = gabor_quad(prm, f, d)
+                    if q > prm.q_max:
+                        continue
+                    u0 = wp.randf(s)
+                    u1 = wp.randf(s)
+                    u2 = wp.randf(s)
+                    phase = TWO_PI * wp.randf(s)
+                    omega = gabor_omega3(prm, u0, u1, u2)
+                    total += gabor_filtered(prm, f, omega, d, q, phase)
+    return total * f.weight
+
+
+@wp.func
+def gabor_plane_reach(prm: GaborParams, j0: wp.vec3, j1: wp.vec3) -> wp.vec4:
+    # the support of a rank-2 footprint is a flat ellipsoid: along J0 x J1 it reaches only
+    # sqrt(q_max p) = r, so cells farther from its plane than r + half a diagonal hold
+    # nothing. Returns (normal, reach); reach is huge when there is no such plane.
+    n = wp.cross(j0, j1)
+    ln = wp.length(n)
+    if ln <= 1.0e-12 * (wp.dot(j0, j0) + wp.dot(j1, j1)) or ln == 0.0:
+        return wp.vec4(0.0, 0.0, 0.0, 1.0e30)
+    n = n / ln
+    reach = wp.sqrt(prm.q_max * prm.p) + 0.5 * wp.length(prm.cell)
+    return wp.vec4(n[0], n[1], n[2], reach)
+
+
+# ---------------------------------------------------------------------------------------
+# kernels
+
+
+@wp.kernel
+def gabor_solid_kernel(
+    points: wp.array(dtype=wp.vec3),
+    footprint_u: wp.array(dtype=wp.vec3),
+    footprint_v: wp.array(dtype=wp.vec3),
+    filtered: int,
+    prm: GaborParams,
+    max_cells: float,
+    # outputs
+    values: wp.array(dtype=wp.float32),
+):
+    tid = wp.tid()
+    j0 = wp.vec3(0.0)
+    j1 = wp.vec3(0.0)
+    if filtered != 0:
+        j0 = footprint_u[tid]
+        j1 = footprint_v[tid]
+    f = gabor_footprint(prm, j0, j1, 1)
+    plane = gabor_plane_reach(prm, j0, j1)
+    plane_n = wp.vec3(plane[0], plane[1], plane[2])
+    values[tid] = gabor_solid_at(prm, points[tid], f, plane_n, plane[3], max_cells)
+
+
+@wp.kernel
+def gabor_surface_kernel(
+    points: wp.array(dtype=wp.vec3),
+    normals: wp.array(dtype=wp.vec3),
+    footprint_u: wp.array(dtype=wp.vec3),
+    footprint_v: wp.array(dtype=wp.vec3),
+    filtered: int,
+    prm: GaborParams,
+    max_cells: float,
+    # outputs
+    values: wp.array(dtype=wp.float32),
+):
+    tid = wp.tid()
+    x = points[tid]
+    n = wp.normalize(normals[tid])
+    # tangent frame (Duff et al. 2017), the same as analytic.tangent_frame
+    sign = 1.0
+    if n[2] < 0.0:
+        sign = -1.0
+    a = -1.0 / (sign + n[2])
+    b = n[0] * n[1] * a
+    t1 = wp.vec3(1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0])
+    t2 = wp.vec3(b, sign + n[1] * n[1] * a, -n[1])
+    # the footprint in tangent coordinates (its normal part, if any, is dropped)
+    j0 = wp.vec2(0.0)
+    j1 = wp.vec2(0.0)
+    if filtered != 0:
+        ju = footprint_u[tid]
+        jv = footprint_v[tid]
+        j0 = wp.vec2(wp.dot(t1, ju), wp.dot(t2, ju))
+        j1 = wp.vec2(wp.dot(t1, jv), wp.dot(t2, jv))
+    j0w = t1 * j0[0] + t2 * j0[1]
+    j1w = t1 * j1[0] + t2 * j1[1]
+    f = gabor_footprint(prm, j0w, j1w, 1)
+    if f.weight <= 0.0:
+        values[tid] = 0.0
+        return
+    g_inv = f.g_inv
+    xc = wp.cw_mul(x, prm.inv_cell)
+    base = wp.vec3(wp.floor(xc[0]), wp.floor(xc[1]), wp.floor(xc[2]))
+    frac = xc - base
+    bi = int(base[0])
+    bj = int(base[1])
+    bk = int(base[2])
+    rx = gabor_cell_range(frac[0], f.half[0], prm.inv_cell[0])
+    ry = gabor_cell_range(frac[1], f.half[1], prm.inv_cell[1])
+    rz = gabor_cell_range(frac[2], f.half[2], prm.inv_cell[2])
+    if gabor_box_cells(rx, ry, rz) > max_cells:
+        values[tid] = 0.0
+        return
+    reach = wp.sqrt(prm.q_max * prm.p) + 0.5 * wp.length(prm.cell)
+    total = 0.0
+    for ci in range(rx[0], rx[1] + 1):
+        for cj in range(ry[0], ry[1] + 1):
+            for ck in range(rz[0], rz[1] + 1):
+                offset = wp.vec3(float(ci), float(cj), float(ck))
+                centre = wp.cw_mul(offset + wp.vec3(0.5) - frac, prm.cell)
+                if wp.abs(wp.dot(centre, n)) > reach:
+                    continue
+                seed = gabor_cell_seed(prm, bi + ci, bj + cj, bk + ck)
+                count = gabor_cell_count(prm, seed)
+                for m in range(count):
+                    s = wp.rand_init(seed, m + 1)
+                    pos = wp.vec3(wp.randf(s), wp.randf(s), wp.randf(s))
+                    d = wp.cw_mul(frac - offset - pos, prm.cell)
+                    # Sec. 2: split x - x_i into the slice plane and the distance to it
+                    dn = wp.dot(d, n)
+                    xs = wp.vec2(wp.dot(d, t1), wp.dot(d, t2))
+                    u = wp.vec2(wp.dot(j0, xs), wp.dot(j1, xs))
+                    q2 = (wp.dot(xs, xs) - wp.dot(u, g_inv * u)) / prm.p
+                    # slice weight w^s = exp(-pi a^2 d^2) = exp(-d^2 / 2p) joins the envelope
+                    q = q2 + dn * dn / prm.p
+                    if q > prm.q_max:
+                        continue
+                    u0 = wp.randf(s)
+                    u1 = wp.randf(s)
+                    u2 = wp.randf(s)
+                    phase = TWO_PI * wp.randf(s)
+                    omega = gabor_omega3(prm, u0, u1, u2)
+                    # tangential frequency omega^s and shifted phase phi^s (Sec. 2)
+                    omega_s = wp.vec2(wp.dot(omega, t1), wp.dot(omega, t2))
+                    phase_s = phase + TWO_PI * dn * wp.dot(omega, n)
+                    v = wp.vec2(wp.dot(j0, omega_s), wp.dot(j1, omega_s))
+                    w = g_inv * v
+                    omega_f = omega_s - j0 * w[0] - j1 * w[1]
+                    c = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w))
+                    total += c * wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega_f, xs) + phase_s)
+    values[tid] = total * f.weight
+
+
+@wp.kernel
+def gabor_planar_kernel(
+    points: wp.array(dtype=wp.vec2),
+    footprint_u: wp.array(dtype=wp.vec2),
+    footprint_v: wp.array(dtype=wp.vec2),
+    filtered: int,
+    prm: GaborParams,
+    max_cells: float,
+    # outputs
+    values: wp.array(dtype=wp.float32),
+):
+    tid = wp.tid()
+    x = points[tid]
+    j0 = wp.vec2(0.0)
+    j1 = wp.vec2(0.0)
+    if filtered != 0:
+        j0 = footprint_u[tid]
+        j1 = footprint_v[tid]
+    f = gabor_footprint(prm, wp.vec3(j0[0], j0[1], 0.0), wp.vec3(j1[0], j1[1], 0.0), 0)
+    if f.weight <= 0.0:
+        values[tid] = 0.0
+        return
+    g_inv = f.g_inv
+    xc = wp.vec2(x[0] * prm.inv_cell[0], x[1] * prm.inv_cell[1])
+    base = wp.vec2(wp.floor(xc[0]), wp.floor(xc[1]))
+    frac = xc - base
+    cell = wp.vec2(prm.cell[0], prm.cell[1])
+    bi = int(base[0])
+    bj = int(base[1])
+    rx = gabor_cell_range(frac[0], f.half[0], prm.inv_cell[0])
+    ry = gabor_cell_range(frac[1], f.half[1], prm.inv_cell[1])
+    if gabor_box_cells(rx, ry, wp.vec2i(0, 0)) > max_cells:
+        values[tid] = 0.0
+        return
+    total = 0.0
+    for ci in range(rx[0], rx[1] + 1):
+        for cj in range(ry[0], ry[1] + 1):
+            offset = wp.vec2(float(ci), float(cj))
+            seed = gabor_cell_seed(prm, bi + ci, bj + cj, 0)
+            count = gabor_cell_count(prm, seed)
+            for m in range(count):
+                s = wp.rand_init(seed, m + 1)
+                pos = wp.vec2(wp.randf(s), wp.randf(s))
+                d = wp.cw_mul(frac - offset - pos, cell)
+                u = wp.vec2(wp.dot(j0, d), wp.dot(j1, d))
+                q = (wp.dot(d, d) - wp.dot(u, g_inv * u)) / prm.p
+                if q > prm.q_max:
+                    continue
+                u0 = wp.randf(s)
+                u2 = wp.randf(s)
+                phase = TWO_PI * wp.randf(s)
+                omega = gabor_omega2(prm, u0, u2)
+                v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
+                w = g_inv * v
+                omega_f = omega - j0 * w[0] - j1 * w[1]
+                c = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w))
+                total += c * wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega_f, d) + phase)
+    values[tid] = total * f.weight
+
+
+@wp.kernel
+def gabor_impulses_kernel(
+    cells: wp.array(dtype=wp.vec3i),
+    planar: int,
+    prm: GaborParams,
+    capacity: int,
+    # outputs
+    counts: wp.array(dtype=wp.int32),
+    positions: wp.array2d(dtype=wp.vec3),
+    omegas: wp.array2d(dtype=wp.vec3),
+    phases: wp.array2d(dtype=wp.float32),
+):
+    # the impulses of whole cells, for the numpy reference (tests) and for debugging
+    tid = wp.tid()
+    c = cells[tid]
+    seed = gabor_cell_seed(prm, c[0], c[1], c[2])
+    count = gabor_cell_count(prm, seed)
+    counts[tid] = count
+    for m in range(wp.min(count, capacity)):
+        s = wp.rand_init(seed, m + 1)
+        if planar != 0:
+            pos2 = wp.vec2(wp.randf(s), wp.randf(s))
+            positions[tid, m] = wp.vec3(
+                (float(c[0]) + pos2[0]) * prm.cell[0], (float(c[1]) + pos2[1]) * prm.cell[1], 0.0
+            )
+            u0 = wp.randf(s)
+            u2 = wp.randf(s)
+            phases[tid, m] = TWO_PI * wp.randf(s)
+            o2 = gabor_omega2(prm, u0, u2)
+            omegas[tid, m] = wp.vec3(o2[0], o2[1], 0.0)
+        else:
+            pos = wp.vec3(wp.randf(s), wp.randf(s), wp.randf(s))
+            positions[tid, m] = wp.cw_mul(
+                wp.vec3(float(c[0]), float(c[1]), float(c[2])) + pos, prm.cell
+            )
+            u0 = wp.randf(s)
+            u1 = wp.randf(s)
+            u2 = wp.randf(s)
+            phases[tid, m] = TWO_PI * wp.randf(s)
+            omegas[tid, m] = gabor_omega3(prm, u0, u1, u2)
+
+
+# ---------------------------------------------------------------------------------------
+# host side
+
+
+def _check_array(name: str, value, shape_tail: tuple[int, ...], n: int | None) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: not a numeric array") from exc
+    if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
+        want = "(N, " + ", ".join(str(s) for s in shape_tail) + ")"
+        raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
+    if n is not None and arr.shape[0] != n:
+        raise ValueError(f"{name}: expected {n} rows to match points, got {arr.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: contains NaN or infinite values")
+    return arr
+
+
+def _finite_positive(name: str, value, minimum: float = 0.0, maximum: float = math.inf) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: must be a number, got {value!r}") from exc
+    if not math.isfinite(v) or v <= minimum or v > maximum:
+        raise ValueError(f"{name}: must be finite and in ({minimum}, {maximum}], got {value!r}")
+    return v
+
+
+class GaborNoise:
+    """Random-phase Gabor noise (Eqn 10) with analytic filtering of Gaussian footprints.
+
+    Parameters
+    ----------
+    frequency : float
+        F0, cycles per unit of noise space.
+    bandwidth : float
+        B in octaves; sets the kernel width a (`analytic.gaussian_width`).
+    impulses : float
+        Expected impulses inside one kernel's support; lambda follows from it.
+    spectrum : {"isotropic", "anisotropic", "hybrid", "band", "spread"}
+        The frequency distribution of the kernels.
+    direction : (3,) float
+        Axis of the anisotropic, hybrid and spread spectra (planar mode uses x, y).
+    angle : float
+        Half-angle of the spread spectrum's cone, radians.
+    truncation : float
+        t in (0, 1): kernels are cut where their envelope falls below t.
+    seed : int
+        Selects the realisation.
+    period : float or sequence of float, optional
+        Makes the noise repeat exactly with this period along each axis.
+    band : float
+        Width in octaves of the `band` spectrum's spread of |omega| around F0.
+    """
+
+    def __init__(
+        self,
+        frequency: float = 4.0,
+        bandwidth: float = 1.0,
+        impulses: float = 16.0,
+        spectrum: str = "isotropic",
+        direction=(1.0, 0.0, 0.0),
+        angle: float = 0.5,
+        truncation: float = 0.05,
+        seed: int = 0,
+        period=None,
+        band: float = 1.0,
+    ):
+        self.frequency = _finite_positive("frequency", frequency, 0.0, 1.0e6)
+        self.bandwidth = _finite_positive("bandwidth", bandwidth, 0.0, 8.0)
+        self.impulses = _finite_positive("impulses", impulses, 0.0, 1024.0)
+        if spectrum not in SPECTRUM_IDS:
+            raise ValueError(
+                f"spectrum: must be one of {', '.join(SPECTRUM_IDS)}, got {spectrum!r}"
+            )
+        self.spectrum = spectrum
+        d = _check_array("direction", [direction], (3,), 1)[0]
+        if np.linalg.norm(d) < 1e-12:
+            raise ValueError("direction: must be a non-zero vector")
+        self.direction = d / np.linalg.norm(d)
+        self.angle = (
+            _finite_positive("angle", angle, 0.0, math.pi) if spectrum == "spread" else float(angle)
+        )
+        if not math.isfinite(self.angle):
+            raise ValueError("angle: must be finite")
+        self.truncation = _finite_positive("truncation", truncation, 0.0, 0.999)
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"seed: must be an integer, got {seed!r}")
+        self.seed = int(seed)
+        self.band = _finite_positive("band", band, 0.0, 8.0)
+        self.period = self._check_period(period)
+
+        self.a = analytic.gaussian_width(self.frequency, self.bandwidth)
+        self.radius = analytic.kernel_radius(self.a, self.truncation)
+        self._params: dict[int, GaborParams] = {}
+
+    @staticmethod
+    def _check_period(period):
+        """None, or per-axis periods (3,): one number repeats every axis alike."""
+        if period is None:
+            return None
+        try:
+            values = np.atleast_1d(np.asarray(period, dtype=np.float64))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"period: must be a number or 2-3 numbers, got {period!r}") from exc
+        if values.ndim != 1 or len(values) not in (1, 2, 3):
+            raise ValueError(f"period: must be a number or 2-3 numbers, got {period!r}")
+        if not np.all(np.isfinite(values)) or np.any(values <= 0):
+            raise ValueError(f"period: must be finite and positive, got {period!r}")
+        if len(values) == 1:
+            return np.repeat(values, 3)
+        return np.concatenate([values, np.zeros(3 - len(values))])  # 0: that axis is free
+
+    # -- parameters for the kernels -----------------------------------------------------
+
+    def lam(self, dim: int) -> float:
+        """Impulse density lambda of the n-dimensional noise (n = 2 planar, 3 otherwise)."""
+        return analytic.impulse_density(self.impulses, self.a, self.truncation, dim)
+
+    def _cells(self, dim: int) -> tuple[np.ndarray, np.ndarray]:
+        """Cell sizes >= r; with a period each axis holds a whole number of cells."""
+        cell = np.full(3, self.radius)
+        counts = np.zeros(3, dtype=np.int32)
+        if self.period is not None:
+            for k in range(dim):
+                if self.period[k] > 0:
+                    counts[k] = max(1, int(math.floor(self.period[k] / self.radius)))
+                    cell[k] = self.period[k] / counts[k]
+        return cell, counts
+
+    def params(self, dim: int) -> GaborParams:
+        if dim in self._params:
+            return self._params[dim]
+        _runtime.init()
+        prm = GaborParams()
+        prm.p = analytic.envelope_variance(self.a)
+        prm.frequency = self.frequency
+        prm.freq_min = self.frequency * (
+            2.0 ** (-0.5 * self.band) if self.spectrum == "band" else 1.0
+        )
+        prm.spectrum = SPECTRUM_IDS[self.spectrum]
+        d = self.direction
+        prm.direction = wp.vec3(*d)
+        t1, t2 = analytic.tangent_frame(d)
+        prm.frame_u = wp.vec3(*t1)
+        prm.frame_v = wp.vec3(*t2)
+        if dim == 2 and np.hypot(d[0], d[1]) < 1e-12 and self.spectrum != "isotropic":
+            raise ValueError("direction: planar mode needs a direction with an x or y part")
+        prm.base_angle = math.atan2(d[1], d[0])
+        prm.angle = self.angle
+        prm.cos_angle = math.cos(self.angle)
+        prm.band = self.band
+        cell, counts = self._cells(dim)
+        prm.cell = wp.vec3(*cell)
+        prm.inv_cell = wp.vec3(*(1.0 / cell))
+        prm.period_cells = wp.vec3i(*[int(c) for c in counts])
+        prm.cell_mean = self.lam(dim) * float(np.prod(cell[:dim]))
+        prm.q_max = -2.0 * math.log(self.truncation)
+        prm.truncation = self.truncation
+        folded = (self.seed ^ (self.seed >> 32)) & 0xFFFFFFFF  # any Python int -> 32 bits
+        prm.seed = folded - (1 << 32) if folded >= (1 << 31) else folded
+        self._params[dim] = prm
+        return prm
+
+    # -- evaluation ----------------------------------------------------------------------
+
+    def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
+        """Noise values at points.
+
+        Parameters
+        ----------
+        points : (N, 3) float, or (N, 2) in planar mode
+        normals : (N, 3) float, required in surface mode
+        footprint : (N, 3, 2) float, or (N, 2, 2) in planar mode, optional
+            Columns are the 1-sigma axes of a Gaussian pixel filter in noise space
+            (Sigma_f = J J^T). None evaluates the unfiltered noise.
+        mode : {"planar", "solid", "surface"}
+        device : Warp device name; None means CUDA when present, else every CPU core.
+
+        Returns
+        -------
+        values : (N,) float32
+        """
+        if mode not in MODES:
+            raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+        dim = 2 if mode == "planar" else 3
+        pts = _check_array("points", points, (dim,), None)
+        n = pts.shape[0]
+        if mode == "surface":
+            if normals is None:
+                raise ValueError("normals: required in surface mode")
+            nrm = _check_array("normals", normals, (3,), n)
+            if np.any(np.linalg.norm(nrm, axis=1) < 1e-12):
+                raise ValueError("normals: contains zero-length normals")
+        elif normals is not None:
+            _check_array("normals", normals, (3,), n)
+        fp = None
+        if footprint is not None:
+            fp = _check_array("footprint", footprint, (dim, 2), n)
+        dev = _runtime.resolve_device(device)
+        prm = self.params(dim)
+        values = wp.empty(n, dtype=wp.float32, device=dev)
+        if n == 0:
+            return values.numpy()
+        vec = wp.vec2 if dim == 2 else wp.vec3
+
+        def put(arr):
+            return wp.array(np.ascontiguousarray(arr, dtype=np.float32), dtype=vec, device=dev)
+
+        placeholder = wp.zeros(1, dtype=vec, device=dev)
+        fu = put(fp[:, :, 0]) if fp is not None else placeholder
+        fv = put(fp[:, :, 1]) if fp is not None else placeholder
+        filtered = 1 if fp is not None else 0
+        load(dev)
+        if mode == "planar":
+            kernel, per_point = gabor_planar_kernel, [put(pts), fu, fv]
+        elif mode == "solid":
+            kernel, per_point = gabor_solid_kernel, [put(pts), fu, fv]
+        else:
+            kernel, per_point = gabor_surface_kernel, [put(pts), put(nrm), fu, fv]
+        _runtime.launch_points(
+            kernel, n, per_point, [filtered, prm, float(MAX_BOX_CELLS)], [values], dev
+        )
+        return values.numpy()
+
+    def impulses_in_cells(self, cells, dim: int = 3, capacity: int = 128, device="cpu"):
+        """Every impulse of the given cells: (positions (K, 3), omegas (K, 3), phases (K,)).
+
+        This is what the kernels sum; tests hand it to a slow numpy sum (`reference`).
+        """
+        cells = np.ascontiguousarray(np.asarray(cells, dtype=np.int32).reshape(-1, 3))
+        dev = _runtime.resolve_device(device)
+        prm = self.params(dim)
+        m = len(cells)
+        counts = wp.zeros(m, dtype=wp.int32, device=dev)
+        pos = wp.zeros((m, capacity), dtype=wp.vec3, device=dev)
+        om = wp.zeros((m, capacity), dtype=wp.vec3, device=dev)
+        ph = wp.zeros((m, capacity), dtype=wp.float32, device=dev)
+        wp.launch(
+            gabor_impulses_kernel,
+            dim=m,
+            inputs=[wp.array(cells, dtype=wp.vec3i, device=dev), int(dim == 2), prm, capacity],
+            outputs=[counts, pos, om, ph],
+            device=dev,
+        )
+        c = counts.numpy()
+        if np.any(c > capacity):
+            raise ValueError("capacity: a cell holds more impulses than capacity")
+        keep = np.arange(capacity)[None, :] < c[:, None]
+        return pos.numpy()[keep], om.numpy()[keep], ph.numpy()[keep]
+
+    # -- analytic ---------------------------------------------------------------------------
+
+    def omega_quadrature(self, dim: int, count: int = 64) -> np.ndarray:
+        return analytic.omega_quadrature(
+            dim, self.spectrum, self.frequency, self.direction, self.angle, self.band, count
+        )
+
+    def variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        """Analytic variance of the unfiltered noise (Eqns 8, 11; Eqn 14 for surface).
+
+        `truncated` applies the energy the kernels lose by being cut at t.
+        """
+        if mode not in MODES:
+            raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+        dim = 2 if mode == "planar" else 3
+        if mode == "surface":
+            v = analytic.sliced_variance(self.lam(3), self.a)
+        else:
+            v = analytic.noise_variance(self.lam(dim), self.a, dim)
+        return v * (analytic.truncation_loss(self.truncation, dim) if truncated else 1.0)
+
+    def power_spectrum(self, xi) -> np.ndarray:
+        """Analytic S(xi) (Eqns 9, 12) at frequencies xi (M, n): n = 2 planar, 3 solid."""
+        xi = np.atleast_2d(np.asarray(xi, dtype=np.float64))
+        if xi.ndim != 2 or xi.shape[1] not in (2, 3):
+            raise ValueError(f"xi: expected shape (M, 2) or (M, 3), got {xi.shape}")
+        dim = xi.shape[1]
+        return analytic.power_spectrum(xi, self.lam(dim), self.a, self.omega_quadrature(dim))
+
+    def filtered_variance_ratio(self, footprint, mode: str = "solid") -> float:
+        """Analytic variance of the filtered noise over the unfiltered one, one footprint."""
+        dim = 2 if mode == "planar" else 3
+        return analytic.filtered_variance_ratio(
+            self.a, np.asarray(footprint, dtype=np.float64), self.omega_quadrature(dim)
+        )
+
+
+def load(device=None) -> None:
+    """Compile and load the Gabor kernels once for `device` (before threads launch them)."""
+    _runtime.load_modules([sys.modules[__name__]], _runtime.resolve_device(device))
