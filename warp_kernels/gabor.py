@@ -255,7 +255,7 @@ def gabor_solid_at(
     rz = gabor_cell_range(frac[2], f.half[2], prm.inv_cell[2])
     if gabor_box_cells(rx, ry, rz) > max_cells:
         return 0.0
-    total = 0.0
+    total = float(0.0)
     for ci in range(rx[0], rx[1] + 1):
         for cj in range(ry[0], ry[1] + 1):
             for ck in range(rz[0], rz[1] + 1):
@@ -375,7 +375,7 @@ def gabor_surface_kernel(
         values[tid] = 0.0
         return
     reach = wp.sqrt(prm.q_max * prm.p) + 0.5 * wp.length(prm.cell)
-    total = 0.0
+    total = float(0.0)
     for ci in range(rx[0], rx[1] + 1):
         for cj in range(ry[0], ry[1] + 1):
             for ck in range(rz[0], rz[1] + 1):
@@ -448,7 +448,7 @@ def gabor_planar_kernel(
     if gabor_box_cells(rx, ry, wp.vec2i(0, 0)) > max_cells:
         values[tid] = 0.0
         return
-    total = 0.0
+    total = float(0.0)
     for ci in range(rx[0], rx[1] + 1):
         for cj in range(ry[0], ry[1] + 1):
             offset = wp.vec2(float(ci), float(cj))
