@@ -1,14 +1,26 @@
-"""`gabortex-server` / `python -m service`: the HTTP service arrives with its own issue."""
+"""`gabortex-server` / `python -m service`: serve the app with uvicorn (127.0.0.1:8000)."""
+
+from __future__ import annotations
 
 import argparse
+import logging
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(prog="gabortex-server")
-    parser.add_argument("--host", default="127.0.0.1")
-    parser.add_argument("--port", type=int, default=8000)
-    parser.parse_args()
-    print("gabortex-server: the HTTP service is not built yet (see the service issue).")
+def main(argv: list[str] | None = None) -> None:
+    import uvicorn
+
+    from .config import settings
+
+    parser = argparse.ArgumentParser(prog="gabortex-server", description=__doc__)
+    parser.add_argument("--host", default=settings.host)
+    parser.add_argument("--port", type=int, default=settings.port)
+    parser.add_argument("--log-level", default="info")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s %(message)s")
+
+    from .main import create_app
+
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
 
 
 if __name__ == "__main__":

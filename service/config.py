@@ -1,0 +1,63 @@
+"""Service settings: one pydantic-settings class, read from `GABORTEX_*` environment variables.
+
+Every limit the service enforces lives here so that `/v1/info` can show them and an operator
+can change them without code: `GABORTEX_MAX_POINTS=1000000 gabortex-server`.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+MiB = 1024 * 1024
+
+
+class Settings(BaseSettings):
+    """Limits, scheduling and device for one service process."""
+
+    model_config = SettingsConfigDict(env_prefix="GABORTEX_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    device: str | None = Field(
+        None, description="Warp device ('cpu', 'cuda:0'); unset: CUDA when present, else CPU."
+    )
+
+    # request size limits (413 beyond them)
+    max_body_bytes: int = Field(256 * MiB, ge=1024)
+    max_points: int = Field(8_000_000, ge=1)
+    max_vertices: int = Field(4_000_000, ge=1)
+    max_faces: int = Field(8_000_000, ge=1)
+    max_image_pixels: int = Field(4096 * 4096, ge=1)
+    max_spectrum_size: int = Field(512, ge=3)
+    # parameter limits (422 beyond them)
+    max_impulses: float = Field(64.0, gt=0.0)
+    max_octaves: int = Field(8, ge=1, le=16)
+
+    # scheduling
+    queue_depth: int = Field(16, ge=1, description="Requests admitted at once (429 beyond).")
+    workers: int = Field(1, ge=1, description="Evaluations run at the same time.")
+    request_timeout_s: float = Field(120.0, gt=0.0)
+    startup_timeout_s: float = Field(600.0, gt=0.0)
+    chunk_points: int = Field(262_144, ge=1, description="Points per evaluation chunk.")
+
+    def limits(self) -> dict:
+        """The limits as shown by `/v1/info`."""
+        keys = (
+            "max_body_bytes",
+            "max_points",
+            "max_vertices",
+            "max_faces",
+            "max_image_pixels",
+            "max_spectrum_size",
+            "max_impulses",
+            "max_octaves",
+            "queue_depth",
+            "workers",
+            "request_timeout_s",
+            "chunk_points",
+        )
+        return {k: getattr(self, k) for k in keys}
+
+
+settings = Settings()

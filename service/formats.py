@@ -1,0 +1,186 @@
+"""Wire formats: .npy arrays, meshes (trimesh) and images (OpenImageIO).
+
+Arrays travel as .npy in both directions without Python lists: a multipart upload is read
+by `np.load` straight from its spooled file, a response is the .npy header plus the raw
+buffer. Meshes are parsed from memory with an allowlisted `file_type` (never the client's
+file name). OpenImageIO's Python API writes files, so images go through a temp file.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+
+import numpy as np
+
+from .problems import Problem
+
+NPY = "application/x-npy"
+PLY = "application/x-ply"
+GLB = "model/gltf-binary"
+MESH_FORMATS = ("obj", "ply", "stl", "off", "glb")
+IMAGE_TYPES = {"png": "image/png", "exr": "image/x-exr", "tiff": "image/tiff"}
+
+
+# -- npy -------------------------------------------------------------------------------------
+
+
+def read_npy(file, field: str) -> np.ndarray:
+    """A numeric array from an .npy stream (no pickles, no object arrays)."""
+    try:
+        arr = np.load(file, allow_pickle=False)
+    except Exception as exc:
+        raise Problem(422, f"{field}: not a readable .npy array ({exc})", field=field) from exc
+    if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "fiu":
+        raise Problem(422, f"{field}: expected a numeric .npy array", field=field)
+    return arr
+
+
+def npy_bytes(values: np.ndarray) -> bytes:
+    """An array as .npy bytes: header then the buffer, one copy."""
+    values = np.ascontiguousarray(values)
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, np.lib.format.header_data_from_array_1_0(values))
+    return buf.getvalue() + values.tobytes()
+
+
+def wants(accept: str | None, media_type: str) -> bool:
+    return bool(accept) and media_type in accept
+
+
+# -- meshes ----------------------------------------------------------------------------------
+
+
+def mesh_format(filename: str | None, override: str | None) -> str:
+    """The mesh format: the `format` field, else the file extension; allowlisted (else 415)."""
+    fmt = override
+    if not fmt and filename and "." in filename:
+        fmt = filename.rsplit(".", 1)[1]
+    fmt = (fmt or "").lower().lstrip(".")
+    if fmt not in MESH_FORMATS:
+        raise Problem(
+            415,
+            f"format: unsupported mesh format {fmt or '(none)'!r}; use one of "
+            f"{', '.join(MESH_FORMATS)}",
+            field="format",
+        )
+    return fmt
+
+
+def load_mesh(data: bytes, fmt: str):
+    """(vertices (V, 3) float64, normals (V, 3) or None, faces (F, 3) int or None)."""
+    import trimesh
+
+    if not data:
+        raise Problem(422, "mesh: empty upload", field="mesh")
+    try:
+        loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False)
+        if isinstance(loaded, trimesh.Scene):
+            geoms = list(loaded.dump()) if loaded.geometry else []
+            meshes = [g for g in geoms if isinstance(g, trimesh.Trimesh)]
+            if meshes:
+                loaded = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
+            elif geoms:
+                loaded = geoms[0]
+            else:
+                raise ValueError("no geometry in the file")
+    except Problem:
+        raise
+    except Exception as exc:
+        raise Problem(422, f"mesh: could not read the {fmt} file ({exc})", field="mesh") from exc
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+        raise Problem(422, "mesh: the file holds no vertices", field="mesh")
+    if not np.all(np.isfinite(vertices)):
+        raise Problem(422, "mesh: vertices contain NaN or infinite values", field="mesh")
+    faces = None
+    normals = None
+    if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
+        faces = np.asarray(loaded.faces)
+        if faces.min() < 0 or faces.max() >= len(vertices):
+            raise Problem(422, "mesh: face indices out of range", field="mesh")
+        normals = np.asarray(loaded.vertex_normals, dtype=np.float64)
+    return vertices, normals, faces
+
+
+def grey(values: np.ndarray, sigma: float) -> np.ndarray:
+    """The documented value-to-[0, 1] map: clamp(1/2 + x / (6 sigma), 0, 1)."""
+    return np.clip(0.5 + values.astype(np.float64) / (6.0 * sigma), 0.0, 1.0)
+
+
+def ply_bytes(vertices, faces, values, sigma: float) -> bytes:
+    """Binary PLY: x y z, red green blue alpha (grey map), `noise` (float), faces if any."""
+    n = len(vertices)
+    g = np.round(grey(values, sigma) * 255).astype(np.uint8)
+    vdt = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    vdt += [(c, "u1") for c in ("red", "green", "blue", "alpha")] + [("noise", "<f4")]
+    vert = np.empty(n, dtype=vdt)
+    vert["x"], vert["y"], vert["z"] = vertices[:, 0], vertices[:, 1], vertices[:, 2]
+    vert["red"] = vert["green"] = vert["blue"] = g
+    vert["alpha"] = 255
+    vert["noise"] = values
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        "comment gabortex noise values per vertex",
+        f"element vertex {n}",
+        *[f"property {'float' if t == '<f4' else 'uchar'} {name}" for name, t in vdt],
+    ]
+    body = [vert.tobytes()]
+    if faces is not None and len(faces):
+        header += [f"element face {len(faces)}", "property list uchar int vertex_indices"]
+        fdt = np.dtype([("n", "u1"), ("v", "<i4", (3,))])
+        face = np.empty(len(faces), dtype=fdt)
+        face["n"] = 3
+        face["v"] = faces
+        body.append(face.tobytes())
+    header.append("end_header")
+    return ("\n".join(header) + "\n").encode() + b"".join(body)
+
+
+def glb_bytes(vertices, faces, values, sigma: float) -> bytes:
+    """GLB: the mesh (or points) with COLOR_0 (grey map) and a `_NOISE` float attribute."""
+    import trimesh
+
+    g = np.round(grey(values, sigma) * 255).astype(np.uint8)
+    colors = np.column_stack([g, g, g, np.full_like(g, 255)])
+    if faces is not None and len(faces):
+        geom = trimesh.Trimesh(vertices, faces, process=False, vertex_colors=colors)
+        geom.vertex_attributes["_NOISE"] = values.astype(np.float32)
+    else:
+        geom = trimesh.PointCloud(vertices, colors=colors)
+    return trimesh.Scene(geom).export(file_type="glb")
+
+
+# -- images ----------------------------------------------------------------------------------
+
+
+def image_bytes(pixels: np.ndarray, fmt: str, bit_depth: int = 8) -> bytes:
+    """One-channel image bytes through OpenImageIO.
+
+    pixels : (H, W) float32; raw values for EXR/TIFF, already in [0, 1] for PNG.
+    """
+    import OpenImageIO as oiio
+
+    h, w = pixels.shape
+    if fmt == "png":
+        top = 255 if bit_depth == 8 else 65535
+        dtype, oformat = (np.uint8, oiio.UINT8) if bit_depth == 8 else (np.uint16, oiio.UINT16)
+        data = np.round(np.clip(pixels, 0.0, 1.0) * top).astype(dtype)
+    else:
+        data, oformat = pixels.astype(np.float32), oiio.FLOAT
+    fd, path = tempfile.mkstemp(suffix="." + fmt, prefix="gabortex-")
+    os.close(fd)
+    try:
+        out = oiio.ImageOutput.create(path)
+        if out is None or not out.open(path, oiio.ImageSpec(w, h, 1, oformat)):
+            raise RuntimeError(f"OpenImageIO cannot write {fmt}: {oiio.geterror()}")
+        ok = out.write_image(np.ascontiguousarray(data[:, :, None]))
+        out.close()
+        if not ok:
+            raise RuntimeError(f"OpenImageIO failed writing {fmt}")
+        with open(path, "rb") as f:
+            return f.read()
+    finally:
+        os.remove(path)

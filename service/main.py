@@ -1,0 +1,92 @@
+"""The app factory: settings, scheduler, kernels loaded once at start-up, routers, errors.
+
+`create_app()` returns a FastAPI app whose lifespan resolves the device, then compiles and
+loads the Warp kernels in a worker thread and runs one warm evaluation per mode; `/readyz`
+answers 503 until that is done, and evaluation requests wait for it (within
+`startup_timeout_s`). The event loop is never blocked by kernel work.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+
+import numpy as np
+from fastapi import FastAPI
+
+import warp_kernels
+from warp_kernels import gabor
+
+from . import __version__, evaluate, problems
+from .config import Settings
+from .config import settings as default_settings
+from .limits import BodyLimit
+from .metrics import Metrics, RequestMetrics
+from .routes import health, noise, spectrum, texture
+from .scheduler import Scheduler, choose_device
+
+log = logging.getLogger("service")
+
+
+def warm_up(device: str) -> None:
+    """Load the kernels for `device` and evaluate each mode once, filtered and not."""
+    gabor.load(device)
+    rng = np.random.default_rng(0)
+    g = warp_kernels.GaborNoise()
+    for mode, dim in (("planar", 2), ("solid", 3), ("surface", 3)):
+        p = rng.uniform(-1.0, 1.0, (64, dim))
+        nrm = np.tile([0.0, 0.0, 1.0], (64, 1)) if mode == "surface" else None
+        fp = np.tile(0.01 * np.eye(dim)[:, :2], (64, 1, 1))
+        for footprint in (None, fp):
+            g.evaluate(p, normals=nrm, footprint=footprint, mode=mode, device=device)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """A gabortex service app; `settings` defaults to the environment's (`GABORTEX_*`)."""
+    settings = settings or default_settings
+    metrics = Metrics()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI):
+        device = choose_device(settings.device)
+        scheduler = Scheduler(
+            settings.queue_depth,
+            settings.workers,
+            settings.request_timeout_s,
+            settings.startup_timeout_s,
+        )
+        app.state.device = device
+        app.state.scheduler = scheduler
+        metrics.device.labels(device).set(1)
+        metrics.queue_limit.set(settings.queue_depth)
+        metrics.queue_depth.set_function(lambda: scheduler.admitted)
+        log.info("gabortex %s on %s: loading kernels", __version__, device)
+        startup = asyncio.create_task(scheduler.run_startup(lambda: warm_up(device)))
+        startup.add_done_callback(lambda t: metrics.ready.set(0 if t.exception() else 1))
+        try:
+            yield
+        finally:
+            if not startup.done():
+                startup.cancel()
+            scheduler.shutdown()
+
+    app = FastAPI(
+        title="gabortex",
+        version=__version__,
+        summary="Filtered solid Gabor noise (Lagae & Drettakis 2011) as a service.",
+        description=(
+            "Noise values at points and mesh vertices, planar textures and analytic spectra. "
+            "Errors are RFC 9457 problem+json bodies naming the field. Noise types available "
+            "on this build: " + ", ".join(evaluate.available_types()) + "."
+        ),
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.metrics = metrics
+    problems.install(app)
+    for router in (noise.router, texture.router, spectrum.router, health.router):
+        app.include_router(router)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(RequestMetrics, metrics=metrics)
+    return app

@@ -1,0 +1,156 @@
+"""RFC 9457 problem details: every error leaves the service as `application/problem+json`.
+
+A body names the offending field in `errors[].field` (dotted: `noise.frequency`,
+`points`), so that a client can point at its own input. The core raises
+`ValueError("<field>: ...")`; `field_of` reads the field back from that prefix.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+PROBLEM_JSON = "application/problem+json"
+PROBLEM_BASE = "https://gabortex.invalid/problems/"
+log = logging.getLogger("service")
+
+_TITLES = {
+    400: "Bad request",
+    404: "Not found",
+    405: "Method not allowed",
+    406: "Not acceptable",
+    413: "Content too large",
+    415: "Unsupported media type",
+    422: "Invalid input",
+    429: "Too many requests",
+    500: "Internal error",
+    503: "Service unavailable",
+}
+
+
+class Problem(Exception):
+    """An error that becomes one problem+json response."""
+
+    def __init__(
+        self,
+        status: int,
+        detail: str,
+        field: str | None = None,
+        kind: str | None = None,
+        headers: dict[str, str] | None = None,
+    ):
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+        self.field = field
+        self.kind = kind or {
+            413: "too-large",
+            415: "unsupported-media-type",
+            422: "invalid-input",
+            429: "queue-full",
+            503: "unavailable",
+        }.get(status, "error")
+        self.headers = headers or {}
+
+
+def problem_response(
+    status: int,
+    detail: str,
+    instance: str,
+    kind: str = "error",
+    errors: list[dict] | None = None,
+    headers: dict[str, str] | None = None,
+) -> JSONResponse:
+    body = {
+        "type": PROBLEM_BASE + kind,
+        "title": _TITLES.get(status, "Error"),
+        "status": status,
+        "detail": detail,
+        "instance": instance,
+    }
+    if errors:
+        body["errors"] = errors
+    return JSONResponse(body, status_code=status, headers=headers, media_type=PROBLEM_JSON)
+
+
+def field_of(message: str, prefix: str = "") -> str | None:
+    """The field a core message names: 'frequency: must be ...' -> 'frequency'."""
+    head, sep, _ = message.partition(": ")
+    if not sep or not head.replace("_", "").replace(".", "").isalnum():
+        return None
+    return prefix + head
+
+
+NOISE_FIELDS = {
+    "frequency",
+    "bandwidth",
+    "impulses",
+    "spectrum",
+    "direction",
+    "angle",
+    "truncation",
+    "seed",
+    "period",
+    "band",
+}
+
+
+def value_error_problem(exc: ValueError) -> Problem:
+    """A core ValueError as a 422; noise arguments are reported under `noise.`."""
+    message = str(exc)
+    field = field_of(message)
+    if field in NOISE_FIELDS:
+        field = "noise." + field
+    return Problem(422, message, field=field)
+
+
+def validation_errors(errors) -> list[dict]:
+    """pydantic's error list as [{field, message}], skipping FastAPI's 'body' root."""
+    out = []
+    for err in errors:
+        loc = [str(p) for p in err.get("loc", ()) if p not in ("body",)]
+        out.append({"field": ".".join(loc) or None, "message": err.get("msg", "invalid")})
+    return out
+
+
+def install(app: FastAPI) -> None:
+    """Register the handlers that turn every failure into problem+json."""
+
+    @app.exception_handler(Problem)
+    async def on_problem(request: Request, exc: Problem):
+        errors = [{"field": exc.field, "message": exc.detail}] if exc.field else None
+        return problem_response(
+            exc.status, exc.detail, request.url.path, exc.kind, errors, exc.headers
+        )
+
+    @app.exception_handler(RequestValidationError)
+    async def on_request_validation(request: Request, exc: RequestValidationError):
+        errors = validation_errors(exc.errors())
+        detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
+        return problem_response(422, detail, request.url.path, "invalid-input", errors)
+
+    @app.exception_handler(ValidationError)
+    async def on_validation(request: Request, exc: ValidationError):
+        errors = validation_errors(exc.errors())
+        detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
+        return problem_response(422, detail, request.url.path, "invalid-input", errors)
+
+    @app.exception_handler(ValueError)
+    async def on_value_error(request: Request, exc: ValueError):
+        return await on_problem(request, value_error_problem(exc))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def on_http(request: Request, exc: StarletteHTTPException):
+        return problem_response(
+            exc.status_code, str(exc.detail), request.url.path, "http", None, exc.headers
+        )
+
+    @app.exception_handler(Exception)
+    async def on_unexpected(request: Request, exc: Exception):
+        log.exception("unexpected error on %s", request.url.path)
+        return problem_response(500, "internal error", request.url.path, "internal")

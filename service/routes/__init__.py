@@ -1,0 +1,1 @@
+"""One router per resource: noise (points, mesh), texture, spectrum, health."""

@@ -1,0 +1,78 @@
+"""Helpers shared by the routers: parsing JSON parts, array checks, value responses."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from fastapi import Request
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel
+
+from .. import formats
+from ..problems import Problem
+
+
+def state(request: Request):
+    """The app's shared state: settings, scheduler, device, metrics."""
+    return request.app.state
+
+
+def parse_json(raw: bytes | str, field: str):
+    """JSON text -> Python value, 422 naming `field` when malformed."""
+    try:
+        return json.loads(raw)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise Problem(422, f"{field}: not valid JSON ({exc})", field=field) from exc
+
+
+def validate(model: type[BaseModel], data, field: str = "body"):
+    """model.model_validate(data); pydantic errors reach the problem handler with paths."""
+    if not isinstance(data, dict):
+        raise Problem(422, f"{field}: expected a JSON object", field=field)
+    return model.model_validate(data)
+
+
+async def json_body(request: Request):
+    ctype = request.headers.get("content-type", "")
+    if not ctype.startswith("application/json"):
+        raise Problem(
+            415,
+            f"content-type: expected application/json, got {ctype or '(none)'!r}",
+            field="content-type",
+        )
+    return parse_json(await request.body(), "body")
+
+
+def as_array(value, field: str, dtype=np.float64) -> np.ndarray:
+    """Nested lists (or an array) as a numeric array; ragged input is a 422."""
+    try:
+        arr = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise Problem(422, f"{field}: not a rectangular numeric array", field=field) from exc
+    return arr
+
+
+def check_array(arr: np.ndarray, field: str, tail: tuple[int, ...], n: int | None) -> None:
+    """Shape (n, *tail) and finite values, else 422 naming `field`."""
+    if arr.ndim != 1 + len(tail) or arr.shape[1:] != tail:
+        want = "(N, " + ", ".join(map(str, tail)) + ")"
+        raise Problem(422, f"{field}: expected shape {want}, got {arr.shape}", field=field)
+    if n is not None and arr.shape[0] != n:
+        raise Problem(
+            422, f"{field}: expected {n} rows to match points, got {arr.shape[0]}", field=field
+        )
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        raise Problem(422, f"{field}: contains NaN or infinite values", field=field)
+
+
+def check_count(n: int, limit: int, field: str, what: str) -> None:
+    if n > limit:
+        raise Problem(413, f"{field}: {n} {what}, more than the limit of {limit}", field=field)
+
+
+def values_response(values: np.ndarray, accept: str | None) -> Response:
+    """(N,) float32 as .npy when Accept asks for it, else JSON {"values": [...]}."""
+    if formats.wants(accept, formats.NPY):
+        return Response(formats.npy_bytes(values), media_type=formats.NPY)
+    return JSONResponse({"values": values.tolist()})

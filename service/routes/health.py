@@ -1,0 +1,59 @@
+"""Liveness, readiness, Prometheus metrics and service information."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse, Response
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from .. import __version__, evaluate
+from ..problems import problem_response
+from ._common import state
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", operation_id="get_health")
+async def get_health() -> dict:
+    """Alive: the process answers (kernels may still be loading)."""
+    return {"status": "ok"}
+
+
+@router.get(
+    "/readyz",
+    operation_id="get_ready",
+    responses={503: {"description": "Kernels still loading (problem+json)."}},
+)
+async def get_ready(request: Request) -> Response:
+    """Ready: kernels compiled, loaded and warm (503 until then)."""
+    sched = state(request).scheduler
+    if sched.ready.is_set():
+        return JSONResponse({"status": "ready", "device": state(request).device})
+    detail = f"kernels failed to load: {sched.failed}" if sched.failed else "kernels loading"
+    return problem_response(
+        503, detail, request.url.path, "not-ready", headers={"Retry-After": "5"}
+    )
+
+
+@router.get("/metrics", operation_id="get_metrics", response_class=Response)
+async def get_metrics(request: Request) -> Response:
+    """Prometheus metrics: requests, latencies, samples evaluated, queue depth, device."""
+    st = state(request)
+    st.metrics.queue_depth.set(st.scheduler.admitted)
+    return Response(generate_latest(st.metrics.registry), media_type=CONTENT_TYPE_LATEST)
+
+
+@router.get("/v1/info", operation_id="get_info", tags=["info"])
+async def get_info(request: Request) -> dict:
+    """Version, device in use, limits and the noise types this server evaluates."""
+    st = state(request)
+    return {
+        "version": __version__,
+        "devices": [st.device],
+        "ready": st.scheduler.ready.is_set(),
+        "limits": st.settings.limits(),
+        "noise_types": evaluate.available_types(),
+        "modes": ["planar", "solid", "surface"],
+        "mesh_formats": ["obj", "ply", "stl", "off", "glb"],
+        "image_formats": ["png", "exr", "tiff"],
+    }

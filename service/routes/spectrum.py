@@ -1,0 +1,90 @@
+"""The analytic power spectrum and variance of a parameter set."""
+
+from __future__ import annotations
+
+import numpy as np
+from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse, Response
+
+from .. import evaluate, formats
+from ..problems import Problem
+from ..schemas import SpectrumRequest, SpectrumResponse
+from ._common import check_count, json_body, state, validate
+
+router = APIRouter(prefix="/v1", tags=["spectrum"])
+
+
+def spectrum_grid(req: SpectrumRequest, noise: evaluate.Layered):
+    """(axis (size,), power (size, size) [row = xi_y, column = xi_x]) of the noise."""
+    fmax = req.max_frequency
+    if fmax is None:
+        top = req.noise.frequency * req.noise.lacunarity ** (req.noise.octaves - 1)
+        norm = 1.0 if noise.transform is None else float(np.linalg.norm(noise.transform[0], 2))
+        fmax = 2.0 * top * norm
+    axis = np.linspace(-fmax, fmax, req.size)
+    xx, yy = np.meshgrid(axis, axis)
+    cols = [xx.ravel(), yy.ravel()]
+    if req.mode == "solid":
+        cols.append(np.zeros(xx.size))
+    power = noise.power_spectrum(np.column_stack(cols))
+    return axis, power.reshape(req.size, req.size)
+
+
+@router.post(
+    "/spectrum",
+    operation_id="analyse_spectrum",
+    summary="Analytic power spectrum and variance",
+    description=(
+        "S(xi) on a size x size grid over [-max_frequency, max_frequency]^2 (xi_z = 0 in "
+        "solid mode), summed over octaves (layer k: gain^(2k) S(xi / L^k) / L^(k n)) and "
+        "mapped to object space by the transform. JSON gives the grid and the analytic "
+        "variance; PNG (16-bit grey) maps log10(S / max S) from [-dynamic_range, 0] to "
+        "[0, 1], row 0 at xi_y = -max_frequency, and carries the variance in the "
+        "X-Gabortex-Variance header."
+    ),
+    response_model=SpectrumResponse,
+    responses={200: {"content": {"image/png": {"schema": {"type": "string"}}}}},
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": SpectrumRequest.model_json_schema()}},
+        }
+    },
+)
+async def analyse_spectrum(request: Request) -> Response:
+    """The analytic power spectrum on a frequency grid (JSON or PNG) and the variance."""
+    st = state(request)
+    req = validate(SpectrumRequest, await json_body(request))
+    check_count(req.size, st.settings.max_spectrum_size, "size", "grid points per side")
+    dim = 2 if req.mode == "planar" else 3
+    noise = evaluate.build(req.noise, dim, max_octaves=st.settings.max_octaves)
+    if not all(hasattr(layer, "power_spectrum") for layer in noise.layers):
+        raise Problem(
+            422, f"type: {req.noise.type} noise has no analytic spectrum", field="noise.type"
+        )
+
+    def work(cancel):
+        axis, power = spectrum_grid(req, noise)
+        variance = noise.variance(req.mode)
+        truncated = noise.variance(req.mode, truncated=True)
+        if req.format == "png":
+            peak = float(power.max()) or 1.0
+            logp = np.log10(np.maximum(power / peak, 1e-300))
+            pixels = 1.0 + logp / req.dynamic_range
+            return formats.image_bytes(np.clip(pixels, 0, 1), "png", 16), variance
+        return (axis, power, variance, truncated), variance
+
+    result, variance = await st.scheduler.submit(work)
+    if req.format == "png":
+        return Response(
+            result, media_type="image/png", headers={"X-Gabortex-Variance": repr(variance)}
+        )
+    axis, power, variance, truncated = result
+    return JSONResponse(
+        {
+            "frequencies": axis.tolist(),
+            "power": power.tolist(),
+            "variance": variance,
+            "variance_truncated": truncated,
+        }
+    )

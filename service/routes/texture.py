@@ -1,0 +1,121 @@
+"""Planar noise images, filtered with the texel footprint, optionally tileable."""
+
+from __future__ import annotations
+
+import numpy as np
+from fastapi import APIRouter, Request
+from fastapi.responses import Response
+
+from .. import evaluate, formats
+from ..problems import Problem
+from ..schemas import TextureRequest
+from ._common import check_count, json_body, state, validate
+
+router = APIRouter(prefix="/v1", tags=["texture"])
+
+_DESCRIPTION = """A width x height planar noise image over extent = [u0, v0, u1, v1].
+
+Pixel (column i, row j from the top) is the noise at the texel centre
+(u0 + (i + 1/2) du, v0 + (j + 1/2) dv), du = (u1 - u0) / width, dv = (v1 - v0) / height,
+filtered (unless `noise.filter` is false) with a Gaussian pixel filter whose 1-sigma axes
+are half a texel: J = diag(du / 2, dv / 2), mapped into noise space by the transform.
+
+`tileable` gives the noise the period (u1 - u0, v1 - v0) (through the transform, which
+must then be diagonal), so that the image repeats seamlessly at its edges.
+
+PNG (8- or 16-bit grey) maps a value x to clamp(1/2 + x / (6 sigma), 0, 1), where sigma is
+the analytic standard deviation of the unfiltered noise (sigma^2 = sum over octaves of
+gain^(2k) Var, `GaborNoise.variance("planar")`): +-3 sigma spans black to white. EXR and
+TIFF hold the raw float32 values, one channel.
+"""
+
+
+def tile_period(req: TextureRequest, transform) -> list[float]:
+    """The noise-space period that makes the image repeat: the extent through the transform."""
+    u0, v0, u1, v1 = req.extent
+    size = np.array([u1 - u0, v1 - v0])
+    if req.noise.period is not None:
+        raise Problem(
+            422, "period: tileable sets the period; leave noise.period out", field="noise.period"
+        )
+    if transform is not None:
+        a = transform[0]
+        if abs(a[0, 1]) > 1e-12 or abs(a[1, 0]) > 1e-12:
+            raise Problem(
+                422,
+                "transform: a tileable texture needs a diagonal transform",
+                field="noise.transform",
+            )
+        size = size * np.abs(np.diag(a))
+    return size.tolist()
+
+
+def texel_source(req: TextureRequest):
+    """Chunks of texel centres (M, 2) and footprints (M, 2, 2) in object space."""
+    u0, v0, u1, v1 = req.extent
+    du, dv = (u1 - u0) / req.width, (v1 - v0) / req.height
+
+    def fetch(start: int, stop: int):
+        k = np.arange(start, stop)
+        j, i = np.divmod(k, req.width)
+        points = np.column_stack([u0 + (i + 0.5) * du, v0 + (j + 0.5) * dv])
+        footprint = np.zeros((stop - start, 2, 2))
+        footprint[:, 0, 0] = 0.5 * du
+        footprint[:, 1, 1] = 0.5 * dv
+        return points, None, footprint
+
+    return fetch
+
+
+@router.post(
+    "/texture",
+    operation_id="render_texture",
+    summary="Planar noise texture",
+    description=_DESCRIPTION,
+    responses={
+        200: {
+            "description": "The image.",
+            "content": {
+                t: {"schema": {"type": "string", "format": "binary"}}
+                for t in formats.IMAGE_TYPES.values()
+            },
+        }
+    },
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": TextureRequest.model_json_schema()}},
+        }
+    },
+)
+async def render_texture(request: Request) -> Response:
+    """A planar noise image (PNG 8/16-bit, EXR, TIFF) filtered with the texel footprint."""
+    st = state(request)
+    req = validate(TextureRequest, await json_body(request))
+    n = req.width * req.height
+    check_count(n, st.settings.max_image_pixels, "width", "pixels")
+    if req.noise.impulses > st.settings.max_impulses:
+        raise Problem(
+            422,
+            f"impulses: at most {st.settings.max_impulses:g} on this server",
+            field="noise.impulses",
+        )
+    probe = evaluate.build(req.noise.model_copy(update={"octaves": 1}), 2)
+    period = tile_period(req, probe.transform) if req.tileable else None
+    noise = evaluate.build(req.noise, 2, period=period, max_octaves=st.settings.max_octaves)
+
+    def work(cancel):
+        values = evaluate.evaluate(
+            noise, n, texel_source(req), "planar", st.device, st.settings.chunk_points, cancel
+        )
+        pixels = values.reshape(req.height, req.width)
+        if req.format == "png":
+            var = noise.variance("planar")
+            if var is None or not var > 0:
+                var = float(np.var(values)) or 1.0
+            pixels = formats.grey(pixels, float(np.sqrt(var)))
+        return formats.image_bytes(pixels, req.format, req.bit_depth)
+
+    body = await st.scheduler.submit(work)
+    st.metrics.samples.labels("texture").inc(n * req.noise.octaves)
+    return Response(body, media_type=formats.IMAGE_TYPES[req.format])

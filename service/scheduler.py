@@ -1,0 +1,125 @@
+"""Admission, device choice and off-loop evaluation.
+
+Each evaluation request is admitted into a bounded queue (429 with Retry-After when it is
+full), waits for the kernels to be loaded, then runs in a worker thread so that the event
+loop keeps answering health checks. A request that exceeds its time limit answers 503;
+its worker notices at the next chunk boundary (`evaluate.Cancelled`) and stops, and the
+request keeps its place in the queue until the worker is really free, so a flood of
+timed-out requests cannot pile up work behind the queue's back.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import warp_kernels
+
+from .evaluate import Cancelled
+from .problems import Problem
+
+
+def choose_device(requested: str | None) -> str:
+    """CUDA when present, else the CPU; `GABORTEX_DEVICE` (requested) overrides."""
+    return warp_kernels.resolve_device(requested)
+
+
+class Scheduler:
+    """A bounded queue in front of a small pool of evaluation threads.
+
+    queue_depth : requests admitted at once (running + waiting).
+    workers : evaluations running at the same time (each uses every CPU core already).
+    """
+
+    def __init__(self, queue_depth: int, workers: int, timeout_s: float, startup_timeout_s: float):
+        self.queue_depth = queue_depth
+        self.workers = workers
+        self.timeout_s = timeout_s
+        self.startup_timeout_s = startup_timeout_s
+        self.admitted = 0
+        self.ready = asyncio.Event()
+        self.failed: str | None = None
+        self._pool = ThreadPoolExecutor(workers, thread_name_prefix="gabortex-eval")
+        self._mean_s = 0.5  # running mean of evaluation times, for Retry-After
+
+    def retry_after(self) -> int:
+        """Seconds until a slot is likely free: the queue ahead, drained by the workers."""
+        return max(1, math.ceil(self._mean_s * self.admitted / self.workers))
+
+    async def run_startup(self, fn) -> None:
+        """Run the start-up work (kernel loading, warm evaluation) in a thread, then ready."""
+        try:
+            await asyncio.get_running_loop().run_in_executor(self._pool, fn)
+        except Exception as exc:  # the service stays up and says why it is not ready
+            self.failed = f"{type(exc).__name__}: {exc}"
+            raise
+        self.ready.set()
+
+    async def submit(self, fn, *args):
+        """Run fn(*args, cancel=event) in a worker; 429 when full, 503 past the time limit."""
+        if self.admitted >= self.queue_depth:
+            raise Problem(
+                429,
+                f"the evaluation queue is full ({self.queue_depth} requests); retry later",
+                headers={"Retry-After": str(self.retry_after())},
+            )
+        self.admitted += 1
+        released = False
+
+        def release(_=None):
+            nonlocal released
+            if not released:
+                released = True
+                self.admitted -= 1
+
+        try:
+            await self._wait_ready()
+        except BaseException:
+            release()
+            raise
+        cancel = threading.Event()
+        loop = asyncio.get_running_loop()
+        started = time.monotonic()
+
+        def call():
+            if cancel.is_set():
+                raise Cancelled()
+            t0 = time.monotonic()
+            try:
+                return fn(*args, cancel=cancel)
+            finally:
+                self._mean_s = 0.8 * self._mean_s + 0.2 * (time.monotonic() - t0)
+
+        future = loop.run_in_executor(self._pool, call)
+        future.add_done_callback(release)
+        try:
+            return await asyncio.wait_for(asyncio.shield(future), self.timeout_s)
+        except TimeoutError:
+            cancel.set()
+            raise Problem(
+                503,
+                f"evaluation exceeded the time limit of {self.timeout_s:g} s "
+                f"(after {time.monotonic() - started:.2f} s)",
+                kind="timeout",
+                headers={"Retry-After": str(self.retry_after())},
+            ) from None
+        except Cancelled:
+            raise Problem(503, "evaluation cancelled", kind="timeout") from None
+
+    async def _wait_ready(self) -> None:
+        if self.ready.is_set():
+            return
+        if self.failed:
+            raise Problem(503, f"kernels failed to load: {self.failed}", kind="not-ready")
+        try:
+            await asyncio.wait_for(self.ready.wait(), self.startup_timeout_s)
+        except TimeoutError:
+            raise Problem(
+                503, "kernels are still loading", kind="not-ready", headers={"Retry-After": "5"}
+            ) from None
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
