@@ -100,8 +100,26 @@ def load_mesh(data: bytes, fmt: str):
         faces = np.asarray(loaded.faces)
         if faces.min() < 0 or faces.max() >= len(vertices):
             raise Problem(422, "mesh: face indices out of range", field="mesh")
-        normals = np.asarray(loaded.vertex_normals, dtype=np.float64)
+        normals = vertex_normals(vertices, faces)
     return vertices, normals, faces
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals (V, 3); a vertex on no face (or only degenerate ones)
+    gets +z, since any tangent plane is as good as another there.
+
+    Computed here rather than by trimesh, whose fast path needs scipy.
+    """
+    tri = vertices[faces]
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |.| = 2 * area
+    normals = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(normals, faces[:, k], face_n)
+    length = np.linalg.norm(normals, axis=1)
+    bad = length < 1e-300
+    normals[bad] = (0.0, 0.0, 1.0)
+    length[bad] = 1.0
+    return normals / length[:, None]
 
 
 def grey(values: np.ndarray, sigma: float) -> np.ndarray:

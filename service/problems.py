@@ -109,12 +109,24 @@ def value_error_problem(exc: ValueError) -> Problem:
     return Problem(422, message, field=field)
 
 
+def _is_tag(part) -> bool:
+    return isinstance(part, str) and any(c in part for c in "[]-")
+
+
 def validation_errors(errors) -> list[dict]:
     """pydantic's error list as [{field, message}], skipping FastAPI's 'body' root."""
     out = []
     for err in errors:
-        loc = [str(p) for p in err.get("loc", ()) if p not in ("body",)]
-        out.append({"field": ".".join(loc) or None, "message": err.get("msg", "invalid")})
+        # drop FastAPI's 'body' root and pydantic's union branch tags ('list[float]')
+        loc = [str(p) for p in err.get("loc", ()) if p != "body" and not _is_tag(p)]
+        message = err.get("msg", "invalid")
+        # a model-level check says which field it means: "Value error, <field>: ..."
+        head = message.removeprefix("Value error, ")
+        inner = field_of(head) if head != message else None
+        if inner:
+            loc.append(inner)
+            message = head
+        out.append({"field": ".".join(loc) or None, "message": message})
     return out
 
 

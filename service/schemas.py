@@ -10,11 +10,36 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 Finite = ConfigDict(extra="forbid", allow_inf_nan=False)
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Mode = Literal["solid", "surface", "planar"]
+
+
+def _positive_numbers(lengths: tuple[int, ...], zero_ok: bool = False):
+    """A before-validator for 'one number or a list of `lengths` numbers', all finite and
+    positive (non-zero when zero_ok): it reports errors at the field itself rather than
+    at pydantic's union branches."""
+
+    def check(value):
+        if value is None:
+            return value
+        items = value if isinstance(value, list) else [value]
+        if isinstance(value, list) and len(value) not in lengths:
+            raise ValueError(f"expected one number or {' or '.join(map(str, lengths))} numbers")
+        for v in items:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError("expected finite numbers")
+            if (v == 0) if zero_ok else (v <= 0):
+                raise ValueError("must be non-zero" if zero_ok else "must be positive")
+        return value
+
+    return BeforeValidator(check)
+
+
+Scale = Annotated[float | Vec3 | None, _positive_numbers((3,), zero_ok=True)]
+Period = Annotated[float | list[float] | None, _positive_numbers((2, 3))]
 
 
 class Transform(BaseModel):
@@ -34,7 +59,7 @@ class Transform(BaseModel):
         ]
         | None
     ) = None
-    scale: float | Vec3 | None = None
+    scale: Scale = None
     offset: Vec3 | None = None
 
     @model_validator(mode="after")
@@ -47,9 +72,6 @@ class Transform(BaseModel):
             det = _det3([row[:3] for row in self.matrix[:3]])
             if abs(det) < 1e-12:
                 raise ValueError("matrix: the linear part is singular")
-        scale = self.scale if isinstance(self.scale, list) else [self.scale] * 3
-        if self.scale is not None and any(abs(s) < 1e-12 for s in scale):
-            raise ValueError("scale: must be non-zero")
         return self
 
 
@@ -85,11 +107,7 @@ class NoiseParams(BaseModel):
     )
     truncation: float = Field(0.05, gt=0.0, le=0.999, description="Kernel cut-off t.")
     seed: int = Field(0, ge=0, le=2**63 - 1)
-    period: (
-        Annotated[float, Field(gt=0.0)]
-        | Annotated[list[Annotated[float, Field(gt=0.0)]], Field(min_length=2, max_length=3)]
-        | None
-    ) = Field(None, description="Repeat the noise with this period along each axis.")
+    period: Period = Field(None, description="Repeat the noise with this period along each axis.")
     band: float = Field(1.0, gt=0.0, le=8.0, description="Octaves spanned by 'band'.")
     octaves: int = Field(1, ge=1, le=16, description="Layers of the fractal sum.")
     lacunarity: float = Field(2.0, gt=1.0, le=16.0, description="Frequency ratio of layers.")

@@ -1,0 +1,53 @@
+"""Helpers for the service tests (a uniquely named module: tests/ has no packages)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import warnings
+
+import numpy as np
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")  # starlette's TestClient nags about httpx2
+    from fastapi.testclient import TestClient
+
+from service.config import Settings
+from service.main import create_app
+
+PROBLEM = "application/problem+json"
+
+
+@contextlib.contextmanager
+def app_client(**overrides):
+    """A TestClient around a fresh app on the CPU (lifespan run: kernels loaded)."""
+    settings = Settings(device="cpu", **overrides)
+    with TestClient(create_app(settings)) as client:
+        yield client
+
+
+def npy(arr) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(arr))
+    return buf.getvalue()
+
+
+def from_npy(data: bytes) -> np.ndarray:
+    return np.load(io.BytesIO(data), allow_pickle=False)
+
+
+def assert_problem(response, status: int, field: str | None = None) -> dict:
+    """An RFC 9457 body with this status, naming `field` among its errors."""
+    assert response.status_code == status, response.text
+    assert response.headers["content-type"].startswith(PROBLEM)
+    body = response.json()
+    assert body["status"] == status
+    assert body["title"] and body["detail"] and body["type"].startswith("https://")
+    if field is not None:
+        fields = [e["field"] for e in body.get("errors", [])]
+        assert field in fields, (field, body)
+    return body
+
+
+def rng_points(n: int, dim: int = 3, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-1.0, 1.0, (n, dim))

@@ -1,0 +1,272 @@
+"""POST /v1/noise/points: values equal to the core's, JSON and .npy, and every error class."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+from svc_helpers import app_client, assert_problem, from_npy, npy, rng_points
+
+import warp_kernels
+from warp_kernels import GaborNoise
+
+NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
+
+
+def core(points, **kw):
+    normals = kw.pop("normals", None)
+    footprint = kw.pop("footprint", None)
+    mode = kw.pop("mode", "solid")
+    return GaborNoise(**{**NOISE, **kw}).evaluate(
+        points, normals=normals, footprint=footprint, mode=mode, device="cpu"
+    )
+
+
+def post_json(client, body, **headers):
+    return client.post("/v1/noise/points", json=body, headers=headers)
+
+
+def test_solid_json_equals_core(client):
+    p = rng_points(200)
+    r = post_json(client, {"noise": NOISE, "mode": "solid", "points": p.tolist()})
+    assert r.status_code == 200, r.text
+    values = np.asarray(r.json()["values"], dtype=np.float32)
+    np.testing.assert_array_equal(values, core(p))
+    assert values.std() > 0.1  # not a constant
+
+
+def test_planar_and_surface_filtered_equal_core(client):
+    p2 = rng_points(100, 2, seed=1)
+    j2 = np.tile(np.diag([0.03, 0.05]), (100, 1, 1))
+    body = {"noise": NOISE, "mode": "planar", "points": p2.tolist(), "footprint": j2.tolist()}
+    r = post_json(client, body)
+    assert r.status_code == 200, r.text
+    np.testing.assert_array_equal(
+        np.float32(r.json()["values"]), core(p2, mode="planar", footprint=j2)
+    )
+
+    p3 = rng_points(100, 3, seed=2)
+    n3 = rng_points(100, 3, seed=3)
+    j3 = np.tile(0.04 * np.eye(3)[:, :2], (100, 1, 1))
+    body = {
+        "noise": NOISE,
+        "mode": "surface",
+        "points": p3.tolist(),
+        "normals": n3.tolist(),
+        "footprint": j3.tolist(),
+    }
+    r = post_json(client, body)
+    assert r.status_code == 200, r.text
+    np.testing.assert_array_equal(
+        np.float32(r.json()["values"]), core(p3, mode="surface", normals=n3, footprint=j3)
+    )
+
+
+def test_filter_false_ignores_the_footprint(client):
+    p = rng_points(80, seed=4)
+    j = np.tile(0.2 * np.eye(3)[:, :2], (80, 1, 1))
+    body = {"noise": {**NOISE, "filter": False}, "points": p.tolist(), "footprint": j.tolist()}
+    r = post_json(client, body)
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), core(p))
+    filtered = core(p, footprint=j)
+    assert np.abs(filtered - core(p)).max() > 1e-3  # the footprint would have mattered
+
+
+def test_multipart_npy_in_and_out(client):
+    p = rng_points(300, seed=5).astype(np.float32)
+    r = client.post(
+        "/v1/noise/points",
+        data={"params": json.dumps({"noise": NOISE, "mode": "solid"})},
+        files={"points": ("p.npy", npy(p), "application/x-npy")},
+        headers={"accept": "application/x-npy"},
+    )
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "application/x-npy"
+    values = from_npy(r.content)
+    assert values.dtype == np.float32 and values.shape == (300,)
+    np.testing.assert_array_equal(values, core(p))
+
+
+def test_multipart_surface_with_normals_and_footprint(client):
+    p = rng_points(64, seed=6)
+    n = rng_points(64, seed=7)
+    j = np.tile(0.03 * np.eye(3)[:, :2], (64, 1, 1))
+    r = client.post(
+        "/v1/noise/points",
+        data={"params": json.dumps({"noise": NOISE, "mode": "surface"})},
+        files={
+            "points": ("p.npy", npy(p)),
+            "normals": ("n.npy", npy(n)),
+            "footprint": ("j.npy", npy(j)),
+        },
+    )
+    assert r.status_code == 200, r.text
+    np.testing.assert_array_equal(
+        np.float32(r.json()["values"]), core(p, mode="surface", normals=n, footprint=j)
+    )
+
+
+def test_fractal_sum_is_the_weighted_octave_sum(client):
+    p = rng_points(100, seed=8)
+    j = np.tile(0.01 * np.eye(3)[:, :2], (100, 1, 1))
+    noise = {**NOISE, "octaves": 3, "lacunarity": 2.5, "gain": 0.6}
+    r = post_json(client, {"noise": noise, "points": p.tolist(), "footprint": j.tolist()})
+    assert r.status_code == 200, r.text
+    want = np.zeros(100, dtype=np.float32)
+    for k in range(3):
+        s = 2.5**k
+        layer = core(p * s, footprint=j * s, seed=NOISE["seed"] + k)
+        want += np.float32(0.6**k) * layer
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
+
+
+def test_scale_offset_transform_moves_points_into_noise_space(client):
+    p = rng_points(100, seed=9)
+    tr = {"scale": [2.0, 0.5, 3.0], "offset": [1.0, -2.0, 0.25]}
+    r = post_json(client, {"noise": {**NOISE, "transform": tr}, "points": p.tolist()})
+    assert r.status_code == 200, r.text
+    want = core(p * np.array([2.0, 0.5, 3.0]) + np.array([1.0, -2.0, 0.25]))
+    np.testing.assert_allclose(np.float32(r.json()["values"]), want, atol=1e-6)
+
+
+def test_matrix_transform_maps_normals_by_inverse_transpose(client):
+    p = rng_points(100, seed=10)
+    nrm = np.tile([1.0, 1.0, 1.0], (100, 1)) / np.sqrt(3)
+    j = np.tile(0.02 * np.eye(3)[:, :2], (100, 1, 1))
+    c, s = np.cos(0.4), np.sin(0.4)
+    a = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, 1.0, 4.0])
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = a, [0.5, 0.0, -1.0]
+    body = {
+        "noise": {**NOISE, "transform": {"matrix": m.tolist()}},
+        "mode": "surface",
+        "points": p.tolist(),
+        "normals": nrm.tolist(),
+        "footprint": j.tolist(),
+    }
+    r = post_json(client, body)
+    assert r.status_code == 200, r.text
+    n_noise = nrm @ np.linalg.inv(a)  # A^-T n, as rows
+    n_noise /= np.linalg.norm(n_noise, axis=1, keepdims=True)
+    want = core(p @ a.T + m[:3, 3], mode="surface", normals=n_noise, footprint=a @ j)
+    got = np.float32(r.json()["values"])
+    np.testing.assert_allclose(got, want, atol=2e-4)
+    wrong = core(p @ a.T + m[:3, 3], mode="surface", normals=nrm @ a.T, footprint=a @ j)
+    assert np.abs(got - wrong).max() > 1e-2  # transforming normals like points differs
+
+
+@pytest.mark.skipif(hasattr(warp_kernels, "PerlinNoise"), reason="perlin exists now")
+def test_perlin_not_available_yet(client):
+    r = post_json(client, {"noise": {"type": "perlin"}, "points": [[0, 0, 0]]})
+    body = assert_problem(r, 422, "noise.type")
+    assert "not available" in body["detail"]
+
+
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ({"noise": {"frequency": -1}, "points": [[0, 0, 0]]}, "noise.frequency"),
+        ({"noise": {"bandwidth": 9}, "points": [[0, 0, 0]]}, "noise.bandwidth"),
+        ({"noise": {"truncation": 1.5}, "points": [[0, 0, 0]]}, "noise.truncation"),
+        ({"noise": {"spectrum": "pink"}, "points": [[0, 0, 0]]}, "noise.spectrum"),
+        ({"noise": {"direction": [0, 0, 0]}, "points": [[0, 0, 0]]}, "noise.direction"),
+        ({"noise": {"seed": -1}, "points": [[0, 0, 0]]}, "noise.seed"),
+        ({"noise": {"period": [1, 0]}, "points": [[0, 0, 0]]}, "noise.period"),
+        ({"noise": {"bogus": 1}, "points": [[0, 0, 0]]}, "noise.bogus"),
+        ({"noise": {"octaves": 0}, "points": [[0, 0, 0]]}, "noise.octaves"),
+        ({"noise": {"octaves": 12}, "points": [[0, 0, 0]]}, "noise.octaves"),
+        ({"noise": {"impulses": 100}, "points": [[0, 0, 0]]}, "noise.impulses"),
+        ({"noise": {"transform": {"scale": 0}}, "points": [[0, 0, 0]]}, "noise.transform.scale"),
+        (
+            {"noise": {"transform": {"matrix": [[1, 0, 0, 0]] * 4}}, "points": [[0, 0, 0]]},
+            "noise.transform.matrix",
+        ),
+        ({"mode": "volume", "points": [[0, 0, 0]]}, "mode"),
+        ({"points": [[0, 0]]}, "points"),
+        ({"points": [[0, 0, 0], [1, 2]]}, "points"),
+        ({"points": [[0, 0, "x"]]}, "points.0.2"),
+        ({"points": [[0, 0, 0]], "normals": [[0, 0, 1], [0, 1, 0]]}, "normals"),
+        ({"mode": "surface", "points": [[0, 0, 0]]}, "normals"),
+        ({"mode": "surface", "points": [[0, 0, 0]], "normals": [[0, 0, 0]]}, "normals"),
+        ({"points": [[0, 0, 0]], "footprint": [[[1, 0], [0, 1]]]}, "footprint"),
+        ({"noise": {}}, "points"),
+    ],
+)
+def test_bad_input_is_422_naming_the_field(client, body, field):
+    assert_problem(post_json(client, body), 422, field)
+
+
+def test_nan_and_infinity_are_refused(client):
+    for literal in ("NaN", "Infinity", "-Infinity"):
+        raw = '{"points": [[0, 0, ' + literal + "]]}"
+        r = client.post(
+            "/v1/noise/points", content=raw, headers={"content-type": "application/json"}
+        )
+        assert_problem(r, 422, "points.0.2")
+    raw = '{"noise": {"frequency": NaN}, "points": [[0, 0, 0]]}'
+    r = client.post("/v1/noise/points", content=raw, headers={"content-type": "application/json"})
+    assert_problem(r, 422, "noise.frequency")
+    bad = rng_points(10)
+    bad[3, 1] = np.inf
+    r = client.post("/v1/noise/points", files={"points": ("p.npy", npy(bad))})
+    assert_problem(r, 422, "points")
+
+
+def test_bad_json_bad_npy_and_media_type(client):
+    r = client.post(
+        "/v1/noise/points", content=b'{"points": [[0,', headers={"content-type": "application/json"}
+    )
+    assert_problem(r, 422, "body")
+    r = client.post("/v1/noise/points", content=b"0 0 0", headers={"content-type": "text/csv"})
+    assert_problem(r, 415, "content-type")
+    r = client.post("/v1/noise/points", files={"points": ("p.npy", b"\x93NUMPY garbage")})
+    assert_problem(r, 422, "points")
+    buf = io.BytesIO()  # an object array needs pickle: refused, never unpickled
+    np.save(buf, np.array([object()], dtype=object), allow_pickle=True)
+    r = client.post("/v1/noise/points", files={"points": ("p.npy", buf.getvalue())})
+    assert_problem(r, 422, "points")
+    r = client.post("/v1/noise/points", data={"params": "{not json"}, files={"points": ("p", b"")})
+    assert_problem(r, 422, "params")
+    r = client.post(
+        "/v1/noise/points",
+        data={"params": json.dumps({"mode": "solid"})},
+        files={"normals": ("n.npy", npy(rng_points(3)))},
+    )
+    assert_problem(r, 422, "points")
+    r = client.post(
+        "/v1/noise/points",
+        data={"params": json.dumps({"mode": "solid", "points": [[0, 0, 0]]})},
+        files={"points": ("p.npy", npy(rng_points(3)))},
+    )
+    assert_problem(r, 422, "points")  # arrays travel as parts, not inside params
+    # after all that, the server still answers correctly
+    p = rng_points(20, seed=11)
+    r = post_json(client, {"noise": NOISE, "points": p.tolist()})
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), core(p))
+
+
+def test_count_and_body_limits_are_413():
+    with app_client(max_points=50, max_body_bytes=4096) as c:
+        r = c.post("/v1/noise/points", json={"points": rng_points(51).tolist()})
+        assert_problem(r, 413, "points")
+        r = c.post("/v1/noise/points", files={"points": ("p.npy", npy(rng_points(51)))})
+        assert_problem(r, 413, "points")
+        big = json.dumps({"points": rng_points(200).tolist()}).encode()
+        assert len(big) > 4096
+        r = c.post("/v1/noise/points", content=big, headers={"content-type": "application/json"})
+        assert_problem(r, 413, "body")
+
+        def chunks():  # no Content-Length: the limit counts the stream
+            for k in range(0, len(big), 1000):
+                yield big[k : k + 1000]
+
+        r = c.post(
+            "/v1/noise/points", content=chunks(), headers={"content-type": "application/json"}
+        )
+        assert_problem(r, 413, "body")
+        p = rng_points(50)
+        r = c.post("/v1/noise/points", files={"points": ("p.npy", npy(p))})
+        assert r.status_code == 200
+        np.testing.assert_array_equal(np.float32(r.json()["values"]), GaborNoise().evaluate(p))
