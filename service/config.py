@@ -29,7 +29,7 @@ class Settings(BaseSettings):
     max_vertices: int = Field(4_000_000, ge=1)
     max_faces: int = Field(8_000_000, ge=1)
     max_image_pixels: int = Field(4096 * 4096, ge=1)
-    max_spectrum_size: int = Field(512, ge=3)
+    max_spectrum_size: int = Field(256, ge=3)  # per side; the analytic grid is slow
     # parameter limits (422 beyond them)
     max_impulses: float = Field(64.0, gt=0.0)
     max_octaves: int = Field(8, ge=1, le=16)

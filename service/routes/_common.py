@@ -33,6 +33,15 @@ def validate(model: type[BaseModel], data, field: str = "body"):
     return model.model_validate(data)
 
 
+def check_format(data, allowed) -> None:
+    """An unknown output `format` is a 415 (unsupported media type), before validation."""
+    fmt = data.get("format") if isinstance(data, dict) else None
+    if isinstance(fmt, str) and fmt not in allowed:
+        raise Problem(
+            415, f"format: unsupported {fmt!r}; use one of {', '.join(allowed)}", field="format"
+        )
+
+
 async def json_body(request: Request):
     ctype = request.headers.get("content-type", "")
     if not ctype.startswith("application/json"):

@@ -9,13 +9,21 @@ from fastapi.responses import JSONResponse, Response
 from .. import evaluate, formats
 from ..problems import Problem
 from ..schemas import SpectrumRequest, SpectrumResponse
-from ._common import check_count, json_body, state, validate
+from ._common import check_count, check_format, json_body, state, validate
 
 router = APIRouter(prefix="/v1", tags=["spectrum"])
 
 
-def spectrum_grid(req: SpectrumRequest, noise: evaluate.Layered):
-    """(axis (size,), power (size, size) [row = xi_y, column = xi_x]) of the noise."""
+# grid points per call of the core's spectrum: its temporaries are (rows x quadrature)
+SPECTRUM_CHUNK = 1024
+
+
+def spectrum_grid(req: SpectrumRequest, noise: evaluate.Layered, cancel=None):
+    """(axis (size,), power (size, size) [row = xi_y, column = xi_x]) of the noise.
+
+    Evaluated in chunks of grid points, so that memory stays bounded and a timed-out
+    request stops early.
+    """
     fmax = req.max_frequency
     if fmax is None:
         top = req.noise.frequency * req.noise.lacunarity ** (req.noise.octaves - 1)
@@ -26,7 +34,14 @@ def spectrum_grid(req: SpectrumRequest, noise: evaluate.Layered):
     cols = [xx.ravel(), yy.ravel()]
     if req.mode == "solid":
         cols.append(np.zeros(xx.size))
-    power = noise.power_spectrum(np.column_stack(cols))
+    xi = np.column_stack(cols)
+    power = np.empty(len(xi))
+    for start in range(0, len(xi), SPECTRUM_CHUNK):
+        if cancel is not None and cancel.is_set():
+            raise evaluate.Cancelled()
+        power[start : start + SPECTRUM_CHUNK] = noise.power_spectrum(
+            xi[start : start + SPECTRUM_CHUNK]
+        )
     return axis, power.reshape(req.size, req.size)
 
 
@@ -54,7 +69,9 @@ def spectrum_grid(req: SpectrumRequest, noise: evaluate.Layered):
 async def analyse_spectrum(request: Request) -> Response:
     """The analytic power spectrum on a frequency grid (JSON or PNG) and the variance."""
     st = state(request)
-    req = validate(SpectrumRequest, await json_body(request))
+    data = await json_body(request)
+    check_format(data, ("json", "png"))
+    req = validate(SpectrumRequest, data)
     check_count(req.size, st.settings.max_spectrum_size, "size", "grid points per side")
     dim = 2 if req.mode == "planar" else 3
     noise = evaluate.build(req.noise, dim, max_octaves=st.settings.max_octaves)
@@ -64,7 +81,7 @@ async def analyse_spectrum(request: Request) -> Response:
         )
 
     def work(cancel):
-        axis, power = spectrum_grid(req, noise)
+        axis, power = spectrum_grid(req, noise, cancel)
         variance = noise.variance(req.mode)
         truncated = noise.variance(req.mode, truncated=True)
         if req.format == "png":

@@ -9,7 +9,7 @@ from fastapi.responses import Response
 from .. import evaluate, formats
 from ..problems import Problem
 from ..schemas import TextureRequest
-from ._common import check_count, json_body, state, validate
+from ._common import check_count, check_format, json_body, state, validate
 
 router = APIRouter(prefix="/v1", tags=["texture"])
 
@@ -91,7 +91,9 @@ def texel_source(req: TextureRequest):
 async def render_texture(request: Request) -> Response:
     """A planar noise image (PNG 8/16-bit, EXR, TIFF) filtered with the texel footprint."""
     st = state(request)
-    req = validate(TextureRequest, await json_body(request))
+    data = await json_body(request)
+    check_format(data, tuple(formats.IMAGE_TYPES))
+    req = validate(TextureRequest, data)
     n = req.width * req.height
     check_count(n, st.settings.max_image_pixels, "width", "pixels")
     if req.noise.impulses > st.settings.max_impulses:

@@ -1,0 +1,166 @@
+"""POST /v1/noise/mesh: per-vertex values for every allowed format, meshes back, errors."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from svc_helpers import app_client, assert_problem, from_npy
+
+from warp_kernels import GaborNoise
+
+NOISE = {"frequency": 2.0, "impulses": 8.0, "seed": 3}
+
+
+def tilted_plane(n: int = 6):
+    """A triangulated square in a tilted plane: every vertex normal is exactly R @ z."""
+    u, v = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+    flat = np.column_stack([u.ravel(), v.ravel(), np.full(u.size, 0.3)])
+    c, s = np.cos(0.7), np.sin(0.7)
+    rot = np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ np.array(
+        [[np.cos(0.3), 0, np.sin(0.3)], [0, 1, 0], [-np.sin(0.3), 0, np.cos(0.3)]]
+    )
+    faces = []
+    for j in range(n - 1):
+        for i in range(n - 1):
+            a = j * n + i
+            faces += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
+    mesh = trimesh.Trimesh(flat @ rot.T, np.array(faces), process=False)
+    return mesh, rot @ np.array([0.0, 0.0, 1.0])
+
+
+def export(mesh, fmt: str) -> bytes:
+    data = mesh.export(file_type=fmt)
+    return data.encode() if isinstance(data, str) else data
+
+
+def reparse(data: bytes, fmt: str) -> np.ndarray:
+    """The vertices the service sees for this upload (trimesh, unprocessed)."""
+    loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False)
+    if isinstance(loaded, trimesh.Scene):
+        loaded = list(loaded.dump())[0]
+    return np.asarray(loaded.vertices, dtype=np.float64)
+
+
+def post_mesh(client, data, name, params=None, accept=None, **fields):
+    form = {"params": json.dumps(params)} if params is not None else {}
+    form.update(fields)
+    headers = {"accept": accept} if accept else {}
+    return client.post("/v1/noise/mesh", files={"mesh": (name, data)}, data=form, headers=headers)
+
+
+@pytest.mark.parametrize("fmt", ["obj", "ply", "stl", "off", "glb"])
+def test_surface_values_at_vertices_for_every_format(client, fmt):
+    mesh, normal = tilted_plane()
+    data = export(mesh, fmt)
+    r = post_mesh(client, data, f"model.{fmt}", {"noise": NOISE, "mode": "surface"})
+    assert r.status_code == 200, r.text
+    got = np.float32(r.json()["values"])
+    verts = reparse(data, fmt)
+    want = GaborNoise(**NOISE).evaluate(
+        verts, normals=np.tile(normal, (len(verts), 1)), mode="surface", device="cpu"
+    )
+    assert got.shape == (len(verts),)
+    np.testing.assert_allclose(got, want, atol=2e-5)
+    assert got.std() > 0.05
+
+
+def test_solid_mode_npy_and_format_field(client):
+    mesh = trimesh.creation.icosphere(1)
+    data = export(mesh, "ply")
+    r = post_mesh(
+        client,
+        data,
+        "upload.bin",
+        {"noise": NOISE, "mode": "solid"},
+        accept="application/x-npy",
+        format="ply",
+    )
+    assert r.status_code == 200, r.text
+    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device="cpu")
+    np.testing.assert_array_equal(from_npy(r.content), want)
+
+
+def test_ply_and_glb_back_carry_values_and_colours(client):
+    mesh, _ = tilted_plane()
+    data = export(mesh, "ply")
+    params = {"noise": NOISE, "mode": "surface"}
+    values = np.float32(post_mesh(client, data, "m.ply", params).json()["values"])
+    sigma = np.sqrt(GaborNoise(**NOISE).variance("surface"))
+    grey = np.round(np.clip(0.5 + values / (6 * sigma), 0, 1) * 255).astype(np.uint8)
+
+    r = post_mesh(client, data, "m.ply", params, accept="application/x-ply")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/x-ply"
+    back = trimesh.load(io.BytesIO(r.content), file_type="ply", process=False)
+    raw = back.metadata["_ply_raw"]["vertex"]["data"]
+    np.testing.assert_array_equal(raw["noise"].astype(np.float32), values)
+    np.testing.assert_array_equal(raw["red"], grey)
+    np.testing.assert_array_equal(back.faces, mesh.faces)
+    np.testing.assert_allclose(back.vertices, mesh.vertices, atol=1e-6)
+
+    r = post_mesh(client, data, "m.ply", params, accept="model/gltf-binary")
+    assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
+    scene = trimesh.load(io.BytesIO(r.content), file_type="glb", process=False)
+    geom = list(scene.geometry.values())[0]
+    np.testing.assert_array_equal(
+        geom.vertex_attributes["_NOISE"].ravel().astype(np.float32), values
+    )
+    np.testing.assert_array_equal(geom.visual.vertex_colors[:, 0], grey)
+    assert len(geom.faces) == len(mesh.faces)
+
+
+def test_point_cloud_ply_works_in_solid_mode_only(client):
+    pts = np.random.default_rng(2).uniform(-1, 1, (50, 3))
+    data = export(trimesh.PointCloud(pts), "ply")
+    r = post_mesh(client, data, "cloud.ply", {"noise": NOISE, "mode": "solid"})
+    assert r.status_code == 200, r.text
+    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device="cpu")
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
+    r = post_mesh(client, data, "cloud.ply", {"noise": NOISE, "mode": "surface"})
+    assert_problem(r, 422, "mode")
+    r = post_mesh(
+        client, data, "cloud.ply", {"noise": NOISE, "mode": "solid"}, accept="application/x-ply"
+    )
+    assert r.status_code == 200
+    back = trimesh.load(io.BytesIO(r.content), file_type="ply", process=False)
+    assert len(back.vertices) == 50
+
+
+@pytest.mark.parametrize(
+    ("data", "name", "status", "field"),
+    [
+        (b"solid x\n", "m.fbx", 415, "format"),
+        (b"solid x\n", "noextension", 415, "format"),
+        (b"ply\nformat ascii 1.0\nelement vertex 3\nend_header\n1 2\n", "m.ply", 422, "mesh"),
+        (b"v 0 0 0\nv 1 0 0\nf 1 2 9\n", "m.obj", 422, "mesh"),
+        (b"v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "m.obj", 422, "mesh"),
+        (b"glTF\x02\x00\x00\x00broken", "m.glb", 422, "mesh"),
+        (b"", "m.stl", 422, "mesh"),
+        (b"OFF\n3 1 0\n0 0 0\n1 0 0\n", "m.off", 422, "mesh"),
+    ],
+)
+def test_bad_meshes_are_problems(client, data, name, status, field):
+    assert_problem(post_mesh(client, data, name), status, field)
+
+
+def test_bad_requests_and_limits():
+    mesh, _ = tilted_plane(6)  # 36 vertices, 50 faces
+    data = export(mesh, "ply")
+    with app_client(max_vertices=30) as c:
+        assert_problem(post_mesh(c, data, "m.ply"), 413, "mesh")
+    with app_client(max_faces=40) as c:
+        assert_problem(post_mesh(c, data, "m.ply"), 413, "mesh")
+        r = c.post("/v1/noise/mesh", json={"mesh": "x"})
+        assert_problem(r, 415, "content-type")
+        r = c.post("/v1/noise/mesh", data={"params": "{}"}, files={"other": ("a", b"x")})
+        assert_problem(r, 422, "mesh")
+        r = post_mesh(c, data, "m.ply", {"noise": {"frequency": 0}})
+        assert_problem(r, 422, "noise.frequency")
+        r = post_mesh(c, data, "m.ply", {"mode": "planar"})
+        assert_problem(r, 422, "mode")
+        small, normal = tilted_plane(4)
+        r = post_mesh(c, export(small, "obj"), "m.obj", {"noise": NOISE})
+        assert r.status_code == 200  # and it keeps serving
