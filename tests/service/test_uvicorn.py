@@ -1,0 +1,139 @@
+"""A real `gabortex-server` process on a free port, spoken to over a socket."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import pathlib
+import socket
+import subprocess
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import httpx
+import numpy as np
+import pytest
+from svc_helpers import from_npy, npy, rng_points
+
+from warp_kernels import GaborNoise
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+NOISE = {"frequency": 5.0, "impulses": 8.0, "seed": 11}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server():
+    """The console script under uvicorn; its log is drained by a thread (no polling)."""
+    port = free_port()
+    env = {
+        **os.environ,
+        "GABORTEX_DEVICE": "cpu",
+        "GABORTEX_QUEUE_DEPTH": "2",
+        "GABORTEX_MAX_BODY_BYTES": str(2 * 1024 * 1024),
+        "WARP_CACHE_PATH": os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warp_cache")),
+    }
+    script = pathlib.Path(sys.executable).with_name("gabortex-server")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "service"]
+    proc = subprocess.Popen(
+        [*cmd, "--host", "127.0.0.1", "--port", str(port)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    started = threading.Event()
+    log: list[str] = []
+
+    def drain():
+        for line in proc.stdout:
+            log.append(line)
+            if "Uvicorn running on" in line:
+                started.set()
+        started.set()  # the process ended
+
+    threading.Thread(target=drain, daemon=True).start()
+    assert started.wait(120), "".join(log)
+    assert proc.poll() is None, "".join(log)
+    with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120) as client:
+        yield client, proc, log
+    proc.terminate()
+    # uvicorn shuts down gracefully, then re-raises SIGTERM for its exit status
+    assert proc.wait(30) in (0, -15), "".join(log[-20:])
+    assert any("Application shutdown complete" in line for line in log), "".join(log[-20:])
+
+
+def test_values_over_the_socket(server):
+    client, _, _ = server
+    p = rng_points(500, seed=3)
+    r = client.post("/v1/noise/points", json={"noise": NOISE, "points": p.tolist()})
+    assert r.status_code == 200, r.text
+    want = GaborNoise(**NOISE).evaluate(p, device="cpu")
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
+    assert client.get("/readyz").json()["status"] == "ready"
+    r = client.post(
+        "/v1/noise/points",
+        data={"params": json.dumps({"noise": NOISE})},
+        files={"points": ("p.npy", npy(p))},
+        headers={"accept": "application/x-npy"},
+    )
+    np.testing.assert_array_equal(from_npy(r.content), want)
+    assert "swagger" in client.get("/docs").text.lower()
+
+
+def test_burst_is_correct_or_429_and_the_server_stays_healthy(server):
+    client, proc, _ = server
+    p = rng_points(3000, seed=4)
+    j = np.tile(0.02 * np.eye(3)[:, :2], (len(p), 1, 1))
+    want = GaborNoise(**NOISE).evaluate(p, footprint=j, device="cpu")
+    body = {"params": json.dumps({"noise": NOISE})}
+    files = {"points": npy(p), "footprint": npy(j)}
+
+    def one(_):
+        r = client.post(
+            "/v1/noise/points",
+            data=body,
+            files={k: (k + ".npy", v) for k, v in files.items()},
+            headers={"accept": "application/x-npy"},
+        )
+        return r.status_code, r.headers, r.content
+
+    with ThreadPoolExecutor(12) as pool:
+        results = list(pool.map(one, range(12)))
+    codes = [c for c, _, _ in results]
+    assert set(codes) <= {200, 429}, codes
+    assert codes.count(200) >= 1
+    for code, headers, content in results:
+        if code == 200:
+            np.testing.assert_array_equal(np.load(io.BytesIO(content)), want)
+        else:
+            assert headers["content-type"].startswith("application/problem+json")
+            assert int(headers["retry-after"]) >= 1
+            assert json.loads(content)["status"] == 429
+    assert client.get("/healthz").json() == {"status": "ok"}
+    metrics = client.get("/metrics").text
+    assert 'gabortex_requests_total{method="POST",route="/v1/noise/points",status="200"}' in (
+        metrics
+    )
+    assert "gabortex_queue_depth 0.0" in metrics
+    assert proc.poll() is None
+
+
+def test_oversized_body_is_413_and_serving_continues(server):
+    client, _, _ = server
+    big = npy(np.zeros((100_000, 3)))  # 2.4 MB > 2 MiB
+    r = client.post("/v1/noise/points", files={"points": ("p.npy", big)})
+    assert r.status_code == 413
+    assert r.json()["errors"][0]["field"] == "body"
+    r = client.post("/v1/noise/points", json={"points": [[0.1, 0.2, 0.3]]})
+    assert r.status_code == 200
+    want = GaborNoise().evaluate(np.array([[0.1, 0.2, 0.3]]), device="cpu")
+    assert np.float32(r.json()["values"][0]) == want[0]
