@@ -8,7 +8,7 @@ export WARP_CACHE_PATH := $(CURDIR)/.warp_cache
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: venv serve test lint bench clean
+.PHONY: venv serve test lint bench bench-service clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,9 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_noise.py
+
+bench-service: $(STAMP)
+	$(BIN)/python benchmarks/bench_service_memory.py
 
 clean:
 	rm -rf $(VENV) .warp_cache .pytest_cache

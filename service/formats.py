@@ -37,12 +37,13 @@ def read_npy(file, field: str) -> np.ndarray:
     return arr
 
 
-def npy_bytes(values: np.ndarray) -> bytes:
-    """An array as .npy bytes: header then the buffer, one copy."""
+def npy_parts(values: np.ndarray, part_bytes: int = 1 << 20):
+    """(.npy header bytes, memoryviews of the buffer in parts): a response without copies."""
     values = np.ascontiguousarray(values)
     buf = io.BytesIO()
     np.lib.format.write_array_header_1_0(buf, np.lib.format.header_data_from_array_1_0(values))
-    return buf.getvalue() + values.tobytes()
+    flat = memoryview(values.reshape(-1).view(np.uint8))
+    return buf.getvalue(), [flat[k : k + part_bytes] for k in range(0, len(flat), part_bytes)]
 
 
 def wants(accept: str | None, media_type: str) -> bool:

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 
 import numpy as np
 from fastapi import Request
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import Response, StreamingResponse
 from pydantic import BaseModel
 
 from .. import formats
@@ -80,8 +81,23 @@ def check_count(n: int, limit: int, field: str, what: str) -> None:
         raise Problem(413, f"{field}: {n} {what}, more than the limit of {limit}", field=field)
 
 
-def values_response(values: np.ndarray, accept: str | None) -> Response:
-    """(N,) float32 as .npy when Accept asks for it, else JSON {"values": [...]}."""
+async def values_response(values: np.ndarray, accept: str | None) -> Response:
+    """(N,) float32 as .npy when Accept asks for it, else JSON {"values": [...]}.
+
+    The .npy body streams the header and then views of the array: no copy of the values.
+    """
     if formats.wants(accept, formats.NPY):
-        return Response(formats.npy_bytes(values), media_type=formats.NPY)
-    return JSONResponse({"values": values.tolist()})
+        header, parts = formats.npy_parts(values)
+        length = len(header) + values.nbytes
+
+        async def body():
+            yield header
+            for part in parts:
+                yield part
+
+        return StreamingResponse(
+            body(), media_type=formats.NPY, headers={"content-length": str(length)}
+        )
+    # encoding millions of floats as JSON takes a while: not on the event loop
+    body = await asyncio.to_thread(lambda: json.dumps({"values": values.tolist()}).encode())
+    return Response(body, media_type="application/json")

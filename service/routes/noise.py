@@ -95,12 +95,17 @@ async def _read_points(request: Request):
     ctype = request.headers.get("content-type", "")
     st = state(request)
     if ctype.startswith("application/json"):
-        req = validate(PointsRequest, parse_json(await request.body(), "body"))
-        check_count(len(req.points), st.settings.max_points, "points", "points")
-        points = as_array(req.points, "points")
-        normals = None if req.normals is None else as_array(req.normals, "normals")
-        footprint = None if req.footprint is None else as_array(req.footprint, "footprint")
-        return req, points, normals, footprint
+        raw = await request.body()
+
+        def parse():  # a big JSON body takes a while to parse: not on the event loop
+            req = validate(PointsRequest, parse_json(raw, "body"))
+            check_count(len(req.points), st.settings.max_points, "points", "points")
+            points = as_array(req.points, "points")
+            normals = None if req.normals is None else as_array(req.normals, "normals")
+            footprint = None if req.footprint is None else as_array(req.footprint, "footprint")
+            return PointsParams(noise=req.noise, mode=req.mode), points, normals, footprint
+
+        return await asyncio.to_thread(parse)
     if ctype.startswith("multipart/form-data"):
         form = await request.form(max_files=3, max_fields=4)
         try:
@@ -170,7 +175,7 @@ async def evaluate_points(request: Request) -> Response:
 
     values = await st.scheduler.submit(work)
     _counted(request, "points", n * params.noise.octaves)
-    return values_response(values, request.headers.get("accept"))
+    return await values_response(values, request.headers.get("accept"))
 
 
 def _check_impulses(noise, settings) -> None:
@@ -260,11 +265,11 @@ async def evaluate_mesh(request: Request) -> Response:
     if formats.wants(accept, formats.PLY) or formats.wants(accept, formats.GLB):
         sigma = _sigma(noise, params.mode, values)
         if formats.wants(accept, formats.PLY):
-            body = formats.ply_bytes(vertices, faces, values, sigma)
+            body = await asyncio.to_thread(formats.ply_bytes, vertices, faces, values, sigma)
             return Response(body, media_type=formats.PLY)
         body = await asyncio.to_thread(formats.glb_bytes, vertices, faces, values, sigma)
         return Response(body, media_type=formats.GLB)
-    return values_response(values, accept)
+    return await values_response(values, accept)
 
 
 def _sigma(noise, mode: str, values: np.ndarray) -> float:

@@ -198,6 +198,14 @@ def test_bad_input_is_422_naming_the_field(client, body, field):
     assert_problem(post_json(client, body), 422, field)
 
 
+def test_core_value_errors_are_422_naming_the_field(client):
+    # only the core knows this one: planar noise needs a direction with an x or y part
+    noise = {"spectrum": "anisotropic", "direction": [0.0, 0.0, 1.0]}
+    r = post_json(client, {"noise": noise, "mode": "planar", "points": [[0.0, 0.0]]})
+    body = assert_problem(r, 422, "noise.direction")
+    assert body["detail"].startswith("direction: planar mode")
+
+
 def test_nan_and_infinity_are_refused(client):
     for literal in ("NaN", "Infinity", "-Infinity"):
         raw = '{"points": [[0, 0, ' + literal + "]]}"
