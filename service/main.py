@@ -14,6 +14,7 @@ import logging
 
 import numpy as np
 from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
 
 import warp_kernels
 from warp_kernels import gabor
@@ -24,6 +25,7 @@ from .config import settings as default_settings
 from .limits import BodyLimit
 from .metrics import Metrics, RequestMetrics
 from .routes import health, noise, spectrum, texture
+from .routes._common import component_schemas
 from .scheduler import Scheduler, choose_device
 
 log = logging.getLogger("service")
@@ -82,6 +84,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         ),
         lifespan=lifespan,
     )
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = get_openapi(
+                title=app.title,
+                version=app.version,
+                summary=app.summary,
+                description=app.description,
+                routes=app.routes,
+            )
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            for name, body in component_schemas().items():
+                components.setdefault(name, body)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi
     app.state.settings = settings
     app.state.metrics = metrics
     problems.install(app)

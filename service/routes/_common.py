@@ -13,6 +13,28 @@ from pydantic import BaseModel
 from .. import formats
 from ..problems import Problem
 
+_SCHEMAS: dict[str, type[BaseModel]] = {}
+
+
+def schema_ref(model: type[BaseModel]) -> dict:
+    """A reference to `model` under components/schemas, for hand-written request bodies.
+
+    The routes read their bodies themselves (JSON or multipart), so FastAPI does not see
+    these models; `component_schemas` hands them to the OpenAPI document.
+    """
+    _SCHEMAS[model.__name__] = model
+    return {"$ref": f"#/components/schemas/{model.__name__}"}
+
+
+def component_schemas() -> dict:
+    """The models behind `schema_ref`, with their nested models, as OpenAPI components."""
+    out = {}
+    for name, model in _SCHEMAS.items():
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        out.update(schema.pop("$defs", {}))
+        out[name] = schema
+    return out
+
 
 def state(request: Request):
     """The app's shared state: settings, scheduler, device, metrics."""

@@ -38,9 +38,8 @@ async def get_ready(request: Request) -> Response:
 @router.get("/metrics", operation_id="get_metrics", response_class=Response)
 async def get_metrics(request: Request) -> Response:
     """Prometheus metrics: requests, latencies, samples evaluated, queue depth, device."""
-    st = state(request)
-    st.metrics.queue_depth.set(st.scheduler.admitted)
-    return Response(generate_latest(st.metrics.registry), media_type=CONTENT_TYPE_LATEST)
+    registry = state(request).metrics.registry
+    return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
 
 
 @router.get("/v1/info", operation_id="get_info", tags=["info"])

@@ -17,6 +17,7 @@ from ._common import (
     check_array,
     check_count,
     parse_json,
+    schema_ref,
     state,
     validate,
     values_response,
@@ -28,7 +29,7 @@ _VALUES = {
     200: {
         "description": "Values, one per point: JSON, or .npy (float32) when Accept asks.",
         "content": {
-            "application/json": {"schema": ValuesResponse.model_json_schema()},
+            "application/json": {"schema": schema_ref(ValuesResponse)},
             formats.NPY: {"schema": {"type": "string", "format": "binary"}},
         },
     }
@@ -49,7 +50,7 @@ _POINTS_BODY = {
     "requestBody": {
         "required": True,
         "content": {
-            "application/json": {"schema": PointsRequest.model_json_schema()},
+            "application/json": {"schema": schema_ref(PointsRequest)},
             "multipart/form-data": _multipart_schema(
                 {
                     "params": {"type": "string", "description": "PointsParams as JSON."},
@@ -196,7 +197,7 @@ def _check_impulses(noise, settings) -> None:
             "description": "Per-vertex values (JSON or .npy), or the mesh with values and "
             "grey colours (PLY property `noise`, GLB attribute `_NOISE`).",
             "content": {
-                "application/json": {"schema": ValuesResponse.model_json_schema()},
+                "application/json": {"schema": schema_ref(ValuesResponse)},
                 formats.NPY: {"schema": {"type": "string", "format": "binary"}},
                 formats.PLY: {"schema": {"type": "string", "format": "binary"}},
                 formats.GLB: {"schema": {"type": "string", "format": "binary"}},

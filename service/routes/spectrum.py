@@ -9,7 +9,7 @@ from fastapi.responses import JSONResponse, Response
 from .. import evaluate, formats
 from ..problems import Problem
 from ..schemas import SpectrumRequest, SpectrumResponse
-from ._common import check_count, check_format, json_body, state, validate
+from ._common import check_count, check_format, json_body, schema_ref, state, validate
 
 router = APIRouter(prefix="/v1", tags=["spectrum"])
 
@@ -62,7 +62,7 @@ def spectrum_grid(req: SpectrumRequest, noise: evaluate.Layered, cancel=None):
     openapi_extra={
         "requestBody": {
             "required": True,
-            "content": {"application/json": {"schema": SpectrumRequest.model_json_schema()}},
+            "content": {"application/json": {"schema": schema_ref(SpectrumRequest)}},
         }
     },
 )

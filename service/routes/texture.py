@@ -9,7 +9,7 @@ from fastapi.responses import Response
 from .. import evaluate, formats
 from ..problems import Problem
 from ..schemas import TextureRequest
-from ._common import check_count, check_format, json_body, state, validate
+from ._common import check_count, check_format, json_body, schema_ref, state, validate
 
 router = APIRouter(prefix="/v1", tags=["texture"])
 
@@ -84,7 +84,7 @@ def texel_source(req: TextureRequest):
     openapi_extra={
         "requestBody": {
             "required": True,
-            "content": {"application/json": {"schema": TextureRequest.model_json_schema()}},
+            "content": {"application/json": {"schema": schema_ref(TextureRequest)}},
         }
     },
 )

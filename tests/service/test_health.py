@@ -117,6 +117,26 @@ def test_openapi_docs_and_unknown_routes(client):
     points = spec["paths"]["/v1/noise/points"]["post"]["requestBody"]["content"]
     assert {"application/json", "multipart/form-data"} <= set(points)
     assert "6 sigma" in spec["paths"]["/v1/texture"]["post"]["description"]
+    refs = set()
+
+    def walk(node):
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if k == "$ref":
+                    refs.add(v)
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    walk(spec)
+    names = set(spec["components"]["schemas"])
+    assert {"PointsRequest", "NoiseParams", "Transform", "TextureRequest"} <= names
+    for ref in refs:  # every reference resolves inside the document
+        assert ref.startswith("#/components/schemas/") and ref.rsplit("/", 1)[1] in names, ref
+    noise = spec["components"]["schemas"]["NoiseParams"]
+    assert noise["additionalProperties"] is False
+    assert noise["properties"]["frequency"]["exclusiveMinimum"] == 0
     assert_problem(client.get("/v1/nothing"), 404)
     assert_problem(client.get("/v1/noise/points"), 405)
 

@@ -15,8 +15,12 @@ from service.scheduler import Scheduler
 from warp_kernels import GaborNoise
 
 
-def blocking_job(release: threading.Event):
+def blocking_job(release: threading.Event, started: threading.Event | None = None):
+    """A job that holds its worker until released; `started` says it holds it now."""
+
     def job(cancel):
+        if started is not None:
+            started.set()
         assert release.wait(60)
         return "done"
 
@@ -25,10 +29,10 @@ def blocking_job(release: threading.Event):
 
 def test_full_queue_answers_429_with_retry_after():
     with app_client(queue_depth=1) as c:
-        release = threading.Event()
+        release, started = threading.Event(), threading.Event()
         sched = c.app.state.scheduler
-        held = c.portal.start_task_soon(sched.submit, blocking_job(release))
-        c.portal.call(asyncio.sleep, 0)  # let the job be admitted
+        held = c.portal.start_task_soon(sched.submit, blocking_job(release, started))
+        assert started.wait(60)  # the job runs in the only worker
         assert sched.admitted == 1
         r = c.post("/v1/noise/points", json={"points": [[0, 0, 0]]})
         body = assert_problem(r, 429)
@@ -44,10 +48,10 @@ def test_full_queue_answers_429_with_retry_after():
 
 def test_time_limit_answers_503_and_frees_the_slot():
     with app_client(queue_depth=4, request_timeout_s=0.2) as c:
-        release = threading.Event()
+        release, started = threading.Event(), threading.Event()
         sched = c.app.state.scheduler
-        held = c.portal.start_task_soon(sched.submit, blocking_job(release))
-        c.portal.call(asyncio.sleep, 0)
+        held = c.portal.start_task_soon(sched.submit, blocking_job(release, started))
+        assert started.wait(60)
         r = c.post("/v1/noise/points", json={"points": [[0, 0, 0]]})  # waits behind the job
         body = assert_problem(r, 503)
         assert "time limit" in body["detail"]
