@@ -144,9 +144,11 @@ def main() -> None:
     fp = None
     if args.filtered:
         fp = np.tile(0.01 * np.eye(3, 2), (args.points, 1, 1))
-    t0 = time.perf_counter()
-    direct = GaborNoise().evaluate(points, footprint=fp, device=args.device)
-    core_s = time.perf_counter() - t0
+    core_s = float("inf")
+    for _ in range(2):  # best of two: this box is shared
+        t0 = time.perf_counter()
+        direct = GaborNoise().evaluate(points, footprint=fp, device=args.device)
+        core_s = min(core_s, time.perf_counter() - t0)
     same = bool(np.array_equal(direct, values))
 
     growth = (hwm_kib - base_kib) * 1024

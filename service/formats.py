@@ -69,8 +69,11 @@ def mesh_format(filename: str | None, override: str | None) -> str:
     return fmt
 
 
-def load_mesh(data: bytes, fmt: str):
-    """(vertices (V, 3) float64, normals (V, 3) or None, faces (F, 3) int or None)."""
+def load_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int):
+    """(vertices (V, 3) float64, normals (V, 3) or None, faces (F, 3) int or None).
+
+    Counts are checked (413) before any per-vertex work.
+    """
     import trimesh
 
     if not data:
@@ -93,12 +96,22 @@ def load_mesh(data: bytes, fmt: str):
     vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
     if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
         raise Problem(422, "mesh: the file holds no vertices", field="mesh")
+    if len(vertices) > max_vertices:
+        raise Problem(
+            413,
+            f"mesh: {len(vertices)} vertices, more than the limit of {max_vertices}",
+            field="mesh",
+        )
     if not np.all(np.isfinite(vertices)):
         raise Problem(422, "mesh: vertices contain NaN or infinite values", field="mesh")
     faces = None
     normals = None
     if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
         faces = np.asarray(loaded.faces)
+        if len(faces) > max_faces:
+            raise Problem(
+                413, f"mesh: {len(faces)} faces, more than the limit of {max_faces}", field="mesh"
+            )
         if faces.min() < 0 or faces.max() >= len(vertices):
             raise Problem(422, "mesh: face indices out of range", field="mesh")
         normals = vertex_normals(vertices, faces)

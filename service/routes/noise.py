@@ -125,8 +125,8 @@ async def _read_points(request: Request):
                 if not isinstance(part, UploadFile):
                     raise Problem(422, f"{name}: expected an .npy file part", field=name)
                 arrays[name] = await asyncio.to_thread(formats.read_npy, part.file, name)
-                if name == "points":
-                    check_count(len(arrays[name]), st.settings.max_points, "points", "points")
+                if name == "points" and arrays[name].ndim:
+                    check_count(arrays[name].shape[0], st.settings.max_points, "points", "points")
             if "points" not in arrays:
                 raise Problem(422, "points: missing (an .npy file part)", field="points")
         finally:
@@ -152,6 +152,8 @@ async def evaluate_points(request: Request) -> Response:
     params, points, normals, footprint = await _read_points(request)
     mode = params.mode
     dim = 2 if mode == "planar" else 3
+    if points.shape == (0,):  # JSON [] : no points, no values
+        points = points.reshape(0, dim)
     check_array(points, "points", (dim,), None)
     n = len(points)
     if normals is not None:
@@ -236,10 +238,9 @@ async def evaluate_mesh(request: Request) -> Response:
         await form.close()
     noise = evaluate.build(params.noise, 3, max_octaves=st.settings.max_octaves)
     _check_impulses(params.noise, st.settings)
-    vertices, normals, faces = await asyncio.to_thread(formats.load_mesh, data, fmt)
-    check_count(len(vertices), st.settings.max_vertices, "mesh", "vertices")
-    if faces is not None:
-        check_count(len(faces), st.settings.max_faces, "mesh", "faces")
+    vertices, normals, faces = await asyncio.to_thread(
+        formats.load_mesh, data, fmt, st.settings.max_vertices, st.settings.max_faces
+    )
     if params.mode == "surface" and normals is None:
         raise Problem(
             422,

@@ -278,3 +278,69 @@ def test_count_and_body_limits_are_413():
         r = c.post("/v1/noise/points", files={"points": ("p.npy", npy(p))})
         assert r.status_code == 200
         np.testing.assert_array_equal(np.float32(r.json()["values"]), GaborNoise().evaluate(p))
+
+
+def test_random_odd_bodies_are_answered_never_500(client):
+    """Seeded random JSON: every answer is a 200 or a 4xx problem+json, never a 500."""
+    rng = np.random.default_rng(42)
+    atoms = [
+        None,
+        True,
+        0,
+        -1,
+        1e308,
+        2**70,
+        "",
+        "x",
+        "solid",
+        "planar",
+        [],
+        {},
+        [1, 2, 3],
+        [[1, 2, 3]],
+        [[[1, 0], [0, 1], [0, 0]]],
+        0.5,
+        17,
+    ]
+    keys = [
+        "noise",
+        "mode",
+        "points",
+        "normals",
+        "footprint",
+        "frequency",
+        "bandwidth",
+        "impulses",
+        "spectrum",
+        "direction",
+        "angle",
+        "seed",
+        "period",
+        "octaves",
+        "lacunarity",
+        "gain",
+        "filter",
+        "transform",
+        "type",
+        "scale",
+        "offset",
+        "matrix",
+    ]
+
+    def rand(depth=0):
+        r = rng.random()
+        if depth > 2 or r < 0.5:
+            return atoms[rng.integers(len(atoms))]
+        if r < 0.8:
+            return {keys[rng.integers(len(keys))]: rand(depth + 1) for _ in range(rng.integers(4))}
+        return [rand(depth + 1) for _ in range(rng.integers(3))]
+
+    for _ in range(200):
+        body = rand()
+        if isinstance(body, dict):
+            body.setdefault("points", [[0.1, 0.2, 0.3]])
+        r = client.post("/v1/noise/points", json=body)
+        assert r.status_code == 200 or (
+            400 <= r.status_code < 500
+            and r.headers["content-type"].startswith("application/problem+json")
+        ), (body, r.status_code, r.text)
