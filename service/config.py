@@ -25,6 +25,9 @@ class Settings(BaseSettings):
 
     # request size limits (413 beyond them)
     max_body_bytes: int = Field(256 * MiB, ge=1024)
+    max_json_bytes: int = Field(
+        32 * MiB, ge=1024, description="JSON bodies (parsed into lists): large sets go .npy."
+    )
     max_points: int = Field(8_000_000, ge=1)
     max_vertices: int = Field(4_000_000, ge=1)
     max_faces: int = Field(8_000_000, ge=1)
@@ -45,6 +48,7 @@ class Settings(BaseSettings):
         """The limits as shown by `/v1/info`."""
         keys = (
             "max_body_bytes",
+            "max_json_bytes",
             "max_points",
             "max_vertices",
             "max_faces",

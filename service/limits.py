@@ -6,18 +6,26 @@ from .problems import PROBLEM_BASE, PROBLEM_JSON, Problem
 
 
 class BodyLimit:
-    """Refuse bodies above max_bytes: by Content-Length up front, by counting otherwise."""
+    """Refuse bodies above their limit: by Content-Length up front, by counting otherwise.
 
-    def __init__(self, app, max_bytes: int):
+    JSON bodies have their own, smaller limit (`max_json_bytes`): they become Python lists,
+    many times their size in memory, so large arrays must come as .npy parts.
+    """
+
+    def __init__(self, app, max_bytes: int, max_json_bytes: int | None = None):
         self.app = app
         self.max_bytes = max_bytes
+        self.max_json_bytes = min(max_bytes, max_json_bytes or max_bytes)
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
-        length = dict(scope.get("headers") or []).get(b"content-length")
-        if length is not None and length.isdigit() and int(length) > self.max_bytes:
-            return await self._refuse(scope, send)
+        headers = dict(scope.get("headers") or [])
+        is_json = headers.get(b"content-type", b"").startswith(b"application/json")
+        limit = self.max_json_bytes if is_json else self.max_bytes
+        length = headers.get(b"content-length")
+        if length is not None and length.isdigit() and int(length) > limit:
+            return await self._refuse(scope, send, limit, is_json)
         seen = 0
 
         async def counted():
@@ -25,26 +33,29 @@ class BodyLimit:
             message = await receive()
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
-                if seen > self.max_bytes:
-                    raise Problem(413, self._detail(), field="body")
+                if seen > limit:
+                    raise Problem(413, self._detail(limit, is_json), field="body")
             return message
 
         await self.app(scope, counted, send)
 
-    def _detail(self) -> str:
-        return f"body: larger than the limit of {self.max_bytes} bytes"
+    @staticmethod
+    def _detail(limit: int, is_json: bool) -> str:
+        hint = " (send large arrays as multipart .npy parts)" if is_json else ""
+        return f"body: larger than the limit of {limit} bytes{hint}"
 
-    async def _refuse(self, scope, send):
+    async def _refuse(self, scope, send, limit: int, is_json: bool):
         import json
 
+        detail = self._detail(limit, is_json)
         body = json.dumps(
             {
                 "type": PROBLEM_BASE + "too-large",
                 "title": "Content too large",
                 "status": 413,
-                "detail": self._detail(),
+                "detail": detail,
                 "instance": scope.get("path", ""),
-                "errors": [{"field": "body", "message": self._detail()}],
+                "errors": [{"field": "body", "message": detail}],
             }
         ).encode()
         headers = [

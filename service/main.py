@@ -106,6 +106,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     problems.install(app)
     for router in (noise.router, texture.router, spectrum.router, health.router):
         app.include_router(router)
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(
+        BodyLimit, max_bytes=settings.max_body_bytes, max_json_bytes=settings.max_json_bytes
+    )
     app.add_middleware(RequestMetrics, metrics=metrics)
     return app

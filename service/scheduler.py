@@ -11,6 +11,7 @@ timed-out requests cannot pile up work behind the queue's back.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import threading
 import time
@@ -20,6 +21,8 @@ import warp_kernels
 
 from .evaluate import Cancelled
 from .problems import Problem
+
+log = logging.getLogger("service")
 
 
 def choose_device(requested: str | None) -> str:
@@ -43,6 +46,7 @@ class Scheduler:
         self.ready = asyncio.Event()
         self.failed: str | None = None
         self._pool = ThreadPoolExecutor(workers, thread_name_prefix="gabortex-eval")
+        self._cancels: set[threading.Event] = set()  # of the evaluations not yet finished
         self._mean_s = 0.5  # running mean of evaluation times, for Retry-After
 
     def retry_after(self) -> int:
@@ -55,6 +59,7 @@ class Scheduler:
             await asyncio.get_running_loop().run_in_executor(self._pool, fn)
         except Exception as exc:  # the service stays up and says why it is not ready
             self.failed = f"{type(exc).__name__}: {exc}"
+            log.exception("start-up failed; /readyz stays 503")
             raise
         self.ready.set()
 
@@ -69,18 +74,21 @@ class Scheduler:
         self.admitted += 1
         released = False
 
+        cancel = threading.Event()
+
         def release(_=None):
             nonlocal released
             if not released:
                 released = True
                 self.admitted -= 1
+                self._cancels.discard(cancel)
 
         try:
             await self._wait_ready()
         except BaseException:
             release()
             raise
-        cancel = threading.Event()
+        self._cancels.add(cancel)
         loop = asyncio.get_running_loop()
         started = time.monotonic()
 
@@ -122,4 +130,7 @@ class Scheduler:
             ) from None
 
     def shutdown(self) -> None:
+        """Stop: queued work is dropped, running work stops at its next chunk."""
+        for cancel in list(self._cancels):
+            cancel.set()
         self._pool.shutdown(wait=False, cancel_futures=True)

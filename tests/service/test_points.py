@@ -256,6 +256,12 @@ def test_bad_json_bad_npy_and_media_type(client):
 
 
 def test_count_and_body_limits_are_413():
+    with app_client(max_points=10_000, max_json_bytes=2048) as c:
+        p = rng_points(100)
+        r = c.post("/v1/noise/points", json={"points": p.tolist()})
+        assert "npy" in assert_problem(r, 413, "body")["detail"]
+        r = c.post("/v1/noise/points", files={"points": ("p.npy", npy(p))})  # same, binary
+        np.testing.assert_array_equal(np.float32(r.json()["values"]), GaborNoise().evaluate(p))
     with app_client(max_points=50, max_body_bytes=4096) as c:
         r = c.post("/v1/noise/points", json={"points": rng_points(51).tolist()})
         assert_problem(r, 413, "points")

@@ -104,3 +104,21 @@ def test_scheduler_admission_counts():
         sched.shutdown()
 
     asyncio.run(scenario())
+
+
+def test_shutdown_tells_running_work_to_stop():
+    async def scenario():
+        sched = Scheduler(queue_depth=2, workers=1, timeout_s=30, startup_timeout_s=30)
+        sched.ready.set()
+        started = threading.Event()
+
+        def job(cancel):
+            started.set()
+            return "stopped" if cancel.wait(30) else "ran out"
+
+        running = asyncio.ensure_future(sched.submit(job))
+        await asyncio.to_thread(started.wait, 30)
+        sched.shutdown()
+        assert await running == "stopped"
+
+    asyncio.run(scenario())
