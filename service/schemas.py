@@ -146,12 +146,19 @@ class ValuesResponse(BaseModel):
 
 
 class MeshParams(BaseModel):
-    """The JSON part of a mesh request."""
+    """The JSON part of a mesh request.
+
+    `footprint` filters each vertex's value over a disc of the surface around it (a
+    Gaussian of that 1-sigma radius in the tangent plane, object space): a number, or
+    "edges" for half the mean length of the vertex's edges, so that detail finer than the
+    mesh can show is averaged away instead of aliasing. Default: no filter (point values).
+    """
 
     model_config = Finite
 
     noise: NoiseParams = Field(default_factory=NoiseParams)
     mode: Literal["solid", "surface"] = "surface"
+    footprint: Annotated[float, Field(gt=0.0, le=1.0e6)] | Literal["edges"] | None = None
 
 
 class TextureRequest(BaseModel):

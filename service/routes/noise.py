@@ -249,12 +249,24 @@ async def evaluate_mesh(request: Request) -> Response:
         )
     use_normals = normals if params.mode == "surface" else None
     n = len(vertices)
+    footprint = None
+    if params.footprint is not None:
+        if faces is None:
+            raise Problem(
+                422, "footprint: a point cloud has no surface to filter over", field="footprint"
+            )
+        radius = (
+            0.5 * formats.mean_edge_lengths(vertices, faces)
+            if params.footprint == "edges"
+            else np.full(n, float(params.footprint))
+        )
+        footprint = formats.surface_footprints(normals, radius)
 
     def work(cancel):
         return evaluate.evaluate(
             noise,
             n,
-            evaluate.array_source(vertices, use_normals, None),
+            evaluate.array_source(vertices, use_normals, footprint),
             params.mode,
             st.device,
             st.settings.chunk_points,

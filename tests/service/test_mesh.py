@@ -112,6 +112,56 @@ def test_ply_and_glb_back_carry_values_and_colours(client):
     assert len(geom.faces) == len(mesh.faces)
 
 
+def tangent_footprint(normal, radius):
+    """Footprints (V, 3, 2) spanning the tangent plane of one normal, 1-sigma radius (V,)."""
+    t1 = np.cross(normal, [0.0, 0.0, 1.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(normal, t1)
+    return np.stack([t1, t2], axis=1)[None] * np.asarray(radius).reshape(-1, 1, 1)
+
+
+def test_vertex_footprints_filter_over_the_surface(client):
+    mesh, normal = tilted_plane(8)
+    data = export(mesh, "ply")
+    verts = reparse(data, "ply")
+    nrm = np.tile(normal, (len(verts), 1))
+    noise = {**NOISE, "frequency": 6.0}
+    g = GaborNoise(**noise)
+
+    r = post_mesh(client, data, "m.ply", {"noise": noise, "mode": "surface", "footprint": 0.05})
+    assert r.status_code == 200, r.text
+    want = g.evaluate(
+        verts,
+        normals=nrm,
+        footprint=tangent_footprint(normal, np.full(64, 0.05)),
+        mode="surface",
+        device="cpu",
+    )
+    np.testing.assert_allclose(np.float32(r.json()["values"]), want, atol=2e-5)
+
+    r = post_mesh(client, data, "m.ply", {"noise": noise, "footprint": "edges"})
+    assert r.status_code == 200, r.text
+    edges, lengths = mesh.edges_unique, mesh.edges_unique_length
+    total = np.bincount(edges.ravel(), np.repeat(lengths, 2), minlength=64)
+    mean = total / np.bincount(edges.ravel(), minlength=64)
+    want = g.evaluate(
+        verts,
+        normals=nrm,
+        footprint=tangent_footprint(normal, 0.5 * mean),
+        mode="surface",
+        device="cpu",
+    )
+    got = np.float32(r.json()["values"])
+    np.testing.assert_allclose(got, want, atol=2e-5)
+    point = g.evaluate(verts, normals=nrm, mode="surface", device="cpu")
+    assert got.std() < 0.5 * point.std()  # detail finer than the edges is averaged away
+
+    pc = export(trimesh.PointCloud(verts), "ply")
+    r = post_mesh(client, pc, "c.ply", {"mode": "solid", "footprint": 0.1})
+    assert_problem(r, 422, "footprint")
+    assert_problem(post_mesh(client, data, "m.ply", {"footprint": -1}), 422, "footprint")
+
+
 def test_point_cloud_ply_works_in_solid_mode_only(client):
     pts = np.random.default_rng(2).uniform(-1, 1, (50, 3))
     data = export(trimesh.PointCloud(pts), "ply")
