@@ -108,7 +108,11 @@ def power_spectrum(xi: np.ndarray, lam: float, a: float, omegas: np.ndarray) -> 
     distribution, e.g. from `omega_quadrature`.
     """
     xi = np.atleast_2d(np.asarray(xi, dtype=np.float64))
-    return lam * kernel_power(xi, omegas, a).mean(axis=1)
+    out = np.empty(len(xi))
+    step = max(1, (1 << 21) // max(1, len(omegas)))  # bounded memory: ~16 MiB a chunk
+    for start in range(0, len(xi), step):
+        out[start : start + step] = kernel_power(xi[start : start + step], omegas, a).mean(axis=1)
+    return lam * out
 
 
 # ---------------------------------------------------------------------------------------
@@ -229,14 +233,20 @@ def omega_quadrature(
     band: float = 1.0,
     count: int = 64,
 ) -> np.ndarray:
-    """Equally weighted frequencies on a midpoint grid of u: a quadrature of the spectrum."""
-    g = (np.arange(count) + 0.5) / count
-    if spectrum == "band":
-        u0, u1, u2 = np.meshgrid(g, g, (np.arange(16) + 0.5) / 16, indexing="ij")
-    else:
-        u0, u1 = np.meshgrid(g, g, indexing="ij")
-        u2 = np.full_like(u0, 0.5)
-    u = np.stack([u0.ravel(), u1.ravel(), u2.ravel()], axis=1)
+    """Equally weighted frequencies on a midpoint grid of u: a quadrature of the spectrum.
+
+    The grid spans only the random numbers the spectrum uses (none for `anisotropic`, the
+    angle alone in 2D, two angles on the sphere, and the octave for `band`).
+    """
+    used = {
+        2: {"anisotropic": [], "hybrid": [0], "band": [0, 2]},
+        3: {"anisotropic": [], "hybrid": [1], "band": [0, 1, 2]},
+    }[dim].get(spectrum, [0] if dim == 2 else [0, 1])
+    sizes = {0: count * (4 if dim == 2 else 1), 1: count, 2: 16}
+    grids = [
+        (np.arange(sizes[k]) + 0.5) / sizes[k] if k in used else np.array([0.5]) for k in range(3)
+    ]
+    u = np.stack([g.ravel() for g in np.meshgrid(*grids, indexing="ij")], axis=1)
     return omega_from_uniform(u, dim, spectrum, frequency, direction, angle, band)
 
 

@@ -51,6 +51,7 @@ class GaborParams:
     inv_cell: wp.vec3
     period_cells: wp.vec3i  # 0 on an axis that does not repeat
     cell_mean: float  # expected impulses per cell: lambda * cell volume
+    exp_neg_mean: float  # exp(-cell_mean), the Poisson probability of an empty cell
     q_max: float  # -2 ln t: a kernel is cut where x^T C^-1 x exceeds it
     truncation: float
     seed: int
@@ -66,6 +67,7 @@ class GaborFilter:
     kappa: float  # sqrt(det P / det C)
     weight: float  # fade to zero where the filtered noise is negligible
     half: wp.vec3  # half extents of the support's bounding box, world units
+    reach2: float  # squared radius of the support's bounding sphere
 
 
 # ---------------------------------------------------------------------------------------
@@ -106,8 +108,28 @@ def gabor_cell_seed(prm: GaborParams, i: int, j: int, k: int) -> int:
 
 @wp.func
 def gabor_cell_count(prm: GaborParams, cell_seed: int) -> int:
+    # Poisson count by inversion of its CDF: one random number, about `cell_mean` steps
     state = wp.rand_init(cell_seed)
-    return wp.int32(wp.poisson(state, prm.cell_mean))
+    if prm.cell_mean >= 10.0:
+        return wp.int32(wp.poisson(state, prm.cell_mean))
+    u = wp.randf(state)
+    k = int(0)
+    pk = prm.exp_neg_mean
+    cdf = pk
+    while u > cdf and k < 64:
+        k += 1
+        pk = pk * prm.cell_mean / float(k)
+        cdf = cdf + pk
+    return k
+
+
+@wp.func
+def gabor_cell_dist2(frac: wp.vec3, offset: wp.vec3, cell: wp.vec3) -> float:
+    # squared distance from the point to the cell [offset, offset + 1) (cell units in)
+    lo = offset - frac
+    hi = frac - offset - wp.vec3(1.0)
+    d = wp.cw_mul(wp.max(wp.max(lo, hi), wp.vec3(0.0)), cell)
+    return wp.dot(d, d)
 
 
 @wp.func
@@ -184,9 +206,9 @@ def gabor_footprint(prm: GaborParams, j0: wp.vec3, j1: wp.vec3, solid: int) -> G
     f.kappa = prm.p / wp.sqrt(det)
     # how much of the noise survives the filter (analytic.filtered_variance_ratio)
     half_tr = 0.5 * (a00 + a11)
-    alpha_min = wp.max(
-        0.0, half_tr - wp.sqrt(wp.max(0.0, half_tr * half_tr - (a00 * a11 - a01 * a01)))
-    )
+    disc = wp.sqrt(wp.max(0.0, half_tr * half_tr - (a00 * a11 - a01 * a01)))
+    f.reach2 = prm.q_max * (prm.p + half_tr + disc)
+    alpha_min = wp.max(0.0, half_tr - disc)
     v = wp.vec2(wp.dot(j0, prm.direction), wp.dot(j1, prm.direction)) * prm.frequency
     quad = prm.p * wp.dot(v, f.g_inv * v)
     ratio = wp.sqrt(f.kappa * gabor_energy_bound(prm, alpha_min, quad, solid))
@@ -241,6 +263,7 @@ def gabor_solid_at(
     plane_n: wp.vec3,
     plane_reach: float,
     max_cells: float,
+    filtered: int,
 ) -> float:
     if f.weight <= 0.0:
         return 0.0
@@ -261,6 +284,8 @@ def gabor_solid_at(
             for ck in range(rz[0], rz[1] + 1):
                 offset = wp.vec3(float(ci), float(cj), float(ck))
                 # cull cells that the flat support of a surface footprint cannot reach
+                if gabor_cell_dist2(frac, offset, prm.cell) > f.reach2:
+                    continue
                 centre = wp.cw_mul(offset + wp.vec3(0.5) - frac, prm.cell)
                 if wp.abs(wp.dot(centre, plane_n)) > plane_reach:
                     continue
@@ -271,7 +296,9 @@ def gabor_solid_at(
                     pos = wp.vec3(wp.randf(s), wp.randf(s), wp.randf(s))
                     # x - x_i, cell-relative so float32 holds far from the origin
                     d = wp.cw_mul(frac - offset - pos, prm.cell)
-                    q = gabor_quad(prm, f, d)
+                    q = wp.dot(d, d) / prm.p
+                    if filtered != 0:
+                        q = gabor_quad(prm, f, d)
                     if q > prm.q_max:
                         continue
                     u0 = wp.randf(s)
@@ -279,7 +306,11 @@ def gabor_solid_at(
                     u2 = wp.randf(s)
                     phase = TWO_PI * wp.randf(s)
                     omega = gabor_omega3(prm, u0, u1, u2)
-                    total += gabor_filtered(prm, f, omega, d, q, phase)
+                    if filtered != 0:
+                        total += gabor_filtered(prm, f, omega, d, q, phase)
+                    else:
+                        # Eqn 5 as it stands
+                        total += wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega, d) + phase)
     return total * f.weight
 
 
@@ -321,7 +352,7 @@ def gabor_solid_kernel(
     f = gabor_footprint(prm, j0, j1, 1)
     plane = gabor_plane_reach(prm, j0, j1)
     plane_n = wp.vec3(plane[0], plane[1], plane[2])
-    values[tid] = gabor_solid_at(prm, points[tid], f, plane_n, plane[3], max_cells)
+    values[tid] = gabor_solid_at(prm, points[tid], f, plane_n, plane[3], max_cells, filtered)
 
 
 @wp.kernel
@@ -380,6 +411,8 @@ def gabor_surface_kernel(
         for cj in range(ry[0], ry[1] + 1):
             for ck in range(rz[0], rz[1] + 1):
                 offset = wp.vec3(float(ci), float(cj), float(ck))
+                if gabor_cell_dist2(frac, offset, prm.cell) > f.reach2:
+                    continue
                 centre = wp.cw_mul(offset + wp.vec3(0.5) - frac, prm.cell)
                 if wp.abs(wp.dot(centre, n)) > reach:
                     continue
@@ -452,20 +485,28 @@ def gabor_planar_kernel(
     for ci in range(rx[0], rx[1] + 1):
         for cj in range(ry[0], ry[1] + 1):
             offset = wp.vec2(float(ci), float(cj))
+            off3 = wp.vec3(offset[0], offset[1], 0.0)
+            if gabor_cell_dist2(wp.vec3(frac[0], frac[1], 0.0), off3, prm.cell) > f.reach2:
+                continue
             seed = gabor_cell_seed(prm, bi + ci, bj + cj, 0)
             count = gabor_cell_count(prm, seed)
             for m in range(count):
                 s = wp.rand_init(seed, m + 1)
                 pos = wp.vec2(wp.randf(s), wp.randf(s))
                 d = wp.cw_mul(frac - offset - pos, cell)
-                u = wp.vec2(wp.dot(j0, d), wp.dot(j1, d))
-                q = (wp.dot(d, d) - wp.dot(u, g_inv * u)) / prm.p
+                q = wp.dot(d, d) / prm.p
+                if filtered != 0:
+                    u = wp.vec2(wp.dot(j0, d), wp.dot(j1, d))
+                    q = q - wp.dot(u, g_inv * u) / prm.p
                 if q > prm.q_max:
                     continue
                 u0 = wp.randf(s)
                 u2 = wp.randf(s)
                 phase = TWO_PI * wp.randf(s)
                 omega = gabor_omega2(prm, u0, u2)
+                if filtered == 0:
+                    total += wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega, d) + phase)
+                    continue
                 v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
                 w = g_inv * v
                 omega_f = omega - j0 * w[0] - j1 * w[1]
@@ -674,6 +715,7 @@ class GaborNoise:
         prm.inv_cell = wp.vec3(*(1.0 / cell))
         prm.period_cells = wp.vec3i(*[int(c) for c in counts])
         prm.cell_mean = self.lam(dim) * float(np.prod(cell[:dim]))
+        prm.exp_neg_mean = math.exp(-prm.cell_mean)
         prm.q_max = -2.0 * math.log(self.truncation)
         prm.truncation = self.truncation
         folded = (self.seed ^ (self.seed >> 32)) & 0xFFFFFFFF  # any Python int -> 32 bits
@@ -717,30 +759,72 @@ class GaborNoise:
         if footprint is not None:
             fp = _check_array("footprint", footprint, (dim, 2), n)
         dev = _runtime.resolve_device(device)
-        prm = self.params(dim)
-        values = wp.empty(n, dtype=wp.float32, device=dev)
-        if n == 0:
-            return values.numpy()
         vec = wp.vec2 if dim == 2 else wp.vec3
 
         def put(arr):
             return wp.array(np.ascontiguousarray(arr, dtype=np.float32), dtype=vec, device=dev)
 
-        placeholder = wp.zeros(1, dtype=vec, device=dev)
-        fu = put(fp[:, :, 0]) if fp is not None else placeholder
-        fv = put(fp[:, :, 1]) if fp is not None else placeholder
-        filtered = 1 if fp is not None else 0
-        load(dev)
-        if mode == "planar":
-            kernel, per_point = gabor_planar_kernel, [put(pts), fu, fv]
-        elif mode == "solid":
-            kernel, per_point = gabor_solid_kernel, [put(pts), fu, fv]
-        else:
-            kernel, per_point = gabor_surface_kernel, [put(pts), put(nrm), fu, fv]
-        _runtime.launch_points(
-            kernel, n, per_point, [filtered, prm, float(MAX_BOX_CELLS)], [values], dev
+        values = self.launch(
+            put(pts),
+            normals=put(nrm) if mode == "surface" else None,
+            footprint_u=put(fp[:, :, 0]) if fp is not None else None,
+            footprint_v=put(fp[:, :, 1]) if fp is not None else None,
+            mode=mode,
+            device=dev,
         )
         return values.numpy()
+
+    def launch(
+        self,
+        points,
+        normals=None,
+        footprint_u=None,
+        footprint_v=None,
+        mode="solid",
+        values=None,
+        device=None,
+    ):
+        """Evaluate on Warp arrays already on `device`, with no host round trip.
+
+        For callers whose points are made on the device (the renderer's hits). Arrays are
+        not checked beyond their dtype; `evaluate` is the checked entry point.
+
+        Parameters
+        ----------
+        points : wp.array of vec3 (vec2 in planar mode), length N
+        normals : wp.array of vec3, surface mode only
+        footprint_u, footprint_v : wp.array of vec3 (vec2), the footprint's columns, or None
+        values : wp.array of float32 (N,) to write into, or None to allocate one
+
+        Returns
+        -------
+        values : wp.array of float32 (N,)
+        """
+        if mode not in MODES:
+            raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+        dev = _runtime.resolve_device(device)
+        dim = 2 if mode == "planar" else 3
+        n = points.shape[0]
+        if values is None:
+            values = wp.empty(n, dtype=wp.float32, device=dev)
+        if n == 0:
+            return values
+        vec = wp.vec2 if dim == 2 else wp.vec3
+        filtered = int(footprint_u is not None)
+        if not filtered:
+            footprint_u = footprint_v = wp.zeros(1, dtype=vec, device=dev)  # placeholder
+        load(dev)
+        if mode == "surface":
+            if normals is None:
+                raise ValueError("normals: required in surface mode")
+            kernel, per_point = gabor_surface_kernel, [points, normals, footprint_u, footprint_v]
+        elif mode == "solid":
+            kernel, per_point = gabor_solid_kernel, [points, footprint_u, footprint_v]
+        else:
+            kernel, per_point = gabor_planar_kernel, [points, footprint_u, footprint_v]
+        shared = [filtered, self.params(dim), float(MAX_BOX_CELLS)]
+        _runtime.launch_points(kernel, n, per_point, shared, [values], dev)
+        return values
 
     def impulses_in_cells(self, cells, dim: int = 3, capacity: int = 128, device="cpu"):
         """Every impulse of the given cells: (positions (K, 3), omegas (K, 3), phases (K,)).
