@@ -185,9 +185,13 @@ def gabor_energy_bound(prm: GaborParams, alpha_min: float, quad_aniso: float, so
         return wp.exp(-beta)
     if prm.spectrum == 0 or prm.spectrum == 3:
         # uniform directions, M null along one axis: E <= int_0^1 exp(-beta (1 - z^2)) dz
+        # (a Dawson integral), bounded by (1 - e^-beta) / beta and, 4% above it for
+        # beta >= 2, by its asymptotic series (1 + 1/2beta + 3/4beta^2) / 2beta
         if beta < 1.0e-6:
             return 1.0
-        return (1.0 - wp.exp(-beta)) / beta
+        ib = 1.0 / beta
+        series = 1.04 * ib * (0.5 + ib * (0.25 + 0.375 * ib))
+        return wp.min((1.0 - wp.exp(-beta)) * ib, series)
     return 1.0
 
 

@@ -1,0 +1,36 @@
+"""CUDA evaluates the same function as the CPU (skipped where no GPU is present)."""
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+
+from warp_kernels import GaborNoise, _runtime
+
+_runtime.init()
+pytestmark = pytest.mark.skipif(not wp.is_cuda_available(), reason="no CUDA device")
+
+
+@pytest.mark.parametrize("spectrum", ["isotropic", "anisotropic", "band"])
+@pytest.mark.parametrize("mode", ["planar", "solid", "surface"])
+@pytest.mark.parametrize("filtered", [False, True])
+def test_cuda_matches_cpu(spectrum, mode, filtered):
+    noise = GaborNoise(frequency=3.0, spectrum=spectrum, direction=(0.2, 0.5, 0.84), seed=17)
+    rng = np.random.default_rng(0)
+    n = 20_000
+    dim = 2 if mode == "planar" else 3
+    points = rng.uniform(-50, 50, (n, dim))
+    normals = rng.normal(size=(n, 3))
+    footprint = None
+    if filtered:
+        footprint = rng.normal(size=(n, dim, 2)) * np.exp(rng.uniform(-6, 0, (n, 1, 1)))
+    kw = dict(normals=normals if mode == "surface" else None, footprint=footprint, mode=mode)
+    cpu = noise.evaluate(points, device="cpu", **kw)
+    gpu = noise.evaluate(points, device="cuda:0", **kw)
+    sigma = math.sqrt(noise.variance(mode))
+    err = np.abs(cpu - gpu)
+    # equal up to float rounding (kernels on the support's edge may flip: at most t)
+    assert np.mean(err < 1e-3 * sigma) > 0.999
+    assert err.max() <= noise.truncation + 1e-3
+    assert np.all(np.isfinite(gpu))
