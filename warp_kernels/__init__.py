@@ -2,6 +2,17 @@
 
 from . import analytic
 from ._runtime import resolve_device
+from .fractal import Fractal
 from .gabor import MODES, GaborNoise
+from .perlin import PerlinNoise
+from .wavelet import WaveletNoise
 
-__all__ = ["GaborNoise", "MODES", "analytic", "resolve_device"]
+__all__ = [
+    "Fractal",
+    "GaborNoise",
+    "MODES",
+    "PerlinNoise",
+    "WaveletNoise",
+    "analytic",
+    "resolve_device",
+]

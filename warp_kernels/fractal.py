@@ -1,0 +1,191 @@
+"""Fractal sums of noise: sum_k gain^k noise_k(x), octave k at frequency * lacunarity^k.
+
+Perlin and wavelet noise sum their octaves inside their kernels (`PerlinNoise`,
+`WaveletNoise` take `octaves`, `lacunarity`, `gain`), each octave frequency-clamped with
+its own weight (supplement Sec. 1, `clamping.octave_weights`). `Fractal` builds the same
+sum out of separate noise objects, which is how Gabor noise gets octaves: every octave is
+a `GaborNoise` of its own frequency and seed, and every octave is filtered analytically
+with the same pixel footprint (the footprint lives in noise space, so it does not change
+with the octave; the octave's kernel width does).
+
+Octaves get independent seeds, so the variance of the sum is sum_k gain^(2k) var_k: that
+is what `Fractal.variance` returns, and what tests hold the evaluated sums to.
+
+This module also holds the argument checks the baseline noises share with `GaborNoise`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .gabor import MODES, GaborNoise, _check_array, _finite_positive
+
+MAX_OCTAVES = 16
+
+
+# ---------------------------------------------------------------------------------------
+# checks shared by PerlinNoise and WaveletNoise
+
+
+def check_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed: must be an integer, got {seed!r}")
+    return int(seed)
+
+
+def fold_seed(seed: int) -> int:
+    """Any Python int to a signed 32-bit kernel seed (the high bits are mixed in)."""
+    folded = (seed ^ (seed >> 32)) & 0xFFFFFFFF
+    return folded - (1 << 32) if folded >= (1 << 31) else folded
+
+
+def check_octaves(octaves, lacunarity, gain) -> tuple[int, float, float]:
+    if isinstance(octaves, bool) or not isinstance(octaves, (int, np.integer)):
+        raise ValueError(f"octaves: must be an integer, got {octaves!r}")
+    if not 1 <= int(octaves) <= MAX_OCTAVES:
+        raise ValueError(f"octaves: must be in [1, {MAX_OCTAVES}], got {octaves!r}")
+    lac = _finite_positive("lacunarity", lacunarity, 1.0, 16.0)
+    g = _finite_positive("gain", gain, 0.0, 1.0)
+    return int(octaves), lac, g
+
+
+def octave_variance_factor(octaves: int, gain: float) -> float:
+    """sum_k gain^(2k): the variance of an octave sum over one octave's."""
+    return float(sum(gain ** (2 * k) for k in range(octaves)))
+
+
+def check_mode(mode: str) -> str:
+    if mode not in MODES:
+        raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    return mode
+
+
+def prepare_inputs(points, normals, footprint, mode: str):
+    """Validate evaluate()'s inputs and lift them to 3D.
+
+    Returns
+    -------
+    points : (N, 3) float64 (planar points get z = 0)
+    normals : (N, 3) float64 unit vectors in surface mode, else None
+    footprint : (N, 3, 2) float64 (planar footprints get a zero z row), or None
+    """
+    check_mode(mode)
+    dim = 2 if mode == "planar" else 3
+    pts = _check_array("points", points, (dim,), None)
+    n = pts.shape[0]
+    nrm = None
+    if mode == "surface":
+        if normals is None:
+            raise ValueError("normals: required in surface mode")
+        nrm = _check_array("normals", normals, (3,), n)
+        length = np.linalg.norm(nrm, axis=1)
+        if np.any(length < 1e-12):
+            raise ValueError("normals: contains zero-length normals")
+        nrm = nrm / length[:, None]
+    elif normals is not None:
+        _check_array("normals", normals, (3,), n)
+    fp = None
+    if footprint is not None:
+        fp = _check_array("footprint", footprint, (dim, 2), n)
+    if dim == 2:
+        pts = np.concatenate([pts, np.zeros((n, 1))], axis=1)
+        if fp is not None:
+            fp = np.concatenate([fp, np.zeros((n, 1, 2))], axis=1)
+    return pts, nrm, fp
+
+
+# ---------------------------------------------------------------------------------------
+# the wrapper
+
+
+def _gabor_octave(base: GaborNoise, frequency: float, seed: int) -> GaborNoise:
+    period = base.period
+    if period is not None:
+        period = [p for p in period if p > 0] if np.all(period[2:] == 0) else list(period)
+    return GaborNoise(
+        frequency=frequency,
+        bandwidth=base.bandwidth,
+        impulses=base.impulses,
+        spectrum=base.spectrum,
+        direction=tuple(base.direction),
+        angle=base.angle,
+        truncation=base.truncation,
+        seed=seed,
+        period=period,
+        band=base.band,
+    )
+
+
+def _copy_octave(base, frequency: float, seed: int):
+    """A single-octave copy of a baseline noise at another frequency and seed."""
+    kwargs = base.constructor_args()
+    kwargs.update(frequency=frequency, seed=seed, octaves=1)
+    return type(base)(**kwargs)
+
+
+class Fractal:
+    """sum_{k < octaves} gain^k noise_k, noise_k at frequency * lacunarity^k.
+
+    Parameters
+    ----------
+    base : GaborNoise, PerlinNoise, WaveletNoise, or callable
+        A noise object, copied per octave at the scaled frequency with seed + k; or a
+        factory ``base(frequency, seed) -> noise`` (then `frequency` is required).
+    octaves : int in [1, 16]
+    lacunarity : float in (1, 16]
+        Frequency ratio of successive octaves.
+    gain : float in (0, 1]
+        Amplitude ratio of successive octaves.
+    frequency, seed : optional
+        The first octave's frequency and seed; default to the base object's.
+
+    `evaluate` hands the same footprint to every octave, which filters (Gabor) or clamps
+    (Perlin, wavelet) for its own frequency.
+    """
+
+    def __init__(self, base, octaves=4, lacunarity=2.0, gain=0.5, frequency=None, seed=None):
+        self.octaves, self.lacunarity, self.gain = check_octaves(octaves, lacunarity, gain)
+        if callable(base) and not hasattr(base, "evaluate"):
+            if frequency is None:
+                raise ValueError("frequency: required when base is a factory")
+            make = base
+        elif isinstance(base, GaborNoise):
+
+            def make(f, s):
+                return _gabor_octave(base, f, s)
+
+        elif hasattr(base, "constructor_args"):
+            if getattr(base, "octaves", 1) != 1:
+                raise ValueError("base: give a single-octave noise; Fractal adds the octaves")
+
+            def make(f, s):
+                return _copy_octave(base, f, s)
+
+        else:
+            raise ValueError(f"base: not a noise object or factory: {type(base).__name__}")
+        f0 = base.frequency if frequency is None else frequency
+        self.frequency = _finite_positive("frequency", f0, 0.0, 1.0e6)
+        s0 = getattr(base, "seed", 0) if seed is None else seed
+        self.seed = check_seed(s0)
+        self.layers = [
+            make(self.frequency * self.lacunarity**k, self.seed + k) for k in range(self.octaves)
+        ]
+
+    def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
+        """Octave sum at points: same arguments and result as `GaborNoise.evaluate`."""
+        check_mode(mode)
+        total = 0.0
+        for k, layer in enumerate(self.layers):
+            v = layer.evaluate(points, normals, footprint, mode=mode, device=device)
+            total = total + v.astype(np.float64) * self.gain**k
+        return np.asarray(total, dtype=np.float32)
+
+    def variance(self, mode: str = "solid", **kwargs) -> float:
+        """sum_k gain^(2k) var_k: the octaves are independent (their seeds differ)."""
+        check_mode(mode)
+        return float(
+            sum(
+                self.gain ** (2 * k) * layer.variance(mode=mode, **kwargs)
+                for k, layer in enumerate(self.layers)
+            )
+        )

@@ -1,0 +1,198 @@
+"""Perlin noise with frequency clamping, the first baseline of the 2011 paper's comparison.
+
+The lattice noise itself is Warp's built-in gradient noise `wp.noise(state, x)` (one
+lattice cell per unit, the field picked by `state = wp.rand_init(seed, octave)`);
+`frequency` scales the lattice to cells per unit of noise space. Perlin noise is not
+band-limited: its energy spreads over roughly [0.25, 0.95] cycles per cell, the band the
+supplement (Sec. 1) found by experiment for clamping it. Filtering is frequency clamping:
+each octave is multiplied by its weight w (`clamping`), a pixel footprint of None leaves
+the noise unclamped.
+
+Surface mode evaluates the solid noise at the surface points (Perlin noise has no
+projected variant); planar mode is Warp's 2D noise.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import warp as wp
+
+from . import _runtime, clamping
+from .fractal import (
+    check_mode,
+    check_octaves,
+    check_seed,
+    fold_seed,
+    octave_variance_factor,
+    prepare_inputs,
+)
+from .gabor import _finite_positive
+
+# points drawn to measure the variance once (its standard error is about 1 %)
+VARIANCE_SAMPLES = 1 << 16
+VARIANCE_CELLS = 64.0  # the measurement spans this many lattice cells per axis
+
+
+@wp.struct
+class PerlinParams:
+    frequency: float
+    octaves: int
+    lacunarity: float
+    gain: float
+    f_min: float
+    f_max: float
+    seed: int
+
+
+@wp.func
+def perlin_octave(prm: PerlinParams, x: wp.vec3, k: int, planar: int) -> float:
+    # octave k: its own lattice field, frequency * lacunarity^k cells per unit
+    state = wp.rand_init(prm.seed, k)
+    y = x * (prm.frequency * wp.pow(prm.lacunarity, float(k)))
+    if planar != 0:
+        return wp.noise(state, wp.vec2(y[0], y[1]))
+    return wp.noise(state, y)
+
+
+@wp.kernel
+def perlin_kernel(
+    points: wp.array(dtype=wp.vec3),
+    footprint_u: wp.array(dtype=wp.vec3),
+    footprint_v: wp.array(dtype=wp.vec3),
+    filtered: int,
+    planar: int,
+    prm: PerlinParams,
+    # outputs
+    values: wp.array(dtype=wp.float32),
+):
+    tid = wp.tid()
+    x = points[tid]
+    f_c = float(1.0e30)
+    if filtered != 0:
+        f_c = clamping.clamp_nyquist(footprint_u[tid], footprint_v[tid], prm.frequency)
+    total = float(0.0)
+    amplitude = float(1.0)
+    for k in range(prm.octaves):
+        # Sec. 1 per octave: its Nyquist frequency is f_c / lacunarity^k
+        w = clamping.clamp_weight(f_c, prm.f_min, prm.f_max)
+        if w > 0.0:
+            total += amplitude * w * perlin_octave(prm, x, k, planar)
+        amplitude = amplitude * prm.gain
+        f_c = f_c / prm.lacunarity
+    values[tid] = total
+
+
+class PerlinNoise:
+    """Perlin noise (Warp's `wp.noise`), fractal sums and frequency clamping.
+
+    Parameters
+    ----------
+    frequency : float
+        Lattice cells per unit of noise space.
+    seed : int
+        Selects the lattice field of every octave.
+    octaves : int in [1, 16]
+    lacunarity : float in (1, 16]
+    gain : float in (0, 1]
+    f_min, f_max : float
+        The clamping band in cycles per lattice cell (supplement Sec. 1: 0.25, 0.95).
+    """
+
+    def __init__(
+        self,
+        frequency: float = 8.0,
+        seed: int = 0,
+        octaves: int = 1,
+        lacunarity: float = 2.0,
+        gain: float = 0.5,
+        f_min: float = clamping.PERLIN_BAND[0],
+        f_max: float = clamping.PERLIN_BAND[1],
+    ):
+        self.frequency = _finite_positive("frequency", frequency, 0.0, 1.0e6)
+        self.seed = check_seed(seed)
+        self.octaves, self.lacunarity, self.gain = check_octaves(octaves, lacunarity, gain)
+        self.f_min, self.f_max = clamping.check_band(f_min, f_max)
+        self._variance: dict[bool, float] = {}
+
+    def constructor_args(self) -> dict:
+        return dict(
+            frequency=self.frequency,
+            seed=self.seed,
+            octaves=self.octaves,
+            lacunarity=self.lacunarity,
+            gain=self.gain,
+            f_min=self.f_min,
+            f_max=self.f_max,
+        )
+
+    def params(self) -> PerlinParams:
+        _runtime.init()
+        prm = PerlinParams()
+        prm.frequency = self.frequency
+        prm.octaves = self.octaves
+        prm.lacunarity = self.lacunarity
+        prm.gain = self.gain
+        prm.f_min = self.f_min
+        prm.f_max = self.f_max
+        prm.seed = fold_seed(self.seed)
+        return prm
+
+    def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
+        """Noise values at points, clamped per octave when a footprint is given.
+
+        Parameters
+        ----------
+        points : (N, 3) float, or (N, 2) in planar mode
+        normals : (N, 3) float, required in surface mode (checked; the solid noise is sliced)
+        footprint : (N, 3, 2) float, or (N, 2, 2) in planar mode, optional
+            Columns are the 1-sigma axes of the Gaussian pixel filter in noise space.
+            None evaluates the unclamped noise.
+        mode : {"planar", "solid", "surface"}
+        device : Warp device name; None means CUDA when present, else every CPU core.
+
+        Returns
+        -------
+        values : (N,) float32
+        """
+        pts, _, fp = prepare_inputs(points, normals, footprint, mode)
+        dev = _runtime.resolve_device(device)
+        n = pts.shape[0]
+        values = wp.empty(n, dtype=wp.float32, device=dev)
+        if n == 0:
+            return values.numpy()
+
+        def put(arr):
+            return wp.array(np.ascontiguousarray(arr, dtype=np.float32), dtype=wp.vec3, device=dev)
+
+        placeholder = wp.zeros(1, dtype=wp.vec3, device=dev)
+        fu = put(fp[:, :, 0]) if fp is not None else placeholder
+        fv = put(fp[:, :, 1]) if fp is not None else placeholder
+        load(dev)
+        shared = [int(fp is not None), int(mode == "planar"), self.params()]
+        _runtime.launch_points(perlin_kernel, n, [put(pts), fu, fv], shared, [values], dev)
+        return values.numpy()
+
+    def variance(self, mode: str = "solid") -> float:
+        """Variance of the unclamped noise (all octaves), measured once per dimension.
+
+        Perlin noise has no simple closed form, so one octave is sampled at
+        VARIANCE_SAMPLES uniform points over VARIANCE_CELLS cells per axis (this seed's
+        field; the same for every Warp device up to rounding), and the octave sum's
+        variance is sum_k gain^(2k) times it (the octaves' fields are independent).
+        Surface mode slices the solid noise, whose pointwise variance it shares.
+        """
+        planar = check_mode(mode) == "planar"
+        if planar not in self._variance:
+            one = PerlinNoise(frequency=1.0, seed=self.seed, f_min=self.f_min, f_max=self.f_max)
+            rng = np.random.default_rng(0x5EED)
+            pts = rng.uniform(0.0, VARIANCE_CELLS, (VARIANCE_SAMPLES, 2 if planar else 3))
+            v = one.evaluate(pts, mode="planar" if planar else "solid", device="cpu")
+            self._variance[planar] = float(np.var(v.astype(np.float64)))
+        return self._variance[planar] * octave_variance_factor(self.octaves, self.gain)
+
+
+def load(device=None) -> None:
+    """Compile and load the Perlin kernel once for `device` (before threads launch it)."""
+    _runtime.load_modules([sys.modules[__name__]], _runtime.resolve_device(device))

@@ -1,0 +1,450 @@
+"""Wavelet noise (Cook & DeRose, SIGGRAPH 2005) with frequency clamping, in Warp.
+
+The noise is a periodic tile of coefficients N on the integer lattice, read through the
+quadratic B-spline basis: n(x) = sum_c N_c B(x - c), B the tensor product of the centred
+quadratic B-spline b (support [-1.5, 1.5]). N is made band-limited once per seed:
+
+1. R: independent Gaussian coefficients on an n^d periodic lattice (n even);
+2. R's coarse part: along every axis, the least-squares (L2) projection of the function
+   sum_i R_i b(x - i) onto the B-splines of twice the spacing, written back in fine
+   coefficients. Cook & DeRose downsample with a 32-tap analysis filter and upsample with
+   the refinement mask (1, 3, 3, 1) / 4; here the projection is solved exactly on the
+   periodic lattice, P = U (U^T G U)^-1 U^T G with U the refinement (upsampling) matrix and
+   G the Gram matrix of the fine B-splines (the quintic B-spline at the integers,
+   (1, 26, 66, 26, 1) / 120);
+3. N = R - coarse(R): what the coarse lattice cannot hold, frequencies in about
+   [1/4, 1/2] cycles per cell (the band the supplement's Sec. 1 clamps with);
+4. N += N shifted by an odd number of cells along every axis, which evens out the
+   variance at even and odd lattice points (the 2005 paper's remedy).
+
+Surface mode is the 2005 paper's 3D noise projected onto the surface: the basis function
+of coefficient c is stretched by 2 along the normal m (it is evaluated at c moved halfway
+towards x along m, i.e. at e = d - m (m.d) / 2 with d = x - c), so the noise integrates
+over a slab along the normal and keeps the band limit on the surface, where slicing the
+solid noise would fold low frequencies in. The stretched kernel's support is the box
+|d_i| <= 1.5 sum_j |delta_ij + m_i m_j|.
+
+`frequency` scales the lattice (cells per unit); octave k of a fractal sum reads the same
+tile at frequency * lacunarity^k with a fractional offset, clamped with its own weight.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import warp as wp
+
+from . import _runtime, clamping
+from .fractal import (
+    check_mode,
+    check_octaves,
+    check_seed,
+    octave_variance_factor,
+    prepare_inputs,
+)
+from .gabor import _finite_positive
+
+# fine-lattice coefficients of a B-spline of twice the spacing: the refinement mask
+REFINE = np.array([1.0, 3.0, 3.0, 1.0]) / 4.0
+# int b(x) b(x - k) dx for k = -2..2: the quintic B-spline at the integers
+GRAM = np.array([1.0, 26.0, 66.0, 26.0, 1.0]) / 120.0
+# fractional offsets between octaves (golden-ratio steps), in tile cells per octave
+OCTAVE_SHIFT = (0.6180339887, 0.4142135624, 0.7320508076)
+# points and normals drawn to measure the surface-mode variance once
+VARIANCE_SAMPLES = 1 << 15
+MAX_TILE = 128
+
+
+# ---------------------------------------------------------------------------------------
+# the tile (numpy)
+
+
+def refine_matrix(n: int) -> np.ndarray:
+    """U (n, n/2): coarse B-spline k (centred at 2k + 1/2) in fine coefficients, periodic."""
+    u = np.zeros((n, n // 2))
+    for k in range(n // 2):
+        for j, c in enumerate(REFINE):
+            u[(2 * k - 1 + j) % n, k] += c
+    return u
+
+
+def gram_matrix(n: int) -> np.ndarray:
+    """G (n, n): inner products of the periodic fine B-splines."""
+    g = np.zeros((n, n))
+    for i in range(n):
+        for k, c in zip(range(-2, 3), GRAM, strict=True):
+            g[i, (i + k) % n] += c
+    return g
+
+
+def coarse_projection(n: int) -> np.ndarray:
+    """P (n, n): fine coefficients -> those of their L2 projection onto the coarse space."""
+    u = refine_matrix(n)
+    g = gram_matrix(n)
+    return u @ np.linalg.solve(u.T @ g @ u, u.T @ g)
+
+
+def _along(matrix: np.ndarray, tile: np.ndarray, axis: int) -> np.ndarray:
+    return np.moveaxis(np.tensordot(matrix, tile, axes=([1], [axis])), 0, axis)
+
+
+def build_tile(n: int, seed: int, dim: int = 3) -> np.ndarray:
+    """The band-limited coefficient tile N, (n,) * dim float64 (steps 1-4 above)."""
+    rng = np.random.default_rng(np.uint64(seed & 0xFFFFFFFFFFFFFFFF))
+    r = rng.standard_normal((n,) * dim)
+    p = coarse_projection(n)
+    coarse = r
+    for axis in range(dim):
+        coarse = _along(p, coarse, axis)
+    tile = r - coarse
+    offset = n // 2 + (1 if (n // 2) % 2 == 0 else 0)
+    return tile + np.roll(tile, -offset, axis=tuple(range(dim)))
+
+
+def tile_variance(tile: np.ndarray) -> float:
+    """Exact spatial variance of n(x) = sum_c N_c B(x - c) over one period of the tile.
+
+    The mean square over a period is N^T (G x ... x G) N / n^d (the Gram matrix of the
+    periodic basis), and the mean is mean(N) because every B integrates to 1.
+    """
+    g = gram_matrix(tile.shape[0])
+    gn = tile
+    for axis in range(tile.ndim):
+        gn = _along(g, gn, axis)
+    return float(np.sum(tile * gn) / tile.size - np.mean(tile) ** 2)
+
+
+def bspline(t: np.ndarray) -> np.ndarray:
+    """The centred quadratic B-spline b(t), support [-1.5, 1.5]."""
+    a = np.abs(t)
+    return np.where(a < 0.5, 0.75 - a * a, np.where(a < 1.5, 0.5 * (1.5 - a) ** 2, 0.0))
+
+
+def reference_evaluate(tile: np.ndarray, x: np.ndarray, normals=None) -> np.ndarray:
+    """Slow numpy sum_c N_c B(x - c) (projected with `normals`); x in lattice units, (M, d).
+
+    The kernels are held to this in tests.
+    """
+    n, dim = tile.shape[0], tile.ndim
+    out = np.zeros(len(x))
+    reach = 1 if normals is None else 4
+    base = np.floor(x + 0.5).astype(np.int64)
+    offsets = np.stack(
+        np.meshgrid(*[np.arange(-reach, reach + 1)] * dim, indexing="ij"), -1
+    ).reshape(-1, dim)
+    for off in offsets:
+        c = base + off
+        d = x - c
+        if normals is not None:
+            d = d - normals * (0.5 * np.sum(normals * d, axis=1))[:, None]
+        w = np.prod(bspline(d), axis=1)
+        out += w * tile[tuple((c % n).T)]
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# kernels
+
+
+@wp.struct
+class WaveletParams:
+    frequency: float
+    octaves: int
+    lacunarity: float
+    gain: float
+    f_min: float
+    f_max: float
+    size: int  # tile cells per axis
+    shift: wp.vec3  # offset between octaves, lattice units
+    taps: int  # 3: the quadratic B-spline's support in cells
+
+
+@wp.func
+def wavelet_wrap(i: int, n: int) -> int:
+    r = i % n
+    if r < 0:
+        r = r + n
+    return r
+
+
+@wp.func
+def wavelet_bspline(t: float) -> float:
+    a = wp.abs(t)
+    if a < 0.5:
+        return 0.75 - a * a
+    if a < 1.5:
+        return 0.5 * (1.5 - a) * (1.5 - a)
+    return 0.0
+
+
+@wp.func
+def wavelet_weights(d: float) -> wp.vec3:
+    # b at d + 1, d, d - 1 for the cells c - 1, c, c + 1 (d = x - c in [-0.5, 0.5))
+    return wp.vec3(0.5 * (0.5 - d) * (0.5 - d), 0.75 - d * d, 0.5 * (0.5 + d) * (0.5 + d))
+
+
+@wp.func
+def wavelet_solid(tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.vec3) -> float:
+    n = prm.size
+    c = wp.vec3(wp.floor(x[0] + 0.5), wp.floor(x[1] + 0.5), wp.floor(x[2] + 0.5))
+    d = x - c
+    wx = wavelet_weights(d[0])
+    wy = wavelet_weights(d[1])
+    wz = wavelet_weights(d[2])
+    ci = int(c[0]) - 1
+    cj = int(c[1]) - 1
+    ck = int(c[2]) - 1
+    total = float(0.0)
+    for a in range(prm.taps):
+        row = wavelet_wrap(ci + a, n) * n
+        for b in range(prm.taps):
+            col = (row + wavelet_wrap(cj + b, n)) * n
+            wab = wx[a] * wy[b]
+            for e in range(prm.taps):
+                total += wab * wz[e] * tile[col + wavelet_wrap(ck + e, n)]
+    return total
+
+
+@wp.func
+def wavelet_planar(tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.vec3) -> float:
+    n = prm.size
+    c = wp.vec2(wp.floor(x[0] + 0.5), wp.floor(x[1] + 0.5))
+    wx = wavelet_weights(x[0] - c[0])
+    wy = wavelet_weights(x[1] - c[1])
+    ci = int(c[0]) - 1
+    cj = int(c[1]) - 1
+    total = float(0.0)
+    for a in range(prm.taps):
+        row = wavelet_wrap(ci + a, n) * n
+        for b in range(prm.taps):
+            total += wx[a] * wy[b] * tile[row + wavelet_wrap(cj + b, n)]
+    return total
+
+
+@wp.func
+def wavelet_projected(
+    tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.vec3, m: wp.vec3
+) -> float:
+    # every basis function stretched by 2 along the unit normal m (module docstring)
+    n = prm.size
+    l1 = wp.abs(m[0]) + wp.abs(m[1]) + wp.abs(m[2])
+    h = wp.vec3(
+        1.5 * (1.0 + wp.abs(m[0]) * l1),
+        1.5 * (1.0 + wp.abs(m[1]) * l1),
+        1.5 * (1.0 + wp.abs(m[2]) * l1),
+    )
+    lo_i = int(wp.ceil(x[0] - h[0]))
+    lo_j = int(wp.ceil(x[1] - h[1]))
+    lo_k = int(wp.ceil(x[2] - h[2]))
+    hi_i = int(wp.floor(x[0] + h[0]))
+    hi_j = int(wp.floor(x[1] + h[1]))
+    hi_k = int(wp.floor(x[2] + h[2]))
+    total = float(0.0)
+    for i in range(lo_i, hi_i + 1):
+        for j in range(lo_j, hi_j + 1):
+            for k in range(lo_k, hi_k + 1):
+                d = x - wp.vec3(float(i), float(j), float(k))
+                e = d - m * (0.5 * wp.dot(m, d))
+                w = wavelet_bspline(e[0]) * wavelet_bspline(e[1]) * wavelet_bspline(e[2])
+                if w > 0.0:
+                    idx = (wavelet_wrap(i, n) * n + wavelet_wrap(j, n)) * n + wavelet_wrap(k, n)
+                    total += w * tile[idx]
+    return total
+
+
+@wp.kernel
+def wavelet_kernel(
+    points: wp.array(dtype=wp.vec3),
+    normals: wp.array(dtype=wp.vec3),
+    footprint_u: wp.array(dtype=wp.vec3),
+    footprint_v: wp.array(dtype=wp.vec3),
+    tile: wp.array(dtype=wp.float32),
+    filtered: int,
+    mode: int,  # 0 planar, 1 solid, 2 surface (projected)
+    prm: WaveletParams,
+    # outputs
+    values: wp.array(dtype=wp.float32),
+):
+    tid = wp.tid()
+    f_c = float(1.0e30)
+    if filtered != 0:
+        f_c = clamping.clamp_nyquist(footprint_u[tid], footprint_v[tid], prm.frequency)
+    m = wp.vec3(0.0)
+    if mode == 2:
+        m = wp.normalize(normals[tid])
+    total = float(0.0)
+    amplitude = float(1.0)
+    scale = prm.frequency
+    for k in range(prm.octaves):
+        # Sec. 1 per octave: its Nyquist frequency is f_c / lacunarity^k
+        w = clamping.clamp_weight(f_c, prm.f_min, prm.f_max)
+        if w > 0.0:
+            x = points[tid] * scale + prm.shift * float(k)
+            v = float(0.0)
+            if mode == 0:
+                v = wavelet_planar(tile, prm, x)
+            elif mode == 1:
+                v = wavelet_solid(tile, prm, x)
+            else:
+                v = wavelet_projected(tile, prm, x, m)
+            total += amplitude * w * v
+        amplitude = amplitude * prm.gain
+        f_c = f_c / prm.lacunarity
+        scale = scale * prm.lacunarity
+    values[tid] = total
+
+
+# ---------------------------------------------------------------------------------------
+# host side
+
+
+class WaveletNoise:
+    """Wavelet noise: a band-limited B-spline tile, fractal sums, frequency clamping.
+
+    Parameters
+    ----------
+    frequency : float
+        Lattice cells per unit of noise space.
+    seed : int
+        Selects the tile (built once, here, in numpy).
+    tile_size : int
+        Even, in [8, 128]: cells per axis of the periodic tile (n^3 floats for solid and
+        surface modes, n^2 for planar).
+    octaves : int in [1, 16]
+    lacunarity : float in (1, 16]
+    gain : float in (0, 1]
+    f_min, f_max : float
+        The clamping band in cycles per lattice cell (supplement Sec. 1: 1/4, 1/2).
+    """
+
+    def __init__(
+        self,
+        frequency: float = 8.0,
+        seed: int = 0,
+        tile_size: int = 64,
+        octaves: int = 1,
+        lacunarity: float = 2.0,
+        gain: float = 0.5,
+        f_min: float = clamping.WAVELET_BAND[0],
+        f_max: float = clamping.WAVELET_BAND[1],
+    ):
+        self.frequency = _finite_positive("frequency", frequency, 0.0, 1.0e6)
+        self.seed = check_seed(seed)
+        if isinstance(tile_size, bool) or not isinstance(tile_size, (int, np.integer)):
+            raise ValueError(f"tile_size: must be an integer, got {tile_size!r}")
+        if tile_size < 8 or tile_size > MAX_TILE or tile_size % 2:
+            raise ValueError(f"tile_size: must be even and in [8, {MAX_TILE}], got {tile_size}")
+        self.tile_size = int(tile_size)
+        self.octaves, self.lacunarity, self.gain = check_octaves(octaves, lacunarity, gain)
+        self.f_min, self.f_max = clamping.check_band(f_min, f_max)
+        self.tile = build_tile(self.tile_size, self.seed, 3)
+        self.tile2 = build_tile(self.tile_size, self.seed, 2)
+        self._tiles: dict[tuple[str, int], wp.array] = {}
+        self._surface_variance: float | None = None
+
+    def constructor_args(self) -> dict:
+        return dict(
+            frequency=self.frequency,
+            seed=self.seed,
+            tile_size=self.tile_size,
+            octaves=self.octaves,
+            lacunarity=self.lacunarity,
+            gain=self.gain,
+            f_min=self.f_min,
+            f_max=self.f_max,
+        )
+
+    def params(self) -> WaveletParams:
+        _runtime.init()
+        prm = WaveletParams()
+        prm.frequency = self.frequency
+        prm.octaves = self.octaves
+        prm.lacunarity = self.lacunarity
+        prm.gain = self.gain
+        prm.f_min = self.f_min
+        prm.f_max = self.f_max
+        prm.size = self.tile_size
+        prm.shift = wp.vec3(*(s * self.tile_size for s in OCTAVE_SHIFT))
+        prm.taps = 3
+        return prm
+
+    def _device_tile(self, planar: bool, dev: str) -> wp.array:
+        key = (dev, int(planar))
+        if key not in self._tiles:
+            data = self.tile2 if planar else self.tile
+            self._tiles[key] = wp.array(
+                np.ascontiguousarray(data, dtype=np.float32).ravel(), dtype=wp.float32, device=dev
+            )
+        return self._tiles[key]
+
+    def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
+        """Noise values at points, clamped per octave when a footprint is given.
+
+        Parameters
+        ----------
+        points : (N, 3) float, or (N, 2) in planar mode
+        normals : (N, 3) float, required in surface mode (the projection direction)
+        footprint : (N, 3, 2) float, or (N, 2, 2) in planar mode, optional
+            Columns are the 1-sigma axes of the Gaussian pixel filter in noise space.
+            None evaluates the unclamped noise.
+        mode : {"planar", "solid", "surface"}
+        device : Warp device name; None means CUDA when present, else every CPU core.
+
+        Returns
+        -------
+        values : (N,) float32
+        """
+        pts, nrm, fp = prepare_inputs(points, normals, footprint, mode)
+        dev = _runtime.resolve_device(device)
+        n = pts.shape[0]
+        values = wp.empty(n, dtype=wp.float32, device=dev)
+        if n == 0:
+            return values.numpy()
+
+        def put(arr):
+            return wp.array(np.ascontiguousarray(arr, dtype=np.float32), dtype=wp.vec3, device=dev)
+
+        placeholder = wp.zeros(1, dtype=wp.vec3, device=dev)
+        per_point = [
+            put(pts),
+            put(nrm) if nrm is not None else placeholder,
+            put(fp[:, :, 0]) if fp is not None else placeholder,
+            put(fp[:, :, 1]) if fp is not None else placeholder,
+        ]
+        mode_id = {"planar": 0, "solid": 1, "surface": 2}[mode]
+        tile = self._device_tile(mode == "planar", dev)
+        load(dev)
+        # the tile is shared by every point: not sliced per CPU chunk
+        shared = [tile, int(fp is not None), mode_id, self.params()]
+        _runtime.launch_points(wavelet_kernel, n, per_point, shared, [values], dev)
+        return values.numpy()
+
+    def variance(self, mode: str = "solid") -> float:
+        """Variance of the unclamped noise (all octaves).
+
+        Solid and planar: exact over the tile's period (`tile_variance`). Surface (the
+        projected noise): measured once on VARIANCE_SAMPLES random points and normals
+        (standard error about 1 %). An octave sum multiplies it by sum_k gain^(2k): the
+        octaves read disjoint bands of the tile and are nearly uncorrelated.
+        """
+        check_mode(mode)
+        if mode == "planar":
+            v = tile_variance(self.tile2)
+        elif mode == "solid":
+            v = tile_variance(self.tile)
+        else:
+            if self._surface_variance is None:
+                one = WaveletNoise(frequency=1.0, seed=self.seed, tile_size=self.tile_size)
+                rng = np.random.default_rng(0x5EED)
+                pts = rng.uniform(0.0, self.tile_size, (VARIANCE_SAMPLES, 3))
+                nrm = rng.standard_normal((VARIANCE_SAMPLES, 3))
+                vals = one.evaluate(pts, normals=nrm, mode="surface", device="cpu")
+                self._surface_variance = float(np.var(vals.astype(np.float64)))
+            v = self._surface_variance
+        return v * octave_variance_factor(self.octaves, self.gain)
+
+
+def load(device=None) -> None:
+    """Compile and load the wavelet kernel once for `device` (before threads launch it)."""
+    _runtime.load_modules([sys.modules[__name__]], _runtime.resolve_device(device))
