@@ -13,8 +13,8 @@ direction d(x, y), the hit P = o + t d, t = -o_y / d_y, and the ray-plane Jacobi
 dP/dx = t (dd/dx - d (n . dd/dx) / (n . d)) (the same for y), the footprint's columns are
 the 1-sigma axes of the pixel filter, J = 0.5 [dP/dx, dP/dy].
 
-Per distance band (the image's bottom, middle and top thirds of rows: near, mid, far)
-it prints, in units of the noise's standard deviation sigma:
+Per distance band (the nearest, middle and farthest thirds of the pixels by the distance
+to their hit: near, mid, far) it prints, in units of the noise's standard deviation sigma:
 
 * rmse: RMS difference to the reference (aliasing and lost detail both count);
 * var: var(image) / var(reference), the ratio of the reference's variance kept; above 1
@@ -155,16 +155,12 @@ def reference(noise, cam: Camera, spp: int, mode: str, seed: int = 1, batch: int
     return mean, var / np.maximum(count - 1, 1)
 
 
-def band_rows(cam: Camera) -> dict[str, np.ndarray]:
-    """Masks (n,) of the near (bottom), mid and far (top) thirds of the image rows."""
-    _, py = cam.pixel_grid()
-    third = cam.height_px / 3.0
-    row = py - 0.5
-    return {
-        "far": row < third,
-        "mid": (row >= third) & (row < 2 * third),
-        "near": row >= 2 * third,
-    }
+def band_masks(cam: Camera) -> dict[str, np.ndarray]:
+    """Masks (n,) of the near, mid and far thirds of the pixels by hit distance."""
+    p, _ = footprints(cam)
+    dist = np.linalg.norm(p - np.array([0.0, cam.height, 0.0]), axis=1)
+    lo, hi = np.quantile(dist, [1.0 / 3.0, 2.0 / 3.0])
+    return {"near": dist < lo, "mid": (dist >= lo) & (dist < hi), "far": dist >= hi}
 
 
 def band_stats(img: np.ndarray, ref: np.ndarray, mc_var: np.ndarray, sigma: float, mask):
@@ -214,7 +210,7 @@ def measure(cam: Camera, noises: dict, spp: int, mode: str = "solid", log=None):
     images : dict noise -> (reference, unfiltered, filtered), each (height_px, width)
     """
     p, fp = footprints(cam)
-    bands = band_rows(cam)
+    bands = band_masks(cam)
     rows, images = [], {}
     shape = (cam.height_px, cam.width)
     for name, noise in noises.items():
@@ -243,7 +239,7 @@ def band_ranges(cam: Camera, frequency: float) -> dict[str, tuple[float, float, 
     dist = np.linalg.norm(p - np.array([0.0, cam.height, 0.0]), axis=1)
     cycles = 2.0 * np.linalg.norm(fp, axis=1).max(axis=1) * frequency
     out = {}
-    for band, mask in band_rows(cam).items():
+    for band, mask in band_masks(cam).items():
         out[band] = (
             float(dist[mask].min()),
             float(dist[mask].max()),
