@@ -236,6 +236,30 @@ def test_gabor_fractal_variance_and_shared_footprint():
     assert vf.var() == pytest.approx(want_f, rel=0.08)
 
 
+def test_fractal_wraps_baselines_and_factories():
+    pts = np.random.default_rng(4).uniform(0.0, 40.0, (60_000, 3))
+    frac = Fractal(WaveletNoise(frequency=1.0, seed=2, tile_size=16), octaves=3, gain=0.7)
+    assert [layer.frequency for layer in frac.layers] == [1.0, 2.0, 4.0]
+    v = frac.evaluate(pts, device="cpu").astype(np.float64)
+    assert v.var() == pytest.approx(frac.variance(), rel=0.05)
+    # a factory gets each octave's frequency and seed; a footprint clamps each octave
+    made = []
+
+    def factory(frequency, seed):
+        made.append((frequency, seed))
+        return PerlinNoise(frequency=frequency, seed=seed)
+
+    perlin = Fractal(factory, octaves=2, lacunarity=3.0, frequency=1.5, seed=10)
+    assert made == [(1.5, 10), (4.5, 11)]
+    f_c = np.full(len(pts), 0.95)  # octave 0 unclamped, octave 1 sees 0.95 / 3
+    fp = footprint_for(f_c, 1.5)
+    got = perlin.evaluate(pts, footprint=fp, device="cpu")
+    w1 = clamping.clamp_weights([0.95 / 3.0], 0.25, 0.95)[0]
+    want = PerlinNoise(frequency=1.5, seed=10).evaluate(pts, device="cpu")
+    want = want + 0.5 * w1 * PerlinNoise(frequency=4.5, seed=11).evaluate(pts, device="cpu")
+    np.testing.assert_allclose(got, want, atol=2e-6)
+
+
 # ---------------------------------------------------------------------------------------
 # argument checks
 
