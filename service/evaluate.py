@@ -1,9 +1,9 @@
-"""From request parameters to values: noise construction, transforms, fractal sums, chunks.
+"""From request parameters to values: noise construction, transforms, chunks.
 
-No noise math lives here: each layer is a `warp_kernels` noise object, and this module only
-composes them (an affine map into noise space, a weighted sum of octaves) and schedules the
-evaluation in bounded chunks, so that memory stays bounded and a timed-out request stops
-at the next chunk boundary.
+No noise math lives here: the noise is a `warp_kernels` object (octaves included: the
+core's `Fractal`, or the baselines' own octave sums); this module maps points, normals
+and footprints into noise space and evaluates in bounded chunks, so that memory stays
+bounded and a timed-out request stops at the next chunk boundary.
 """
 
 from __future__ import annotations
@@ -73,74 +73,92 @@ def affine(transform, dim: int) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 @dataclass
-class Layered:
-    """A fractal sum of noise layers: sum_k gain^k * noise_k(lacunarity^k * x)."""
+class Composed:
+    """A core noise object (GaborNoise, Fractal, PerlinNoise, WaveletNoise) seen through an
+    object-to-noise transform, with the request's filter switch."""
 
-    layers: list  # noise objects, one per octave
-    scales: list[float]  # lacunarity^k
-    weights: list[float]  # gain^k
+    noise: object
     transform: tuple[np.ndarray, np.ndarray] | None
     filter: bool
 
-    def variance(self, mode: str, truncated: bool = False) -> float | None:
-        """Analytic variance of the sum (independent layers), None where a layer has none."""
-        total = 0.0
-        for noise, w in zip(self.layers, self.weights, strict=True):
-            if not hasattr(noise, "variance"):
-                return None
-            try:
-                v = noise.variance(mode, truncated=truncated)
-            except TypeError:
-                v = noise.variance(mode)
-            total += w * w * v
-        return total
+    def layers(self) -> list[tuple[object, float]]:
+        """(noise, weight) per separately built octave: a Fractal's layers, else itself."""
+        if isinstance(self.noise, warp_kernels.Fractal):
+            return [(layer, self.noise.gain**k) for k, layer in enumerate(self.noise.layers)]
+        return [(self.noise, 1.0)]
+
+    def variance(self, mode: str, truncated: bool = False) -> float:
+        """Variance of the unfiltered noise (all octaves); the transform does not change it.
+
+        Gabor noise's is analytic (with the truncation loss when asked); Perlin and wavelet
+        noise have no truncation, and their own `variance` says how it is obtained.
+        """
+        if truncated and all(isinstance(n, warp_kernels.GaborNoise) for n, _ in self.layers()):
+            return float(self.noise.variance(mode, truncated=True))
+        return float(self.noise.variance(mode))
+
+    def has_spectrum(self) -> bool:
+        return all(hasattr(n, "power_spectrum") for n, _ in self.layers())
 
     def power_spectrum(self, xi: np.ndarray) -> np.ndarray:
-        """S(xi) of the sum in object space: sum_k w_k^2 S(A^-T xi / L^k) / (L^k)^n / |det A|.
+        """S(xi) in object space: sum_k w_k^2 S_k(A^-T xi) / |det A| (independent octaves).
 
-        xi : (M, n) float64. Layer k at L^k x has the spectrum S(xi / L^k) / L^(k n).
+        xi : (M, n) float64, n = 2 planar, 3 solid.
         """
-        n = xi.shape[1]
         det = 1.0
         if self.transform is not None:
             a = self.transform[0]
             xi = xi @ np.linalg.inv(a)  # rows: (A^-T xi)^T = xi^T A^-1
             det = abs(float(np.linalg.det(a)))
         total = np.zeros(len(xi))
-        for noise, s, w in zip(self.layers, self.scales, self.weights, strict=True):
-            total += w * w * noise.power_spectrum(xi / s) / s**n
+        for noise, w in self.layers():
+            total += w * w * noise.power_spectrum(xi)
         return total / det
 
 
-def build(params: NoiseParams, dim: int, period=None, max_octaves: int = 16) -> Layered:
-    """Noise layers for `params`; `period` (noise space) overrides params.period.
+def build(params: NoiseParams, dim: int, period=None, max_octaves: int = 16) -> Composed:
+    """The core noise object for `params`; `period` (noise space) overrides params.period.
 
-    Layer k is evaluated at L^k x, so its own period is L^k times the requested one: then
-    the sum repeats with the requested period for any lacunarity.
+    Gabor octaves are the core's `Fractal` (octave k: frequency F0 lacunarity^k, seed + k,
+    each filtered analytically with the same footprint); Perlin and wavelet noise sum
+    their octaves in their own kernels. A parameter the chosen type does not take is a
+    422 rather than silently ignored.
     """
     if params.octaves > max_octaves:
         raise Problem(422, f"octaves: at most {max_octaves} on this server", field="noise.octaves")
     cls = noise_class(params.type)
     accepted = set(inspect.signature(cls).parameters)
-    args = {k: getattr(params, k) for k in _NOISE_ARGS if k in accepted}
+    for name in sorted(params.model_fields_set & (set(_NOISE_ARGS) | {"tile_size"})):
+        if name not in accepted and getattr(params, name) is not None:
+            raise Problem(
+                422, f"{name}: not a parameter of {params.type} noise", field=f"noise.{name}"
+            )
+    if period is not None and "period" not in accepted:
+        raise Problem(422, f"tileable: {params.type} noise takes no period", field="tileable")
+    args = {k: getattr(params, k) for k in (*_NOISE_ARGS, "tile_size") if k in accepted}
+    args = {k: v for k, v in args.items() if v is not None or k == "period"}
     if period is not None:
         args["period"] = period
-    base_period = args.get("period")
-    layers, scales, weights = [], [], []
-    for k in range(params.octaves):
-        scale = params.lacunarity**k
-        layer_args = dict(args)
-        if "seed" in accepted:
-            layer_args["seed"] = params.seed + k
-        if base_period is not None:
-            layer_args["period"] = (np.asarray(base_period, dtype=np.float64) * scale).tolist()
-        layers.append(cls(**layer_args))
-        scales.append(scale)
-        weights.append(params.gain**k)
-    return Layered(layers, scales, weights, affine(params.transform, dim), params.filter)
+    try:
+        if params.type == "gabor":
+            noise = warp_kernels.GaborNoise(**args)
+            if params.octaves > 1:
+                noise = warp_kernels.Fractal(
+                    noise, octaves=params.octaves, lacunarity=params.lacunarity, gain=params.gain
+                )
+        else:
+            noise = cls(
+                **args, octaves=params.octaves, lacunarity=params.lacunarity, gain=params.gain
+            )
+    except ValueError as exc:  # the core's own checks: "<field>: ..."
+        message = str(exc)
+        head = message.partition(": ")[0]
+        field = f"noise.{head}" if head.isidentifier() else "noise"
+        raise Problem(422, message, field=field) from exc
+    return Composed(noise, affine(params.transform, dim), params.filter)
 
 
-def to_noise_space(noise: Layered, points, normals, footprint):
+def to_noise_space(noise: Composed, points, normals, footprint):
     """Apply the object-to-noise map: p -> A p + t, n -> A^-T n, J -> A J."""
     if noise.transform is None:
         return points, normals, footprint
@@ -169,7 +187,7 @@ def array_source(points, normals=None, footprint=None):
 
 
 def evaluate(
-    noise: Layered,
+    noise: Composed,
     n: int,
     fetch,
     mode: str,
@@ -185,7 +203,7 @@ def evaluate(
 
     Returns
     -------
-    values : (n,) float32; with one layer and no transform exactly what the core's
+    values : (n,) float32; without a transform exactly what the core object's
         `evaluate` returns for the same arrays.
     """
     values = np.zeros(n, dtype=np.float32)
@@ -197,12 +215,7 @@ def evaluate(
         if not noise.filter:
             fp = None
         p, nr, fp = to_noise_space(noise, p, nr, fp)
-        for layer, s, w in zip(noise.layers, noise.scales, noise.weights, strict=True):
-            ps = p if s == 1.0 else p * s
-            fs = fp if (fp is None or s == 1.0) else fp * s
-            v = layer.evaluate(ps, normals=nr, footprint=fs, mode=mode, device=device)
-            if len(noise.layers) == 1:
-                values[start:stop] = v
-            else:
-                values[start:stop] += np.float32(w) * v
+        values[start:stop] = noise.noise.evaluate(
+            p, normals=nr, footprint=fp, mode=mode, device=device
+        )
     return values

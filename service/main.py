@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import sys
 
 import numpy as np
 from fastapi import FastAPI
@@ -32,8 +33,16 @@ log = logging.getLogger("service")
 
 
 def warm_up(device: str) -> None:
-    """Load the kernels for `device` and evaluate each mode once, filtered and not."""
+    """Load the kernels for `device` and evaluate each mode once, filtered and not.
+
+    Other noise families (perlin, wavelet), once `warp_kernels` exports them, are loaded
+    through their module's `load(device)` too, so that no request compiles anything.
+    """
     gabor.load(device)
+    for kind in evaluate.available_types():
+        module = sys.modules.get(evaluate.noise_class(kind).__module__)
+        if module is not None and module is not gabor and callable(getattr(module, "load", None)):
+            module.load(device)
     rng = np.random.default_rng(0)
     g = warp_kernels.GaborNoise()
     for mode, dim in (("planar", 2), ("solid", 3), ("surface", 3)):

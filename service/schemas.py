@@ -84,16 +84,19 @@ def _det3(m) -> float:
 
 
 class NoiseParams(BaseModel):
-    """The noise: `GaborNoise`'s arguments, its type, a fractal sum and a transform.
+    """The noise: its type, the core constructor's arguments, octaves and a transform.
 
-    A fractal sum adds `octaves` layers: layer k is the noise with seed + k evaluated at
-    lacunarity^k times the point (its footprint scaled alike), weighted by gain^k.
+    `type` gabor takes the `GaborNoise` arguments; perlin and wavelet take `frequency`
+    (lattice cells per unit) and `seed` (wavelet also `tile_size`); an argument the type
+    does not take is refused. Octaves: sum_k gain^k noise_k, octave k at frequency
+    F0 lacunarity^k (Gabor: the core's `Fractal`, seed + k; Perlin and wavelet: their own
+    in-kernel sums). Fields left out keep the core's defaults.
     """
 
     model_config = Finite
 
     type: Literal["gabor", "perlin", "wavelet"] = Field(
-        "gabor", description="Noise family; perlin and wavelet answer 422 until built."
+        "gabor", description="Noise family (those this build has: see /v1/info)."
     )
     frequency: float = Field(4.0, gt=0.0, le=1.0e6, description="F0, cycles per unit.")
     bandwidth: float = Field(1.0, gt=0.0, le=8.0, description="Kernel bandwidth B, octaves.")
@@ -109,6 +112,9 @@ class NoiseParams(BaseModel):
     seed: int = Field(0, ge=0, le=2**63 - 1)
     period: Period = Field(None, description="Repeat the noise with this period along each axis.")
     band: float = Field(1.0, gt=0.0, le=8.0, description="Octaves spanned by 'band'.")
+    tile_size: int | None = Field(
+        None, ge=8, le=128, multiple_of=2, description="Wavelet noise: cells per tile axis."
+    )
     octaves: int = Field(1, ge=1, le=16, description="Layers of the fractal sum.")
     lacunarity: float = Field(2.0, gt=1.0, le=16.0, description="Frequency ratio of layers.")
     gain: float = Field(0.5, gt=0.0, le=1.0, description="Amplitude ratio of layers.")

@@ -289,6 +289,6 @@ async def evaluate_mesh(request: Request) -> Response:
 def _sigma(noise, mode: str, values: np.ndarray) -> float:
     """The analytic standard deviation of the unfiltered noise (else the values' own)."""
     var = noise.variance(mode)
-    if var is None or not var > 0:
+    if not var > 0:
         var = float(np.var(values)) or 1.0
     return float(np.sqrt(var))

@@ -18,7 +18,7 @@ router = APIRouter(prefix="/v1", tags=["spectrum"])
 SPECTRUM_CHUNK = 1024
 
 
-def spectrum_grid(req: SpectrumRequest, noise: evaluate.Layered, cancel=None):
+def spectrum_grid(req: SpectrumRequest, noise: evaluate.Composed, cancel=None):
     """(axis (size,), power (size, size) [row = xi_y, column = xi_x]) of the noise.
 
     Evaluated in chunks of grid points, so that memory stays bounded and a timed-out
@@ -51,11 +51,11 @@ def spectrum_grid(req: SpectrumRequest, noise: evaluate.Layered, cancel=None):
     summary="Analytic power spectrum and variance",
     description=(
         "S(xi) on a size x size grid over [-max_frequency, max_frequency]^2 (xi_z = 0 in "
-        "solid mode), summed over octaves (layer k: gain^(2k) S(xi / L^k) / L^(k n)) and "
-        "mapped to object space by the transform. JSON gives the grid and the analytic "
-        "variance; PNG (16-bit grey) maps log10(S / max S) from [-dynamic_range, 0] to "
-        "[0, 1], row 0 at xi_y = -max_frequency, and carries the variance in the "
-        "X-Gabortex-Variance header."
+        "solid mode), summed over octaves (octave k: gain^(2k) S_k(xi), S_k the spectrum "
+        "of the octave at frequency F0 L^k) and mapped to object space by the transform. "
+        "JSON gives the grid and the analytic variance; PNG (16-bit grey) maps "
+        "log10(S / max S) from [-dynamic_range, 0] to [0, 1], row 0 at "
+        "xi_y = -max_frequency, and carries the variance in the X-Gabortex-Variance header."
     ),
     response_model=SpectrumResponse,
     responses={200: {"content": {"image/png": {"schema": {"type": "string"}}}}},
@@ -75,7 +75,7 @@ async def analyse_spectrum(request: Request) -> Response:
     check_count(req.size, st.settings.max_spectrum_size, "size", "grid points per side")
     dim = 2 if req.mode == "planar" else 3
     noise = evaluate.build(req.noise, dim, max_octaves=st.settings.max_octaves)
-    if not all(hasattr(layer, "power_spectrum") for layer in noise.layers):
+    if not noise.has_spectrum():
         raise Problem(
             422, f"type: {req.noise.type} noise has no analytic spectrum", field="noise.type"
         )

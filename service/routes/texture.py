@@ -24,8 +24,9 @@ are half a texel: J = diag(du / 2, dv / 2), mapped into noise space by the trans
 must then be diagonal), so that the image repeats seamlessly at its edges.
 
 PNG (8- or 16-bit grey) maps a value x to clamp(1/2 + x / (6 sigma), 0, 1), where sigma is
-the analytic standard deviation of the unfiltered noise (sigma^2 = sum over octaves of
-gain^(2k) Var, `GaborNoise.variance("planar")`): +-3 sigma spans black to white. EXR and
+the standard deviation of the unfiltered noise, all octaves (sigma^2 = sum over octaves of
+gain^(2k) Var_k: `variance("planar")` of the noise object, analytic for Gabor noise,
+measured once for Perlin and wavelet noise): +-3 sigma spans black to white. EXR and
 TIFF hold the raw float32 values, one channel.
 """
 
@@ -102,8 +103,7 @@ async def render_texture(request: Request) -> Response:
             f"impulses: at most {st.settings.max_impulses:g} on this server",
             field="noise.impulses",
         )
-    probe = evaluate.build(req.noise.model_copy(update={"octaves": 1}), 2)
-    period = tile_period(req, probe.transform) if req.tileable else None
+    period = tile_period(req, evaluate.affine(req.noise.transform, 2)) if req.tileable else None
     noise = evaluate.build(req.noise, 2, period=period, max_octaves=st.settings.max_octaves)
 
     def work(cancel):
@@ -113,7 +113,7 @@ async def render_texture(request: Request) -> Response:
         pixels = values.reshape(req.height, req.width)
         if req.format == "png":
             var = noise.variance("planar")
-            if var is None or not var > 0:
+            if not var > 0:
                 var = float(np.var(values)) or 1.0
             pixels = formats.grey(pixels, float(np.sqrt(var)))
         return formats.image_bytes(pixels, req.format, req.bit_depth)

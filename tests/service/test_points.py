@@ -10,7 +10,7 @@ import pytest
 from svc_helpers import app_client, assert_problem, from_npy, npy, rng_points
 
 import warp_kernels
-from warp_kernels import GaborNoise
+from warp_kernels import Fractal, GaborNoise, PerlinNoise, WaveletNoise
 
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
 
@@ -108,18 +108,19 @@ def test_multipart_surface_with_normals_and_footprint(client):
     )
 
 
-def test_fractal_sum_is_the_weighted_octave_sum(client):
+def test_octaves_are_the_cores_fractal_sum(client):
     p = rng_points(100, seed=8)
     j = np.tile(0.01 * np.eye(3)[:, :2], (100, 1, 1))
     noise = {**NOISE, "octaves": 3, "lacunarity": 2.5, "gain": 0.6}
     r = post_json(client, {"noise": noise, "points": p.tolist(), "footprint": j.tolist()})
     assert r.status_code == 200, r.text
-    want = np.zeros(100, dtype=np.float32)
-    for k in range(3):
-        s = 2.5**k
-        layer = core(p * s, footprint=j * s, seed=NOISE["seed"] + k)
-        want += np.float32(0.6**k) * layer
-    np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
+    fractal = Fractal(GaborNoise(**NOISE), octaves=3, lacunarity=2.5, gain=0.6)
+    got = np.float32(r.json()["values"])
+    np.testing.assert_array_equal(got, fractal.evaluate(p, footprint=j, device="cpu"))
+    # and that is sum_k gain^k octave_k, octave k at F0 L^k with seed + k
+    layers = [core(p, footprint=j, frequency=3.0 * 2.5**k, seed=7 + k) for k in range(3)]
+    by_hand = sum(0.6**k * layers[k].astype(np.float64) for k in range(3))
+    np.testing.assert_allclose(got, by_hand, atol=1e-6)
 
 
 def test_scale_offset_transform_moves_points_into_noise_space(client):
@@ -157,11 +158,39 @@ def test_matrix_transform_maps_normals_by_inverse_transpose(client):
     assert np.abs(got - wrong).max() > 1e-2  # transforming normals like points differs
 
 
-@pytest.mark.skipif(hasattr(warp_kernels, "PerlinNoise"), reason="perlin exists now")
-def test_perlin_not_available_yet(client):
-    r = post_json(client, {"noise": {"type": "perlin"}, "points": [[0, 0, 0]]})
+@pytest.mark.parametrize("kind", ["perlin", "wavelet"])
+def test_baseline_noises_equal_the_core(client, kind):
+    cls = {"perlin": PerlinNoise, "wavelet": WaveletNoise}[kind]
+    p = rng_points(150, seed=12)
+    j = np.tile(0.05 * np.eye(3)[:, :2], (150, 1, 1))
+    noise = {"type": kind, "frequency": 5.0, "seed": 3, "octaves": 3, "gain": 0.6}
+    r = post_json(client, {"noise": noise, "points": p.tolist(), "footprint": j.tolist()})
+    assert r.status_code == 200, r.text
+    want = cls(frequency=5.0, seed=3, octaves=3, gain=0.6).evaluate(p, footprint=j, device="cpu")
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
+    assert want.std() > 0.01
+    r = post_json(client, {"noise": {"type": kind, "bandwidth": 2.0}, "points": [[0, 0, 0]]})
+    assert "not a parameter" in assert_problem(r, 422, "noise.bandwidth")["detail"]
+
+
+def test_wavelet_tile_size_reaches_the_core(client):
+    p = rng_points(50, seed=13)
+    noise = {"type": "wavelet", "frequency": 3.0, "tile_size": 16}
+    r = post_json(client, {"noise": noise, "points": p.tolist()})
+    want = WaveletNoise(frequency=3.0, tile_size=16).evaluate(p, device="cpu")
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
+    r = post_json(client, {"noise": {**noise, "tile_size": 15}, "points": p.tolist()})
+    assert_problem(r, 422, "noise.tile_size")
+    r = post_json(client, {"noise": {"tile_size": 16}, "points": p.tolist()})
+    assert_problem(r, 422, "noise.tile_size")  # gabor noise has no tile
+
+
+def test_a_type_the_core_lacks_is_not_available(client, monkeypatch):
+    monkeypatch.delattr(warp_kernels, "WaveletNoise")
+    r = post_json(client, {"noise": {"type": "wavelet"}, "points": [[0, 0, 0]]})
     body = assert_problem(r, 422, "noise.type")
     assert "not available" in body["detail"]
+    assert client.get("/v1/info").json()["noise_types"] == ["gabor", "perlin"]
 
 
 @pytest.mark.parametrize(

@@ -10,7 +10,7 @@ import OpenImageIO as oiio
 import pytest
 from svc_helpers import app_client, assert_problem
 
-from warp_kernels import GaborNoise
+from warp_kernels import GaborNoise, WaveletNoise
 
 NOISE = {"frequency": 6.0, "impulses": 8.0, "seed": 5}
 
@@ -98,6 +98,16 @@ def test_tileable_repeats_with_the_extent(client):
     assert np.abs(shifted - plain.ravel()).max() > 0.1  # without tileable it does not repeat
 
 
+def test_wavelet_texture_png_uses_its_variance(client):
+    noise = {"type": "wavelet", "frequency": 8.0, "seed": 2}
+    r = render(client, noise=noise, width=16, height=8, format="png", bit_depth=16)
+    pts, fp = texels(16, 8, [0, 0, 1, 1])
+    w = WaveletNoise(frequency=8.0, seed=2)
+    values = w.evaluate(pts, footprint=fp, mode="planar", device="cpu").astype(np.float64)
+    want = np.clip(0.5 + values / (6 * np.sqrt(w.variance("planar"))), 0, 1) * 65535
+    assert np.abs(decode(r.content, "png").ravel() - want).max() <= 0.5 + 1e-6
+
+
 def test_tileable_octaves_and_scale_transform_repeat(client):
     noise = {
         **NOISE,
@@ -162,6 +172,11 @@ def test_texture_errors():
             },
         )
         assert_problem(r, 422, "noise.transform")
+        r = c.post(
+            "/v1/texture",
+            json={"width": 4, "height": 4, "tileable": True, "noise": {"type": "perlin"}},
+        )
+        assert_problem(r, 422, "tileable")
         r = c.post("/v1/texture", json=[1, 2])
         assert_problem(r, 422, "body")
         r = c.post("/v1/texture", content=b"width=4", headers={"content-type": "text/plain"})
