@@ -6,11 +6,11 @@ resets the server's peak-RSS counter (Linux `clear_refs`), posts the points as a
 
 - the server's RSS before the request and its peak during it (VmHWM), and the growth
   relative to request + response bytes (the issue's aim: a few times);
-- the request's wall time and points/s, next to the core's own `GaborNoise.evaluate`
-  throughput in this process on the same device (service overhead).
+- the request's wall time and points/s (best of --repeat), next to the core's own
+  `GaborNoise.evaluate` throughput in this process on the same device (service overhead).
 
 Usage: python benchmarks/bench_service_memory.py [--points 4000000] [--filtered]
-       [--dtype float32|float64] [--device cpu]
+       [--dtype float32|float64] [--device cpu] [--repeat 2]
 """
 
 from __future__ import annotations
@@ -85,6 +85,7 @@ def main() -> None:
     parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     parser.add_argument("--filtered", action="store_true", help="send a footprint too")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--repeat", type=int, default=2, help="best of this many timings")
     args = parser.parse_args()
 
     rng = np.random.default_rng(0)
@@ -133,6 +134,16 @@ def main() -> None:
             r.raise_for_status()
             values = np.load(io.BytesIO(r.content))
             assert values.shape == (args.points,) and values.dtype == np.float32
+            for _ in range(args.repeat - 1):  # best of several: this box may be shared
+                t0 = time.perf_counter()
+                again = client.post(
+                    "/v1/noise/points",
+                    data={"params": json.dumps({"noise": {}, "mode": "solid"})},
+                    files=parts,
+                    headers={"accept": "application/x-npy"},
+                )
+                wall = min(wall, time.perf_counter() - t0)
+                again.raise_for_status()
     finally:
         proc.terminate()
         proc.wait(30)
@@ -145,7 +156,7 @@ def main() -> None:
     if args.filtered:
         fp = np.tile(0.01 * np.eye(3, 2), (args.points, 1, 1))
     core_s = float("inf")
-    for _ in range(2):  # best of two: this box is shared
+    for _ in range(args.repeat):
         t0 = time.perf_counter()
         direct = GaborNoise().evaluate(points, footprint=fp, device=args.device)
         core_s = min(core_s, time.perf_counter() - t0)
