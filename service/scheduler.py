@@ -44,6 +44,7 @@ class Scheduler:
         self.startup_timeout_s = startup_timeout_s
         self.admitted = 0
         self.ready = asyncio.Event()
+        self.settled = asyncio.Event()  # start-up ended, ready or failed
         self.failed: str | None = None
         self._pool = ThreadPoolExecutor(workers, thread_name_prefix="gabortex-eval")
         self._cancels: set[threading.Event] = set()  # of the evaluations not yet finished
@@ -61,7 +62,10 @@ class Scheduler:
             self.failed = f"{type(exc).__name__}: {exc}"
             log.exception("start-up failed; /readyz stays 503")
             raise
-        self.ready.set()
+        else:
+            self.ready.set()
+        finally:
+            self.settled.set()  # wakes the requests waiting for start-up either way
 
     async def submit(self, fn, *args):
         """Run fn(*args, cancel=event) in a worker; 429 when full, 503 past the time limit."""
@@ -120,14 +124,14 @@ class Scheduler:
     async def _wait_ready(self) -> None:
         if self.ready.is_set():
             return
-        if self.failed:
-            raise Problem(503, f"kernels failed to load: {self.failed}", kind="not-ready")
         try:
-            await asyncio.wait_for(self.ready.wait(), self.startup_timeout_s)
+            await asyncio.wait_for(self.settled.wait(), self.startup_timeout_s)
         except TimeoutError:
             raise Problem(
                 503, "kernels are still loading", kind="not-ready", headers={"Retry-After": "5"}
             ) from None
+        if self.failed:
+            raise Problem(503, f"kernels failed to load: {self.failed}", kind="not-ready")
 
     def shutdown(self) -> None:
         """Stop: queued work is dropped, running work stops at its next chunk."""

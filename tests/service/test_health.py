@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import threading
 
 import numpy as np
@@ -12,6 +13,7 @@ from svc_helpers import app_client, assert_problem, rng_points
 import service.main
 import warp_kernels
 from service.config import Settings
+from service.problems import Problem
 from warp_kernels import GaborNoise
 
 
@@ -47,11 +49,28 @@ def test_readyz_is_503_until_kernels_are_warm(monkeypatch):
 
 
 def test_failed_start_up_is_reported(monkeypatch):
+    release = threading.Event()
+
     def broken(device):
+        assert release.wait(60)
         raise RuntimeError("no compiler")
 
     monkeypatch.setattr(service.main, "warm_up", broken)
     with app_client() as c:
+        # a request already waiting for start-up is answered when it fails, not left hanging
+        sched = c.app.state.scheduler
+        waiting = c.portal.start_task_soon(sched.submit, lambda cancel: pytest.fail("must not run"))
+
+        async def admitted():  # yields to the loop until the request is in (no timed waits)
+            while sched.admitted < 1:
+                await asyncio.sleep(0)
+
+        c.portal.call(admitted)
+        assert not sched.settled.is_set()
+        release.set()
+        with pytest.raises(Problem) as err:
+            waiting.result(timeout=60)
+        assert err.value.status == 503 and "no compiler" in err.value.detail
         r = c.post("/v1/noise/points", json={"points": [[0, 0, 0]]})
         body = assert_problem(r, 503)
         assert "no compiler" in body["detail"]
