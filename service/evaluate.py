@@ -116,7 +116,13 @@ class Composed:
         return total / det
 
 
-def build(params: NoiseParams, dim: int, period=None, max_octaves: int = 16) -> Composed:
+def build(
+    params: NoiseParams,
+    dim: int,
+    period=None,
+    max_octaves: int = 16,
+    max_impulses: float = float("inf"),
+) -> Composed:
     """The core noise object for `params`; `period` (noise space) overrides params.period.
 
     Gabor octaves are the core's `Fractal` (octave k: frequency F0 lacunarity^k, seed + k,
@@ -126,6 +132,10 @@ def build(params: NoiseParams, dim: int, period=None, max_octaves: int = 16) -> 
     """
     if params.octaves > max_octaves:
         raise Problem(422, f"octaves: at most {max_octaves} on this server", field="noise.octaves")
+    if params.impulses > max_impulses:
+        raise Problem(
+            422, f"impulses: at most {max_impulses:g} on this server", field="noise.impulses"
+        )
     cls = noise_class(params.type)
     accepted = set(inspect.signature(cls).parameters)
     for name in sorted(params.model_fields_set & (set(_NOISE_ARGS) | {"tile_size"})):

@@ -162,8 +162,12 @@ async def evaluate_points(request: Request) -> Response:
         raise Problem(422, "normals: required in surface mode", field="normals")
     if footprint is not None:
         check_array(footprint, "footprint", (dim, 2), n)
-    noise = evaluate.build(params.noise, dim, max_octaves=st.settings.max_octaves)
-    _check_impulses(params.noise, st.settings)
+    noise = evaluate.build(
+        params.noise,
+        dim,
+        max_octaves=st.settings.max_octaves,
+        max_impulses=st.settings.max_impulses,
+    )
 
     def work(cancel):
         return evaluate.evaluate(
@@ -179,15 +183,6 @@ async def evaluate_points(request: Request) -> Response:
     values = await st.scheduler.submit(work)
     _counted(request, "points", n * params.noise.octaves)
     return await values_response(values, request.headers.get("accept"))
-
-
-def _check_impulses(noise, settings) -> None:
-    if noise.impulses > settings.max_impulses:
-        raise Problem(
-            422,
-            f"impulses: at most {settings.max_impulses:g} on this server",
-            field="noise.impulses",
-        )
 
 
 @router.post(
@@ -236,8 +231,9 @@ async def evaluate_mesh(request: Request) -> Response:
         data = await part.read()
     finally:
         await form.close()
-    noise = evaluate.build(params.noise, 3, max_octaves=st.settings.max_octaves)
-    _check_impulses(params.noise, st.settings)
+    noise = evaluate.build(
+        params.noise, 3, max_octaves=st.settings.max_octaves, max_impulses=st.settings.max_impulses
+    )
     vertices, normals, faces = await asyncio.to_thread(
         formats.load_mesh, data, fmt, st.settings.max_vertices, st.settings.max_faces
     )

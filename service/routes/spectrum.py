@@ -74,7 +74,9 @@ async def analyse_spectrum(request: Request) -> Response:
     req = validate(SpectrumRequest, data)
     check_count(req.size, st.settings.max_spectrum_size, "size", "grid points per side")
     dim = 2 if req.mode == "planar" else 3
-    noise = evaluate.build(req.noise, dim, max_octaves=st.settings.max_octaves)
+    noise = evaluate.build(
+        req.noise, dim, max_octaves=st.settings.max_octaves, max_impulses=st.settings.max_impulses
+    )
     if not noise.has_spectrum():
         raise Problem(
             422, f"type: {req.noise.type} noise has no analytic spectrum", field="noise.type"

@@ -97,14 +97,14 @@ async def render_texture(request: Request) -> Response:
     req = validate(TextureRequest, data)
     n = req.width * req.height
     check_count(n, st.settings.max_image_pixels, "width", "pixels")
-    if req.noise.impulses > st.settings.max_impulses:
-        raise Problem(
-            422,
-            f"impulses: at most {st.settings.max_impulses:g} on this server",
-            field="noise.impulses",
-        )
     period = tile_period(req, evaluate.affine(req.noise.transform, 2)) if req.tileable else None
-    noise = evaluate.build(req.noise, 2, period=period, max_octaves=st.settings.max_octaves)
+    noise = evaluate.build(
+        req.noise,
+        2,
+        period=period,
+        max_octaves=st.settings.max_octaves,
+        max_impulses=st.settings.max_impulses,
+    )
 
     def work(cancel):
         values = evaluate.evaluate(

@@ -88,6 +88,8 @@ def test_spectrum_errors():
         assert_problem(c.post("/v1/spectrum", json={"size": 2}), 422, "size")
         r = c.post("/v1/spectrum", json={"noise": {"lacunarity": 1.0}})
         assert_problem(r, 422, "noise.lacunarity")
+        r = c.post("/v1/spectrum", json={"size": 5, "noise": {"impulses": 500}})
+        assert_problem(r, 422, "noise.impulses")
         r = c.post("/v1/spectrum", json={"size": 5, "noise": {"type": "perlin"}})
         assert "no analytic spectrum" in assert_problem(r, 422, "noise.type")["detail"]
         assert c.post("/v1/spectrum", json={"size": 5}).status_code == 200
