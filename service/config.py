@@ -42,7 +42,18 @@ class Settings(BaseSettings):
     workers: int = Field(1, ge=1, description="Evaluations run at the same time.")
     request_timeout_s: float = Field(120.0, gt=0.0)
     startup_timeout_s: float = Field(600.0, gt=0.0)
-    chunk_points: int = Field(262_144, ge=1, description="Points per evaluation chunk.")
+    chunk_points: int | None = Field(
+        None,
+        ge=1,
+        description="Points per evaluation chunk; unset: 262144 on the CPU, 4194304 on CUDA "
+        "(one launch per chunk there, so bigger chunks keep the GPU busy).",
+    )
+
+    def chunk_for(self, device: str) -> int:
+        """Points per chunk on `device`: bounded memory, yet launches big enough to pay."""
+        if self.chunk_points is not None:
+            return self.chunk_points
+        return 262_144 if device.startswith("cpu") else 4_194_304
 
     def limits(self) -> dict:
         """The limits as shown by `/v1/info`."""

@@ -68,6 +68,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             settings.startup_timeout_s,
         )
         app.state.device = device
+        app.state.chunk = settings.chunk_for(device)
         app.state.scheduler = scheduler
         metrics.device.labels(device).set(1)
         metrics.queue_limit.set(settings.queue_depth)

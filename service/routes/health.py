@@ -50,7 +50,7 @@ async def get_info(request: Request) -> dict:
         "version": __version__,
         "devices": [st.device],
         "ready": st.scheduler.ready.is_set(),
-        "limits": st.settings.limits(),
+        "limits": {**st.settings.limits(), "chunk_points": st.chunk},
         "noise_types": evaluate.available_types(),
         "modes": ["planar", "solid", "surface"],
         "mesh_formats": ["obj", "ply", "stl", "off", "glb"],

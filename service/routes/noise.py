@@ -176,7 +176,7 @@ async def evaluate_points(request: Request) -> Response:
             evaluate.array_source(points, normals, footprint),
             mode,
             st.device,
-            st.settings.chunk_points,
+            st.chunk,
             cancel,
         )
 
@@ -265,7 +265,7 @@ async def evaluate_mesh(request: Request) -> Response:
             evaluate.array_source(vertices, use_normals, footprint),
             params.mode,
             st.device,
-            st.settings.chunk_points,
+            st.chunk,
             cancel,
         )
 

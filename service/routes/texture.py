@@ -108,7 +108,7 @@ async def render_texture(request: Request) -> Response:
 
     def work(cancel):
         values = evaluate.evaluate(
-            noise, n, texel_source(req), "planar", st.device, st.settings.chunk_points, cancel
+            noise, n, texel_source(req), "planar", st.device, st.chunk, cancel
         )
         pixels = values.reshape(req.height, req.width)
         if req.format == "png":

@@ -111,6 +111,7 @@ def test_info_shows_limits_from_settings_and_environment(monkeypatch):
         info = c.get("/v1/info").json()
         assert info["limits"]["max_points"] == 1234
         assert info["limits"]["max_octaves"] == 4
+        assert info["limits"]["chunk_points"] == 262_144  # the CPU's default
         assert info["devices"] == ["cpu"]
         assert info["version"] == "0.1.0"
         assert "gabor" in info["noise_types"]
