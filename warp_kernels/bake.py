@@ -1,0 +1,380 @@
+"""Baking filtered Gabor noise into a mesh's UV space, with padding across UV seams.
+
+Each triangle is rasterised in UV space: a texel belongs to the triangle whose UV image
+holds its centre (ties go to the highest face index, so the result is deterministic). The
+texel takes the solid or surface noise at its 3D point, filtered with its own footprint:
+the UV-to-surface Jacobian [dP/du, dP/dv] of its triangle times the texel's size 1/R and
+the Gaussian texel filter's sigma 0.5 texel,
+
+    J = 0.5 [dP/du / R, dP/dv / R],   Sigma_f = J J^T,
+
+the baking analogue of the pixel footprint J = 0.5 [dP/dx, dP/dy] of `raycast.py`.
+Texels outside every chart are then filled by `padding` rounds of dilation (each empty
+texel with valid 8-neighbours takes their mean), so that bilinear lookups and mip-maps near
+chart borders read noise, not background. Meshes without UVs are unwrapped by xatlas.
+
+Texture rows run top to bottom: row j holds v = 1 - (j + 0.5) / R (OpenGL-style uvs, v up,
+as trimesh loads them; glTF's image origin is the top-left corner).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from . import _runtime
+from .gabor import GaborNoise
+from .raycast import check_mesh
+
+MODES = ("solid", "surface")
+MAX_RESOLUTION = 8192
+MAX_PADDING = 64
+TEXEL_SIGMA = 0.5  # the Gaussian texel filter, in texels
+
+
+@dataclass
+class BakeResult:
+    """A baked texture and the mesh it belongs to.
+
+    texture : (R, R) float32 raw noise values (padding included; 0 where nothing reached)
+    mask : (R, R) bool, texels whose centre lies in a UV triangle
+    padded_mask : (R, R) bool, mask plus the texels filled by padding
+    points : (R, R, 3) float32, each covered texel's 3D point (NaN elsewhere)
+    uvs : (V', 2) float32, the uvs used (the given ones, or xatlas')
+    vertices : (V', 3) float64 and faces : (F', 3) int32 of the mesh the uvs index: the
+        input mesh, or xatlas' remapped one (vertices split along seams)
+    vertex_map : (V',) int64, for each output vertex the input vertex it came from
+    timings : seconds: unwrap, rasterize, noise, padding, total
+    """
+
+    texture: np.ndarray
+    mask: np.ndarray
+    padded_mask: np.ndarray
+    points: np.ndarray
+    uvs: np.ndarray
+    vertices: np.ndarray
+    faces: np.ndarray
+    vertex_map: np.ndarray
+    vertex_normals: np.ndarray | None = None
+    timings: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------
+# helpers
+
+
+@wp.func
+def bake_edge(a: wp.vec2, b: wp.vec2, p: wp.vec2) -> float:
+    # twice the signed area of (a, b, p)
+    return (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
+
+
+@wp.func
+def bake_texel_xy(uv: wp.vec2, resolution: int) -> wp.vec2:
+    # uv to texel coordinates: x right, y down (row 0 at v = 1)
+    r = float(resolution)
+    return wp.vec2(uv[0] * r, (1.0 - uv[1]) * r)
+
+
+@wp.func
+def bake_barycentric(a: wp.vec2, b: wp.vec2, c: wp.vec2, p: wp.vec2) -> wp.vec3:
+    area = bake_edge(a, b, c)
+    if area == 0.0:
+        return wp.vec3(-1.0)
+    return wp.vec3(bake_edge(b, c, p), bake_edge(c, a, p), bake_edge(a, b, p)) / area
+
+
+# ---------------------------------------------------------------------------------------
+# kernels
+
+
+@wp.kernel
+def bake_cover_kernel(
+    faces: wp.array(dtype=wp.vec3i),
+    uvs: wp.array(dtype=wp.vec2),
+    resolution: int,
+    # outputs
+    texel_face: wp.array(dtype=wp.int32),
+):
+    # one triangle: every texel centre inside its UV image claims it (face index + 1)
+    tid = wp.tid()
+    tri = faces[tid]
+    a = bake_texel_xy(uvs[tri[0]], resolution)
+    b = bake_texel_xy(uvs[tri[1]], resolution)
+    c = bake_texel_xy(uvs[tri[2]], resolution)
+    if bake_edge(a, b, c) == 0.0:
+        return
+    x0 = wp.max(0, int(wp.floor(wp.min(a[0], wp.min(b[0], c[0])) - 0.5)))
+    x1 = wp.min(resolution - 1, int(wp.ceil(wp.max(a[0], wp.max(b[0], c[0])) - 0.5)))
+    y0 = wp.max(0, int(wp.floor(wp.min(a[1], wp.min(b[1], c[1])) - 0.5)))
+    y1 = wp.min(resolution - 1, int(wp.ceil(wp.max(a[1], wp.max(b[1], c[1])) - 0.5)))
+    for y in range(y0, y1 + 1):
+        for x in range(x0, x1 + 1):
+            w = bake_barycentric(a, b, c, wp.vec2(float(x) + 0.5, float(y) + 0.5))
+            if w[0] >= -1.0e-6 and w[1] >= -1.0e-6 and w[2] >= -1.0e-6:
+                wp.atomic_max(texel_face, y * resolution + x, tid + 1)
+
+
+@wp.kernel
+def bake_texel_kernel(
+    texel_index: wp.array(dtype=wp.int32),
+    texel_face: wp.array(dtype=wp.int32),
+    vertices: wp.array(dtype=wp.vec3),
+    faces: wp.array(dtype=wp.vec3i),
+    uvs: wp.array(dtype=wp.vec2),
+    vertex_normals: wp.array(dtype=wp.vec3),
+    has_normals: int,
+    resolution: int,
+    sigma: float,
+    # outputs
+    texel_p: wp.array(dtype=wp.vec3),
+    texel_n: wp.array(dtype=wp.vec3),
+    texel_j0: wp.array(dtype=wp.vec3),
+    texel_j1: wp.array(dtype=wp.vec3),
+):
+    # one covered texel: its 3D point, normal and footprint on the triangle that claimed it
+    tid = wp.tid()
+    k = texel_index[tid]
+    tri = faces[texel_face[k] - 1]
+    x = k % resolution
+    y = k // resolution
+    uv0 = uvs[tri[0]]
+    uv1 = uvs[tri[1]]
+    uv2 = uvs[tri[2]]
+    centre = wp.vec2(float(x) + 0.5, float(y) + 0.5)
+    w = bake_barycentric(
+        bake_texel_xy(uv0, resolution),
+        bake_texel_xy(uv1, resolution),
+        bake_texel_xy(uv2, resolution),
+        centre,
+    )
+    p0 = vertices[tri[0]]
+    p1 = vertices[tri[1]]
+    p2 = vertices[tri[2]]
+    e0 = p0 - p2
+    e1 = p1 - p2
+    # [e0 e1] = [dP/du dP/dv] [f0 f1]: invert the 2x2 uv edge matrix
+    f0 = uv0 - uv2
+    f1 = uv1 - uv2
+    det = f0[0] * f1[1] - f1[0] * f0[1]
+    dpdu = (e0 * f1[1] - e1 * f0[1]) / det
+    dpdv = (e1 * f0[0] - e0 * f1[0]) / det
+    n = wp.normalize(wp.cross(e0, e1))
+    if has_normals != 0:
+        ni = (
+            w[0] * vertex_normals[tri[0]]
+            + w[1] * vertex_normals[tri[1]]
+            + w[2] * vertex_normals[tri[2]]
+        )
+        if wp.length(ni) > 0.0:
+            n = wp.normalize(ni)
+    scale = sigma / float(resolution)
+    texel_p[tid] = w[0] * p0 + w[1] * p1 + w[2] * p2
+    texel_n[tid] = n
+    texel_j0[tid] = dpdu * scale
+    texel_j1[tid] = dpdv * scale
+
+
+@wp.kernel
+def bake_dilate_kernel(
+    values: wp.array2d(dtype=wp.float32),
+    valid: wp.array2d(dtype=wp.int32),
+    # outputs
+    values_out: wp.array2d(dtype=wp.float32),
+    valid_out: wp.array2d(dtype=wp.int32),
+):
+    # one round of padding: an empty texel takes the mean of its valid 8-neighbours
+    y, x = wp.tid()
+    if valid[y, x] != 0:
+        values_out[y, x] = values[y, x]
+        valid_out[y, x] = 1
+        return
+    h = values.shape[0]
+    w = values.shape[1]
+    total = float(0.0)
+    count = int(0)
+    for dy in range(-1, 2):
+        for dx in range(-1, 2):
+            yy = y + dy
+            xx = x + dx
+            if yy >= 0 and yy < h and xx >= 0 and xx < w:
+                if valid[yy, xx] != 0:
+                    total += values[yy, xx]
+                    count += 1
+    if count > 0:
+        values_out[y, x] = total / float(count)
+        valid_out[y, x] = 1
+    else:
+        values_out[y, x] = 0.0
+        valid_out[y, x] = 0
+
+
+# ---------------------------------------------------------------------------------------
+# host side
+
+
+def load(device=None) -> None:
+    """Compile and load the bake kernels (and the noise's) once for `device`."""
+    from . import gabor
+
+    dev = _runtime.resolve_device(device)
+    _runtime.load_modules([sys.modules[__name__], gabor], dev)
+
+
+def _check_int(name: str, value, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name}: must be an integer, got {value!r}")
+    if not lo <= int(value) <= hi:
+        raise ValueError(f"{name}: must be in [{lo}, {hi}], got {value!r}")
+    return int(value)
+
+
+def unwrap(vertices, faces, resolution: int = 1024, padding: int = 4):
+    """xatlas charts and packing: (vertex_map (V',), faces (F', 3) int32, uvs (V', 2)).
+
+    Charts are packed for a `resolution`-texel atlas with `padding` texels between them, so
+    that dilation has room to work before two charts meet.
+    """
+    import xatlas
+
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(
+        np.ascontiguousarray(vertices, dtype=np.float32),
+        np.ascontiguousarray(faces, dtype=np.uint32),
+    )
+    pack = xatlas.PackOptions()
+    pack.resolution = int(resolution)
+    pack.padding = int(padding)
+    atlas.generate(xatlas.ChartOptions(), pack)
+    if atlas.atlas_count != 1:  # pragma: no cover - xatlas grows a single atlas here
+        raise ValueError("uvs: xatlas could not pack the charts into one texture")
+    vmap, idx, uv = atlas[0]
+    return vmap.astype(np.int64), idx.astype(np.int32), uv.astype(np.float32)
+
+
+def bake(
+    vertices,
+    faces,
+    noise: GaborNoise,
+    resolution: int = 1024,
+    mode: str = "solid",
+    uvs=None,
+    vertex_normals=None,
+    padding: int = 4,
+    filtered: bool = True,
+    device=None,
+) -> BakeResult:
+    """Bake noise into a (resolution x resolution) texture in the mesh's UV space.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    noise : GaborNoise
+    resolution : texels per side R
+    mode : {"solid", "surface"}; surface uses `vertex_normals` (else face normals)
+    uvs : (V, 2) float, optional; None unwraps the mesh with xatlas
+    padding : rounds of dilation past the chart borders (texels)
+    filtered : False bakes the unfiltered noise
+
+    Returns
+    -------
+    BakeResult (texture (R, R) float32, mask, padded_mask, points, uvs, vertices, faces)
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    if not isinstance(noise, GaborNoise):
+        raise ValueError("noise: expected a GaborNoise")
+    res = _check_int("resolution", resolution, 1, MAX_RESOLUTION)
+    pad = _check_int("padding", padding, 0, MAX_PADDING)
+    v, f, nrm, uv = check_mesh(vertices, faces, vertex_normals, uvs)
+    dev = _runtime.resolve_device(device)
+    load(dev)
+    timings = {"unwrap": 0.0, "rasterize": 0.0, "noise": 0.0, "padding": 0.0}
+    t_start = time.perf_counter()
+
+    vmap = np.arange(len(v), dtype=np.int64)
+    if uv is None:
+        vmap, f, uv = unwrap(v, f, res, max(1, pad))
+        v = v[vmap]
+        nrm = nrm[vmap] if nrm is not None else None
+    timings["unwrap"] = time.perf_counter() - t_start
+
+    t0 = time.perf_counter()
+    w_vertices = wp.array(v.astype(np.float32), dtype=wp.vec3, device=dev)
+    w_faces = wp.array(f, dtype=wp.vec3i, device=dev)
+    w_uvs = wp.array(uv.astype(np.float32), dtype=wp.vec2, device=dev)
+    w_normals = wp.array(
+        (nrm if nrm is not None else np.zeros((1, 3))).astype(np.float32), dtype=wp.vec3, device=dev
+    )
+    texel_face = wp.zeros(res * res, dtype=wp.int32, device=dev)
+    wp.launch(
+        bake_cover_kernel,
+        dim=len(f),
+        inputs=[w_faces, w_uvs, res],
+        outputs=[texel_face],
+        device=dev,
+    )
+    covered = np.flatnonzero(texel_face.numpy() > 0).astype(np.int32)
+    n = len(covered)
+    outs = [wp.empty(n, dtype=wp.vec3, device=dev) for _ in range(4)]
+    shared = [texel_face, w_vertices, w_faces, w_uvs, w_normals, int(nrm is not None), res]
+    shared.append(TEXEL_SIGMA)
+    w_index = wp.array(covered, dtype=wp.int32, device=dev)
+    _runtime.launch_points(bake_texel_kernel, n, [w_index], shared, outs, dev)
+    p, nn, j0, j1 = (o.numpy() for o in outs)
+    timings["rasterize"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    fp = np.stack([j0, j1], axis=-1) if filtered else None
+    if n == 0:
+        vals = np.zeros(0, dtype=np.float32)
+    elif mode == "solid":
+        vals = noise.evaluate(p, footprint=fp, mode="solid", device=dev)
+    else:
+        vals = noise.evaluate(p, nn, footprint=fp, mode="surface", device=dev)
+    timings["noise"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    texture = np.zeros(res * res, dtype=np.float32)
+    texture[covered] = vals
+    mask = np.zeros(res * res, dtype=bool)
+    mask[covered] = True
+    points = np.full((res * res, 3), np.nan, dtype=np.float32)
+    points[covered] = p
+    padded, padded_mask = dilate(texture.reshape(res, res), mask.reshape(res, res), pad, dev)
+    timings["padding"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+    return BakeResult(
+        texture=padded,
+        mask=mask.reshape(res, res),
+        padded_mask=padded_mask,
+        points=points.reshape(res, res, 3),
+        uvs=uv.astype(np.float32),
+        vertices=v,
+        faces=f,
+        vertex_map=vmap,
+        vertex_normals=nrm,
+        timings=timings,
+    )
+
+
+def dilate(values, mask, rounds: int, device=None) -> tuple[np.ndarray, np.ndarray]:
+    """`rounds` of padding: (values (R, R) float32, valid (R, R) bool) grown by 1 texel each."""
+    dev = _runtime.resolve_device(device)
+    load(dev)
+    a = wp.array(np.ascontiguousarray(values, dtype=np.float32), device=dev)
+    m = wp.array(np.ascontiguousarray(mask, dtype=np.int32), device=dev)
+    b = wp.empty_like(a)
+    mb = wp.empty_like(m)
+    for _ in range(rounds):
+        wp.launch(bake_dilate_kernel, dim=a.shape, inputs=[a, m], outputs=[b, mb], device=dev)
+        a, b, m, mb = b, a, mb, m
+    return a.numpy(), m.numpy().astype(bool)
+
+
+__all__ = ["BakeResult", "MODES", "bake", "dilate", "unwrap"]
