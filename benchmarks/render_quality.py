@@ -54,11 +54,9 @@ def sphere_scene(size: int):
     return vertices, np.asarray(mesh.faces), normals, camera
 
 
-SCENES = {
-    # frequencies: a few pixels per cycle up close, many cycles per pixel far away
-    "plane": (plane_scene, GaborNoise(frequency=2.0, bandwidth=1.0, impulses=16.0, seed=3)),
-    "sphere": (sphere_scene, GaborNoise(frequency=12.0, bandwidth=1.0, impulses=16.0, seed=5)),
-}
+# noise frequency per 192 pixels of image: the same pixels per cycle at every --size
+# (plane: ~8 px per cycle at the bottom row; sphere: ~4 px per cycle at its centre)
+SCENES = {"plane": (plane_scene, 2.0, 3), "sphere": (sphere_scene, 24.0, 5)}
 
 
 def bands(depth: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
@@ -72,7 +70,8 @@ def bands(depth: np.ndarray, valid: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def measure(name: str, size: int, ref_spp: int, device: str) -> dict:
-    make, noise = SCENES[name]
+    make, frequency, seed = SCENES[name]
+    noise = GaborNoise(frequency=frequency * size / 192, bandwidth=1.0, impulses=16.0, seed=seed)
     vertices, faces, normals, camera = make(size)
     mesh = raycast.RayMesh(vertices, faces, normals, device=device)
     sigma = raycast.noise_sigma(noise, "surface")
@@ -102,6 +101,7 @@ def measure(name: str, size: int, ref_spp: int, device: str) -> dict:
         "scene": name,
         "size": size,
         "ref_spp": ref_spp,
+        "frequency": noise.frequency,
         "seconds": {"reference": t_ref, "filtered": t_fil, "unfiltered": t_unf},
         "bands": rows,
         "passes": rows["far"]["ratio"] <= 0.25,

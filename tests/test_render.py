@@ -60,6 +60,11 @@ def test_world_from_camera_is_a_rigid_frame_looking_at_the_target():
     corner = rays["direction"][1] @ r
     half = math.tan(math.radians(cam.fov_deg) / 2)
     np.testing.assert_allclose(corner, [-half, half, 1.0], atol=1e-12)
+    # pbrt-v4's offset rays: one pixel right, one pixel down (film y is image-down)
+    step = cam.pixel_scale()
+    np.testing.assert_allclose(rays["rx_direction"] - rays["direction"], [step * m[:3, 0]] * 2)
+    np.testing.assert_allclose(rays["ry_direction"] - rays["direction"], [-step * m[:3, 1]] * 2)
+    np.testing.assert_array_equal(rays["rx_origin"], rays["origin"])
 
 
 def test_frame_mesh_sees_the_whole_mesh_from_three_quarters():
@@ -290,3 +295,30 @@ def test_bad_colormaps_and_lights():
         raycast.Colormap(stops=((1.0, (1, 1, 1)), (0.0, (0, 0, 0))))
     with pytest.raises(ValueError, match="^light.direction"):
         raycast.Light(direction=(0, 0, 0))
+
+
+def test_progress_counts_tile_passes_and_can_cancel():
+    v, f, n = sphere(1)
+    cam = Camera(position=(0, 0, 4.0), look_at=(0, 0, 0), width=16, height=16)
+    mesh = raycast.RayMesh(v, f, n, device=DEV)
+    calls = []
+    r = raycast.render_mesh(
+        mesh,
+        GaborNoise(),
+        cam,
+        spp=3,
+        tile_pixels=64,
+        progress=lambda done, total: calls.append((done, total)),
+    )
+    assert calls == [(k, 12) for k in range(1, 13)]  # 4 tiles of 4 rows, 3 samples each
+    assert r.camera == cam
+
+    class Cancelled(Exception):
+        pass
+
+    def cancel(done, total):
+        if done == 2:
+            raise Cancelled
+
+    with pytest.raises(Cancelled):
+        raycast.render_mesh(mesh, GaborNoise(), cam, spp=3, tile_pixels=64, progress=cancel)

@@ -684,7 +684,9 @@ def _shade_values(noise, mode, ctx, filtered, sigma_px, dev):
     idx = np.flatnonzero(mask)
     full = np.zeros(mask.shape[0], dtype=np.float32)
     if len(idx):
-        hit = {k: ctx[k].numpy()[idx] for k in ("p", "n", "dpdx", "dpdy", "uv", "duvdx", "duvdy")}
+        # copy back only what this mode's noise reads
+        keys = {"uv": ("uv", "duvdx", "duvdy"), "solid": ("p", "dpdx", "dpdy")}
+        hit = {k: ctx[k].numpy()[idx] for k in keys.get(mode, ("p", "n", "dpdx", "dpdy"))}
         fp = footprints(hit, mode, sigma_px) if filtered else None
         if mode == "uv":
             v = noise.evaluate(hit["uv"], footprint=fp, mode="planar", device=dev)
