@@ -240,10 +240,23 @@ def test_filtered_samples_split_the_pixel_filter():
 
 
 def test_film_samples_are_gaussian_with_the_pixel_filters_sigma():
-    s = raycast.film_samples(500, 100, 0, 64, 0.5, seed=1).reshape(-1, 2)
+    pixels = np.arange(4000)
+    s = np.concatenate([raycast.film_samples(pixels, k, 0.5, seed=1) for k in range(16)])
     assert abs(float(s.mean())) < 0.01
     np.testing.assert_allclose(s.std(axis=0), 0.5, rtol=0.03)
-    assert np.all(raycast.film_samples(10, 100, 0, 1, 0.5) == 0)
+    # a pixel's samples are low-discrepancy: their mean is much closer to 0 than iid's
+    per_pixel = np.stack([raycast.film_samples(pixels, k, 0.5, seed=1) for k in range(16)])
+    assert per_pixel.mean(axis=0).std() < 0.5 * 0.5 / np.sqrt(16)
+
+
+def test_film_kernel_matches_its_numpy_twin():
+    cam = Camera(width=37, height=11)
+    for spp, sample in ((1, 0), (8, 5)):
+        p = raycast.film_positions(cam, 100, 200, sample, spp, 0.5, 7, DEV).numpy()
+        pix = np.arange(100, 300)
+        centre = np.stack([pix % 37 + 0.5, pix // 37 + 0.5], 1)
+        want = centre + (raycast.film_samples(pix, sample, 0.5, seed=7) if spp > 1 else 0)
+        np.testing.assert_allclose(p, want, atol=2e-4)
 
 
 def test_non_finite_and_huge_derivatives_are_sanitized():

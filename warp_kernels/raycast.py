@@ -44,6 +44,8 @@ MAX_SPP = 4096
 # filtered long before, and it keeps grazing hits finite
 MAX_DERIVATIVE_DIAGONALS = 1.0e3
 PLASTIC = 1.32471795724474602596  # R2 low-discrepancy sequence (Roberts 2018)
+R2_ALPHA0 = wp.constant(1.0 / PLASTIC)
+R2_ALPHA1 = wp.constant(1.0 / PLASTIC**2)
 
 
 @dataclass(frozen=True)
@@ -173,6 +175,35 @@ def ray_bary_delta(e0: wp.vec3, e1: wp.vec3, dp: wp.vec3) -> wp.vec2:
 
 
 @wp.func
+def ray_hash(v: wp.uint32) -> wp.uint32:
+    # PCG output permutation (Jarzynski & Olano 2020); `film_hash` is its numpy twin
+    state = v * wp.uint32(747796405) + wp.uint32(2891336453)
+    word = ((state >> ((state >> wp.uint32(28)) + wp.uint32(4))) ^ state) * wp.uint32(277803737)
+    return (word >> wp.uint32(22)) ^ word
+
+
+@wp.func
+def ray_unit(h: wp.uint32) -> float:
+    # the top 24 bits as a float in [0, 1)
+    return float(h >> wp.uint32(8)) * (1.0 / 16777216.0)
+
+
+@wp.func
+def ray_film_offset(pixel: int, sample: int, key: wp.uint32, sigma: float) -> wp.vec2:
+    # a rotated R2 point (Cranley-Patterson, per pixel), Box-Muller to N(0, sigma^2)
+    h0 = ray_hash(wp.uint32(pixel) ^ key)
+    h1 = ray_hash(h0)
+    k = float(sample) + 0.5
+    u0 = ray_unit(h0) + k * R2_ALPHA0
+    u1 = ray_unit(h1) + k * R2_ALPHA1
+    u0 = u0 - wp.floor(u0)
+    u1 = u1 - wp.floor(u1)
+    r = sigma * wp.sqrt(-2.0 * wp.log(wp.max(1.0 - u0, 1.0e-7)))
+    theta = 2.0 * wp.pi * u1
+    return wp.vec2(r * wp.cos(theta), r * wp.sin(theta))
+
+
+@wp.func
 def ray_colormap(table: wp.array(dtype=wp.vec4), count: int, x: float) -> wp.vec3:
     first = table[0]
     if x <= first[0]:
@@ -189,6 +220,27 @@ def ray_colormap(table: wp.array(dtype=wp.vec4), count: int, x: float) -> wp.vec
 
 # ---------------------------------------------------------------------------------------
 # kernels
+
+
+@wp.kernel
+def ray_film_kernel(
+    first: int,
+    width: int,
+    sample: int,
+    jitter: int,
+    key: wp.uint32,
+    sigma: float,
+    # outputs
+    p_film: wp.array(dtype=wp.vec2),
+):
+    # film position of one pixel's sample: the centre, or a Gaussian offset from it
+    tid = wp.tid()
+    pixel = first + tid
+    centre = wp.vec2(float(pixel % width) + 0.5, float(pixel // width) + 0.5)
+    offset = wp.vec2(0.0)
+    if jitter != 0:
+        offset = ray_film_offset(pixel, sample, key, sigma)
+    p_film[tid] = centre + offset
 
 
 @wp.kernel
@@ -431,23 +483,50 @@ def _check_rgb(name: str, value) -> np.ndarray:
     return c
 
 
-def film_samples(n_pixels: int, width: int, first: int, spp: int, sigma: float, seed: int = 0):
-    """Film offsets (spp, n, 2) float32 for pixels first..first+n, drawn from N(0, sigma^2).
+def film_hash(v) -> np.ndarray:
+    """numpy twin of `ray_hash` (PCG output permutation) on uint32 arrays."""
+    with np.errstate(over="ignore"):  # uint32 arithmetic wraps, as in the kernel
+        state = np.asarray(v, dtype=np.uint32) * np.uint32(747796405) + np.uint32(2891336453)
+        shift = (state >> np.uint32(28)) + np.uint32(4)
+        word = ((state >> shift) ^ state) * np.uint32(277803737)
+        return (word >> np.uint32(22)) ^ word
 
-    A 2D R2 low-discrepancy sequence, rotated per pixel (Cranley-Patterson) and mapped by
-    Box-Muller: the mean over samples converges faster than with independent draws. One
-    sample (spp = 1) is the pixel centre.
+
+def film_key(seed: int) -> int:
+    """The per-render hash key of the film sampler (any Python int seed)."""
+    folded = np.uint32((int(seed) ^ (int(seed) >> 32)) & 0xFFFFFFFF)
+    return int(film_hash(folded))
+
+
+def film_samples(pixels, sample: int, sigma: float, seed: int = 0) -> np.ndarray:
+    """Film offsets (n, 2) of sample `sample` of the given pixels: slow twin of the kernel.
+
+    A 2D R2 low-discrepancy sequence (Roberts 2018), rotated per pixel by a hash
+    (Cranley-Patterson) and mapped by Box-Muller to N(0, sigma^2 I): the mean over a
+    pixel's samples converges faster than with independent draws.
     """
-    if spp == 1:
-        return np.zeros((1, n_pixels, 2), dtype=np.float32)
-    rng = np.random.default_rng([seed, first])
-    rot = rng.random((n_pixels, 2))
-    alpha = np.array([1.0 / PLASTIC, 1.0 / PLASTIC**2])
-    k = (np.arange(spp, dtype=np.float64) + 0.5)[:, None, None]
-    u = np.mod(rot[None] + k * alpha[None, None], 1.0)
-    r = sigma * np.sqrt(-2.0 * np.log1p(-u[..., 0]))
-    theta = 2.0 * np.pi * u[..., 1]
-    return np.stack([r * np.cos(theta), r * np.sin(theta)], -1).astype(np.float32)
+    h0 = film_hash(np.asarray(pixels, dtype=np.uint32) ^ np.uint32(film_key(seed)))
+    h1 = film_hash(h0)
+    k = sample + 0.5
+    u0 = np.mod((h0 >> 8) / 16777216.0 + k / PLASTIC, 1.0)
+    u1 = np.mod((h1 >> 8) / 16777216.0 + k / PLASTIC**2, 1.0)
+    r = sigma * np.sqrt(-2.0 * np.log(np.maximum(1.0 - u0, 1e-7)))
+    return np.stack([r * np.cos(2 * np.pi * u1), r * np.sin(2 * np.pi * u1)], -1)
+
+
+def film_positions(
+    camera: Camera, first: int, n: int, sample: int, spp: int, sigma: float, seed: int, device: str
+):
+    """(n,) wp.vec2 film positions of pixels first..first+n for one sample, on the device."""
+    p_film = wp.empty(n, dtype=wp.vec2, device=device)
+    wp.launch(
+        ray_film_kernel,
+        dim=n,
+        inputs=[first, camera.width, sample, int(spp > 1), wp.uint32(film_key(seed)), sigma],
+        outputs=[p_film],
+        device=device,
+    )
+    return p_film
 
 
 def render(
@@ -530,7 +609,6 @@ def render_mesh(
     timings = {"bvh_build": 0.0, "ray_cast": 0.0, "noise": 0.0, "shade": 0.0}
     width, height = cam.width, cam.height
     n_pix = width * height
-    centres = cam.pixel_centres()
     if tile_pixels is None:
         tile_pixels = n_pix if not dev.startswith("cpu") else 1 << 18
     tile_pixels = max(width, (tile_pixels // width) * width)  # whole rows
@@ -595,10 +673,9 @@ def render_mesh(
                 ("depth", wp.float32),
             ]
         }
-        offsets = film_samples(n, width, first, spp, pos_sigma, seed)
         for s in range(spp):
             t0 = time.perf_counter()
-            p_film = wp.array(centres[first:stop] + offsets[s], dtype=wp.vec2, device=dev)
+            p_film = film_positions(cam, first, n, s, spp, pos_sigma, seed, dev)
             _runtime.launch_points(ray_cast_kernel, n, [p_film], geometry, list(ctx.values()), dev)
             t1 = time.perf_counter()
             values = _shade_values(noise, mode, ctx, filtered, fp_sigma, dev)
