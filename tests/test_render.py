@@ -151,25 +151,33 @@ def test_uv_differentials_of_a_fronto_parallel_quad():
     np.testing.assert_allclose(ctx["duvdy"][hit], np.tile([0, -s / 2], (hit.sum(), 1)), atol=1e-6)
 
 
-def test_uv_mode_is_planar_noise_over_uv_with_the_uv_footprint():
-    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=float)
+@pytest.mark.parametrize("mode", ["uv", "solid", "surface"])
+def test_render_values_are_the_noise_of_the_texture_context(mode):
+    # a tilted quad: uv mode is planar noise over uv with the uv footprint, solid and
+    # surface the 3D noise at p with the footprint 0.5 [dp/dx, dp/dy] (and the normal)
+    v = np.array([[-1, -1, 0], [1, -1, 0.5], [1, 1, 0.5], [-1, 1, 0]], dtype=float)
     f = np.array([[0, 1, 2], [0, 2, 3]])
     uv = (v[:, :2] + 1) * 3.0
     noise = GaborNoise(frequency=3.0, seed=2)
-    cam = Camera(position=(0, 0, 3.0), look_at=(0, 0, 0), fov_deg=30.0, width=24, height=24)
-    r = raycast.render(v, f, noise, cam, mode="uv", uvs=uv, device=DEV)
+    cam = Camera(position=(0.5, 0.3, 3.0), look_at=(0, 0, 0), fov_deg=30.0, width=24, height=24)
+    r = raycast.render(v, f, noise, cam, mode=mode, uvs=uv, device=DEV)
     ctx = raycast.texture_context(raycast.RayMesh(v, f, uvs=uv, device=DEV), cam)
     hit = ctx["mask"] > 0
-    want = noise.evaluate(
-        ctx["uv"][hit],
-        footprint=raycast.footprints({k: a[hit] for k, a in ctx.items()}, "uv"),
-        mode="planar",
-        device=DEV,
-    )
+    assert np.array_equal(r.mask.ravel() > 0, hit) and hit.mean() > 0.3
+    fp = raycast.footprints({k: a[hit] for k, a in ctx.items()}, mode)
+    if mode == "uv":
+        want = noise.evaluate(ctx["uv"][hit], footprint=fp, mode="planar", device=DEV)
+    elif mode == "solid":
+        want = noise.evaluate(ctx["p"][hit], footprint=fp, mode="solid", device=DEV)
+    else:
+        want = noise.evaluate(
+            ctx["p"][hit], ctx["n"][hit], footprint=fp, device=DEV, mode="surface"
+        )
     np.testing.assert_allclose(r.value.ravel()[hit], want, atol=1e-6)
-    assert np.abs(want).max() > 0.3 * raycast.noise_sigma(noise, "uv")
-    with pytest.raises(ValueError, match="^uvs:"):
-        raycast.render(v, f, noise, cam, mode="uv", device=DEV)
+    assert np.abs(want).max() > 0.3 * raycast.noise_sigma(noise, mode)
+    if mode == "uv":
+        with pytest.raises(ValueError, match="^uvs:"):
+            raycast.render(v, f, noise, cam, mode="uv", device=DEV)
 
 
 def test_shading_is_the_colormap_times_lambert_plus_ambient():

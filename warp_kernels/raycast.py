@@ -596,6 +596,8 @@ def render_mesh(
     if not isinstance(noise, GaborNoise):
         raise ValueError("noise: expected a GaborNoise")
     spp = _check_spp(spp)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed: must be an integer, got {seed!r}")
     cam = camera if camera is not None else frame_mesh(mesh.vertices_np)
     if not isinstance(cam, Camera):
         raise ValueError("camera: expected a Camera")
