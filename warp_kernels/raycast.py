@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -777,14 +777,17 @@ def _shade_values(noise, mode, ctx, filtered, sigma_px, dev):
     return wp.array(full, dtype=wp.float32, device=dev)
 
 
-__all__: Sequence[str] = [
+__all__ = [
     "Colormap",
     "Light",
     "MODES",
     "RayMesh",
     "RenderResult",
     "colorize",
+    "film_positions",
+    "film_samples",
     "footprints",
+    "noise_sigma",
     "render",
     "render_mesh",
     "texture_context",
