@@ -166,6 +166,16 @@ def test_xatlas_unwraps_meshes_without_uvs():
     assert 0.2 < r.mask.mean() < 0.95
 
 
+def test_an_xatlas_crash_is_an_error_not_a_dead_process(monkeypatch):
+    v, f, _ = quad()
+    monkeypatch.setattr(bake, "_XATLAS_CHILD", "import os, signal; os.kill(os.getpid(), 11)")
+    with pytest.raises(ValueError, match="^mesh: xatlas crashed"):
+        bake.bake(v, f, GaborNoise(), 8, device=DEV)
+    monkeypatch.setattr(bake, "_XATLAS_CHILD", "import time; time.sleep(30)")
+    with pytest.raises(TimeoutError):
+        bake.bake(v, f, GaborNoise(), 8, device=DEV, unwrap_timeout=0.5)
+
+
 @pytest.mark.parametrize(
     "kwargs, field",
     [

@@ -19,7 +19,10 @@ as trimesh loads them; glTF's image origin is the top-left corner).
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 
@@ -233,27 +236,62 @@ def _check_int(name: str, value, lo: int, hi: int) -> int:
     return int(value)
 
 
-def unwrap(vertices, faces, resolution: int = 1024, padding: int = 4):
+# xatlas runs in a child process: it is known to crash (SIGSEGV) on some meshes (upstream
+# jpcy/xatlas#151; here: trimesh's subdivision-6 icosphere), which must not take the caller
+# down with it. The child imports numpy and xatlas only.
+_XATLAS_CHILD = """
+import sys
+import numpy as np
+import xatlas
+
+data = np.load(sys.argv[1])
+atlas = xatlas.Atlas()
+atlas.add_mesh(data["vertices"], data["faces"])
+pack = xatlas.PackOptions()
+pack.resolution = int(data["resolution"])
+pack.padding = int(data["padding"])
+atlas.generate(xatlas.ChartOptions(), pack)
+if atlas.atlas_count != 1:
+    sys.exit(3)
+vmap, faces, uvs = atlas[0]
+np.savez(sys.argv[2], vmap=vmap, faces=faces, uvs=uvs)
+"""
+
+
+def unwrap(vertices, faces, resolution: int = 1024, padding: int = 4, timeout: float | None = None):
     """xatlas charts and packing: (vertex_map (V',), faces (F', 3) int32, uvs (V', 2)).
 
     Charts are packed for a `resolution`-texel atlas with `padding` texels between them, so
-    that dilation has room to work before two charts meet.
+    that dilation has room to work before two charts meet. xatlas runs in a child process;
+    a crash or a failure there raises ValueError("mesh: ..."), `timeout` seconds
+    TimeoutError.
     """
-    import xatlas
-
-    atlas = xatlas.Atlas()
-    atlas.add_mesh(
-        np.ascontiguousarray(vertices, dtype=np.float32),
-        np.ascontiguousarray(faces, dtype=np.uint32),
-    )
-    pack = xatlas.PackOptions()
-    pack.resolution = int(resolution)
-    pack.padding = int(padding)
-    atlas.generate(xatlas.ChartOptions(), pack)
-    if atlas.atlas_count != 1:  # pragma: no cover - xatlas grows a single atlas here
-        raise ValueError("uvs: xatlas could not pack the charts into one texture")
-    vmap, idx, uv = atlas[0]
-    return vmap.astype(np.int64), idx.astype(np.int32), uv.astype(np.float32)
+    v = np.ascontiguousarray(vertices, dtype=np.float32)
+    f = np.ascontiguousarray(faces, dtype=np.uint32)
+    with tempfile.TemporaryDirectory(prefix="gabortex-xatlas-") as tmp:
+        src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
+        np.savez(src, vertices=v, faces=f, resolution=resolution, padding=padding)
+        try:
+            proc = subprocess.run(
+                [sys.executable, "-c", _XATLAS_CHILD, src, dst],
+                capture_output=True,
+                timeout=timeout,
+            )
+        except subprocess.TimeoutExpired as exc:
+            raise TimeoutError(f"xatlas did not finish within {timeout} s") from exc
+        if proc.returncode != 0 or not os.path.exists(dst):
+            how = (
+                f"crashed (signal {-proc.returncode})"
+                if proc.returncode < 0
+                else f"failed (exit {proc.returncode})"
+            )
+            raise ValueError(f"mesh: xatlas {how} unwrapping this mesh; upload one with UVs")
+        with np.load(dst) as out:
+            return (
+                out["vmap"].astype(np.int64),
+                out["faces"].astype(np.int32),
+                out["uvs"].astype(np.float32),
+            )
 
 
 def bake(
@@ -267,6 +305,7 @@ def bake(
     padding: int = 4,
     filtered: bool = True,
     device=None,
+    unwrap_timeout: float | None = None,
 ) -> BakeResult:
     """Bake noise into a (resolution x resolution) texture in the mesh's UV space.
 
@@ -280,6 +319,7 @@ def bake(
     uvs : (V, 2) float, optional; None unwraps the mesh with xatlas
     padding : rounds of dilation past the chart borders (texels)
     filtered : False bakes the unfiltered noise
+    unwrap_timeout : seconds xatlas may take (None: no limit); past it TimeoutError
 
     Returns
     -------
@@ -299,7 +339,7 @@ def bake(
 
     vmap = np.arange(len(v), dtype=np.int64)
     if uv is None:
-        vmap, f, uv = unwrap(v, f, res, max(1, pad))
+        vmap, f, uv = unwrap(v, f, res, max(1, pad), unwrap_timeout)
         v = v[vmap]
         nrm = nrm[vmap] if nrm is not None else None
     timings["unwrap"] = time.perf_counter() - t_start
