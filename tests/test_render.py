@@ -285,6 +285,8 @@ def test_non_finite_and_huge_derivatives_are_sanitized():
         ({"background": (1, 2)}, "background"),
         ({"faces": [[0, 1, 9]]}, "faces"),
         ({"vertex_normals": np.zeros((2, 3))}, "vertex_normals"),
+        ({"vertices": [[0, 0, 0], [1, 0, 0], [0, 1e20, 0], [0, 0, 1]]}, "vertices"),
+        ({"faces": [[0, 1.5, 2]]}, "faces"),
     ],
 )
 def test_bad_render_arguments_name_the_field(kwargs, field):

@@ -11,7 +11,8 @@ the Gaussian texel filter's sigma 0.5 texel,
 the baking analogue of the pixel footprint J = 0.5 [dP/dx, dP/dy] of `raycast.py`.
 Texels outside every chart are then filled by `padding` rounds of dilation (each empty
 texel with valid 8-neighbours takes their mean), so that bilinear lookups and mip-maps near
-chart borders read noise, not background. Meshes without UVs are unwrapped by xatlas.
+chart borders read noise, not background. Meshes without UVs are unwrapped by xatlas, in a
+child process (it crashes on some meshes).
 
 Texture rows run top to bottom: row j holds v = 1 - (j + 0.5) / R (OpenGL-style uvs, v up,
 as trimesh loads them; glTF's image origin is the top-left corner).

@@ -43,6 +43,7 @@ MAX_SPP = 4096
 # a derivative longer than this many scene diagonals is clamped: the noise is fully
 # filtered long before, and it keeps grazing hits finite
 MAX_DERIVATIVE_DIAGONALS = 1.0e3
+MAX_COORDINATE = 1.0e12  # float32 kernels square lengths: keep them far from overflow
 PLASTIC = 1.32471795724474602596  # R2 low-discrepancy sequence (Roberts 2018)
 R2_ALPHA0 = wp.constant(1.0 / PLASTIC)
 R2_ALPHA1 = wp.constant(1.0 / PLASTIC**2)
@@ -409,6 +410,8 @@ def check_mesh(vertices, faces, vertex_normals=None, uvs=None):
     v = _as_array("vertices", vertices, 3)
     if len(v) < 3:
         raise ValueError(f"vertices: need at least 3, got {len(v)}")
+    if np.abs(v).max() > MAX_COORDINATE:
+        raise ValueError(f"vertices: coordinates must be within +-{MAX_COORDINATE:g}")
     f_raw = np.asarray(faces)
     if f_raw.dtype.kind not in "iu":
         if f_raw.dtype.kind != "f" or not np.all(np.isfinite(f_raw)) or np.any(f_raw % 1 != 0):
