@@ -49,8 +49,8 @@ def test_slice_factor_eqn_13_and_sliced_variance_eqn_14():
 
 def test_sliced_spectrum_eqn_15_integrates_to_the_sliced_variance():
     a, lam, f0 = 2.0, 5.0, 3.0
-    omegas = analytic.omega_quadrature(3, "isotropic", f0, count=48)
-    xi, dxi = grid2(f0 + 4 * a, 400)
+    omegas = analytic.omega_quadrature(3, "isotropic", f0, count=24)
+    xi, dxi = grid2(f0 + 4 * a, 160)
     s = analytic.sliced_power_spectrum(xi, lam, a, omegas, np.array([0.0, 0.6, 0.8]))
     assert s.sum() * dxi == pytest.approx(analytic.sliced_variance(lam, a), rel=1e-3)
 

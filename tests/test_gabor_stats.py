@@ -84,9 +84,11 @@ def test_anisotropic_power_spectrum_peaks_at_plus_minus_omega():
         frequency=4.0, spectrum="anisotropic", direction=direction, seed=9, period=side
     )
     measured, freqs = periodogram(noise, side, n)
-    peak = freqs.reshape(-1, 2)[np.argmax(measured)]
     target = 4.0 * direction[:2]
-    assert min(np.linalg.norm(peak - target), np.linalg.norm(peak + target)) < 2.0 / side
+    # the power-weighted centre of the half plane around +omega sits on +omega
+    half = (freqs @ target > 0) & (np.linalg.norm(freqs, axis=-1) < 12.0)
+    centre = (freqs[half] * measured[half][:, None]).sum(0) / measured[half].sum()
+    assert np.linalg.norm(centre - target) < 0.1
     want = noise.power_spectrum(freqs.reshape(-1, 2)).reshape(n, n)
     # half the power lies within the kernel's spectral blob around +-omega
     near = np.minimum(

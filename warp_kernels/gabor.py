@@ -33,6 +33,8 @@ SPECTRUM_IDS = {name: i for i, name in enumerate(analytic.SPECTRA)}
 MAX_BOX_CELLS = 1 << 16
 TWO_PI = 2.0 * math.pi
 
+wp.set_module_options({"fast_math": True})
+
 
 @wp.struct
 class GaborParams:
@@ -44,6 +46,7 @@ class GaborParams:
     frame_u: wp.vec3  # (frame_u, frame_v, direction) is orthonormal
     frame_v: wp.vec3
     base_angle: float  # angle of direction.xy, for planar spectra
+    direction2: wp.vec2  # direction.xy, normalised
     angle: float
     cos_angle: float
     band: float  # octaves of the `band` spectrum
@@ -133,40 +136,69 @@ def gabor_cell_dist2(frac: wp.vec3, offset: wp.vec3, cell: wp.vec3) -> float:
 
 
 @wp.func
-def gabor_omega3(prm: GaborParams, u0: float, u1: float, u2: float) -> wp.vec3:
-    # inverse-CDF map of analytic.omega_from_uniform (dim 3)
+def gabor_impulse3(prm: GaborParams, seed: int, m: int) -> wp.vec4:
+    # frequency and phase (omega, phi) of impulse m of a cell, from a stream of its own so
+    # that they are drawn only for impulses inside the support; same distributions as
+    # analytic.omega_from_uniform, drawn without trigonometry
+    s = wp.rand_init(seed, m + 1)
+    phase = TWO_PI * wp.randf(s)
     mag = prm.frequency
     if prm.spectrum == 3:
-        mag = prm.frequency * wp.pow(2.0, prm.band * (u2 - 0.5))
-    phi = TWO_PI * u1
-    if prm.spectrum == 1:
-        return prm.direction * mag
-    if prm.spectrum == 2:
-        return (wp.cos(phi) * prm.frame_u + wp.sin(phi) * prm.frame_v) * mag
-    if prm.spectrum == 4:
-        z = 1.0 - u0 * (1.0 - prm.cos_angle)
-        s = wp.sqrt(wp.max(0.0, 1.0 - z * z))
-        w = s * wp.cos(phi) * prm.frame_u + s * wp.sin(phi) * prm.frame_v
-        return (w + z * prm.direction) * mag
-    z = 1.0 - 2.0 * u0
-    s = wp.sqrt(wp.max(0.0, 1.0 - z * z))
-    return wp.vec3(s * wp.cos(phi), s * wp.sin(phi), z) * mag
+        mag = prm.frequency * wp.pow(2.0, prm.band * (wp.randf(s) - 0.5))
+    w = prm.direction
+    if prm.spectrum != 1:
+        # a uniform point (x, y) of the unit disk, by rejection
+        x = float(0.0)
+        y = float(0.0)
+        rr = float(2.0)
+        while rr > 1.0 or rr < 1.0e-12:
+            x = 2.0 * wp.randf(s) - 1.0
+            y = 2.0 * wp.randf(s) - 1.0
+            rr = x * x + y * y
+        if prm.spectrum == 2:
+            # hybrid: the circle perpendicular to `direction`
+            w = (x * prm.frame_u + y * prm.frame_v) / wp.sqrt(rr)
+        elif prm.spectrum == 4:
+            # spread: uniform on the cap around `direction`, cos theta uniform
+            z = 1.0 - wp.randf(s) * (1.0 - prm.cos_angle)
+            t = wp.sqrt(wp.max(0.0, 1.0 - z * z) / rr)
+            w = x * t * prm.frame_u + y * t * prm.frame_v + z * prm.direction
+        else:
+            # isotropic, band: uniform on the sphere (Marsaglia 1972)
+            t = 2.0 * wp.sqrt(1.0 - rr)
+            w = wp.vec3(x * t, y * t, 1.0 - 2.0 * rr)
+    w = w * mag
+    return wp.vec4(w[0], w[1], w[2], phase)
 
 
 @wp.func
-def gabor_omega2(prm: GaborParams, u0: float, u2: float) -> wp.vec2:
-    # inverse-CDF map of analytic.omega_from_uniform (dim 2)
+def gabor_impulse2(prm: GaborParams, seed: int, m: int) -> wp.vec3:
+    # (omega, phi) of a planar impulse, as gabor_impulse3
+    s = wp.rand_init(seed, m + 1)
+    phase = TWO_PI * wp.randf(s)
     mag = prm.frequency
     if prm.spectrum == 3:
-        mag = prm.frequency * wp.pow(2.0, prm.band * (u2 - 0.5))
-    theta = TWO_PI * u0
-    if prm.spectrum == 1:
-        theta = prm.base_angle
-    elif prm.spectrum == 2:
-        theta = prm.base_angle + 0.5 * wp.pi + wp.pi * wp.floor(2.0 * u0)
+        mag = prm.frequency * wp.pow(2.0, prm.band * (wp.randf(s) - 0.5))
+    w = prm.direction2
+    if prm.spectrum == 2:
+        # hybrid: the two frequencies perpendicular to `direction`
+        w = wp.vec2(-w[1], w[0])
+        if wp.randf(s) < 0.5:
+            w = -w
     elif prm.spectrum == 4:
-        theta = prm.base_angle + prm.angle * (2.0 * u0 - 1.0)
-    return wp.vec2(wp.cos(theta), wp.sin(theta)) * mag
+        theta = prm.base_angle + prm.angle * (2.0 * wp.randf(s) - 1.0)
+        w = wp.vec2(wp.cos(theta), wp.sin(theta))
+    elif prm.spectrum != 1:
+        x = float(0.0)
+        y = float(0.0)
+        rr = float(2.0)
+        while rr > 1.0 or rr < 1.0e-12:
+            x = 2.0 * wp.randf(s) - 1.0
+            y = 2.0 * wp.randf(s) - 1.0
+            rr = x * x + y * y
+        w = wp.vec2(x, y) / wp.sqrt(rr)
+    w = w * mag
+    return wp.vec3(w[0], w[1], phase)
 
 
 # ---------------------------------------------------------------------------------------
@@ -295,9 +327,9 @@ def gabor_solid_at(
                     continue
                 seed = gabor_cell_seed(prm, bi + ci, bj + cj, bk + ck)
                 count = gabor_cell_count(prm, seed)
+                ps = wp.rand_init(seed, -1)  # positions: three numbers an impulse, in order
                 for m in range(count):
-                    s = wp.rand_init(seed, m + 1)
-                    pos = wp.vec3(wp.randf(s), wp.randf(s), wp.randf(s))
+                    pos = wp.vec3(wp.randf(ps), wp.randf(ps), wp.randf(ps))
                     # x - x_i, cell-relative so float32 holds far from the origin
                     d = wp.cw_mul(frac - offset - pos, prm.cell)
                     q = wp.dot(d, d) / prm.p
@@ -305,11 +337,9 @@ def gabor_solid_at(
                         q = gabor_quad(prm, f, d)
                     if q > prm.q_max:
                         continue
-                    u0 = wp.randf(s)
-                    u1 = wp.randf(s)
-                    u2 = wp.randf(s)
-                    phase = TWO_PI * wp.randf(s)
-                    omega = gabor_omega3(prm, u0, u1, u2)
+                    imp = gabor_impulse3(prm, seed, m)
+                    omega = wp.vec3(imp[0], imp[1], imp[2])
+                    phase = imp[3]
                     if filtered != 0:
                         total += gabor_filtered(prm, f, omega, d, q, phase)
                     else:
@@ -422,9 +452,9 @@ def gabor_surface_kernel(
                     continue
                 seed = gabor_cell_seed(prm, bi + ci, bj + cj, bk + ck)
                 count = gabor_cell_count(prm, seed)
+                ps = wp.rand_init(seed, -1)
                 for m in range(count):
-                    s = wp.rand_init(seed, m + 1)
-                    pos = wp.vec3(wp.randf(s), wp.randf(s), wp.randf(s))
+                    pos = wp.vec3(wp.randf(ps), wp.randf(ps), wp.randf(ps))
                     d = wp.cw_mul(frac - offset - pos, prm.cell)
                     # Sec. 2: split x - x_i into the slice plane and the distance to it
                     dn = wp.dot(d, n)
@@ -435,11 +465,9 @@ def gabor_surface_kernel(
                     q = q2 + dn * dn / prm.p
                     if q > prm.q_max:
                         continue
-                    u0 = wp.randf(s)
-                    u1 = wp.randf(s)
-                    u2 = wp.randf(s)
-                    phase = TWO_PI * wp.randf(s)
-                    omega = gabor_omega3(prm, u0, u1, u2)
+                    imp = gabor_impulse3(prm, seed, m)
+                    omega = wp.vec3(imp[0], imp[1], imp[2])
+                    phase = imp[3]
                     # tangential frequency omega^s and shifted phase phi^s (Sec. 2)
                     omega_s = wp.vec2(wp.dot(omega, t1), wp.dot(omega, t2))
                     phase_s = phase + TWO_PI * dn * wp.dot(omega, n)
@@ -494,9 +522,9 @@ def gabor_planar_kernel(
                 continue
             seed = gabor_cell_seed(prm, bi + ci, bj + cj, 0)
             count = gabor_cell_count(prm, seed)
+            ps = wp.rand_init(seed, -1)
             for m in range(count):
-                s = wp.rand_init(seed, m + 1)
-                pos = wp.vec2(wp.randf(s), wp.randf(s))
+                pos = wp.vec2(wp.randf(ps), wp.randf(ps))
                 d = wp.cw_mul(frac - offset - pos, cell)
                 q = wp.dot(d, d) / prm.p
                 if filtered != 0:
@@ -504,10 +532,9 @@ def gabor_planar_kernel(
                     q = q - wp.dot(u, g_inv * u) / prm.p
                 if q > prm.q_max:
                     continue
-                u0 = wp.randf(s)
-                u2 = wp.randf(s)
-                phase = TWO_PI * wp.randf(s)
-                omega = gabor_omega2(prm, u0, u2)
+                imp = gabor_impulse2(prm, seed, m)
+                omega = wp.vec2(imp[0], imp[1])
+                phase = imp[2]
                 if filtered == 0:
                     total += wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega, d) + phase)
                     continue
@@ -537,28 +564,24 @@ def gabor_impulses_kernel(
     seed = gabor_cell_seed(prm, c[0], c[1], c[2])
     count = gabor_cell_count(prm, seed)
     counts[tid] = count
+    ps = wp.rand_init(seed, -1)
     for m in range(wp.min(count, capacity)):
-        s = wp.rand_init(seed, m + 1)
         if planar != 0:
-            pos2 = wp.vec2(wp.randf(s), wp.randf(s))
+            pos2 = wp.vec2(wp.randf(ps), wp.randf(ps))
             positions[tid, m] = wp.vec3(
                 (float(c[0]) + pos2[0]) * prm.cell[0], (float(c[1]) + pos2[1]) * prm.cell[1], 0.0
             )
-            u0 = wp.randf(s)
-            u2 = wp.randf(s)
-            phases[tid, m] = TWO_PI * wp.randf(s)
-            o2 = gabor_omega2(prm, u0, u2)
-            omegas[tid, m] = wp.vec3(o2[0], o2[1], 0.0)
+            imp2 = gabor_impulse2(prm, seed, m)
+            omegas[tid, m] = wp.vec3(imp2[0], imp2[1], 0.0)
+            phases[tid, m] = imp2[2]
         else:
-            pos = wp.vec3(wp.randf(s), wp.randf(s), wp.randf(s))
+            pos = wp.vec3(wp.randf(ps), wp.randf(ps), wp.randf(ps))
             positions[tid, m] = wp.cw_mul(
                 wp.vec3(float(c[0]), float(c[1]), float(c[2])) + pos, prm.cell
             )
-            u0 = wp.randf(s)
-            u1 = wp.randf(s)
-            u2 = wp.randf(s)
-            phases[tid, m] = TWO_PI * wp.randf(s)
-            omegas[tid, m] = gabor_omega3(prm, u0, u1, u2)
+            imp = gabor_impulse3(prm, seed, m)
+            omegas[tid, m] = wp.vec3(imp[0], imp[1], imp[2])
+            phases[tid, m] = imp[3]
 
 
 # ---------------------------------------------------------------------------------------
@@ -711,6 +734,7 @@ class GaborNoise:
         if dim == 2 and np.hypot(d[0], d[1]) < 1e-12 and self.spectrum != "isotropic":
             raise ValueError("direction: planar mode needs a direction with an x or y part")
         prm.base_angle = math.atan2(d[1], d[0])
+        prm.direction2 = wp.vec2(math.cos(prm.base_angle), math.sin(prm.base_angle))
         prm.angle = self.angle
         prm.cos_angle = math.cos(self.angle)
         prm.band = self.band
