@@ -34,3 +34,24 @@ def test_cuda_matches_cpu(spectrum, mode, filtered):
     assert np.mean(err < 1e-3 * sigma) > 0.999
     assert err.max() <= noise.truncation + 1e-3
     assert np.all(np.isfinite(gpu))
+
+
+@pytest.mark.parametrize("mode", ["surface", "solid"])
+def test_cuda_render_matches_cpu(mode):
+    """The device-side hit compaction feeds the noise the same points as the CPU path."""
+    trimesh = pytest.importorskip("trimesh")
+    from warp_kernels import raycast
+
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    noise = GaborNoise(frequency=6.0, seed=3)
+    kw = dict(mode=mode, vertex_normals=mesh.vertex_normals)
+    cam = None
+    results = [
+        raycast.render(mesh.vertices, mesh.faces, noise, cam, device=d, **kw)
+        for d in ("cpu", "cuda:0")
+    ]
+    cpu, gpu = results
+    hit = (cpu.mask > 0) & (gpu.mask > 0)
+    assert np.mean(cpu.mask == gpu.mask) > 0.999 and hit.sum() > 1000
+    err = np.abs(cpu.value[hit] - gpu.value[hit])
+    assert np.mean(err < 1e-2) > 0.99

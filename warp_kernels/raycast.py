@@ -749,6 +749,54 @@ def texture_context(mesh: RayMesh, camera: Camera, p_film=None) -> dict[str, np.
     return {k: a.numpy() for k, a in ctx.items()}
 
 
+@wp.kernel
+def ray_gather_hits(
+    mask: wp.array(dtype=wp.int32),
+    slot: wp.array(dtype=wp.int32),
+    p: wp.array(dtype=wp.vec3),
+    n: wp.array(dtype=wp.vec3),
+    dpdx: wp.array(dtype=wp.vec3),
+    dpdy: wp.array(dtype=wp.vec3),
+    uv: wp.array(dtype=wp.vec2),
+    duvdx: wp.array(dtype=wp.vec2),
+    duvdy: wp.array(dtype=wp.vec2),
+    sigma_px: float,
+    # outputs
+    hit_pixel: wp.array(dtype=wp.int32),
+    hit_p: wp.array(dtype=wp.vec3),
+    hit_n: wp.array(dtype=wp.vec3),
+    hit_ju: wp.array(dtype=wp.vec3),
+    hit_jv: wp.array(dtype=wp.vec3),
+    hit_uv: wp.array(dtype=wp.vec2),
+    hit_juv_u: wp.array(dtype=wp.vec2),
+    hit_juv_v: wp.array(dtype=wp.vec2),
+):
+    # compact the hits of a pass on the device (slot = exclusive scan of mask)
+    tid = wp.tid()
+    if mask[tid] == 0:
+        return
+    j = slot[tid]
+    hit_pixel[j] = tid
+    hit_p[j] = p[tid]
+    hit_n[j] = n[tid]
+    hit_ju[j] = sigma_px * dpdx[tid]
+    hit_jv[j] = sigma_px * dpdy[tid]
+    hit_uv[j] = uv[tid]
+    hit_juv_u[j] = sigma_px * duvdx[tid]
+    hit_juv_v[j] = sigma_px * duvdy[tid]
+
+
+@wp.kernel
+def ray_scatter_values(
+    hit_pixel: wp.array(dtype=wp.int32),
+    hit_value: wp.array(dtype=wp.float32),
+    # outputs
+    pixel_value: wp.array(dtype=wp.float32),
+):
+    tid = wp.tid()
+    pixel_value[hit_pixel[tid]] = hit_value[tid]
+
+
 def footprints(ctx: dict, mode: str, sigma_px: float = PIXEL_SIGMA) -> np.ndarray:
     """Noise-space footprints J = sigma_px [d/dx, d/dy] of hit texture contexts.
 
@@ -760,8 +808,46 @@ def footprints(ctx: dict, mode: str, sigma_px: float = PIXEL_SIGMA) -> np.ndarra
     return sigma_px * np.stack([ctx["dpdx"], ctx["dpdy"]], axis=-1)
 
 
+def _shade_values_device(noise, mode, ctx, filtered, sigma_px, dev):
+    """As _shade_values, on the GPU: hits compacted, evaluated and scattered on the device,
+    so no per-pixel array crosses to the host (one 4-byte count does)."""
+    n = ctx["mask"].shape[0]
+    slot = wp.empty(n, dtype=wp.int32, device=dev)
+    wp.utils.array_scan(ctx["mask"], slot, inclusive=False)
+    count = int(slot[n - 1 : n].numpy()[0] + ctx["mask"][n - 1 : n].numpy()[0])
+    full = wp.zeros(n, dtype=wp.float32, device=dev)
+    if count == 0:
+        return full
+    hit = [
+        wp.empty(count, dtype=dt, device=dev)
+        for dt in (wp.int32, wp.vec3, wp.vec3, wp.vec3, wp.vec3, wp.vec2, wp.vec2, wp.vec2)
+    ]
+    inputs = [ctx["mask"], slot] + [
+        ctx[k] for k in ("p", "n", "dpdx", "dpdy", "uv", "duvdx", "duvdy")
+    ]
+    wp.launch(ray_gather_hits, dim=n, inputs=[*inputs, float(sigma_px)], outputs=hit, device=dev)
+    pixel, p, nrm, ju, jv, uv, juv_u, juv_v = hit
+    if mode == "uv":
+        fp = (juv_u, juv_v) if filtered else (None, None)
+        v = noise.launch(uv, footprint_u=fp[0], footprint_v=fp[1], mode="planar", device=dev)
+    else:
+        fp = (ju, jv) if filtered else (None, None)
+        v = noise.launch(
+            p,
+            normals=nrm if mode == "surface" else None,
+            footprint_u=fp[0],
+            footprint_v=fp[1],
+            mode=mode,
+            device=dev,
+        )
+    wp.launch(ray_scatter_values, dim=count, inputs=[pixel, v], outputs=[full], device=dev)
+    return full
+
+
 def _shade_values(noise, mode, ctx, filtered, sigma_px, dev):
     """Noise values at the hits of one pass, scattered back to a per-pixel Warp array."""
+    if not dev.startswith("cpu"):
+        return _shade_values_device(noise, mode, ctx, filtered, sigma_px, dev)
     mask = ctx["mask"].numpy().astype(bool)
     idx = np.flatnonzero(mask)
     full = np.zeros(mask.shape[0], dtype=np.float32)
