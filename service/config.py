@@ -36,6 +36,29 @@ class Settings(BaseSettings):
     # parameter limits (422 beyond them)
     max_impulses: float = Field(64.0, gt=0.0)
     max_octaves: int = Field(8, ge=1, le=16)
+    max_render_samples: int = Field(
+        256 * MiB, ge=1, description="Render pixels x spp per request (413 beyond)."
+    )
+
+    # jobs: renders and bakes above these sizes (or with "async": true) answer 202 + a job
+    async_samples: int = Field(
+        4_194_304, ge=1, description="Render pixels x spp above which a render is a job."
+    )
+    async_faces: int = Field(1_000_000, ge=1, description="Mesh faces above which it is a job.")
+    async_texels: int = Field(
+        4_194_304, ge=1, description="Bake texels (resolution^2) above which a bake is a job."
+    )
+    max_jobs: int = Field(64, ge=1, description="Jobs held at once, results included (429).")
+    job_ttl_s: float = Field(
+        600.0, gt=0.0, description="Seconds a finished job's result is kept unless fetched."
+    )
+    job_timeout_s: float = Field(3600.0, gt=0.0, description="Time limit of one job's work.")
+    render_tile_pixels: int | None = Field(
+        None,
+        ge=1,
+        description="Pixels per render tile (progress and cancellation step); unset: 65536 "
+        "on the CPU, the whole image on CUDA.",
+    )
 
     # scheduling
     queue_depth: int = Field(16, ge=1, description="Requests admitted at once (429 beyond).")
@@ -55,6 +78,12 @@ class Settings(BaseSettings):
             return self.chunk_points
         return 262_144 if device.startswith("cpu") else 4_194_304
 
+    def tile_for(self, device: str) -> int | None:
+        """Render tile in pixels on `device` (None: one tile)."""
+        if self.render_tile_pixels is not None:
+            return self.render_tile_pixels
+        return 65_536 if device.startswith("cpu") else None
+
     def limits(self) -> dict:
         """The limits as shown by `/v1/info`."""
         keys = (
@@ -67,6 +96,13 @@ class Settings(BaseSettings):
             "max_spectrum_size",
             "max_impulses",
             "max_octaves",
+            "max_render_samples",
+            "async_samples",
+            "async_faces",
+            "async_texels",
+            "max_jobs",
+            "job_ttl_s",
+            "job_timeout_s",
             "queue_depth",
             "workers",
             "request_timeout_s",

@@ -229,3 +229,23 @@ def evaluate(
             p, normals=nr, footprint=fp, mode=mode, device=device
         )
     return values
+
+
+def build_gabor(params: NoiseParams, max_octaves: int, max_impulses: float) -> Composed:
+    """A single-octave `GaborNoise` without transform: what renders and bakes evaluate.
+
+    The ray caster and the baker filter one `GaborNoise` with each sample's footprint; the
+    octave sums and the other noise types are not wired into them yet, so they are a 422
+    here rather than silently ignored.
+    """
+    if params.type != "gabor":
+        raise Problem(422, "type: renders and bakes take gabor noise only", field="noise.type")
+    if params.octaves != 1:
+        raise Problem(422, "octaves: renders and bakes take one octave", field="noise.octaves")
+    if params.transform is not None:
+        raise Problem(
+            422,
+            "transform: not available for renders and bakes (transform the mesh instead)",
+            field="noise.transform",
+        )
+    return build(params, 3, max_octaves=max_octaves, max_impulses=max_impulses)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import os
 import tempfile
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -69,8 +70,28 @@ def mesh_format(filename: str | None, override: str | None) -> str:
     return fmt
 
 
+@dataclass
+class UploadedMesh:
+    """A parsed upload: vertices (V, 3) float64, normals (V, 3) or None (area-weighted, from
+    the faces), faces (F, 3) int or None (a point cloud), uvs (V, 2) float64 or None."""
+
+    vertices: np.ndarray
+    normals: np.ndarray | None
+    faces: np.ndarray | None
+    uvs: np.ndarray | None
+
+
 def load_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int):
     """(vertices (V, 3) float64, normals (V, 3) or None, faces (F, 3) int or None).
+
+    Counts are checked (413) before any per-vertex work.
+    """
+    mesh = read_mesh(data, fmt, max_vertices, max_faces)
+    return mesh.vertices, mesh.normals, mesh.faces
+
+
+def read_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int) -> UploadedMesh:
+    """The upload as an `UploadedMesh`, texture coordinates included when the file has them.
 
     Counts are checked (413) before any per-vertex work.
     """
@@ -106,6 +127,7 @@ def load_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int):
         raise Problem(422, "mesh: vertices contain NaN or infinite values", field="mesh")
     faces = None
     normals = None
+    uvs = None
     if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
         faces = np.asarray(loaded.faces)
         if len(faces) > max_faces:
@@ -115,7 +137,11 @@ def load_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int):
         if faces.min() < 0 or faces.max() >= len(vertices):
             raise Problem(422, "mesh: face indices out of range", field="mesh")
         normals = vertex_normals(vertices, faces)
-    return vertices, normals, faces
+        visual = getattr(loaded, "visual", None)
+        uv = getattr(visual, "uv", None) if getattr(visual, "kind", None) == "texture" else None
+        if uv is not None and np.shape(uv) == (len(vertices), 2) and np.isfinite(uv).all():
+            uvs = np.asarray(uv, dtype=np.float64)
+    return UploadedMesh(vertices, normals, faces, uvs)
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -222,20 +248,54 @@ def image_bytes(pixels: np.ndarray, fmt: str, bit_depth: int = 8) -> bytes:
     """
     import OpenImageIO as oiio
 
-    h, w = pixels.shape
     if fmt == "png":
-        top = 255 if bit_depth == 8 else 65535
-        dtype, oformat = (np.uint8, oiio.UINT8) if bit_depth == 8 else (np.uint16, oiio.UINT16)
-        data = np.round(np.clip(pixels, 0.0, 1.0) * top).astype(dtype)
-    else:
-        data, oformat = pixels.astype(np.float32), oiio.FLOAT
-    fd, path = tempfile.mkstemp(suffix="." + fmt, prefix="gabortex-")
+        return encode(quantize(pixels[:, :, None], bit_depth), fmt)
+    return encode(pixels[:, :, None].astype(np.float32), fmt, oiio.FLOAT)
+
+
+def quantize(pixels: np.ndarray, bit_depth: int = 8) -> np.ndarray:
+    """[0, 1] floats (clamped) as uint8 or uint16 integers, rounded to nearest."""
+    top, dtype = (255, np.uint8) if bit_depth == 8 else (65535, np.uint16)
+    return np.round(np.clip(pixels, 0.0, 1.0) * top).astype(dtype)
+
+
+def encode(
+    data: np.ndarray,
+    fmt: str,
+    oformat=None,
+    channel_names: list[str] | None = None,
+    attributes: dict | None = None,
+) -> bytes:
+    """(H, W, C) array as image file bytes through OpenImageIO (a temp file and back).
+
+    oformat : OpenImageIO type of the file's pixels (default: from the array's dtype,
+        uint8, uint16 or float32); channel_names : EXR channel names; attributes : extra
+        spec attributes ("Compression": "jpeg:90").
+    """
+    import OpenImageIO as oiio
+
+    h, w, c = data.shape
+    if oformat is None:
+        oformat = {np.uint8: oiio.UINT8, np.uint16: oiio.UINT16}.get(data.dtype.type, oiio.FLOAT)
+        if oformat is oiio.FLOAT:
+            data = data.astype(np.float32)
+    spec = oiio.ImageSpec(w, h, c, oformat)
+    if channel_names:
+        spec.channelnames = tuple(channel_names)
+    if channel_names and "A" in channel_names:
+        spec.alpha_channel = channel_names.index("A")
+    if channel_names and "Z" in channel_names:
+        spec.z_channel = channel_names.index("Z")
+    for key, value in (attributes or {}).items():
+        spec.attribute(key, value)
+    suffix = {"jpeg": ".jpg"}.get(fmt, "." + fmt)
+    fd, path = tempfile.mkstemp(suffix=suffix, prefix="gabortex-")
     os.close(fd)
     try:
         out = oiio.ImageOutput.create(path)
-        if out is None or not out.open(path, oiio.ImageSpec(w, h, 1, oformat)):
+        if out is None or not out.open(path, spec):
             raise RuntimeError(f"OpenImageIO cannot write {fmt}: {oiio.geterror()}")
-        ok = out.write_image(np.ascontiguousarray(data[:, :, None]))
+        ok = out.write_image(np.ascontiguousarray(data))
         out.close()
         if not ok:
             raise RuntimeError(f"OpenImageIO failed writing {fmt}")
@@ -243,3 +303,58 @@ def image_bytes(pixels: np.ndarray, fmt: str, bit_depth: int = 8) -> bytes:
             return f.read()
     finally:
         os.remove(path)
+
+
+RENDER_TYPES = {
+    "png": "image/png",
+    "jpeg": "image/jpeg",
+    "exr": "image/x-exr",
+    "tiff": "image/tiff",
+}
+EXR_RENDER_CHANNELS = ["R", "G", "B", "A", "noise", "Z", "N.x", "N.y", "N.z"]
+
+
+def render_bytes(result, fmt: str, quality: int = 90) -> bytes:
+    """A `warp_kernels.raycast.RenderResult` as image bytes.
+
+    png : 8-bit RGB, round(clamp(color, 0, 1) 255); jpeg the same at `quality`; tiff
+    16-bit RGB; exr float32 R G B, A (coverage), `noise` (raw value), Z (camera depth, inf
+    on the background), N.x N.y N.z (world normal).
+    """
+    import OpenImageIO as oiio
+
+    color = result.color
+    if fmt == "png":
+        return encode(quantize(color, 8), "png")
+    if fmt == "jpeg":
+        return encode(quantize(color, 8), "jpeg", attributes={"Compression": f"jpeg:{quality}"})
+    if fmt == "tiff":
+        return encode(quantize(color, 16), "tiff")
+    planes = [
+        color,
+        result.mask[:, :, None],
+        result.value[:, :, None],
+        result.depth[:, :, None],
+        result.normal,
+    ]
+    data = np.concatenate([np.asarray(p, dtype=np.float32) for p in planes], axis=2)
+    return encode(data, "exr", oiio.FLOAT, EXR_RENDER_CHANNELS)
+
+
+def textured_glb_bytes(vertices, faces, uvs, image: np.ndarray, normals=None) -> bytes:
+    """GLB of a mesh whose PBR base colour is `image` (H, W, 3) uint8 over `uvs` (V, 2).
+
+    Row 0 of the image is its top (v = 1 in trimesh's OpenGL-style uvs; the exporter flips
+    v into glTF's top-left convention).
+    """
+    import trimesh
+    from PIL import Image
+
+    material = trimesh.visual.material.PBRMaterial(
+        baseColorTexture=Image.fromarray(np.ascontiguousarray(image), mode="RGB"),
+        metallicFactor=0.0,
+        roughnessFactor=0.8,
+    )
+    visual = trimesh.visual.TextureVisuals(uv=np.asarray(uvs, dtype=np.float64), material=material)
+    mesh = trimesh.Trimesh(vertices, faces, vertex_normals=normals, visual=visual, process=False)
+    return trimesh.Scene(mesh).export(file_type="glb")

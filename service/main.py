@@ -18,14 +18,16 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 import warp_kernels
-from warp_kernels import gabor
+from warp_kernels import bake, gabor, raycast
 
 from . import __version__, evaluate, problems
 from .config import Settings
 from .config import settings as default_settings
+from .jobs import JobStore
 from .limits import BodyLimit
 from .metrics import Metrics, RequestMetrics
-from .routes import health, noise, spectrum, texture
+from .routes import bake as bake_routes
+from .routes import health, jobs, noise, render, spectrum, texture
 from .routes._common import component_schemas
 from .scheduler import Scheduler, choose_device
 
@@ -35,10 +37,13 @@ log = logging.getLogger("service")
 def warm_up(device: str) -> None:
     """Load the kernels for `device` and evaluate each mode once, filtered and not.
 
-    Other noise families (perlin, wavelet), once `warp_kernels` exports them, are loaded
-    through their module's `load(device)` too, so that no request compiles anything.
+    The ray-cast and bake kernels are loaded too. Other noise families (perlin, wavelet),
+    once `warp_kernels` exports them, are loaded through their module's `load(device)` too,
+    so that no request compiles anything.
     """
     gabor.load(device)
+    raycast.load(device)
+    bake.load(device)
     for kind in evaluate.available_types():
         module = sys.modules.get(evaluate.noise_class(kind).__module__)
         if module is not None and module is not gabor and callable(getattr(module, "load", None)):
@@ -81,6 +86,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if not startup.done():
                 startup.cancel()
+            app.state.jobs.cancel_all()
             scheduler.shutdown()
 
     app = FastAPI(
@@ -88,7 +94,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         summary="Filtered solid Gabor noise (Lagae & Drettakis 2011) as a service.",
         description=(
-            "Noise values at points and mesh vertices, planar textures and analytic spectra. "
+            "Noise values at points and mesh vertices, planar textures, analytic spectra, "
+            "renders and baked textures of uploaded meshes (long ones as jobs). "
             "Errors are RFC 9457 problem+json bodies naming the field. Noise types available "
             "on this build: " + ", ".join(evaluate.available_types()) + "."
         ),
@@ -113,8 +120,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.openapi = openapi
     app.state.settings = settings
     app.state.metrics = metrics
+    app.state.jobs = JobStore(settings.max_jobs, settings.job_ttl_s, settings.job_timeout_s)
     problems.install(app)
-    for router in (noise.router, texture.router, spectrum.router, health.router):
+    routers = (noise, texture, spectrum, render, bake_routes, jobs, health)
+    for router in (r.router for r in routers):
         app.include_router(router)
     app.add_middleware(
         BodyLimit, max_bytes=settings.max_body_bytes, max_json_bytes=settings.max_json_bytes

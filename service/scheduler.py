@@ -67,8 +67,12 @@ class Scheduler:
         finally:
             self.settled.set()  # wakes the requests waiting for start-up either way
 
-    async def submit(self, fn, *args):
-        """Run fn(*args, cancel=event) in a worker; 429 when full, 503 past the time limit."""
+    async def submit(self, fn, *args, timeout_s: float | None = None):
+        """Run fn(*args, cancel=event) in a worker; 429 when full, 503 past the time limit.
+
+        timeout_s overrides the request time limit (jobs have their own, longer one).
+        """
+        limit = self.timeout_s if timeout_s is None else timeout_s
         if self.admitted >= self.queue_depth:
             raise Problem(
                 429,
@@ -108,12 +112,12 @@ class Scheduler:
         future = loop.run_in_executor(self._pool, call)
         future.add_done_callback(release)
         try:
-            return await asyncio.wait_for(asyncio.shield(future), self.timeout_s)
+            return await asyncio.wait_for(asyncio.shield(future), limit)
         except TimeoutError:
             cancel.set()
             raise Problem(
                 503,
-                f"evaluation exceeded the time limit of {self.timeout_s:g} s "
+                f"evaluation exceeded the time limit of {limit:g} s "
                 f"(after {time.monotonic() - started:.2f} s)",
                 kind="timeout",
                 headers={"Retry-After": str(self.retry_after())},

@@ -221,3 +221,149 @@ class SpectrumResponse(BaseModel):
     power: list[list[float]] = Field(description="S[row=xi_y][col=xi_x].")
     variance: float = Field(description="Analytic variance of the unfiltered noise.")
     variance_truncated: float = Field(description="Variance with the truncation loss applied.")
+
+
+# -- renders, bakes and jobs -----------------------------------------------------------------
+
+RGB = Annotated[list[Annotated[float, Field(ge=0.0, le=1.0e3)]], Field(min_length=3, max_length=3)]
+
+
+class CameraParams(BaseModel):
+    """A pinhole camera. Leave `position` out to frame the mesh automatically from a
+    three-quarter view (30 degrees above, 45 degrees around +y) at this size and field of
+    view; give `position` alone to look at the mesh's bounding-box centre."""
+
+    model_config = Finite
+
+    position: Vec3 | None = Field(None, description="Eye, world space.")
+    look_at: Vec3 | None = Field(None, description="Target; needs position.")
+    up: Vec3 = Field([0.0, 1.0, 0.0], description="Up hint, not parallel to the view axis.")
+    fov_deg: float = Field(40.0, gt=0.0, le=179.0, description="Vertical field of view.")
+    width: int = Field(512, ge=1, le=16384)
+    height: int = Field(512, ge=1, le=16384)
+
+    @model_validator(mode="after")
+    def _position_with_look_at(self):
+        if self.look_at is not None and self.position is None:
+            raise ValueError("position: required when look_at is given")
+        return self
+
+
+class ColormapStop(BaseModel):
+    """One colour stop at the normalised noise value x = v / (scale sigma)."""
+
+    model_config = Finite
+
+    x: float = Field(ge=-1.0e3, le=1.0e3)
+    color: RGB
+
+
+class ColormapParams(BaseModel):
+    """Colours over the normalised noise value x = v / (scale sigma), sigma the analytic
+    standard deviation of the noise: linear between stops, clamped outside them."""
+
+    model_config = Finite
+
+    stops: list[ColormapStop] = Field(
+        default_factory=lambda: [
+            ColormapStop(x=-1.0, color=[0.05, 0.06, 0.09]),
+            ColormapStop(x=1.0, color=[0.96, 0.92, 0.84]),
+        ],
+        min_length=2,
+        max_length=64,
+    )
+    scale: float = Field(2.0, gt=0.0, le=1.0e3)
+
+    @model_validator(mode="after")
+    def _increasing(self):
+        xs = [s.x for s in self.stops]
+        if any(b <= a for a, b in zip(xs, xs[1:], strict=False)):
+            raise ValueError("stops: positions x must be strictly increasing")
+        return self
+
+
+class LightParams(BaseModel):
+    """A directional light (towards the light) plus ambient: c = albedo (ambient +
+    intensity max(0, n . l))."""
+
+    model_config = Finite
+
+    direction: Vec3 = [0.45, 0.8, 0.4]
+    intensity: float = Field(0.85, ge=0.0, le=1.0e3)
+    ambient: float = Field(0.2, ge=0.0, le=1.0e3)
+
+    @model_validator(mode="after")
+    def _direction_nonzero(self):
+        if sum(d * d for d in self.direction) < 1e-24:
+            raise ValueError("direction: must be a non-zero vector")
+        return self
+
+
+RENDER_FORMATS = ("png", "jpeg", "exr", "tiff")
+BAKE_FORMATS = ("png", "exr", "tiff", "glb")
+
+
+class RenderParams(BaseModel):
+    """The JSON part (`params`) of a render request.
+
+    `mode`: surface (the solid noise in each tangent plane), solid, or uv (planar noise
+    over the mesh's texture coordinates). Each pixel's noise is filtered with its ray
+    differential footprint (a Gaussian pixel filter of sigma 0.5 pixel) unless
+    `noise.filter` is false; `spp` > 1 draws sample positions from that same filter.
+    Output `format`: png (8-bit RGB, default), jpeg, tiff (16-bit RGB), exr (float32
+    channels R, G, B, A = coverage, `noise` = raw value, Z = camera depth, inf on the
+    background, N.x N.y N.z = world normal). Requests above the server's size threshold
+    (pixels x spp, or faces), or with `async: true`, answer 202 with a job.
+    """
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
+
+    noise: NoiseParams = Field(default_factory=NoiseParams)
+    mode: Literal["surface", "solid", "uv"] = "surface"
+    camera: CameraParams = Field(default_factory=CameraParams)
+    spp: int = Field(1, ge=1, le=4096, description="Samples per pixel.")
+    colormap: ColormapParams = Field(default_factory=ColormapParams)
+    light: LightParams = Field(default_factory=LightParams)
+    background: RGB = [1.0, 1.0, 1.0]
+    format: Literal["png", "jpeg", "exr", "tiff"] = "png"
+    quality: int = Field(90, ge=1, le=100, description="JPEG quality.")
+    run_async: bool = Field(False, alias="async", description="Always answer with a job.")
+
+
+class BakeParams(BaseModel):
+    """The JSON part (`params`) of a bake request.
+
+    A `resolution` x `resolution` texture in the mesh's UV space (xatlas unwraps meshes
+    without UVs): each texel the noise at its surface point, filtered with the texel's
+    footprint, then `padding` texels of dilation across chart borders. Row j holds
+    v = 1 - (j + 1/2) / resolution (image top = v 1). `format`: png (grey, the mapping of
+    /v1/texture: clamp(1/2 + x / (6 sigma), 0, 1)), exr or tiff (raw float32), or glb
+    (the mesh with the PNG as its base colour; also chosen by Accept: model/gltf-binary).
+    """
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
+
+    noise: NoiseParams = Field(default_factory=NoiseParams)
+    mode: Literal["solid", "surface"] = "solid"
+    resolution: int = Field(1024, ge=1, le=8192)
+    padding: int = Field(4, ge=0, le=64, description="Texels of dilation past the charts.")
+    format: Literal["png", "exr", "tiff", "glb"] = "png"
+    bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
+    run_async: bool = Field(False, alias="async", description="Always answer with a job.")
+
+
+class JobStatus(BaseModel):
+    """A job: `state` queued, running, done, failed, cancelled or expired; `progress`
+    tiles done / total; `result` the URL of the result once done (fetching it removes the
+    job); `error` the problem+json body of a failed job; `timings` seconds per stage."""
+
+    id: str
+    kind: Literal["render", "bake"]
+    state: Literal["queued", "running", "done", "failed", "cancelled", "expired"]
+    progress: dict = Field(description='{"done": tiles done, "total": tiles}')
+    created: float = Field(description="Unix time the job was created.")
+    expires: float | None = Field(None, description="Unix time the result is dropped.")
+    media_type: str | None = None
+    result: str | None = None
+    error: dict | None = None
+    timings: dict | None = None

@@ -9,6 +9,7 @@ import numpy as np
 from fastapi import Request
 from fastapi.responses import Response, StreamingResponse
 from pydantic import BaseModel
+from starlette.datastructures import UploadFile
 
 from .. import formats
 from ..problems import Problem
@@ -123,3 +124,40 @@ async def values_response(values: np.ndarray, accept: str | None) -> Response:
     # encoding millions of floats as JSON takes a while: not on the event loop
     body = await asyncio.to_thread(lambda: json.dumps({"values": values.tolist()}).encode())
     return Response(body, media_type="application/json")
+
+
+async def mesh_upload(request: Request, model: type[BaseModel], allowed_outputs=None):
+    """(params, mesh format, mesh bytes) from a multipart `mesh` + `params` request.
+
+    The mesh format is the form's `format` field, else the file extension, allowlisted
+    (415); `params` is `model` as JSON (defaults when left out). An output `format` inside
+    params outside `allowed_outputs` is a 415 too, before validation.
+    """
+    ctype = request.headers.get("content-type", "")
+    if not ctype.startswith("multipart/form-data"):
+        raise Problem(
+            415,
+            f"content-type: use multipart/form-data, got {ctype or '(none)'!r}",
+            field="content-type",
+        )
+    form = await request.form(max_files=2, max_fields=4)
+    try:
+        part = form.get("mesh")
+        if not isinstance(part, UploadFile):
+            raise Problem(422, "mesh: missing (a file part)", field="mesh")
+        override = form.get("format")
+        fmt = formats.mesh_format(part.filename, override if isinstance(override, str) else None)
+        raw = form.get("params")
+        if isinstance(raw, UploadFile):
+            raw = await raw.read()
+        if raw is None:
+            params = model()
+        else:
+            data = parse_json(raw, "params")
+            if allowed_outputs is not None:
+                check_format(data, allowed_outputs)
+            params = validate(model, data, "params")
+        data = await part.read()
+    finally:
+        await form.close()
+    return params, fmt, data

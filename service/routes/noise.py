@@ -16,6 +16,7 @@ from ._common import (
     as_array,
     check_array,
     check_count,
+    mesh_upload,
     parse_json,
     schema_ref,
     state,
@@ -206,31 +207,7 @@ async def evaluate_points(request: Request) -> Response:
 async def evaluate_mesh(request: Request) -> Response:
     """Noise at a mesh's vertices (with their normals in surface mode), values or mesh back."""
     st = state(request)
-    ctype = request.headers.get("content-type", "")
-    if not ctype.startswith("multipart/form-data"):
-        raise Problem(
-            415,
-            f"content-type: use multipart/form-data, got {ctype or '(none)'!r}",
-            field="content-type",
-        )
-    form = await request.form(max_files=2, max_fields=4)
-    try:
-        part = form.get("mesh")
-        if not isinstance(part, UploadFile):
-            raise Problem(422, "mesh: missing (a file part)", field="mesh")
-        override = form.get("format")
-        fmt = formats.mesh_format(part.filename, override if isinstance(override, str) else None)
-        raw = form.get("params")
-        if isinstance(raw, UploadFile):
-            raw = await raw.read()
-        params = (
-            MeshParams()
-            if raw is None
-            else validate(MeshParams, parse_json(raw, "params"), "params")
-        )
-        data = await part.read()
-    finally:
-        await form.close()
+    params, fmt, data = await mesh_upload(request, MeshParams)
     noise = evaluate.build(
         params.noise, 3, max_octaves=st.settings.max_octaves, max_impulses=st.settings.max_impulses
     )

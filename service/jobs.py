@@ -1,0 +1,240 @@
+"""Long renders and bakes as jobs: an in-memory store, progress, cancellation, expiry.
+
+A job's work runs through the same `Scheduler` as every request (admission, worker
+threads, device), under the job time limit instead of the request one. Its state moves
+queued -> running -> done | failed | cancelled; a finished job keeps its result (or its
+error) until it is fetched, which removes the job, or until `job_ttl_s` passes, when the
+result is dropped and the job reads `expired` for another TTL before it disappears.
+Cancelling (DELETE) is cooperative: the work's progress callback raises at the next tile,
+and the job is removed at once.
+
+Progress reaches the event loop from the worker thread through `call_soon_threadsafe`, so
+that server-sent event streams wake up without polling.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from .evaluate import Cancelled
+from .problems import _TITLES, PROBLEM_BASE, Problem, value_error_problem
+
+log = logging.getLogger("service")
+
+FINAL = ("done", "failed", "cancelled", "expired")
+
+
+@dataclass
+class Outcome:
+    """What a render or bake produces: the encoded body, its media type, stage seconds."""
+
+    body: bytes
+    media_type: str
+    timings: dict = field(default_factory=dict)
+
+
+# work(should_stop, progress) -> Outcome; should_stop() -> bool, progress(done, total)
+Work = Callable[[Callable[[], bool], Callable[[int, int], None]], Outcome]
+
+
+@dataclass
+class Job:
+    id: str
+    kind: str
+    created: float
+    loop: asyncio.AbstractEventLoop
+    state: str = "queued"
+    done: int = 0
+    total: int = 1
+    expires: float | None = None
+    outcome: Outcome | None = None
+    error: dict | None = None
+    cancel: threading.Event = field(default_factory=threading.Event)
+    task: asyncio.Task | None = None
+    changed: asyncio.Event = field(default_factory=asyncio.Event)
+
+    @property
+    def finished(self) -> bool:
+        return self.state in FINAL
+
+    def notify(self) -> None:
+        """Wake the streams waiting on this job (event loop thread only)."""
+        event, self.changed = self.changed, asyncio.Event()
+        event.set()
+
+    def notify_threadsafe(self) -> None:
+        self.loop.call_soon_threadsafe(self.notify)
+
+    def status(self) -> dict:
+        """The JobStatus JSON."""
+        out = self.outcome
+        return {
+            "id": self.id,
+            "kind": self.kind,
+            "state": self.state,
+            "progress": {"done": self.done, "total": self.total},
+            "created": self.created,
+            "expires": self.expires,
+            "media_type": out.media_type if out else None,
+            "result": f"/v1/jobs/{self.id}/result" if self.state == "done" else None,
+            "error": self.error,
+            "timings": out.timings if out else None,
+        }
+
+
+def problem_body(problem: Problem, instance: str) -> dict:
+    body = {
+        "type": PROBLEM_BASE + problem.kind,
+        "title": _TITLES.get(problem.status, "Error"),
+        "status": problem.status,
+        "detail": problem.detail,
+        "instance": instance,
+    }
+    if problem.field:
+        body["errors"] = [{"field": problem.field, "message": problem.detail}]
+    return body
+
+
+class JobStore:
+    """Jobs by id; at most `max_jobs` held (429 beyond), results kept `ttl_s` seconds.
+
+    `clock` (wall seconds) can be replaced in tests to expire jobs without waiting.
+    """
+
+    def __init__(self, max_jobs: int, ttl_s: float, timeout_s: float, clock=time.time):
+        self.max_jobs = max_jobs
+        self.ttl_s = ttl_s
+        self.timeout_s = timeout_s
+        self.clock = clock
+        self._jobs: dict[str, Job] = {}
+
+    def __len__(self) -> int:
+        return len(self._jobs)
+
+    def sweep(self) -> None:
+        """Expire finished jobs past their time; forget expired ones a TTL later."""
+        now = self.clock()
+        for job in list(self._jobs.values()):
+            if job.expires is None or now < job.expires:
+                continue
+            if job.state == "expired":
+                del self._jobs[job.id]
+            elif job.finished:
+                job.state, job.outcome, job.error = "expired", None, None
+                job.expires = now + self.ttl_s
+                job.notify()
+
+    def get(self, job_id: str) -> Job:
+        self.sweep()
+        job = self._jobs.get(job_id)
+        if job is None:
+            raise Problem(
+                404,
+                f"id: no job {job_id!r} (finished and fetched, expired, or never created)",
+                field="id",
+                kind="no-such-job",
+            )
+        return job
+
+    def remove(self, job: Job) -> None:
+        self._jobs.pop(job.id, None)
+
+    def start(self, kind: str, scheduler, work: Work) -> Job:
+        """A new job running `work` through `scheduler`; 429 when the store is full."""
+        self.sweep()
+        if len(self._jobs) >= self.max_jobs:
+            raise Problem(
+                429,
+                f"too many jobs held ({self.max_jobs}); fetch or delete finished ones",
+                headers={"Retry-After": str(scheduler.retry_after())},
+            )
+        job = Job(secrets.token_urlsafe(12), kind, self.clock(), asyncio.get_running_loop())
+        self._jobs[job.id] = job
+        job.task = asyncio.create_task(self._run(job, scheduler, work))
+        return job
+
+    def cancel(self, job: Job) -> None:
+        """Stop the job's work at its next tile and forget the job."""
+        job.cancel.set()
+        if not job.finished:
+            job.state = "cancelled"
+            job.notify()
+        self.remove(job)
+
+    async def _run(self, job: Job, scheduler, work: Work) -> None:
+        def call(cancel: threading.Event) -> Outcome:
+            def should_stop() -> bool:
+                return cancel.is_set() or job.cancel.is_set()
+
+            def progress(done: int, total: int) -> None:
+                if should_stop():
+                    raise Cancelled()
+                job.done, job.total = done, total
+                job.notify_threadsafe()
+
+            if should_stop():
+                raise Cancelled()
+            job.state = "running"
+            job.notify_threadsafe()
+            return work(should_stop, progress)
+
+        instance = f"/v1/jobs/{job.id}"
+        try:
+            outcome = await scheduler.submit(call, timeout_s=self.timeout_s)
+        except Problem as exc:
+            self._fail(job, problem_body(exc, instance))
+        except ValueError as exc:
+            self._fail(job, problem_body(value_error_problem(exc), instance))
+        except Exception:
+            log.exception("job %s failed", job.id)
+            self._fail(job, problem_body(Problem(500, "internal error", kind="internal"), instance))
+        else:
+            if not job.cancel.is_set():
+                job.state, job.outcome = "done", outcome
+                job.done = job.total
+                job.expires = self.clock() + self.ttl_s
+        finally:
+            job.notify()
+
+    def _fail(self, job: Job, body: dict) -> None:
+        if job.cancel.is_set():
+            job.state = "cancelled"
+            return
+        job.state, job.error = "failed", body
+        job.expires = self.clock() + self.ttl_s
+
+    def cancel_all(self) -> None:
+        """Shutdown: every job stops at its next tile."""
+        for job in list(self._jobs.values()):
+            job.cancel.set()
+
+
+def sse(event: str, data: dict) -> bytes:
+    """One server-sent event: `event: <name>` and one line of JSON data."""
+    return f"event: {event}\ndata: {json.dumps(data)}\n\n".encode()
+
+
+async def event_stream(job: Job, keepalive_s: float = 15.0):
+    """`progress` events (JobStatus JSON) whenever state or progress change, then one `done`
+    event with the final status; a comment line every `keepalive_s` seconds otherwise."""
+    last = None
+    while True:
+        changed = job.changed  # taken before reading the state: no change is missed
+        if job.finished:
+            yield sse("done", job.status())
+            return
+        now = (job.state, job.done, job.total)
+        if now != last:
+            last = now
+            yield sse("progress", job.status())
+        try:
+            await asyncio.wait_for(changed.wait(), keepalive_s)
+        except TimeoutError:
+            yield b": keep-alive\n\n"

@@ -1,0 +1,158 @@
+"""Renders of an uploaded mesh wearing filtered Gabor noise (`warp_kernels.raycast`)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+from fastapi import APIRouter, Request
+from fastapi.responses import Response
+
+from warp_kernels import raycast
+from warp_kernels.camera import Camera, frame_mesh
+
+from .. import evaluate, formats
+from ..jobs import Outcome
+from ..problems import Problem
+from ..schemas import RENDER_FORMATS, CameraParams, JobStatus, RenderParams
+from ._common import check_count, mesh_upload, schema_ref, state
+from .jobs import TIMINGS_HEADER, run_or_start
+
+router = APIRouter(prefix="/v1", tags=["render"])
+
+
+def mesh_body(params_model, what: str) -> dict:
+    """The multipart request body of a mesh route, for the OpenAPI document."""
+    return {
+        "requestBody": {
+            "required": True,
+            "content": {
+                "multipart/form-data": {
+                    "schema": {
+                        "type": "object",
+                        "properties": {
+                            "mesh": {
+                                "type": "string",
+                                "format": "binary",
+                                "description": "OBJ, PLY, STL, OFF or GLB.",
+                            },
+                            "params": {
+                                **schema_ref(params_model),
+                                "description": f"{what} as JSON.",
+                            },
+                            "format": {
+                                "type": "string",
+                                "enum": list(formats.MESH_FORMATS),
+                                "description": "The mesh's format; overrides the extension.",
+                            },
+                        },
+                        "required": ["mesh"],
+                    },
+                    "encoding": {"params": {"contentType": "application/json"}},
+                }
+            },
+        }
+    }
+
+
+def job_response() -> dict:
+    return {
+        "description": "Accepted as a job (above the size threshold, or `async`): the "
+        "JobStatus; `Location` is /v1/jobs/{id}.",
+        "content": {"application/json": {"schema": schema_ref(JobStatus)}},
+    }
+
+
+def make_camera(cam: CameraParams, vertices) -> Camera:
+    """The request's camera; without a position the mesh is framed from a three-quarter view.
+
+    A degenerate camera raises ValueError("camera.<field>: ..."), a 422 naming the field.
+    """
+    if cam.position is None:
+        return frame_mesh(vertices, cam.width, cam.height, cam.fov_deg, up=cam.up)
+    look_at = cam.look_at
+    if look_at is None:
+        look_at = (0.5 * (vertices.min(axis=0) + vertices.max(axis=0))).tolist()
+    return Camera(cam.position, look_at, cam.up, cam.fov_deg, cam.width, cam.height)
+
+
+def checked_mesh(mesh: formats.UploadedMesh):
+    """(vertices, faces, normals, uvs) checked as the kernels will (422 naming `mesh`)."""
+    if mesh.faces is None:
+        raise Problem(422, "mesh: a point cloud has no surface; upload faces", field="mesh")
+    try:
+        return raycast.check_mesh(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs)
+    except ValueError as exc:
+        raise Problem(422, f"mesh: {exc}", field="mesh") from exc
+
+
+@router.post(
+    "/render",
+    operation_id="render_mesh",
+    summary="Render a mesh wearing filtered noise",
+    description=RenderParams.__doc__,
+    responses={
+        200: {
+            "description": "The image. `X-Gabortex-Timings`: JSON seconds per stage "
+            "(decode, bvh_build, ray_cast, noise, shade, encode, request).",
+            "content": {
+                t: {"schema": {"type": "string", "format": "binary"}}
+                for t in formats.RENDER_TYPES.values()
+            },
+            "headers": {TIMINGS_HEADER: {"schema": {"type": "string"}}},
+        },
+        202: job_response(),
+    },
+    openapi_extra=mesh_body(RenderParams, "RenderParams"),
+)
+async def render_mesh(request: Request) -> Response:
+    """A ray-cast image of the uploaded mesh, each pixel's noise filtered with its footprint."""
+    st = state(request)
+    cfg = st.settings
+    params, fmt, data = await mesh_upload(request, RenderParams, RENDER_FORMATS)
+    noise = evaluate.build_gabor(params.noise, cfg.max_octaves, cfg.max_impulses)
+    t0 = time.perf_counter()
+    mesh = await asyncio.to_thread(formats.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
+    vertices, faces, normals, uvs = checked_mesh(mesh)
+    decode = time.perf_counter() - t0
+    if params.mode == "uv" and uvs is None:
+        raise Problem(422, "mode: uv needs a mesh with texture coordinates", field="mode")
+    cam = params.camera
+    check_count(cam.width * cam.height, cfg.max_image_pixels, "camera.width", "pixels")
+    samples = cam.width * cam.height * params.spp
+    check_count(samples, cfg.max_render_samples, "spp", "samples (pixels x spp)")
+    camera = make_camera(cam, vertices)
+    colormap = raycast.Colormap(
+        tuple((s.x, tuple(s.color)) for s in params.colormap.stops), params.colormap.scale
+    )
+    light = raycast.Light(
+        tuple(params.light.direction), params.light.intensity, params.light.ambient
+    )
+    tile = cfg.tile_for(st.device)
+
+    def work(should_stop, progress) -> Outcome:
+        ray_mesh = raycast.RayMesh(vertices, faces, normals, uvs, device=st.device)
+        result = raycast.render_mesh(
+            ray_mesh,
+            noise.noise,
+            camera,
+            params.mode,
+            params.spp,
+            colormap,
+            light,
+            tuple(params.background),
+            filtered=noise.filter,
+            progress=progress,
+            tile_pixels=tile,
+        )
+        t = {k: result.timings[k] for k in ("ray_cast", "noise", "shade")}
+        t["bvh_build"] = ray_mesh.build_seconds
+        start = time.perf_counter()
+        body = formats.render_bytes(result, params.format, params.quality)
+        t["encode"] = time.perf_counter() - start
+        return Outcome(body, formats.RENDER_TYPES[params.format], t)
+
+    as_job = params.run_async or samples > cfg.async_samples or len(faces) > cfg.async_faces
+    response = await run_or_start(request, "render", work, as_job, {"decode": decode})
+    st.metrics.samples.labels("render").inc(samples)
+    return response
