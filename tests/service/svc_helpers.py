@@ -51,3 +51,25 @@ def assert_problem(response, status: int, field: str | None = None) -> dict:
 
 def rng_points(n: int, dim: int = 3, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-1.0, 1.0, (n, dim))
+
+
+def decode_image(data: bytes, ext: str) -> tuple[np.ndarray, list[str]]:
+    """Image bytes -> ((H, W, C) array in the file's own pixel type, channel names)."""
+    import os
+    import tempfile
+
+    import OpenImageIO as oiio
+
+    fd, path = tempfile.mkstemp(suffix="." + ext)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    try:
+        inp = oiio.ImageInput.open(path)
+        assert inp is not None, oiio.geterror()
+        spec = inp.spec()
+        pixels = inp.read_image(spec.format)
+        names = list(spec.channelnames)
+        inp.close()
+        return np.asarray(pixels), names
+    finally:
+        os.remove(path)

@@ -1,0 +1,307 @@
+"""POST /v1/render and POST /v1/bake: the library's images over HTTP, formats, filtering,
+seam padding, GLB, and bad meshes and cameras answered with problem+json."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from svc_helpers import assert_problem, decode_image
+
+from service import formats
+from warp_kernels import GaborNoise, bake, raycast
+from warp_kernels.camera import Camera, frame_mesh
+
+NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
+SMALL = {"width": 64, "height": 48}
+
+
+def sphere_ply() -> bytes:
+    return trimesh.creation.icosphere(2).export(file_type="ply")
+
+
+def uploaded(data: bytes, fmt: str) -> formats.UploadedMesh:
+    """The mesh exactly as the service parses it."""
+    return formats.read_mesh(data, fmt, 10**7, 10**7)
+
+
+def post(client, route, data, name, params=None, accept=None, **fields):
+    form = {"params": json.dumps(params)} if params is not None else {}
+    form.update(fields)
+    headers = {"accept": accept} if accept else {}
+    return client.post(route, files={"mesh": (name, data)}, data=form, headers=headers)
+
+
+def library_render(data: bytes, fmt: str, camera=None, **kw) -> raycast.RenderResult:
+    mesh = uploaded(data, fmt)
+    cam = camera or frame_mesh(mesh.vertices, SMALL["width"], SMALL["height"])
+    return raycast.render(
+        mesh.vertices,
+        mesh.faces,
+        GaborNoise(**NOISE),
+        cam,
+        vertex_normals=mesh.normals,
+        uvs=mesh.uvs,
+        device="cpu",
+        **kw,
+    )
+
+
+def test_render_png_equals_the_library_render(client):
+    data = sphere_ply()
+    r = post(client, "/v1/render", data, "ball.ply", {"noise": NOISE, "camera": SMALL})
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "image/png"
+    timings = json.loads(r.headers["x-gabortex-timings"])
+    assert {"decode", "bvh_build", "ray_cast", "noise", "shade", "encode"} <= set(timings)
+    assert all(v >= 0 for v in timings.values())
+    got, names = decode_image(r.content, "png")
+    assert got.shape == (48, 64, 3) and got.dtype == np.uint8 and names == ["R", "G", "B"]
+    want = library_render(data, "ply")
+    np.testing.assert_array_equal(got, formats.quantize(want.color, 8))
+    # the sphere is in the middle on a white background, and wears varied noise
+    assert (got[0, 0] == 255).all() and want.mask[24, 32] == 1.0
+    assert got[want.mask == 1].std() > 20
+
+
+def test_render_exr_tiff_jpeg(client):
+    data = sphere_ply()
+    params = {"noise": NOISE, "camera": SMALL, "mode": "solid"}
+    want = library_render(data, "ply", mode="solid")
+    r = post(client, "/v1/render", data, "ball.ply", {**params, "format": "exr"})
+    assert r.status_code == 200 and r.headers["content-type"] == "image/x-exr", r.text
+    px, names = decode_image(r.content, "exr")
+    assert px.shape == (48, 64, 9) and px.dtype == np.float32
+    assert sorted(names) == sorted(["R", "G", "B", "A", "noise", "Z", "N.x", "N.y", "N.z"])
+    ch = {n: px[:, :, i] for i, n in enumerate(names)}
+    np.testing.assert_array_equal(np.stack([ch["R"], ch["G"], ch["B"]], -1), want.color)
+    np.testing.assert_array_equal(ch["noise"], want.value)
+    np.testing.assert_array_equal(ch["A"], want.mask)
+    covered = want.mask == 1.0
+    assert np.isinf(ch["Z"][want.mask == 0]).all() and np.isfinite(ch["Z"][covered]).all()
+    np.testing.assert_array_equal(ch["Z"][covered], want.depth[covered])
+    normal = np.stack([ch["N.x"], ch["N.y"], ch["N.z"]], -1)
+    np.testing.assert_allclose(np.linalg.norm(normal[covered], axis=1), 1.0, atol=1e-5)
+
+    r = post(client, "/v1/render", data, "ball.ply", {**params, "format": "tiff"})
+    assert r.status_code == 200 and r.headers["content-type"] == "image/tiff"
+    px, _ = decode_image(r.content, "tiff")
+    assert px.shape == (48, 64, 3) and px.dtype == np.uint16
+    np.testing.assert_array_equal(px, formats.quantize(want.color, 16))
+
+    r = post(client, "/v1/render", data, "ball.ply", {**params, "format": "jpeg", "quality": 95})
+    assert r.status_code == 200 and r.headers["content-type"] == "image/jpeg"
+    px, _ = decode_image(r.content, "jpg")
+    assert px.shape == (48, 64, 3) and px.dtype == np.uint8
+    err = np.abs(px.astype(float) - formats.quantize(want.color, 8))
+    assert err.mean() < 4.0  # lossy, but the same picture
+
+
+def test_render_explicit_camera_and_position_only(client):
+    data = sphere_ply()
+    cam = {"position": [0.0, 0.5, 4.0], "look_at": [0.0, 0.0, 0.0], "fov_deg": 30.0, **SMALL}
+    r = post(client, "/v1/render", data, "ball.ply", {"noise": NOISE, "camera": cam})
+    assert r.status_code == 200, r.text
+    want = library_render(data, "ply", Camera((0, 0.5, 4), (0, 0, 0), (0, 1, 0), 30.0, 64, 48))
+    np.testing.assert_array_equal(decode_image(r.content, "png")[0], formats.quantize(want.color))
+    # position alone looks at the bounding-box centre (the origin here)
+    del cam["look_at"]
+    r2 = post(client, "/v1/render", data, "ball.ply", {"noise": NOISE, "camera": cam})
+    assert r2.status_code == 200 and r2.content == r.content
+
+
+def horizon_plane() -> bytes:
+    s = 400.0
+    v = [[-s, 0, -s], [s, 0, -s], [s, 0, s], [-s, 0, s]]
+    return trimesh.Trimesh(v, [[0, 2, 1], [0, 3, 2]], process=False).export(file_type="ply")
+
+
+def test_filtering_removes_far_field_aliasing(client):
+    """A plane receding to the horizon: against a 128-sample render of the unfiltered noise
+    (the same Gaussian pixel filter, sampled), the 1-sample filtered render's error in the
+    far field is a small fraction of the 1-sample unfiltered render's."""
+    data = horizon_plane()
+    cam = {"position": [0, 1.0, 0], "look_at": [0, 0.55, -10], **SMALL}
+
+    def channels(filtered: bool, spp: int):
+        noise = {"frequency": 2.0, "impulses": 8.0, "seed": 1, "filter": filtered}
+        params = {"noise": noise, "mode": "solid", "camera": cam, "spp": spp, "format": "exr"}
+        r = post(client, "/v1/render", data, "plane.ply", params)
+        assert r.status_code == 200, r.text
+        px, names = decode_image(r.content, "exr")
+        return {n: px[:, :, i] for i, n in enumerate(names)}
+
+    ref, unfiltered, filtered = channels(False, 128), channels(False, 1), channels(True, 1)
+    far = (ref["A"] == 1) & (ref["Z"] > 10.0)
+    near = (ref["A"] == 1) & (ref["Z"] < 3.0)
+    assert far.sum() > 100 and near.sum() > 100
+
+    def rmse(img, band):
+        return float(np.sqrt(np.mean((img["noise"][band] - ref["noise"][band]) ** 2)))
+
+    assert rmse(filtered, far) < 0.25 * rmse(unfiltered, far)
+    # the unfiltered far field is aliased noise as loud as the near field; filtered it fades
+    assert filtered["noise"][far].std() < 0.5 * unfiltered["noise"][far].std()
+    assert rmse(filtered, near) < 0.1 * ref["noise"][near].std() + rmse(unfiltered, near)
+
+
+def quad_obj(u0=0.25, u1=0.75) -> bytes:
+    """A unit square in the z = 0 plane whose uvs cover [u0, u1]^2 (one chart)."""
+    return (
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+        f"vt {u0} {u0}\nvt {u1} {u0}\nvt {u1} {u1}\nvt {u0} {u1}\n"
+        "f 1/1 2/2 3/3\nf 1/1 3/3 4/4\n"
+    ).encode()
+
+
+def test_bake_exr_png_and_seam_padding(client):
+    data = quad_obj()
+    mesh = uploaded(data, "obj")
+    assert mesh.uvs is not None and len(mesh.uvs) == 4
+    params = {"noise": NOISE, "resolution": 32, "padding": 3}
+    want = bake.bake(
+        mesh.vertices, mesh.faces, GaborNoise(**NOISE), 32, uvs=mesh.uvs, padding=3, device="cpu"
+    )
+    r = post(client, "/v1/bake", data, "quad.obj", {**params, "format": "exr"})
+    assert r.status_code == 200 and r.headers["content-type"] == "image/x-exr", r.text
+    assert {"unwrap", "rasterize", "noise", "padding", "encode"} <= set(
+        json.loads(r.headers["x-gabortex-timings"])
+    )
+    tex, _ = decode_image(r.content, "exr")
+    assert tex.shape == (32, 32, 1)
+    tex = tex[:, :, 0]
+    np.testing.assert_array_equal(tex, want.texture)
+    # the chart covers texels 8..23 in both axes; padding fills three more rings, no further
+    rows = np.flatnonzero(want.mask.any(axis=1))
+    assert (rows.min(), rows.max()) == (8, 23)
+    ring = want.padded_mask & ~want.mask
+    assert ring.sum() == 22 * 22 - 16 * 16
+    assert np.all(tex[ring] != 0.0) and np.all(tex[~want.padded_mask] == 0.0)
+    # a padded texel is close to the chart's border values (it averages its neighbours)
+    assert abs(tex[7, 12] - tex[8, 12]) < 0.5 * np.abs(tex[want.mask]).max()
+
+    r = post(client, "/v1/bake", data, "quad.obj", {**params, "bit_depth": 16})
+    assert r.status_code == 200 and r.headers["content-type"] == "image/png"
+    png, names = decode_image(r.content, "png")
+    assert png.shape == (32, 32, 1) and png.dtype == np.uint16
+    sigma = np.sqrt(GaborNoise(**NOISE).variance("solid"))
+    np.testing.assert_array_equal(png[:, :, 0], formats.quantize(formats.grey(tex, sigma), 16))
+
+
+def test_bake_glb_with_xatlas_uvs(client):
+    data = trimesh.creation.icosphere(1).export(file_type="stl")  # no uvs: xatlas
+    params = {"noise": NOISE, "resolution": 64}
+    r = post(client, "/v1/bake", data, "ball.stl", params, accept=formats.GLB)
+    assert r.status_code == 200 and r.headers["content-type"] == formats.GLB, r.text
+    scene = trimesh.load(io.BytesIO(r.content), file_type="glb")
+    (geom,) = scene.geometry.values()
+    material = geom.visual.material
+    image = material.baseColorTexture
+    assert image is not None and image.size == (64, 64)
+    assert geom.visual.uv.shape == (len(geom.vertices), 2)
+    assert len(geom.vertices) > 42  # split along the seams xatlas cut
+    # the GLB's texture is the PNG bake of the same mesh (the same unwrap is deterministic)
+    png = post(client, "/v1/bake", data, "ball.stl", params)
+    assert png.status_code == 200
+    grey, _ = decode_image(png.content, "png")
+    rgb = np.asarray(image.convert("RGB"))
+    np.testing.assert_array_equal(rgb, np.repeat(grey, 3, axis=2))
+    # uvs in [0, 1], and the covered texels under them are not background grey only
+    assert geom.visual.uv.min() >= 0.0 and geom.visual.uv.max() <= 1.0
+    assert grey.std() > 10
+    r = post(client, "/v1/bake", data, "ball.stl", {**params, "format": "glb"})
+    assert r.status_code == 200 and r.content[:4] == b"glTF"
+
+
+def healthy(client):
+    assert client.get("/healthz").json() == {"status": "ok"}
+    r = post(client, "/v1/render", sphere_ply(), "ok.ply", {"camera": {"width": 8, "height": 8}})
+    assert r.status_code == 200, r.text
+
+
+@pytest.mark.parametrize(
+    "data,name,status,field",
+    [
+        (b"\x00\x17garbage, not a mesh" * 10, "bad.ply", 422, "mesh"),
+        (b"", "empty.obj", 422, "mesh"),
+        (b"solid x\nendsolid x\n", "empty.stl", 422, "mesh"),
+        (b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "cloud.obj", 422, "mesh"),
+        (sphere_ply(), "ball.xyz", 415, "format"),
+        (sphere_ply(), "noextension", 415, "format"),
+    ],
+)
+@pytest.mark.parametrize("route", ["/v1/render", "/v1/bake"])
+def test_bad_meshes(client, route, data, name, status, field):
+    r = post(client, route, data, name, {"camera": SMALL} if route == "/v1/render" else {})
+    assert_problem(r, status, field)
+    healthy(client)
+
+
+@pytest.mark.parametrize(
+    "camera,field",
+    [
+        ({"position": [1, 2, 3], "look_at": [1, 2, 3]}, "camera.look_at"),
+        ({"position": [0, 5, 0], "look_at": [0, 0, 0]}, "camera.up"),
+        ({"fov_deg": 0}, "camera.fov_deg"),
+        ({"fov_deg": 180}, "camera.fov_deg"),
+        ({"width": 0}, "camera.width"),
+        ({"height": 0}, "camera.height"),
+        ({"look_at": [0, 0, 0]}, "camera.position"),
+        ({"position": [0, 0, float("nan")]}, "camera.position.2"),
+    ],
+)
+def test_bad_cameras(client, camera, field):
+    r = post(client, "/v1/render", sphere_ply(), "ball.ply", {"camera": {**SMALL, **camera}})
+    assert_problem(r, 422, field)
+    healthy(client)
+
+
+@pytest.mark.parametrize(
+    "params,status,field",
+    [
+        ({"format": "bmp"}, 415, "format"),
+        ({"mode": "uv"}, 422, "mode"),
+        ({"noise": {"octaves": 2}}, 422, "noise.octaves"),
+        ({"noise": {"type": "perlin"}}, 422, "noise.type"),
+        ({"spp": 0}, 422, "spp"),
+        ({"colormap": {"stops": [{"x": 1, "color": [0, 0, 0]}]}}, 422, "colormap.stops"),
+        (
+            {"colormap": {"stops": [{"x": 1, "color": [0, 0, 0]}, {"x": 0, "color": [1, 1, 1]}]}},
+            422,
+            "colormap.stops",
+        ),
+        ({"light": {"direction": [0, 0, 0]}}, 422, "light.direction"),
+        ({"background": [1, 1]}, 422, "background"),
+        ({"frobnicate": 1}, 422, "frobnicate"),
+    ],
+)
+def test_bad_render_params(client, params, status, field):
+    r = post(client, "/v1/render", sphere_ply(), "ball.ply", {"camera": SMALL, **params})
+    assert_problem(r, status, field)
+
+
+@pytest.mark.parametrize(
+    "params,status,field",
+    [
+        ({"format": "jpeg"}, 415, "format"),
+        ({"resolution": 0}, 422, "resolution"),
+        ({"padding": 65}, 422, "padding"),
+        ({"mode": "uv"}, 422, "mode"),
+    ],
+)
+def test_bad_bake_params(client, params, status, field):
+    assert_problem(post(client, "/v1/bake", quad_obj(), "q.obj", params), status, field)
+
+
+def test_size_limits_are_413():
+    from svc_helpers import app_client
+
+    with app_client(max_image_pixels=1000, max_render_samples=2000) as c:
+        r = post(c, "/v1/render", sphere_ply(), "b.ply", {"camera": {"width": 40, "height": 40}})
+        assert_problem(r, 413, "camera.width")
+        r = post(c, "/v1/render", sphere_ply(), "b.ply", {"camera": {**SMALL, "width": 20}, "spp": 4})
+        assert_problem(r, 413, "spp")
+        assert_problem(post(c, "/v1/bake", quad_obj(), "q.obj", {"resolution": 64}), 413)
