@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 import trimesh
-from svc_helpers import assert_problem, decode_image
+from svc_helpers import app_client, assert_problem, decode_image
 
 from service import formats
 from warp_kernels import GaborNoise, bake, raycast
@@ -297,11 +297,10 @@ def test_bad_bake_params(client, params, status, field):
 
 
 def test_size_limits_are_413():
-    from svc_helpers import app_client
-
     with app_client(max_image_pixels=1000, max_render_samples=2000) as c:
         r = post(c, "/v1/render", sphere_ply(), "b.ply", {"camera": {"width": 40, "height": 40}})
         assert_problem(r, 413, "camera.width")
-        r = post(c, "/v1/render", sphere_ply(), "b.ply", {"camera": {**SMALL, "width": 20}, "spp": 4})
+        params = {"camera": {**SMALL, "width": 20}, "spp": 4}
+        r = post(c, "/v1/render", sphere_ply(), "b.ply", params)
         assert_problem(r, 413, "spp")
         assert_problem(post(c, "/v1/bake", quad_obj(), "q.obj", {"resolution": 64}), 413)
