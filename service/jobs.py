@@ -146,8 +146,11 @@ class JobStore:
     def remove(self, job: Job) -> None:
         self._jobs.pop(job.id, None)
 
-    def start(self, kind: str, scheduler, work: Work) -> Job:
-        """A new job running `work` through `scheduler`; 429 when the store is full."""
+    def start(self, kind: str, scheduler, work: Work, total: int = 1) -> Job:
+        """A new job running `work` through `scheduler`; 429 when the store is full.
+
+        total : the tiles the work expects to report (its progress calls correct it).
+        """
         self.sweep()
         if len(self._jobs) >= self.max_jobs:
             raise Problem(
@@ -156,6 +159,7 @@ class JobStore:
                 headers={"Retry-After": str(scheduler.retry_after())},
             )
         job = Job(secrets.token_urlsafe(12), kind, self.clock(), asyncio.get_running_loop())
+        job.total = max(1, int(total))
         self._jobs[job.id] = job
         job.task = asyncio.create_task(self._run(job, scheduler, work))
         return job

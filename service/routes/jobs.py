@@ -29,15 +29,17 @@ def timings_header(timings: dict) -> dict[str, str]:
     return {TIMINGS_HEADER: json.dumps({k: round(float(v), 6) for k, v in timings.items()})}
 
 
-async def run_or_start(request: Request, kind: str, work: Work, as_job: bool, timings: dict):
+async def run_or_start(
+    request: Request, kind: str, work: Work, as_job: bool, timings: dict, tiles: int = 1
+):
     """Run `work` now and answer its result, or start it as a job and answer 202.
 
     timings : stages already measured by the route (mesh decoding), merged into the
-    outcome's.
+    outcome's; tiles : the progress steps the work will report.
     """
     st = state(request)
     if as_job:
-        job = st.jobs.start(kind, st.scheduler, _with_timings(work, timings))
+        job = st.jobs.start(kind, st.scheduler, _with_timings(work, timings), tiles)
         return JSONResponse(
             job.status(), status_code=202, headers={"Location": f"/v1/jobs/{job.id}"}
         )

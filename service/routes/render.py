@@ -153,6 +153,9 @@ async def render_mesh(request: Request) -> Response:
         return Outcome(body, formats.RENDER_TYPES[params.format], t)
 
     as_job = params.run_async or samples > cfg.async_samples or len(faces) > cfg.async_faces
-    response = await run_or_start(request, "render", work, as_job, {"decode": decode})
+    pixels = cam.width * cam.height
+    rows = pixels if tile is None else max(cam.width, tile // cam.width * cam.width)
+    tiles = -(-pixels // rows) * params.spp  # render_mesh's whole-row tiles, per sample
+    response = await run_or_start(request, "render", work, as_job, {"decode": decode}, tiles)
     st.metrics.samples.labels("render").inc(samples)
     return response
