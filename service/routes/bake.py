@@ -61,7 +61,8 @@ async def bake_texture(request: Request) -> Response:
     mesh = await asyncio.to_thread(formats.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
     vertices, faces, normals, uvs = checked_mesh(mesh)
     decode = time.perf_counter() - t0
-    unwrap_timeout = cfg.job_timeout_s if params.run_async else cfg.request_timeout_s
+    as_job = params.run_async or texels > cfg.async_texels or len(faces) > cfg.async_faces
+    unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
 
     def work(should_stop, progress) -> Outcome:
         progress(0, 1)
@@ -89,7 +90,6 @@ async def bake_texture(request: Request) -> Response:
         t["encode"] = time.perf_counter() - start
         return Outcome(body, BAKE_TYPES[out_format], t)
 
-    as_job = params.run_async or texels > cfg.async_texels or len(faces) > cfg.async_faces
     response = await run_or_start(request, "bake", work, as_job, {"decode": decode})
     st.metrics.samples.labels("bake").inc(texels)
     return response

@@ -8,6 +8,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from .. import __version__, evaluate
 from ..problems import problem_response
+from ..schemas import BAKE_FORMATS, RENDER_FORMATS
 from ._common import state
 
 router = APIRouter(tags=["health"])
@@ -55,4 +56,7 @@ async def get_info(request: Request) -> dict:
         "modes": ["planar", "solid", "surface"],
         "mesh_formats": ["obj", "ply", "stl", "off", "glb"],
         "image_formats": ["png", "exr", "tiff"],
+        "render_formats": list(RENDER_FORMATS),
+        "render_modes": ["surface", "solid", "uv"],
+        "bake_formats": list(BAKE_FORMATS),
     }

@@ -1,0 +1,127 @@
+"""End-to-end HTTP latency of `POST /v1/render` against a real uvicorn server.
+
+Starts `gabortex-server` on a free port (device from --device), waits for readiness, then
+posts an icosphere (binary PLY) for a filtered render (default 512 x 512, 1 spp, PNG),
+`--repeat` times after one warm-up request, and reports:
+
+- the median and min wall latency seen by the client (upload, parse, BVH, ray cast,
+  noise, shade, encode, download);
+- the median server-side split from the `X-Gabortex-Timings` header (decode, bvh_build,
+  ray_cast, noise, shade, encode, and `request`: the time the handler spent in the
+  scheduler and worker), and what is left for HTTP, multipart parsing and transfer;
+- the same render as a job (`"async": true`: 202, events until done, result), and the
+  library's own `raycast.render` in this process, for the service's overhead.
+
+Usage: python benchmarks/bench_http_render.py [--size 512] [--subdiv 5] [--spp 1]
+       [--format png] [--repeat 5] [--device cpu]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import httpx
+import trimesh
+from bench_service_memory import start_server, wait_ready
+
+STAGES = ("decode", "bvh_build", "ray_cast", "noise", "shade", "encode", "request")
+NOISE = {"frequency": 4.0, "impulses": 16.0, "seed": 1}
+
+
+def post_render(client: httpx.Client, mesh: bytes, params: dict) -> httpx.Response:
+    files = {"mesh": ("sphere.ply", mesh, "application/octet-stream")}
+    r = client.post("/v1/render", files=files, data={"params": json.dumps(params)})
+    r.raise_for_status()
+    return r
+
+
+def as_job(client: httpx.Client, mesh: bytes, params: dict) -> tuple[float, bytes]:
+    """Seconds from POST to the result's last byte through the job routes."""
+    t0 = time.perf_counter()
+    r = post_render(client, mesh, {**params, "async": True})
+    job = r.json()
+    with client.stream("GET", f"/v1/jobs/{job['id']}/events") as stream:
+        for line in stream.iter_lines():
+            if line.startswith("event: done"):
+                break
+    body = client.get(f"/v1/jobs/{job['id']}/result").content
+    return time.perf_counter() - t0, body
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--subdiv", type=int, default=5, help="icosphere subdivisions")
+    ap.add_argument("--spp", type=int, default=1)
+    ap.add_argument("--format", default="png")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args()
+
+    sphere = trimesh.creation.icosphere(args.subdiv)
+    mesh = sphere.export(file_type="ply")
+    params = {
+        "noise": NOISE,
+        "camera": {"width": args.size, "height": args.size},
+        "spp": args.spp,
+        "format": args.format,
+    }
+    proc, url = start_server(args.device)
+    try:
+        with httpx.Client(base_url=url, timeout=600) as client:
+            wait_ready(client, proc)
+            device = client.get("/readyz").json()["device"]
+            post_render(client, mesh, params)  # warm-up: first BVH, allocator
+            walls, server = [], {k: [] for k in STAGES}
+            for _ in range(args.repeat):
+                t0 = time.perf_counter()
+                r = post_render(client, mesh, params)
+                walls.append(time.perf_counter() - t0)
+                timings = json.loads(r.headers["x-gabortex-timings"])
+                for k in STAGES:
+                    server[k].append(timings.get(k, 0.0))
+            body = r.content
+            job_walls = [as_job(client, mesh, params)[0] for _ in range(max(1, args.repeat // 2))]
+    finally:
+        proc.terminate()
+        proc.wait(30)
+
+    from service.formats import vertex_normals
+    from warp_kernels import GaborNoise, raycast
+
+    lib = []
+    for _ in range(max(1, args.repeat // 2) + 1):
+        t0 = time.perf_counter()
+        raycast.render(
+            sphere.vertices,
+            sphere.faces,
+            GaborNoise(**NOISE),
+            raycast.frame_mesh(sphere.vertices, args.size, args.size),
+            spp=args.spp,
+            vertex_normals=vertex_normals(sphere.vertices, sphere.faces),
+            device=args.device,
+        )
+        lib.append(time.perf_counter() - t0)
+
+    med = statistics.median
+    wall = med(walls)
+    print(
+        f"device {device}; icosphere({args.subdiv}) {len(sphere.faces)} faces, "
+        f"{len(mesh) / 1e6:.2f} MB PLY; {args.size}x{args.size} spp {args.spp} "
+        f"{args.format} ({len(body) / 1e3:.0f} kB); {args.repeat} requests"
+    )
+    print(f"HTTP latency: median {wall * 1e3:.1f} ms, min {min(walls) * 1e3:.1f} ms")
+    print(
+        "server-side (median ms): " + ", ".join(f"{k} {med(server[k]) * 1e3:.1f}" for k in STAGES)
+    )
+    in_handler = med(server["request"]) + med(server["decode"])
+    print(f"HTTP + multipart + transfer: {(wall - in_handler) * 1e3:.1f} ms")
+    print(f"as a job (POST, events, result): median {med(job_walls) * 1e3:.1f} ms")
+    print(f"library raycast.render in-process: median {med(lib[1:] or lib) * 1e3:.1f} ms")
+
+
+if __name__ == "__main__":
+    main()
