@@ -70,7 +70,11 @@ class Job:
         event.set()
 
     def notify_threadsafe(self) -> None:
-        self.loop.call_soon_threadsafe(self.notify)
+        """Wake the streams from a worker thread; a closed loop (shutdown) has none left."""
+        try:
+            self.loop.call_soon_threadsafe(self.notify)
+        except RuntimeError:
+            pass
 
     def status(self) -> dict:
         """The JobStatus JSON."""

@@ -335,8 +335,9 @@ class BakeParams(BaseModel):
 
     A `resolution` x `resolution` texture in the mesh's UV space (xatlas unwraps meshes
     without UVs): each texel the noise at its surface point, filtered with the texel's
-    footprint, then `padding` texels of dilation across chart borders. Row j holds
-    v = 1 - (j + 1/2) / resolution (image top = v 1). `format`: png (grey, the mapping of
+    footprint, then `padding` texels of dilation across chart borders; texels neither
+    reaches hold 0 (grey 1/2 in PNG). Row j holds v = 1 - (j + 1/2) / resolution (image
+    top = v 1). `format`: png (grey, the mapping of
     /v1/texture: clamp(1/2 + x / (6 sigma), 0, 1)), exr or tiff (raw float32), or glb
     (the mesh with the PNG as its base colour; also chosen by Accept: model/gltf-binary).
     """

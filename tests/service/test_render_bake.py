@@ -113,6 +113,27 @@ def test_render_explicit_camera_and_position_only(client):
     assert r2.status_code == 200 and r2.content == r.content
 
 
+def test_render_uv_mode_uses_the_mesh_uvs(client):
+    data = quad_obj(0.0, 1.0)
+    cam = {"position": [0.5, 0.5, 2.0], "look_at": [0.5, 0.5, 0.0], **SMALL}
+    r = post(client, "/v1/render", data, "quad.obj", {"noise": NOISE, "mode": "uv", "camera": cam})
+    assert r.status_code == 200, r.text
+    mesh = uploaded(data, "obj")
+    want = raycast.render(
+        mesh.vertices,
+        mesh.faces,
+        GaborNoise(**NOISE),
+        Camera((0.5, 0.5, 2.0), (0.5, 0.5, 0.0), (0, 1, 0), 40.0, 64, 48),
+        mode="uv",
+        vertex_normals=mesh.normals,
+        uvs=mesh.uvs,
+        device="cpu",
+    )
+    got = decode_image(r.content, "png")[0]
+    np.testing.assert_array_equal(got, formats.quantize(want.color))
+    assert got[want.mask == 1].std() > 20
+
+
 def horizon_plane() -> bytes:
     s = 400.0
     v = [[-s, 0, -s], [s, 0, -s], [s, 0, s], [-s, 0, s]]
