@@ -31,24 +31,28 @@ STAGES = ("decode", "bvh_build", "ray_cast", "noise", "shade", "encode", "reques
 NOISE = {"frequency": 4.0, "impulses": 16.0, "seed": 1}
 
 
-def post_render(client: httpx.Client, mesh: bytes, params: dict) -> httpx.Response:
+def post_render(client: httpx.Client, mesh: bytes, params: dict) -> tuple[bytes, dict]:
+    """(image bytes, server timings) of one render; a 202 (above the server's size
+    threshold, or `async`) is followed through its events to the result."""
     files = {"mesh": ("sphere.ply", mesh, "application/octet-stream")}
     r = client.post("/v1/render", files=files, data={"params": json.dumps(params)})
     r.raise_for_status()
-    return r
+    if r.status_code == 202:
+        job = r.json()
+        with client.stream("GET", f"/v1/jobs/{job['id']}/events") as stream:
+            for line in stream.iter_lines():
+                if line.startswith("event: done"):
+                    break
+        r = client.get(f"/v1/jobs/{job['id']}/result")
+        r.raise_for_status()
+    return r.content, json.loads(r.headers["x-gabortex-timings"])
 
 
-def as_job(client: httpx.Client, mesh: bytes, params: dict) -> tuple[float, bytes]:
+def as_job(client: httpx.Client, mesh: bytes, params: dict) -> float:
     """Seconds from POST to the result's last byte through the job routes."""
     t0 = time.perf_counter()
-    r = post_render(client, mesh, {**params, "async": True})
-    job = r.json()
-    with client.stream("GET", f"/v1/jobs/{job['id']}/events") as stream:
-        for line in stream.iter_lines():
-            if line.startswith("event: done"):
-                break
-    body = client.get(f"/v1/jobs/{job['id']}/result").content
-    return time.perf_counter() - t0, body
+    post_render(client, mesh, {**params, "async": True})
+    return time.perf_counter() - t0
 
 
 def main() -> None:
@@ -78,13 +82,11 @@ def main() -> None:
             walls, server = [], {k: [] for k in STAGES}
             for _ in range(args.repeat):
                 t0 = time.perf_counter()
-                r = post_render(client, mesh, params)
+                body, timings = post_render(client, mesh, params)
                 walls.append(time.perf_counter() - t0)
-                timings = json.loads(r.headers["x-gabortex-timings"])
                 for k in STAGES:
                     server[k].append(timings.get(k, 0.0))
-            body = r.content
-            job_walls = [as_job(client, mesh, params)[0] for _ in range(max(1, args.repeat // 2))]
+            job_walls = [as_job(client, mesh, params) for _ in range(max(1, args.repeat // 2))]
     finally:
         proc.terminate()
         proc.wait(30)

@@ -194,8 +194,10 @@ class JobStore:
             return work(should_stop, progress)
 
         instance = f"/v1/jobs/{job.id}"
+        start = time.perf_counter()
         try:
             outcome = await scheduler.submit(call, timeout_s=self.timeout_s)
+            outcome.timings["request"] = time.perf_counter() - start
         except Problem as exc:
             self._fail(job, problem_body(exc, instance))
         except ValueError as exc:
