@@ -13,7 +13,7 @@ posts an icosphere (binary PLY) for a filtered render (default 512 x 512, 1 spp,
   library's own `raycast.render` in this process, for the service's overhead.
 
 Usage: python benchmarks/bench_http_render.py [--size 512] [--subdiv 5] [--spp 1]
-       [--format png] [--repeat 5] [--device cpu]
+       [--format png] [--repeat 5] [--device cpu] [--out results.json]
 """
 
 from __future__ import annotations
@@ -63,6 +63,7 @@ def main() -> None:
     ap.add_argument("--format", default="png")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", help="also write the figures to this JSON file")
     args = ap.parse_args()
 
     sphere = trimesh.creation.icosphere(args.subdiv)
@@ -123,6 +124,24 @@ def main() -> None:
     print(f"HTTP + multipart + transfer: {(wall - in_handler) * 1e3:.1f} ms")
     print(f"as a job (POST, events, result): median {med(job_walls) * 1e3:.1f} ms")
     print(f"library raycast.render in-process: median {med(lib[1:] or lib) * 1e3:.1f} ms")
+    if args.out:
+        figures = {
+            "device": device,
+            "faces": len(sphere.faces),
+            "mesh_bytes": len(mesh),
+            "size": args.size,
+            "spp": args.spp,
+            "format": args.format,
+            "image_bytes": len(body),
+            "requests": args.repeat,
+            "http_median_s": wall,
+            "http_min_s": min(walls),
+            "server_median_s": {k: med(server[k]) for k in STAGES},
+            "job_median_s": med(job_walls),
+            "library_median_s": med(lib[1:] or lib),
+        }
+        with open(args.out, "w") as f:
+            json.dump(figures, f, indent=2)
 
 
 if __name__ == "__main__":

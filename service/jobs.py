@@ -151,16 +151,25 @@ class JobStore:
         self._jobs.pop(job.id, None)
 
     def start(self, kind: str, scheduler, work: Work, total: int = 1) -> Job:
-        """A new job running `work` through `scheduler`; 429 when the store is full.
+        """A new job running `work` through `scheduler`; 429 when the store or the
+        scheduler's queue is full (the queue is checked here so that the POST says so,
+        rather than a job that fails at once).
 
         total : the tiles the work expects to report (its progress calls correct it).
         """
         self.sweep()
+        retry = {"Retry-After": str(scheduler.retry_after())}
         if len(self._jobs) >= self.max_jobs:
             raise Problem(
                 429,
                 f"too many jobs held ({self.max_jobs}); fetch or delete finished ones",
-                headers={"Retry-After": str(scheduler.retry_after())},
+                headers=retry,
+            )
+        if scheduler.admitted >= scheduler.queue_depth:
+            raise Problem(
+                429,
+                f"the evaluation queue is full ({scheduler.queue_depth} requests); retry later",
+                headers=retry,
             )
         job = Job(secrets.token_urlsafe(12), kind, self.clock(), asyncio.get_running_loop())
         job.total = max(1, int(total))

@@ -219,3 +219,16 @@ def test_size_thresholds_make_jobs_and_the_job_limit_is_429():
         # small requests are still answered at once
         small = post(c, params={**PARAMS, "camera": {"width": 16, "height": 16}, "spp": 1})
         assert small.status_code == 200
+
+
+def test_a_full_queue_refuses_new_jobs_with_429():
+    with app_client(queue_depth=1) as c:
+        held = Held(c)  # takes the one place in the queue
+        try:
+            r = post(c, params={**PARAMS, "async": True})
+            assert_problem(r, 429)
+            assert r.headers["retry-after"].isdigit()
+        finally:
+            held.release()
+        job = start(c)
+        assert wait_done(c, job["id"])["state"] == "done"
