@@ -178,7 +178,7 @@ def ray_bary_delta(e0: wp.vec3, e1: wp.vec3, dp: wp.vec3) -> wp.vec2:
 @wp.func
 def ray_hash(v: wp.uint32) -> wp.uint32:
     # PCG output permutation (Jarzynski & Olano 2020); `film_hash` is its numpy twin
-    state = v * wp.uint32(747796405) + wp.uint32(2891336453)
+    state = v * wp.uint32(747796405) + (wp.uint32(0) - wp.uint32(1403630843))  # 2891336453 mod 2^32
     word = ((state >> ((state >> wp.uint32(28)) + wp.uint32(4))) ^ state) * wp.uint32(277803737)
     return (word >> wp.uint32(22)) ^ word
 
