@@ -10,10 +10,11 @@ PORT ?= 8000
 
 .PHONY: venv serve test lint bench bench-service clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml clients/python/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev]'
+	$(BIN)/python -m pip install -q -e clients/python
 	touch $(STAMP)
 
 venv: $(STAMP)
