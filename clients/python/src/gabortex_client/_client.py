@@ -160,7 +160,7 @@ class _Endpoints:
             arrays["normals"] = _array(normals, "normals", 2)
         if footprint is not None:
             arrays["footprint"] = _array(footprint, "footprint", 3)
-        params = {"noise": noise_dict(noise), "mode": mode}
+        params = params_dict(noise=noise_dict(noise), mode=mode)
         if transport not in ("auto", "json", "npy"):
             raise ValueError(f"transport: expected auto, json or npy, got {transport!r}")
         binary = transport == "npy" or (

@@ -138,8 +138,9 @@ def noise_dict(noise: Noise | Mapping | None) -> dict:
 
 
 def params_dict(**fields) -> dict:
-    """A params object without the fields left as None (dataclasses serialised)."""
-    return {k: _plain(v) for k, v in fields.items() if v is not None}
+    """A params object without the fields left as None or empty (dataclasses serialised)."""
+    out = {k: _plain(v) for k, v in fields.items() if v is not None}
+    return {k: v for k, v in out.items() if v != {}}
 
 
 class Content(bytes):
