@@ -682,7 +682,9 @@ def main(argv: Sequence[str] | None = None, client: Client | None = None) -> int
             f"gabortex: error: {exc}",
         )
     except GabortexError as exc:
-        code = EXIT_CLIENT if isinstance(exc, ClientError) else EXIT_SERVER
+        # a refused request, or a job that failed on its input (a 4xx problem): exit 3
+        refused = isinstance(exc, ClientError) or (exc.status or 0) // 100 == 4
+        code = EXIT_CLIENT if refused else EXIT_SERVER
         where = f" (field {exc.field})" if exc.field else ""
         return _fail(as_json, code, exc.to_dict(), f"gabortex: {exc}{where}")
     except OSError as exc:

@@ -11,6 +11,7 @@ to a callback and returns the job's result as if the request had answered at onc
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import email.utils
 import os
@@ -592,6 +593,9 @@ class Client(_Endpoints):
                 self._sleep(self._poll_delay(attempt, response))
                 attempt += 1
         if not state.succeeded:
+            if state.state == "failed":  # fetching a failed job's result frees it
+                with contextlib.suppress(GabortexError):
+                    self._send(self._get(self._job_path(job_id, "/result")), retry=False)
             raise _job_failure(state)
         return self.job_result(job_id, parse)
 
@@ -879,6 +883,9 @@ class AsyncClient(_Endpoints):
                 await self._sleep(self._poll_delay(attempt, response))
                 attempt += 1
         if not state.succeeded:
+            if state.state == "failed":
+                with contextlib.suppress(GabortexError):
+                    await self._send(self._get(self._job_path(job_id, "/result")), retry=False)
             raise _job_failure(state)
         return await self.job_result(job_id, parse)
 

@@ -1,0 +1,244 @@
+"""The client library against a real server: every endpoint, errors, 429 retries, jobs.
+
+Values are compared with the core evaluated here (`warp_kernels.GaborNoise`, the same
+CPU kernels the server runs), so a transport that loses precision or reorders fails.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import struct
+import threading
+import time
+
+import gabortex_client as gc
+import httpx
+import numpy as np
+import pytest
+import trimesh
+
+from warp_kernels import GaborNoise
+
+NOISE = {"frequency": 5.0, "impulses": 8.0, "seed": 11}
+
+
+def png_size(data: bytes) -> tuple[int, int]:
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", data[16:24])
+
+
+@pytest.fixture(scope="module")
+def gt(server_url):
+    with gc.Client(server_url, timeout=120) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def sphere(tmp_path_factory):
+    path = tmp_path_factory.mktemp("mesh") / "sphere.obj"
+    trimesh.creation.icosphere(2, radius=1.0).export(path)
+    return path
+
+
+def test_points_over_json_and_npy_are_the_core_values(gt):
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-1, 1, (1500, 3))
+    want = GaborNoise(**NOISE).evaluate(p, device="cpu")
+    np.testing.assert_array_equal(gt.points(p[:20], NOISE), want[:20])  # JSON
+    np.testing.assert_array_equal(gt.points(p, gc.Noise(**NOISE)), want)  # .npy (>= 1024)
+    np.testing.assert_array_equal(gt.points(p[:20], NOISE, transport="npy"), want[:20])
+    fp = np.tile(0.05 * np.eye(3)[:, :2], (50, 1, 1))
+    want_f = GaborNoise(**NOISE).evaluate(p[:50], footprint=fp, device="cpu")
+    np.testing.assert_array_equal(gt.points(p[:50], NOISE, footprint=fp), want_f)
+    n = np.tile([0.0, 0.0, 1.0], (50, 1))
+    want_s = GaborNoise(**NOISE).evaluate(p[:50], normals=n, mode="surface", device="cpu")
+    np.testing.assert_array_equal(gt.points(p[:50], NOISE, mode="surface", normals=n), want_s)
+    q = rng.uniform(-1, 1, (30, 2))
+    want_p = GaborNoise(**NOISE).evaluate(q, mode="planar", device="cpu")
+    np.testing.assert_array_equal(gt.points(q, NOISE, mode="planar"), want_p)
+
+
+def test_vertices_as_values_and_as_coloured_meshes(gt, sphere):
+    mesh = trimesh.load(sphere, process=False)
+    want = GaborNoise(**NOISE).evaluate(np.asarray(mesh.vertices), device="cpu")
+    np.testing.assert_array_equal(gt.vertices(sphere, NOISE, mode="solid"), want)
+    np.testing.assert_array_equal(gt.vertices(sphere.read_bytes(), NOISE, mode="solid"), want)
+    ply = gt.vertices(mesh, NOISE, mode="solid", output="ply")  # a trimesh object in
+    assert ply.media_type == "application/x-ply"
+    assert f"element vertex {len(want)}".encode() in ply[:400]
+    back = trimesh.load(io.BytesIO(ply), file_type="ply", process=False)
+    assert len(back.vertices) == len(want) and len(back.faces) == len(mesh.faces)
+    glb = gt.vertices(sphere, NOISE, output="glb", footprint="edges")
+    assert glb[:4] == b"glTF" and glb.media_type == "model/gltf-binary"
+
+
+def test_texture_sizes_and_formats(gt):
+    png = gt.texture(NOISE, width=40, height=24, tileable=True)
+    assert png.media_type == "image/png" and png_size(png) == (40, 24)
+    assert png_size(gt.texture(width=8, height=4, bit_depth=16)) == (8, 4)
+    assert gt.texture(width=8, height=4, format="exr")[:4] == b"\x76\x2f\x31\x01"
+    assert gt.texture(width=8, height=4, format="tiff")[:2] in (b"II", b"MM")
+
+
+def test_spectrum_grid_and_variance_are_the_analytic_ones(gt):
+    noise = {**NOISE, "spectrum": "anisotropic", "direction": [1.0, 0.0, 0.0]}
+    s = gt.spectrum(noise, size=17)
+    core = GaborNoise(**noise)
+    assert s.variance == pytest.approx(core.variance("planar"), rel=1e-12)
+    assert s.variance_truncated == pytest.approx(core.variance("planar", truncated=True))
+    assert s.frequencies.shape == (17,) and s.power.shape == (17, 17)
+    xx, yy = np.meshgrid(s.frequencies, s.frequencies)
+    np.testing.assert_allclose(
+        s.power, core.power_spectrum(np.column_stack([xx.ravel(), yy.ravel()])).reshape(17, 17)
+    )
+    img = gt.spectrum(noise, size=9, format="png")
+    assert png_size(img.image) == (9, 9) and img.variance == s.variance
+
+
+def test_info_health_and_ready(gt):
+    info = gt.info()
+    assert info["devices"] == ["cpu"] and info["limits"]["queue_depth"] == 1
+    assert "gabor" in info["noise_types"]
+    assert gt.health() == {"status": "ok"} and gt.ready() is True
+
+
+def test_problems_arrive_as_gabortex_errors_naming_the_field(gt, sphere):
+    with pytest.raises(gc.InvalidInputError) as info:
+        gt.points([[0.0, 0.0, 0.0]], {"frequency": -1.0})
+    e = info.value
+    assert (e.status, e.title, e.field) == (422, "Invalid input", "noise.frequency")
+    assert e.detail.startswith("noise.frequency")
+    with pytest.raises(gc.InvalidInputError) as info:
+        gt.points(np.zeros((3, 3)), NOISE, mode="surface")
+    assert info.value.field == "normals"
+    with pytest.raises(gc.UnsupportedMediaError) as info:
+        gt.texture(format="bmp")
+    assert (info.value.status, info.value.field) == (415, "format")
+    with pytest.raises(gc.InvalidInputError) as info:
+        gt.render(b"v 0 0 0\nv 1 0 0\n", mesh_format="obj")
+    assert info.value.field == "mesh"
+    with pytest.raises(gc.InvalidInputError) as info:
+        gt.render(sphere, camera={"position": [0, 0, 3], "look_at": [0, 0, 3]})
+    assert info.value.field == "camera.look_at"
+    with pytest.raises(gc.NotFoundError) as info:
+        gt.job("no-such-job")
+    assert info.value.status == 404 and isinstance(info.value, gc.GabortexError)
+
+
+def test_a_full_queue_answers_429_and_the_client_retries_through_it(server_url):
+    """The server admits one request (queue depth 1): while a long one runs, a second is
+    refused with 429 + Retry-After; with retries the client waits and gets its values."""
+    big = np.random.default_rng(5).uniform(-1, 1, (200_000, 3))
+    heavy = {"frequency": 8.0, "octaves": 3, "seed": 1}
+    out = {}
+
+    def blocker():
+        with gc.Client(server_url, timeout=120) as c:
+            out["started"].set()
+            out["big"] = c.points(big, heavy)
+
+    out["started"] = threading.Event()
+    thread = threading.Thread(target=blocker)
+    thread.start()
+    assert out["started"].wait(60)
+    statuses = []
+
+    def log_status(response):
+        statuses.append(response.status_code)
+
+    with httpx.Client() as probe:  # the long request is admitted once the gauge shows it
+        for _ in range(500):
+            if "gabortex_queue_depth 1.0" in probe.get(server_url + "/metrics").text:
+                break
+            time.sleep(0.01)
+    with gc.Client(server_url, retries=1) as once:
+        with pytest.raises(gc.RateLimitedError) as info:
+            once.points([[0.1, 0.2, 0.3]], NOISE)
+    assert info.value.status == 429 and int(info.value.response.headers["retry-after"]) >= 1
+    with gc.Client(server_url, retries=gc.Retry(attempts=8)) as patient:
+        patient._http.event_hooks["response"] = [log_status]
+        values = patient.points([[0.1, 0.2, 0.3]], NOISE)
+    thread.join(120)
+    want = GaborNoise(**NOISE).evaluate(np.array([[0.1, 0.2, 0.3]]), device="cpu")
+    np.testing.assert_array_equal(values, want)
+    assert statuses[0] == 429 and statuses[-1] == 200 and set(statuses) == {429, 200}
+    assert out["big"].shape == (200_000,)
+
+
+def test_a_large_render_becomes_a_job_followed_with_progress(gt, sphere):
+    seen = []
+    png = gt.render(sphere, NOISE, camera=gc.Camera(width=80, height=64), progress=seen.append)
+    assert png_size(png) == (80, 64) and png.media_type == "image/png"
+    fractions = [j.progress for j in seen]
+    assert seen[0].state == "queued" and seen[-1].state == "done"
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    assert len(set(fractions)) >= 3  # 80 x 64 px in tiles of 1024 px: several steps
+    assert seen[-1].done == seen[-1].total >= 5
+
+
+def test_a_job_can_be_polled_streamed_fetched_and_cancelled(gt, sphere):
+    job = gt.render(sphere, NOISE, camera={"width": 32, "height": 32}, as_job=True, wait=False)
+    assert isinstance(job, gc.Job) and job.state in ("queued", "running", "done")
+    seen = []
+    png = gt.wait(job, events=False, progress=seen.append)
+    assert png_size(png) == (32, 32) and seen[-1].succeeded
+    with pytest.raises(gc.NotFoundError):  # fetching removed it
+        gt.job(job)
+    job = gt.render(sphere, NOISE, camera={"width": 64, "height": 32}, as_job=True, wait=False)
+    events = list(gt.job_events(job))
+    assert events[-1].event == "done" and events[-1].data["state"] == "done"
+    assert all(e.event == "progress" for e in events[:-1])
+    assert gt.job(job).state == "done"
+    assert png_size(gt.job_result(job)) == (64, 32)
+    job = gt.render(sphere, NOISE, camera={"width": 256, "height": 256}, as_job=True, wait=False)
+    cancelled = gt.cancel_job(job)
+    assert cancelled.state == "cancelled"
+    with pytest.raises(gc.NotFoundError):
+        gt.job(job)
+
+
+def test_renders_in_every_format(gt, sphere):
+    cam = gc.Camera(width=24, height=16)
+    png = gt.render(
+        sphere,
+        NOISE,
+        camera=cam,
+        colormap=[{"x": -1, "color": [0, 0, 0]}, {"x": 1, "color": [1, 0.5, 0]}],
+    )
+    assert png_size(png) == (24, 16) and json.loads(png.headers["x-gabortex-timings"])
+    assert gt.render(sphere, NOISE, camera=cam, format="jpeg")[:2] == b"\xff\xd8"
+    assert gt.render(sphere, NOISE, camera=cam, format="exr")[:4] == b"\x76\x2f\x31\x01"
+
+
+def test_bakes_as_texture_and_as_glb(gt, sphere):
+    tex = gt.bake(sphere, NOISE, resolution=32)
+    assert png_size(tex) == (32, 32)
+    glb = gt.bake(trimesh.load(sphere), NOISE, resolution=32, glb=True)
+    assert glb[:4] == b"glTF" and glb.media_type == "model/gltf-binary"
+    scene = trimesh.load(io.BytesIO(glb), file_type="glb")
+    assert len(scene.geometry) == 1
+    seen = []
+    exr = gt.bake(sphere, NOISE, resolution=32, format="exr", as_job=True, progress=seen.append)
+    assert exr[:4] == b"\x76\x2f\x31\x01" and seen[-1].state == "done"
+
+
+def test_the_async_client_speaks_to_the_same_server(server_url, sphere):
+    p = np.random.default_rng(8).uniform(-1, 1, (2000, 3))
+    want = GaborNoise(**NOISE).evaluate(p, device="cpu")
+
+    async def go():
+        async with gc.AsyncClient(server_url, timeout=120) as agt:
+            values = await agt.points(p, NOISE)
+            seen = []
+            png = await agt.render(
+                sphere, NOISE, camera=gc.Camera(width=72, height=72), progress=seen.append
+            )
+            spectrum = await agt.spectrum(NOISE, size=5)
+            return values, png, seen, spectrum, await agt.info(), await agt.ready()
+
+    values, png, seen, spectrum, info, ready = asyncio.run(go())
+    np.testing.assert_array_equal(values, want)
+    assert png_size(png) == (72, 72) and seen[-1].progress == 1.0 and len(seen) >= 3
+    assert spectrum.power.shape == (5, 5) and info["devices"] == ["cpu"] and ready
