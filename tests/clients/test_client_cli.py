@@ -1,0 +1,237 @@
+"""The `gabortex` command line against a real server: files written, JSON, progress bars,
+exit codes. A few runs go through the installed console script (a subprocess); the rest
+call `main(argv)` in process, which is the same code without the interpreter start-up.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import socket
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+from gabortex_client import _cli
+
+from warp_kernels import GaborNoise
+
+NOISE_ARGS = ["--frequency", "5", "--impulses", "8", "--seed", "11"]
+NOISE = {"frequency": 5.0, "impulses": 8.0, "seed": 11}
+
+
+def png_size(data: bytes) -> tuple[int, int]:
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", data[16:24])
+
+
+def gabortex(*args, url: str, cwd) -> subprocess.CompletedProcess:
+    """The console script, with the server's URL from GABORTEX_URL."""
+    script = pathlib.Path(sys.executable).with_name("gabortex")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "gabortex_client"]
+    env = {**os.environ, "GABORTEX_URL": url}
+    return subprocess.run(
+        [*cmd, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=120
+    )
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    trimesh.creation.icosphere(2).export(d / "sphere.obj")
+    trimesh.creation.icosphere(1).export(d / "small.ply")
+    np.save(d / "pts.npy", np.random.default_rng(4).uniform(-1, 1, (300, 3)))
+    return d
+
+
+def run(url, *argv, capsys):
+    code = _cli.main(["--url", url, *argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_render_through_the_console_script_with_a_progress_bar(server_url, work):
+    r = gabortex(
+        "render",
+        "sphere.obj",
+        "-o",
+        "out.png",
+        *NOISE_ARGS,
+        "--spectrum",
+        "anisotropic",
+        "--direction",
+        "1,0,0",
+        "--size",
+        "80x64",
+        url=server_url,
+        cwd=work,
+    )
+    assert r.returncode == 0, r.stderr
+    assert png_size((work / "out.png").read_bytes()) == (80, 64)
+    # stderr is not a terminal: one line per step of 10 %, the last one at 100 %
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("render ")]
+    assert len(lines) >= 3 and lines[-1].split()[2:4] == ["done", "100%"]
+    assert "output=out.png" in r.stdout
+
+
+def test_points_through_the_console_script_writes_the_core_values(server_url, work):
+    r = gabortex(
+        "--json", "points", "pts.npy", "-o", "values.npy", *NOISE_ARGS, url=server_url, cwd=work
+    )
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["output"] == "values.npy" and out["count"] == 300
+    want = GaborNoise(**NOISE).evaluate(np.load(work / "pts.npy"), device="cpu")
+    np.testing.assert_array_equal(np.load(work / "values.npy"), want)
+
+
+def test_exit_codes_of_the_console_script(server_url, work):
+    r = gabortex("texture", "-o", "t.png", "--frequency", "-1", url=server_url, cwd=work)
+    assert r.returncode == 3 and "noise.frequency" in r.stderr
+    assert not (work / "t.png").exists()
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        dead = f"http://127.0.0.1:{s.getsockname()[1]}"
+    r = gabortex("--json", "info", url=dead, cwd=work)
+    assert r.returncode == 4 and json.loads(r.stdout)["error"]["status"] is None
+    r = gabortex("render", url=server_url, cwd=work)  # the mesh and -o are missing
+    assert r.returncode == 2 and "usage:" in r.stderr
+
+
+def test_vertices_texture_and_spectrum_files(server_url, work, capsys):
+    code, out, _ = run(
+        server_url,
+        "vertices",
+        str(work / "small.ply"),
+        "-o",
+        str(work / "colored.ply"),
+        "--footprint",
+        "edges",
+        "--json",
+        capsys=capsys,
+    )
+    assert code == 0 and json.loads(out)["media_type"] == "application/x-ply"
+    colored = trimesh.load(work / "colored.ply", process=False)
+    assert len(colored.vertices) == len(trimesh.load(work / "small.ply").vertices)
+    code, _, _ = run(
+        server_url,
+        "vertices",
+        str(work / "small.ply"),
+        "-o",
+        str(work / "v.npy"),
+        "--mode",
+        "solid",
+        *NOISE_ARGS,
+        capsys=capsys,
+    )
+    verts = np.asarray(trimesh.load(work / "small.ply", process=False).vertices)
+    np.testing.assert_array_equal(
+        np.load(work / "v.npy"), GaborNoise(**NOISE).evaluate(verts, device="cpu")
+    )
+    code, _, _ = run(
+        server_url,
+        "texture",
+        "-o",
+        str(work / "t.png"),
+        "--size",
+        "32x16",
+        "--tileable",
+        capsys=capsys,
+    )
+    assert code == 0 and png_size((work / "t.png").read_bytes()) == (32, 16)
+    code, out, _ = run(
+        server_url,
+        "--json",
+        "spectrum",
+        *NOISE_ARGS,
+        "--size",
+        "9",
+        "-o",
+        str(work / "s.npy"),
+        capsys=capsys,
+    )
+    assert code == 0 and np.load(work / "s.npy").shape == (9, 9)
+    assert json.loads(out)["variance"] == pytest.approx(GaborNoise(**NOISE).variance("planar"))
+    code, _, _ = run(
+        server_url, "spectrum", "--size", "9", "-o", str(work / "s.png"), capsys=capsys
+    )
+    assert code == 0 and png_size((work / "s.png").read_bytes()) == (9, 9)
+
+
+def test_bake_png_and_glb_files(server_url, work, capsys):
+    code, _, _ = run(
+        server_url,
+        "bake",
+        str(work / "sphere.obj"),
+        "-o",
+        str(work / "b.png"),
+        "--resolution",
+        "32",
+        capsys=capsys,
+    )
+    assert code == 0 and png_size((work / "b.png").read_bytes()) == (32, 32)
+    code, out, err = run(
+        server_url,
+        "--json",
+        "bake",
+        str(work / "sphere.obj"),
+        "-o",
+        str(work / "b.glb"),
+        "--resolution",
+        "32",
+        "--async",
+        capsys=capsys,
+    )
+    assert code == 0 and json.loads(out)["media_type"] == "model/gltf-binary"
+    assert (work / "b.glb").read_bytes()[:4] == b"glTF" and "bake" in err  # a job: a bar
+
+
+def test_jobs_from_the_command_line(server_url, work, capsys):
+    code, out, _ = run(
+        server_url,
+        "--json",
+        "render",
+        str(work / "sphere.obj"),
+        "-o",
+        str(work / "j.png"),
+        "--size",
+        "48x32",
+        "--async",
+        "--no-wait",
+        capsys=capsys,
+    )
+    job = json.loads(out)["job"]
+    assert code == 0 and not (work / "j.png").exists()
+    code, out, _ = run(
+        server_url, "--json", "job", "wait", job, "-o", str(work / "j.png"), capsys=capsys
+    )
+    assert code == 0 and png_size((work / "j.png").read_bytes()) == (48, 32)
+    code, out, err = run(server_url, "job", "show", job, capsys=capsys)  # fetched: gone
+    assert code == 3 and "404" in err
+    code, out, _ = run(
+        server_url,
+        "--json",
+        "render",
+        str(work / "sphere.obj"),
+        "-o",
+        str(work / "k.png"),
+        "--size",
+        "256x256",
+        "--async",
+        "--no-wait",
+        capsys=capsys,
+    )
+    job = json.loads(out)["job"]
+    code, out, _ = run(server_url, "--json", "job", "cancel", job, capsys=capsys)
+    assert code == 0 and json.loads(out)["state"] == "cancelled"
+
+
+def test_info_and_health(server_url, capsys):
+    code, out, _ = run(server_url, "--json", "info", capsys=capsys)
+    assert code == 0 and json.loads(out)["devices"] == ["cpu"]
+    code, out, _ = run(server_url, "health", "--json", capsys=capsys)
+    assert code == 0 and json.loads(out) == {"status": "ok", "ready": True}
