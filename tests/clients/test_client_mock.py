@@ -499,3 +499,32 @@ def test_cli_builds_the_documented_render_request(tmp_path, capsys):
         "format": "png",
         "async": True,
     }
+
+
+def test_a_job_refused_by_a_full_queue_is_submitted_again():
+    """A job whose work met a full queue fails with 429: the request is sent again."""
+    posts = []
+
+    def handler(request):
+        path = request.url.path
+        if request.method == "POST":
+            posts.append(1)
+            return httpx.Response(202, json=status(f"j{len(posts)}", "queued", 0, 1))
+        job_id = path.split("/")[3]
+        if path.endswith("/events"):
+            return problem(404, "no events")
+        if path.endswith("/result"):
+            return httpx.Response(200, content=PNG, headers={"content-type": "image/png"})
+        if job_id == "j1":
+            err = {"status": 429, "title": "Too many requests", "detail": "queue full"}
+            return httpx.Response(200, json=status("j1", "failed", 0, 1, error=err))
+        return httpx.Response(200, json=status(job_id, "done", 1, 1))
+
+    with client(handler) as gt:
+        assert gt.bake(b"ply\nfake") == PNG
+    assert len(posts) == 2 and len(gt.slept) == 1
+    with client(handler, retries=1) as gt:
+        posts.clear()
+        with pytest.raises(gc.JobError) as info:
+            gt.bake(b"ply\nfake")
+    assert info.value.status == 429 and len(posts) == 1

@@ -1,0 +1,59 @@
+"""gabortex_client: a Python client and the `gabortex` command line for a gabortex service.
+
+Filtered Gabor noise over HTTP without Warp: values at points and mesh vertices, planar
+textures, analytic spectra, renders and UV bakes of meshes, long work as jobs::
+
+    from gabortex_client import Client, Noise
+    with Client("http://127.0.0.1:8000") as gt:
+        values = gt.points(pts, noise=Noise(frequency=3.0), mode="solid")  # (N,) float32
+
+Errors are `GabortexError`s carrying the service's problem details (`.status`, `.title`,
+`.detail`, `.field`); see `gabortex_client._exceptions` for the tree.
+"""
+
+from ._client import DEFAULT_URL, AsyncClient, Client, Retry
+from ._exceptions import (
+    ClientError,
+    GabortexError,
+    InvalidInputError,
+    JobError,
+    NotFoundError,
+    PayloadTooLargeError,
+    ProblemError,
+    RateLimitedError,
+    ServerError,
+    TransportError,
+    UnavailableError,
+    UnsupportedMediaError,
+)
+from ._models import Camera, Content, Job, JobEvent, Noise, NoiseDict, SpectrumResult, Transform
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DEFAULT_URL",
+    "AsyncClient",
+    "Camera",
+    "Client",
+    "ClientError",
+    "Content",
+    "GabortexError",
+    "InvalidInputError",
+    "Job",
+    "JobError",
+    "JobEvent",
+    "Noise",
+    "NoiseDict",
+    "NotFoundError",
+    "PayloadTooLargeError",
+    "ProblemError",
+    "RateLimitedError",
+    "Retry",
+    "ServerError",
+    "SpectrumResult",
+    "Transform",
+    "TransportError",
+    "UnavailableError",
+    "UnsupportedMediaError",
+    "__version__",
+]

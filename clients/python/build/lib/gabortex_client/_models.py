@@ -1,0 +1,243 @@
+"""Typed request parameters and results.
+
+`Noise` mirrors the service's `NoiseParams` schema field for field (tests compare the two),
+but every field defaults to None, meaning "the service's default": only the fields a
+caller sets travel, so a client never pins a default the service may later change.
+Plain dicts are accepted wherever a `Noise` is (they go to the service as they are, and
+its schema checks them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal, TypedDict
+
+import numpy as np
+
+NoiseType = Literal["gabor", "perlin", "wavelet"]
+Spectrum = Literal["isotropic", "anisotropic", "hybrid", "band", "spread"]
+Mode = Literal["solid", "surface", "planar"]
+Vec3 = Sequence[float]
+
+TERMINAL_STATES = frozenset({"succeeded", "done", "completed", "failed", "cancelled", "expired"})
+SUCCESS_STATES = frozenset({"succeeded", "done", "completed"})
+
+
+def _plain(value):
+    """Tuples and numpy values as JSON-ready lists and numbers."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items() if v is not None}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return value.to_dict()
+    return value
+
+
+class _Params:
+    """A dataclass that serialises its non-None fields (nested ones too) for the wire."""
+
+    def to_dict(self) -> dict:
+        out = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is not None:
+                out[f.metadata.get("wire", f.name)] = _plain(value)
+        return out
+
+
+@dataclasses.dataclass
+class Transform(_Params):
+    """Object-to-noise space: `matrix` (4x4 affine, row-major), or `scale` and `offset`.
+
+    p_noise = scale * p + offset; give either the matrix or scale/offset, not both.
+    """
+
+    matrix: Sequence[Sequence[float]] | None = None
+    scale: float | Vec3 | None = None
+    offset: Vec3 | None = None
+
+
+@dataclasses.dataclass
+class Noise(_Params):
+    """Noise parameters (the service's `NoiseParams`); None keeps the service default.
+
+    Service defaults: type "gabor", frequency 4 (cycles per unit), bandwidth 1 (octaves),
+    impulses 16 (per kernel support), spectrum "isotropic", direction (1, 0, 0), angle 0.5
+    (radians, "spread" only), truncation 0.05, seed 0, period None, band 1, tile_size None
+    (wavelet), octaves 1, lacunarity 2, gain 0.5, filter True, transform None.
+    """
+
+    type: NoiseType | None = None
+    frequency: float | None = None
+    bandwidth: float | None = None
+    impulses: float | None = None
+    spectrum: Spectrum | None = None
+    direction: Vec3 | None = None
+    angle: float | None = None
+    truncation: float | None = None
+    seed: int | None = None
+    period: float | Sequence[float] | None = None
+    band: float | None = None
+    tile_size: int | None = None
+    octaves: int | None = None
+    lacunarity: float | None = None
+    gain: float | None = None
+    filter: bool | None = None
+    transform: Transform | Mapping | None = None
+
+
+class NoiseDict(TypedDict, total=False):
+    """The dict form of `Noise`, for type checkers."""
+
+    type: NoiseType
+    frequency: float
+    bandwidth: float
+    impulses: float
+    spectrum: Spectrum
+    direction: Vec3
+    angle: float
+    truncation: float
+    seed: int
+    period: float | Sequence[float]
+    band: float
+    tile_size: int
+    octaves: int
+    lacunarity: float
+    gain: float
+    filter: bool
+    transform: Mapping
+
+
+@dataclasses.dataclass
+class Camera(_Params):
+    """A pinhole camera for `render`; left out, the service frames the mesh itself."""
+
+    position: Vec3 | None = None
+    look_at: Vec3 | None = None
+    up: Vec3 | None = None
+    fov_deg: float | None = None
+    width: int | None = None
+    height: int | None = None
+
+
+def noise_dict(noise: Noise | Mapping | None) -> dict:
+    """The wire form of a noise argument (None: the service's defaults)."""
+    if noise is None:
+        return {}
+    if isinstance(noise, _Params):
+        return noise.to_dict()
+    if isinstance(noise, Mapping):
+        return _plain(dict(noise))
+    raise TypeError(f"noise: expected a Noise or a dict, got {type(noise).__name__}")
+
+
+def params_dict(**fields) -> dict:
+    """A params object without the fields left as None or empty (dataclasses serialised)."""
+    out = {k: _plain(v) for k, v in fields.items() if v is not None}
+    return {k: v for k, v in out.items() if v != {}}
+
+
+class Content(bytes):
+    """Response bytes (an image, a mesh) that remember their media type.
+
+    It is `bytes` (write it to a file as it is); `media_type` says what it holds and
+    `headers` keep the rest of the answer (e.g. `X-Gabortex-Variance`).
+    """
+
+    media_type: str
+    headers: dict
+
+    def __new__(cls, data: bytes, media_type: str = "", headers: Mapping | None = None):
+        obj = super().__new__(cls, data)
+        obj.media_type = media_type
+        obj.headers = dict(headers or {})
+        return obj
+
+    def save(self, path) -> None:
+        with open(path, "wb") as f:
+            f.write(self)
+
+
+@dataclasses.dataclass
+class SpectrumResult:
+    """The analytic power spectrum on a grid.
+
+    frequencies : (size,) float64, the grid coordinates along xi_x and xi_y
+    power : (size, size) float64, S[row = xi_y, column = xi_x] (None for a PNG answer)
+    variance : analytic variance of the unfiltered noise
+    variance_truncated : with the truncation loss applied (None for a PNG answer)
+    image : the 16-bit PNG of log10(S / max S) when format="png", else None
+    """
+
+    frequencies: np.ndarray | None
+    power: np.ndarray | None
+    variance: float
+    variance_truncated: float | None = None
+    image: Content | None = None
+
+
+@dataclasses.dataclass
+class Job:
+    """A long request followed through the job API.
+
+    `progress` is the fraction done in [0, 1] when the service reports it (tiles done /
+    total), else None; `raw` is the service's JSON as it came.
+    """
+
+    id: str
+    state: str
+    progress: float | None = None
+    done: float | None = None
+    total: float | None = None
+    raw: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def finished(self) -> bool:
+        return self.state in TERMINAL_STATES
+
+    @property
+    def succeeded(self) -> bool:
+        return self.state in SUCCESS_STATES
+
+    @classmethod
+    def from_json(cls, body: Mapping, job_id: str | None = None) -> Job:
+        """A Job from the status JSON (or an SSE event's data), tolerant of the layout.
+
+        Progress may come as a fraction, as a {done, total} object, or as top-level
+        done/total counts.
+        """
+        jid = str(body.get("id") or body.get("job_id") or job_id or "")
+        state = str(body.get("state") or body.get("status") or "unknown").lower()
+        prog = body.get("progress")
+        done = total = None
+        fraction = None
+        if isinstance(prog, Mapping):
+            done, total = prog.get("done"), prog.get("total")
+            fraction = prog.get("fraction")
+        elif isinstance(prog, (int, float)) and not isinstance(prog, bool):
+            fraction = float(prog)
+        done = body.get("done", done)
+        total = body.get("total", total)
+        if fraction is None and isinstance(done, (int, float)) and isinstance(total, (int, float)):
+            fraction = done / total if total else (1.0 if state in SUCCESS_STATES else 0.0)
+        if fraction is not None:
+            fraction = min(max(float(fraction), 0.0), 1.0)
+        return cls(jid, state, fraction, done, total, dict(body))
+
+
+@dataclasses.dataclass
+class JobEvent:
+    """One server-sent event of a job: its `event` name, `data` (JSON when it parses)."""
+
+    event: str
+    data: Any
+    id: str | None = None
+
+
+Json = dict[str, Any]
