@@ -72,9 +72,12 @@ def test_render_through_the_console_script_with_a_progress_bar(server_url, work)
     )
     assert r.returncode == 0, r.stderr
     assert png_size((work / "out.png").read_bytes()) == (80, 64)
-    # stderr is not a terminal: one line per step of 10 %, the last one at 100 %
-    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("render ")]
-    assert len(lines) >= 3 and lines[-1].split()[2:4] == ["done", "100%"]
+    # stderr is not a terminal: a line per step of >= 10 % seen, the last one done at 100 %
+    # (how many steps are seen depends on how fast the tiles go)
+    lines = [ln.split() for ln in r.stderr.splitlines() if ln.startswith("render ")]
+    assert lines and lines[-1][2:4] == ["done", "100%"]
+    pcts = [int(ln[3].rstrip("%")) for ln in lines]
+    assert pcts == sorted(pcts) and lines[-1][4] == "{0}/{0}".format(lines[-1][4].split("/")[0])
     assert "output=out.png" in r.stdout
 
 

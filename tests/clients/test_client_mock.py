@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import email.utils
+import inspect
 import io
 import json
 import time
@@ -119,11 +120,55 @@ def test_noise_serialises_only_the_fields_set_and_mirrors_the_server_schema():
     assert list(gc.Transform.__dataclass_fields__) == list(Transform.model_fields)
 
 
-def test_camera_mirrors_the_render_schema():
-    schemas = pytest.importorskip("service.schemas")
-    if not hasattr(schemas, "CameraParams"):
-        pytest.skip("the render schemas have not landed on this branch")
-    assert list(gc.Camera.__dataclass_fields__) == list(schemas.CameraParams.model_fields)
+def test_typed_parameters_and_method_keywords_follow_the_server_schemas():
+    """Every field of each request schema is a keyword of its method (so a new server
+    field fails here until the client has it), and the async twin takes the same ones."""
+    from service import schemas
+
+    for typed, model in (
+        (gc.Camera, schemas.CameraParams),
+        (gc.Light, schemas.LightParams),
+        (gc.Colormap, schemas.ColormapParams),
+    ):
+        assert list(typed.__dataclass_fields__) == list(model.model_fields), typed
+    renamed = {"run_async": "as_job"}
+    for name, model in (
+        ("points", schemas.PointsRequest),
+        ("vertices", schemas.MeshParams),
+        ("texture", schemas.TextureRequest),
+        ("spectrum", schemas.SpectrumRequest),
+        ("render", schemas.RenderParams),
+        ("bake", schemas.BakeParams),
+    ):
+        keywords = set(inspect.signature(getattr(gc.Client, name)).parameters)
+        wanted = {renamed.get(f, f) for f in model.model_fields}
+        assert wanted <= keywords, (name, wanted - keywords)
+    public = [m for m in vars(gc.Client) if not m.startswith("_") and m != "close"]
+    assert set(public) == {
+        "points",
+        "vertices",
+        "texture",
+        "spectrum",
+        "render",
+        "bake",
+        "info",
+        "health",
+        "ready",
+        "job",
+        "job_result",
+        "job_events",
+        "cancel_job",
+        "wait",
+    }
+    for name in public:
+        sync = inspect.signature(getattr(gc.Client, name)).parameters
+        asyn = inspect.signature(getattr(gc.AsyncClient, name)).parameters
+        assert list(sync) == list(asyn), name
+    assert gc.Colormap.of((-1, (0, 0, 0)), (1, (1, 0.5, 0)), scale=3).to_dict() == {
+        "stops": [{"x": -1.0, "color": [0.0, 0.0, 0.0]}, {"x": 1.0, "color": [1.0, 0.5, 0.0]}],
+        "scale": 3,
+    }
+    schemas.ColormapParams.model_validate(gc.Colormap.of((-1, (0, 0, 0)), (1, (1, 1, 1))).to_dict())
 
 
 def test_meshes_from_paths_bytes_files_and_trimesh(tmp_path):

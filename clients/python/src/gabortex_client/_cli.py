@@ -361,9 +361,10 @@ class ProgressBar:
         frac = job.progress
         if self.tty and self._rich is None:
             try:
+                from rich.console import Console
                 from rich.progress import Progress
 
-                self._rich = Progress(transient=False, console=None)
+                self._rich = Progress(console=Console(file=self.stream))
                 self._rich.start()
                 self._task = self._rich.add_task(f"{self.label} {job.id}", total=1.0)
             except ImportError:

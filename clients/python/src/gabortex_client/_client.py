@@ -35,9 +35,11 @@ from ._exceptions import (
 )
 from ._models import (
     Camera,
+    Colormap,
     Content,
     Job,
     JobEvent,
+    Light,
     Mode,
     Noise,
     SpectrumResult,
@@ -462,8 +464,8 @@ class Client(_Endpoints):
         mode: Literal["surface", "solid", "uv"] | None = None,
         camera: Camera | Mapping | None = None,
         spp: int | None = None,
-        colormap: Mapping | Sequence | None = None,
-        light: Mapping | None = None,
+        colormap: Colormap | Mapping | Sequence | None = None,
+        light: Light | Mapping | None = None,
         background: Sequence[float] | None = None,
         format: Literal["png", "jpeg", "exr", "tiff"] | None = None,
         quality: int | None = None,

@@ -26,7 +26,18 @@ from ._exceptions import (
     UnavailableError,
     UnsupportedMediaError,
 )
-from ._models import Camera, Content, Job, JobEvent, Noise, NoiseDict, SpectrumResult, Transform
+from ._models import (
+    Camera,
+    Colormap,
+    Content,
+    Job,
+    JobEvent,
+    Light,
+    Noise,
+    NoiseDict,
+    SpectrumResult,
+    Transform,
+)
 
 __version__ = "0.1.0"
 
@@ -36,12 +47,14 @@ __all__ = [
     "Camera",
     "Client",
     "ClientError",
+    "Colormap",
     "Content",
     "GabortexError",
     "InvalidInputError",
     "Job",
     "JobError",
     "JobEvent",
+    "Light",
     "Noise",
     "NoiseDict",
     "NotFoundError",

@@ -11,9 +11,10 @@
 Output formats follow the output file's extension. Jobs show a progress bar on stderr
 (rich when installed, else plain text); `--json` prints one JSON object on stdout for
 scripts, errors included. Exit codes: 0 done, 2 usage (bad arguments, unreadable input
-files), 3 the service refused the request (4xx problem), 4 the service failed or could
-not be reached (5xx, connection, failed job), 1 anything else (e.g. the output file could
-not be written), 130 interrupted (a running job is cancelled).
+files), 3 the service refused the request (a 4xx problem, also a job that failed on its
+input), 4 the service failed or could not be reached (5xx, connection, timeout), 1
+anything else (e.g. the output file could not be written), 130 interrupted (a running
+job is cancelled).
 """
 
 from __future__ import annotations
@@ -360,9 +361,10 @@ class ProgressBar:
         frac = job.progress
         if self.tty and self._rich is None:
             try:
+                from rich.console import Console
                 from rich.progress import Progress
 
-                self._rich = Progress(transient=False, console=None)
+                self._rich = Progress(console=Console(file=self.stream))
                 self._rich.start()
                 self._task = self._rich.add_task(f"{self.label} {job.id}", total=1.0)
             except ImportError:

@@ -35,9 +35,11 @@ from ._exceptions import (
 )
 from ._models import (
     Camera,
+    Colormap,
     Content,
     Job,
     JobEvent,
+    Light,
     Mode,
     Noise,
     SpectrumResult,
@@ -116,6 +118,12 @@ def _job_failure(job: Job) -> JobError:
         detail += f": {err}"
     kwargs["title"] = kwargs.get("title") or f"Job {job.state}"
     return JobError(detail, job=job, **kwargs)
+
+
+def _retry_job(exc: JobError, retry: Retry, attempt: int) -> bool:
+    """Whether a failed job is worth submitting again: it failed with a retryable status
+    (the service's queue was full when its work started), and attempts are left."""
+    return exc.status in retry.statuses and attempt < retry.attempts - 1
 
 
 def _event_job(event: JobEvent, job_id: str) -> Job | None:
@@ -351,13 +359,20 @@ class Client(_Endpoints):
         progress: Progress | None = None,
         timeout: float | None = None,
     ):
-        response = self._send(call)
-        if response.status_code == 202 and call.jobs:
+        for attempt in range(self.retry.attempts):
+            response = self._send(call)
+            if response.status_code != 202 or not call.jobs:
+                return call.parse(response)
             job = _job_from_accepted(response)
             if not wait:
                 return job
-            return self.wait(job, progress=progress, timeout=timeout, parse=call.parse)
-        return call.parse(response)
+            try:
+                return self.wait(job, progress=progress, timeout=timeout, parse=call.parse)
+            except JobError as exc:  # a job refused by a full queue: submit it again
+                if not _retry_job(exc, self.retry, attempt):
+                    raise
+                self._sleep(self.retry.delay(attempt, None))
+        raise AssertionError("unreachable")
 
     # -- endpoints ------------------------------------------------------------------------
 
@@ -449,8 +464,8 @@ class Client(_Endpoints):
         mode: Literal["surface", "solid", "uv"] | None = None,
         camera: Camera | Mapping | None = None,
         spp: int | None = None,
-        colormap: Mapping | Sequence | None = None,
-        light: Mapping | None = None,
+        colormap: Colormap | Mapping | Sequence | None = None,
+        light: Light | Mapping | None = None,
         background: Sequence[float] | None = None,
         format: Literal["png", "jpeg", "exr", "tiff"] | None = None,
         quality: int | None = None,
@@ -683,13 +698,20 @@ class AsyncClient(_Endpoints):
         progress: Progress | None = None,
         timeout: float | None = None,
     ):
-        response = await self._send(call)
-        if response.status_code == 202 and call.jobs:
+        for attempt in range(self.retry.attempts):
+            response = await self._send(call)
+            if response.status_code != 202 or not call.jobs:
+                return call.parse(response)
             job = _job_from_accepted(response)
             if not wait:
                 return job
-            return await self.wait(job, progress=progress, timeout=timeout, parse=call.parse)
-        return call.parse(response)
+            try:
+                return await self.wait(job, progress=progress, timeout=timeout, parse=call.parse)
+            except JobError as exc:
+                if not _retry_job(exc, self.retry, attempt):
+                    raise
+                await self._sleep(self.retry.delay(attempt, None))
+        raise AssertionError("unreachable")
 
     async def points(
         self,

@@ -126,6 +126,31 @@ class Camera(_Params):
     height: int | None = None
 
 
+@dataclasses.dataclass
+class Light(_Params):
+    """A directional light for `render`: c = albedo (ambient + intensity max(0, n . l)),
+    `direction` pointing towards the light. Service defaults: (0.45, 0.8, 0.4), 0.85, 0.2."""
+
+    direction: Vec3 | None = None
+    intensity: float | None = None
+    ambient: float | None = None
+
+
+@dataclasses.dataclass
+class Colormap(_Params):
+    """Colours over the normalised noise value x = v / (scale sigma) for `render`:
+    `stops` [{"x": -1, "color": [r, g, b]}, ...] (x increasing), linear between them.
+    Service defaults: dark blue-grey at x = -1 to warm white at x = 1, scale 2."""
+
+    stops: Sequence[Mapping] | None = None
+    scale: float | None = None
+
+    @classmethod
+    def of(cls, *stops: tuple[float, Sequence[float]], scale: float | None = None) -> Colormap:
+        """Colormap.of((-1, (0, 0, 0)), (1, (1, 1, 1))): stops as (x, colour) pairs."""
+        return cls([{"x": float(x), "color": [float(c) for c in rgb]} for x, rgb in stops], scale)
+
+
 def noise_dict(noise: Noise | Mapping | None) -> dict:
     """The wire form of a noise argument (None: the service's defaults)."""
     if noise is None:
