@@ -70,7 +70,11 @@ class Job:
         event.set()
 
     def notify_threadsafe(self) -> None:
-        self.loop.call_soon_threadsafe(self.notify)
+        """Wake the streams from a worker thread; a closed loop (shutdown) has none left."""
+        try:
+            self.loop.call_soon_threadsafe(self.notify)
+        except RuntimeError:
+            pass
 
     def status(self) -> dict:
         """The JobStatus JSON."""
@@ -146,16 +150,29 @@ class JobStore:
     def remove(self, job: Job) -> None:
         self._jobs.pop(job.id, None)
 
-    def start(self, kind: str, scheduler, work: Work) -> Job:
-        """A new job running `work` through `scheduler`; 429 when the store is full."""
+    def start(self, kind: str, scheduler, work: Work, total: int = 1) -> Job:
+        """A new job running `work` through `scheduler`; 429 when the store or the
+        scheduler's queue is full (the queue is checked here so that the POST says so,
+        rather than a job that fails at once).
+
+        total : the tiles the work expects to report (its progress calls correct it).
+        """
         self.sweep()
+        retry = {"Retry-After": str(scheduler.retry_after())}
         if len(self._jobs) >= self.max_jobs:
             raise Problem(
                 429,
                 f"too many jobs held ({self.max_jobs}); fetch or delete finished ones",
-                headers={"Retry-After": str(scheduler.retry_after())},
+                headers=retry,
+            )
+        if scheduler.admitted >= scheduler.queue_depth:
+            raise Problem(
+                429,
+                f"the evaluation queue is full ({scheduler.queue_depth} requests); retry later",
+                headers=retry,
             )
         job = Job(secrets.token_urlsafe(12), kind, self.clock(), asyncio.get_running_loop())
+        job.total = max(1, int(total))
         self._jobs[job.id] = job
         job.task = asyncio.create_task(self._run(job, scheduler, work))
         return job
@@ -186,8 +203,10 @@ class JobStore:
             return work(should_stop, progress)
 
         instance = f"/v1/jobs/{job.id}"
+        start = time.perf_counter()
         try:
             outcome = await scheduler.submit(call, timeout_s=self.timeout_s)
+            outcome.timings["request"] = time.perf_counter() - start
         except Problem as exc:
             self._fail(job, problem_body(exc, instance))
         except ValueError as exc:
