@@ -3,9 +3,10 @@
     python batch_bake.py meshes/ baked/ --resolution 1024 [--glb] [--url http://host:8000]
 
 Each mesh is one bake request; large ones come back as jobs, which the client follows to
-the end. The service's queue is bounded: a 429 is retried after its Retry-After, so a
-handful of concurrent requests (`--parallel`) is safe. Failures are reported per file and
-do not stop the batch; the exit status is the number of meshes that failed (capped).
+the end. The service's queue is bounded: a 429 is retried after its Retry-After (up to 40
+attempts here), so a handful of concurrent requests (`--parallel`) is safe. Failures are
+reported per file and do not stop the batch; the exit status is the number of meshes that
+failed (capped at 100).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import argparse
 import asyncio
 import pathlib
 
-from gabortex_client import AsyncClient, GabortexError, Noise
+from gabortex_client import AsyncClient, GabortexError, Noise, Retry
 
 MESHES = {".obj", ".ply", ".stl", ".off", ".glb"}
 
@@ -58,7 +59,8 @@ async def bake_all(src: pathlib.Path, dst: pathlib.Path, args) -> int:
         out.write_bytes(data)
         print(f"{path.name} -> {out} ({len(data)} bytes)")
 
-    async with AsyncClient(args.url, timeout=600) as gt:
+    # a batch can afford to wait out a busy service: many attempts, each after Retry-After
+    async with AsyncClient(args.url, timeout=600, retries=Retry(attempts=40)) as gt:
         await asyncio.gather(*(one(gt, p) for p in meshes))
     return min(failed, 100)
 

@@ -121,9 +121,9 @@ def _job_failure(job: Job) -> JobError:
 
 
 def _retry_job(exc: JobError, retry: Retry, attempt: int) -> bool:
-    """Whether a failed job is worth submitting again: it failed with a retryable status
-    (the service's queue was full when its work started), and attempts are left."""
-    return exc.status in retry.statuses and attempt < retry.attempts - 1
+    """Whether a failed job is worth submitting again: its work met a full queue (429;
+    not a 503, which may be a job that ran out of time), and attempts are left."""
+    return exc.status == 429 and 429 in retry.statuses and attempt < retry.attempts - 1
 
 
 def _event_job(event: JobEvent, job_id: str) -> Job | None:
