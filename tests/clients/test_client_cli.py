@@ -99,7 +99,7 @@ def test_exit_codes_of_the_console_script(server_url, work):
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         dead = f"http://127.0.0.1:{s.getsockname()[1]}"
-    r = gabortex("--json", "info", url=dead, cwd=work)
+    r = gabortex("--json", "info", "--retries", "1", url=dead, cwd=work)
     assert r.returncode == 4 and json.loads(r.stdout)["error"]["status"] is None
     r = gabortex("render", url=server_url, cwd=work)  # the mesh and -o are missing
     assert r.returncode == 2 and "usage:" in r.stderr
@@ -238,3 +238,50 @@ def test_info_and_health(server_url, capsys):
     assert code == 0 and json.loads(out)["devices"] == ["cpu"]
     code, out, _ = run(server_url, "health", "--json", capsys=capsys)
     assert code == 0 and json.loads(out) == {"status": "ok", "ready": True}
+
+
+def test_the_examples_run_against_the_server(server_url, work, tmp_path):
+    examples = pathlib.Path(__file__).resolve().parents[2] / "clients" / "examples"
+    env = {**os.environ, "GABORTEX_URL": server_url}
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(examples / "vertex_values.py"),
+            "small.ply",
+            "vv.npy",
+            "--frequency",
+            "5",
+            "--points",
+        ],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    verts = np.asarray(trimesh.load(work / "small.ply", process=False).vertices)
+    want = GaborNoise(frequency=5.0, spectrum="isotropic", seed=7).evaluate(verts, device="cpu")
+    np.testing.assert_array_equal(np.load(work / "vv.npy"), want)
+    src = tmp_path / "meshes"
+    src.mkdir()
+    trimesh.creation.box().export(src / "box.obj")
+    trimesh.creation.icosphere(1).export(src / "ball.ply")
+    (src / "broken.obj").write_text("not a mesh\n")
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(examples / "batch_bake.py"),
+            str(src),
+            str(tmp_path / "out"),
+            "--resolution",
+            "32",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 1 and "broken.obj: 422" in r.stdout  # one mesh failed
+    for name in ("box", "ball"):
+        assert png_size((tmp_path / "out" / f"{name}.png").read_bytes()) == (32, 32)

@@ -108,36 +108,45 @@ def size_arg(text: str) -> tuple[int, int]:
 
 def _common(parser: argparse.ArgumentParser, top: bool) -> None:
     """Connection and output options, accepted before or after the command."""
-    d = {} if top else {"default": argparse.SUPPRESS}
+
+    def default(value):  # a command's copy must not override what came before the command
+        return value if top else argparse.SUPPRESS
+
     g = parser.add_argument_group("connection and output")
     g.add_argument(
         "--url",
         help=f"service URL (default $GABORTEX_URL, else {DEFAULT_URL})",
-        **({"default": None} if top else d),
+        default=default(None),
     )
     g.add_argument(
         "--api-key",
         help="bearer token (default $GABORTEX_API_KEY)",
-        **({"default": None} if top else d),
+        default=default(None),
     )
     g.add_argument(
         "--timeout",
         type=float,
         help="seconds per request (default 120)",
-        **({"default": 120.0} if top else d),
+        default=default(120.0),
+    )
+    g.add_argument(
+        "--retries",
+        type=int,
+        help="attempts in all on 429/503/refused connections (default 4)",
+        default=default(4),
     )
     g.add_argument(
         "--json",
         action="store_true",
         help="print one JSON object on stdout",
-        **({"default": False} if top else d),
+        default=default(False),
     )
     g.add_argument(
         "-q",
         "--quiet",
         action="store_true",
         help="no progress bar",
-        **({"default": False} if top else d),
+        default=default(False),
     )
 
 
@@ -665,6 +674,7 @@ def main(argv: Sequence[str] | None = None, client: Client | None = None) -> int
             client = Client(
                 args.url or os.environ.get("GABORTEX_URL") or DEFAULT_URL,
                 timeout=args.timeout,
+                retries=max(1, args.retries),
                 api_key=args.api_key or os.environ.get("GABORTEX_API_KEY"),
             )
         with client:
