@@ -213,8 +213,8 @@ class _Endpoints:
         return Call("POST", "/v1/spectrum", _spectrum_of, json=body)
 
     def _mesh_job_call(self, path, mesh, noise, mesh_format, accept, fields, extra) -> Call:
-        params = params_dict(noise=noise_dict(noise), **fields)
-        params.update({k: v for k, v in params_dict(**extra).items()})
+        # extra: params this client has no keyword for yet, sent as they are
+        params = params_dict(noise=noise_dict(noise), **fields, **extra)
         headers = {"accept": accept} if accept else {}
         return Call(
             "POST",
