@@ -503,6 +503,7 @@ def test_cli_exit_codes_tell_usage_from_refusals_from_failures(tmp_path, capsys)
     assert _cli.main(["points", str(tmp_path / "missing.npy")], client=answer(200)) == 2
     assert _cli.main(["points", str(pts), "--direction", "1,0"], client=answer(200)) == 2
     assert _cli.main(["texture", "-o", str(tmp_path / "t.bmp")], client=answer(200)) == 2
+    assert _cli.main(["points", str(pts), "--noise", "[1, 2]"], client=answer(200)) == 2
     assert _cli.main(["frobnicate"]) == 2
 
 
@@ -573,3 +574,32 @@ def test_a_job_refused_by_a_full_queue_is_submitted_again():
         with pytest.raises(gc.JobError) as info:
             gt.bake(b"ply\nfake")
     assert info.value.status == 429 and len(posts) == 1
+
+
+def test_cli_noise_options_override_the_noise_json(tmp_path):
+    spec = tmp_path / "noise.json"
+    spec.write_text(json.dumps({"frequency": 2.0, "seed": 5, "octaves": 3}))
+    args = _cli.build_parser().parse_args(
+        [
+            "texture",
+            "-o",
+            "t.png",
+            "--noise",
+            f"@{spec}",
+            "--frequency",
+            "3",
+            "--period",
+            "2",
+            "--scale",
+            "2,2,1",
+            "--no-filter",
+        ]
+    )
+    assert _cli.noise_from(args) == {
+        "frequency": 3.0,
+        "seed": 5,
+        "octaves": 3,
+        "period": 2.0,
+        "filter": False,
+        "transform": {"scale": [2.0, 2.0, 1.0]},
+    }

@@ -282,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def noise_from(args) -> dict:
     """The noise dict: --noise JSON, overridden by the single options."""
-    base = dict(args.noise or {})
+    base = args.noise if args.noise is not None else {}
     if not isinstance(base, dict):
         raise UsageError("--noise: expected a JSON object")
     period = args.period[0] if args.period and len(args.period) == 1 else args.period
