@@ -273,8 +273,9 @@ def gabor_filtered(
     v = wp.vec2(wp.dot(f.j0, omega), wp.dot(f.j1, omega))
     w = f.g_inv * v
     omega_f = omega - f.j0 * w[0] - f.j1 * w[1]
-    c = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w))
-    return c * wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega_f, d) + phase)
+    # c exp(-q / 2) in one exponential
+    amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w) - 0.5 * q)
+    return amplitude * wp.cos(TWO_PI * wp.dot(omega_f, d) + phase)
 
 
 @wp.func
@@ -332,7 +333,10 @@ def gabor_solid_at(
                     pos = wp.vec3(wp.randf(ps), wp.randf(ps), wp.randf(ps))
                     # x - x_i, cell-relative so float32 holds far from the origin
                     d = wp.cw_mul(frac - offset - pos, prm.cell)
-                    q = wp.dot(d, d) / prm.p
+                    d2 = wp.dot(d, d)
+                    if d2 > f.reach2:
+                        continue  # outside the support's bounding sphere: no need for q
+                    q = d2 / prm.p
                     if filtered != 0:
                         q = gabor_quad(prm, f, d)
                     if q > prm.q_max:
@@ -456,6 +460,8 @@ def gabor_surface_kernel(
                 for m in range(count):
                     pos = wp.vec3(wp.randf(ps), wp.randf(ps), wp.randf(ps))
                     d = wp.cw_mul(frac - offset - pos, prm.cell)
+                    if wp.dot(d, d) > f.reach2:
+                        continue
                     # Sec. 2: split x - x_i into the slice plane and the distance to it
                     dn = wp.dot(d, n)
                     xs = wp.vec2(wp.dot(d, t1), wp.dot(d, t2))
@@ -474,8 +480,10 @@ def gabor_surface_kernel(
                     v = wp.vec2(wp.dot(j0, omega_s), wp.dot(j1, omega_s))
                     w = g_inv * v
                     omega_f = omega_s - j0 * w[0] - j1 * w[1]
-                    c = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w))
-                    total += c * wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega_f, xs) + phase_s)
+                    amplitude = f.kappa * wp.exp(
+                        -2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w) - 0.5 * q
+                    )
+                    total += amplitude * wp.cos(TWO_PI * wp.dot(omega_f, xs) + phase_s)
     values[tid] = total * f.weight
 
 
@@ -526,7 +534,10 @@ def gabor_planar_kernel(
             for m in range(count):
                 pos = wp.vec2(wp.randf(ps), wp.randf(ps))
                 d = wp.cw_mul(frac - offset - pos, cell)
-                q = wp.dot(d, d) / prm.p
+                d2 = wp.dot(d, d)
+                if d2 > f.reach2:
+                    continue
+                q = d2 / prm.p
                 if filtered != 0:
                     u = wp.vec2(wp.dot(j0, d), wp.dot(j1, d))
                     q = q - wp.dot(u, g_inv * u) / prm.p
@@ -541,8 +552,8 @@ def gabor_planar_kernel(
                 v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
                 w = g_inv * v
                 omega_f = omega - j0 * w[0] - j1 * w[1]
-                c = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w))
-                total += c * wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega_f, d) + phase)
+                amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w) - 0.5 * q)
+                total += amplitude * wp.cos(TWO_PI * wp.dot(omega_f, d) + phase)
     values[tid] = total * f.weight
 
 
