@@ -1,0 +1,76 @@
+"""Fill the Warp kernel cache at image build time, so a container serves without compiling.
+
+Run with WARP_CACHE_PATH pointing into the image. Every `warp_kernels` module that has a
+`load()` is compiled and loaded for the CPU (`--cpu`), then the service's own start-up
+warm-up runs once; for CUDA images (`--cuda-arch 75 80 86 89 90`) each module is compiled
+ahead of time, without a GPU, through NVRTC into both forms a GPU may ask the cache for:
+PTX (what Warp loads when the driver is at least as new as Warp's CUDA toolkit; the PTX
+arch is min(device arch, lowest arch present)) and CUBIN (what it loads with an older
+driver, for the device's exact arch). The cache file names carry the module's content
+hash, so they match only the code installed in the same image.
+
+CPU objects are compiled with `-march=native` (Warp's default): on a host whose CPU lacks
+this builder's instruction-set features the name differs and the container compiles once
+at start-up (about 10 s per module) instead of failing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+import time
+
+import warp_kernels
+from warp_kernels import _runtime
+
+
+def kernel_modules() -> list:
+    """The `warp_kernels` submodules that hold Warp kernels (those with a `load()`)."""
+    mods = []
+    for info in pkgutil.iter_modules(warp_kernels.__path__):
+        if info.name.startswith("_"):
+            continue
+        mod = importlib.import_module(f"warp_kernels.{info.name}")
+        if callable(getattr(mod, "load", None)):
+            mods.append(mod)
+    return mods
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cpu", action="store_true", help="compile and load for the CPU")
+    parser.add_argument("--cuda-arch", type=int, nargs="*", default=[], help="e.g. 75 86 90")
+    args = parser.parse_args(argv)
+    _runtime.init()
+    import warp as wp
+
+    mods = kernel_modules()
+    print("warm_cache: modules", ", ".join(m.__name__ for m in mods), flush=True)
+    if args.cpu:
+        for mod in mods:
+            t0 = time.perf_counter()
+            mod.load("cpu")
+            print(f"warm_cache: {mod.__name__} cpu {time.perf_counter() - t0:.1f} s", flush=True)
+        try:
+            from service.main import warm_up
+        except ImportError:  # the kernels alone, without the service
+            warm_up = None
+        if warm_up is not None:
+            warm_up("cpu")
+    for mod in mods if args.cuda_arch else []:
+        for use_ptx in (True, False):
+            t0 = time.perf_counter()
+            wp.compile_aot_module(mod, arch=args.cuda_arch, use_ptx=use_ptx)
+            kind = "ptx" if use_ptx else "cubin"
+            print(
+                f"warm_cache: {mod.__name__} {kind} sm_{args.cuda_arch} "
+                f"{time.perf_counter() - t0:.1f} s",
+                flush=True,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
