@@ -72,8 +72,10 @@ def decode_image(data: bytes, suffix: str):
             inp.close()
     finally:
         os.unlink(path)
-    return name, spec, np.asarray(pixels, dtype=np.float32).reshape(
-        spec.height, spec.width, spec.nchannels
+    return (
+        name,
+        spec,
+        np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels),
     )
 
 

@@ -48,9 +48,7 @@ def test_openapi_operations_are_all_covered(openapi):
     assert len(ids) == len(set(ids)) and all(ids)
 
 
-@pytest.mark.skipif(
-    BEHIND_LB, reason="behind a load balancer each replica counts its own requests"
-)
+@pytest.mark.skipif(BEHIND_LB, reason="behind a load balancer each replica counts its own requests")
 def test_metrics_count_requests(client):
     def samples(text: str) -> float:
         total = 0.0

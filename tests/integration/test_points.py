@@ -101,9 +101,7 @@ def test_bad_input_is_a_422_naming_the_field(client, body, field):
 
 def test_nan_is_refused(client):
     text = '{"points": [[NaN, 0, 0]]}'
-    r = client.post(
-        "/v1/noise/points", content=text, headers={"content-type": "application/json"}
-    )
+    r = client.post("/v1/noise/points", content=text, headers={"content-type": "application/json"})
     assert_problem(r, 422)
     r = post_npy(client, {"noise": NOISE}, points=np.array([[np.nan, 0.0, 0.0]]))
     assert_problem(r, 422, "points")
@@ -128,9 +126,7 @@ def test_body_limits_are_413s(client, info):
     if body_limit > 64 * 1024 * 1024:
         pytest.skip(f"max_body_bytes={body_limit}: too large a body to send in a test")
     text = '{"points": [' + ",".join(["[0.5,0.5,0.5]"] * (json_limit // 13 + 1)) + "]}"
-    r = client.post(
-        "/v1/noise/points", content=text, headers={"content-type": "application/json"}
-    )
+    r = client.post("/v1/noise/points", content=text, headers={"content-type": "application/json"})
     assert_problem(r, 413, "body")
     big = np.zeros((body_limit // 24 + 1, 3), np.float64)
     assert_problem(post_npy(client, {"noise": NOISE}, points=big), 413, "body")
