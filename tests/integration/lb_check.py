@@ -1,0 +1,173 @@
+"""Load-balancer check: the integration suite and a request loop through the balancer
+while one replica is stopped and started again by someone else (test-in-containers.sh).
+
+GABORTEX_URL is the balancer, GABORTEX_REPLICAS the replicas' own URLs (the first is the
+one that gets restarted). The check:
+
+1. every replica answers each reference request with the same bytes;
+2. a loop of requests through the balancer (two at a time) runs until the first replica
+   has been seen down and ready again and the loop has gone on for a while after, bounded
+   by --timeout; meanwhile the pytest suite runs against the balancer, twice: once while
+   the replica is going down and coming back, once after;
+3. every answer in the loop is 200 with the reference bytes, or a retryable 503 with a
+   problem+json body; any other status or a failed connection fails the check;
+4. the restarted replica answers with the reference bytes again (values after a restart
+   equal values before).
+
+Prints one line `lb_check: PASS ...` or `lb_check: FAIL ...`; exit status 0 on a pass.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import io
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import httpx
+import numpy as np
+
+NOISE = {"frequency": 6.0, "impulses": 8.0, "seed": 21}
+
+
+def _npy(arr) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(arr))
+    return buf.getvalue()
+
+
+POINTS = _npy(np.random.default_rng(1).uniform(-2.0, 2.0, (2000, 3)))
+REQUESTS = {
+    "points": lambda c: c.post(
+        "/v1/noise/points",
+        files={
+            "params": (None, json.dumps({"noise": NOISE}), "application/json"),
+            "points": ("p.npy", POINTS, "application/x-npy"),
+        },
+        headers={"accept": "application/x-npy"},
+    ),
+    "texture": lambda c: c.post(
+        "/v1/texture", json={"noise": NOISE, "width": 64, "height": 64, "format": "png"}
+    ),
+}
+
+
+def reference(url: str) -> dict[str, bytes]:
+    with httpx.Client(base_url=url, timeout=60.0) as c:
+        out = {}
+        for name, request in REQUESTS.items():
+            r = request(c)
+            r.raise_for_status()
+            out[name] = r.content
+        return out
+
+
+def replica_state(url: str) -> str:
+    try:
+        r = httpx.get(url + "/readyz", timeout=2.0)
+    except httpx.TransportError:
+        return "down"
+    return "ready" if r.status_code == 200 else "loading"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--timeout", type=float, default=240.0)
+    parser.add_argument("--after", type=float, default=5.0, help="loop seconds after return")
+    args = parser.parse_args(argv)
+    lb = os.environ["GABORTEX_URL"]
+    replicas = os.environ["GABORTEX_REPLICAS"].split()
+    ref = reference(replicas[0])
+    for url in replicas[1:]:
+        if reference(url) != ref:
+            print(f"lb_check: FAIL replicas {replicas[0]} and {url} disagree", flush=True)
+            return 1
+
+    counts: collections.Counter = collections.Counter()
+    failures: list[str] = []
+    stop = threading.Event()
+    lock = threading.Lock()
+
+    def loop(worker: int) -> None:
+        names = list(REQUESTS)
+        k = worker
+        with httpx.Client(base_url=lb, timeout=120.0) as c:
+            while not stop.is_set():
+                name = names[k % len(names)]
+                k += 1
+                try:
+                    r = REQUESTS[name](c)
+                except httpx.TransportError as exc:
+                    with lock:
+                        failures.append(f"{name}: {exc!r}")
+                    continue
+                with lock:
+                    if r.status_code == 200 and r.content == ref[name]:
+                        counts["200"] += 1
+                    elif r.status_code == 503 and r.headers.get("content-type", "").startswith(
+                        "application/problem+json"
+                    ):
+                        counts["503"] += 1
+                    else:
+                        failures.append(f"{name}: {r.status_code} {r.content[:200]!r}")
+
+    def suite(tag: str) -> int:
+        cmd = [sys.executable, "-m", "pytest", "-q", "-ra", "-p", "no:cacheprovider"]
+        proc = subprocess.run([*cmd, "tests/integration"], capture_output=True, text=True)
+        tail = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
+        print(f"lb_check: suite ({tag}): exit {proc.returncode}: {tail}", flush=True)
+        if proc.returncode:
+            print(proc.stdout[-4000:], proc.stderr[-2000:], flush=True)
+        return proc.returncode
+
+    t0 = time.monotonic()
+    pool = ThreadPoolExecutor(2)
+    loops = [pool.submit(loop, w) for w in range(2)]
+    print("lb_check: loop running", flush=True)  # the driver's cue to stop a replica
+    suite_during = ThreadPoolExecutor(1).submit(suite, "during the restart")
+    seen = []
+    returned_at = None
+    while time.monotonic() - t0 < args.timeout:
+        state = replica_state(replicas[0])
+        if not seen or seen[-1] != state:
+            seen.append(state)
+            print(f"lb_check: {replicas[0]} {state} at {time.monotonic() - t0:.1f} s", flush=True)
+        if returned_at is None and "down" in seen and seen[-1] == "ready":
+            returned_at = time.monotonic()
+        if returned_at is not None and time.monotonic() - returned_at > args.after:
+            if suite_during.done():
+                break
+        time.sleep(0.25)
+    stop.set()
+    for f in loops:
+        f.result()
+    during = suite_during.result()
+    after = suite("after the restart")
+    restarted_same = returned_at is not None and reference(replicas[0]) == ref
+    ok = (
+        returned_at is not None
+        and not failures
+        and counts["200"] > 0
+        and during == 0
+        and after == 0
+        and restarted_same
+    )
+    print(
+        f"lb_check: {'PASS' if ok else 'FAIL'} requests 200={counts['200']} "
+        f"retryable-503={counts['503']} failed={len(failures)}; replica states {seen}; "
+        f"suite during={during} after={after}; restarted replica same bytes={restarted_same}",
+        flush=True,
+    )
+    for line in failures[:20]:
+        print("lb_check: failure", line, flush=True)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
