@@ -1,32 +1,33 @@
-# gabortex, CPU image. Build context: the repository root, with the project and its runtime
-# dependencies as wheels in docker/wheels (docker/test-in-containers.sh makes them with
-# `pip wheel`), so the build needs no package index:
+# gabortex, CPU image. Build context: the repository root, with wheels made on the host by
+# docker/test-in-containers.sh (pip wheel/download), so that the build needs no index:
+#   docker/wheels/*.whl + requirements.txt  the dependencies (runtime and test tools)
+#   docker/wheels/project/*.whl             the gabortex wheel and a pip wheel
 #
-#   docker build -f docker/Dockerfile --build-arg BASE_IMAGE=gabortex-base:bookworm -t gabortex:cpu .
+#   docker build -f docker/Dockerfile --build-arg BASE_IMAGE=gabortex-base:bookworm \
+#       --target runtime -t gabortex:cpu .
 #
-# BASE_IMAGE: any Debian/Ubuntu-like image with python3 (>= 3.11) and its venv module whose
-# Python matches the wheels' (cp311 here); the official python:3.11-slim-bookworm works
-# where a registry is reachable. Targets: `runtime` (the service) and `integration`
+# BASE_IMAGE: a Debian-like image with python3 (>= 3.11) and its venv module, the Python
+# the wheels were made for (cp311 here); python:3.11-slim-bookworm where a registry is
+# reachable. Layers: dependencies (cached until they change), then the project and the
+# Warp kernel cache compiled for it. Targets: `runtime` (the service) and `integration`
 # (runtime + pytest/httpx + tests/integration, for the compose test).
 ARG BASE_IMAGE=python:3.11-slim-bookworm
 
 FROM ${BASE_IMAGE} AS build
 ARG PIP_ARGS="--no-index --find-links /wheels"
-COPY docker/wheels /wheels
-# the runtime venv, and the test tools for the integration target outside it
+COPY docker/wheels/*.whl docker/wheels/requirements.txt /wheels/
+# the dependencies' venv (no pip left in it), and the test tools outside it
 RUN python3 -m venv /opt/gabortex \
- && /opt/gabortex/bin/pip install --no-cache-dir $PIP_ARGS gabortex \
+ && /opt/gabortex/bin/pip install --no-cache-dir $PIP_ARGS -r /wheels/requirements.txt \
  && /opt/gabortex/bin/pip install --no-cache-dir $PIP_ARGS --target /opt/devtools \
         pytest pytest-timeout httpx \
- && /opt/gabortex/bin/pip uninstall -y -q pip setuptools
-# no test suites or examples of the dependencies in the image
-RUN find /opt/gabortex/lib -depth -type d -name tests -path '*/site-packages/*' -exec rm -rf {} + \
+ && /opt/gabortex/bin/pip uninstall -y -q pip setuptools \
+ && find /opt/gabortex/lib -depth -type d -name tests -path '*/site-packages/*' -exec rm -rf {} + \
  && rm -rf /opt/gabortex/lib/python3*/site-packages/warp/examples
 
 FROM ${BASE_IMAGE} AS runtime
 RUN useradd --system --uid 10001 --user-group --home-dir /opt/gabortex --no-create-home gabortex
 COPY --from=build /opt/gabortex /opt/gabortex
-COPY docker/warm_cache.py /opt/gabortex/warm_cache.py
 ENV PATH=/opt/gabortex/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
@@ -34,9 +35,15 @@ ENV PATH=/opt/gabortex/bin:$PATH \
     GABORTEX_HOST=0.0.0.0 \
     GABORTEX_PORT=8000 \
     GABORTEX_DEVICE=cpu
-RUN mkdir -p "$WARP_CACHE_PATH" && chown gabortex:gabortex "$WARP_CACHE_PATH"
+# the project, installed by a pip run from its wheel (so the venv keeps no pip)
+COPY docker/wheels/project /tmp/project
+COPY docker/warm_cache.py /opt/gabortex/warm_cache.py
+RUN set -- /tmp/project/pip-*.whl \
+ && python "$1/pip" install -q --no-cache-dir --no-index --no-deps /tmp/project/gabortex-*.whl \
+ && rm -rf /tmp/project \
+ && mkdir -p "$WARP_CACHE_PATH" && chown gabortex:gabortex "$WARP_CACHE_PATH"
 USER gabortex
-# compile every kernel module into the image's cache
+# compile every kernel module into the image's cache: no compiling at start-up
 RUN python /opt/gabortex/warm_cache.py --cpu
 EXPOSE 8000
 HEALTHCHECK --interval=5s --timeout=4s --start-period=120s --retries=3 \

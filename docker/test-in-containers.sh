@@ -45,21 +45,34 @@ cleanup
 read -r PYV GLIBC < <(docker run --rm "$BASE_IMAGE" python3 -c \
     "import platform, sys; print(f'{sys.version_info[0]}.{sys.version_info[1]}', platform.libc_ver()[1])")
 log "base $BASE_IMAGE: python $PYV, glibc $GLIBC"
-mkdir -p docker/wheels
-rm -f docker/wheels/gabortex-*.whl
+mkdir -p docker/wheels/project
+rm -f docker/wheels/project/*.whl
 t0=$(now)
-"$PY" -m pip wheel -q --no-deps --wheel-dir docker/wheels . > /tmp/gabortex-wheel.log 2>&1 \
+"$PY" -m pip wheel -q --no-deps --wheel-dir docker/wheels/project . > /tmp/gabortex-wheel.log 2>&1 \
     || { cat /tmp/gabortex-wheel.log; exit 1; }
+# the project's runtime requirements, from its wheel's metadata (extras left out)
+"$PY" - docker/wheels/project/gabortex-*.whl > docker/wheels/requirements.txt <<'PYEOF'
+import sys, zipfile
+with zipfile.ZipFile(sys.argv[1]) as z:
+    meta = next(n for n in z.namelist() if n.endswith(".dist-info/METADATA"))
+    for line in z.read(meta).decode().splitlines():
+        if line.startswith("Requires-Dist:") and "extra ==" not in line:
+            print(line.split(":", 1)[1].strip())
+PYEOF
 # every manylinux tag the base's glibc accepts (pip does not widen a given --platform)
 PLATFORMS=()
 for ((minor = 17; minor <= ${GLIBC#*.}; minor++)); do
     PLATFORMS+=(--platform "manylinux_2_${minor}_$(uname -m)")
 done
 PLATFORMS+=(--platform "manylinux2014_$(uname -m)")
-"$PY" -m pip download -q --dest docker/wheels --find-links docker/wheels \
-    --only-binary=:all: --python-version "$PYV" --implementation cp "${PLATFORMS[@]}" \
-    docker/wheels/gabortex-*.whl pytest pytest-timeout httpx
-log "wheels: $(ls docker/wheels/*.whl | wc -l) in docker/wheels ($(du -sh docker/wheels | cut -f1)) in $(secs "$t0" "$(now)") s"
+download() {
+    "$PY" -m pip download -q --find-links docker/wheels --only-binary=:all: \
+        --python-version "$PYV" --implementation cp "${PLATFORMS[@]}" "$@"
+}
+download --dest docker/wheels -r docker/wheels/requirements.txt pytest pytest-timeout httpx
+download --dest docker/wheels/project --no-deps pip
+rm -f docker/wheels/gabortex-*.whl  # from earlier layouts: the project wheel lives in project/
+log "wheels: $(ls docker/wheels/*.whl docker/wheels/project/*.whl | wc -l) in docker/wheels ($(du -sh docker/wheels | cut -f1)) in $(secs "$t0" "$(now)") s"
 
 # 3. images
 t0=$(now)
