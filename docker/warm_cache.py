@@ -26,11 +26,11 @@ import warp_kernels
 from warp_kernels import _runtime
 
 
-def kernel_modules() -> list:
+def kernel_modules(names=None) -> list:
     """The `warp_kernels` submodules that hold Warp kernels (those with a `load()`)."""
     mods = []
     for info in pkgutil.iter_modules(warp_kernels.__path__):
-        if info.name.startswith("_"):
+        if info.name.startswith("_") or (names and info.name not in names):
             continue
         mod = importlib.import_module(f"warp_kernels.{info.name}")
         if callable(getattr(mod, "load", None)):
@@ -42,11 +42,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cpu", action="store_true", help="compile and load for the CPU")
     parser.add_argument("--cuda-arch", type=int, nargs="*", default=[], help="e.g. 75 86 90")
+    parser.add_argument("--modules", nargs="*", help="only these (e.g. gabor); default: all")
     args = parser.parse_args(argv)
     _runtime.init()
     import warp as wp
 
-    mods = kernel_modules()
+    mods = kernel_modules(args.modules)
     print("warm_cache: modules", ", ".join(m.__name__ for m in mods), flush=True)
     if args.cpu:
         for mod in mods:
