@@ -125,7 +125,7 @@ if "$PY" -c "import httpx, pytest" 2>/dev/null; then
     IP=$(docker inspect -f '{{range .NetworkSettings.Networks}}{{.IPAddress}}{{end}}' "$C")
     set +e
     GABORTEX_URL="http://$IP:8000" GABORTEX_RESTART_CMD="docker restart $C" \
-        "$PY" -m pytest -q -p no:cacheprovider tests/integration/test_determinism.py \
+        "$PY" -m pytest -q -p no:cacheprovider tests/integration/test_it_determinism.py \
         >> /tmp/gabortex-restart.log 2>&1
     RESTART_RC=$?
     set -e

@@ -7,8 +7,8 @@ one that gets restarted). The check:
 1. every replica answers each reference request with the same bytes;
 2. a loop of requests through the balancer (two at a time) runs until the first replica
    has been seen down and ready again and the loop has gone on for a while after, bounded
-   by --timeout; meanwhile the pytest suite runs against the balancer, twice: once while
-   the replica is going down and coming back, once after;
+   by --timeout; meanwhile the pytest suite runs against the balancer again and again
+   until the replica is back (so that runs overlap its stop and its start), then once more;
 3. every answer in the loop is 200 with the reference bytes, or a retryable 503 with a
    problem+json body; any other status or a failed connection fails the check;
 4. the restarted replica answers with the reference bytes again (values after a restart
@@ -126,11 +126,20 @@ def main(argv: list[str] | None = None) -> int:
             print(proc.stdout[-4000:], proc.stderr[-2000:], flush=True)
         return proc.returncode
 
+    back = threading.Event()
+
+    def suites_during() -> int:
+        worst, k = 0, 0
+        while not back.is_set() and not stop.is_set():
+            k += 1
+            worst = max(worst, suite(f"run {k}, during the restart"))
+        return worst
+
     t0 = time.monotonic()
     pool = ThreadPoolExecutor(2)
     loops = [pool.submit(loop, w) for w in range(2)]
     print("lb_check: loop running", flush=True)  # the driver's cue to stop a replica
-    suite_during = ThreadPoolExecutor(1).submit(suite, "during the restart")
+    suite_during = ThreadPoolExecutor(1).submit(suites_during)
     seen = []
     returned_at = None
     while time.monotonic() - t0 < args.timeout:
@@ -140,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"lb_check: {replicas[0]} {state} at {time.monotonic() - t0:.1f} s", flush=True)
         if returned_at is None and "down" in seen and seen[-1] == "ready":
             returned_at = time.monotonic()
+            back.set()
         if returned_at is not None and time.monotonic() - returned_at > args.after:
             if suite_during.done():
                 break
