@@ -20,7 +20,11 @@ if have_image "$BASE_TAG" && have_image "$NGINX_TAG"; then
     echo "build-base: $BASE_TAG and $NGINX_TAG exist (FORCE=1 rebuilds)"
     exit 0
 fi
-[[ $EUID -eq 0 ]] || { echo "build-base: debootstrap needs root" >&2; exit 2; }
+if [[ $EUID -ne 0 ]]; then
+    sudo -n true 2>/dev/null && exec sudo -n -E bash "$0" "$@"
+    echo "build-base: debootstrap needs root (or password-less sudo)" >&2
+    exit 2
+fi
 if ! command -v debootstrap >/dev/null; then
     command -v apt-get >/dev/null || { echo "build-base: needs debootstrap" >&2; exit 2; }
     apt-get install -y -q debootstrap >/dev/null || { apt-get update -q && apt-get install -y -q debootstrap; }
