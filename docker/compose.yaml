@@ -49,20 +49,21 @@ services:
 
   # -- profile lb: two replicas behind nginx ----------------------------------------------
   # fixed addresses: nginx resolves its upstreams once, and a restarted replica must come
-  # back where nginx looks for it
+  # back where nginx looks for it. The subnet (GABORTEX_LB_PREFIX.0/24) lies outside
+  # Docker's default pools (172.17-31.x, 192.168.x), which compose's default networks use.
   gabortex-a:
     <<: *gabortex
     profiles: ["lb"]
     networks:
       lbnet:
-        ipv4_address: ${GABORTEX_LB_PREFIX:-172.31.250}.11
+        ipv4_address: ${GABORTEX_LB_PREFIX:-10.213.47}.11
 
   gabortex-b:
     <<: *gabortex
     profiles: ["lb"]
     networks:
       lbnet:
-        ipv4_address: ${GABORTEX_LB_PREFIX:-172.31.250}.12
+        ipv4_address: ${GABORTEX_LB_PREFIX:-10.213.47}.12
 
   lb:
     image: ${GABORTEX_NGINX_IMAGE:-gabortex-nginx:bookworm}
@@ -82,7 +83,7 @@ services:
       retries: 10
     networks:
       lbnet:
-        ipv4_address: ${GABORTEX_LB_PREFIX:-172.31.250}.10
+        ipv4_address: ${GABORTEX_LB_PREFIX:-10.213.47}.10
 
   integration-lb:
     image: ${GABORTEX_TEST_IMAGE:-gabortex:integration}
@@ -102,4 +103,4 @@ networks:
   lbnet:
     ipam:
       config:
-        - subnet: ${GABORTEX_LB_PREFIX:-172.31.250}.0/24
+        - subnet: ${GABORTEX_LB_PREFIX:-10.213.47}.0/24
