@@ -8,6 +8,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from .. import __version__, evaluate
 from ..problems import problem_response
+from ..schemas import BAKE_FORMATS, RENDER_FORMATS
 from ._common import state
 
 router = APIRouter(tags=["health"])
@@ -50,9 +51,12 @@ async def get_info(request: Request) -> dict:
         "version": __version__,
         "devices": [st.device],
         "ready": st.scheduler.ready.is_set(),
-        "limits": st.settings.limits(),
+        "limits": {**st.settings.limits(), "chunk_points": st.chunk},
         "noise_types": evaluate.available_types(),
         "modes": ["planar", "solid", "surface"],
         "mesh_formats": ["obj", "ply", "stl", "off", "glb"],
         "image_formats": ["png", "exr", "tiff"],
+        "render_formats": list(RENDER_FORMATS),
+        "render_modes": ["surface", "solid", "uv"],
+        "bake_formats": list(BAKE_FORMATS),
     }

@@ -16,6 +16,7 @@ from ._common import (
     as_array,
     check_array,
     check_count,
+    mesh_upload,
     parse_json,
     schema_ref,
     state,
@@ -162,8 +163,12 @@ async def evaluate_points(request: Request) -> Response:
         raise Problem(422, "normals: required in surface mode", field="normals")
     if footprint is not None:
         check_array(footprint, "footprint", (dim, 2), n)
-    noise = evaluate.build(params.noise, dim, max_octaves=st.settings.max_octaves)
-    _check_impulses(params.noise, st.settings)
+    noise = evaluate.build(
+        params.noise,
+        dim,
+        max_octaves=st.settings.max_octaves,
+        max_impulses=st.settings.max_impulses,
+    )
 
     def work(cancel):
         return evaluate.evaluate(
@@ -172,22 +177,13 @@ async def evaluate_points(request: Request) -> Response:
             evaluate.array_source(points, normals, footprint),
             mode,
             st.device,
-            st.settings.chunk_points,
+            st.chunk,
             cancel,
         )
 
     values = await st.scheduler.submit(work)
     _counted(request, "points", n * params.noise.octaves)
     return await values_response(values, request.headers.get("accept"))
-
-
-def _check_impulses(noise, settings) -> None:
-    if noise.impulses > settings.max_impulses:
-        raise Problem(
-            422,
-            f"impulses: at most {settings.max_impulses:g} on this server",
-            field="noise.impulses",
-        )
 
 
 @router.post(
@@ -211,33 +207,10 @@ def _check_impulses(noise, settings) -> None:
 async def evaluate_mesh(request: Request) -> Response:
     """Noise at a mesh's vertices (with their normals in surface mode), values or mesh back."""
     st = state(request)
-    ctype = request.headers.get("content-type", "")
-    if not ctype.startswith("multipart/form-data"):
-        raise Problem(
-            415,
-            f"content-type: use multipart/form-data, got {ctype or '(none)'!r}",
-            field="content-type",
-        )
-    form = await request.form(max_files=2, max_fields=4)
-    try:
-        part = form.get("mesh")
-        if not isinstance(part, UploadFile):
-            raise Problem(422, "mesh: missing (a file part)", field="mesh")
-        override = form.get("format")
-        fmt = formats.mesh_format(part.filename, override if isinstance(override, str) else None)
-        raw = form.get("params")
-        if isinstance(raw, UploadFile):
-            raw = await raw.read()
-        params = (
-            MeshParams()
-            if raw is None
-            else validate(MeshParams, parse_json(raw, "params"), "params")
-        )
-        data = await part.read()
-    finally:
-        await form.close()
-    noise = evaluate.build(params.noise, 3, max_octaves=st.settings.max_octaves)
-    _check_impulses(params.noise, st.settings)
+    params, fmt, data = await mesh_upload(request, MeshParams)
+    noise = evaluate.build(
+        params.noise, 3, max_octaves=st.settings.max_octaves, max_impulses=st.settings.max_impulses
+    )
     vertices, normals, faces = await asyncio.to_thread(
         formats.load_mesh, data, fmt, st.settings.max_vertices, st.settings.max_faces
     )
@@ -269,7 +242,7 @@ async def evaluate_mesh(request: Request) -> Response:
             evaluate.array_source(vertices, use_normals, footprint),
             params.mode,
             st.device,
-            st.settings.chunk_points,
+            st.chunk,
             cancel,
         )
 
@@ -289,6 +262,6 @@ async def evaluate_mesh(request: Request) -> Response:
 def _sigma(noise, mode: str, values: np.ndarray) -> float:
     """The analytic standard deviation of the unfiltered noise (else the values' own)."""
     var = noise.variance(mode)
-    if var is None or not var > 0:
+    if not var > 0:
         var = float(np.var(values)) or 1.0
     return float(np.sqrt(var))
