@@ -24,6 +24,12 @@ COVERED = {
     ("post", "/v1/noise/mesh"),
     ("post", "/v1/texture"),
     ("post", "/v1/spectrum"),
+    ("post", "/v1/render"),
+    ("post", "/v1/bake"),
+    ("get", "/v1/jobs/{job_id}"),
+    ("get", "/v1/jobs/{job_id}/result"),
+    ("get", "/v1/jobs/{job_id}/events"),
+    ("delete", "/v1/jobs/{job_id}"),
 }
 
 

@@ -56,6 +56,17 @@ def _spectrum(fmt):
     return request
 
 
+def _render_or_bake(path: str, params: dict):
+    def request(client):
+        files = {
+            "mesh": ("s.ply", MESH, "application/octet-stream"),
+            "params": (None, json.dumps({"noise": NOISE, **params})),
+        }
+        return client.post(path, files=files)
+
+    return request
+
+
 REQUESTS = {
     "points-npy": _points,
     "points-json": _points_json,
@@ -67,6 +78,8 @@ REQUESTS = {
     "texture-tiff": _texture("tiff"),
     "spectrum-json": _spectrum("json"),
     "spectrum-png": _spectrum("png"),
+    "render-png": _render_or_bake("/v1/render", {"camera": {"width": 40, "height": 30}}),
+    "bake-png": _render_or_bake("/v1/bake", {"resolution": 32}),
 }
 
 

@@ -1,0 +1,231 @@
+"""POST /v1/render and /v1/bake, and the jobs they become (/v1/jobs/...), over HTTP.
+
+A flat square z = 0, |x|, |y| <= 1, with uvs (x + 1, y + 1) / 2, viewed straight down from
+z = 3, has hits and texels whose surface points are known in closed form, so the raw noise
+of an EXR render or bake can be compared with /v1/noise/points at those points.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import trimesh
+from it_helpers import NOISE, NPY, assert_problem, decode_image, from_npy, npy, sphere
+
+BEHIND_LB = os.environ.get("GABORTEX_BEHIND_LB") == "1"
+RAW = {**NOISE, "filter": False}
+W, H, FOV = 48, 32, 40.0
+CAMERA = {"position": [0, 0, 3], "look_at": [0, 0, 0], "up": [0, 1, 0], "fov_deg": FOV}
+
+
+def square() -> trimesh.Trimesh:
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=float)
+    uv = (v[:, :2] + 1.0) / 2.0
+    visual = trimesh.visual.TextureVisuals(uv=uv)
+    return trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], visual=visual, process=False)
+
+
+SQUARE_OBJ = square().export(file_type="obj").encode()
+SPHERE_PLY = sphere(2).export(file_type="ply")
+
+
+def post(client, path: str, params: dict, mesh=SQUARE_OBJ, name="square.obj", accept=None):
+    files = {
+        "mesh": (name, mesh, "application/octet-stream"),
+        "params": (None, json.dumps(params), "application/json"),
+    }
+    headers = {"accept": accept} if accept else {}
+    return client.post(path, files=files, headers=headers)
+
+
+def point_values(client, points: np.ndarray) -> np.ndarray:
+    files = {
+        "params": (None, json.dumps({"noise": RAW, "mode": "solid"}), "application/json"),
+        "points": ("p.npy", npy(points), NPY),
+    }
+    r = client.post("/v1/noise/points", files=files, headers={"accept": NPY})
+    assert r.status_code == 200, r.text
+    return from_npy(r.content)
+
+
+def channels(spec, pixels) -> dict[str, np.ndarray]:
+    return {name: pixels[:, :, k] for k, name in enumerate(spec.channelnames)}
+
+
+@pytest.fixture(scope="module")
+def exr_render(client):
+    params = {"noise": RAW, "mode": "solid", "format": "exr", "camera": {**CAMERA, "width": W,
+              "height": H}}  # fmt: skip
+    r = post(client, "/v1/render", params)
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "image/x-exr"
+    assert set(json.loads(r.headers["x-gabortex-timings"])) >= {"ray_cast", "noise"}
+    name, spec, pixels = decode_image(r.content, ".exr")
+    assert name == "openexr" and (spec.width, spec.height) == (W, H)
+    return channels(spec, pixels)
+
+
+def test_render_exr_channels_are_the_hits(client, exr_render):
+    ch = exr_render
+    assert {"R", "G", "B", "A", "noise", "Z", "N.x", "N.y", "N.z"} <= set(ch)
+    # film position of each pixel centre -> the hit on z = 0 seen from z = 3
+    s = np.tan(np.radians(FOV) / 2.0) / (H / 2.0)
+    j, i = np.mgrid[0:H, 0:W]
+    x = 3.0 * (i + 0.5 - W / 2) * s
+    y = -3.0 * (j + 0.5 - H / 2) * s
+    inside = (np.abs(x) < 0.98) & (np.abs(y) < 0.98)
+    outside = (np.abs(x) > 1.02) | (np.abs(y) > 1.02)
+    assert inside.sum() > 0.5 * W * H and outside.sum() > 0
+    np.testing.assert_array_equal(ch["A"][inside], 1.0)
+    np.testing.assert_array_equal(ch["A"][outside], 0.0)
+    np.testing.assert_allclose(ch["Z"][inside], 3.0, rtol=1e-5)
+    assert np.all(np.isinf(ch["Z"][outside]))
+    np.testing.assert_allclose(np.abs(ch["N.z"][inside]), 1.0, atol=1e-5)
+    hits = np.column_stack([x[inside], y[inside], np.zeros(inside.sum())])
+    want = point_values(client, hits)
+    got = ch["noise"][inside]
+    np.testing.assert_allclose(got, want, atol=1e-3 * want.std())
+    np.testing.assert_array_equal(ch["noise"][outside], 0.0)
+
+
+@pytest.mark.parametrize(
+    ("fmt", "suffix", "oiio_name", "dtype"),
+    [("png", ".png", "png", "uint8"), ("jpeg", ".jpg", "jpeg", "uint8"),
+     ("tiff", ".tif", "tiff", "uint16")],
+)  # fmt: skip
+def test_render_images(client, fmt, suffix, oiio_name, dtype):
+    params = {"noise": NOISE, "format": fmt, "camera": {"width": W, "height": H},
+              "background": [0.0, 0.0, 1.0]}  # fmt: skip
+    r = post(client, "/v1/render", params, SPHERE_PLY, "sphere.ply")
+    assert r.status_code == 200, r.text
+    name, spec, pixels = decode_image(r.content, suffix)
+    assert name == oiio_name and str(spec.format) == dtype
+    assert (spec.width, spec.height, spec.nchannels) == (W, H, 3)
+    # the framed sphere in the middle, the blue background in the corners
+    np.testing.assert_allclose(pixels[0, 0], [0.0, 0.0, 1.0], atol=0.08 if fmt == "jpeg" else 0.002)
+    assert np.abs(pixels[H // 2, W // 2] - [0.0, 0.0, 1.0]).max() > 0.1
+
+
+def test_bake_exr_texels_are_the_noise_at_their_points(client):
+    res = 24
+    params = {"noise": RAW, "resolution": res, "format": "exr", "padding": 0}
+    r = post(client, "/v1/bake", params)
+    assert r.status_code == 200, r.text
+    name, spec, pixels = decode_image(r.content, ".exr")
+    assert name == "openexr" and (spec.width, spec.height, spec.nchannels) == (res, res, 1)
+    # texel (i, j) at u = (i + 1/2) / R, v = 1 - (j + 1/2) / R: the point (2u - 1, 2v - 1, 0)
+    j, i = np.mgrid[0:res, 0:res]
+    u, v = (i + 0.5) / res, 1.0 - (j + 0.5) / res
+    points = np.column_stack([(2 * u - 1).ravel(), (2 * v - 1).ravel(), np.zeros(res * res)])
+    want = point_values(client, points).reshape(res, res)
+    np.testing.assert_allclose(pixels[:, :, 0], want, atol=1e-3 * want.std())
+
+
+def test_bake_png_and_glb_of_an_unwrapped_mesh(client):
+    params = {"noise": NOISE, "resolution": 32, "format": "png", "bit_depth": 16}
+    r = post(client, "/v1/bake", params, SPHERE_PLY, "sphere.ply")
+    assert r.status_code == 200, r.text
+    name, spec, pixels = decode_image(r.content, ".png")
+    assert name == "png" and str(spec.format) == "uint16" and spec.nchannels == 1
+    assert pixels.std() > 0.01  # charts hold noise, the rest grey 1/2
+    r = post(client, "/v1/bake", {**params, "bit_depth": 8}, SPHERE_PLY, "sphere.ply",
+             "model/gltf-binary")  # fmt: skip
+    assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
+    scene = trimesh.load(trimesh.util.wrap_as_stream(r.content), file_type="glb")
+    mesh = scene.to_geometry()
+    assert len(mesh.faces) == len(sphere(2).faces)
+    assert mesh.visual.uv.shape == (len(mesh.vertices), 2)
+    assert 0.0 <= mesh.visual.uv.min() and mesh.visual.uv.max() <= 1.0
+
+
+@pytest.mark.parametrize(
+    ("path", "params", "field", "status"),
+    [
+        ("/v1/render", {"camera": {"fov_deg": 0}}, "camera.fov_deg", 422),
+        ("/v1/render", {"camera": {"look_at": [0, 0, 0]}}, "camera.position", 422),
+        ("/v1/render", {"spp": 0}, "spp", 422),
+        ("/v1/render", {"format": "bmp"}, "format", 415),
+        ("/v1/bake", {"resolution": 0}, "resolution", 422),
+        ("/v1/bake", {"mode": "planar"}, "mode", 422),
+        ("/v1/bake", {"format": "gif"}, "format", 415),
+    ],
+)
+def test_render_and_bake_errors(client, path, params, field, status):
+    assert_problem(post(client, path, params), status, field)
+
+
+def test_render_and_bake_refuse_bad_meshes(client, info):
+    for path in ("/v1/render", "/v1/bake"):
+        small = {"resolution": 16} if path == "/v1/bake" else {}
+        assert_problem(post(client, path, small, b"not a mesh", "x.ply"), 422, "mesh")
+        assert_problem(post(client, path, small, SQUARE_OBJ, "x.fbx"), 415, "format")
+    side = int(np.sqrt(info["limits"]["max_image_pixels"])) + 1
+    r = post(client, "/v1/render", {"camera": {"width": side, "height": side}})
+    assert_problem(r, 413, "camera.width")
+
+
+# -- jobs ----------------------------------------------------------------------------------
+
+jobs_here = pytest.mark.skipif(
+    BEHIND_LB,
+    reason="jobs live in one replica's memory: behind a balancer without affinity a "
+    "job's follow-up requests reach the other replica",
+)
+
+
+def events(client, job_id: str) -> list[tuple[str, dict]]:
+    """The job's server-sent events, read to the end of the stream (its `done` event)."""
+    out, event = [], None
+    with client.stream("GET", f"/v1/jobs/{job_id}/events") as r:
+        assert r.status_code == 200 and r.headers["content-type"].startswith("text/event-stream")
+        for line in r.iter_lines():
+            if line.startswith("event:"):
+                event = line.split(":", 1)[1].strip()
+            elif line.startswith("data:"):
+                out.append((event, json.loads(line.split(":", 1)[1])))
+    return out
+
+
+@jobs_here
+def test_async_render_job_gives_the_synchronous_bytes(client):
+    params = {"noise": NOISE, "camera": {"width": W, "height": H}}
+    sync = post(client, "/v1/render", params, SPHERE_PLY, "sphere.ply")
+    assert sync.status_code == 200, sync.text
+    r = post(client, "/v1/render", {**params, "async": True}, SPHERE_PLY, "sphere.ply")
+    assert r.status_code == 202, r.text
+    job = r.json()
+    assert job["kind"] == "render" and job["state"] in ("queued", "running", "done")
+    assert r.headers["location"] == f"/v1/jobs/{job['id']}"
+    stream = events(client, job["id"])
+    assert stream[-1][0] == "done" and stream[-1][1]["state"] == "done"
+    done = [e for e in stream if e[1]["progress"]["done"] == e[1]["progress"]["total"]]
+    assert done, stream
+    status = client.get(f"/v1/jobs/{job['id']}").json()
+    assert status["state"] == "done" and status["result"] == f"/v1/jobs/{job['id']}/result"
+    result = client.get(status["result"])
+    assert result.status_code == 200 and result.headers["content-type"] == "image/png"
+    assert result.content == sync.content
+    assert_problem(client.get(status["result"]), 404)  # fetched results are removed
+    assert_problem(client.get(f"/v1/jobs/{job['id']}"), 404)
+
+
+@jobs_here
+def test_async_bake_job_and_cancel(client):
+    r = post(client, "/v1/bake", {"noise": NOISE, "resolution": 16, "async": True})
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    last = client.delete(f"/v1/jobs/{job_id}")
+    assert last.status_code == 200, last.text
+    assert last.json()["id"] == job_id and last.json()["kind"] == "bake"
+    assert last.json()["state"] in ("cancelled", "done")
+    assert_problem(client.get(f"/v1/jobs/{job_id}"), 404)
+    assert_problem(client.get(f"/v1/jobs/{job_id}/result"), 404)
+    assert_problem(client.delete(f"/v1/jobs/{job_id}"), 404)
+
+
+def test_unknown_job_is_a_404(client):
+    assert_problem(client.get("/v1/jobs/no-such-job"), 404)
+    assert_problem(client.get("/v1/jobs/no-such-job/events"), 404)
