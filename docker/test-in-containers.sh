@@ -102,8 +102,12 @@ while True:
         time.sleep(0.1)
 PYEOF
 COLD_S=$(secs "$t0" "$(now)")
+# a first request, then: did anything compile? (new files in the image's kernel cache)
+"$PY" -c "import sys, urllib.request as u; u.urlopen(u.Request(sys.argv[1], b'{\"points\": [[0.1, 0.2, 0.3]]}', {'content-type': 'application/json'}), timeout=60)" "http://$IP:8000/v1/noise/points"
+COMPILED=$(docker diff "$PROBE" | grep -c "warp-cache/.*\.o$" || true)
 docker rm -f "$PROBE" >/dev/null; PROBE=""
-log "cold start (docker run -> /readyz 200): $COLD_S s"
+log "cold start (docker run -> /readyz 200): $COLD_S s; kernel objects compiled by the container: $COMPILED"
+[[ $COMPILED -eq 0 ]] || { log "FAIL: the image's kernel cache missed modules the service loads"; exit 1; }
 
 # 5. gabortex + integration suite
 t0=$(now)
@@ -161,7 +165,7 @@ log "lb profile: exit $LB_RC in $(secs "$t0" "$(now)") s"
 echo
 echo "== containers: summary =="
 echo "images: $BASE_IMAGE $(size "$BASE_IMAGE"), $IMAGE $(size "$IMAGE"), $TEST_IMAGE $(size "$TEST_IMAGE")"
-echo "build (runtime + integration targets): $BUILD_S s; cold start to ready: $COLD_S s"
+echo "build (runtime + integration targets): $BUILD_S s; cold start to ready: $COLD_S s (kernels compiled at start: $COMPILED)"
 echo "compose suite: exit $SUITE_RC: $SUITE_LINE"
 echo "restart test (docker restart): $RESTART_RC"
 echo "lb profile: exit $LB_RC: ${LB_LINE#lb_check: }"
