@@ -114,8 +114,8 @@ def test_wrong_content_type_is_a_415(client):
 
 def test_points_limit_is_a_413(client, info):
     limit = info["limits"]["max_points"]
-    if (limit + 1) * 24 > info["limits"]["max_body_bytes"]:
-        pytest.skip(f"max_points={limit}: more points than fit under the body limit")
+    if (limit + 1) * 24 > min(info["limits"]["max_body_bytes"], 64 * 1024 * 1024):
+        pytest.skip(f"max_points={limit}: too many points to send in a test")
     r = post_npy(client, {"noise": NOISE}, points=np.zeros((limit + 1, 3), np.float64))
     assert_problem(r, 413, "points")
 
