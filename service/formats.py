@@ -286,6 +286,8 @@ def encode(
         spec.alpha_channel = channel_names.index("A")
     if channel_names and "Z" in channel_names:
         spec.z_channel = channel_names.index("Z")
+    # no time stamp: the same request must give the same bytes (EXR and TIFF carry one)
+    spec.attribute("DateTime", "")
     for key, value in (attributes or {}).items():
         spec.attribute(key, value)
     suffix = {"jpeg": ".jpg"}.get(fmt, "." + fmt)

@@ -34,6 +34,9 @@ from . import _runtime
 from .gabor import GaborNoise
 from .raycast import check_mesh
 
+# no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
+wp.set_module_options({"enable_backward": False})
+
 MODES = ("solid", "surface")
 MAX_RESOLUTION = 8192
 MAX_PADDING = 64

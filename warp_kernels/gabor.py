@@ -33,7 +33,8 @@ SPECTRUM_IDS = {name: i for i, name in enumerate(analytic.SPECTRA)}
 MAX_BOX_CELLS = 1 << 16
 TWO_PI = 2.0 * math.pi
 
-wp.set_module_options({"fast_math": True})
+# no adjoints (nothing is differentiated); fast intrinsics on CUDA
+wp.set_module_options({"enable_backward": False, "fast_math": True})
 
 
 @wp.struct

@@ -30,6 +30,9 @@ from .fractal import (
 )
 from .gabor import _finite_positive
 
+# no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
+wp.set_module_options({"enable_backward": False})
+
 # points drawn to measure the variance once (its standard error is about 1 %)
 VARIANCE_SAMPLES = 1 << 16
 VARIANCE_CELLS = 64.0  # the measurement spans this many lattice cells per axis

@@ -36,6 +36,9 @@ from . import _runtime
 from .camera import Camera, CameraParams, camera_ray_direction, frame_mesh
 from .gabor import GaborNoise
 
+# no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
+wp.set_module_options({"enable_backward": False})
+
 MODES = ("surface", "solid", "uv")
 NOISE_MODE = {"surface": "surface", "solid": "solid", "uv": "planar"}
 PIXEL_SIGMA = 0.5  # the Gaussian pixel filter, in pixels

@@ -45,6 +45,9 @@ from .fractal import (
 )
 from .gabor import _finite_positive
 
+# no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
+wp.set_module_options({"enable_backward": False})
+
 # fine-lattice coefficients of a B-spline of twice the spacing: the refinement mask
 REFINE = np.array([1.0, 3.0, 3.0, 1.0]) / 4.0
 # int b(x) b(x - k) dx for k = -2..2: the quintic B-spline at the integers

@@ -112,9 +112,6 @@ def test_same_request_twice_same_bytes(client, before):
     assert digests(client) == before
 
 
-@pytest.mark.xfail(
-    strict=True, reason="OpenImageIO writes the current DateTime into EXR and TIFF files"
-)
 def test_exr_and_tiff_bytes_do_not_depend_on_the_clock(client):
     first = digests(client, CLOCK_STAMPED, raw_bytes=True)
     time.sleep(1.05 - time.time() % 1.0)  # into the next second of the wall clock
