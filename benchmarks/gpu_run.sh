@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Everything the GPU figures need, in one call of the `device` tool (see benchmarks/NOTES.md).
+# Expects warp-lang staged as in ../shared/device/README.md, with part.00 already copied to
+# /tmp/parts by an earlier call (a later call's carry removes .device/warp/p0 there), part.01
+# under .device/warp/p1, and test wheels (pytest, pluggy, iniconfig, packaging,
+# pytest-timeout, trimesh, openimageio) under .device/whl. Results land in $OUT.
+set -uo pipefail
+out=${OUT:-/tmp/out}
+mkdir -p /tmp/site "$out"
+if [ ! -d /tmp/site/warp ]; then
+    cat /tmp/parts/part.00 .device/warp/p1/part.01 | xz -d | tar -x -C /tmp/site || exit 1
+    python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .device/whl/*.whl || exit 1
+fi
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/tmp/wcache
+nvidia-smi --query-gpu=name,clocks.sm,clocks.max.sm,driver_version --format=csv | tee "$out/gpu.txt"
+timeout 200 python3 -m pytest -q -p no:cacheprovider tests/test_gabor_cuda.py 2>&1 | tail -5 | tee "$out/pytest.txt"
+timeout 150 python3 benchmarks/bench_noise.py --device cuda --out "$out/bench_noise.json" 2>&1 \
+    | grep -v "CUDA warning" | tee "$out/bench_noise.txt"
+timeout 120 python3 benchmarks/bench_render.py --device cuda --repeat 3 --out "$out/bench_render.json" 2>&1 \
+    | tail -14 | tee "$out/bench_render.txt"
+timeout 90 ncu --section SpeedOfLight --kernel-name regex:gabor_ python3 benchmarks/profile_noise.py 2000000 \
+    > "$out/ncu.txt" 2>&1
+grep -E "gabor_|Throughput|Duration" "$out/ncu.txt" | head -30
