@@ -7,6 +7,7 @@ A body names the offending field in `errors[].field` (dotted: `noise.frequency`,
 
 from __future__ import annotations
 
+import inspect
 import logging
 
 from fastapi import FastAPI, Request
@@ -14,6 +15,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+import warp_kernels
 
 PROBLEM_JSON = "application/problem+json"
 PROBLEM_BASE = "https://gabortex.invalid/problems/"
@@ -88,17 +91,10 @@ def field_of(message: str, prefix: str = "") -> str | None:
     return prefix + head
 
 
+# the noise constructors' argument names, as the core's ValueErrors name them
 NOISE_FIELDS = {
-    "frequency",
-    "bandwidth",
-    "impulses",
-    "spectrum",
-    "direction",
-    "angle",
-    "truncation",
-    "seed",
-    "period",
-    "band",
+    *inspect.signature(warp_kernels.GaborNoise).parameters,
+    *inspect.signature(warp_kernels.WaveletNoise).parameters,
 }
 
 

@@ -98,6 +98,26 @@ def prepare_inputs(points, normals, footprint, mode: str):
 # the wrapper
 
 
+def device_inputs(pts, nrm, fp, device: str) -> list:
+    """[points, normals, footprint_u, footprint_v] as vec3 Warp arrays on `device`.
+
+    An absent input (None) becomes a length-1 placeholder, which `_runtime.launch_points`
+    passes to every CPU chunk unsliced.
+    """
+    import warp as wp
+
+    def put(arr):
+        return wp.array(np.ascontiguousarray(arr, dtype=np.float32), dtype=wp.vec3, device=device)
+
+    placeholder = wp.zeros(1, dtype=wp.vec3, device=device)
+    return [
+        put(pts),
+        put(nrm) if nrm is not None else placeholder,
+        put(fp[:, :, 0]) if fp is not None else placeholder,
+        put(fp[:, :, 1]) if fp is not None else placeholder,
+    ]
+
+
 def _gabor_octave(base: GaborNoise, frequency: float, seed: int) -> GaborNoise:
     period = base.period
     if period is not None:

@@ -137,6 +137,21 @@ def gabor_cell_dist2(frac: wp.vec3, offset: wp.vec3, cell: wp.vec3) -> float:
 
 
 @wp.func
+def gabor_unit_disk(seed: int, m: int) -> wp.vec3:
+    # (x, y, x^2 + y^2) of a uniform point of the unit disk, by rejection, from a stream of
+    # impulse m's own: (x, y) / |(x, y)| is a uniform direction without trigonometry
+    s = wp.rand_init(seed, -(m + 2))
+    x = float(0.0)
+    y = float(0.0)
+    rr = float(2.0)
+    while rr > 1.0 or rr < 1.0e-12:
+        x = 2.0 * wp.randf(s) - 1.0
+        y = 2.0 * wp.randf(s) - 1.0
+        rr = x * x + y * y
+    return wp.vec3(x, y, rr)
+
+
+@wp.func
 def gabor_impulse3(prm: GaborParams, seed: int, m: int) -> wp.vec4:
     # frequency and phase (omega, phi) of impulse m of a cell, from a stream of its own so
     # that they are drawn only for impulses inside the support; same distributions as
@@ -148,14 +163,10 @@ def gabor_impulse3(prm: GaborParams, seed: int, m: int) -> wp.vec4:
         mag = prm.frequency * wp.pow(2.0, prm.band * (wp.randf(s) - 0.5))
     w = prm.direction
     if prm.spectrum != 1:
-        # a uniform point (x, y) of the unit disk, by rejection
-        x = float(0.0)
-        y = float(0.0)
-        rr = float(2.0)
-        while rr > 1.0 or rr < 1.0e-12:
-            x = 2.0 * wp.randf(s) - 1.0
-            y = 2.0 * wp.randf(s) - 1.0
-            rr = x * x + y * y
+        disk = gabor_unit_disk(seed, m)
+        x = disk[0]
+        y = disk[1]
+        rr = disk[2]
         if prm.spectrum == 2:
             # hybrid: the circle perpendicular to `direction`
             w = (x * prm.frame_u + y * prm.frame_v) / wp.sqrt(rr)
@@ -190,14 +201,8 @@ def gabor_impulse2(prm: GaborParams, seed: int, m: int) -> wp.vec3:
         theta = prm.base_angle + prm.angle * (2.0 * wp.randf(s) - 1.0)
         w = wp.vec2(wp.cos(theta), wp.sin(theta))
     elif prm.spectrum != 1:
-        x = float(0.0)
-        y = float(0.0)
-        rr = float(2.0)
-        while rr > 1.0 or rr < 1.0e-12:
-            x = 2.0 * wp.randf(s) - 1.0
-            y = 2.0 * wp.randf(s) - 1.0
-            rr = x * x + y * y
-        w = wp.vec2(x, y) / wp.sqrt(rr)
+        disk = gabor_unit_disk(seed, m)
+        w = wp.vec2(disk[0], disk[1]) / wp.sqrt(disk[2])
     w = w * mag
     return wp.vec3(w[0], w[1], phase)
 

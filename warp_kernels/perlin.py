@@ -24,6 +24,7 @@ from .fractal import (
     check_mode,
     check_octaves,
     check_seed,
+    device_inputs,
     fold_seed,
     octave_variance_factor,
     prepare_inputs,
@@ -166,15 +167,10 @@ class PerlinNoise:
         if n == 0:
             return values.numpy()
 
-        def put(arr):
-            return wp.array(np.ascontiguousarray(arr, dtype=np.float32), dtype=wp.vec3, device=dev)
-
-        placeholder = wp.zeros(1, dtype=wp.vec3, device=dev)
-        fu = put(fp[:, :, 0]) if fp is not None else placeholder
-        fv = put(fp[:, :, 1]) if fp is not None else placeholder
+        points_d, _, fu, fv = device_inputs(pts, None, fp, dev)
         load(dev)
         shared = [int(fp is not None), int(mode == "planar"), self.params()]
-        _runtime.launch_points(perlin_kernel, n, [put(pts), fu, fv], shared, [values], dev)
+        _runtime.launch_points(perlin_kernel, n, [points_d, fu, fv], shared, [values], dev)
         return values.numpy()
 
     def variance(self, mode: str = "solid") -> float:

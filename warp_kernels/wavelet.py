@@ -40,6 +40,7 @@ from .fractal import (
     check_mode,
     check_octaves,
     check_seed,
+    device_inputs,
     octave_variance_factor,
     prepare_inputs,
 )
@@ -405,16 +406,7 @@ class WaveletNoise:
         if n == 0:
             return values.numpy()
 
-        def put(arr):
-            return wp.array(np.ascontiguousarray(arr, dtype=np.float32), dtype=wp.vec3, device=dev)
-
-        placeholder = wp.zeros(1, dtype=wp.vec3, device=dev)
-        per_point = [
-            put(pts),
-            put(nrm) if nrm is not None else placeholder,
-            put(fp[:, :, 0]) if fp is not None else placeholder,
-            put(fp[:, :, 1]) if fp is not None else placeholder,
-        ]
+        per_point = device_inputs(pts, nrm, fp, dev)
         mode_id = {"planar": 0, "solid": 1, "surface": 2}[mode]
         tile = self._device_tile(mode == "planar", dev)
         load(dev)
