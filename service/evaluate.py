@@ -97,6 +97,13 @@ class Composed:
             return float(self.noise.variance(mode, truncated=True))
         return float(self.noise.variance(mode))
 
+    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None):
+        """The core's evaluate() in object space: what renders and bakes call per hit."""
+        points, normals, footprint = to_noise_space(self, points, normals, footprint)
+        return self.noise.evaluate(
+            points, normals=normals, footprint=footprint, mode=mode, device=device
+        )
+
     def has_spectrum(self) -> bool:
         return all(hasattr(n, "power_spectrum") for n, _ in self.layers())
 
@@ -231,21 +238,16 @@ def evaluate(
     return values
 
 
-def build_gabor(params: NoiseParams, max_octaves: int, max_impulses: float) -> Composed:
-    """A single-octave `GaborNoise` without transform: what renders and bakes evaluate.
-
-    The ray caster and the baker filter one `GaborNoise` with each sample's footprint; the
-    octave sums and the other noise types are not wired into them yet, so they are a 422
-    here rather than silently ignored.
-    """
-    if params.type != "gabor":
-        raise Problem(422, "type: renders and bakes take gabor noise only", field="noise.type")
-    if params.octaves != 1:
-        raise Problem(422, "octaves: renders and bakes take one octave", field="noise.octaves")
-    if params.transform is not None:
+def build_for_mesh(
+    params: NoiseParams, mode: str, max_octaves: int, max_impulses: float
+) -> Composed:
+    """The noise of a render or bake: any type, octave sum and transform (object to noise
+    space, applied to each hit point, normal and footprint). In `uv` mode the noise is
+    planar over texture coordinates, where a 3D transform has no meaning: a 422."""
+    if mode == "uv" and params.transform is not None:
         raise Problem(
             422,
-            "transform: not available for renders and bakes (transform the mesh instead)",
+            "transform: not available in uv mode (scale the uvs instead)",
             field="noise.transform",
         )
     return build(params, 3, max_octaves=max_octaves, max_impulses=max_impulses)

@@ -31,8 +31,7 @@ import numpy as np
 import warp as wp
 
 from . import _runtime
-from .gabor import GaborNoise
-from .raycast import check_mesh
+from .raycast import check_mesh, check_noise
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -301,7 +300,7 @@ def unwrap(vertices, faces, resolution: int = 1024, padding: int = 4, timeout: f
 def bake(
     vertices,
     faces,
-    noise: GaborNoise,
+    noise,
     resolution: int = 1024,
     mode: str = "solid",
     uvs=None,
@@ -317,7 +316,7 @@ def bake(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    noise : GaborNoise
+    noise : GaborNoise, Fractal, PerlinNoise, WaveletNoise (anything with evaluate/variance)
     resolution : texels per side R
     mode : {"solid", "surface"}; surface uses `vertex_normals` (else face normals)
     uvs : (V, 2) float, optional; None unwraps the mesh with xatlas
@@ -331,8 +330,7 @@ def bake(
     """
     if mode not in MODES:
         raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
-    if not isinstance(noise, GaborNoise):
-        raise ValueError("noise: expected a GaborNoise")
+    check_noise(noise)
     res = _check_int("resolution", resolution, 1, MAX_RESOLUTION)
     pad = _check_int("padding", padding, 0, MAX_PADDING)
     v, f, nrm, uv = check_mesh(vertices, faces, vertex_normals, uvs)

@@ -23,6 +23,7 @@ samples refine silhouettes.
 
 from __future__ import annotations
 
+import inspect
 import math
 import sys
 import time
@@ -391,9 +392,22 @@ def colorize(values, sigma: float, colormap: Colormap | None = None) -> np.ndarr
     return np.stack([np.interp(x, t[:, 0], t[:, 1 + c]) for c in range(3)], -1).astype(np.float32)
 
 
-def noise_sigma(noise: GaborNoise, mode: str) -> float:
-    """The analytic standard deviation of the unfiltered noise of a render mode."""
-    return math.sqrt(noise.variance(NOISE_MODE[mode], truncated=True))
+def noise_sigma(noise, mode: str) -> float:
+    """The standard deviation of the unfiltered noise of a render mode (Gabor noise's is
+    analytic, with its truncation loss; other noise objects say theirs)."""
+    if "truncated" in inspect.signature(noise.variance).parameters:
+        return math.sqrt(noise.variance(NOISE_MODE[mode], truncated=True))
+    return math.sqrt(noise.variance(NOISE_MODE[mode]))
+
+
+def check_noise(noise) -> None:
+    """Any noise object of the core's shape: GaborNoise, Fractal, PerlinNoise, WaveletNoise
+    or a wrapper with the same `evaluate(points, normals, footprint, mode, device)` and
+    `variance(mode)`."""
+    if not (
+        callable(getattr(noise, "evaluate", None)) and callable(getattr(noise, "variance", None))
+    ):
+        raise ValueError("noise: expected a noise object with evaluate() and variance()")
 
 
 def _as_array(name: str, value, tail: int, dtype=np.float64) -> np.ndarray:
@@ -538,7 +552,7 @@ def film_positions(
 def render(
     vertices,
     faces,
-    noise: GaborNoise,
+    noise,
     camera: Camera | None = None,
     mode: str = "surface",
     spp: int = 1,
@@ -558,7 +572,7 @@ def render(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    noise : GaborNoise
+    noise : GaborNoise, Fractal, PerlinNoise, WaveletNoise (anything with evaluate/variance)
     camera : Camera, optional; None frames the mesh's bounding box (`camera.frame_mesh`)
     mode : {"surface", "solid", "uv"}; "uv" needs `uvs` and evaluates planar noise in uv
     spp : samples per pixel (Gaussian film positions; see the module docstring)
@@ -582,7 +596,7 @@ def render(
 
 def render_mesh(
     mesh: RayMesh,
-    noise: GaborNoise,
+    noise,
     camera: Camera | None = None,
     mode: str = "surface",
     spp: int = 1,
@@ -599,8 +613,7 @@ def render_mesh(
         raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
     if mode == "uv" and not mesh.has_uvs:
         raise ValueError("uvs: mode 'uv' needs texture coordinates")
-    if not isinstance(noise, GaborNoise):
-        raise ValueError("noise: expected a GaborNoise")
+    check_noise(noise)
     spp = _check_spp(spp)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ValueError(f"seed: must be an integer, got {seed!r}")
@@ -849,7 +862,7 @@ def _shade_values_device(noise, mode, ctx, filtered, sigma_px, dev):
 
 def _shade_values(noise, mode, ctx, filtered, sigma_px, dev):
     """Noise values at the hits of one pass, scattered back to a per-pixel Warp array."""
-    if not dev.startswith("cpu"):
+    if not dev.startswith("cpu") and isinstance(noise, GaborNoise):
         return _shade_values_device(noise, mode, ctx, filtered, sigma_px, dev)
     mask = ctx["mask"].numpy().astype(bool)
     idx = np.flatnonzero(mask)
@@ -883,4 +896,5 @@ __all__ = [
     "render",
     "render_mesh",
     "texture_context",
+    "check_noise",
 ]

@@ -53,7 +53,7 @@ async def bake_texture(request: Request) -> Response:
     out_format = (
         "glb" if formats.wants(request.headers.get("accept"), formats.GLB) else params.format
     )
-    noise = evaluate.build_gabor(params.noise, cfg.max_octaves, cfg.max_impulses)
+    noise = evaluate.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     res = params.resolution
     texels = res * res
     check_count(texels, cfg.max_image_pixels, "resolution", "texels")
@@ -70,7 +70,7 @@ async def bake_texture(request: Request) -> Response:
             result = baking.bake(
                 vertices,
                 faces,
-                noise.noise,
+                noise,
                 res,
                 params.mode,
                 uvs=uvs,

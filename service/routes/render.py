@@ -110,7 +110,7 @@ async def render_mesh(request: Request) -> Response:
     st = state(request)
     cfg = st.settings
     params, fmt, data = await mesh_upload(request, RenderParams, RENDER_FORMATS)
-    noise = evaluate.build_gabor(params.noise, cfg.max_octaves, cfg.max_impulses)
+    noise = evaluate.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     t0 = time.perf_counter()
     mesh = await asyncio.to_thread(formats.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
     vertices, faces, normals, uvs = checked_mesh(mesh)
@@ -134,7 +134,7 @@ async def render_mesh(request: Request) -> Response:
         ray_mesh = raycast.RayMesh(vertices, faces, normals, uvs, device=st.device)
         result = raycast.render_mesh(
             ray_mesh,
-            noise.noise,
+            noise,
             camera,
             params.mode,
             params.spp,

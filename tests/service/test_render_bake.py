@@ -35,13 +35,13 @@ def post(client, route, data, name, params=None, accept=None, **fields):
     return client.post(route, files={"mesh": (name, data)}, data=form, headers=headers)
 
 
-def library_render(data: bytes, fmt: str, camera=None, **kw) -> raycast.RenderResult:
+def library_render(data: bytes, fmt: str, camera=None, noise=None, **kw) -> raycast.RenderResult:
     mesh = uploaded(data, fmt)
     cam = camera or frame_mesh(mesh.vertices, SMALL["width"], SMALL["height"])
     return raycast.render(
         mesh.vertices,
         mesh.faces,
-        GaborNoise(**NOISE),
+        noise if noise is not None else GaborNoise(**NOISE),
         cam,
         vertex_normals=mesh.normals,
         uvs=mesh.uvs,
@@ -285,8 +285,7 @@ def test_bad_cameras(client, camera, field):
     [
         ({"format": "bmp"}, 415, "format"),
         ({"mode": "uv"}, 422, "mode"),
-        ({"noise": {"octaves": 2}}, 422, "noise.octaves"),
-        ({"noise": {"type": "perlin"}}, 422, "noise.type"),
+        ({"mode": "uv", "noise": {"transform": {"scale": 2.0}}}, 422, "noise.transform"),
         ({"spp": 0}, 422, "spp"),
         ({"colormap": {"stops": [{"x": 1, "color": [0, 0, 0]}]}}, 422, "colormap.stops"),
         (
@@ -325,3 +324,92 @@ def test_size_limits_are_413():
         r = post(c, "/v1/render", sphere_ply(), "b.ply", params)
         assert_problem(r, 413, "spp")
         assert_problem(post(c, "/v1/bake", quad_obj(), "q.obj", {"resolution": 64}), 413)
+
+
+def exr_channels(data: bytes) -> dict[str, np.ndarray]:
+    px, names = decode_image(data, "exr")
+    return {n: px[:, :, i] for i, n in enumerate(names)}
+
+
+def test_render_of_an_octave_sum_equals_the_library_fractal(client):
+    from warp_kernels import Fractal
+
+    data = sphere_ply()
+    params = {"noise": {**NOISE, "octaves": 3, "gain": 0.5}, "camera": SMALL, "format": "exr"}
+    r = post(client, "/v1/render", data, "ball.ply", params)
+    assert r.status_code == 200, r.text
+    ch = exr_channels(r.content)
+    want = library_render(data, "ply", noise=Fractal(GaborNoise(**NOISE), octaves=3, gain=0.5))
+    hit = want.mask > 0
+    assert hit.sum() > 500
+    np.testing.assert_array_equal(ch["noise"], want.value)
+
+
+def test_render_of_perlin_noise(client):
+    r = post(
+        client,
+        "/v1/render",
+        sphere_ply(),
+        "ball.ply",
+        {"noise": {"type": "perlin", "frequency": 4.0}, "camera": SMALL, "format": "exr"},
+    )
+    assert r.status_code == 200, r.text
+    ch = exr_channels(r.content)
+    value = ch["noise"][ch["A"] > 0]
+    assert value.size > 500 and value.std() > 0.02
+
+
+def test_transform_offset_equals_moving_the_mesh_and_camera(client):
+    """Noise at A p + t: with A = I, the same image as the mesh and camera moved by t."""
+    offset = np.array([3.25, -1.5, 7.0])
+    mesh = trimesh.creation.icosphere(2)
+    cam = frame_mesh(mesh.vertices, SMALL["width"], SMALL["height"])
+    camera = {
+        "position": list(cam.position),
+        "look_at": list(cam.look_at),
+        "up": list(cam.up),
+        "fov_deg": cam.fov_deg,
+        **SMALL,
+    }
+    params = {
+        "noise": {**NOISE, "transform": {"offset": offset.tolist()}},
+        "camera": camera,
+        "format": "exr",
+    }
+    r = post(client, "/v1/render", mesh.export(file_type="ply"), "ball.ply", params)
+    assert r.status_code == 200, r.text
+    ch = exr_channels(r.content)
+    moved = mesh.copy()
+    moved.apply_translation(offset)
+    cam_moved = Camera(
+        np.add(cam.position, offset),
+        np.add(cam.look_at, offset),
+        cam.up,
+        cam.fov_deg,
+        SMALL["width"],
+        SMALL["height"],
+    )
+    want = library_render(moved.export(file_type="ply"), "ply", camera=cam_moved)
+    hit = (want.mask > 0) & (ch["A"] > 0)
+    assert hit.sum() > 500
+    assert np.mean(np.abs(ch["noise"][hit] - want.value[hit]) < 1e-3) > 0.98
+
+
+def test_bake_of_an_octave_sum_equals_the_library_fractal(client):
+    from warp_kernels import Fractal
+
+    data = quad_obj()
+    mesh = uploaded(data, "obj")
+    noise = Fractal(GaborNoise(**NOISE), octaves=2, gain=0.5)
+    want = bake.bake(mesh.vertices, mesh.faces, noise, 32, uvs=mesh.uvs, padding=3, device="cpu")
+    params = {
+        "noise": {**NOISE, "octaves": 2, "gain": 0.5},
+        "resolution": 32,
+        "padding": 3,
+        "format": "exr",
+    }
+    r = post(client, "/v1/bake", data, "quad.obj", params)
+    assert r.status_code == 200, r.text
+    tex, _ = decode_image(r.content, "exr")
+    np.testing.assert_array_equal(tex[:, :, 0], want.texture)
+    assert want.texture[want.mask].std() > 0.1
