@@ -9,12 +9,11 @@ arch is min(device arch, lowest arch present)) and CUBIN (what it loads with an 
 driver, for the device's exact arch). The cache file names carry the module's content
 hash, so they match only the code installed in the same image.
 
-A module's hash also depends on the options it was created with, and `_runtime.init()`
-changes the defaults (`enable_backward`) only for modules created after it: so this
-script imports the service (when installed) and every kernel module *before* init, as the
-service itself does, or its cache would not be the one the service looks up. `--cpu` then
-starts the real server once (`--serve-check`, the default) and reports any module that its
-start-up still compiled (it is in the cache afterwards either way).
+A module's hash also depends on the options it was created with; every kernel module sets
+its own (`wp.set_module_options`, no adjoints), so the hash does not depend on what was
+imported or initialised first. `--cpu` then starts the real server once (`--serve-check`,
+the default) and reports any module that its start-up still compiled (it is in the cache
+afterwards either way).
 
 CPU objects are compiled with `-march=native` (Warp's default): on a host whose CPU lacks
 this builder's instruction-set features the name differs and the container compiles once
@@ -34,7 +33,7 @@ import sys
 import time
 import urllib.request
 
-try:  # first, as in the service: modules take their options when they are created
+try:  # the service and its warm-up, when installed
     import service.main  # noqa: F401
 except ImportError:  # the kernels alone, without the service
     pass

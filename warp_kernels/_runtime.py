@@ -30,7 +30,6 @@ def init() -> None:
         if _initialized:
             return
         wp.config.log_level = wp.LOG_ERROR
-        wp.config.enable_backward = False
         cache = os.environ.get("WARP_CACHE_PATH")
         if cache:
             wp.config.kernel_cache_dir = cache

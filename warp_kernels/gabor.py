@@ -57,6 +57,7 @@ class GaborParams:
     cell_mean: float  # expected impulses per cell: lambda * cell volume
     exp_neg_mean: float  # exp(-cell_mean), the Poisson probability of an empty cell
     q_max: float  # -2 ln t: a kernel is cut where x^T C^-1 x exceeds it
+    slab_reach: float  # r + half a cell diagonal: how far from a flat support a cell matters
     truncation: float
     seed: int
 
@@ -368,8 +369,7 @@ def gabor_plane_reach(prm: GaborParams, j0: wp.vec3, j1: wp.vec3) -> wp.vec4:
     if ln <= 1.0e-12 * (wp.dot(j0, j0) + wp.dot(j1, j1)) or ln == 0.0:
         return wp.vec4(0.0, 0.0, 0.0, 1.0e30)
     n = n / ln
-    reach = wp.sqrt(prm.q_max * prm.p) + 0.5 * wp.length(prm.cell)
-    return wp.vec4(n[0], n[1], n[2], reach)
+    return wp.vec4(n[0], n[1], n[2], prm.slab_reach)
 
 
 # ---------------------------------------------------------------------------------------
@@ -449,7 +449,7 @@ def gabor_surface_kernel(
     if gabor_box_cells(rx, ry, rz) > max_cells:
         values[tid] = 0.0
         return
-    reach = wp.sqrt(prm.q_max * prm.p) + 0.5 * wp.length(prm.cell)
+    reach = prm.slab_reach
     total = float(0.0)
     for ci in range(rx[0], rx[1] + 1):
         for cj in range(ry[0], ry[1] + 1):
@@ -762,6 +762,8 @@ class GaborNoise:
         prm.cell_mean = self.lam(dim) * float(np.prod(cell[:dim]))
         prm.exp_neg_mean = math.exp(-prm.cell_mean)
         prm.q_max = -2.0 * math.log(self.truncation)
+        # along the normal of a flat support it reaches sqrt(q_max p) = r
+        prm.slab_reach = math.sqrt(prm.q_max * prm.p) + 0.5 * float(np.linalg.norm(cell))
         prm.truncation = self.truncation
         folded = (self.seed ^ (self.seed >> 32)) & 0xFFFFFFFF  # any Python int -> 32 bits
         prm.seed = folded - (1 << 32) if folded >= (1 << 31) else folded
