@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The GPU figures of the performance table (benchmarks/NOTES.md, "GPU end to end") for one
+# source tree, so that two trees (before and after a change) run on the same machine in one
+# call. Expects warp-lang and the wheels installed under /tmp/site (benchmarks/gpu_run.sh
+# unpacks them). Usage: bash benchmarks/gpu_table.sh TREE OUTDIR [LABEL]
+set -uo pipefail
+tree=$(cd "$1" && pwd)
+out=$2
+label=${3:-$(basename "$tree")}
+mkdir -p "$out"
+export PYTHONPATH=/tmp/site:$tree PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/tmp/wcache-$label
+cd "$tree" || exit 1
+log="$out/$label.txt"
+step() {  # step SECONDS NAME CMD...: one timed step, its tail into the log
+    local limit=$1 name=$2
+    shift 2
+    echo "== $label: $name" | tee -a "$log"
+    timeout "$limit" "$@" 2>&1 | grep -v "CUDA warning" | tail -n 12 | tee -a "$log"
+}
+step 120 coherent python3 benchmarks/bench_coherent.py --device cuda:0 --out "$out/$label-coherent.json"
+step 150 noise python3 benchmarks/bench_noise.py --device cuda --out "$out/$label-noise.json"
+step 150 points python3 benchmarks/bench_service_memory.py --points 4000000 --filtered --device cuda
+step 120 render-http-512 python3 benchmarks/bench_http_render.py --size 512 --subdiv 5 --device cuda
+step 200 render-http-1024 python3 benchmarks/bench_http_render.py --size 1024 --subdiv 8 --repeat 3 --device cuda
+step 150 render-lib-1024 python3 benchmarks/bench_render.py --device cuda --size 1024 --repeat 3
