@@ -19,14 +19,32 @@ from __future__ import annotations
 
 import math
 import sys
+from typing import Any
 
 import numpy as np
 import warp as wp
 
 from . import _runtime, analytic
 
-MODES = ("planar", "solid", "surface")
-SPECTRUM_IDS = {name: i for i, name in enumerate(analytic.SPECTRA)}
+# Modes and spectra as the kernels see them. A mode picks a kernel variant at compile time
+# (`gabor_kernel`); a spectrum is a per-noise value in GaborParams.
+MODE_PLANAR = wp.constant(0)
+MODE_SOLID = wp.constant(1)
+MODE_SURFACE = wp.constant(2)
+MODES = ("planar", "solid", "surface")  # MODES[MODE_*]
+SPECTRUM_ISOTROPIC = wp.constant(0)
+SPECTRUM_ANISOTROPIC = wp.constant(1)
+SPECTRUM_HYBRID = wp.constant(2)
+SPECTRUM_BAND = wp.constant(3)
+SPECTRUM_SPREAD = wp.constant(4)
+SPECTRUM_IDS = {
+    "isotropic": SPECTRUM_ISOTROPIC,
+    "anisotropic": SPECTRUM_ANISOTROPIC,
+    "hybrid": SPECTRUM_HYBRID,
+    "band": SPECTRUM_BAND,
+    "spread": SPECTRUM_SPREAD,
+}
+assert tuple(SPECTRUM_IDS) == analytic.SPECTRA
 # Past this many cells in one point's neighbourhood the filtered noise is dropped (value
 # 0): only footprints hundreds of cells wide get there, where c is negligible for every
 # spectrum but the most degenerate (tests/test_gabor_filter.py measures it).
@@ -42,7 +60,7 @@ class GaborParams:
     p: float  # 1 / (2 pi a^2): exp(-pi a^2 |x|^2) = exp(-|x|^2 / 2p)
     frequency: float
     freq_min: float  # smallest |omega| of the spectrum
-    spectrum: int
+    spectrum: int  # SPECTRUM_*
     direction: wp.vec3
     frame_u: wp.vec3  # (frame_u, frame_v, direction) is orthonormal
     frame_v: wp.vec3
@@ -160,18 +178,18 @@ def gabor_impulse3(prm: GaborParams, seed: int, m: int) -> wp.vec4:
     s = wp.rand_init(seed, m + 1)
     phase = TWO_PI * wp.randf(s)
     mag = prm.frequency
-    if prm.spectrum == 3:
+    if prm.spectrum == SPECTRUM_BAND:
         mag = prm.frequency * wp.pow(2.0, prm.band * (wp.randf(s) - 0.5))
     w = prm.direction
-    if prm.spectrum != 1:
+    if prm.spectrum != SPECTRUM_ANISOTROPIC:
         disk = gabor_unit_disk(seed, m)
         x = disk[0]
         y = disk[1]
         rr = disk[2]
-        if prm.spectrum == 2:
+        if prm.spectrum == SPECTRUM_HYBRID:
             # hybrid: the circle perpendicular to `direction`
             w = (x * prm.frame_u + y * prm.frame_v) / wp.sqrt(rr)
-        elif prm.spectrum == 4:
+        elif prm.spectrum == SPECTRUM_SPREAD:
             # spread: uniform on the cap around `direction`, cos theta uniform
             z = 1.0 - wp.randf(s) * (1.0 - prm.cos_angle)
             t = wp.sqrt(wp.max(0.0, 1.0 - z * z) / rr)
@@ -190,18 +208,18 @@ def gabor_impulse2(prm: GaborParams, seed: int, m: int) -> wp.vec3:
     s = wp.rand_init(seed, m + 1)
     phase = TWO_PI * wp.randf(s)
     mag = prm.frequency
-    if prm.spectrum == 3:
+    if prm.spectrum == SPECTRUM_BAND:
         mag = prm.frequency * wp.pow(2.0, prm.band * (wp.randf(s) - 0.5))
     w = prm.direction2
-    if prm.spectrum == 2:
+    if prm.spectrum == SPECTRUM_HYBRID:
         # hybrid: the two frequencies perpendicular to `direction`
         w = wp.vec2(-w[1], w[0])
         if wp.randf(s) < 0.5:
             w = -w
-    elif prm.spectrum == 4:
+    elif prm.spectrum == SPECTRUM_SPREAD:
         theta = prm.base_angle + prm.angle * (2.0 * wp.randf(s) - 1.0)
         w = wp.vec2(wp.cos(theta), wp.sin(theta))
-    elif prm.spectrum != 1:
+    elif prm.spectrum != SPECTRUM_ANISOTROPIC:
         disk = gabor_unit_disk(seed, m)
         w = wp.vec2(disk[0], disk[1]) / wp.sqrt(disk[2])
     w = w * mag
@@ -213,16 +231,16 @@ def gabor_impulse2(prm: GaborParams, seed: int, m: int) -> wp.vec3:
 
 
 @wp.func
-def gabor_energy_bound(prm: GaborParams, alpha_min: float, quad_aniso: float, solid: int) -> float:
+def gabor_energy_bound(prm: GaborParams, alpha_min: float, quad_aniso: float, mode: int) -> float:
     # upper bound of E_omega[exp(-4 pi^2 omega^T M omega)], M = P - P C^-1 P (Eqn 16):
     # M's smallest non-zero eigenvalue is p alpha / (p + alpha), alpha from J^T J
-    if prm.spectrum == 1:
+    if prm.spectrum == SPECTRUM_ANISOTROPIC:
         return wp.exp(-4.0 * wp.pi * wp.pi * quad_aniso)
     m = prm.p * alpha_min / (prm.p + alpha_min)
     beta = 4.0 * wp.pi * wp.pi * prm.freq_min * prm.freq_min * m
-    if solid == 0:
+    if mode == MODE_PLANAR:
         return wp.exp(-beta)
-    if prm.spectrum == 0 or prm.spectrum == 3:
+    if prm.spectrum == SPECTRUM_ISOTROPIC or prm.spectrum == SPECTRUM_BAND:
         # uniform directions, M null along one axis: E <= int_0^1 exp(-beta (1 - z^2)) dz
         # (a Dawson integral), bounded by (1 - e^-beta) / beta and, 4% above it for
         # beta >= 2, by its asymptotic series (1 + 1/2beta + 3/4beta^2) / 2beta
@@ -235,7 +253,7 @@ def gabor_energy_bound(prm: GaborParams, alpha_min: float, quad_aniso: float, so
 
 
 @wp.func
-def gabor_footprint(prm: GaborParams, j0: wp.vec3, j1: wp.vec3, solid: int) -> GaborFilter:
+def gabor_footprint(prm: GaborParams, j0: wp.vec3, j1: wp.vec3, mode: int) -> GaborFilter:
     # G = p I + J^T J, kappa = p / sqrt(det G) = sqrt(det P / det C)
     a00 = wp.dot(j0, j0)
     a01 = wp.dot(j0, j1)
@@ -254,7 +272,7 @@ def gabor_footprint(prm: GaborParams, j0: wp.vec3, j1: wp.vec3, solid: int) -> G
     alpha_min = wp.max(0.0, half_tr - disc)
     v = wp.vec2(wp.dot(j0, prm.direction), wp.dot(j1, prm.direction)) * prm.frequency
     quad = prm.p * wp.dot(v, f.g_inv * v)
-    ratio = wp.sqrt(f.kappa * gabor_energy_bound(prm, alpha_min, quad, solid))
+    ratio = wp.sqrt(f.kappa * gabor_energy_bound(prm, alpha_min, quad, mode))
     f.weight = wp.smoothstep(prm.truncation, 2.0 * prm.truncation, ratio)
     # bounding box of x^T C^-1 x <= q_max, C = p I + J J^T
     f.half = wp.vec3(
@@ -266,22 +284,28 @@ def gabor_footprint(prm: GaborParams, j0: wp.vec3, j1: wp.vec3, solid: int) -> G
 
 
 @wp.func
-def gabor_quad(prm: GaborParams, f: GaborFilter, d: wp.vec3) -> float:
-    # x^T C^-1 x = (|x|^2 - u^T G^-1 u) / p with u = J^T x
-    u = wp.vec2(wp.dot(f.j0, d), wp.dot(f.j1, d))
-    return (wp.dot(d, d) - wp.dot(u, f.g_inv * u)) / prm.p
+def gabor_footprint_form(g_inv: wp.mat22, j0: Any, j1: Any, x: Any) -> float:
+    # u^T G^-1 u, u = J^T x: what the footprint takes off |x|^2 / p in x^T C^-1 x
+    u = wp.vec2(wp.dot(j0, x), wp.dot(j1, x))
+    return wp.dot(u, g_inv * u)
 
 
 @wp.func
-def gabor_filtered(
-    prm: GaborParams, f: GaborFilter, omega: wp.vec3, d: wp.vec3, q: float, phase: float
+def gabor_kernel_term(omega: Any, d: Any, q: float, phase: float) -> float:
+    # Eqn 5 as it stands, q = |x|^2 / p
+    return wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega, d) + phase)
+
+
+@wp.func
+def gabor_filtered_term(
+    f: GaborFilter, p: float, j0: Any, j1: Any, omega: Any, d: Any, q: float, phase: float
 ) -> float:
     # c exp(-q / 2) cos(2 pi omega'.x + phi), omega' = omega - J G^-1 J^T omega
-    v = wp.vec2(wp.dot(f.j0, omega), wp.dot(f.j1, omega))
+    v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
     w = f.g_inv * v
-    omega_f = omega - f.j0 * w[0] - f.j1 * w[1]
+    omega_f = omega - j0 * w[0] - j1 * w[1]
     # c exp(-q / 2) in one exponential
-    amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w) - 0.5 * q)
+    amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * p * wp.dot(v, w) - 0.5 * q)
     return amplitude * wp.cos(TWO_PI * wp.dot(omega_f, d) + phase)
 
 
@@ -293,70 +317,6 @@ def gabor_cell_range(f: float, half: float, inv_cell: float) -> wp.vec2i:
 @wp.func
 def gabor_box_cells(rx: wp.vec2i, ry: wp.vec2i, rz: wp.vec2i) -> float:
     return float(rx[1] - rx[0] + 1) * float(ry[1] - ry[0] + 1) * float(rz[1] - rz[0] + 1)
-
-
-# ---------------------------------------------------------------------------------------
-# the noise at one point
-
-
-@wp.func
-def gabor_solid_at(
-    prm: GaborParams,
-    x: wp.vec3,
-    f: GaborFilter,
-    plane_n: wp.vec3,
-    plane_reach: float,
-    max_cells: float,
-    filtered: int,
-) -> float:
-    if f.weight <= 0.0:
-        return 0.0
-    xc = wp.cw_mul(x, prm.inv_cell)
-    base = wp.vec3(wp.floor(xc[0]), wp.floor(xc[1]), wp.floor(xc[2]))
-    frac = xc - base
-    bi = int(base[0])
-    bj = int(base[1])
-    bk = int(base[2])
-    rx = gabor_cell_range(frac[0], f.half[0], prm.inv_cell[0])
-    ry = gabor_cell_range(frac[1], f.half[1], prm.inv_cell[1])
-    rz = gabor_cell_range(frac[2], f.half[2], prm.inv_cell[2])
-    if gabor_box_cells(rx, ry, rz) > max_cells:
-        return 0.0
-    total = float(0.0)
-    for ci in range(rx[0], rx[1] + 1):
-        for cj in range(ry[0], ry[1] + 1):
-            for ck in range(rz[0], rz[1] + 1):
-                offset = wp.vec3(float(ci), float(cj), float(ck))
-                # cull cells that the flat support of a surface footprint cannot reach
-                if gabor_cell_dist2(frac, offset, prm.cell) > f.reach2:
-                    continue
-                centre = wp.cw_mul(offset + wp.vec3(0.5) - frac, prm.cell)
-                if wp.abs(wp.dot(centre, plane_n)) > plane_reach:
-                    continue
-                seed = gabor_cell_seed(prm, bi + ci, bj + cj, bk + ck)
-                count = gabor_cell_count(prm, seed)
-                ps = wp.rand_init(seed, -1)  # positions: three numbers an impulse, in order
-                for m in range(count):
-                    pos = wp.vec3(wp.randf(ps), wp.randf(ps), wp.randf(ps))
-                    # x - x_i, cell-relative so float32 holds far from the origin
-                    d = wp.cw_mul(frac - offset - pos, prm.cell)
-                    d2 = wp.dot(d, d)
-                    if d2 > f.reach2:
-                        continue  # outside the support's bounding sphere: no need for q
-                    q = d2 / prm.p
-                    if filtered != 0:
-                        q = gabor_quad(prm, f, d)
-                    if q > prm.q_max:
-                        continue
-                    imp = gabor_impulse3(prm, seed, m)
-                    omega = wp.vec3(imp[0], imp[1], imp[2])
-                    phase = imp[3]
-                    if filtered != 0:
-                        total += gabor_filtered(prm, f, omega, d, q, phase)
-                    else:
-                        # Eqn 5 as it stands
-                        total += wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega, d) + phase)
-    return total * f.weight
 
 
 @wp.func
@@ -372,49 +332,9 @@ def gabor_plane_reach(prm: GaborParams, j0: wp.vec3, j1: wp.vec3) -> wp.vec4:
     return wp.vec4(n[0], n[1], n[2], prm.slab_reach)
 
 
-# ---------------------------------------------------------------------------------------
-# kernels
-
-
-@wp.kernel
-def gabor_solid_kernel(
-    points: wp.array(dtype=wp.vec3),
-    footprint_u: wp.array(dtype=wp.vec3),
-    footprint_v: wp.array(dtype=wp.vec3),
-    filtered: int,
-    prm: GaborParams,
-    max_cells: float,
-    # outputs
-    values: wp.array(dtype=wp.float32),
-):
-    tid = wp.tid()
-    j0 = wp.vec3(0.0)
-    j1 = wp.vec3(0.0)
-    if filtered != 0:
-        j0 = footprint_u[tid]
-        j1 = footprint_v[tid]
-    f = gabor_footprint(prm, j0, j1, 1)
-    plane = gabor_plane_reach(prm, j0, j1)
-    plane_n = wp.vec3(plane[0], plane[1], plane[2])
-    values[tid] = gabor_solid_at(prm, points[tid], f, plane_n, plane[3], max_cells, filtered)
-
-
-@wp.kernel
-def gabor_surface_kernel(
-    points: wp.array(dtype=wp.vec3),
-    normals: wp.array(dtype=wp.vec3),
-    footprint_u: wp.array(dtype=wp.vec3),
-    footprint_v: wp.array(dtype=wp.vec3),
-    filtered: int,
-    prm: GaborParams,
-    max_cells: float,
-    # outputs
-    values: wp.array(dtype=wp.float32),
-):
-    tid = wp.tid()
-    x = points[tid]
-    n = wp.normalize(normals[tid])
-    # tangent frame (Duff et al. 2017), the same as analytic.tangent_frame
+@wp.func
+def gabor_tangent_frame(n: wp.vec3):
+    # (t1, t2, n) orthonormal (Duff et al. 2017), the same as analytic.tangent_frame
     sign = 1.0
     if n[2] < 0.0:
         sign = -1.0
@@ -422,145 +342,168 @@ def gabor_surface_kernel(
     b = n[0] * n[1] * a
     t1 = wp.vec3(1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0])
     t2 = wp.vec3(b, sign + n[1] * n[1] * a, -n[1])
-    # the footprint in tangent coordinates (its normal part, if any, is dropped)
-    j0 = wp.vec2(0.0)
-    j1 = wp.vec2(0.0)
-    if filtered != 0:
-        ju = footprint_u[tid]
-        jv = footprint_v[tid]
-        j0 = wp.vec2(wp.dot(t1, ju), wp.dot(t2, ju))
-        j1 = wp.vec2(wp.dot(t1, jv), wp.dot(t2, jv))
-    j0w = t1 * j0[0] + t2 * j0[1]
-    j1w = t1 * j1[0] + t2 * j1[1]
-    f = gabor_footprint(prm, j0w, j1w, 1)
-    if f.weight <= 0.0:
-        values[tid] = 0.0
-        return
-    g_inv = f.g_inv
-    xc = wp.cw_mul(x, prm.inv_cell)
-    base = wp.vec3(wp.floor(xc[0]), wp.floor(xc[1]), wp.floor(xc[2]))
-    frac = xc - base
-    bi = int(base[0])
-    bj = int(base[1])
-    bk = int(base[2])
-    rx = gabor_cell_range(frac[0], f.half[0], prm.inv_cell[0])
-    ry = gabor_cell_range(frac[1], f.half[1], prm.inv_cell[1])
-    rz = gabor_cell_range(frac[2], f.half[2], prm.inv_cell[2])
-    if gabor_box_cells(rx, ry, rz) > max_cells:
-        values[tid] = 0.0
-        return
-    reach = prm.slab_reach
-    total = float(0.0)
-    for ci in range(rx[0], rx[1] + 1):
-        for cj in range(ry[0], ry[1] + 1):
-            for ck in range(rz[0], rz[1] + 1):
-                offset = wp.vec3(float(ci), float(cj), float(ck))
-                if gabor_cell_dist2(frac, offset, prm.cell) > f.reach2:
-                    continue
-                centre = wp.cw_mul(offset + wp.vec3(0.5) - frac, prm.cell)
-                if wp.abs(wp.dot(centre, n)) > reach:
-                    continue
-                seed = gabor_cell_seed(prm, bi + ci, bj + cj, bk + ck)
-                count = gabor_cell_count(prm, seed)
-                ps = wp.rand_init(seed, -1)
-                for m in range(count):
-                    pos = wp.vec3(wp.randf(ps), wp.randf(ps), wp.randf(ps))
-                    d = wp.cw_mul(frac - offset - pos, prm.cell)
-                    if wp.dot(d, d) > f.reach2:
-                        continue
-                    # Sec. 2: split x - x_i into the slice plane and the distance to it
-                    dn = wp.dot(d, n)
-                    xs = wp.vec2(wp.dot(d, t1), wp.dot(d, t2))
-                    u = wp.vec2(wp.dot(j0, xs), wp.dot(j1, xs))
-                    q2 = (wp.dot(xs, xs) - wp.dot(u, g_inv * u)) / prm.p
-                    # slice weight w^s = exp(-pi a^2 d^2) = exp(-d^2 / 2p) joins the envelope
-                    q = q2 + dn * dn / prm.p
-                    if q > prm.q_max:
-                        continue
-                    imp = gabor_impulse3(prm, seed, m)
-                    omega = wp.vec3(imp[0], imp[1], imp[2])
-                    phase = imp[3]
-                    # tangential frequency omega^s and shifted phase phi^s (Sec. 2)
-                    omega_s = wp.vec2(wp.dot(omega, t1), wp.dot(omega, t2))
-                    phase_s = phase + TWO_PI * dn * wp.dot(omega, n)
-                    v = wp.vec2(wp.dot(j0, omega_s), wp.dot(j1, omega_s))
-                    w = g_inv * v
-                    omega_f = omega_s - j0 * w[0] - j1 * w[1]
-                    amplitude = f.kappa * wp.exp(
-                        -2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w) - 0.5 * q
-                    )
-                    total += amplitude * wp.cos(TWO_PI * wp.dot(omega_f, xs) + phase_s)
-    values[tid] = total * f.weight
+    return t1, t2
 
 
-@wp.kernel
-def gabor_planar_kernel(
-    points: wp.array(dtype=wp.vec2),
-    footprint_u: wp.array(dtype=wp.vec2),
-    footprint_v: wp.array(dtype=wp.vec2),
-    filtered: int,
-    prm: GaborParams,
-    max_cells: float,
-    # outputs
-    values: wp.array(dtype=wp.float32),
-):
-    tid = wp.tid()
-    x = points[tid]
-    j0 = wp.vec2(0.0)
-    j1 = wp.vec2(0.0)
-    if filtered != 0:
-        j0 = footprint_u[tid]
-        j1 = footprint_v[tid]
-    f = gabor_footprint(prm, wp.vec3(j0[0], j0[1], 0.0), wp.vec3(j1[0], j1[1], 0.0), 0)
-    if f.weight <= 0.0:
-        values[tid] = 0.0
-        return
-    g_inv = f.g_inv
-    xc = wp.vec2(x[0] * prm.inv_cell[0], x[1] * prm.inv_cell[1])
-    base = wp.vec2(wp.floor(xc[0]), wp.floor(xc[1]))
-    frac = xc - base
-    cell = wp.vec2(prm.cell[0], prm.cell[1])
-    bi = int(base[0])
-    bj = int(base[1])
-    rx = gabor_cell_range(frac[0], f.half[0], prm.inv_cell[0])
-    ry = gabor_cell_range(frac[1], f.half[1], prm.inv_cell[1])
-    if gabor_box_cells(rx, ry, wp.vec2i(0, 0)) > max_cells:
-        values[tid] = 0.0
-        return
-    total = float(0.0)
-    for ci in range(rx[0], rx[1] + 1):
-        for cj in range(ry[0], ry[1] + 1):
-            offset = wp.vec2(float(ci), float(cj))
-            off3 = wp.vec3(offset[0], offset[1], 0.0)
-            if gabor_cell_dist2(wp.vec3(frac[0], frac[1], 0.0), off3, prm.cell) > f.reach2:
-                continue
-            seed = gabor_cell_seed(prm, bi + ci, bj + cj, 0)
-            count = gabor_cell_count(prm, seed)
-            ps = wp.rand_init(seed, -1)
-            for m in range(count):
-                pos = wp.vec2(wp.randf(ps), wp.randf(ps))
-                d = wp.cw_mul(frac - offset - pos, cell)
-                d2 = wp.dot(d, d)
-                if d2 > f.reach2:
-                    continue
-                q = d2 / prm.p
-                if filtered != 0:
-                    u = wp.vec2(wp.dot(j0, d), wp.dot(j1, d))
-                    q = q - wp.dot(u, g_inv * u) / prm.p
-                if q > prm.q_max:
-                    continue
-                imp = gabor_impulse2(prm, seed, m)
-                omega = wp.vec2(imp[0], imp[1])
-                phase = imp[2]
-                if filtered == 0:
-                    total += wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega, d) + phase)
-                    continue
-                v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
-                w = g_inv * v
-                omega_f = omega - j0 * w[0] - j1 * w[1]
-                amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * prm.p * wp.dot(v, w) - 0.5 * q)
-                total += amplitude * wp.cos(TWO_PI * wp.dot(omega_f, d) + phase)
-    values[tid] = total * f.weight
+# ---------------------------------------------------------------------------------------
+# kernels: one cell loop, specialised per mode
+
+
+def gabor_kernel(mode: int):
+    """The noise kernel of one mode (MODE_*), generated from the one cell loop below.
+
+    `wp.static` keeps only the mode's lines, so each variant compiles as a hand-written
+    kernel would. What differs between modes: how the footprint is reduced (surface mode
+    takes its tangent-plane part), the cells' dimension (planar: z = 0, one layer of
+    cells, two position numbers per impulse), the plane that culls cells (a rank-2
+    footprint's, or the slice's), and the impulse's term (surface mode slices every
+    kernel, Sec. 2, and always uses the filtered form, which at J = 0 is Eqn 5).
+    """
+    planar = mode == MODE_PLANAR
+    surface = mode == MODE_SURFACE
+    vec = wp.vec2 if planar else wp.vec3
+
+    def kernel(
+        points: wp.array(dtype=vec),
+        normals: wp.array(dtype=wp.vec3),  # surface mode only
+        footprint_u: wp.array(dtype=vec),
+        footprint_v: wp.array(dtype=vec),
+        filtered: int,
+        prm: GaborParams,
+        max_cells: float,
+        # outputs
+        values: wp.array(dtype=wp.float32),
+    ):
+        tid = wp.tid()
+        # the footprint, reduced to what the impulse loop needs
+        plane_n = wp.vec3(0.0)
+        plane_reach = float(1.0e30)
+        if wp.static(surface):
+            n = wp.normalize(normals[tid])
+            t1, t2 = gabor_tangent_frame(n)
+            # the footprint in tangent coordinates (its normal part, if any, is dropped)
+            j0 = wp.vec2(0.0)
+            j1 = wp.vec2(0.0)
+            if filtered != 0:
+                ju = footprint_u[tid]
+                jv = footprint_v[tid]
+                j0 = wp.vec2(wp.dot(t1, ju), wp.dot(t2, ju))
+                j1 = wp.vec2(wp.dot(t1, jv), wp.dot(t2, jv))
+            f = gabor_footprint(prm, t1 * j0[0] + t2 * j0[1], t1 * j1[0] + t2 * j1[1], mode)
+            # the slice reaches r along its normal, as a flat support does
+            plane_n = n
+            plane_reach = prm.slab_reach
+        else:
+            j0 = vec(0.0)
+            j1 = vec(0.0)
+            if filtered != 0:
+                j0 = footprint_u[tid]
+                j1 = footprint_v[tid]
+            if wp.static(planar):
+                f = gabor_footprint(
+                    prm, wp.vec3(j0[0], j0[1], 0.0), wp.vec3(j1[0], j1[1], 0.0), mode
+                )
+            else:
+                f = gabor_footprint(prm, j0, j1, mode)
+                plane = gabor_plane_reach(prm, j0, j1)
+                plane_n = wp.vec3(plane[0], plane[1], plane[2])
+                plane_reach = plane[3]
+        if f.weight <= 0.0:
+            values[tid] = 0.0
+            return
+        # the point's cell and the box of cells its support reaches (planar: z = 0)
+        x = points[tid]
+        if wp.static(planar):
+            xc = wp.vec3(x[0] * prm.inv_cell[0], x[1] * prm.inv_cell[1], 0.0)
+        else:
+            xc = wp.cw_mul(x, prm.inv_cell)
+        base = wp.vec3(wp.floor(xc[0]), wp.floor(xc[1]), wp.floor(xc[2]))
+        frac = xc - base
+        bi = int(base[0])
+        bj = int(base[1])
+        bk = int(base[2])
+        rx = gabor_cell_range(frac[0], f.half[0], prm.inv_cell[0])
+        ry = gabor_cell_range(frac[1], f.half[1], prm.inv_cell[1])
+        rz = wp.vec2i(0, 0)
+        if wp.static(not planar):
+            rz = gabor_cell_range(frac[2], f.half[2], prm.inv_cell[2])
+        if gabor_box_cells(rx, ry, rz) > max_cells:
+            values[tid] = 0.0
+            return
+        if wp.static(planar):
+            frac2 = wp.vec2(frac[0], frac[1])
+            cell2 = wp.vec2(prm.cell[0], prm.cell[1])
+        total = float(0.0)
+        for ci in range(rx[0], rx[1] + 1):
+            for cj in range(ry[0], ry[1] + 1):
+                for ck in range(rz[0], rz[1] + 1):
+                    offset = wp.vec3(float(ci), float(cj), float(ck))
+                    # cull cells beyond the support's bounding sphere ...
+                    if gabor_cell_dist2(frac, offset, prm.cell) > f.reach2:
+                        continue
+                    # ... and beyond reach of a flat support's plane
+                    if wp.static(not planar):
+                        centre = wp.cw_mul(offset + wp.vec3(0.5) - frac, prm.cell)
+                        if wp.abs(wp.dot(centre, plane_n)) > plane_reach:
+                            continue
+                    seed = gabor_cell_seed(prm, bi + ci, bj + cj, bk + ck)
+                    count = gabor_cell_count(prm, seed)
+                    ps = wp.rand_init(seed, -1)  # positions: 2 or 3 numbers an impulse, in order
+                    for m in range(count):
+                        # x - x_i, cell-relative so float32 holds far from the origin
+                        if wp.static(planar):
+                            pos = wp.vec2(wp.randf(ps), wp.randf(ps))
+                            d = wp.cw_mul(frac2 - wp.vec2(offset[0], offset[1]) - pos, cell2)
+                        else:
+                            pos = wp.vec3(wp.randf(ps), wp.randf(ps), wp.randf(ps))
+                            d = wp.cw_mul(frac - offset - pos, prm.cell)
+                        d2 = wp.dot(d, d)
+                        if d2 > f.reach2:
+                            continue  # outside the support's bounding sphere: no need for q
+                        # q = x^T C^-1 x = (|x|^2 - u^T G^-1 u) / p
+                        if wp.static(surface):
+                            # Sec. 2: split x - x_i into the slice plane and the distance to it
+                            dn = wp.dot(d, n)
+                            xs = wp.vec2(wp.dot(d, t1), wp.dot(d, t2))
+                            q = (wp.dot(xs, xs) - gabor_footprint_form(f.g_inv, j0, j1, xs)) / prm.p
+                            # slice weight w^s = exp(-pi a^2 dn^2) = exp(-dn^2 / 2p) joins it
+                            q = q + dn * dn / prm.p
+                        else:
+                            q = d2 / prm.p
+                            if filtered != 0:
+                                if wp.static(planar):
+                                    q = q - gabor_footprint_form(f.g_inv, j0, j1, d) / prm.p
+                                else:
+                                    q = (d2 - gabor_footprint_form(f.g_inv, j0, j1, d)) / prm.p
+                        if q > prm.q_max:
+                            continue
+                        if wp.static(planar):
+                            imp2 = gabor_impulse2(prm, seed, m)
+                            omega = wp.vec2(imp2[0], imp2[1])
+                            phase = imp2[2]
+                        else:
+                            imp = gabor_impulse3(prm, seed, m)
+                            omega = wp.vec3(imp[0], imp[1], imp[2])
+                            phase = imp[3]
+                        if wp.static(surface):
+                            # tangential frequency omega^s and shifted phase phi^s (Sec. 2)
+                            omega_s = wp.vec2(wp.dot(omega, t1), wp.dot(omega, t2))
+                            phase_s = phase + TWO_PI * dn * wp.dot(omega, n)
+                            total += gabor_filtered_term(f, prm.p, j0, j1, omega_s, xs, q, phase_s)
+                        else:
+                            if filtered != 0:
+                                total += gabor_filtered_term(f, prm.p, j0, j1, omega, d, q, phase)
+                            else:
+                                total += gabor_kernel_term(omega, d, q, phase)
+        values[tid] = total * f.weight
+
+    return wp.kernel(kernel, name=f"gabor_{MODES[mode]}_kernel")
+
+
+gabor_planar_kernel = gabor_kernel(MODE_PLANAR)
+gabor_solid_kernel = gabor_kernel(MODE_SOLID)
+gabor_surface_kernel = gabor_kernel(MODE_SURFACE)
+GABOR_KERNELS = (gabor_planar_kernel, gabor_solid_kernel, gabor_surface_kernel)  # by MODE_*
 
 
 @wp.kernel
@@ -864,11 +807,10 @@ class GaborNoise:
         if mode == "surface":
             if normals is None:
                 raise ValueError("normals: required in surface mode")
-            kernel, per_point = gabor_surface_kernel, [points, normals, footprint_u, footprint_v]
-        elif mode == "solid":
-            kernel, per_point = gabor_solid_kernel, [points, footprint_u, footprint_v]
         else:
-            kernel, per_point = gabor_planar_kernel, [points, footprint_u, footprint_v]
+            normals = wp.zeros(1, dtype=wp.vec3, device=dev)  # placeholder: not read
+        kernel = GABOR_KERNELS[MODES.index(mode)]
+        per_point = [points, normals, footprint_u, footprint_v]
         shared = [filtered, self.params(dim), float(MAX_BOX_CELLS)]
         _runtime.launch_points(kernel, n, per_point, shared, [values], dev)
         return values
