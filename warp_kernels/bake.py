@@ -31,6 +31,7 @@ import numpy as np
 import warp as wp
 
 from . import _runtime
+from .args import check_choice, check_int
 from .raycast import check_mesh, check_noise
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
@@ -231,14 +232,6 @@ def load(device=None) -> None:
     _runtime.load_modules([sys.modules[__name__], gabor], dev)
 
 
-def _check_int(name: str, value, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name}: must be an integer, got {value!r}")
-    if not lo <= int(value) <= hi:
-        raise ValueError(f"{name}: must be in [{lo}, {hi}], got {value!r}")
-    return int(value)
-
-
 # xatlas runs in a child process: it is known to crash (SIGSEGV) on some meshes (upstream
 # jpcy/xatlas#151; here: trimesh's subdivision-6 icosphere), which must not take the caller
 # down with it. The child imports numpy and xatlas only.
@@ -328,11 +321,10 @@ def bake(
     -------
     BakeResult (texture (R, R) float32, mask, padded_mask, points, uvs, vertices, faces)
     """
-    if mode not in MODES:
-        raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    check_choice("mode", mode, MODES)
     check_noise(noise)
-    res = _check_int("resolution", resolution, 1, MAX_RESOLUTION)
-    pad = _check_int("padding", padding, 0, MAX_PADDING)
+    res = check_int("resolution", resolution, 1, MAX_RESOLUTION)
+    pad = check_int("padding", padding, 0, MAX_PADDING)
     v, f, nrm, uv = check_mesh(vertices, faces, vertex_normals, uvs)
     dev = _runtime.resolve_device(device)
     load(dev)

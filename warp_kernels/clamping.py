@@ -26,6 +26,8 @@ import math
 import numpy as np
 import warp as wp
 
+from .args import as_float
+
 # The supplement's bands, in cycles per lattice cell.
 WAVELET_BAND = (0.25, 0.5)  # "motivated by the theoretical framework of wavelet noise"
 PERLIN_BAND = (0.25, 0.95)  # "determined experimentally"
@@ -55,14 +57,8 @@ def clamp_nyquist(j0: wp.vec3, j1: wp.vec3, frequency: float) -> float:
 
 def check_band(f_min, f_max) -> tuple[float, float]:
     """Validate a clamping band: finite, 0 <= f_min < f_max."""
-    try:
-        lo = float(f_min)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"f_min: must be a number, got {f_min!r}") from exc
-    try:
-        hi = float(f_max)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"f_max: must be a number, got {f_max!r}") from exc
+    lo = as_float("f_min", f_min)
+    hi = as_float("f_max", f_max)
     if not math.isfinite(lo) or lo < 0.0:
         raise ValueError(f"f_min: must be finite and >= 0, got {f_min!r}")
     if not math.isfinite(hi) or hi <= lo:

@@ -10,54 +10,22 @@ with the octave; the octave's kernel width does).
 
 Octaves get independent seeds, so the variance of the sum is sum_k gain^(2k) var_k: that
 is what `Fractal.variance` returns, and what tests hold the evaluated sums to.
-
-This module also holds the argument checks the baseline noises share with `GaborNoise`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .gabor import MODES, GaborNoise, _check_array, _finite_positive
-
-MAX_OCTAVES = 16
-
+from .args import check_float, check_inputs, check_mode, check_octaves, check_seed
+from .gabor import GaborNoise
 
 # ---------------------------------------------------------------------------------------
-# checks shared by PerlinNoise and WaveletNoise
-
-
-def check_seed(seed) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed: must be an integer, got {seed!r}")
-    return int(seed)
-
-
-def fold_seed(seed: int) -> int:
-    """Any Python int to a signed 32-bit kernel seed (the high bits are mixed in)."""
-    folded = (seed ^ (seed >> 32)) & 0xFFFFFFFF
-    return folded - (1 << 32) if folded >= (1 << 31) else folded
-
-
-def check_octaves(octaves, lacunarity, gain) -> tuple[int, float, float]:
-    if isinstance(octaves, bool) or not isinstance(octaves, (int, np.integer)):
-        raise ValueError(f"octaves: must be an integer, got {octaves!r}")
-    if not 1 <= int(octaves) <= MAX_OCTAVES:
-        raise ValueError(f"octaves: must be in [1, {MAX_OCTAVES}], got {octaves!r}")
-    lac = _finite_positive("lacunarity", lacunarity, 1.0, 16.0)
-    g = _finite_positive("gain", gain, 0.0, 1.0)
-    return int(octaves), lac, g
+# what PerlinNoise and WaveletNoise share
 
 
 def octave_variance_factor(octaves: int, gain: float) -> float:
     """sum_k gain^(2k): the variance of an octave sum over one octave's."""
     return float(sum(gain ** (2 * k) for k in range(octaves)))
-
-
-def check_mode(mode: str) -> str:
-    if mode not in MODES:
-        raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
-    return mode
 
 
 def prepare_inputs(points, normals, footprint, mode: str):
@@ -69,24 +37,10 @@ def prepare_inputs(points, normals, footprint, mode: str):
     normals : (N, 3) float64 unit vectors in surface mode, else None
     footprint : (N, 3, 2) float64 (planar footprints get a zero z row), or None
     """
-    check_mode(mode)
-    dim = 2 if mode == "planar" else 3
-    pts = _check_array("points", points, (dim,), None)
-    n = pts.shape[0]
-    nrm = None
-    if mode == "surface":
-        if normals is None:
-            raise ValueError("normals: required in surface mode")
-        nrm = _check_array("normals", normals, (3,), n)
-        length = np.linalg.norm(nrm, axis=1)
-        if np.any(length < 1e-12):
-            raise ValueError("normals: contains zero-length normals")
+    pts, nrm, length, fp = check_inputs(points, normals, footprint, mode)
+    n, dim = pts.shape
+    if nrm is not None:
         nrm = nrm / length[:, None]
-    elif normals is not None:
-        _check_array("normals", normals, (3,), n)
-    fp = None
-    if footprint is not None:
-        fp = _check_array("footprint", footprint, (dim, 2), n)
     if dim == 2:
         pts = np.concatenate([pts, np.zeros((n, 1))], axis=1)
         if fp is not None:
@@ -184,7 +138,7 @@ class Fractal:
         else:
             raise ValueError(f"base: not a noise object or factory: {type(base).__name__}")
         f0 = base.frequency if frequency is None else frequency
-        self.frequency = _finite_positive("frequency", f0, 0.0, 1.0e6)
+        self.frequency = check_float("frequency", f0, 0.0, 1.0e6)
         s0 = getattr(base, "seed", 0) if seed is None else seed
         self.seed = check_seed(s0)
         self.layers = [

@@ -25,13 +25,22 @@ import numpy as np
 import warp as wp
 
 from . import _runtime, analytic
+from .args import (
+    MODES,
+    check_array,
+    check_choice,
+    check_float,
+    check_inputs,
+    check_mode,
+    check_seed,
+    fold_seed,
+)
 
 # Modes and spectra as the kernels see them. A mode picks a kernel variant at compile time
 # (`gabor_kernel`); a spectrum is a per-noise value in GaborParams.
-MODE_PLANAR = wp.constant(0)
-MODE_SOLID = wp.constant(1)
-MODE_SURFACE = wp.constant(2)
-MODES = ("planar", "solid", "surface")  # MODES[MODE_*]
+MODE_PLANAR = wp.constant(MODES.index("planar"))
+MODE_SOLID = wp.constant(MODES.index("solid"))
+MODE_SURFACE = wp.constant(MODES.index("surface"))
 SPECTRUM_ISOTROPIC = wp.constant(0)
 SPECTRUM_ANISOTROPIC = wp.constant(1)
 SPECTRUM_HYBRID = wp.constant(2)
@@ -548,31 +557,6 @@ def gabor_impulses_kernel(
 # host side
 
 
-def _check_array(name: str, value, shape_tail: tuple[int, ...], n: int | None) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: not a numeric array") from exc
-    if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
-        want = "(N, " + ", ".join(str(s) for s in shape_tail) + ")"
-        raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
-    if n is not None and arr.shape[0] != n:
-        raise ValueError(f"{name}: expected {n} rows to match points, got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: contains NaN or infinite values")
-    return arr
-
-
-def _finite_positive(name: str, value, minimum: float = 0.0, maximum: float = math.inf) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: must be a number, got {value!r}") from exc
-    if not math.isfinite(v) or v <= minimum or v > maximum:
-        raise ValueError(f"{name}: must be finite and in ({minimum}, {maximum}], got {value!r}")
-    return v
-
-
 class GaborNoise:
     """Random-phase Gabor noise (Eqn 10) with analytic filtering of Gaussian footprints.
 
@@ -613,28 +597,22 @@ class GaborNoise:
         period=None,
         band: float = 1.0,
     ):
-        self.frequency = _finite_positive("frequency", frequency, 0.0, 1.0e6)
-        self.bandwidth = _finite_positive("bandwidth", bandwidth, 0.0, 8.0)
-        self.impulses = _finite_positive("impulses", impulses, 0.0, 1024.0)
-        if spectrum not in SPECTRUM_IDS:
-            raise ValueError(
-                f"spectrum: must be one of {', '.join(SPECTRUM_IDS)}, got {spectrum!r}"
-            )
-        self.spectrum = spectrum
-        d = _check_array("direction", [direction], (3,), 1)[0]
+        self.frequency = check_float("frequency", frequency, 0.0, 1.0e6)
+        self.bandwidth = check_float("bandwidth", bandwidth, 0.0, 8.0)
+        self.impulses = check_float("impulses", impulses, 0.0, 1024.0)
+        self.spectrum = check_choice("spectrum", spectrum, tuple(SPECTRUM_IDS))
+        d = check_array("direction", [direction], (3,), 1)[0]
         if np.linalg.norm(d) < 1e-12:
             raise ValueError("direction: must be a non-zero vector")
         self.direction = d / np.linalg.norm(d)
         self.angle = (
-            _finite_positive("angle", angle, 0.0, math.pi) if spectrum == "spread" else float(angle)
+            check_float("angle", angle, 0.0, math.pi) if spectrum == "spread" else float(angle)
         )
         if not math.isfinite(self.angle):
             raise ValueError("angle: must be finite")
-        self.truncation = _finite_positive("truncation", truncation, 0.0, 0.999)
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise ValueError(f"seed: must be an integer, got {seed!r}")
-        self.seed = int(seed)
-        self.band = _finite_positive("band", band, 0.0, 8.0)
+        self.truncation = check_float("truncation", truncation, 0.0, 0.999)
+        self.seed = check_seed(seed)
+        self.band = check_float("band", band, 0.0, 8.0)
         self.period = self._check_period(period)
 
         self.a = analytic.gaussian_width(self.frequency, self.bandwidth)
@@ -708,8 +686,7 @@ class GaborNoise:
         # along the normal of a flat support it reaches sqrt(q_max p) = r
         prm.slab_reach = math.sqrt(prm.q_max * prm.p) + 0.5 * float(np.linalg.norm(cell))
         prm.truncation = self.truncation
-        folded = (self.seed ^ (self.seed >> 32)) & 0xFFFFFFFF  # any Python int -> 32 bits
-        prm.seed = folded - (1 << 32) if folded >= (1 << 31) else folded
+        prm.seed = fold_seed(self.seed)
         self._params[dim] = prm
         return prm
 
@@ -732,22 +709,8 @@ class GaborNoise:
         -------
         values : (N,) float32
         """
-        if mode not in MODES:
-            raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
-        dim = 2 if mode == "planar" else 3
-        pts = _check_array("points", points, (dim,), None)
-        n = pts.shape[0]
-        if mode == "surface":
-            if normals is None:
-                raise ValueError("normals: required in surface mode")
-            nrm = _check_array("normals", normals, (3,), n)
-            if np.any(np.linalg.norm(nrm, axis=1) < 1e-12):
-                raise ValueError("normals: contains zero-length normals")
-        elif normals is not None:
-            _check_array("normals", normals, (3,), n)
-        fp = None
-        if footprint is not None:
-            fp = _check_array("footprint", footprint, (dim, 2), n)
+        pts, nrm, _, fp = check_inputs(points, normals, footprint, mode)
+        dim = pts.shape[1]
         dev = _runtime.resolve_device(device)
         vec = wp.vec2 if dim == 2 else wp.vec3
 
@@ -790,8 +753,7 @@ class GaborNoise:
         -------
         values : wp.array of float32 (N,)
         """
-        if mode not in MODES:
-            raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+        check_mode(mode)
         dev = _runtime.resolve_device(device)
         dim = 2 if mode == "planar" else 3
         n = points.shape[0]
@@ -853,8 +815,7 @@ class GaborNoise:
 
         `truncated` applies the energy the kernels lose by being cut at t.
         """
-        if mode not in MODES:
-            raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+        check_mode(mode)
         dim = 2 if mode == "planar" else 3
         if mode == "surface":
             v = analytic.sliced_variance(self.lam(3), self.a)

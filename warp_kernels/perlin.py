@@ -20,16 +20,8 @@ import numpy as np
 import warp as wp
 
 from . import _runtime, clamping
-from .fractal import (
-    check_mode,
-    check_octaves,
-    check_seed,
-    device_inputs,
-    fold_seed,
-    octave_variance_factor,
-    prepare_inputs,
-)
-from .gabor import _finite_positive
+from .args import check_float, check_mode, check_octaves, check_seed, fold_seed
+from .fractal import device_inputs, octave_variance_factor, prepare_inputs
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -114,7 +106,7 @@ class PerlinNoise:
         f_min: float = clamping.PERLIN_BAND[0],
         f_max: float = clamping.PERLIN_BAND[1],
     ):
-        self.frequency = _finite_positive("frequency", frequency, 0.0, 1.0e6)
+        self.frequency = check_float("frequency", frequency, 0.0, 1.0e6)
         self.seed = check_seed(seed)
         self.octaves, self.lacunarity, self.gain = check_octaves(octaves, lacunarity, gain)
         self.f_min, self.f_max = clamping.check_band(f_min, f_max)

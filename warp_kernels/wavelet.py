@@ -36,15 +36,8 @@ import numpy as np
 import warp as wp
 
 from . import _runtime, clamping
-from .fractal import (
-    check_mode,
-    check_octaves,
-    check_seed,
-    device_inputs,
-    octave_variance_factor,
-    prepare_inputs,
-)
-from .gabor import _finite_positive
+from .args import check_float, check_int, check_mode, check_octaves, check_seed
+from .fractal import device_inputs, octave_variance_factor, prepare_inputs
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -333,10 +326,9 @@ class WaveletNoise:
         f_min: float = clamping.WAVELET_BAND[0],
         f_max: float = clamping.WAVELET_BAND[1],
     ):
-        self.frequency = _finite_positive("frequency", frequency, 0.0, 1.0e6)
+        self.frequency = check_float("frequency", frequency, 0.0, 1.0e6)
         self.seed = check_seed(seed)
-        if isinstance(tile_size, bool) or not isinstance(tile_size, (int, np.integer)):
-            raise ValueError(f"tile_size: must be an integer, got {tile_size!r}")
+        check_int("tile_size", tile_size)
         if tile_size < 8 or tile_size > MAX_TILE or tile_size % 2:
             raise ValueError(f"tile_size: must be even and in [8, {MAX_TILE}], got {tile_size}")
         self.tile_size = int(tile_size)
