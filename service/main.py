@@ -20,7 +20,7 @@ from fastapi.openapi.utils import get_openapi
 import warp_kernels
 from warp_kernels import bake, gabor, raycast
 
-from . import __version__, evaluate, problems
+from . import __version__, noise_build, problems
 from .config import Settings
 from .config import settings as default_settings
 from .jobs import JobStore
@@ -44,8 +44,8 @@ def warm_up(device: str) -> None:
     gabor.load(device)
     raycast.load(device)
     bake.load(device)
-    for kind in evaluate.available_types():
-        module = sys.modules.get(evaluate.noise_class(kind).__module__)
+    for kind in noise_build.available_types():
+        module = sys.modules.get(noise_build.noise_class(kind).__module__)
         if module is not None and module is not gabor and callable(getattr(module, "load", None)):
             module.load(device)
     rng = np.random.default_rng(0)
@@ -97,7 +97,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "Noise values at points and mesh vertices, planar textures, analytic spectra, "
             "renders and baked textures of uploaded meshes (long ones as jobs). "
             "Errors are RFC 9457 problem+json bodies naming the field. Noise types available "
-            "on this build: " + ", ".join(evaluate.available_types()) + "."
+            "on this build: " + ", ".join(noise_build.available_types()) + "."
         ),
         lifespan=lifespan,
     )

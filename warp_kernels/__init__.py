@@ -4,6 +4,8 @@ from . import analytic
 from ._runtime import resolve_device
 from .fractal import Fractal
 from .gabor import MODES, GaborNoise
+from .mapping import MappedNoise
+from .noise import Noise
 from .perlin import PerlinNoise
 from .wavelet import WaveletNoise
 
@@ -11,6 +13,8 @@ __all__ = [
     "Fractal",
     "GaborNoise",
     "MODES",
+    "MappedNoise",
+    "Noise",
     "PerlinNoise",
     "WaveletNoise",
     "analytic",

@@ -31,7 +31,8 @@ import numpy as np
 import warp as wp
 
 from . import _runtime
-from .raycast import check_mesh, check_noise
+from .noise import check_noise
+from .raycast import check_mesh
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -316,7 +317,8 @@ def bake(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    noise : GaborNoise, Fractal, PerlinNoise, WaveletNoise (anything with evaluate/variance)
+    noise : a `warp_kernels.noise.Noise` (GaborNoise, Fractal, PerlinNoise, WaveletNoise,
+        MappedNoise)
     resolution : texels per side R
     mode : {"solid", "surface"}; surface uses `vertex_normals` (else face normals)
     uvs : (V, 2) float, optional; None unwraps the mesh with xatlas

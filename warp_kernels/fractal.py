@@ -11,14 +11,26 @@ with the octave; the octave's kernel width does).
 Octaves get independent seeds, so the variance of the sum is sum_k gain^(2k) var_k: that
 is what `Fractal.variance` returns, and what tests hold the evaluated sums to.
 
+`Fractal.launch` sums the octaves on the device: each octave's launch writes float32
+values, which are accumulated in float64 with weight gain^k and rounded once, the same
+arithmetic as `evaluate`'s numpy sum.
+
 This module also holds the argument checks the baseline noises share with `GaborNoise`.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import sys
 
+import numpy as np
+import warp as wp
+
+from . import _runtime
 from .gabor import MODES, GaborNoise, _check_array, _finite_positive
+from .noise import check_noise, no_spectrum
+
+# no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
+wp.set_module_options({"enable_backward": False})
 
 MAX_OCTAVES = 16
 
@@ -95,6 +107,37 @@ def prepare_inputs(points, normals, footprint, mode: str):
 
 
 # ---------------------------------------------------------------------------------------
+# kernels
+
+
+@wp.kernel
+def fractal_accumulate_kernel(
+    octave_value: wp.array(dtype=wp.float32),
+    weight: wp.float64,
+    # outputs
+    total: wp.array(dtype=wp.float64),
+):
+    # total += gain^k v_k in float64, as evaluate's numpy sum
+    tid = wp.tid()
+    total[tid] = total[tid] + wp.float64(octave_value[tid]) * weight
+
+
+@wp.kernel
+def fractal_round_kernel(
+    total: wp.array(dtype=wp.float64),
+    # outputs
+    values: wp.array(dtype=wp.float32),
+):
+    tid = wp.tid()
+    values[tid] = wp.float32(total[tid])
+
+
+def load(device=None) -> None:
+    """Compile and load the octave-sum kernels once for `device`."""
+    _runtime.load_modules([sys.modules[__name__]], _runtime.resolve_device(device))
+
+
+# ---------------------------------------------------------------------------------------
 # the wrapper
 
 
@@ -104,7 +147,6 @@ def device_inputs(pts, nrm, fp, device: str) -> list:
     An absent input (None) becomes a length-1 placeholder, which `_runtime.launch_points`
     passes to every CPU chunk unsliced.
     """
-    import warp as wp
 
     def put(arr):
         return wp.array(np.ascontiguousarray(arr, dtype=np.float32), dtype=wp.vec3, device=device)
@@ -190,6 +232,8 @@ class Fractal:
         self.layers = [
             make(self.frequency * self.lacunarity**k, self.seed + k) for k in range(self.octaves)
         ]
+        for layer in self.layers:
+            check_noise(layer)
 
     def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
         """Octave sum at points: same arguments and result as `GaborNoise.evaluate`."""
@@ -200,12 +244,54 @@ class Fractal:
             total = total + v.astype(np.float64) * self.gain**k
         return np.asarray(total, dtype=np.float32)
 
-    def variance(self, mode: str = "solid", **kwargs) -> float:
+    def launch(
+        self,
+        points,
+        normals=None,
+        footprint_u=None,
+        footprint_v=None,
+        mode: str = "solid",
+        values=None,
+        device=None,
+    ):
+        """Octave sum on device arrays (as `GaborNoise.launch`), summed on the device."""
+        check_mode(mode)
+        dev = _runtime.resolve_device(device)
+        n = points.shape[0]
+        if values is None:
+            values = wp.empty(n, dtype=wp.float32, device=dev)
+        if n == 0:
+            return values
+        load(dev)
+        total = wp.zeros(n, dtype=wp.float64, device=dev)
+        octave = wp.empty(n, dtype=wp.float32, device=dev)
+        for k, layer in enumerate(self.layers):
+            layer.launch(points, normals, footprint_u, footprint_v, mode, octave, dev)
+            weight = wp.float64(self.gain**k)
+            _runtime.launch_points(fractal_accumulate_kernel, n, [octave], [weight], [total], dev)
+        _runtime.launch_points(fractal_round_kernel, n, [total], [], [values], dev)
+        return values
+
+    def variance(self, mode: str = "solid", truncated: bool = False) -> float:
         """sum_k gain^(2k) var_k: the octaves are independent (their seeds differ)."""
         check_mode(mode)
         return float(
             sum(
-                self.gain ** (2 * k) * layer.variance(mode=mode, **kwargs)
+                self.gain ** (2 * k) * layer.variance(mode=mode, truncated=truncated)
                 for k, layer in enumerate(self.layers)
             )
         )
+
+    def has_spectrum(self) -> bool:
+        return all(layer.has_spectrum() for layer in self.layers)
+
+    def power_spectrum(self, xi) -> np.ndarray:
+        """sum_k gain^(2k) S_k(xi): independent octaves add their spectra."""
+        if not self.has_spectrum():
+            raise no_spectrum(self)
+        xi = np.atleast_2d(np.asarray(xi, dtype=np.float64))
+        total = np.zeros(len(xi))
+        for k, layer in enumerate(self.layers):
+            w = self.gain**k
+            total += w * w * layer.power_spectrum(xi)
+        return total

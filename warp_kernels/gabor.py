@@ -920,6 +920,9 @@ class GaborNoise:
             v = analytic.noise_variance(self.lam(dim), self.a, dim)
         return v * (analytic.truncation_loss(self.truncation, dim) if truncated else 1.0)
 
+    def has_spectrum(self) -> bool:
+        return True
+
     def power_spectrum(self, xi) -> np.ndarray:
         """Analytic S(xi) (Eqns 9, 12) at frequencies xi (M, n): n = 2 planar, 3 solid."""
         xi = np.atleast_2d(np.asarray(xi, dtype=np.float64))

@@ -19,7 +19,7 @@ import sys
 import numpy as np
 import warp as wp
 
-from . import _runtime, clamping
+from . import _runtime, clamping, mapping
 from .fractal import (
     check_mode,
     check_octaves,
@@ -30,6 +30,7 @@ from .fractal import (
     prepare_inputs,
 )
 from .gabor import _finite_positive
+from .noise import no_spectrum
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -162,18 +163,47 @@ class PerlinNoise:
         """
         pts, _, fp = prepare_inputs(points, normals, footprint, mode)
         dev = _runtime.resolve_device(device)
-        n = pts.shape[0]
-        values = wp.empty(n, dtype=wp.float32, device=dev)
-        if n == 0:
-            return values.numpy()
-
+        if pts.shape[0] == 0:
+            return np.zeros(0, dtype=np.float32)
         points_d, _, fu, fv = device_inputs(pts, None, fp, dev)
-        load(dev)
-        shared = [int(fp is not None), int(mode == "planar"), self.params()]
-        _runtime.launch_points(perlin_kernel, n, [points_d, fu, fv], shared, [values], dev)
-        return values.numpy()
+        if fp is None:
+            fu = fv = None
+        return self.launch(points_d, None, fu, fv, mode, device=dev).numpy()
 
-    def variance(self, mode: str = "solid") -> float:
+    def launch(
+        self,
+        points,
+        normals=None,
+        footprint_u=None,
+        footprint_v=None,
+        mode: str = "solid",
+        values=None,
+        device=None,
+    ):
+        """Noise values on device arrays (`warp_kernels.noise.Noise.launch`).
+
+        Planar points and footprints may be vec2 (lifted to z = 0 on the device) or vec3;
+        normals are not read (the surface noise is the solid one at the surface points).
+        """
+        check_mode(mode)
+        dev = _runtime.resolve_device(device)
+        n = points.shape[0]
+        if values is None:
+            values = wp.empty(n, dtype=wp.float32, device=dev)
+        if n == 0:
+            return values
+        points = mapping.lift3(points, dev)
+        filtered = int(footprint_u is not None)
+        if filtered:
+            fu, fv = mapping.lift3(footprint_u, dev), mapping.lift3(footprint_v, dev)
+        else:
+            fu = fv = wp.zeros(1, dtype=wp.vec3, device=dev)  # placeholders
+        load(dev)
+        shared = [filtered, int(mode == "planar"), self.params()]
+        _runtime.launch_points(perlin_kernel, n, [points, fu, fv], shared, [values], dev)
+        return values
+
+    def variance(self, mode: str = "solid", truncated: bool = False) -> float:
         """Variance of the unclamped noise (all octaves), measured once per dimension.
 
         Perlin noise has no simple closed form, so one octave is sampled at
@@ -181,6 +211,7 @@ class PerlinNoise:
         field; the same for every Warp device up to rounding), and the octave sum's
         variance is sum_k gain^(2k) times it (the octaves' fields are independent).
         Surface mode slices the solid noise, whose pointwise variance it shares.
+        Perlin noise is not truncated: `truncated` changes nothing.
         """
         planar = check_mode(mode) == "planar"
         if planar not in self._variance:
@@ -190,6 +221,12 @@ class PerlinNoise:
             v = one.evaluate(pts, mode="planar" if planar else "solid", device="cpu")
             self._variance[planar] = float(np.var(v.astype(np.float64)))
         return self._variance[planar] * octave_variance_factor(self.octaves, self.gain)
+
+    def has_spectrum(self) -> bool:
+        return False
+
+    def power_spectrum(self, xi) -> np.ndarray:
+        raise no_spectrum(self)
 
 
 def load(device=None) -> None:

@@ -11,7 +11,8 @@ derivative of that same construction,
 with (do, dd) the offset ray minus the ray, which is what the finite difference tends to
 and is exact for a plane. The pixel filter is a Gaussian of sigma 0.5 pixel, so the noise
 footprint is J = 0.5 [dp/dx, dp/dy] (columns = 1-sigma axes, Sigma_f = J J^T), handed to
-`GaborNoise.evaluate(footprint=J)`, which filters each kernel analytically (Eqn 16).
+the noise's `launch` (`warp_kernels.noise.Noise`); Gabor noise filters each kernel
+analytically with it (Eqn 16).
 
 With spp > 1 the film positions are drawn from a Gaussian around the pixel centre. For the
 unfiltered noise that Gaussian is the whole pixel filter (sigma 0.5 px), so the average
@@ -23,7 +24,6 @@ samples refine silhouettes.
 
 from __future__ import annotations
 
-import inspect
 import math
 import sys
 import time
@@ -35,7 +35,7 @@ import warp as wp
 
 from . import _runtime
 from .camera import Camera, CameraParams, camera_ray_direction, frame_mesh
-from .gabor import GaborNoise
+from .noise import check_noise
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -374,11 +374,11 @@ def ray_shade_kernel(
 
 
 def load(device=None) -> None:
-    """Compile and load the ray kernels (and the noise's) once for `device`."""
-    from . import gabor
+    """Compile and load the ray kernels (and the noises') once for `device`."""
+    from . import fractal, gabor, mapping, perlin, wavelet
 
     dev = _runtime.resolve_device(device)
-    _runtime.load_modules([sys.modules[__name__], gabor], dev)
+    _runtime.load_modules([sys.modules[__name__], gabor, fractal, mapping, perlin, wavelet], dev)
 
 
 def colorize(values, sigma: float, colormap: Colormap | None = None) -> np.ndarray:
@@ -393,21 +393,9 @@ def colorize(values, sigma: float, colormap: Colormap | None = None) -> np.ndarr
 
 
 def noise_sigma(noise, mode: str) -> float:
-    """The standard deviation of the unfiltered noise of a render mode (Gabor noise's is
-    analytic, with its truncation loss; other noise objects say theirs)."""
-    if "truncated" in inspect.signature(noise.variance).parameters:
-        return math.sqrt(noise.variance(NOISE_MODE[mode], truncated=True))
-    return math.sqrt(noise.variance(NOISE_MODE[mode]))
-
-
-def check_noise(noise) -> None:
-    """Any noise object of the core's shape: GaborNoise, Fractal, PerlinNoise, WaveletNoise
-    or a wrapper with the same `evaluate(points, normals, footprint, mode, device)` and
-    `variance(mode)`."""
-    if not (
-        callable(getattr(noise, "evaluate", None)) and callable(getattr(noise, "variance", None))
-    ):
-        raise ValueError("noise: expected a noise object with evaluate() and variance()")
+    """The standard deviation of the unfiltered noise of a render mode, with the truncation
+    loss of Gabor kernels (`Noise.variance(mode, truncated=True)`)."""
+    return math.sqrt(noise.variance(NOISE_MODE[mode], truncated=True))
 
 
 def _as_array(name: str, value, tail: int, dtype=np.float64) -> np.ndarray:
@@ -572,7 +560,8 @@ def render(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    noise : GaborNoise, Fractal, PerlinNoise, WaveletNoise (anything with evaluate/variance)
+    noise : a `warp_kernels.noise.Noise` (GaborNoise, Fractal, PerlinNoise, WaveletNoise,
+        MappedNoise), evaluated on the device through its `launch`
     camera : Camera, optional; None frames the mesh's bounding box (`camera.frame_mesh`)
     mode : {"surface", "solid", "uv"}; "uv" needs `uvs` and evaluates planar noise in uv
     spp : samples per pixel (Gaussian film positions; see the module docstring)
@@ -824,9 +813,12 @@ def footprints(ctx: dict, mode: str, sigma_px: float = PIXEL_SIGMA) -> np.ndarra
     return sigma_px * np.stack([ctx["dpdx"], ctx["dpdy"]], axis=-1)
 
 
-def _shade_values_device(noise, mode, ctx, filtered, sigma_px, dev):
-    """As _shade_values, on the GPU: hits compacted, evaluated and scattered on the device,
-    so no per-pixel array crosses to the host (one 4-byte count does)."""
+def _shade_values(noise, mode, ctx, filtered, sigma_px, dev):
+    """Noise values at the hits of one pass, scattered back to a per-pixel Warp array.
+
+    Hits are compacted, evaluated through the noise's `launch` and scattered on the
+    device, so no per-pixel array crosses to the host (one 4-byte count does).
+    """
     n = ctx["mask"].shape[0]
     slot = wp.empty(n, dtype=wp.int32, device=dev)
     wp.utils.array_scan(ctx["mask"], slot, inclusive=False)
@@ -860,28 +852,6 @@ def _shade_values_device(noise, mode, ctx, filtered, sigma_px, dev):
     return full
 
 
-def _shade_values(noise, mode, ctx, filtered, sigma_px, dev):
-    """Noise values at the hits of one pass, scattered back to a per-pixel Warp array."""
-    if not dev.startswith("cpu") and isinstance(noise, GaborNoise):
-        return _shade_values_device(noise, mode, ctx, filtered, sigma_px, dev)
-    mask = ctx["mask"].numpy().astype(bool)
-    idx = np.flatnonzero(mask)
-    full = np.zeros(mask.shape[0], dtype=np.float32)
-    if len(idx):
-        # copy back only what this mode's noise reads
-        keys = {"uv": ("uv", "duvdx", "duvdy"), "solid": ("p", "dpdx", "dpdy")}
-        hit = {k: ctx[k].numpy()[idx] for k in keys.get(mode, ("p", "n", "dpdx", "dpdy"))}
-        fp = footprints(hit, mode, sigma_px) if filtered else None
-        if mode == "uv":
-            v = noise.evaluate(hit["uv"], footprint=fp, mode="planar", device=dev)
-        elif mode == "solid":
-            v = noise.evaluate(hit["p"], footprint=fp, mode="solid", device=dev)
-        else:
-            v = noise.evaluate(hit["p"], hit["n"], footprint=fp, mode="surface", device=dev)
-        full[idx] = v
-    return wp.array(full, dtype=wp.float32, device=dev)
-
-
 __all__ = [
     "Colormap",
     "Light",
@@ -896,5 +866,4 @@ __all__ = [
     "render",
     "render_mesh",
     "texture_context",
-    "check_noise",
 ]

@@ -35,7 +35,7 @@ import sys
 import numpy as np
 import warp as wp
 
-from . import _runtime, clamping
+from . import _runtime, clamping, mapping
 from .fractal import (
     check_mode,
     check_octaves,
@@ -45,6 +45,7 @@ from .fractal import (
     prepare_inputs,
 )
 from .gabor import _finite_positive
+from .noise import no_spectrum
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -405,18 +406,56 @@ class WaveletNoise:
         values = wp.empty(n, dtype=wp.float32, device=dev)
         if n == 0:
             return values.numpy()
+        self._launch(*device_inputs(pts, nrm, fp, dev), int(fp is not None), mode, values, dev)
+        return values.numpy()
 
-        per_point = device_inputs(pts, nrm, fp, dev)
+    def launch(
+        self,
+        points,
+        normals=None,
+        footprint_u=None,
+        footprint_v=None,
+        mode: str = "solid",
+        values=None,
+        device=None,
+    ):
+        """Noise values on device arrays (`warp_kernels.noise.Noise.launch`).
+
+        Planar points and footprints may be vec2 (lifted to z = 0 on the device) or vec3;
+        surface-mode normals are normalised in float64 first, as `evaluate` does.
+        """
+        check_mode(mode)
+        dev = _runtime.resolve_device(device)
+        n = points.shape[0]
+        if values is None:
+            values = wp.empty(n, dtype=wp.float32, device=dev)
+        if n == 0:
+            return values
+        placeholder = wp.zeros(1, dtype=wp.vec3, device=dev)
+        if mode == "surface":
+            if normals is None:
+                raise ValueError("normals: required in surface mode")
+            normals = mapping.unit_normals(normals, dev)
+        else:
+            normals = placeholder
+        filtered = int(footprint_u is not None)
+        fu = mapping.lift3(footprint_u, dev) if filtered else placeholder
+        fv = mapping.lift3(footprint_v, dev) if filtered else placeholder
+        self._launch(mapping.lift3(points, dev), normals, fu, fv, filtered, mode, values, dev)
+        return values
+
+    def _launch(self, points, normals, fu, fv, filtered: int, mode: str, values, dev: str):
         mode_id = {"planar": 0, "solid": 1, "surface": 2}[mode]
         tile = self._device_tile(mode == "planar", dev)
         load(dev)
         # the tile is shared by every point: not sliced per CPU chunk
-        shared = [tile, int(fp is not None), mode_id, self.params()]
-        _runtime.launch_points(wavelet_kernel, n, per_point, shared, [values], dev)
-        return values.numpy()
+        shared = [tile, filtered, mode_id, self.params()]
+        per_point = [points, normals, fu, fv]
+        _runtime.launch_points(wavelet_kernel, points.shape[0], per_point, shared, [values], dev)
 
-    def variance(self, mode: str = "solid") -> float:
-        """Variance of the unclamped noise (all octaves).
+    def variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        """Variance of the unclamped noise (all octaves; nothing is truncated: `truncated`
+        changes nothing).
 
         Solid and planar: exact over the tile's period (`tile_variance`). Surface (the
         projected noise): measured once on VARIANCE_SAMPLES random points and normals
@@ -438,6 +477,12 @@ class WaveletNoise:
                 self._surface_variance = float(np.var(vals.astype(np.float64)))
             v = self._surface_variance
         return v * octave_variance_factor(self.octaves, self.gain)
+
+    def has_spectrum(self) -> bool:
+        return False
+
+    def power_spectrum(self, xi) -> np.ndarray:
+        raise no_spectrum(self)
 
 
 def load(device=None) -> None:

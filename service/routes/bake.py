@@ -11,7 +11,7 @@ from fastapi.responses import Response
 
 from warp_kernels import bake as baking
 
-from .. import evaluate, formats
+from .. import evaluate, formats, noise_build
 from ..jobs import Outcome
 from ..problems import Problem
 from ..schemas import BAKE_FORMATS, BakeParams
@@ -53,7 +53,7 @@ async def bake_texture(request: Request) -> Response:
     out_format = (
         "glb" if formats.wants(request.headers.get("accept"), formats.GLB) else params.format
     )
-    noise = evaluate.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
+    noise = noise_build.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     res = params.resolution
     texels = res * res
     check_count(texels, cfg.max_image_pixels, "resolution", "texels")

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from .. import __version__, evaluate
+from .. import __version__, noise_build
 from ..problems import problem_response
 from ..schemas import BAKE_FORMATS, RENDER_FORMATS
 from ._common import state
@@ -52,7 +52,7 @@ async def get_info(request: Request) -> dict:
         "devices": [st.device],
         "ready": st.scheduler.ready.is_set(),
         "limits": {**st.settings.limits(), "chunk_points": st.chunk},
-        "noise_types": evaluate.available_types(),
+        "noise_types": noise_build.available_types(),
         "modes": ["planar", "solid", "surface"],
         "mesh_formats": ["obj", "ply", "stl", "off", "glb"],
         "image_formats": ["png", "exr", "tiff"],

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import Response
 from starlette.datastructures import UploadFile
 
-from .. import evaluate, formats
+from .. import evaluate, formats, noise_build
 from ..problems import Problem
 from ..schemas import MeshParams, PointsParams, PointsRequest, ValuesResponse
 from ._common import (
@@ -163,7 +163,7 @@ async def evaluate_points(request: Request) -> Response:
         raise Problem(422, "normals: required in surface mode", field="normals")
     if footprint is not None:
         check_array(footprint, "footprint", (dim, 2), n)
-    noise = evaluate.build(
+    noise = noise_build.build(
         params.noise,
         dim,
         max_octaves=st.settings.max_octaves,
@@ -208,7 +208,7 @@ async def evaluate_mesh(request: Request) -> Response:
     """Noise at a mesh's vertices (with their normals in surface mode), values or mesh back."""
     st = state(request)
     params, fmt, data = await mesh_upload(request, MeshParams)
-    noise = evaluate.build(
+    noise = noise_build.build(
         params.noise, 3, max_octaves=st.settings.max_octaves, max_impulses=st.settings.max_impulses
     )
     vertices, normals, faces = await asyncio.to_thread(

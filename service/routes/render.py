@@ -11,7 +11,7 @@ from fastapi.responses import Response
 from warp_kernels import raycast
 from warp_kernels.camera import Camera, frame_mesh
 
-from .. import evaluate, formats
+from .. import formats, noise_build
 from ..jobs import Outcome
 from ..problems import Problem
 from ..schemas import RENDER_FORMATS, CameraParams, JobStatus, RenderParams
@@ -110,7 +110,7 @@ async def render_mesh(request: Request) -> Response:
     st = state(request)
     cfg = st.settings
     params, fmt, data = await mesh_upload(request, RenderParams, RENDER_FORMATS)
-    noise = evaluate.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
+    noise = noise_build.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     t0 = time.perf_counter()
     mesh = await asyncio.to_thread(formats.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
     vertices, faces, normals, uvs = checked_mesh(mesh)

@@ -6,7 +6,7 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 
-from .. import evaluate, formats
+from .. import evaluate, formats, noise_build
 from ..problems import Problem
 from ..schemas import SpectrumRequest, SpectrumResponse
 from ._common import check_count, check_format, json_body, schema_ref, state, validate
@@ -18,7 +18,7 @@ router = APIRouter(prefix="/v1", tags=["spectrum"])
 SPECTRUM_CHUNK = 1024
 
 
-def spectrum_grid(req: SpectrumRequest, noise: evaluate.Composed, cancel=None):
+def spectrum_grid(req: SpectrumRequest, noise: noise_build.BuiltNoise, cancel=None):
     """(axis (size,), power (size, size) [row = xi_y, column = xi_x]) of the noise.
 
     Evaluated in chunks of grid points, so that memory stays bounded and a timed-out
@@ -74,7 +74,7 @@ async def analyse_spectrum(request: Request) -> Response:
     req = validate(SpectrumRequest, data)
     check_count(req.size, st.settings.max_spectrum_size, "size", "grid points per side")
     dim = 2 if req.mode == "planar" else 3
-    noise = evaluate.build(
+    noise = noise_build.build(
         req.noise, dim, max_octaves=st.settings.max_octaves, max_impulses=st.settings.max_impulses
     )
     if not noise.has_spectrum():

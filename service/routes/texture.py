@@ -6,7 +6,7 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
-from .. import evaluate, formats
+from .. import evaluate, formats, noise_build
 from ..problems import Problem
 from ..schemas import TextureRequest
 from ._common import check_count, check_format, json_body, schema_ref, state, validate
@@ -97,8 +97,8 @@ async def render_texture(request: Request) -> Response:
     req = validate(TextureRequest, data)
     n = req.width * req.height
     check_count(n, st.settings.max_image_pixels, "width", "pixels")
-    period = tile_period(req, evaluate.affine(req.noise.transform, 2)) if req.tileable else None
-    noise = evaluate.build(
+    period = tile_period(req, noise_build.affine(req.noise.transform, 2)) if req.tileable else None
+    noise = noise_build.build(
         req.noise,
         2,
         period=period,
