@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
@@ -104,6 +104,28 @@ def launch_points(
             outputs=[o[start:stop] for o in outputs],
             device=device,
         )
+
+    size = max(256, min(CPU_CHUNK, -(-n // (4 * cpu_threads()))))
+    futures = [_executor().submit(run, s, min(n, s + size)) for s in range(0, n, size)]
+    for f in futures:
+        f.result()
+
+
+def launch_split(kernel, n: int, args: Callable[[int, int], tuple], device: str) -> None:
+    """As `launch_points`, for arguments slicing cannot reach (structs of per-point arrays):
+    args(start, stop) returns the (inputs, outputs) of points start..stop."""
+    if n == 0:
+        return
+    if not device.startswith("cpu") or n <= CPU_CHUNK:
+        inputs, outputs = args(0, n)
+        wp.launch(kernel, dim=n, inputs=inputs, outputs=outputs, device=device)
+        if not device.startswith("cpu"):
+            wp.synchronize_device(device)
+        return
+
+    def run(start: int, stop: int) -> None:
+        inputs, outputs = args(start, stop)
+        wp.launch(kernel, dim=stop - start, inputs=inputs, outputs=outputs, device=device)
 
     size = max(256, min(CPU_CHUNK, -(-n // (4 * cpu_threads()))))
     futures = [_executor().submit(run, s, min(n, s + size)) for s in range(0, n, size)]

@@ -31,8 +31,8 @@ import numpy as np
 import warp as wp
 
 from . import _runtime
+from .mesh import check_mesh
 from .noise import check_noise
-from .raycast import check_mesh
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})

@@ -1,0 +1,257 @@
+"""Renders of a mesh wearing noise: the stages of `raycast` put together (pbrt-v4's
+integrator loop over camera, sampler, intersection and texture).
+
+Per tile of whole rows and per sample: film positions (`film`), rays cast to texture
+contexts (`raycast`), the hits compacted and handed to the noise's `launch` with their
+footprints J = sigma [dp/dx, dp/dy] (`warp_kernels.noise.Noise`; Gabor noise filters each
+kernel analytically with it, Eqn 16), and one sample shaded into the pixel sums
+(`shading`). The sums are resolved on the device; a `RenderResult` copies an image to the
+host only when it is read, and `rgb8()` copies only the 8-bit colour.
+
+With spp > 1 the film positions are drawn from a Gaussian around the pixel centre. For the
+unfiltered noise that Gaussian is the whole pixel filter (sigma 0.5 px), so the average
+converges to the 1-sample filtered render. Filtered samples split it: positions with sigma
+0.5/sqrt(2) and each sample filtered with 0.5/sqrt(2), whose convolution is again the
+sigma 0.5 filter, so every (spp, filtered) pair converges to the same image while more
+samples refine silhouettes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+import warp as wp
+
+from . import _runtime, raycast
+from .camera import Camera, frame_mesh
+from .film import PIXEL_SIGMA, film_positions
+from .interaction import TextureContext, context_empty
+from .mesh import RayMesh
+from .noise import check_noise
+from .raycast import MAX_SPP, _check_spp
+from .shading import (
+    Colormap,
+    Light,
+    PixelSums,
+    _check_rgb,
+    pixel_sums,
+    quantize8,
+    resolve,
+    shade,
+    shading,
+    sums_slice,
+)
+
+MODES = ("surface", "solid", "uv")
+NOISE_MODE = {"surface": "surface", "solid": "solid", "uv": "planar"}
+
+
+class RenderResult:
+    """One render. Background pixels: color = background, value 0, depth inf, normal 0.
+
+    color : (H, W, 3) float32, linear in [0, 1] for colormaps in [0, 1]
+    value : (H, W) float32, raw noise value (mean over the samples that hit)
+    depth : (H, W) float32, camera-space z of the hit (distance along the view axis)
+    normal : (H, W, 3) float32, world-space shading normal facing the camera
+    mask : (H, W) float32, fraction of samples that hit the mesh
+    timings : seconds per stage: bvh_build, ray_cast, noise, shade (resolve included), total
+    camera : the camera used (the automatic one when none was given)
+
+    The images stay on the render's device until read: each is copied to the host on its
+    first access, so a PNG needs only `rgb8()` and the AOVs move only when asked for.
+    """
+
+    def __init__(self, film: PixelSums, images: dict, width: int, height: int, timings, camera):
+        self._device = {"color": film.color, **images}
+        self._host: dict[str, np.ndarray] = {}
+        self._shape = (height, width)
+        self.timings = timings
+        self.camera = camera
+
+    def _image(self, name: str) -> np.ndarray:
+        if name not in self._host:
+            arr = self._device[name].numpy()
+            self._host[name] = arr.reshape(*self._shape, *arr.shape[1:])
+        return self._host[name]
+
+    color = property(lambda self: self._image("color"))
+    value = property(lambda self: self._image("value"))
+    depth = property(lambda self: self._image("depth"))
+    normal = property(lambda self: self._image("normal"))
+    mask = property(lambda self: self._image("mask"))
+
+    def rgb8(self) -> np.ndarray:
+        """(H, W, 3) uint8: round(clamp(color, 0, 1) 255), quantised on the device."""
+        color = self._device["color"]
+        return quantize8(color, str(color.device)).numpy().reshape(*self._shape, 3)
+
+
+def load(device=None) -> None:
+    """Compile and load every render stage's kernels (and the noises') once for `device`."""
+    from . import film, fractal, gabor, mapping, perlin, shading, wavelet
+
+    dev = _runtime.resolve_device(device)
+    modules = [raycast, film, shading, gabor, fractal, mapping, perlin, wavelet]
+    _runtime.load_modules(modules, dev)
+
+
+def noise_sigma(noise, mode: str) -> float:
+    """The standard deviation of the unfiltered noise of a render mode, with the truncation
+    loss of Gabor kernels (`Noise.variance(mode, truncated=True)`)."""
+    return math.sqrt(noise.variance(NOISE_MODE[mode], truncated=True))
+
+
+def render(
+    vertices,
+    faces,
+    noise,
+    camera: Camera | None = None,
+    mode: str = "surface",
+    spp: int = 1,
+    colormap: Colormap | None = None,
+    light: Light | None = None,
+    background=(1.0, 1.0, 1.0),
+    vertex_normals=None,
+    uvs=None,
+    filtered: bool = True,
+    device=None,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> RenderResult:
+    """Render a mesh wearing Gabor noise: builds the BVH, then `render_mesh`.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    noise : a `warp_kernels.noise.Noise` (GaborNoise, Fractal, PerlinNoise, WaveletNoise,
+        MappedNoise), evaluated on the device through its `launch`
+    camera : Camera, optional; None frames the mesh's bounding box (`camera.frame_mesh`)
+    mode : {"surface", "solid", "uv"}; "uv" needs `uvs` and evaluates planar noise in uv
+    spp : samples per pixel (Gaussian film positions; see the module docstring)
+    vertex_normals : (V, 3) float, optional: smooth shading normals
+    uvs : (V, 2) float, optional: texture coordinates
+    filtered : False evaluates the unfiltered noise (A/B comparisons)
+    progress : called as progress(done, total) after each tile pass; raise from it to cancel
+
+    Returns
+    -------
+    RenderResult (color (H, W, 3), value, depth, mask (H, W), normal (H, W, 3), timings)
+    """
+    mesh = RayMesh(vertices, faces, vertex_normals, uvs, device=device)
+    result = render_mesh(
+        mesh, noise, camera, mode, spp, colormap, light, background, filtered, seed, progress
+    )
+    result.timings["bvh_build"] = mesh.build_seconds
+    result.timings["total"] += mesh.build_seconds
+    return result
+
+
+def render_mesh(
+    mesh: RayMesh,
+    noise,
+    camera: Camera | None = None,
+    mode: str = "surface",
+    spp: int = 1,
+    colormap: Colormap | None = None,
+    light: Light | None = None,
+    background=(1.0, 1.0, 1.0),
+    filtered: bool = True,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+    tile_pixels: int | None = None,
+) -> RenderResult:
+    """Render an already built `RayMesh` (arguments as in `render`)."""
+    if mode not in MODES:
+        raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    if mode == "uv" and not mesh.has_uvs:
+        raise ValueError("uvs: mode 'uv' needs texture coordinates")
+    check_noise(noise)
+    spp = _check_spp(spp)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed: must be an integer, got {seed!r}")
+    cam = camera if camera is not None else frame_mesh(mesh.vertices_np)
+    if not isinstance(cam, Camera):
+        raise ValueError("camera: expected a Camera")
+    cm = colormap if colormap is not None else Colormap()
+    lt = light if light is not None else Light()
+    bg = _check_rgb("background", background)
+    dev = mesh.device
+    load(dev)
+
+    t_start = time.perf_counter()
+    timings = {"bvh_build": 0.0, "ray_cast": 0.0, "noise": 0.0, "shade": 0.0}
+    width, height = cam.width, cam.height
+    n_pix = width * height
+    if tile_pixels is None:
+        tile_pixels = n_pix if not dev.startswith("cpu") else 1 << 18
+    tile_pixels = max(width, (tile_pixels // width) * width)  # whole rows
+    # filtered samples split the pixel filter between positions and footprints
+    split = filtered and spp > 1
+    pos_sigma = PIXEL_SIGMA / math.sqrt(2.0) if split else PIXEL_SIGMA
+    fp_sigma = PIXEL_SIGMA / math.sqrt(2.0) if split else PIXEL_SIGMA
+    sh = shading(cm, lt, bg, noise_sigma(noise, mode), spp, dev)
+    cam_params = cam.params()
+    film = pixel_sums(n_pix, dev)
+    tiles = range(0, n_pix, tile_pixels)
+    total_passes, done = len(tiles) * spp, 0
+    for first in tiles:
+        stop = min(n_pix, first + tile_pixels)
+        tile = sums_slice(film, first, stop)
+        ctx = context_empty(stop - first, dev)
+        for s in range(spp):
+            t0 = time.perf_counter()
+            p_film = film_positions(cam, first, stop - first, s, spp, pos_sigma, seed, dev)
+            raycast.cast(mesh.geometry, cam_params, p_film, ctx, dev)
+            t1 = time.perf_counter()
+            values = noise_at_hits(noise, mode, ctx, filtered, fp_sigma, dev)
+            t2 = time.perf_counter()
+            shade(ctx, values, sh, tile, dev)
+            t3 = time.perf_counter()
+            timings["ray_cast"] += t1 - t0
+            timings["noise"] += t2 - t1
+            timings["shade"] += t3 - t2
+            done += 1
+            if progress is not None:
+                progress(done, total_passes)
+
+    t0 = time.perf_counter()
+    images = resolve(film, spp, dev)
+    wp.synchronize_device(dev)
+    timings["shade"] += time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+    return RenderResult(film, images, width, height, timings, cam)
+
+
+def noise_at_hits(noise, mode: str, ctx: TextureContext, filtered: bool, sigma_px: float, dev):
+    """Noise values at the hits of one pass, scattered back to a per-pixel Warp array.
+
+    Hits are compacted (`raycast.gather_hits`), evaluated through the noise's `launch` and
+    scattered on the device, so no per-pixel array crosses to the host (one count does).
+    """
+    full = wp.zeros(ctx.mask.shape[0], dtype=wp.float32, device=dev)
+    hit = raycast.gather_hits(ctx, sigma_px, dev)
+    if hit is None:
+        return full
+    pixel, p, nrm, ju, jv, uv, juv_u, juv_v = hit
+    if mode == "uv":
+        fp = (juv_u, juv_v) if filtered else (None, None)
+        v = noise.launch(uv, footprint_u=fp[0], footprint_v=fp[1], mode="planar", device=dev)
+    else:
+        fp = (ju, jv) if filtered else (None, None)
+        v = noise.launch(
+            p,
+            normals=nrm if mode == "surface" else None,
+            footprint_u=fp[0],
+            footprint_v=fp[1],
+            mode=mode,
+            device=dev,
+        )
+    raycast.scatter_values(pixel, v, full, dev)
+    return full
+
+
+__all__ = ["MAX_SPP", "MODES", "RenderResult", "load", "noise_at_hits", "noise_sigma", "render"]
