@@ -6,9 +6,20 @@ import pathlib
 import pytest
 import warp as wp
 
-from warp_kernels import _runtime, bake, gabor, perlin, raycast, wavelet
+from warp_kernels import (
+    _runtime,
+    bake,
+    film,
+    fractal,
+    gabor,
+    mapping,
+    perlin,
+    raycast,
+    shading,
+    wavelet,
+)
 
-MODULES = [gabor, raycast, bake, perlin, wavelet]
+MODULES = [gabor, raycast, bake, perlin, wavelet, fractal, mapping, film, shading]
 ENTRIES = {
     gabor: ["gabor_solid_kernel", "gabor_surface_kernel", "gabor_planar_kernel"],
     raycast: ["ray_gather_hits", "ray_scatter_values"],
