@@ -7,8 +7,9 @@ with one filtered sample per pixel. Stages:
 
     bvh_build      wp.Mesh construction on the device (median of --repeat builds)
     ray_cast       camera rays, mesh_query_ray, texture context (median of --repeat renders)
-    noise          GaborNoise.evaluate on the hits (host <-> device copies included)
-    shade          colormap, light, accumulation, copy of the image back to the host
+    noise          hit compaction, the noise's launch on the hits, scatter (all on the device)
+    shade          colormap, light, accumulation, resolve on the device (the image is
+                   copied to the host when first read: in encode_png)
     encode_png     float -> uint8 and an OpenImageIO PNG through a temporary file
                    (encode_png_l1: the same at zlib level 1, faster, ~30% larger files)
 
