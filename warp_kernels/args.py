@@ -98,6 +98,19 @@ def check_array(name: str, value, shape_tail: tuple[int, ...], n: int | None) ->
     return arr
 
 
+def check_rows(name: str, value, tail: int, dtype=np.float64) -> np.ndarray:
+    """An (N, tail) array of `dtype`; float arrays must be finite (mesh and film inputs)."""
+    try:
+        arr = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError(f"{name}: not a numeric array") from exc
+    if arr.ndim != 2 or arr.shape[1] != tail:
+        raise ValueError(f"{name}: expected shape (N, {tail}), got {arr.shape}")
+    if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: contains NaN or infinite values")
+    return arr
+
+
 def check_inputs(points, normals, footprint, mode: str):
     """Validate a noise's `evaluate` inputs in the mode's own dimension d (2 planar, else 3).
 

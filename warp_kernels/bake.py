@@ -32,7 +32,8 @@ import warp as wp
 
 from . import _runtime
 from .args import check_choice, check_int
-from .raycast import check_mesh, check_noise
+from .mesh import check_mesh
+from .noise import check_noise
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -309,7 +310,8 @@ def bake(
     ----------
     vertices : (V, 3) float
     faces : (F, 3) int
-    noise : GaborNoise, Fractal, PerlinNoise, WaveletNoise (anything with evaluate/variance)
+    noise : a `warp_kernels.noise.Noise` (GaborNoise, Fractal, PerlinNoise, WaveletNoise,
+        MappedNoise)
     resolution : texels per side R
     mode : {"solid", "surface"}; surface uses `vertex_normals` (else face normals)
     uvs : (V, 2) float, optional; None unwraps the mesh with xatlas

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from .args import check_int
+
 # the default three-quarter view: 45 degrees around the up axis, 30 degrees above it
 _COS30 = math.cos(math.radians(30.0))
 THREE_QUARTER = (_COS30 * math.sqrt(0.5), 0.5, _COS30 * math.sqrt(0.5))
@@ -62,11 +64,7 @@ def _vec3(name: str, value) -> np.ndarray:
 
 
 def _size(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name}: must be an integer, got {value!r}")
-    if not 1 <= int(value) <= MAX_SIZE:
-        raise ValueError(f"{name}: must be in [1, {MAX_SIZE}], got {value!r}")
-    return int(value)
+    return check_int(name, value, 1, MAX_SIZE)
 
 
 @dataclass(frozen=True)
