@@ -21,7 +21,7 @@ texture): `camera` (rays with differentials), `film` (the pixel sampler), `inter
 exposes the render's public names, so that `raycast.render(...)` keeps working:
 render, render_mesh, RenderResult, MODES, load, noise_sigma (`render`); RayMesh,
 check_mesh (`mesh`); Colormap, Light, colorize (`shading`); film_positions,
-film_samples (`film`); footprints (`interaction`).
+film_samples (`film`); footprints (`interaction`); check_noise (`noise`).
 """
 
 from __future__ import annotations
@@ -62,6 +62,7 @@ _STAGE_NAMES = {
     "shading": ("Colormap", "Light", "colorize"),
     "film": ("PIXEL_SIGMA", "film_hash", "film_key", "film_positions", "film_samples"),
     "interaction": ("footprints",),
+    "noise": ("check_noise",),
 }
 
 

@@ -122,7 +122,7 @@ def render(
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
 ) -> RenderResult:
-    """Render a mesh wearing Gabor noise: builds the BVH, then `render_mesh`.
+    """Render a mesh wearing noise: builds the BVH, then `render_mesh`.
 
     Parameters
     ----------
