@@ -92,7 +92,7 @@ def main() -> None:
         proc.terminate()
         proc.wait(30)
 
-    from service.formats import vertex_normals
+    from service.geometry import vertex_normals
     from warp_kernels import GaborNoise, raycast
 
     lib = []

@@ -1,4 +1,8 @@
-"""Long renders and bakes as jobs: an in-memory store, progress, cancellation, expiry.
+"""Long renders and bakes as jobs: `run_or_start`, an in-memory store, progress,
+cancellation, expiry.
+
+`run_or_start` is the one way a route runs a render or bake: now (the answer is its
+result, with its stage timings in `X-Gabortex-Timings`) or as a job (202 and a Location).
 
 A job's work runs through the same `Scheduler` as every request (admission, worker
 threads, device), under the job time limit instead of the request one. Its state moves
@@ -23,12 +27,17 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from fastapi import Request
+from fastapi.responses import JSONResponse, Response
+
+from .deps import state
 from .evaluate import Cancelled
-from .problems import _TITLES, PROBLEM_BASE, Problem, value_error_problem
+from .problems import Problem, problem_body, value_error_problem
 
 log = logging.getLogger("service")
 
 FINAL = ("done", "failed", "cancelled", "expired")
+TIMINGS_HEADER = "X-Gabortex-Timings"
 
 
 @dataclass
@@ -91,19 +100,6 @@ class Job:
             "error": self.error,
             "timings": out.timings if out else None,
         }
-
-
-def problem_body(problem: Problem, instance: str) -> dict:
-    body = {
-        "type": PROBLEM_BASE + problem.kind,
-        "title": _TITLES.get(problem.status, "Error"),
-        "status": problem.status,
-        "detail": problem.detail,
-        "instance": instance,
-    }
-    if problem.field:
-        body["errors"] = [{"field": problem.field, "message": problem.detail}]
-    return body
 
 
 class JobStore:
@@ -257,3 +253,47 @@ async def event_stream(job: Job, keepalive_s: float = 15.0):
             await asyncio.wait_for(changed.wait(), keepalive_s)
         except TimeoutError:
             yield b": keep-alive\n\n"
+
+
+def timings_header(timings: dict) -> dict[str, str]:
+    """Server-side seconds per stage as one JSON header (`{"ray_cast": 0.0123, ...}`)."""
+    return {TIMINGS_HEADER: json.dumps({k: round(float(v), 6) for k, v in timings.items()})}
+
+
+async def run_or_start(
+    request: Request, kind: str, work: Work, as_job: bool, timings: dict, tiles: int = 1
+):
+    """Run `work` now and answer its result, or start it as a job and answer 202.
+
+    timings : stages already measured by the route (mesh decoding), merged into the
+    outcome's; tiles : the progress steps the work will report.
+    """
+    st = state(request)
+    if as_job:
+        job = st.jobs.start(kind, st.scheduler, _with_timings(work, timings), tiles)
+        return JSONResponse(
+            job.status(), status_code=202, headers={"Location": f"/v1/jobs/{job.id}"}
+        )
+    start = time.perf_counter()
+
+    def call(cancel):
+        def progress(done: int, total: int) -> None:
+            if cancel.is_set():
+                raise Cancelled()
+
+        return work(cancel.is_set, progress)
+
+    outcome = await st.scheduler.submit(call)
+    all_timings = {**timings, **outcome.timings, "request": time.perf_counter() - start}
+    return Response(
+        outcome.body, media_type=outcome.media_type, headers=timings_header(all_timings)
+    )
+
+
+def _with_timings(work: Work, timings: dict) -> Work:
+    def wrapped(should_stop, progress) -> Outcome:
+        outcome = work(should_stop, progress)
+        outcome.timings = {**timings, **outcome.timings}
+        return outcome
+
+    return wrapped

@@ -1,4 +1,5 @@
-"""Body-size limit as ASGI middleware: 413 before reading, or as soon as the stream passes it."""
+"""Size limits: the body-size middleware (413 before reading, or as soon as the stream
+passes it) and the count check every route applies before its work."""
 
 from __future__ import annotations
 
@@ -65,3 +66,9 @@ class BodyLimit:
         ]
         await send({"type": "http.response.start", "status": 413, "headers": headers})
         await send({"type": "http.response.body", "body": body})
+
+
+def check_count(n: int, limit: int, field: str, what: str) -> None:
+    """A count above its limit is a 413 naming `field`, before any work on it."""
+    if n > limit:
+        raise Problem(413, f"{field}: {n} {what}, more than the limit of {limit}", field=field)

@@ -11,16 +11,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import sys
 
 import numpy as np
 from fastapi import FastAPI
-from fastapi.openapi.utils import get_openapi
 
 import warp_kernels
-from warp_kernels import bake, gabor, raycast
+from warp_kernels import bake, gabor, perlin, raycast, wavelet
 
-from . import __version__, evaluate, problems
+from . import __version__, evaluate, openapi, problems
 from .config import Settings
 from .config import settings as default_settings
 from .jobs import JobStore
@@ -28,26 +26,16 @@ from .limits import BodyLimit
 from .metrics import Metrics, RequestMetrics
 from .routes import bake as bake_routes
 from .routes import health, jobs, noise, render, spectrum, texture
-from .routes._common import component_schemas
 from .scheduler import Scheduler, choose_device
 
 log = logging.getLogger("service")
 
 
 def warm_up(device: str) -> None:
-    """Load the kernels for `device` and evaluate each mode once, filtered and not.
-
-    The ray-cast and bake kernels are loaded too. Other noise families (perlin, wavelet),
-    once `warp_kernels` exports them, are loaded through their module's `load(device)` too,
-    so that no request compiles anything.
-    """
-    gabor.load(device)
-    raycast.load(device)
-    bake.load(device)
-    for kind in evaluate.available_types():
-        module = sys.modules.get(evaluate.noise_class(kind).__module__)
-        if module is not None and module is not gabor and callable(getattr(module, "load", None)):
-            module.load(device)
+    """Load every kernel module for `device` (noise families, ray casting, baking) and
+    evaluate each Gabor mode once, filtered and not, so that no request compiles anything."""
+    for module in (gabor, perlin, wavelet, raycast, bake):
+        module.load(device)
     rng = np.random.default_rng(0)
     g = warp_kernels.GaborNoise()
     for mode, dim in (("planar", 2), ("solid", 3), ("surface", 3)):
@@ -102,22 +90,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
 
-    def openapi() -> dict:
-        if app.openapi_schema is None:
-            schema = get_openapi(
-                title=app.title,
-                version=app.version,
-                summary=app.summary,
-                description=app.description,
-                routes=app.routes,
-            )
-            components = schema.setdefault("components", {}).setdefault("schemas", {})
-            for name, body in component_schemas().items():
-                components.setdefault(name, body)
-            app.openapi_schema = schema
-        return app.openapi_schema
-
-    app.openapi = openapi
+    openapi.install(app)
     app.state.settings = settings
     app.state.metrics = metrics
     app.state.jobs = JobStore(settings.max_jobs, settings.job_ttl_s, settings.job_timeout_s)

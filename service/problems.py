@@ -83,6 +83,20 @@ def problem_response(
     return JSONResponse(body, status_code=status, headers=headers, media_type=PROBLEM_JSON)
 
 
+def problem_body(problem: Problem, instance: str) -> dict:
+    """The problem+json body of `problem` (what a failed job keeps for its result)."""
+    body = {
+        "type": PROBLEM_BASE + problem.kind,
+        "title": _TITLES.get(problem.status, "Error"),
+        "status": problem.status,
+        "detail": problem.detail,
+        "instance": instance,
+    }
+    if problem.field:
+        body["errors"] = [{"field": problem.field, "message": problem.detail}]
+    return body
+
+
 def field_of(message: str, prefix: str = "") -> str | None:
     """The field a core message names: 'frequency: must be ...' -> 'frequency'."""
     head, sep, _ = message.partition(": ")

@@ -14,7 +14,13 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_valida
 
 Finite = ConfigDict(extra="forbid", allow_inf_nan=False)
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-Mode = Literal["solid", "surface", "planar"]
+# the values the schemas accept, named once: the Literals below and /v1/info use them
+MODES = ("solid", "surface", "planar")
+IMAGE_FORMATS = ("png", "exr", "tiff")
+RENDER_FORMATS = ("png", "jpeg", "exr", "tiff")
+RENDER_MODES = ("surface", "solid", "uv")
+BAKE_FORMATS = ("png", "exr", "tiff", "glb")
+Mode = Literal[MODES]
 
 
 def _positive_numbers(lengths: tuple[int, ...], zero_ok: bool = False):
@@ -184,7 +190,7 @@ class TextureRequest(BaseModel):
     height: int = Field(256, ge=1, le=65536)
     extent: Annotated[list[float], Field(min_length=4, max_length=4)] = [0.0, 0.0, 1.0, 1.0]
     tileable: bool = Field(False, description="Repeat seamlessly across the image edges.")
-    format: Literal["png", "exr", "tiff"] = "png"
+    format: Literal[IMAGE_FORMATS] = "png"
     bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
 
     @model_validator(mode="after")
@@ -299,10 +305,6 @@ class LightParams(BaseModel):
         return self
 
 
-RENDER_FORMATS = ("png", "jpeg", "exr", "tiff")
-BAKE_FORMATS = ("png", "exr", "tiff", "glb")
-
-
 class RenderParams(BaseModel):
     """The JSON part (`params`) of a render request.
 
@@ -319,13 +321,13 @@ class RenderParams(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
 
     noise: NoiseParams = Field(default_factory=NoiseParams)
-    mode: Literal["surface", "solid", "uv"] = "surface"
+    mode: Literal[RENDER_MODES] = "surface"
     camera: CameraParams = Field(default_factory=CameraParams)
     spp: int = Field(1, ge=1, le=4096, description="Samples per pixel.")
     colormap: ColormapParams = Field(default_factory=ColormapParams)
     light: LightParams = Field(default_factory=LightParams)
     background: RGB = [1.0, 1.0, 1.0]
-    format: Literal["png", "jpeg", "exr", "tiff"] = "png"
+    format: Literal[RENDER_FORMATS] = "png"
     quality: int = Field(90, ge=1, le=100, description="JPEG quality.")
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 
@@ -348,7 +350,7 @@ class BakeParams(BaseModel):
     mode: Literal["solid", "surface"] = "solid"
     resolution: int = Field(1024, ge=1, le=8192)
     padding: int = Field(4, ge=0, le=64, description="Texels of dilation past the charts.")
-    format: Literal["png", "exr", "tiff", "glb"] = "png"
+    format: Literal[BAKE_FORMATS] = "png"
     bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 

@@ -5,24 +5,19 @@ from __future__ import annotations
 import asyncio
 import time
 
-import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
 from warp_kernels import bake as baking
 
-from .. import evaluate, formats
-from ..jobs import Outcome
+from .. import decoding, encoding, evaluate, openapi
+from ..deps import state
+from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
+from ..limits import check_count
 from ..problems import Problem
 from ..schemas import BAKE_FORMATS, BakeParams
-from ._common import check_count, mesh_upload, state
-from .jobs import TIMINGS_HEADER, run_or_start
-from .noise import _sigma
-from .render import checked_mesh, job_response, mesh_body
 
 router = APIRouter(prefix="/v1", tags=["bake"])
-
-BAKE_TYPES = {**formats.IMAGE_TYPES, "glb": formats.GLB}
 
 
 @router.post(
@@ -35,31 +30,29 @@ BAKE_TYPES = {**formats.IMAGE_TYPES, "glb": formats.GLB}
             "description": "The texture (PNG, EXR, TIFF), or with Accept: model/gltf-binary "
             "(or format glb) the mesh as GLB with the texture as its base colour. "
             "`X-Gabortex-Timings`: JSON seconds per stage.",
-            "content": {
-                t: {"schema": {"type": "string", "format": "binary"}} for t in BAKE_TYPES.values()
-            },
+            "content": openapi.binary(encoding.BAKE_TYPES.values()),
             "headers": {TIMINGS_HEADER: {"schema": {"type": "string"}}},
         },
-        202: job_response(),
+        202: openapi.job_response(),
     },
-    openapi_extra=mesh_body(BakeParams, "BakeParams"),
+    openapi_extra=openapi.mesh_body(BakeParams),
 )
 async def bake_texture(request: Request) -> Response:
     """A texture of the noise on the mesh's surface, padded across UV seams (xatlas UVs
     when the mesh has none)."""
     st = state(request)
     cfg = st.settings
-    params, fmt, data = await mesh_upload(request, BakeParams, BAKE_FORMATS)
+    params, fmt, data = await decoding.mesh_upload(request, BakeParams, BAKE_FORMATS)
     out_format = (
-        "glb" if formats.wants(request.headers.get("accept"), formats.GLB) else params.format
+        "glb" if encoding.wants(request.headers.get("accept"), encoding.GLB) else params.format
     )
     noise = evaluate.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     res = params.resolution
     texels = res * res
     check_count(texels, cfg.max_image_pixels, "resolution", "texels")
     t0 = time.perf_counter()
-    mesh = await asyncio.to_thread(formats.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
-    vertices, faces, normals, uvs = checked_mesh(mesh)
+    mesh = await asyncio.to_thread(decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
+    vertices, faces, normals, uvs = decoding.checked_mesh(mesh)
     decode = time.perf_counter() - t0
     as_job = params.run_async or texels > cfg.async_texels or len(faces) > cfg.async_faces
     unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
@@ -86,24 +79,10 @@ async def bake_texture(request: Request) -> Response:
             raise evaluate.Cancelled()
         t = {k: result.timings[k] for k in ("unwrap", "rasterize", "noise", "padding")}
         start = time.perf_counter()
-        body = encode_bake(result, noise, params, out_format)
+        body = encoding.bake_bytes(result, noise, params.mode, out_format, params.bit_depth)
         t["encode"] = time.perf_counter() - start
-        return Outcome(body, BAKE_TYPES[out_format], t)
+        return Outcome(body, encoding.BAKE_TYPES[out_format], t)
 
     response = await run_or_start(request, "bake", work, as_job, {"decode": decode})
     st.metrics.samples.labels("bake").inc(texels)
     return response
-
-
-def encode_bake(result: baking.BakeResult, noise, params: BakeParams, out_format: str) -> bytes:
-    """The texture as PNG (grey map of /v1/texture), EXR/TIFF (raw), or a textured GLB."""
-    if out_format in ("exr", "tiff"):
-        return formats.image_bytes(result.texture, out_format)
-    sigma = _sigma(noise, params.mode, result.texture[result.padded_mask])
-    grey = formats.grey(result.texture, sigma)
-    if out_format == "png":
-        return formats.image_bytes(grey, "png", params.bit_depth)
-    rgb = np.repeat(formats.quantize(grey, 8)[:, :, None], 3, axis=2)
-    return formats.textured_glb_bytes(
-        result.vertices, result.faces, result.uvs, rgb, result.vertex_normals
-    )

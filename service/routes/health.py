@@ -6,10 +6,9 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from .. import __version__, evaluate
+from .. import __version__, decoding, evaluate, schemas
+from ..deps import state
 from ..problems import problem_response
-from ..schemas import BAKE_FORMATS, RENDER_FORMATS
-from ._common import state
 
 router = APIRouter(tags=["health"])
 
@@ -53,10 +52,10 @@ async def get_info(request: Request) -> dict:
         "ready": st.scheduler.ready.is_set(),
         "limits": {**st.settings.limits(), "chunk_points": st.chunk},
         "noise_types": evaluate.available_types(),
-        "modes": ["planar", "solid", "surface"],
-        "mesh_formats": ["obj", "ply", "stl", "off", "glb"],
-        "image_formats": ["png", "exr", "tiff"],
-        "render_formats": list(RENDER_FORMATS),
-        "render_modes": ["surface", "solid", "uv"],
-        "bake_formats": list(BAKE_FORMATS),
+        "modes": sorted(schemas.MODES),
+        "mesh_formats": list(decoding.MESH_FORMATS),
+        "image_formats": list(schemas.IMAGE_FORMATS),
+        "render_formats": list(schemas.RENDER_FORMATS),
+        "render_modes": list(schemas.RENDER_MODES),
+        "bake_formats": list(schemas.BAKE_FORMATS),
     }

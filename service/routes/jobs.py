@@ -7,71 +7,21 @@ follow the job until its result is fetched.
 
 from __future__ import annotations
 
-import json
-import time
-
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
-from ..evaluate import Cancelled
-from ..jobs import Outcome, Work, event_stream
+from .. import encoding, openapi
+from ..deps import state
+from ..jobs import event_stream, timings_header
 from ..problems import Problem, problem_response
 from ..schemas import JobStatus
-from ._common import schema_ref, state
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
-
-TIMINGS_HEADER = "X-Gabortex-Timings"
-
-
-def timings_header(timings: dict) -> dict[str, str]:
-    """Server-side seconds per stage as one JSON header (`{"ray_cast": 0.0123, ...}`)."""
-    return {TIMINGS_HEADER: json.dumps({k: round(float(v), 6) for k, v in timings.items()})}
-
-
-async def run_or_start(
-    request: Request, kind: str, work: Work, as_job: bool, timings: dict, tiles: int = 1
-):
-    """Run `work` now and answer its result, or start it as a job and answer 202.
-
-    timings : stages already measured by the route (mesh decoding), merged into the
-    outcome's; tiles : the progress steps the work will report.
-    """
-    st = state(request)
-    if as_job:
-        job = st.jobs.start(kind, st.scheduler, _with_timings(work, timings), tiles)
-        return JSONResponse(
-            job.status(), status_code=202, headers={"Location": f"/v1/jobs/{job.id}"}
-        )
-    start = time.perf_counter()
-
-    def call(cancel):
-        def progress(done: int, total: int) -> None:
-            if cancel.is_set():
-                raise Cancelled()
-
-        return work(cancel.is_set, progress)
-
-    outcome = await st.scheduler.submit(call)
-    all_timings = {**timings, **outcome.timings, "request": time.perf_counter() - start}
-    return Response(
-        outcome.body, media_type=outcome.media_type, headers=timings_header(all_timings)
-    )
-
-
-def _with_timings(work: Work, timings: dict) -> Work:
-    def wrapped(should_stop, progress) -> Outcome:
-        outcome = work(should_stop, progress)
-        outcome.timings = {**timings, **outcome.timings}
-        return outcome
-
-    return wrapped
-
 
 _STATUS = {
     200: {
         "description": "The job.",
-        "content": {"application/json": {"schema": schema_ref(JobStatus)}},
+        "content": {"application/json": {"schema": openapi.schema_ref(JobStatus)}},
     },
     404: {"description": "No such job (fetched, expired, cancelled or never created)."},
 }
@@ -90,16 +40,9 @@ async def get_job(request: Request, job_id: str) -> JSONResponse:
     responses={
         200: {
             "description": "The image or GLB; fetching it removes the job.",
-            "content": {
-                t: {"schema": {"type": "string", "format": "binary"}}
-                for t in (
-                    "image/png",
-                    "image/jpeg",
-                    "image/x-exr",
-                    "image/tiff",
-                    "model/gltf-binary",
-                )
-            },
+            "content": openapi.binary(
+                dict.fromkeys([*encoding.RENDER_TYPES.values(), *encoding.BAKE_TYPES.values()])
+            ),
         },
         404: {"description": "No such job."},
         409: {"description": "Not finished yet (problem+json)."},

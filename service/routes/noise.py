@@ -7,162 +7,47 @@ import asyncio
 import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
-from starlette.datastructures import UploadFile
 
-from .. import evaluate, formats
+from .. import decoding, encoding, evaluate, geometry, openapi
+from ..deps import state
 from ..problems import Problem
-from ..schemas import MeshParams, PointsParams, PointsRequest, ValuesResponse
-from ._common import (
-    as_array,
-    check_array,
-    check_count,
-    mesh_upload,
-    parse_json,
-    schema_ref,
-    state,
-    validate,
-    values_response,
-)
+from ..schemas import MeshParams
 
 router = APIRouter(prefix="/v1/noise", tags=["noise"])
-
-_VALUES = {
-    200: {
-        "description": "Values, one per point: JSON, or .npy (float32) when Accept asks.",
-        "content": {
-            "application/json": {"schema": schema_ref(ValuesResponse)},
-            formats.NPY: {"schema": {"type": "string", "format": "binary"}},
-        },
-    }
-}
-
-
-def _multipart_schema(fields: dict) -> dict:
-    return {
-        "schema": {
-            "type": "object",
-            "properties": fields,
-            "required": [k for k in fields if k in ("params", "points", "mesh")],
-        }
-    }
-
-
-_POINTS_BODY = {
-    "requestBody": {
-        "required": True,
-        "content": {
-            "application/json": {"schema": schema_ref(PointsRequest)},
-            "multipart/form-data": _multipart_schema(
-                {
-                    "params": {"type": "string", "description": "PointsParams as JSON."},
-                    "points": {"type": "string", "format": "binary", "description": ".npy"},
-                    "normals": {"type": "string", "format": "binary", "description": ".npy"},
-                    "footprint": {"type": "string", "format": "binary", "description": ".npy"},
-                }
-            ),
-        },
-    }
-}
-
-_MESH_BODY = {
-    "requestBody": {
-        "required": True,
-        "content": {
-            "multipart/form-data": _multipart_schema(
-                {
-                    "mesh": {
-                        "type": "string",
-                        "format": "binary",
-                        "description": "OBJ, PLY, STL, OFF or GLB.",
-                    },
-                    "params": {"type": "string", "description": "MeshParams as JSON."},
-                    "format": {
-                        "type": "string",
-                        "enum": list(formats.MESH_FORMATS),
-                        "description": "Overrides the file extension.",
-                    },
-                }
-            )
-        },
-    }
-}
 
 
 def _counted(request: Request, endpoint: str, n: int) -> None:
     state(request).metrics.samples.labels(endpoint).inc(n)
 
 
-async def _read_points(request: Request):
-    """(PointsParams, points, normals, footprint) from a JSON or multipart request."""
-    ctype = request.headers.get("content-type", "")
-    st = state(request)
-    if ctype.startswith("application/json"):
-        raw = await request.body()
-
-        def parse():  # a big JSON body takes a while to parse: not on the event loop
-            req = validate(PointsRequest, parse_json(raw, "body"))
-            check_count(len(req.points), st.settings.max_points, "points", "points")
-            points = as_array(req.points, "points")
-            normals = None if req.normals is None else as_array(req.normals, "normals")
-            footprint = None if req.footprint is None else as_array(req.footprint, "footprint")
-            return PointsParams(noise=req.noise, mode=req.mode), points, normals, footprint
-
-        return await asyncio.to_thread(parse)
-    if ctype.startswith("multipart/form-data"):
-        form = await request.form(max_files=3, max_fields=4)
-        try:
-            raw = form.get("params")
-            if raw is None:
-                params = PointsParams()
-            else:
-                if isinstance(raw, UploadFile):
-                    raw = await raw.read()
-                params = validate(PointsParams, parse_json(raw, "params"), "params")
-            arrays = {}
-            for name in ("points", "normals", "footprint"):
-                part = form.get(name)
-                if part is None:
-                    continue
-                if not isinstance(part, UploadFile):
-                    raise Problem(422, f"{name}: expected an .npy file part", field=name)
-                arrays[name] = await asyncio.to_thread(formats.read_npy, part.file, name)
-                if name == "points" and arrays[name].ndim:
-                    check_count(arrays[name].shape[0], st.settings.max_points, "points", "points")
-            if "points" not in arrays:
-                raise Problem(422, "points: missing (an .npy file part)", field="points")
-        finally:
-            await form.close()
-        return params, arrays["points"], arrays.get("normals"), arrays.get("footprint")
-    raise Problem(
-        415,
-        f"content-type: use application/json or multipart/form-data, got {ctype or '(none)'!r}",
-        field="content-type",
-    )
-
-
 @router.post(
     "/points",
     operation_id="evaluate_points",
     summary="Noise at points",
-    responses=_VALUES,
-    openapi_extra=_POINTS_BODY,
+    responses={
+        200: {
+            "description": "Values, one per point: JSON, or .npy (float32) when Accept asks.",
+            "content": openapi.values_content(),
+        }
+    },
+    openapi_extra=openapi.points_body(),
 )
 async def evaluate_points(request: Request) -> Response:
     """Noise values at points (JSON, or multipart with .npy parts); exact core values."""
     st = state(request)
-    params, points, normals, footprint = await _read_points(request)
+    params, points, normals, footprint = await decoding.read_points(request)
     mode = params.mode
     dim = 2 if mode == "planar" else 3
     if points.shape == (0,):  # JSON [] : no points, no values
         points = points.reshape(0, dim)
-    check_array(points, "points", (dim,), None)
+    decoding.check_array(points, "points", (dim,), None)
     n = len(points)
     if normals is not None:
-        check_array(normals, "normals", (3,), n)
+        decoding.check_array(normals, "normals", (3,), n)
     elif mode == "surface":
         raise Problem(422, "normals: required in surface mode", field="normals")
     if footprint is not None:
-        check_array(footprint, "footprint", (dim, 2), n)
+        decoding.check_array(footprint, "footprint", (dim, 2), n)
     noise = evaluate.build(
         params.noise,
         dim,
@@ -183,7 +68,7 @@ async def evaluate_points(request: Request) -> Response:
 
     values = await st.scheduler.submit(work)
     _counted(request, "points", n * params.noise.octaves)
-    return await values_response(values, request.headers.get("accept"))
+    return await encoding.values_response(values, request.headers.get("accept"))
 
 
 @router.post(
@@ -195,25 +80,23 @@ async def evaluate_points(request: Request) -> Response:
             "description": "Per-vertex values (JSON or .npy), or the mesh with values and "
             "grey colours (PLY property `noise`, GLB attribute `_NOISE`).",
             "content": {
-                "application/json": {"schema": schema_ref(ValuesResponse)},
-                formats.NPY: {"schema": {"type": "string", "format": "binary"}},
-                formats.PLY: {"schema": {"type": "string", "format": "binary"}},
-                formats.GLB: {"schema": {"type": "string", "format": "binary"}},
+                **openapi.values_content(),
+                **openapi.binary((encoding.PLY, encoding.GLB)),
             },
         }
     },
-    openapi_extra=_MESH_BODY,
+    openapi_extra=openapi.mesh_body(MeshParams),
 )
 async def evaluate_mesh(request: Request) -> Response:
     """Noise at a mesh's vertices (with their normals in surface mode), values or mesh back."""
     st = state(request)
-    params, fmt, data = await mesh_upload(request, MeshParams)
+    cfg = st.settings
+    params, fmt, data = await decoding.mesh_upload(request, MeshParams)
     noise = evaluate.build(
-        params.noise, 3, max_octaves=st.settings.max_octaves, max_impulses=st.settings.max_impulses
+        params.noise, 3, max_octaves=cfg.max_octaves, max_impulses=cfg.max_impulses
     )
-    vertices, normals, faces = await asyncio.to_thread(
-        formats.load_mesh, data, fmt, st.settings.max_vertices, st.settings.max_faces
-    )
+    mesh = await asyncio.to_thread(decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
+    vertices, normals, faces = mesh.vertices, mesh.normals, mesh.faces
     if params.mode == "surface" and normals is None:
         raise Problem(
             422,
@@ -229,11 +112,11 @@ async def evaluate_mesh(request: Request) -> Response:
                 422, "footprint: a point cloud has no surface to filter over", field="footprint"
             )
         radius = (
-            0.5 * formats.mean_edge_lengths(vertices, faces)
+            0.5 * geometry.mean_edge_lengths(vertices, faces)
             if params.footprint == "edges"
             else np.full(n, float(params.footprint))
         )
-        footprint = formats.surface_footprints(normals, radius)
+        footprint = geometry.surface_footprints(normals, radius)
 
     def work(cancel):
         return evaluate.evaluate(
@@ -249,19 +132,10 @@ async def evaluate_mesh(request: Request) -> Response:
     values = await st.scheduler.submit(work)
     _counted(request, "mesh", n * params.noise.octaves)
     accept = request.headers.get("accept")
-    if formats.wants(accept, formats.PLY) or formats.wants(accept, formats.GLB):
-        sigma = _sigma(noise, params.mode, values)
-        if formats.wants(accept, formats.PLY):
-            body = await asyncio.to_thread(formats.ply_bytes, vertices, faces, values, sigma)
-            return Response(body, media_type=formats.PLY)
-        body = await asyncio.to_thread(formats.glb_bytes, vertices, faces, values, sigma)
-        return Response(body, media_type=formats.GLB)
-    return await values_response(values, accept)
-
-
-def _sigma(noise, mode: str, values: np.ndarray) -> float:
-    """The analytic standard deviation of the unfiltered noise (else the values' own)."""
-    var = noise.variance(mode)
-    if not var > 0:
-        var = float(np.var(values)) or 1.0
-    return float(np.sqrt(var))
+    writers = ((encoding.PLY, encoding.ply_bytes), (encoding.GLB, encoding.glb_bytes))
+    for media_type, write in writers:
+        if encoding.wants(accept, media_type):
+            sigma = encoding.noise_sigma(noise, params.mode, values)
+            body = await asyncio.to_thread(write, vertices, faces, values, sigma)
+            return Response(body, media_type=media_type)
+    return await encoding.values_response(values, accept)

@@ -11,56 +11,14 @@ from fastapi.responses import Response
 from warp_kernels import raycast
 from warp_kernels.camera import Camera, frame_mesh
 
-from .. import evaluate, formats
-from ..jobs import Outcome
+from .. import decoding, encoding, evaluate, openapi
+from ..deps import state
+from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
+from ..limits import check_count
 from ..problems import Problem
-from ..schemas import RENDER_FORMATS, CameraParams, JobStatus, RenderParams
-from ._common import check_count, mesh_upload, schema_ref, state
-from .jobs import TIMINGS_HEADER, run_or_start
+from ..schemas import RENDER_FORMATS, CameraParams, RenderParams
 
 router = APIRouter(prefix="/v1", tags=["render"])
-
-
-def mesh_body(params_model, what: str) -> dict:
-    """The multipart request body of a mesh route, for the OpenAPI document."""
-    return {
-        "requestBody": {
-            "required": True,
-            "content": {
-                "multipart/form-data": {
-                    "schema": {
-                        "type": "object",
-                        "properties": {
-                            "mesh": {
-                                "type": "string",
-                                "format": "binary",
-                                "description": "OBJ, PLY, STL, OFF or GLB.",
-                            },
-                            "params": {
-                                **schema_ref(params_model),
-                                "description": f"{what} as JSON.",
-                            },
-                            "format": {
-                                "type": "string",
-                                "enum": list(formats.MESH_FORMATS),
-                                "description": "The mesh's format; overrides the extension.",
-                            },
-                        },
-                        "required": ["mesh"],
-                    },
-                    "encoding": {"params": {"contentType": "application/json"}},
-                }
-            },
-        }
-    }
-
-
-def job_response() -> dict:
-    return {
-        "description": "Accepted as a job (above the size threshold, or `async`): the "
-        "JobStatus; `Location` is /v1/jobs/{id}.",
-        "content": {"application/json": {"schema": schema_ref(JobStatus)}},
-    }
 
 
 def make_camera(cam: CameraParams, vertices) -> Camera:
@@ -76,16 +34,6 @@ def make_camera(cam: CameraParams, vertices) -> Camera:
     return Camera(cam.position, look_at, cam.up, cam.fov_deg, cam.width, cam.height)
 
 
-def checked_mesh(mesh: formats.UploadedMesh):
-    """(vertices, faces, normals, uvs) checked as the kernels will (422 naming `mesh`)."""
-    if mesh.faces is None:
-        raise Problem(422, "mesh: a point cloud has no surface; upload faces", field="mesh")
-    try:
-        return raycast.check_mesh(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs)
-    except ValueError as exc:
-        raise Problem(422, f"mesh: {exc}", field="mesh") from exc
-
-
 @router.post(
     "/render",
     operation_id="render_mesh",
@@ -95,25 +43,22 @@ def checked_mesh(mesh: formats.UploadedMesh):
         200: {
             "description": "The image. `X-Gabortex-Timings`: JSON seconds per stage "
             "(decode, bvh_build, ray_cast, noise, shade, encode, request).",
-            "content": {
-                t: {"schema": {"type": "string", "format": "binary"}}
-                for t in formats.RENDER_TYPES.values()
-            },
+            "content": openapi.binary(encoding.RENDER_TYPES.values()),
             "headers": {TIMINGS_HEADER: {"schema": {"type": "string"}}},
         },
-        202: job_response(),
+        202: openapi.job_response(),
     },
-    openapi_extra=mesh_body(RenderParams, "RenderParams"),
+    openapi_extra=openapi.mesh_body(RenderParams),
 )
 async def render_mesh(request: Request) -> Response:
     """A ray-cast image of the uploaded mesh, each pixel's noise filtered with its footprint."""
     st = state(request)
     cfg = st.settings
-    params, fmt, data = await mesh_upload(request, RenderParams, RENDER_FORMATS)
+    params, fmt, data = await decoding.mesh_upload(request, RenderParams, RENDER_FORMATS)
     noise = evaluate.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     t0 = time.perf_counter()
-    mesh = await asyncio.to_thread(formats.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
-    vertices, faces, normals, uvs = checked_mesh(mesh)
+    mesh = await asyncio.to_thread(decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
+    vertices, faces, normals, uvs = decoding.checked_mesh(mesh)
     decode = time.perf_counter() - t0
     if params.mode == "uv" and uvs is None:
         raise Problem(422, "mode: uv needs a mesh with texture coordinates", field="mode")
@@ -148,9 +93,9 @@ async def render_mesh(request: Request) -> Response:
         t = {k: result.timings[k] for k in ("ray_cast", "noise", "shade")}
         t["bvh_build"] = ray_mesh.build_seconds
         start = time.perf_counter()
-        body = formats.render_bytes(result, params.format, params.quality)
+        body = encoding.render_bytes(result, params.format, params.quality)
         t["encode"] = time.perf_counter() - start
-        return Outcome(body, formats.RENDER_TYPES[params.format], t)
+        return Outcome(body, encoding.RENDER_TYPES[params.format], t)
 
     as_job = params.run_async or samples > cfg.async_samples or len(faces) > cfg.async_faces
     pixels = cam.width * cam.height

@@ -6,10 +6,11 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 
-from .. import evaluate, formats
+from .. import decoding, encoding, evaluate, openapi
+from ..deps import state
+from ..limits import check_count
 from ..problems import Problem
 from ..schemas import SpectrumRequest, SpectrumResponse
-from ._common import check_count, check_format, json_body, schema_ref, state, validate
 
 router = APIRouter(prefix="/v1", tags=["spectrum"])
 
@@ -59,19 +60,14 @@ def spectrum_grid(req: SpectrumRequest, noise: evaluate.Composed, cancel=None):
     ),
     response_model=SpectrumResponse,
     responses={200: {"content": {"image/png": {"schema": {"type": "string"}}}}},
-    openapi_extra={
-        "requestBody": {
-            "required": True,
-            "content": {"application/json": {"schema": schema_ref(SpectrumRequest)}},
-        }
-    },
+    openapi_extra=openapi.json_body(SpectrumRequest),
 )
 async def analyse_spectrum(request: Request) -> Response:
     """The analytic power spectrum on a frequency grid (JSON or PNG) and the variance."""
     st = state(request)
-    data = await json_body(request)
-    check_format(data, ("json", "png"))
-    req = validate(SpectrumRequest, data)
+    data = await decoding.json_body(request)
+    decoding.check_format(data, ("json", "png"))
+    req = decoding.validate(SpectrumRequest, data)
     check_count(req.size, st.settings.max_spectrum_size, "size", "grid points per side")
     dim = 2 if req.mode == "planar" else 3
     noise = evaluate.build(
@@ -87,10 +83,7 @@ async def analyse_spectrum(request: Request) -> Response:
         variance = noise.variance(req.mode)
         truncated = noise.variance(req.mode, truncated=True)
         if req.format == "png":
-            peak = float(power.max()) or 1.0
-            logp = np.log10(np.maximum(power / peak, 1e-300))
-            pixels = 1.0 + logp / req.dynamic_range
-            return formats.image_bytes(np.clip(pixels, 0, 1), "png", 16), variance
+            return encoding.spectrum_png(power, req.dynamic_range), variance
         return (axis, power, variance, truncated), variance
 
     result, variance = await st.scheduler.submit(work)

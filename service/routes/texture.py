@@ -6,10 +6,11 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
-from .. import evaluate, formats
+from .. import decoding, encoding, evaluate, openapi
+from ..deps import state
+from ..limits import check_count
 from ..problems import Problem
 from ..schemas import TextureRequest
-from ._common import check_count, check_format, json_body, schema_ref, state, validate
 
 router = APIRouter(prefix="/v1", tags=["texture"])
 
@@ -76,25 +77,17 @@ def texel_source(req: TextureRequest):
     responses={
         200: {
             "description": "The image.",
-            "content": {
-                t: {"schema": {"type": "string", "format": "binary"}}
-                for t in formats.IMAGE_TYPES.values()
-            },
+            "content": openapi.binary(encoding.IMAGE_TYPES.values()),
         }
     },
-    openapi_extra={
-        "requestBody": {
-            "required": True,
-            "content": {"application/json": {"schema": schema_ref(TextureRequest)}},
-        }
-    },
+    openapi_extra=openapi.json_body(TextureRequest),
 )
 async def render_texture(request: Request) -> Response:
     """A planar noise image (PNG 8/16-bit, EXR, TIFF) filtered with the texel footprint."""
     st = state(request)
-    data = await json_body(request)
-    check_format(data, tuple(formats.IMAGE_TYPES))
-    req = validate(TextureRequest, data)
+    data = await decoding.json_body(request)
+    decoding.check_format(data, tuple(encoding.IMAGE_TYPES))
+    req = decoding.validate(TextureRequest, data)
     n = req.width * req.height
     check_count(n, st.settings.max_image_pixels, "width", "pixels")
     period = tile_period(req, evaluate.affine(req.noise.transform, 2)) if req.tileable else None
@@ -111,13 +104,8 @@ async def render_texture(request: Request) -> Response:
             noise, n, texel_source(req), "planar", st.device, st.chunk, cancel
         )
         pixels = values.reshape(req.height, req.width)
-        if req.format == "png":
-            var = noise.variance("planar")
-            if not var > 0:
-                var = float(np.var(values)) or 1.0
-            pixels = formats.grey(pixels, float(np.sqrt(var)))
-        return formats.image_bytes(pixels, req.format, req.bit_depth)
+        return encoding.texture_bytes(pixels, noise, req.format, req.bit_depth)
 
     body = await st.scheduler.submit(work)
     st.metrics.samples.labels("texture").inc(n * req.noise.octaves)
-    return Response(body, media_type=formats.IMAGE_TYPES[req.format])
+    return Response(body, media_type=encoding.IMAGE_TYPES[req.format])

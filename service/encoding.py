@@ -1,0 +1,284 @@
+"""Encoding of answers: values as JSON or .npy, meshes as PLY or GLB, images through
+OpenImageIO.
+
+Every byte the service sends back (problem+json aside) is made here. Arrays leave as .npy
+without Python lists: the .npy header plus views of the raw buffer. Each mesh format has
+one writer (`ply_bytes`, `glb_bytes`, `textured_glb_bytes`). OpenImageIO's Python API
+writes files, so images go through a temp file. Grey images share one documented map,
+clamp(1/2 + x / (6 sigma), 0, 1), sigma the noise's analytic standard deviation.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import os
+import tempfile
+
+import numpy as np
+from fastapi.responses import Response, StreamingResponse
+
+from .schemas import BAKE_FORMATS, IMAGE_FORMATS, RENDER_FORMATS
+
+NPY = "application/x-npy"
+PLY = "application/x-ply"
+GLB = "model/gltf-binary"
+# the media type of each output format the schemas name
+MEDIA_TYPES = {
+    "png": "image/png",
+    "jpeg": "image/jpeg",
+    "exr": "image/x-exr",
+    "tiff": "image/tiff",
+    "glb": GLB,
+}
+IMAGE_TYPES = {f: MEDIA_TYPES[f] for f in IMAGE_FORMATS}
+RENDER_TYPES = {f: MEDIA_TYPES[f] for f in RENDER_FORMATS}
+BAKE_TYPES = {f: MEDIA_TYPES[f] for f in BAKE_FORMATS}
+EXR_RENDER_CHANNELS = ["R", "G", "B", "A", "noise", "Z", "N.x", "N.y", "N.z"]
+# zlib level 1 with the 'sub' row filter: half the encode time of libpng's defaults for a
+# few per cent more bytes (512 x 512 render: ~20 ms instead of ~40 ms on one CPU core)
+FAST_PNG = {"png:compressionLevel": 1, "png:filter": 16}
+
+
+def wants(accept: str | None, media_type: str) -> bool:
+    """Whether the Accept header names `media_type`."""
+    return bool(accept) and media_type in accept
+
+
+# -- values ----------------------------------------------------------------------------------
+
+
+def npy_parts(values: np.ndarray, part_bytes: int = 1 << 20):
+    """(.npy header bytes, memoryviews of the buffer in parts): a response without copies."""
+    values = np.ascontiguousarray(values)
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, np.lib.format.header_data_from_array_1_0(values))
+    flat = memoryview(values.reshape(-1).view(np.uint8))
+    return buf.getvalue(), [flat[k : k + part_bytes] for k in range(0, len(flat), part_bytes)]
+
+
+async def values_response(values: np.ndarray, accept: str | None) -> Response:
+    """(N,) float32 as .npy when Accept asks for it, else JSON {"values": [...]}.
+
+    The .npy body streams the header and then views of the array: no copy of the values.
+    """
+    if wants(accept, NPY):
+        header, parts = npy_parts(values)
+        length = len(header) + values.nbytes
+
+        async def body():
+            yield header
+            for part in parts:
+                yield part
+
+        return StreamingResponse(body(), media_type=NPY, headers={"content-length": str(length)})
+    # encoding millions of floats as JSON takes a while: not on the event loop
+    body = await asyncio.to_thread(lambda: json.dumps({"values": values.tolist()}).encode())
+    return Response(body, media_type="application/json")
+
+
+# -- grey map --------------------------------------------------------------------------------
+
+
+def noise_sigma(noise, mode: str, values: np.ndarray) -> float:
+    """The analytic standard deviation of the unfiltered noise (else the values' own)."""
+    var = noise.variance(mode)
+    if not var > 0:
+        var = float(np.var(values)) or 1.0
+    return float(np.sqrt(var))
+
+
+def grey(values: np.ndarray, sigma: float) -> np.ndarray:
+    """The documented value-to-[0, 1] map: clamp(1/2 + x / (6 sigma), 0, 1)."""
+    return np.clip(0.5 + values.astype(np.float64) / (6.0 * sigma), 0.0, 1.0)
+
+
+def quantize(pixels: np.ndarray, bit_depth: int = 8) -> np.ndarray:
+    """[0, 1] floats (clamped) as uint8 or uint16 integers, rounded to nearest."""
+    top, dtype = (255, np.uint8) if bit_depth == 8 else (65535, np.uint16)
+    return np.round(np.clip(pixels, 0.0, 1.0) * top).astype(dtype)
+
+
+# -- meshes ----------------------------------------------------------------------------------
+
+
+def ply_bytes(vertices, faces, values, sigma: float) -> bytes:
+    """Binary PLY: x y z, red green blue alpha (grey map), `noise` (float), faces if any."""
+    n = len(vertices)
+    g = np.round(grey(values, sigma) * 255).astype(np.uint8)
+    vdt = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    vdt += [(c, "u1") for c in ("red", "green", "blue", "alpha")] + [("noise", "<f4")]
+    vert = np.empty(n, dtype=vdt)
+    vert["x"], vert["y"], vert["z"] = vertices[:, 0], vertices[:, 1], vertices[:, 2]
+    vert["red"] = vert["green"] = vert["blue"] = g
+    vert["alpha"] = 255
+    vert["noise"] = values
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        "comment gabortex noise values per vertex",
+        f"element vertex {n}",
+        *[f"property {'float' if t == '<f4' else 'uchar'} {name}" for name, t in vdt],
+    ]
+    body = [vert.tobytes()]
+    if faces is not None and len(faces):
+        header += [f"element face {len(faces)}", "property list uchar int vertex_indices"]
+        fdt = np.dtype([("n", "u1"), ("v", "<i4", (3,))])
+        face = np.empty(len(faces), dtype=fdt)
+        face["n"] = 3
+        face["v"] = faces
+        body.append(face.tobytes())
+    header.append("end_header")
+    return ("\n".join(header) + "\n").encode() + b"".join(body)
+
+
+def glb_bytes(vertices, faces, values, sigma: float) -> bytes:
+    """GLB: the mesh (or points) with COLOR_0 (grey map) and a `_NOISE` float attribute."""
+    import trimesh
+
+    g = np.round(grey(values, sigma) * 255).astype(np.uint8)
+    colors = np.column_stack([g, g, g, np.full_like(g, 255)])
+    if faces is not None and len(faces):
+        geom = trimesh.Trimesh(vertices, faces, process=False, vertex_colors=colors)
+        geom.vertex_attributes["_NOISE"] = values.astype(np.float32)
+    else:
+        geom = trimesh.PointCloud(vertices, colors=colors)
+    return trimesh.Scene(geom).export(file_type="glb")
+
+
+def textured_glb_bytes(vertices, faces, uvs, image: np.ndarray, normals=None) -> bytes:
+    """GLB of a mesh whose PBR base colour is `image` (H, W, 3) uint8 over `uvs` (V, 2).
+
+    Row 0 of the image is its top (v = 1 in trimesh's OpenGL-style uvs; the exporter flips
+    v into glTF's top-left convention).
+    """
+    import trimesh
+    from PIL import Image
+
+    material = trimesh.visual.material.PBRMaterial(
+        baseColorTexture=Image.fromarray(np.ascontiguousarray(image), mode="RGB"),
+        metallicFactor=0.0,
+        roughnessFactor=0.8,
+    )
+    visual = trimesh.visual.TextureVisuals(uv=np.asarray(uvs, dtype=np.float64), material=material)
+    mesh = trimesh.Trimesh(vertices, faces, vertex_normals=normals, visual=visual, process=False)
+    return trimesh.Scene(mesh).export(file_type="glb")
+
+
+# -- images ----------------------------------------------------------------------------------
+
+
+def encode(
+    data: np.ndarray,
+    fmt: str,
+    oformat=None,
+    channel_names: list[str] | None = None,
+    attributes: dict | None = None,
+) -> bytes:
+    """(H, W, C) array as image file bytes through OpenImageIO (a temp file and back).
+
+    oformat : OpenImageIO type of the file's pixels (default: from the array's dtype,
+        uint8, uint16 or float32); channel_names : EXR channel names; attributes : extra
+        spec attributes ("Compression": "jpeg:90").
+    """
+    import OpenImageIO as oiio
+
+    h, w, c = data.shape
+    if oformat is None:
+        oformat = {np.uint8: oiio.UINT8, np.uint16: oiio.UINT16}.get(data.dtype.type, oiio.FLOAT)
+        if oformat is oiio.FLOAT:
+            data = data.astype(np.float32)
+    spec = oiio.ImageSpec(w, h, c, oformat)
+    if channel_names:
+        spec.channelnames = tuple(channel_names)
+    if channel_names and "A" in channel_names:
+        spec.alpha_channel = channel_names.index("A")
+    if channel_names and "Z" in channel_names:
+        spec.z_channel = channel_names.index("Z")
+    # no time stamp: the same request must give the same bytes (EXR and TIFF carry one)
+    spec.attribute("DateTime", "")
+    for key, value in (attributes or {}).items():
+        spec.attribute(key, value)
+    suffix = {"jpeg": ".jpg"}.get(fmt, "." + fmt)
+    fd, path = tempfile.mkstemp(suffix=suffix, prefix="gabortex-")
+    os.close(fd)
+    try:
+        out = oiio.ImageOutput.create(path)
+        if out is None or not out.open(path, spec):
+            raise RuntimeError(f"OpenImageIO cannot write {fmt}: {oiio.geterror()}")
+        ok = out.write_image(np.ascontiguousarray(data))
+        out.close()
+        if not ok:
+            raise RuntimeError(f"OpenImageIO failed writing {fmt}")
+        with open(path, "rb") as f:
+            return f.read()
+    finally:
+        os.remove(path)
+
+
+def image_bytes(pixels: np.ndarray, fmt: str, bit_depth: int = 8) -> bytes:
+    """One-channel image bytes through OpenImageIO.
+
+    pixels : (H, W) float32; raw values for EXR/TIFF, already in [0, 1] for PNG.
+    """
+    import OpenImageIO as oiio
+
+    if fmt == "png":
+        return encode(quantize(pixels[:, :, None], bit_depth), fmt)
+    return encode(pixels[:, :, None].astype(np.float32), fmt, oiio.FLOAT)
+
+
+def texture_bytes(values: np.ndarray, noise, fmt: str, bit_depth: int = 8) -> bytes:
+    """A planar texture (H, W) float32: PNG through the grey map, EXR/TIFF raw."""
+    if fmt == "png":
+        values = grey(values, noise_sigma(noise, "planar", values))
+    return image_bytes(values, fmt, bit_depth)
+
+
+def spectrum_png(power: np.ndarray, dynamic_range: float) -> bytes:
+    """16-bit grey PNG of log10(S / max S), [-dynamic_range, 0] mapped to [0, 1]."""
+    peak = float(power.max()) or 1.0
+    logp = np.log10(np.maximum(power / peak, 1e-300))
+    pixels = 1.0 + logp / dynamic_range
+    return image_bytes(np.clip(pixels, 0, 1), "png", 16)
+
+
+def render_bytes(result, fmt: str, quality: int = 90) -> bytes:
+    """A `warp_kernels.raycast.RenderResult` as image bytes.
+
+    png : 8-bit RGB, round(clamp(color, 0, 1) 255), fast zlib settings; jpeg the same at
+    `quality`; tiff 16-bit RGB; exr float32 R G B, A (coverage), `noise` (raw value),
+    Z (camera depth, inf on the background), N.x N.y N.z (world normal).
+    """
+    import OpenImageIO as oiio
+
+    color = result.color
+    if fmt == "png":
+        return encode(quantize(color, 8), "png", attributes=FAST_PNG)
+    if fmt == "jpeg":
+        return encode(quantize(color, 8), "jpeg", attributes={"Compression": f"jpeg:{quality}"})
+    if fmt == "tiff":
+        return encode(quantize(color, 16), "tiff")
+    planes = [
+        color,
+        result.mask[:, :, None],
+        result.value[:, :, None],
+        result.depth[:, :, None],
+        result.normal,
+    ]
+    data = np.concatenate([np.asarray(p, dtype=np.float32) for p in planes], axis=2)
+    return encode(data, "exr", oiio.FLOAT, EXR_RENDER_CHANNELS)
+
+
+def bake_bytes(result, noise, mode: str, fmt: str, bit_depth: int = 8) -> bytes:
+    """A `warp_kernels.bake.BakeResult` as PNG (the grey map of /v1/texture), EXR/TIFF
+    (raw), or GLB (the mesh with the 8-bit grey texture as its base colour)."""
+    if fmt in ("exr", "tiff"):
+        return image_bytes(result.texture, fmt)
+    sigma = noise_sigma(noise, mode, result.texture[result.padded_mask])
+    pixels = grey(result.texture, sigma)
+    if fmt == "png":
+        return image_bytes(pixels, "png", bit_depth)
+    rgb = np.repeat(quantize(pixels, 8)[:, :, None], 3, axis=2)
+    return textured_glb_bytes(result.vertices, result.faces, result.uvs, rgb, result.vertex_normals)

@@ -1,0 +1,55 @@
+"""Per-vertex quantities derived from an uploaded mesh: normals, tangent frames and the
+surface footprints of `POST /v1/noise/mesh`.
+
+Plain numpy on the request's arrays (no kernels): what the decoder and the mesh route
+need before the noise is evaluated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals (V, 3); a vertex on no face (or only degenerate ones)
+    gets +z, since any tangent plane is as good as another there.
+
+    Computed here rather than by trimesh, whose fast path needs scipy.
+    """
+    tri = vertices[faces]
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |.| = 2 * area
+    normals = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(normals, faces[:, k], face_n)
+    length = np.linalg.norm(normals, axis=1)
+    bad = length < 1e-300
+    normals[bad] = (0.0, 0.0, 1.0)
+    length[bad] = 1.0
+    return normals / length[:, None]
+
+
+def tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal tangents (t1, t2), each (V, 3), perpendicular to unit normals (V, 3)."""
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    t1 = np.cross(normals, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return t1, np.cross(normals, t1)
+
+
+def mean_edge_lengths(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V,) mean length of the distinct edges at each vertex (0 for a vertex on no face)."""
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    edges = np.unique(edges, axis=0)
+    length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+    total = np.zeros(len(vertices))
+    count = np.zeros(len(vertices))
+    for k in range(2):
+        np.add.at(total, edges[:, k], length)
+        np.add.at(count, edges[:, k], 1.0)
+    return total / np.maximum(count, 1.0)
+
+
+def surface_footprints(normals: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """(V, 3, 2) footprints: columns radius * t1, radius * t2 in each tangent plane."""
+    t1, t2 = tangent_frames(normals)
+    return np.stack([t1, t2], axis=2) * np.asarray(radius, dtype=np.float64).reshape(-1, 1, 1)
