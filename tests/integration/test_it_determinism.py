@@ -85,7 +85,7 @@ REQUESTS = {
 
 # OpenImageIO stamps EXR and TIFF files with the time of writing (a DateTime attribute),
 # so their bytes change from one second to the next: their pixels must still be equal.
-# The fix belongs to service/formats.image_bytes (spec.attribute("DateTime", "")); then
+# The fix belongs to service/encoding.image_bytes (spec.attribute("DateTime", "")); then
 # test_exr_and_tiff_bytes_do_not_depend_on_the_clock passes and these go.
 CLOCK_STAMPED = {"texture-exr": ".exr", "texture-tiff": ".tif"}
 

@@ -11,7 +11,7 @@ import pytest
 import trimesh
 from svc_helpers import app_client, assert_problem, decode_image
 
-from service import formats
+from service import decoding, encoding
 from warp_kernels import GaborNoise, bake, raycast
 from warp_kernels.camera import Camera, frame_mesh
 
@@ -23,9 +23,9 @@ def sphere_ply() -> bytes:
     return trimesh.creation.icosphere(2).export(file_type="ply")
 
 
-def uploaded(data: bytes, fmt: str) -> formats.UploadedMesh:
+def uploaded(data: bytes, fmt: str) -> decoding.UploadedMesh:
     """The mesh exactly as the service parses it."""
-    return formats.read_mesh(data, fmt, 10**7, 10**7)
+    return decoding.read_mesh(data, fmt, 10**7, 10**7)
 
 
 def post(client, route, data, name, params=None, accept=None, **fields):
@@ -61,7 +61,7 @@ def test_render_png_equals_the_library_render(client):
     got, names = decode_image(r.content, "png")
     assert got.shape == (48, 64, 3) and got.dtype == np.uint8 and names == ["R", "G", "B"]
     want = library_render(data, "ply")
-    np.testing.assert_array_equal(got, formats.quantize(want.color, 8))
+    np.testing.assert_array_equal(got, encoding.quantize(want.color, 8))
     # the sphere is in the middle on a white background, and wears varied noise
     assert (got[0, 0] == 255).all() and want.mask[24, 32] == 1.0
     assert got[want.mask == 1].std() > 20
@@ -90,13 +90,13 @@ def test_render_exr_tiff_jpeg(client):
     assert r.status_code == 200 and r.headers["content-type"] == "image/tiff"
     px, _ = decode_image(r.content, "tiff")
     assert px.shape == (48, 64, 3) and px.dtype == np.uint16
-    np.testing.assert_array_equal(px, formats.quantize(want.color, 16))
+    np.testing.assert_array_equal(px, encoding.quantize(want.color, 16))
 
     r = post(client, "/v1/render", data, "ball.ply", {**params, "format": "jpeg", "quality": 95})
     assert r.status_code == 200 and r.headers["content-type"] == "image/jpeg"
     px, _ = decode_image(r.content, "jpg")
     assert px.shape == (48, 64, 3) and px.dtype == np.uint8
-    err = np.abs(px.astype(float) - formats.quantize(want.color, 8))
+    err = np.abs(px.astype(float) - encoding.quantize(want.color, 8))
     assert err.mean() < 4.0  # lossy, but the same picture
 
 
@@ -106,7 +106,7 @@ def test_render_explicit_camera_and_position_only(client):
     r = post(client, "/v1/render", data, "ball.ply", {"noise": NOISE, "camera": cam})
     assert r.status_code == 200, r.text
     want = library_render(data, "ply", Camera((0, 0.5, 4), (0, 0, 0), (0, 1, 0), 30.0, 64, 48))
-    np.testing.assert_array_equal(decode_image(r.content, "png")[0], formats.quantize(want.color))
+    np.testing.assert_array_equal(decode_image(r.content, "png")[0], encoding.quantize(want.color))
     # position alone looks at the bounding-box centre (the origin here)
     del cam["look_at"]
     r2 = post(client, "/v1/render", data, "ball.ply", {"noise": NOISE, "camera": cam})
@@ -130,7 +130,7 @@ def test_render_uv_mode_uses_the_mesh_uvs(client):
         device="cpu",
     )
     got = decode_image(r.content, "png")[0]
-    np.testing.assert_array_equal(got, formats.quantize(want.color))
+    np.testing.assert_array_equal(got, encoding.quantize(want.color))
     assert got[want.mask == 1].std() > 20
 
 
@@ -209,14 +209,14 @@ def test_bake_exr_png_and_seam_padding(client):
     png, names = decode_image(r.content, "png")
     assert png.shape == (32, 32, 1) and png.dtype == np.uint16
     sigma = np.sqrt(GaborNoise(**NOISE).variance("solid"))
-    np.testing.assert_array_equal(png[:, :, 0], formats.quantize(formats.grey(tex, sigma), 16))
+    np.testing.assert_array_equal(png[:, :, 0], encoding.quantize(encoding.grey(tex, sigma), 16))
 
 
 def test_bake_glb_with_xatlas_uvs(client):
     data = trimesh.creation.icosphere(1).export(file_type="stl")  # no uvs: xatlas
     params = {"noise": NOISE, "resolution": 64}
-    r = post(client, "/v1/bake", data, "ball.stl", params, accept=formats.GLB)
-    assert r.status_code == 200 and r.headers["content-type"] == formats.GLB, r.text
+    r = post(client, "/v1/bake", data, "ball.stl", params, accept=encoding.GLB)
+    assert r.status_code == 200 and r.headers["content-type"] == encoding.GLB, r.text
     scene = trimesh.load(io.BytesIO(r.content), file_type="glb")
     (geom,) = scene.geometry.values()
     material = geom.visual.material
