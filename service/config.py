@@ -6,6 +6,8 @@ can change them without code: `GABORTEX_MAX_POINTS=1000000 gabortex-server`.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
@@ -21,6 +23,18 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535)
     device: str | None = Field(
         None, description="Warp device ('cpu', 'cuda:0'); unset: CUDA when present, else CPU."
+    )
+
+    # API keys (service/auth.py): none configured = open to anyone who can connect
+    api_keys: str | None = Field(
+        None, description="Comma-separated API keys (or salted hashes, see service.auth)."
+    )
+    api_keys_file: Path | None = Field(
+        None, description="A file of API keys or their salted hashes, one per line."
+    )
+    metrics_key: str | None = Field(None, description="Bearer key /metrics needs; unset: open.")
+    key_concurrency: int = Field(
+        8, ge=1, description="POST requests in flight per API key (429 beyond)."
     )
 
     # request size limits (413 beyond them)
@@ -107,6 +121,7 @@ class Settings(BaseSettings):
             "workers",
             "request_timeout_s",
             "chunk_points",
+            "key_concurrency",
         )
         return {k: getattr(self, k) for k in keys}
 

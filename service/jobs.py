@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from fastapi import Request
 from fastapi.responses import JSONResponse, Response
 
+from .auth import OPEN, principal_of
 from .deps import state
 from .evaluate import Cancelled
 from .problems import Problem, problem_body, value_error_problem
@@ -59,6 +60,7 @@ class Job:
     kind: str
     created: float
     loop: asyncio.AbstractEventLoop
+    owner: str = OPEN
     state: str = "queued"
     done: int = 0
     total: int = 1
@@ -131,10 +133,12 @@ class JobStore:
                 job.expires = now + self.ttl_s
                 job.notify()
 
-    def get(self, job_id: str) -> Job:
+    def get(self, job_id: str, owner: str | None = None) -> Job:
+        """The job `job_id`; 404 when there is none, or when it belongs to another key
+        than `owner` (None: any), so that a job's id is no use to anyone else."""
         self.sweep()
         job = self._jobs.get(job_id)
-        if job is None:
+        if job is None or (owner is not None and job.owner != owner):
             raise Problem(
                 404,
                 f"id: no job {job_id!r} (finished and fetched, expired, or never created)",
@@ -146,12 +150,13 @@ class JobStore:
     def remove(self, job: Job) -> None:
         self._jobs.pop(job.id, None)
 
-    def start(self, kind: str, scheduler, work: Work, total: int = 1) -> Job:
+    def start(self, kind: str, scheduler, work: Work, total: int = 1, owner: str = OPEN) -> Job:
         """A new job running `work` through `scheduler`; 429 when the store or the
         scheduler's queue is full (the queue is checked here so that the POST says so,
         rather than a job that fails at once).
 
-        total : the tiles the work expects to report (its progress calls correct it).
+        total : the tiles the work expects to report (its progress calls correct it);
+        owner : the API key's principal the job belongs to.
         """
         self.sweep()
         retry = {"Retry-After": str(scheduler.retry_after())}
@@ -167,7 +172,7 @@ class JobStore:
                 f"the evaluation queue is full ({scheduler.queue_depth} requests); retry later",
                 headers=retry,
             )
-        job = Job(secrets.token_urlsafe(12), kind, self.clock(), asyncio.get_running_loop())
+        job = Job(secrets.token_urlsafe(12), kind, self.clock(), asyncio.get_running_loop(), owner)
         job.total = max(1, int(total))
         self._jobs[job.id] = job
         job.task = asyncio.create_task(self._run(job, scheduler, work))
@@ -270,7 +275,9 @@ async def run_or_start(
     """
     st = state(request)
     if as_job:
-        job = st.jobs.start(kind, st.scheduler, _with_timings(work, timings), tiles)
+        job = st.jobs.start(
+            kind, st.scheduler, _with_timings(work, timings), tiles, principal_of(request)
+        )
         return JSONResponse(
             job.status(), status_code=202, headers={"Location": f"/v1/jobs/{job.id}"}
         )

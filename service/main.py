@@ -18,7 +18,7 @@ from fastapi import FastAPI
 import warp_kernels
 from warp_kernels import bake, gabor, perlin, raycast, wavelet
 
-from . import __version__, evaluate, openapi, problems
+from . import __version__, auth, evaluate, openapi, problems
 from .config import Settings
 from .config import settings as default_settings
 from .jobs import JobStore
@@ -50,6 +50,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     """A gabortex service app; `settings` defaults to the environment's (`GABORTEX_*`)."""
     settings = settings or default_settings
     metrics = Metrics()
+    keys = auth.load_entries(settings.api_keys, settings.api_keys_file)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -66,6 +67,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         metrics.device.labels(device).set(1)
         metrics.queue_limit.set(settings.queue_depth)
         metrics.queue_depth.set_function(lambda: scheduler.admitted)
+        if keys:
+            log.info("API keys: %d configured; /v1/* needs a bearer key", len(keys))
+        else:
+            log.warning("no API keys configured: the service is open to every client")
         log.info("gabortex %s on %s: loading kernels", __version__, device)
         startup = asyncio.create_task(scheduler.run_startup(lambda: warm_up(device)))
         startup.add_done_callback(lambda t: metrics.ready.set(0 if t.exception() else 1))
@@ -93,6 +98,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     openapi.install(app)
     app.state.settings = settings
     app.state.metrics = metrics
+    app.state.auth_mode = "keys" if keys else "open"
     app.state.jobs = JobStore(settings.max_jobs, settings.job_ttl_s, settings.job_timeout_s)
     problems.install(app)
     routers = (noise, texture, spectrum, render, bake_routes, jobs, health)
@@ -100,6 +106,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(router)
     app.add_middleware(
         BodyLimit, max_bytes=settings.max_body_bytes, max_json_bytes=settings.max_json_bytes
+    )
+    app.add_middleware(
+        auth.ApiKeys,
+        entries=keys,
+        metrics_key=settings.metrics_key,
+        concurrency=settings.key_concurrency,
     )
     app.add_middleware(RequestMetrics, metrics=metrics)
     return app

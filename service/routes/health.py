@@ -44,12 +44,13 @@ async def get_metrics(request: Request) -> Response:
 
 @router.get("/v1/info", operation_id="get_info", tags=["info"])
 async def get_info(request: Request) -> dict:
-    """Version, device in use, limits and the noise types this server evaluates."""
+    """Version, device, auth mode (keys or open), limits and the noise types served."""
     st = state(request)
     return {
         "version": __version__,
         "devices": [st.device],
         "ready": st.scheduler.ready.is_set(),
+        "auth": st.auth_mode,
         "limits": {**st.settings.limits(), "chunk_points": st.chunk},
         "noise_types": evaluate.available_types(),
         "modes": sorted(schemas.MODES),

@@ -11,6 +11,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from .. import encoding, openapi
+from ..auth import principal_of
 from ..deps import state
 from ..jobs import event_stream, timings_header
 from ..problems import Problem, problem_response
@@ -30,7 +31,7 @@ _STATUS = {
 @router.get("/{job_id}", operation_id="get_job", summary="Job status", responses=_STATUS)
 async def get_job(request: Request, job_id: str) -> JSONResponse:
     """A job's state, progress (tiles done / total), timings and, once done, its result URL."""
-    return JSONResponse(state(request).jobs.get(job_id).status())
+    return JSONResponse(state(request).jobs.get(job_id, principal_of(request)).status())
 
 
 @router.get(
@@ -52,7 +53,7 @@ async def get_job(request: Request, job_id: str) -> JSONResponse:
 async def get_job_result(request: Request, job_id: str) -> Response:
     """The finished job's result (removing the job); a failed job answers its own error."""
     jobs = state(request).jobs
-    job = jobs.get(job_id)
+    job = jobs.get(job_id, principal_of(request))
     if job.state == "expired":
         raise Problem(410, f"id: the result of job {job_id} expired", field="id", kind="expired")
     if job.state == "failed":
@@ -93,7 +94,7 @@ async def get_job_result(request: Request, job_id: str) -> Response:
 )
 async def stream_job_events(request: Request, job_id: str) -> StreamingResponse:
     """Progress events of a job until it ends (`progress` ..., then `done`)."""
-    job = state(request).jobs.get(job_id)
+    job = state(request).jobs.get(job_id, principal_of(request))
     return StreamingResponse(
         event_stream(job),
         media_type="text/event-stream",
@@ -105,6 +106,6 @@ async def stream_job_events(request: Request, job_id: str) -> StreamingResponse:
 async def cancel_job(request: Request, job_id: str) -> JSONResponse:
     """Cancel a job (its work stops at the next tile) or discard a result; removes the job."""
     jobs = state(request).jobs
-    job = jobs.get(job_id)
+    job = jobs.get(job_id, principal_of(request))
     jobs.cancel(job)
     return JSONResponse(job.status())

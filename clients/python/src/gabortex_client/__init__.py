@@ -13,6 +13,7 @@ Errors are `GabortexError`s carrying the service's problem details (`.status`, `
 
 from ._client import DEFAULT_URL, AsyncClient, Client, Retry
 from ._exceptions import (
+    AuthenticationError,
     ClientError,
     GabortexError,
     InvalidInputError,
@@ -44,6 +45,7 @@ __version__ = "0.1.0"
 __all__ = [
     "DEFAULT_URL",
     "AsyncClient",
+    "AuthenticationError",
     "Camera",
     "Client",
     "ClientError",

@@ -158,6 +158,7 @@ class _Endpoints:
         self.npy_threshold = int(npy_threshold)
         self.poll_interval = float(poll_interval)
         self._headers = {"user-agent": "gabortex-client/0.1", **(headers or {})}
+        api_key = api_key if api_key is not None else os.environ.get("GABORTEX_API_KEY")
         if api_key:
             self._headers["authorization"] = f"Bearer {api_key}"
 
@@ -296,7 +297,7 @@ class Client(_Endpoints):
 
     base_url : the service (default: $GABORTEX_URL, else http://127.0.0.1:8000)
     timeout : seconds per request (httpx timeout; None waits forever)
-    api_key : sent as `Authorization: Bearer <key>`
+    api_key : sent as `Authorization: Bearer <key>` (default: $GABORTEX_API_KEY)
     retries : attempts in all on 429/503/refused connections (or a `Retry`)
     npy_threshold : points from which arrays travel as .npy instead of JSON
     transport : an httpx transport (tests pass httpx.MockTransport)

@@ -7,6 +7,7 @@ details, so that a caller can point at its own input (`err.field == "noise.frequ
     GabortexError                   .status .title .detail .field .type .errors .response
     ├── ProblemError                the service answered with an error status
     │   ├── ClientError             4xx: the request was wrong (CLI exit code 3)
+    │   │   ├── AuthenticationError     401: no API key, or not one the service knows
     │   │   ├── NotFoundError           404 (e.g. an expired or unknown job)
     │   │   ├── PayloadTooLargeError    413
     │   │   ├── UnsupportedMediaError   415
@@ -27,6 +28,7 @@ __all__ = [
     "GabortexError",
     "ProblemError",
     "ClientError",
+    "AuthenticationError",
     "NotFoundError",
     "PayloadTooLargeError",
     "UnsupportedMediaError",
@@ -86,6 +88,10 @@ class ClientError(ProblemError):
     """4xx: the request was refused; fix the input named by `field`."""
 
 
+class AuthenticationError(ClientError):
+    """401: the service needs an API key (`api_key=`, `$GABORTEX_API_KEY`, `--api-key`)."""
+
+
 class NotFoundError(ClientError):
     """404: no such route or job (jobs expire once fetched or timed out)."""
 
@@ -131,6 +137,7 @@ class TransportError(GabortexError):
 
 
 _BY_STATUS: dict[int, type[ProblemError]] = {
+    401: AuthenticationError,
     404: NotFoundError,
     413: PayloadTooLargeError,
     415: UnsupportedMediaError,

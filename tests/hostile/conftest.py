@@ -1,0 +1,44 @@
+"""The hostile suite's server: API keys on, small limits, one worker; figures at the end."""
+
+from __future__ import annotations
+
+import pytest
+from hostile_helpers import FIGURES, KEY_A, KEY_B, METRICS_KEY, Server, auth
+
+SERVER_ENV = {
+    "GABORTEX_API_KEYS": f"{KEY_A},{KEY_B}",
+    "GABORTEX_METRICS_KEY": METRICS_KEY,
+    "GABORTEX_KEY_CONCURRENCY": "2",
+    "GABORTEX_WORKERS": "1",
+    "GABORTEX_QUEUE_DEPTH": "8",
+    "GABORTEX_ASYNC_SAMPLES": "4096",
+    "GABORTEX_RENDER_TILE_PIXELS": "1024",
+}
+
+
+@pytest.fixture(scope="session")
+def server():
+    srv = Server(SERVER_ENV)
+    try:
+        srv.wait_ready()
+        yield srv
+    finally:
+        srv.stop()
+
+
+@pytest.fixture
+def a() -> dict[str, str]:
+    return auth(KEY_A)
+
+
+@pytest.fixture
+def b() -> dict[str, str]:
+    return auth(KEY_B)
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not FIGURES:
+        return
+    terminalreporter.section("hostile figures")
+    for case, figure, value in FIGURES:
+        terminalreporter.write_line(f"{case}: {figure} = {value}")
