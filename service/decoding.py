@@ -40,6 +40,8 @@ def parse_json(raw: bytes | str, field: str):
         return json.loads(raw)
     except (ValueError, UnicodeDecodeError) as exc:
         raise Problem(422, f"{field}: not valid JSON ({exc})", field=field) from exc
+    except RecursionError as exc:
+        raise Problem(422, f"{field}: JSON nested too deeply", field=field) from exc
 
 
 def validate(model: type[BaseModel], data, field: str = "body"):

@@ -12,9 +12,10 @@ import logging
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 import warp_kernels
 
@@ -173,6 +174,13 @@ def install(app: FastAPI) -> None:
         return problem_response(
             exc.status_code, str(exc.detail), request.url.path, "http", None, exc.headers
         )
+
+    @app.exception_handler(ClientDisconnect)
+    async def on_disconnect(request: Request, exc: ClientDisconnect):
+        # the client left mid-body: nothing to answer and nothing wrong with the server;
+        # 499 (nginx's "client closed request") is what the metrics count it as
+        log.info("client disconnected during %s", request.url.path)
+        return Response(status_code=499)
 
     @app.exception_handler(Exception)
     async def on_unexpected(request: Request, exc: Exception):

@@ -12,7 +12,15 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
+from warp_kernels import analytic, raycast
+
 Finite = ConfigDict(extra="forbid", allow_inf_nan=False)
+# the coordinate range of renders (float32 kernels square lengths)
+MAX_COORDINATE = raycast.MAX_COORDINATE
+# a transform's linear part: noise-space points stay within MAX_COORDINATE * MAX_SCALE * 3
+MAX_SCALE = 1.0e6
+# cells per period are int32 in the kernels
+MAX_PERIOD_CELLS = 2**31 - 1
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 # the values the schemas accept, named once: the Literals below and /v1/info use them
 MODES = ("solid", "surface", "planar")
@@ -75,9 +83,15 @@ class Transform(BaseModel):
         if self.matrix is not None:
             if self.matrix[3] != [0.0, 0.0, 0.0, 1.0]:
                 raise ValueError("matrix: the last row must be [0, 0, 0, 1] (affine)")
-            det = _det3([row[:3] for row in self.matrix[:3]])
+            linear = [row[:3] for row in self.matrix[:3]]
+            if max(abs(v) for row in linear for v in row) > MAX_SCALE:
+                raise ValueError(f"matrix: linear entries must be within +-{MAX_SCALE:g}")
+            det = _det3(linear)
             if abs(det) < 1e-12:
                 raise ValueError("matrix: the linear part is singular")
+        scale = self.scale if isinstance(self.scale, list) else [self.scale or 1.0]
+        if max(abs(v) for v in scale) > MAX_SCALE:
+            raise ValueError(f"scale: must be within +-{MAX_SCALE:g}")
         return self
 
 
@@ -133,7 +147,40 @@ class NoiseParams(BaseModel):
             raise ValueError("direction: must be a non-zero vector")
         if self.spectrum == "spread" and self.angle <= 0.0:
             raise ValueError("angle: the spread spectrum needs an angle > 0")
+        if self.type == "gabor":
+            check_gabor_range(self, self.period)
         return self
+
+
+def _radius(frequency: float, bandwidth: float, truncation: float) -> float:
+    a = analytic.gaussian_width(frequency, bandwidth)
+    return analytic.kernel_radius(a, truncation) if a > 0 else math.inf
+
+
+def check_gabor_range(noise: NoiseParams, period) -> None:
+    """Gabor parameters whose arithmetic the core can carry out, else ValueError naming the
+    field: a kernel radius r (Eqn 5's support) within the coordinate range, and at most
+    2^31 - 1 cells of the finest octave (radius r / lacunarity^(octaves - 1)) per period.
+
+    period : the noise-space period (params.period, or the one `tileable` sets).
+    """
+    r = _radius(noise.frequency, noise.bandwidth, noise.truncation)
+    if not r <= MAX_COORDINATE:
+        alone = _radius(noise.frequency, 1.0, noise.truncation) > MAX_COORDINATE
+        field = "frequency" if alone else "bandwidth"
+        raise ValueError(
+            f"{field}: the kernel's radius ({r:.3g}) would exceed the coordinate range "
+            f"(+-{MAX_COORDINATE:g}); raise frequency or bandwidth"
+        )
+    if period is None:
+        return
+    finest = r / noise.lacunarity ** (noise.octaves - 1)
+    longest = max(period) if isinstance(period, list) else period
+    if longest / finest > MAX_PERIOD_CELLS:
+        raise ValueError(
+            f"period: {longest:g} holds {longest / finest:.3g} kernel cells, more than "
+            f"{MAX_PERIOD_CELLS}; use a shorter period or a lower frequency"
+        )
 
 
 class PointsParams(BaseModel):

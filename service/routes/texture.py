@@ -10,7 +10,7 @@ from .. import decoding, encoding, evaluate, openapi
 from ..deps import state
 from ..limits import check_count
 from ..problems import Problem
-from ..schemas import TextureRequest
+from ..schemas import TextureRequest, check_gabor_range
 
 router = APIRouter(prefix="/v1", tags=["texture"])
 
@@ -91,6 +91,8 @@ async def render_texture(request: Request) -> Response:
     n = req.width * req.height
     check_count(n, st.settings.max_image_pixels, "width", "pixels")
     period = tile_period(req, evaluate.affine(req.noise.transform, 2)) if req.tileable else None
+    if period is not None and req.noise.type == "gabor":
+        check_gabor_range(req.noise, period)
     noise = evaluate.build(
         req.noise,
         2,
