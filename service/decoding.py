@@ -26,7 +26,7 @@ from .deps import state
 from .geometry import vertex_normals
 from .limits import check_count
 from .problems import Problem
-from .schemas import PointsParams, PointsRequest
+from .schemas import MAX_COORDINATE, PointsParams, PointsRequest
 
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb")
 
@@ -84,8 +84,14 @@ def as_array(value, field: str, dtype=np.float64) -> np.ndarray:
     return arr
 
 
-def check_array(arr: np.ndarray, field: str, tail: tuple[int, ...], n: int | None) -> None:
-    """Shape (n, *tail) and finite values, else 422 naming `field`."""
+def check_array(
+    arr: np.ndarray, field: str, tail: tuple[int, ...], n: int | None, bound: float | None = None
+) -> None:
+    """Shape (n, *tail), finite values within +-bound (when given), else 422 naming `field`.
+
+    Coordinates are bounded by the range renders use (`schemas.MAX_COORDINATE`): beyond it
+    float32 kernels overflow (1e39 is finite in float64, not in float32).
+    """
     if arr.ndim != 1 + len(tail) or arr.shape[1:] != tail:
         want = "(N, " + ", ".join(map(str, tail)) + ")"
         raise Problem(422, f"{field}: expected shape {want}, got {arr.shape}", field=field)
@@ -95,6 +101,8 @@ def check_array(arr: np.ndarray, field: str, tail: tuple[int, ...], n: int | Non
         )
     if arr.dtype.kind == "f" and not np.isfinite(arr).all():
         raise Problem(422, f"{field}: contains NaN or infinite values", field=field)
+    if bound is not None and arr.size and np.abs(arr).max() > bound:
+        raise Problem(422, f"{field}: values must be within +-{bound:g}", field=field)
 
 
 def read_npy(file, field: str) -> np.ndarray:
@@ -259,6 +267,10 @@ def read_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int) -> Uploa
         )
     if not np.all(np.isfinite(vertices)):
         raise Problem(422, "mesh: vertices contain NaN or infinite values", field="mesh")
+    if np.abs(vertices).max() > MAX_COORDINATE:
+        raise Problem(
+            422, f"mesh: vertex coordinates must be within +-{MAX_COORDINATE:g}", field="mesh"
+        )
     faces = None
     normals = None
     uvs = None

@@ -19,6 +19,7 @@ import tempfile
 import numpy as np
 from fastapi.responses import Response, StreamingResponse
 
+from .problems import Problem
 from .schemas import BAKE_FORMATS, IMAGE_FORMATS, RENDER_FORMATS
 
 NPY = "application/x-npy"
@@ -47,6 +48,18 @@ def wants(accept: str | None, media_type: str) -> bool:
 
 
 # -- values ----------------------------------------------------------------------------------
+
+
+def check_finite(values: np.ndarray, field: str) -> None:
+    """Values must be finite to be answered (JSON has no NaN): else a 422 naming the input
+    that led the noise out of float32's range (its points through the transform)."""
+    if not np.isfinite(values).all():
+        raise Problem(
+            422,
+            f"{field}: the noise is not finite there (noise-space coordinates beyond float32; "
+            "bring the points or the transform's scale closer to the origin)",
+            field=field,
+        )
 
 
 def npy_parts(values: np.ndarray, part_bytes: int = 1 << 20):

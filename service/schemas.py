@@ -15,13 +15,15 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_valida
 from warp_kernels import analytic, raycast
 
 Finite = ConfigDict(extra="forbid", allow_inf_nan=False)
-# the coordinate range of renders (float32 kernels square lengths)
+# the coordinate range of renders (float32 kernels square lengths), applied to every input
 MAX_COORDINATE = raycast.MAX_COORDINATE
 # a transform's linear part: noise-space points stay within MAX_COORDINATE * MAX_SCALE * 3
 MAX_SCALE = 1.0e6
 # cells per period are int32 in the kernels
 MAX_PERIOD_CELLS = 2**31 - 1
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Point3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
 # the values the schemas accept, named once: the Literals below and /v1/info use them
 MODES = ("solid", "surface", "planar")
 IMAGE_FORMATS = ("png", "exr", "tiff")
@@ -68,13 +70,13 @@ class Transform(BaseModel):
 
     matrix: (
         Annotated[
-            list[Annotated[list[float], Field(min_length=4, max_length=4)]],
+            list[Annotated[list[Coordinate], Field(min_length=4, max_length=4)]],
             Field(min_length=4, max_length=4),
         ]
         | None
     ) = None
     scale: Scale = None
-    offset: Vec3 | None = None
+    offset: Point3 | None = None
 
     @model_validator(mode="after")
     def _one_form(self):
@@ -195,9 +197,9 @@ class PointsParams(BaseModel):
 class PointsRequest(PointsParams):
     """Points (N, 3) [(N, 2) planar], optional normals (N, 3), footprint (N, 3|2, 2)."""
 
-    points: list[list[float]]
+    points: list[list[Coordinate]]
     normals: list[list[float]] | None = None
-    footprint: list[list[list[float]]] | None = None
+    footprint: list[list[list[Coordinate]]] | None = None
 
 
 class ValuesResponse(BaseModel):
@@ -235,7 +237,7 @@ class TextureRequest(BaseModel):
     noise: NoiseParams = Field(default_factory=NoiseParams)
     width: int = Field(256, ge=1, le=65536)
     height: int = Field(256, ge=1, le=65536)
-    extent: Annotated[list[float], Field(min_length=4, max_length=4)] = [0.0, 0.0, 1.0, 1.0]
+    extent: Annotated[list[Coordinate], Field(min_length=4, max_length=4)] = [0.0, 0.0, 1.0, 1.0]
     tileable: bool = Field(False, description="Repeat seamlessly across the image edges.")
     format: Literal[IMAGE_FORMATS] = "png"
     bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
@@ -288,8 +290,8 @@ class CameraParams(BaseModel):
 
     model_config = Finite
 
-    position: Vec3 | None = Field(None, description="Eye, world space.")
-    look_at: Vec3 | None = Field(None, description="Target; needs position.")
+    position: Point3 | None = Field(None, description="Eye, world space.")
+    look_at: Point3 | None = Field(None, description="Target; needs position.")
     up: Vec3 = Field([0.0, 1.0, 0.0], description="Up hint, not parallel to the view axis.")
     fov_deg: float = Field(40.0, gt=0.0, le=179.0, description="Vertical field of view.")
     width: int = Field(512, ge=1, le=16384)

@@ -11,7 +11,7 @@ from fastapi.responses import Response
 from .. import decoding, encoding, evaluate, geometry, openapi
 from ..deps import state
 from ..problems import Problem
-from ..schemas import MeshParams
+from ..schemas import MAX_COORDINATE, MeshParams
 
 router = APIRouter(prefix="/v1/noise", tags=["noise"])
 
@@ -40,14 +40,14 @@ async def evaluate_points(request: Request) -> Response:
     dim = 2 if mode == "planar" else 3
     if points.shape == (0,):  # JSON [] : no points, no values
         points = points.reshape(0, dim)
-    decoding.check_array(points, "points", (dim,), None)
+    decoding.check_array(points, "points", (dim,), None, MAX_COORDINATE)
     n = len(points)
     if normals is not None:
         decoding.check_array(normals, "normals", (3,), n)
     elif mode == "surface":
         raise Problem(422, "normals: required in surface mode", field="normals")
     if footprint is not None:
-        decoding.check_array(footprint, "footprint", (dim, 2), n)
+        decoding.check_array(footprint, "footprint", (dim, 2), n, MAX_COORDINATE)
     noise = evaluate.build(
         params.noise,
         dim,
@@ -67,6 +67,7 @@ async def evaluate_points(request: Request) -> Response:
         )
 
     values = await st.scheduler.submit(work)
+    encoding.check_finite(values, "points")
     _counted(request, "points", n * params.noise.octaves)
     return await encoding.values_response(values, request.headers.get("accept"))
 
@@ -130,6 +131,7 @@ async def evaluate_mesh(request: Request) -> Response:
         )
 
     values = await st.scheduler.submit(work)
+    encoding.check_finite(values, "mesh")
     _counted(request, "mesh", n * params.noise.octaves)
     accept = request.headers.get("accept")
     writers = ((encoding.PLY, encoding.ply_bytes), (encoding.GLB, encoding.glb_bytes))

@@ -105,6 +105,7 @@ async def render_texture(request: Request) -> Response:
         values = evaluate.evaluate(
             noise, n, texel_source(req), "planar", st.device, st.chunk, cancel
         )
+        encoding.check_finite(values, "extent")
         pixels = values.reshape(req.height, req.width)
         return encoding.texture_bytes(pixels, noise, req.format, req.bit_depth)
 
