@@ -78,6 +78,12 @@ class Settings(BaseSettings):
     queue_depth: int = Field(16, ge=1, description="Requests admitted at once (429 beyond).")
     workers: int = Field(1, ge=1, description="Evaluations run at the same time.")
     request_timeout_s: float = Field(120.0, gt=0.0)
+    work_budget_s: float | None = Field(
+        None,
+        gt=0.0,
+        description="Estimated evaluation seconds above which a points, mesh or texture "
+        "request is refused (413) before it starts; unset: the request time limit.",
+    )
     startup_timeout_s: float = Field(600.0, gt=0.0)
     chunk_points: int | None = Field(
         None,
@@ -97,6 +103,10 @@ class Settings(BaseSettings):
         if self.render_tile_pixels is not None:
             return self.render_tile_pixels
         return 65_536 if device.startswith("cpu") else None
+
+    def budget_s(self) -> float:
+        """Estimated seconds of evaluation a request may cost (413 beyond, up front)."""
+        return self.request_timeout_s if self.work_budget_s is None else self.work_budget_s
 
     def limits(self) -> dict:
         """The limits as shown by `/v1/info`."""
@@ -120,6 +130,7 @@ class Settings(BaseSettings):
             "queue_depth",
             "workers",
             "request_timeout_s",
+            "work_budget_s",
             "chunk_points",
             "key_concurrency",
         )

@@ -10,7 +10,7 @@ from fastapi.responses import Response
 
 from warp_kernels import bake as baking
 
-from .. import decoding, encoding, evaluate, openapi
+from .. import budget, decoding, encoding, evaluate, openapi
 from ..deps import state
 from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
 from ..limits import check_count
@@ -63,7 +63,7 @@ async def bake_texture(request: Request) -> Response:
             result = baking.bake(
                 vertices,
                 faces,
-                noise,
+                budget.Stoppable(noise, should_stop, st.chunk),
                 res,
                 params.mode,
                 uvs=uvs,

@@ -8,7 +8,7 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
-from .. import decoding, encoding, evaluate, geometry, openapi
+from .. import budget, decoding, encoding, evaluate, geometry, openapi
 from ..deps import state
 from ..problems import Problem
 from ..schemas import MAX_COORDINATE, MeshParams
@@ -56,15 +56,12 @@ async def evaluate_points(request: Request) -> Response:
     )
 
     def work(cancel):
-        return evaluate.evaluate(
-            noise,
-            n,
-            evaluate.array_source(points, normals, footprint),
-            mode,
-            st.device,
-            st.chunk,
-            cancel,
+        source = evaluate.array_source(points, normals, footprint)
+        budget_s = st.settings.budget_s()
+        chunk = budget.plan_chunks(
+            noise, n, source, mode, st.device, st.chunk, budget_s, "points", "points", cancel
         )
+        return evaluate.evaluate(noise, n, source, mode, st.device, chunk, cancel)
 
     values = await st.scheduler.submit(work)
     encoding.check_finite(values, "points")
@@ -120,15 +117,20 @@ async def evaluate_mesh(request: Request) -> Response:
         footprint = geometry.surface_footprints(normals, radius)
 
     def work(cancel):
-        return evaluate.evaluate(
+        source = evaluate.array_source(vertices, use_normals, footprint)
+        chunk = budget.plan_chunks(
             noise,
             n,
-            evaluate.array_source(vertices, use_normals, footprint),
+            source,
             params.mode,
             st.device,
             st.chunk,
+            cfg.budget_s(),
+            "mesh",
+            "vertices",
             cancel,
         )
+        return evaluate.evaluate(noise, n, source, params.mode, st.device, chunk, cancel)
 
     values = await st.scheduler.submit(work)
     encoding.check_finite(values, "mesh")

@@ -11,7 +11,7 @@ from fastapi.responses import Response
 from warp_kernels import raycast
 from warp_kernels.camera import Camera, frame_mesh
 
-from .. import decoding, encoding, evaluate, openapi
+from .. import budget, decoding, encoding, evaluate, openapi
 from ..deps import state
 from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
 from ..limits import check_count
@@ -79,7 +79,7 @@ async def render_mesh(request: Request) -> Response:
         ray_mesh = raycast.RayMesh(vertices, faces, normals, uvs, device=st.device)
         result = raycast.render_mesh(
             ray_mesh,
-            noise,
+            budget.Stoppable(noise, should_stop, st.chunk),
             camera,
             params.mode,
             params.spp,

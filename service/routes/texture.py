@@ -6,7 +6,7 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
-from .. import decoding, encoding, evaluate, openapi
+from .. import budget, decoding, encoding, evaluate, openapi
 from ..deps import state
 from ..limits import check_count
 from ..problems import Problem
@@ -102,9 +102,12 @@ async def render_texture(request: Request) -> Response:
     )
 
     def work(cancel):
-        values = evaluate.evaluate(
-            noise, n, texel_source(req), "planar", st.device, st.chunk, cancel
+        source = texel_source(req)
+        budget_s = st.settings.budget_s()
+        chunk = budget.plan_chunks(
+            noise, n, source, "planar", st.device, st.chunk, budget_s, "width", "texels", cancel
         )
+        values = evaluate.evaluate(noise, n, source, "planar", st.device, chunk, cancel)
         encoding.check_finite(values, "extent")
         pixels = values.reshape(req.height, req.width)
         return encoding.texture_bytes(pixels, noise, req.format, req.bit_depth)

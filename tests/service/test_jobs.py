@@ -139,7 +139,8 @@ def test_cancel_a_running_job_stops_its_work(client, monkeypatch):
     assert_problem(client.get(f"/v1/jobs/{job['id']}"), 404, "id")
     monkeypatch.setattr(raycast, "render_mesh", render_mesh)
     assert post(client).status_code == 200  # runs after the cancelled work let go
-    assert passes == [1]  # the render stopped at its first progress call
+    # the render stopped at its first progress call, or sooner: between noise chunks
+    assert passes in ([], [1])
 
 
 def test_cancel_a_queued_job(client):

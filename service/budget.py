@@ -1,0 +1,123 @@
+"""Work that stops in time, and work refused before it starts.
+
+The cost of one noise value varies by orders of magnitude with its parameters (a
+footprint spanning many cells, a short `period`, many octaves): a fixed chunk of points
+can take milliseconds or minutes. So the service measures instead of guessing: before a
+point, vertex or texel request is evaluated, a probe of a few hundred of its own points
+(spread over the request) is timed on the worker. From it come
+
+- the request's estimated seconds; above the budget (the request's time limit unless
+  `GABORTEX_WORK_BUDGET_S` says otherwise) the request is refused with 413 naming the
+  field, before the real work starts;
+- the chunk size, so that one chunk takes about `CHUNK_S` and a cancelled or timed-out
+  request frees its worker within a second.
+
+Renders and bakes hand their noise evaluation to the core; `Stoppable` wraps their noise
+so that it too is evaluated in timed chunks that check for cancellation in between.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from .evaluate import Cancelled
+from .problems import Problem
+
+CHUNK_S = 0.2  # seconds one chunk of noise evaluation aims at
+PROBE_BLOCKS = 8  # blocks of points the probe takes across the request
+PROBE_POINTS = 64  # points per block
+MIN_CHUNK = 256
+
+
+def _time_blocks(evaluate_block, n: int, size: int) -> float:
+    """Seconds per point over PROBE_BLOCKS blocks of `size` spread across [0, n)."""
+    starts = np.unique(np.linspace(0, max(0, n - size), PROBE_BLOCKS).astype(np.int64))
+    t0 = time.perf_counter()
+    for s in starts:
+        evaluate_block(int(s), int(min(n, s + size)))
+    count = sum(int(min(n, s + size) - s) for s in starts)
+    return (time.perf_counter() - t0) / max(1, count)
+
+
+def plan_chunks(
+    noise,
+    n: int,
+    fetch,
+    mode: str,
+    device: str,
+    max_chunk: int,
+    budget_s: float,
+    field: str,
+    what: str,
+    cancel=None,
+) -> int:
+    """The chunk size for evaluating n points of `fetch`, or 413 when their estimated time
+    exceeds `budget_s`.
+
+    fetch(start, stop) -> (points, normals, footprint) in object space, as for
+    `evaluate.evaluate`; noise : the request's noise (its `evaluate` maps to noise space).
+    """
+    if n == 0:
+        return max_chunk
+    if cancel is not None and cancel.is_set():
+        raise Cancelled()
+
+    def block(start: int, stop: int) -> None:
+        p, nr, fp = fetch(start, stop)
+        noise.evaluate(p, nr, fp if noise.filter else None, mode=mode, device=device)
+
+    per_point = _time_blocks(block, n, min(n, PROBE_POINTS))
+    estimate = per_point * n
+    if estimate > budget_s:
+        raise Problem(
+            413,
+            f"{field}: {n} {what} would take about {estimate:.3g} s to evaluate "
+            f"({per_point * 1e6:.3g} us each), more than this server's budget of "
+            f"{budget_s:g} s; send fewer, or cheaper parameters (smaller footprints, fewer "
+            "octaves, a longer period)",
+            field=field,
+            kind="too-costly",
+        )
+    return int(np.clip(CHUNK_S / max(per_point, 1e-12), MIN_CHUNK, max_chunk))
+
+
+class Stoppable:
+    """A request's noise whose `evaluate` runs in chunks of about CHUNK_S seconds and
+    raises `Cancelled` between them once `should_stop()` says so: what renders and bakes
+    get, so that they stop at the next chunk. Everything else is the wrapped noise's."""
+
+    def __init__(self, noise, should_stop: Callable[[], bool], max_chunk: int):
+        self._noise = noise
+        self._should_stop = should_stop
+        self._chunk = MIN_CHUNK  # grows once the cost per point is known
+        self._max_chunk = max_chunk
+
+    def __getattr__(self, name):
+        return getattr(self._noise, name)
+
+    def variance(self, mode: str, truncated: bool = False) -> float:
+        return self._noise.variance(mode, truncated=truncated)
+
+    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None):
+        n = len(points)
+        out = np.empty(n, dtype=np.float32)
+        start = 0
+        while start < n:
+            if self._should_stop():
+                raise Cancelled()
+            stop = min(n, start + self._chunk)
+            t0 = time.perf_counter()
+            out[start:stop] = self._noise.evaluate(
+                points[start:stop],
+                None if normals is None else normals[start:stop],
+                None if footprint is None else footprint[start:stop],
+                mode=mode,
+                device=device,
+            )
+            per_point = (time.perf_counter() - t0) / (stop - start)
+            self._chunk = int(np.clip(CHUNK_S / max(per_point, 1e-12), MIN_CHUNK, self._max_chunk))
+            start = stop
+        return out
