@@ -27,19 +27,23 @@ from .evaluate import Cancelled
 from .problems import Problem
 
 CHUNK_S = 0.2  # seconds one chunk of noise evaluation aims at
-PROBE_BLOCKS = 8  # blocks of points the probe takes across the request
-PROBE_POINTS = 64  # points per block
+FIRST_PROBE = 256  # points of the first, quick probe
+PROBE_BLOCKS = 2  # blocks of the second probe, spread across the request
+PROBE_POINTS = 2048  # points per block: launch overhead small against their work
 MIN_CHUNK = 256
+# the first probe overstates cheap points by its launch overhead (a few us each): it
+# refuses alone only when its estimate is this many times the budget
+FIRST_MARGIN = 4.0
 
 
-def _time_blocks(evaluate_block, n: int, size: int) -> float:
-    """Seconds per point over PROBE_BLOCKS blocks of `size` spread across [0, n)."""
-    starts = np.unique(np.linspace(0, max(0, n - size), PROBE_BLOCKS).astype(np.int64))
+def _seconds_per_point(evaluate_block, n: int, blocks: int, size: int) -> float:
+    """Seconds per point over `blocks` blocks of `size` points spread across [0, n)."""
+    size = min(n, size)
+    starts = np.unique(np.linspace(0, n - size, blocks).astype(np.int64))
     t0 = time.perf_counter()
     for s in starts:
-        evaluate_block(int(s), int(min(n, s + size)))
-    count = sum(int(min(n, s + size) - s) for s in starts)
-    return (time.perf_counter() - t0) / max(1, count)
+        evaluate_block(int(s), int(s) + size)
+    return (time.perf_counter() - t0) / (size * len(starts))
 
 
 def plan_chunks(
@@ -59,6 +63,9 @@ def plan_chunks(
 
     fetch(start, stop) -> (points, normals, footprint) in object space, as for
     `evaluate.evaluate`; noise : the request's noise (its `evaluate` maps to noise space).
+    A first probe of FIRST_PROBE points refuses what is far over the budget at little
+    cost; a second one of PROBE_BLOCKS x PROBE_POINTS points spread over the request
+    gives the estimate and the chunk size.
     """
     if n == 0:
         return max_chunk
@@ -69,9 +76,16 @@ def plan_chunks(
         p, nr, fp = fetch(start, stop)
         noise.evaluate(p, nr, fp if noise.filter else None, mode=mode, device=device)
 
-    per_point = _time_blocks(block, n, min(n, PROBE_POINTS))
+    per_point = _seconds_per_point(block, n, 1, FIRST_PROBE)
+    if per_point * n <= FIRST_MARGIN * budget_s and n > FIRST_PROBE:
+        if cancel is not None and cancel.is_set():
+            raise Cancelled()
+        per_point = _seconds_per_point(block, n, PROBE_BLOCKS, PROBE_POINTS)
+        margin = 1.0
+    else:
+        margin = 1.0 if n <= FIRST_PROBE else FIRST_MARGIN
     estimate = per_point * n
-    if estimate > budget_s:
+    if estimate > margin * budget_s:
         raise Problem(
             413,
             f"{field}: {n} {what} would take about {estimate:.3g} s to evaluate "

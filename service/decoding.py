@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import io
 import json
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -231,16 +232,120 @@ class UploadedMesh:
     uvs: np.ndarray | None
 
 
+def _ply_counts(data: bytes) -> tuple[int, int]:
+    end = data.find(b"end_header", 0, 1 << 16)
+    if end < 0:
+        raise ValueError("no end_header in the first 64 KiB")
+    counts = {}
+    for line in data[:end].decode("latin-1").splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0] == "element":
+            counts[parts[1]] = int(parts[2])
+    return counts.get("vertex", 0), counts.get("face", 0)
+
+
+def _off_counts(data: bytes) -> tuple[int, int]:
+    tokens = []
+    for line in data[: 1 << 16].decode("latin-1").splitlines():
+        line = line.split("#", 1)[0].split()
+        tokens += line
+        if len(tokens) >= 3 and tokens[0].upper().endswith("OFF") and len(tokens) >= 4:
+            return int(tokens[1]), int(tokens[2])
+        if len(tokens) >= 3 and not tokens[0].upper().endswith("OFF"):
+            return int(tokens[0]), int(tokens[1])
+    raise ValueError("no counts line")
+
+
+def _stl_counts(data: bytes) -> tuple[int, int]:
+    if len(data) >= 84:
+        (n,) = struct.unpack_from("<I", data, 80)
+        if 84 + 50 * n == len(data):  # binary: a header, then 50 bytes per triangle
+            return 3 * n, n
+    n = data.count(b"facet normal") or data.count(b"facet")
+    return 3 * n, n
+
+
+def _obj_counts(data: bytes) -> tuple[int, int]:
+    lines = b"\n" + data
+    vertices = lines.count(b"\nv ") + lines.count(b"\nv\t")
+    # each polygon line is at least one triangle (more after triangulation)
+    faces = lines.count(b"\nf ") + lines.count(b"\nf\t")
+    return vertices, faces
+
+
+def _glb_counts(data: bytes) -> tuple[int, int]:
+    """Vertices and faces of every mesh instance the scenes place (nodes that share a mesh,
+    or share a parent placed many times, count once per placement)."""
+    import pygltflib
+
+    gltf = pygltflib.GLTF2.load_from_bytes(data)
+    per_mesh = []
+    for mesh in gltf.meshes:
+        v = f = 0
+        for prim in mesh.primitives:
+            position = prim.attributes.POSITION
+            count = gltf.accessors[position].count if position is not None else 0
+            v += count
+            if prim.mode in (None, 4):  # triangles
+                f += (
+                    gltf.accessors[prim.indices].count if prim.indices is not None else count
+                ) // 3
+        per_mesh.append((v, f))
+    roots = [n for scene in gltf.scenes for n in scene.nodes] if gltf.scenes else []
+    if not roots:
+        roots = list(range(len(gltf.nodes)))
+    vertices = faces = visits = 0
+    stack = list(roots)
+    while stack:
+        visits += 1
+        if visits > 1_000_000:
+            raise ValueError("scene graph too large (or cyclic)")
+        node = gltf.nodes[stack.pop()]
+        if node.mesh is not None:
+            vertices += per_mesh[node.mesh][0]
+            faces += per_mesh[node.mesh][1]
+        stack.extend(node.children or [])
+    return vertices, faces
+
+
+_COUNTS = {"ply": _ply_counts, "off": _off_counts, "stl": _stl_counts, "obj": _obj_counts}
+_COUNTS["glb"] = _glb_counts
+
+
+def mesh_counts(data: bytes, fmt: str) -> tuple[int, int]:
+    """(vertices, faces) as the file's headers state them, instances included, read
+    without decoding the mesh: what the limits are checked against before decoding.
+
+    A header that cannot be read gives (0, 0); the decoder then says what is wrong.
+    """
+    try:
+        return _COUNTS[fmt](data)
+    except Exception:
+        return 0, 0
+
+
 def read_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int) -> UploadedMesh:
     """The upload as an `UploadedMesh`, texture coordinates included when the file has them.
 
     The one mesh decoder of the service (every mesh route calls it). Counts are checked
-    (413) before any per-vertex work.
+    (413) from the file's headers before decoding, and again on the decoded mesh.
     """
     import trimesh
 
     if not data:
         raise Problem(422, "mesh: empty upload", field="mesh")
+    n_vertices, n_faces = mesh_counts(data, fmt)
+    for count, limit, what in (
+        (n_vertices, max_vertices, "vertices"),
+        (n_faces, max_faces, "faces"),
+    ):
+        if count > limit:
+            raise Problem(
+                413,
+                f"mesh: the file declares {count} {what} (instances included), more than "
+                f"the limit of {limit}",
+                field="mesh",
+            )
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False)
         if isinstance(loaded, trimesh.Scene):

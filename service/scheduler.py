@@ -11,6 +11,8 @@ timed-out requests cannot pile up work behind the queue's back.
 from __future__ import annotations
 
 import asyncio
+import ctypes
+import ctypes.util
 import logging
 import math
 import threading
@@ -23,6 +25,23 @@ from .evaluate import Cancelled
 from .problems import Problem
 
 log = logging.getLogger("service")
+
+
+def _malloc_trim():
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc: nothing to hand back
+        return None
+
+
+_TRIM = _malloc_trim()
+
+
+def release_memory() -> None:
+    """Hand freed heap pages back to the system after each evaluation (glibc keeps them
+    in its arenas otherwise, and a burst of large requests leaves the RSS at its peak)."""
+    if _TRIM is not None:
+        _TRIM(0)
 
 
 def choose_device(requested: str | None) -> str:
@@ -50,6 +69,16 @@ class Scheduler:
         self._cancels: set[threading.Event] = set()  # of the evaluations not yet finished
         self._mean_s = 0.5  # running mean of evaluation times, for Retry-After
 
+    def refuse_if_full(self) -> None:
+        """429 now when the queue is full: routes call it before reading a large body, so
+        that a full server neither reads nor decodes what it would refuse anyway."""
+        if self.admitted >= self.queue_depth:
+            raise Problem(
+                429,
+                f"the evaluation queue is full ({self.queue_depth} requests); retry later",
+                headers={"Retry-After": str(self.retry_after())},
+            )
+
     def retry_after(self) -> int:
         """Seconds until a slot is likely free: the queue ahead, drained by the workers."""
         return max(1, math.ceil(self._mean_s * self.admitted / self.workers))
@@ -73,12 +102,7 @@ class Scheduler:
         timeout_s overrides the request time limit (jobs have their own, longer one).
         """
         limit = self.timeout_s if timeout_s is None else timeout_s
-        if self.admitted >= self.queue_depth:
-            raise Problem(
-                429,
-                f"the evaluation queue is full ({self.queue_depth} requests); retry later",
-                headers={"Retry-After": str(self.retry_after())},
-            )
+        self.refuse_if_full()
         self.admitted += 1
         released = False
 
@@ -108,6 +132,7 @@ class Scheduler:
                 return fn(*args, cancel=cancel)
             finally:
                 self._mean_s = 0.8 * self._mean_s + 0.2 * (time.monotonic() - t0)
+                release_memory()
 
         future = loop.run_in_executor(self._pool, call)
         future.add_done_callback(release)
