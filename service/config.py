@@ -40,7 +40,11 @@ class Settings(BaseSettings):
     # request size limits (413 beyond them)
     max_body_bytes: int = Field(256 * MiB, ge=1024)
     max_json_bytes: int = Field(
-        32 * MiB, ge=1024, description="JSON bodies (parsed into lists): large sets go .npy."
+        2 * MiB,
+        ge=1024,
+        description="Every JSON body or part (parsed into Python lists, ~40x its size in "
+        "memory, by a parser that holds the GIL: ~0.1 s per MiB): large arrays go as .npy "
+        "parts.",
     )
     max_points: int = Field(8_000_000, ge=1)
     max_vertices: int = Field(4_000_000, ge=1)

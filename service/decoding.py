@@ -70,7 +70,8 @@ async def json_body(request: Request):
             f"content-type: expected application/json, got {ctype or '(none)'!r}",
             field="content-type",
         )
-    return parse_json(await request.body(), "body")
+    raw = await request.body()
+    return await asyncio.to_thread(parse_json, raw, "body")
 
 
 # -- arrays ----------------------------------------------------------------------------------
@@ -117,6 +118,22 @@ def read_npy(file, field: str) -> np.ndarray:
     return arr
 
 
+async def json_part(part, field: str, max_bytes: int) -> bytes | str:
+    """A JSON form field or file part's text, 413 above `max_bytes` (the JSON limit applies
+    to every JSON part, whichever way it is sent)."""
+    if isinstance(part, UploadFile):
+        if part.size is not None and part.size > max_bytes:
+            raise Problem(
+                413, f"{field}: {part.size} bytes of JSON, more than {max_bytes}", field=field
+            )
+        return await part.read()
+    if len(part) > max_bytes:
+        raise Problem(
+            413, f"{field}: {len(part)} bytes of JSON, more than {max_bytes}", field=field
+        )
+    return part
+
+
 async def read_points(request: Request):
     """(PointsParams, points, normals, footprint) from a JSON or multipart request."""
     ctype = request.headers.get("content-type", "")
@@ -140,9 +157,10 @@ async def read_points(request: Request):
             if raw is None:
                 params = PointsParams()
             else:
-                if isinstance(raw, UploadFile):
-                    raw = await raw.read()
-                params = validate(PointsParams, parse_json(raw, "params"), "params")
+                raw = await json_part(raw, "params", st.settings.max_json_bytes)
+                params = await asyncio.to_thread(
+                    lambda: validate(PointsParams, parse_json(raw, "params"), "params")
+                )
             arrays = {}
             for name in ("points", "normals", "footprint"):
                 part = form.get(name)
@@ -206,15 +224,18 @@ async def mesh_upload(request: Request, model: type[BaseModel], allowed_outputs=
         override = form.get("format")
         fmt = mesh_format(part.filename, override if isinstance(override, str) else None)
         raw = form.get("params")
-        if isinstance(raw, UploadFile):
-            raw = await raw.read()
         if raw is None:
             params = model()
         else:
-            data = parse_json(raw, "params")
-            if allowed_outputs is not None:
-                check_format(data, allowed_outputs)
-            params = validate(model, data, "params")
+            raw = await json_part(raw, "params", state(request).settings.max_json_bytes)
+
+            def parse():  # off the event loop, like every parse
+                data = parse_json(raw, "params")
+                if allowed_outputs is not None:
+                    check_format(data, allowed_outputs)
+                return validate(model, data, "params")
+
+            params = await asyncio.to_thread(parse)
         data = await part.read()
     finally:
         await form.close()

@@ -2,7 +2,10 @@
 surface footprints of `POST /v1/noise/mesh`.
 
 Plain numpy on the request's arrays (no kernels): what the decoder and the mesh route
-need before the noise is evaluated.
+need before the noise is evaluated. These run in worker threads; sums over faces use
+`np.bincount` (in the order `np.add.at` would add, so the results are the same bits)
+rather than `np.add.at`, which holds the GIL for seconds on a million faces and so would
+stall the event loop all the same.
 """
 
 from __future__ import annotations
@@ -18,9 +21,12 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """
     tri = vertices[faces]
     face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |.| = 2 * area
-    normals = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(normals, faces[:, k], face_n)
+    corners = faces.T.reshape(-1)  # corner 0 of every face, then corner 1, then 2
+    weights = np.tile(face_n, (3, 1))
+    normals = np.stack(
+        [np.bincount(corners, weights[:, c], minlength=len(vertices)) for c in range(3)],
+        axis=1,
+    )
     length = np.linalg.norm(normals, axis=1)
     bad = length < 1e-300
     normals[bad] = (0.0, 0.0, 1.0)
@@ -38,14 +44,17 @@ def tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def mean_edge_lengths(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V,) mean length of the distinct edges at each vertex (0 for a vertex on no face)."""
-    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    edges = np.unique(edges, axis=0)
+    a = faces.T.reshape(-1).astype(np.int64)  # corners 0, 1, 2 of every face
+    b = faces[:, [1, 2, 0]].T.reshape(-1).astype(np.int64)  # the next corner
+    # distinct edges (lo, hi) in lexicographic order, through one sorted int64 key (np.unique
+    # takes 30 times as long here, holding the GIL)
+    key = np.sort(np.minimum(a, b) * len(vertices) + np.maximum(a, b))
+    key = key[np.concatenate(([True], key[1:] != key[:-1]))]
+    edges = np.column_stack(np.divmod(key, len(vertices)))
     length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
-    total = np.zeros(len(vertices))
-    count = np.zeros(len(vertices))
-    for k in range(2):
-        np.add.at(total, edges[:, k], length)
-        np.add.at(count, edges[:, k], 1.0)
+    ends = edges.T.reshape(-1)  # every edge's first end, then every edge's second
+    total = np.bincount(ends, np.tile(length, 2), minlength=len(vertices))
+    count = np.bincount(ends, minlength=len(vertices)).astype(np.float64)
     return total / np.maximum(count, 1.0)
 
 

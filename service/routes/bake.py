@@ -52,8 +52,11 @@ async def bake_texture(request: Request) -> Response:
     texels = res * res
     check_count(texels, cfg.max_image_pixels, "resolution", "texels")
     t0 = time.perf_counter()
-    mesh = await asyncio.to_thread(decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
-    vertices, faces, normals, uvs = decoding.checked_mesh(mesh)
+    vertices, faces, normals, uvs = await asyncio.to_thread(
+        lambda: decoding.checked_mesh(
+            decoding.read_mesh(data, fmt, cfg.max_vertices, cfg.max_faces)
+        )
+    )
     decode = time.perf_counter() - t0
     as_job = params.run_async or texels > cfg.async_texels or len(faces) > cfg.async_faces
     unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s

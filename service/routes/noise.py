@@ -111,12 +111,16 @@ async def evaluate_mesh(request: Request) -> Response:
             raise Problem(
                 422, "footprint: a point cloud has no surface to filter over", field="footprint"
             )
-        radius = (
-            0.5 * geometry.mean_edge_lengths(vertices, faces)
-            if params.footprint == "edges"
-            else np.full(n, float(params.footprint))
-        )
-        footprint = geometry.surface_footprints(normals, radius)
+
+        def footprints():  # geometry of up to millions of faces: not on the event loop
+            radius = (
+                0.5 * geometry.mean_edge_lengths(vertices, faces)
+                if params.footprint == "edges"
+                else np.full(n, float(params.footprint))
+            )
+            return geometry.surface_footprints(normals, radius)
+
+        footprint = await asyncio.to_thread(footprints)
 
     def work(cancel):
         source = evaluate.array_source(vertices, use_normals, footprint)

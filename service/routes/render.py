@@ -58,8 +58,11 @@ async def render_mesh(request: Request) -> Response:
     params, fmt, data = await decoding.mesh_upload(request, RenderParams, RENDER_FORMATS)
     noise = evaluate.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     t0 = time.perf_counter()
-    mesh = await asyncio.to_thread(decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
-    vertices, faces, normals, uvs = decoding.checked_mesh(mesh)
+    vertices, faces, normals, uvs = await asyncio.to_thread(
+        lambda: decoding.checked_mesh(
+            decoding.read_mesh(data, fmt, cfg.max_vertices, cfg.max_faces)
+        )
+    )
     decode = time.perf_counter() - t0
     if params.mode == "uv" and uvs is None:
         raise Problem(422, "mode: uv needs a mesh with texture coordinates", field="mode")
@@ -67,7 +70,7 @@ async def render_mesh(request: Request) -> Response:
     check_count(cam.width * cam.height, cfg.max_image_pixels, "camera.width", "pixels")
     samples = cam.width * cam.height * params.spp
     check_count(samples, cfg.max_render_samples, "spp", "samples (pixels x spp)")
-    camera = make_camera(cam, vertices)
+    camera = await asyncio.to_thread(make_camera, cam, vertices)
     colormap = raycast.Colormap(
         tuple((s.x, tuple(s.color)) for s in params.colormap.stops), params.colormap.scale
     )
