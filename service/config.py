@@ -67,6 +67,9 @@ class Settings(BaseSettings):
         4_194_304, ge=1, description="Bake texels (resolution^2) above which a bake is a job."
     )
     max_jobs: int = Field(64, ge=1, description="Jobs held at once, results included (429).")
+    max_job_bytes: int = Field(
+        1024 * MiB, ge=1, description="Bytes of finished job results held at once (429 beyond)."
+    )
     job_ttl_s: float = Field(
         600.0, gt=0.0, description="Seconds a finished job's result is kept unless fetched."
     )
@@ -129,6 +132,7 @@ class Settings(BaseSettings):
             "async_faces",
             "async_texels",
             "max_jobs",
+            "max_job_bytes",
             "job_ttl_s",
             "job_timeout_s",
             "queue_depth",

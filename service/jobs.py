@@ -8,7 +8,10 @@ A job's work runs through the same `Scheduler` as every request (admission, work
 threads, device), under the job time limit instead of the request one. Its state moves
 queued -> running -> done | failed | cancelled; a finished job keeps its result (or its
 error) until it is fetched, which removes the job, or until `job_ttl_s` passes, when the
-result is dropped and the job reads `expired` for another TTL before it disappears.
+result is dropped and its slot freed at once; the id then reads `expired` (a small record
+that holds no slot) for another TTL before it disappears. The store bounds both the jobs
+it holds and the bytes of their results; a full store's 429 says, in Retry-After, when
+the next held result expires.
 Cancelling (DELETE) is cooperative: the work's progress callback raises at the next tile,
 and the job is removed at once.
 
@@ -21,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import secrets
 import threading
 import time
@@ -105,39 +109,63 @@ class Job:
 
 
 class JobStore:
-    """Jobs by id; at most `max_jobs` held (429 beyond), results kept `ttl_s` seconds.
+    """Jobs by id; at most `max_jobs` held and `max_bytes` of results (429 beyond), results
+    kept `ttl_s` seconds.
 
     `clock` (wall seconds) can be replaced in tests to expire jobs without waiting.
     """
 
-    def __init__(self, max_jobs: int, ttl_s: float, timeout_s: float, clock=time.time):
+    def __init__(
+        self,
+        max_jobs: int,
+        ttl_s: float,
+        timeout_s: float,
+        clock=time.time,
+        max_bytes: int | None = None,
+    ):
         self.max_jobs = max_jobs
         self.ttl_s = ttl_s
         self.timeout_s = timeout_s
         self.clock = clock
+        self.max_bytes = max_bytes
         self._jobs: dict[str, Job] = {}
+        self._expired: dict[str, Job] = {}  # records of expired jobs: no slot, no result
 
     def __len__(self) -> int:
         return len(self._jobs)
 
+    @property
+    def held_bytes(self) -> int:
+        """Bytes of the results held (finished and not yet fetched)."""
+        return sum(len(j.outcome.body) for j in self._jobs.values() if j.outcome is not None)
+
     def sweep(self) -> None:
-        """Expire finished jobs past their time; forget expired ones a TTL later."""
+        """Expire finished jobs past their time (their slot and bytes freed at once, a
+        record kept for 410s); forget the records a TTL later."""
         now = self.clock()
         for job in list(self._jobs.values()):
-            if job.expires is None or now < job.expires:
-                continue
-            if job.state == "expired":
+            if job.finished and job.expires is not None and now >= job.expires:
                 del self._jobs[job.id]
-            elif job.finished:
                 job.state, job.outcome, job.error = "expired", None, None
                 job.expires = now + self.ttl_s
+                self._expired[job.id] = job
                 job.notify()
+        for job in list(self._expired.values()):
+            if now >= job.expires:
+                del self._expired[job.id]
+        while len(self._expired) > 16 * self.max_jobs:  # bounded whatever the traffic
+            del self._expired[next(iter(self._expired))]
+
+    def next_expiry_s(self) -> float | None:
+        """Seconds until the next held result expires (None: none is waiting to)."""
+        times = [j.expires for j in self._jobs.values() if j.finished and j.expires is not None]
+        return max(0.0, min(times) - self.clock()) if times else None
 
     def get(self, job_id: str, owner: str | None = None) -> Job:
         """The job `job_id`; 404 when there is none, or when it belongs to another key
         than `owner` (None: any), so that a job's id is no use to anyone else."""
         self.sweep()
-        job = self._jobs.get(job_id)
+        job = self._jobs.get(job_id) or self._expired.get(job_id)
         if job is None or (owner is not None and job.owner != owner):
             raise Problem(
                 404,
@@ -149,6 +177,7 @@ class JobStore:
 
     def remove(self, job: Job) -> None:
         self._jobs.pop(job.id, None)
+        self._expired.pop(job.id, None)
 
     def start(self, kind: str, scheduler, work: Work, total: int = 1, owner: str = OPEN) -> Job:
         """A new job running `work` through `scheduler`; 429 when the store or the
@@ -160,12 +189,19 @@ class JobStore:
         """
         self.sweep()
         retry = {"Retry-After": str(scheduler.retry_after())}
+        full = None
         if len(self._jobs) >= self.max_jobs:
-            raise Problem(
-                429,
-                f"too many jobs held ({self.max_jobs}); fetch or delete finished ones",
-                headers=retry,
+            full = f"too many jobs held ({self.max_jobs}); fetch or delete finished ones"
+        elif self.max_bytes is not None and self.held_bytes >= self.max_bytes:
+            full = (
+                f"job results hold {self.held_bytes} bytes (limit {self.max_bytes}); "
+                "fetch or delete finished ones"
             )
+        if full:
+            wait = self.next_expiry_s()
+            if wait is not None:  # a slot opens when the next held result expires
+                retry = {"Retry-After": str(max(1, math.ceil(wait)))}
+            raise Problem(429, full, headers=retry)
         if scheduler.admitted >= scheduler.queue_depth:
             raise Problem(
                 429,

@@ -99,7 +99,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.metrics = metrics
     app.state.auth_mode = "keys" if keys else "open"
-    app.state.jobs = JobStore(settings.max_jobs, settings.job_ttl_s, settings.job_timeout_s)
+    app.state.jobs = JobStore(
+        settings.max_jobs,
+        settings.job_ttl_s,
+        settings.job_timeout_s,
+        max_bytes=settings.max_job_bytes,
+    )
     problems.install(app)
     routers = (noise, texture, spectrum, render, bake_routes, jobs, health)
     for router in (r.router for r in routers):
