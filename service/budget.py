@@ -26,7 +26,7 @@ import numpy as np
 from .evaluate import Cancelled
 from .problems import Problem
 
-CHUNK_S = 0.2  # seconds one chunk of noise evaluation aims at
+CHUNK_S = 0.1  # seconds one chunk of noise evaluation aims at
 FIRST_PROBE = 256  # points of the first, quick probe
 PROBE_BLOCKS = 2  # blocks of the second probe, spread across the request
 PROBE_POINTS = 2048  # points per block: launch overhead small against their work

@@ -12,7 +12,7 @@ import httpx
 import numpy as np
 import pytest
 import trimesh
-from hostile_helpers import KEY_A, Probe, Server, auth, record, rss_kib
+from hostile_helpers import KEY_A, Probe, Server, auth, record, rss_kib, worker_free_after
 
 
 def instanced_glb(copies: int) -> bytes:
@@ -66,7 +66,14 @@ def test_header_counts_of_every_format_are_checked(server, a, fmt):
 
 @pytest.fixture(scope="module")
 def one_slot():
-    srv = Server({"GABORTEX_API_KEYS": KEY_A, "GABORTEX_QUEUE_DEPTH": "1"})
+    """One request admitted at a time; no work budget (what it runs depends on no speed)."""
+    srv = Server(
+        {
+            "GABORTEX_API_KEYS": KEY_A,
+            "GABORTEX_QUEUE_DEPTH": "1",
+            "GABORTEX_WORK_BUDGET_S": "1000000",
+        }
+    )
     try:
         srv.wait_ready()
         yield srv
@@ -107,14 +114,15 @@ def test_a_full_queue_answers_429_before_reading_the_mesh(one_slot):
     assert probe.health_failures == 0
 
 
-def test_memory_returns_to_its_level_after_large_requests(server, a):
+def test_memory_returns_to_its_level_after_large_requests(one_slot):
     """Ten 1 M-point requests (Perlin noise: cheap per point, so the arrays dominate): the
     RSS after them is within 64 MiB of the RSS after the first (freed pages go back)."""
     points = np.random.default_rng(0).uniform(-1, 1, (1_000_000, 3)).astype(np.float32)
     buf = io.BytesIO()
     np.save(buf, points)
-    with Probe(server, "item 3: ten 1M-point requests") as probe:
-        with httpx.Client(base_url=server.url, timeout=120, headers=a) as c:
+    worker_free_after(one_slot.url, auth(KEY_A), time.perf_counter())  # the last case's job
+    with Probe(one_slot, "item 3: ten 1M-point requests") as probe:
+        with httpx.Client(base_url=one_slot.url, timeout=120, headers=auth(KEY_A)) as c:
             levels = []
             for _ in range(10):
                 r = c.post(
@@ -124,7 +132,7 @@ def test_memory_returns_to_its_level_after_large_requests(server, a):
                     headers={"accept": "application/x-npy"},
                 )
                 assert r.status_code == 200, r.text
-                levels.append(rss_kib(server.pid))
+                levels.append(rss_kib(one_slot.pid))
     growth = (levels[-1] - levels[0]) / 1024
     record(
         "item 3: ten 1M-point requests",
