@@ -81,6 +81,23 @@ class Settings(BaseSettings):
         "on the CPU, the whole image on CUDA.",
     )
 
+    # slow clients (service/connections.py)
+    header_timeout_s: float = Field(
+        10.0, gt=0.0, description="Seconds a request's headers may take to arrive (408)."
+    )
+    body_idle_timeout_s: float = Field(
+        10.0, gt=0.0, description="Seconds a request body may go without data (408)."
+    )
+    min_body_rate: float = Field(
+        16384.0, ge=0.0, description="Bytes/s a body must average after its first idle span."
+    )
+    max_connections: int = Field(
+        256, ge=1, description="Connections served at once; beyond them uvicorn answers 503."
+    )
+    keep_alive_s: float = Field(
+        5.0, gt=0.0, description="Idle seconds a kept-alive connection lives."
+    )
+
     # scheduling
     queue_depth: int = Field(16, ge=1, description="Requests admitted at once (429 beyond).")
     workers: int = Field(1, ge=1, description="Evaluations run at the same time.")

@@ -21,6 +21,7 @@ from warp_kernels import bake, gabor, perlin, raycast, wavelet
 from . import __version__, auth, evaluate, openapi, problems
 from .config import Settings
 from .config import settings as default_settings
+from .connections import BodyTimeout
 from .jobs import JobStore
 from .limits import BodyLimit
 from .metrics import Metrics, RequestMetrics
@@ -111,6 +112,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(router)
     app.add_middleware(
         BodyLimit, max_bytes=settings.max_body_bytes, max_json_bytes=settings.max_json_bytes
+    )
+    app.add_middleware(
+        BodyTimeout, idle_s=settings.body_idle_timeout_s, min_rate=settings.min_body_rate
     )
     app.add_middleware(
         auth.ApiKeys,

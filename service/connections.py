@@ -1,0 +1,142 @@
+"""Slow clients: deadlines for request headers and bodies (408), and the connection cap.
+
+A connection that holds a request open without sending it (idle after connecting, headers
+a byte at a time, a body trickling in) would otherwise hold its socket and memory forever.
+
+- Headers: uvicorn's h11 protocol, subclassed, arms a timer when a connection opens and
+  after every response; a request whose headers are not complete when it fires is
+  answered 408 (problem+json) and the connection closed.
+- Bodies: `BodyTimeout` (ASGI middleware) gives each part of a body `idle_s` to arrive
+  and, after the first `idle_s`, requires an average of `min_rate` bytes per second; a
+  slower body is a 408 naming `body`. Once the body is complete, receive() passes through
+  untouched (server-sent event streams wait on it for disconnects).
+- Connections: uvicorn's `limit_concurrency` answers 503 beyond `max_connections`.
+
+All of them are settings: `GABORTEX_HEADER_TIMEOUT_S`, `GABORTEX_BODY_IDLE_TIMEOUT_S`,
+`GABORTEX_MIN_BODY_RATE`, `GABORTEX_MAX_CONNECTIONS`, `GABORTEX_KEEP_ALIVE_S`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+import h11
+from uvicorn.protocols.http.h11_impl import H11Protocol
+
+from .problems import PROBLEM_BASE, PROBLEM_JSON, Problem
+
+
+def _timeout_response(detail: str) -> bytes:
+    body = json.dumps(
+        {
+            "type": PROBLEM_BASE + "request-timeout",
+            "title": "Request timeout",
+            "status": 408,
+            "detail": detail,
+            "errors": [{"field": "headers", "message": detail}],
+        }
+    ).encode()
+    head = (
+        "HTTP/1.1 408 Request Timeout\r\n"
+        f"content-type: {PROBLEM_JSON}\r\ncontent-length: {len(body)}\r\nconnection: close\r\n\r\n"
+    )
+    return head.encode() + body
+
+
+class HeaderDeadlineH11(H11Protocol):
+    """uvicorn's h11 protocol with a deadline for each request's headers."""
+
+    header_timeout_s: float = 10.0
+    _header_timer: asyncio.TimerHandle | None = None
+
+    def connection_made(self, transport) -> None:
+        super().connection_made(transport)
+        self._arm_header_timer()
+
+    def connection_lost(self, exc) -> None:
+        self._cancel_header_timer()
+        super().connection_lost(exc)
+
+    def handle_events(self) -> None:
+        super().handle_events()
+        if self.conn.their_state is not h11.IDLE:  # the request line and headers are in
+            self._cancel_header_timer()
+
+    def on_response_complete(self) -> None:
+        super().on_response_complete()
+        if not self.transport.is_closing():
+            self._arm_header_timer()  # the next request on this connection
+
+    def _arm_header_timer(self) -> None:
+        self._cancel_header_timer()
+        self._header_timer = self.loop.call_later(self.header_timeout_s, self._header_deadline)
+
+    def _cancel_header_timer(self) -> None:
+        if self._header_timer is not None:
+            self._header_timer.cancel()
+            self._header_timer = None
+
+    def _header_deadline(self) -> None:
+        self._header_timer = None
+        if self.transport.is_closing() or self.conn.their_state is not h11.IDLE:
+            return
+        if self.cycle is not None and not self.cycle.response_complete:
+            return  # a response is being written (pipelining): its end re-arms the timer
+        detail = f"headers: not complete within {self.header_timeout_s:g} s"
+        self.transport.write(_timeout_response(detail))
+        self.transport.close()
+
+
+def protocol_class(header_timeout_s: float) -> type[H11Protocol]:
+    """The h11 protocol for uvicorn's `http=` with this header deadline."""
+    return type("GabortexH11", (HeaderDeadlineH11,), {"header_timeout_s": header_timeout_s})
+
+
+class BodyTimeout:
+    """ASGI middleware: a request body that stalls (`idle_s` without a part) or trickles
+    (below `min_rate` bytes/s on average after the first `idle_s`) is a 408."""
+
+    def __init__(self, app, idle_s: float, min_rate: float):
+        self.app = app
+        self.idle_s = idle_s
+        self.min_rate = min_rate
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        complete = False
+        seen = 0
+        start = time.monotonic()
+
+        async def timed():
+            nonlocal complete, seen
+            if complete:
+                return await receive()
+            try:
+                message = await asyncio.wait_for(receive(), self.idle_s)
+            except TimeoutError:
+                raise Problem(
+                    408,
+                    f"body: no data for {self.idle_s:g} s",
+                    field="body",
+                    kind="request-timeout",
+                    headers={"connection": "close"},
+                ) from None
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                complete = not message.get("more_body", False)
+                elapsed = time.monotonic() - start
+                if not complete and elapsed > self.idle_s and seen / elapsed < self.min_rate:
+                    raise Problem(
+                        408,
+                        f"body: {seen / elapsed:.0f} bytes/s, slower than the minimum of "
+                        f"{self.min_rate:g}",
+                        field="body",
+                        kind="request-timeout",
+                        headers={"connection": "close"},
+                    )
+            return message
+
+        await self.app(scope, timed, send)
