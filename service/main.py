@@ -11,43 +11,32 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import sys
 
 import numpy as np
 from fastapi import FastAPI
-from fastapi.openapi.utils import get_openapi
 
 import warp_kernels
-from warp_kernels import bake, gabor, raycast
+from warp_kernels import bake, gabor, perlin, raycast, wavelet
 
-from . import __version__, noise_build, problems
+from . import __version__, auth, noise_build, openapi, problems
 from .config import Settings
 from .config import settings as default_settings
+from .connections import BodyTimeout
 from .jobs import JobStore
 from .limits import BodyLimit
 from .metrics import Metrics, RequestMetrics
 from .routes import bake as bake_routes
 from .routes import health, jobs, noise, render, spectrum, texture
-from .routes._common import component_schemas
 from .scheduler import Scheduler, choose_device
 
 log = logging.getLogger("service")
 
 
 def warm_up(device: str) -> None:
-    """Load the kernels for `device` and evaluate each mode once, filtered and not.
-
-    The ray-cast and bake kernels are loaded too. Other noise families (perlin, wavelet),
-    once `warp_kernels` exports them, are loaded through their module's `load(device)` too,
-    so that no request compiles anything.
-    """
-    gabor.load(device)
-    raycast.load(device)
-    bake.load(device)
-    for kind in noise_build.available_types():
-        module = sys.modules.get(noise_build.noise_class(kind).__module__)
-        if module is not None and module is not gabor and callable(getattr(module, "load", None)):
-            module.load(device)
+    """Load every kernel module for `device` (noise families, ray casting, baking) and
+    evaluate each Gabor mode once, filtered and not, so that no request compiles anything."""
+    for module in (gabor, perlin, wavelet, raycast, bake):
+        module.load(device)
     rng = np.random.default_rng(0)
     g = warp_kernels.GaborNoise()
     for mode, dim in (("planar", 2), ("solid", 3), ("surface", 3)):
@@ -62,6 +51,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     """A gabortex service app; `settings` defaults to the environment's (`GABORTEX_*`)."""
     settings = settings or default_settings
     metrics = Metrics()
+    keys = auth.load_entries(settings.api_keys, settings.api_keys_file)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -78,6 +68,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         metrics.device.labels(device).set(1)
         metrics.queue_limit.set(settings.queue_depth)
         metrics.queue_depth.set_function(lambda: scheduler.admitted)
+        if keys:
+            log.info("API keys: %d configured; /v1/* needs a bearer key", len(keys))
+        else:
+            log.warning("no API keys configured: the service is open to every client")
         log.info("gabortex %s on %s: loading kernels", __version__, device)
         startup = asyncio.create_task(scheduler.run_startup(lambda: warm_up(device)))
         startup.add_done_callback(lambda t: metrics.ready.set(0 if t.exception() else 1))
@@ -102,31 +96,31 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
 
-    def openapi() -> dict:
-        if app.openapi_schema is None:
-            schema = get_openapi(
-                title=app.title,
-                version=app.version,
-                summary=app.summary,
-                description=app.description,
-                routes=app.routes,
-            )
-            components = schema.setdefault("components", {}).setdefault("schemas", {})
-            for name, body in component_schemas().items():
-                components.setdefault(name, body)
-            app.openapi_schema = schema
-        return app.openapi_schema
-
-    app.openapi = openapi
+    openapi.install(app)
     app.state.settings = settings
     app.state.metrics = metrics
-    app.state.jobs = JobStore(settings.max_jobs, settings.job_ttl_s, settings.job_timeout_s)
+    app.state.auth_mode = "keys" if keys else "open"
+    app.state.jobs = JobStore(
+        settings.max_jobs,
+        settings.job_ttl_s,
+        settings.job_timeout_s,
+        max_bytes=settings.max_job_bytes,
+    )
     problems.install(app)
     routers = (noise, texture, spectrum, render, bake_routes, jobs, health)
     for router in (r.router for r in routers):
         app.include_router(router)
     app.add_middleware(
         BodyLimit, max_bytes=settings.max_body_bytes, max_json_bytes=settings.max_json_bytes
+    )
+    app.add_middleware(
+        BodyTimeout, idle_s=settings.body_idle_timeout_s, min_rate=settings.min_body_rate
+    )
+    app.add_middleware(
+        auth.ApiKeys,
+        entries=keys,
+        metrics_key=settings.metrics_key,
+        concurrency=settings.key_concurrency,
     )
     app.add_middleware(RequestMetrics, metrics=metrics)
     return app

@@ -12,9 +12,10 @@ import logging
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 import warp_kernels
 
@@ -27,6 +28,7 @@ _TITLES = {
     404: "Not found",
     405: "Method not allowed",
     406: "Not acceptable",
+    408: "Request timeout",
     409: "Conflict",
     410: "Gone",
     413: "Content too large",
@@ -81,6 +83,20 @@ def problem_response(
     if errors:
         body["errors"] = errors
     return JSONResponse(body, status_code=status, headers=headers, media_type=PROBLEM_JSON)
+
+
+def problem_body(problem: Problem, instance: str) -> dict:
+    """The problem+json body of `problem` (what a failed job keeps for its result)."""
+    body = {
+        "type": PROBLEM_BASE + problem.kind,
+        "title": _TITLES.get(problem.status, "Error"),
+        "status": problem.status,
+        "detail": problem.detail,
+        "instance": instance,
+    }
+    if problem.field:
+        body["errors"] = [{"field": problem.field, "message": problem.detail}]
+    return body
 
 
 def field_of(message: str, prefix: str = "") -> str | None:
@@ -159,6 +175,13 @@ def install(app: FastAPI) -> None:
         return problem_response(
             exc.status_code, str(exc.detail), request.url.path, "http", None, exc.headers
         )
+
+    @app.exception_handler(ClientDisconnect)
+    async def on_disconnect(request: Request, exc: ClientDisconnect):
+        # the client left mid-body: nothing to answer and nothing wrong with the server;
+        # 499 (nginx's "client closed request") is what the metrics count it as
+        log.info("client disconnected during %s", request.url.path)
+        return Response(status_code=499)
 
     @app.exception_handler(Exception)
     async def on_unexpected(request: Request, exc: Exception):

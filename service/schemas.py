@@ -12,9 +12,25 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
+from warp_kernels import analytic, raycast
+
 Finite = ConfigDict(extra="forbid", allow_inf_nan=False)
+# the coordinate range of renders (float32 kernels square lengths), applied to every input
+MAX_COORDINATE = raycast.MAX_COORDINATE
+# a transform's linear part: noise-space points stay within MAX_COORDINATE * MAX_SCALE * 3
+MAX_SCALE = 1.0e6
+# cells per period are int32 in the kernels
+MAX_PERIOD_CELLS = 2**31 - 1
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-Mode = Literal["solid", "surface", "planar"]
+Point3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
+# the values the schemas accept, named once: the Literals below and /v1/info use them
+MODES = ("solid", "surface", "planar")
+IMAGE_FORMATS = ("png", "exr", "tiff")
+RENDER_FORMATS = ("png", "jpeg", "exr", "tiff")
+RENDER_MODES = ("surface", "solid", "uv")
+BAKE_FORMATS = ("png", "exr", "tiff", "glb")
+Mode = Literal[MODES]
 
 
 def _positive_numbers(lengths: tuple[int, ...], zero_ok: bool = False):
@@ -54,13 +70,13 @@ class Transform(BaseModel):
 
     matrix: (
         Annotated[
-            list[Annotated[list[float], Field(min_length=4, max_length=4)]],
+            list[Annotated[list[Coordinate], Field(min_length=4, max_length=4)]],
             Field(min_length=4, max_length=4),
         ]
         | None
     ) = None
     scale: Scale = None
-    offset: Vec3 | None = None
+    offset: Point3 | None = None
 
     @model_validator(mode="after")
     def _one_form(self):
@@ -69,9 +85,15 @@ class Transform(BaseModel):
         if self.matrix is not None:
             if self.matrix[3] != [0.0, 0.0, 0.0, 1.0]:
                 raise ValueError("matrix: the last row must be [0, 0, 0, 1] (affine)")
-            det = _det3([row[:3] for row in self.matrix[:3]])
+            linear = [row[:3] for row in self.matrix[:3]]
+            if max(abs(v) for row in linear for v in row) > MAX_SCALE:
+                raise ValueError(f"matrix: linear entries must be within +-{MAX_SCALE:g}")
+            det = _det3(linear)
             if abs(det) < 1e-12:
                 raise ValueError("matrix: the linear part is singular")
+        scale = self.scale if isinstance(self.scale, list) else [self.scale or 1.0]
+        if max(abs(v) for v in scale) > MAX_SCALE:
+            raise ValueError(f"scale: must be within +-{MAX_SCALE:g}")
         return self
 
 
@@ -127,7 +149,40 @@ class NoiseParams(BaseModel):
             raise ValueError("direction: must be a non-zero vector")
         if self.spectrum == "spread" and self.angle <= 0.0:
             raise ValueError("angle: the spread spectrum needs an angle > 0")
+        if self.type == "gabor":
+            check_gabor_range(self, self.period)
         return self
+
+
+def _radius(frequency: float, bandwidth: float, truncation: float) -> float:
+    a = analytic.gaussian_width(frequency, bandwidth)
+    return analytic.kernel_radius(a, truncation) if a > 0 else math.inf
+
+
+def check_gabor_range(noise: NoiseParams, period) -> None:
+    """Gabor parameters whose arithmetic the core can carry out, else ValueError naming the
+    field: a kernel radius r (Eqn 5's support) within the coordinate range, and at most
+    2^31 - 1 cells of the finest octave (radius r / lacunarity^(octaves - 1)) per period.
+
+    period : the noise-space period (params.period, or the one `tileable` sets).
+    """
+    r = _radius(noise.frequency, noise.bandwidth, noise.truncation)
+    if not r <= MAX_COORDINATE:
+        alone = _radius(noise.frequency, 1.0, noise.truncation) > MAX_COORDINATE
+        field = "frequency" if alone else "bandwidth"
+        raise ValueError(
+            f"{field}: the kernel's radius ({r:.3g}) would exceed the coordinate range "
+            f"(+-{MAX_COORDINATE:g}); raise frequency or bandwidth"
+        )
+    if period is None:
+        return
+    finest = r / noise.lacunarity ** (noise.octaves - 1)
+    longest = max(period) if isinstance(period, list) else period
+    if longest / finest > MAX_PERIOD_CELLS:
+        raise ValueError(
+            f"period: {longest:g} holds {longest / finest:.3g} kernel cells, more than "
+            f"{MAX_PERIOD_CELLS}; use a shorter period or a lower frequency"
+        )
 
 
 class PointsParams(BaseModel):
@@ -142,9 +197,9 @@ class PointsParams(BaseModel):
 class PointsRequest(PointsParams):
     """Points (N, 3) [(N, 2) planar], optional normals (N, 3), footprint (N, 3|2, 2)."""
 
-    points: list[list[float]]
+    points: list[list[Coordinate]]
     normals: list[list[float]] | None = None
-    footprint: list[list[list[float]]] | None = None
+    footprint: list[list[list[Coordinate]]] | None = None
 
 
 class ValuesResponse(BaseModel):
@@ -182,9 +237,9 @@ class TextureRequest(BaseModel):
     noise: NoiseParams = Field(default_factory=NoiseParams)
     width: int = Field(256, ge=1, le=65536)
     height: int = Field(256, ge=1, le=65536)
-    extent: Annotated[list[float], Field(min_length=4, max_length=4)] = [0.0, 0.0, 1.0, 1.0]
+    extent: Annotated[list[Coordinate], Field(min_length=4, max_length=4)] = [0.0, 0.0, 1.0, 1.0]
     tileable: bool = Field(False, description="Repeat seamlessly across the image edges.")
-    format: Literal["png", "exr", "tiff"] = "png"
+    format: Literal[IMAGE_FORMATS] = "png"
     bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
 
     @model_validator(mode="after")
@@ -235,8 +290,8 @@ class CameraParams(BaseModel):
 
     model_config = Finite
 
-    position: Vec3 | None = Field(None, description="Eye, world space.")
-    look_at: Vec3 | None = Field(None, description="Target; needs position.")
+    position: Point3 | None = Field(None, description="Eye, world space.")
+    look_at: Point3 | None = Field(None, description="Target; needs position.")
     up: Vec3 = Field([0.0, 1.0, 0.0], description="Up hint, not parallel to the view axis.")
     fov_deg: float = Field(40.0, gt=0.0, le=179.0, description="Vertical field of view.")
     width: int = Field(512, ge=1, le=16384)
@@ -299,10 +354,6 @@ class LightParams(BaseModel):
         return self
 
 
-RENDER_FORMATS = ("png", "jpeg", "exr", "tiff")
-BAKE_FORMATS = ("png", "exr", "tiff", "glb")
-
-
 class RenderParams(BaseModel):
     """The JSON part (`params`) of a render request.
 
@@ -319,13 +370,13 @@ class RenderParams(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
 
     noise: NoiseParams = Field(default_factory=NoiseParams)
-    mode: Literal["surface", "solid", "uv"] = "surface"
+    mode: Literal[RENDER_MODES] = "surface"
     camera: CameraParams = Field(default_factory=CameraParams)
     spp: int = Field(1, ge=1, le=4096, description="Samples per pixel.")
     colormap: ColormapParams = Field(default_factory=ColormapParams)
     light: LightParams = Field(default_factory=LightParams)
     background: RGB = [1.0, 1.0, 1.0]
-    format: Literal["png", "jpeg", "exr", "tiff"] = "png"
+    format: Literal[RENDER_FORMATS] = "png"
     quality: int = Field(90, ge=1, le=100, description="JPEG quality.")
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 
@@ -348,7 +399,7 @@ class BakeParams(BaseModel):
     mode: Literal["solid", "surface"] = "solid"
     resolution: int = Field(1024, ge=1, le=8192)
     padding: int = Field(4, ge=0, le=64, description="Texels of dilation past the charts.")
-    format: Literal["png", "exr", "tiff", "glb"] = "png"
+    format: Literal[BAKE_FORMATS] = "png"
     bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 

@@ -1,12 +1,12 @@
 """Shading on the device against its numpy twins: the resolve of the pixel sums, 8-bit
-quantisation (the service's `formats.quantize`), and renders that copy back only what is
+quantisation (the service's `encoding.quantize`), and renders that copy back only what is
 read."""
 
 import numpy as np
 import trimesh
 import warp as wp
 
-from service import formats
+from service import encoding
 from warp_kernels import GaborNoise, raycast, shading
 from warp_kernels.camera import frame_mesh
 
@@ -50,7 +50,7 @@ def test_quantize8_is_the_services_quantize():
     c[:256, 1] = np.arange(256) / 255.0
     c[256:260] = [[0.0, 1.0, -0.0], [np.inf, -np.inf, 1e30], [1.0, 0.5, 0.25], [-1e30, 2, 3]]
     got = shading.quantize8(wp.array(c, dtype=wp.vec3, device=DEV), DEV).numpy()
-    want = formats.quantize(c, 8)
+    want = encoding.quantize(c, 8)
     np.testing.assert_array_equal(got.reshape(-1, 3), want)
     assert len(np.unique(want[:256, 0])) > 128  # the halfway column spans the range
 
@@ -63,7 +63,7 @@ def test_render_copies_back_only_what_is_read():
     rgb = r.rgb8()
     assert rgb.shape == (40, 48, 3) and rgb.dtype == np.uint8
     assert not r._host  # nothing copied to the host yet
-    np.testing.assert_array_equal(rgb, formats.quantize(r.color, 8))
+    np.testing.assert_array_equal(rgb, encoding.quantize(r.color, 8))
     assert set(r._host) == {"color"}
     assert r.mask.shape == (40, 48) and 0.2 < (r.mask > 0).mean() < 0.9
     assert rgb[r.mask > 0].std() > 10

@@ -6,10 +6,11 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
-from .. import evaluate, formats, noise_build
+from .. import budget, decoding, encoding, evaluate, noise_build, openapi
+from ..deps import state
+from ..limits import check_count
 from ..problems import Problem
-from ..schemas import TextureRequest
-from ._common import check_count, check_format, json_body, schema_ref, state, validate
+from ..schemas import TextureRequest, check_gabor_range
 
 router = APIRouter(prefix="/v1", tags=["texture"])
 
@@ -76,28 +77,23 @@ def texel_source(req: TextureRequest):
     responses={
         200: {
             "description": "The image.",
-            "content": {
-                t: {"schema": {"type": "string", "format": "binary"}}
-                for t in formats.IMAGE_TYPES.values()
-            },
+            "content": openapi.binary(encoding.IMAGE_TYPES.values()),
         }
     },
-    openapi_extra={
-        "requestBody": {
-            "required": True,
-            "content": {"application/json": {"schema": schema_ref(TextureRequest)}},
-        }
-    },
+    openapi_extra=openapi.json_body(TextureRequest),
 )
 async def render_texture(request: Request) -> Response:
     """A planar noise image (PNG 8/16-bit, EXR, TIFF) filtered with the texel footprint."""
     st = state(request)
-    data = await json_body(request)
-    check_format(data, tuple(formats.IMAGE_TYPES))
-    req = validate(TextureRequest, data)
+    st.scheduler.refuse_if_full()
+    data = await decoding.json_body(request)
+    decoding.check_format(data, tuple(encoding.IMAGE_TYPES))
+    req = decoding.validate(TextureRequest, data)
     n = req.width * req.height
     check_count(n, st.settings.max_image_pixels, "width", "pixels")
     period = tile_period(req, noise_build.affine(req.noise.transform, 2)) if req.tileable else None
+    if period is not None and req.noise.type == "gabor":
+        check_gabor_range(req.noise, period)
     noise = noise_build.build(
         req.noise,
         2,
@@ -107,17 +103,16 @@ async def render_texture(request: Request) -> Response:
     )
 
     def work(cancel):
-        values = evaluate.evaluate(
-            noise, n, texel_source(req), "planar", st.device, st.chunk, cancel
+        source = texel_source(req)
+        budget_s = st.settings.budget_s()
+        chunk = budget.plan_chunks(
+            noise, n, source, "planar", st.device, st.chunk, budget_s, "width", "texels", cancel
         )
+        values = evaluate.evaluate(noise, n, source, "planar", st.device, chunk, cancel)
+        encoding.check_finite(values, "extent")
         pixels = values.reshape(req.height, req.width)
-        if req.format == "png":
-            var = noise.variance("planar")
-            if not var > 0:
-                var = float(np.var(values)) or 1.0
-            pixels = formats.grey(pixels, float(np.sqrt(var)))
-        return formats.image_bytes(pixels, req.format, req.bit_depth)
+        return encoding.texture_bytes(pixels, noise, req.format, req.bit_depth)
 
     body = await st.scheduler.submit(work)
     st.metrics.samples.labels("texture").inc(n * req.noise.octaves)
-    return Response(body, media_type=formats.IMAGE_TYPES[req.format])
+    return Response(body, media_type=encoding.IMAGE_TYPES[req.format])
