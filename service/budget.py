@@ -36,12 +36,15 @@ MIN_CHUNK = 256
 FIRST_MARGIN = 4.0
 
 
-def _seconds_per_point(evaluate_block, n: int, blocks: int, size: int) -> float:
-    """Seconds per point over `blocks` blocks of `size` points spread across [0, n)."""
-    size = min(n, size)
+def _seconds_per_point(evaluate_block, n: int, blocks: int, size: int, cancel=None) -> float:
+    """Seconds per point over `blocks` blocks of `size` points spread across [0, n),
+    stopping between blocks when `cancel` is set."""
+    size = max(1, min(n, size))
     starts = np.unique(np.linspace(0, n - size, blocks).astype(np.int64))
     t0 = time.perf_counter()
     for s in starts:
+        if cancel is not None and cancel.is_set():
+            raise Cancelled()
         evaluate_block(int(s), int(s) + size)
     return (time.perf_counter() - t0) / (size * len(starts))
 
@@ -78,9 +81,9 @@ def plan_chunks(
 
     per_point = _seconds_per_point(block, n, 1, FIRST_PROBE)
     if per_point * n <= FIRST_MARGIN * budget_s and n > FIRST_PROBE:
-        if cancel is not None and cancel.is_set():
-            raise Cancelled()
-        per_point = _seconds_per_point(block, n, PROBE_BLOCKS, PROBE_POINTS)
+        # blocks of at most one chunk's time each, so that the probe stops in time too
+        size = int(np.clip(CHUNK_S / max(per_point, 1e-12), 16, PROBE_POINTS))
+        per_point = _seconds_per_point(block, n, PROBE_BLOCKS, size, cancel)
         margin = 1.0
     else:
         margin = 1.0 if n <= FIRST_PROBE else FIRST_MARGIN

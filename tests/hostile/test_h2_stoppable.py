@@ -53,7 +53,7 @@ def tight():
 
 
 def test_costly_points_and_textures_are_refused_before_they_start(server, a):
-    """Budget 3 s: 200 000 points with a (54, 0, 0) footprint, a 2048^2 texture with period
+    """Budget 3 s: 200 000 points with a (54, 0, 0) footprint, a 1024^2 texture with period
     0.0027: 413 naming the field, answered after a probe, the worker free at once."""
     with Probe(server, "item 2: over-budget points and texture (413)") as probe:
         with httpx.Client(base_url=server.url, timeout=120, headers=a) as c:
@@ -65,11 +65,11 @@ def test_costly_points_and_textures_are_refused_before_they_start(server, a):
             record(
                 "item 2: over-budget points", "time to the 413", f"{time.perf_counter() - t0:.2f} s"
             )
-            body = {"noise": {"period": 0.0027}, "width": 2048, "height": 2048, "format": "exr"}
+            body = {"noise": {"period": 0.0027}, "width": 1024, "height": 1024, "format": "exr"}
             t0 = time.perf_counter()
             r = c.post("/v1/texture", json=body)
             assert r.status_code == 413, r.text
-            assert r.json()["errors"][0]["field"] == "width"
+            assert r.json()["errors"][0]["field"] == "width" and "budget" in r.json()["detail"]
             free = worker_free_after(server.url, a, t0)
             record("item 2: over-budget texture", "time until the worker is free", f"{free:.2f} s")
             # the same parameters at a size within the budget are served
