@@ -131,7 +131,7 @@ class ApiKeys:
             return await self.app(scope, receive, send)
         path = scope.get("path", "")
         headers = dict(scope.get("headers") or [])
-        if path == "/metrics" and self.metrics:
+        if path == "/metrics" and self.metrics and scope.get("method") in ("GET", "HEAD"):
             if match(self.metrics, bearer(headers) or "") is None:
                 return await _refuse(scope, send, 401, _detail(headers), _challenge())
             return await self.app(scope, receive, send)

@@ -13,7 +13,8 @@ from pydantic import BaseModel
 
 from .decoding import MESH_FORMATS
 from .encoding import NPY
-from .schemas import JobStatus, PointsRequest, ValuesResponse
+from .problems import PROBLEM_JSON
+from .schemas import JobStatus, PointsParams, PointsRequest, Problem, ValuesResponse
 
 _SCHEMAS: dict[str, type[BaseModel]] = {}
 BINARY = {"schema": {"type": "string", "format": "binary"}}
@@ -78,6 +79,7 @@ def mesh_body(params_model: type[BaseModel]) -> dict:
                             },
                         },
                         "required": ["mesh"],
+                        "additionalProperties": False,
                     },
                     "encoding": {"params": {"contentType": "application/json"}},
                 }
@@ -90,7 +92,7 @@ def points_body() -> dict:
     """The body of `POST /v1/noise/points`: JSON lists, or multipart with .npy parts."""
     npy_part = {"type": "string", "format": "binary", "description": ".npy"}
     fields = {
-        "params": {"type": "string", "description": "PointsParams as JSON."},
+        "params": {**schema_ref(PointsParams), "description": "PointsParams as JSON."},
         "points": npy_part,
         "normals": npy_part,
         "footprint": npy_part,
@@ -104,8 +106,10 @@ def points_body() -> dict:
                     "schema": {
                         "type": "object",
                         "properties": fields,
-                        "required": ["params", "points"],
-                    }
+                        "required": ["points"],
+                        "additionalProperties": False,
+                    },
+                    "encoding": {"params": {"contentType": "application/json"}},
                 },
             },
         }
@@ -126,8 +130,73 @@ def job_response() -> dict:
     }
 
 
+# the problem+json answers each kind of operation can give, beside its own
+PROBLEMS = {
+    400: "A malformed request (multipart form, HTTP).",
+    401: "No API key, or not one this server knows (when it has keys).",
+    404: "No such job (fetched, expired, cancelled, another key's, or never created).",
+    408: "The request's headers or body arrived too slowly.",
+    409: "The job has not finished yet.",
+    410: "The job's result expired.",
+    413: "Too large for this server's limits: body, counts, pixels, or estimated work.",
+    415: "An unsupported content type, mesh or output format.",
+    422: "Invalid input; `errors[].field` names it.",
+    429: "The queue, the job store or this key's share is full; see Retry-After.",
+    503: "The time limit ran out, or the kernels are not ready.",
+}
+
+
+def _problems(codes) -> dict:
+    out = {}
+    for code in codes:
+        response = {
+            "description": PROBLEMS[code],
+            "content": {PROBLEM_JSON: {"schema": schema_ref(Problem)}},
+        }
+        if code == 429:
+            response["headers"] = {"Retry-After": {"schema": {"type": "integer"}}}
+        out[str(code)] = response
+    return out
+
+
+def _document_problems(schema: dict) -> None:
+    """Every operation lists the problem+json answers it can give (FastAPI's own 422
+    schema, which this service never sends, is replaced)."""
+    for path, item in schema.get("paths", {}).items():
+        for method, op in item.items():
+            codes = set()
+            if path.startswith("/v1/"):
+                codes |= {401}
+            if method == "post":
+                codes |= {400, 408, 413, 415, 422, 429, 503}
+            if path.startswith("/v1/jobs/"):
+                codes |= {404}
+                if path.endswith("/result"):
+                    codes |= {409, 410}
+            if path == "/metrics":
+                codes |= {401}
+            if path == "/readyz":
+                codes |= {503}
+            responses = op.setdefault("responses", {})
+            if "HTTPValidationError" in str(responses.get("422")):
+                del responses["422"]  # FastAPI's; this service's 422s are problem+json
+            for code, response in _problems(sorted(codes)).items():
+                own = responses.get(code, {}).get("description")  # the route's own words
+                responses[code] = {**response, "description": own or response["description"]}
+            if path.endswith("/result"):
+                # a failed job's result is its own error, whatever its status
+                responses["default"] = {
+                    "description": "The failed job's error.",
+                    "content": {PROBLEM_JSON: {"schema": schema_ref(Problem)}},
+                }
+    components = schema.get("components", {}).get("schemas", {})
+    for name in ("HTTPValidationError", "ValidationError"):
+        components.pop(name, None)
+
+
 def install(app: FastAPI) -> None:
-    """Make `app.openapi()` the generated document plus the hand-referenced components."""
+    """Make `app.openapi()` the generated document plus the hand-referenced components,
+    with every operation's problem responses."""
 
     def openapi() -> dict:
         if app.openapi_schema is None:
@@ -138,6 +207,7 @@ def install(app: FastAPI) -> None:
                 description=app.description,
                 routes=app.routes,
             )
+            _document_problems(schema)
             components = schema.setdefault("components", {}).setdefault("schemas", {})
             for name, body in component_schemas().items():
                 components.setdefault(name, body)

@@ -14,7 +14,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_valida
 
 from warp_kernels import analytic, raycast
 
-Finite = ConfigDict(extra="forbid", allow_inf_nan=False)
+Finite = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 # the coordinate range of renders (float32 kernels square lengths), applied to every input
 MAX_COORDINATE = raycast.MAX_COORDINATE
 # a transform's linear part: noise-space points stay within MAX_COORDINATE * MAX_SCALE * 3
@@ -367,7 +367,9 @@ class RenderParams(BaseModel):
     (pixels x spp, or faces), or with `async: true`, answer 202 with a job.
     """
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
+    model_config = ConfigDict(
+        extra="forbid", allow_inf_nan=False, populate_by_name=True, strict=True
+    )
 
     noise: NoiseParams = Field(default_factory=NoiseParams)
     mode: Literal[RENDER_MODES] = "surface"
@@ -393,7 +395,9 @@ class BakeParams(BaseModel):
     (the mesh with the PNG as its base colour; also chosen by Accept: model/gltf-binary).
     """
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
+    model_config = ConfigDict(
+        extra="forbid", allow_inf_nan=False, populate_by_name=True, strict=True
+    )
 
     noise: NoiseParams = Field(default_factory=NoiseParams)
     mode: Literal["solid", "surface"] = "solid"
@@ -419,3 +423,21 @@ class JobStatus(BaseModel):
     result: str | None = None
     error: dict | None = None
     timings: dict | None = None
+
+
+class ProblemError(BaseModel):
+    """One offending input: its dotted path (`noise.frequency`, `points`) and why."""
+
+    field: str | None
+    message: str
+
+
+class Problem(BaseModel):
+    """An RFC 9457 problem details body (`application/problem+json`): every error."""
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
+    errors: list[ProblemError] | None = None
