@@ -91,6 +91,36 @@ def sphere(subdivisions: int = 2):
     return trimesh.creation.icosphere(subdivisions=subdivisions, radius=0.8)
 
 
+def area_weighted_normals(vertices, faces) -> np.ndarray:
+    """(V, 3) unit vertex normals: the sum of the adjacent faces' area vectors."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    tri = vertices[np.asarray(faces)]
+    face = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(normals, np.asarray(faces)[:, k], face)
+    return normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+def half_mean_edges(mesh) -> np.ndarray:
+    """(V,) half the mean length of the distinct edges at each vertex (`"footprint":
+    "edges"`)."""
+    edges, lengths = mesh.edges_unique, mesh.edges_unique_length
+    total = np.bincount(edges.ravel(), np.repeat(lengths, 2), minlength=len(mesh.vertices))
+    return 0.5 * total / np.bincount(edges.ravel(), minlength=len(mesh.vertices))
+
+
+def tangent_footprints(normals, radius) -> np.ndarray:
+    """(V, 3, 2) footprints spanning each vertex's tangent plane with 1-sigma `radius` (V,);
+    any orthonormal tangent pair gives the same filter (J J^T = r^2 (I - n n^T))."""
+    normals = np.asarray(normals, dtype=np.float64)
+    axis = np.eye(3)[np.argmin(np.abs(normals), axis=1)]  # the least parallel axis
+    t1 = np.cross(normals, axis)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(normals, t1)
+    return np.stack([t1, t2], axis=2) * np.asarray(radius, dtype=np.float64).reshape(-1, 1, 1)
+
+
 def mesh_bytes(mesh, fmt: str) -> bytes:
     """The mesh in an upload format: obj, ply (binary), stl (binary), off, glb."""
     data = mesh.export(file_type=fmt)

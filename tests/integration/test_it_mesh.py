@@ -11,12 +11,15 @@ import trimesh
 from it_helpers import (
     NOISE,
     NPY,
+    area_weighted_normals,
     assert_problem,
     from_npy,
+    half_mean_edges,
     mesh_bytes,
     read_glb_attribute,
     read_ply_vertices,
     sphere,
+    tangent_footprints,
 )
 
 MIME = {"obj": "text/plain", "ply": "application/octet-stream", "stl": "model/stl"}
@@ -29,10 +32,14 @@ def post_mesh(client, data: bytes, filename: str, params: dict | None = None, ac
     return client.post("/v1/noise/mesh", files=files, headers={"accept": accept})
 
 
-def point_values(client, points: np.ndarray, mode="solid", normals=None) -> np.ndarray:
+def point_values(
+    client, points: np.ndarray, mode="solid", normals=None, footprint=None
+) -> np.ndarray:
     body = {"noise": NOISE, "mode": mode, "points": points.tolist()}
     if normals is not None:
         body["normals"] = normals.tolist()
+    if footprint is not None:
+        body["footprint"] = footprint.tolist()
     r = client.post("/v1/noise/points", json=body)
     assert r.status_code == 200, r.text
     return np.asarray(r.json()["values"], dtype=np.float32)
@@ -69,15 +76,24 @@ def test_stl_triangle_soup(client, mesh):
 
 
 def test_surface_mode_uses_the_mesh_normals(client, mesh):
-    r = post_mesh(client, mesh_bytes(mesh, "ply"), "sphere.ply", {"noise": NOISE})
+    """Unfiltered surface noise at a point equals solid noise whatever the normal (the slice
+    plane passes through the point, Sec. 2), so only filtered values tell the normals apart:
+    each vertex filtered over its edges must equal the point values given the mesh's own
+    area-weighted normals and tangent footprints, and random normals must move them."""
+    params = {"noise": NOISE, "mode": "surface", "footprint": "edges"}
+    r = post_mesh(client, mesh_bytes(mesh, "ply"), "sphere.ply", params)
     assert r.status_code == 200, r.text
     got = from_npy(r.content)
-    # a sphere's area-weighted vertex normals point (nearly) radially
-    n = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True)
-    want = point_values(client, np.asarray(mesh.vertices), "surface", n)
-    assert np.corrcoef(got, want)[0, 1] > 0.99
-    solid = point_values(client, np.asarray(mesh.vertices))
-    assert not np.allclose(got, solid)
+    verts = np.asarray(mesh.vertices)
+    normals = area_weighted_normals(verts, mesh.faces)
+    radius = half_mean_edges(mesh)
+    want = point_values(client, verts, "surface", normals, tangent_footprints(normals, radius))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6 * np.abs(want).max())
+    wrong = np.random.default_rng(9).normal(size=verts.shape)
+    wrong /= np.linalg.norm(wrong, axis=1, keepdims=True)
+    moved = point_values(client, verts, "surface", wrong, tangent_footprints(wrong, radius))
+    sigma = point_values(client, verts).std()  # the unfiltered noise's spread
+    assert np.sqrt(np.mean((moved - want) ** 2)) > 0.1 * sigma
 
 
 def test_format_field_overrides_the_file_name(client, mesh):

@@ -37,12 +37,42 @@ def export(mesh, fmt: str) -> bytes:
     return data.encode() if isinstance(data, str) else data
 
 
-def reparse(data: bytes, fmt: str) -> np.ndarray:
-    """The vertices the service sees for this upload (trimesh, unprocessed)."""
+def reparse_mesh(data: bytes, fmt: str):
+    """The mesh the service sees for this upload (trimesh, unprocessed)."""
     loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False)
     if isinstance(loaded, trimesh.Scene):
         loaded = list(loaded.dump())[0]
-    return np.asarray(loaded.vertices, dtype=np.float64)
+    return loaded
+
+
+def reparse(data: bytes, fmt: str) -> np.ndarray:
+    """The vertices the service sees for this upload."""
+    return np.asarray(reparse_mesh(data, fmt).vertices, dtype=np.float64)
+
+
+def half_mean_edges(mesh) -> np.ndarray:
+    """(V,) half the mean length of the distinct edges at each vertex: the "edges" radius."""
+    edges, lengths = mesh.edges_unique, mesh.edges_unique_length
+    total = np.bincount(edges.ravel(), np.repeat(lengths, 2), minlength=len(mesh.vertices))
+    return 0.5 * total / np.bincount(edges.ravel(), minlength=len(mesh.vertices))
+
+
+def tangent_footprints(normals, radius) -> np.ndarray:
+    """(V, 3, 2) footprints spanning each vertex's tangent plane, 1-sigma radius (V,).
+
+    Any orthonormal tangent pair gives the same filter (J J^T = r^2 (I - n n^T)).
+    """
+    normals = np.asarray(normals, dtype=np.float64)
+    axis = np.eye(3)[np.argmin(np.abs(normals), axis=1)]  # the least parallel axis
+    t1 = np.cross(normals, axis)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(normals, t1)
+    return np.stack([t1, t2], axis=2) * np.asarray(radius, dtype=np.float64).reshape(-1, 1, 1)
+
+
+def random_normals(n: int, seed: int = 9) -> np.ndarray:
+    v = np.random.default_rng(seed).normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
 def post_mesh(client, data, name, params=None, accept=None, **fields):
@@ -54,18 +84,44 @@ def post_mesh(client, data, name, params=None, accept=None, **fields):
 
 @pytest.mark.parametrize("fmt", ["obj", "ply", "stl", "off", "glb"])
 def test_surface_values_at_vertices_for_every_format(client, fmt):
+    """Unfiltered surface noise at a point equals solid noise whatever the normal (the slice
+    plane passes through the point, Sec. 2), so only filtered values show that the service
+    uses the mesh's normals: each vertex filtered over its edges ("edges") must equal the
+    core given the plane's true normal and tangent footprints, and wrong normals would move
+    the values by far more than the tolerance."""
     mesh, normal = tilted_plane()
     data = export(mesh, fmt)
+    loaded = reparse_mesh(data, fmt)
+    verts = np.asarray(loaded.vertices, dtype=np.float64)
+    nrm = np.tile(normal, (len(verts), 1))
+    g = GaborNoise(**NOISE)
     r = post_mesh(client, data, f"model.{fmt}", {"noise": NOISE, "mode": "surface"})
     assert r.status_code == 200, r.text
     got = np.float32(r.json()["values"])
-    verts = reparse(data, fmt)
-    want = GaborNoise(**NOISE).evaluate(
-        verts, normals=np.tile(normal, (len(verts), 1)), mode="surface", device="cpu"
-    )
+    want = g.evaluate(verts, normals=nrm, mode="surface", device="cpu")
     assert got.shape == (len(verts),)
     np.testing.assert_allclose(got, want, atol=2e-5)
     assert got.std() > 0.05
+
+    params = {"noise": NOISE, "mode": "surface", "footprint": "edges"}
+    r = post_mesh(client, data, f"model.{fmt}", params)
+    assert r.status_code == 200, r.text
+    got = np.float32(r.json()["values"])
+    radius = half_mean_edges(loaded)
+    want = g.evaluate(
+        verts, normals=nrm, footprint=tangent_footprints(nrm, radius), mode="surface", device="cpu"
+    )
+    np.testing.assert_allclose(got, want, atol=2e-5)
+    wrong = random_normals(len(verts))
+    moved = g.evaluate(
+        verts,
+        normals=wrong,
+        footprint=tangent_footprints(wrong, radius),
+        mode="surface",
+        device="cpu",
+    )
+    sigma = np.sqrt(g.variance("surface"))
+    assert np.sqrt(np.mean((moved - want) ** 2)) > 0.1 * sigma
 
 
 def test_solid_mode_npy_and_format_field(client):
