@@ -9,24 +9,19 @@ import json
 import os
 import pathlib
 import socket
-import struct
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 import trimesh
+from client_helpers import edge_footprints, grey, load_mesh, png_size, read_image, texture_values
 from gabortex_client import _cli
 
 from warp_kernels import GaborNoise
 
 NOISE_ARGS = ["--frequency", "5", "--impulses", "8", "--seed", "11"]
 NOISE = {"frequency": 5.0, "impulses": 8.0, "seed": 11}
-
-
-def png_size(data: bytes) -> tuple[int, int]:
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    return struct.unpack(">II", data[16:24])
 
 
 def gabortex(*args, url: str, cwd) -> subprocess.CompletedProcess:
@@ -114,12 +109,24 @@ def test_vertices_texture_and_spectrum_files(server_url, work, capsys):
         str(work / "colored.ply"),
         "--footprint",
         "edges",
+        *NOISE_ARGS,
         "--json",
         capsys=capsys,
     )
     assert code == 0 and json.loads(out)["media_type"] == "application/x-ply"
+    mesh = load_mesh(work / "small.ply")
     colored = trimesh.load(work / "colored.ply", process=False)
-    assert len(colored.vertices) == len(trimesh.load(work / "small.ply").vertices)
+    np.testing.assert_allclose(colored.vertices, mesh.vertices, atol=1e-6)
+    normals, footprint = edge_footprints(mesh)
+    want = GaborNoise(**NOISE).evaluate(
+        np.asarray(mesh.vertices),
+        normals=normals,
+        footprint=footprint,
+        mode="surface",
+        device="cpu",
+    )
+    raw = colored.metadata["_ply_raw"]["vertex"]["data"]
+    np.testing.assert_allclose(raw["noise"], want, atol=2e-5)
     code, _, _ = run(
         server_url,
         "vertices",
@@ -143,9 +150,14 @@ def test_vertices_texture_and_spectrum_files(server_url, work, capsys):
         "--size",
         "32x16",
         "--tileable",
+        *NOISE_ARGS,
         capsys=capsys,
     )
     assert code == 0 and png_size((work / "t.png").read_bytes()) == (32, 16)
+    tiled = texture_values(GaborNoise(**NOISE, period=[1.0, 1.0]), 32, 16)
+    sigma = np.sqrt(GaborNoise(**NOISE).variance("planar"))
+    got = read_image((work / "t.png").read_bytes(), ".png")["Y"]
+    np.testing.assert_array_equal(got, grey(tiled, sigma, 255))
     code, out, _ = run(
         server_url,
         "--json",
@@ -166,6 +178,9 @@ def test_vertices_texture_and_spectrum_files(server_url, work, capsys):
 
 
 def test_bake_png_and_glb_files(server_url, work, capsys):
+    """The PNG holds the grey map of the core's bake, the GLB the same in its base colour."""
+    from warp_kernels import bake
+
     code, _, _ = run(
         server_url,
         "bake",
@@ -174,9 +189,17 @@ def test_bake_png_and_glb_files(server_url, work, capsys):
         str(work / "b.png"),
         "--resolution",
         "32",
+        *NOISE_ARGS,
         capsys=capsys,
     )
-    assert code == 0 and png_size((work / "b.png").read_bytes()) == (32, 32)
+    assert code == 0
+    mesh = load_mesh(work / "sphere.obj")
+    noise = GaborNoise(**NOISE)
+    want = bake.bake(mesh.vertices, mesh.faces, noise, 32, device="cpu").texture
+    expected = grey(want, np.sqrt(noise.variance("solid")), 255)
+    got = read_image((work / "b.png").read_bytes(), ".png")["Y"]
+    np.testing.assert_array_equal(got, expected)
+    assert got.std() > 4  # not a flat grey
     code, out, err = run(
         server_url,
         "--json",
@@ -187,10 +210,14 @@ def test_bake_png_and_glb_files(server_url, work, capsys):
         "--resolution",
         "32",
         "--async",
+        *NOISE_ARGS,
         capsys=capsys,
     )
     assert code == 0 and json.loads(out)["media_type"] == "model/gltf-binary"
-    assert (work / "b.glb").read_bytes()[:4] == b"glTF" and "bake" in err  # a job: a bar
+    assert "bake" in err  # a job: a bar
+    scene = trimesh.load(work / "b.glb")
+    image = np.asarray(list(scene.geometry.values())[0].visual.material.baseColorTexture)
+    np.testing.assert_array_equal(image[:, :, 0], expected)
 
 
 def test_jobs_from_the_command_line(server_url, work, capsys):

@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import io
 import json
-import struct
 import threading
 import time
 
@@ -18,15 +17,19 @@ import httpx
 import numpy as np
 import pytest
 import trimesh
+from client_helpers import (
+    edge_footprints,
+    grey,
+    library_render,
+    load_mesh,
+    png_size,
+    read_image,
+    texture_values,
+)
 
 from warp_kernels import GaborNoise
 
 NOISE = {"frequency": 5.0, "impulses": 8.0, "seed": 11}
-
-
-def png_size(data: bytes) -> tuple[int, int]:
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    return struct.unpack(">II", data[16:24])
 
 
 @pytest.fixture(scope="module")
@@ -67,19 +70,44 @@ def test_vertices_as_values_and_as_coloured_meshes(gt, sphere):
     np.testing.assert_array_equal(gt.vertices(sphere.read_bytes(), NOISE, mode="solid"), want)
     ply = gt.vertices(mesh, NOISE, mode="solid", output="ply")  # a trimesh object in
     assert ply.media_type == "application/x-ply"
-    assert f"element vertex {len(want)}".encode() in ply[:400]
     back = trimesh.load(io.BytesIO(ply), file_type="ply", process=False)
-    assert len(back.vertices) == len(want) and len(back.faces) == len(mesh.faces)
+    np.testing.assert_array_equal(back.faces, mesh.faces)
+    np.testing.assert_allclose(back.vertices, mesh.vertices, atol=1e-6)  # float32 in the file
+    raw = back.metadata["_ply_raw"]["vertex"]["data"]
+    np.testing.assert_array_equal(raw["noise"], want)
+    sigma = np.sqrt(GaborNoise(**NOISE).variance("solid"))
+    np.testing.assert_array_equal(raw["red"], grey(want, sigma, 255))
     glb = gt.vertices(sphere, NOISE, output="glb", footprint="edges")
-    assert glb[:4] == b"glTF" and glb.media_type == "model/gltf-binary"
+    assert glb.media_type == "model/gltf-binary"
+    geom = list(trimesh.load(io.BytesIO(glb), file_type="glb", process=False).geometry.values())
+    normals, footprint = edge_footprints(mesh)
+    filtered = GaborNoise(**NOISE).evaluate(
+        np.asarray(mesh.vertices),
+        normals=normals,
+        footprint=footprint,
+        mode="surface",
+        device="cpu",
+    )
+    got = geom[0].vertex_attributes["_NOISE"].ravel()
+    np.testing.assert_allclose(got, filtered, atol=2e-5)
+    assert np.abs(filtered).max() < 0.9 * np.abs(want).max()  # the filter did something
 
 
 def test_texture_sizes_and_formats(gt):
+    """Every format decodes to the core's values at the texel centres (raw in EXR and TIFF,
+    the documented grey map in PNG)."""
+    noise = GaborNoise(**NOISE)
+    sigma = np.sqrt(noise.variance("planar"))
     png = gt.texture(NOISE, width=40, height=24, tileable=True)
     assert png.media_type == "image/png" and png_size(png) == (40, 24)
-    assert png_size(gt.texture(width=8, height=4, bit_depth=16)) == (8, 4)
-    assert gt.texture(width=8, height=4, format="exr")[:4] == b"\x76\x2f\x31\x01"
-    assert gt.texture(width=8, height=4, format="tiff")[:2] in (b"II", b"MM")
+    tiled = texture_values(GaborNoise(**NOISE, period=[1.0, 1.0]), 40, 24)
+    np.testing.assert_array_equal(read_image(png, ".png")["Y"], grey(tiled, sigma, 255))
+    want = texture_values(noise, 8, 4)
+    png16 = gt.texture(NOISE, width=8, height=4, bit_depth=16)
+    np.testing.assert_array_equal(read_image(png16, ".png")["Y"], grey(want, sigma, 65535))
+    for fmt, suffix in (("exr", ".exr"), ("tiff", ".tif")):
+        image = read_image(gt.texture(NOISE, width=8, height=4, format=fmt), suffix)
+        np.testing.assert_array_equal(next(iter(image.values())), want)
 
 
 def test_spectrum_grid_and_variance_are_the_analytic_ones(gt):
@@ -216,20 +244,41 @@ def test_renders_in_every_format_with_typed_colormap_and_light(gt, sphere):
     assert png_size(png) == (24, 16) and json.loads(png.headers["x-gabortex-timings"])
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
     assert tuple(rgb[8, 12]) == (255, 0, 0) and tuple(rgb[0, 0]) == (0, 0, 255)
-    assert gt.render(sphere, NOISE, camera=cam, format="jpeg", quality=50)[:2] == b"\xff\xd8"
-    assert gt.render(sphere, NOISE, camera=cam, format="exr")[:4] == b"\x76\x2f\x31\x01"
+    mesh = load_mesh(sphere)
+    want = library_render(mesh, GaborNoise(**NOISE), 24, 16)
+    exr = read_image(gt.render(sphere, NOISE, camera=cam, format="exr"), ".exr")
+    np.testing.assert_allclose(exr["noise"], want.value, atol=1e-6)
+    np.testing.assert_allclose(np.stack([exr[c] for c in "RGB"], -1), want.color, atol=1e-6)
+    np.testing.assert_array_equal(exr["A"], want.mask)
+    assert want.value[want.mask > 0].std() > 0.1
+    jpeg = read_image(gt.render(sphere, NOISE, camera=cam, format="jpeg", quality=95), ".jpg")
+    rgb = np.stack([jpeg[c] for c in "RGB"], -1).astype(float)
+    # lossy, but the same picture: JPEG at quality 95 moves a pixel by a few levels
+    assert np.abs(rgb - np.round(np.clip(want.color, 0, 1) * 255)).mean() < 4.0
 
 
 def test_bakes_as_texture_and_as_glb(gt, sphere):
-    tex = gt.bake(sphere, NOISE, resolution=32)
-    assert png_size(tex) == (32, 32)
-    glb = gt.bake(trimesh.load(sphere), NOISE, resolution=32, glb=True)
-    assert glb[:4] == b"glTF" and glb.media_type == "model/gltf-binary"
-    scene = trimesh.load(io.BytesIO(glb), file_type="glb")
-    assert len(scene.geometry) == 1
+    """The EXR bake holds the core's texels, the PNG their grey map, the GLB's base colour
+    the same grey in 8 bits (xatlas unwraps the sphere the same way each time)."""
+    from warp_kernels import bake
+
+    mesh = load_mesh(sphere)
+    noise = GaborNoise(**NOISE)
+    want = bake.bake(mesh.vertices, mesh.faces, noise, 32, device="cpu")
     seen = []
     exr = gt.bake(sphere, NOISE, resolution=32, format="exr", as_job=True, progress=seen.append)
-    assert exr[:4] == b"\x76\x2f\x31\x01" and seen[-1].state == "done"
+    assert seen[-1].state == "done"
+    np.testing.assert_array_equal(read_image(exr, ".exr")["Y"], want.texture)
+    assert want.texture[want.mask].std() > 0.1
+    sigma = np.sqrt(noise.variance("solid"))
+    tex = gt.bake(sphere, NOISE, resolution=32)
+    np.testing.assert_array_equal(read_image(tex, ".png")["Y"], grey(want.texture, sigma, 255))
+    glb = gt.bake(trimesh.load(sphere), NOISE, resolution=32, glb=True)
+    assert glb.media_type == "model/gltf-binary"
+    scene = trimesh.load(io.BytesIO(glb), file_type="glb")
+    assert len(scene.geometry) == 1
+    image = np.asarray(list(scene.geometry.values())[0].visual.material.baseColorTexture)
+    np.testing.assert_array_equal(image[:, :, 0], grey(want.texture, sigma, 255))
 
 
 def test_the_async_client_speaks_to_the_same_server(server_url, sphere):

@@ -91,22 +91,53 @@ def test_render_exr_channels_are_the_hits(client, exr_render):
     np.testing.assert_array_equal(ch["noise"][outside], 0.0)
 
 
+def analytic_sigma(client, noise: dict) -> float:
+    """The unfiltered noise's standard deviation in solid mode, from /v1/spectrum."""
+    r = client.post("/v1/spectrum", json={"noise": noise, "mode": "solid", "size": 3})
+    assert r.status_code == 200, r.text
+    return float(np.sqrt(r.json()["variance"]))
+
+
+@pytest.fixture(scope="module")
+def sphere_exr(client):
+    """The float colours of the framed sphere (EXR R, G, B) the 8- and 16-bit renders encode."""
+    params = {"noise": NOISE, "format": "exr", "camera": {"width": W, "height": H},
+              "background": [0.0, 0.0, 1.0]}  # fmt: skip
+    r = post(client, "/v1/render", params, SPHERE_PLY, "sphere.ply")
+    assert r.status_code == 200, r.text
+    _, spec, pixels = decode_image(r.content, ".exr")
+    ch = channels(spec, pixels)
+    assert ch["noise"][ch["A"] > 0].std() > 0.05  # the sphere wears noise
+    return np.stack([ch["R"], ch["G"], ch["B"]], axis=-1)
+
+
 @pytest.mark.parametrize(
-    ("fmt", "suffix", "oiio_name", "dtype"),
-    [("png", ".png", "png", "uint8"), ("jpeg", ".jpg", "jpeg", "uint8"),
-     ("tiff", ".tif", "tiff", "uint16")],
+    ("fmt", "suffix", "oiio_name", "dtype", "top"),
+    [("png", ".png", "png", "uint8", 255), ("jpeg", ".jpg", "jpeg", "uint8", 255),
+     ("tiff", ".tif", "tiff", "uint16", 65535)],
 )  # fmt: skip
-def test_render_images(client, fmt, suffix, oiio_name, dtype):
+def test_render_images(client, sphere_exr, fmt, suffix, oiio_name, dtype, top):
+    """PNG and TIFF are round(clamp(colour, 0, 1) top) of the EXR's float colours, exactly;
+    JPEG (lossy) the same picture within a few levels."""
     params = {"noise": NOISE, "format": fmt, "camera": {"width": W, "height": H},
               "background": [0.0, 0.0, 1.0]}  # fmt: skip
+    if fmt == "jpeg":
+        params["quality"] = 95
     r = post(client, "/v1/render", params, SPHERE_PLY, "sphere.ply")
     assert r.status_code == 200, r.text
     name, spec, pixels = decode_image(r.content, suffix)
     assert name == oiio_name and str(spec.format) == dtype
     assert (spec.width, spec.height, spec.nchannels) == (W, H, 3)
-    # the framed sphere in the middle, the blue background in the corners
+    got = np.round(pixels.astype(np.float64) * top)
+    # in float32, as the colours are: float64 rounds a few 16-bit levels the other way
+    want = np.round(np.clip(sphere_exr, 0.0, 1.0) * np.float32(top)).astype(np.float64)
+    if fmt == "jpeg":
+        # quality 95 moves a pixel by a few levels; 4:2:0 chroma smears the sphere's edge
+        # against the blue background by more, so the bound is on the mean
+        assert np.abs(got - want).mean() < 10.0
+    else:
+        np.testing.assert_array_equal(got, want)
     np.testing.assert_allclose(pixels[0, 0], [0.0, 0.0, 1.0], atol=0.08 if fmt == "jpeg" else 0.002)
-    assert np.abs(pixels[H // 2, W // 2] - [0.0, 0.0, 1.0]).max() > 0.1
 
 
 def test_bake_exr_texels_are_the_noise_at_their_points(client):
@@ -125,12 +156,20 @@ def test_bake_exr_texels_are_the_noise_at_their_points(client):
 
 
 def test_bake_png_and_glb_of_an_unwrapped_mesh(client):
+    """The 16-bit PNG is the documented grey map of the EXR bake's raw texels,
+    clamp(1/2 + x / (6 sigma), 0, 1), sigma the analytic one of /v1/spectrum."""
     params = {"noise": NOISE, "resolution": 32, "format": "png", "bit_depth": 16}
     r = post(client, "/v1/bake", params, SPHERE_PLY, "sphere.ply")
     assert r.status_code == 200, r.text
     name, spec, pixels = decode_image(r.content, ".png")
     assert name == "png" and str(spec.format) == "uint16" and spec.nchannels == 1
-    assert pixels.std() > 0.01  # charts hold noise, the rest grey 1/2
+    r = post(client, "/v1/bake", {**params, "format": "exr"}, SPHERE_PLY, "sphere.ply")
+    assert r.status_code == 200, r.text
+    raw = decode_image(r.content, ".exr")[2][:, :, 0].astype(np.float64)
+    assert raw.std() > 0.05  # charts hold noise, the rest 0
+    sigma = analytic_sigma(client, NOISE)
+    want = np.round(np.clip(0.5 + raw / (6.0 * sigma), 0.0, 1.0) * 65535)
+    np.testing.assert_array_equal(np.round(pixels[:, :, 0] * 65535.0), want)
     r = post(client, "/v1/bake", {**params, "bit_depth": 8}, SPHERE_PLY, "sphere.ply",
              "model/gltf-binary")  # fmt: skip
     assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
@@ -212,15 +251,49 @@ def test_async_render_job_gives_the_synchronous_bytes(client):
     assert_problem(client.get(f"/v1/jobs/{job['id']}"), 404)
 
 
+def wait_running(client, job_id: str) -> None:
+    """Follow the job's event stream until it reports `running` (its worker is taken)."""
+    with client.stream("GET", f"/v1/jobs/{job_id}/events") as r:
+        assert r.status_code == 200
+        for line in r.iter_lines():
+            if line.startswith("data:"):
+                state = json.loads(line.split(":", 1)[1])["state"]
+                if state == "running":
+                    return
+                assert state == "queued", state
+    raise AssertionError(f"job {job_id} ended without running")
+
+
 @jobs_here
-def test_async_bake_job_and_cancel(client):
-    r = post(client, "/v1/bake", {"noise": NOISE, "resolution": 16, "async": True})
-    assert r.status_code == 202, r.text
-    job_id = r.json()["id"]
-    last = client.delete(f"/v1/jobs/{job_id}")
+def test_async_bake_job_and_cancel(client, info):
+    """A bake queued behind renders that hold every worker has not started, so DELETE must
+    find it queued and answer `cancelled` (the renders are checked to be still running
+    after the DELETE, which is what makes the answer certain)."""
+    limits = info["limits"]
+    side = min(512, int(np.sqrt(limits["max_image_pixels"])))
+    spp = max(1, min(64, limits["max_render_samples"] // (side * side)))
+    assert limits["queue_depth"] > limits["workers"], limits
+    held = {"noise": NOISE, "camera": {"width": side, "height": side}, "spp": spp, "async": True}
+    blockers = []
+    for _ in range(limits["workers"]):
+        r = post(client, "/v1/render", held, SPHERE_PLY, "sphere.ply")
+        assert r.status_code == 202, r.text
+        blockers.append(r.json()["id"])
+        wait_running(client, blockers[-1])
+    try:
+        r = post(client, "/v1/bake", {"noise": NOISE, "resolution": 16, "async": True})
+        assert r.status_code == 202, r.text
+        job_id = r.json()["id"]
+        assert r.json()["state"] == "queued"
+        last = client.delete(f"/v1/jobs/{job_id}")
+        for b in blockers:  # every worker was busy all along: the bake cannot have run
+            assert client.get(f"/v1/jobs/{b}").json()["state"] == "running"
+    finally:
+        for b in blockers:
+            client.delete(f"/v1/jobs/{b}")
     assert last.status_code == 200, last.text
     assert last.json()["id"] == job_id and last.json()["kind"] == "bake"
-    assert last.json()["state"] in ("cancelled", "done")
+    assert last.json()["state"] == "cancelled"
     assert_problem(client.get(f"/v1/jobs/{job_id}"), 404)
     assert_problem(client.get(f"/v1/jobs/{job_id}/result"), 404)
     assert_problem(client.delete(f"/v1/jobs/{job_id}"), 404)

@@ -346,17 +346,22 @@ def test_render_of_an_octave_sum_equals_the_library_fractal(client):
 
 
 def test_render_of_perlin_noise(client):
+    from warp_kernels import PerlinNoise
+
+    data = sphere_ply()
     r = post(
         client,
         "/v1/render",
-        sphere_ply(),
+        data,
         "ball.ply",
         {"noise": {"type": "perlin", "frequency": 4.0}, "camera": SMALL, "format": "exr"},
     )
     assert r.status_code == 200, r.text
     ch = exr_channels(r.content)
-    value = ch["noise"][ch["A"] > 0]
-    assert value.size > 500 and value.std() > 0.02
+    want = library_render(data, "ply", noise=PerlinNoise(frequency=4.0))
+    np.testing.assert_array_equal(ch["noise"], want.value)
+    np.testing.assert_array_equal(ch["A"], want.mask)
+    assert want.value[want.mask > 0].std() > 0.02
 
 
 def test_transform_offset_equals_moving_the_mesh_and_camera(client):
