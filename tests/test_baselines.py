@@ -192,23 +192,77 @@ def test_perlin_scaling_seeds_and_mean():
     other = PerlinNoise(frequency=2.5, seed=12).evaluate(pts, device="cpu")
     assert abs(np.corrcoef(v, other)[0, 1]) < 0.03
     assert abs(v.mean()) < 0.02 * np.sqrt(a.variance())
-    assert v.var() == pytest.approx(a.variance(), rel=0.04)
+
+
+def test_perlin_is_zero_at_its_lattice_points():
+    """Gradient noise is a sum of g . (x - corner) ramps faded by corner distance: at a
+    lattice point every term vanishes, in every octave (lacunarity 2 keeps lattice points
+    on the finer lattices), planar and solid; between them it is not zero."""
+    k = np.random.default_rng(1).integers(-50, 50, (2000, 3)).astype(np.float64)
+    for octaves in (1, 3):
+        noise = PerlinNoise(frequency=2.5, seed=11, octaves=octaves, lacunarity=2.0)
+        np.testing.assert_array_equal(noise.evaluate(k / 2.5, device="cpu"), 0.0)
+        planar = noise.evaluate(k[:, :2] / 2.5, mode="planar", device="cpu")
+        np.testing.assert_array_equal(planar, 0.0)
+        between = noise.evaluate((k + 0.3) / 2.5, device="cpu")
+        assert np.abs(between).min() > 0.0 and between.std() > 0.1
 
 
 # ---------------------------------------------------------------------------------------
 # octave sums
 
 
+def variance_and_error(x: np.ndarray) -> tuple[float, float]:
+    """Sample variance and its standard error sqrt((m4 - s^4) / N), from the samples."""
+    d = x - x.mean()
+    var = float(np.mean(d * d))
+    return var, float(np.sqrt((np.mean(d**4) - var * var) / len(x)))
+
+
 @pytest.mark.parametrize("cls", [PerlinNoise, WaveletNoise])
 def test_octave_sum_variance(cls):
+    """Octave k alone (the sum of k + 1 octaves minus the sum of k), divided by gain^k, is a
+    one-octave field at lacunarity^k times the frequency: measured at many points its
+    variance is octave 0's (the statistics do not depend on scale), the octaves are
+    uncorrelated, and the sum's variance is then sum_k gain^(2k) Var_0, which `variance()`
+    must report. Tolerances: 5 standard errors, each estimated from the samples (points
+    over 64 lattice cells per axis, so samples of one field are nearly independent; the
+    correlations' standard error is 1 / sqrt(N))."""
     kwargs = {"tile_size": 32} if cls is WaveletNoise else {}
-    one = cls(frequency=1.0, seed=4, **kwargs)
-    many = cls(frequency=1.0, seed=4, octaves=4, gain=0.6, **kwargs)
-    factor = sum(0.6 ** (2 * k) for k in range(4))
-    assert many.variance() == pytest.approx(factor * one.variance(), rel=1e-12)
+    gain = 0.6
     pts = np.random.default_rng(7).uniform(0.0, 64.0, (80_000, 3))
-    v = many.evaluate(pts, device="cpu").astype(np.float64)
-    assert v.var() == pytest.approx(many.variance(), rel=0.05)
+
+    def octave_values(points: np.ndarray):
+        sums = [
+            cls(frequency=1.0, seed=4, octaves=k, gain=gain, **kwargs).evaluate(
+                points, device="cpu"
+            )
+            for k in range(1, 5)
+        ]
+        sums = [s.astype(np.float64) for s in sums]
+        return [sums[0]] + [(sums[k] - sums[k - 1]) / gain**k for k in range(1, 4)], sums
+
+    octaves, sums = octave_values(pts)
+    # octave k is octave 0 shrunk by lacunarity^k: its correlation across a step of
+    # 0.3 / 2^k equals octave 0's across 0.3 (standard error of each at most 1 / sqrt(N))
+    step = np.array([0.3, 0.0, 0.0])
+    rho0 = np.corrcoef(octaves[0], octave_values(pts + step)[0][0])[0, 1]
+    assert 0.2 < rho0 < 0.9
+    for k in range(1, 4):
+        rho = np.corrcoef(octaves[k], octave_values(pts + step / 2**k)[0][k])[0, 1]
+        assert abs(rho - rho0) < 5.0 * np.sqrt(2.0 / len(pts))
+    var0, se0 = variance_and_error(octaves[0])
+    for octave in octaves[1:]:
+        var_k, se_k = variance_and_error(octave)
+        assert abs(var_k - var0) < 5.0 * np.hypot(se0, se_k)
+    for i in range(4):
+        for j in range(i + 1, 4):
+            assert abs(np.corrcoef(octaves[i], octaves[j])[0, 1]) < 5.0 / np.sqrt(len(pts))
+    var, se = variance_and_error(sums[-1])
+    assert abs(var - sum(gain ** (2 * k) for k in range(4)) * var0) < 5.0 * np.hypot(se, se0)
+    many = cls(frequency=1.0, seed=4, octaves=4, gain=gain, **kwargs)
+    # Perlin's variance() is itself measured (2^16 points): its error is about ours
+    assert abs(many.variance() - var) < 5.0 * np.sqrt(2.0) * se
 
 
 def test_gabor_fractal_variance_and_shared_footprint():

@@ -151,30 +151,84 @@ def test_uv_differentials_of_a_fronto_parallel_quad():
     np.testing.assert_allclose(ctx["duvdy"][hit], np.tile([0, -s / 2], (hit.sum(), 1)), atol=1e-6)
 
 
+def quad_hits(v: np.ndarray, cam: Camera) -> dict[str, np.ndarray]:
+    """numpy, independent of the ray kernels: each pixel centre's ray against the plane of a
+    planar quad, p = o + t d with t = n.(v0 - o) / n.d, d = forward + x s right - y s up
+    (the camera's documented model); dp/dx and dp/dy are the derivatives of that hit with
+    respect to the film position, by central differences (float64, step 1e-4 pixel)."""
+    w, h = cam.width, cam.height
+    j, i = np.mgrid[0:h, 0:w]
+    eye = np.asarray(cam.position, dtype=np.float64)
+    fwd = np.asarray(cam.look_at) - eye
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, cam.up)
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    s = math.tan(math.radians(cam.fov_deg) / 2.0) / (h / 2.0)
+    x = (i.ravel() + 0.5 - w / 2.0)[:, None]
+    y = (j.ravel() + 0.5 - h / 2.0)[:, None]
+    d = fwd + x * s * right - y * s * up
+    n = np.cross(v[1] - v[0], v[2] - v[0])
+    n /= np.linalg.norm(n)
+    n = -n if n @ fwd > 0 else n  # facing the camera
+
+    def hit(direction):
+        return eye + ((v[0] - eye) @ n / (direction @ n))[:, None] * direction
+
+    p = hit(d)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    margin = np.minimum(p[:, 0] - lo[0], hi[0] - p[:, 0])
+    margin = np.minimum(margin, np.minimum(p[:, 1] - lo[1], hi[1] - p[:, 1]))
+    eps = 1e-4
+    return {
+        "p": p,
+        "n": np.tile(n, (len(p), 1)),
+        "dpdx": (hit(d + eps * s * right) - hit(d - eps * s * right)) / (2 * eps),
+        "dpdy": (hit(d - eps * s * up) - hit(d + eps * s * up)) / (2 * eps),
+        "margin": margin,  # > 0 inside the quad (its xy extent), < 0 outside
+    }
+
+
 @pytest.mark.parametrize("mode", ["uv", "solid", "surface"])
 def test_render_values_are_the_noise_of_the_texture_context(mode):
-    # a tilted quad: uv mode is planar noise over uv with the uv footprint, solid and
-    # surface the 3D noise at p with the footprint 0.5 [dp/dx, dp/dy] (and the normal)
+    """A tilted quad: uv mode is planar noise over uv with the uv footprint, solid and
+    surface the 3D noise at p with the footprint J = 0.5 [dp/dx, dp/dy] (and the normal),
+    everything computed here in numpy from the camera model and the plane, not by the
+    render's kernels; dropping either column of J would move the values far beyond the
+    tolerance (float32 hit points move a value by about |grad| 1e-6)."""
     v = np.array([[-1, -1, 0], [1, -1, 0.5], [1, 1, 0.5], [-1, 1, 0]], dtype=float)
     f = np.array([[0, 1, 2], [0, 2, 3]])
     uv = (v[:, :2] + 1) * 3.0
     noise = GaborNoise(frequency=3.0, seed=2)
     cam = Camera(position=(0.5, 0.3, 3.0), look_at=(0, 0, 0), fov_deg=30.0, width=24, height=24)
     r = raycast.render(v, f, noise, cam, mode=mode, uvs=uv, device=DEV)
-    ctx = raycast.texture_context(raycast.RayMesh(v, f, uvs=uv, device=DEV), cam)
-    hit = ctx["mask"] > 0
-    assert np.array_equal(r.mask.ravel() > 0, hit) and hit.mean() > 0.3
-    fp = raycast.footprints({k: a[hit] for k, a in ctx.items()}, mode)
-    if mode == "uv":
-        want = noise.evaluate(ctx["uv"][hit], footprint=fp, mode="planar", device=DEV)
+    ref = quad_hits(v, cam)
+    clear = np.abs(ref["margin"]) > 1e-3  # pixels whose centre is not on the quad's edge
+    hit = ref["margin"] > 0
+    np.testing.assert_array_equal((r.mask.ravel() > 0)[clear], hit[clear])
+    hit &= clear
+    assert hit.mean() > 0.3
+    p, n = ref["p"][hit], ref["n"][hit]
+    jac = 0.5 * np.stack([ref["dpdx"][hit], ref["dpdy"][hit]], axis=-1)  # (n, 3, 2)
+    if mode == "uv":  # uv = 3 (x + 1, y + 1): the uv footprint is 3 J's xy rows
+        points, jac, extra = 3.0 * (p[:, :2] + 1.0), 3.0 * jac[:, :2], {"mode": "planar"}
     elif mode == "solid":
-        want = noise.evaluate(ctx["p"][hit], footprint=fp, mode="solid", device=DEV)
+        points, extra = p, {"mode": "solid"}
     else:
-        want = noise.evaluate(
-            ctx["p"][hit], ctx["n"][hit], footprint=fp, device=DEV, mode="surface"
-        )
-    np.testing.assert_allclose(r.value.ravel()[hit], want, atol=1e-6)
-    assert np.abs(want).max() > 0.3 * raycast.noise_sigma(noise, mode)
+        points, extra = p, {"mode": "surface", "normals": n}
+
+    def expect(footprint):
+        return noise.evaluate(points, footprint=footprint, device=DEV, **extra)
+
+    got = r.value.ravel()[hit]
+    want = expect(jac)
+    sigma = raycast.noise_sigma(noise, mode)
+    np.testing.assert_allclose(got, want, atol=1e-4 * sigma)
+    assert np.abs(want).max() > 0.3 * sigma
+    for column in (0, 1):
+        one = jac.copy()
+        one[:, :, column] = 0.0
+        assert np.sqrt(np.mean((expect(one) - want) ** 2)) > 100 * 1e-4 * sigma
     if mode == "uv":
         with pytest.raises(ValueError, match="^uvs:"):
             raycast.render(v, f, noise, cam, mode="uv", device=DEV)
