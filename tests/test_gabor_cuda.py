@@ -54,4 +54,11 @@ def test_cuda_render_matches_cpu(mode):
     hit = (cpu.mask > 0) & (gpu.mask > 0)
     assert np.mean(cpu.mask == gpu.mask) > 0.999 and hit.sum() > 1000
     err = np.abs(cpu.value[hit] - gpu.value[hit])
-    assert np.mean(err < 1e-2) > 0.99
+    sigma = math.sqrt(noise.variance(mode))
+    # the same hits up to float rounding, so the same values up to rounding, except where a
+    # kernel on its support's edge is kept on one device and cut on the other: each such
+    # kernel is worth at most t (a filtered kernel's amplitude is at most 1), and a pixel
+    # meets at most a couple of them
+    assert np.mean(err < 1e-3 * sigma) > 0.99
+    assert err.max() <= 2.0 * noise.truncation + 1e-3
+    assert np.all(np.isfinite(gpu.value))

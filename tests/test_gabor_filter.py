@@ -45,36 +45,45 @@ def test_filtered_surface_equals_filtered_solid(spectrum):
     assert np.abs(solid - surface).max() < 1e-4 * math.sqrt(noise.variance())
 
 
-def monte_carlo(noise, point, J, mode, normal=None, samples=20_000, rng=None):
-    """Mean of unfiltered values at p + J z, z ~ N(0, I): the filter applied by sampling."""
-    z = rng.normal(size=(samples, 2))
-    pts = point + z @ J.T
-    normals = None if normal is None else np.tile(normal, (samples, 1))
-    v = noise.evaluate(pts, normals=normals, mode=mode, device="cpu").astype(np.float64)
-    return v.mean(), v.std() / math.sqrt(samples)
+def monte_carlo(noise, points, Js, mode, normals=None, samples=20_000, rng=None):
+    """Means of unfiltered values at p + J z, z ~ N(0, I), per point: the filter applied by
+    sampling, with each mean's standard error estimated from its own samples."""
+    n = len(points)
+    z = rng.normal(size=(n, samples, 2))
+    pts = (points[:, None, :] + np.einsum("nij,nsj->nsi", Js, z)).reshape(n * samples, -1)
+    nrm = None if normals is None else np.repeat(normals, samples, axis=0)
+    v = noise.evaluate(pts, normals=nrm, mode=mode, device="cpu").astype(np.float64)
+    v = v.reshape(n, samples)
+    return v.mean(axis=1), v.std(axis=1) / math.sqrt(samples)
 
 
 @pytest.mark.parametrize("mode", ["solid", "surface", "planar"])
 def test_filtered_matches_monte_carlo(mode):
+    """Several random points and footprints per scale; each filtered value must be within
+    5 standard errors of its Monte-Carlo mean (the error estimated from that mean's own
+    samples: 40 comparisons per mode, so a false alarm has odds of about 1e-5). Scales stop
+    where the filter leaves about 4 % of the amplitude (exp(-2 pi^2 0.4^2)): beyond that
+    the Monte-Carlo mean cannot be told from 0 with 20000 samples, and each scale must show
+    that an output of 0 would fail (some point's mean is > 10 standard errors from 0)."""
     # t = 1e-3: at t = 0.05 the truncated tails alone differ from the closed form
     noise = GaborNoise(frequency=2.0, impulses=16.0, truncation=1e-3, seed=12)
     rng = np.random.default_rng({"solid": 2, "surface": 3, "planar": 4}[mode])
     wavelength = 1.0 / noise.frequency
-    for scale in [0.03, 0.1, 0.3, 0.7, 1.5]:  # footprint sigma in wavelengths
+    count = 8
+    for scale in [0.03, 0.1, 0.2, 0.3, 0.4]:  # footprint sigma in wavelengths
         if mode == "planar":
-            point = rng.uniform(-30, 30, 2)
-            J = rng.normal(size=(2, 2)) * scale * wavelength
-            normal = None
+            points = rng.uniform(-30, 30, (count, 2))
+            Js = rng.normal(size=(count, 2, 2)) * scale * wavelength
+            normals = None
         else:
-            point = rng.uniform(-30, 30, 3)
-            normal = unit(rng)
-            J = tangent_footprint(rng, normal, scale * wavelength)
-        normals = None if normal is None else normal[None]
-        value = noise.evaluate(
-            point[None], normals=normals, footprint=J[None], mode=mode, device="cpu"
-        )[0]
-        mc_mean, mc_err = monte_carlo(noise, point, J, mode, normal, rng=rng)
-        assert abs(value - mc_mean) < 4.5 * mc_err + 2e-3, (scale, value, mc_mean, mc_err)
+            points = rng.uniform(-30, 30, (count, 3))
+            normals = unit(rng, count)
+            Js = np.stack([tangent_footprint(rng, n, scale * wavelength) for n in normals])
+        values = noise.evaluate(points, normals=normals, footprint=Js, mode=mode, device="cpu")
+        mc_mean, mc_err = monte_carlo(noise, points, Js, mode, normals, rng=rng)
+        tolerance = 5.0 * mc_err + 2.0 * noise.truncation
+        assert np.all(np.abs(values - mc_mean) < tolerance), (scale, values, mc_mean, mc_err)
+        assert np.max(np.abs(mc_mean) / tolerance) > 2.0, (scale, mc_mean, tolerance)
 
 
 def test_filtered_variance_matches_the_analytic_ratio():

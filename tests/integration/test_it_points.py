@@ -49,22 +49,31 @@ def test_period_repeats_values(client):
     assert got[0].std() > 0
 
 
-def test_seed_changes_values_and_variance_matches_the_spectrum(client):
-    """Sample variance of unfiltered noise at far-apart points vs the analytic variance."""
+def test_seed_changes_values_and_variance_matches_the_spectrum(client, info):
+    """Sample variance of unfiltered noise at far-apart points vs the analytic variance.
+
+    The points are ~1000 periods apart, so the values are nearly independent samples:
+    the sample variance's standard error is sqrt((m4 - s^4) / N), estimated from the
+    samples, and the tolerance is 5 of them (about 3 % with 40000 points); two seeds are
+    uncorrelated within 5 / sqrt(N)."""
     noise = {**NOISE, "impulses": 32.0, "filter": False}
-    p = rng_points(4000, 3, seed=5, scale=200.0)  # ~1000 periods apart: nearly independent
+    n = min(40_000, info["limits"]["max_points"])
+    p = rng_points(n, 3, seed=5, scale=200.0 * (n / 4000) ** (1 / 3))
     vals = {}
     for seed in (3, 4):
-        body = {"noise": {**noise, "seed": seed}, "points": p.tolist()}
-        r = client.post("/v1/noise/points", json=body)
+        r = post_npy(client, {"noise": {**noise, "seed": seed}}, points=p)
         assert r.status_code == 200, r.text
-        vals[seed] = np.asarray(r.json()["values"])
-    assert np.corrcoef(vals[3], vals[4])[0, 1] < 0.1
+        vals[seed] = from_npy(r.content).astype(np.float64)
+    assert abs(np.corrcoef(vals[3], vals[4])[0, 1]) < 5.0 / np.sqrt(n)
     r = client.post("/v1/spectrum", json={"noise": noise, "mode": "solid", "size": 3})
     assert r.status_code == 200, r.text
     analytic = r.json()["variance_truncated"]
     for v in vals.values():
-        assert abs(v.var() / analytic - 1.0) < 0.15, (v.var(), analytic)
+        d = v - v.mean()
+        var = np.mean(d * d)
+        error = np.sqrt((np.mean(d**4) - var * var) / n)
+        assert abs(var - analytic) < 5.0 * error, (var, analytic, error)
+        assert 5.0 * error < 0.05 * analytic  # the test can tell a 5 % error
 
 
 def test_footprint_filters_away_variance(client):
