@@ -242,22 +242,30 @@ def test_jobs_from_the_command_line(server_url, work, capsys):
     assert code == 0 and png_size((work / "j.png").read_bytes()) == (48, 32)
     code, out, err = run(server_url, "job", "show", job, capsys=capsys)  # fetched: gone
     assert code == 3 and "404" in err
-    code, out, _ = run(
-        server_url,
-        "--json",
-        "render",
-        str(work / "sphere.obj"),
-        "-o",
-        str(work / "k.png"),
-        "--size",
-        "256x256",
-        "--async",
-        "--no-wait",
-        capsys=capsys,
-    )
-    job = json.loads(out)["job"]
-    code, out, _ = run(server_url, "--json", "job", "cancel", job, capsys=capsys)
-    assert code == 0 and json.loads(out)["state"] == "cancelled"
+
+
+def test_a_queued_job_is_cancelled_from_the_command_line(held_server, work, capsys):
+    """The server's only worker is held, so the job waits in the queue until cancelled."""
+    with held_server.hold(1):
+        code, out, _ = run(
+            held_server.url,
+            "--json",
+            "render",
+            str(work / "sphere.obj"),
+            "-o",
+            str(work / "k.png"),
+            "--size",
+            "256x256",
+            "--async",
+            "--no-wait",
+            capsys=capsys,
+        )
+        assert code == 0
+        job = json.loads(out)["job"]
+        code, out, _ = run(held_server.url, "--json", "job", "cancel", job, capsys=capsys)
+        assert code == 0 and json.loads(out)["state"] == "cancelled"
+    code, _, err = run(held_server.url, "job", "show", job, capsys=capsys)
+    assert code == 3 and "404" in err and not (work / "k.png").exists()
 
 
 def test_info_and_health(server_url, capsys):

@@ -9,11 +9,8 @@ from __future__ import annotations
 import asyncio
 import io
 import json
-import threading
-import time
 
 import gabortex_client as gc
-import httpx
 import numpy as np
 import pytest
 import trimesh
@@ -155,44 +152,33 @@ def test_problems_arrive_as_gabortex_errors_naming_the_field(gt, sphere):
     assert info.value.status == 404 and isinstance(info.value, gc.GabortexError)
 
 
-def test_a_full_queue_answers_429_and_the_client_retries_through_it(server_url):
-    """The server admits one request (queue depth 1): while a long one runs, a second is
-    refused with 429 + Retry-After; with retries the client waits and gets its values."""
-    big = np.random.default_rng(5).uniform(-1, 1, (200_000, 3))
-    heavy = {"frequency": 8.0, "octaves": 3, "seed": 1}
-    out = {}
+def test_a_full_queue_answers_429_and_the_client_retries_through_it(held_server):
+    """While the server's queue is full (both slots held), a request is refused with 429 +
+    Retry-After; a patient client waits as told and gets its values once the slots are
+    given back (they are given back when its first 429 arrives, before it retries)."""
+    url = held_server.url
+    point = np.array([[0.1, 0.2, 0.3]])
+    want = GaborNoise(**NOISE).evaluate(point, device="cpu")
+    with held_server.hold(2) as hold:
+        # a 429 comes at once; a request wrongly admitted would wait on the held slots
+        with gc.Client(url, retries=1, timeout=5) as once:
+            with pytest.raises(gc.RateLimitedError) as info:
+                once.points(point, NOISE)
+        assert info.value.status == 429
+        assert int(info.value.response.headers["retry-after"]) >= 1
+        statuses, delays = [], []
 
-    def blocker():
-        with gc.Client(server_url, timeout=120) as c:
-            out["started"].set()
-            out["big"] = c.points(big, heavy)
+        def on_response(response):
+            statuses.append(response.status_code)
+            if response.status_code == 429:
+                hold.release()
 
-    out["started"] = threading.Event()
-    thread = threading.Thread(target=blocker)
-    thread.start()
-    assert out["started"].wait(60)
-    statuses = []
-
-    def log_status(response):
-        statuses.append(response.status_code)
-
-    with httpx.Client() as probe:  # the long request is admitted once the gauge shows it
-        for _ in range(500):
-            if "gabortex_queue_depth 1.0" in probe.get(server_url + "/metrics").text:
-                break
-            time.sleep(0.01)
-    with gc.Client(server_url, retries=1) as once:
-        with pytest.raises(gc.RateLimitedError) as info:
-            once.points([[0.1, 0.2, 0.3]], NOISE)
-    assert info.value.status == 429 and int(info.value.response.headers["retry-after"]) >= 1
-    with gc.Client(server_url, retries=gc.Retry(attempts=8)) as patient:
-        patient._http.event_hooks["response"] = [log_status]
-        values = patient.points([[0.1, 0.2, 0.3]], NOISE)
-    thread.join(120)
-    want = GaborNoise(**NOISE).evaluate(np.array([[0.1, 0.2, 0.3]]), device="cpu")
+        with gc.Client(url, retries=gc.Retry(attempts=8)) as patient:
+            patient._http.event_hooks["response"] = [on_response]
+            patient._sleep = delays.append  # the delay asked for, without waiting it out
+            values = patient.points(point, NOISE)
     np.testing.assert_array_equal(values, want)
-    assert statuses[0] == 429 and statuses[-1] == 200 and set(statuses) == {429, 200}
-    assert out["big"].shape == (200_000,)
+    assert statuses == [429, 200] and len(delays) == 1 and delays[0] >= 1.0
 
 
 def test_a_large_render_becomes_a_job_followed_with_progress(gt, sphere):
@@ -221,11 +207,20 @@ def test_a_job_can_be_polled_streamed_fetched_and_cancelled(gt, sphere):
     assert all(e.event == "progress" for e in events[:-1])
     assert gt.job(job).state == "done"
     assert png_size(gt.job_result(job)) == (64, 32)
-    job = gt.render(sphere, NOISE, camera={"width": 256, "height": 256}, as_job=True, wait=False)
-    cancelled = gt.cancel_job(job)
-    assert cancelled.state == "cancelled"
-    with pytest.raises(gc.NotFoundError):
-        gt.job(job)
+
+
+def test_a_queued_job_is_cancelled(held_server, sphere):
+    """With the only worker held, a job waits in the queue: cancelling it answers
+    `cancelled`, and the job is gone (also once the worker is free again)."""
+    with gc.Client(held_server.url, timeout=120) as c, held_server.hold(1):
+        job = c.render(sphere, NOISE, camera={"width": 64, "height": 64}, as_job=True, wait=False)
+        assert job.state == "queued"
+        cancelled = c.cancel_job(job)
+        assert cancelled.state == "cancelled"
+        with pytest.raises(gc.NotFoundError):
+            c.job(job)
+    with gc.Client(held_server.url, timeout=120) as c, pytest.raises(gc.NotFoundError):
+        c.job(job)
 
 
 def test_renders_in_every_format_with_typed_colormap_and_light(gt, sphere):
