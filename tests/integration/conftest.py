@@ -153,10 +153,62 @@ def _service_importable() -> bool:
     return True
 
 
+class Requested:
+    """What the suite asked of the server: (method, path) -> statuses answered, recorded by
+    the `client` fixture's response hook, and why the record may be partial (tests not
+    collected, deselected or skipped), for the coverage test that runs last."""
+
+    def __init__(self) -> None:
+        self.statuses: dict[tuple[str, str], set[int]] = {}
+        self.partial: list[str] = []
+
+    def record(self, response: httpx.Response) -> None:
+        key = (response.request.method.lower(), response.request.url.path)
+        self.statuses.setdefault(key, set()).add(response.status_code)
+
+
+REQUESTED = Requested()
+HERE = pathlib.Path(__file__).resolve().parent
+COVERAGE_TEST = "test_every_documented_operation_is_requested"
+
+
+def _here(path) -> bool:
+    return pathlib.Path(str(path)).resolve().parent == HERE
+
+
+def pytest_collection_modifyitems(config, items):
+    """The coverage test runs after every other test; a partial run is noted."""
+    files = {item.path.name for item in items if _here(item.path)}
+    missing = sorted(p.name for p in HERE.glob("test_*.py") if p.name not in files)
+    if files and missing:
+        REQUESTED.partial.append(f"not collected: {', '.join(missing)}")
+    last = [item for item in items if item.name == COVERAGE_TEST]
+    items[:] = [item for item in items if item.name != COVERAGE_TEST] + last
+
+
+def pytest_deselected(items):
+    names = [item.nodeid for item in items if _here(item.path)]
+    if names:
+        REQUESTED.partial.append(f"{len(names)} deselected")
+
+
+def pytest_runtest_logreport(report):
+    if report.skipped and _here(report.fspath) and COVERAGE_TEST not in report.nodeid:
+        REQUESTED.partial.append(f"skipped: {report.nodeid}")
+
+
+@pytest.fixture(scope="session")
+def requested() -> Requested:
+    return REQUESTED
+
+
 @pytest.fixture(scope="session")
 def client(server):
-    """An httpx client on the server's base URL (follows the server across restarts)."""
-    with httpx.Client(base_url=server.url, timeout=120.0) as c:
+    """An httpx client on the server's base URL (follows the server across restarts); every
+    response is recorded in REQUESTED."""
+    with httpx.Client(
+        base_url=server.url, timeout=120.0, event_hooks={"response": [REQUESTED.record]}
+    ) as c:
         yield c
 
 

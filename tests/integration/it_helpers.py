@@ -1,5 +1,5 @@
 """Helpers for the integration suite: .npy bodies, problem+json checks, image decoding,
-meshes in every upload format, and the register of endpoints the suite covers."""
+meshes in every upload format."""
 
 from __future__ import annotations
 
@@ -12,25 +12,6 @@ import numpy as np
 PROBLEM = "application/problem+json"
 NPY = "application/x-npy"
 NOISE = {"frequency": 6.0, "impulses": 8.0, "seed": 3}
-
-# (method, path) of every operation this suite tests; test_coverage checks the server's
-# OpenAPI document against it, so that a new endpoint cannot go untested unnoticed.
-COVERED = {
-    ("get", "/healthz"),
-    ("get", "/readyz"),
-    ("get", "/metrics"),
-    ("get", "/v1/info"),
-    ("post", "/v1/noise/points"),
-    ("post", "/v1/noise/mesh"),
-    ("post", "/v1/texture"),
-    ("post", "/v1/spectrum"),
-    ("post", "/v1/render"),
-    ("post", "/v1/bake"),
-    ("get", "/v1/jobs/{job_id}"),
-    ("get", "/v1/jobs/{job_id}/result"),
-    ("get", "/v1/jobs/{job_id}/events"),
-    ("delete", "/v1/jobs/{job_id}"),
-}
 
 
 def npy(arr) -> bytes:

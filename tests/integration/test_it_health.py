@@ -5,8 +5,9 @@ from __future__ import annotations
 import os
 import re
 
+import httpx
 import pytest
-from it_helpers import COVERED, NOISE, assert_problem, rng_points
+from it_helpers import NOISE, assert_problem, rng_points
 
 BEHIND_LB = os.environ.get("GABORTEX_BEHIND_LB") == "1"
 
@@ -32,20 +33,43 @@ def test_info(info):
         assert isinstance(info["limits"][key], int) and info["limits"][key] > 0
 
 
-def test_openapi_operations_are_all_covered(openapi):
-    """Every operation the server documents has integration tests (it_helpers.COVERED)."""
-    documented = {
+def test_openapi_operation_ids_are_stable_names(openapi):
+    """Operation ids name the methods of generated clients: present and unique."""
+    ids = [op["operationId"] for item in openapi["paths"].values() for op in item.values()]
+    assert len(ids) == len(set(ids)) and all(ids)
+
+
+def test_every_documented_operation_is_requested(client, openapi, requested, server):
+    """Every operation in the server's OpenAPI document was requested by this suite's tests
+    and answered with a success at least once (the `client` fixture records each
+    response; this test runs after all the others). A partial run cannot tell."""
+    if requested.partial:
+        pytest.skip("a partial run of the integration suite: " + "; ".join(requested.partial))
+    prefix = httpx.URL(server.url).path.rstrip("/")
+    documented = [
         (method, path)
         for path, item in openapi["paths"].items()
         for method in item
-        if method in ("get", "post", "put", "patch", "delete")
-    }
-    untested = sorted(documented - COVERED)
-    assert not untested, f"endpoints without integration tests: {untested}"
-    assert COVERED <= documented, sorted(COVERED - documented)
-    # operation ids are stable names for generated clients
-    ids = [op["operationId"] for item in openapi["paths"].values() for op in item.values()]
-    assert len(ids) == len(set(ids)) and all(ids)
+        if method in ("get", "post", "put", "patch", "delete", "head")
+    ]
+    assert len(documented) >= 10, documented
+    missing = []
+    for method, path in documented:
+        segments = [
+            "[^/]+" if seg.startswith("{") and seg.endswith("}") else re.escape(seg)
+            for seg in path.split("/")
+        ]
+        pattern = re.compile(re.escape(prefix) + "/".join(segments))
+        statuses = set().union(
+            *(
+                seen
+                for (m, p), seen in requested.statuses.items()
+                if m == method and pattern.fullmatch(p)
+            )
+        )
+        if not any(200 <= s < 300 for s in statuses):
+            missing.append(f"{method.upper()} {path} (answers seen: {sorted(statuses)})")
+    assert not missing, f"operations no test requested successfully: {missing}"
 
 
 @pytest.mark.skipif(BEHIND_LB, reason="behind a load balancer each replica counts its own requests")
