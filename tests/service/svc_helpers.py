@@ -7,21 +7,42 @@ import io
 import warnings
 
 import numpy as np
+import pytest
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # starlette's TestClient nags about httpx2
     from fastapi.testclient import TestClient
 
+import warp_kernels
 from service.config import Settings
 from service.main import create_app
 
 PROBLEM = "application/problem+json"
 
 
+def _cuda_available() -> bool:
+    import warp as wp
+
+    warp_kernels._runtime.init()
+    return wp.is_cuda_available()
+
+
+# the devices the service suites run on (the `device` fixture's params)
+DEVICES = [
+    "cpu",
+    pytest.param(
+        "cuda:0",
+        marks=pytest.mark.skipif(
+            not _cuda_available(), reason="no CUDA device: the service ran on the CPU only"
+        ),
+    ),
+]
+
+
 @contextlib.contextmanager
-def app_client(**overrides):
-    """A TestClient around a fresh app on the CPU (lifespan run: kernels loaded)."""
-    settings = Settings(device="cpu", **overrides)
+def app_client(device: str = "cpu", **overrides):
+    """A TestClient around a fresh app on `device` (lifespan run: kernels loaded)."""
+    settings = Settings(device=device, **overrides)
     with TestClient(create_app(settings)) as client:
         yield client
 

@@ -44,7 +44,9 @@ def test_readyz_is_503_until_kernels_are_warm(monkeypatch):
         p = rng_points(10)
         r = c.post("/v1/noise/points", json={"points": p.tolist()})  # waits for readiness
         assert r.status_code == 200
-        np.testing.assert_array_equal(np.float32(r.json()["values"]), GaborNoise().evaluate(p))
+        np.testing.assert_array_equal(
+            np.float32(r.json()["values"]), GaborNoise().evaluate(p, device="cpu")
+        )
         assert c.get("/readyz").json() == {"status": "ready", "device": "cpu"}
 
 

@@ -83,7 +83,7 @@ def post_mesh(client, data, name, params=None, accept=None, **fields):
 
 
 @pytest.mark.parametrize("fmt", ["obj", "ply", "stl", "off", "glb"])
-def test_surface_values_at_vertices_for_every_format(client, fmt):
+def test_surface_values_at_vertices_for_every_format(client, device, fmt):
     """Unfiltered surface noise at a point equals solid noise whatever the normal (the slice
     plane passes through the point, Sec. 2), so only filtered values show that the service
     uses the mesh's normals: each vertex filtered over its edges ("edges") must equal the
@@ -98,7 +98,7 @@ def test_surface_values_at_vertices_for_every_format(client, fmt):
     r = post_mesh(client, data, f"model.{fmt}", {"noise": NOISE, "mode": "surface"})
     assert r.status_code == 200, r.text
     got = np.float32(r.json()["values"])
-    want = g.evaluate(verts, normals=nrm, mode="surface", device="cpu")
+    want = g.evaluate(verts, normals=nrm, mode="surface", device=device)
     assert got.shape == (len(verts),)
     np.testing.assert_allclose(got, want, atol=2e-5)
     assert got.std() > 0.05
@@ -109,7 +109,7 @@ def test_surface_values_at_vertices_for_every_format(client, fmt):
     got = np.float32(r.json()["values"])
     radius = half_mean_edges(loaded)
     want = g.evaluate(
-        verts, normals=nrm, footprint=tangent_footprints(nrm, radius), mode="surface", device="cpu"
+        verts, normals=nrm, footprint=tangent_footprints(nrm, radius), mode="surface", device=device
     )
     np.testing.assert_allclose(got, want, atol=2e-5)
     wrong = random_normals(len(verts))
@@ -118,13 +118,13 @@ def test_surface_values_at_vertices_for_every_format(client, fmt):
         normals=wrong,
         footprint=tangent_footprints(wrong, radius),
         mode="surface",
-        device="cpu",
+        device=device,
     )
     sigma = np.sqrt(g.variance("surface"))
     assert np.sqrt(np.mean((moved - want) ** 2)) > 0.1 * sigma
 
 
-def test_solid_mode_npy_and_format_field(client):
+def test_solid_mode_npy_and_format_field(client, device):
     mesh = trimesh.creation.icosphere(1)
     data = export(mesh, "ply")
     r = post_mesh(
@@ -136,7 +136,7 @@ def test_solid_mode_npy_and_format_field(client):
         format="ply",
     )
     assert r.status_code == 200, r.text
-    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device="cpu")
+    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device=device)
     np.testing.assert_array_equal(from_npy(r.content), want)
 
 
@@ -176,7 +176,7 @@ def tangent_footprint(normal, radius):
     return np.stack([t1, t2], axis=1)[None] * np.asarray(radius).reshape(-1, 1, 1)
 
 
-def test_vertex_footprints_filter_over_the_surface(client):
+def test_vertex_footprints_filter_over_the_surface(client, device):
     mesh, normal = tilted_plane(8)
     data = export(mesh, "ply")
     verts = reparse(data, "ply")
@@ -191,7 +191,7 @@ def test_vertex_footprints_filter_over_the_surface(client):
         normals=nrm,
         footprint=tangent_footprint(normal, np.full(64, 0.05)),
         mode="surface",
-        device="cpu",
+        device=device,
     )
     np.testing.assert_allclose(np.float32(r.json()["values"]), want, atol=2e-5)
 
@@ -205,11 +205,11 @@ def test_vertex_footprints_filter_over_the_surface(client):
         normals=nrm,
         footprint=tangent_footprint(normal, 0.5 * mean),
         mode="surface",
-        device="cpu",
+        device=device,
     )
     got = np.float32(r.json()["values"])
     np.testing.assert_allclose(got, want, atol=2e-5)
-    point = g.evaluate(verts, normals=nrm, mode="surface", device="cpu")
+    point = g.evaluate(verts, normals=nrm, mode="surface", device=device)
     assert got.std() < 0.5 * point.std()  # detail finer than the edges is averaged away
 
     pc = export(trimesh.PointCloud(verts), "ply")
@@ -218,12 +218,12 @@ def test_vertex_footprints_filter_over_the_surface(client):
     assert_problem(post_mesh(client, data, "m.ply", {"footprint": -1}), 422, "footprint")
 
 
-def test_point_cloud_ply_works_in_solid_mode_only(client):
+def test_point_cloud_ply_works_in_solid_mode_only(client, device):
     pts = np.random.default_rng(2).uniform(-1, 1, (50, 3))
     data = export(trimesh.PointCloud(pts), "ply")
     r = post_mesh(client, data, "cloud.ply", {"noise": NOISE, "mode": "solid"})
     assert r.status_code == 200, r.text
-    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device="cpu")
+    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device=device)
     np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
     r = post_mesh(client, data, "cloud.ply", {"noise": NOISE, "mode": "surface"})
     assert_problem(r, 422, "mode")

@@ -15,12 +15,12 @@ from warp_kernels import Fractal, GaborNoise, PerlinNoise, WaveletNoise
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
 
 
-def core(points, **kw):
+def core(device, points, **kw):
     normals = kw.pop("normals", None)
     footprint = kw.pop("footprint", None)
     mode = kw.pop("mode", "solid")
     return GaborNoise(**{**NOISE, **kw}).evaluate(
-        points, normals=normals, footprint=footprint, mode=mode, device="cpu"
+        points, normals=normals, footprint=footprint, mode=mode, device=device
     )
 
 
@@ -28,23 +28,23 @@ def post_json(client, body, **headers):
     return client.post("/v1/noise/points", json=body, headers=headers)
 
 
-def test_solid_json_equals_core(client):
+def test_solid_json_equals_core(client, device):
     p = rng_points(200)
     r = post_json(client, {"noise": NOISE, "mode": "solid", "points": p.tolist()})
     assert r.status_code == 200, r.text
     values = np.asarray(r.json()["values"], dtype=np.float32)
-    np.testing.assert_array_equal(values, core(p))
+    np.testing.assert_array_equal(values, core(device, p))
     assert values.std() > 0.1  # not a constant
 
 
-def test_planar_and_surface_filtered_equal_core(client):
+def test_planar_and_surface_filtered_equal_core(client, device):
     p2 = rng_points(100, 2, seed=1)
     j2 = np.tile(np.diag([0.03, 0.05]), (100, 1, 1))
     body = {"noise": NOISE, "mode": "planar", "points": p2.tolist(), "footprint": j2.tolist()}
     r = post_json(client, body)
     assert r.status_code == 200, r.text
     np.testing.assert_array_equal(
-        np.float32(r.json()["values"]), core(p2, mode="planar", footprint=j2)
+        np.float32(r.json()["values"]), core(device, p2, mode="planar", footprint=j2)
     )
 
     p3 = rng_points(100, 3, seed=2)
@@ -60,21 +60,21 @@ def test_planar_and_surface_filtered_equal_core(client):
     r = post_json(client, body)
     assert r.status_code == 200, r.text
     np.testing.assert_array_equal(
-        np.float32(r.json()["values"]), core(p3, mode="surface", normals=n3, footprint=j3)
+        np.float32(r.json()["values"]), core(device, p3, mode="surface", normals=n3, footprint=j3)
     )
 
 
-def test_filter_false_ignores_the_footprint(client):
+def test_filter_false_ignores_the_footprint(client, device):
     p = rng_points(80, seed=4)
     j = np.tile(0.2 * np.eye(3)[:, :2], (80, 1, 1))
     body = {"noise": {**NOISE, "filter": False}, "points": p.tolist(), "footprint": j.tolist()}
     r = post_json(client, body)
-    np.testing.assert_array_equal(np.float32(r.json()["values"]), core(p))
-    filtered = core(p, footprint=j)
-    assert np.abs(filtered - core(p)).max() > 1e-3  # the footprint would have mattered
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), core(device, p))
+    filtered = core(device, p, footprint=j)
+    assert np.abs(filtered - core(device, p)).max() > 1e-3  # the footprint would have mattered
 
 
-def test_multipart_npy_in_and_out(client):
+def test_multipart_npy_in_and_out(client, device):
     p = rng_points(300, seed=5).astype(np.float32)
     r = client.post(
         "/v1/noise/points",
@@ -86,10 +86,10 @@ def test_multipart_npy_in_and_out(client):
     assert r.headers["content-type"] == "application/x-npy"
     values = from_npy(r.content)
     assert values.dtype == np.float32 and values.shape == (300,)
-    np.testing.assert_array_equal(values, core(p))
+    np.testing.assert_array_equal(values, core(device, p))
 
 
-def test_multipart_surface_with_normals_and_footprint(client):
+def test_multipart_surface_with_normals_and_footprint(client, device):
     p = rng_points(64, seed=6)
     n = rng_points(64, seed=7)
     j = np.tile(0.03 * np.eye(3)[:, :2], (64, 1, 1))
@@ -104,11 +104,11 @@ def test_multipart_surface_with_normals_and_footprint(client):
     )
     assert r.status_code == 200, r.text
     np.testing.assert_array_equal(
-        np.float32(r.json()["values"]), core(p, mode="surface", normals=n, footprint=j)
+        np.float32(r.json()["values"]), core(device, p, mode="surface", normals=n, footprint=j)
     )
 
 
-def test_octaves_are_the_cores_fractal_sum(client):
+def test_octaves_are_the_cores_fractal_sum(client, device):
     p = rng_points(100, seed=8)
     j = np.tile(0.01 * np.eye(3)[:, :2], (100, 1, 1))
     noise = {**NOISE, "octaves": 3, "lacunarity": 2.5, "gain": 0.6}
@@ -116,23 +116,23 @@ def test_octaves_are_the_cores_fractal_sum(client):
     assert r.status_code == 200, r.text
     fractal = Fractal(GaborNoise(**NOISE), octaves=3, lacunarity=2.5, gain=0.6)
     got = np.float32(r.json()["values"])
-    np.testing.assert_array_equal(got, fractal.evaluate(p, footprint=j, device="cpu"))
+    np.testing.assert_array_equal(got, fractal.evaluate(p, footprint=j, device=device))
     # and that is sum_k gain^k octave_k, octave k at F0 L^k with seed + k
-    layers = [core(p, footprint=j, frequency=3.0 * 2.5**k, seed=7 + k) for k in range(3)]
+    layers = [core(device, p, footprint=j, frequency=3.0 * 2.5**k, seed=7 + k) for k in range(3)]
     by_hand = sum(0.6**k * layers[k].astype(np.float64) for k in range(3))
     np.testing.assert_allclose(got, by_hand, atol=1e-6)
 
 
-def test_scale_offset_transform_moves_points_into_noise_space(client):
+def test_scale_offset_transform_moves_points_into_noise_space(client, device):
     p = rng_points(100, seed=9)
     tr = {"scale": [2.0, 0.5, 3.0], "offset": [1.0, -2.0, 0.25]}
     r = post_json(client, {"noise": {**NOISE, "transform": tr}, "points": p.tolist()})
     assert r.status_code == 200, r.text
-    want = core(p * np.array([2.0, 0.5, 3.0]) + np.array([1.0, -2.0, 0.25]))
+    want = core(device, p * np.array([2.0, 0.5, 3.0]) + np.array([1.0, -2.0, 0.25]))
     np.testing.assert_allclose(np.float32(r.json()["values"]), want, atol=1e-6)
 
 
-def test_matrix_transform_maps_normals_by_inverse_transpose(client):
+def test_matrix_transform_maps_normals_by_inverse_transpose(client, device):
     p = rng_points(100, seed=10)
     nrm = np.tile([1.0, 1.0, 1.0], (100, 1)) / np.sqrt(3)
     j = np.tile(0.02 * np.eye(3)[:, :2], (100, 1, 1))
@@ -151,33 +151,33 @@ def test_matrix_transform_maps_normals_by_inverse_transpose(client):
     assert r.status_code == 200, r.text
     n_noise = nrm @ np.linalg.inv(a)  # A^-T n, as rows
     n_noise /= np.linalg.norm(n_noise, axis=1, keepdims=True)
-    want = core(p @ a.T + m[:3, 3], mode="surface", normals=n_noise, footprint=a @ j)
+    want = core(device, p @ a.T + m[:3, 3], mode="surface", normals=n_noise, footprint=a @ j)
     got = np.float32(r.json()["values"])
     np.testing.assert_allclose(got, want, atol=2e-4)
-    wrong = core(p @ a.T + m[:3, 3], mode="surface", normals=nrm @ a.T, footprint=a @ j)
+    wrong = core(device, p @ a.T + m[:3, 3], mode="surface", normals=nrm @ a.T, footprint=a @ j)
     assert np.abs(got - wrong).max() > 1e-2  # transforming normals like points differs
 
 
 @pytest.mark.parametrize("kind", ["perlin", "wavelet"])
-def test_baseline_noises_equal_the_core(client, kind):
+def test_baseline_noises_equal_the_core(client, device, kind):
     cls = {"perlin": PerlinNoise, "wavelet": WaveletNoise}[kind]
     p = rng_points(150, seed=12)
     j = np.tile(0.05 * np.eye(3)[:, :2], (150, 1, 1))
     noise = {"type": kind, "frequency": 5.0, "seed": 3, "octaves": 3, "gain": 0.6}
     r = post_json(client, {"noise": noise, "points": p.tolist(), "footprint": j.tolist()})
     assert r.status_code == 200, r.text
-    want = cls(frequency=5.0, seed=3, octaves=3, gain=0.6).evaluate(p, footprint=j, device="cpu")
+    want = cls(frequency=5.0, seed=3, octaves=3, gain=0.6).evaluate(p, footprint=j, device=device)
     np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
     assert want.std() > 0.01
     r = post_json(client, {"noise": {"type": kind, "bandwidth": 2.0}, "points": [[0, 0, 0]]})
     assert "not a parameter" in assert_problem(r, 422, "noise.bandwidth")["detail"]
 
 
-def test_wavelet_tile_size_reaches_the_core(client):
+def test_wavelet_tile_size_reaches_the_core(client, device):
     p = rng_points(50, seed=13)
     noise = {"type": "wavelet", "frequency": 3.0, "tile_size": 16}
     r = post_json(client, {"noise": noise, "points": p.tolist()})
-    want = WaveletNoise(frequency=3.0, tile_size=16).evaluate(p, device="cpu")
+    want = WaveletNoise(frequency=3.0, tile_size=16).evaluate(p, device=device)
     np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
     r = post_json(client, {"noise": {**noise, "tile_size": 15}, "points": p.tolist()})
     assert_problem(r, 422, "noise.tile_size")
@@ -251,7 +251,7 @@ def test_nan_and_infinity_are_refused(client):
     assert_problem(r, 422, "points")
 
 
-def test_bad_json_bad_npy_and_media_type(client):
+def test_bad_json_bad_npy_and_media_type(client, device):
     r = client.post(
         "/v1/noise/points", content=b'{"points": [[0,', headers={"content-type": "application/json"}
     )
@@ -281,7 +281,7 @@ def test_bad_json_bad_npy_and_media_type(client):
     # after all that, the server still answers correctly
     p = rng_points(20, seed=11)
     r = post_json(client, {"noise": NOISE, "points": p.tolist()})
-    np.testing.assert_array_equal(np.float32(r.json()["values"]), core(p))
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), core(device, p))
 
 
 def test_count_and_body_limits_are_413():
@@ -290,7 +290,9 @@ def test_count_and_body_limits_are_413():
         r = c.post("/v1/noise/points", json={"points": p.tolist()})
         assert "npy" in assert_problem(r, 413, "body")["detail"]
         r = c.post("/v1/noise/points", files={"points": ("p.npy", npy(p))})  # same, binary
-        np.testing.assert_array_equal(np.float32(r.json()["values"]), GaborNoise().evaluate(p))
+        np.testing.assert_array_equal(
+            np.float32(r.json()["values"]), GaborNoise().evaluate(p, device="cpu")
+        )
     with app_client(max_points=50, max_body_bytes=4096) as c:
         r = c.post("/v1/noise/points", json={"points": rng_points(51).tolist()})
         assert_problem(r, 413, "points")
@@ -312,7 +314,9 @@ def test_count_and_body_limits_are_413():
         p = rng_points(50)
         r = c.post("/v1/noise/points", files={"points": ("p.npy", npy(p))})
         assert r.status_code == 200
-        np.testing.assert_array_equal(np.float32(r.json()["values"]), GaborNoise().evaluate(p))
+        np.testing.assert_array_equal(
+            np.float32(r.json()["values"]), GaborNoise().evaluate(p, device="cpu")
+        )
 
 
 def test_random_odd_bodies_are_answered_never_500(client):

@@ -35,7 +35,9 @@ def post(client, route, data, name, params=None, accept=None, **fields):
     return client.post(route, files={"mesh": (name, data)}, data=form, headers=headers)
 
 
-def library_render(data: bytes, fmt: str, camera=None, noise=None, **kw) -> raycast.RenderResult:
+def library_render(
+    device, data: bytes, fmt: str, camera=None, noise=None, **kw
+) -> raycast.RenderResult:
     mesh = uploaded(data, fmt)
     cam = camera or frame_mesh(mesh.vertices, SMALL["width"], SMALL["height"])
     return raycast.render(
@@ -45,12 +47,12 @@ def library_render(data: bytes, fmt: str, camera=None, noise=None, **kw) -> rayc
         cam,
         vertex_normals=mesh.normals,
         uvs=mesh.uvs,
-        device="cpu",
+        device=device,
         **kw,
     )
 
 
-def test_render_png_equals_the_library_render(client):
+def test_render_png_equals_the_library_render(client, device):
     data = sphere_ply()
     r = post(client, "/v1/render", data, "ball.ply", {"noise": NOISE, "camera": SMALL})
     assert r.status_code == 200, r.text
@@ -60,17 +62,17 @@ def test_render_png_equals_the_library_render(client):
     assert all(v >= 0 for v in timings.values())
     got, names = decode_image(r.content, "png")
     assert got.shape == (48, 64, 3) and got.dtype == np.uint8 and names == ["R", "G", "B"]
-    want = library_render(data, "ply")
+    want = library_render(device, data, "ply")
     np.testing.assert_array_equal(got, formats.quantize(want.color, 8))
     # the sphere is in the middle on a white background, and wears varied noise
     assert (got[0, 0] == 255).all() and want.mask[24, 32] == 1.0
     assert got[want.mask == 1].std() > 20
 
 
-def test_render_exr_tiff_jpeg(client):
+def test_render_exr_tiff_jpeg(client, device):
     data = sphere_ply()
     params = {"noise": NOISE, "camera": SMALL, "mode": "solid"}
-    want = library_render(data, "ply", mode="solid")
+    want = library_render(device, data, "ply", mode="solid")
     r = post(client, "/v1/render", data, "ball.ply", {**params, "format": "exr"})
     assert r.status_code == 200 and r.headers["content-type"] == "image/x-exr", r.text
     px, names = decode_image(r.content, "exr")
@@ -100,12 +102,14 @@ def test_render_exr_tiff_jpeg(client):
     assert err.mean() < 4.0  # lossy, but the same picture
 
 
-def test_render_explicit_camera_and_position_only(client):
+def test_render_explicit_camera_and_position_only(client, device):
     data = sphere_ply()
     cam = {"position": [0.0, 0.5, 4.0], "look_at": [0.0, 0.0, 0.0], "fov_deg": 30.0, **SMALL}
     r = post(client, "/v1/render", data, "ball.ply", {"noise": NOISE, "camera": cam})
     assert r.status_code == 200, r.text
-    want = library_render(data, "ply", Camera((0, 0.5, 4), (0, 0, 0), (0, 1, 0), 30.0, 64, 48))
+    want = library_render(
+        device, data, "ply", Camera((0, 0.5, 4), (0, 0, 0), (0, 1, 0), 30.0, 64, 48)
+    )
     np.testing.assert_array_equal(decode_image(r.content, "png")[0], formats.quantize(want.color))
     # position alone looks at the bounding-box centre (the origin here)
     del cam["look_at"]
@@ -113,7 +117,7 @@ def test_render_explicit_camera_and_position_only(client):
     assert r2.status_code == 200 and r2.content == r.content
 
 
-def test_render_uv_mode_uses_the_mesh_uvs(client):
+def test_render_uv_mode_uses_the_mesh_uvs(client, device):
     data = quad_obj(0.0, 1.0)
     cam = {"position": [0.5, 0.5, 2.0], "look_at": [0.5, 0.5, 0.0], **SMALL}
     r = post(client, "/v1/render", data, "quad.obj", {"noise": NOISE, "mode": "uv", "camera": cam})
@@ -127,7 +131,7 @@ def test_render_uv_mode_uses_the_mesh_uvs(client):
         mode="uv",
         vertex_normals=mesh.normals,
         uvs=mesh.uvs,
-        device="cpu",
+        device=device,
     )
     got = decode_image(r.content, "png")[0]
     np.testing.assert_array_equal(got, formats.quantize(want.color))
@@ -178,13 +182,13 @@ def quad_obj(u0=0.25, u1=0.75) -> bytes:
     ).encode()
 
 
-def test_bake_exr_png_and_seam_padding(client):
+def test_bake_exr_png_and_seam_padding(client, device):
     data = quad_obj()
     mesh = uploaded(data, "obj")
     assert mesh.uvs is not None and len(mesh.uvs) == 4
     params = {"noise": NOISE, "resolution": 32, "padding": 3}
     want = bake.bake(
-        mesh.vertices, mesh.faces, GaborNoise(**NOISE), 32, uvs=mesh.uvs, padding=3, device="cpu"
+        mesh.vertices, mesh.faces, GaborNoise(**NOISE), 32, uvs=mesh.uvs, padding=3, device=device
     )
     r = post(client, "/v1/bake", data, "quad.obj", {**params, "format": "exr"})
     assert r.status_code == 200 and r.headers["content-type"] == "image/x-exr", r.text
@@ -331,7 +335,7 @@ def exr_channels(data: bytes) -> dict[str, np.ndarray]:
     return {n: px[:, :, i] for i, n in enumerate(names)}
 
 
-def test_render_of_an_octave_sum_equals_the_library_fractal(client):
+def test_render_of_an_octave_sum_equals_the_library_fractal(client, device):
     from warp_kernels import Fractal
 
     data = sphere_ply()
@@ -339,13 +343,15 @@ def test_render_of_an_octave_sum_equals_the_library_fractal(client):
     r = post(client, "/v1/render", data, "ball.ply", params)
     assert r.status_code == 200, r.text
     ch = exr_channels(r.content)
-    want = library_render(data, "ply", noise=Fractal(GaborNoise(**NOISE), octaves=3, gain=0.5))
+    want = library_render(
+        device, data, "ply", noise=Fractal(GaborNoise(**NOISE), octaves=3, gain=0.5)
+    )
     hit = want.mask > 0
     assert hit.sum() > 500
     np.testing.assert_array_equal(ch["noise"], want.value)
 
 
-def test_render_of_perlin_noise(client):
+def test_render_of_perlin_noise(client, device):
     from warp_kernels import PerlinNoise
 
     data = sphere_ply()
@@ -358,13 +364,13 @@ def test_render_of_perlin_noise(client):
     )
     assert r.status_code == 200, r.text
     ch = exr_channels(r.content)
-    want = library_render(data, "ply", noise=PerlinNoise(frequency=4.0))
+    want = library_render(device, data, "ply", noise=PerlinNoise(frequency=4.0))
     np.testing.assert_array_equal(ch["noise"], want.value)
     np.testing.assert_array_equal(ch["A"], want.mask)
     assert want.value[want.mask > 0].std() > 0.02
 
 
-def test_transform_offset_equals_moving_the_mesh_and_camera(client):
+def test_transform_offset_equals_moving_the_mesh_and_camera(client, device):
     """Noise at A p + t: with A = I, the same image as the mesh and camera moved by t."""
     offset = np.array([3.25, -1.5, 7.0])
     mesh = trimesh.creation.icosphere(2)
@@ -394,19 +400,19 @@ def test_transform_offset_equals_moving_the_mesh_and_camera(client):
         SMALL["width"],
         SMALL["height"],
     )
-    want = library_render(moved.export(file_type="ply"), "ply", camera=cam_moved)
+    want = library_render(device, moved.export(file_type="ply"), "ply", camera=cam_moved)
     hit = (want.mask > 0) & (ch["A"] > 0)
     assert hit.sum() > 500
     assert np.mean(np.abs(ch["noise"][hit] - want.value[hit]) < 1e-3) > 0.98
 
 
-def test_bake_of_an_octave_sum_equals_the_library_fractal(client):
+def test_bake_of_an_octave_sum_equals_the_library_fractal(client, device):
     from warp_kernels import Fractal
 
     data = quad_obj()
     mesh = uploaded(data, "obj")
     noise = Fractal(GaborNoise(**NOISE), octaves=2, gain=0.5)
-    want = bake.bake(mesh.vertices, mesh.faces, noise, 32, uvs=mesh.uvs, padding=3, device="cpu")
+    want = bake.bake(mesh.vertices, mesh.faces, noise, 32, uvs=mesh.uvs, padding=3, device=device)
     params = {
         "noise": {**NOISE, "octaves": 2, "gain": 0.5},
         "resolution": 32,

@@ -43,7 +43,9 @@ def test_full_queue_answers_429_with_retry_after():
         p = rng_points(16)
         r = c.post("/v1/noise/points", json={"points": p.tolist()})
         assert r.status_code == 200
-        np.testing.assert_array_equal(np.float32(r.json()["values"]), GaborNoise().evaluate(p))
+        np.testing.assert_array_equal(
+            np.float32(r.json()["values"]), GaborNoise().evaluate(p, device="cpu")
+        )
 
 
 def test_time_limit_answers_503_and_frees_the_slot():
@@ -63,7 +65,9 @@ def test_time_limit_answers_503_and_frees_the_slot():
         p = rng_points(16)
         r = c.post("/v1/noise/points", json={"points": p.tolist()})
         assert r.status_code == 200
-        np.testing.assert_array_equal(np.float32(r.json()["values"]), GaborNoise().evaluate(p))
+        np.testing.assert_array_equal(
+            np.float32(r.json()["values"]), GaborNoise().evaluate(p, device="cpu")
+        )
         assert sched.admitted == 0
 
 
@@ -82,7 +86,9 @@ def test_evaluation_stops_between_chunks_when_cancelled():
         evaluate.evaluate(noise, 40, fetch, "solid", "cpu", 10, cancel)
     assert calls == [(0, 10)]
     values = evaluate.evaluate(noise, 40, evaluate.array_source(p), "solid", "cpu", 7)
-    np.testing.assert_array_equal(values, GaborNoise().evaluate(p))  # chunks change nothing
+    np.testing.assert_array_equal(
+        values, GaborNoise().evaluate(p, device="cpu")
+    )  # chunks change nothing
 
 
 def test_scheduler_admission_counts():

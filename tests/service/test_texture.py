@@ -49,17 +49,17 @@ def render(client, **body):
     return r
 
 
-def test_exr_and_tiff_hold_the_filtered_core_values(client):
+def test_exr_and_tiff_hold_the_filtered_core_values(client, device):
     ext = [-0.5, 0.25, 1.5, 1.25]
     pts, fp = texels(24, 12, ext)
-    want = GaborNoise(**NOISE).evaluate(pts, footprint=fp, mode="planar", device="cpu")
+    want = GaborNoise(**NOISE).evaluate(pts, footprint=fp, mode="planar", device=device)
     for fmt, ctype in (("exr", "image/x-exr"), ("tiff", "image/tiff")):
         r = render(client, width=24, height=12, extent=ext, format=fmt)
         assert r.headers["content-type"] == ctype
         img = decode(r.content, fmt)
         assert img.dtype == np.float32 and img.shape == (12, 24)
         np.testing.assert_array_equal(img.ravel(), want)
-    unfiltered = GaborNoise(**NOISE).evaluate(pts, mode="planar", device="cpu")
+    unfiltered = GaborNoise(**NOISE).evaluate(pts, mode="planar", device=device)
     r = render(
         client, width=24, height=12, extent=ext, format="exr", noise={**NOISE, "filter": False}
     )
@@ -67,10 +67,10 @@ def test_exr_and_tiff_hold_the_filtered_core_values(client):
 
 
 @pytest.mark.parametrize(("bits", "dtype", "top"), [(8, np.uint8, 255), (16, np.uint16, 65535)])
-def test_png_uses_the_documented_map(client, bits, dtype, top):
+def test_png_uses_the_documented_map(client, device, bits, dtype, top):
     pts, fp = texels(16, 16, [0, 0, 1, 1])
     g = GaborNoise(**NOISE)
-    values = g.evaluate(pts, footprint=fp, mode="planar", device="cpu").astype(np.float64)
+    values = g.evaluate(pts, footprint=fp, mode="planar", device=device).astype(np.float64)
     sigma = np.sqrt(g.variance("planar"))
     want = np.clip(0.5 + values / (6 * sigma), 0, 1) * top
     r = render(client, width=16, height=16, format="png", bit_depth=bits)
@@ -81,29 +81,29 @@ def test_png_uses_the_documented_map(client, bits, dtype, top):
     assert img.std() > 0.02 * top
 
 
-def test_tileable_repeats_with_the_extent(client):
+def test_tileable_repeats_with_the_extent(client, device):
     ext = [0.5, 0.25, 1.5, 1.75]  # period (1, 1.5)
     r = render(client, width=20, height=30, extent=ext, format="exr", tileable=True)
     img = decode(r.content, "exr")
     g = GaborNoise(**NOISE, period=(1.0, 1.5))
     pts, fp = texels(20, 30, ext)
     np.testing.assert_array_equal(
-        img.ravel(), g.evaluate(pts, footprint=fp, mode="planar", device="cpu")
+        img.ravel(), g.evaluate(pts, footprint=fp, mode="planar", device=device)
     )
     for shift in ((1.0, 0.0), (0.0, -1.5), (-2.0, 3.0)):  # the neighbouring tiles
-        moved = g.evaluate(pts + shift, footprint=fp, mode="planar", device="cpu")
+        moved = g.evaluate(pts + shift, footprint=fp, mode="planar", device=device)
         np.testing.assert_allclose(moved, img.ravel(), atol=1e-5)
     plain = decode(render(client, width=20, height=30, extent=ext, format="exr").content, "exr")
     shifted = GaborNoise(**NOISE).evaluate(pts + (1.0, 0.0), footprint=fp, mode="planar")
     assert np.abs(shifted - plain.ravel()).max() > 0.1  # without tileable it does not repeat
 
 
-def test_wavelet_texture_png_uses_its_variance(client):
+def test_wavelet_texture_png_uses_its_variance(client, device):
     noise = {"type": "wavelet", "frequency": 8.0, "seed": 2}
     r = render(client, noise=noise, width=16, height=8, format="png", bit_depth=16)
     pts, fp = texels(16, 8, [0, 0, 1, 1])
     w = WaveletNoise(frequency=8.0, seed=2)
-    values = w.evaluate(pts, footprint=fp, mode="planar", device="cpu").astype(np.float64)
+    values = w.evaluate(pts, footprint=fp, mode="planar", device=device).astype(np.float64)
     want = np.clip(0.5 + values / (6 * np.sqrt(w.variance("planar"))), 0, 1) * 65535
     assert np.abs(decode(r.content, "png").ravel() - want).max() <= 0.5 + 1e-6
 
