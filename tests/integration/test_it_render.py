@@ -51,6 +51,34 @@ def point_values(client, points: np.ndarray) -> np.ndarray:
     return from_npy(r.content)
 
 
+def filtered_values(client, points, footprint, mode="solid", noise=NOISE) -> np.ndarray:
+    """/v1/noise/points with footprints (filtered), normals +z in surface mode."""
+    params = {"noise": noise, "mode": mode}
+    files = {
+        "params": (None, json.dumps(params), "application/json"),
+        "points": ("p.npy", npy(points), NPY),
+        "footprint": ("f.npy", npy(footprint), NPY),
+    }
+    if mode == "surface":
+        files["normals"] = ("n.npy", npy(np.tile([0.0, 0.0, 1.0], (len(points), 1))), NPY)
+    r = client.post("/v1/noise/points", files=files, headers={"accept": NPY})
+    assert r.status_code == 200, r.text
+    return from_npy(r.content)
+
+
+def square_hits():
+    """Pixel centres seen from z = 3 straight down: (inside, outside, hit points (N, 3),
+    film scale s). Every ray's depth is 3, so dp/dx = 3 s x^ and dp/dy = -3 s y^."""
+    s = np.tan(np.radians(FOV) / 2.0) / (H / 2.0)
+    j, i = np.mgrid[0:H, 0:W]
+    x = 3.0 * (i + 0.5 - W / 2) * s
+    y = -3.0 * (j + 0.5 - H / 2) * s
+    inside = (np.abs(x) < 0.98) & (np.abs(y) < 0.98)
+    outside = (np.abs(x) > 1.02) | (np.abs(y) > 1.02)
+    hits = np.column_stack([x[inside], y[inside], np.zeros(inside.sum())])
+    return inside, outside, hits, s
+
+
 def channels(spec, pixels) -> dict[str, np.ndarray]:
     return {name: pixels[:, :, k] for k, name in enumerate(spec.channelnames)}
 
@@ -109,6 +137,45 @@ def sphere_exr(client):
     ch = channels(spec, pixels)
     assert ch["noise"][ch["A"] > 0].std() > 0.05  # the sphere wears noise
     return np.stack([ch["R"], ch["G"], ch["B"]], axis=-1)
+
+
+@pytest.mark.parametrize("mode", ["solid", "surface"])
+def test_filtered_render_is_the_noise_filtered_with_the_pixel_footprint(client, mode):
+    """Filtered (the default): each hit's value is the noise at that point filtered with
+    J = 0.5 [dp/dx, dp/dy] = 1.5 s diag(1, -1) over x, y (s the film scale); the filter
+    matters at this frequency (the unfiltered values differ by far more)."""
+    params = {"noise": NOISE, "mode": mode, "format": "exr", "camera": {**CAMERA, "width": W,
+              "height": H}}  # fmt: skip
+    r = post(client, "/v1/render", params)
+    assert r.status_code == 200, r.text
+    ch = channels(*decode_image(r.content, ".exr")[1:])
+    inside, _, hits, s = square_hits()
+    jac = np.zeros((len(hits), 3, 2))
+    jac[:, 0, 0], jac[:, 1, 1] = 1.5 * s, -1.5 * s
+    want = filtered_values(client, hits, jac, mode)
+    got = ch["noise"][inside]
+    np.testing.assert_allclose(got, want, atol=1e-3 * want.std())
+    raw = point_values(client, hits)
+    assert np.sqrt(np.mean((raw - want) ** 2)) > 0.1 * raw.std()
+
+
+def test_filtered_bake_is_the_noise_filtered_with_the_texel_footprint(client):
+    """Texel (i, j) of the square is at (2u - 1, 2v - 1, 0): dP/du = 2 x^, dP/dv = 2 y^,
+    so its footprint is J = 0.5 [dP/du, dP/dv] / R = diag(1, 1) / R over x, y."""
+    res = 24
+    params = {"noise": NOISE, "resolution": res, "format": "exr", "padding": 0}
+    r = post(client, "/v1/bake", params)
+    assert r.status_code == 200, r.text
+    _, spec, pixels = decode_image(r.content, ".exr")
+    j, i = np.mgrid[0:res, 0:res]
+    u, v = (i + 0.5) / res, 1.0 - (j + 0.5) / res
+    points = np.column_stack([(2 * u - 1).ravel(), (2 * v - 1).ravel(), np.zeros(res * res)])
+    jac = np.zeros((len(points), 3, 2))
+    jac[:, 0, 0] = jac[:, 1, 1] = 1.0 / res
+    want = filtered_values(client, points, jac).reshape(res, res)
+    np.testing.assert_allclose(pixels[:, :, 0], want, atol=1e-3 * want.std())
+    raw = point_values(client, points).reshape(res, res)
+    assert np.sqrt(np.mean((raw - want) ** 2)) > 0.1 * raw.std()
 
 
 @pytest.mark.parametrize(

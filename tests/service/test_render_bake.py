@@ -351,23 +351,267 @@ def test_render_of_an_octave_sum_equals_the_library_fractal(client, device):
     np.testing.assert_array_equal(ch["noise"], want.value)
 
 
-def test_render_of_perlin_noise(client, device):
-    from warp_kernels import PerlinNoise
+@pytest.mark.parametrize("kind", ["perlin", "wavelet"])
+def test_renders_of_perlin_and_wavelet_noise(client, device, kind):
+    from warp_kernels import PerlinNoise, WaveletNoise
 
+    cls = {"perlin": PerlinNoise, "wavelet": WaveletNoise}[kind]
     data = sphere_ply()
     r = post(
         client,
         "/v1/render",
         data,
         "ball.ply",
-        {"noise": {"type": "perlin", "frequency": 4.0}, "camera": SMALL, "format": "exr"},
+        {"noise": {"type": kind, "frequency": 4.0}, "camera": SMALL, "format": "exr"},
     )
     assert r.status_code == 200, r.text
     ch = exr_channels(r.content)
-    want = library_render(device, data, "ply", noise=PerlinNoise(frequency=4.0))
+    want = library_render(device, data, "ply", noise=cls(frequency=4.0))
     np.testing.assert_array_equal(ch["noise"], want.value)
     np.testing.assert_array_equal(ch["A"], want.mask)
     assert want.value[want.mask > 0].std() > 0.02
+
+
+def test_bake_of_wavelet_noise_equals_the_library(client, device):
+    from warp_kernels import WaveletNoise
+
+    data = quad_obj()
+    mesh = uploaded(data, "obj")
+    noise = WaveletNoise(frequency=4.0, octaves=2)
+    want = bake.bake(mesh.vertices, mesh.faces, noise, 32, uvs=mesh.uvs, padding=3, device=device)
+    params = {
+        "noise": {"type": "wavelet", "frequency": 4.0, "octaves": 2},
+        "resolution": 32,
+        "padding": 3,
+        "format": "exr",
+    }
+    r = post(client, "/v1/bake", data, "quad.obj", params)
+    assert r.status_code == 200, r.text
+    tex, _ = decode_image(r.content, "exr")
+    np.testing.assert_array_equal(tex[:, :, 0], want.texture)
+    assert want.texture[want.mask].std() > 0.05
+
+
+def grey_levels(values, sigma: float, top: int) -> np.ndarray:
+    """The documented grey map: round(clamp(1/2 + x / (6 sigma), 0, 1) top)."""
+    g = np.clip(0.5 + np.asarray(values, dtype=np.float64) / (6.0 * sigma), 0.0, 1.0)
+    return np.round(g * top)
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_bake_png_of_an_octave_sum_uses_the_sums_sigma(client, device, bits):
+    """sigma^2 of an octave sum is sum_k gain^(2k) Var_k (Var_k of octave k's frequency);
+    the PNG maps the Fractal's texels with it, not with octave 0's alone."""
+    from warp_kernels import Fractal
+
+    data = quad_obj()
+    mesh = uploaded(data, "obj")
+    layers = Fractal(GaborNoise(**NOISE), octaves=3, gain=0.7)
+    want = bake.bake(mesh.vertices, mesh.faces, layers, 32, uvs=mesh.uvs, padding=3, device=device)
+    sigma = np.sqrt(sum(0.49**k * layer.variance("solid") for k, layer in enumerate(layers.layers)))
+    assert sigma > 1.1 * np.sqrt(layers.layers[0].variance("solid"))  # octaves add up
+    params = {
+        "noise": {**NOISE, "octaves": 3, "gain": 0.7},
+        "resolution": 32,
+        "padding": 3,
+        "format": "png",
+        "bit_depth": bits,
+    }
+    r = post(client, "/v1/bake", data, "quad.obj", params)
+    assert r.status_code == 200, r.text
+    png, _ = decode_image(r.content, "png")
+    np.testing.assert_array_equal(png[:, :, 0], grey_levels(want.texture, sigma, 2**bits - 1))
+
+
+def rotation(axis, angle: float) -> np.ndarray:
+    """Rodrigues: the rotation by `angle` about `axis`."""
+    k = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * cross + (1 - np.cos(angle)) * cross @ cross
+
+
+def matrix4(a: np.ndarray, t) -> list[list[float]]:
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = a, t
+    return m.tolist()
+
+
+@pytest.mark.parametrize("mode", ["surface", "solid"])
+def test_render_with_a_matrix_transform_equals_moving_the_scene(client, device, mode):
+    """Noise at A p + t for a similarity A = c R: the same noise channel as the mesh and the
+    camera moved by x -> A x + t with plain noise (the picture is the same; each hit's
+    point, normal R n and footprint A J move with it)."""
+    a = 1.7 * rotation([1.0, 2.0, 3.0], 0.7)
+    t = np.array([0.3, -1.2, 2.5])
+    mesh = trimesh.creation.icosphere(2)
+    cam = frame_mesh(mesh.vertices, SMALL["width"], SMALL["height"])
+    camera = {
+        "position": list(cam.position),
+        "look_at": list(cam.look_at),
+        "up": list(cam.up),
+        "fov_deg": cam.fov_deg,
+        **SMALL,
+    }
+    params = {
+        "noise": {**NOISE, "transform": {"matrix": matrix4(a, t)}},
+        "camera": camera,
+        "mode": mode,
+        "format": "exr",
+    }
+    r = post(client, "/v1/render", mesh.export(file_type="ply"), "ball.ply", params)
+    assert r.status_code == 200, r.text
+    ch = exr_channels(r.content)
+    moved = mesh.copy()
+    moved.vertices = mesh.vertices @ a.T + t
+    cam_moved = Camera(
+        a @ np.asarray(cam.position) + t,
+        a @ np.asarray(cam.look_at) + t,
+        a @ np.asarray(cam.up),
+        cam.fov_deg,
+        SMALL["width"],
+        SMALL["height"],
+    )
+    want = library_render(device, moved.export(file_type="ply"), "ply", camera=cam_moved, mode=mode)
+    hit = (want.mask > 0) & (ch["A"] > 0)
+    assert hit.sum() > 500 and np.mean(want.mask == ch["A"]) > 0.99
+    # float32 hits of two different scenes: equal but for pixels on a kernel's cut edge
+    assert np.mean(np.abs(ch["noise"][hit] - want.value[hit]) < 1e-3) > 0.98
+    assert want.value[hit].std() > 0.1
+    plain = library_render(device, mesh.export(file_type="ply"), "ply", camera=cam, mode=mode)
+    assert np.mean(np.abs(ch["noise"][hit] - plain.value[hit]) < 1e-3) < 0.2
+
+
+@pytest.mark.parametrize("mode", ["surface", "solid"])
+def test_bake_with_a_matrix_transform_equals_baking_the_moved_mesh(client, device, mode):
+    """Any affine map: texel points move to A p + t, footprints to A J (dP/du of the moved
+    mesh), normals to A^-T n (the moved mesh's own), so the bake equals the plain bake of
+    the mesh moved by A (the same uvs: the same texels)."""
+    a = np.array([[1.3, 0.4, -0.2], [-0.5, 0.9, 0.3], [0.2, 0.6, 1.1]])
+    t = np.array([2.0, -0.7, 0.4])
+    data = quad_obj()
+    mesh = uploaded(data, "obj")
+    params = {
+        "noise": {**NOISE, "transform": {"matrix": matrix4(a, t)}},
+        "mode": mode,
+        "resolution": 32,
+        "padding": 3,
+        "format": "exr",
+    }
+    r = post(client, "/v1/bake", data, "quad.obj", params)
+    assert r.status_code == 200, r.text
+    tex, _ = decode_image(r.content, "exr")
+    moved = mesh.vertices @ a.T + t
+    want = bake.bake(
+        moved, mesh.faces, GaborNoise(**NOISE), 32, mode, uvs=mesh.uvs, padding=3, device=device
+    )
+    sigma = np.sqrt(GaborNoise(**NOISE).variance("solid"))
+    np.testing.assert_allclose(tex[:, :, 0], want.texture, atol=1e-4 * sigma)
+    plain = bake.bake(
+        mesh.vertices, mesh.faces, GaborNoise(**NOISE), 32, mode, uvs=mesh.uvs, padding=3,
+        device=device,
+    )  # fmt: skip
+    assert np.abs(plain.texture - want.texture)[want.mask].mean() > 0.1 * sigma
+
+
+def test_large_meshes_become_jobs_above_async_faces(client):
+    """GABORTEX_ASYNC_FACES: a render or bake of a mesh with more faces is a job (202) whose
+    result is the synchronous answer's bytes."""
+    data = sphere_ply()  # 320 faces
+    params = {"noise": NOISE, "camera": SMALL}
+    sync = post(client, "/v1/render", data, "ball.ply", params)
+    bake_params = {"noise": NOISE, "resolution": 16, "format": "exr"}
+    sync_bake = post(client, "/v1/bake", data, "ball.ply", bake_params)
+    assert sync.status_code == sync_bake.status_code == 200
+    with app_client(async_faces=319) as c:
+        for route, body, want in (
+            ("/v1/render", params, sync),
+            ("/v1/bake", bake_params, sync_bake),
+        ):
+            r = post(c, route, data, "ball.ply", body)
+            assert r.status_code == 202, r.text
+            job = r.json()["id"]
+            with c.stream("GET", f"/v1/jobs/{job}/events") as events:
+                assert '"state": "done"' in "".join(events.iter_text())
+            result = c.get(f"/v1/jobs/{job}/result")
+            assert result.status_code == 200 and result.content == want.content
+        r = post(c, "/v1/render", trimesh.creation.icosphere(1).export(file_type="ply"),
+                 "small.ply", params)  # fmt: skip
+        assert r.status_code == 200  # 80 faces: at or below the threshold, no job
+
+
+def test_two_workers_evaluate_at_once():
+    """GABORTEX_WORKERS=2: with one worker held by a blocked job, a request still runs (on
+    the other) and answers the core's values; concurrent requests all answer correctly."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    release, started = threading.Event(), threading.Event()
+
+    def held(cancel):
+        started.set()
+        assert release.wait(60)
+
+    p = np.random.default_rng(4).uniform(-1, 1, (500, 3))
+    want = GaborNoise(**NOISE).evaluate(p, device="cpu")
+    # a request that wrongly waited for the held worker would time out (503), not hang
+    with app_client(workers=2, queue_depth=8, request_timeout_s=5) as c:
+        sched = c.app.state.scheduler
+        blocked = c.portal.start_task_soon(sched.submit, held)
+        try:
+            assert started.wait(30)
+            r = c.post("/v1/noise/points", json={"noise": NOISE, "points": p.tolist()})
+            assert r.status_code == 200, r.text
+            np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
+        finally:
+            release.set()
+        blocked.result(30)
+
+        def one(k):
+            q = p[k::4]
+            r = c.post("/v1/noise/points", json={"noise": NOISE, "points": q.tolist()})
+            return r.status_code, np.float32(r.json()["values"]), want[k::4]
+
+        with ThreadPoolExecutor(4) as pool:
+            for status, got, expected in pool.map(one, range(4)):
+                assert status == 200
+                np.testing.assert_array_equal(got, expected)
+
+
+def test_a_mesh_that_crashes_xatlas_is_a_422_and_the_service_goes_on(client):
+    """xatlas (the unwrapper of meshes without uvs) segfaults on trimesh's subdivision-6
+    icosphere (upstream jpcy/xatlas#151); the service runs it in a child process and
+    promises a 422 naming the mesh, as a request and as a job. Checked against xatlas
+    itself here, so that a fixed xatlas turns the promise into a plain 200."""
+    import subprocess
+    import sys
+
+    mesh = trimesh.creation.icosphere(6)
+    child = (
+        "import numpy as np, trimesh, xatlas\n"
+        "m = trimesh.creation.icosphere(6)\n"
+        "a = xatlas.Atlas()\n"
+        "a.add_mesh(np.float32(m.vertices), np.uint32(m.faces))\n"
+        "p = xatlas.PackOptions(); p.resolution = 32; p.padding = 4\n"
+        "a.generate(xatlas.ChartOptions(), p)\n"
+    )
+    crashes = subprocess.run([sys.executable, "-c", child], capture_output=True).returncode < 0
+    data = mesh.export(file_type="ply")
+    params = {"noise": NOISE, "resolution": 32}
+    r = post(client, "/v1/bake", data, "ball.ply", params)
+    if not crashes:
+        assert r.status_code == 200, r.text
+        return
+    body = assert_problem(r, 422, "mesh")
+    assert "xatlas crashed" in body["detail"] and "UVs" in body["detail"]
+    r = post(client, "/v1/bake", data, "ball.ply", {**params, "async": True})
+    assert r.status_code == 202, r.text
+    job = r.json()["id"]
+    with client.stream("GET", f"/v1/jobs/{job}/events") as events:
+        assert '"state": "failed"' in "".join(events.iter_text())
+    body = assert_problem(client.get(f"/v1/jobs/{job}/result"), 422, "mesh")
+    assert "xatlas crashed" in body["detail"]
+    r = post(client, "/v1/bake", sphere_ply(), "ball.ply", params)  # and it goes on serving
+    assert r.status_code == 200, r.text
 
 
 def test_transform_offset_equals_moving_the_mesh_and_camera(client, device):

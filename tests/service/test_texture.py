@@ -81,6 +81,23 @@ def test_png_uses_the_documented_map(client, device, bits, dtype, top):
     assert img.std() > 0.02 * top
 
 
+def test_png_of_an_octave_sum_uses_the_sums_sigma(client, device):
+    """The grey map's sigma of an octave sum: sigma^2 = sum_k gain^(2k) Var_k (octave k at
+    lacunarity^k the frequency, its own variance), computed here from the layers."""
+    from warp_kernels import Fractal
+
+    pts, fp = texels(16, 16, [0, 0, 1, 1])
+    fractal = Fractal(GaborNoise(**NOISE), octaves=3, gain=0.7)
+    values = fractal.evaluate(pts, footprint=fp, mode="planar", device=device)
+    var = sum(0.49**k * layer.variance("planar") for k, layer in enumerate(fractal.layers))
+    want = np.clip(0.5 + values.astype(np.float64) / (6 * np.sqrt(var)), 0, 1) * 65535
+    noise = {**NOISE, "octaves": 3, "gain": 0.7}
+    r = render(client, width=16, height=16, format="png", bit_depth=16, noise=noise)
+    img = decode(r.content, "png")
+    assert np.abs(img.ravel().astype(np.float64) - want).max() <= 0.5 + 1e-6
+    assert var > 1.2 * fractal.layers[0].variance("planar")
+
+
 def test_tileable_repeats_with_the_extent(client, device):
     ext = [0.5, 0.25, 1.5, 1.75]  # period (1, 1.5)
     r = render(client, width=20, height=30, extent=ext, format="exr", tileable=True)
