@@ -8,7 +8,7 @@ export WARP_CACHE_PATH := $(CURDIR)/.warp_cache
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: venv serve test lint bench bench-service clean
+.PHONY: venv serve test mutants lint bench bench-service clean
 
 $(STAMP): pyproject.toml clients/python/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,10 @@ serve: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+# named bugs put back one at a time in a scratch copy; fails when the tests miss one
+mutants: $(STAMP)
+	$(BIN)/python tests/mutation/run_mutants.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
