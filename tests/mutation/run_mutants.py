@@ -39,6 +39,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 MUTANTS = pathlib.Path(__file__).with_name("mutants.toml")
 # pytest's exit status 1 means "tests failed": the only way a mutant counts as killed
 KILLED = 1
+ERRORED = "ERROR: the tests errored instead of failing"
 
 
 def load(path: pathlib.Path = MUTANTS) -> list[dict]:
@@ -105,6 +106,8 @@ def run_one(mutant: dict, tree: pathlib.Path, env: dict) -> tuple[str, float, st
             text=True,
             timeout=600,
         )
+    except subprocess.TimeoutExpired:
+        return "ERROR: the tests ran past 600 s", time.perf_counter() - start, ""
     finally:
         path.write_text(text)
     seconds = time.perf_counter() - start
@@ -114,9 +117,11 @@ def run_one(mutant: dict, tree: pathlib.Path, env: dict) -> tuple[str, float, st
         # say nothing about the tests
         if re.search(r"\b\d+ failed\b", tail):
             return "killed", seconds, tail
-        return "ERROR: the tests errored instead of failing", seconds, tail
+        return ERRORED, seconds, tail
     if proc.returncode == 0:
         return "SURVIVED", seconds, tail
+    if proc.returncode in (2, 3):  # interrupted or internal error: collection, fixtures
+        return ERRORED, seconds, tail
     return f"ERROR: pytest exited {proc.returncode}", seconds, tail
 
 
@@ -177,7 +182,11 @@ def main(argv: list[str] | None = None) -> int:
         def run(m: dict) -> tuple[dict, str, float, str]:
             tree, env = trees.get()
             try:
-                return (m, *run_one(m, tree, env))
+                verdict, seconds, tail = run_one(m, tree, env)
+                if verdict == ERRORED:  # once more: a port taken by a parallel run, say
+                    verdict, again, tail = run_one(m, tree, env)
+                    seconds += again
+                return m, verdict, seconds, tail
             finally:
                 trees.put((tree, env))
 
