@@ -9,6 +9,7 @@ to produce. Tests that need a request to be still running when the next one arri
 
 from __future__ import annotations
 
+import asyncio
 import os
 import pathlib
 import socket
@@ -17,7 +18,12 @@ import sys
 import threading
 import time
 
+import httpx
 import pytest
+import uvicorn
+
+from service.config import Settings
+from service.main import create_app
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SERVER_ENV = {
@@ -96,13 +102,6 @@ class HeldServer:
     }
 
     def __init__(self) -> None:
-        import asyncio
-
-        import uvicorn
-
-        from service.config import Settings
-        from service.main import create_app
-
         self.app = create_app(Settings(**self.SETTINGS))
         port = free_port()
         self.url = f"http://127.0.0.1:{port}"
@@ -116,8 +115,6 @@ class HeldServer:
         )
 
     def start(self) -> None:
-        import httpx
-
         self.thread.start()
         deadline = time.monotonic() + 600  # a cold Warp cache compiles for minutes
         with httpx.Client(base_url=self.url, timeout=5.0) as probe:
@@ -145,8 +142,6 @@ class Hold:
     """Evaluation slots taken by work that waits for `release()`."""
 
     def __init__(self, srv: HeldServer, slots: int) -> None:
-        import asyncio
-
         self._free = threading.Event()
         running = threading.Event()
         scheduler = srv.app.state.scheduler
@@ -167,8 +162,6 @@ class Hold:
 
     def release(self) -> None:
         """Let the held work finish and wait until its slots are free again."""
-        import asyncio
-
         self._free.set()
 
         async def drained():
