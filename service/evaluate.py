@@ -3,7 +3,7 @@
 The noise is a request's `noise_build.BuiltNoise` (a core object, mapped into noise space
 by the core's `MappedNoise` when the request has a transform). Evaluation runs chunk by
 chunk, so that memory stays bounded and a timed-out request stops at the next chunk
-boundary. `build` is re-exported for callers that build and evaluate in one place.
+boundary.
 """
 
 from __future__ import annotations
@@ -12,10 +12,9 @@ import threading
 
 import numpy as np
 
-from .noise_build import BuiltNoise, build
-from .schemas import NoiseParams
+from .noise_build import BuiltNoise
 
-__all__ = ["BuiltNoise", "Cancelled", "NoiseParams", "array_source", "build", "evaluate"]
+__all__ = ["Cancelled", "array_source", "evaluate"]
 
 
 class Cancelled(Exception):

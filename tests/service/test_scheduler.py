@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from svc_helpers import app_client, assert_problem, rng_points
 
-from service import evaluate
+from service import evaluate, noise_build
 from service.problems import Problem
 from service.scheduler import Scheduler
+from service.schemas import NoiseParams
 from warp_kernels import GaborNoise
 
 
@@ -81,7 +82,7 @@ def test_evaluation_stops_between_chunks_when_cancelled():
         cancel.set()  # the time runs out during the first chunk
         return p[start:stop], None, None
 
-    noise = evaluate.build(evaluate.NoiseParams(), 3)
+    noise = noise_build.build(NoiseParams(), 3)
     with pytest.raises(evaluate.Cancelled):
         evaluate.evaluate(noise, 40, fetch, "solid", "cpu", 10, cancel)
     assert calls == [(0, 10)]
