@@ -266,11 +266,11 @@ def render_bytes(result, fmt: str, quality: int = 90) -> bytes:
     """
     import OpenImageIO as oiio
 
-    color = result.color
-    if fmt == "png":
-        return encode(quantize(color, 8), "png", attributes=FAST_PNG)
+    if fmt == "png":  # 8-bit output is quantised where the render lives (`rgb8`)
+        return encode(result.rgb8(), "png", attributes=FAST_PNG)
     if fmt == "jpeg":
-        return encode(quantize(color, 8), "jpeg", attributes={"Compression": f"jpeg:{quality}"})
+        return encode(result.rgb8(), "jpeg", attributes={"Compression": f"jpeg:{quality}"})
+    color = result.color
     if fmt == "tiff":
         return encode(quantize(color, 16), "tiff")
     planes = [
