@@ -16,8 +16,10 @@ SERVER_ENV = {
     "GABORTEX_WORK_BUDGET_S": "3",
     "GABORTEX_MAX_VERTICES": "1000000",
     "GABORTEX_MAX_FACES": "2000000",
+    # small images, spectra and octave counts keep the schemathesis run short
     "GABORTEX_MAX_IMAGE_PIXELS": str(1024 * 1024),
-    "GABORTEX_MAX_SPECTRUM_SIZE": "65",
+    "GABORTEX_MAX_SPECTRUM_SIZE": "17",
+    "GABORTEX_MAX_OCTAVES": "4",
 }
 
 

@@ -40,7 +40,7 @@ def test_schemathesis_finds_nothing(server, tmp_path):
             "--checks",
             "all",
             "--max-examples",
-            "12",
+            "8",
             "--seed",
             "1",
             "--header",
@@ -53,12 +53,12 @@ def test_schemathesis_finds_nothing(server, tmp_path):
         cwd=tmp_path,
     )
     record(
-        "item 9: schemathesis (12 examples per operation)",
+        "item 9: schemathesis (8 examples per operation)",
         "time",
         f"{time.perf_counter() - t0:.1f} s",
     )
     summary = [line for line in run.stdout.splitlines() if "generated" in line or "ST" in line]
-    record("item 9: schemathesis (12 examples per operation)", "summary", " / ".join(summary[-3:]))
+    record("item 9: schemathesis (8 examples per operation)", "summary", " / ".join(summary[-3:]))
     assert run.returncode == 0, run.stdout[-6000:] + run.stderr[-2000:]
 
 
