@@ -59,6 +59,15 @@ assert tuple(SPECTRUM_IDS) == analytic.SPECTRA
 # spectrum but the most degenerate (tests/test_gabor_filter.py measures it).
 MAX_BOX_CELLS = 1 << 16
 TWO_PI = 2.0 * math.pi
+# the per-cell and per-impulse generator: s -> a s + c mod 2^32, and its 2- and 3-step jumps
+LCG_A = wp.constant(wp.uint32(1664525))
+LCG_C = wp.constant(wp.uint32(1013904223))
+LCG_A2 = wp.constant(wp.uint32(389569705))  # a^2
+LCG_C2 = wp.constant(wp.uint32(1196435762))  # c (a + 1)
+LCG_A3 = wp.constant(wp.uint32(2940799637))  # a^3
+LCG_C3 = wp.constant(wp.uint32(3519870697))  # c (a^2 + a + 1)
+UNIT_24 = wp.constant(1.0 / 16777216.0)
+IMPULSE_KEY = wp.constant(wp.uint32(0x9E3779B9))  # 2^32 / golden ratio: spreads m's bits
 
 # no adjoints (nothing is differentiated); fast intrinsics on CUDA
 wp.set_module_options({"enable_backward": False, "fast_math": True})
@@ -80,6 +89,7 @@ class GaborParams:
     band: float  # octaves of the `band` spectrum
     cell: wp.vec3
     inv_cell: wp.vec3
+    pos_scale: wp.vec3  # cell / 2^24: 24 random bits to a position in the cell
     period_cells: wp.vec3i  # 0 on an axis that does not repeat
     cell_mean: float  # expected impulses per cell: lambda * cell volume
     exp_neg_mean: float  # exp(-cell_mean), the Poisson probability of an empty cell
@@ -128,29 +138,42 @@ def gabor_wrap(i: int, n: int) -> int:
 
 
 @wp.func
-def gabor_cell_seed(prm: GaborParams, i: int, j: int, k: int) -> int:
+def gabor_cell_hash(prm: GaborParams, i: int, j: int, k: int) -> wp.uint32:
+    # the one hash of a cell: its count and every stream of its impulses derive from it
     i = gabor_wrap(i, prm.period_cells[0])
     j = gabor_wrap(j, prm.period_cells[1])
     k = gabor_wrap(k, prm.period_cells[2])
     h = gabor_mix(wp.uint32(i) ^ wp.uint32(prm.seed))
     h = gabor_mix(h ^ wp.uint32(j))
-    h = gabor_mix(h ^ wp.uint32(k))
-    return wp.int32(h)
+    return gabor_mix(h ^ wp.uint32(k))
 
 
 @wp.func
-def gabor_cell_count(prm: GaborParams, cell_seed: int) -> int:
+def gabor_lcg(s: wp.uint32) -> wp.uint32:
+    # one step of a 32-bit LCG (Numerical Recipes' constants): the cheap generator of the
+    # few numbers a cell or an impulse needs after its hash
+    return s * LCG_A + LCG_C
+
+
+@wp.func
+def gabor_unit(s: wp.uint32) -> float:
+    # the top 24 bits, the LCG's good ones, as a float in [0, 1)
+    return float(s >> wp.uint32(8)) * UNIT_24
+
+
+@wp.func
+def gabor_cell_count(prm: GaborParams, h: wp.uint32) -> int:
     # Poisson count by inversion of its CDF: one random number, about `cell_mean` steps
-    state = wp.rand_init(cell_seed)
     if prm.cell_mean >= 10.0:
+        state = wp.rand_init(wp.int32(h))
         return wp.int32(wp.poisson(state, prm.cell_mean))
-    u = wp.randf(state)
+    u = gabor_unit(h)
     k = int(0)
     pk = prm.exp_neg_mean
     cdf = pk
     while u > cdf and k < 64:
         k += 1
-        pk = pk * prm.cell_mean / float(k)
+        pk = pk * (prm.cell_mean / float(k))  # the division is off the chain through pk
         cdf = cdf + pk
     return k
 
@@ -165,33 +188,63 @@ def gabor_cell_dist2(frac: wp.vec3, offset: wp.vec3, cell: wp.vec3) -> float:
 
 
 @wp.func
-def gabor_unit_disk(seed: int, m: int) -> wp.vec3:
-    # (x, y, x^2 + y^2) of a uniform point of the unit disk, by rejection, from a stream of
-    # impulse m's own: (x, y) / |(x, y)| is a uniform direction without trigonometry
-    s = wp.rand_init(seed, -(m + 2))
+def gabor_position(s: wp.uint32, scale: wp.vec3):
+    # the next impulse's position in its cell, scale = cell / 2^24, and the stream after
+    # it: three LCG steps at once (a, a^2, a^3 jump-ahead), so they do not wait on each
+    # other
+    s1 = s * LCG_A + LCG_C
+    s2 = s * LCG_A2 + LCG_C2
+    s3 = s * LCG_A3 + LCG_C3
+    shift = wp.uint32(8)
+    bits = wp.vec3(float(s1 >> shift), float(s2 >> shift), float(s3 >> shift))
+    return wp.cw_mul(bits, scale), s3
+
+
+@wp.func
+def gabor_position2(s: wp.uint32, scale: wp.vec3):
+    # as gabor_position, two numbers (planar)
+    s1 = s * LCG_A + LCG_C
+    s2 = s * LCG_A2 + LCG_C2
+    shift = wp.uint32(8)
+    return wp.vec2(float(s1 >> shift) * scale[0], float(s2 >> shift) * scale[1]), s2
+
+
+@wp.func
+def gabor_impulse_stream(h: wp.uint32, m: int) -> wp.uint32:
+    # impulse m's own stream, so that its frequency and phase are drawn only for impulses
+    # inside the support: a hash of (cell hash, m), then LCG steps
+    return gabor_mix(h ^ (wp.uint32(m + 1) * IMPULSE_KEY))
+
+
+@wp.func
+def gabor_unit_disk(s: wp.uint32):
+    # (x, y, x^2 + y^2) of a uniform point of the unit disk, by rejection, and the stream
+    # after it: (x, y) / |(x, y)| is a uniform direction without trigonometry
     x = float(0.0)
     y = float(0.0)
     rr = float(2.0)
     while rr > 1.0 or rr < 1.0e-12:
-        x = 2.0 * wp.randf(s) - 1.0
-        y = 2.0 * wp.randf(s) - 1.0
+        s = gabor_lcg(s)
+        x = 2.0 * gabor_unit(s) - 1.0
+        s = gabor_lcg(s)
+        y = 2.0 * gabor_unit(s) - 1.0
         rr = x * x + y * y
-    return wp.vec3(x, y, rr)
+    return wp.vec3(x, y, rr), s
 
 
 @wp.func
-def gabor_impulse3(prm: GaborParams, seed: int, m: int) -> wp.vec4:
-    # frequency and phase (omega, phi) of impulse m of a cell, from a stream of its own so
-    # that they are drawn only for impulses inside the support; same distributions as
+def gabor_impulse3(prm: GaborParams, h: wp.uint32, m: int) -> wp.vec4:
+    # frequency and phase (omega, phi / 2 pi) of impulse m of a cell; same distributions as
     # analytic.omega_from_uniform, drawn without trigonometry
-    s = wp.rand_init(seed, m + 1)
-    phase = TWO_PI * wp.randf(s)
+    s = gabor_impulse_stream(h, m)
+    phase = gabor_unit(s)  # in turns
     mag = prm.frequency
     if prm.spectrum == SPECTRUM_BAND:
-        mag = prm.frequency * wp.pow(2.0, prm.band * (wp.randf(s) - 0.5))
+        s = gabor_lcg(s)
+        mag = prm.frequency * wp.pow(2.0, prm.band * (gabor_unit(s) - 0.5))
     w = prm.direction
     if prm.spectrum != SPECTRUM_ANISOTROPIC:
-        disk = gabor_unit_disk(seed, m)
+        disk, s = gabor_unit_disk(s)
         x = disk[0]
         y = disk[1]
         rr = disk[2]
@@ -200,7 +253,8 @@ def gabor_impulse3(prm: GaborParams, seed: int, m: int) -> wp.vec4:
             w = (x * prm.frame_u + y * prm.frame_v) / wp.sqrt(rr)
         elif prm.spectrum == SPECTRUM_SPREAD:
             # spread: uniform on the cap around `direction`, cos theta uniform
-            z = 1.0 - wp.randf(s) * (1.0 - prm.cos_angle)
+            s = gabor_lcg(s)
+            z = 1.0 - gabor_unit(s) * (1.0 - prm.cos_angle)
             t = wp.sqrt(wp.max(0.0, 1.0 - z * z) / rr)
             w = x * t * prm.frame_u + y * t * prm.frame_v + z * prm.direction
         else:
@@ -212,24 +266,27 @@ def gabor_impulse3(prm: GaborParams, seed: int, m: int) -> wp.vec4:
 
 
 @wp.func
-def gabor_impulse2(prm: GaborParams, seed: int, m: int) -> wp.vec3:
+def gabor_impulse2(prm: GaborParams, h: wp.uint32, m: int) -> wp.vec3:
     # (omega, phi) of a planar impulse, as gabor_impulse3
-    s = wp.rand_init(seed, m + 1)
-    phase = TWO_PI * wp.randf(s)
+    s = gabor_impulse_stream(h, m)
+    phase = gabor_unit(s)  # in turns
     mag = prm.frequency
     if prm.spectrum == SPECTRUM_BAND:
-        mag = prm.frequency * wp.pow(2.0, prm.band * (wp.randf(s) - 0.5))
+        s = gabor_lcg(s)
+        mag = prm.frequency * wp.pow(2.0, prm.band * (gabor_unit(s) - 0.5))
     w = prm.direction2
     if prm.spectrum == SPECTRUM_HYBRID:
         # hybrid: the two frequencies perpendicular to `direction`
         w = wp.vec2(-w[1], w[0])
-        if wp.randf(s) < 0.5:
+        s = gabor_lcg(s)
+        if gabor_unit(s) < 0.5:
             w = -w
     elif prm.spectrum == SPECTRUM_SPREAD:
-        theta = prm.base_angle + prm.angle * (2.0 * wp.randf(s) - 1.0)
+        s = gabor_lcg(s)
+        theta = prm.base_angle + prm.angle * (2.0 * gabor_unit(s) - 1.0)
         w = wp.vec2(wp.cos(theta), wp.sin(theta))
     elif prm.spectrum != SPECTRUM_ANISOTROPIC:
-        disk = gabor_unit_disk(seed, m)
+        disk, s = gabor_unit_disk(s)
         w = wp.vec2(disk[0], disk[1]) / wp.sqrt(disk[2])
     w = w * mag
     return wp.vec3(w[0], w[1], phase)
@@ -300,22 +357,38 @@ def gabor_footprint_form(g_inv: wp.mat22, j0: Any, j1: Any, x: Any) -> float:
 
 
 @wp.func
+def gabor_cos_turns(t: float) -> float:
+    # cos(2 pi t): t - rint(t) in [-1/2, 1/2], then cos(2 pi a) = -cos(2 pi (1/2 - a)) to
+    # [0, 1/4], where a polynomial in a^2 (fitted to it, Chebyshev-weighted) is within
+    # 1.4e-7 of it in float32: no library call, no branch
+    a = wp.abs(t - wp.rint(t))
+    far = a > 0.25
+    a = wp.where(far, 0.5 - a, a)
+    z = a * a
+    c = 1.0 + z * (
+        -19.73920855 + z * (64.93934655 + z * (-85.4535682 + z * (60.14395234 - z * 24.98183617)))
+    )
+    return wp.where(far, -c, c)
+
+
+@wp.func
 def gabor_kernel_term(omega: Any, d: Any, q: float, phase: float) -> float:
-    # Eqn 5 as it stands, q = |x|^2 / p
-    return wp.exp(-0.5 * q) * wp.cos(TWO_PI * wp.dot(omega, d) + phase)
+    # Eqn 5 as it stands, q = |x|^2 / p; the phase in turns (phi / 2 pi)
+    return wp.exp(-0.5 * q) * gabor_cos_turns(wp.dot(omega, d) + phase)
 
 
 @wp.func
 def gabor_filtered_term(
     f: GaborFilter, p: float, j0: Any, j1: Any, omega: Any, d: Any, q: float, phase: float
 ) -> float:
-    # c exp(-q / 2) cos(2 pi omega'.x + phi), omega' = omega - J G^-1 J^T omega
+    # c exp(-q / 2) cos(2 pi omega'.x + phi), omega' = omega - J G^-1 J^T omega; the phase
+    # in turns (phi / 2 pi)
     v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
     w = f.g_inv * v
     omega_f = omega - j0 * w[0] - j1 * w[1]
     # c exp(-q / 2) in one exponential
     amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * p * wp.dot(v, w) - 0.5 * q)
-    return amplitude * wp.cos(TWO_PI * wp.dot(omega_f, d) + phase)
+    return amplitude * gabor_cos_turns(wp.dot(omega_f, d) + phase)
 
 
 @wp.func
@@ -439,9 +512,6 @@ def gabor_kernel(mode: int):
         if gabor_box_cells(rx, ry, rz) > max_cells:
             values[tid] = 0.0
             return
-        if wp.static(planar):
-            frac2 = wp.vec2(frac[0], frac[1])
-            cell2 = wp.vec2(prm.cell[0], prm.cell[1])
         total = float(0.0)
         for ci in range(rx[0], rx[1] + 1):
             for cj in range(ry[0], ry[1] + 1):
@@ -455,17 +525,21 @@ def gabor_kernel(mode: int):
                         centre = wp.cw_mul(offset + wp.vec3(0.5) - frac, prm.cell)
                         if wp.abs(wp.dot(centre, plane_n)) > plane_reach:
                             continue
-                    seed = gabor_cell_seed(prm, bi + ci, bj + cj, bk + ck)
-                    count = gabor_cell_count(prm, seed)
-                    ps = wp.rand_init(seed, -1)  # positions: 2 or 3 numbers an impulse, in order
+                    h = gabor_cell_hash(prm, bi + ci, bj + cj, bk + ck)
+                    count = gabor_cell_count(prm, h)
+                    # x - x_i = (frac - offset) cell - pos: cell-relative, so float32 holds
+                    # far from the origin
+                    corner = wp.cw_mul(frac - offset, prm.cell)
+                    if wp.static(planar):
+                        corner2 = wp.vec2(corner[0], corner[1])
+                    s = h  # positions: the cell's stream, 2 or 3 numbers an impulse
                     for m in range(count):
-                        # x - x_i, cell-relative so float32 holds far from the origin
                         if wp.static(planar):
-                            pos = wp.vec2(wp.randf(ps), wp.randf(ps))
-                            d = wp.cw_mul(frac2 - wp.vec2(offset[0], offset[1]) - pos, cell2)
+                            pos2, s = gabor_position2(s, prm.pos_scale)
+                            d = corner2 - pos2
                         else:
-                            pos = wp.vec3(wp.randf(ps), wp.randf(ps), wp.randf(ps))
-                            d = wp.cw_mul(frac - offset - pos, prm.cell)
+                            pos, s = gabor_position(s, prm.pos_scale)
+                            d = corner - pos
                         d2 = wp.dot(d, d)
                         if d2 > f.reach2:
                             continue  # outside the support's bounding sphere: no need for q
@@ -487,17 +561,17 @@ def gabor_kernel(mode: int):
                         if q > prm.q_max:
                             continue
                         if wp.static(planar):
-                            imp2 = gabor_impulse2(prm, seed, m)
+                            imp2 = gabor_impulse2(prm, h, m)
                             omega = wp.vec2(imp2[0], imp2[1])
                             phase = imp2[2]
                         else:
-                            imp = gabor_impulse3(prm, seed, m)
+                            imp = gabor_impulse3(prm, h, m)
                             omega = wp.vec3(imp[0], imp[1], imp[2])
                             phase = imp[3]
                         if wp.static(surface):
                             # tangential frequency omega^s and shifted phase phi^s (Sec. 2)
                             omega_s = wp.vec2(wp.dot(omega, t1), wp.dot(omega, t2))
-                            phase_s = phase + TWO_PI * dn * wp.dot(omega, n)
+                            phase_s = phase + dn * wp.dot(omega, n)
                             total += gabor_filtered_term(f, prm.p, j0, j1, omega_s, xs, q, phase_s)
                         else:
                             if filtered != 0:
@@ -530,27 +604,24 @@ def gabor_impulses_kernel(
     # the impulses of whole cells, for the numpy reference (tests) and for debugging
     tid = wp.tid()
     c = cells[tid]
-    seed = gabor_cell_seed(prm, c[0], c[1], c[2])
-    count = gabor_cell_count(prm, seed)
+    h = gabor_cell_hash(prm, c[0], c[1], c[2])
+    count = gabor_cell_count(prm, h)
     counts[tid] = count
-    ps = wp.rand_init(seed, -1)
+    s = h  # the same streams as the noise kernels
     for m in range(wp.min(count, capacity)):
+        corner = wp.cw_mul(wp.vec3(float(c[0]), float(c[1]), float(c[2])), prm.cell)
         if planar != 0:
-            pos2 = wp.vec2(wp.randf(ps), wp.randf(ps))
-            positions[tid, m] = wp.vec3(
-                (float(c[0]) + pos2[0]) * prm.cell[0], (float(c[1]) + pos2[1]) * prm.cell[1], 0.0
-            )
-            imp2 = gabor_impulse2(prm, seed, m)
+            pos2, s = gabor_position2(s, prm.pos_scale)
+            positions[tid, m] = wp.vec3(corner[0] + pos2[0], corner[1] + pos2[1], 0.0)
+            imp2 = gabor_impulse2(prm, h, m)
             omegas[tid, m] = wp.vec3(imp2[0], imp2[1], 0.0)
-            phases[tid, m] = imp2[2]
+            phases[tid, m] = TWO_PI * imp2[2]
         else:
-            pos = wp.vec3(wp.randf(ps), wp.randf(ps), wp.randf(ps))
-            positions[tid, m] = wp.cw_mul(
-                wp.vec3(float(c[0]), float(c[1]), float(c[2])) + pos, prm.cell
-            )
-            imp = gabor_impulse3(prm, seed, m)
+            pos, s = gabor_position(s, prm.pos_scale)
+            positions[tid, m] = corner + pos
+            imp = gabor_impulse3(prm, h, m)
             omegas[tid, m] = wp.vec3(imp[0], imp[1], imp[2])
-            phases[tid, m] = imp[3]
+            phases[tid, m] = TWO_PI * imp[3]
 
 
 # ---------------------------------------------------------------------------------------
@@ -679,6 +750,7 @@ class GaborNoise:
         cell, counts = self._cells(dim)
         prm.cell = wp.vec3(*cell)
         prm.inv_cell = wp.vec3(*(1.0 / cell))
+        prm.pos_scale = wp.vec3(*(cell / 16777216.0))
         prm.period_cells = wp.vec3i(*[int(c) for c in counts])
         prm.cell_mean = self.lam(dim) * float(np.prod(cell[:dim]))
         prm.exp_neg_mean = math.exp(-prm.cell_mean)
@@ -711,6 +783,11 @@ class GaborNoise:
         """
         pts, nrm, _, fp = check_inputs(points, normals, footprint, mode)
         dim = pts.shape[1]
+        if self.period is not None:
+            # periodic noise is evaluated at x mod period, in float64: then every tile
+            # repeats the first to one float32 rounding, not to that of a large coordinate
+            per = self.period[:dim]
+            pts = np.where(per > 0, np.mod(pts, np.where(per > 0, per, 1.0)), pts)
         dev = _runtime.resolve_device(device)
         vec = wp.vec2 if dim == 2 else wp.vec3
 
