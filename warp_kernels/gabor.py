@@ -76,6 +76,7 @@ wp.set_module_options({"enable_backward": False, "fast_math": True})
 @wp.struct
 class GaborParams:
     p: float  # 1 / (2 pi a^2): exp(-pi a^2 |x|^2) = exp(-|x|^2 / 2p)
+    inv_p: float
     frequency: float
     freq_min: float  # smallest |omega| of the spectrum
     spectrum: int  # SPECTRUM_*
@@ -138,14 +139,18 @@ def gabor_wrap(i: int, n: int) -> int:
 
 
 @wp.func
+def gabor_hash_step(h: wp.uint32, i: int, n: int) -> wp.uint32:
+    # one coordinate (wrapped to its period) into the hash
+    return gabor_mix(h ^ wp.uint32(gabor_wrap(i, n)))
+
+
+@wp.func
 def gabor_cell_hash(prm: GaborParams, i: int, j: int, k: int) -> wp.uint32:
-    # the one hash of a cell: its count and every stream of its impulses derive from it
-    i = gabor_wrap(i, prm.period_cells[0])
-    j = gabor_wrap(j, prm.period_cells[1])
-    k = gabor_wrap(k, prm.period_cells[2])
-    h = gabor_mix(wp.uint32(i) ^ wp.uint32(prm.seed))
-    h = gabor_mix(h ^ wp.uint32(j))
-    return gabor_mix(h ^ wp.uint32(k))
+    # the one hash of a cell: its count and every stream of its impulses derive from it.
+    # The kernels take the steps one loop level at a time (a row's i once, not per cell).
+    h = gabor_hash_step(wp.uint32(prm.seed), i, prm.period_cells[0])
+    h = gabor_hash_step(h, j, prm.period_cells[1])
+    return gabor_hash_step(h, k, prm.period_cells[2])
 
 
 @wp.func
@@ -513,8 +518,11 @@ def gabor_kernel(mode: int):
             values[tid] = 0.0
             return
         total = float(0.0)
+        seed = wp.uint32(prm.seed)
         for ci in range(rx[0], rx[1] + 1):
+            h_i = gabor_hash_step(seed, bi + ci, prm.period_cells[0])
             for cj in range(ry[0], ry[1] + 1):
+                h_ij = gabor_hash_step(h_i, bj + cj, prm.period_cells[1])
                 for ck in range(rz[0], rz[1] + 1):
                     offset = wp.vec3(float(ci), float(cj), float(ck))
                     # cull cells beyond the support's bounding sphere ...
@@ -525,7 +533,7 @@ def gabor_kernel(mode: int):
                         centre = wp.cw_mul(offset + wp.vec3(0.5) - frac, prm.cell)
                         if wp.abs(wp.dot(centre, plane_n)) > plane_reach:
                             continue
-                    h = gabor_cell_hash(prm, bi + ci, bj + cj, bk + ck)
+                    h = gabor_hash_step(h_ij, bk + ck, prm.period_cells[2])  # gabor_cell_hash
                     count = gabor_cell_count(prm, h)
                     # x - x_i = (frac - offset) cell - pos: cell-relative, so float32 holds
                     # far from the origin
@@ -548,16 +556,18 @@ def gabor_kernel(mode: int):
                             # Sec. 2: split x - x_i into the slice plane and the distance to it
                             dn = wp.dot(d, n)
                             xs = wp.vec2(wp.dot(d, t1), wp.dot(d, t2))
-                            q = (wp.dot(xs, xs) - gabor_footprint_form(f.g_inv, j0, j1, xs)) / prm.p
+                            q = (
+                                wp.dot(xs, xs) - gabor_footprint_form(f.g_inv, j0, j1, xs)
+                            ) * prm.inv_p
                             # slice weight w^s = exp(-pi a^2 dn^2) = exp(-dn^2 / 2p) joins it
-                            q = q + dn * dn / prm.p
+                            q = q + dn * dn * prm.inv_p
                         else:
-                            q = d2 / prm.p
+                            q = d2 * prm.inv_p
                             if filtered != 0:
                                 if wp.static(planar):
-                                    q = q - gabor_footprint_form(f.g_inv, j0, j1, d) / prm.p
+                                    q = q - gabor_footprint_form(f.g_inv, j0, j1, d) * prm.inv_p
                                 else:
-                                    q = (d2 - gabor_footprint_form(f.g_inv, j0, j1, d)) / prm.p
+                                    q = (d2 - gabor_footprint_form(f.g_inv, j0, j1, d)) * prm.inv_p
                         if q > prm.q_max:
                             continue
                         if wp.static(planar):
@@ -730,6 +740,7 @@ class GaborNoise:
         _runtime.init()
         prm = GaborParams()
         prm.p = analytic.envelope_variance(self.a)
+        prm.inv_p = 1.0 / prm.p
         prm.frequency = self.frequency
         prm.freq_min = self.frequency * (
             2.0 ** (-0.5 * self.band) if self.spectrum == "band" else 1.0
