@@ -2,9 +2,12 @@
 
 Settings follow the usual comparison point (isotropic, 16 impulses per kernel, bandwidth 1
 octave, t = 0.05). The CPU figures are wall-clock throughput of `evaluate` (numpy in, numpy
-out) using every core. On CUDA two figures: `evaluate` end to end (host copies included)
-and the kernel alone on arrays already resident on the device (timed with CUDA events,
-median of repeats). A sweep of footprint widths shows the cost of distant pixels.
+out) using every core; beside them the samples per CPU-second of the process (all its
+threads), which a shared machine disturbs far less than wall-clock time (on k idle cores
+the wall-clock rate is about k times it). On CUDA two figures: `evaluate` end to end
+(host copies included) and the kernel alone on arrays already resident on the device
+(timed with CUDA events, median of repeats). A sweep of footprint widths shows the cost
+of distant pixels.
 
     python benchmarks/bench_noise.py [--device cpu|cuda|all] [--n N] [--out results.json]
 """
@@ -47,13 +50,19 @@ def make_inputs(n: int, wavelengths: float, frequency: float, seed: int = 0):
 
 
 def time_call(fn, repeats: int) -> float:
+    return time_call_cpu(fn, repeats)[0]
+
+
+def time_call_cpu(fn, repeats: int) -> tuple[float, float]:
+    """Median wall-clock and median process CPU seconds of one call."""
     fn()  # warm
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
         times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        cpu.append(time.process_time() - start_cpu)
+    return statistics.median(times), statistics.median(cpu)
 
 
 def bench_evaluate(noise, n, device, wavelengths, repeats):
@@ -68,7 +77,7 @@ def bench_evaluate(noise, n, device, wavelengths, repeats):
             def run(pts=pts, fp=fp, nrm=nrm, mode=mode):
                 return noise.evaluate(pts, normals=nrm, footprint=fp, mode=mode, device=device)
 
-            seconds = time_call(run, repeats)
+            seconds, cpu_seconds = time_call_cpu(run, repeats)
             rows.append(
                 {
                     "device": device,
@@ -78,6 +87,7 @@ def bench_evaluate(noise, n, device, wavelengths, repeats):
                     "n": n,
                     "seconds": seconds,
                     "samples_per_s": n / seconds,
+                    "samples_per_cpu_s": n / cpu_seconds,
                 }
             )
     return rows
@@ -196,13 +206,14 @@ def main() -> None:
         rows += bench_distance(noise, n // 4, device, max(1, args.repeats // 2))
 
     print(json.dumps(info))
-    print(f"{'device':8} {'what':9} {'mode':8} {'filtered':8} {'Msamples/s':>11}")
+    print(f"{'device':8} {'what':9} {'mode':8} {'filtered':8} {'Msamples/s':>11} {'M/cpu-s':>8}")
     for r in rows:
         if r["what"] == "distance":
             continue
+        per_cpu = r.get("samples_per_cpu_s") if r["device"] == "cpu" else None
         print(
             f"{r['device']:8} {r['what']:9} {r['mode']:8} {str(r['filtered']):8} "
-            f"{r['samples_per_s'] / 1e6:11.3f}"
+            f"{r['samples_per_s'] / 1e6:11.3f} " + (f"{per_cpu / 1e6:8.3f}" if per_cpu else "")
         )
     print(f"\n{'device':8} {'footprint (wavelengths)':>24} {'Msamples/s':>11} {'std/sigma':>10}")
     for r in rows:
