@@ -78,7 +78,13 @@ def load_modules(modules: Sequence, device: str) -> None:
 
 
 def launch_points(
-    kernel, n: int, per_point: Sequence, shared: Sequence, outputs: Sequence, device: str
+    kernel,
+    n: int,
+    per_point: Sequence,
+    shared: Sequence,
+    outputs: Sequence,
+    device: str,
+    stream=None,
 ) -> None:
     """Launch `kernel` over n points: on CUDA once, on the CPU in chunks across cores.
 
@@ -86,12 +92,21 @@ def launch_points(
         placeholder for an absent input and travels unsliced.
     shared : arguments common to every point.
     outputs : per-point output arrays (sliced per chunk).
+    stream : CUDA only: launch on this stream and return at once (the caller synchronises);
+        None launches on the device's stream and waits for the kernel.
     """
     if n == 0:
         return
     if not device.startswith("cpu") or n <= CPU_CHUNK:
-        wp.launch(kernel, dim=n, inputs=[*per_point, *shared], outputs=list(outputs), device=device)
-        if not device.startswith("cpu"):
+        wp.launch(
+            kernel,
+            dim=n,
+            inputs=[*per_point, *shared],
+            outputs=list(outputs),
+            device=device,
+            stream=stream if not device.startswith("cpu") else None,
+        )
+        if not device.startswith("cpu") and stream is None:
             wp.synchronize_device(device)
         return
 

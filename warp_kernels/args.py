@@ -82,10 +82,17 @@ def check_octaves(octaves, lacunarity, gain) -> tuple[int, float, float]:
     return n, lac, g
 
 
-def check_array(name: str, value, shape_tail: tuple[int, ...], n: int | None) -> np.ndarray:
-    """A finite numeric array of shape (N, *shape_tail), N = n when n is given: float64."""
+def check_array(
+    name: str, value, shape_tail: tuple[int, ...], n: int | None, dtype=np.float64
+) -> np.ndarray:
+    """A finite numeric array of shape (N, *shape_tail), N = n when n is given, as `dtype`.
+
+    No copy when `value` already is such an array; with float32 the finiteness test is on
+    the converted values, so numbers past float32's range count as infinite.
+    """
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        with np.errstate(over="ignore"):  # past the dtype's range: inf, rejected below
+            arr = np.asarray(value, dtype=dtype)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name}: not a numeric array") from exc
     if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
@@ -98,31 +105,31 @@ def check_array(name: str, value, shape_tail: tuple[int, ...], n: int | None) ->
     return arr
 
 
-def check_inputs(points, normals, footprint, mode: str):
+def check_inputs(points, normals, footprint, mode: str, dtype=np.float64):
     """Validate a noise's `evaluate` inputs in the mode's own dimension d (2 planar, else 3).
 
-    Returns
+    Returns (as `dtype`; float32 inputs are not copied for float32)
     -------
-    points : (N, d) float64
-    normals : (N, 3) float64 in surface mode (non-zero, not normalised), else None
-    lengths : (N,) float64, the normals' lengths in surface mode, else None
-    footprint : (N, d, 2) float64, or None
+    points : (N, d)
+    normals : (N, 3) in surface mode (non-zero, not normalised), else None
+    lengths : (N,), the normals' lengths in surface mode, else None
+    footprint : (N, d, 2), or None
     """
     check_mode(mode)
     dim = 2 if mode == "planar" else 3
-    pts = check_array("points", points, (dim,), None)
+    pts = check_array("points", points, (dim,), None, dtype)
     n = pts.shape[0]
     nrm = lengths = None
     if mode == "surface":
         if normals is None:
             raise ValueError("normals: required in surface mode")
-        nrm = check_array("normals", normals, (3,), n)
+        nrm = check_array("normals", normals, (3,), n, dtype)
         lengths = np.linalg.norm(nrm, axis=1)
         if np.any(lengths < 1e-12):
             raise ValueError("normals: contains zero-length normals")
     elif normals is not None:
-        check_array("normals", normals, (3,), n)
+        check_array("normals", normals, (3,), n, dtype)
     fp = None
     if footprint is not None:
-        fp = check_array("footprint", footprint, (dim, 2), n)
+        fp = check_array("footprint", footprint, (dim, 2), n, dtype)
     return pts, nrm, lengths, fp

@@ -58,6 +58,8 @@ assert tuple(SPECTRUM_IDS) == analytic.SPECTRA
 # 0): only footprints hundreds of cells wide get there, where c is negligible for every
 # spectrum but the most degenerate (tests/test_gabor_filter.py measures it).
 MAX_BOX_CELLS = 1 << 16
+# points per chunk of evaluate() on CUDA: copies of one chunk overlap the kernel of another
+EVAL_CHUNK = 1 << 20
 TWO_PI = 2.0 * math.pi
 # the per-cell and per-impulse generator: s -> a s + c mod 2^32, and its 2- and 3-step jumps
 LCG_A = wp.constant(wp.uint32(1664525))
@@ -792,28 +794,110 @@ class GaborNoise:
         -------
         values : (N,) float32
         """
-        pts, nrm, _, fp = check_inputs(points, normals, footprint, mode)
+        # one validation pass, in float32 (what the kernels read): no float64 copies
+        pts, nrm, _, fp = check_inputs(points, normals, footprint, mode, np.float32)
         dim = pts.shape[1]
         if self.period is not None:
             # periodic noise is evaluated at x mod period, in float64: then every tile
             # repeats the first to one float32 rounding, not to that of a large coordinate
             per = self.period[:dim]
-            pts = np.where(per > 0, np.mod(pts, np.where(per > 0, per, 1.0)), pts)
+            p64 = np.asarray(points, dtype=np.float64)
+            pts = np.where(per > 0, np.mod(p64, np.where(per > 0, per, 1.0)), p64)
+        host = [np.ascontiguousarray(pts, dtype=np.float32)]
+        host.append(np.ascontiguousarray(nrm) if mode == "surface" else None)
+        # the footprint as one (N, 2, d) array: its two columns, each point's contiguous
+        host.append(None if fp is None else np.ascontiguousarray(np.swapaxes(fp, 1, 2)))
         dev = _runtime.resolve_device(device)
-        vec = wp.vec2 if dim == 2 else wp.vec3
+        if pts.shape[0] == 0:
+            return np.empty(0, dtype=np.float32)
+        if dev.startswith("cpu"):
+            return self._evaluate_resident(host, mode, dev)
+        return self._evaluate_streamed(host, mode, dev)
 
-        def put(arr):
-            return wp.array(np.ascontiguousarray(arr, dtype=np.float32), dtype=vec, device=dev)
+    @staticmethod
+    def _launch_inputs(arrays, m: int) -> dict:
+        """launch() keyword arguments from Warp arrays [points, normals, footprint (N, 2)]:
+        their first m rows; the footprint's columns are strided views of its one array."""
+        pts, nrm, fp = arrays
+        kw = {"points": pts[:m]}
+        if nrm is not None:
+            kw["normals"] = nrm[:m]
+        if fp is not None:
+            kw["footprint_u"], kw["footprint_v"] = fp[:m, 0], fp[:m, 1]
+        return kw
 
-        values = self.launch(
-            put(pts),
-            normals=put(nrm) if mode == "surface" else None,
-            footprint_u=put(fp[:, :, 0]) if fp is not None else None,
-            footprint_v=put(fp[:, :, 1]) if fp is not None else None,
-            mode=mode,
-            device=dev,
-        )
-        return values.numpy()
+    @staticmethod
+    def _vector_types(mode: str) -> list:
+        vec = wp.vec2 if mode == "planar" else wp.vec3
+        return [vec, wp.vec3, vec]  # points, normals, footprint columns
+
+    def _evaluate_resident(self, host, mode: str, device: str) -> np.ndarray:
+        """One launch on Warp arrays that alias the host's (the CPU's memory is the device's)."""
+        n = host[0].shape[0]
+        arrays = [
+            None if a is None else wp.array(a, dtype=t, device=device, copy=False)
+            for a, t in zip(host, self._vector_types(mode), strict=True)
+        ]
+        values = np.empty(n, dtype=np.float32)
+        out = wp.array(values, dtype=wp.float32, device=device, copy=False)
+        self.launch(**self._launch_inputs(arrays, n), values=out, mode=mode, device=device)
+        return values
+
+    def _evaluate_streamed(self, host, mode: str, device: str, chunk: int = EVAL_CHUNK):
+        """Chunks through two lanes, each with its own stream, pinned staging buffers and
+        device buffers, so that one lane's copies overlap the other's kernel. Runs on the
+        CPU too (no streams or pinned memory; staging and device buffers are the same), where
+        tests hold it to the resident path."""
+        n = host[0].shape[0]
+        values = np.empty(n, dtype=np.float32)
+        if n == 0:
+            return values
+        cuda = not device.startswith("cpu")
+        size = min(chunk, n)
+        shapes = [(size,), (size,), (size, 2)]
+        lanes = []
+        for _ in range(2 if n > size else 1):
+            staged = [
+                None if a is None else wp.empty(shape, dtype=t, device="cpu", pinned=cuda)
+                for a, t, shape in zip(host, self._vector_types(mode), shapes, strict=True)
+            ]
+            on_device = staged
+            if cuda:
+                on_device = [None if a is None else wp.empty_like(a, device=device) for a in staged]
+            out_host = wp.empty(size, dtype=wp.float32, device="cpu", pinned=cuda)
+            out = out_host if not cuda else wp.empty(size, dtype=wp.float32, device=device)
+            stream = wp.Stream(device) if cuda else None
+            lanes.append([stream, staged, on_device, out_host, out, None])
+
+        def finish(lane):
+            stream, _, _, out_host, _, pending = lane
+            if pending is None:
+                return
+            if stream is not None:
+                wp.synchronize_stream(stream)
+            start, stop = pending
+            values[start:stop] = out_host.numpy()[: stop - start]
+            lane[5] = None
+
+        for k, start in enumerate(range(0, n, size)):
+            lane = lanes[k % len(lanes)]
+            finish(lane)  # its buffers are free again
+            stream, staged, on_device, out_host, out, _ = lane
+            stop = min(n, start + size)
+            m = stop - start
+            for a, buf, dev_buf in zip(host, staged, on_device, strict=True):
+                if a is not None:
+                    buf.numpy()[:m] = a[start:stop]
+                    if cuda:
+                        wp.copy(dev_buf, buf, stream=stream)
+            kw = self._launch_inputs(on_device, m)
+            self.launch(**kw, values=out[:m], mode=mode, device=device, stream=stream)
+            if cuda:
+                wp.copy(out_host, out, stream=stream)
+            lane[5] = (start, stop)
+        for lane in lanes:
+            finish(lane)
+        return values
 
     def launch(
         self,
@@ -824,6 +908,7 @@ class GaborNoise:
         mode="solid",
         values=None,
         device=None,
+        stream=None,
     ):
         """Evaluate on Warp arrays already on `device`, with no host round trip.
 
@@ -836,6 +921,7 @@ class GaborNoise:
         normals : wp.array of vec3, surface mode only
         footprint_u, footprint_v : wp.array of vec3 (vec2), the footprint's columns, or None
         values : wp.array of float32 (N,) to write into, or None to allocate one
+        stream : CUDA stream to launch on without waiting (the caller synchronises)
 
         Returns
         -------
@@ -862,7 +948,7 @@ class GaborNoise:
         kernel = GABOR_KERNELS[MODES.index(mode)]
         per_point = [points, normals, footprint_u, footprint_v]
         shared = [filtered, self.params(dim), float(MAX_BOX_CELLS)]
-        _runtime.launch_points(kernel, n, per_point, shared, [values], dev)
+        _runtime.launch_points(kernel, n, per_point, shared, [values], dev, stream)
         return values
 
     def impulses_in_cells(self, cells, dim: int = 3, capacity: int = 128, device="cpu"):
