@@ -863,7 +863,10 @@ class GaborNoise:
             ]
             on_device = staged
             if cuda:
-                on_device = [None if a is None else wp.empty_like(a, device=device) for a in staged]
+                on_device = [
+                    None if a is None else wp.empty_like(a, device=device, pinned=False)
+                    for a in staged
+                ]
             out_host = wp.empty(size, dtype=wp.float32, device="cpu", pinned=cuda)
             out = out_host if not cuda else wp.empty(size, dtype=wp.float32, device=device)
             stream = wp.Stream(device) if cuda else None
