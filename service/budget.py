@@ -112,11 +112,36 @@ class Stoppable:
         self._chunk = MIN_CHUNK  # grows once the cost per point is known
         self._max_chunk = max_chunk
 
-    def __getattr__(self, name):
-        return getattr(self._noise, name)
+    # every method of `warp_kernels.noise.Noise` written out: a runtime-checkable protocol
+    # looks methods up statically on Python 3.12+, where __getattr__ would not count
+
+    def launch(
+        self,
+        points,
+        normals=None,
+        footprint_u=None,
+        footprint_v=None,
+        mode="solid",
+        values=None,
+        device=None,
+    ):
+        """Renders launch once per tile pass on device arrays; they stop between passes."""
+        if self._should_stop():
+            raise Cancelled()
+        return self._noise.launch(points, normals, footprint_u, footprint_v, mode, values, device)
 
     def variance(self, mode: str, truncated: bool = False) -> float:
         return self._noise.variance(mode, truncated=truncated)
+
+    def has_spectrum(self) -> bool:
+        return self._noise.has_spectrum()
+
+    def power_spectrum(self, xi):
+        return self._noise.power_spectrum(xi)
+
+    @property
+    def filter(self) -> bool:
+        return self._noise.filter
 
     def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None):
         n = len(points)

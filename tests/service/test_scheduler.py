@@ -129,3 +129,23 @@ def test_shutdown_tells_running_work_to_stop():
         assert await running == "stopped"
 
     asyncio.run(scenario())
+
+
+def test_the_stoppable_noise_of_renders_and_bakes_is_a_noise_on_every_python():
+    """Renders and bakes refuse objects that are not `warp_kernels.noise.Noise`; Python 3.12+
+    checks the protocol's methods statically (no __getattr__), so each must be written out."""
+    import inspect
+
+    from service.budget import Stoppable
+    from warp_kernels.noise import Noise, check_noise
+
+    stoppable = Stoppable(noise_build.build(NoiseParams(), 3), lambda: False, 1024)
+    for name in ("evaluate", "launch", "variance", "has_spectrum", "power_spectrum"):
+        assert callable(inspect.getattr_static(stoppable, name)), name
+    check_noise(stoppable)
+    assert isinstance(stoppable, Noise)
+    p = rng_points(64, 3)
+    np.testing.assert_array_equal(
+        stoppable.evaluate(p, mode="solid", device="cpu"),
+        noise_build.build(NoiseParams(), 3).evaluate(p, mode="solid", device="cpu"),
+    )
