@@ -189,3 +189,29 @@ def test_bad_bake_arguments_name_the_field(kwargs, field):
     v, f, _ = quad()
     with pytest.raises(ValueError, match=f"^{field}"):
         bake.bake(v, f, GaborNoise(), **{"resolution": 8, "device": DEV, **kwargs})
+
+
+def test_an_unwrap_stops_when_its_checkpoint_raises():
+    """xatlas runs in a child process that a cancelled bake must not wait for: the
+    checkpoint's exception kills the child and reaches the caller within a poll or two."""
+    import time
+
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(5)  # seconds of xatlas work
+
+    class Stop(Exception):
+        pass
+
+    calls = []
+
+    def checkpoint():
+        calls.append(time.perf_counter())
+        if len(calls) >= 2:
+            raise Stop()
+
+    t0 = time.perf_counter()
+    with pytest.raises(Stop):
+        bake.unwrap(mesh.vertices, mesh.faces, 256, 2, checkpoint=checkpoint)
+    assert len(calls) == 2
+    assert calls[0] - t0 < 10 * bake.CHILD_POLL_S + 1.0  # polled while the child worked

@@ -25,6 +25,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +42,7 @@ wp.set_module_options({"enable_backward": False})
 MODES = ("solid", "surface")
 MAX_RESOLUTION = 8192
 MAX_PADDING = 64
+CHILD_POLL_S = 0.05  # how often a waiting unwrap asks its caller whether to go on
 TEXEL_SIGMA = 0.5  # the Gaussian texel filter, in texels
 
 
@@ -255,27 +257,49 @@ np.savez(sys.argv[2], vmap=vmap, faces=faces, uvs=uvs)
 """
 
 
-def unwrap(vertices, faces, resolution: int = 1024, padding: int = 4, timeout: float | None = None):
+def unwrap(
+    vertices,
+    faces,
+    resolution: int = 1024,
+    padding: int = 4,
+    timeout: float | None = None,
+    checkpoint: Callable[[], None] | None = None,
+):
     """xatlas charts and packing: (vertex_map (V',), faces (F', 3) int32, uvs (V', 2)).
 
     Charts are packed for a `resolution`-texel atlas with `padding` texels between them, so
     that dilation has room to work before two charts meet. xatlas runs in a child process;
     a crash or a failure there raises ValueError("mesh: ..."), `timeout` seconds
-    TimeoutError.
+    TimeoutError. `checkpoint` is called every CHILD_POLL_S seconds while the child works:
+    whatever it raises (a cancelled request) kills the child and propagates, so a caller
+    can stop an unwrap that takes minutes.
     """
     v = np.ascontiguousarray(vertices, dtype=np.float32)
     f = np.ascontiguousarray(faces, dtype=np.uint32)
     with tempfile.TemporaryDirectory(prefix="gabortex-xatlas-") as tmp:
         src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
         np.savez(src, vertices=v, faces=f, resolution=resolution, padding=padding)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", _XATLAS_CHILD, src, dst],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        deadline = None if timeout is None else time.monotonic() + timeout
         try:
-            proc = subprocess.run(
-                [sys.executable, "-c", _XATLAS_CHILD, src, dst],
-                capture_output=True,
-                timeout=timeout,
-            )
-        except subprocess.TimeoutExpired as exc:
-            raise TimeoutError(f"xatlas did not finish within {timeout} s") from exc
+            while True:
+                try:
+                    proc.wait(CHILD_POLL_S)
+                    break
+                except subprocess.TimeoutExpired:
+                    pass
+                if deadline is not None and time.monotonic() > deadline:
+                    raise TimeoutError(f"xatlas did not finish within {timeout} s")
+                if checkpoint is not None:
+                    checkpoint()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
         if proc.returncode != 0 or not os.path.exists(dst):
             how = (
                 f"crashed (signal {-proc.returncode})"
@@ -303,6 +327,7 @@ def bake(
     filtered: bool = True,
     device=None,
     unwrap_timeout: float | None = None,
+    checkpoint: Callable[[], None] | None = None,
 ) -> BakeResult:
     """Bake noise into a (resolution x resolution) texture in the mesh's UV space.
 
@@ -318,6 +343,8 @@ def bake(
     padding : rounds of dilation past the chart borders (texels)
     filtered : False bakes the unfiltered noise
     unwrap_timeout : seconds xatlas may take (None: no limit); past it TimeoutError
+    checkpoint : called while xatlas works and between the bake's stages; raise from it to
+        stop the bake (the service's cancellation and time limit)
 
     Returns
     -------
@@ -335,10 +362,12 @@ def bake(
 
     vmap = np.arange(len(v), dtype=np.int64)
     if uv is None:
-        vmap, f, uv = unwrap(v, f, res, max(1, pad), unwrap_timeout)
+        vmap, f, uv = unwrap(v, f, res, max(1, pad), unwrap_timeout, checkpoint)
         v = v[vmap]
         nrm = nrm[vmap] if nrm is not None else None
     timings["unwrap"] = time.perf_counter() - t_start
+    if checkpoint is not None:
+        checkpoint()
 
     t0 = time.perf_counter()
     w_vertices = wp.array(v.astype(np.float32), dtype=wp.vec3, device=dev)

@@ -62,6 +62,10 @@ async def bake_texture(request: Request) -> Response:
     unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
 
     def work(should_stop, progress) -> Outcome:
+        def stop_point() -> None:  # xatlas and the bake's stages stop here when cancelled
+            if should_stop():
+                raise evaluate.Cancelled()
+
         progress(0, 1)
         try:
             result = baking.bake(
@@ -76,6 +80,7 @@ async def bake_texture(request: Request) -> Response:
                 filtered=noise.filter,
                 device=st.device,
                 unwrap_timeout=unwrap_timeout,
+                checkpoint=stop_point,
             )
         except TimeoutError as exc:
             raise Problem(503, f"mesh: {exc}; upload a mesh with UVs", kind="timeout") from exc

@@ -127,9 +127,9 @@ def test_a_cancelled_job_frees_the_worker_within_a_second(tight, route, params):
     with Probe(tight, case) as probe:
         with httpx.Client(base_url=tight.url, timeout=120, headers=headers) as c:
             job = _job(c, route, params)
-            # a bake unwraps and rasterizes (core kernels, not interruptible) before its
-            # noise: cancel once it is well into the noise, which is what the promise covers
-            _wait_running(c, job, 1.5 if route == "/v1/bake" else 0.5)
+            # wherever the cancel lands (a bake's xatlas child, its stages or its noise
+            # chunks, a render's tile passes), the worker must be free within the second
+            _wait_running(c, job, 0.5)
             t0 = time.perf_counter()
             r = c.delete(f"/v1/jobs/{job}")
             assert r.status_code == 200 and r.json()["state"] == "cancelled"
