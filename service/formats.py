@@ -1,9 +1,10 @@
-"""Wire formats: .npy arrays, meshes (trimesh) and images (OpenImageIO).
+"""Wire formats: .npy arrays, meshes (`service.meshio`) and images (OpenImageIO).
 
 Arrays travel as .npy in both directions without Python lists: a multipart upload is read
 by `np.load` straight from its spooled file, a response is the .npy header plus the raw
 buffer. Meshes are parsed from memory with an allowlisted `file_type` (never the client's
-file name). OpenImageIO's Python API writes files, so images go through a temp file.
+file name) by `service.meshio`. OpenImageIO's Python API writes files, so images go
+through a temp file.
 """
 
 from __future__ import annotations
@@ -15,12 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import meshio
 from .problems import Problem
 
 NPY = "application/x-npy"
 PLY = "application/x-ply"
 GLB = "model/gltf-binary"
-MESH_FORMATS = ("obj", "ply", "stl", "off", "glb")
+MESH_FORMATS = meshio.MESH_FORMATS
 IMAGE_TYPES = {"png": "image/png", "exr": "image/x-exr", "tiff": "image/tiff"}
 
 
@@ -72,76 +74,44 @@ def mesh_format(filename: str | None, override: str | None) -> str:
 
 @dataclass
 class UploadedMesh:
-    """A parsed upload: vertices (V, 3) float64, normals (V, 3) or None (area-weighted, from
-    the faces), faces (F, 3) int or None (a point cloud), uvs (V, 2) float64 or None."""
+    """A parsed upload as the ray caster and the baker take it (`meshio.Scene.render_mesh`):
+    vertices (S, 3) float64 world space, normals (S, 3), faces (F, 3) int or None (a point
+    cloud), uvs (S, 2) float64 or None; `scene` the file as read (file vertices, objects,
+    up axis, changes) and `vertex` (S,) the file vertex of each row."""
 
     vertices: np.ndarray
     normals: np.ndarray | None
     faces: np.ndarray | None
     uvs: np.ndarray | None
+    scene: meshio.Scene | None = None
+    vertex: np.ndarray | None = None
 
 
-def load_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int):
-    """(vertices (V, 3) float64, normals (V, 3) or None, faces (F, 3) int or None).
-
-    Counts are checked (413) before any per-vertex work.
-    """
-    mesh = read_mesh(data, fmt, max_vertices, max_faces)
-    return mesh.vertices, mesh.normals, mesh.faces
-
-
-def read_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int) -> UploadedMesh:
-    """The upload as an `UploadedMesh`, texture coordinates included when the file has them.
+def load_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int, up: str | None = None):
+    """(scene, vertices (V, 3) float64, normals (V, 3) or None, faces (F, 3) int or None)
+    at the file's own vertices, in the file's order (see `meshio`).
 
     Counts are checked (413) before any per-vertex work.
     """
-    import trimesh
-
-    if not data:
-        raise Problem(422, "mesh: empty upload", field="mesh")
-    try:
-        loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False)
-        if isinstance(loaded, trimesh.Scene):
-            geoms = list(loaded.dump()) if loaded.geometry else []
-            meshes = [g for g in geoms if isinstance(g, trimesh.Trimesh)]
-            if meshes:
-                loaded = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
-            elif geoms:
-                loaded = geoms[0]
-            else:
-                raise ValueError("no geometry in the file")
-    except Problem:
-        raise
-    except Exception as exc:
-        raise Problem(422, f"mesh: could not read the {fmt} file ({exc})", field="mesh") from exc
-    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
-        raise Problem(422, "mesh: the file holds no vertices", field="mesh")
-    if len(vertices) > max_vertices:
-        raise Problem(
-            413,
-            f"mesh: {len(vertices)} vertices, more than the limit of {max_vertices}",
-            field="mesh",
-        )
-    if not np.all(np.isfinite(vertices)):
-        raise Problem(422, "mesh: vertices contain NaN or infinite values", field="mesh")
+    scene = meshio.read_mesh(data, fmt, max_vertices, max_faces, up)
     faces = None
-    normals = None
-    uvs = None
-    if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
-        faces = np.asarray(loaded.faces)
-        if len(faces) > max_faces:
-            raise Problem(
-                413, f"mesh: {len(faces)} faces, more than the limit of {max_faces}", field="mesh"
-            )
-        if faces.min() < 0 or faces.max() >= len(vertices):
-            raise Problem(422, "mesh: face indices out of range", field="mesh")
-        normals = vertex_normals(vertices, faces)
-        visual = getattr(loaded, "visual", None)
-        uv = getattr(visual, "uv", None) if getattr(visual, "kind", None) == "texture" else None
-        if uv is not None and np.shape(uv) == (len(vertices), 2) and np.isfinite(uv).all():
-            uvs = np.asarray(uv, dtype=np.float64)
-    return UploadedMesh(vertices, normals, faces, uvs)
+    if scene.has_faces:
+        faces = np.concatenate([o.vertex[o.triangles] for o in scene.objects if len(o.triangles)])
+    return scene, scene.points, scene.point_normals(), faces
+
+
+def read_mesh(
+    data: bytes, fmt: str, max_vertices: int, max_faces: int, up: str | None = None
+) -> UploadedMesh:
+    """The upload as an `UploadedMesh` (split vertices for rendering and baking).
+
+    Counts are checked (413) before any per-vertex work.
+    """
+    scene = meshio.read_mesh(data, fmt, max_vertices, max_faces, up)
+    if not scene.has_faces:
+        return UploadedMesh(scene.points, None, None, None, scene, np.arange(len(scene.points)))
+    vertices, faces, normals, uvs, vertex = scene.render_mesh()
+    return UploadedMesh(vertices, normals, faces, uvs, scene, vertex)
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -194,48 +164,14 @@ def grey(values: np.ndarray, sigma: float) -> np.ndarray:
     return np.clip(0.5 + values.astype(np.float64) / (6.0 * sigma), 0.0, 1.0)
 
 
-def ply_bytes(vertices, faces, values, sigma: float) -> bytes:
-    """Binary PLY: x y z, red green blue alpha (grey map), `noise` (float), faces if any."""
-    n = len(vertices)
-    g = np.round(grey(values, sigma) * 255).astype(np.uint8)
-    vdt = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    vdt += [(c, "u1") for c in ("red", "green", "blue", "alpha")] + [("noise", "<f4")]
-    vert = np.empty(n, dtype=vdt)
-    vert["x"], vert["y"], vert["z"] = vertices[:, 0], vertices[:, 1], vertices[:, 2]
-    vert["red"] = vert["green"] = vert["blue"] = g
-    vert["alpha"] = 255
-    vert["noise"] = values
-    header = [
-        "ply",
-        "format binary_little_endian 1.0",
-        "comment gabortex noise values per vertex",
-        f"element vertex {n}",
-        *[f"property {'float' if t == '<f4' else 'uchar'} {name}" for name, t in vdt],
-    ]
-    body = [vert.tobytes()]
-    if faces is not None and len(faces):
-        header += [f"element face {len(faces)}", "property list uchar int vertex_indices"]
-        fdt = np.dtype([("n", "u1"), ("v", "<i4", (3,))])
-        face = np.empty(len(faces), dtype=fdt)
-        face["n"] = 3
-        face["v"] = faces
-        body.append(face.tobytes())
-    header.append("end_header")
-    return ("\n".join(header) + "\n").encode() + b"".join(body)
+def ply_bytes(scene: meshio.Scene, values, sigma: float) -> tuple[bytes, list[str]]:
+    """Binary PLY of the file vertices with values (see `meshio.writers.ply_bytes`)."""
+    return meshio.ply_bytes(scene, np.asarray(values), sigma)
 
 
-def glb_bytes(vertices, faces, values, sigma: float) -> bytes:
-    """GLB: the mesh (or points) with COLOR_0 (grey map) and a `_NOISE` float attribute."""
-    import trimesh
-
-    g = np.round(grey(values, sigma) * 255).astype(np.uint8)
-    colors = np.column_stack([g, g, g, np.full_like(g, 255)])
-    if faces is not None and len(faces):
-        geom = trimesh.Trimesh(vertices, faces, process=False, vertex_colors=colors)
-        geom.vertex_attributes["_NOISE"] = values.astype(np.float32)
-    else:
-        geom = trimesh.PointCloud(vertices, colors=colors)
-    return trimesh.Scene(geom).export(file_type="glb")
+def glb_bytes(scene: meshio.Scene, values, sigma: float) -> tuple[bytes, list[str]]:
+    """GLB of the scene with COLOR_0 (linear grey) and `_NOISE` (`meshio.glb_bytes`)."""
+    return meshio.glb_bytes(scene, np.asarray(values), sigma)
 
 
 # -- images ----------------------------------------------------------------------------------
@@ -344,22 +280,3 @@ def render_bytes(result, fmt: str, quality: int = 90) -> bytes:
     ]
     data = np.concatenate([np.asarray(p, dtype=np.float32) for p in planes], axis=2)
     return encode(data, "exr", oiio.FLOAT, EXR_RENDER_CHANNELS)
-
-
-def textured_glb_bytes(vertices, faces, uvs, image: np.ndarray, normals=None) -> bytes:
-    """GLB of a mesh whose PBR base colour is `image` (H, W, 3) uint8 over `uvs` (V, 2).
-
-    Row 0 of the image is its top (v = 1 in trimesh's OpenGL-style uvs; the exporter flips
-    v into glTF's top-left convention).
-    """
-    import trimesh
-    from PIL import Image
-
-    material = trimesh.visual.material.PBRMaterial(
-        baseColorTexture=Image.fromarray(np.ascontiguousarray(image), mode="RGB"),
-        metallicFactor=0.0,
-        roughnessFactor=0.8,
-    )
-    visual = trimesh.visual.TextureVisuals(uv=np.asarray(uvs, dtype=np.float64), material=material)
-    mesh = trimesh.Trimesh(vertices, faces, vertex_normals=normals, visual=visual, process=False)
-    return trimesh.Scene(mesh).export(file_type="glb")

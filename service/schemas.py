@@ -15,6 +15,14 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_valida
 Finite = ConfigDict(extra="forbid", allow_inf_nan=False)
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Mode = Literal["solid", "surface", "planar"]
+# the mesh file's up axis; None: the format's convention (glTF/GLB, OBJ, OFF +y; PLY, STL +z)
+Up = Literal["+x", "-x", "+y", "-y", "+z", "-z"] | None
+UP_FIELD = (
+    "The mesh file's up axis; default the format's convention: +y for glTF, GLB, OBJ and "
+    "OFF, +z for PLY and STL (what Blender's exporters write). It orients the automatic "
+    "camera and the default light, and mesh answers are written in their format's own "
+    "convention (GLB +y, PLY +z)."
+)
 
 
 def _positive_numbers(lengths: tuple[int, ...], zero_ok: bool = False):
@@ -165,6 +173,7 @@ class MeshParams(BaseModel):
     noise: NoiseParams = Field(default_factory=NoiseParams)
     mode: Literal["solid", "surface"] = "surface"
     footprint: Annotated[float, Field(gt=0.0, le=1.0e6)] | Literal["edges"] | None = None
+    up: Up = Field(None, description=UP_FIELD)
 
 
 class TextureRequest(BaseModel):
@@ -230,14 +239,18 @@ RGB = Annotated[list[Annotated[float, Field(ge=0.0, le=1.0e3)]], Field(min_lengt
 
 class CameraParams(BaseModel):
     """A pinhole camera. Leave `position` out to frame the mesh automatically from a
-    three-quarter view (30 degrees above, 45 degrees around +y) at this size and field of
-    view; give `position` alone to look at the mesh's bounding-box centre."""
+    three-quarter view (30 degrees above, 45 degrees around the mesh's up axis) at this
+    size and field of view; give `position` alone to look at the mesh's bounding-box
+    centre. `up` left out is the mesh's up axis (the `up` parameter or the format's)."""
 
     model_config = Finite
 
     position: Vec3 | None = Field(None, description="Eye, world space.")
     look_at: Vec3 | None = Field(None, description="Target; needs position.")
-    up: Vec3 = Field([0.0, 1.0, 0.0], description="Up hint, not parallel to the view axis.")
+    up: Vec3 = Field(
+        [0.0, 1.0, 0.0],
+        description="Up hint, not parallel to the view axis; left out: the mesh's up axis.",
+    )
     fov_deg: float = Field(40.0, gt=0.0, le=179.0, description="Vertical field of view.")
     width: int = Field(512, ge=1, le=16384)
     height: int = Field(512, ge=1, le=16384)
@@ -327,6 +340,7 @@ class RenderParams(BaseModel):
     background: RGB = [1.0, 1.0, 1.0]
     format: Literal["png", "jpeg", "exr", "tiff"] = "png"
     quality: int = Field(90, ge=1, le=100, description="JPEG quality.")
+    up: Up = Field(None, description=UP_FIELD)
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 
 
@@ -350,6 +364,7 @@ class BakeParams(BaseModel):
     padding: int = Field(4, ge=0, le=64, description="Texels of dilation past the charts.")
     format: Literal["png", "exr", "tiff", "glb"] = "png"
     bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
+    up: Up = Field(None, description=UP_FIELD)
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 
 

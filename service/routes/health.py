@@ -6,7 +6,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from .. import __version__, evaluate
+from .. import __version__, evaluate, formats
 from ..problems import problem_response
 from ..schemas import BAKE_FORMATS, RENDER_FORMATS
 from ._common import state
@@ -54,7 +54,7 @@ async def get_info(request: Request) -> dict:
         "limits": {**st.settings.limits(), "chunk_points": st.chunk},
         "noise_types": evaluate.available_types(),
         "modes": ["planar", "solid", "surface"],
-        "mesh_formats": ["obj", "ply", "stl", "off", "glb"],
+        "mesh_formats": list(formats.MESH_FORMATS),
         "image_formats": ["png", "exr", "tiff"],
         "render_formats": list(RENDER_FORMATS),
         "render_modes": ["surface", "solid", "uv"],

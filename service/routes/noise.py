@@ -9,7 +9,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import Response
 from starlette.datastructures import UploadFile
 
-from .. import evaluate, formats
+from .. import evaluate, formats, meshio
 from ..problems import Problem
 from ..schemas import MeshParams, PointsParams, PointsRequest, ValuesResponse
 from ._common import (
@@ -73,7 +73,7 @@ _MESH_BODY = {
                     "mesh": {
                         "type": "string",
                         "format": "binary",
-                        "description": "OBJ, PLY, STL, OFF or GLB.",
+                        "description": "OBJ, PLY, STL, OFF, GLB or glTF (embedded buffers).",
                     },
                     "params": {"type": "string", "description": "MeshParams as JSON."},
                     "format": {
@@ -211,8 +211,8 @@ async def evaluate_mesh(request: Request) -> Response:
     noise = evaluate.build(
         params.noise, 3, max_octaves=st.settings.max_octaves, max_impulses=st.settings.max_impulses
     )
-    vertices, normals, faces = await asyncio.to_thread(
-        formats.load_mesh, data, fmt, st.settings.max_vertices, st.settings.max_faces
+    scene, vertices, normals, faces = await asyncio.to_thread(
+        formats.load_mesh, data, fmt, st.settings.max_vertices, st.settings.max_faces, params.up
     )
     if params.mode == "surface" and normals is None:
         raise Problem(
@@ -251,12 +251,14 @@ async def evaluate_mesh(request: Request) -> Response:
     accept = request.headers.get("accept")
     if formats.wants(accept, formats.PLY) or formats.wants(accept, formats.GLB):
         sigma = _sigma(noise, params.mode, values)
-        if formats.wants(accept, formats.PLY):
-            body = await asyncio.to_thread(formats.ply_bytes, vertices, faces, values, sigma)
-            return Response(body, media_type=formats.PLY)
-        body = await asyncio.to_thread(formats.glb_bytes, vertices, faces, values, sigma)
-        return Response(body, media_type=formats.GLB)
-    return await values_response(values, accept)
+        ply = formats.wants(accept, formats.PLY)
+        encoder = formats.ply_bytes if ply else formats.glb_bytes
+        body, written = await asyncio.to_thread(encoder, scene, values, sigma)
+        headers = meshio.changes_header(scene, written)
+        return Response(body, media_type=formats.PLY if ply else formats.GLB, headers=headers)
+    response = await values_response(values, accept)
+    response.headers.update(meshio.changes_header(scene))
+    return response
 
 
 def _sigma(noise, mode: str, values: np.ndarray) -> float:

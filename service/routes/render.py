@@ -5,16 +5,17 @@ from __future__ import annotations
 import asyncio
 import time
 
+import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
 from warp_kernels import raycast
-from warp_kernels.camera import Camera, frame_mesh
+from warp_kernels.camera import THREE_QUARTER, Camera, frame_mesh
 
-from .. import evaluate, formats
+from .. import evaluate, formats, meshio
 from ..jobs import Outcome
 from ..problems import Problem
-from ..schemas import RENDER_FORMATS, CameraParams, JobStatus, RenderParams
+from ..schemas import RENDER_FORMATS, CameraParams, JobStatus, LightParams, RenderParams
 from ._common import check_count, mesh_upload, schema_ref, state
 from .jobs import TIMINGS_HEADER, run_or_start
 
@@ -34,7 +35,7 @@ def mesh_body(params_model, what: str) -> dict:
                             "mesh": {
                                 "type": "string",
                                 "format": "binary",
-                                "description": "OBJ, PLY, STL, OFF or GLB.",
+                                "description": "OBJ, PLY, STL, OFF, GLB or glTF.",
                             },
                             "params": {
                                 **schema_ref(params_model),
@@ -63,17 +64,29 @@ def job_response() -> dict:
     }
 
 
-def make_camera(cam: CameraParams, vertices) -> Camera:
-    """The request's camera; without a position the mesh is framed from a three-quarter view.
+def make_camera(cam: CameraParams, vertices, up_axis: str = "+y") -> Camera:
+    """The request's camera; without a position the mesh is framed from a three-quarter view
+    about the mesh's `up_axis` (which is also the camera's up unless the request gives one).
 
     A degenerate camera raises ValueError("camera.<field>: ..."), a 422 naming the field.
     """
+    turn = meshio.rotation_between_up("+y", up_axis)
+    up = cam.up if "up" in cam.model_fields_set else (turn @ [0.0, 1.0, 0.0]).tolist()
     if cam.position is None:
-        return frame_mesh(vertices, cam.width, cam.height, cam.fov_deg, up=cam.up)
+        view = tuple(turn @ np.asarray(THREE_QUARTER))
+        return frame_mesh(vertices, cam.width, cam.height, cam.fov_deg, view=view, up=up)
     look_at = cam.look_at
     if look_at is None:
         look_at = (0.5 * (vertices.min(axis=0) + vertices.max(axis=0))).tolist()
-    return Camera(cam.position, look_at, cam.up, cam.fov_deg, cam.width, cam.height)
+    return Camera(cam.position, look_at, up, cam.fov_deg, cam.width, cam.height)
+
+
+def make_light(light: LightParams, up_axis: str = "+y") -> raycast.Light:
+    """The request's light; its default direction (given for +y up) turns with the mesh."""
+    direction = np.asarray(light.direction, dtype=np.float64)
+    if "direction" not in light.model_fields_set:
+        direction = meshio.rotation_between_up("+y", up_axis) @ direction
+    return raycast.Light(tuple(direction.tolist()), light.intensity, light.ambient)
 
 
 def checked_mesh(mesh: formats.UploadedMesh):
@@ -112,22 +125,23 @@ async def render_mesh(request: Request) -> Response:
     params, fmt, data = await mesh_upload(request, RenderParams, RENDER_FORMATS)
     noise = evaluate.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     t0 = time.perf_counter()
-    mesh = await asyncio.to_thread(formats.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
+    mesh = await asyncio.to_thread(
+        formats.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up
+    )
     vertices, faces, normals, uvs = checked_mesh(mesh)
     decode = time.perf_counter() - t0
     if params.mode == "uv" and uvs is None:
         raise Problem(422, "mode: uv needs a mesh with texture coordinates", field="mode")
+    up_axis = mesh.scene.up
     cam = params.camera
     check_count(cam.width * cam.height, cfg.max_image_pixels, "camera.width", "pixels")
     samples = cam.width * cam.height * params.spp
     check_count(samples, cfg.max_render_samples, "spp", "samples (pixels x spp)")
-    camera = make_camera(cam, vertices)
+    camera = make_camera(cam, vertices, up_axis)
     colormap = raycast.Colormap(
         tuple((s.x, tuple(s.color)) for s in params.colormap.stops), params.colormap.scale
     )
-    light = raycast.Light(
-        tuple(params.light.direction), params.light.intensity, params.light.ambient
-    )
+    light = make_light(params.light, up_axis)
     tile = cfg.tile_for(st.device)
 
     def work(should_stop, progress) -> Outcome:
@@ -157,5 +171,6 @@ async def render_mesh(request: Request) -> Response:
     rows = pixels if tile is None else max(cam.width, tile // cam.width * cam.width)
     tiles = -(-pixels // rows) * params.spp  # render_mesh's whole-row tiles, per sample
     response = await run_or_start(request, "render", work, as_job, {"decode": decode}, tiles)
+    response.headers.update(meshio.changes_header(mesh.scene))
     st.metrics.samples.labels("render").inc(samples)
     return response

@@ -59,13 +59,19 @@ def test_solid_values_at_vertices_equal_point_values(client, mesh, fmt):
 
 
 def test_stl_triangle_soup(client, mesh):
-    """STL repeats each vertex per face: values still equal the point values there."""
+    """STL repeats each vertex per face: the service welds equal positions, one value per
+    position in order of first appearance, equal to the point values there."""
     r = post_mesh(client, mesh_bytes(mesh, "stl"), "sphere.stl", {"noise": NOISE, "mode": "solid"})
     assert r.status_code == 200, r.text
+    assert "welded" in r.headers["x-gabortex-mesh-changes"]
     got = from_npy(r.content)
-    soup = mesh.vertices[mesh.faces].reshape(-1, 3)
-    assert got.shape == (len(soup),)
-    np.testing.assert_allclose(got, point_values(client, soup), rtol=1e-5, atol=1e-5)
+    soup = np.float32(mesh.vertices[mesh.faces].reshape(-1, 3))  # STL stores float32
+    first = {}
+    for p in map(tuple, soup):
+        first.setdefault(p, len(first))
+    welded = np.array(list(first), dtype=np.float64)
+    assert got.shape == (len(mesh.vertices),) == (len(welded),)
+    np.testing.assert_allclose(got, point_values(client, welded), rtol=1e-5, atol=1e-5)
 
 
 def test_surface_mode_uses_the_mesh_normals(client, mesh):
@@ -101,9 +107,12 @@ def test_ply_back_carries_the_values(client, mesh):
     vert = read_ply_vertices(r.content)
     assert len(vert) == len(mesh.vertices)
     np.testing.assert_array_equal(vert["noise"], from_npy(r0.content))
+    # OBJ is +y up, PLY +z up: the answer is turned (x, y, z) -> (x, -z, y) and says so
+    x, y, z = np.asarray(mesh.vertices).T
     np.testing.assert_allclose(
-        np.column_stack([vert["x"], vert["y"], vert["z"]]), mesh.vertices, atol=1e-6
+        np.column_stack([vert["x"], vert["y"], vert["z"]]), np.column_stack([x, -z, y]), atol=1e-6
     )
+    assert "+y written as +z" in r.headers["x-gabortex-mesh-changes"]
     # grey colours rise with the value
     assert np.all(np.diff(vert["red"][np.argsort(vert["noise"])].astype(int)) >= 0)
 
@@ -117,7 +126,10 @@ def test_glb_back_carries_the_values(client, mesh):
     values = read_glb_attribute(r.content, "_NOISE")
     np.testing.assert_array_equal(values, from_npy(r0.content))
     colors = read_glb_attribute(r.content, "COLOR_0")
-    assert colors.shape == (len(mesh.vertices), 4) and np.all(colors[:, 3] == 255)
+    assert colors.shape == (len(mesh.vertices), 4) and np.all(colors[:, 3] == 1.0)
+    # linear RGB, as glTF defines COLOR_0: the grey map decoded from sRGB rises with values
+    assert np.all(np.diff(colors[np.argsort(values), 0]) >= 0)
+    assert colors[:, 0].min() >= 0.0 and colors[:, 0].max() <= 1.0
 
 
 def test_point_cloud_ply_in_solid_mode(client, mesh):

@@ -38,11 +38,19 @@ def export(mesh, fmt: str) -> bytes:
 
 
 def reparse(data: bytes, fmt: str) -> np.ndarray:
-    """The vertices the service sees for this upload (trimesh, unprocessed)."""
+    """The file's own vertices for this upload (trimesh, unprocessed); an STL's corners
+    welded by equal position, in order of first appearance (a plain dict: the obvious
+    reference for the service's vectorised weld)."""
     loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False)
     if isinstance(loaded, trimesh.Scene):
         loaded = list(loaded.dump())[0]
-    return np.asarray(loaded.vertices, dtype=np.float64)
+    verts = np.asarray(loaded.vertices, dtype=np.float64)
+    if fmt == "stl":
+        first = {}
+        for p in verts[np.asarray(loaded.faces)].reshape(-1, 3):
+            first.setdefault(tuple(p), len(first))
+        verts = np.array(list(first))
+    return verts
 
 
 def post_mesh(client, data, name, params=None, accept=None, **fields):
@@ -100,6 +108,7 @@ def test_ply_and_glb_back_carry_values_and_colours(client):
     np.testing.assert_array_equal(raw["red"], grey)
     np.testing.assert_array_equal(back.faces, mesh.faces)
     np.testing.assert_allclose(back.vertices, mesh.vertices, atol=1e-6)
+    assert "x-gabortex-mesh-changes" not in r.headers  # nothing was changed
 
     r = post_mesh(client, data, "m.ply", params, accept="model/gltf-binary")
     assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
@@ -108,8 +117,15 @@ def test_ply_and_glb_back_carry_values_and_colours(client):
     np.testing.assert_array_equal(
         geom.vertex_attributes["_NOISE"].ravel().astype(np.float32), values
     )
-    np.testing.assert_array_equal(geom.visual.vertex_colors[:, 0], grey)
+    # COLOR_0 is linear RGB (glTF): the sRGB grey decoded (IEC 61966-2-1)
+    g = np.clip(0.5 + values / (6 * sigma), 0, 1)
+    linear = np.where(g <= 0.04045, g / 12.92, ((g + 0.055) / 1.055) ** 2.4)
+    np.testing.assert_allclose(geom.visual.vertex_colors[:, 0] / 255.0, linear, atol=0.6 / 255)
     assert len(geom.faces) == len(mesh.faces)
+    # the PLY was +z up: the GLB (+y up) turns it at its root node
+    assert "written as +y" in r.headers["x-gabortex-mesh-changes"]
+    world = scene.graph[scene.graph.nodes_geometry[0]][0]
+    np.testing.assert_allclose(world[:3, :3], [[1, 0, 0], [0, 0, 1], [0, -1, 0]], atol=1e-12)
 
 
 def tangent_footprint(normal, radius):

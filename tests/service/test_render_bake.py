@@ -13,7 +13,7 @@ from svc_helpers import app_client, assert_problem, decode_image
 
 from service import formats
 from warp_kernels import GaborNoise, bake, raycast
-from warp_kernels.camera import Camera, frame_mesh
+from warp_kernels.camera import THREE_QUARTER, Camera, frame_mesh
 
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
 SMALL = {"width": 64, "height": 48}
@@ -35,9 +35,22 @@ def post(client, route, data, name, params=None, accept=None, **fields):
     return client.post(route, files={"mesh": (name, data)}, data=form, headers=headers)
 
 
+# PLY and STL files are +z up (what Blender's exporters write): the automatic camera's
+# three-quarter view, its up and the default light turn from +y to +z (y -> z, z -> -y)
+Z_UP_VIEW = (THREE_QUARTER[0], -THREE_QUARTER[2], THREE_QUARTER[1])
+Z_UP_LIGHT = raycast.Light((0.45, -0.4, 0.8), 0.85, 0.2)
+
+
 def library_render(data: bytes, fmt: str, camera=None, noise=None, **kw) -> raycast.RenderResult:
     mesh = uploaded(data, fmt)
+    z_up = fmt in ("ply", "stl")
+    if camera is None and z_up:
+        camera = frame_mesh(
+            mesh.vertices, SMALL["width"], SMALL["height"], view=Z_UP_VIEW, up=(0.0, 0.0, 1.0)
+        )
     cam = camera or frame_mesh(mesh.vertices, SMALL["width"], SMALL["height"])
+    if z_up:
+        kw.setdefault("light", Z_UP_LIGHT)
     return raycast.render(
         mesh.vertices,
         mesh.faces,
@@ -105,7 +118,8 @@ def test_render_explicit_camera_and_position_only(client):
     cam = {"position": [0.0, 0.5, 4.0], "look_at": [0.0, 0.0, 0.0], "fov_deg": 30.0, **SMALL}
     r = post(client, "/v1/render", data, "ball.ply", {"noise": NOISE, "camera": cam})
     assert r.status_code == 200, r.text
-    want = library_render(data, "ply", Camera((0, 0.5, 4), (0, 0, 0), (0, 1, 0), 30.0, 64, 48))
+    # no camera.up: the file's up axis (+z for PLY)
+    want = library_render(data, "ply", Camera((0, 0.5, 4), (0, 0, 0), (0, 0, 1), 30.0, 64, 48))
     np.testing.assert_array_equal(decode_image(r.content, "png")[0], formats.quantize(want.color))
     # position alone looks at the bounding-box centre (the origin here)
     del cam["look_at"]
@@ -265,7 +279,8 @@ def test_bad_meshes(client, route, data, name, status, field):
     "camera,field",
     [
         ({"position": [1, 2, 3], "look_at": [1, 2, 3]}, "camera.look_at"),
-        ({"position": [0, 5, 0], "look_at": [0, 0, 0]}, "camera.up"),
+        ({"position": [0, 0, 5], "look_at": [0, 0, 0]}, "camera.up"),
+        ({"position": [0, 5, 0], "look_at": [0, 0, 0], "up": [0, 1, 0]}, "camera.up"),
         ({"fov_deg": 0}, "camera.fov_deg"),
         ({"fov_deg": 180}, "camera.fov_deg"),
         ({"width": 0}, "camera.width"),

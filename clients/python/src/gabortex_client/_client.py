@@ -189,11 +189,11 @@ class _Endpoints:
             "POST", "/v1/noise/points", _wire.values_of, json=body, headers={"accept": JSON}
         )
 
-    def _vertices_call(self, mesh, noise, mode, footprint, output, mesh_format) -> Call:
+    def _vertices_call(self, mesh, noise, mode, footprint, output, mesh_format, up=None) -> Call:
         accept = {"values": NPY, "ply": PLY, "glb": GLB}.get(output)
         if accept is None:
             raise ValueError(f"output: expected values, ply or glb, got {output!r}")
-        params = params_dict(noise=noise_dict(noise), mode=mode, footprint=footprint)
+        params = params_dict(noise=noise_dict(noise), mode=mode, footprint=footprint, up=up)
         parse = _wire.values_of if output == "values" else _wire.content_of
         return Call(
             "POST",
@@ -405,14 +405,19 @@ class Client(_Endpoints):
         footprint: float | Literal["edges"] | None = None,
         output: Literal["values", "ply", "glb"] = "values",
         mesh_format: str | None = None,
+        up: Literal["+x", "-x", "+y", "-y", "+z", "-z"] | None = None,
     ):
         """Noise at a mesh's vertices.
 
-        mesh : a path, bytes, a file object or a trimesh object (OBJ, PLY, STL, OFF, GLB)
+        mesh : a path, bytes, a file object or a trimesh object (OBJ, PLY, STL, OFF, GLB,
+            glTF)
         footprint : filter radius around each vertex (object space), or "edges"
-        returns : (V,) float32 values, or the coloured mesh as `Content` (ply, glb)
+        up : the file's up axis (default: the format's convention, +z for PLY and STL)
+        returns : (V,) float32 values, one per vertex of the file in its order, or the
+            coloured mesh as `Content` (ply, glb)
         """
-        return self._run(self._vertices_call(mesh, noise, mode, footprint, output, mesh_format))
+        call = self._vertices_call(mesh, noise, mode, footprint, output, mesh_format, up)
+        return self._run(call)
 
     def texture(
         self,
@@ -469,6 +474,7 @@ class Client(_Endpoints):
         background: Sequence[float] | None = None,
         format: Literal["png", "jpeg", "exr", "tiff"] | None = None,
         quality: int | None = None,
+        up: Literal["+x", "-x", "+y", "-y", "+z", "-z"] | None = None,
         as_job: bool | None = None,
         wait: bool = True,
         progress: Progress | None = None,
@@ -479,7 +485,8 @@ class Client(_Endpoints):
         """An image of the mesh wearing the noise (`Content`), or its `Job` (wait=False).
 
         camera : `Camera` or {position, look_at, up, fov_deg, width, height}; left out,
-            the service frames the mesh from a three-quarter view
+            the service frames the mesh from a three-quarter view about its up axis
+        up : the file's up axis (default: the format's convention, +z for PLY and STL)
         colormap : {"stops": [{"x": -1, "color": [r, g, b]}, ...], "scale": 2}, or just
             the list of stops (x in units of `scale` sigma)
         light : {"direction": [x, y, z], "intensity": 0.85, "ambient": 0.2}
@@ -492,6 +499,7 @@ class Client(_Endpoints):
         request's params as they are.
         """
         fields = _render_fields(mode, camera, spp, colormap, light, background, format, quality)
+        fields["up"] = up
         if as_job is not None:
             params["async"] = as_job
         call = self._render_call(mesh, noise, mesh_format, fields, params)
@@ -507,6 +515,7 @@ class Client(_Endpoints):
         padding: int | None = None,
         format: Literal["png", "exr", "tiff", "glb"] | None = None,
         bit_depth: Literal[8, 16] | None = None,
+        up: Literal["+x", "-x", "+y", "-y", "+z", "-z"] | None = None,
         glb: bool = False,
         as_job: bool | None = None,
         wait: bool = True,
@@ -520,7 +529,12 @@ class Client(_Endpoints):
         model/gltf-binary). `padding` texels of dilation across UV seams. Jobs as for
         `render`."""
         fields = dict(
-            mode=mode, resolution=resolution, padding=padding, format=format, bit_depth=bit_depth
+            mode=mode,
+            resolution=resolution,
+            padding=padding,
+            format=format,
+            bit_depth=bit_depth,
+            up=up,
         )
         if as_job is not None:
             params["async"] = as_job
@@ -728,11 +742,19 @@ class AsyncClient(_Endpoints):
         return await self._run(call)
 
     async def vertices(
-        self, mesh, noise=None, *, mode="surface", footprint=None, output="values", mesh_format=None
+        self,
+        mesh,
+        noise=None,
+        *,
+        mode="surface",
+        footprint=None,
+        output="values",
+        mesh_format=None,
+        up=None,
     ):
         """As `Client.vertices`."""
         return await self._run(
-            self._vertices_call(mesh, noise, mode, footprint, output, mesh_format)
+            self._vertices_call(mesh, noise, mode, footprint, output, mesh_format, up)
         )
 
     async def texture(
@@ -790,6 +812,7 @@ class AsyncClient(_Endpoints):
         background=None,
         format=None,
         quality=None,
+        up=None,
         as_job=None,
         wait=True,
         progress=None,
@@ -799,6 +822,7 @@ class AsyncClient(_Endpoints):
     ):
         """As `Client.render`."""
         fields = _render_fields(mode, camera, spp, colormap, light, background, format, quality)
+        fields["up"] = up
         if as_job is not None:
             params["async"] = as_job
         call = self._render_call(mesh, noise, mesh_format, fields, params)
@@ -814,6 +838,7 @@ class AsyncClient(_Endpoints):
         padding=None,
         format=None,
         bit_depth=None,
+        up=None,
         glb=False,
         as_job=None,
         wait=True,
@@ -824,7 +849,12 @@ class AsyncClient(_Endpoints):
     ):
         """As `Client.bake`."""
         fields = dict(
-            mode=mode, resolution=resolution, padding=padding, format=format, bit_depth=bit_depth
+            mode=mode,
+            resolution=resolution,
+            padding=padding,
+            format=format,
+            bit_depth=bit_depth,
+            up=up,
         )
         if as_job is not None:
             params["async"] = as_job

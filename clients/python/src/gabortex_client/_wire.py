@@ -25,7 +25,7 @@ NPY = "application/x-npy"
 PLY = "application/x-ply"
 GLB = "model/gltf-binary"
 JSON = "application/json"
-MESH_FORMATS = ("obj", "ply", "stl", "off", "glb")
+MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
 MESH_TYPES = {"obj": "text/plain", "ply": PLY, "stl": "model/stl", "off": "text/plain", "glb": GLB}
 
 
@@ -102,6 +102,8 @@ def sniff_mesh_format(data: bytes) -> str | None:
     head = data[:512].lstrip()
     if head.startswith(b"glTF"):
         return "glb"
+    if head.startswith(b"{") and b'"asset"' in data[:4096]:
+        return "gltf"  # glTF JSON (its buffers embedded as data URIs)
     if head.startswith(b"ply"):
         return "ply"
     if head.startswith(b"OFF") or head.startswith(b"COFF") or head.startswith(b"NOFF"):
@@ -127,7 +129,7 @@ def mesh_part(mesh, format: str | None = None) -> tuple[str, bytes, str]:
     mesh : a path (str or os.PathLike), bytes, a binary file object, or a trimesh
         Trimesh/Scene (exported to PLY, or GLB for scenes; trimesh is imported only by
         the caller who has such an object).
-    format : "obj" | "ply" | "stl" | "off" | "glb"; defaults to the path's extension or
+    format : "obj" | "ply" | "stl" | "off" | "glb" | "gltf"; defaults to the path's extension or
         what the bytes start with. The service reads the format from the part's name.
     """
     fmt = format.lower().lstrip(".") if format else None

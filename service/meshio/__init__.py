@@ -1,0 +1,111 @@
+"""Mesh input and output: files as artists' tools write them, in and back out whole.
+
+One entry to read (`read_mesh(data, file_type) -> Scene`), one writer per output format
+(`ply_bytes`, `glb_bytes`, `textured_glb_bytes`). Readers per format:
+
+- OBJ (`obj.py`): file vertices = `v` lines; objects = `o`; polygons ear-clipped.
+- PLY (`ply.py`): plyfile header, numpy-view binary decoding; vertices = `vertex` elements.
+- STL (`stl_off.py`, trimesh): corners welded by equal position, first appearance first.
+- OFF (`stl_off.py`): vertices in order; polygons ear-clipped.
+- glTF / GLB (`gltf.py`, pygltflib): nodes, names, transforms; data-URI buffers only.
+
+Up axes (what each format's convention is, and what Blender's exporters write): glTF and
+GLB +y (the glTF spec), OBJ +y (Blender's OBJ exporter default), PLY and STL +z
+(Blender's PLY and STL exporter defaults), OFF +y. A request's `up` overrides it.
+
+Every reading that changed the input says so in `Scene.changes`; the routes send that list
+in the `X-Gabortex-Mesh-Changes` header.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..problems import Problem
+from .errors import Limits, MeshError
+from .scene import AXES, MeshObject, Node, Scene, rotation_between_up
+from .writers import glb_bytes, ply_bytes, textured_glb_bytes
+
+MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
+UP = {"obj": "+y", "ply": "+z", "stl": "+z", "off": "+y", "glb": "+y", "gltf": "+y"}
+CHANGES_HEADER = "X-Gabortex-Mesh-Changes"
+
+
+def read_mesh(
+    data: bytes,
+    file_type: str,
+    max_vertices: int = 10**8,
+    max_faces: int = 10**8,
+    up: str | None = None,
+) -> Scene:
+    """The upload as a `Scene`: file vertices in the file's order, objects, hierarchy.
+
+    data : the file's bytes; file_type : one of MESH_FORMATS (allowlisted by the caller);
+    up : one of AXES, default the format's convention (`UP`).
+    Counts over the limits are a 413 before per-element work; anything unreadable is a
+    422 naming `mesh` (never a 500).
+    """
+    from . import gltf, obj, ply, stl_off
+
+    if file_type not in MESH_FORMATS:
+        raise Problem(415, f"format: unsupported mesh format {file_type!r}", field="format")
+    if up is not None and up not in AXES:
+        raise Problem(422, f"up: must be one of {', '.join(AXES)}", field="up")
+    if not data:
+        raise Problem(422, "mesh: empty upload", field="mesh")
+    limits = Limits(max_vertices, max_faces)
+    axis = up or UP[file_type]
+    readers = {
+        "obj": obj.read_obj,
+        "ply": ply.read_ply,
+        "stl": stl_off.read_stl,
+        "off": stl_off.read_off,
+        "glb": lambda d, lim, a: gltf.read_gltf(d, lim, a, binary=True),
+        "gltf": lambda d, lim, a: gltf.read_gltf(d, lim, a, binary=False),
+    }
+    try:
+        scene = readers[file_type](data, limits, axis)
+    except Problem:
+        raise
+    except MeshError as exc:
+        raise Problem(422, f"mesh: {exc}", field="mesh") from exc
+    except Exception as exc:  # a library's own error on a malformed file: still a 422
+        what = f"mesh: could not read the {file_type} file ({type(exc).__name__}: {exc})"
+        raise Problem(422, what, field="mesh") from exc
+    if len(scene.points) == 0:
+        raise Problem(422, "mesh: the file holds no vertices", field="mesh")
+    if len(scene.points) > max_vertices:
+        raise Problem(
+            413,
+            f"mesh: {len(scene.points)} vertices, more than the limit of {max_vertices}",
+            field="mesh",
+        )
+    if scene.triangle_count > max_faces:
+        what = f"mesh: {scene.triangle_count} faces, more than the limit of {max_faces}"
+        raise Problem(413, what, field="mesh")
+    if not np.isfinite(scene.points).all():
+        raise Problem(422, "mesh: vertices contain NaN or infinite values", field="mesh")
+    return scene
+
+
+def changes_header(scene: Scene, extra=()) -> dict:
+    """{X-Gabortex-Mesh-Changes: "a, b"} when reading (or answering) changed the input."""
+    items = list(scene.changes) + [c for c in extra if c not in scene.changes]
+    return {CHANGES_HEADER: ", ".join(items)} if items else {}
+
+
+__all__ = [
+    "AXES",
+    "CHANGES_HEADER",
+    "MESH_FORMATS",
+    "UP",
+    "MeshObject",
+    "Node",
+    "Scene",
+    "changes_header",
+    "glb_bytes",
+    "ply_bytes",
+    "read_mesh",
+    "rotation_between_up",
+    "textured_glb_bytes",
+]

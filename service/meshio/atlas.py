@@ -1,0 +1,102 @@
+"""One texture for a scene of several objects: each object baked in its own UVs, in its
+own cell of a square atlas.
+
+A technical artist's UVs are per object: two objects of one file usually both span
+[0, 1]^2 (Blender's smart project, a cube's default layout), whether or not they share a
+material. Baking them into one texture space would make them overlap, and re-unwrapping
+them together would throw the artist's layout away. So each object is baked alone, with
+its own UVs (xatlas only for an object that has none), into a `cell` x `cell` texture,
+and the cells are laid out row by row in a G x G grid (G = ceil(sqrt(objects)), cell =
+resolution // G). The object's layout survives up to one scale and offset per object,
+
+    u_atlas = offset_u + scale u,   v_atlas = offset_v + scale v,   scale = cell / R,
+
+which the answer reports (`layout`), and which the GLB answer has already applied to each
+object's TEXCOORD_0. A single object is one cell covering the whole texture: its UVs
+unchanged. Padding grows inside each cell only, so no object bleeds into another's texels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class ObjectBake:
+    """One object's bake, as `warp_kernels.bake.bake` returned it, and its cell."""
+
+    obj: int
+    result: object
+    row: int
+    col: int
+
+
+@dataclass
+class Atlas:
+    """texture (R, R) float32, padded_mask (R, R) bool, cells of each object, timings."""
+
+    texture: np.ndarray
+    mask: np.ndarray
+    padded_mask: np.ndarray
+    grid: int
+    cell: int
+    bakes: list[ObjectBake]
+    timings: dict = field(default_factory=dict)
+
+    def atlas_uvs(self, bake: ObjectBake) -> np.ndarray:
+        """(S', 2) the object's baked UVs in the atlas."""
+        k = bake.row * self.grid + bake.col
+        (ou, ov), s = cell_transform(k, self.grid, self.cell, self.texture.shape[0])
+        return np.asarray(bake.result.uvs, dtype=np.float64) * s + (ou, ov)
+
+
+def cell_transform(k: int, grid: int, cell: int, resolution: int):
+    """((offset_u, offset_v), scale) of the k-th cell (row by row, top row first)."""
+    row, col = divmod(k, grid)
+    s = cell / resolution
+    return (col * s, 1.0 - (row + 1) * s), s
+
+
+def layout(names: list[str], resolution: int) -> list[dict]:
+    """[{object, offset [u, v], scale}] for objects `names` baked into one atlas."""
+    g, cell = grid_for(len(names), resolution)
+    out = []
+    for k, name in enumerate(names):
+        (ou, ov), s = cell_transform(k, g, cell, resolution)
+        out.append({"object": name, "offset": [ou, ov], "scale": s})
+    return out
+
+
+def grid_for(objects: int, resolution: int) -> tuple[int, int]:
+    """(G, cell): the grid side and the cell size in texels; ValueError if a cell < 1."""
+    g = max(1, math.ceil(math.sqrt(objects)))
+    cell = resolution // g
+    if cell < 1:
+        raise ValueError(f"resolution: {resolution} texels cannot hold {objects} objects")
+    return g, cell
+
+
+def bake_objects(objects: list[int], bake_one, resolution: int, should_stop=None) -> Atlas:
+    """Bake each object index in `objects` with `bake_one(obj, cell) -> BakeResult` and lay
+    the textures out in one atlas of `resolution` texels per side."""
+    g, cell = grid_for(len(objects), resolution)
+    texture = np.zeros((resolution, resolution), dtype=np.float32)
+    mask = np.zeros((resolution, resolution), dtype=bool)
+    padded = np.zeros((resolution, resolution), dtype=bool)
+    bakes, timings = [], {}
+    for k, obj in enumerate(objects):
+        result = bake_one(obj, cell)
+        row, col = divmod(k, g)
+        ys, xs = slice(row * cell, (row + 1) * cell), slice(col * cell, (col + 1) * cell)
+        texture[ys, xs] = result.texture
+        mask[ys, xs] = result.mask
+        padded[ys, xs] = result.padded_mask
+        for stage, seconds in result.timings.items():
+            timings[stage] = timings.get(stage, 0.0) + seconds
+        bakes.append(ObjectBake(obj, result, row, col))
+        if should_stop is not None and should_stop():
+            break
+    return Atlas(texture, mask, padded, g, cell, bakes, timings)

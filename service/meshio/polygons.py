@@ -1,0 +1,108 @@
+"""Polygons to triangles, and STL corners welded into shared vertices.
+
+Triangles pass through; quads are split along the diagonal that keeps both halves facing
+the quad's way (a concave quad has one such diagonal); larger polygons are projected onto
+the plane of their Newell normal and ear-clipped by mapbox-earcut, so that a concave n-gon
+(a star's cap) keeps its shape instead of being fanned from its first corner.
+"""
+
+from __future__ import annotations
+
+import mapbox_earcut
+import numpy as np
+
+
+def triangulate(positions: np.ndarray, sizes: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """(T, 3) int32 triangles of polygons over `positions`.
+
+    positions : (S, 3) float64; sizes : (P,) int, corners per polygon (each >= 3);
+    corners : (sum sizes,) int, vertex indices polygon after polygon.
+    Triangles come polygon by polygon, in the file's order.
+    """
+    sizes = np.asarray(sizes, dtype=np.int64)
+    corners = np.asarray(corners, dtype=np.int64)
+    if len(sizes) == 0:
+        return np.zeros((0, 3), dtype=np.int32)
+    if sizes.min() < 3:
+        raise ValueError("a face has fewer than 3 corners")
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    out_starts = np.concatenate([[0], np.cumsum(sizes - 2)[:-1]])
+    out = np.empty((int((sizes - 2).sum()), 3), dtype=np.int64)
+
+    tri = np.flatnonzero(sizes == 3)
+    if len(tri):
+        idx = starts[tri, None] + np.arange(3)
+        out[out_starts[tri]] = corners[idx]
+
+    quad = np.flatnonzero(sizes == 4)
+    if len(quad):
+        q = corners[starts[quad, None] + np.arange(4)]
+        p = positions[q]
+        normal = _newell(p)
+        # split a-c unless one of its halves turns against the quad (then b-d is the good one)
+        ac_ok = (_tri_normal(p[:, 0], p[:, 1], p[:, 2]) * normal).sum(axis=1) > 0
+        ac_ok &= (_tri_normal(p[:, 0], p[:, 2], p[:, 3]) * normal).sum(axis=1) > 0
+        bd_ok = (_tri_normal(p[:, 0], p[:, 1], p[:, 3]) * normal).sum(axis=1) > 0
+        bd_ok &= (_tri_normal(p[:, 1], p[:, 2], p[:, 3]) * normal).sum(axis=1) > 0
+        use_bd = ~ac_ok & bd_ok
+        first = np.where(use_bd[:, None], q[:, [0, 1, 3]], q[:, [0, 1, 2]])
+        second = np.where(use_bd[:, None], q[:, [1, 2, 3]], q[:, [0, 2, 3]])
+        out[out_starts[quad]] = first
+        out[out_starts[quad] + 1] = second
+
+    for k in np.flatnonzero(sizes > 4):
+        ring = corners[starts[k] : starts[k] + sizes[k]]
+        out[out_starts[k] : out_starts[k] + sizes[k] - 2] = ring[_ear_clip(positions[ring])]
+    return out.astype(np.int32)
+
+
+def _newell(p: np.ndarray) -> np.ndarray:
+    """(P, 3) Newell normals of polygons p (P, n, 3): robust for non-planar, concave ones."""
+    nxt = np.roll(p, -1, axis=1)
+    return np.cross(p, nxt).sum(axis=1)
+
+
+def _tri_normal(a, b, c):
+    return np.cross(b - a, c - a)
+
+
+def _ear_clip(ring: np.ndarray) -> np.ndarray:
+    """(n - 2, 3) local corner indices triangulating one polygon ring (n, 3)."""
+    n = len(ring)
+    normal = _newell(ring[None])[0]
+    length = np.linalg.norm(normal)
+    if not length > 0:  # degenerate (collinear corners): any fan has zero area
+        return np.column_stack([np.zeros(n - 2, int), np.arange(1, n - 1), np.arange(2, n)])
+    normal /= length
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t1 = np.cross(normal, helper)
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(normal, t1)
+    centred = ring - ring.mean(axis=0)
+    flat = np.column_stack([centred @ t1, centred @ t2])
+    tris = mapbox_earcut.triangulate_float64(flat, np.array([n], dtype=np.uint32))
+    tris = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    if len(tris) != n - 2:
+        # earcut drops triangles of self-touching rings: fill up with a fan so that every
+        # polygon keeps n - 2 triangles (one per polygon slot, order preserved)
+        fan = np.column_stack([np.zeros(n - 2, int), np.arange(1, n - 1), np.arange(2, n)])
+        tris = np.concatenate([tris, fan])[: n - 2] if len(tris) < n - 2 else tris[: n - 2]
+    # earcut's winding follows the 2D frame (t1, t2), which matches the normal's: keep
+    # the file's orientation by flipping where earcut turned a triangle around
+    a, b, c = flat[tris[:, 0]], flat[tris[:, 1]], flat[tris[:, 2]]
+    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    flip = cross < 0
+    tris[flip] = tris[flip][:, [0, 2, 1]]
+    return tris
+
+
+def weld(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Equal positions as one vertex: (vertices (V, 3) in order of first appearance,
+    index (N,) of each corner's vertex). corners : (N, 3) float."""
+    corners = np.ascontiguousarray(corners)
+    _, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(first, kind="stable")  # unique rows by first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return corners[first[order]], rank[inverse]

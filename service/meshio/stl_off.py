@@ -1,0 +1,104 @@
+"""STL (through trimesh) welded into shared vertices, and OFF polygons.
+
+STL stores three corners per triangle and no shared vertices: corners at equal positions
+(bit for bit) are welded into one file vertex, numbered in order of first appearance, so
+that normals are smooth and every position has one value. OFF is read here (trimesh fans
+its polygons): `OFF` / `COFF` header, counts, vertices, then `n i1 ... in` faces.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from .errors import MeshError, check_counts
+from .polygons import triangulate, weld
+from .scene import MeshObject, Node, Scene
+
+
+def read_stl(data: bytes, limits, up: str) -> Scene:
+    import trimesh
+
+    if len(data) >= 84 and not data.lstrip()[:5].lower() == b"solid":
+        n = int.from_bytes(data[80:84], "little")  # binary: the declared triangle count
+        check_counts(limits, 0, n)
+    try:
+        loaded = trimesh.load(io.BytesIO(data), file_type="stl", process=False)
+    except Exception as exc:
+        raise MeshError(f"STL: not a readable file ({exc})") from exc
+    geoms = list(loaded.geometry.values()) if isinstance(loaded, trimesh.Scene) else [loaded]
+    corners = [np.asarray(g.vertices, dtype=np.float64)[np.asarray(g.faces)] for g in geoms]
+    corners = [c for c in corners if len(c)]
+    if not corners:
+        raise MeshError("STL: no triangles")
+    flat = np.concatenate(corners).reshape(-1, 3)
+    check_counts(limits, 0, len(flat) // 3)
+    if not np.isfinite(flat).all():
+        raise MeshError("STL: vertices contain NaN or infinite values")
+    positions, index = weld(flat)
+    check_counts(limits, len(positions), 0)
+    triangles = index.reshape(-1, 3).astype(np.int32)
+    obj = MeshObject(
+        name="mesh",
+        world_from_object=np.eye(4),
+        vertex=np.arange(len(positions), dtype=np.int64),
+        positions=positions,
+        normals=None,
+        uvs=None,
+        triangles=triangles,
+        polygon_sizes=np.full(len(triangles), 3, dtype=np.int32),
+        polygon_corners=triangles.reshape(-1).copy(),
+    )
+    scene = Scene(positions, [obj], [Node("mesh", np.eye(4), obj=0)], [0], up, "stl")
+    scene.note("welded")
+    return scene
+
+
+def read_off(data: bytes, limits, up: str) -> Scene:
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MeshError("OFF: not a text file") from exc
+    tokens = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            tokens.append(line.split())
+    if not tokens or not tokens[0][0].upper().endswith("OFF"):
+        raise MeshError("OFF: the file does not start with OFF")
+    head = tokens[0][1:] or (tokens.pop(1) if len(tokens) > 1 else [])
+    try:
+        nv, nf = int(head[0]), int(head[1])
+    except (IndexError, ValueError) as exc:
+        raise MeshError("OFF: a bad count line") from exc
+    check_counts(limits, nv, nf)
+    body = tokens[1:]
+    if len(body) < nv + nf or nv < 1 or nf < 0:
+        raise MeshError(f"OFF: {nv} vertices and {nf} faces declared, fewer lines given")
+    try:
+        positions = np.array([r[:3] for r in body[:nv]], dtype=np.float64)
+        faces = [[int(x) for x in r[1 : 1 + int(r[0])]] for r in body[nv : nv + nf]]
+    except ValueError as exc:
+        raise MeshError("OFF: a vertex or face line holds something other than numbers") from exc
+    if positions.shape != (nv, 3) or not np.isfinite(positions).all():
+        raise MeshError("OFF: vertices need three finite coordinates")
+    sizes = np.array([len(f) for f in faces], dtype=np.int64)
+    corners = np.array([i for f in faces for i in f], dtype=np.int64)
+    if len(corners) and (corners.min() < 0 or corners.max() >= nv):
+        raise MeshError("OFF: face indices out of range")
+    obj = MeshObject(
+        name="mesh",
+        world_from_object=np.eye(4),
+        vertex=np.arange(nv, dtype=np.int64),
+        positions=positions,
+        normals=None,
+        uvs=None,
+        triangles=triangulate(positions, sizes, corners),
+        polygon_sizes=sizes.astype(np.int32),
+        polygon_corners=corners.astype(np.int32),
+    )
+    scene = Scene(positions, [obj], [Node("mesh", np.eye(4), obj=0)], [0], up, "off")
+    if len(sizes) and sizes.max() > 3:
+        scene.note("triangulated")
+    return scene

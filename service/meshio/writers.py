@@ -1,0 +1,280 @@
+"""Answers as mesh files that carry what came in: objects, names, transforms, UVs, normals.
+
+- PLY (`ply_bytes`): one vertex per file vertex, in the file's order, world space, written
+  +z up (PLY's convention in Blender): x y z, nx ny nz, s t (when every file vertex has one
+  UV), red green blue alpha (the grey map, display sRGB as PLY colours are read), `noise`
+  (float); the file's own polygons, untriangulated.
+- GLB (`glb_bytes`): the scene's nodes with their names and transforms (a +z-up scene turns
+  into glTF's +y up at its root nodes), one mesh per object over its split vertices with
+  POSITION, NORMAL, TEXCOORD_0, COLOR_0 (the grey map in *linear* RGB, as glTF defines
+  vertex colours), `_NOISE` (float, the file vertex's value); point clouds as POINTS.
+- Textured GLB (`textured_glb_bytes`): the same nodes, each object over its baked UVs,
+  all sharing one material whose base colour is the baked texture.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pygltflib
+
+from .scene import Scene, rotation_between_up
+
+FLOAT, UINT32 = 5126, 5125
+
+
+def grey(values: np.ndarray, sigma: float) -> np.ndarray:
+    """The documented value-to-[0, 1] map: clamp(1/2 + x / (6 sigma), 0, 1)."""
+    return np.clip(0.5 + np.asarray(values, dtype=np.float64) / (6.0 * sigma), 0.0, 1.0)
+
+
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    """IEC 61966-2-1 decoding: display sRGB in [0, 1] to linear RGB."""
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+# -- PLY ---------------------------------------------------------------------------------
+
+
+def ply_bytes(scene: Scene, values: np.ndarray, sigma: float, up: str = "+z"):
+    """(binary PLY bytes, changes made on the way out) for per-file-vertex `values` (V,)."""
+    changes = []
+    rot = rotation_between_up(scene.up, up)
+    if not np.allclose(rot, np.eye(3)):
+        changes.append(f"up {scene.up} written as {up}")
+    points = scene.points @ rot.T
+    normals = scene.point_normals()
+    uvs = _point_uvs(scene)
+    if uvs is None and any(o.uvs is not None for o in scene.objects):
+        changes.append("uvs dropped (a file vertex has several; GLB keeps them)")
+    g = np.round(grey(values, sigma) * 255).astype(np.uint8)
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if normals is not None:
+        fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
+    if uvs is not None:
+        fields += [("s", "<f4"), ("t", "<f4")]
+    fields += [(c, "u1") for c in ("red", "green", "blue", "alpha")] + [("noise", "<f4")]
+    vert = np.empty(len(points), dtype=fields)
+    vert["x"], vert["y"], vert["z"] = points.T
+    if normals is not None:
+        n = normals @ rot.T
+        vert["nx"], vert["ny"], vert["nz"] = n.T
+    if uvs is not None:
+        vert["s"], vert["t"] = uvs.T
+    vert["red"] = vert["green"] = vert["blue"] = g
+    vert["alpha"] = 255
+    vert["noise"] = values
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        "comment gabortex noise values per vertex",
+        f"element vertex {len(points)}",
+        *[f"property {'float' if t == '<f4' else 'uchar'} {name}" for name, t in fields],
+    ]
+    body = [vert.tobytes()]
+    sizes = np.concatenate([o.polygon_sizes for o in scene.objects]).astype(np.int64)
+    if len(sizes):
+        corners = np.concatenate([o.vertex[o.polygon_corners] for o in scene.objects])
+        count_type = "uchar" if sizes.max() <= 255 else "uint"
+        header += [f"element face {len(sizes)}", f"property list {count_type} int vertex_indices"]
+        body.append(_ply_faces(sizes, corners, 1 if count_type == "uchar" else 4))
+    header.append("end_header")
+    return ("\n".join(header) + "\n").encode() + b"".join(body), changes
+
+
+def _ply_faces(sizes: np.ndarray, corners: np.ndarray, count_bytes: int) -> bytes:
+    """Variable-length face records (count, int32 indices...) built as one byte array."""
+    rec = count_bytes + 4 * sizes
+    starts = np.concatenate([[0], np.cumsum(rec)[:-1]])
+    buf = np.zeros(int(rec.sum()), dtype=np.uint8)
+    count = sizes.astype("<u4" if count_bytes == 4 else "u1").view(np.uint8)
+    count = count.reshape(-1, count_bytes)
+    buf[starts[:, None] + np.arange(count_bytes)] = count
+    first_corner = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    within = np.arange(len(corners)) - np.repeat(first_corner, sizes)
+    pos = np.repeat(starts + count_bytes, sizes) + 4 * within
+    idx = np.ascontiguousarray(corners, dtype="<i4").view(np.uint8).reshape(-1, 4)
+    buf[pos[:, None] + np.arange(4)] = idx
+    return buf.tobytes()
+
+
+def _point_uvs(scene: Scene) -> np.ndarray | None:
+    """(V, 2) one UV per file vertex, or None when some file vertex has none or several."""
+    if not all(o.uvs is not None for o in scene.objects if len(o.triangles)):
+        return None
+    uv = np.full((len(scene.points), 2), np.nan)
+    for o in scene.objects:
+        if o.uvs is None:
+            continue
+        prev = uv[o.vertex]
+        clash = ~np.isnan(prev[:, 0]) & np.any(prev != o.uvs, axis=1)
+        if clash.any():
+            return None
+        uv[o.vertex] = o.uvs
+        # several split vertices of one object on one file vertex with different UVs
+        order = np.argsort(o.vertex, kind="stable")
+        v_sorted, uv_sorted = o.vertex[order], o.uvs[order]
+        same = v_sorted[1:] == v_sorted[:-1]
+        if np.any(same & np.any(uv_sorted[1:] != uv_sorted[:-1], axis=1)):
+            return None
+    if np.isnan(uv).any():
+        return None
+    return uv
+
+
+# -- GLB ---------------------------------------------------------------------------------
+
+
+class _Builder:
+    """A glTF document being written into one binary buffer (4-byte aligned views)."""
+
+    def __init__(self):
+        self.gltf = pygltflib.GLTF2(asset=pygltflib.Asset(generator="gabortex", version="2.0"))
+        self.blob = bytearray()
+
+    def accessor(self, arr: np.ndarray, kind: str, target=None, bounds=False) -> int:
+        arr = np.ascontiguousarray(arr)
+        data = arr.astype("<u4" if arr.dtype.kind in "iu" else "<f4").tobytes()
+        while len(self.blob) % 4:
+            self.blob.append(0)
+        self.gltf.bufferViews.append(
+            pygltflib.BufferView(
+                buffer=0, byteOffset=len(self.blob), byteLength=len(data), target=target
+            )
+        )
+        self.blob += data
+        flat = np.frombuffer(data, dtype="<u4" if arr.dtype.kind in "iu" else "<f4")
+        flat = flat.reshape(len(arr), -1)
+        acc = pygltflib.Accessor(
+            bufferView=len(self.gltf.bufferViews) - 1,
+            componentType=UINT32 if arr.dtype.kind in "iu" else FLOAT,
+            count=len(arr),
+            type=kind,
+        )
+        if bounds and len(arr):
+            acc.min = flat.min(axis=0).astype(float).tolist()
+            acc.max = flat.max(axis=0).astype(float).tolist()
+        self.gltf.accessors.append(acc)
+        return len(self.gltf.accessors) - 1
+
+    def nodes(self, scene: Scene, mesh_of_object: dict[int, int]) -> None:
+        """The scene's hierarchy, root transforms turned from the scene's up to +y."""
+        rot = np.eye(4)
+        rot[:3, :3] = rotation_between_up(scene.up, "+y")
+        roots = set(scene.roots)
+        for k, node in enumerate(scene.nodes):
+            m = rot @ node.matrix if k in roots else node.matrix
+            out = pygltflib.Node(name=node.name, children=list(node.children) or None)
+            if not np.allclose(m, np.eye(4)):
+                out.matrix = m.T.reshape(-1).tolist()  # column-major
+            if node.obj is not None and node.obj in mesh_of_object:
+                out.mesh = mesh_of_object[node.obj]
+            self.gltf.nodes.append(out)
+        self.gltf.scenes = [pygltflib.Scene(nodes=list(scene.roots))]
+        self.gltf.scene = 0
+
+    def glb(self) -> bytes:
+        self.gltf.buffers = [pygltflib.Buffer(byteLength=len(self.blob))]
+        self.gltf.set_binary_blob(bytes(self.blob))
+        return b"".join(self.gltf.save_to_bytes())
+
+
+def object_normals(scene: Scene, obj) -> np.ndarray:
+    """(S, 3) unit object-space normals: the file's, else the scene's smooth world normals
+    taken back through the transpose of the object's linear part."""
+    if obj.normals is not None:
+        n = obj.normals
+    else:
+        n = scene.split_normals(obj) @ obj.world_from_object[:3, :3]
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.where(length > 0, length, 1.0)
+
+
+def glb_bytes(scene: Scene, values: np.ndarray, sigma: float):
+    """(GLB bytes, changes made on the way out) for per-file-vertex `values` (V,)."""
+    b = _Builder()
+    changes = []
+    if scene.up != "+y":
+        changes.append(f"up {scene.up} written as +y")
+    linear = srgb_to_linear(grey(values, sigma))
+    mesh_of_object = {}
+    for k, obj in enumerate(scene.objects):
+        v = values[obj.vertex].astype(np.float32)
+        c = linear[obj.vertex]
+        attrs = pygltflib.Attributes(
+            POSITION=b.accessor(obj.positions, "VEC3", pygltflib.ARRAY_BUFFER, bounds=True),
+            COLOR_0=b.accessor(
+                np.column_stack([c, c, c, np.ones_like(c)]), "VEC4", pygltflib.ARRAY_BUFFER
+            ),
+        )
+        attrs._NOISE = b.accessor(v, "SCALAR", pygltflib.ARRAY_BUFFER)
+        if len(obj.triangles):
+            attrs.NORMAL = b.accessor(object_normals(scene, obj), "VEC3", pygltflib.ARRAY_BUFFER)
+            if obj.uvs is not None:
+                attrs.TEXCOORD_0 = b.accessor(_gltf_uv(obj.uvs), "VEC2", pygltflib.ARRAY_BUFFER)
+            prim = pygltflib.Primitive(
+                attributes=attrs,
+                indices=b.accessor(
+                    obj.triangles.reshape(-1), "SCALAR", pygltflib.ELEMENT_ARRAY_BUFFER
+                ),
+                mode=pygltflib.TRIANGLES,
+            )
+        else:
+            prim = pygltflib.Primitive(attributes=attrs, mode=pygltflib.POINTS)
+        b.gltf.meshes.append(pygltflib.Mesh(name=obj.name, primitives=[prim]))
+        mesh_of_object[k] = len(b.gltf.meshes) - 1
+    b.nodes(scene, mesh_of_object)
+    return b.glb(), changes
+
+
+def _gltf_uv(uvs: np.ndarray) -> np.ndarray:
+    """OpenGL-style (v up) to glTF's (v down from the image's top)."""
+    return np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]])
+
+
+def textured_glb_bytes(scene: Scene, parts: dict, png: bytes) -> bytes:
+    """A GLB of the scene's objects wearing one baked texture.
+
+    parts : {object index: (positions (S', 3) object space, triangles (T, 3), uvs (S', 2)
+    OpenGL-style, normals (S', 3) object space)}; png : the texture's PNG bytes.
+    Objects not in `parts` (point clouds) are left out; their nodes stay.
+    """
+    b = _Builder()
+    while len(b.blob) % 4:
+        b.blob.append(0)
+    b.gltf.bufferViews.append(
+        pygltflib.BufferView(buffer=0, byteOffset=len(b.blob), byteLength=len(png))
+    )
+    b.blob += png
+    b.gltf.images = [pygltflib.Image(bufferView=0, mimeType="image/png", name="noise")]
+    b.gltf.samplers = [pygltflib.Sampler(magFilter=9729, minFilter=9987)]
+    b.gltf.textures = [pygltflib.Texture(source=0, sampler=0)]
+    b.gltf.materials = [
+        pygltflib.Material(
+            name="noise",
+            pbrMetallicRoughness=pygltflib.PbrMetallicRoughness(
+                baseColorTexture=pygltflib.TextureInfo(index=0),
+                metallicFactor=0.0,
+                roughnessFactor=0.8,
+            ),
+        )
+    ]
+    mesh_of_object = {}
+    for k, (positions, triangles, uvs, normals) in parts.items():
+        attrs = pygltflib.Attributes(
+            POSITION=b.accessor(positions, "VEC3", pygltflib.ARRAY_BUFFER, bounds=True),
+            NORMAL=b.accessor(normals, "VEC3", pygltflib.ARRAY_BUFFER),
+            TEXCOORD_0=b.accessor(_gltf_uv(uvs), "VEC2", pygltflib.ARRAY_BUFFER),
+        )
+        prim = pygltflib.Primitive(
+            attributes=attrs,
+            indices=b.accessor(
+                np.asarray(triangles).reshape(-1), "SCALAR", pygltflib.ELEMENT_ARRAY_BUFFER
+            ),
+            material=0,
+            mode=pygltflib.TRIANGLES,
+        )
+        b.gltf.meshes.append(pygltflib.Mesh(name=scene.objects[k].name, primitives=[prim]))
+        mesh_of_object[k] = len(b.gltf.meshes) - 1
+    b.nodes(scene, mesh_of_object)
+    return b.glb()
