@@ -55,6 +55,9 @@ def noise_class(kind: str):
     return cls
 
 
+SINGULAR = 1e-9  # |det A| / prod |rows of A| below this: the transform is singular
+
+
 def affine(transform, dim: int) -> tuple[np.ndarray, np.ndarray] | None:
     """The transform as (A (dim, dim), t (dim,)); planar mode keeps the (x, y) block."""
     if transform is None:
@@ -67,7 +70,10 @@ def affine(transform, dim: int) -> tuple[np.ndarray, np.ndarray] | None:
         a = np.diag(np.broadcast_to(np.asarray(s, dtype=np.float64), (3,)))
         t = np.zeros(3) if transform.offset is None else np.asarray(transform.offset, float)
     a, t = a[:dim, :dim], t[:dim]
-    if abs(np.linalg.det(a)) < 1e-12:
+    # singular relative to its own size, not in absolute terms (a model in metres scaled by
+    # 3e-10 is fine): |det A| against the product of its row lengths (Hadamard's bound)
+    rows = float(np.prod(np.linalg.norm(a, axis=1)))
+    if not rows > 0 or not abs(np.linalg.det(a)) > SINGULAR * rows:
         raise Problem(422, "transform: singular in this mode", field="noise.transform")
     return a, t
 

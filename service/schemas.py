@@ -77,8 +77,10 @@ class Transform(BaseModel):
         if self.matrix is not None:
             if self.matrix[3] != [0.0, 0.0, 0.0, 1.0]:
                 raise ValueError("matrix: the last row must be [0, 0, 0, 1] (affine)")
-            det = _det3([row[:3] for row in self.matrix[:3]])
-            if abs(det) < 1e-12:
+            linear = [row[:3] for row in self.matrix[:3]]
+            # relative to the matrix's size (Hadamard's bound), so that tiny scales pass
+            rows = math.prod(math.sqrt(sum(x * x for x in row)) for row in linear)
+            if not rows > 0 or not abs(_det3(linear)) > 1e-9 * rows:
                 raise ValueError("matrix: the linear part is singular")
         return self
 

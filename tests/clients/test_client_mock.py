@@ -547,6 +547,43 @@ def test_cli_builds_the_documented_render_request(tmp_path, capsys):
     }
 
 
+def test_cli_takes_negative_values_without_equals(tmp_path, capsys):
+    """`--position -5,0,1`, `--colormap '-1:...'` and `--mesh-up -z` are values, not
+    unknown options (argparse alone refuses them)."""
+    mesh = tmp_path / "m.ply"
+    mesh.write_bytes(trimesh.creation.box().export(file_type="ply"))
+    fake = FakeJobs()
+    argv = [
+        "render",
+        str(mesh),
+        "-o",
+        str(tmp_path / "out.png"),
+        "--position",
+        "-5,0,1",
+        "--look-at",
+        "-0.5,-1e-3,0",
+        "--colormap",
+        "-1:0,0,0;1:1,0.5,0",
+        "--light",
+        "-1,-.5,2",
+        "--mesh-up",
+        "-z",
+        "--offset",
+        "-1,0,0",
+        "--async",
+    ]
+    assert _cli.main(argv, client=client(fake)) == 0, capsys.readouterr().err
+    params = json.loads(multipart_fields(fake.requests[0])["params"])
+    assert params["camera"]["position"] == [-5.0, 0.0, 1.0]
+    assert params["camera"]["look_at"] == [-0.5, -1e-3, 0.0]
+    assert params["colormap"]["stops"][0] == {"x": -1.0, "color": [0.0, 0.0, 0.0]}
+    assert params["light"] == {"direction": [-1.0, -0.5, 2.0]}
+    assert params["noise"]["transform"] == {"offset": [-1.0, 0.0, 0.0]}
+    assert params["up"] == "-z"
+    # an option after an option is still an option: a missing value stays a usage error
+    assert _cli.main(["render", str(mesh), "-o", "x.png", "--position", "--async"]) == 2
+
+
 def test_a_job_refused_by_a_full_queue_is_submitted_again():
     """A job whose work met a full queue fails with 429: the request is sent again."""
     posts = []

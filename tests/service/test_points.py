@@ -132,6 +132,26 @@ def test_scale_offset_transform_moves_points_into_noise_space(client):
     np.testing.assert_allclose(np.float32(r.json()["values"]), want, atol=1e-6)
 
 
+def test_tiny_scales_are_not_singular(client):
+    """An Earth-sized model (metres) scaled by 3e-10 into noise space: the singular test is
+    relative to the transform's size, so tiny uniform or matrix scales work; a rank-deficient
+    matrix is still refused."""
+    p = 6.4e6 * rng_points(50, seed=12)
+    s = 3e-10
+    want = core(p * s)
+    for tr in ({"scale": s}, {"matrix": (np.diag([s, s, s, 1.0])).tolist()}):
+        r = post_json(client, {"noise": {**NOISE, "transform": tr}, "points": p.tolist()})
+        assert r.status_code == 200, (tr, r.text)
+        np.testing.assert_allclose(np.float32(r.json()["values"]), want, atol=1e-6)
+    # a tiny scale along one axis only: anisotropic, but still invertible
+    tr = {"scale": [1e-10, 1.0, 1.0]}
+    r = post_json(client, {"noise": {**NOISE, "transform": tr}, "points": p[:5].tolist()})
+    assert r.status_code == 200, r.text
+    flat = [[1e-10, 0, 0, 0], [0, 1e-10, 0, 0], [2e-10, 2e-10, 0, 0], [0, 0, 0, 1]]
+    r = post_json(client, {"noise": {**NOISE, "transform": {"matrix": flat}}, "points": p.tolist()})
+    assert_problem(r, 422, "noise.transform.matrix")
+
+
 def test_matrix_transform_maps_normals_by_inverse_transpose(client):
     p = rng_points(100, seed=10)
     nrm = np.tile([1.0, 1.0, 1.0], (100, 1)) / np.sqrt(3)

@@ -188,6 +188,56 @@ def _job_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+MESH_HELP = "OBJ, PLY, STL, OFF, GLB or glTF"
+
+
+def _mesh_up(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--mesh-up",
+        choices=("+x", "-x", "+y", "-y", "+z", "-z"),
+        help="the file's up axis (default: the format's, +z for PLY and STL, else +y)",
+    )
+
+
+def join_negative_values(parser: argparse.ArgumentParser, argv: Sequence[str]) -> list[str]:
+    """argv with `--opt -5,0,1` written as `--opt=-5,0,1`.
+
+    argparse takes any word that starts with '-' (and is not a plain negative number) for
+    an option, so `--position -5,0,1`, `--colormap '-1:0,0,0;1:1,1,1'` or `--mesh-up -z`
+    would be usage errors. A word after an option that takes a value, which starts with '-'
+    and is not itself an option of this command line, is that option's value.
+    """
+    takes_value, options = set(), set()
+    stack = [parser]
+    while stack:
+        p = stack.pop()
+        for action in p._actions:
+            options.update(action.option_strings)
+            if action.option_strings and action.nargs is None and action.const is None:
+                takes_value.update(action.option_strings)
+            if isinstance(action, argparse._SubParsersAction):
+                stack.extend(action.choices.values())
+    out: list[str] = []
+    words = list(argv)
+    i = 0
+    while i < len(words):
+        word = words[i]
+        nxt = words[i + 1] if i + 1 < len(words) else None
+        if (
+            word in takes_value
+            and nxt is not None
+            and nxt.startswith("-")
+            and nxt != "-"
+            and nxt.split("=", 1)[0] not in options
+        ):
+            out.append(f"{word}={nxt}")
+            i += 2
+            continue
+        out.append(word)
+        i += 1
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gabortex",
@@ -215,7 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--transport", choices=("auto", "json", "npy"), default="auto")
 
     p = command("vertices", "noise at a mesh's vertices: values, or the mesh coloured")
-    p.add_argument("mesh", help="OBJ, PLY, STL, OFF or GLB")
+    p.add_argument("mesh", help=MESH_HELP)
+    _mesh_up(p)
     p.add_argument(
         "-o",
         "--output",
@@ -240,7 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dynamic-range", type=float, help="PNG decades shown")
 
     p = command("render", "an image of a mesh wearing the noise")
-    p.add_argument("mesh", help="OBJ, PLY, STL, OFF or GLB")
+    p.add_argument("mesh", help=MESH_HELP)
+    _mesh_up(p)
     p.add_argument("-o", "--output", required=True, help=".png, .jpg, .exr or .tiff")
     p.add_argument("--mode", choices=("surface", "solid", "uv"))
     p.add_argument("--size", type=size_arg, metavar="WxH", help="image size (default 512x512)")
@@ -259,7 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
     _job_options(p)
 
     p = command("bake", "a texture in a mesh's UV space, or the mesh as GLB wearing it")
-    p.add_argument("mesh", help="OBJ, PLY, STL, OFF or GLB")
+    p.add_argument("mesh", help=MESH_HELP)
+    _mesh_up(p)
     p.add_argument("-o", "--output", required=True, help=".png, .exr, .tiff or .glb")
     p.add_argument("--mode", choices=("solid", "surface"))
     p.add_argument("--resolution", type=int)
@@ -441,7 +494,12 @@ def cmd_vertices(gt: Client, args) -> dict:
         except ValueError:
             raise UsageError("--footprint: a radius or 'edges'") from None
     result = gt.vertices(
-        check_mesh(args.mesh), noise_from(args), mode=args.mode, footprint=footprint, output=output
+        check_mesh(args.mesh),
+        noise_from(args),
+        mode=args.mode,
+        footprint=footprint,
+        output=output,
+        up=args.mesh_up,
     )
     if output == "values":
         write_values(args.output, result)
@@ -562,6 +620,7 @@ def cmd_render(gt: Client, args) -> dict:
             background=args.background,
             format=fmt,
             quality=args.quality,
+            up=args.mesh_up,
             as_job=args.as_job or None,
             wait=wait,
         )
@@ -587,6 +646,7 @@ def cmd_bake(gt: Client, args) -> dict:
             padding=args.padding,
             format=fmt,
             bit_depth=args.bit_depth,
+            up=args.mesh_up,
             glb=glb,
             as_job=args.as_job or None,
             wait=wait,
@@ -665,7 +725,8 @@ def main(argv: Sequence[str] | None = None, client: Client | None = None) -> int
     """
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        words = sys.argv[1:] if argv is None else argv
+        args = parser.parse_args(join_negative_values(parser, words))
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
         return int(exc.code or 0)
     as_json = args.json
