@@ -1,0 +1,533 @@
+"""Files written by Blender 4.5's own exporters (tests/fixtures/blender, made by
+tests/fixtures/make_blender_fixtures.py) read, answered and written back whole.
+
+Every expectation comes from the file itself (its `v` lines, its PLY header, its glTF
+accessors, read here with plain code or plyfile/pygltflib) or from what Blender reported
+about the scene when it wrote the files (manifest.json): never from the service's reader.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import os
+
+import numpy as np
+import plyfile
+import pygltflib
+import pytest
+from svc_helpers import assert_problem, decode_image, from_npy
+
+from service import meshio
+from service.problems import Problem
+from warp_kernels import GaborNoise
+
+HERE = os.path.join(os.path.dirname(__file__), "..", "fixtures", "blender")
+MANIFEST = json.load(open(os.path.join(HERE, "manifest.json")))
+NOISE = {"frequency": 2.0, "impulses": 8.0, "seed": 3}
+GABOR = GaborNoise(**NOISE)
+FORMAT = {"ply_ascii": "ply", "stl_ascii": "stl"}
+FILES = [
+    (scene, name, FORMAT.get(kind, kind))
+    for scene, info in MANIFEST["scenes"].items()
+    for name, kind in info["files"].items()
+]
+NPY = "application/x-npy"
+GLB = "model/gltf-binary"
+
+
+def data(name: str) -> bytes:
+    with open(os.path.join(HERE, name), "rb") as f:
+        return f.read()
+
+
+def post(client, route, name, params=None, accept=None, body=None):
+    form = {"params": json.dumps(params)} if params is not None else {}
+    headers = {"accept": accept} if accept else {}
+    files = {"mesh": (name, data(name) if body is None else body)}
+    return client.post(route, files=files, data=form, headers=headers)
+
+
+def changes(r) -> str:
+    return r.headers.get("x-gabortex-mesh-changes", "")
+
+
+# -- the file's own vertices, read with the plainest code --------------------------------
+
+
+def obj_vertices(name: str) -> np.ndarray:
+    rows = [ln.split()[1:4] for ln in data(name).decode().splitlines() if ln.startswith("v ")]
+    return np.array(rows, dtype=np.float64)
+
+
+def ply_vertices(name: str) -> np.ndarray:
+    v = plyfile.PlyData.read(io.BytesIO(data(name)))["vertex"].data
+    return np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64)
+
+
+def gltf_doc(name: str) -> pygltflib.GLTF2:
+    raw = data(name)
+    if name.endswith(".glb"):
+        return pygltflib.GLTF2.load_from_bytes(raw)
+    return pygltflib.GLTF2.gltf_from_json(raw.decode())
+
+
+def gltf_world_vertices(name: str) -> tuple[np.ndarray, list[str]]:
+    """Every primitive's POSITION, node by node (depth first), through the node's world
+    matrix (Blender writes translation/rotation/scale); and the node names."""
+    doc = gltf_doc(name)
+    blob = doc.binary_blob() if name.endswith(".glb") else None
+    if blob is None:
+        blob = base64.b64decode(doc.buffers[0].uri.split(",", 1)[1])
+    out, names = [], []
+
+    def trs(node):
+        t = np.array(node.translation or [0, 0, 0], float)
+        x, y, z, w = node.rotation or [0, 0, 0, 1]
+        r = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+        m = np.eye(4)
+        m[:3, :3] = r * np.array(node.scale or [1, 1, 1], float)
+        m[:3, 3] = t
+        return m
+
+    def visit(i, parent):
+        node = doc.nodes[i]
+        world = parent @ trs(node)
+        if node.mesh is not None:
+            names.append(node.name)
+            for prim in doc.meshes[node.mesh].primitives:
+                acc = doc.accessors[prim.attributes.POSITION]
+                view = doc.bufferViews[acc.bufferView]
+                start = (view.byteOffset or 0) + (acc.byteOffset or 0)
+                p = np.frombuffer(blob, "<f4", acc.count * 3, start).reshape(-1, 3)
+                out.append(p.astype(np.float64) @ world[:3, :3].T + world[:3, 3])
+        for c in node.children or []:
+            visit(c, world)
+
+    for i in doc.scenes[doc.scene or 0].nodes:
+        visit(i, np.eye(4))
+    return np.concatenate(out), names
+
+
+def file_vertices(name: str, fmt: str) -> np.ndarray:
+    if fmt == "obj":
+        return obj_vertices(name)
+    if fmt == "ply":
+        return ply_vertices(name)
+    if fmt in ("glb", "gltf"):
+        return gltf_world_vertices(name)[0]
+    if fmt == "stl":  # welded by equal position, in order of first appearance
+        import trimesh
+
+        mesh = trimesh.load(io.BytesIO(data(name)), file_type="stl", process=False)
+        first = {}
+        for p in np.asarray(mesh.vertices)[mesh.faces].reshape(-1, 3):
+            first.setdefault(tuple(p), len(first))
+        return np.array(list(first))
+    raise ValueError(fmt)
+
+
+# -- 1, 2, 7, 8: one value per file vertex, in the file's order ---------------------------
+
+
+@pytest.mark.parametrize(("scene", "name", "fmt"), FILES)
+def test_one_value_per_file_vertex_in_the_files_order(client, scene, name, fmt):
+    r = post(client, "/v1/noise/mesh", name, {"noise": NOISE, "mode": "solid"}, NPY)
+    assert r.status_code == 200, r.text
+    got = from_npy(r.content)
+    verts = file_vertices(name, fmt)
+    assert got.shape == (len(verts),)
+    np.testing.assert_allclose(got, GABOR.evaluate(verts, device="cpu"), atol=2e-5)
+    blender = sum(o["vertices"] for o in MANIFEST["scenes"][scene]["objects"])
+    if fmt in ("obj", "stl"):  # these keep Blender's own vertices (PLY, glTF split seams)
+        assert len(got) == blender
+    if fmt == "stl":
+        assert "welded" in changes(r)
+    if fmt in ("obj", "ply") and any(
+        o["max_face_size"] > 3 for o in MANIFEST["scenes"][scene]["objects"]
+    ):
+        assert "triangulated" in changes(r)
+
+
+@pytest.mark.parametrize("name", ["cylinder.ply", "star.ply", "suzanne.ply", "cloud.ply"])
+def test_binary_ply_decoding_equals_plyfile(name):
+    """Blender's binary PLY (triangles, quads and n-gons mixed) decoded from numpy views
+    equals plyfile's element-by-element reading."""
+    ref = plyfile.PlyData.read(io.BytesIO(data(name)))
+    scene = meshio.read_mesh(data(name), "ply")
+    (obj,) = scene.objects
+    v = ref["vertex"].data
+    np.testing.assert_array_equal(obj.positions, np.column_stack([v["x"], v["y"], v["z"]]))
+    np.testing.assert_array_equal(obj.normals, np.column_stack([v["nx"], v["ny"], v["nz"]]))
+    if "face" in ref:
+        lists = ref["face"].data["vertex_indices"]
+        np.testing.assert_array_equal(obj.polygon_sizes, [len(f) for f in lists])
+        np.testing.assert_array_equal(obj.polygon_corners, np.concatenate(lists))
+        np.testing.assert_array_equal(obj.uvs, np.column_stack([v["s"], v["t"]]))
+
+
+def test_binary_ply_with_mixed_lists_extra_properties_and_big_endian():
+    """Random polygon sizes in random order, a property before and after the list, and
+    both byte orders: the run-by-run views equal plyfile's reading."""
+    rng = np.random.default_rng(4)
+    n_v, n_f = 40, 300
+    vert = np.empty(n_v, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("q", "u2")])
+    for k in "xyz":
+        vert[k] = rng.normal(size=n_v)
+    vert["q"] = rng.integers(0, 9, n_v)
+    sizes = rng.choice([3, 3, 3, 4, 4, 5, 7], n_f)
+    sizes[100:180] = 3  # a long run too
+    faces = np.empty(n_f, dtype=[("flag", "u1"), ("vertex_indices", "O"), ("w", "f8")])
+    faces["flag"] = rng.integers(0, 255, n_f)
+    faces["vertex_indices"] = [rng.choice(n_v, s, replace=False).astype("i4") for s in sizes]
+    faces["w"] = rng.normal(size=n_f)
+    for order in ("<", ">"):
+        buf = io.BytesIO()
+        plyfile.PlyData(
+            [
+                plyfile.PlyElement.describe(vert, "vertex"),
+                plyfile.PlyElement.describe(faces, "face", len_types={"vertex_indices": "u1"}),
+            ],
+            byte_order=order,
+        ).write(buf)
+        scene = meshio.read_mesh(buf.getvalue(), "ply")
+        (obj,) = scene.objects
+        np.testing.assert_array_equal(obj.polygon_sizes, sizes)
+        np.testing.assert_array_equal(obj.polygon_corners, np.concatenate(faces["vertex_indices"]))
+        np.testing.assert_array_equal(obj.positions[:, 1], vert["y"])
+        assert len(obj.triangles) == int((sizes - 2).sum())
+    # truncated by one byte: a 422 naming mesh, not a crash
+    with pytest.raises(Problem) as info:
+        meshio.read_mesh(buf.getvalue()[:-1], "ply")
+    assert info.value.status == 422
+
+
+def test_stl_welded_normals_are_smooth(client):
+    """Welded STL corners share one vertex: surface values use area-weighted normals over
+    every face at the position (computed here by loops), not one face's normal."""
+    import trimesh
+
+    mesh = trimesh.load(io.BytesIO(data("cylinder.stl")), file_type="stl", process=False)
+    verts = file_vertices("cylinder.stl", "stl")
+    index = {tuple(p): k for k, p in enumerate(verts)}
+    normals = np.zeros_like(verts)
+    for tri in np.asarray(mesh.vertices)[mesh.faces]:
+        n = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+        for p in tri:
+            normals[index[tuple(p)]] += n
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    r = post(client, "/v1/noise/mesh", "cylinder.stl", {"noise": NOISE}, NPY)
+    assert r.status_code == 200, r.text
+    want = GABOR.evaluate(verts, normals=normals, mode="surface", device="cpu")
+    np.testing.assert_allclose(from_npy(r.content), want, atol=2e-5)
+    # the rim vertices' normals lean out of the caps: neither the cap's nor the side's
+    assert np.all(np.abs(normals[:, 2]) < 0.99) and np.all(np.abs(normals[:, 2]) > 0.01)
+
+
+def test_gltf_with_embedded_buffers_reads_as_the_glb(client):
+    a = post(client, "/v1/noise/mesh", "two_objects_shared.gltf", {"noise": NOISE}, NPY)
+    b = post(client, "/v1/noise/mesh", "two_objects_shared.glb", {"noise": NOISE}, NPY)
+    assert a.status_code == b.status_code == 200, a.text
+    np.testing.assert_allclose(from_npy(a.content), from_npy(b.content), atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "where",
+    [
+        ("buffers", "scene.bin"),
+        ("buffers", "file:///etc/passwd"),
+        ("buffers", "https://example.com/scene.bin"),
+        ("images", "texture.png"),
+    ],
+)
+def test_gltf_external_references_are_refused(client, where):
+    doc = json.loads(data("two_objects_shared.gltf"))
+    key, uri = where
+    if key == "images":
+        doc["images"] = [{"uri": uri}]
+    else:
+        doc[key][0]["uri"] = uri
+    r = post(client, "/v1/noise/mesh", "m.gltf", body=json.dumps(doc).encode())
+    body = assert_problem(r, 422, "mesh")
+    assert "external" in body["detail"]
+
+
+@pytest.mark.parametrize(
+    ("body", "name"),
+    [
+        (b'{"asset": {"version": "2.0"}, "buffers": [{"uri": "data:;base64,@@@"}]}', "m.gltf"),
+        (b'{"asset": {"version": "2.0"}, "meshes": [{"primitives": [{}]}]}', "m.gltf"),
+        (b"{not json", "m.gltf"),
+        (
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\n"
+            b"end_header\n\x00\x00",
+            "m.ply",
+        ),
+        (
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+            b"property float y\nproperty float z\nelement face 1\n"
+            b"property list uchar int vertex_indices\nend_header\n"
+            + bytes(36)
+            + b"\x03"
+            + bytes(4),
+            "m.ply",
+        ),
+        (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", "m.obj"),
+        (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/1 2/1 3/1\n", "m.obj"),
+        (b"v 0 0 0\nv 1 0 x\nv 0 1 0\nf 1 2 3\n", "m.obj"),
+        (b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n", "m.off"),
+    ],
+)
+def test_malformed_files_are_422_naming_mesh(client, body, name):
+    assert_problem(post(client, "/v1/noise/mesh", name, body=body), 422, "mesh")
+
+
+# -- 3, 4, 6: UVs, objects, names, transforms kept ------------------------------------------
+
+
+def glb_of(content: bytes) -> pygltflib.GLTF2:
+    return pygltflib.GLTF2.load_from_bytes(content)
+
+
+def accessor(doc: pygltflib.GLTF2, index: int) -> np.ndarray:
+    acc = doc.accessors[index]
+    view = doc.bufferViews[acc.bufferView]
+    width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc.type]
+    dt = {5126: "<f4", 5125: "<u4", 5123: "<u2"}[acc.componentType]
+    start = (view.byteOffset or 0) + (acc.byteOffset or 0)
+    return np.frombuffer(doc.binary_blob(), dt, acc.count * width, start).reshape(acc.count, -1)
+
+
+def test_glb_without_material_keeps_its_uvs(client):
+    """Blender's UV sphere, smart-project UVs, no material: mode uv renders and the bake
+    uses the file's own UVs (no xatlas, nothing reported as generated)."""
+    r = post(client, "/v1/render", "sphere.glb", {"mode": "uv", "camera": {"width": 32}})
+    assert r.status_code == 200, r.text
+    r = post(client, "/v1/bake", "sphere.glb", {"resolution": 64}, accept=GLB)
+    assert r.status_code == 200, r.text
+    assert "uvs generated" not in changes(r)
+    src, out = gltf_doc("sphere.glb"), glb_of(r.content)
+    uv_in = accessor(src, src.meshes[0].primitives[0].attributes.TEXCOORD_0)
+    uv_out = accessor(out, out.meshes[0].primitives[0].attributes.TEXCOORD_0)
+    np.testing.assert_allclose(uv_out, uv_in, atol=1e-6)
+    # an OBJ without vt lines: the answer says its UVs were generated
+    obj = "\n".join(
+        " ".join(w.split("/")[0] if i else w for i, w in enumerate(ln.split()))
+        for ln in data("cylinder.obj").decode().splitlines()
+        if not ln.startswith("vt")
+    ).encode()
+    r = post(client, "/v1/bake", "c.obj", {"resolution": 32}, body=obj)
+    assert r.status_code == 200, r.text
+    assert "uvs generated (xatlas): Cylinder" in changes(r)
+
+
+@pytest.mark.parametrize("name", ["two_objects_shared.glb", "two_objects_two_mat.glb"])
+def test_bake_gives_each_object_its_own_texels(client, name):
+    """Two objects whose UVs both span [0, 1]^2: each is baked in its own atlas cell, its
+    layout kept up to the reported scale and offset, no texel claimed by both, and each
+    covering as much of its cell as its own UVs do of [0, 1]^2."""
+    res = 128
+    r = post(client, "/v1/bake", name, {"resolution": res, "format": "glb", "padding": 0})
+    assert r.status_code == 200, r.text
+    layout = json.loads(r.headers["x-gabortex-atlas"])
+    assert [c["object"] for c in layout] == ["Crate", "Ball"]
+    out, src = glb_of(r.content), gltf_doc(name)
+    assert [n.name for n in out.nodes] == [n.name for n in src.nodes]
+    owners = np.zeros((res, res), dtype=int)
+    for cell in layout:
+        mesh_out = next(m for m in out.meshes if m.name == cell["object"])
+        node_in = next(n for n in src.nodes if n.name == cell["object"])
+        uv_in = np.concatenate(
+            [accessor(src, p.attributes.TEXCOORD_0) for p in src.meshes[node_in.mesh].primitives]
+        )
+        uv_out = accessor(out, mesh_out.primitives[0].attributes.TEXCOORD_0)
+        # glTF's v runs down: the cell's map in glTF terms
+        s, (ou, ov) = cell["scale"], cell["offset"]
+        want = np.column_stack([ou + s * uv_in[:, 0], 1 - (ov + s * (1 - uv_in[:, 1]))])
+        np.testing.assert_allclose(uv_out, want, atol=1e-6)
+        tri = accessor(out, mesh_out.primitives[0].indices).reshape(-1, 3)
+        covered = _raster(uv_out, tri, res)
+        assert not (owners[covered] > 0).any()  # no texel shared with another object
+        owners[covered] = 1 + layout.index(cell)
+        alone = _raster(uv_in, tri, int(round(s * res)))
+        assert covered.sum() == pytest.approx(alone.sum(), rel=0.15)
+        assert covered.sum() > 0.2 * (s * res) ** 2  # not a sliver of the cell
+    png = post(client, "/v1/bake", name, {"resolution": res, "padding": 0})
+    img, _ = decode_image(png.content, "png")
+    assert (img[: res // 2] != 128).mean() > 0.3  # the objects' row is not almost empty
+
+
+def _raster(uv: np.ndarray, tri: np.ndarray, res: int) -> np.ndarray:
+    """(res, res) texels whose centres lie in a glTF-uv triangle (rows from the top)."""
+    y, x = np.mgrid[0:res, 0:res]
+    centre = np.column_stack([(x.ravel() + 0.5) / res, (y.ravel() + 0.5) / res])
+    hit = np.zeros(res * res, dtype=bool)
+    for a, b, c in uv[tri]:
+        d = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+        if d == 0:
+            continue
+        w1 = (
+            (b[0] - centre[:, 0]) * (c[1] - centre[:, 1])
+            - (b[1] - centre[:, 1]) * (c[0] - centre[:, 0])
+        ) / d
+        w2 = (
+            (c[0] - centre[:, 0]) * (a[1] - centre[:, 1])
+            - (c[1] - centre[:, 1]) * (a[0] - centre[:, 0])
+        ) / d
+        hit |= (w1 >= 0) & (w2 >= 0) & (1 - w1 - w2 >= 0)
+    return hit.reshape(res, res)
+
+
+def test_answers_keep_names_transforms_normals_and_uvs(client):
+    """/v1/noise/mesh as GLB: the file's nodes (names, transforms), each object's
+    POSITION, NORMAL and TEXCOORD_0 as they came in, `_NOISE` the per-file-vertex values."""
+    name = "two_objects_shared.glb"
+    values = from_npy(post(client, "/v1/noise/mesh", name, {"noise": NOISE}, NPY).content)
+    r = post(client, "/v1/noise/mesh", name, {"noise": NOISE}, GLB)
+    assert r.status_code == 200, r.text
+    src, out = gltf_doc(name), glb_of(r.content)
+    assert [n.name for n in out.nodes] == [n.name for n in src.nodes]
+    start = 0
+    for node_in, node_out in zip(src.nodes, out.nodes, strict=True):
+        m_out = np.array(node_out.matrix or np.eye(4).ravel()).reshape(4, 4).T
+        m_in = np.eye(4)
+        x, y, z, w = node_in.rotation or [0, 0, 0, 1]
+        m_in[:3, :3] = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        ) * np.array(node_in.scale or [1, 1, 1])
+        m_in[:3, 3] = node_in.translation or [0, 0, 0]
+        np.testing.assert_allclose(m_out, m_in, atol=1e-6)
+        prims_in = src.meshes[node_in.mesh].primitives
+        prim = out.meshes[node_out.mesh].primitives[0]
+        for key in ("POSITION", "NORMAL", "TEXCOORD_0"):
+            want = np.concatenate([accessor(src, getattr(p.attributes, key)) for p in prims_in])
+            np.testing.assert_allclose(
+                accessor(out, getattr(prim.attributes, key)), want, atol=1e-6
+            )
+        noise = accessor(out, prim.attributes._NOISE).ravel()
+        np.testing.assert_array_equal(noise, values[start : start + len(noise)])
+        start += len(noise)
+    assert start == len(values)
+
+
+def test_point_cloud_glb_carries_noise_and_linear_colour(client):
+    r = post(client, "/v1/noise/mesh", "cloud.ply", {"noise": NOISE, "mode": "solid"}, GLB)
+    assert r.status_code == 200, r.text
+    doc = glb_of(r.content)
+    prim = doc.meshes[0].primitives[0]
+    assert prim.mode == pygltflib.POINTS and prim.indices is None
+    values = accessor(doc, prim.attributes._NOISE).ravel()
+    verts = ply_vertices("cloud.ply")
+    np.testing.assert_allclose(values, GABOR.evaluate(verts, device="cpu"), atol=2e-5)
+    colour = accessor(doc, prim.attributes.COLOR_0)
+    g = np.clip(0.5 + values / (6 * np.sqrt(GABOR.variance("solid"))), 0, 1)
+    linear = np.where(g <= 0.04045, g / 12.92, ((g + 0.055) / 1.055) ** 2.4)
+    np.testing.assert_allclose(colour[:, 0], linear, atol=1e-6)
+    np.testing.assert_array_equal(colour[:, 3], 1.0)
+
+
+def test_ply_answer_keeps_the_files_polygons_normals_and_uvs(client):
+    name = "cylinder.ply"
+    r = post(client, "/v1/noise/mesh", name, {"noise": NOISE}, "application/x-ply")
+    assert r.status_code == 200, r.text
+    back, ref = (
+        plyfile.PlyData.read(io.BytesIO(r.content)),
+        plyfile.PlyData.read(io.BytesIO(data(name))),
+    )
+    for key in ("x", "y", "z", "nx", "ny", "nz", "s", "t"):
+        np.testing.assert_allclose(back["vertex"][key], ref["vertex"][key], atol=1e-6)
+    got = back["face"].data["vertex_indices"]
+    want = ref["face"].data["vertex_indices"]
+    assert [list(f) for f in got] == [list(f) for f in want]  # n-gons stay n-gons
+    assert "triangulated" in changes(r)  # on the way in, for the noise's surface
+
+
+# -- 5: concave polygons ear-clipped ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["star.obj", "star.ply", "star_ascii.ply", "star.glb"])
+def test_concave_star_keeps_its_area(name):
+    """The triangulated star prism has Blender's own area, and each cap the analytic area
+    of a star polygon, n R r sin(pi / n); a fan from the first corner is larger."""
+    fmt = "glb" if name.endswith(".glb") else name.rsplit(".", 1)[1]
+    scene = meshio.read_mesh(data(name), fmt)
+    (obj,) = scene.objects
+    p = obj.positions[obj.triangles]
+    cross = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    blender = MANIFEST["scenes"]["star"]
+    assert area.sum() == pytest.approx(blender["objects"][0]["area"], rel=1e-5)
+    star = blender["star"]
+    cap = star["points"] * star["outer"] * star["inner"] * np.sin(np.pi / star["points"])
+    up = 1 if fmt == "ply" else 1  # the caps' normals lie along the file's up axis
+    axis = {"ply": 2, "obj": 1, "glb": 1}[fmt] * up
+    caps = np.abs(cross[:, axis]) > 0.999 * np.linalg.norm(cross, axis=1)
+    assert area[caps].sum() == pytest.approx(2 * cap, rel=1e-5)
+    # no triangle of a cap outside the star: every triangle's centroid is inside it
+    centroid = p[caps].mean(axis=1)
+    other = [k for k in range(3) if k != axis]
+    radius = np.linalg.norm(centroid[:, other], axis=1)
+    assert radius.max() < star["outer"]
+
+
+# -- 9: up axes ------------------------------------------------------------------------------
+
+
+def exr_channels(content: bytes) -> dict:
+    px, names = decode_image(content, "exr")
+    return {n: px[:, :, i] for i, n in enumerate(names)}
+
+
+@pytest.mark.parametrize(
+    ("name", "up", "axis"),
+    [
+        ("cylinder.ply", None, "N.z"),
+        ("cylinder.stl", None, "N.z"),
+        ("cylinder.obj", None, "N.y"),
+        ("cylinder.glb", None, "N.y"),
+        ("cylinder.ply", "-z", "N.z"),
+    ],
+)
+def test_the_automatic_camera_looks_down_the_files_up_axis(client, name, up, axis):
+    """Blender's cylinder stands along the file's up axis: the automatic camera sees its
+    top cap (normals +up) above its side in the image and never its bottom cap."""
+    params = {"format": "exr", "camera": {"width": 48, "height": 48}}
+    if up:
+        params["up"] = up
+    r = post(client, "/v1/render", name, params)
+    assert r.status_code == 200, r.text
+    ch = exr_channels(r.content)
+    hit = ch["A"] > 0
+    sign = -1.0 if up == "-z" else 1.0
+    n_up = sign * ch[axis]
+    # shading normals blend towards the rims (the file's own, or smooth ones of a weld)
+    top, side = hit & (n_up > 0.9), hit & (np.abs(n_up) < 0.5)
+    assert top.sum() > 20 and side.sum() > 20
+    rows = np.arange(48)[:, None] * np.ones((1, 48))
+    assert rows[top].mean() < rows[side].mean()
+    assert not (hit & (n_up < -0.9)).any()
+
+
+def test_glb_answer_as_ply_is_z_up_like_blender(client):
+    """A GLB (+y up) answered as PLY is written +z up: Blender's world coordinates."""
+    name = "two_objects_shared.glb"
+    r = post(client, "/v1/noise/mesh", name, {"noise": NOISE}, "application/x-ply")
+    assert r.status_code == 200, r.text
+    assert "up +y written as +z" in changes(r)
+    v = plyfile.PlyData.read(io.BytesIO(r.content))["vertex"].data
+    p = np.column_stack([v["x"], v["y"], v["z"]])
+    crate = MANIFEST["scenes"]["two_objects_shared"]["objects"][0]
+    n_crate = len(gltf_world_vertices(name)[0]) - 240  # the ball's 240 come second
+    centre = p[:n_crate].mean(axis=0)
+    np.testing.assert_allclose(centre, np.array(crate["matrix_world"])[:3, 3], atol=1e-5)
