@@ -29,6 +29,11 @@ from .writers import glb_bytes, ply_bytes, textured_glb_bytes
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
 UP = {"obj": "+y", "ply": "+z", "stl": "+z", "off": "+y", "glb": "+y", "gltf": "+y"}
 CHANGES_HEADER = "X-Gabortex-Mesh-Changes"
+CHANGES_DOC = {
+    "description": "Present when reading or answering changed the input: a comma-separated "
+    "list (triangulated, welded, uvs generated (xatlas): <objects>, up +z written as +y, ...).",
+    "schema": {"type": "string"},
+}
 
 
 def read_mesh(
@@ -96,6 +101,7 @@ def changes_header(scene: Scene, extra=()) -> dict:
 
 __all__ = [
     "AXES",
+    "CHANGES_DOC",
     "CHANGES_HEADER",
     "MESH_FORMATS",
     "UP",

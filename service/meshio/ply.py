@@ -134,6 +134,47 @@ def _read_binary(data: bytes, offset: int, header) -> dict:
     return out
 
 
+def _by_offsets(data, offset, count, before, after, len_dt, val_dt):
+    """(sizes, items, end offset) of `count` list records from `offset`, their starts found
+    by one pass of integer additions (the only per-record Python; no item is touched)."""
+    if len_dt.itemsize != 1:
+        unpack = np.frombuffer  # multi-byte counts: read each through a 1-element view
+
+        def size_at(pos):
+            return int(unpack(data, len_dt, 1, pos)[0])
+    else:
+
+        def size_at(pos):
+            return data[pos]
+
+    fixed = before + len_dt.itemsize + after
+    starts = np.empty(count, dtype=np.int64)
+    pos, total = offset, len(data)
+    step = val_dt.itemsize
+    for k in range(count):
+        if pos + fixed > total:
+            raise MeshError("PLY: a list element is truncated")
+        starts[k] = pos
+        pos += fixed + step * size_at(pos + before)
+    if pos > total:
+        raise MeshError("PLY: a list element is truncated")
+    buf = np.frombuffer(data, dtype=np.uint8)
+    head = starts + before
+    sizes = buf[head[:, None] + np.arange(len_dt.itemsize)].copy().view(len_dt).reshape(-1)
+    sizes = sizes.astype(np.int64)
+    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    items = np.empty(int(sizes.sum()), dtype=np.int64)
+    for n in np.unique(sizes):
+        rows = np.flatnonzero(sizes == n)
+        if n == 0:
+            continue
+        at = (head[rows] + len_dt.itemsize)[:, None] + step * np.arange(n)
+        raw = buf[at[..., None] + np.arange(step)].reshape(len(rows), n, step)
+        values = raw.copy().view(val_dt).reshape(len(rows), n)
+        items[first[rows, None] + np.arange(n)] = values
+    return sizes, items, pos
+
+
 def _walk_lists(data: bytes, offset: int, el, order: str):
     """(sizes (N,), items (sum sizes,), end offset) of an element with one list property.
 
@@ -160,6 +201,15 @@ def _walk_lists(data: bytes, offset: int, el, order: str):
     size_runs, item_runs = [], []
     i = 0
     while i < count:
+        if len(size_runs) >= 64 and i < 32 * len(size_runs):
+            # short runs (sizes mixed at random): find every record's offset in one plain
+            # loop over the counts, then read the items as views grouped by size
+            sizes, items, offset = _by_offsets(
+                data, offset, count - i, before, after, len_dt, val_dt
+            )
+            size_runs.append(sizes)
+            item_runs.append(items)
+            break
         head = offset + before
         if head + len_dt.itemsize > total:
             raise MeshError(f"PLY: the {el.name} element is truncated")

@@ -25,6 +25,8 @@ def triangulate(positions: np.ndarray, sizes: np.ndarray, corners: np.ndarray) -
         return np.zeros((0, 3), dtype=np.int32)
     if sizes.min() < 3:
         raise ValueError("a face has fewer than 3 corners")
+    if sizes.max() == 3:  # triangles only: nothing to do but reshape
+        return corners.reshape(-1, 3).astype(np.int32)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     out_starts = np.concatenate([[0], np.cumsum(sizes - 2)[:-1]])
     out = np.empty((int((sizes - 2).sum()), 3), dtype=np.int64)
@@ -98,11 +100,52 @@ def _ear_clip(ring: np.ndarray) -> np.ndarray:
 
 def weld(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Equal positions as one vertex: (vertices (V, 3) in order of first appearance,
-    index (N,) of each corner's vertex). corners : (N, 3) float."""
-    corners = np.ascontiguousarray(corners)
-    _, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
+    index (N,) of each corner's vertex). corners : (N, 3) float.
+
+    Rows are grouped by a 64-bit hash of their bits (one integer sort, not numpy's row-wise
+    unique); the groups are then checked row for row, and a hash collision falls back to
+    sorting the rows' bytes. -0.0 is made +0.0 first, so equal numbers have equal bits.
+    """
+    corners = np.asarray(corners)
+    if corners.dtype != np.float32:
+        as32 = corners.astype(np.float32)
+        if np.array_equal(as32, corners):  # float32 values (STL's): half the bits to hash
+            corners = as32
+    corners = np.ascontiguousarray(corners, dtype=corners.dtype) + corners.dtype.type(0)
+    if corners.dtype == np.float32:
+        b = corners.view(np.uint32)
+        h = (b[:, 0].astype(np.uint64) << np.uint64(32)) | b[:, 1]
+        with np.errstate(over="ignore"):
+            h ^= b[:, 2].astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+    else:
+        corners = corners.astype(np.float64)
+        b = corners.view(np.uint64)
+        with np.errstate(over="ignore"):
+            h = b[:, 0] * np.uint64(0x9E3779B97F4A7C15)
+            h ^= b[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F) + (h >> np.uint64(29))
+            h ^= b[:, 2] * np.uint64(0x165667B19E3779F9) + (h >> np.uint64(31))
+    first, inverse = _groups(h)
+    if not np.array_equal(b, b[first[inverse]]):  # a collision: group by the bytes
+        keys = corners.view(np.dtype((np.void, 3 * corners.itemsize))).reshape(-1)
+        _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)
-    order = np.argsort(first, kind="stable")  # unique rows by first appearance
+    order = np.argsort(first)  # unique rows by first appearance (firsts are distinct)
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
-    return corners[first[order]], rank[inverse]
+    return corners[first[order]].astype(np.float64), rank[inverse]
+
+
+def _groups(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(first index of each distinct key, group of each key): np.unique's return_index and
+    return_inverse from one unstable sort (np.unique sorts stably for return_index, which
+    is several times slower on millions of keys)."""
+    order = np.argsort(keys)
+    ks = keys[order]
+    new = np.empty(len(ks), dtype=bool)
+    new[:1] = True
+    np.not_equal(ks[1:], ks[:-1], out=new[1:])
+    starts = np.flatnonzero(new)
+    first = np.minimum.reduceat(order, starts) if len(order) else order
+    inverse = np.empty(len(keys), dtype=np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return first, inverse

@@ -51,6 +51,8 @@ class MeshObject:
     def world_positions(self) -> np.ndarray:
         """(S, 3) float64 split vertices in world space."""
         m = self.world_from_object
+        if np.array_equal(m, np.eye(4)):
+            return self.positions
         return self.positions @ m[:3, :3].T + m[:3, 3]
 
     def normal_matrix(self) -> np.ndarray:
@@ -123,13 +125,12 @@ class Scene:
             if obj.normals is not None:
                 n = obj.normals @ obj.normal_matrix().T
                 n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-                np.add.at(total, obj.vertex, n)
+                total += scatter_add(obj.vertex, n, len(total))
             else:
                 tri = obj.vertex[obj.triangles]
-                p = self.points
-                face_n = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+                face_n = _face_normals(self.points, tri)
                 for k in range(3):
-                    np.add.at(total, tri[:, k], face_n)
+                    total += scatter_add(tri[:, k], face_n, len(total))
         return _unit_or_z(total)
 
     def split_normals(self, obj: MeshObject) -> np.ndarray:
@@ -140,10 +141,10 @@ class Scene:
             return _unit_or_z(n)
         p = obj.world_positions()
         tri = obj.triangles
-        face_n = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+        face_n = _face_normals(p, tri)
         total = np.zeros((len(self.points), 3))
         for k in range(3):
-            np.add.at(total, obj.vertex[tri[:, k]], face_n)
+            total += scatter_add(obj.vertex[tri[:, k]], face_n, len(self.points))
         return _unit_or_z(total[obj.vertex])
 
     def render_mesh(self):
@@ -165,6 +166,20 @@ class Scene:
             uvs = np.concatenate([o.uvs for o in parts])
         vertex = np.concatenate([o.vertex for o in parts])
         return vertices, faces.astype(np.int32), normals, uvs, vertex
+
+
+def _face_normals(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """(T, 3) face normals of length twice the area (area-weighted when summed)."""
+    a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+    b -= a
+    c -= a
+    return np.cross(b, c)
+
+
+def scatter_add(index: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
+    """(n, 3) sums of `rows` (M, 3) by `index` (M,): np.add.at's result, by bincount (an
+    order of magnitude faster on a million faces)."""
+    return np.column_stack([np.bincount(index, weights=rows[:, k], minlength=n) for k in range(3)])
 
 
 def _unit_or_z(n: np.ndarray) -> np.ndarray:

@@ -18,21 +18,22 @@ from .scene import MeshObject, Node, Scene
 
 
 def read_stl(data: bytes, limits, up: str) -> Scene:
-    import trimesh
+    import trimesh.exchange.stl
 
     if len(data) >= 84 and not data.lstrip()[:5].lower() == b"solid":
         n = int.from_bytes(data[80:84], "little")  # binary: the declared triangle count
         check_counts(limits, 0, n)
     try:
-        loaded = trimesh.load(io.BytesIO(data), file_type="stl", process=False)
+        loaded = trimesh.exchange.stl.load_stl(io.BytesIO(data))
     except Exception as exc:
         raise MeshError(f"STL: not a readable file ({exc})") from exc
-    geoms = list(loaded.geometry.values()) if isinstance(loaded, trimesh.Scene) else [loaded]
-    corners = [np.asarray(g.vertices, dtype=np.float64)[np.asarray(g.faces)] for g in geoms]
-    corners = [c for c in corners if len(c)]
+    # a binary STL (or one ASCII solid) is one dict; several ASCII solids: one each
+    solids = list(loaded["geometry"].values()) if "geometry" in loaded else [loaded]
+    corners = [np.asarray(g["vertices"])[np.asarray(g["faces"])] for g in solids]
+    corners = [c.reshape(-1, 3) for c in corners if c.size]
     if not corners:
         raise MeshError("STL: no triangles")
-    flat = np.concatenate(corners).reshape(-1, 3)
+    flat = corners[0] if len(corners) == 1 else np.concatenate(corners)
     check_counts(limits, 0, len(flat) // 3)
     if not np.isfinite(flat).all():
         raise MeshError("STL: vertices contain NaN or infinite values")

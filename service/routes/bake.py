@@ -42,7 +42,15 @@ ATLAS_HEADER = "X-Gabortex-Atlas"
             "content": {
                 t: {"schema": {"type": "string", "format": "binary"}} for t in BAKE_TYPES.values()
             },
-            "headers": {TIMINGS_HEADER: {"schema": {"type": "string"}}},
+            "headers": {
+                TIMINGS_HEADER: {"schema": {"type": "string"}},
+                meshio.CHANGES_HEADER: meshio.CHANGES_DOC,
+                ATLAS_HEADER: {
+                    "description": "Several objects: where each one's UVs went in the "
+                    'atlas, JSON [{"object", "offset": [u, v], "scale"}].',
+                    "schema": {"type": "string"},
+                },
+            },
         },
         202: job_response(),
     },

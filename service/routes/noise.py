@@ -200,6 +200,7 @@ async def evaluate_points(request: Request) -> Response:
                 formats.PLY: {"schema": {"type": "string", "format": "binary"}},
                 formats.GLB: {"schema": {"type": "string", "format": "binary"}},
             },
+            "headers": {meshio.CHANGES_HEADER: meshio.CHANGES_DOC},
         }
     },
     openapi_extra=_MESH_BODY,

@@ -112,7 +112,10 @@ def checked_mesh(mesh: formats.UploadedMesh):
                 t: {"schema": {"type": "string", "format": "binary"}}
                 for t in formats.RENDER_TYPES.values()
             },
-            "headers": {TIMINGS_HEADER: {"schema": {"type": "string"}}},
+            "headers": {
+                TIMINGS_HEADER: {"schema": {"type": "string"}},
+                meshio.CHANGES_HEADER: meshio.CHANGES_DOC,
+            },
         },
         202: job_response(),
     },

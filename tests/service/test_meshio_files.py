@@ -188,12 +188,12 @@ def test_binary_ply_with_mixed_lists_extra_properties_and_big_endian():
     faces["flag"] = rng.integers(0, 255, n_f)
     faces["vertex_indices"] = [rng.choice(n_v, s, replace=False).astype("i4") for s in sizes]
     faces["w"] = rng.normal(size=n_f)
-    for order in ("<", ">"):
+    for order, len_type in (("<", "u1"), (">", "u1"), ("<", "u4"), (">", "i2")):
         buf = io.BytesIO()
         plyfile.PlyData(
             [
                 plyfile.PlyElement.describe(vert, "vertex"),
-                plyfile.PlyElement.describe(faces, "face", len_types={"vertex_indices": "u1"}),
+                plyfile.PlyElement.describe(faces, "face", len_types={"vertex_indices": len_type}),
             ],
             byte_order=order,
         ).write(buf)

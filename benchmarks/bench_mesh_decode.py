@@ -1,0 +1,133 @@
+"""Mesh decoding speed: the 25 MB binary PLY of 1.31 M faces, and its STL and GLB twins.
+
+The mesh is `bench_render.py`'s displaced icosphere (subdivisions 8: 1.31 M triangles,
+655 k vertices) written as binary PLY (x y z float, `list uchar int` faces: 25 MB), as a
+PLY of the same surface in quads and triangles mixed at random (the worst case of the
+run-by-run list decoding: a run ends at every change of polygon size), as binary STL and
+as GLB. Each is decoded by `service.meshio.read_mesh` (the file as read: file vertices,
+objects, triangles) and by `service.formats.read_mesh` (plus the render mesh: split
+vertices, smooth normals), against trimesh's and plyfile's readers for reference.
+
+    python benchmarks/bench_mesh_decode.py [--subdivisions 8] [--repeat 3]
+
+Prints one JSON object: seconds (best of --repeat) and MB/s per reader and file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import sys
+import time
+
+import numpy as np
+import trimesh
+
+sys.path.insert(0, __file__.rsplit("/", 2)[0])
+
+from benchmarks.bench_render import displaced_sphere  # noqa: E402
+from service import formats, meshio  # noqa: E402
+
+
+def best(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def mixed_quads(vertices, faces, seed=0):
+    """The same surface with a random half of the triangle pairs (i, i + 1) merged into a
+    quad when they share an edge: sizes 3 and 4 in random order."""
+    rng = np.random.default_rng(seed)
+    polys, k = [], 0
+    while k < len(faces):
+        a, b = faces[k], faces[k + 1] if k + 1 < len(faces) else None
+        shared = None if b is None else set(a) & set(b)
+        if b is not None and len(shared) == 2 and rng.random() < 0.5:
+            (extra,) = set(b) - shared
+            i = next(j for j in range(3) if a[j] not in shared)
+            ring = [a[i], a[(i + 1) % 3], extra, a[(i + 2) % 3]]
+            polys.append(ring)
+            k += 2
+        else:
+            polys.append(list(a))
+            k += 1
+    sizes = np.array([len(p) for p in polys])
+    rec = 1 + 4 * sizes
+    buf = bytearray()
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"element vertex {len(vertices)}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face {len(polys)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    buf += header.encode()
+    buf += np.asarray(vertices, "<f4").tobytes()
+    body = bytearray(int(rec.sum()))
+    pos = 0
+    for p in polys:
+        body[pos] = len(p)
+        body[pos + 1 : pos + 1 + 4 * len(p)] = np.asarray(p, "<i4").tobytes()
+        pos += 1 + 4 * len(p)
+    return bytes(buf + body), sizes
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--subdivisions", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    v, f, _ = displaced_sphere(args.subdivisions)
+    mesh = trimesh.Trimesh(v, f, process=False)
+    files = {
+        "ply": mesh.export(file_type="ply"),
+        "stl": mesh.export(file_type="stl"),
+        "glb": trimesh.Scene(mesh).export(file_type="glb"),
+    }
+    files["ply_mixed"], sizes = mixed_quads(v, f)
+    out = {
+        "faces": len(f),
+        "vertices": len(v),
+        "mixed_ply_runs": int(1 + np.count_nonzero(np.diff(sizes))),
+        "bytes": {k: len(b) for k, b in files.items()},
+        "seconds": {},
+        "MB_per_s": {},
+    }
+
+    def record(name, fmt, fn):
+        s = best(fn, args.repeat)
+        out["seconds"][name] = round(s, 4)
+        out["MB_per_s"][name] = round(len(files[fmt]) / s / 1e6, 1)
+
+    for fmt in ("ply", "ply_mixed", "stl", "glb"):
+        kind = "ply" if fmt.startswith("ply") else fmt
+        data = files[fmt]
+        record(f"meshio.read_mesh {fmt}", fmt, lambda d=data, k=kind: meshio.read_mesh(d, k))
+        record(
+            f"formats.read_mesh {fmt}",
+            fmt,
+            lambda d=data, k=kind: formats.read_mesh(d, k, 10**8, 10**8),
+        )
+        if fmt != "ply_mixed":
+            record(
+                f"trimesh.load {fmt}",
+                fmt,
+                lambda d=data, k=kind: trimesh.load(io.BytesIO(d), file_type=k, process=False),
+            )
+    if args.subdivisions <= 7:  # plyfile's per-element lists: minutes at 1.31 M faces
+        import plyfile
+
+        record(
+            "plyfile.PlyData.read ply_mixed",
+            "ply_mixed",
+            lambda: plyfile.PlyData.read(io.BytesIO(files["ply_mixed"])),
+        )
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
