@@ -155,7 +155,10 @@ def _by_offsets(data, offset, count, before, after, len_dt, val_dt):
         if pos + fixed > total:
             raise MeshError("PLY: a list element is truncated")
         starts[k] = pos
-        pos += fixed + step * size_at(pos + before)
+        n = size_at(pos + before)
+        if n < 0:
+            raise MeshError("PLY: a negative list length")
+        pos += fixed + step * n
     if pos > total:
         raise MeshError("PLY: a list element is truncated")
     buf = np.frombuffer(data, dtype=np.uint8)
@@ -214,6 +217,8 @@ def _walk_lists(data: bytes, offset: int, el, order: str):
         if head + len_dt.itemsize > total:
             raise MeshError(f"PLY: the {el.name} element is truncated")
         n = int(buf[head : head + len_dt.itemsize].view(len_dt)[0])
+        if n < 0:
+            raise MeshError(f"PLY: a negative list length in the {el.name} element")
         rec = before + len_dt.itemsize + n * val_dt.itemsize + after
         fit = (total - offset) // rec  # records of this length that still fit the buffer
         if fit == 0:

@@ -289,6 +289,35 @@ def test_malformed_files_are_422_naming_mesh(client, body, name):
     assert_problem(post(client, "/v1/noise/mesh", name, body=body), 422, "mesh")
 
 
+NEGATIVE_LIST = (
+    b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+    b"property float y\nproperty float z\nelement face 2\nproperty list char int vertex_indices\n"
+    b"end_header\n" + bytes(36) + b"\xff" + bytes(4) + b"\x03" + bytes(12)
+)
+
+
+@pytest.mark.parametrize(
+    "name", ["cylinder.ply", "star.ply", "cylinder.stl", "star.glb", "star.obj", "cloud.ply"]
+)
+def test_corrupted_files_are_never_a_500(client, name):
+    """Truncations and flipped bytes anywhere in real files: an answer, or a problem on
+    `mesh` (422, or 413 where a corrupted count went over the limits), never a 500."""
+    rng = np.random.default_rng(len(name))
+    raw = data(name)
+    bodies = [raw[: int(k)] for k in rng.integers(1, len(raw), 12)]
+    for _ in range(24):
+        b = bytearray(raw)
+        for at in rng.integers(0, len(raw), 4):
+            b[at] = int(rng.integers(0, 256))
+        bodies.append(bytes(b))
+    bodies.append(NEGATIVE_LIST)
+    for body in bodies:
+        r = post(client, "/v1/noise/mesh", name, {"mode": "solid"}, body=body)
+        assert r.status_code in (200, 413, 422), (r.status_code, r.text)
+        if r.status_code != 200:  # 413: a corrupted count over the server's limits
+            assert_problem(r, r.status_code, "mesh")
+
+
 # -- 3, 4, 6: UVs, objects, names, transforms kept ------------------------------------------
 
 
