@@ -55,20 +55,19 @@ def test_two_objects_come_back_where_blender_put_them(client, tmp_path, accept):
                 np.array(o.matrix_world), np.array(want[name]["matrix_world"]), atol=1e-5
             )
         return
-    # PLY holds one object in world space, +z up: Blender's world bounding box
+    # PLY holds one object in world space, +z up: where Blender puts the original's vertices
     (o,) = objs.values()
-    world = np.array([o.matrix_world @ v.co for v in o.data.vertices])
-    corners = []
-    for w in want.values():
-        m = np.array(w["matrix_world"])
-        lo, hi = (np.array(b) for b in w["bbox_local"])
-        box = np.array(
-            [[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-        )
-        corners.append((box @ m.T)[:, :3])
-    corners = np.concatenate(corners)
-    np.testing.assert_allclose(world.max(axis=0), corners.max(axis=0), atol=1e-4)
-    np.testing.assert_allclose(world.min(axis=0), corners.min(axis=0), atol=1e-4)
+    world = np.array([tuple(o.matrix_world @ v.co) for v in o.data.vertices])
+    original = imported(os.path.join(HERE, "two_objects_shared.glb"), "glb")
+    want_world = np.concatenate(
+        [
+            np.array([tuple(w.matrix_world @ v.co) for v in w.data.vertices])
+            for w in original.values()
+        ]
+    )
+    np.testing.assert_allclose(world.max(axis=0), want_world.max(axis=0), atol=1e-5)
+    np.testing.assert_allclose(world.min(axis=0), want_world.min(axis=0), atol=1e-5)
+    np.testing.assert_allclose(world.mean(axis=0), want_world.mean(axis=0), atol=1e-5)
 
 
 def test_baked_glb_imports_with_its_texture(client, tmp_path):
