@@ -72,7 +72,7 @@ def read_ply(data: bytes, limits, up: str) -> Scene:
         uvs=uvs,
         triangles=triangles,
         polygon_sizes=sizes.astype(np.int32),
-        polygon_corners=corners.astype(np.int32),
+        polygon_corners=corners.astype(np.int32, copy=False),
     )
     scene = Scene(positions, [obj], [Node(obj.name, np.eye(4), obj=0)], [0], up, "ply")
     if len(sizes) and sizes.max() > 3:
@@ -166,7 +166,7 @@ def _by_offsets(data, offset, count, before, after, len_dt, val_dt):
     sizes = buf[head[:, None] + np.arange(len_dt.itemsize)].copy().view(len_dt).reshape(-1)
     sizes = sizes.astype(np.int64)
     first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    items = np.empty(int(sizes.sum()), dtype=np.int64)
+    items = np.empty(int(sizes.sum()), dtype=np.int32)
     for n in np.unique(sizes):
         rows = np.flatnonzero(sizes == n)
         if n == 0:
@@ -246,11 +246,11 @@ def _walk_lists(data: bytes, offset: int, el, order: str):
             strides=(rec, val_dt.itemsize),
         )
         size_runs.append(np.full(run, n, dtype=np.int64))
-        item_runs.append(items.reshape(-1).astype(np.int64))
+        item_runs.append(items.reshape(-1).astype(np.int32))
         offset += run * rec
         i += run
     if not size_runs:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), offset
     sizes = size_runs[0] if len(size_runs) == 1 else np.concatenate(size_runs)
     items = item_runs[0] if len(item_runs) == 1 else np.concatenate(item_runs)
-    return sizes, items, offset
+    return sizes, items, offset  # items int32: indices of at most 2^31 vertices

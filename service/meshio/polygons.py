@@ -20,13 +20,13 @@ def triangulate(positions: np.ndarray, sizes: np.ndarray, corners: np.ndarray) -
     Triangles come polygon by polygon, in the file's order.
     """
     sizes = np.asarray(sizes, dtype=np.int64)
-    corners = np.asarray(corners, dtype=np.int64)
     if len(sizes) == 0:
         return np.zeros((0, 3), dtype=np.int32)
     if sizes.min() < 3:
         raise ValueError("a face has fewer than 3 corners")
     if sizes.max() == 3:  # triangles only: nothing to do but reshape
-        return corners.reshape(-1, 3).astype(np.int32)
+        return np.asarray(corners).reshape(-1, 3).astype(np.int32, copy=False)
+    corners = np.asarray(corners, dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     out_starts = np.concatenate([[0], np.cumsum(sizes - 2)[:-1]])
     out = np.empty((int((sizes - 2).sum()), 3), dtype=np.int64)

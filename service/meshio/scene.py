@@ -157,6 +157,9 @@ class Scene:
         parts = [o for o in self.objects if len(o.triangles)]
         if not parts:
             raise ValueError("a point cloud has no surface; upload faces")
+        if len(parts) == 1:  # no copies for the common case
+            o = parts[0]
+            return o.world_positions(), o.triangles, self.split_normals(o), o.uvs, o.vertex
         offsets = np.cumsum([0] + [len(o.positions) for o in parts])
         vertices = np.concatenate([o.world_positions() for o in parts])
         faces = np.concatenate([o.triangles + off for o, off in zip(parts, offsets, strict=False)])
@@ -169,11 +172,17 @@ class Scene:
 
 
 def _face_normals(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """(T, 3) face normals of length twice the area (area-weighted when summed)."""
-    a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
-    b -= a
-    c -= a
-    return np.cross(b, c)
+    """(T, 3) face normals of length twice the area (area-weighted when summed).
+
+    Coordinates and corners as separate contiguous columns: 1-D gathers and products are
+    2-3x faster than gathering (T, 3, 3) rows on a million faces.
+    """
+    x, y, z = (np.ascontiguousarray(p[:, k]) for k in range(3))
+    i, j, k = (np.ascontiguousarray(tri[:, c]) for c in range(3))
+    ax, ay, az = x[i], y[i], z[i]
+    bx, by, bz = x[j] - ax, y[j] - ay, z[j] - az
+    cx, cy, cz = x[k] - ax, y[k] - ay, z[k] - az
+    return np.column_stack([by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx])
 
 
 def scatter_add(index: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
