@@ -10,7 +10,8 @@ vertices, smooth normals), against trimesh's and plyfile's readers for reference
 
     python benchmarks/bench_mesh_decode.py [--subdivisions 8] [--repeat 3]
 
-Prints one JSON object: seconds (best of --repeat) and MB/s per reader and file.
+Prints one JSON object: wall and CPU seconds (best of --repeat) and MB per CPU second
+per reader and file.
 """
 
 from __future__ import annotations
@@ -30,13 +31,16 @@ from benchmarks.bench_render import displaced_sphere  # noqa: E402
 from service import formats, meshio  # noqa: E402
 
 
-def best(fn, repeat: int) -> float:
-    times = []
+def best(fn, repeat: int) -> tuple[float, float]:
+    """(best wall seconds, best process CPU seconds): on a shared machine the CPU time of
+    this single-threaded work is the steadier figure."""
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return min(wall), min(cpu)
 
 
 def mixed_quads(vertices, faces, seed=0):
@@ -94,13 +98,15 @@ def main() -> int:
         "mixed_ply_runs": int(1 + np.count_nonzero(np.diff(sizes))),
         "bytes": {k: len(b) for k, b in files.items()},
         "seconds": {},
-        "MB_per_s": {},
+        "cpu_seconds": {},
+        "MB_per_s": {},  # file bytes per CPU second
     }
 
     def record(name, fmt, fn):
-        s = best(fn, args.repeat)
-        out["seconds"][name] = round(s, 4)
-        out["MB_per_s"][name] = round(len(files[fmt]) / s / 1e6, 1)
+        wall, cpu = best(fn, args.repeat)
+        out["seconds"][name] = round(wall, 4)
+        out["cpu_seconds"][name] = round(cpu, 4)
+        out["MB_per_s"][name] = round(len(files[fmt]) / cpu / 1e6, 1)
 
     for fmt in ("ply", "ply_mixed", "stl", "glb"):
         kind = "ply" if fmt.startswith("ply") else fmt

@@ -70,8 +70,16 @@ def layout(names: list[str], resolution: int) -> list[dict]:
     return out
 
 
+MAX_OBJECTS = 256  # objects baked separately (each one a bake, maybe an xatlas run)
+
+
 def grid_for(objects: int, resolution: int) -> tuple[int, int]:
-    """(G, cell): the grid side and the cell size in texels; ValueError if a cell < 1."""
+    """(G, cell): the grid side and the cell size in texels; ValueError if a cell < 1 or
+    there are more than MAX_OBJECTS objects."""
+    if objects > MAX_OBJECTS:
+        raise ValueError(
+            f"mesh: {objects} objects, more than {MAX_OBJECTS} to bake; join them first"
+        )
     g = max(1, math.ceil(math.sqrt(objects)))
     cell = resolution // g
     if cell < 1:

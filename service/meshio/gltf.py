@@ -28,7 +28,8 @@ from .scene import MeshObject, Node, Scene
 
 COMPONENT = {5120: "i1", 5121: "u1", 5122: "<i2", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
 WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
-UNSUPPORTED = ("KHR_draco_mesh_compression", "EXT_meshopt_compression", "KHR_mesh_quantization")
+# compressed buffers need their decoders; quantised (integer) attributes are read as floats
+UNSUPPORTED = ("KHR_draco_mesh_compression", "EXT_meshopt_compression")
 
 
 def read_gltf(data: bytes, limits, up: str, binary: bool) -> Scene:
@@ -229,14 +230,16 @@ def _mesh_object(reader, gltf, node, world, count, limits, node_index) -> MeshOb
         if attrs is None or attrs.POSITION is None:
             raise MeshError(f"glTF: {what} has no POSITION")
         check_counts(limits, count[0] + reader.count(attrs.POSITION), count[1])
-        p = reader.read(attrs.POSITION, what + " POSITION")
+        p = reader.read(attrs.POSITION, what + " POSITION").astype(np.float64)
         if p.shape[1] != 3:
             raise MeshError(f"glTF: {what} POSITION is not VEC3")
         pos.append(p)
-        nrm.append(None if attrs.NORMAL is None else reader.read(attrs.NORMAL, what + " NORMAL"))
+        nrm.append(
+            None if attrs.NORMAL is None else reader.read(attrs.NORMAL, what + " NORMAL") * 1.0
+        )
         uv = None
         if attrs.TEXCOORD_0 is not None:
-            uv = reader.read(attrs.TEXCOORD_0, what + " TEXCOORD_0")
+            uv = reader.read(attrs.TEXCOORD_0, what + " TEXCOORD_0").astype(np.float64)
         if uv is not None:
             if uv.shape != (len(p), 2):
                 raise MeshError(f"glTF: {what} TEXCOORD_0 does not match POSITION")

@@ -80,7 +80,8 @@ async def bake_texture(request: Request) -> Response:
     try:
         atlas.grid_for(len(faced), res)
     except ValueError as exc:
-        raise Problem(422, str(exc), field="resolution") from exc
+        field = "mesh" if str(exc).startswith("mesh") else "resolution"
+        raise Problem(422, str(exc), field=field) from exc
     changes = []
     unwrapped = [scene.objects[k].name for k in faced if scene.objects[k].uvs is None]
     if unwrapped:

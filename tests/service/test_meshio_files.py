@@ -560,3 +560,46 @@ def test_glb_answer_as_ply_is_z_up_like_blender(client):
     n_crate = len(gltf_world_vertices(name)[0]) - 240  # the ball's 240 come second
     centre = p[:n_crate].mean(axis=0)
     np.testing.assert_allclose(centre, np.array(crate["matrix_world"])[:3, 3], atol=1e-5)
+
+
+def test_instanced_mesh_in_a_hierarchy_counts_once_per_instance(client):
+    """A mesh used by two nodes, one under a moved parent (trimesh writes the GLB): values
+    per instance, at the vertices through each node's whole chain of transforms."""
+    import trimesh
+
+    box = trimesh.creation.box()
+    scene = trimesh.Scene()
+    parent = trimesh.transformations.translation_matrix([0.0, 2.0, 0.0])
+    child = trimesh.transformations.rotation_matrix(0.5, [0, 0, 1], [1.0, 0.0, 0.0])
+    scene.add_geometry(box, geom_name="box", node_name="a")
+    scene.graph.update(frame_to="parent", frame_from=scene.graph.base_frame, matrix=parent)
+    scene.graph.update(frame_to="b", frame_from="parent", matrix=child, geometry="box")
+    body = scene.export(file_type="glb")
+    doc = pygltflib.GLTF2.load_from_bytes(body)
+    assert len(doc.meshes) == 1  # one mesh, two instances
+    r = post(client, "/v1/noise/mesh", "s.glb", {"noise": NOISE, "mode": "solid"}, NPY, body)
+    assert r.status_code == 200, r.text
+    v = np.asarray(box.vertices)
+    world_b = v @ (parent @ child)[:3, :3].T + (parent @ child)[:3, 3]
+    got = from_npy(r.content)
+    assert got.shape == (2 * len(v),)
+    both = np.concatenate([GABOR.evaluate(v, device="cpu"), GABOR.evaluate(world_b, device="cpu")])
+    np.testing.assert_allclose(np.sort(got), np.sort(both), atol=2e-5)
+
+
+def test_bake_object_limits(client):
+    """More objects than the atlas can give a texel each, or than the server bakes: 422."""
+    tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\n"
+    three = "".join(
+        f"o t{k}\n{tri}f {6 * k // 2 + 1}/{6 * k // 2 + 1} {6 * k // 2 + 2}/{6 * k // 2 + 2} "
+        f"{6 * k // 2 + 3}/{6 * k // 2 + 3}\n"
+        for k in range(3)
+    )
+    r = post(client, "/v1/bake", "t.obj", {"resolution": 1}, body=three.encode())
+    assert_problem(r, 422, "resolution")
+    many = "".join(
+        f"o t{k}\n{tri}f {3 * k + 1}/{3 * k + 1} {3 * k + 2}/{3 * k + 2} {3 * k + 3}/{3 * k + 3}\n"
+        for k in range(257)
+    )
+    r = post(client, "/v1/bake", "m.obj", {"resolution": 64}, body=many.encode())
+    assert_problem(r, 422, "mesh")
