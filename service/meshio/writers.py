@@ -23,8 +23,10 @@ FLOAT, UINT32 = 5126, 5125
 
 
 def grey(values: np.ndarray, sigma: float) -> np.ndarray:
-    """The documented value-to-[0, 1] map: clamp(1/2 + x / (6 sigma), 0, 1)."""
-    return np.clip(0.5 + np.asarray(values, dtype=np.float64) / (6.0 * sigma), 0.0, 1.0)
+    """The documented value-to-[0, 1] map (`service.formats.grey`, one definition)."""
+    from ..formats import grey as formats_grey  # formats imports this package: not at load
+
+    return formats_grey(np.asarray(values), sigma)
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
