@@ -33,11 +33,13 @@ FINAL = ("done", "failed", "cancelled", "expired")
 
 @dataclass
 class Outcome:
-    """What a render or bake produces: the encoded body, its media type, stage seconds."""
+    """What a render or bake produces: the encoded body, its media type, stage seconds,
+    and headers the answer carries (what reading the mesh changed)."""
 
     body: bytes
     media_type: str
     timings: dict = field(default_factory=dict)
+    headers: dict = field(default_factory=dict)
 
 
 # work(should_stop, progress) -> Outcome; should_stop() -> bool, progress(done, total)

@@ -122,13 +122,14 @@ async def bake_texture(request: Request) -> Response:
         start = time.perf_counter()
         body = encode_bake(result, scene, noise, params, out_format)
         t["encode"] = time.perf_counter() - start
-        return Outcome(body, BAKE_TYPES[out_format], t)
+        return Outcome(body, BAKE_TYPES[out_format], t, headers)
 
-    response = await run_or_start(request, "bake", work, as_job, {"decode": decode})
-    response.headers.update(meshio.changes_header(scene, changes))
+    headers = meshio.changes_header(scene, changes)
     if len(faced) > 1:
         layout = atlas.layout([scene.objects[k].name for k in faced], res)
-        response.headers[ATLAS_HEADER] = json.dumps(layout, separators=(",", ":"))
+        headers[ATLAS_HEADER] = json.dumps(layout, separators=(",", ":"))
+    response = await run_or_start(request, "bake", work, as_job, {"decode": decode})
+    response.headers.update(headers)  # the 202 of a job too
     st.metrics.samples.labels("bake").inc(texels)
     return response
 

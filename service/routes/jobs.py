@@ -54,9 +54,8 @@ async def run_or_start(
 
     outcome = await st.scheduler.submit(call)
     all_timings = {**timings, **outcome.timings, "request": time.perf_counter() - start}
-    return Response(
-        outcome.body, media_type=outcome.media_type, headers=timings_header(all_timings)
-    )
+    headers = {**outcome.headers, **timings_header(all_timings)}
+    return Response(outcome.body, media_type=outcome.media_type, headers=headers)
 
 
 def _with_timings(work: Work, timings: dict) -> Work:
@@ -132,7 +131,8 @@ async def get_job_result(request: Request, job_id: str) -> Response:
         )
     jobs.remove(job)
     out = job.outcome
-    return Response(out.body, media_type=out.media_type, headers=timings_header(out.timings))
+    headers = {**out.headers, **timings_header(out.timings)}
+    return Response(out.body, media_type=out.media_type, headers=headers)
 
 
 @router.get(

@@ -136,6 +136,7 @@ async def render_mesh(request: Request) -> Response:
     if params.mode == "uv" and uvs is None:
         raise Problem(422, "mode: uv needs a mesh with texture coordinates", field="mode")
     up_axis = mesh.scene.up
+    changes = meshio.changes_header(mesh.scene)
     cam = params.camera
     check_count(cam.width * cam.height, cfg.max_image_pixels, "camera.width", "pixels")
     samples = cam.width * cam.height * params.spp
@@ -167,13 +168,13 @@ async def render_mesh(request: Request) -> Response:
         start = time.perf_counter()
         body = formats.render_bytes(result, params.format, params.quality)
         t["encode"] = time.perf_counter() - start
-        return Outcome(body, formats.RENDER_TYPES[params.format], t)
+        return Outcome(body, formats.RENDER_TYPES[params.format], t, changes)
 
     as_job = params.run_async or samples > cfg.async_samples or len(faces) > cfg.async_faces
     pixels = cam.width * cam.height
     rows = pixels if tile is None else max(cam.width, tile // cam.width * cam.width)
     tiles = -(-pixels // rows) * params.spp  # render_mesh's whole-row tiles, per sample
     response = await run_or_start(request, "render", work, as_job, {"decode": decode}, tiles)
-    response.headers.update(meshio.changes_header(mesh.scene))
+    response.headers.update(changes)  # the 202 of a job too
     st.metrics.samples.labels("render").inc(samples)
     return response

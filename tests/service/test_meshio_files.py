@@ -603,3 +603,23 @@ def test_bake_object_limits(client):
     )
     r = post(client, "/v1/bake", "m.obj", {"resolution": 64}, body=many.encode())
     assert_problem(r, 422, "mesh")
+
+
+def test_job_results_say_what_reading_changed(client):
+    import time
+
+    params = {"resolution": 32, "async": True}
+    r = post(client, "/v1/bake", "two_objects_shared.obj", params)
+    assert r.status_code == 202, r.text
+    assert "triangulated" in changes(r) and "atlas" in changes(r)
+    url = r.headers["location"]
+    for _ in range(600):
+        status = client.get(url).json()
+        if status["state"] in ("done", "failed"):
+            break
+        time.sleep(0.05)
+    assert status["state"] == "done", status
+    result = client.get(url + "/result")
+    assert result.status_code == 200
+    assert changes(result) == changes(r)
+    assert json.loads(result.headers["x-gabortex-atlas"])[1]["object"] == "Ball"
