@@ -3,10 +3,11 @@
 The mesh is `bench_render.py`'s displaced icosphere (subdivisions 8: 1.31 M triangles,
 655 k vertices) written as binary PLY (x y z float, `list uchar int` faces: 25 MB), as a
 PLY of the same surface in quads and triangles mixed at random (the worst case of the
-run-by-run list decoding: a run ends at every change of polygon size), as binary STL and
-as GLB. Each is decoded by `service.meshio.read_mesh` (the file as read: file vertices,
-objects, triangles) and by `service.formats.read_mesh` (plus the render mesh: split
-vertices, smooth normals), against trimesh's and plyfile's readers for reference.
+run-by-run list decoding: a run ends at every change of polygon size), as binary STL, as
+GLB and as OBJ with normals (`v`, `vn`, `f v//vn`). Each is decoded by
+`service.meshio.read_mesh` (the file as read: file vertices, objects, triangles) and by
+`service.formats.read_mesh` (plus the render mesh: split vertices, smooth normals),
+against trimesh's and plyfile's readers for reference.
 
     python benchmarks/bench_mesh_decode.py [--subdivisions 8] [--repeat 3]
 
@@ -90,6 +91,7 @@ def main() -> int:
         "ply": mesh.export(file_type="ply"),
         "stl": mesh.export(file_type="stl"),
         "glb": trimesh.Scene(mesh).export(file_type="glb"),
+        "obj": mesh.export(file_type="obj", include_normals=True).encode(),
     }
     files["ply_mixed"], sizes = mixed_quads(v, f)
     out = {
@@ -108,7 +110,7 @@ def main() -> int:
         out["cpu_seconds"][name] = round(cpu, 4)
         out["MB_per_s"][name] = round(len(files[fmt]) / cpu / 1e6, 1)
 
-    for fmt in ("ply", "ply_mixed", "stl", "glb"):
+    for fmt in ("ply", "ply_mixed", "stl", "glb", "obj"):
         kind = "ply" if fmt.startswith("ply") else fmt
         data = files[fmt]
         record(f"meshio.read_mesh {fmt}", fmt, lambda d=data, k=kind: meshio.read_mesh(d, k))

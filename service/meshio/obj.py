@@ -9,10 +9,12 @@ followed: no file next to the upload is ever opened.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from .errors import MeshError, check_counts
-from .polygons import triangulate
+from .polygons import groups, triangulate
 from .scene import MeshObject, Node, Scene
 
 
@@ -22,7 +24,7 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
     except UnicodeDecodeError:
         text = data.decode("latin-1")
     v, vt, vn = [], [], []
-    objects = []  # [name, sizes, flat corner (v, vt, vn) triples]
+    objects = []  # [name, face lines (their text after "f", indices made positive)]
     group_names = []
     has_o = False
     faces_seen = 0
@@ -30,16 +32,18 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
 
     def start(name: str):
         nonlocal current
-        current = [name, [], []]
+        current = [name, []]
         objects.append(current)
 
     for lineno, raw in enumerate(text.splitlines(), 1):
-        line = raw.strip()
-        if not line or line[0] == "#":
+        parts = raw.split(None, 1)
+        if not parts or parts[0][0] == "#":
             continue
-        key, _, rest = line.partition(" ")
+        key, rest = parts[0], (parts[1] if len(parts) > 1 else "")
         if key == "v":
             v.append(rest)
+            if len(v) > limits.max_vertices:
+                check_counts(limits, len(v), 0)
         elif key == "vt":
             vt.append(rest)
         elif key == "vn":
@@ -47,26 +51,9 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
         elif key == "f":
             if current is None:
                 start(group_names[-1] if (group_names and not has_o) else "mesh")
-            tokens = rest.split()
-            if len(tokens) < 3:
-                raise MeshError(f"OBJ line {lineno}: a face needs at least 3 corners")
-            current[1].append(len(tokens))
-            for tok in tokens:
-                parts = tok.split("/")
-                try:
-                    iv = int(parts[0])
-                    it = int(parts[1]) if len(parts) > 1 and parts[1] else 0
-                    iN = int(parts[2]) if len(parts) > 2 and parts[2] else 0
-                except ValueError as exc:
-                    raise MeshError(f"OBJ line {lineno}: bad face corner {tok!r}") from exc
-                # 1-based; negative counts back from the latest line of that kind
-                current[2].append(
-                    (
-                        iv - 1 if iv > 0 else len(v) + iv,
-                        (it - 1 if it > 0 else len(vt) + it) if it else -1,
-                        (iN - 1 if iN > 0 else len(vn) + iN) if iN else -1,
-                    )
-                )
+            if "-" in rest:  # relative indices count back from the lines read so far
+                rest = _absolute(rest, len(v), len(vt), len(vn), lineno)
+            current[1].append(rest)
             faces_seen += 1
             if faces_seen > limits.max_faces:
                 check_counts(limits, len(v), faces_seen)
@@ -77,8 +64,6 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
             group_names.append(rest.strip() or "group")
             if not has_o and current is not None:
                 current = None
-        if len(v) > limits.max_vertices:
-            check_counts(limits, len(v), 0)
     if not v:
         raise MeshError("OBJ: no vertex (v) lines")
     positions = _floats(v, 3, "v")
@@ -87,21 +72,21 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
 
     scene_objects, nodes = [], []
     changes = set()
-    for name, sizes, triples in objects:
-        if not sizes:
+    for name, lines in objects:
+        if not lines:
             continue
-        corners = np.asarray(triples, dtype=np.int64).reshape(-1, 3)
+        sizes, corners = _faces(lines)
         for col, table, what in ((0, positions, "v"), (1, uv_table, "vt"), (2, n_table, "vn")):
             c = corners[:, col]
             used = c if col == 0 else c[c >= 0]
             if len(used) and (used.min() < 0 or used.max() >= len(table)):
                 raise MeshError(f"OBJ: face indices out of range ({what})")
-        keys, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
-        order = np.argsort(first, kind="stable")
+        first, inverse = _distinct_corners(corners, len(positions), len(uv_table), len(n_table))
+        order = np.argsort(first)  # split vertices in order of first use
         rank = np.empty_like(order)
         rank[order] = np.arange(len(order))
-        keys = keys[order]
-        local = rank[inverse.reshape(-1)]
+        keys = corners[first[order]]
+        local = rank[inverse]
         uvs = uv_table[keys[:, 1]] if (keys[:, 1] >= 0).all() and len(uv_table) else None
         normals = n_table[keys[:, 2]] if (keys[:, 2] >= 0).all() and len(n_table) else None
         split_positions = positions[keys[:, 0]]
@@ -142,6 +127,84 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
     for c in sorted(changes):
         scene.note(c)
     return scene
+
+
+def _absolute(rest: str, nv: int, nvt: int, nvn: int, lineno: int) -> str:
+    """A face line's corners with negative (relative) indices made absolute, 1-based."""
+    out = []
+    for tok in rest.split():
+        parts = tok.split("/")
+        fixed = []
+        for part, count in zip(parts, (nv, nvt, nvn), strict=False):
+            try:
+                i = int(part) if part else 0
+            except ValueError as exc:
+                raise MeshError(f"OBJ line {lineno}: bad face corner {tok!r}") from exc
+            fixed.append(str(count + 1 + i) if i < 0 else part)
+        out.append("/".join(fixed))
+    return " ".join(out)
+
+
+def _faces(lines: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(sizes (P,), corners (sum sizes, 3) int64 zero-based (v, vt, vn), -1 where absent)
+    of face lines with positive indices.
+
+    Corners that all look alike (`v`, `v/vt`, `v/vt/vn` or `v//vn`) are parsed as one
+    string of numbers; anything else corner by corner.
+    """
+    sizes = np.fromiter((len(ln.split()) for ln in lines), dtype=np.int64, count=len(lines))
+    if sizes.min() < 3:
+        raise MeshError("OBJ: a face needs at least 3 corners")
+    n = int(sizes.sum())
+    flat = " ".join(lines)
+    slashes = flat.count("/")
+    comps = {0: 1, n: 2, 2 * n: 3}.get(slashes)
+    if comps is not None and comps > 1 and not _slashes_per_corner(flat, n, comps - 1):
+        comps = None  # e.g. `v` corners beside `v/vt/vn` ones: corner by corner
+    if comps is not None:
+        text = flat.replace("//", "/0/").replace("/", " ")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # text that is not numbers: the slow path says
+            arr = np.fromstring(text, dtype=np.int64, sep=" ")
+        if arr.size == n * comps:
+            arr = arr.reshape(n, comps) - 1
+            corners = np.full((n, 3), -1, dtype=np.int64)
+            corners[:, :comps] = arr
+            corners[:, 1:][corners[:, 1:] < 0] = -1  # 0 (absent) and below: no vt / vn
+            return sizes, corners
+    corners = []
+    for tok in flat.split():
+        parts = tok.split("/")
+        try:
+            idx = [int(x) - 1 if x else -1 for x in parts[:3]]
+        except ValueError as exc:
+            raise MeshError(f"OBJ: bad face corner {tok!r}") from exc
+        corners.append((idx + [-1, -1])[:3])
+    return sizes, np.asarray(corners, dtype=np.int64).reshape(-1, 3)
+
+
+def _distinct_corners(corners: np.ndarray, nv: int, nvt: int, nvn: int):
+    """(first index of each distinct (v, vt, vn), group of each corner): one integer key
+    per corner (v, vt + 1, vn + 1 in mixed radix) and one sort; rows when keys overflow."""
+    if nv * (nvt + 1) * (nvn + 1) < 2**62:
+        key = (corners[:, 0] * (nvt + 1) + corners[:, 1] + 1) * (nvn + 1) + corners[:, 2] + 1
+        return groups(key)
+    _, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1)
+
+
+def _slashes_per_corner(flat: str, n: int, k: int) -> bool:
+    """Whether each of the n whitespace-separated corners of `flat` holds exactly k '/'
+    (counted over the characters at once, not corner by corner)."""
+    b = np.frombuffer(flat.encode("utf-8", "replace"), dtype=np.uint8)
+    space = b <= 32  # the separators split() knows in such text: spaces, tabs, CR...
+    start = ~space
+    start[1:] &= space[:-1]
+    starts = np.flatnonzero(start)
+    if len(starts) != n:
+        return False
+    token = np.searchsorted(starts, np.flatnonzero(b == ord("/")), side="right") - 1
+    return bool(np.all(np.bincount(token, minlength=n) == k))
 
 
 def _floats(lines: list[str], width: int, what: str) -> np.ndarray:

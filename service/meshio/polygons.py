@@ -124,7 +124,7 @@ def weld(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             h = b[:, 0] * np.uint64(0x9E3779B97F4A7C15)
             h ^= b[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F) + (h >> np.uint64(29))
             h ^= b[:, 2] * np.uint64(0x165667B19E3779F9) + (h >> np.uint64(31))
-    first, inverse = _groups(h)
+    first, inverse = groups(h)
     if not np.array_equal(b, b[first[inverse]]):  # a collision: group by the bytes
         keys = corners.view(np.dtype((np.void, 3 * corners.itemsize))).reshape(-1)
         _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
@@ -135,7 +135,7 @@ def weld(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return corners[first[order]].astype(np.float64), rank[inverse]
 
 
-def _groups(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def groups(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(first index of each distinct key, group of each key): np.unique's return_index and
     return_inverse from one unstable sort (np.unique sorts stably for return_index, which
     is several times slower on millions of keys)."""
