@@ -623,3 +623,38 @@ def test_job_results_say_what_reading_changed(client):
     assert result.status_code == 200
     assert changes(result) == changes(r)
     assert json.loads(result.headers["x-gabortex-atlas"])[1]["object"] == "Ball"
+
+
+def test_obj_relative_indices_and_mixed_corner_styles_read_alike():
+    """Blender's cylinder.obj rewritten with negative (relative) indices, and with its
+    first face's corners as bare `v`: the same file vertices and polygons."""
+    lines = data("cylinder.obj").decode().splitlines()
+    counts = {"v": 0, "vt": 0, "vn": 0}
+    relative, mixed, first_face = [], [], True
+    for ln in lines:
+        key = ln.split(" ", 1)[0]
+        if key in counts:
+            counts[key] += 1
+        if key != "f":
+            relative.append(ln)
+            mixed.append(ln)
+            continue
+        corners = [c.split("/") for c in ln.split()[1:]]
+        rel = [
+            "/".join(
+                str(int(x) - counts[k] - 1) if x else "" for x, k in zip(c, counts, strict=False)
+            )
+            for c in corners
+        ]
+        relative.append("f " + " ".join(rel))
+        mixed.append("f " + " ".join(c[0] for c in corners) if first_face else ln)
+        first_face = False
+    a = meshio.read_mesh(data("cylinder.obj"), "obj")
+    b = meshio.read_mesh("\n".join(relative).encode(), "obj")
+    c = meshio.read_mesh("\n".join(mixed).encode(), "obj")
+    for other in (b, c):
+        np.testing.assert_array_equal(other.points, a.points)
+        (oa,), (ob,) = a.objects, other.objects
+        np.testing.assert_array_equal(ob.polygon_sizes, oa.polygon_sizes)
+        np.testing.assert_array_equal(ob.vertex[ob.polygon_corners], oa.vertex[oa.polygon_corners])
+    assert b.objects[0].uvs is not None and c.objects[0].uvs is None  # a face without vt
