@@ -38,7 +38,11 @@ GLB = "model/gltf-binary"
 
 
 def data(name: str) -> bytes:
-    with open(os.path.join(HERE, name), "rb") as f:
+    """A fixture's bytes: Blender's files by name, VTK's as vtk/<name>."""
+    with open(
+        os.path.join(HERE, "..", name) if name.startswith("vtk/") else os.path.join(HERE, name),
+        "rb",
+    ) as f:
         return f.read()
 
 
@@ -77,12 +81,15 @@ def gltf_world_vertices(name: str) -> tuple[np.ndarray, list[str]]:
     """Every primitive's POSITION, node by node (depth first), through the node's world
     matrix (Blender writes translation/rotation/scale); and the node names."""
     doc = gltf_doc(name)
-    blob = doc.binary_blob() if name.endswith(".glb") else None
-    if blob is None:
-        blob = base64.b64decode(doc.buffers[0].uri.split(",", 1)[1])
+    if name.endswith(".glb"):
+        blobs = [doc.binary_blob()]
+    else:
+        blobs = [base64.b64decode(b.uri.split(",", 1)[1]) for b in doc.buffers]
     out, names = [], []
 
     def trs(node):
+        if node.matrix:
+            return np.array(node.matrix, float).reshape(4, 4).T  # column-major
         t = np.array(node.translation or [0, 0, 0], float)
         x, y, z, w = node.rotation or [0, 0, 0, 1]
         r = np.array(
@@ -106,6 +113,7 @@ def gltf_world_vertices(name: str) -> tuple[np.ndarray, list[str]]:
                 acc = doc.accessors[prim.attributes.POSITION]
                 view = doc.bufferViews[acc.bufferView]
                 start = (view.byteOffset or 0) + (acc.byteOffset or 0)
+                blob = blobs[view.buffer or 0]
                 p = np.frombuffer(blob, "<f4", acc.count * 3, start).reshape(-1, 3)
                 out.append(p.astype(np.float64) @ world[:3, :3].T + world[:3, 3])
         for c in node.children or []:
@@ -658,3 +666,58 @@ def test_obj_relative_indices_and_mixed_corner_styles_read_alike():
         np.testing.assert_array_equal(ob.polygon_sizes, oa.polygon_sizes)
         np.testing.assert_array_equal(ob.vertex[ob.polygon_corners], oa.vertex[oa.polygon_corners])
     assert b.objects[0].uvs is not None and c.objects[0].uvs is None  # a face without vt
+
+
+# -- files written by VTK (pyvista's bundled meshes, VTK's writers and glTF exporter) --------
+
+VTK = json.load(open(os.path.join(HERE, "..", "vtk", "manifest.json")))
+
+
+@pytest.mark.parametrize(
+    ("name", "fmt"),
+    [
+        ("nut.ply", "ply"),
+        ("ant.ply", "ply"),
+        ("nut.obj", "obj"),
+        ("two_actors.gltf", "gltf"),
+        ("globe.gltf", "gltf"),
+    ],
+)
+def test_vtk_files_one_value_per_point(client, name, fmt):
+    path = "vtk/" + name
+    r = post(client, "/v1/noise/mesh", path, {"noise": NOISE, "mode": "solid"}, NPY)
+    assert r.status_code == 200, r.text
+    verts = file_vertices(path, fmt)
+    points = VTK["files"][name]["points"]
+    assert len(verts) == (sum(points) if isinstance(points, list) else points)
+    got = from_npy(r.content)
+    np.testing.assert_allclose(got, GABOR.evaluate(verts, device="cpu"), atol=2e-5)
+
+
+def test_vtk_two_actors_keep_two_objects(client):
+    scene = meshio.read_mesh(data("vtk/two_actors.gltf"), "gltf")
+    faced = [o for o in scene.objects if len(o.triangles)]
+    assert [len(o.positions) for o in faced] == VTK["files"]["two_actors.gltf"]["points"]
+    r = post(client, "/v1/bake", "vtk/two_actors.gltf", {"resolution": 32, "format": "exr"})
+    assert r.status_code == 200, r.text
+    assert len(json.loads(r.headers["x-gabortex-atlas"])) == 2
+
+
+def test_earth_sized_model_scaled_into_noise_space(client):
+    """pyvista's globe is the Earth in metres (radius 6.4e9 here); noise.transform.scale
+    3e-10 brings it to about two units, for values and for a render."""
+    path = "vtk/globe.gltf"
+    verts = file_vertices(path, "gltf")
+    assert np.abs(verts).max() > 6e9
+    noise = {**NOISE, "transform": {"scale": 3e-10}}
+    r = post(client, "/v1/noise/mesh", path, {"noise": noise, "mode": "solid"}, NPY)
+    assert r.status_code == 200, r.text
+    want = GABOR.evaluate(verts * 3e-10, device="cpu")
+    np.testing.assert_allclose(from_npy(r.content), want, atol=2e-5)
+    assert want.std() > 0.05
+    params = {"noise": noise, "format": "exr", "camera": {"width": 32, "height": 32}}
+    r = post(client, "/v1/render", path, params)
+    assert r.status_code == 200, r.text
+    ch = exr_channels(r.content)
+    hit = ch["A"] > 0
+    assert hit.mean() > 0.3 and ch["noise"][hit].std() > 0.05
