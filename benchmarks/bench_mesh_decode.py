@@ -6,7 +6,7 @@ PLY of the same surface in quads and triangles mixed at random (the worst case o
 run-by-run list decoding: a run ends at every change of polygon size), as binary STL, as
 GLB and as OBJ with normals (`v`, `vn`, `f v//vn`). Each is decoded by
 `service.meshio.read_mesh` (the file as read: file vertices, objects, triangles) and by
-`service.formats.read_mesh` (plus the render mesh: split vertices, smooth normals),
+`service.decoding.read_mesh` (plus the render mesh: split vertices, smooth normals),
 against trimesh's and plyfile's readers for reference.
 
     python benchmarks/bench_mesh_decode.py [--subdivisions 8] [--repeat 3]
@@ -29,7 +29,7 @@ import trimesh
 sys.path.insert(0, __file__.rsplit("/", 2)[0])
 
 from benchmarks.bench_render import displaced_sphere  # noqa: E402
-from service import formats, meshio  # noqa: E402
+from service import decoding, meshio  # noqa: E402
 
 
 def best(fn, repeat: int) -> tuple[float, float]:
@@ -115,9 +115,9 @@ def main() -> int:
         data = files[fmt]
         record(f"meshio.read_mesh {fmt}", fmt, lambda d=data, k=kind: meshio.read_mesh(d, k))
         record(
-            f"formats.read_mesh {fmt}",
+            f"decoding.read_mesh {fmt}",
             fmt,
-            lambda d=data, k=kind: formats.read_mesh(d, k, 10**8, 10**8),
+            lambda d=data, k=kind: decoding.read_mesh(d, k, 10**8, 10**8),
         )
         if fmt != "ply_mixed":
             record(

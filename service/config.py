@@ -6,6 +6,8 @@ can change them without code: `GABORTEX_MAX_POINTS=1000000 gabortex-server`.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
@@ -23,10 +25,26 @@ class Settings(BaseSettings):
         None, description="Warp device ('cpu', 'cuda:0'); unset: CUDA when present, else CPU."
     )
 
+    # API keys (service/auth.py): none configured = open to anyone who can connect
+    api_keys: str | None = Field(
+        None, description="Comma-separated API keys (or salted hashes, see service.auth)."
+    )
+    api_keys_file: Path | None = Field(
+        None, description="A file of API keys or their salted hashes, one per line."
+    )
+    metrics_key: str | None = Field(None, description="Bearer key /metrics needs; unset: open.")
+    key_concurrency: int = Field(
+        8, ge=1, description="POST requests in flight per API key (429 beyond)."
+    )
+
     # request size limits (413 beyond them)
     max_body_bytes: int = Field(256 * MiB, ge=1024)
     max_json_bytes: int = Field(
-        32 * MiB, ge=1024, description="JSON bodies (parsed into lists): large sets go .npy."
+        2 * MiB,
+        ge=1024,
+        description="Every JSON body or part (parsed into Python lists, ~40x its size in "
+        "memory, by a parser that holds the GIL: ~0.1 s per MiB): large arrays go as .npy "
+        "parts.",
     )
     max_points: int = Field(8_000_000, ge=1)
     max_vertices: int = Field(4_000_000, ge=1)
@@ -49,6 +67,9 @@ class Settings(BaseSettings):
         4_194_304, ge=1, description="Bake texels (resolution^2) above which a bake is a job."
     )
     max_jobs: int = Field(64, ge=1, description="Jobs held at once, results included (429).")
+    max_job_bytes: int = Field(
+        1024 * MiB, ge=1, description="Bytes of finished job results held at once (429 beyond)."
+    )
     job_ttl_s: float = Field(
         600.0, gt=0.0, description="Seconds a finished job's result is kept unless fetched."
     )
@@ -60,10 +81,33 @@ class Settings(BaseSettings):
         "on the CPU, the whole image on CUDA.",
     )
 
+    # slow clients (service/connections.py)
+    header_timeout_s: float = Field(
+        10.0, gt=0.0, description="Seconds a request's headers may take to arrive (408)."
+    )
+    body_idle_timeout_s: float = Field(
+        10.0, gt=0.0, description="Seconds a request body may go without data (408)."
+    )
+    min_body_rate: float = Field(
+        16384.0, ge=0.0, description="Bytes/s a body must average after its first idle span."
+    )
+    max_connections: int = Field(
+        256, ge=1, description="Connections served at once; beyond them uvicorn answers 503."
+    )
+    keep_alive_s: float = Field(
+        5.0, gt=0.0, description="Idle seconds a kept-alive connection lives."
+    )
+
     # scheduling
     queue_depth: int = Field(16, ge=1, description="Requests admitted at once (429 beyond).")
     workers: int = Field(1, ge=1, description="Evaluations run at the same time.")
     request_timeout_s: float = Field(120.0, gt=0.0)
+    work_budget_s: float | None = Field(
+        None,
+        gt=0.0,
+        description="Estimated evaluation seconds above which a points, mesh or texture "
+        "request is refused (413) before it starts; unset: the request time limit.",
+    )
     startup_timeout_s: float = Field(600.0, gt=0.0)
     chunk_points: int | None = Field(
         None,
@@ -84,6 +128,10 @@ class Settings(BaseSettings):
             return self.render_tile_pixels
         return 65_536 if device.startswith("cpu") else None
 
+    def budget_s(self) -> float:
+        """Estimated seconds of evaluation a request may cost (413 beyond, up front)."""
+        return self.request_timeout_s if self.work_budget_s is None else self.work_budget_s
+
     def limits(self) -> dict:
         """The limits as shown by `/v1/info`."""
         keys = (
@@ -101,12 +149,15 @@ class Settings(BaseSettings):
             "async_faces",
             "async_texels",
             "max_jobs",
+            "max_job_bytes",
             "job_ttl_s",
             "job_timeout_s",
             "queue_depth",
             "workers",
             "request_timeout_s",
+            "work_budget_s",
             "chunk_points",
+            "key_concurrency",
         )
         return {k: getattr(self, k) for k in keys}
 

@@ -11,53 +11,34 @@ with the octave; the octave's kernel width does).
 Octaves get independent seeds, so the variance of the sum is sum_k gain^(2k) var_k: that
 is what `Fractal.variance` returns, and what tests hold the evaluated sums to.
 
-This module also holds the argument checks the baseline noises share with `GaborNoise`.
+`Fractal.launch` sums the octaves on the device: each octave's launch writes float32
+values, which are accumulated in float64 with weight gain^k and rounded once, the same
+arithmetic as `evaluate`'s numpy sum.
 """
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
+import warp as wp
 
-from .gabor import MODES, GaborNoise, _check_array, _finite_positive
+from . import _runtime
+from .args import check_float, check_inputs, check_mode, check_octaves, check_seed
+from .gabor import GaborNoise
+from .noise import check_noise, no_spectrum
 
-MAX_OCTAVES = 16
+# no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
+wp.set_module_options({"enable_backward": False})
 
 
 # ---------------------------------------------------------------------------------------
-# checks shared by PerlinNoise and WaveletNoise
-
-
-def check_seed(seed) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed: must be an integer, got {seed!r}")
-    return int(seed)
-
-
-def fold_seed(seed: int) -> int:
-    """Any Python int to a signed 32-bit kernel seed (the high bits are mixed in)."""
-    folded = (seed ^ (seed >> 32)) & 0xFFFFFFFF
-    return folded - (1 << 32) if folded >= (1 << 31) else folded
-
-
-def check_octaves(octaves, lacunarity, gain) -> tuple[int, float, float]:
-    if isinstance(octaves, bool) or not isinstance(octaves, (int, np.integer)):
-        raise ValueError(f"octaves: must be an integer, got {octaves!r}")
-    if not 1 <= int(octaves) <= MAX_OCTAVES:
-        raise ValueError(f"octaves: must be in [1, {MAX_OCTAVES}], got {octaves!r}")
-    lac = _finite_positive("lacunarity", lacunarity, 1.0, 16.0)
-    g = _finite_positive("gain", gain, 0.0, 1.0)
-    return int(octaves), lac, g
+# what PerlinNoise and WaveletNoise share
 
 
 def octave_variance_factor(octaves: int, gain: float) -> float:
     """sum_k gain^(2k): the variance of an octave sum over one octave's."""
     return float(sum(gain ** (2 * k) for k in range(octaves)))
-
-
-def check_mode(mode: str) -> str:
-    if mode not in MODES:
-        raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
-    return mode
 
 
 def prepare_inputs(points, normals, footprint, mode: str):
@@ -69,29 +50,46 @@ def prepare_inputs(points, normals, footprint, mode: str):
     normals : (N, 3) float64 unit vectors in surface mode, else None
     footprint : (N, 3, 2) float64 (planar footprints get a zero z row), or None
     """
-    check_mode(mode)
-    dim = 2 if mode == "planar" else 3
-    pts = _check_array("points", points, (dim,), None)
-    n = pts.shape[0]
-    nrm = None
-    if mode == "surface":
-        if normals is None:
-            raise ValueError("normals: required in surface mode")
-        nrm = _check_array("normals", normals, (3,), n)
-        length = np.linalg.norm(nrm, axis=1)
-        if np.any(length < 1e-12):
-            raise ValueError("normals: contains zero-length normals")
+    pts, nrm, length, fp = check_inputs(points, normals, footprint, mode)
+    n, dim = pts.shape
+    if nrm is not None:
         nrm = nrm / length[:, None]
-    elif normals is not None:
-        _check_array("normals", normals, (3,), n)
-    fp = None
-    if footprint is not None:
-        fp = _check_array("footprint", footprint, (dim, 2), n)
     if dim == 2:
         pts = np.concatenate([pts, np.zeros((n, 1))], axis=1)
         if fp is not None:
             fp = np.concatenate([fp, np.zeros((n, 1, 2))], axis=1)
     return pts, nrm, fp
+
+
+# ---------------------------------------------------------------------------------------
+# kernels
+
+
+@wp.kernel
+def fractal_accumulate_kernel(
+    octave_value: wp.array(dtype=wp.float32),
+    weight: wp.float64,
+    # outputs
+    total: wp.array(dtype=wp.float64),
+):
+    # total += gain^k v_k in float64, as evaluate's numpy sum
+    tid = wp.tid()
+    total[tid] = total[tid] + wp.float64(octave_value[tid]) * weight
+
+
+@wp.kernel
+def fractal_round_kernel(
+    total: wp.array(dtype=wp.float64),
+    # outputs
+    values: wp.array(dtype=wp.float32),
+):
+    tid = wp.tid()
+    values[tid] = wp.float32(total[tid])
+
+
+def load(device=None) -> None:
+    """Compile and load the octave-sum kernels once for `device`."""
+    _runtime.load_modules([sys.modules[__name__]], _runtime.resolve_device(device))
 
 
 # ---------------------------------------------------------------------------------------
@@ -104,7 +102,6 @@ def device_inputs(pts, nrm, fp, device: str) -> list:
     An absent input (None) becomes a length-1 placeholder, which `_runtime.launch_points`
     passes to every CPU chunk unsliced.
     """
-    import warp as wp
 
     def put(arr):
         return wp.array(np.ascontiguousarray(arr, dtype=np.float32), dtype=wp.vec3, device=device)
@@ -184,12 +181,14 @@ class Fractal:
         else:
             raise ValueError(f"base: not a noise object or factory: {type(base).__name__}")
         f0 = base.frequency if frequency is None else frequency
-        self.frequency = _finite_positive("frequency", f0, 0.0, 1.0e6)
+        self.frequency = check_float("frequency", f0, 0.0, 1.0e6)
         s0 = getattr(base, "seed", 0) if seed is None else seed
         self.seed = check_seed(s0)
         self.layers = [
             make(self.frequency * self.lacunarity**k, self.seed + k) for k in range(self.octaves)
         ]
+        for layer in self.layers:
+            check_noise(layer)
 
     def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
         """Octave sum at points: same arguments and result as `GaborNoise.evaluate`."""
@@ -200,12 +199,54 @@ class Fractal:
             total = total + v.astype(np.float64) * self.gain**k
         return np.asarray(total, dtype=np.float32)
 
-    def variance(self, mode: str = "solid", **kwargs) -> float:
+    def launch(
+        self,
+        points,
+        normals=None,
+        footprint_u=None,
+        footprint_v=None,
+        mode: str = "solid",
+        values=None,
+        device=None,
+    ):
+        """Octave sum on device arrays (as `GaborNoise.launch`), summed on the device."""
+        check_mode(mode)
+        dev = _runtime.resolve_device(device)
+        n = points.shape[0]
+        if values is None:
+            values = wp.empty(n, dtype=wp.float32, device=dev)
+        if n == 0:
+            return values
+        load(dev)
+        total = wp.zeros(n, dtype=wp.float64, device=dev)
+        octave = wp.empty(n, dtype=wp.float32, device=dev)
+        for k, layer in enumerate(self.layers):
+            layer.launch(points, normals, footprint_u, footprint_v, mode, octave, dev)
+            weight = wp.float64(self.gain**k)
+            _runtime.launch_points(fractal_accumulate_kernel, n, [octave], [weight], [total], dev)
+        _runtime.launch_points(fractal_round_kernel, n, [total], [], [values], dev)
+        return values
+
+    def variance(self, mode: str = "solid", truncated: bool = False) -> float:
         """sum_k gain^(2k) var_k: the octaves are independent (their seeds differ)."""
         check_mode(mode)
         return float(
             sum(
-                self.gain ** (2 * k) * layer.variance(mode=mode, **kwargs)
+                self.gain ** (2 * k) * layer.variance(mode=mode, truncated=truncated)
                 for k, layer in enumerate(self.layers)
             )
         )
+
+    def has_spectrum(self) -> bool:
+        return all(layer.has_spectrum() for layer in self.layers)
+
+    def power_spectrum(self, xi) -> np.ndarray:
+        """sum_k gain^(2k) S_k(xi): independent octaves add their spectra."""
+        if not self.has_spectrum():
+            raise no_spectrum(self)
+        xi = np.atleast_2d(np.asarray(xi, dtype=np.float64))
+        total = np.zeros(len(xi))
+        for k, layer in enumerate(self.layers):
+            w = self.gain**k
+            total += w * w * layer.power_spectrum(xi)
+        return total

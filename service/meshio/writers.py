@@ -23,10 +23,10 @@ FLOAT, UINT32 = 5126, 5125
 
 
 def grey(values: np.ndarray, sigma: float) -> np.ndarray:
-    """The documented value-to-[0, 1] map (`service.formats.grey`, one definition)."""
-    from ..formats import grey as formats_grey  # formats imports this package: not at load
+    """The documented value-to-[0, 1] map (`service.encoding.grey`, one definition)."""
+    from ..encoding import grey as encoding_grey  # encoding imports this package: not at load
 
-    return formats_grey(np.asarray(values), sigma)
+    return encoding_grey(np.asarray(values), sigma)
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:

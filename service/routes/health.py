@@ -6,10 +6,9 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from .. import __version__, evaluate, formats
+from .. import __version__, decoding, noise_build, schemas
+from ..deps import state
 from ..problems import problem_response
-from ..schemas import BAKE_FORMATS, RENDER_FORMATS
-from ._common import state
 
 router = APIRouter(tags=["health"])
 
@@ -45,18 +44,19 @@ async def get_metrics(request: Request) -> Response:
 
 @router.get("/v1/info", operation_id="get_info", tags=["info"])
 async def get_info(request: Request) -> dict:
-    """Version, device in use, limits and the noise types this server evaluates."""
+    """Version, device, auth mode (keys or open), limits and the noise types served."""
     st = state(request)
     return {
         "version": __version__,
         "devices": [st.device],
         "ready": st.scheduler.ready.is_set(),
+        "auth": st.auth_mode,
         "limits": {**st.settings.limits(), "chunk_points": st.chunk},
-        "noise_types": evaluate.available_types(),
-        "modes": ["planar", "solid", "surface"],
-        "mesh_formats": list(formats.MESH_FORMATS),
-        "image_formats": ["png", "exr", "tiff"],
-        "render_formats": list(RENDER_FORMATS),
-        "render_modes": ["surface", "solid", "uv"],
-        "bake_formats": list(BAKE_FORMATS),
+        "noise_types": noise_build.available_types(),
+        "modes": sorted(schemas.MODES),
+        "mesh_formats": list(decoding.MESH_FORMATS),
+        "image_formats": list(schemas.IMAGE_FORMATS),
+        "render_formats": list(schemas.RENDER_FORMATS),
+        "render_modes": list(schemas.RENDER_MODES),
+        "bake_formats": list(schemas.BAKE_FORMATS),
     }

@@ -12,56 +12,14 @@ from fastapi.responses import Response
 from warp_kernels import raycast
 from warp_kernels.camera import THREE_QUARTER, Camera, frame_mesh
 
-from .. import evaluate, formats, meshio
-from ..jobs import Outcome
+from .. import budget, decoding, encoding, meshio, noise_build, openapi
+from ..deps import state
+from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
+from ..limits import check_count
 from ..problems import Problem
-from ..schemas import RENDER_FORMATS, CameraParams, JobStatus, LightParams, RenderParams
-from ._common import check_count, mesh_upload, schema_ref, state
-from .jobs import TIMINGS_HEADER, run_or_start
+from ..schemas import RENDER_FORMATS, CameraParams, LightParams, RenderParams
 
 router = APIRouter(prefix="/v1", tags=["render"])
-
-
-def mesh_body(params_model, what: str) -> dict:
-    """The multipart request body of a mesh route, for the OpenAPI document."""
-    return {
-        "requestBody": {
-            "required": True,
-            "content": {
-                "multipart/form-data": {
-                    "schema": {
-                        "type": "object",
-                        "properties": {
-                            "mesh": {
-                                "type": "string",
-                                "format": "binary",
-                                "description": "OBJ, PLY, STL, OFF, GLB or glTF.",
-                            },
-                            "params": {
-                                **schema_ref(params_model),
-                                "description": f"{what} as JSON.",
-                            },
-                            "format": {
-                                "type": "string",
-                                "enum": list(formats.MESH_FORMATS),
-                                "description": "The mesh's format; overrides the extension.",
-                            },
-                        },
-                        "required": ["mesh"],
-                    },
-                    "encoding": {"params": {"contentType": "application/json"}},
-                }
-            },
-        }
-    }
-
-
-def job_response() -> dict:
-    return {
-        "description": "Accepted as a job (above the size threshold, or `async`): the "
-        "JobStatus; `Location` is /v1/jobs/{id}.",
-        "content": {"application/json": {"schema": schema_ref(JobStatus)}},
-    }
 
 
 def make_camera(cam: CameraParams, vertices, up_axis: str = "+y") -> Camera:
@@ -89,16 +47,6 @@ def make_light(light: LightParams, up_axis: str = "+y") -> raycast.Light:
     return raycast.Light(tuple(direction.tolist()), light.intensity, light.ambient)
 
 
-def checked_mesh(mesh: formats.UploadedMesh):
-    """(vertices, faces, normals, uvs) checked as the kernels will (422 naming `mesh`)."""
-    if mesh.faces is None:
-        raise Problem(422, "mesh: a point cloud has no surface; upload faces", field="mesh")
-    try:
-        return raycast.check_mesh(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs)
-    except ValueError as exc:
-        raise Problem(422, f"mesh: {exc}", field="mesh") from exc
-
-
 @router.post(
     "/render",
     operation_id="render_mesh",
@@ -108,30 +56,28 @@ def checked_mesh(mesh: formats.UploadedMesh):
         200: {
             "description": "The image. `X-Gabortex-Timings`: JSON seconds per stage "
             "(decode, bvh_build, ray_cast, noise, shade, encode, request).",
-            "content": {
-                t: {"schema": {"type": "string", "format": "binary"}}
-                for t in formats.RENDER_TYPES.values()
-            },
+            "content": openapi.binary(encoding.RENDER_TYPES.values()),
             "headers": {
                 TIMINGS_HEADER: {"schema": {"type": "string"}},
                 meshio.CHANGES_HEADER: meshio.CHANGES_DOC,
             },
         },
-        202: job_response(),
+        202: openapi.job_response(),
     },
-    openapi_extra=mesh_body(RenderParams, "RenderParams"),
+    openapi_extra=openapi.mesh_body(RenderParams),
 )
 async def render_mesh(request: Request) -> Response:
     """A ray-cast image of the uploaded mesh, each pixel's noise filtered with its footprint."""
     st = state(request)
     cfg = st.settings
-    params, fmt, data = await mesh_upload(request, RenderParams, RENDER_FORMATS)
-    noise = evaluate.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
+    st.scheduler.refuse_if_full()
+    params, fmt, data = await decoding.mesh_upload(request, RenderParams, RENDER_FORMATS)
+    noise = noise_build.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     t0 = time.perf_counter()
     mesh = await asyncio.to_thread(
-        formats.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up
+        decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up
     )
-    vertices, faces, normals, uvs = checked_mesh(mesh)
+    vertices, faces, normals, uvs = await asyncio.to_thread(decoding.checked_mesh, mesh)
     decode = time.perf_counter() - t0
     if params.mode == "uv" and uvs is None:
         raise Problem(422, "mode: uv needs a mesh with texture coordinates", field="mode")
@@ -141,7 +87,7 @@ async def render_mesh(request: Request) -> Response:
     check_count(cam.width * cam.height, cfg.max_image_pixels, "camera.width", "pixels")
     samples = cam.width * cam.height * params.spp
     check_count(samples, cfg.max_render_samples, "spp", "samples (pixels x spp)")
-    camera = make_camera(cam, vertices, up_axis)
+    camera = await asyncio.to_thread(make_camera, cam, vertices, up_axis)
     colormap = raycast.Colormap(
         tuple((s.x, tuple(s.color)) for s in params.colormap.stops), params.colormap.scale
     )
@@ -152,7 +98,7 @@ async def render_mesh(request: Request) -> Response:
         ray_mesh = raycast.RayMesh(vertices, faces, normals, uvs, device=st.device)
         result = raycast.render_mesh(
             ray_mesh,
-            noise,
+            budget.Stoppable(noise, should_stop, st.chunk),
             camera,
             params.mode,
             params.spp,
@@ -166,9 +112,9 @@ async def render_mesh(request: Request) -> Response:
         t = {k: result.timings[k] for k in ("ray_cast", "noise", "shade")}
         t["bvh_build"] = ray_mesh.build_seconds
         start = time.perf_counter()
-        body = formats.render_bytes(result, params.format, params.quality)
+        body = encoding.render_bytes(result, params.format, params.quality)
         t["encode"] = time.perf_counter() - start
-        return Outcome(body, formats.RENDER_TYPES[params.format], t, changes)
+        return Outcome(body, encoding.RENDER_TYPES[params.format], t, changes)
 
     as_job = params.run_async or samples > cfg.async_samples or len(faces) > cfg.async_faces
     pixels = cam.width * cam.height

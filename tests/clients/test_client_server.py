@@ -9,24 +9,24 @@ from __future__ import annotations
 import asyncio
 import io
 import json
-import struct
-import threading
-import time
 
 import gabortex_client as gc
-import httpx
 import numpy as np
 import pytest
 import trimesh
+from client_helpers import (
+    edge_footprints,
+    grey,
+    library_render,
+    load_mesh,
+    png_size,
+    read_image,
+    texture_values,
+)
 
 from warp_kernels import GaborNoise
 
 NOISE = {"frequency": 5.0, "impulses": 8.0, "seed": 11}
-
-
-def png_size(data: bytes) -> tuple[int, int]:
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    return struct.unpack(">II", data[16:24])
 
 
 @pytest.fixture(scope="module")
@@ -67,19 +67,44 @@ def test_vertices_as_values_and_as_coloured_meshes(gt, sphere):
     np.testing.assert_array_equal(gt.vertices(sphere.read_bytes(), NOISE, mode="solid"), want)
     ply = gt.vertices(mesh, NOISE, mode="solid", output="ply")  # a trimesh object in
     assert ply.media_type == "application/x-ply"
-    assert f"element vertex {len(want)}".encode() in ply[:400]
     back = trimesh.load(io.BytesIO(ply), file_type="ply", process=False)
-    assert len(back.vertices) == len(want) and len(back.faces) == len(mesh.faces)
+    np.testing.assert_array_equal(back.faces, mesh.faces)
+    np.testing.assert_allclose(back.vertices, mesh.vertices, atol=1e-6)  # float32 in the file
+    raw = back.metadata["_ply_raw"]["vertex"]["data"]
+    np.testing.assert_array_equal(raw["noise"], want)
+    sigma = np.sqrt(GaborNoise(**NOISE).variance("solid"))
+    np.testing.assert_array_equal(raw["red"], grey(want, sigma, 255))
     glb = gt.vertices(sphere, NOISE, output="glb", footprint="edges")
-    assert glb[:4] == b"glTF" and glb.media_type == "model/gltf-binary"
+    assert glb.media_type == "model/gltf-binary"
+    geom = list(trimesh.load(io.BytesIO(glb), file_type="glb", process=False).geometry.values())
+    normals, footprint = edge_footprints(mesh)
+    filtered = GaborNoise(**NOISE).evaluate(
+        np.asarray(mesh.vertices),
+        normals=normals,
+        footprint=footprint,
+        mode="surface",
+        device="cpu",
+    )
+    got = geom[0].vertex_attributes["_NOISE"].ravel()
+    np.testing.assert_allclose(got, filtered, atol=2e-5)
+    assert np.abs(filtered).max() < 0.9 * np.abs(want).max()  # the filter did something
 
 
 def test_texture_sizes_and_formats(gt):
+    """Every format decodes to the core's values at the texel centres (raw in EXR and TIFF,
+    the documented grey map in PNG)."""
+    noise = GaborNoise(**NOISE)
+    sigma = np.sqrt(noise.variance("planar"))
     png = gt.texture(NOISE, width=40, height=24, tileable=True)
     assert png.media_type == "image/png" and png_size(png) == (40, 24)
-    assert png_size(gt.texture(width=8, height=4, bit_depth=16)) == (8, 4)
-    assert gt.texture(width=8, height=4, format="exr")[:4] == b"\x76\x2f\x31\x01"
-    assert gt.texture(width=8, height=4, format="tiff")[:2] in (b"II", b"MM")
+    tiled = texture_values(GaborNoise(**NOISE, period=[1.0, 1.0]), 40, 24)
+    np.testing.assert_array_equal(read_image(png, ".png")["Y"], grey(tiled, sigma, 255))
+    want = texture_values(noise, 8, 4)
+    png16 = gt.texture(NOISE, width=8, height=4, bit_depth=16)
+    np.testing.assert_array_equal(read_image(png16, ".png")["Y"], grey(want, sigma, 65535))
+    for fmt, suffix in (("exr", ".exr"), ("tiff", ".tif")):
+        image = read_image(gt.texture(NOISE, width=8, height=4, format=fmt), suffix)
+        np.testing.assert_array_equal(next(iter(image.values())), want)
 
 
 def test_spectrum_grid_and_variance_are_the_analytic_ones(gt):
@@ -127,44 +152,33 @@ def test_problems_arrive_as_gabortex_errors_naming_the_field(gt, sphere):
     assert info.value.status == 404 and isinstance(info.value, gc.GabortexError)
 
 
-def test_a_full_queue_answers_429_and_the_client_retries_through_it(server_url):
-    """The server admits one request (queue depth 1): while a long one runs, a second is
-    refused with 429 + Retry-After; with retries the client waits and gets its values."""
-    big = np.random.default_rng(5).uniform(-1, 1, (200_000, 3))
-    heavy = {"frequency": 8.0, "octaves": 3, "seed": 1}
-    out = {}
+def test_a_full_queue_answers_429_and_the_client_retries_through_it(held_server):
+    """While the server's queue is full (both slots held), a request is refused with 429 +
+    Retry-After; a patient client waits as told and gets its values once the slots are
+    given back (they are given back when its first 429 arrives, before it retries)."""
+    url = held_server.url
+    point = np.array([[0.1, 0.2, 0.3]])
+    want = GaborNoise(**NOISE).evaluate(point, device="cpu")
+    with held_server.hold(2) as hold:
+        # a 429 comes at once; a request wrongly admitted would wait on the held slots
+        with gc.Client(url, retries=1, timeout=5) as once:
+            with pytest.raises(gc.RateLimitedError) as info:
+                once.points(point, NOISE)
+        assert info.value.status == 429
+        assert int(info.value.response.headers["retry-after"]) >= 1
+        statuses, delays = [], []
 
-    def blocker():
-        with gc.Client(server_url, timeout=120) as c:
-            out["started"].set()
-            out["big"] = c.points(big, heavy)
+        def on_response(response):
+            statuses.append(response.status_code)
+            if response.status_code == 429:
+                hold.release()
 
-    out["started"] = threading.Event()
-    thread = threading.Thread(target=blocker)
-    thread.start()
-    assert out["started"].wait(60)
-    statuses = []
-
-    def log_status(response):
-        statuses.append(response.status_code)
-
-    with httpx.Client() as probe:  # the long request is admitted once the gauge shows it
-        for _ in range(500):
-            if "gabortex_queue_depth 1.0" in probe.get(server_url + "/metrics").text:
-                break
-            time.sleep(0.01)
-    with gc.Client(server_url, retries=1) as once:
-        with pytest.raises(gc.RateLimitedError) as info:
-            once.points([[0.1, 0.2, 0.3]], NOISE)
-    assert info.value.status == 429 and int(info.value.response.headers["retry-after"]) >= 1
-    with gc.Client(server_url, retries=gc.Retry(attempts=8)) as patient:
-        patient._http.event_hooks["response"] = [log_status]
-        values = patient.points([[0.1, 0.2, 0.3]], NOISE)
-    thread.join(120)
-    want = GaborNoise(**NOISE).evaluate(np.array([[0.1, 0.2, 0.3]]), device="cpu")
+        with gc.Client(url, retries=gc.Retry(attempts=8)) as patient:
+            patient._http.event_hooks["response"] = [on_response]
+            patient._sleep = delays.append  # the delay asked for, without waiting it out
+            values = patient.points(point, NOISE)
     np.testing.assert_array_equal(values, want)
-    assert statuses[0] == 429 and statuses[-1] == 200 and set(statuses) == {429, 200}
-    assert out["big"].shape == (200_000,)
+    assert statuses == [429, 200] and len(delays) == 1 and delays[0] >= 1.0
 
 
 def test_a_large_render_becomes_a_job_followed_with_progress(gt, sphere):
@@ -193,11 +207,20 @@ def test_a_job_can_be_polled_streamed_fetched_and_cancelled(gt, sphere):
     assert all(e.event == "progress" for e in events[:-1])
     assert gt.job(job).state == "done"
     assert png_size(gt.job_result(job)) == (64, 32)
-    job = gt.render(sphere, NOISE, camera={"width": 256, "height": 256}, as_job=True, wait=False)
-    cancelled = gt.cancel_job(job)
-    assert cancelled.state == "cancelled"
-    with pytest.raises(gc.NotFoundError):
-        gt.job(job)
+
+
+def test_a_queued_job_is_cancelled(held_server, sphere):
+    """With the only worker held, a job waits in the queue: cancelling it answers
+    `cancelled`, and the job is gone (also once the worker is free again)."""
+    with gc.Client(held_server.url, timeout=120) as c, held_server.hold(1):
+        job = c.render(sphere, NOISE, camera={"width": 64, "height": 64}, as_job=True, wait=False)
+        assert job.state == "queued"
+        cancelled = c.cancel_job(job)
+        assert cancelled.state == "cancelled"
+        with pytest.raises(gc.NotFoundError):
+            c.job(job)
+    with gc.Client(held_server.url, timeout=120) as c, pytest.raises(gc.NotFoundError):
+        c.job(job)
 
 
 def test_renders_in_every_format_with_typed_colormap_and_light(gt, sphere):
@@ -216,20 +239,41 @@ def test_renders_in_every_format_with_typed_colormap_and_light(gt, sphere):
     assert png_size(png) == (24, 16) and json.loads(png.headers["x-gabortex-timings"])
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
     assert tuple(rgb[8, 12]) == (255, 0, 0) and tuple(rgb[0, 0]) == (0, 0, 255)
-    assert gt.render(sphere, NOISE, camera=cam, format="jpeg", quality=50)[:2] == b"\xff\xd8"
-    assert gt.render(sphere, NOISE, camera=cam, format="exr")[:4] == b"\x76\x2f\x31\x01"
+    mesh = load_mesh(sphere)
+    want = library_render(mesh, GaborNoise(**NOISE), 24, 16)
+    exr = read_image(gt.render(sphere, NOISE, camera=cam, format="exr"), ".exr")
+    np.testing.assert_allclose(exr["noise"], want.value, atol=1e-6)
+    np.testing.assert_allclose(np.stack([exr[c] for c in "RGB"], -1), want.color, atol=1e-6)
+    np.testing.assert_array_equal(exr["A"], want.mask)
+    assert want.value[want.mask > 0].std() > 0.1
+    jpeg = read_image(gt.render(sphere, NOISE, camera=cam, format="jpeg", quality=95), ".jpg")
+    rgb = np.stack([jpeg[c] for c in "RGB"], -1).astype(float)
+    # lossy, but the same picture: JPEG at quality 95 moves a pixel by a few levels
+    assert np.abs(rgb - np.round(np.clip(want.color, 0, 1) * 255)).mean() < 4.0
 
 
 def test_bakes_as_texture_and_as_glb(gt, sphere):
-    tex = gt.bake(sphere, NOISE, resolution=32)
-    assert png_size(tex) == (32, 32)
-    glb = gt.bake(trimesh.load(sphere), NOISE, resolution=32, glb=True)
-    assert glb[:4] == b"glTF" and glb.media_type == "model/gltf-binary"
-    scene = trimesh.load(io.BytesIO(glb), file_type="glb")
-    assert len(scene.geometry) == 1
+    """The EXR bake holds the core's texels, the PNG their grey map, the GLB's base colour
+    the same grey in 8 bits (xatlas unwraps the sphere the same way each time)."""
+    from warp_kernels import bake
+
+    mesh = load_mesh(sphere)
+    noise = GaborNoise(**NOISE)
+    want = bake.bake(mesh.vertices, mesh.faces, noise, 32, device="cpu")
     seen = []
     exr = gt.bake(sphere, NOISE, resolution=32, format="exr", as_job=True, progress=seen.append)
-    assert exr[:4] == b"\x76\x2f\x31\x01" and seen[-1].state == "done"
+    assert seen[-1].state == "done"
+    np.testing.assert_array_equal(read_image(exr, ".exr")["Y"], want.texture)
+    assert want.texture[want.mask].std() > 0.1
+    sigma = np.sqrt(noise.variance("solid"))
+    tex = gt.bake(sphere, NOISE, resolution=32)
+    np.testing.assert_array_equal(read_image(tex, ".png")["Y"], grey(want.texture, sigma, 255))
+    glb = gt.bake(trimesh.load(sphere), NOISE, resolution=32, glb=True)
+    assert glb.media_type == "model/gltf-binary"
+    scene = trimesh.load(io.BytesIO(glb), file_type="glb")
+    assert len(scene.geometry) == 1
+    image = np.asarray(list(scene.geometry.values())[0].visual.material.baseColorTexture)
+    np.testing.assert_array_equal(image[:, :, 0], grey(want.texture, sigma, 255))
 
 
 def test_the_async_client_speaks_to_the_same_server(server_url, sphere):

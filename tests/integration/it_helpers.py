@@ -1,5 +1,5 @@
 """Helpers for the integration suite: .npy bodies, problem+json checks, image decoding,
-meshes in every upload format, and the register of endpoints the suite covers."""
+meshes in every upload format."""
 
 from __future__ import annotations
 
@@ -12,25 +12,6 @@ import numpy as np
 PROBLEM = "application/problem+json"
 NPY = "application/x-npy"
 NOISE = {"frequency": 6.0, "impulses": 8.0, "seed": 3}
-
-# (method, path) of every operation this suite tests; test_coverage checks the server's
-# OpenAPI document against it, so that a new endpoint cannot go untested unnoticed.
-COVERED = {
-    ("get", "/healthz"),
-    ("get", "/readyz"),
-    ("get", "/metrics"),
-    ("get", "/v1/info"),
-    ("post", "/v1/noise/points"),
-    ("post", "/v1/noise/mesh"),
-    ("post", "/v1/texture"),
-    ("post", "/v1/spectrum"),
-    ("post", "/v1/render"),
-    ("post", "/v1/bake"),
-    ("get", "/v1/jobs/{job_id}"),
-    ("get", "/v1/jobs/{job_id}/result"),
-    ("get", "/v1/jobs/{job_id}/events"),
-    ("delete", "/v1/jobs/{job_id}"),
-}
 
 
 def npy(arr) -> bytes:
@@ -89,6 +70,36 @@ def sphere(subdivisions: int = 2):
     import trimesh
 
     return trimesh.creation.icosphere(subdivisions=subdivisions, radius=0.8)
+
+
+def area_weighted_normals(vertices, faces) -> np.ndarray:
+    """(V, 3) unit vertex normals: the sum of the adjacent faces' area vectors."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    tri = vertices[np.asarray(faces)]
+    face = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(normals, np.asarray(faces)[:, k], face)
+    return normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+def half_mean_edges(mesh) -> np.ndarray:
+    """(V,) half the mean length of the distinct edges at each vertex (`"footprint":
+    "edges"`)."""
+    edges, lengths = mesh.edges_unique, mesh.edges_unique_length
+    total = np.bincount(edges.ravel(), np.repeat(lengths, 2), minlength=len(mesh.vertices))
+    return 0.5 * total / np.bincount(edges.ravel(), minlength=len(mesh.vertices))
+
+
+def tangent_footprints(normals, radius) -> np.ndarray:
+    """(V, 3, 2) footprints spanning each vertex's tangent plane with 1-sigma `radius` (V,);
+    any orthonormal tangent pair gives the same filter (J J^T = r^2 (I - n n^T))."""
+    normals = np.asarray(normals, dtype=np.float64)
+    axis = np.eye(3)[np.argmin(np.abs(normals), axis=1)]  # the least parallel axis
+    t1 = np.cross(normals, axis)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(normals, t1)
+    return np.stack([t1, t2], axis=2) * np.asarray(radius, dtype=np.float64).reshape(-1, 1, 1)
 
 
 def mesh_bytes(mesh, fmt: str) -> bytes:

@@ -37,20 +37,52 @@ def export(mesh, fmt: str) -> bytes:
     return data.encode() if isinstance(data, str) else data
 
 
-def reparse(data: bytes, fmt: str) -> np.ndarray:
-    """The file's own vertices for this upload (trimesh, unprocessed); an STL's corners
-    welded by equal position, in order of first appearance (a plain dict: the obvious
-    reference for the service's vectorised weld)."""
+def reparse_mesh(data: bytes, fmt: str):
+    """The mesh at the file's own vertices for this upload (trimesh, unprocessed); an STL's
+    corners welded by equal position, in order of first appearance (a plain dict: the
+    obvious reference for the service's vectorised weld)."""
     loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False)
     if isinstance(loaded, trimesh.Scene):
         loaded = list(loaded.dump())[0]
-    verts = np.asarray(loaded.vertices, dtype=np.float64)
     if fmt == "stl":
         first = {}
-        for p in verts[np.asarray(loaded.faces)].reshape(-1, 3):
+        corners = [
             first.setdefault(tuple(p), len(first))
-        verts = np.array(list(first))
-    return verts
+            for p in np.asarray(loaded.vertices)[np.asarray(loaded.faces)].reshape(-1, 3)
+        ]
+        faces = np.reshape(corners, (-1, 3))
+        loaded = trimesh.Trimesh(np.array(list(first)), faces, process=False)
+    return loaded
+
+
+def reparse(data: bytes, fmt: str) -> np.ndarray:
+    """The file's own vertices for this upload (see `reparse_mesh`)."""
+    return np.asarray(reparse_mesh(data, fmt).vertices, dtype=np.float64)
+
+
+def half_mean_edges(mesh) -> np.ndarray:
+    """(V,) half the mean length of the distinct edges at each vertex: the "edges" radius."""
+    edges, lengths = mesh.edges_unique, mesh.edges_unique_length
+    total = np.bincount(edges.ravel(), np.repeat(lengths, 2), minlength=len(mesh.vertices))
+    return 0.5 * total / np.bincount(edges.ravel(), minlength=len(mesh.vertices))
+
+
+def tangent_footprints(normals, radius) -> np.ndarray:
+    """(V, 3, 2) footprints spanning each vertex's tangent plane, 1-sigma radius (V,).
+
+    Any orthonormal tangent pair gives the same filter (J J^T = r^2 (I - n n^T)).
+    """
+    normals = np.asarray(normals, dtype=np.float64)
+    axis = np.eye(3)[np.argmin(np.abs(normals), axis=1)]  # the least parallel axis
+    t1 = np.cross(normals, axis)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(normals, t1)
+    return np.stack([t1, t2], axis=2) * np.asarray(radius, dtype=np.float64).reshape(-1, 1, 1)
+
+
+def random_normals(n: int, seed: int = 9) -> np.ndarray:
+    v = np.random.default_rng(seed).normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
 def post_mesh(client, data, name, params=None, accept=None, **fields):
@@ -61,22 +93,48 @@ def post_mesh(client, data, name, params=None, accept=None, **fields):
 
 
 @pytest.mark.parametrize("fmt", ["obj", "ply", "stl", "off", "glb"])
-def test_surface_values_at_vertices_for_every_format(client, fmt):
+def test_surface_values_at_vertices_for_every_format(client, device, fmt):
+    """Unfiltered surface noise at a point equals solid noise whatever the normal (the slice
+    plane passes through the point, Sec. 2), so only filtered values show that the service
+    uses the mesh's normals: each vertex filtered over its edges ("edges") must equal the
+    core given the plane's true normal and tangent footprints, and wrong normals would move
+    the values by far more than the tolerance."""
     mesh, normal = tilted_plane()
     data = export(mesh, fmt)
+    loaded = reparse_mesh(data, fmt)
+    verts = np.asarray(loaded.vertices, dtype=np.float64)
+    nrm = np.tile(normal, (len(verts), 1))
+    g = GaborNoise(**NOISE)
     r = post_mesh(client, data, f"model.{fmt}", {"noise": NOISE, "mode": "surface"})
     assert r.status_code == 200, r.text
     got = np.float32(r.json()["values"])
-    verts = reparse(data, fmt)
-    want = GaborNoise(**NOISE).evaluate(
-        verts, normals=np.tile(normal, (len(verts), 1)), mode="surface", device="cpu"
-    )
+    want = g.evaluate(verts, normals=nrm, mode="surface", device=device)
     assert got.shape == (len(verts),)
     np.testing.assert_allclose(got, want, atol=2e-5)
     assert got.std() > 0.05
 
+    params = {"noise": NOISE, "mode": "surface", "footprint": "edges"}
+    r = post_mesh(client, data, f"model.{fmt}", params)
+    assert r.status_code == 200, r.text
+    got = np.float32(r.json()["values"])
+    radius = half_mean_edges(loaded)
+    want = g.evaluate(
+        verts, normals=nrm, footprint=tangent_footprints(nrm, radius), mode="surface", device=device
+    )
+    np.testing.assert_allclose(got, want, atol=2e-5)
+    wrong = random_normals(len(verts))
+    moved = g.evaluate(
+        verts,
+        normals=wrong,
+        footprint=tangent_footprints(wrong, radius),
+        mode="surface",
+        device=device,
+    )
+    sigma = np.sqrt(g.variance("surface"))
+    assert np.sqrt(np.mean((moved - want) ** 2)) > 0.1 * sigma
 
-def test_solid_mode_npy_and_format_field(client):
+
+def test_solid_mode_npy_and_format_field(client, device):
     mesh = trimesh.creation.icosphere(1)
     data = export(mesh, "ply")
     r = post_mesh(
@@ -88,7 +146,7 @@ def test_solid_mode_npy_and_format_field(client):
         format="ply",
     )
     assert r.status_code == 200, r.text
-    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device="cpu")
+    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device=device)
     np.testing.assert_array_equal(from_npy(r.content), want)
 
 
@@ -136,7 +194,7 @@ def tangent_footprint(normal, radius):
     return np.stack([t1, t2], axis=1)[None] * np.asarray(radius).reshape(-1, 1, 1)
 
 
-def test_vertex_footprints_filter_over_the_surface(client):
+def test_vertex_footprints_filter_over_the_surface(client, device):
     mesh, normal = tilted_plane(8)
     data = export(mesh, "ply")
     verts = reparse(data, "ply")
@@ -151,7 +209,7 @@ def test_vertex_footprints_filter_over_the_surface(client):
         normals=nrm,
         footprint=tangent_footprint(normal, np.full(64, 0.05)),
         mode="surface",
-        device="cpu",
+        device=device,
     )
     np.testing.assert_allclose(np.float32(r.json()["values"]), want, atol=2e-5)
 
@@ -165,11 +223,11 @@ def test_vertex_footprints_filter_over_the_surface(client):
         normals=nrm,
         footprint=tangent_footprint(normal, 0.5 * mean),
         mode="surface",
-        device="cpu",
+        device=device,
     )
     got = np.float32(r.json()["values"])
     np.testing.assert_allclose(got, want, atol=2e-5)
-    point = g.evaluate(verts, normals=nrm, mode="surface", device="cpu")
+    point = g.evaluate(verts, normals=nrm, mode="surface", device=device)
     assert got.std() < 0.5 * point.std()  # detail finer than the edges is averaged away
 
     pc = export(trimesh.PointCloud(verts), "ply")
@@ -178,12 +236,12 @@ def test_vertex_footprints_filter_over_the_surface(client):
     assert_problem(post_mesh(client, data, "m.ply", {"footprint": -1}), 422, "footprint")
 
 
-def test_point_cloud_ply_works_in_solid_mode_only(client):
+def test_point_cloud_ply_works_in_solid_mode_only(client, device):
     pts = np.random.default_rng(2).uniform(-1, 1, (50, 3))
     data = export(trimesh.PointCloud(pts), "ply")
     r = post_mesh(client, data, "cloud.ply", {"noise": NOISE, "mode": "solid"})
     assert r.status_code == 200, r.text
-    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device="cpu")
+    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device=device)
     np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
     r = post_mesh(client, data, "cloud.ply", {"noise": NOISE, "mode": "surface"})
     assert_problem(r, 422, "mode")

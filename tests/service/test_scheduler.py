@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from svc_helpers import app_client, assert_problem, rng_points
 
-from service import evaluate
+from service import evaluate, noise_build
 from service.problems import Problem
 from service.scheduler import Scheduler
+from service.schemas import NoiseParams
 from warp_kernels import GaborNoise
 
 
@@ -43,7 +44,9 @@ def test_full_queue_answers_429_with_retry_after():
         p = rng_points(16)
         r = c.post("/v1/noise/points", json={"points": p.tolist()})
         assert r.status_code == 200
-        np.testing.assert_array_equal(np.float32(r.json()["values"]), GaborNoise().evaluate(p))
+        np.testing.assert_array_equal(
+            np.float32(r.json()["values"]), GaborNoise().evaluate(p, device="cpu")
+        )
 
 
 def test_time_limit_answers_503_and_frees_the_slot():
@@ -63,7 +66,9 @@ def test_time_limit_answers_503_and_frees_the_slot():
         p = rng_points(16)
         r = c.post("/v1/noise/points", json={"points": p.tolist()})
         assert r.status_code == 200
-        np.testing.assert_array_equal(np.float32(r.json()["values"]), GaborNoise().evaluate(p))
+        np.testing.assert_array_equal(
+            np.float32(r.json()["values"]), GaborNoise().evaluate(p, device="cpu")
+        )
         assert sched.admitted == 0
 
 
@@ -77,12 +82,14 @@ def test_evaluation_stops_between_chunks_when_cancelled():
         cancel.set()  # the time runs out during the first chunk
         return p[start:stop], None, None
 
-    noise = evaluate.build(evaluate.NoiseParams(), 3)
+    noise = noise_build.build(NoiseParams(), 3)
     with pytest.raises(evaluate.Cancelled):
         evaluate.evaluate(noise, 40, fetch, "solid", "cpu", 10, cancel)
     assert calls == [(0, 10)]
     values = evaluate.evaluate(noise, 40, evaluate.array_source(p), "solid", "cpu", 7)
-    np.testing.assert_array_equal(values, GaborNoise().evaluate(p))  # chunks change nothing
+    np.testing.assert_array_equal(
+        values, GaborNoise().evaluate(p, device="cpu")
+    )  # chunks change nothing
 
 
 def test_scheduler_admission_counts():

@@ -1,0 +1,217 @@
+"""The OpenAPI document's shared pieces: component schemas, request bodies, responses.
+
+The routes read their bodies themselves (JSON or multipart, decoded in `decoding`), so
+FastAPI does not see their models; the bodies are written here once and referenced by
+every route that takes them (one multipart mesh body for noise, render and bake).
+"""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from pydantic import BaseModel
+
+from .decoding import MESH_FORMATS
+from .encoding import NPY
+from .problems import PROBLEM_JSON
+from .schemas import JobStatus, PointsParams, PointsRequest, Problem, ValuesResponse
+
+_SCHEMAS: dict[str, type[BaseModel]] = {}
+BINARY = {"schema": {"type": "string", "format": "binary"}}
+
+
+def schema_ref(model: type[BaseModel]) -> dict:
+    """A reference to `model` under components/schemas, for hand-written request bodies;
+    `component_schemas` hands the model to the document."""
+    _SCHEMAS[model.__name__] = model
+    return {"$ref": f"#/components/schemas/{model.__name__}"}
+
+
+def component_schemas() -> dict:
+    """The models behind `schema_ref`, with their nested models, as OpenAPI components."""
+    out = {}
+    for name, model in _SCHEMAS.items():
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        out.update(schema.pop("$defs", {}))
+        out[name] = schema
+    return out
+
+
+def binary(media_types) -> dict:
+    """A response `content` of raw bytes in each of `media_types`."""
+    return {t: BINARY for t in media_types}
+
+
+def json_body(model: type[BaseModel]) -> dict:
+    """The `openapi_extra` of a route whose body is `model` as JSON."""
+    return {
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": schema_ref(model)}},
+        }
+    }
+
+
+def mesh_body(params_model: type[BaseModel]) -> dict:
+    """The multipart body of every mesh route: the `mesh` file, `params` as JSON, `format`."""
+    what = params_model.__name__
+    return {
+        "requestBody": {
+            "required": True,
+            "content": {
+                "multipart/form-data": {
+                    "schema": {
+                        "type": "object",
+                        "properties": {
+                            "mesh": {
+                                "type": "string",
+                                "format": "binary",
+                                "description": "OBJ, PLY, STL, OFF, GLB or glTF.",
+                            },
+                            "params": {
+                                **schema_ref(params_model),
+                                "description": f"{what} as JSON.",
+                            },
+                            "format": {
+                                "type": "string",
+                                "enum": list(MESH_FORMATS),
+                                "description": "The mesh's format; overrides the extension.",
+                            },
+                        },
+                        "required": ["mesh"],
+                        "additionalProperties": False,
+                    },
+                    "encoding": {"params": {"contentType": "application/json"}},
+                }
+            },
+        }
+    }
+
+
+def points_body() -> dict:
+    """The body of `POST /v1/noise/points`: JSON lists, or multipart with .npy parts."""
+    npy_part = {"type": "string", "format": "binary", "description": ".npy"}
+    fields = {
+        "params": {**schema_ref(PointsParams), "description": "PointsParams as JSON."},
+        "points": npy_part,
+        "normals": npy_part,
+        "footprint": npy_part,
+    }
+    return {
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": schema_ref(PointsRequest)},
+                "multipart/form-data": {
+                    "schema": {
+                        "type": "object",
+                        "properties": fields,
+                        "required": ["points"],
+                        "additionalProperties": False,
+                    },
+                    "encoding": {"params": {"contentType": "application/json"}},
+                },
+            },
+        }
+    }
+
+
+def values_content() -> dict:
+    """Values, one per point: JSON `ValuesResponse`, or .npy float32."""
+    return {"application/json": {"schema": schema_ref(ValuesResponse)}, NPY: BINARY}
+
+
+def job_response() -> dict:
+    """The 202 of a render or bake started as a job."""
+    return {
+        "description": "Accepted as a job (above the size threshold, or `async`): the "
+        "JobStatus; `Location` is /v1/jobs/{id}.",
+        "content": {"application/json": {"schema": schema_ref(JobStatus)}},
+    }
+
+
+# the problem+json answers each kind of operation can give, beside its own
+PROBLEMS = {
+    400: "A malformed request (multipart form, HTTP).",
+    401: "No API key, or not one this server knows (when it has keys).",
+    404: "No such job (fetched, expired, cancelled, another key's, or never created).",
+    408: "The request's headers or body arrived too slowly.",
+    409: "The job has not finished yet.",
+    410: "The job's result expired.",
+    413: "Too large for this server's limits: body, counts, pixels, or estimated work.",
+    415: "An unsupported content type, mesh or output format.",
+    422: "Invalid input; `errors[].field` names it.",
+    429: "The queue, the job store or this key's share is full; see Retry-After.",
+    503: "The time limit ran out, or the kernels are not ready.",
+}
+
+
+def _problems(codes) -> dict:
+    out = {}
+    for code in codes:
+        response = {
+            "description": PROBLEMS[code],
+            "content": {PROBLEM_JSON: {"schema": schema_ref(Problem)}},
+        }
+        if code == 429:
+            response["headers"] = {"Retry-After": {"schema": {"type": "integer"}}}
+        out[str(code)] = response
+    return out
+
+
+def _document_problems(schema: dict) -> None:
+    """Every operation lists the problem+json answers it can give (FastAPI's own 422
+    schema, which this service never sends, is replaced)."""
+    for path, item in schema.get("paths", {}).items():
+        for method, op in item.items():
+            codes = set()
+            if path.startswith("/v1/"):
+                codes |= {401}
+            if method == "post":
+                codes |= {400, 408, 413, 415, 422, 429, 503}
+            if path.startswith("/v1/jobs/"):
+                codes |= {404}
+                if path.endswith("/result"):
+                    codes |= {409, 410}
+            if path == "/metrics":
+                codes |= {401}
+            if path == "/readyz":
+                codes |= {503}
+            responses = op.setdefault("responses", {})
+            if "HTTPValidationError" in str(responses.get("422")):
+                del responses["422"]  # FastAPI's; this service's 422s are problem+json
+            for code, response in _problems(sorted(codes)).items():
+                own = responses.get(code, {}).get("description")  # the route's own words
+                responses[code] = {**response, "description": own or response["description"]}
+            if path.endswith("/result"):
+                # a failed job's result is its own error, whatever its status
+                responses["default"] = {
+                    "description": "The failed job's error.",
+                    "content": {PROBLEM_JSON: {"schema": schema_ref(Problem)}},
+                }
+    components = schema.get("components", {}).get("schemas", {})
+    for name in ("HTTPValidationError", "ValidationError"):
+        components.pop(name, None)
+
+
+def install(app: FastAPI) -> None:
+    """Make `app.openapi()` the generated document plus the hand-referenced components,
+    with every operation's problem responses."""
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = get_openapi(
+                title=app.title,
+                version=app.version,
+                summary=app.summary,
+                description=app.description,
+                routes=app.routes,
+            )
+            _document_problems(schema)
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            for name, body in component_schemas().items():
+                components.setdefault(name, body)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi
