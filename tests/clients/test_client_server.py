@@ -85,7 +85,11 @@ def test_vertices_as_values_and_as_coloured_meshes(gt, sphere):
         mode="surface",
         device="cpu",
     )
-    got = geom[0].vertex_attributes["_NOISE"].ravel()
+    # the GLB is over the OBJ's split vertices (its distinct v//vn corners, in order of
+    # first use): each one's value is its file vertex's, found here by position
+    glb_at = {tuple(v): k for k, v in enumerate(np.float32(geom[0].vertices))}
+    order = [glb_at[tuple(v)] for v in np.float32(mesh.vertices)]
+    got = geom[0].vertex_attributes["_NOISE"].ravel()[order]
     np.testing.assert_allclose(got, filtered, atol=2e-5)
     assert np.abs(filtered).max() < 0.9 * np.abs(want).max()  # the filter did something
 
