@@ -92,19 +92,20 @@ def main() -> None:
         proc.terminate()
         proc.wait(30)
 
-    from service.geometry import vertex_normals
+    from service import decoding
     from warp_kernels import GaborNoise, raycast
 
+    uploaded = decoding.read_mesh(mesh, "ply", 10**9, 10**9)  # as the server reads it
     lib = []
     for _ in range(max(1, args.repeat // 2) + 1):
         t0 = time.perf_counter()
         raycast.render(
-            sphere.vertices,
-            sphere.faces,
+            uploaded.vertices,
+            uploaded.faces,
             GaborNoise(**NOISE),
-            raycast.frame_mesh(sphere.vertices, args.size, args.size),
+            raycast.frame_mesh(uploaded.vertices, args.size, args.size),
             spp=args.spp,
-            vertex_normals=vertex_normals(sphere.vertices, sphere.faces),
+            vertex_normals=uploaded.normals,
             device=args.device,
         )
         lib.append(time.perf_counter() - t0)

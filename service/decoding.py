@@ -3,7 +3,8 @@
 Every byte a client sends is turned into Python values here, and nowhere else: JSON (a
 body or a multipart part) into a validated schema, .npy parts into numeric arrays read by
 `np.load` straight from their spooled files (no Python lists), meshes into an
-`UploadedMesh` through one function, `read_mesh`. Meshes are parsed from memory with an
+`UploadedMesh` through one function, `read_mesh` (the file read by `service.meshio`, its
+counts checked from the headers first). Meshes are parsed from memory with an
 allowlisted `file_type` (never the client's file name). Failures are problem+json naming
 the field: 415 for a media type or format, 422 for content, 413 for counts.
 """
@@ -11,7 +12,6 @@ the field: 415 for a media type or format, 422 for content, 413 for counts.
 from __future__ import annotations
 
 import asyncio
-import io
 import json
 import struct
 from dataclasses import dataclass
@@ -23,13 +23,13 @@ from starlette.datastructures import UploadFile
 
 from warp_kernels import raycast
 
+from . import meshio
 from .deps import state
-from .geometry import vertex_normals
 from .limits import check_count
 from .problems import Problem
 from .schemas import MAX_COORDINATE, PointsParams, PointsRequest
 
-MESH_FORMATS = ("obj", "ply", "stl", "off", "glb")
+MESH_FORMATS = meshio.MESH_FORMATS
 
 
 # -- JSON ------------------------------------------------------------------------------------
@@ -244,13 +244,20 @@ async def mesh_upload(request: Request, model: type[BaseModel], allowed_outputs=
 
 @dataclass
 class UploadedMesh:
-    """A parsed upload: vertices (V, 3) float64, normals (V, 3) or None (area-weighted, from
-    the faces), faces (F, 3) int or None (a point cloud), uvs (V, 2) float64 or None."""
+    """A parsed upload: vertices (S, 3) float64 world space, normals (S, 3) or None (the
+    file's own, else area-weighted from the faces), faces (F, 3) int or None (a point
+    cloud), uvs (S, 2) float64 or None; `scene` the file as `service.meshio` read it (file
+    vertices, objects, up axis, changes) and `vertex` (S,) the file vertex of each row.
+
+    The rows are the scene's split vertices (as the ray caster and the baker take them),
+    or its file vertices in the file's order when `read_mesh` is asked for those."""
 
     vertices: np.ndarray
     normals: np.ndarray | None
     faces: np.ndarray | None
     uvs: np.ndarray | None
+    scene: meshio.Scene
+    vertex: np.ndarray
 
 
 def _ply_counts(data: bytes) -> tuple[int, int]:
@@ -278,6 +285,7 @@ def _off_counts(data: bytes) -> tuple[int, int]:
 
 
 def _stl_counts(data: bytes) -> tuple[int, int]:
+    """Three corners per triangle: what the reader decodes before it welds them."""
     if len(data) >= 84:
         (n,) = struct.unpack_from("<I", data, 80)
         if 84 + 50 * n == len(data):  # binary: a header, then 50 bytes per triangle
@@ -295,26 +303,50 @@ def _obj_counts(data: bytes) -> tuple[int, int]:
 
 
 def _glb_counts(data: bytes) -> tuple[int, int]:
-    """Vertices and faces of every mesh instance the scenes place (nodes that share a mesh,
-    or share a parent placed many times, count once per placement)."""
     import pygltflib
 
-    gltf = pygltflib.GLTF2.load_from_bytes(data)
+    return _gltf_scene_counts(pygltflib.GLTF2.load_from_bytes(data))
+
+
+def _gltf_counts(data: bytes) -> tuple[int, int]:
+    """A .gltf's JSON (its buffers are data URIs, left encoded: only accessors are read)."""
+    import pygltflib
+
+    if data[:4] == b"glTF":  # a binary file named .gltf reads as GLB (as `meshio.gltf` does)
+        return _glb_counts(data)
+    return _gltf_scene_counts(pygltflib.GLTF2.gltf_from_json(data.decode("utf-8")))
+
+
+def _gltf_triangles(mode: int | None, count: int) -> int:
+    """Triangles of a primitive of `count` indices, as `meshio.gltf` assembles them."""
+    if mode in (None, 4):
+        return count // 3
+    if mode in (5, 6):  # strips and fans
+        return max(count - 2, 0)
+    return 0  # points and lines
+
+
+def _gltf_scene_counts(gltf) -> tuple[int, int]:
+    """Vertices and faces of every mesh instance the default scene places (nodes that
+    share a mesh, or share a parent placed many times, count once per placement), which
+    is what `meshio.gltf` reads: one object per placement."""
     per_mesh = []
-    for mesh in gltf.meshes:
+    for mesh in gltf.meshes or []:
         v = f = 0
-        for prim in mesh.primitives:
-            position = prim.attributes.POSITION
+        for prim in mesh.primitives or []:
+            position = prim.attributes.POSITION if prim.attributes is not None else None
             count = gltf.accessors[position].count if position is not None else 0
             v += count
-            if prim.mode in (None, 4):  # triangles
-                f += (
-                    gltf.accessors[prim.indices].count if prim.indices is not None else count
-                ) // 3
+            if prim.indices is not None:
+                f += _gltf_triangles(prim.mode, gltf.accessors[prim.indices].count)
+            else:
+                f += _gltf_triangles(prim.mode, count)
         per_mesh.append((v, f))
-    roots = [n for scene in gltf.scenes for n in scene.nodes] if gltf.scenes else []
-    if not roots:
-        roots = list(range(len(gltf.nodes)))
+    scene = gltf.scene if gltf.scene is not None else 0
+    if gltf.scenes:
+        roots = list(gltf.scenes[scene].nodes or []) if 0 <= scene < len(gltf.scenes) else []
+    else:
+        roots = list(range(len(gltf.nodes or [])))
     vertices = faces = visits = 0
     stack = list(roots)
     while stack:
@@ -331,6 +363,7 @@ def _glb_counts(data: bytes) -> tuple[int, int]:
 
 _COUNTS = {"ply": _ply_counts, "off": _off_counts, "stl": _stl_counts, "obj": _obj_counts}
 _COUNTS["glb"] = _glb_counts
+_COUNTS["gltf"] = _gltf_counts
 
 
 def mesh_counts(data: bytes, fmt: str) -> tuple[int, int]:
@@ -345,14 +378,22 @@ def mesh_counts(data: bytes, fmt: str) -> tuple[int, int]:
         return 0, 0
 
 
-def read_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int) -> UploadedMesh:
+def read_mesh(
+    data: bytes,
+    fmt: str,
+    max_vertices: int,
+    max_faces: int,
+    up: str | None = None,
+    file_vertices: bool = False,
+) -> UploadedMesh:
     """The upload as an `UploadedMesh`, texture coordinates included when the file has them.
 
-    The one mesh decoder of the service (every mesh route calls it). Counts are checked
-    (413) from the file's headers before decoding, and again on the decoded mesh.
+    The one mesh decoder of the service (every mesh route calls it); `service.meshio`
+    reads the file. Counts are checked (413) from the file's headers before decoding, and
+    again on the decoded mesh. up : the file's up axis (default the format's);
+    file_vertices : rows at the file's own vertices in its order (values per file vertex)
+    rather than split vertices (renders, bakes).
     """
-    import trimesh
-
     if not data:
         raise Problem(422, "mesh: empty upload", field="mesh")
     n_vertices, n_faces = mesh_counts(data, fmt)
@@ -367,53 +408,20 @@ def read_mesh(data: bytes, fmt: str, max_vertices: int, max_faces: int) -> Uploa
                 f"the limit of {limit}",
                 field="mesh",
             )
-    try:
-        loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False)
-        if isinstance(loaded, trimesh.Scene):
-            geoms = list(loaded.dump()) if loaded.geometry else []
-            meshes = [g for g in geoms if isinstance(g, trimesh.Trimesh)]
-            if meshes:
-                loaded = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
-            elif geoms:
-                loaded = geoms[0]
-            else:
-                raise ValueError("no geometry in the file")
-    except Problem:
-        raise
-    except Exception as exc:
-        raise Problem(422, f"mesh: could not read the {fmt} file ({exc})", field="mesh") from exc
-    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
-        raise Problem(422, "mesh: the file holds no vertices", field="mesh")
-    if len(vertices) > max_vertices:
-        raise Problem(
-            413,
-            f"mesh: {len(vertices)} vertices, more than the limit of {max_vertices}",
-            field="mesh",
-        )
-    if not np.all(np.isfinite(vertices)):
-        raise Problem(422, "mesh: vertices contain NaN or infinite values", field="mesh")
-    if np.abs(vertices).max() > MAX_COORDINATE:
+    scene = meshio.read_mesh(data, fmt, max_vertices, max_faces, up)
+    if np.abs(scene.points).max() > MAX_COORDINATE:
         raise Problem(
             422, f"mesh: vertex coordinates must be within +-{MAX_COORDINATE:g}", field="mesh"
         )
-    faces = None
-    normals = None
-    uvs = None
-    if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
-        faces = np.asarray(loaded.faces)
-        if len(faces) > max_faces:
-            raise Problem(
-                413, f"mesh: {len(faces)} faces, more than the limit of {max_faces}", field="mesh"
-            )
-        if faces.min() < 0 or faces.max() >= len(vertices):
-            raise Problem(422, "mesh: face indices out of range", field="mesh")
-        normals = vertex_normals(vertices, faces)
-        visual = getattr(loaded, "visual", None)
-        uv = getattr(visual, "uv", None) if getattr(visual, "kind", None) == "texture" else None
-        if uv is not None and np.shape(uv) == (len(vertices), 2) and np.isfinite(uv).all():
-            uvs = np.asarray(uv, dtype=np.float64)
-    return UploadedMesh(vertices, normals, faces, uvs)
+    every = np.arange(len(scene.points))
+    if not scene.has_faces:
+        return UploadedMesh(scene.points, None, None, None, scene, every)
+    if file_vertices:
+        faced = [o.vertex[o.triangles] for o in scene.objects if len(o.triangles)]
+        faces = faced[0] if len(faced) == 1 else np.concatenate(faced)
+        return UploadedMesh(scene.points, scene.point_normals(), faces, None, scene, every)
+    vertices, faces, normals, uvs, vertex = scene.render_mesh()
+    return UploadedMesh(vertices, normals, faces, uvs, scene, vertex)
 
 
 def checked_mesh(mesh: UploadedMesh):

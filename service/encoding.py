@@ -3,7 +3,8 @@ OpenImageIO.
 
 Every byte the service sends back (problem+json aside) is made here. Arrays leave as .npy
 without Python lists: the .npy header plus views of the raw buffer. Each mesh format has
-one writer (`ply_bytes`, `glb_bytes`, `textured_glb_bytes`). OpenImageIO's Python API
+one writer (`ply_bytes`, `glb_bytes`, `textured_glb_bytes`), each `service.meshio`'s writer
+of a read `Scene` (objects, names, transforms and polygons go back out). OpenImageIO's Python API
 writes files, so images go through a temp file. Grey images share one documented map,
 clamp(1/2 + x / (6 sigma), 0, 1), sigma the noise's analytic standard deviation.
 """
@@ -19,6 +20,7 @@ import tempfile
 import numpy as np
 from fastapi.responses import Response, StreamingResponse
 
+from . import meshio
 from .problems import Problem
 from .schemas import BAKE_FORMATS, IMAGE_FORMATS, RENDER_FORMATS
 
@@ -116,67 +118,22 @@ def quantize(pixels: np.ndarray, bit_depth: int = 8) -> np.ndarray:
 # -- meshes ----------------------------------------------------------------------------------
 
 
-def ply_bytes(vertices, faces, values, sigma: float) -> bytes:
-    """Binary PLY: x y z, red green blue alpha (grey map), `noise` (float), faces if any."""
-    n = len(vertices)
-    g = np.round(grey(values, sigma) * 255).astype(np.uint8)
-    vdt = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    vdt += [(c, "u1") for c in ("red", "green", "blue", "alpha")] + [("noise", "<f4")]
-    vert = np.empty(n, dtype=vdt)
-    vert["x"], vert["y"], vert["z"] = vertices[:, 0], vertices[:, 1], vertices[:, 2]
-    vert["red"] = vert["green"] = vert["blue"] = g
-    vert["alpha"] = 255
-    vert["noise"] = values
-    header = [
-        "ply",
-        "format binary_little_endian 1.0",
-        "comment gabortex noise values per vertex",
-        f"element vertex {n}",
-        *[f"property {'float' if t == '<f4' else 'uchar'} {name}" for name, t in vdt],
-    ]
-    body = [vert.tobytes()]
-    if faces is not None and len(faces):
-        header += [f"element face {len(faces)}", "property list uchar int vertex_indices"]
-        fdt = np.dtype([("n", "u1"), ("v", "<i4", (3,))])
-        face = np.empty(len(faces), dtype=fdt)
-        face["n"] = 3
-        face["v"] = faces
-        body.append(face.tobytes())
-    header.append("end_header")
-    return ("\n".join(header) + "\n").encode() + b"".join(body)
+def ply_bytes(scene: meshio.Scene, values, sigma: float) -> tuple[bytes, list[str]]:
+    """(binary PLY of the file vertices with values and the grey map, what writing changed):
+    the file's own polygons, normals and UVs, +z up (`meshio.writers.ply_bytes`)."""
+    return meshio.ply_bytes(scene, np.asarray(values), sigma)
 
 
-def glb_bytes(vertices, faces, values, sigma: float) -> bytes:
-    """GLB: the mesh (or points) with COLOR_0 (grey map) and a `_NOISE` float attribute."""
-    import trimesh
-
-    g = np.round(grey(values, sigma) * 255).astype(np.uint8)
-    colors = np.column_stack([g, g, g, np.full_like(g, 255)])
-    if faces is not None and len(faces):
-        geom = trimesh.Trimesh(vertices, faces, process=False, vertex_colors=colors)
-        geom.vertex_attributes["_NOISE"] = values.astype(np.float32)
-    else:
-        geom = trimesh.PointCloud(vertices, colors=colors)
-    return trimesh.Scene(geom).export(file_type="glb")
+def glb_bytes(scene: meshio.Scene, values, sigma: float) -> tuple[bytes, list[str]]:
+    """(GLB of the scene with COLOR_0 (linear grey) and `_NOISE`, what writing changed):
+    nodes, names and transforms kept, +y up (`meshio.writers.glb_bytes`)."""
+    return meshio.glb_bytes(scene, np.asarray(values), sigma)
 
 
-def textured_glb_bytes(vertices, faces, uvs, image: np.ndarray, normals=None) -> bytes:
-    """GLB of a mesh whose PBR base colour is `image` (H, W, 3) uint8 over `uvs` (V, 2).
-
-    Row 0 of the image is its top (v = 1 in trimesh's OpenGL-style uvs; the exporter flips
-    v into glTF's top-left convention).
-    """
-    import trimesh
-    from PIL import Image
-
-    material = trimesh.visual.material.PBRMaterial(
-        baseColorTexture=Image.fromarray(np.ascontiguousarray(image), mode="RGB"),
-        metallicFactor=0.0,
-        roughnessFactor=0.8,
-    )
-    visual = trimesh.visual.TextureVisuals(uv=np.asarray(uvs, dtype=np.float64), material=material)
-    mesh = trimesh.Trimesh(vertices, faces, vertex_normals=normals, visual=visual, process=False)
-    return trimesh.Scene(mesh).export(file_type="glb")
+def textured_glb_bytes(scene: meshio.Scene, parts: dict, png: bytes) -> bytes:
+    """GLB of the scene whose objects share one material with base colour `png`; parts:
+    {object: (positions, faces, atlas uvs, normals)} (`meshio.writers.textured_glb_bytes`)."""
+    return meshio.textured_glb_bytes(scene, parts, png)
 
 
 # -- images ----------------------------------------------------------------------------------
@@ -284,9 +241,10 @@ def render_bytes(result, fmt: str, quality: int = 90) -> bytes:
     return encode(data, "exr", oiio.FLOAT, EXR_RENDER_CHANNELS)
 
 
-def bake_bytes(result, noise, mode: str, fmt: str, bit_depth: int = 8) -> bytes:
-    """A `warp_kernels.bake.BakeResult` as PNG (the grey map of /v1/texture), EXR/TIFF
-    (raw), or GLB (the mesh with the 8-bit grey texture as its base colour)."""
+def bake_bytes(result, scene: meshio.Scene, noise, mode: str, fmt: str, bit_depth: int = 8):
+    """A `meshio.atlas.Atlas` (the bakes of a scene's objects) as PNG (the grey map of
+    /v1/texture), EXR/TIFF (raw), or GLB (the scene, objects, names and transforms kept,
+    each object over its atlas UVs, with the 8-bit grey texture as base colour)."""
     if fmt in ("exr", "tiff"):
         return image_bytes(result.texture, fmt)
     sigma = noise_sigma(noise, mode, result.texture[result.padded_mask])
@@ -294,4 +252,10 @@ def bake_bytes(result, noise, mode: str, fmt: str, bit_depth: int = 8) -> bytes:
     if fmt == "png":
         return image_bytes(pixels, "png", bit_depth)
     rgb = np.repeat(quantize(pixels, 8)[:, :, None], 3, axis=2)
-    return textured_glb_bytes(result.vertices, result.faces, result.uvs, rgb, result.vertex_normals)
+    parts = {}
+    for b in result.bakes:
+        obj = scene.objects[b.obj]
+        vmap = b.result.vertex_map
+        normals = meshio.writers.object_normals(scene, obj)[vmap]
+        parts[b.obj] = (obj.positions[vmap], b.result.faces, result.atlas_uvs(b), normals)
+    return textured_glb_bytes(scene, parts, encode(rgb, "png"))

@@ -1,8 +1,9 @@
-"""Per-vertex quantities derived from an uploaded mesh: normals, tangent frames and the
-surface footprints of `POST /v1/noise/mesh`.
+"""Per-vertex quantities derived from an uploaded mesh: tangent frames, edge lengths and
+the surface footprints of `POST /v1/noise/mesh` (vertex normals come with the mesh, from
+`service.meshio`'s `Scene`).
 
-Plain numpy on the request's arrays (no kernels): what the decoder and the mesh route
-need before the noise is evaluated. These run in worker threads; sums over faces use
+Plain numpy on the request's arrays (no kernels): what the mesh route
+needs before the noise is evaluated. These run in worker threads; sums over faces use
 `np.bincount` (in the order `np.add.at` would add, so the results are the same bits)
 rather than `np.add.at`, which holds the GIL for seconds on a million faces and so would
 stall the event loop all the same.
@@ -11,27 +12,6 @@ stall the event loop all the same.
 from __future__ import annotations
 
 import numpy as np
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals (V, 3); a vertex on no face (or only degenerate ones)
-    gets +z, since any tangent plane is as good as another there.
-
-    Computed here rather than by trimesh, whose fast path needs scipy.
-    """
-    tri = vertices[faces]
-    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |.| = 2 * area
-    corners = faces.T.reshape(-1)  # corner 0 of every face, then corner 1, then 2
-    weights = np.tile(face_n, (3, 1))
-    normals = np.stack(
-        [np.bincount(corners, weights[:, c], minlength=len(vertices)) for c in range(3)],
-        axis=1,
-    )
-    length = np.linalg.norm(normals, axis=1)
-    bad = length < 1e-300
-    normals[bad] = (0.0, 0.0, 1.0)
-    length[bad] = 1.0
-    return normals / length[:, None]
 
 
 def tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

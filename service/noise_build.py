@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import warp_kernels
+from warp_kernels import mapping
 
 from .problems import Problem
 from .schemas import NoiseParams
@@ -62,7 +63,7 @@ def affine(transform, dim: int) -> tuple[np.ndarray, np.ndarray] | None:
         a = np.diag(np.broadcast_to(np.asarray(s, dtype=np.float64), (3,)))
         t = np.zeros(3) if transform.offset is None else np.asarray(transform.offset, float)
     a, t = a[:dim, :dim], t[:dim]
-    if abs(np.linalg.det(a)) < 1e-12:
+    if mapping.is_singular(a):  # relative to its own size, as the core's MappedNoise checks
         raise Problem(422, "transform: singular in this mode", field="noise.transform")
     return a, t
 

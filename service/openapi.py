@@ -66,7 +66,7 @@ def mesh_body(params_model: type[BaseModel]) -> dict:
                             "mesh": {
                                 "type": "string",
                                 "format": "binary",
-                                "description": "OBJ, PLY, STL, OFF or GLB.",
+                                "description": "OBJ, PLY, STL, OFF, GLB or glTF.",
                             },
                             "params": {
                                 **schema_ref(params_model),

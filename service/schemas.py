@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from warp_kernels import analytic, raycast
+from warp_kernels.mapping import SINGULAR
 
 Finite = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 # the coordinate range of renders (float32 kernels square lengths), applied to every input
@@ -31,6 +32,14 @@ RENDER_FORMATS = ("png", "jpeg", "exr", "tiff")
 RENDER_MODES = ("surface", "solid", "uv")
 BAKE_FORMATS = ("png", "exr", "tiff", "glb")
 Mode = Literal[MODES]
+# the mesh file's up axis; None: the format's convention (glTF/GLB, OBJ, OFF +y; PLY, STL +z)
+Up = Literal["+x", "-x", "+y", "-y", "+z", "-z"] | None
+UP_FIELD = (
+    "The mesh file's up axis; default the format's convention: +y for glTF, GLB, OBJ and "
+    "OFF, +z for PLY and STL (what Blender's exporters write). It orients the automatic "
+    "camera and the default light, and mesh answers are written in their format's own "
+    "convention (GLB +y, PLY +z)."
+)
 
 
 def _positive_numbers(lengths: tuple[int, ...], zero_ok: bool = False):
@@ -88,8 +97,9 @@ class Transform(BaseModel):
             linear = [row[:3] for row in self.matrix[:3]]
             if max(abs(v) for row in linear for v in row) > MAX_SCALE:
                 raise ValueError(f"matrix: linear entries must be within +-{MAX_SCALE:g}")
-            det = _det3(linear)
-            if abs(det) < 1e-12:
+            # relative to the matrix's size (Hadamard's bound), so that tiny scales pass
+            rows = math.prod(math.sqrt(sum(x * x for x in row)) for row in linear)
+            if not rows > 0 or not abs(_det3(linear)) > SINGULAR * rows:
                 raise ValueError("matrix: the linear part is singular")
         scale = self.scale if isinstance(self.scale, list) else [self.scale or 1.0]
         if max(abs(v) for v in scale) > MAX_SCALE:
@@ -220,6 +230,7 @@ class MeshParams(BaseModel):
     noise: NoiseParams = Field(default_factory=NoiseParams)
     mode: Literal["solid", "surface"] = "surface"
     footprint: Annotated[float, Field(gt=0.0, le=1.0e6)] | Literal["edges"] | None = None
+    up: Up = Field(None, description=UP_FIELD)
 
 
 class TextureRequest(BaseModel):
@@ -285,14 +296,18 @@ RGB = Annotated[list[Annotated[float, Field(ge=0.0, le=1.0e3)]], Field(min_lengt
 
 class CameraParams(BaseModel):
     """A pinhole camera. Leave `position` out to frame the mesh automatically from a
-    three-quarter view (30 degrees above, 45 degrees around +y) at this size and field of
-    view; give `position` alone to look at the mesh's bounding-box centre."""
+    three-quarter view (30 degrees above, 45 degrees around the mesh's up axis) at this
+    size and field of view; give `position` alone to look at the mesh's bounding-box
+    centre. `up` left out is the mesh's up axis (the `up` parameter or the format's)."""
 
     model_config = Finite
 
     position: Point3 | None = Field(None, description="Eye, world space.")
     look_at: Point3 | None = Field(None, description="Target; needs position.")
-    up: Vec3 = Field([0.0, 1.0, 0.0], description="Up hint, not parallel to the view axis.")
+    up: Vec3 = Field(
+        [0.0, 1.0, 0.0],
+        description="Up hint, not parallel to the view axis; left out: the mesh's up axis.",
+    )
     fov_deg: float = Field(40.0, gt=0.0, le=179.0, description="Vertical field of view.")
     width: int = Field(512, ge=1, le=16384)
     height: int = Field(512, ge=1, le=16384)
@@ -380,6 +395,7 @@ class RenderParams(BaseModel):
     background: RGB = [1.0, 1.0, 1.0]
     format: Literal[RENDER_FORMATS] = "png"
     quality: int = Field(90, ge=1, le=100, description="JPEG quality.")
+    up: Up = Field(None, description=UP_FIELD)
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 
 
@@ -405,6 +421,7 @@ class BakeParams(BaseModel):
     padding: int = Field(4, ge=0, le=64, description="Texels of dilation past the charts.")
     format: Literal[BAKE_FORMATS] = "png"
     bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
+    up: Up = Field(None, description=UP_FIELD)
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 
 

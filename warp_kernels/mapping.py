@@ -34,7 +34,16 @@ from .noise import check_noise
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
 
-MIN_DETERMINANT = 1.0e-12
+# |det A| / prod |rows of A| at or below this: the matrix is singular. Relative to the
+# matrix's own size (Hadamard's bound |det A| <= prod |rows|), not absolute: a model in
+# metres scaled by 3e-10 into noise space has det 2.7e-29 and is perfectly invertible.
+SINGULAR = 1.0e-9
+
+
+def is_singular(a: np.ndarray) -> bool:
+    """Whether the square matrix `a` is singular relative to its size (see `SINGULAR`)."""
+    rows = float(np.prod(np.linalg.norm(a, axis=1)))
+    return not rows > 0 or not abs(float(np.linalg.det(a))) > SINGULAR * rows
 
 
 # ---------------------------------------------------------------------------------------
@@ -158,9 +167,9 @@ class MappedNoise:
             raise ValueError(f"transform: offset must have {len(a)} numbers, got {t.shape}")
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(t))):
             raise ValueError("transform: contains NaN or infinite values")
-        det = float(np.linalg.det(a))
-        if abs(det) < MIN_DETERMINANT:
+        if is_singular(a):
             raise ValueError("transform: singular")
+        det = float(np.linalg.det(a))
         self.noise = noise
         self.matrix, self.offset = a, t
         self.dim = len(a)

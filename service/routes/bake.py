@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 
 from fastapi import APIRouter, Request
@@ -10,14 +11,18 @@ from fastapi.responses import Response
 
 from warp_kernels import bake as baking
 
-from .. import budget, decoding, encoding, evaluate, noise_build, openapi
+from .. import budget, decoding, encoding, evaluate, meshio, noise_build, openapi
 from ..deps import state
 from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
 from ..limits import check_count
+from ..meshio import atlas
 from ..problems import Problem
 from ..schemas import BAKE_FORMATS, BakeParams
 
 router = APIRouter(prefix="/v1", tags=["bake"])
+
+# where each object's UVs went in a several-object atlas: JSON [{object, offset, scale}]
+ATLAS_HEADER = "X-Gabortex-Atlas"
 
 
 @router.post(
@@ -31,7 +36,15 @@ router = APIRouter(prefix="/v1", tags=["bake"])
             "(or format glb) the mesh as GLB with the texture as its base colour. "
             "`X-Gabortex-Timings`: JSON seconds per stage.",
             "content": openapi.binary(encoding.BAKE_TYPES.values()),
-            "headers": {TIMINGS_HEADER: {"schema": {"type": "string"}}},
+            "headers": {
+                TIMINGS_HEADER: {"schema": {"type": "string"}},
+                meshio.CHANGES_HEADER: meshio.CHANGES_DOC,
+                ATLAS_HEADER: {
+                    "description": "Several objects: where each one's UVs went in the "
+                    'atlas, JSON [{"object", "offset": [u, v], "scale"}].',
+                    "schema": {"type": "string"},
+                },
+            },
         },
         202: openapi.job_response(),
     },
@@ -52,30 +65,44 @@ async def bake_texture(request: Request) -> Response:
     texels = res * res
     check_count(texels, cfg.max_image_pixels, "resolution", "texels")
     t0 = time.perf_counter()
-    vertices, faces, normals, uvs = await asyncio.to_thread(
-        lambda: decoding.checked_mesh(
-            decoding.read_mesh(data, fmt, cfg.max_vertices, cfg.max_faces)
-        )
+    mesh = await asyncio.to_thread(
+        decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up
     )
+    await asyncio.to_thread(decoding.checked_mesh, mesh)
+    scene = mesh.scene
     decode = time.perf_counter() - t0
-    as_job = params.run_async or texels > cfg.async_texels or len(faces) > cfg.async_faces
+    faced = [k for k, o in enumerate(scene.objects) if len(o.triangles)]
+    try:
+        atlas.grid_for(len(faced), res)
+    except ValueError as exc:
+        field = "mesh" if str(exc).startswith("mesh") else "resolution"
+        raise Problem(422, str(exc), field=field) from exc
+    changes = []
+    unwrapped = [scene.objects[k].name for k in faced if scene.objects[k].uvs is None]
+    if unwrapped:
+        changes.append("uvs generated (xatlas): " + ", ".join(unwrapped))
+    if len(faced) > 1:
+        g, _ = atlas.grid_for(len(faced), res)
+        changes.append(f"uvs of {len(faced)} objects laid out in a {g} x {g} atlas")
+    as_job = params.run_async or texels > cfg.async_texels or len(mesh.faces) > cfg.async_faces
     unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
 
-    def work(should_stop, progress) -> Outcome:
+    def bake_one(k: int, cell: int, should_stop) -> baking.BakeResult:
+        obj = scene.objects[k]
+
         def stop_point() -> None:  # xatlas and the bake's stages stop here when cancelled
             if should_stop():
                 raise evaluate.Cancelled()
 
-        progress(0, 1)
         try:
-            result = baking.bake(
-                vertices,
-                faces,
+            return baking.bake(
+                obj.world_positions(),
+                obj.triangles,
                 budget.Stoppable(noise, should_stop, st.chunk),
-                res,
+                cell,
                 params.mode,
-                uvs=uvs,
-                vertex_normals=normals,
+                uvs=obj.uvs,
+                vertex_normals=scene.split_normals(obj),
                 padding=params.padding,
                 filtered=noise.filter,
                 device=st.device,
@@ -84,14 +111,27 @@ async def bake_texture(request: Request) -> Response:
             )
         except TimeoutError as exc:
             raise Problem(503, f"mesh: {exc}; upload a mesh with UVs", kind="timeout") from exc
+        except ValueError as exc:
+            raise Problem(422, f"mesh: {obj.name}: {exc}", field="mesh") from exc
+
+    def work(should_stop, progress) -> Outcome:
+        progress(0, 1)
+        result = atlas.bake_objects(
+            faced, lambda k, cell: bake_one(k, cell, should_stop), res, should_stop
+        )
         if should_stop():
             raise evaluate.Cancelled()
-        t = {k: result.timings[k] for k in ("unwrap", "rasterize", "noise", "padding")}
+        t = {k: result.timings.get(k, 0.0) for k in ("unwrap", "rasterize", "noise", "padding")}
         start = time.perf_counter()
-        body = encoding.bake_bytes(result, noise, params.mode, out_format, params.bit_depth)
+        body = encoding.bake_bytes(result, scene, noise, params.mode, out_format, params.bit_depth)
         t["encode"] = time.perf_counter() - start
-        return Outcome(body, encoding.BAKE_TYPES[out_format], t)
+        return Outcome(body, encoding.BAKE_TYPES[out_format], t, headers)
 
+    headers = meshio.changes_header(scene, changes)
+    if len(faced) > 1:
+        layout = atlas.layout([scene.objects[k].name for k in faced], res)
+        headers[ATLAS_HEADER] = json.dumps(layout, separators=(",", ":"))
     response = await run_or_start(request, "bake", work, as_job, {"decode": decode})
+    response.headers.update(headers)  # the 202 of a job too
     st.metrics.samples.labels("bake").inc(texels)
     return response

@@ -76,7 +76,8 @@ async def get_job_result(request: Request, job_id: str) -> Response:
         )
     jobs.remove(job)
     out = job.outcome
-    return Response(out.body, media_type=out.media_type, headers=timings_header(out.timings))
+    headers = {**out.headers, **timings_header(out.timings)}
+    return Response(out.body, media_type=out.media_type, headers=headers)
 
 
 @router.get(

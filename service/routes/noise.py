@@ -8,7 +8,7 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
-from .. import budget, decoding, encoding, evaluate, geometry, noise_build, openapi
+from .. import budget, decoding, encoding, evaluate, geometry, meshio, noise_build, openapi
 from ..deps import state
 from ..problems import Problem
 from ..schemas import MAX_COORDINATE, MeshParams
@@ -82,6 +82,7 @@ async def evaluate_points(request: Request) -> Response:
                 **openapi.values_content(),
                 **openapi.binary((encoding.PLY, encoding.GLB)),
             },
+            "headers": {meshio.CHANGES_HEADER: meshio.CHANGES_DOC},
         }
     },
     openapi_extra=openapi.mesh_body(MeshParams),
@@ -95,7 +96,9 @@ async def evaluate_mesh(request: Request) -> Response:
     noise = noise_build.build(
         params.noise, 3, max_octaves=cfg.max_octaves, max_impulses=cfg.max_impulses
     )
-    mesh = await asyncio.to_thread(decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces)
+    mesh = await asyncio.to_thread(
+        decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up, True
+    )  # one value per file vertex, in the file's order
     vertices, normals, faces = mesh.vertices, mesh.normals, mesh.faces
     if params.mode == "surface" and normals is None:
         raise Problem(
@@ -146,6 +149,9 @@ async def evaluate_mesh(request: Request) -> Response:
     for media_type, write in writers:
         if encoding.wants(accept, media_type):
             sigma = encoding.noise_sigma(noise, params.mode, values)
-            body = await asyncio.to_thread(write, vertices, faces, values, sigma)
-            return Response(body, media_type=media_type)
-    return await encoding.values_response(values, accept)
+            body, written = await asyncio.to_thread(write, mesh.scene, values, sigma)
+            headers = meshio.changes_header(mesh.scene, written)
+            return Response(body, media_type=media_type, headers=headers)
+    response = await encoding.values_response(values, accept)
+    response.headers.update(meshio.changes_header(mesh.scene))
+    return response

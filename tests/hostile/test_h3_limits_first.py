@@ -53,10 +53,25 @@ def declared(fmt: str) -> bytes:
     if fmt == "stl":  # binary: 80-byte header, count, 50 bytes per triangle
         n = 340_000
         return bytes(80) + n.to_bytes(4, "little") + bytes(50 * n)
+    if fmt == "gltf":  # an accessor of 1.5 M positions over a 12-byte data: buffer
+        gltf = {
+            "asset": {"version": "2.0"},
+            "scenes": [{"nodes": [0]}],
+            "nodes": [{"mesh": 0}],
+            "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+            "accessors": [
+                {"bufferView": 0, "componentType": 5126, "count": 1_500_000, "type": "VEC3"}
+            ],
+            "bufferViews": [{"buffer": 0, "byteLength": 12}],
+            "buffers": [
+                {"byteLength": 12, "uri": "data:application/octet-stream;base64,AAAAAAAAAAAAAAAA"}
+            ],
+        }
+        return json.dumps(gltf).encode()
     return b"v 0 0 0\n" * 1_000_001 + b"f 1 2 3\n"
 
 
-@pytest.mark.parametrize("fmt", ["ply", "stl", "off", "obj"])
+@pytest.mark.parametrize("fmt", ["ply", "stl", "off", "obj", "gltf"])
 def test_header_counts_of_every_format_are_checked(server, a, fmt):
     with httpx.Client(base_url=server.url, timeout=120, headers=a) as c:
         r = c.post("/v1/noise/mesh", files={"mesh": (f"m.{fmt}", declared(fmt))})
