@@ -18,7 +18,7 @@ from fastapi import FastAPI
 import warp_kernels
 from warp_kernels import bake, gabor, perlin, raycast, wavelet
 
-from . import __version__, auth, noise_build, openapi, problems
+from . import __version__, auth, noise_build, openapi, problems, ui
 from .config import Settings
 from .config import settings as default_settings
 from .connections import BodyTimeout
@@ -123,4 +123,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         concurrency=settings.key_concurrency,
     )
     app.add_middleware(RequestMetrics, metrics=metrics)
+    ui.install(app, __version__)
     return app

@@ -1,0 +1,541 @@
+// The noise designer: controls from the service's schema, live texture, spectrum and
+// render views, exports and a state-restoring link. Plain ES modules, no build step.
+
+import { ProblemError, apiKey, call, getJSON, setApiKey } from "./api.js";
+import { buildControls, showFieldErrors } from "./controls.js";
+import { textureExports } from "./export.js";
+import { planeOBJ, sphereOBJ, textBounds } from "./meshes.js";
+
+const $ = (id) => document.getElementById(id);
+const DEBOUNCE_MS = 180;
+const RENDER_SIZE = [320, 240];
+const SPECTRUM_DECADES = 6;
+const BUILTIN = {
+  sphere: { text: sphereOBJ(), name: "sphere.obj", target: [0, 0, 0], dist: 3.2, az: 35, el: 25, fov: 40, minEl: -85 },
+  plane: { text: planeOBJ(), name: "plane.obj", target: [0, 0, 0], dist: 4, az: 20, el: 12, fov: 50, minEl: 2 },
+};
+
+const app = {
+  info: null,
+  schemas: null,
+  controls: [],
+  noiseDefaults: {},
+  textureDefaults: {},
+  state: null, // {noise, texture, view}
+  meshFile: null, // {blob, name, target, dist, minEl}
+  errors: { texture: [], spectrum: [], render: [] },
+  aborts: {},
+  timers: {},
+  serial: { texture: 0, spectrum: 0, render: 0 },
+  lastTexture: null,
+  lastDownload: null,
+  exportTab: "curl",
+};
+window.designer = app; // for the browser tests and the curious
+
+// -- state -------------------------------------------------------------------------------
+
+const same = (a, b) => JSON.stringify(a) === JSON.stringify(b);
+
+function defaultView() {
+  const b = BUILTIN.sphere;
+  return { mesh: "sphere", mode: "surface", az: b.az, el: b.el, dist: b.dist };
+}
+
+function readControls() {
+  const noise = {};
+  const texture = {};
+  for (const c of app.controls) {
+    const v = c.get();
+    const [head, name] = c.path.split(".");
+    if (head === "noise") {
+      if (name === "transform") noise.transform = v === null ? null : { scale: v };
+      else noise[name] = v;
+    } else {
+      texture[head] = v;
+    }
+  }
+  app.state.noise = noise;
+  app.state.texture = texture;
+}
+
+function writeControls() {
+  for (const c of app.controls) {
+    const [head, name] = c.path.split(".");
+    if (head === "noise") {
+      const v = app.state.noise[name];
+      c.set(name === "transform" ? (v?.scale ?? null) : v);
+    } else {
+      c.set(app.state.texture[head]);
+    }
+  }
+  $("render-mesh").value = app.state.view.mesh === "file" && !app.meshFile ? "sphere" : app.state.view.mesh;
+  $("render-mode").value = app.state.view.mode;
+}
+
+// the fields that differ from the service's defaults (empty inputs keep the default)
+function changed(values, defaults) {
+  const out = {};
+  for (const [k, v] of Object.entries(values)) {
+    if (v === undefined || v === null || v === "" || same(v, defaults[k])) continue;
+    out[k] = v;
+  }
+  return out;
+}
+
+const noiseBody = () => changed(app.state.noise, app.noiseDefaults);
+
+function textureBody(format = "png") {
+  const t = app.state.texture;
+  const body = { noise: noiseBody(), ...changed(t, app.textureDefaults) };
+  body.width = t.width ?? app.textureDefaults.width;
+  body.height = t.height ?? app.textureDefaults.height;
+  if (format !== "png") body.format = format;
+  return body;
+}
+
+function stateForURL() {
+  return {
+    noise: noiseBody(),
+    texture: changed(app.state.texture, app.textureDefaults),
+    view: app.state.view,
+  };
+}
+
+function stateFromURL() {
+  const hash = new URLSearchParams(location.hash.slice(1));
+  const text = hash.get("state");
+  const state = {
+    noise: { ...app.noiseDefaults },
+    texture: { ...app.textureDefaults },
+    view: defaultView(),
+  };
+  if (!text) return state;
+  try {
+    const saved = JSON.parse(text);
+    Object.assign(state.noise, saved.noise || {});
+    Object.assign(state.texture, saved.texture || {});
+    Object.assign(state.view, saved.view || {});
+  } catch {
+    // an unreadable link opens the defaults
+  }
+  return state;
+}
+
+function stateLink() {
+  const hash = new URLSearchParams({ state: JSON.stringify(stateForURL()) });
+  return `${location.origin}${location.pathname}#${hash}`;
+}
+
+// -- views -------------------------------------------------------------------------------
+
+function schedule(view, fn, delay = DEBOUNCE_MS) {
+  clearTimeout(app.timers[view]);
+  app.timers[view] = setTimeout(fn, delay);
+}
+
+function showTimings(view, t) {
+  const parts = [`${t.round_trip_ms} ms`];
+  if (t.server_ms !== undefined) parts.push(`server ${t.server_ms.toFixed(0)} ms`);
+  if (t.stages) {
+    const s = Object.entries(t.stages)
+      .filter(([k]) => k !== "request")
+      .map(([k, v]) => `${k} ${(1000 * v).toFixed(0)}`)
+      .join(" · ");
+    if (s) parts.push(s);
+  }
+  $(`${view}-timings`).textContent = parts.join(" | ");
+}
+
+function setStatus(view, text, busy = false) {
+  const o = $(`${view}-status`);
+  o.textContent = text;
+  o.classList.toggle("busy", busy);
+  document.getElementById(`${view}-view`).dataset.state = busy ? "busy" : text ? "error" : "ok";
+}
+
+// One view's request: the previous one aborted, errors placed beside their controls.
+async function request(view, path, options, onDone) {
+  app.aborts[view]?.abort();
+  const ctl = new AbortController();
+  app.aborts[view] = ctl;
+  setStatus(view, "updating…", true);
+  try {
+    const { response, timings } = await call(path, { ...options, signal: ctl.signal });
+    const result = await onDone(response);
+    if (ctl.signal.aborted) return;
+    app.errors[view] = [];
+    showTimings(view, timings);
+    setStatus(view, "");
+    return result;
+  } catch (err) {
+    if (err.name === "AbortError" || ctl.signal.aborted) return;
+    if (err instanceof ProblemError) {
+      if (err.status === 401) askForKey(err.message);
+      app.errors[view] = err.fieldErrors;
+      if (err.timings) showTimings(view, err.timings);
+      const lines = err.fieldErrors.map((e) => (e.field ? `${e.field}: ${e.message}` : e.message));
+      setStatus(view, `${err.status} ${err.problem.title || ""}: ${lines.join("; ")}`);
+    } else {
+      app.errors[view] = [];
+      setStatus(view, `request failed: ${err.message}`);
+    }
+  } finally {
+    if (app.aborts[view] === ctl) {
+      app.serial[view] += 1;
+      document.body.dataset[`${view}Serial`] = app.serial[view];
+    }
+    placeErrors();
+  }
+}
+
+function placeErrors() {
+  showFieldErrors(app.controls, app.errors);
+}
+
+function updateTexture() {
+  const body = textureBody();
+  request("texture", "/v1/texture", { body }, async (response) => {
+    const bytes = new Uint8Array(await response.arrayBuffer());
+    const url = URL.createObjectURL(new Blob([bytes], { type: "image/png" }));
+    const img = $("texture-img");
+    await new Promise((resolve, reject) => {
+      img.onload = resolve;
+      img.onerror = reject;
+      img.src = url;
+    });
+    if (app.lastTextureURL) URL.revokeObjectURL(app.lastTextureURL);
+    app.lastTextureURL = url;
+    app.lastTexture = { bytes, body };
+    drawTiled(img, body.tileable);
+  });
+}
+
+function drawTiled(img, tileable) {
+  $("tiled-box").hidden = !tileable;
+  if (!tileable) return;
+  const c = $("tiled");
+  c.width = 2 * img.naturalWidth;
+  c.height = 2 * img.naturalHeight;
+  const g = c.getContext("2d");
+  for (const [x, y] of [[0, 0], [1, 0], [0, 1], [1, 1]]) {
+    g.drawImage(img, x * img.naturalWidth, y * img.naturalHeight);
+  }
+}
+
+// log10(S / max S) over SPECTRUM_DECADES decades, dark to light
+const RAMP = [[0, [8, 9, 20]], [0.35, [84, 32, 120]], [0.65, [212, 72, 66]], [0.85, [250, 160, 60]], [1, [252, 250, 200]]];
+function ramp(t) {
+  for (let k = 1; k < RAMP.length; k++) {
+    const [t1, c1] = RAMP[k];
+    const [t0, c0] = RAMP[k - 1];
+    if (t <= t1) return c0.map((c, i) => c + ((c1[i] - c) * (t - t0)) / (t1 - t0));
+  }
+  return RAMP[RAMP.length - 1][1];
+}
+
+function updateSpectrum() {
+  const size = Math.min(129, app.info.limits.max_spectrum_size ?? 129);
+  const body = { noise: noiseBody(), mode: "planar", size };
+  request("spectrum", "/v1/spectrum", { body }, async (response) => {
+    const s = await response.json();
+    const n = s.power.length;
+    const c = $("spectrum");
+    c.width = c.height = n;
+    const g = c.getContext("2d");
+    const img = g.createImageData(n, n);
+    const peak = Math.max(...s.power.flat()) || 1;
+    for (let row = 0; row < n; row++) {
+      for (let col = 0; col < n; col++) {
+        const v = s.power[row][col] / peak;
+        const t = v > 0 ? Math.max(0, 1 + Math.log10(v) / SPECTRUM_DECADES) : 0;
+        const [r, gg, b] = ramp(t);
+        const k = 4 * ((n - 1 - row) * n + col); // +xi_y up
+        img.data.set([r, gg, b, 255], k);
+      }
+    }
+    g.putImageData(img, 0, 0);
+    $("variance").textContent = s.variance.toPrecision(5);
+    $("variance-truncated").textContent = s.variance_truncated.toPrecision(5);
+    const f = s.frequencies;
+    $("spectrum-range").textContent = `${f[0].toPrecision(3)} … ${f[f.length - 1].toPrecision(3)} cycles/unit, ${SPECTRUM_DECADES} decades`;
+  });
+}
+
+function currentMesh() {
+  const v = app.state.view;
+  if (v.mesh === "file" && app.meshFile) return app.meshFile;
+  const b = BUILTIN[v.mesh] || BUILTIN.sphere;
+  return { blob: new Blob([b.text], { type: "text/plain" }), name: b.name, ...b };
+}
+
+function camera(mesh) {
+  const v = app.state.view;
+  const az = (v.az * Math.PI) / 180;
+  const el = (v.el * Math.PI) / 180;
+  const t = mesh.target;
+  const d = v.dist;
+  const position = [
+    t[0] + d * Math.cos(el) * Math.sin(az),
+    t[1] + d * Math.sin(el),
+    t[2] + d * Math.cos(el) * Math.cos(az),
+  ];
+  return { position, look_at: t, fov_deg: mesh.fov, width: RENDER_SIZE[0], height: RENDER_SIZE[1] };
+}
+
+function meshForm(params) {
+  const mesh = currentMesh();
+  const form = new FormData();
+  form.append("mesh", mesh.blob, mesh.name);
+  form.append("params", JSON.stringify(params));
+  return { form, mesh };
+}
+
+function updateRender() {
+  const mesh = currentMesh();
+  const params = { noise: noiseBody(), mode: app.state.view.mode, camera: camera(mesh) };
+  const { form } = meshForm(params);
+  request("render", "/v1/render", { body: form }, async (response) => {
+    const blob = await response.blob();
+    const img = $("render-img");
+    const url = URL.createObjectURL(blob);
+    await new Promise((resolve, reject) => {
+      img.onload = resolve;
+      img.onerror = reject;
+      img.src = url;
+    });
+    if (app.lastRenderURL) URL.revokeObjectURL(app.lastRenderURL);
+    app.lastRenderURL = url;
+    app.lastRender = { size: blob.size, mesh: mesh.name };
+  });
+}
+
+function updateExports() {
+  const keyed = app.info?.auth === "keys";
+  const out = textureExports(textureBody(), location.origin, { keyed });
+  out.link = stateLink();
+  app.exports = out;
+  $("export-text").value = out[app.exportTab];
+  $("state-link").href = out.link;
+  history.replaceState(null, "", out.link);
+}
+
+function changedAll({ render = true } = {}) {
+  readControls();
+  updateExports();
+  schedule("texture", updateTexture);
+  schedule("spectrum", updateSpectrum);
+  if (render) schedule("render", updateRender, DEBOUNCE_MS + 60);
+}
+
+// -- the render's camera and meshes --------------------------------------------------------
+
+function setupOrbit() {
+  const frame = $("render-frame");
+  let drag = null;
+  frame.addEventListener("pointerdown", (e) => {
+    drag = { x: e.clientX, y: e.clientY, az: app.state.view.az, el: app.state.view.el };
+    frame.setPointerCapture(e.pointerId);
+  });
+  frame.addEventListener("pointermove", (e) => {
+    if (!drag) return;
+    const minEl = currentMesh().minEl ?? -85;
+    app.state.view.az = drag.az - 0.5 * (e.clientX - drag.x);
+    app.state.view.el = Math.max(minEl, Math.min(85, drag.el + 0.5 * (e.clientY - drag.y)));
+    updateExports();
+    schedule("render", updateRender, 60);
+  });
+  frame.addEventListener("pointerup", () => (drag = null));
+  frame.addEventListener(
+    "wheel",
+    (e) => {
+      e.preventDefault();
+      app.state.view.dist *= e.deltaY > 0 ? 1.1 : 1 / 1.1;
+      updateExports();
+      schedule("render", updateRender, 80);
+    },
+    { passive: false },
+  );
+  frame.addEventListener("dragover", (e) => {
+    e.preventDefault();
+    frame.classList.add("drop");
+  });
+  frame.addEventListener("dragleave", () => frame.classList.remove("drop"));
+  frame.addEventListener("drop", (e) => {
+    e.preventDefault();
+    frame.classList.remove("drop");
+    const file = e.dataTransfer?.files?.[0];
+    if (file) useFile(file);
+  });
+  $("mesh-file").addEventListener("change", (e) => e.target.files[0] && useFile(e.target.files[0]));
+  $("render-mesh").addEventListener("change", (e) => {
+    const b = BUILTIN[e.target.value];
+    app.state.view.mesh = e.target.value;
+    if (b) Object.assign(app.state.view, { az: b.az, el: b.el, dist: b.dist });
+    updateExports();
+    schedule("render", updateRender, 0);
+  });
+  $("render-mode").addEventListener("change", (e) => {
+    app.state.view.mode = e.target.value;
+    updateExports();
+    schedule("render", updateRender, 0);
+  });
+}
+
+// A dropped or chosen mesh file: its format from the extension (the service checks it),
+// its bounds read here for OBJ and OFF so that the camera can circle it.
+async function useFile(file) {
+  const ext = file.name.split(".").pop().toLowerCase();
+  const formats = app.info.mesh_formats || [];
+  if (!formats.includes(ext)) {
+    setStatus("render", `mesh: .${ext} is not one of ${formats.join(", ")}`);
+    return;
+  }
+  let box = null;
+  if (ext === "obj" || ext === "off") box = textBounds(await file.text(), ext);
+  const fov = 40;
+  let target = [0, 0, 0];
+  let dist = 3;
+  if (box) {
+    target = box.min.map((m, k) => (m + box.max[k]) / 2);
+    const radius = Math.hypot(...box.max.map((m, k) => m - box.min[k])) / 2 || 1;
+    dist = (1.15 * radius) / Math.sin((fov * Math.PI) / 360);
+  }
+  app.meshFile = { blob: file, name: `mesh.${ext}`, target, dist, fov, minEl: -85 };
+  const opt = $("render-mesh").querySelector("option[value=file]");
+  opt.disabled = false;
+  opt.textContent = `dropped: ${file.name}`;
+  $("render-mesh").value = "file";
+  Object.assign(app.state.view, { mesh: "file", az: 35, el: 25, dist });
+  updateExports();
+  schedule("render", updateRender, 0);
+}
+
+// -- downloads -----------------------------------------------------------------------------
+
+async function download(name, path, options) {
+  const status = $("download-status");
+  status.textContent = "";
+  try {
+    const { response } = await call(path, options);
+    const blob = await response.blob();
+    const head = new Uint8Array(await blob.slice(0, 4).arrayBuffer());
+    app.lastDownload = { name, size: blob.size, type: blob.type, magic: Array.from(head) };
+    const a = document.createElement("a");
+    a.href = URL.createObjectURL(blob);
+    a.download = name;
+    document.body.append(a);
+    a.click();
+    a.remove();
+    setTimeout(() => URL.revokeObjectURL(a.href), 60000);
+  } catch (err) {
+    const where = err.fieldErrors ? err.fieldErrors.map((e) => `${e.field ?? ""} ${e.message}`) : [err.message];
+    status.textContent = `${name}: ${where.join("; ")}`;
+  }
+}
+
+function setupExports() {
+  const tabs = $("export-tabs");
+  for (const [key, label] of [["json", "JSON"], ["curl", "curl"], ["python", "Python"], ["cli", "gabortex"], ["link", "Link"]]) {
+    const b = document.createElement("button");
+    b.type = "button";
+    b.textContent = label;
+    b.dataset.tab = key;
+    b.setAttribute("aria-selected", String(key === app.exportTab));
+    b.addEventListener("click", () => {
+      app.exportTab = key;
+      for (const t of tabs.children) t.setAttribute("aria-selected", String(t === b));
+      $("export-text").value = app.exports[key];
+    });
+    tabs.append(b);
+  }
+  $("copy").addEventListener("click", async () => {
+    const text = $("export-text").value;
+    try {
+      await navigator.clipboard.writeText(text);
+    } catch {
+      $("export-text").select();
+      document.execCommand("copy");
+    }
+  });
+  $("dl-png").addEventListener("click", () => download("noise.png", "/v1/texture", { body: textureBody("png") }));
+  $("dl-exr").addEventListener("click", () => download("noise.exr", "/v1/texture", { body: textureBody("exr") }));
+  $("dl-glb").addEventListener("click", () => {
+    const { form, mesh } = meshForm({ noise: noiseBody(), format: "glb", resolution: 512 });
+    download(mesh.name.replace(/\.\w+$/, ".glb"), "/v1/bake", { body: form, accept: "model/gltf-binary" });
+  });
+  $("reset").addEventListener("click", () => {
+    app.state = { noise: { ...app.noiseDefaults }, texture: { ...app.textureDefaults }, view: defaultView() };
+    writeControls();
+    changedAll();
+  });
+}
+
+// -- start ---------------------------------------------------------------------------------
+
+function askForKey(message) {
+  $("keybox").hidden = false;
+  $("keyerr").textContent = apiKey() ? message : "";
+  $("apikey").focus();
+}
+
+async function start() {
+  let info;
+  try {
+    info = await getJSON("/v1/info");
+  } catch (err) {
+    if (err instanceof ProblemError && err.status === 401) {
+      askForKey(err.message);
+      return;
+    }
+    $("service").textContent = `service unreachable: ${err.message}`;
+    return;
+  }
+  $("keybox").hidden = true;
+  app.info = info;
+  const doc = await getJSON("/openapi.json");
+  app.schemas = doc.components.schemas;
+  $("version").textContent = info.version;
+  $("service").textContent = `${info.devices.join(", ")} · auth ${info.auth}${info.ready ? "" : " · loading kernels"}`;
+  $("mesh-formats").textContent = info.mesh_formats.join(", ");
+  $("mesh-file").accept = info.mesh_formats.map((f) => "." + f).join(",");
+  for (const m of info.render_modes.filter((m) => m !== "uv" || true)) {
+    $("render-mode").append(new Option(m, m));
+  }
+
+  const noiseProps = structuredClone(app.schemas.NoiseParams.properties);
+  noiseProps.type.enum = noiseProps.type.enum.filter((t) => info.noise_types.includes(t));
+  const scale = app.schemas.Transform.properties.scale;
+  noiseProps.transform = { ...scale, description: "Transform scale: one number or three (x,y,z)." };
+  const texProps = app.schemas.TextureRequest.properties;
+  const onChange = () => changedAll();
+  const limits = { impulses: info.limits.max_impulses, octaves: info.limits.max_octaves };
+  app.controls = [
+    ...buildControls($("noise-controls"), noiseProps, "noise.", { limits, onChange }),
+    ...buildControls($("texture-controls"), texProps, "", { skip: ["noise", "format", "bit_depth"], onChange }),
+  ];
+  for (const [k, p] of Object.entries(noiseProps)) app.noiseDefaults[k] = k === "transform" ? null : p.default;
+  for (const [k, p] of Object.entries(texProps)) {
+    if (!["noise", "format", "bit_depth"].includes(k)) app.textureDefaults[k] = p.default;
+  }
+  app.state = stateFromURL();
+  writeControls();
+  setupOrbit();
+  setupExports();
+  changedAll();
+  document.body.dataset.ready = "true";
+}
+
+$("keyform").addEventListener("submit", (e) => {
+  e.preventDefault();
+  setApiKey($("apikey").value.trim());
+  $("apikey").value = "";
+  if (app.info) {
+    $("keybox").hidden = true;
+    changedAll();
+  } else {
+    start();
+  }
+});
+
+start();

@@ -1,0 +1,68 @@
+"""The noise designer: a static page at `/ui/` (linked from `/`) that drives the API.
+
+The page is plain HTML/CSS/JS modules in `service/static/designer/` (no build step, no
+CDN): it reads its controls and limits from `/v1/info` and `/openapi.json` and calls the
+same endpoints as any client, so it needs nothing from the service but these files.
+
+`Server-Timing` carries each answer's time in the app (request in to response start) for
+every route; the page shows it beside the stage split of `X-Gabortex-Timings` where the
+route gives one (renders, bakes). The page is served from the API's own origin, so it
+reads every response header without CORS `Access-Control-Expose-Headers`.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.responses import HTMLResponse
+from fastapi.staticfiles import StaticFiles
+
+STATIC = Path(__file__).parent / "static" / "designer"
+
+_INDEX = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>gabortex</title></head>
+<body style="font: 14px system-ui, sans-serif; margin: 2em">
+<h1 style="font-size: 18px">gabortex {version}</h1>
+<ul>
+<li><a href="/ui/">Noise designer</a>: parameters, texture, spectrum and renders, live</li>
+<li><a href="/docs">API documentation</a> (<a href="/openapi.json">OpenAPI</a>)</li>
+<li><a href="/v1/info">Service information</a></li>
+</ul></body></html>
+"""
+
+
+class ServerTiming:
+    """ASGI middleware: `Server-Timing: app;dur=<ms>` on every HTTP answer, the time from
+    the request's arrival to the start of its response (queue and work included)."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        start = time.perf_counter()
+
+        async def timed_send(message):
+            if message["type"] == "http.response.start":
+                ms = 1000.0 * (time.perf_counter() - start)
+                headers = list(message.get("headers") or [])
+                headers.append((b"server-timing", f"app;dur={ms:.1f}".encode()))
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, timed_send)
+
+
+def install(app: FastAPI, version: str) -> None:
+    """Serve the designer at /ui/, an index at / and Server-Timing on every answer."""
+    index = _INDEX.format(version=version)
+
+    @app.get("/", include_in_schema=False)
+    async def get_index() -> HTMLResponse:
+        return HTMLResponse(index)
+
+    app.mount("/ui", StaticFiles(directory=STATIC, html=True), name="ui")
+    app.add_middleware(ServerTiming)
