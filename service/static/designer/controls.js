@@ -103,6 +103,8 @@ function makeControl(path, name, prop, limit) {
     const { lo, hi } = bounds(prop);
     if (lo !== undefined) number.dataset.min = lo;
     if (hi !== undefined) number.dataset.max = Math.min(hi, limit ?? hi);
+    const open = bounds(prop).openLo ? "(" : "[";
+    number.title = `${prop.description || name} ${open}${lo ?? "-inf"}, ${number.dataset.max ?? "inf"}]`;
     const span = map.hi - map.lo;
     const withSlider = map.hi !== undefined && (prop.type === "integer" ? span <= 64 : span < 1e7);
     const slider = withSlider

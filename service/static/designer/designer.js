@@ -235,7 +235,9 @@ function ramp(t) {
 }
 
 function updateSpectrum() {
-  const size = Math.min(129, app.info.limits.max_spectrum_size ?? 129);
+  // the schema's default grid, within the server's limit
+  const deflt = app.schemas.SpectrumRequest.properties.size.default;
+  const size = Math.min(deflt, app.info.limits.max_spectrum_size ?? deflt);
   const body = { noise: noiseBody(), mode: "planar", size };
   request("spectrum", "/v1/spectrum", { body }, async (response) => {
     const s = await response.json();
@@ -255,6 +257,7 @@ function updateSpectrum() {
       }
     }
     g.putImageData(img, 0, 0);
+    app.lastSpectrum = { body, variance: s.variance };
     $("variance").textContent = s.variance.toPrecision(5);
     $("variance-truncated").textContent = s.variance_truncated.toPrecision(5);
     const f = s.frequencies;
@@ -297,6 +300,7 @@ function updateRender() {
   const { form } = meshForm(params);
   request("render", "/v1/render", { body: form }, async (response) => {
     const blob = await response.blob();
+    const bytes = new Uint8Array(await blob.arrayBuffer());
     const img = $("render-img");
     const url = URL.createObjectURL(blob);
     await new Promise((resolve, reject) => {
@@ -306,7 +310,7 @@ function updateRender() {
     });
     if (app.lastRenderURL) URL.revokeObjectURL(app.lastRenderURL);
     app.lastRenderURL = url;
-    app.lastRender = { size: blob.size, mesh: mesh.name };
+    app.lastRender = { bytes, params, mesh: mesh.name };
   });
 }
 

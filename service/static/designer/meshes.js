@@ -29,7 +29,7 @@ export function sphereOBJ(rings = 32, segments = 64) {
 }
 
 // A square ground plane y = 0 of half-size `half`, reaching to the horizon from a low eye.
-export function planeOBJ(half = 200) {
+export function planeOBJ(half = 2000) {
   const h = half;
   return [
     "# gabortex designer: ground plane",

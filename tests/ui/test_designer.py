@@ -1,0 +1,386 @@
+"""The noise designer in a real Chromium: it loads with the service's own controls, its views
+follow the controls, errors appear beside the control they name, its exports make the same
+bytes as the page, its link restores the page, and a dropped OBJ renders."""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import os
+import pathlib
+import shlex
+import subprocess
+import sys
+
+import httpx
+import numpy as np
+import pytest
+from PIL import Image
+from selenium.webdriver.common.action_chains import ActionChains
+from selenium.webdriver.common.by import By
+from selenium.webdriver.support.ui import WebDriverWait
+
+from .conftest import start_server, stop_server
+
+WAIT_S = 60  # CPU renders on a busy two-core machine
+
+
+def wait(driver, condition, timeout=WAIT_S):
+    return WebDriverWait(driver, timeout).until(lambda d: condition(d))
+
+
+def serial(driver, view: str) -> int:
+    return int(driver.execute_script(f"return document.body.dataset.{view}Serial || 0"))
+
+
+def settled(driver, view: str, after: int) -> None:
+    """Wait until `view` has answered a request begun after serial `after` and is idle."""
+
+    def done(d):
+        state = d.execute_script(f"return document.getElementById('{view}-view').dataset.state")
+        return serial(d, view) > after and state in ("ok", "error")
+
+    wait(driver, done)
+
+
+def open_page(driver, url: str) -> None:
+    driver.get("about:blank")  # a fresh document even when only the hash differs
+    driver.get(url)
+    wait(driver, lambda d: d.execute_script("return document.body.dataset.ready === 'true'"))
+    settled(driver, "texture", 0)
+
+
+def page_bytes(driver, expr: str) -> bytes:
+    """The bytes of a Uint8Array the page holds (`expr`), through base64."""
+    b64 = driver.execute_script(
+        f"const a = {expr}; let s = ''; for (const x of a) s += String.fromCharCode(x);"
+        " return btoa(s);"
+    )
+    return base64.b64decode(b64)
+
+
+def texture(driver) -> tuple[bytes, dict]:
+    body = driver.execute_script("return window.designer.lastTexture.body")
+    return page_bytes(driver, "window.designer.lastTexture.bytes"), body
+
+
+def pixels(png: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=np.int16)
+
+
+def control(driver, path: str, part: str = "input[type=number], input[type=text], select"):
+    scope = f'.ctl[data-path="{path}"]'
+    return driver.find_element(By.CSS_SELECTOR, ", ".join(f"{scope} {p}" for p in part.split(",")))
+
+
+def type_into(driver, path: str, text: str) -> None:
+    box = control(driver, path)
+    box.clear()
+    box.send_keys(text)
+
+
+def export(driver, tab: str) -> str:
+    driver.find_element(By.CSS_SELECTOR, f'#export-tabs button[data-tab="{tab}"]').click()
+    return driver.find_element(By.ID, "export-text").get_property("value")
+
+
+@pytest.fixture
+def page(browser, ui_server):
+    open_page(browser, ui_server + "/ui/")
+    settled(browser, "spectrum", 0)
+    settled(browser, "render", 0)
+    return browser
+
+
+def test_index_links_the_designer(ui_server):
+    index = httpx.get(ui_server + "/")
+    assert index.status_code == 200 and 'href="/ui/"' in index.text
+    ui = httpx.get(ui_server + "/ui/")
+    assert ui.status_code == 200 and ui.headers["content-type"].startswith("text/html")
+    assert '<script type="module" src="designer.js">' in ui.text
+    assert "server-timing" in ui.headers
+
+
+def test_page_loads_with_the_services_controls(page, ui_server, shot):
+    doc = httpx.get(ui_server + "/openapi.json").json()["components"]["schemas"]
+    info = httpx.get(ui_server + "/v1/info").json()
+    for name, prop in doc["NoiseParams"]["properties"].items():
+        box = page.find_element(By.CSS_SELECTOR, f'.ctl[data-path="noise.{name}"]')
+        default = prop.get("default")
+        if isinstance(default, (int, float)) and not isinstance(default, bool):
+            shown = box.find_element(By.CSS_SELECTOR, "input[type=number]").get_property("value")
+            assert float(shown) == default, name
+    types = [
+        o.get_property("value")
+        for o in control(page, "noise.type").find_elements(By.TAG_NAME, "option")
+    ]
+    assert types == [
+        t for t in doc["NoiseParams"]["properties"]["type"]["enum"] if t in info["noise_types"]
+    ]
+    impulses = control(page, "noise.impulses")
+    assert float(impulses.get_attribute("data-max")) == min(1024, info["limits"]["max_impulses"])
+    # every view answered, with the server's timings
+    png, body = texture(page)
+    assert png == httpx.post(ui_server + "/v1/texture", json=body).content
+    assert pixels(png).shape == (256, 256)
+    for view in ("texture", "spectrum", "render"):
+        assert "server" in page.find_element(By.ID, f"{view}-timings").text, view
+    assert "ray_cast" in page.find_element(By.ID, "render-timings").text
+    asked = page.execute_script("return window.designer.lastSpectrum.body")
+    assert asked["size"] == min(
+        doc["SpectrumRequest"]["properties"]["size"]["default"], info["limits"]["max_spectrum_size"]
+    )
+    spectrum = httpx.post(ui_server + "/v1/spectrum", json=asked).json()
+    shown = float(page.find_element(By.ID, "variance").text)
+    assert shown == pytest.approx(spectrum["variance"], rel=1e-4)
+    size = page.execute_script(
+        "return [document.getElementById('render-img').naturalWidth,"
+        " document.getElementById('render-img').naturalHeight]"
+    )
+    assert size == [320, 240]
+    shot("loaded")
+
+
+def test_moving_frequency_changes_the_texture(page, shot):
+    before, body0 = texture(page)
+    n = serial(page, "texture")
+    slider = control(page, "noise.frequency", "input[type=range]")
+    ActionChains(page).click_and_hold(slider).move_by_offset(45, 0).release().perform()
+    settled(page, "texture", n)
+    wait(
+        page,
+        lambda d: (
+            d.execute_script("return window.designer.lastTexture.body.noise.frequency") is not None
+        ),
+    )
+    after, body1 = texture(page)
+    shown = float(control(page, "noise.frequency").get_property("value"))
+    assert body1["noise"]["frequency"] == shown and shown > body0["noise"].get("frequency", 4.0)
+    a, b = pixels(before), pixels(after)
+    assert a.shape == b.shape and np.mean(a != b) > 0.5
+    shot("frequency")
+
+
+def test_invalid_value_shows_the_servers_message(page, ui_server, shot):
+    type_into(page, "noise.frequency", "-3")
+    err = page.find_element(By.CSS_SELECTOR, '[data-error-for="noise.frequency"]')
+    wait(page, lambda d: err.text != "")
+    answer = httpx.post(
+        ui_server + "/v1/texture", json={"noise": {"frequency": -3}, "width": 256, "height": 256}
+    )
+    assert answer.status_code == 422
+    problem = answer.json()
+    messages = [e["message"] for e in problem["errors"] if e["field"] == "noise.frequency"]
+    assert err.text == messages[0]
+    # the view says so too, over the last good image rather than a blank one
+    status = page.find_element(By.ID, "texture-status").text
+    assert "noise.frequency" in status and messages[0] in status
+    assert page.execute_script("return document.getElementById('texture-img').naturalWidth") > 0
+    shot("invalid")
+    type_into(page, "noise.frequency", "6")
+    wait(page, lambda d: err.text == "")
+
+
+def test_exports_make_the_pages_texture(page, tmp_path, ui_server):
+    type_into(page, "noise.frequency", "9.5")
+    control(page, "noise.spectrum").send_keys("anisotropic")
+    n = serial(page, "texture")
+    wait(
+        page,
+        lambda d: d.execute_script(
+            "return window.designer.lastTexture?.body.noise.spectrum === 'anisotropic'"
+            " && window.designer.lastTexture.body.noise.frequency === 9.5"
+        ),
+    )
+    settled(page, "texture", n - 1)
+    png, body = texture(page)
+    assert body["noise"] == {"frequency": 9.5, "spectrum": "anisotropic"}
+    env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
+
+    def run(args, name):
+        out = tmp_path / name
+        out.mkdir()
+        subprocess.run(args, cwd=out, env=env, check=True, timeout=120, capture_output=True)
+        return (out / "noise.png").read_bytes()
+
+    curl = export(page, "curl")
+    assert curl.startswith("curl ") and ui_server in curl
+    assert run(["bash", "-c", curl], "curl") == png
+    python = export(page, "python")
+    assert run([sys.executable, "-c", python], "python") == png
+    cli = export(page, "cli")
+    assert run(shlex.split(cli), "cli") == png
+    assert json.loads(export(page, "json")) == body
+
+
+def test_link_restores_the_state(page, shot):
+    type_into(page, "noise.frequency", "12")
+    type_into(page, "noise.seed", "7")
+    control(page, "noise.spectrum").send_keys("band")
+    control(page, "tileable", "input[type=checkbox]").click()
+    wait(
+        page,
+        lambda d: d.execute_script(
+            "const b = window.designer.lastTexture?.body;"
+            " return b && b.tileable === true && b.noise.spectrum === 'band' && b.noise.seed === 7"
+            " && b.noise.frequency === 12"
+        ),
+    )
+    png, body = texture(page)
+    link = page.find_element(By.ID, "state-link").get_property("href")
+    open_page(page, link)
+    assert float(control(page, "noise.frequency").get_property("value")) == 12
+    assert control(page, "noise.seed").get_property("value") == "7"
+    assert control(page, "noise.spectrum").get_property("value") == "band"
+    assert control(page, "tileable", "input[type=checkbox]").is_selected()
+    restored, body2 = texture(page)
+    assert body2 == body and restored == png
+    assert page.find_element(By.ID, "tiled-box").is_displayed()
+    # the 2x2 preview repeats the texture: its quadrants are the same pixels
+    tiled = page.execute_script(
+        "const c = document.getElementById('tiled');"
+        " const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"
+        " return [c.width, c.height, Array.from(d.filter((_, i) => i % 4 === 0))]"
+    )
+    w, h, grey = tiled
+    grid = np.array(grey).reshape(h, w)
+    assert (w, h) == (512, 512)
+    assert np.array_equal(grid[:256, :256], grid[256:, 256:])
+    assert np.array_equal(grid[:256, :256], pixels(png))
+    settled(page, "spectrum", 0)
+    shot("restored")
+
+
+CUBE_OBJ = """# a unit cube
+v -0.5 -0.5 -0.5
+v 0.5 -0.5 -0.5
+v 0.5 0.5 -0.5
+v -0.5 0.5 -0.5
+v -0.5 -0.5 0.5
+v 0.5 -0.5 0.5
+v 0.5 0.5 0.5
+v -0.5 0.5 0.5
+f 1 3 2
+f 1 4 3
+f 5 6 7
+f 5 7 8
+f 1 2 6
+f 1 6 5
+f 4 7 3
+f 4 8 7
+f 1 5 8
+f 1 8 4
+f 2 3 7
+f 2 7 6
+"""
+
+
+def test_dropped_obj_renders(page, ui_server, shot):
+    n = serial(page, "render")
+    page.execute_script(
+        "const dt = new DataTransfer();"
+        " dt.items.add(new File([arguments[0]], 'cube.obj', {type: 'text/plain'}));"
+        " const frame = document.getElementById('render-frame');"
+        " for (const type of ['dragover', 'drop'])"
+        "   frame.dispatchEvent(new DragEvent(type, {dataTransfer: dt, bubbles: true,"
+        "     cancelable: true}));",
+        CUBE_OBJ,
+    )
+    settled(page, "render", n)
+    wait(page, lambda d: d.execute_script("return window.designer.lastRender.mesh") == "mesh.obj")
+    params = page.execute_script("return window.designer.lastRender.params")
+    shown = page_bytes(page, "window.designer.lastRender.bytes")
+    # the page framed the cube: its camera looks at the cube's centre
+    assert params["camera"]["look_at"] == [0, 0, 0]
+    direct = httpx.post(
+        ui_server + "/v1/render",
+        files={"mesh": ("cube.obj", CUBE_OBJ.encode()), "params": (None, json.dumps(params))},
+        timeout=60,
+    )
+    assert direct.status_code == 200 and direct.content == shown
+    img = np.asarray(Image.open(io.BytesIO(shown)).convert("RGB"))
+    background = np.all(img == 255, axis=-1)
+    assert 0.05 < 1 - background.mean() < 0.9  # the cube is on the image, not all of it
+    assert page.find_element(By.ID, "render-mesh").get_property("value") == "file"
+    shot("dropped")
+
+
+def test_plane_to_the_horizon_is_filtered(page, shot):
+    n = serial(page, "render")
+    control_select = page.find_element(By.ID, "render-mesh")
+    control_select.send_keys("plane")
+    settled(page, "render", n)
+    wait(page, lambda d: d.execute_script("return window.designer.lastRender.mesh") == "plane.obj")
+    img = np.asarray(
+        Image.open(io.BytesIO(page_bytes(page, "window.designer.lastRender.bytes"))).convert("L"),
+        dtype=float,
+    )
+    ground = ~np.all(img == 255, axis=1)  # rows that reach the plane
+    horizon = int(np.argmax(ground))
+    assert 0 < horizon < img.shape[0] // 2  # sky above, the plane below
+    # far rows (just below the horizon) are filtered towards the mean: less contrast there
+    far = img[horizon + 2 : horizon + 12].std()
+    near = img[-40:].std()
+    assert far < 0.5 * near
+    shot("plane")
+
+
+def test_orbit_moves_the_camera(page):
+    before = page.execute_script("return window.designer.lastRender.params.camera.position")
+    n = serial(page, "render")
+    frame = page.find_element(By.ID, "render-frame")
+    ActionChains(page).click_and_hold(frame).move_by_offset(60, -20).release().perform()
+    settled(page, "render", n)
+    wait(
+        page,
+        lambda d: (
+            d.execute_script("return window.designer.lastRender.params.camera.position") != before
+        ),
+    )
+    after = page.execute_script("return window.designer.lastRender.params.camera.position")
+    # an orbit keeps the distance to the target
+    assert np.linalg.norm(after) == pytest.approx(np.linalg.norm(before), rel=1e-9)
+
+
+def test_bake_downloads_a_glb(page):
+    page.execute_script("window.designer.lastDownload = null")
+    page.find_element(By.ID, "dl-glb").click()
+    wait(page, lambda d: d.execute_script("return window.designer.lastDownload"))
+    got = page.execute_script("return window.designer.lastDownload")
+    assert got["name"] == "sphere.glb" and bytes(got["magic"]) == b"glTF"
+    page.find_element(By.ID, "dl-exr").click()
+    wait(
+        page, lambda d: d.execute_script("return window.designer.lastDownload.name") == "noise.exr"
+    )
+    got = page.execute_script("return window.designer.lastDownload")
+    assert bytes(got["magic"]) == b"\x76\x2f\x31\x01"  # OpenEXR's magic number
+
+
+def test_api_key_kept_in_session_storage(browser, shot):
+    url, proc = start_server({"GABORTEX_API_KEYS": "designer-test-key"})
+    try:
+        browser.get(url + "/ui/")
+        box = browser.find_element(By.ID, "keybox")
+        wait(browser, lambda d: box.is_displayed())
+        shot("key")
+        browser.find_element(By.ID, "apikey").send_keys("designer-test-key")
+        browser.find_element(By.CSS_SELECTOR, "#keyform button").click()
+        wait(browser, lambda d: d.execute_script("return document.body.dataset.ready === 'true'"))
+        settled(browser, "texture", 0)
+        png, body = texture(browser)
+        keyed = httpx.post(
+            url + "/v1/texture", json=body, headers={"authorization": "Bearer designer-test-key"}
+        )
+        assert keyed.status_code == 200 and keyed.content == png
+        stored = browser.execute_script(
+            "return [sessionStorage.getItem('gabortex.apiKey'), localStorage.length,"
+            " document.cookie, location.href]"
+        )
+        assert stored[0] == "designer-test-key" and stored[1] == 0 and stored[2] == ""
+        assert "designer-test-key" not in stored[3]
+        curl = export(browser, "curl")
+        assert "$GABORTEX_API_KEY" in curl and "designer-test-key" not in curl
+    finally:
+        browser.execute_script("sessionStorage.clear()")
+        stop_server(proc)
