@@ -24,6 +24,9 @@ serve: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
+	@command -v chromium >/dev/null && command -v chromedriver >/dev/null || echo \
+	  "make test: SKIPPING the browser tests (tests/ui): no chromium/chromedriver here" \
+	  "(apt-get install -y chromium chromium-driver; .ci/run does this as root)"
 	$(BIN)/python -m pytest -q
 
 # named bugs put back one at a time in a scratch copy; fails when the tests miss one

@@ -29,15 +29,29 @@ MISSING = (
 )
 READY_TIMEOUT_S = 600  # a cold Warp cache compiles for minutes
 
-webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed")
+try:
+    from selenium import webdriver
+except ImportError:  # the dev extra not installed
+    webdriver = None
+    MISSING = "selenium is not installed (pip install -e '.[dev]')"
+HERE = pathlib.Path(__file__).parent
+SKIPPED: list[str] = []
 
 
 def pytest_collection_modifyitems(config, items):
-    if CHROMIUM and CHROMEDRIVER:
+    if webdriver is not None and CHROMIUM and CHROMEDRIVER:
         return
     for item in items:
-        if pathlib.Path(item.fspath).is_relative_to(pathlib.Path(__file__).parent):
+        if pathlib.Path(item.fspath).is_relative_to(HERE):
             item.add_marker(pytest.mark.skip(reason=MISSING))
+            SKIPPED.append(item.nodeid)
+
+
+def pytest_terminal_summary(terminalreporter):
+    if SKIPPED:
+        terminalreporter.write_line(
+            f"browser tests SKIPPED ({len(SKIPPED)} in tests/ui): {MISSING}", yellow=True
+        )
 
 
 def _free_port() -> int:

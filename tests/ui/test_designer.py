@@ -17,11 +17,13 @@ import httpx
 import numpy as np
 import pytest
 from PIL import Image
-from selenium.webdriver.common.action_chains import ActionChains
-from selenium.webdriver.common.by import By
-from selenium.webdriver.support.ui import WebDriverWait
 
 from .conftest import start_server, stop_server
+
+pytest.importorskip("selenium", reason="selenium is not installed (pip install -e '.[dev]')")
+from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
+from selenium.webdriver.common.by import By  # noqa: E402
+from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
 WAIT_S = 60  # CPU renders on a busy two-core machine
 
@@ -38,8 +40,9 @@ def settled(driver, view: str, after: int) -> None:
     """Wait until `view` has answered a request begun after serial `after` and is idle."""
 
     def done(d):
-        state = d.execute_script(f"return document.getElementById('{view}-view').dataset.state")
-        return serial(d, view) > after and state in ("ok", "error")
+        return serial(d, view) > after and d.execute_script(
+            f"return window.designer.idle('{view}')"
+        )
 
     wait(driver, done)
 
@@ -148,12 +151,6 @@ def test_moving_frequency_changes_the_texture(page, shot):
     slider = control(page, "noise.frequency", "input[type=range]")
     ActionChains(page).click_and_hold(slider).move_by_offset(45, 0).release().perform()
     settled(page, "texture", n)
-    wait(
-        page,
-        lambda d: (
-            d.execute_script("return window.designer.lastTexture.body.noise.frequency") is not None
-        ),
-    )
     after, body1 = texture(page)
     shown = float(control(page, "noise.frequency").get_property("value"))
     assert body1["noise"]["frequency"] == shown and shown > body0["noise"].get("frequency", 4.0)
@@ -183,17 +180,10 @@ def test_invalid_value_shows_the_servers_message(page, ui_server, shot):
 
 
 def test_exports_make_the_pages_texture(page, tmp_path, ui_server):
+    n = serial(page, "texture")
     type_into(page, "noise.frequency", "9.5")
     control(page, "noise.spectrum").send_keys("anisotropic")
-    n = serial(page, "texture")
-    wait(
-        page,
-        lambda d: d.execute_script(
-            "return window.designer.lastTexture?.body.noise.spectrum === 'anisotropic'"
-            " && window.designer.lastTexture.body.noise.frequency === 9.5"
-        ),
-    )
-    settled(page, "texture", n - 1)
+    settled(page, "texture", n)
     png, body = texture(page)
     assert body["noise"] == {"frequency": 9.5, "spectrum": "anisotropic"}
     env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
@@ -215,18 +205,19 @@ def test_exports_make_the_pages_texture(page, tmp_path, ui_server):
 
 
 def test_link_restores_the_state(page, shot):
+    n = serial(page, "texture")
     type_into(page, "noise.frequency", "12")
     type_into(page, "noise.seed", "7")
     control(page, "noise.spectrum").send_keys("band")
     control(page, "tileable", "input[type=checkbox]").click()
-    wait(
-        page,
-        lambda d: d.execute_script(
-            "const b = window.designer.lastTexture?.body;"
-            " return b && b.tileable === true && b.noise.spectrum === 'band' && b.noise.seed === 7"
-            " && b.noise.frequency === 12"
-        ),
-    )
+    settled(page, "texture", n)
+    noise = {"frequency": 12, "seed": 7, "spectrum": "band"}
+    assert page.execute_script("return window.designer.lastTexture.body") == {
+        "noise": noise,
+        "tileable": True,
+        "width": 256,
+        "height": 256,
+    }
     png, body = texture(page)
     link = page.find_element(By.ID, "state-link").get_property("href")
     open_page(page, link)

@@ -131,8 +131,14 @@ function stateLink() {
 
 function schedule(view, fn, delay = DEBOUNCE_MS) {
   clearTimeout(app.timers[view]);
-  app.timers[view] = setTimeout(fn, delay);
+  app.timers[view] = setTimeout(() => {
+    delete app.timers[view];
+    fn();
+  }, delay);
 }
+
+// no request of `view` waiting for its debounce or in flight
+app.idle = (view) => !app.timers[view] && !app.aborts[view];
 
 function showTimings(view, t) {
   const parts = [`${t.round_trip_ms} ms`];
@@ -182,6 +188,7 @@ async function request(view, path, options, onDone) {
     }
   } finally {
     if (app.aborts[view] === ctl) {
+      app.aborts[view] = null;
       app.serial[view] += 1;
       document.body.dataset[`${view}Serial`] = app.serial[view];
     }
