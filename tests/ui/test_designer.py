@@ -179,6 +179,26 @@ def test_invalid_value_shows_the_servers_message(page, ui_server, shot):
     wait(page, lambda d: err.text == "")
 
 
+def test_a_type_without_spectrum_says_so_in_the_view(page, ui_server):
+    n = {view: serial(page, view) for view in ("texture", "spectrum")}
+    control(page, "noise.type").send_keys("perlin")
+    for view in n:
+        settled(page, view, n[view])
+    answer = httpx.post(ui_server + "/v1/spectrum", json={"noise": {"type": "perlin"}})
+    assert answer.status_code == 422
+    message = answer.json()["errors"][0]["message"]
+    assert message in page.find_element(By.ID, "spectrum-status").text
+    assert page.find_element(By.ID, "variance").text == "–"
+    # the type itself is fine: no message beside it, and the texture is Perlin noise
+    assert page.find_element(By.CSS_SELECTOR, '[data-error-for="noise.type"]').text == ""
+    png, body = texture(page)
+    assert (
+        body["noise"] == {"type": "perlin"}
+        and page.find_element(By.ID, "texture-status").text == ""
+    )
+    assert png == httpx.post(ui_server + "/v1/texture", json=body).content
+
+
 def test_exports_make_the_pages_texture(page, tmp_path, ui_server):
     n = serial(page, "texture")
     type_into(page, "noise.frequency", "9.5")

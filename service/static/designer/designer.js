@@ -161,7 +161,7 @@ function setStatus(view, text, busy = false) {
 }
 
 // One view's request: the previous one aborted, errors placed beside their controls.
-async function request(view, path, options, onDone) {
+async function request(view, path, options, onDone, onFail) {
   app.aborts[view]?.abort();
   const ctl = new AbortController();
   app.aborts[view] = ctl;
@@ -176,6 +176,7 @@ async function request(view, path, options, onDone) {
     return result;
   } catch (err) {
     if (err.name === "AbortError" || ctl.signal.aborted) return;
+    onFail?.();
     if (err instanceof ProblemError) {
       if (err.status === 401) askForKey(err.message);
       app.errors[view] = err.fieldErrors;
@@ -196,8 +197,11 @@ async function request(view, path, options, onDone) {
   }
 }
 
+// Field errors beside their controls. A spectrum refused for the noise type (no analytic
+// spectrum for Perlin or wavelet noise) is the view's limit, not the control's error.
 function placeErrors() {
-  showFieldErrors(app.controls, app.errors);
+  const spectrum = app.errors.spectrum.filter((e) => e.field !== "noise.type");
+  showFieldErrors(app.controls, { ...app.errors, spectrum });
 }
 
 function updateTexture() {
@@ -269,6 +273,8 @@ function updateSpectrum() {
     $("variance-truncated").textContent = s.variance_truncated.toPrecision(5);
     const f = s.frequencies;
     $("spectrum-range").textContent = `${f[0].toPrecision(3)} … ${f[f.length - 1].toPrecision(3)} cycles/unit, ${SPECTRUM_DECADES} decades`;
+  }, () => {
+    for (const id of ["variance", "variance-truncated", "spectrum-range"]) $(id).textContent = "–";
   });
 }
 
@@ -529,6 +535,10 @@ async function start() {
   for (const [k, p] of Object.entries(texProps)) {
     if (!["noise", "format", "bit_depth"].includes(k)) app.textureDefaults[k] = p.default;
   }
+  const note = document.createElement("p");
+  note.className = "note";
+  note.textContent = `at most ${info.limits.max_image_pixels.toLocaleString("en")} pixels`;
+  $("texture-controls").append(note);
   app.state = stateFromURL();
   writeControls();
   setupOrbit();
