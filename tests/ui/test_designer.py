@@ -142,6 +142,12 @@ def test_page_loads_with_the_services_controls(page, ui_server, shot):
         " document.getElementById('render-img').naturalHeight]"
     )
     assert size == [320, 240]
+    # offline: every resource the page loaded came from the service itself
+    origins = page.execute_script(
+        "return performance.getEntriesByType('resource').map(e => new URL(e.name).origin)"
+        ".concat([location.origin])"
+    )
+    assert set(origins) == {ui_server}
     shot("loaded")
 
 
@@ -375,6 +381,13 @@ def test_api_key_kept_in_session_storage(browser, shot):
         box = browser.find_element(By.ID, "keybox")
         wait(browser, lambda d: box.is_displayed())
         shot("key")
+        # a wrong key: the service's 401 message beside the key field
+        browser.find_element(By.ID, "apikey").send_keys("not-the-key")
+        browser.find_element(By.CSS_SELECTOR, "#keyform button").click()
+        refused = httpx.get(url + "/v1/info", headers={"authorization": "Bearer not-the-key"})
+        assert refused.status_code == 401
+        keyerr = browser.find_element(By.ID, "keyerr")
+        wait(browser, lambda d: keyerr.text == refused.json()["detail"])
         browser.find_element(By.ID, "apikey").send_keys("designer-test-key")
         browser.find_element(By.CSS_SELECTOR, "#keyform button").click()
         wait(browser, lambda d: d.execute_script("return document.body.dataset.ready === 'true'"))
@@ -395,3 +408,41 @@ def test_api_key_kept_in_session_storage(browser, shot):
     finally:
         browser.execute_script("sessionStorage.clear()")
         stop_server(proc)
+
+
+def test_chosen_files_are_framed(page, ui_server, tmp_path):
+    """A binary STL chosen with the file input is circled about its own centre; a PLY, whose
+    bounds the page does not read, is framed by the service."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(1.0, 0.5, 0.8))
+    box.apply_translation((2.0, 0.0, -1.0))
+    stl, ply = tmp_path / "box.stl", tmp_path / "box.ply"
+    box.export(stl)
+    box.export(ply)
+    chooser = page.find_element(By.ID, "mesh-file")
+    for path in (stl, ply):
+        n = serial(page, "render")
+        chooser.send_keys(str(path))
+        settled(page, "render", n)
+        ext = path.suffix
+        wait(
+            page,
+            lambda d, ext=ext: (
+                d.execute_script("return window.designer.lastRender.mesh") == "mesh" + ext
+            ),
+        )
+        assert page.find_element(By.ID, "render-status").text == ""
+        params = page.execute_script("return window.designer.lastRender.params")
+        if ext == ".stl":
+            assert params["camera"]["look_at"] == pytest.approx([2.0, 0.0, -1.0], abs=1e-6)
+        else:
+            assert "position" not in params["camera"]
+            assert "no orbit" in page.find_element(By.ID, "orbit-note").text
+        shown = page_bytes(page, "window.designer.lastRender.bytes")
+        direct = httpx.post(
+            ui_server + "/v1/render",
+            files={"mesh": (path.name, path.read_bytes()), "params": (None, json.dumps(params))},
+            timeout=60,
+        )
+        assert direct.status_code == 200 and direct.content == shown

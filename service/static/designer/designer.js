@@ -4,7 +4,7 @@
 import { ProblemError, apiKey, call, getJSON, setApiKey } from "./api.js";
 import { buildControls, showFieldErrors } from "./controls.js";
 import { textureExports } from "./export.js";
-import { planeOBJ, sphereOBJ, textBounds } from "./meshes.js";
+import { planeOBJ, sphereOBJ, stlBounds, textBounds } from "./meshes.js";
 
 const $ = (id) => document.getElementById(id);
 const DEBOUNCE_MS = 180;
@@ -285,7 +285,10 @@ function currentMesh() {
   return { blob: new Blob([b.text], { type: "text/plain" }), name: b.name, ...b };
 }
 
+// The orbit camera around the mesh's centre; a mesh whose bounds the page cannot read
+// is framed by the service (three-quarter view) and does not orbit.
 function camera(mesh) {
+  if (mesh.autoFrame) return { fov_deg: mesh.fov, width: RENDER_SIZE[0], height: RENDER_SIZE[1] };
   const v = app.state.view;
   const az = (v.az * Math.PI) / 180;
   const el = (v.el * Math.PI) / 180;
@@ -351,6 +354,7 @@ function setupOrbit() {
   const frame = $("render-frame");
   let drag = null;
   frame.addEventListener("pointerdown", (e) => {
+    if (currentMesh().autoFrame) return;
     drag = { x: e.clientX, y: e.clientY, az: app.state.view.az, el: app.state.view.el };
     frame.setPointerCapture(e.pointerId);
   });
@@ -367,6 +371,7 @@ function setupOrbit() {
     "wheel",
     (e) => {
       e.preventDefault();
+      if (currentMesh().autoFrame) return;
       app.state.view.dist *= e.deltaY > 0 ? 1.1 : 1 / 1.1;
       updateExports();
       schedule("render", updateRender, 80);
@@ -389,6 +394,7 @@ function setupOrbit() {
     const b = BUILTIN[e.target.value];
     app.state.view.mesh = e.target.value;
     if (b) Object.assign(app.state.view, { az: b.az, el: b.el, dist: b.dist });
+    $("orbit-note").textContent = currentMesh().autoFrame ? "(framed by the service: no orbit)" : "";
     updateExports();
     schedule("render", updateRender, 0);
   });
@@ -410,6 +416,7 @@ async function useFile(file) {
   }
   let box = null;
   if (ext === "obj" || ext === "off") box = textBounds(await file.text(), ext);
+  if (ext === "stl") box = stlBounds(await file.arrayBuffer());
   const fov = 40;
   let target = [0, 0, 0];
   let dist = 3;
@@ -418,7 +425,8 @@ async function useFile(file) {
     const radius = Math.hypot(...box.max.map((m, k) => m - box.min[k])) / 2 || 1;
     dist = (1.15 * radius) / Math.sin((fov * Math.PI) / 360);
   }
-  app.meshFile = { blob: file, name: `mesh.${ext}`, target, dist, fov, minEl: -85 };
+  app.meshFile = { blob: file, name: `mesh.${ext}`, target, dist, fov, minEl: -85, autoFrame: !box };
+  $("orbit-note").textContent = box ? "" : `(the service frames .${ext} files: no orbit)`;
   const opt = $("render-mesh").querySelector("option[value=file]");
   opt.disabled = false;
   opt.textContent = `dropped: ${file.name}`;

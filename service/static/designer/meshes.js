@@ -65,3 +65,26 @@ export function textBounds(text, format) {
   }
   return Number.isFinite(min[0]) ? { min, max } : null;
 }
+
+// Bounding box of an STL file, binary (84-byte header, 50 bytes a triangle) or ASCII.
+export function stlBounds(buffer) {
+  const view = new DataView(buffer);
+  const n = buffer.byteLength >= 84 ? view.getUint32(80, true) : -1;
+  if (n >= 0 && buffer.byteLength === 84 + 50 * n) {
+    const min = [Infinity, Infinity, Infinity];
+    const max = [-Infinity, -Infinity, -Infinity];
+    for (let t = 0; t < n; t++) {
+      for (let v = 0; v < 3; v++) {
+        for (let k = 0; k < 3; k++) {
+          const x = view.getFloat32(84 + 50 * t + 12 + 12 * v + 4 * k, true);
+          if (!Number.isFinite(x)) continue;
+          min[k] = Math.min(min[k], x);
+          max[k] = Math.max(max[k], x);
+        }
+      }
+    }
+    return Number.isFinite(min[0]) ? { min, max } : null;
+  }
+  const text = new TextDecoder().decode(buffer);
+  return textBounds(text.replace(/^\s*vertex\s+/gm, "v "), "obj");
+}
