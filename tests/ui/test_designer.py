@@ -165,6 +165,36 @@ def test_moving_frequency_changes_the_texture(page, shot):
     shot("frequency")
 
 
+def test_moves_are_debounced_and_stale_requests_aborted(page):
+    """Many moves in one go make one request; a move while a render is in flight aborts it."""
+    n, nr = serial(page, "texture"), serial(page, "render")
+    page.execute_script(
+        "const box = document.querySelector('.ctl[data-path=\"noise.seed\"] input');"
+        " for (const v of [1, 2, 3, 4, 5]) {"
+        "   box.value = v; box.dispatchEvent(new Event('input', {bubbles: true})); }"
+    )
+    settled(page, "texture", n)
+    assert serial(page, "texture") == n + 1
+    assert page.execute_script("return window.designer.lastTexture.body.noise.seed") == 5
+    settled(page, "render", nr)
+    # wait (in the page) for a render in flight, then move a control in the same task
+    before = page.execute_script("return window.designer.aborted.render || 0")
+    n = serial(page, "render")
+    page.execute_async_script(
+        "const done = arguments[arguments.length - 1];"
+        " const box = document.querySelector('.ctl[data-path=\"noise.seed\"] input');"
+        " box.value = 6; box.dispatchEvent(new Event('input', {bubbles: true}));"
+        " const poll = () => { if (window.designer.aborts.render) {"
+        "   box.value = 7; box.dispatchEvent(new Event('input', {bubbles: true})); done(); }"
+        "   else setTimeout(poll, 5); };"
+        " poll();"
+    )
+    settled(page, "render", n)
+    assert page.execute_script("return window.designer.aborted.render") == before + 1
+    assert serial(page, "render") == n + 1  # the aborted one never showed
+    assert page.execute_script("return window.designer.lastRender.params.noise.seed") == 7
+
+
 def test_invalid_value_shows_the_servers_message(page, ui_server, shot):
     type_into(page, "noise.frequency", "-3")
     err = page.find_element(By.CSS_SELECTOR, '[data-error-for="noise.frequency"]')

@@ -25,6 +25,7 @@ const app = {
   meshFile: null, // {blob, name, target, dist, minEl}
   errors: { texture: [], spectrum: [], render: [] },
   aborts: {},
+  aborted: {}, // requests aborted, per view
   timers: {},
   serial: { texture: 0, spectrum: 0, render: 0 },
   lastTexture: null,
@@ -129,12 +130,23 @@ function stateLink() {
 
 // -- views -------------------------------------------------------------------------------
 
+// A control moved: the view's answer in flight is stale, so it is aborted now, and the
+// next request waits for the control to rest for `delay` ms.
 function schedule(view, fn, delay = DEBOUNCE_MS) {
+  cancel(view);
   clearTimeout(app.timers[view]);
   app.timers[view] = setTimeout(() => {
     delete app.timers[view];
     fn();
   }, delay);
+}
+
+function cancel(view) {
+  const ctl = app.aborts[view];
+  if (!ctl) return;
+  ctl.abort();
+  app.aborts[view] = null;
+  app.aborted[view] = (app.aborted[view] || 0) + 1;
 }
 
 // no request of `view` waiting for its debounce or in flight
@@ -162,7 +174,7 @@ function setStatus(view, text, busy = false) {
 
 // One view's request: the previous one aborted, errors placed beside their controls.
 async function request(view, path, options, onDone, onFail) {
-  app.aborts[view]?.abort();
+  cancel(view);
   const ctl = new AbortController();
   app.aborts[view] = ctl;
   setStatus(view, "updating…", true);
