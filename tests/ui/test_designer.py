@@ -239,9 +239,13 @@ def test_exports_make_the_pages_texture(page, tmp_path, ui_server):
     n = serial(page, "texture")
     type_into(page, "noise.frequency", "9.5")
     control(page, "noise.spectrum").send_keys("anisotropic")
+    extent_u0 = page.find_element(By.CSS_SELECTOR, '.ctl[data-path="extent"] input')
+    extent_u0.clear()
+    extent_u0.send_keys("-1.5")
     settled(page, "texture", n)
     png, body = texture(page)
     assert body["noise"] == {"frequency": 9.5, "spectrum": "anisotropic"}
+    assert body["extent"] == [-1.5, 0, 1, 1]
     env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
 
     def run(args, name):

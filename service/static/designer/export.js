@@ -32,7 +32,8 @@ export function textureExports(body, origin, { keyed }) {
   if (rest.width !== undefined || rest.height !== undefined) {
     cli.push("--size", `${rest.width ?? 256}x${rest.height ?? 256}`);
   }
-  if (rest.extent) cli.push("--extent", rest.extent.join(","));
+  // --extent=... so that a negative first number is not read as an option
+  if (rest.extent) cli.push(`--extent=${rest.extent.join(",")}`);
   if (rest.tileable) cli.push("--tileable");
   if (rest.bit_depth) cli.push("--bit-depth", String(rest.bit_depth));
   return {
