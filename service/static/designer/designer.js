@@ -40,7 +40,8 @@ const same = (a, b) => JSON.stringify(a) === JSON.stringify(b);
 
 function defaultView() {
   const b = BUILTIN.sphere;
-  return { mesh: "sphere", mode: "surface", az: b.az, el: b.el, dist: b.dist };
+  const mode = app.schemas.RenderParams.properties.mode.default;
+  return { mesh: "sphere", mode, az: b.az, el: b.el, dist: b.dist };
 }
 
 function readControls() {
@@ -536,7 +537,7 @@ async function start() {
   $("service").textContent = `${info.devices.join(", ")} · auth ${info.auth}${info.ready ? "" : " · loading kernels"}`;
   $("mesh-formats").textContent = info.mesh_formats.join(", ");
   $("mesh-file").accept = info.mesh_formats.map((f) => "." + f).join(",");
-  for (const m of info.render_modes.filter((m) => m !== "uv" || true)) {
+  for (const m of info.render_modes) {
     $("render-mode").append(new Option(m, m));
   }
 
