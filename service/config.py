@@ -74,6 +74,21 @@ class Settings(BaseSettings):
         600.0, gt=0.0, description="Seconds a finished job's result is kept unless fetched."
     )
     job_timeout_s: float = Field(3600.0, gt=0.0, description="Time limit of one job's work.")
+    job_store: str = Field(
+        "memory",
+        pattern=r"^(memory|rediss?://.+|unix://.+)$",
+        description="Where jobs live: 'memory' (this process) or a Redis URL "
+        "(redis://host:6379/0), shared by every process that names it (service.job_store).",
+    )
+    job_store_prefix: str = Field(
+        "gabortex", min_length=1, description="Prefix of the job store's Redis keys."
+    )
+    job_lease_s: float = Field(
+        10.0,
+        gt=0.0,
+        description="Seconds a job of the Redis store outlives its process's last sign of "
+        "life; then any process reports it failed (503 replica-lost).",
+    )
     render_tile_pixels: int | None = Field(
         None,
         ge=1,

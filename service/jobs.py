@@ -94,23 +94,33 @@ class Job:
     def status(self) -> dict:
         """The JobStatus JSON."""
         out = self.outcome
-        return {
-            "id": self.id,
-            "kind": self.kind,
-            "state": self.state,
-            "progress": {"done": self.done, "total": self.total},
-            "created": self.created,
-            "expires": self.expires,
-            "media_type": out.media_type if out else None,
-            "result": f"/v1/jobs/{self.id}/result" if self.state == "done" else None,
-            "error": self.error,
-            "timings": out.timings if out else None,
-        }
+        return job_status(
+            self,
+            out.media_type if out else None,
+            out.timings if out else None,
+        )
+
+
+def job_status(job, media_type: str | None, timings: dict | None) -> dict:
+    """The JobStatus JSON of any store's job record (`id`, `kind`, `state`, ...)."""
+    return {
+        "id": job.id,
+        "kind": job.kind,
+        "state": job.state,
+        "progress": {"done": job.done, "total": job.total},
+        "created": job.created,
+        "expires": job.expires,
+        "media_type": media_type,
+        "result": f"/v1/jobs/{job.id}/result" if job.state == "done" else None,
+        "error": job.error,
+        "timings": timings,
+    }
 
 
 class JobStore:
-    """Jobs by id; at most `max_jobs` held and `max_bytes` of results (429 beyond), results
-    kept `ttl_s` seconds.
+    """Jobs of this process by id (the in-memory store; `service.job_store` has the
+    interface and the shared Redis store); at most `max_jobs` held and `max_bytes` of
+    results (429 beyond), results kept `ttl_s` seconds.
 
     `clock` (wall seconds) can be replaced in tests to expire jobs without waiting.
     """
@@ -161,7 +171,10 @@ class JobStore:
         times = [j.expires for j in self._jobs.values() if j.finished and j.expires is not None]
         return max(0.0, min(times) - self.clock()) if times else None
 
-    def get(self, job_id: str, owner: str | None = None) -> Job:
+    async def get(self, job_id: str, owner: str | None = None) -> Job:
+        return self.find(job_id, owner)
+
+    def find(self, job_id: str, owner: str | None = None) -> Job:
         """The job `job_id`; 404 when there is none, or when it belongs to another key
         than `owner` (None: any), so that a job's id is no use to anyone else."""
         self.sweep()
@@ -175,11 +188,25 @@ class JobStore:
             )
         return job
 
-    def remove(self, job: Job) -> None:
+    async def remove(self, job: Job) -> None:
+        self.forget(job)
+
+    def forget(self, job: Job) -> None:
         self._jobs.pop(job.id, None)
         self._expired.pop(job.id, None)
 
-    def start(self, kind: str, scheduler, work: Work, total: int = 1, owner: str = OPEN) -> Job:
+    async def take_result(self, job: Job) -> Outcome | None:
+        """The done job's outcome, removing the job (None: another request took it)."""
+        held = self._jobs.pop(job.id, None)
+        return held.outcome if held is not None else None
+
+    def events(self, job: Job):
+        """The job's server-sent events (`event_stream`)."""
+        return event_stream(job)
+
+    async def start(
+        self, kind: str, scheduler, work: Work, total: int = 1, owner: str = OPEN
+    ) -> Job:
         """A new job running `work` through `scheduler`; 429 when the store or the
         scheduler's queue is full (the queue is checked here so that the POST says so,
         rather than a job that fails at once).
@@ -214,13 +241,14 @@ class JobStore:
         job.task = asyncio.create_task(self._run(job, scheduler, work))
         return job
 
-    def cancel(self, job: Job) -> None:
-        """Stop the job's work at its next tile and forget the job."""
+    async def cancel(self, job: Job) -> Job:
+        """Stop the job's work at its next tile and forget the job; the job as cancelled."""
         job.cancel.set()
         if not job.finished:
             job.state = "cancelled"
             job.notify()
-        self.remove(job)
+        self.forget(job)
+        return job
 
     async def _run(self, job: Job, scheduler, work: Work) -> None:
         def call(cancel: threading.Event) -> Outcome:
@@ -311,7 +339,7 @@ async def run_or_start(
     """
     st = state(request)
     if as_job:
-        job = st.jobs.start(
+        job = await st.jobs.start(
             kind, st.scheduler, _with_timings(work, timings), tiles, principal_of(request)
         )
         return JSONResponse(

@@ -22,7 +22,7 @@ from . import __version__, auth, noise_build, openapi, problems
 from .config import Settings
 from .config import settings as default_settings
 from .connections import BodyTimeout
-from .jobs import JobStore
+from .job_store import make_job_store
 from .limits import BodyLimit
 from .metrics import Metrics, RequestMetrics
 from .routes import bake as bake_routes
@@ -100,12 +100,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.metrics = metrics
     app.state.auth_mode = "keys" if keys else "open"
-    app.state.jobs = JobStore(
-        settings.max_jobs,
-        settings.job_ttl_s,
-        settings.job_timeout_s,
-        max_bytes=settings.max_job_bytes,
-    )
+    app.state.jobs = make_job_store(settings)
     problems.install(app)
     routers = (noise, texture, spectrum, render, bake_routes, jobs, health)
     for router in (r.router for r in routers):

@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 from .. import encoding, openapi
 from ..auth import principal_of
 from ..deps import state
-from ..jobs import event_stream, timings_header
+from ..jobs import timings_header
 from ..problems import Problem, problem_response
 from ..schemas import JobStatus
 
@@ -31,7 +31,8 @@ _STATUS = {
 @router.get("/{job_id}", operation_id="get_job", summary="Job status", responses=_STATUS)
 async def get_job(request: Request, job_id: str) -> JSONResponse:
     """A job's state, progress (tiles done / total), timings and, once done, its result URL."""
-    return JSONResponse(state(request).jobs.get(job_id, principal_of(request)).status())
+    job = await state(request).jobs.get(job_id, principal_of(request))
+    return JSONResponse(job.status())
 
 
 @router.get(
@@ -53,11 +54,11 @@ async def get_job(request: Request, job_id: str) -> JSONResponse:
 async def get_job_result(request: Request, job_id: str) -> Response:
     """The finished job's result (removing the job); a failed job answers its own error."""
     jobs = state(request).jobs
-    job = jobs.get(job_id, principal_of(request))
+    job = await jobs.get(job_id, principal_of(request))
     if job.state == "expired":
         raise Problem(410, f"id: the result of job {job_id} expired", field="id", kind="expired")
     if job.state == "failed":
-        jobs.remove(job)
+        await jobs.remove(job)
         err = job.error or {}
         return problem_response(
             err.get("status", 500),
@@ -66,7 +67,7 @@ async def get_job_result(request: Request, job_id: str) -> Response:
             err.get("type", "").rsplit("/", 1)[-1] or "error",
             err.get("errors"),
         )
-    if job.state != "done" or job.outcome is None:
+    if job.state != "done":
         raise Problem(
             409,
             f"id: job {job_id} is {job.state} ({job.done}/{job.total} tiles); retry when done",
@@ -74,8 +75,9 @@ async def get_job_result(request: Request, job_id: str) -> Response:
             kind="not-finished",
             headers={"Retry-After": "1"},
         )
-    jobs.remove(job)
-    out = job.outcome
+    out = await jobs.take_result(job)
+    if out is None:  # another request fetched it first
+        raise Problem(404, f"id: job {job_id}'s result was already fetched", field="id")
     return Response(out.body, media_type=out.media_type, headers=timings_header(out.timings))
 
 
@@ -94,9 +96,10 @@ async def get_job_result(request: Request, job_id: str) -> Response:
 )
 async def stream_job_events(request: Request, job_id: str) -> StreamingResponse:
     """Progress events of a job until it ends (`progress` ..., then `done`)."""
-    job = state(request).jobs.get(job_id, principal_of(request))
+    jobs = state(request).jobs
+    job = await jobs.get(job_id, principal_of(request))
     return StreamingResponse(
-        event_stream(job),
+        jobs.events(job),
         media_type="text/event-stream",
         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
     )
@@ -106,6 +109,6 @@ async def stream_job_events(request: Request, job_id: str) -> StreamingResponse:
 async def cancel_job(request: Request, job_id: str) -> JSONResponse:
     """Cancel a job (its work stops at the next tile) or discard a result; removes the job."""
     jobs = state(request).jobs
-    job = jobs.get(job_id, principal_of(request))
-    jobs.cancel(job)
+    job = await jobs.get(job_id, principal_of(request))
+    job = await jobs.cancel(job)
     return JSONResponse(job.status())

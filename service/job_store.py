@@ -1,0 +1,522 @@
+"""Where jobs live: the interface every route uses, and a Redis store shared by processes.
+
+`JobStore` in `service.jobs` keeps the jobs of one process in its memory; behind a load
+balancer or on Ray Serve each replica would then know only its own jobs. `RedisJobStore`
+keeps every job's state, progress and result in Redis, so that a job started through one
+process is visible, followable, fetchable and cancellable through any other, with the same
+limits as the in-memory store (max jobs, bytes of results, TTL, time limit, the key that
+owns it). `make_job_store(settings)` picks one from `GABORTEX_JOB_STORE` (`memory`, or a
+`redis://host:port/db` URL).
+
+The work itself still runs in the process that accepted the job, through its scheduler.
+That process (the owner) holds a lease on the job (a Redis key with a short expiry,
+renewed while the work runs) and polls the job's cancel flag, so that a DELETE through
+any process stops the work at its next tile. A job whose lease lapsed while it was queued
+or running belonged to a process that died: the first reader marks it failed (503,
+`replica-lost`) and frees its slot, so no job is left running forever.
+
+Redis keys, under the prefix (`gabortex` by default):
+  {p}:job:{id}         hash: kind owner created state done total expires media_type
+                       timings error size
+  {p}:job:{id}:result  the result's bytes
+  {p}:job:{id}:lease   the owner's lease (expires `lease_s` after its last renewal)
+  {p}:job:{id}:cancel  set by a DELETE; the owner stops at its next tile
+  {p}:held             sorted set of the ids holding a slot (score: created)
+  {p}:expiries         sorted set of finished ids by their expiry time
+  {p}:bytes            bytes of the results held
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import secrets
+import threading
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from typing import Protocol
+
+from .auth import OPEN
+from .evaluate import Cancelled
+from .jobs import FINAL, JobStore, Outcome, Work, job_status, sse
+from .problems import Problem, problem_body, value_error_problem
+
+log = logging.getLogger("service")
+
+
+class Jobs(Protocol):
+    """What the routes ask of a job store (`service.jobs.JobStore`, `RedisJobStore`).
+
+    A job record has `id kind owner state done total created expires error` and `status()`
+    (the JobStatus JSON); `get` raises a 404 Problem for an unknown id or another key's job.
+    """
+
+    async def start(self, kind: str, scheduler, work: Work, total: int = 1, owner: str = OPEN):
+        """A new job; 429 when the store or the scheduler is full."""
+
+    async def get(self, job_id: str, owner: str | None = None): ...
+
+    async def remove(self, job) -> None: ...
+
+    async def take_result(self, job) -> Outcome | None:
+        """The done job's outcome, removing the job (None: another request took it)."""
+
+    async def cancel(self, job):
+        """Stop the job's work at its next tile and forget it; the job as cancelled."""
+
+    def events(self, job) -> AsyncIterator[bytes]:
+        """Server-sent `progress` events, then one `done`."""
+
+    def cancel_all(self) -> None:
+        """Shutdown: the jobs this process runs stop at their next tile."""
+
+
+def make_job_store(settings) -> Jobs:
+    """The store `settings.job_store` names: `memory` or a `redis://` / `rediss://` URL."""
+    url = settings.job_store
+    if url == "memory":
+        return JobStore(
+            settings.max_jobs,
+            settings.job_ttl_s,
+            settings.job_timeout_s,
+            max_bytes=settings.max_job_bytes,
+        )
+    return RedisJobStore(
+        url,
+        settings.max_jobs,
+        settings.job_ttl_s,
+        settings.job_timeout_s,
+        max_bytes=settings.max_job_bytes,
+        prefix=settings.job_store_prefix,
+        lease_s=settings.job_lease_s,
+    )
+
+
+@dataclass
+class RedisJob:
+    """A job as read from Redis at one moment (what `status()` reports)."""
+
+    id: str
+    kind: str
+    owner: str
+    created: float
+    state: str
+    done: int
+    total: int
+    expires: float | None
+    error: dict | None
+    media_type: str | None
+    timings: dict | None
+
+    @property
+    def finished(self) -> bool:
+        return self.state in FINAL
+
+    def status(self) -> dict:
+        return job_status(self, self.media_type, self.timings)
+
+
+# admission: a slot and the byte bound checked and taken in one step for every process
+_ADMIT = """
+if redis.call('ZCARD', KEYS[1]) >= tonumber(ARGV[1]) then return 1 end
+if tonumber(redis.call('GET', KEYS[2]) or '0') >= tonumber(ARGV[2]) then return 2 end
+redis.call('ZADD', KEYS[1], ARGV[3], ARGV[4])
+redis.call('HSET', KEYS[3], 'kind', ARGV[5], 'owner', ARGV[6], 'created', ARGV[3],
+  'state', 'queued', 'done', '0', 'total', ARGV[7], 'size', '0')
+redis.call('PEXPIRE', KEYS[3], ARGV[8])
+redis.call('SET', KEYS[4], '1', 'PX', ARGV[9])
+return 0
+"""
+
+# progress and state changes of a job still unfinished (a removed job is not recreated)
+_UPDATE = """
+local state = redis.call('HGET', KEYS[1], 'state')
+if not state or state == 'done' or state == 'failed' or state == 'cancelled'
+  or state == 'expired' then return 0 end
+redis.call('HSET', KEYS[1], unpack(ARGV))
+return 1
+"""
+
+# the end of a job: its result (or error) stored, its bytes counted, its expiry queued
+_FINISH = """
+local state = redis.call('HGET', KEYS[1], 'state')
+if not state or state == 'done' or state == 'failed' or state == 'cancelled'
+  or state == 'expired' then return 0 end
+if ARGV[1] == 'done' then
+  redis.call('HSET', KEYS[1], 'done', redis.call('HGET', KEYS[1], 'total'))
+end
+redis.call('HSET', KEYS[1], 'state', ARGV[1], 'expires', ARGV[2],
+  'media_type', ARGV[4], 'timings', ARGV[5], 'error', ARGV[6], 'size', ARGV[7])
+if tonumber(ARGV[7]) > 0 then
+  redis.call('SET', KEYS[2], ARGV[8])
+  redis.call('INCRBY', KEYS[3], ARGV[7])
+end
+redis.call('ZADD', KEYS[4], ARGV[2], ARGV[9])
+redis.call('PEXPIRE', KEYS[1], ARGV[10])
+redis.call('PEXPIRE', KEYS[2], ARGV[10])
+redis.call('DEL', KEYS[5])
+return 1
+"""
+
+# a job leaves its slot (fetched, cancelled, expired): only the first caller frees it
+_RELEASE = """
+if redis.call('ZREM', KEYS[1], ARGV[1]) == 0 then return 0 end
+local size = tonumber(redis.call('HGET', KEYS[2], 'size') or '0')
+if size > 0 then redis.call('DECRBY', KEYS[3], size) end
+redis.call('ZREM', KEYS[4], ARGV[1])
+return 1
+"""
+
+
+class RedisJobStore:
+    """Jobs in Redis, shared by every process that names the same URL and prefix; the same
+    limits and answers as `service.jobs.JobStore`.
+
+    Redis calls run in worker threads (`asyncio.to_thread`) so that a large result never
+    holds the event loop; `clock` (wall seconds) is the store's time, as in `JobStore`.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        max_jobs: int,
+        ttl_s: float,
+        timeout_s: float,
+        max_bytes: int | None = None,
+        prefix: str = "gabortex",
+        clock=time.time,
+        lease_s: float = 10.0,
+        poll_s: float = 0.1,
+    ):
+        import redis  # the optional dependency, imported only where Redis is asked for
+
+        self.redis = redis.Redis.from_url(url, socket_timeout=10, health_check_interval=30)
+        self.max_jobs = max_jobs
+        self.ttl_s = ttl_s
+        self.timeout_s = timeout_s
+        self.max_bytes = max_bytes if max_bytes is not None else 2**62
+        self.prefix = prefix
+        self.clock = clock
+        self.lease_s = lease_s
+        self.poll_s = poll_s
+        self._admit = self.redis.register_script(_ADMIT)
+        self._update = self.redis.register_script(_UPDATE)
+        self._finish = self.redis.register_script(_FINISH)
+        self._release = self.redis.register_script(_RELEASE)
+        self._local: dict[str, threading.Event] = {}  # this process's jobs: cancel events
+
+    # -- keys ----------------------------------------------------------------------------
+    def _k(self, *parts: str) -> str:
+        return ":".join((self.prefix, *parts))
+
+    def _job(self, job_id: str) -> str:
+        return self._k("job", job_id)
+
+    def _keep_ms(self) -> int:
+        """How long Redis keeps a record at most (the store's logic expires it sooner)."""
+        return int(1000 * (self.timeout_s + 3 * self.ttl_s + 60))
+
+    # -- reading -------------------------------------------------------------------------
+    def _read(self, job_id: str) -> RedisJob | None:
+        h = self.redis.hgetall(self._job(job_id))
+        if not h:
+            return None
+        h = {k.decode(): v.decode() for k, v in h.items()}
+        return RedisJob(
+            id=job_id,
+            kind=h.get("kind", ""),
+            owner=h.get("owner", OPEN),
+            created=float(h.get("created", 0.0)),
+            state=h.get("state", "queued"),
+            done=int(h.get("done", 0)),
+            total=int(h.get("total", 1)),
+            expires=float(h["expires"]) if h.get("expires") else None,
+            error=json.loads(h["error"]) if h.get("error") else None,
+            media_type=h.get("media_type") or None,
+            timings=json.loads(h["timings"]) if h.get("timings") else None,
+        )
+
+    def _sweep(self) -> None:
+        """Expire finished jobs past their time (slot and bytes freed at once, a record
+        kept for 410s another TTL); mark jobs whose owner's lease lapsed as failed."""
+        now = self.clock()
+        for raw in self.redis.zrangebyscore(self._k("expiries"), "-inf", now):
+            job_id = raw.decode()
+            key = self._job(job_id)
+            if self._release_slot(job_id):
+                state = self.redis.hget(key, "state")
+                if state and state.decode() in ("done", "failed"):
+                    pipe = self.redis.pipeline()
+                    pipe.delete(key + ":result")
+                    pipe.hset(key, mapping={"state": "expired", "expires": now + self.ttl_s})
+                    pipe.hdel(key, "error", "media_type", "timings")
+                    pipe.pexpire(key, int(1000 * (self.ttl_s + 60)))
+                    pipe.execute()
+
+    def _release_slot(self, job_id: str) -> bool:
+        keys = [self._k("held"), self._job(job_id), self._k("bytes"), self._k("expiries")]
+        return bool(self._release(keys=keys, args=[job_id]))
+
+    def _lost(self, job: RedisJob) -> RedisJob:
+        """`job` failed if it is unfinished and its owner's lease lapsed (the process that
+        ran it died); the job as it stands."""
+        if job.finished or self.redis.exists(self._job(job.id) + ":lease"):
+            return job
+        instance = f"/v1/jobs/{job.id}"
+        detail = (
+            "the server process running this job stopped before it finished (the job was "
+            "lost with it); start the job again"
+        )
+        lost = Problem(503, detail, kind="replica-lost")
+        self._end(job.id, "failed", error=problem_body(lost, instance))
+        return self._read(job.id) or job
+
+    def _find(self, job_id: str, owner: str | None) -> RedisJob:
+        self._sweep()
+        job = self._read(job_id)
+        if job is not None and job.state == "expired" and self.clock() >= (job.expires or 0):
+            self.redis.delete(self._job(job_id))
+            job = None
+        if job is None or (owner is not None and job.owner != owner):
+            raise Problem(
+                404,
+                f"id: no job {job_id!r} (finished and fetched, expired, or never created)",
+                field="id",
+                kind="no-such-job",
+            )
+        return self._lost(job)
+
+    async def get(self, job_id: str, owner: str | None = None) -> RedisJob:
+        return await asyncio.to_thread(self._find, job_id, owner)
+
+    def __len__(self) -> int:
+        return int(self.redis.zcard(self._k("held")))
+
+    @property
+    def held_bytes(self) -> int:
+        return int(self.redis.get(self._k("bytes")) or 0)
+
+    def next_expiry_s(self) -> float | None:
+        first = self.redis.zrange(self._k("expiries"), 0, 0, withscores=True)
+        return max(0.0, first[0][1] - self.clock()) if first else None
+
+    # -- removing ------------------------------------------------------------------------
+    def _forget(self, job_id: str) -> None:
+        key = self._job(job_id)
+        self._release_slot(job_id)
+        pipe = self.redis.pipeline()
+        pipe.set(key + ":cancel", "1", px=self._keep_ms())
+        pipe.delete(key, key + ":result", key + ":lease")
+        pipe.execute()
+
+    async def remove(self, job: RedisJob) -> None:
+        await asyncio.to_thread(self._forget, job.id)
+
+    def _take(self, job_id: str) -> Outcome | None:
+        key = self._job(job_id)
+        pipe = self.redis.pipeline()
+        pipe.get(key + ":result")
+        pipe.hmget(key, "media_type", "timings")
+        pipe.delete(key + ":result")
+        body, (media_type, timings), deleted = pipe.execute()
+        if body is None or not deleted:
+            return None
+        self._forget(job_id)
+        return Outcome(body, media_type.decode(), json.loads(timings or b"{}"))
+
+    async def take_result(self, job: RedisJob) -> Outcome | None:
+        return await asyncio.to_thread(self._take, job.id)
+
+    async def cancel(self, job: RedisJob) -> RedisJob:
+        await asyncio.to_thread(self._forget, job.id)
+        if not job.finished:
+            job.state = "cancelled"
+        local = self._local.get(job.id)
+        if local is not None:
+            local.set()
+        return job
+
+    def cancel_all(self) -> None:
+        """Shutdown: this process's jobs stop; they are reported failed, not cancelled
+        (nobody asked), so that their clients know to start them again."""
+        for job_id, cancel in list(self._local.items()):
+            cancel.set()
+            detail = "the server process running this job shut down; start the job again"
+            body = problem_body(Problem(503, detail, kind="replica-lost"), f"/v1/jobs/{job_id}")
+            try:
+                self._end(job_id, "failed", error=body)
+            except Exception:  # Redis gone at shutdown: the lease lapses, readers fail it
+                log.warning("job %s: could not record its end at shutdown", job_id)
+
+    # -- running -------------------------------------------------------------------------
+    def _admit_job(self, job_id: str, kind: str, owner: str, total: int) -> int:
+        key = self._job(job_id)
+        self._sweep()
+        return int(
+            self._admit(
+                keys=[self._k("held"), self._k("bytes"), key, key + ":lease"],
+                args=[
+                    self.max_jobs,
+                    self.max_bytes,
+                    self.clock(),
+                    job_id,
+                    kind,
+                    owner,
+                    total,
+                    self._keep_ms(),
+                    int(1000 * self.lease_s),
+                ],
+            )
+        )
+
+    async def start(
+        self, kind: str, scheduler, work: Work, total: int = 1, owner: str = OPEN
+    ) -> RedisJob:
+        """A new job running `work` through this process's `scheduler`; 429 when the
+        shared store or the local queue is full."""
+        retry = {"Retry-After": str(scheduler.retry_after())}
+        if scheduler.admitted >= scheduler.queue_depth:
+            raise Problem(
+                429,
+                f"the evaluation queue is full ({scheduler.queue_depth} requests); retry later",
+                headers=retry,
+            )
+        job_id = secrets.token_urlsafe(12)
+        total = max(1, int(total))
+        full = await asyncio.to_thread(self._admit_job, job_id, kind, owner, total)
+        if full:
+            if full == 1:
+                detail = f"too many jobs held ({self.max_jobs}); fetch or delete finished ones"
+            else:
+                detail = (
+                    f"job results hold {self.held_bytes} bytes (limit {self.max_bytes}); "
+                    "fetch or delete finished ones"
+                )
+            wait = await asyncio.to_thread(self.next_expiry_s)
+            if wait is not None:
+                retry = {"Retry-After": str(max(1, math.ceil(wait)))}
+            raise Problem(429, detail, headers=retry)
+        cancel = threading.Event()
+        self._local[job_id] = cancel
+        asyncio.create_task(self._run(job_id, scheduler, work, cancel))
+        return RedisJob(job_id, kind, owner, self.clock(), "queued", 0, total, *[None] * 4)
+
+    def _set(self, job_id: str, **fields) -> None:
+        args = [x for k, v in fields.items() for x in (k, v)]
+        self._update(keys=[self._job(job_id)], args=args)
+
+    def _end(self, job_id: str, state: str, outcome: Outcome | None = None, error=None) -> None:
+        key = self._job(job_id)
+        body = outcome.body if outcome else b""
+        self._finish(
+            keys=[key, key + ":result", self._k("bytes"), self._k("expiries"), key + ":lease"],
+            args=[
+                state,
+                self.clock() + self.ttl_s,
+                "",
+                outcome.media_type if outcome else "",
+                json.dumps(outcome.timings) if outcome else "",
+                json.dumps(error) if error else "",
+                len(body),
+                body,
+                job_id,
+                self._keep_ms(),
+            ],
+        )
+
+    def _beat(self, job_id: str, cancel: threading.Event) -> None:
+        """Renew the lease; a cancel flag set through any process stops the work."""
+        key = self._job(job_id)
+        pipe = self.redis.pipeline()
+        pipe.set(key + ":lease", "1", px=int(1000 * self.lease_s))
+        pipe.exists(key + ":cancel")
+        _, cancelled = pipe.execute()
+        if cancelled:
+            cancel.set()
+
+    async def _watch(self, job_id: str, cancel: threading.Event) -> None:
+        while True:
+            try:
+                await asyncio.to_thread(self._beat, job_id, cancel)
+            except Exception:  # Redis unreachable for a moment: the next beat tries again
+                log.warning("job %s: lease renewal failed", job_id, exc_info=True)
+            await asyncio.sleep(min(0.25, self.lease_s / 4))
+
+    async def _run(self, job_id: str, scheduler, work: Work, job_cancel: threading.Event) -> None:
+        def call(cancel: threading.Event) -> Outcome:  # the scheduler's (time limit)
+            last = [0.0]
+
+            def should_stop() -> bool:
+                return cancel.is_set() or job_cancel.is_set()
+
+            def progress(done: int, total: int) -> None:
+                if should_stop():
+                    raise Cancelled()
+                now = time.monotonic()
+                if now - last[0] >= self.poll_s or done >= total:  # bounded Redis writes
+                    last[0] = now
+                    self._set(job_id, done=done, total=total)
+
+            if should_stop():
+                raise Cancelled()
+            self._set(job_id, state="running")
+            return work(should_stop, progress)
+
+        instance = f"/v1/jobs/{job_id}"
+        watcher = asyncio.create_task(self._watch(job_id, job_cancel))
+        start = time.perf_counter()
+        try:
+            try:
+                outcome = await scheduler.submit(call, timeout_s=self.timeout_s)
+                outcome.timings["request"] = time.perf_counter() - start
+            except Problem as exc:
+                error = problem_body(exc, instance)
+            except ValueError as exc:
+                error = problem_body(value_error_problem(exc), instance)
+            except Exception:
+                log.exception("job %s failed", job_id)
+                error = problem_body(Problem(500, "internal error", kind="internal"), instance)
+            else:
+                error = None
+            if not job_cancel.is_set():
+                if error is None:
+                    await asyncio.to_thread(self._end, job_id, "done", outcome)
+                else:
+                    await asyncio.to_thread(self._end, job_id, "failed", None, error)
+        finally:
+            watcher.cancel()
+            self._local.pop(job_id, None)
+
+    # -- events --------------------------------------------------------------------------
+    async def events(self, job: RedisJob, keepalive_s: float = 15.0):
+        """`progress` events on each change read from Redis (polled every `poll_s`), then
+        one `done`; a job removed meanwhile (cancelled, fetched) ends as it was last seen,
+        cancelled if it had not finished."""
+        last, quiet = None, time.monotonic()
+        while True:
+            now = await asyncio.to_thread(self._read_live, job.id)
+            if now is None:
+                if not job.finished:
+                    job.state = "cancelled"
+                yield sse("done", job.status())
+                return
+            job = now
+            if job.finished:
+                yield sse("done", job.status())
+                return
+            seen = (job.state, job.done, job.total)
+            if seen != last:
+                last, quiet = seen, time.monotonic()
+                yield sse("progress", job.status())
+            elif time.monotonic() - quiet >= keepalive_s:
+                quiet = time.monotonic()
+                yield b": keep-alive\n\n"
+            await asyncio.sleep(self.poll_s)
+
+    def _read_live(self, job_id: str) -> RedisJob | None:
+        self._sweep()
+        job = self._read(job_id)
+        return self._lost(job) if job is not None else None

@@ -1,0 +1,192 @@
+"""The Redis job store's limits with a clock the test moves: slots, bytes, TTL and the
+expired record, the time limit, a lost owner's lease, cancellation through another store
+instance (another process's view of the same Redis)."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+
+import pytest
+
+from service.evaluate import Cancelled
+from service.job_store import RedisJobStore
+from service.jobs import Outcome
+from service.problems import Problem
+from service.scheduler import Scheduler
+
+
+def store(redis_server, prefix, **kw) -> RedisJobStore:
+    args = {"max_jobs": 2, "ttl_s": 60.0, "timeout_s": 30.0, "max_bytes": 1000, **kw}
+    s = RedisJobStore(redis_server.url, prefix=prefix, poll_s=0.02, **args)
+    s.redis.delete(*s.redis.keys(prefix + ":*") or ["none"])
+    return s
+
+
+async def scheduler() -> Scheduler:
+    sch = Scheduler(queue_depth=8, workers=2, timeout_s=30.0, startup_timeout_s=30.0)
+    await sch.run_startup(lambda: None)
+    return sch
+
+
+def result_of(size: int):
+    def work(should_stop, progress) -> Outcome:
+        progress(1, 1)
+        return Outcome(b"x" * size, "image/png", {"ray_cast": 0.5})
+
+    return work
+
+
+async def finished(s: RedisJobStore, job_id: str) -> dict:
+    for _ in range(500):
+        job = await s.get(job_id)
+        if job.finished:
+            return job.status()
+        await asyncio.sleep(0.02)
+    raise AssertionError(f"job {job_id} did not finish")
+
+
+def test_slots_bytes_ttl_and_the_expired_record(redis_server):
+    async def main():
+        now = [1000.0]
+        a = store(redis_server, "t1", max_jobs=3, clock=lambda: now[0])
+        b = store(redis_server, "t1", max_jobs=3, clock=lambda: now[0])  # another process
+        sch = await scheduler()
+        j1 = await a.start("render", sch, result_of(200), owner="k1")
+        j2 = await b.start("render", sch, result_of(600), owner="k1")
+        st1 = await finished(b, j1.id)
+        await finished(a, j2.id)
+        now[0] += 10.0
+        j3 = await a.start("render", sch, result_of(600), owner="k1")
+        with pytest.raises(Problem) as full:
+            await b.start("render", sch, result_of(1))
+        assert full.value.status == 429 and "too many jobs held (3)" in full.value.detail
+        assert st1["state"] == "done" and st1["expires"] == pytest.approx(1060.0)
+        assert st1["media_type"] == "image/png" and st1["timings"]["ray_cast"] == 0.5
+        assert st1["progress"] == {"done": 1, "total": 1}
+        await finished(a, j3.id)
+        assert b.held_bytes == 1400 and len(b) == 3
+        with pytest.raises(Problem) as other:
+            await b.get(j1.id, owner="k2")
+        assert other.value.status == 404
+        # fetched through b: the slot is free, the bytes held (1200 of 1000) still refuse
+        out = await b.take_result(await b.get(j1.id, owner="k1"))
+        assert out.body == b"x" * 200 and await b.take_result(j1) is None
+        with pytest.raises(Problem) as heavy:
+            await a.start("render", sch, result_of(1))
+        assert heavy.value.status == 429 and "1200 bytes (limit 1000)" in heavy.value.detail
+        assert heavy.value.headers["Retry-After"] == "50"  # j2 expires at 1060, now 1010
+        await a.remove(j3)
+        j4 = await a.start("render", sch, result_of(100))
+        await finished(b, j4.id)
+        assert a.held_bytes == 700 and len(a) == 2
+        now[0] += 51.0  # past j2's expiry, before j4's
+        expired = await b.get(j2.id)
+        assert expired.state == "expired" and expired.status()["result"] is None
+        assert a.held_bytes == 100 and len(a) == 1
+        now[0] += 61.0  # the expired record lives one more TTL
+        with pytest.raises(Problem) as gone:
+            await b.get(j2.id)
+        assert gone.value.status == 404
+        sch.shutdown()
+
+    asyncio.run(main())
+
+
+def test_time_limit_and_failures_are_shared(redis_server):
+    async def main():
+        a = store(redis_server, "t2", timeout_s=0.2)
+        b = store(redis_server, "t2")
+        sch = await scheduler()
+        gate = threading.Event()
+
+        def slow(should_stop, progress):
+            gate.wait(5)
+            raise Cancelled()
+
+        def bad(should_stop, progress):
+            raise ValueError("frequency: must be positive")
+
+        slow_job = await a.start("render", sch, slow)
+        bad_job = await a.start("bake", sch, bad)
+        st = await finished(b, slow_job.id)
+        assert st["state"] == "failed" and st["error"]["status"] == 503
+        assert "time limit" in st["error"]["detail"]
+        st = await finished(b, bad_job.id)
+        assert st["state"] == "failed" and st["error"]["status"] == 422
+        assert st["error"]["errors"][0]["field"] == "noise.frequency"
+        gate.set()
+        sch.shutdown()
+
+    asyncio.run(main())
+
+
+def test_cancel_through_another_process_stops_the_work(redis_server):
+    async def main():
+        a = store(redis_server, "t3")
+        b = store(redis_server, "t3")
+        sch = await scheduler()
+        tiles, stopped = [], threading.Event()
+
+        def long(should_stop, progress):
+            try:
+                for i in range(1000):
+                    progress(i, 1000)
+                    tiles.append(i)
+                    threading.Event().wait(0.01)
+            except Cancelled:
+                stopped.set()
+                raise
+            return Outcome(b"done", "image/png", {})
+
+        job = await a.start("render", sch, long)
+        while len(tiles) < 5:
+            await asyncio.sleep(0.01)
+        running = await b.get(job.id)
+        assert running.state == "running" and running.done >= 1
+        cancelled = await b.cancel(running)
+        assert cancelled.status()["state"] == "cancelled"
+        for _ in range(200):
+            if stopped.is_set():
+                break
+            await asyncio.sleep(0.02)
+        assert stopped.is_set() and len(tiles) < 1000
+        with pytest.raises(Problem):
+            await a.get(job.id)
+        await asyncio.sleep(0.1)  # the owner's end of the job must not bring it back
+        assert len(a) == 0 and not a.redis.exists(a._job(job.id))
+        sch.shutdown()
+
+    asyncio.run(main())
+
+
+def test_a_job_whose_owner_died_is_reported_failed(redis_server):
+    async def main():
+        a = store(redis_server, "t4", lease_s=0.3)
+        b = store(redis_server, "t4", lease_s=0.3)
+        sch = await scheduler()
+        gate = threading.Event()
+
+        def stuck(should_stop, progress):
+            gate.wait(10)
+            return Outcome(b"late", "image/png", {})
+
+        job = await a.start("render", sch, stuck)
+        await asyncio.sleep(0.1)
+        # the owner stops renewing its lease (its process died): simulated by ending the
+        # renewal task, which a dead process no longer runs
+        for task in asyncio.all_tasks():
+            if "_watch" in repr(task.get_coro()):
+                task.cancel()
+        await asyncio.sleep(0.5)
+        lost = await b.get(job.id)
+        assert lost.state == "failed" and lost.error["status"] == 503
+        assert (
+            "replica-lost" in lost.error["type"] and "start the job again" in lost.error["detail"]
+        )
+        gate.set()
+        await asyncio.sleep(0.2)  # the late result does not overwrite the failure
+        assert (await b.get(job.id)).state == "failed"
+        sch.shutdown()
+
+    asyncio.run(main())
