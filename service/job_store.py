@@ -17,7 +17,7 @@ or running belonged to a process that died: the first reader marks it failed (50
 
 Redis keys, under the prefix (`gabortex` by default):
   {p}:job:{id}         hash: kind owner created state done total expires media_type
-                       timings error size
+                       timings error size worker (host:pid of the process running it)
   {p}:job:{id}:result  the result's bytes
   {p}:job:{id}:lease   the owner's lease (expires `lease_s` after its last renewal)
   {p}:job:{id}:cancel  set by a DELETE; the owner stops at its next tile
@@ -32,7 +32,9 @@ import asyncio
 import json
 import logging
 import math
+import os
 import secrets
+import socket
 import threading
 import time
 from collections.abc import AsyncIterator
@@ -57,7 +59,8 @@ class Jobs(Protocol):
     async def start(self, kind: str, scheduler, work: Work, total: int = 1, owner: str = OPEN):
         """A new job; 429 when the store or the scheduler is full."""
 
-    async def get(self, job_id: str, owner: str | None = None): ...
+    async def get(self, job_id: str, owner: str | None = None, fetched: bool = False):
+        """The job; `fetched`: also one whose result was just handed out (Redis)."""
 
     async def remove(self, job) -> None: ...
 
@@ -125,7 +128,7 @@ if redis.call('ZCARD', KEYS[1]) >= tonumber(ARGV[1]) then return 1 end
 if tonumber(redis.call('GET', KEYS[2]) or '0') >= tonumber(ARGV[2]) then return 2 end
 redis.call('ZADD', KEYS[1], ARGV[3], ARGV[4])
 redis.call('HSET', KEYS[3], 'kind', ARGV[5], 'owner', ARGV[6], 'created', ARGV[3],
-  'state', 'queued', 'done', '0', 'total', ARGV[7], 'size', '0')
+  'state', 'queued', 'done', '0', 'total', ARGV[7], 'size', '0', 'worker', ARGV[10])
 redis.call('PEXPIRE', KEYS[3], ARGV[8])
 redis.call('SET', KEYS[4], '1', 'PX', ARGV[9])
 return 0
@@ -135,7 +138,7 @@ return 0
 _UPDATE = """
 local state = redis.call('HGET', KEYS[1], 'state')
 if not state or state == 'done' or state == 'failed' or state == 'cancelled'
-  or state == 'expired' then return 0 end
+  or state == 'expired' or state == 'fetched' then return 0 end
 redis.call('HSET', KEYS[1], unpack(ARGV))
 return 1
 """
@@ -144,7 +147,7 @@ return 1
 _FINISH = """
 local state = redis.call('HGET', KEYS[1], 'state')
 if not state or state == 'done' or state == 'failed' or state == 'cancelled'
-  or state == 'expired' then return 0 end
+  or state == 'expired' or state == 'fetched' then return 0 end
 if ARGV[1] == 'done' then
   redis.call('HSET', KEYS[1], 'done', redis.call('HGET', KEYS[1], 'total'))
 end
@@ -159,6 +162,27 @@ redis.call('PEXPIRE', KEYS[1], ARGV[10])
 redis.call('PEXPIRE', KEYS[2], ARGV[10])
 redis.call('DEL', KEYS[5])
 return 1
+"""
+
+# a done job's result handed out: the job leaves its slot at once (reads of it answer 404),
+# yet the same result can be fetched again for `grace` ms, should the answer be cut short
+# (a replica that died while sending it)
+_FETCH = """
+local state = redis.call('HGET', KEYS[1], 'state')
+if state ~= 'done' and state ~= 'fetched' then return nil end
+local body = redis.call('GET', KEYS[2])
+if not body then return nil end
+if state == 'done' then
+  if redis.call('ZREM', KEYS[3], ARGV[1]) == 1 then
+    local size = tonumber(redis.call('HGET', KEYS[1], 'size') or '0')
+    if size > 0 then redis.call('DECRBY', KEYS[4], size) end
+  end
+  redis.call('ZREM', KEYS[5], ARGV[1])
+  redis.call('HSET', KEYS[1], 'state', 'fetched')
+  redis.call('PEXPIRE', KEYS[1], ARGV[2])
+  redis.call('PEXPIRE', KEYS[2], ARGV[2])
+end
+return {body, redis.call('HGET', KEYS[1], 'media_type'), redis.call('HGET', KEYS[1], 'timings')}
 """
 
 # a job leaves its slot (fetched, cancelled, expired): only the first caller frees it
@@ -190,6 +214,7 @@ class RedisJobStore:
         clock=time.time,
         lease_s: float = 10.0,
         poll_s: float = 0.1,
+        refetch_s: float = 60.0,
     ):
         import redis  # the optional dependency, imported only where Redis is asked for
 
@@ -202,11 +227,14 @@ class RedisJobStore:
         self.clock = clock
         self.lease_s = lease_s
         self.poll_s = poll_s
+        self.refetch_s = refetch_s
         self._admit = self.redis.register_script(_ADMIT)
         self._update = self.redis.register_script(_UPDATE)
         self._finish = self.redis.register_script(_FINISH)
         self._release = self.redis.register_script(_RELEASE)
+        self._fetch = self.redis.register_script(_FETCH)
         self._local: dict[str, threading.Event] = {}  # this process's jobs: cancel events
+        self.worker = f"{socket.gethostname()}:{os.getpid()}"  # who runs a job (operators)
 
     # -- keys ----------------------------------------------------------------------------
     def _k(self, *parts: str) -> str:
@@ -274,11 +302,16 @@ class RedisJobStore:
         self._end(job.id, "failed", error=problem_body(lost, instance))
         return self._read(job.id) or job
 
-    def _find(self, job_id: str, owner: str | None) -> RedisJob:
+    def _find(self, job_id: str, owner: str | None, fetched: bool = False) -> RedisJob:
         self._sweep()
         job = self._read(job_id)
         if job is not None and job.state == "expired" and self.clock() >= (job.expires or 0):
             self.redis.delete(self._job(job_id))
+            job = None
+        if job is not None and job.state == "fetched":
+            if fetched:  # the same result asked for again: see take_result
+                job.state = "done"
+                return job
             job = None
         if job is None or (owner is not None and job.owner != owner):
             raise Problem(
@@ -289,8 +322,10 @@ class RedisJobStore:
             )
         return self._lost(job)
 
-    async def get(self, job_id: str, owner: str | None = None) -> RedisJob:
-        return await asyncio.to_thread(self._find, job_id, owner)
+    async def get(self, job_id: str, owner: str | None = None, fetched: bool = False) -> RedisJob:
+        """The job; 404 when unknown, another key's, or fetched (`fetched=True`: a fetched
+        job's result may be asked for again, see `take_result`)."""
+        return await asyncio.to_thread(self._find, job_id, owner, fetched)
 
     def __len__(self) -> int:
         return int(self.redis.zcard(self._k("held")))
@@ -317,17 +352,17 @@ class RedisJobStore:
 
     def _take(self, job_id: str) -> Outcome | None:
         key = self._job(job_id)
-        pipe = self.redis.pipeline()
-        pipe.get(key + ":result")
-        pipe.hmget(key, "media_type", "timings")
-        pipe.delete(key + ":result")
-        body, (media_type, timings), deleted = pipe.execute()
-        if body is None or not deleted:
+        keys = [key, key + ":result", self._k("held"), self._k("bytes"), self._k("expiries")]
+        got = self._fetch(keys=keys, args=[job_id, int(1000 * self.refetch_s)])
+        if got is None:
             return None
-        self._forget(job_id)
+        body, media_type, timings = got
         return Outcome(body, media_type.decode(), json.loads(timings or b"{}"))
 
     async def take_result(self, job: RedisJob) -> Outcome | None:
+        """The done job's outcome, the job removed (its slot freed, its id 404); the same
+        request may fetch the result again for `refetch_s` (an answer cut short by a
+        replica that died is repeated, not lost)."""
         return await asyncio.to_thread(self._take, job.id)
 
     async def cancel(self, job: RedisJob) -> RedisJob:
@@ -368,6 +403,7 @@ class RedisJobStore:
                     total,
                     self._keep_ms(),
                     int(1000 * self.lease_s),
+                    self.worker,
                 ],
             )
         )

@@ -171,7 +171,7 @@ class JobStore:
         times = [j.expires for j in self._jobs.values() if j.finished and j.expires is not None]
         return max(0.0, min(times) - self.clock()) if times else None
 
-    async def get(self, job_id: str, owner: str | None = None) -> Job:
+    async def get(self, job_id: str, owner: str | None = None, fetched: bool = False) -> Job:
         return self.find(job_id, owner)
 
     def find(self, job_id: str, owner: str | None = None) -> Job:

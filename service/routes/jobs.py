@@ -54,7 +54,7 @@ async def get_job(request: Request, job_id: str) -> JSONResponse:
 async def get_job_result(request: Request, job_id: str) -> Response:
     """The finished job's result (removing the job); a failed job answers its own error."""
     jobs = state(request).jobs
-    job = await jobs.get(job_id, principal_of(request))
+    job = await jobs.get(job_id, principal_of(request), fetched=True)
     if job.state == "expired":
         raise Problem(410, f"id: the result of job {job_id} expired", field="id", kind="expired")
     if job.state == "failed":

@@ -71,7 +71,11 @@ def test_slots_bytes_ttl_and_the_expired_record(redis_server):
         assert other.value.status == 404
         # fetched through b: the slot is free, the bytes held (1200 of 1000) still refuse
         out = await b.take_result(await b.get(j1.id, owner="k1"))
-        assert out.body == b"x" * 200 and await b.take_result(j1) is None
+        assert out.body == b"x" * 200
+        with pytest.raises(Problem):  # fetched: gone, except that the fetch may be repeated
+            await a.get(j1.id)
+        again = await a.take_result(await a.get(j1.id, owner="k1", fetched=True))
+        assert again.body == out.body
         with pytest.raises(Problem) as heavy:
             await a.start("render", sch, result_of(1))
         assert heavy.value.status == 429 and "1200 bytes (limit 1000)" in heavy.value.detail

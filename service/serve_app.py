@@ -1,0 +1,172 @@
+"""The service as a Ray Serve application: the same FastAPI app on many replicas.
+
+    serve run deploy/ray/serve.yaml          # or: gabortex-serve [--config ...]
+
+Each replica builds the app of `service.main.create_app` from its own `GABORTEX_*`
+settings (`@serve.ingress` with a builder, so nothing is pickled but this module's
+names) and loads its kernels before it reports itself started, so Ray sends it no request
+while it compiles. A replica takes one GPU (`num_gpus=1`) where the cluster has GPUs and
+one CPU otherwise; the replica counts (autoscaling: min/max replicas, target ongoing
+requests) come from the config file. Jobs must live in Redis (`GABORTEX_JOB_STORE`) when
+there is more than one replica: any replica then answers for any job, and a job whose
+replica died is reported failed by the next one asked (`service.job_store`).
+
+Ray's HTTP proxy answers 500 when a replica dies under a request; the service itself
+never does, so `retryable_failures` (installed in the proxy by
+`RAY_SERVE_HTTP_PROXY_CALLBACK_IMPORT_PATH=service.serve_app.proxy_middlewares`, which
+`gabortex-serve` sets) turns such answers into a 503 problem with Retry-After, which
+clients retry: every request here is a pure function of its body.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import pathlib
+import sys
+
+from ray import serve
+
+log = logging.getLogger("service")
+
+CONFIG = pathlib.Path(__file__).resolve().parents[1] / "deploy" / "ray" / "serve.yaml"
+PROXY_CALLBACK = "service.serve_app.proxy_middlewares"
+
+
+def build_replica_app():
+    """The FastAPI app of one replica, its kernels loaded (called in the replica)."""
+    from .config import Settings
+    from .main import create_app, warm_up
+    from .scheduler import choose_device
+
+    settings = Settings()
+    if settings.job_store == "memory":
+        log.warning(
+            "GABORTEX_JOB_STORE=memory: jobs stay on the replica that started them; "
+            "set a Redis URL so that every replica answers for every job"
+        )
+    warm_up(choose_device(settings.device))  # no request reaches a replica still compiling
+    return create_app(settings)
+
+
+@serve.deployment(
+    name="gabortex",
+    max_ongoing_requests=16,  # the scheduler's queue depth (GABORTEX_QUEUE_DEPTH) answers 429
+    health_check_period_s=2,
+    health_check_timeout_s=10,
+    graceful_shutdown_timeout_s=20,
+)
+@serve.ingress(build_replica_app)
+class Gabortex:
+    """One replica: the app (its routes answered as by `gabortex-server`)."""
+
+    def check_health(self) -> None:
+        """Ray's health check: a replica whose kernels failed to load is replaced."""
+        failed = getattr(self.app.state.scheduler, "failed", None)
+        if failed:
+            raise RuntimeError(f"kernels failed to load: {failed}")
+
+
+def replica_options() -> dict:
+    """One GPU per replica where the cluster has GPUs, else one CPU (`GABORTEX_RAY_NUM_CPUS`
+    overrides: fractions share a small machine's cores)."""
+    import ray
+
+    if ray.cluster_resources().get("GPU", 0) >= 1:
+        return {"num_gpus": 1, "num_cpus": 1}
+    return {"num_cpus": float(os.environ.get("GABORTEX_RAY_NUM_CPUS", "1"))}
+
+
+def build(args: dict | None = None):
+    """The application `serve run` deploys (`service.serve_app:build`). `args` may hold
+    `num_replicas` (a fixed count instead of the config's autoscaling)."""
+    args = args or {}
+    options: dict = {"ray_actor_options": replica_options()}
+    if "num_replicas" in args:
+        options["num_replicas"] = int(args["num_replicas"])
+    return Gabortex.options(**options).bind()
+
+
+# -- the proxy's side ------------------------------------------------------------------------
+class retryable_failures:  # noqa: N801 (an ASGI middleware class, named as Starlette's are)
+    """ASGI middleware for Ray's HTTP proxy: where Ray gives no answer of its own (a
+    replica died under the request: the proxy returns without a response, which uvicorn
+    would answer 500) or answers 500, the client gets 503 problem+json with
+    `Retry-After: 1`; the service itself never answers 500."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        started, replaced = False, False
+
+        async def lost():
+            body = _lost_body(scope.get("path", ""))
+            headers = [
+                (b"content-type", b"application/problem+json"),
+                (b"retry-after", b"1"),
+                (b"content-length", str(len(body)).encode()),
+            ]
+            await send({"type": "http.response.start", "status": 503, "headers": headers})
+            await send({"type": "http.response.body", "body": body})
+
+        async def relay(message):
+            nonlocal started, replaced
+            if message["type"] == "http.response.start":
+                started = True
+                if message["status"] == 500:
+                    replaced = True
+                    await lost()
+                    return
+            if not replaced:  # Ray's own 500 body is dropped
+                await send(message)
+
+        try:
+            await self.app(scope, receive, relay)
+        except Exception:
+            if started:
+                raise
+            log.warning("proxy: request to %s failed in Ray; answered 503", scope.get("path"))
+            await lost()
+            return
+        if not started:
+            await lost()
+
+
+def _lost_body(path: str) -> bytes:
+    from .problems import PROBLEM_BASE
+
+    return json.dumps(
+        {
+            "type": PROBLEM_BASE + "replica-lost",
+            "title": "Service Unavailable",
+            "status": 503,
+            "detail": "the replica serving this request stopped; retry",
+            "instance": path,
+        }
+    ).encode()
+
+
+def proxy_middlewares():
+    """What `RAY_SERVE_HTTP_PROXY_CALLBACK_IMPORT_PATH` names: the proxy's middleware."""
+    from starlette.middleware import Middleware
+
+    return [Middleware(retryable_failures)]
+
+
+def main(argv: list[str] | None = None) -> None:
+    """`gabortex-serve`: `serve run` of the config file with the proxy's middleware."""
+    parser = argparse.ArgumentParser(prog="gabortex-serve", description=__doc__.split("\n")[0])
+    parser.add_argument("--config", default=str(CONFIG), help="Serve config file (YAML)")
+    args, rest = parser.parse_known_args(argv)
+    os.environ.setdefault("RAY_SERVE_HTTP_PROXY_CALLBACK_IMPORT_PATH", PROXY_CALLBACK)
+    serve_cli = pathlib.Path(sys.executable).with_name("serve")
+    os.execv(serve_cli, [str(serve_cli), "run", args.config, *rest])
+
+
+if __name__ == "__main__":
+    main()
