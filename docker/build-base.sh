@@ -3,6 +3,7 @@
 #
 #   gabortex-base:bookworm   minimal bookworm (debootstrap --variant=minbase) + python3, venv
 #   gabortex-nginx:bookworm  the same + nginx-light (the load balancer of the `lb` profile)
+#   gabortex-redis:bookworm  the same + redis-server (the shared job store of the `lb` profile)
 #
 # Both are `docker import`ed from a tarred root file system, so nothing is pulled. An image
 # that already exists is kept (FORCE=1 rebuilds). Needs root and debootstrap.
@@ -12,12 +13,13 @@ MIRROR=${DEBIAN_MIRROR:-http://deb.debian.org/debian}
 SUITE=${DEBIAN_SUITE:-bookworm}
 BASE_TAG=${BASE_TAG:-gabortex-base:$SUITE}
 NGINX_TAG=${NGINX_TAG:-gabortex-nginx:$SUITE}
+REDIS_TAG=${REDIS_TAG:-gabortex-redis:$SUITE}
 WORK=${BASE_WORKDIR:-/var/tmp/gabortex-rootfs}
 
 have_image() { [[ -z "${FORCE:-}" ]] && docker image inspect "$1" >/dev/null 2>&1; }
 
-if have_image "$BASE_TAG" && have_image "$NGINX_TAG"; then
-    echo "build-base: $BASE_TAG and $NGINX_TAG exist (FORCE=1 rebuilds)"
+if have_image "$BASE_TAG" && have_image "$NGINX_TAG" && have_image "$REDIS_TAG"; then
+    echo "build-base: $BASE_TAG, $NGINX_TAG and $REDIS_TAG exist (FORCE=1 rebuilds)"
     exit 0
 fi
 if [[ $EUID -ne 0 ]]; then
@@ -84,6 +86,7 @@ APT::Install-Suggests "false";
 Binary::apt::APT::Keep-Downloaded-Packages "false";
 CFG
 cp -a "$WORK/base" "$WORK/nginx"
+cp -a "$WORK/base" "$WORK/redis"
 slim "$WORK/base"
 import_rootfs "$WORK/base" "$BASE_TAG"
 
@@ -93,6 +96,10 @@ slim "$WORK/nginx"
 ln -sf /dev/stdout "$WORK/nginx/var/log/nginx/access.log"
 ln -sf /dev/stderr "$WORK/nginx/var/log/nginx/error.log"
 import_rootfs "$WORK/nginx" "$NGINX_TAG"
+
+chroot_apt "$WORK/redis" apt-get install -y -q redis-server
+slim "$WORK/redis"
+import_rootfs "$WORK/redis" "$REDIS_TAG"
 
 rm -rf "$WORK"
 echo "build-base: done in $(( $(date +%s) - t0 )) s"

@@ -5,8 +5,9 @@
 #
 # starts `gabortex`, waits for its healthcheck (/readyz), runs the integration suite against
 # http://gabortex:8000 and exits with the suite's status. Profile `lb`: two replicas behind
-# nginx and the suite plus a request loop against the balancer, while the driver script
-# stops and starts one replica (see test-in-containers.sh):
+# nginx, their jobs in one Redis (any replica answers for any job: no affinity), and the
+# suite plus a request loop against the balancer, while the driver script stops and starts
+# one replica (see test-in-containers.sh):
 #
 #   docker-compose -f docker/compose.yaml --profile lb up -d lb
 #   docker-compose -f docker/compose.yaml --profile lb run --rm integration-lb
@@ -51,9 +52,30 @@ services:
   # fixed addresses: nginx resolves its upstreams once, and a restarted replica must come
   # back where nginx looks for it. The subnet (GABORTEX_LB_PREFIX.0/24) lies outside
   # Docker's default pools (172.17-31.x, 192.168.x), which compose's default networks use.
+  redis:
+    image: ${GABORTEX_REDIS_IMAGE:-gabortex-redis:bookworm}
+    profiles: ["lb"]
+    command: ["redis-server", "--bind", "0.0.0.0", "--protected-mode", "no", "--save", "",
+              "--appendonly", "no"]
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 2s
+      timeout: 3s
+      retries: 10
+    networks:
+      lbnet:
+        ipv4_address: ${GABORTEX_LB_PREFIX:-10.213.47}.13
+
   gabortex-a:
     <<: *gabortex
     profiles: ["lb"]
+    environment: &gabortex-lb-env
+      <<: *gabortex-env
+      GABORTEX_JOB_STORE: redis://${GABORTEX_LB_PREFIX:-10.213.47}.13:6379/0
+      GABORTEX_JOB_LEASE_S: "5"
+    depends_on:
+      redis:
+        condition: service_healthy
     networks:
       lbnet:
         ipv4_address: ${GABORTEX_LB_PREFIX:-10.213.47}.11
@@ -61,6 +83,10 @@ services:
   gabortex-b:
     <<: *gabortex
     profiles: ["lb"]
+    environment: *gabortex-lb-env
+    depends_on:
+      redis:
+        condition: service_healthy
     networks:
       lbnet:
         ipv4_address: ${GABORTEX_LB_PREFIX:-10.213.47}.12
@@ -94,6 +120,7 @@ services:
     environment:
       GABORTEX_URL: http://lb:8000
       GABORTEX_BEHIND_LB: "1"
+      GABORTEX_SHARED_JOBS: "1"
       GABORTEX_REPLICAS: http://gabortex-a:8000 http://gabortex-b:8000
     command: ["python", "tests/integration/lb_check.py"]
     networks:

@@ -236,6 +236,22 @@ class RedisJobStore:
         self._local: dict[str, threading.Event] = {}  # this process's jobs: cancel events
         self.worker = f"{socket.gethostname()}:{os.getpid()}"  # who runs a job (operators)
 
+    async def _call(self, fn, *args):
+        """`fn(*args)` in a worker thread; Redis unreachable answers 503 + Retry-After (a
+        client retries), never a 500."""
+        import redis
+
+        try:
+            return await asyncio.to_thread(fn, *args)
+        except redis.RedisError as exc:
+            log.warning("job store: %s", exc)
+            raise Problem(
+                503,
+                "the job store is unreachable; retry later",
+                kind="job-store-unavailable",
+                headers={"Retry-After": "1"},
+            ) from exc
+
     # -- keys ----------------------------------------------------------------------------
     def _k(self, *parts: str) -> str:
         return ":".join((self.prefix, *parts))
@@ -325,7 +341,7 @@ class RedisJobStore:
     async def get(self, job_id: str, owner: str | None = None, fetched: bool = False) -> RedisJob:
         """The job; 404 when unknown, another key's, or fetched (`fetched=True`: a fetched
         job's result may be asked for again, see `take_result`)."""
-        return await asyncio.to_thread(self._find, job_id, owner, fetched)
+        return await self._call(self._find, job_id, owner, fetched)
 
     def __len__(self) -> int:
         return int(self.redis.zcard(self._k("held")))
@@ -348,7 +364,7 @@ class RedisJobStore:
         pipe.execute()
 
     async def remove(self, job: RedisJob) -> None:
-        await asyncio.to_thread(self._forget, job.id)
+        await self._call(self._forget, job.id)
 
     def _take(self, job_id: str) -> Outcome | None:
         key = self._job(job_id)
@@ -363,10 +379,10 @@ class RedisJobStore:
         """The done job's outcome, the job removed (its slot freed, its id 404); the same
         request may fetch the result again for `refetch_s` (an answer cut short by a
         replica that died is repeated, not lost)."""
-        return await asyncio.to_thread(self._take, job.id)
+        return await self._call(self._take, job.id)
 
     async def cancel(self, job: RedisJob) -> RedisJob:
-        await asyncio.to_thread(self._forget, job.id)
+        await self._call(self._forget, job.id)
         if not job.finished:
             job.state = "cancelled"
         local = self._local.get(job.id)
@@ -422,7 +438,7 @@ class RedisJobStore:
             )
         job_id = secrets.token_urlsafe(12)
         total = max(1, int(total))
-        full = await asyncio.to_thread(self._admit_job, job_id, kind, owner, total)
+        full = await self._call(self._admit_job, job_id, kind, owner, total)
         if full:
             if full == 1:
                 detail = f"too many jobs held ({self.max_jobs}); fetch or delete finished ones"
@@ -431,7 +447,7 @@ class RedisJobStore:
                     f"job results hold {self.held_bytes} bytes (limit {self.max_bytes}); "
                     "fetch or delete finished ones"
                 )
-            wait = await asyncio.to_thread(self.next_expiry_s)
+            wait = await self._call(self.next_expiry_s)
             if wait is not None:
                 retry = {"Retry-After": str(max(1, math.ceil(wait)))}
             raise Problem(429, detail, headers=retry)
@@ -533,7 +549,7 @@ class RedisJobStore:
         cancelled if it had not finished."""
         last, quiet = None, time.monotonic()
         while True:
-            now = await asyncio.to_thread(self._read_live, job.id)
+            now = await self._call(self._read_live, job.id)
             if now is None:
                 if not job.finished:
                     job.state = "cancelled"

@@ -10,7 +10,11 @@ one that gets restarted). The check:
    by --timeout; meanwhile the pytest suite runs against the balancer again and again
    until the replica is back (so that runs overlap its stop and its start), then once more;
 3. every answer in the loop is 200 with the reference bytes, or a retryable 503 with a
-   problem+json body; any other status or a failed connection fails the check;
+   problem+json body; any other status or a failed connection fails the check; the loop
+   also runs renders as jobs (GABORTEX_SHARED_JOBS=1: the replicas share a Redis job
+   store), followed through the balancer to their result: each ends done with the
+   reference bytes, or failed with `replica-lost` (its replica stopped) and is then
+   submitted again; a job still unfinished after 120 s fails the check;
 4. the restarted replica answers with the reference bytes again (values after a restart
    equal values before).
 
@@ -32,6 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import httpx
 import numpy as np
+import trimesh
 
 NOISE = {"frequency": 6.0, "impulses": 8.0, "seed": 21}
 
@@ -56,6 +61,51 @@ REQUESTS = {
         "/v1/texture", json={"noise": NOISE, "width": 64, "height": 64, "format": "png"}
     ),
 }
+
+
+BALL = trimesh.creation.icosphere(2).export(file_type="ply")
+RENDER = {"noise": NOISE, "camera": {"width": 48, "height": 32}, "spp": 1}
+SHARED_JOBS = os.environ.get("GABORTEX_SHARED_JOBS") == "1"
+REQUESTS["render"] = lambda c: c.post(
+    "/v1/render", files={"mesh": ("ball.ply", BALL)}, data={"params": json.dumps(RENDER)}
+)
+
+
+def run_job(c: httpx.Client, ref: bytes) -> str:
+    """One render as a job through the balancer: "done" (the reference bytes), "rerun"
+    (its replica stopped: reported failed, replica-lost), or what went wrong."""
+    params = json.dumps({**RENDER, "async": True})
+    for _ in range(60):
+        r = c.post("/v1/render", files={"mesh": ("ball.ply", BALL)}, data={"params": params})
+        if r.status_code != 503:
+            break
+        time.sleep(0.5)
+    if r.status_code != 202:
+        return f"job POST {r.status_code} {r.content[:200]!r}"
+    path = f"/v1/jobs/{r.json()['id']}"
+    until = time.monotonic() + 120.0
+    while time.monotonic() < until:
+        r = c.get(path)
+        if r.status_code == 503:  # a replica stopping or starting: retried
+            time.sleep(0.5)
+            continue
+        if r.status_code != 200:
+            return f"job GET {r.status_code} {r.content[:200]!r}"
+        st = r.json()
+        if st["state"] == "done":
+            for _ in range(60):
+                res = c.get(path + "/result")
+                if res.status_code != 503:
+                    break
+                time.sleep(0.5)
+            ok = res.status_code == 200 and res.content == ref
+            return "done" if ok else f"job result {res.status_code}"
+        if st["state"] == "failed":
+            c.get(path + "/result")  # frees it
+            lost = (st.get("error") or {}).get("type", "").endswith("/replica-lost")
+            return "rerun" if lost else f"job failed {st.get('error')}"
+        time.sleep(0.2)
+    return f"job {path} unfinished after 120 s"
 
 
 def reference(url: str) -> dict[str, bytes]:
@@ -95,12 +145,27 @@ def main(argv: list[str] | None = None) -> int:
     lock = threading.Lock()
 
     def loop(worker: int) -> None:
-        names = list(REQUESTS)
+        names = list(REQUESTS) + (["job"] if SHARED_JOBS else [])
         k = worker
         with httpx.Client(base_url=lb, timeout=120.0) as c:
             while not stop.is_set():
                 name = names[k % len(names)]
                 k += 1
+                if name == "job":
+                    try:
+                        outcome = run_job(c, ref["render"])
+                        while outcome == "rerun":  # its replica stopped: submitted again
+                            with lock:
+                                counts["job-rerun"] += 1
+                            outcome = run_job(c, ref["render"])
+                    except httpx.TransportError as exc:
+                        outcome = f"job: {exc!r}"
+                    with lock:
+                        if outcome == "done":
+                            counts["job"] += 1
+                        else:
+                            failures.append(outcome)
+                    continue
                 try:
                     r = REQUESTS[name](c)
                 except httpx.TransportError as exc:
@@ -164,13 +229,15 @@ def main(argv: list[str] | None = None) -> int:
         returned_at is not None
         and not failures
         and counts["200"] > 0
+        and (counts["job"] > 0 or not SHARED_JOBS)
         and during == 0
         and after == 0
         and restarted_same
     )
     print(
         f"lb_check: {'PASS' if ok else 'FAIL'} requests 200={counts['200']} "
-        f"retryable-503={counts['503']} failed={len(failures)}; replica states {seen}; "
+        f"retryable-503={counts['503']} jobs={counts['job']} "
+        f"jobs-rerun={counts['job-rerun']} failed={len(failures)}; replica states {seen}; "
         f"suite during={during} after={after}; restarted replica same bytes={restarted_same}",
         flush=True,
     )

@@ -275,8 +275,10 @@ def test_render_and_bake_refuse_bad_meshes(client, info):
 
 # -- jobs ----------------------------------------------------------------------------------
 
+# behind a balancer, jobs must live in a store every replica shares (GABORTEX_SHARED_JOBS=1:
+# GABORTEX_JOB_STORE=redis://..., as in the compose lb profile)
 jobs_here = pytest.mark.skipif(
-    BEHIND_LB,
+    BEHIND_LB and os.environ.get("GABORTEX_SHARED_JOBS") != "1",
     reason="jobs live in one replica's memory: behind a balancer without affinity a "
     "job's follow-up requests reach the other replica",
 )

@@ -194,3 +194,19 @@ def test_a_job_whose_owner_died_is_reported_failed(redis_server):
         sch.shutdown()
 
     asyncio.run(main())
+
+
+def test_an_unreachable_redis_answers_503_not_500():
+    from scale_helpers import free_port
+
+    async def main():
+        s = RedisJobStore(f"redis://127.0.0.1:{free_port()}/0", 2, 60.0, 30.0)
+        sch = await scheduler()
+        for call in (s.get("someid"), s.start("render", sch, result_of(1))):
+            with pytest.raises(Problem) as exc:
+                await call
+            assert exc.value.status == 503 and exc.value.headers["Retry-After"] == "1"
+            assert "job store is unreachable" in exc.value.detail
+        sch.shutdown()
+
+    asyncio.run(main())
