@@ -8,7 +8,7 @@ export WARP_CACHE_PATH := $(CURDIR)/.warp_cache
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: venv serve test mutants lint bench bench-service clean
+.PHONY: venv serve serve-ray test mutants lint bench bench-service bench-ray clean
 
 $(STAMP): pyproject.toml clients/python/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,10 @@ bench: $(STAMP)
 
 bench-service: $(STAMP)
 	$(BIN)/python benchmarks/bench_service_memory.py
+
+# requests/s through Ray Serve with 1 and 2 replicas, and the proxy's added latency
+bench-ray: $(STAMP)
+	$(BIN)/python benchmarks/bench_ray_serve.py
 
 clean:
 	rm -rf $(VENV) .warp_cache .pytest_cache
