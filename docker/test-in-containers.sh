@@ -69,7 +69,10 @@ download() {
     "$PY" -m pip download -q --find-links docker/wheels --only-binary=:all: \
         --python-version "$PYV" --implementation cp "${PLATFORMS[@]}" "$@"
 }
-download --dest docker/wheels -r docker/wheels/requirements.txt pytest pytest-timeout httpx
+# async-timeout: redis-py's requirement below Python 3.11.3 (bookworm has 3.11.2), which a
+# download for "3.11" does not select
+download --dest docker/wheels -r docker/wheels/requirements.txt pytest pytest-timeout httpx \
+    async-timeout
 download --dest docker/wheels/project --no-deps pip
 rm -f docker/wheels/gabortex-*.whl  # from earlier layouts: the project wheel lives in project/
 log "wheels: $(ls docker/wheels/*.whl docker/wheels/project/*.whl | wc -l) in docker/wheels ($(du -sh docker/wheels | cut -f1)) in $(secs "$t0" "$(now)") s"
