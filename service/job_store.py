@@ -165,8 +165,8 @@ return 1
 """
 
 # a done job's result handed out: the job leaves its slot at once (reads of it answer 404),
-# yet the same result can be fetched again for `grace` ms, should the answer be cut short
-# (a replica that died while sending it)
+# yet the result can be fetched again until the answer has been sent (the route then
+# removes the job), or for `grace` ms at most, should the replica sending it die
 _FETCH = """
 local state = redis.call('HGET', KEYS[1], 'state')
 if state ~= 'done' and state ~= 'fetched' then return nil end
@@ -376,9 +376,9 @@ class RedisJobStore:
         return Outcome(body, media_type.decode(), json.loads(timings or b"{}"))
 
     async def take_result(self, job: RedisJob) -> Outcome | None:
-        """The done job's outcome, the job removed (its slot freed, its id 404); the same
-        request may fetch the result again for `refetch_s` (an answer cut short by a
-        replica that died is repeated, not lost)."""
+        """The done job's outcome, the job out of its slot (its status 404); the result
+        itself stays until `remove` (once the answer is sent) or for `refetch_s`, so that
+        an answer cut short by a replica that died can be fetched again, not lost."""
         return await self._call(self._take, job.id)
 
     async def cancel(self, job: RedisJob) -> RedisJob:

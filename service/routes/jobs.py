@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
+from starlette.background import BackgroundTask
 
 from .. import encoding, openapi
 from ..auth import principal_of
@@ -78,7 +79,14 @@ async def get_job_result(request: Request, job_id: str) -> Response:
     out = await jobs.take_result(job)
     if out is None:  # another request fetched it first
         raise Problem(404, f"id: job {job_id}'s result was already fetched", field="id")
-    return Response(out.body, media_type=out.media_type, headers=timings_header(out.timings))
+    # the job is forgotten once the answer is sent: a fetch cut short before (a replica that
+    # died while answering) can be repeated with a shared store
+    return Response(
+        out.body,
+        media_type=out.media_type,
+        headers=timings_header(out.timings),
+        background=BackgroundTask(jobs.remove, job),
+    )
 
 
 @router.get(

@@ -61,9 +61,7 @@ def test_a_job_is_followed_and_fetched_through_the_other_process(pair):
         assert now.status_code == 200 and now.content == result.content
         assert a.get(f"/v1/jobs/{job['id']}").status_code == 404  # fetched: gone for both
         assert b.delete(f"/v1/jobs/{job['id']}").status_code == 404
-        # a fetch cut short (a replica that died while sending) can be repeated
-        again = a.get(f"/v1/jobs/{job['id']}/result")
-        assert again.status_code == 200 and again.content == result.content
+        assert a.get(f"/v1/jobs/{job['id']}/result").status_code == 404  # sent: removed
 
 
 def test_jobs_belong_to_their_key_in_every_process(pair):
