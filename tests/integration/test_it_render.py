@@ -334,6 +334,11 @@ def wait_running(client, job_id: str) -> None:
 
 
 @jobs_here
+@pytest.mark.skipif(
+    BEHIND_LB,
+    reason="holding every worker needs one server: behind a balancer the bake may reach "
+    "another replica's free worker",
+)
 def test_async_bake_job_and_cancel(client, info):
     """A bake queued behind renders that hold every worker has not started, so DELETE must
     find it queued and answer `cancelled` (the renders are checked to be still running
