@@ -275,8 +275,10 @@ def test_render_and_bake_refuse_bad_meshes(client, info):
 
 # -- jobs ----------------------------------------------------------------------------------
 
+# behind a balancer, jobs must live in a store every replica shares (GABORTEX_SHARED_JOBS=1:
+# GABORTEX_JOB_STORE=redis://..., as in the compose lb profile)
 jobs_here = pytest.mark.skipif(
-    BEHIND_LB,
+    BEHIND_LB and os.environ.get("GABORTEX_SHARED_JOBS") != "1",
     reason="jobs live in one replica's memory: behind a balancer without affinity a "
     "job's follow-up requests reach the other replica",
 )
@@ -332,6 +334,11 @@ def wait_running(client, job_id: str) -> None:
 
 
 @jobs_here
+@pytest.mark.skipif(
+    BEHIND_LB,
+    reason="holding every worker needs one server: behind a balancer the bake may reach "
+    "another replica's free worker",
+)
 def test_async_bake_job_and_cancel(client, info):
     """A bake queued behind renders that hold every worker has not started, so DELETE must
     find it queued and answer `cancelled` (the renders are checked to be still running
