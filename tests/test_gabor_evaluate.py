@@ -30,11 +30,7 @@ def test_float32_input_and_chunked_lanes_give_the_same_values(mode):
         )
         np.testing.assert_array_equal(got, want)
         pts, nrm, _, fp32 = check_inputs(points, normals, fp, mode, np.float32)
-        host = [
-            pts,
-            nrm if mode == "surface" else None,
-            None if fp32 is None else np.ascontiguousarray(np.swapaxes(fp32, 1, 2)),
-        ]
+        host = [pts, nrm if mode == "surface" else None, fp32]
         for chunk in (701, 5003, 1 << 20):  # many chunks in two lanes, one, one partial
             got = noise._evaluate_streamed(host, mode, "cpu", chunk=chunk)
             np.testing.assert_array_equal(got, want)
@@ -52,3 +48,68 @@ def test_input_arrays_are_not_modified():
     noise.evaluate(points, normals, footprint, mode="surface", device="cpu")
     for a, b in zip((points, normals, footprint), before, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def _streamed(noise, points, normals, footprint, mode, chunk=701):
+    """The CUDA path's host side (shape checks only, values tested by the staging kernel)."""
+    pts, nrm, _, fp = check_inputs(points, normals, footprint, mode, np.float32, values=False)
+    host = [np.ascontiguousarray(pts), nrm if mode == "surface" else None, fp]
+    return noise._evaluate_streamed(host, mode, "cpu", chunk=chunk)
+
+
+@pytest.mark.parametrize(
+    "mode, field, row, bad",
+    [
+        ("solid", "points", 1500, np.nan),
+        ("planar", "points", 4000, np.inf),
+        ("surface", "points", 3, -np.inf),
+        ("surface", "normals", 2100, np.nan),
+        ("surface", "normals", 4999, 0.0),  # the whole row: a zero-length normal
+        ("surface", "footprint", 700, np.inf),
+        ("planar", "footprint", 0, np.nan),
+        ("solid", "points", 10, 1.0e39),  # past float32's range
+    ],
+)
+def test_device_value_tests_say_what_the_host_says(mode, field, row, bad):
+    noise = GaborNoise(frequency=3.0, seed=2)
+    arrays = dict(zip(("points", "normals", "footprint"), inputs(mode, 5003), strict=True))
+    if field == "normals" and bad == 0.0:
+        arrays[field][row] = 0.0
+    else:
+        arrays[field][(row, 0) if field != "footprint" else (row, 1, 1)] = bad
+    args = (arrays["points"], arrays["normals"], arrays["footprint"])
+    with pytest.raises(ValueError) as host_error:
+        noise.evaluate(*args, mode=mode, device="cpu")
+    with pytest.raises(ValueError) as device_error:
+        _streamed(noise, *args, mode=mode)
+    assert str(device_error.value) == str(host_error.value)
+    assert str(device_error.value).startswith(f"{field}: contains ")
+
+
+def test_device_value_tests_report_the_first_failing_check():
+    """Bad points and bad normals in different chunks and lanes: the points' message, as on
+    the host, where points are tested first."""
+    noise = GaborNoise(frequency=3.0)
+    points, normals, footprint = inputs("surface", 3000)
+    normals[5] = 0.0
+    points[2900, 2] = np.nan
+    with pytest.raises(ValueError, match="^points: contains NaN or infinite values$"):
+        _streamed(noise, points, normals, footprint, "surface")
+
+
+def test_staging_lanes_are_reused_and_threads_share_the_pool():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from warp_kernels import gabor
+
+    noise = GaborNoise(frequency=3.0, seed=5)
+    cases = [inputs("surface", 2000 + 300 * k, seed=k) for k in range(4)]
+    want = [noise.evaluate(*c, mode="surface", device="cpu") for c in cases]
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda c: _streamed(noise, *c, "surface", chunk=1 << 20), cases * 3))
+    for k, g in enumerate(got):
+        np.testing.assert_array_equal(g, want[k % 4])
+    lane = gabor._STAGING.acquire("cpu", ("surface", True, True), 4096)
+    gabor._STAGING.release(lane)
+    assert gabor._STAGING.acquire("cpu", ("surface", True, True), 4096) is lane
+    gabor._STAGING.release(lane)

@@ -83,12 +83,19 @@ def check_octaves(octaves, lacunarity, gain) -> tuple[int, float, float]:
 
 
 def check_array(
-    name: str, value, shape_tail: tuple[int, ...], n: int | None, dtype=np.float64
+    name: str,
+    value,
+    shape_tail: tuple[int, ...],
+    n: int | None,
+    dtype=np.float64,
+    values: bool = True,
 ) -> np.ndarray:
     """A finite numeric array of shape (N, *shape_tail), N = n when n is given, as `dtype`.
 
     No copy when `value` already is such an array; with float32 the finiteness test is on
-    the converted values, so numbers past float32's range count as infinite.
+    the converted values, so numbers past float32's range count as infinite. values=False
+    checks the shape only: for callers that test the values on the device (one pass there
+    instead of one more over host memory), with the messages of `VALUE_ERRORS`.
     """
     try:
         with np.errstate(over="ignore"):  # past the dtype's range: inf, rejected below
@@ -100,7 +107,7 @@ def check_array(
         raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
     if n is not None and arr.shape[0] != n:
         raise ValueError(f"{name}: expected {n} rows to match points, got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
+    if values and not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: contains NaN or infinite values")
     return arr
 
@@ -118,8 +125,23 @@ def check_rows(name: str, value, tail: int, dtype=np.float64) -> np.ndarray:
     return arr
 
 
-def check_inputs(points, normals, footprint, mode: str, dtype=np.float64):
+# What `check_inputs` says about bad values, in the order it tests them: a device-side test
+# that sets one flag per entry raises the first flagged one and so says what the host says.
+VALUE_ERRORS = (
+    "points: contains NaN or infinite values",
+    "normals: contains NaN or infinite values",
+    "normals: contains zero-length normals",
+    "footprint: contains NaN or infinite values",
+)
+# below this length a surface normal has no direction (its float32 length, as in the kernels)
+MIN_NORMAL_LENGTH = 1e-12
+
+
+def check_inputs(points, normals, footprint, mode: str, dtype=np.float64, values: bool = True):
     """Validate a noise's `evaluate` inputs in the mode's own dimension d (2 planar, else 3).
+
+    values=False checks shapes and converts only (no finiteness or normal-length test, no
+    lengths returned): the caller tests the values on the device (`VALUE_ERRORS`).
 
     Returns (as `dtype`; float32 inputs are not copied for float32)
     -------
@@ -130,19 +152,20 @@ def check_inputs(points, normals, footprint, mode: str, dtype=np.float64):
     """
     check_mode(mode)
     dim = 2 if mode == "planar" else 3
-    pts = check_array("points", points, (dim,), None, dtype)
+    pts = check_array("points", points, (dim,), None, dtype, values)
     n = pts.shape[0]
     nrm = lengths = None
     if mode == "surface":
         if normals is None:
             raise ValueError("normals: required in surface mode")
-        nrm = check_array("normals", normals, (3,), n, dtype)
-        lengths = np.linalg.norm(nrm, axis=1)
-        if np.any(lengths < 1e-12):
-            raise ValueError("normals: contains zero-length normals")
-    elif normals is not None:
+        nrm = check_array("normals", normals, (3,), n, dtype, values)
+        if values:
+            lengths = np.linalg.norm(nrm, axis=1)
+            if np.any(lengths < MIN_NORMAL_LENGTH):
+                raise ValueError(VALUE_ERRORS[2])
+    elif normals is not None:  # not uploaded, so tested here in every case
         check_array("normals", normals, (3,), n, dtype)
     fp = None
     if footprint is not None:
-        fp = check_array("footprint", footprint, (dim, 2), n, dtype)
+        fp = check_array("footprint", footprint, (dim, 2), n, dtype, values)
     return pts, nrm, lengths, fp

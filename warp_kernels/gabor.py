@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
+from collections import OrderedDict
 from typing import Any
 
 import numpy as np
@@ -26,7 +28,9 @@ import warp as wp
 
 from . import _runtime, analytic
 from .args import (
+    MIN_NORMAL_LENGTH,
     MODES,
+    VALUE_ERRORS,
     check_array,
     check_choice,
     check_float,
@@ -595,10 +599,201 @@ def gabor_kernel(mode: int):
     return wp.kernel(kernel, name=f"gabor_{MODES[mode]}_kernel")
 
 
+def gabor_stage_kernel(planar: bool):
+    """Checks one chunk of evaluate()'s inputs on the device and lays them out for
+    `gabor_kernel`: the host copies the user's arrays as they are (points (m, d), normals
+    (m, 3), footprint rows (m, 2d) = J row-major) and this pass does what `check_inputs`
+    does with values=True, one flag per `args.VALUE_ERRORS` entry, plus the footprint's
+    split into its columns. A flagged value is replaced by a harmless one (0, or the
+    normal (0, 0, 1)) so that the noise kernel that follows only sees what it expects;
+    the host raises after the chunk's results are back and returns none of them."""
+    vec = wp.vec2 if planar else wp.vec3
+    dim = 2 if planar else 3
+
+    def kernel(
+        points: wp.array(dtype=vec),  # checked in place
+        normals: wp.array(dtype=wp.vec3),  # checked in place, surface mode only
+        footprint_rows: wp.array2d(dtype=float),  # filtered only
+        footprint_u: wp.array(dtype=vec),  # written: the footprint's columns
+        footprint_v: wp.array(dtype=vec),
+        surface: int,
+        filtered: int,
+        min_length: float,
+        flags: wp.array(dtype=wp.int32),  # written: 1 where an input failed its test
+    ):
+        tid = wp.tid()
+        if not wp.isfinite(points[tid]):
+            flags[0] = 1
+            points[tid] = vec(0.0)
+        if surface != 0:
+            n = normals[tid]
+            if not wp.isfinite(n):
+                flags[1] = 1
+                normals[tid] = wp.vec3(0.0, 0.0, 1.0)
+            elif wp.length(n) < min_length:
+                flags[2] = 1
+                normals[tid] = wp.vec3(0.0, 0.0, 1.0)
+        if filtered != 0:
+            # row k of J is (u_k, v_k)
+            u = vec(0.0)
+            v = vec(0.0)
+            for k in range(dim):
+                u[k] = footprint_rows[tid, 2 * k]
+                v[k] = footprint_rows[tid, 2 * k + 1]
+            if not (wp.isfinite(u) and wp.isfinite(v)):
+                flags[3] = 1
+                u = vec(0.0)
+                v = vec(0.0)
+            footprint_u[tid] = u
+            footprint_v[tid] = v
+
+    return wp.kernel(kernel, name=f"gabor_stage_{dim}d_kernel")
+
+
+gabor_stage_planar_kernel = gabor_stage_kernel(True)
+gabor_stage_kernel3 = gabor_stage_kernel(False)
+
+
 gabor_planar_kernel = gabor_kernel(MODE_PLANAR)
 gabor_solid_kernel = gabor_kernel(MODE_SOLID)
 gabor_surface_kernel = gabor_kernel(MODE_SURFACE)
 GABOR_KERNELS = (gabor_planar_kernel, gabor_solid_kernel, gabor_surface_kernel)  # by MODE_*
+
+
+# evaluate()'s staging lanes kept between calls (each holds up to ~80 MB of pinned memory)
+STAGING_KEEP = 4
+
+
+def _size_class(size: int, chunk: int) -> int:
+    """Buffer length for chunks of `size` points: the next power of two (so that calls of
+    nearby sizes share buffers), never past the chunk length."""
+    return min(chunk, 1 << max(12, (size - 1).bit_length()))
+
+
+class _StagingLane:
+    """One lane of evaluate()'s CUDA path: a stream, pinned host buffers the user's arrays
+    are copied into, their device twins, the footprint's columns, the values and the
+    value-test flags. Allocating pinned memory costs milliseconds per call, so lanes are
+    made once per (device, inputs, size class) and reused (`_StagingPool`). On the CPU the
+    staging buffers are the device buffers and there is no stream."""
+
+    def __init__(self, device: str, shape: tuple, size: int):
+        mode, surface, filtered = shape
+        self.key = (device, shape, size)
+        self.cuda = not device.startswith("cpu")
+        self.device = device
+        self.dim = 2 if mode == "planar" else 3
+        self.surface, self.filtered = surface, filtered
+        vec = wp.vec2 if mode == "planar" else wp.vec3
+        pinned = self.cuda
+
+        def host(shape, dtype):
+            return wp.empty(shape, dtype=dtype, device="cpu", pinned=pinned)
+
+        def twin(a):
+            return wp.empty(a.shape, dtype=a.dtype, device=device) if self.cuda else a
+
+        self.staged = [
+            host(size, vec),
+            host(size, wp.vec3) if surface else None,
+            host((size, 2 * self.dim), wp.float32) if filtered else None,
+        ]
+        self.staged_np = [None if a is None else a.numpy() for a in self.staged]
+        self.on_device = [None if a is None else twin(a) for a in self.staged]
+        self.columns = [wp.empty(size, dtype=vec, device=device) for _ in range(2 * filtered)]
+        self.out_host = host(size, wp.float32)
+        self.out_np = self.out_host.numpy()
+        self.out = twin(self.out_host)
+        self.flags_host = host(len(VALUE_ERRORS), wp.int32)
+        self.flags = twin(self.flags_host)
+        self.stream = wp.Stream(device) if self.cuda else None
+        # placeholders for absent inputs (length 1: `_runtime.launch_points` does not slice)
+        self.none_vec = wp.zeros(1, dtype=vec, device=device)
+        self.none_n = wp.zeros(1, dtype=wp.vec3, device=device)
+        self.none_rows = wp.zeros((1, 2 * self.dim), dtype=wp.float32, device=device)
+
+    def reset_flags(self) -> None:
+        self.flags_host.numpy()[:] = 0
+        if self.cuda:
+            wp.copy(self.flags, self.flags_host, stream=self.stream)
+
+    def upload(self, *arrays) -> None:
+        """Copy one chunk's host arrays into the staging buffers and on to the device."""
+        for a, buf, buf_np, dev_buf in zip(
+            arrays, self.staged, self.staged_np, self.on_device, strict=True
+        ):
+            if a is not None:
+                m = a.shape[0]
+                buf_np[:m] = a
+                if self.cuda:
+                    wp.copy(dev_buf[:m], buf[:m], stream=self.stream)
+
+    def check(self, m: int) -> None:
+        """Test the chunk's values on the device (`gabor_stage_kernel`)."""
+        pts, nrm, rows = self.on_device
+        fu, fv = self.columns if self.filtered else (self.none_vec, self.none_vec)
+        per_point = [
+            pts[:m],
+            self.none_n if nrm is None else nrm[:m],
+            self.none_rows if rows is None else rows[:m],
+            fu[:m] if self.filtered else fu,
+            fv[:m] if self.filtered else fv,
+        ]
+        shared = [int(self.surface), int(self.filtered), MIN_NORMAL_LENGTH, self.flags]
+        kernel = gabor_stage_planar_kernel if self.dim == 2 else gabor_stage_kernel3
+        _runtime.launch_points(kernel, m, per_point, shared, [], self.device, self.stream)
+
+    def kernel_inputs(self, m: int) -> dict:
+        """launch() keyword arguments for the chunk's first m points."""
+        pts, nrm, _ = self.on_device
+        kw = {"points": pts[:m]}
+        if nrm is not None:
+            kw["normals"] = nrm[:m]
+        if self.filtered:
+            kw["footprint_u"], kw["footprint_v"] = self.columns[0][:m], self.columns[1][:m]
+        return kw
+
+    def download(self, m: int) -> None:
+        if self.cuda:
+            wp.copy(self.out_host[:m], self.out[:m], stream=self.stream)
+
+    def wait(self) -> None:
+        if self.stream is not None:
+            wp.synchronize_stream(self.stream)
+
+    def read_flags(self) -> np.ndarray:
+        """Which of `VALUE_ERRORS` this lane's chunks hit (after its last chunk)."""
+        if self.cuda:
+            wp.copy(self.flags_host, self.flags, stream=self.stream)
+            self.wait()
+        return self.flags_host.numpy() != 0
+
+
+class _StagingPool:
+    """Free staging lanes by (device, inputs, size class), the least recently used dropped
+    past STAGING_KEEP; a lane belongs to one call at a time, so threads may evaluate at once."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._free: OrderedDict = OrderedDict()  # lane -> None, oldest first
+
+    def acquire(self, device: str, shape: tuple, size: int) -> _StagingLane:
+        key = (device, shape, size)
+        with self._lock:
+            for lane in reversed(self._free):  # the most recently used first
+                if lane.key == key:
+                    del self._free[lane]
+                    return lane
+        return _StagingLane(device, shape, size)
+
+    def release(self, lane: _StagingLane) -> None:
+        with self._lock:
+            self._free[lane] = None
+            while len(self._free) > STAGING_KEEP:
+                self._free.popitem(last=False)
+
+
+_STAGING = _StagingPool()
 
 
 @wp.kernel
@@ -794,8 +989,12 @@ class GaborNoise:
         -------
         values : (N,) float32
         """
-        # one validation pass, in float32 (what the kernels read): no float64 copies
-        pts, nrm, _, fp = check_inputs(points, normals, footprint, mode, np.float32)
+        dev = _runtime.resolve_device(device)
+        # float32 throughout (what the kernels read): no float64 copies of float32 input.
+        # On CUDA the values are tested by the staging kernel, on the device; on the CPU (and
+        # for periodic noise, whose points are reduced here) by one pass in numpy.
+        on_host = dev.startswith("cpu") or self.period is not None
+        pts, nrm, _, fp = check_inputs(points, normals, footprint, mode, np.float32, on_host)
         dim = pts.shape[1]
         if self.period is not None:
             # periodic noise is evaluated at x mod period, in float64: then every tile
@@ -805,26 +1004,12 @@ class GaborNoise:
             pts = np.where(per > 0, np.mod(p64, np.where(per > 0, per, 1.0)), p64)
         host = [np.ascontiguousarray(pts, dtype=np.float32)]
         host.append(np.ascontiguousarray(nrm) if mode == "surface" else None)
-        # the footprint as one (N, 2, d) array: its two columns, each point's contiguous
-        host.append(None if fp is None else np.ascontiguousarray(np.swapaxes(fp, 1, 2)))
-        dev = _runtime.resolve_device(device)
+        host.append(None if fp is None else np.ascontiguousarray(fp))  # (N, d, 2) as given
         if pts.shape[0] == 0:
             return np.empty(0, dtype=np.float32)
         if dev.startswith("cpu"):
             return self._evaluate_resident(host, mode, dev)
         return self._evaluate_streamed(host, mode, dev)
-
-    @staticmethod
-    def _launch_inputs(arrays, m: int) -> dict:
-        """launch() keyword arguments from Warp arrays [points, normals, footprint (N, 2)]:
-        their first m rows; the footprint's columns are strided views of its one array."""
-        pts, nrm, fp = arrays
-        kw = {"points": pts[:m]}
-        if nrm is not None:
-            kw["normals"] = nrm[:m]
-        if fp is not None:
-            kw["footprint_u"], kw["footprint_v"] = fp[:m, 0], fp[:m, 1]
-        return kw
 
     @staticmethod
     def _vector_types(mode: str) -> list:
@@ -834,72 +1019,82 @@ class GaborNoise:
     def _evaluate_resident(self, host, mode: str, device: str) -> np.ndarray:
         """One launch on Warp arrays that alias the host's (the CPU's memory is the device's)."""
         n = host[0].shape[0]
-        arrays = [
-            None if a is None else wp.array(a, dtype=t, device=device, copy=False)
-            for a, t in zip(host, self._vector_types(mode), strict=True)
-        ]
+        pts, nrm, fp = host
+        if fp is not None:  # the footprint as one (N, 2, d) array: each column contiguous
+            fp = np.ascontiguousarray(np.swapaxes(fp, 1, 2))
+        vec, _, _ = self._vector_types(mode)
+        kw = {"points": wp.array(pts, dtype=vec, device=device, copy=False)}
+        if nrm is not None:
+            kw["normals"] = wp.array(nrm, dtype=wp.vec3, device=device, copy=False)
+        if fp is not None:
+            both = wp.array(fp, dtype=vec, device=device, copy=False)
+            kw["footprint_u"], kw["footprint_v"] = both[:, 0], both[:, 1]
         values = np.empty(n, dtype=np.float32)
         out = wp.array(values, dtype=wp.float32, device=device, copy=False)
-        self.launch(**self._launch_inputs(arrays, n), values=out, mode=mode, device=device)
+        self.launch(**kw, values=out, mode=mode, device=device)
         return values
 
     def _evaluate_streamed(self, host, mode: str, device: str, chunk: int = EVAL_CHUNK):
-        """Chunks through two lanes, each with its own stream, pinned staging buffers and
-        device buffers, so that one lane's copies overlap the other's kernel. Runs on the
-        CPU too (no streams or pinned memory; staging and device buffers are the same), where
-        tests hold it to the resident path."""
+        """Chunks through two lanes (`_StagingLane`), so that one lane's copies overlap the
+        other's kernels; the inputs' values are tested on the device (`gabor_stage_kernel`),
+        so the host only copies. Runs on the CPU too (no streams or pinned memory; staging
+        and device buffers are the same), where tests hold it to the resident path.
+
+        host : [points (N, d), normals (N, 3) or None, footprint (N, d, 2) or None] float32,
+            C-contiguous, values not yet tested.
+        """
         n = host[0].shape[0]
         values = np.empty(n, dtype=np.float32)
         if n == 0:
             return values
-        cuda = not device.startswith("cpu")
+        load(device)
+        dim = 2 if mode == "planar" else 3
         size = min(chunk, n)
-        shapes = [(size,), (size,), (size, 2)]
-        lanes = []
-        for _ in range(2 if n > size else 1):
-            staged = [
-                None if a is None else wp.empty(shape, dtype=t, device="cpu", pinned=cuda)
-                for a, t, shape in zip(host, self._vector_types(mode), shapes, strict=True)
-            ]
-            on_device = staged
-            if cuda:
-                on_device = [
-                    None if a is None else wp.empty_like(a, device=device, pinned=False)
-                    for a in staged
-                ]
-            out_host = wp.empty(size, dtype=wp.float32, device="cpu", pinned=cuda)
-            out = out_host if not cuda else wp.empty(size, dtype=wp.float32, device=device)
-            stream = wp.Stream(device) if cuda else None
-            lanes.append([stream, staged, on_device, out_host, out, None])
+        shape = (mode, host[1] is not None, host[2] is not None)
+        lanes = [
+            _STAGING.acquire(device, shape, _size_class(size, chunk))
+            for _ in range(2 if n > size else 1)
+        ]
+        pending = [None] * len(lanes)
+        try:
+            for lane in lanes:
+                lane.reset_flags()
 
-        def finish(lane):
-            stream, _, _, out_host, _, pending = lane
-            if pending is None:
-                return
-            if stream is not None:
-                wp.synchronize_stream(stream)
-            start, stop = pending
-            values[start:stop] = out_host.numpy()[: stop - start]
-            lane[5] = None
+            def finish(i):
+                if pending[i] is not None:
+                    lanes[i].wait()
+                    start, stop = pending[i]
+                    values[start:stop] = lanes[i].out_np[: stop - start]
+                    pending[i] = None
 
-        for k, start in enumerate(range(0, n, size)):
-            lane = lanes[k % len(lanes)]
-            finish(lane)  # its buffers are free again
-            stream, staged, on_device, out_host, out, _ = lane
-            stop = min(n, start + size)
-            m = stop - start
-            for a, buf, dev_buf in zip(host, staged, on_device, strict=True):
-                if a is not None:
-                    buf.numpy()[:m] = a[start:stop]
-                    if cuda:
-                        wp.copy(dev_buf, buf, stream=stream)
-            kw = self._launch_inputs(on_device, m)
-            self.launch(**kw, values=out[:m], mode=mode, device=device, stream=stream)
-            if cuda:
-                wp.copy(out_host, out, stream=stream)
-            lane[5] = (start, stop)
-        for lane in lanes:
-            finish(lane)
+            for k, start in enumerate(range(0, n, size)):
+                i = k % len(lanes)
+                finish(i)  # the lane's buffers are free again
+                lane = lanes[i]
+                stop = min(n, start + size)
+                m = stop - start
+                pts, nrm, fp = host
+                lane.upload(
+                    pts[start:stop],
+                    None if nrm is None else nrm[start:stop],
+                    None if fp is None else fp[start:stop].reshape(m, 2 * dim),
+                )
+                kw = lane.kernel_inputs(m)
+                lane.check(m)
+                self.launch(**kw, values=lane.out[:m], mode=mode, device=device, stream=lane.stream)
+                lane.download(m)
+                pending[i] = (start, stop)
+            for i in range(len(lanes)):
+                finish(i)
+            flags = np.zeros(len(VALUE_ERRORS), dtype=bool)
+            for lane in lanes:
+                flags |= lane.read_flags()
+        finally:
+            for lane in lanes:
+                lane.wait()  # nothing of this call in flight when the next one takes it
+                _STAGING.release(lane)
+        if flags.any():
+            raise ValueError(VALUE_ERRORS[int(np.argmax(flags))])
         return values
 
     def launch(
