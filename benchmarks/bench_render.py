@@ -8,14 +8,16 @@ with one filtered sample per pixel. Stages:
     bvh_build      wp.Mesh construction on the device (median of --repeat builds)
     ray_cast       camera rays, mesh_query_ray, texture context (median of --repeat renders)
     noise          hit compaction, the noise's launch on the hits, scatter (all on the device)
-    shade          colormap, light, accumulation, resolve on the device (the image is
-                   copied to the host when first read: in encode_png)
-    encode_png     float -> uint8 and an OpenImageIO PNG through a temporary file
-                   (encode_png_l1: the same at zlib level 1, faster, ~30% larger files)
+    shade          colormap, light, accumulation, resolve on the device
+    encode_png     what the service sends: 8-bit RGB quantised on the device (`rgb8`, its
+                   copy to the host included) and PNG bytes in memory (service/png.py:
+                   imagecodecs, zlib level 1, 'sub' filter)
+    encode_png_oiio_l1  the former way, for comparison: float -> uint8 on the host and an
+                   OpenImageIO PNG at zlib level 1 through a temporary file
 
     .venv/bin/python benchmarks/bench_render.py --device cpu|cuda [--size 1024] \
         [--subdivisions 8] [--repeat 3] [--out timings.json]
-Needs only numpy, warp, trimesh and OpenImageIO.
+Needs numpy, warp, trimesh, imagecodecs and OpenImageIO.
 """
 
 from __future__ import annotations
@@ -32,8 +34,11 @@ import time
 import numpy as np
 import trimesh
 
-from warp_kernels import GaborNoise, _runtime, raycast
-from warp_kernels.camera import frame_mesh
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from service.png import png_bytes  # noqa: E402
+from warp_kernels import GaborNoise, _runtime, raycast  # noqa: E402
+from warp_kernels.camera import frame_mesh  # noqa: E402
 
 
 def displaced_sphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -108,7 +113,7 @@ def main(argv=None) -> int:
         result = raycast.render_mesh(mesh, noise, camera)
         runs.append(result.timings)
         t0 = time.perf_counter()
-        png = encode_png(result.color)
+        png = png_bytes(result.rgb8())
         encodes.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         png_fast = encode_png(result.color, level=1)
@@ -123,7 +128,7 @@ def main(argv=None) -> int:
         "noise": med("noise"),
         "shade": med("shade"),
         "encode_png": statistics.median(encodes),
-        "encode_png_l1": statistics.median(encodes_fast),
+        "encode_png_oiio_l1": statistics.median(encodes_fast),
     }
     stages["ray_cast+noise"] = stages["ray_cast"] + stages["noise"]
     stages["total"] = sum(stages[k] for k in ("bvh_build", "ray_cast", "noise", "shade"))
@@ -139,7 +144,7 @@ def main(argv=None) -> int:
         "vertices": int(len(vertices)),
         "hit_pixels": hits,
         "png_bytes": len(png),
-        "png_l1_bytes": len(png_fast),
+        "png_oiio_l1_bytes": len(png_fast),
         "repeat": args.repeat,
         "mesh_generation_s": t_mesh,
         "kernel_load_s": t_load,

@@ -19,6 +19,7 @@ import tempfile
 import numpy as np
 from fastapi.responses import Response, StreamingResponse
 
+from .png import png_bytes
 from .problems import Problem
 from .schemas import BAKE_FORMATS, IMAGE_FORMATS, RENDER_FORMATS
 
@@ -197,6 +198,8 @@ def encode(
     """
     import OpenImageIO as oiio
 
+    if fmt == "png" and oformat is None and data.dtype in (np.uint8, np.uint16):
+        return png_bytes(data)  # in memory, fast deflate settings (service/png.py)
     h, w, c = data.shape
     if oformat is None:
         oformat = {np.uint8: oiio.UINT8, np.uint16: oiio.UINT16}.get(data.dtype.type, oiio.FLOAT)
