@@ -101,9 +101,13 @@ def check_array(
         raise Problem(
             422, f"{field}: expected {n} rows to match points, got {arr.shape[0]}", field=field
         )
-    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+    if not arr.size:
+        return
+    # min and max: NaN and inf reach them, and neither makes an array-sized temporary
+    lo, hi = float(arr.min()), float(arr.max())
+    if arr.dtype.kind == "f" and not (np.isfinite(lo) and np.isfinite(hi)):
         raise Problem(422, f"{field}: contains NaN or infinite values", field=field)
-    if bound is not None and arr.size and np.abs(arr).max() > bound:
+    if bound is not None and max(hi, -lo) > bound:
         raise Problem(422, f"{field}: values must be within +-{bound:g}", field=field)
 
 
@@ -150,6 +154,10 @@ async def read_points(request: Request):
             return PointsParams(noise=req.noise, mode=req.mode), points, normals, footprint
 
         return await asyncio.to_thread(parse)
+    if ctype.startswith("application/x-npy"):  # one raw .npy array: service/npy_body.py
+        from .npy_body import read_points_npy
+
+        return await read_points_npy(request, st.settings.max_points)
     if ctype.startswith("multipart/form-data"):
         form = await request.form(max_files=3, max_fields=4)
         try:
@@ -178,7 +186,8 @@ async def read_points(request: Request):
         return params, arrays["points"], arrays.get("normals"), arrays.get("footprint")
     raise Problem(
         415,
-        f"content-type: use application/json or multipart/form-data, got {ctype or '(none)'!r}",
+        "content-type: use application/json, multipart/form-data or application/x-npy, "
+        f"got {ctype or '(none)'!r}",
         field="content-type",
     )
 

@@ -89,7 +89,8 @@ def mesh_body(params_model: type[BaseModel]) -> dict:
 
 
 def points_body() -> dict:
-    """The body of `POST /v1/noise/points`: JSON lists, or multipart with .npy parts."""
+    """The body of `POST /v1/noise/points`: JSON lists, multipart with .npy parts, or the
+    points alone as one raw .npy (its parameters in the query)."""
     npy_part = {"type": "string", "format": "binary", "description": ".npy"}
     fields = {
         "params": {**schema_ref(PointsParams), "description": "PointsParams as JSON."},
@@ -111,8 +112,27 @@ def points_body() -> dict:
                     },
                     "encoding": {"params": {"contentType": "application/json"}},
                 },
+                NPY: {
+                    "schema": {
+                        "type": "string",
+                        "format": "binary",
+                        "description": "The points as one .npy file, (N, 3) or (N, 2) "
+                        "planar: no normals or footprint (use multipart for those); the "
+                        "PointsParams JSON in the `params` query parameter.",
+                    }
+                },
             },
-        }
+        },
+        "parameters": [
+            {
+                "name": "params",
+                "in": "query",
+                "required": False,
+                "description": "PointsParams as JSON, for an application/x-npy body only "
+                "(JSON and multipart bodies carry their own).",
+                "schema": {"type": "string"},
+            }
+        ],
     }
 
 

@@ -33,7 +33,7 @@ def _counted(request: Request, endpoint: str, n: int) -> None:
     openapi_extra=openapi.points_body(),
 )
 async def evaluate_points(request: Request) -> Response:
-    """Noise values at points (JSON, or multipart with .npy parts); exact core values."""
+    """Noise values at points (JSON, multipart with .npy parts, or one raw .npy of points)."""
     st = state(request)
     st.scheduler.refuse_if_full()
     params, points, normals, footprint = await decoding.read_points(request)
@@ -41,14 +41,19 @@ async def evaluate_points(request: Request) -> Response:
     dim = 2 if mode == "planar" else 3
     if points.shape == (0,):  # JSON [] : no points, no values
         points = points.reshape(0, dim)
-    decoding.check_array(points, "points", (dim,), None, MAX_COORDINATE)
-    n = len(points)
-    if normals is not None:
-        decoding.check_array(normals, "normals", (3,), n)
-    elif mode == "surface":
-        raise Problem(422, "normals: required in surface mode", field="normals")
-    if footprint is not None:
-        decoding.check_array(footprint, "footprint", (dim, 2), n, MAX_COORDINATE)
+
+    def check() -> int:  # passes over up to gigabytes of arrays: not on the event loop
+        decoding.check_array(points, "points", (dim,), None, MAX_COORDINATE)
+        n = len(points)
+        if normals is not None:
+            decoding.check_array(normals, "normals", (3,), n)
+        elif mode == "surface":
+            raise Problem(422, "normals: required in surface mode", field="normals")
+        if footprint is not None:
+            decoding.check_array(footprint, "footprint", (dim, 2), n, MAX_COORDINATE)
+        return n
+
+    n = await asyncio.to_thread(check)
     noise = noise_build.build(
         params.noise,
         dim,

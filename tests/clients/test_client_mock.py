@@ -72,6 +72,9 @@ def test_small_arrays_go_as_json_and_large_ones_as_npy_parts():
         if request.headers["content-type"].startswith("application/json"):
             n = len(json.loads(request.content)["points"])
             return httpx.Response(200, json={"values": list(np.arange(n, dtype=float))})
+        if request.headers["content-type"] == _wire.NPY:
+            pts = _wire.from_npy(request.content)
+            return npy_response((pts[:, 0] * 3).astype(np.float32))
         pts = _wire.from_npy(multipart_fields(request)["points"])
         return npy_response((pts[:, 0] * 2).astype(np.float32))
 
@@ -95,8 +98,16 @@ def test_small_arrays_go_as_json_and_large_ones_as_npy_parts():
         }
         np.testing.assert_array_equal(_wire.from_npy(parts["points"]), big)  # float32 kept
         np.testing.assert_array_equal(_wire.from_npy(parts["footprint"]), fp)
-        gt.points(small, transport="npy")
+        gt.points(small, normals=small, mode="surface", transport="npy")
         assert seen[2].headers["content-type"].startswith("multipart/form-data")
+        # points alone: the body is their .npy, the parameters ride in the query
+        v = gt.points(big, gc.Noise(seed=4))
+        np.testing.assert_array_equal(v, big[:, 0] * 3)
+        raw = seen[3]
+        assert raw.headers["content-type"] == "application/x-npy"
+        assert raw.headers["accept"] == "application/x-npy"
+        np.testing.assert_array_equal(_wire.from_npy(raw.content), big)
+        assert json.loads(raw.url.params["params"]) == {"noise": {"seed": 4}, "mode": "solid"}
     with pytest.raises(ValueError, match="points"):
         gt.points(np.zeros(3))
 

@@ -176,6 +176,15 @@ class _Endpoints:
         binary = transport == "npy" or (
             transport == "auto" and len(arrays["points"]) >= self.npy_threshold
         )
+        if binary and len(arrays) == 1:  # points alone: the whole body is their .npy
+            return Call(
+                "POST",
+                "/v1/noise/points",
+                _wire.values_of,
+                content=_wire.to_npy(arrays["points"]),
+                params={"params": _wire.params_part(params)},
+                headers={"accept": NPY, "content-type": NPY},
+            )
         if binary:
             return Call(
                 "POST",

@@ -43,6 +43,8 @@ class Call:
     json: Any = None
     data: dict | None = None
     files: dict | None = None
+    content: bytes | None = None  # a raw body (its content-type in headers)
+    params: dict | None = None  # query parameters
     headers: dict = dataclasses.field(default_factory=dict)
     jobs: bool = False
 
@@ -54,6 +56,10 @@ class Call:
             kwargs["data"] = self.data
         if self.files is not None:
             kwargs["files"] = self.files
+        if self.content is not None:
+            kwargs["content"] = self.content
+        if self.params is not None:
+            kwargs["params"] = self.params
         return kwargs
 
 
