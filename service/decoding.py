@@ -158,32 +158,11 @@ async def read_points(request: Request):
         from .npy_body import read_points_npy
 
         return await read_points_npy(request, st.settings.max_points)
-    if ctype.startswith("multipart/form-data"):
-        form = await request.form(max_files=3, max_fields=4)
-        try:
-            raw = form.get("params")
-            if raw is None:
-                params = PointsParams()
-            else:
-                raw = await json_part(raw, "params", st.settings.max_json_bytes)
-                params = await asyncio.to_thread(
-                    lambda: validate(PointsParams, parse_json(raw, "params"), "params")
-                )
-            arrays = {}
-            for name in ("points", "normals", "footprint"):
-                part = form.get(name)
-                if part is None:
-                    continue
-                if not isinstance(part, UploadFile):
-                    raise Problem(422, f"{name}: expected an .npy file part", field=name)
-                arrays[name] = await asyncio.to_thread(read_npy, part.file, name)
-                if name == "points" and arrays[name].ndim:
-                    check_count(arrays[name].shape[0], st.settings.max_points, "points", "points")
-            if "points" not in arrays:
-                raise Problem(422, "points: missing (an .npy file part)", field="points")
-        finally:
-            await form.close()
-        return params, arrays["points"], arrays.get("normals"), arrays.get("footprint")
+    if ctype.startswith("multipart/form-data"):  # parsed in memory: service/npy_body.py
+        from .npy_body import read_points_multipart
+
+        cfg = st.settings
+        return await read_points_multipart(request, cfg.max_points, cfg.max_json_bytes)
     raise Problem(
         415,
         "content-type: use application/json, multipart/form-data or application/x-npy, "

@@ -50,8 +50,9 @@ async def read_body(request: Request) -> bytearray:
     return buf
 
 
-def npy_view(buf: bytearray, field: str) -> np.ndarray:
-    """The numeric array an .npy file in `buf` holds, as a view of `buf` (no copy).
+def npy_view(buf, field: str) -> np.ndarray:
+    """The numeric array an .npy file in `buf` (a bytearray or a view of one) holds, as a
+    view of `buf` (no copy).
 
     Refuses (422 naming `field`) what `np.load(allow_pickle=False)` would, plus non-numeric
     dtypes and a data length that does not match the header's shape.
@@ -95,3 +96,110 @@ async def read_points_npy(request: Request, max_points: int):
     if points.ndim:
         check_count(points.shape[0], max_points, "points", "points")
     return params, points, None, None
+
+
+# -- multipart, parsed in memory -------------------------------------------------------------
+
+POINT_ARRAYS = ("points", "normals", "footprint")
+
+
+def split_multipart(body: bytearray, content_type: str, max_parts: int) -> dict:
+    """name -> (filename or None, data) of each part of a multipart/form-data body.
+
+    python-multipart's parser runs over the body in one call: its data callbacks then give
+    spans of `body` itself, so a part's data is a view of it (no copy, no spooled file);
+    the rare part whose data the parser hands out of its own buffer is joined. The first
+    part of a repeated name counts; more than `max_parts` parts is a 413.
+    """
+    from python_multipart.multipart import MultipartParser, parse_options_header
+
+    _, options = parse_options_header(content_type)
+    boundary = options.get(b"boundary")
+    if not boundary:
+        raise Problem(400, "body: multipart without a boundary", field="body")
+    parts: list = []  # [headers dict, [pieces]]
+    header = [b"", b""]
+
+    def on_part_begin():
+        if len(parts) >= max_parts:
+            raise Problem(413, f"body: more than {max_parts} multipart parts", field="body")
+        parts.append([{}, []])
+
+    def on_header_field(data, start, end):
+        header[0] += data[start:end]
+
+    def on_header_value(data, start, end):
+        header[1] += data[start:end]
+
+    def on_header_end():
+        parts[-1][0][bytes(header[0]).lower()] = bytes(header[1])
+        header[0], header[1] = b"", b""
+
+    def on_part_data(data, start, end):
+        parts[-1][1].append((data, start, end))
+
+    parser = MultipartParser(
+        boundary,
+        {
+            "on_part_begin": on_part_begin,
+            "on_header_field": on_header_field,
+            "on_header_value": on_header_value,
+            "on_header_end": on_header_end,
+            "on_part_data": on_part_data,
+        },
+    )
+    try:
+        parser.write(body)
+        parser.finalize()
+    except Problem:
+        raise
+    except Exception as exc:
+        raise Problem(400, f"body: not a readable multipart body ({exc})", field="body") from exc
+    out = {}
+    whole = memoryview(body)
+    for headers, pieces in parts:
+        _, disposition = parse_options_header(headers.get(b"content-disposition", b""))
+        name = disposition.get(b"name", b"").decode("latin-1")
+        filename = disposition.get(b"filename")
+        if len(pieces) == 1 and pieces[0][0] is body:
+            data = whole[pieces[0][1] : pieces[0][2]]
+        else:
+            data = b"".join(bytes(d[s:e]) for d, s, e in pieces)
+        out.setdefault(name, (filename, data))
+    return out
+
+
+async def read_points_multipart(request: Request, max_points: int, max_json_bytes: int):
+    """(PointsParams, points, normals, footprint) from a multipart request of `params` JSON
+    and `.npy` parts, every array a view of the body read once (`split_multipart`)."""
+    import asyncio
+
+    body = await read_body(request)
+
+    def parse():  # passes over the whole body: not on the event loop
+        parts = split_multipart(body, request.headers.get("content-type", ""), 7)
+        params = PointsParams()
+        if "params" in parts:
+            raw = parts["params"][1]
+            if len(raw) > max_json_bytes:
+                raise Problem(
+                    413,
+                    f"params: {len(raw)} bytes of JSON, more than {max_json_bytes}",
+                    field="params",
+                )
+            params = validate(PointsParams, parse_json(bytes(raw), "params"), "params")
+        arrays = {}
+        for name in POINT_ARRAYS:
+            if name not in parts:
+                continue
+            filename, data = parts[name]
+            if filename is None:
+                raise Problem(422, f"{name}: expected an .npy file part", field=name)
+            arrays[name] = npy_view(data, name)
+            if name == "points" and arrays[name].ndim:
+                check_count(arrays[name].shape[0], max_points, "points", "points")
+        if "points" not in arrays:
+            raise Problem(422, "points: missing (an .npy file part)", field="points")
+        return params, arrays["points"], arrays.get("normals"), arrays.get("footprint")
+
+    return await asyncio.to_thread(parse)

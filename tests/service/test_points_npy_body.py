@@ -76,3 +76,54 @@ def test_raw_npy_errors_name_their_field(client):
     )
     assert_problem(r, 422, "params")
     assert_problem(post_raw(client, good, {"noise": {"frequency": -1}}), 422, "noise.frequency")
+
+
+# -- multipart, parsed in memory (service/npy_body.py) ------------------------------------
+
+
+def multipart_body(parts: list[tuple[str, str | None, bytes]], boundary="b0undary"):
+    """A multipart/form-data body of (name, filename or None, data) parts."""
+    out = b""
+    for name, filename, data in parts:
+        disposition = f'form-data; name="{name}"' + (f'; filename="{filename}"' if filename else "")
+        out += f"--{boundary}\r\nContent-Disposition: {disposition}\r\n\r\n".encode()
+        out += data + b"\r\n"
+    return out + f"--{boundary}--\r\n".encode(), f"multipart/form-data; boundary={boundary}"
+
+
+def test_split_multipart_views_the_body_and_joins_split_parts():
+    from service.npy_body import split_multipart
+
+    p = npy(rng_points(1000))
+    # data holding the boundary's first bytes: the parser hands out pieces of its own
+    tricky = b"x\r\n--b0undar" * 300 + b"end"
+    raw, ctype = multipart_body(
+        [("params", None, b"{}"), ("points", "p.npy", p), ("t", "t", tricky)]
+    )
+    parts = split_multipart(bytearray(raw), ctype, 7)
+    assert parts["params"] == (None, memoryview(b"{}")) or bytes(parts["params"][1]) == b"{}"
+    assert parts["points"][0] == b"p.npy" and bytes(parts["points"][1]) == p
+    assert isinstance(parts["points"][1], memoryview)  # a view of the body, not a copy
+    assert bytes(parts["t"][1]) == tricky
+
+
+def test_multipart_limits_and_malformed_bodies(client, device):
+    p = npy(rng_points(10))
+
+    def post(raw, ctype):
+        return client.post("/v1/noise/points", content=raw, headers={"content-type": ctype})
+
+    raw, ctype = multipart_body([("x", "x", b"1")] * 8 + [("points", "p.npy", p)])
+    assert_problem(post(raw, ctype), 413, "body")
+    raw, ctype = multipart_body([("points", None, p)])  # a text field, not a file part
+    assert_problem(post(raw, ctype), 422, "points")
+    raw, ctype = multipart_body([("params", None, b" " * (3 << 20) + b"{}"), ("points", "p", p)])
+    assert_problem(post(raw, ctype), 413, "params")
+    truncated = b"--b0undary\r\ngarbage"  # no part completes: no points
+    assert_problem(post(truncated, "multipart/form-data; boundary=b0undary"), 422, "points")
+    assert_problem(post(b"", "multipart/form-data"), 400, "body")
+    raw, ctype = multipart_body([("points", "p.npy", p), ("points", "q.npy", b"junk")])
+    r = post(raw, ctype)  # the first part of a name counts
+    assert r.status_code == 200, r.text
+    want = GaborNoise().evaluate(from_npy(p), mode="solid", device=device)
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
