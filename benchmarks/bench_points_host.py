@@ -128,7 +128,13 @@ def main() -> None:
     values = np.zeros(n, np.float32)
     print(f"{n:,} points{' + footprints' if args.filtered else ''}, {len(body) / 1e6:.0f} MB")
     print("median CPU ms per stage")
+
+    async def drain():
+        async for _ in pieces(body):
+            pass
+
     stages = {
+        "the body's pieces alone (uvicorn's share)": lambda: asyncio.run(drain()),
         "multipart before: Starlette form + np.load": lambda: parse_multipart(
             body, req.headers["content-type"]
         ),
