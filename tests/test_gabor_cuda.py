@@ -62,3 +62,31 @@ def test_cuda_render_matches_cpu(mode):
     assert np.mean(err < 1e-3 * sigma) > 0.99
     assert err.max() <= 2.0 * noise.truncation + 1e-3
     assert np.all(np.isfinite(gpu.value))
+
+
+@pytest.mark.parametrize(
+    "field, row, bad",
+    [("points", 3, np.nan), ("normals", 1_500_000, 0.0), ("footprint", 2_000_001, np.inf)],
+)
+def test_cuda_value_tests_say_what_the_cpu_says(field, row, bad):
+    """The staging kernel tests the values on the device, in chunks and lanes; the error is
+    the CPU's, word for word, and a later good call on the same lanes is unaffected."""
+    noise = GaborNoise(frequency=3.0, impulses=1.0)
+    rng = np.random.default_rng(1)
+    n = 2_500_000  # three chunks over two lanes
+    arrays = {
+        "points": rng.uniform(-5, 5, (n, 3)).astype(np.float32),
+        "normals": rng.normal(size=(n, 3)).astype(np.float32),
+        "footprint": (rng.normal(size=(n, 3, 2)) * 0.01).astype(np.float32),
+    }
+    good = [a.copy() for a in arrays.values()]
+    arrays[field][row] = bad
+    kw = dict(mode="surface")
+    with pytest.raises(ValueError) as cpu_error:
+        noise.evaluate(*arrays.values(), device="cpu", **kw)
+    with pytest.raises(ValueError) as gpu_error:
+        noise.evaluate(*arrays.values(), device="cuda:0", **kw)
+    assert str(gpu_error.value) == str(cpu_error.value)
+    gpu = noise.evaluate(*good, device="cuda:0", **kw)[:1000]
+    err = np.abs(gpu - noise.evaluate(*(a[:1000] for a in good), device="cpu", **kw))
+    assert np.mean(err < 1e-3) > 0.99 and err.max() <= noise.truncation + 1e-3
