@@ -57,3 +57,25 @@ def test_fold_seed_is_a_32_bit_seed_that_keeps_small_ones():
     assert [args.fold_seed(s) for s in (0, 5, 2**31 - 1)] == [0, 5, 2**31 - 1]
     # the high word is mixed in, not dropped
     assert args.fold_seed(2**40 + 3) != args.fold_seed(3)
+
+
+@pytest.mark.parametrize("mode", ["planar", "solid", "surface"])
+def test_prepare_inputs_in_float32_takes_float32_as_it_is_and_rounds_float64_once(mode):
+    from warp_kernels.fractal import prepare_inputs
+
+    rng = np.random.default_rng(8)
+    dim = 2 if mode == "planar" else 3
+    p64, n64 = rng.uniform(-9, 9, (500, dim)), rng.normal(size=(500, 3))
+    f64 = rng.normal(size=(500, dim, 2))
+    p32, f32 = p64.astype(np.float32), f64.astype(np.float32)
+    want = prepare_inputs(p64, n64, f64, mode)  # float64 throughout
+    for p, f in ((p64, f64), (p32, f32)):
+        pts, nrm, fp = prepare_inputs(p, n64, f, mode, np.float32)
+        assert pts.dtype == fp.dtype == np.float32
+        np.testing.assert_array_equal(pts, want[0].astype(np.float32))
+        np.testing.assert_array_equal(fp, want[2].astype(np.float32))
+        if mode == "surface":
+            assert nrm.dtype == np.float64
+            np.testing.assert_array_equal(nrm, want[1])  # normalised in float64 still
+    if mode == "solid":  # float32 input is not copied
+        assert prepare_inputs(p32, None, f32, mode, np.float32)[0] is p32

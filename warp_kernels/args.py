@@ -137,11 +137,14 @@ VALUE_ERRORS = (
 MIN_NORMAL_LENGTH = 1e-12
 
 
-def check_inputs(points, normals, footprint, mode: str, dtype=np.float64, values: bool = True):
+def check_inputs(
+    points, normals, footprint, mode: str, dtype=np.float64, values: bool = True, normals_dtype=None
+):
     """Validate a noise's `evaluate` inputs in the mode's own dimension d (2 planar, else 3).
 
     values=False checks shapes and converts only (no finiteness or normal-length test, no
     lengths returned): the caller tests the values on the device (`VALUE_ERRORS`).
+    normals_dtype : the normals' dtype when it differs from `dtype` (None: `dtype`).
 
     Returns (as `dtype`; float32 inputs are not copied for float32)
     -------
@@ -158,7 +161,7 @@ def check_inputs(points, normals, footprint, mode: str, dtype=np.float64, values
     if mode == "surface":
         if normals is None:
             raise ValueError("normals: required in surface mode")
-        nrm = check_array("normals", normals, (3,), n, dtype, values)
+        nrm = check_array("normals", normals, (3,), n, normals_dtype or dtype, values)
         if values:
             lengths = np.linalg.norm(nrm, axis=1)
             if np.any(lengths < MIN_NORMAL_LENGTH):

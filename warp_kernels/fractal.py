@@ -41,23 +41,29 @@ def octave_variance_factor(octaves: int, gain: float) -> float:
     return float(sum(gain ** (2 * k) for k in range(octaves)))
 
 
-def prepare_inputs(points, normals, footprint, mode: str):
+def prepare_inputs(points, normals, footprint, mode: str, dtype=np.float64):
     """Validate evaluate()'s inputs and lift them to 3D.
+
+    dtype : of the points and footprint. float32 is what the kernels read: no float64 copy
+        of float32 input, and float64 input is rounded once either way, so the values the
+        kernels see are the same. Normals are normalised in float64 whatever `dtype` is.
 
     Returns
     -------
-    points : (N, 3) float64 (planar points get z = 0)
+    points : (N, 3) `dtype` (planar points get z = 0)
     normals : (N, 3) float64 unit vectors in surface mode, else None
-    footprint : (N, 3, 2) float64 (planar footprints get a zero z row), or None
+    footprint : (N, 3, 2) `dtype` (planar footprints get a zero z row), or None
     """
-    pts, nrm, length, fp = check_inputs(points, normals, footprint, mode)
+    pts, nrm, length, fp = check_inputs(
+        points, normals, footprint, mode, dtype, normals_dtype=np.float64
+    )
     n, dim = pts.shape
     if nrm is not None:
         nrm = nrm / length[:, None]
     if dim == 2:
-        pts = np.concatenate([pts, np.zeros((n, 1))], axis=1)
+        pts = np.concatenate([pts, np.zeros((n, 1), dtype=pts.dtype)], axis=1)
         if fp is not None:
-            fp = np.concatenate([fp, np.zeros((n, 1, 2))], axis=1)
+            fp = np.concatenate([fp, np.zeros((n, 1, 2), dtype=fp.dtype)], axis=1)
     return pts, nrm, fp
 
 

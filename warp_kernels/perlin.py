@@ -153,7 +153,7 @@ class PerlinNoise:
         -------
         values : (N,) float32
         """
-        pts, _, fp = prepare_inputs(points, normals, footprint, mode)
+        pts, _, fp = prepare_inputs(points, normals, footprint, mode, np.float32)
         dev = _runtime.resolve_device(device)
         if pts.shape[0] == 0:
             return np.zeros(0, dtype=np.float32)

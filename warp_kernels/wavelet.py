@@ -392,7 +392,7 @@ class WaveletNoise:
         -------
         values : (N,) float32
         """
-        pts, nrm, fp = prepare_inputs(points, normals, footprint, mode)
+        pts, nrm, fp = prepare_inputs(points, normals, footprint, mode, np.float32)
         dev = _runtime.resolve_device(device)
         n = pts.shape[0]
         values = wp.empty(n, dtype=wp.float32, device=dev)
