@@ -101,9 +101,13 @@ def check_array(
         raise Problem(
             422, f"{field}: expected {n} rows to match points, got {arr.shape[0]}", field=field
         )
-    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+    if not arr.size:
+        return
+    # min and max: NaN and inf reach them, and neither makes an array-sized temporary
+    lo, hi = float(arr.min()), float(arr.max())
+    if arr.dtype.kind == "f" and not (np.isfinite(lo) and np.isfinite(hi)):
         raise Problem(422, f"{field}: contains NaN or infinite values", field=field)
-    if bound is not None and arr.size and np.abs(arr).max() > bound:
+    if bound is not None and max(hi, -lo) > bound:
         raise Problem(422, f"{field}: values must be within +-{bound:g}", field=field)
 
 
@@ -150,35 +154,19 @@ async def read_points(request: Request):
             return PointsParams(noise=req.noise, mode=req.mode), points, normals, footprint
 
         return await asyncio.to_thread(parse)
-    if ctype.startswith("multipart/form-data"):
-        form = await request.form(max_files=3, max_fields=4)
-        try:
-            raw = form.get("params")
-            if raw is None:
-                params = PointsParams()
-            else:
-                raw = await json_part(raw, "params", st.settings.max_json_bytes)
-                params = await asyncio.to_thread(
-                    lambda: validate(PointsParams, parse_json(raw, "params"), "params")
-                )
-            arrays = {}
-            for name in ("points", "normals", "footprint"):
-                part = form.get(name)
-                if part is None:
-                    continue
-                if not isinstance(part, UploadFile):
-                    raise Problem(422, f"{name}: expected an .npy file part", field=name)
-                arrays[name] = await asyncio.to_thread(read_npy, part.file, name)
-                if name == "points" and arrays[name].ndim:
-                    check_count(arrays[name].shape[0], st.settings.max_points, "points", "points")
-            if "points" not in arrays:
-                raise Problem(422, "points: missing (an .npy file part)", field="points")
-        finally:
-            await form.close()
-        return params, arrays["points"], arrays.get("normals"), arrays.get("footprint")
+    if ctype.startswith("application/x-npy"):  # one raw .npy array: service/npy_body.py
+        from .npy_body import read_points_npy
+
+        return await read_points_npy(request, st.settings.max_points)
+    if ctype.startswith("multipart/form-data"):  # parsed in memory: service/npy_body.py
+        from .npy_body import read_points_multipart
+
+        cfg = st.settings
+        return await read_points_multipart(request, cfg.max_points, cfg.max_json_bytes)
     raise Problem(
         415,
-        f"content-type: use application/json or multipart/form-data, got {ctype or '(none)'!r}",
+        "content-type: use application/json, multipart/form-data or application/x-npy, "
+        f"got {ctype or '(none)'!r}",
         field="content-type",
     )
 

@@ -1,0 +1,129 @@
+"""POST /v1/noise/points with one raw .npy body (application/x-npy): the same values as
+multipart and the core, parameters from the query, and its own error classes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from svc_helpers import assert_problem, from_npy, npy, rng_points
+
+from warp_kernels import GaborNoise
+
+NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
+NPY = "application/x-npy"
+
+
+def post_raw(client, body: bytes, params=None, accept=NPY):
+    query = {} if params is None else {"params": json.dumps(params)}
+    return client.post(
+        "/v1/noise/points",
+        content=body,
+        params=query,
+        headers={"content-type": NPY, "accept": accept},
+    )
+
+
+@pytest.mark.parametrize("dtype", ["<f4", ">f8", "<i4"])
+def test_raw_npy_equals_multipart_and_core(client, device, dtype):
+    p = (rng_points(3001) * (50 if dtype == "<i4" else 1)).astype(dtype)
+    params = {"noise": NOISE, "mode": "solid"}
+    r = post_raw(client, npy(p), params)
+    assert r.status_code == 200, r.text
+    values = from_npy(r.content)
+    want = GaborNoise(**NOISE).evaluate(p.astype(np.float64), mode="solid", device=device)
+    np.testing.assert_array_equal(values, want)
+    assert values.std() > 0.1
+    multi = client.post(
+        "/v1/noise/points",
+        data={"params": json.dumps(params)},
+        files={"points": ("p.npy", npy(p), NPY)},
+        headers={"accept": NPY},
+    )
+    np.testing.assert_array_equal(from_npy(multi.content), values)
+
+
+def test_raw_npy_planar_fortran_order_and_default_params(client, device):
+    p = np.asfortranarray(rng_points(500, 2, seed=4))
+    r = post_raw(client, npy(p), {"noise": NOISE, "mode": "planar"}, accept="application/json")
+    assert r.status_code == 200, r.text
+    want = GaborNoise(**NOISE).evaluate(np.ascontiguousarray(p), mode="planar", device=device)
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
+    r = post_raw(client, npy(rng_points(50)))  # no params: the defaults
+    want = GaborNoise().evaluate(rng_points(50), mode="solid", device=device)
+    np.testing.assert_array_equal(from_npy(r.content), want)
+
+
+def test_raw_npy_errors_name_their_field(client):
+    good = npy(rng_points(10))
+    assert_problem(post_raw(client, b"not an npy file at all"), 422, "points")
+    assert_problem(post_raw(client, b""), 422, "points")
+    assert_problem(post_raw(client, good[:-4]), 422, "points")  # data shorter than its header
+    assert_problem(post_raw(client, good + b"\0" * 8), 422, "points")
+    assert_problem(post_raw(client, npy(np.array(["a", "b"]))), 422, "points")
+    assert_problem(post_raw(client, npy(rng_points(10, 4))), 422, "points")
+    bad = rng_points(10)
+    bad[3, 1] = np.nan
+    assert_problem(post_raw(client, npy(bad)), 422, "points")
+    r = post_raw(client, good, {"noise": NOISE, "mode": "surface"})
+    assert_problem(r, 422, "normals")  # surface mode needs multipart
+    r = client.post(
+        "/v1/noise/points",
+        content=good,
+        params={"params": "{not json"},
+        headers={"content-type": NPY},
+    )
+    assert_problem(r, 422, "params")
+    assert_problem(post_raw(client, good, {"noise": {"frequency": -1}}), 422, "noise.frequency")
+
+
+# -- multipart, parsed in memory (service/npy_body.py) ------------------------------------
+
+
+def multipart_body(parts: list[tuple[str, str | None, bytes]], boundary="b0undary"):
+    """A multipart/form-data body of (name, filename or None, data) parts."""
+    out = b""
+    for name, filename, data in parts:
+        disposition = f'form-data; name="{name}"' + (f'; filename="{filename}"' if filename else "")
+        out += f"--{boundary}\r\nContent-Disposition: {disposition}\r\n\r\n".encode()
+        out += data + b"\r\n"
+    return out + f"--{boundary}--\r\n".encode(), f"multipart/form-data; boundary={boundary}"
+
+
+def test_split_multipart_views_the_body_and_joins_split_parts():
+    from service.npy_body import split_multipart
+
+    p = npy(rng_points(1000))
+    # data holding the boundary's first bytes: the parser hands out pieces of its own
+    tricky = b"x\r\n--b0undar" * 300 + b"end"
+    raw, ctype = multipart_body(
+        [("params", None, b"{}"), ("points", "p.npy", p), ("t", "t", tricky)]
+    )
+    parts = split_multipart(bytearray(raw), ctype, 7)
+    assert parts["params"] == (None, memoryview(b"{}")) or bytes(parts["params"][1]) == b"{}"
+    assert parts["points"][0] == b"p.npy" and bytes(parts["points"][1]) == p
+    assert isinstance(parts["points"][1], memoryview)  # a view of the body, not a copy
+    assert bytes(parts["t"][1]) == tricky
+
+
+def test_multipart_limits_and_malformed_bodies(client, device):
+    p = npy(rng_points(10))
+
+    def post(raw, ctype):
+        return client.post("/v1/noise/points", content=raw, headers={"content-type": ctype})
+
+    raw, ctype = multipart_body([("x", "x", b"1")] * 8 + [("points", "p.npy", p)])
+    assert_problem(post(raw, ctype), 413, "body")
+    raw, ctype = multipart_body([("points", None, p)])  # a text field, not a file part
+    assert_problem(post(raw, ctype), 422, "points")
+    raw, ctype = multipart_body([("params", None, b" " * (3 << 20) + b"{}"), ("points", "p", p)])
+    assert_problem(post(raw, ctype), 413, "params")
+    truncated = b"--b0undary\r\ngarbage"  # no part completes: no points
+    assert_problem(post(truncated, "multipart/form-data; boundary=b0undary"), 422, "points")
+    assert_problem(post(b"", "multipart/form-data"), 400, "body")
+    raw, ctype = multipart_body([("points", "p.npy", p), ("points", "q.npy", b"junk")])
+    r = post(raw, ctype)  # the first part of a name counts
+    assert r.status_code == 200, r.text
+    want = GaborNoise().evaluate(from_npy(p), mode="solid", device=device)
+    np.testing.assert_array_equal(np.float32(r.json()["values"]), want)
