@@ -15,7 +15,8 @@ close. The entry that matched is the caller's identity (`principal`): jobs belon
 With no keys configured the service runs open (said at start-up and in `/v1/info`);
 `/healthz` and `/readyz` are always open, `/metrics` unless `GABORTEX_METRICS_KEY` is set,
 and the documentation (`/docs`, `/openapi.json`) too. Each key may have at most
-`key_concurrency` requests in flight (429 with Retry-After beyond).
+`key_concurrency` requests in flight, and `key_rate` requests per period (a token bucket,
+service/ratelimit.py); beyond either the answer is 429 with Retry-After.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .problems import PROBLEM_BASE, PROBLEM_JSON
+from .ratelimit import Rate, TokenBuckets, retry_after
 
 log = logging.getLogger("service")
 
@@ -116,15 +118,24 @@ class ApiKeys:
     `scope["state"]["principal"]` for the routes (job ownership).
 
     entries : accepted keys ([] = open); metrics_key : the key `/metrics` then needs;
-    concurrency : requests in flight per key (429 beyond).
+    concurrency : requests in flight per key (429 beyond); rate : requests per period per
+    key (None: unlimited).
     """
 
-    def __init__(self, app, entries: list[KeyEntry], metrics_key: str | None, concurrency: int):
+    def __init__(
+        self,
+        app,
+        entries: list[KeyEntry],
+        metrics_key: str | None,
+        concurrency: int,
+        rate: Rate | None = None,
+    ):
         self.app = app
         self.entries = entries
         self.metrics = [parse_entry(metrics_key)] if metrics_key else []
         self.concurrency = concurrency
         self.in_flight: dict[str, int] = {}
+        self.buckets = TokenBuckets(rate) if rate is not None else None
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -145,6 +156,14 @@ class ApiKeys:
         else:
             principal = OPEN
         scope.setdefault("state", {})["principal"] = principal
+        wait = self.buckets.take(principal) if self.buckets is not None else 0.0
+        if wait > 0.0:
+            rate = self.buckets.rate
+            detail = (
+                f"more than {rate.count} requests per {rate.period_s:g} s for this key; "
+                f"the next is allowed in {wait:.2f} s"
+            )
+            return await _refuse(scope, send, 429, detail, {"retry-after": retry_after(wait)})
         if scope.get("method") not in ("POST", "PUT", "PATCH"):
             return await self.app(scope, receive, send)
         # work-making requests count against their key while they are answered

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from .ratelimit import parse_rate
 
 MiB = 1024 * 1024
 
@@ -35,6 +37,11 @@ class Settings(BaseSettings):
     metrics_key: str | None = Field(None, description="Bearer key /metrics needs; unset: open.")
     key_concurrency: int = Field(
         8, ge=1, description="POST requests in flight per API key (429 beyond)."
+    )
+    key_rate: str = Field(
+        "600/minute",
+        description="Requests per API key (every /v1 request): N/second, N/minute or "
+        "N/hour, a token bucket of N (429 with Retry-After beyond); 'off' disables it.",
     )
 
     # request size limits (413 beyond them)
@@ -116,6 +123,12 @@ class Settings(BaseSettings):
         "(one launch per chunk there, so bigger chunks keep the GPU busy).",
     )
 
+    @field_validator("key_rate")
+    @classmethod
+    def _check_rate(cls, value: str) -> str:
+        parse_rate(value)  # ValueError: the setting is refused at start-up
+        return value
+
     def chunk_for(self, device: str) -> int:
         """Points per chunk on `device`: bounded memory, yet launches big enough to pay."""
         if self.chunk_points is not None:
@@ -158,6 +171,7 @@ class Settings(BaseSettings):
             "work_budget_s",
             "chunk_points",
             "key_concurrency",
+            "key_rate",
         )
         return {k: getattr(self, k) for k in keys}
 

@@ -25,6 +25,7 @@ from .connections import BodyTimeout
 from .jobs import JobStore
 from .limits import BodyLimit
 from .metrics import Metrics, RequestMetrics
+from .ratelimit import parse_rate
 from .routes import bake as bake_routes
 from .routes import health, jobs, noise, render, spectrum, texture
 from .scheduler import Scheduler, choose_device
@@ -121,6 +122,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         entries=keys,
         metrics_key=settings.metrics_key,
         concurrency=settings.key_concurrency,
+        rate=parse_rate(settings.key_rate),
     )
     app.add_middleware(RequestMetrics, metrics=metrics)
     return app

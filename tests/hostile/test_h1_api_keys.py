@@ -10,7 +10,7 @@ import httpx
 import pytest
 import trimesh
 from gabortex_client import AuthenticationError, Client, _cli
-from hostile_helpers import KEY_A, METRICS_KEY, Probe, auth, slow_body
+from hostile_helpers import KEY_A, KEY_B, METRICS_KEY, Probe, Server, auth, record, slow_body
 
 PROBLEM = "application/problem+json"
 ROUTES = [
@@ -156,3 +156,43 @@ def test_client_and_cli_take_the_key_from_the_environment_or_the_option(
     capsys.readouterr()
     assert _cli.main(["--url", server.url, "--api-key", KEY_A, "info"]) == 0
     assert '"auth"' in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def rate_server():
+    srv = Server({"GABORTEX_API_KEYS": f"{KEY_A},{KEY_B}", "GABORTEX_KEY_RATE": "30/minute"})
+    try:
+        srv.wait_ready()
+        yield srv
+    finally:
+        srv.stop()
+
+
+def test_one_key_sends_at_most_its_rate(rate_server, a, b):
+    """30/minute per key: a burst of 30 is served, then 429 with Retry-After from the
+    bucket (a token every 2 s), while key B is served; after Retry-After, A is served once
+    and refused again with Retry-After 2 (its bucket empty again)."""
+    with Probe(rate_server, "item 1: key rate 30/minute, a burst of key A") as probe:
+        with httpx.Client(base_url=rate_server.url, timeout=30) as c:
+            served = 0
+            while (r := c.get("/v1/info", headers=a)).status_code == 200 and served < 60:
+                served += 1
+            assert r.status_code == 429, r.text
+            assert 30 <= served <= 40  # the burst, plus what refilled meanwhile (1 per 2 s)
+            assert r.headers["content-type"].startswith(PROBLEM)
+            body = r.json()
+            assert body["status"] == 429 and "30 requests per 60 s" in body["detail"]
+            wait = int(r.headers["retry-after"])
+            assert 1 <= wait <= 2
+            assert c.get("/v1/info", headers=b).status_code == 200  # a bucket per key
+            time.sleep(wait)
+            assert c.get("/v1/info", headers=a).status_code == 200
+            r = c.get("/v1/info", headers=a)
+            assert r.status_code == 429 and r.headers["retry-after"] == "2"
+            # POSTs count too, and are refused before their body is read
+            r = c.post("/v1/noise/points", headers=a, json={"points": [[0, 0, 0]]})
+            assert r.status_code == 429
+            info = c.get("/v1/info", headers=b).json()
+            assert info["limits"]["key_rate"] == "30/minute"
+    record("item 1: key rate 30/minute", "requests served before the first 429", str(served))
+    assert probe.health_failures == 0
