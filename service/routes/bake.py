@@ -10,7 +10,7 @@ from fastapi.responses import Response
 
 from warp_kernels import bake as baking
 
-from .. import budget, decoding, encoding, evaluate, noise_build, openapi
+from .. import budget, decoding, encoding, estimate, evaluate, noise_build, openapi
 from ..deps import state
 from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
 from ..limits import check_count
@@ -60,6 +60,12 @@ async def bake_texture(request: Request) -> Response:
     decode = time.perf_counter() - t0
     as_job = params.run_async or texels > cfg.async_texels or len(faces) > cfg.async_faces
     unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
+    await st.scheduler.submit(
+        estimate.check_bake,
+        *(noise, params.mode, vertices, faces, normals, res),
+        cfg.job_timeout_s if as_job else cfg.budget_s(),
+        st.device,
+    )
 
     def work(should_stop, progress) -> Outcome:
         progress(0, 1)

@@ -11,7 +11,7 @@ from fastapi.responses import Response
 from warp_kernels import raycast
 from warp_kernels.camera import Camera, frame_mesh
 
-from .. import budget, decoding, encoding, noise_build, openapi
+from .. import budget, decoding, encoding, estimate, noise_build, openapi
 from ..deps import state
 from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
 from ..limits import check_count
@@ -105,6 +105,13 @@ async def render_mesh(request: Request) -> Response:
     pixels = cam.width * cam.height
     rows = pixels if tile is None else max(cam.width, tile // cam.width * cam.width)
     tiles = -(-pixels // rows) * params.spp  # render_mesh's whole-row tiles, per sample
+    await st.scheduler.submit(
+        estimate.check_render,
+        *(noise, params.mode, vertices, normals, uvs, camera, samples),
+        cfg.job_timeout_s if as_job else cfg.budget_s(),
+        "spp" if params.spp > 1 else "camera.width",
+        st.device,
+    )
     response = await run_or_start(request, "render", work, as_job, {"decode": decode}, tiles)
     st.metrics.samples.labels("render").inc(samples)
     return response

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
@@ -17,13 +19,17 @@ router = APIRouter(prefix="/v1", tags=["spectrum"])
 
 # grid points per call of the core's spectrum: its temporaries are (rows x quadrature)
 SPECTRUM_CHUNK = 1024
+SPECTRUM_PROBE = 16  # grid points timed first, for the estimate (~10 ms each at 8 octaves)
 
 
-def spectrum_grid(req: SpectrumRequest, noise: noise_build.BuiltNoise, cancel=None):
+def spectrum_grid(
+    req: SpectrumRequest, noise: noise_build.BuiltNoise, cancel=None, budget_s: float | None = None
+):
     """(axis (size,), power (size, size) [row = xi_y, column = xi_x]) of the noise.
 
     Evaluated in chunks of grid points, so that memory stays bounded and a timed-out
-    request stops early.
+    request stops early. The first SPECTRUM_PROBE points are timed: a grid whose estimate
+    exceeds `budget_s` is refused (413 naming `size`) before the rest is evaluated.
     """
     fmax = req.max_frequency
     if fmax is None:
@@ -37,7 +43,20 @@ def spectrum_grid(req: SpectrumRequest, noise: noise_build.BuiltNoise, cancel=No
         cols.append(np.zeros(xx.size))
     xi = np.column_stack(cols)
     power = np.empty(len(xi))
-    for start in range(0, len(xi), SPECTRUM_CHUNK):
+    probe = min(len(xi), SPECTRUM_PROBE)
+    t0 = time.perf_counter()
+    power[:probe] = noise.power_spectrum(xi[:probe])
+    estimate = (time.perf_counter() - t0) * len(xi) / probe
+    if budget_s is not None and estimate > budget_s:
+        raise Problem(
+            413,
+            f"size: a {req.size} x {req.size} grid would take about {estimate:.3g} s, more "
+            f"than this server's budget of {budget_s:g} s; ask for a smaller grid or fewer "
+            "octaves",
+            field="size",
+            kind="too-costly",
+        )
+    for start in range(probe, len(xi), SPECTRUM_CHUNK):
         if cancel is not None and cancel.is_set():
             raise evaluate.Cancelled()
         power[start : start + SPECTRUM_CHUNK] = noise.power_spectrum(
@@ -80,7 +99,7 @@ async def analyse_spectrum(request: Request) -> Response:
         )
 
     def work(cancel):
-        axis, power = spectrum_grid(req, noise, cancel)
+        axis, power = spectrum_grid(req, noise, cancel, st.settings.budget_s())
         variance = noise.variance(req.mode)
         truncated = noise.variance(req.mode, truncated=True)
         if req.format == "png":

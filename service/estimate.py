@@ -1,0 +1,89 @@
+"""Up-front cost estimates of renders, bakes and spectra: refused (413) before they start.
+
+A render evaluates the noise once per sample that hits the mesh (at most pixels x spp), a
+bake once per covered texel (at most resolution^2). Their cost per evaluation depends on
+the noise (octaves, impulses, period) and on the footprints (a pixel or texel seen far
+away or at a grazing angle spans many cells), so it is measured, not guessed: the noise
+is timed at a few hundred of the mesh's own vertices with the footprint a pixel (or a
+texel) would have there, through `budget.plan_chunks`, and the count of evaluations is
+the upper bound above. Ray casting and rasterization are not in the estimate: they are
+bounded by the face, pixel and sample limits.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from warp_kernels.bake import TEXEL_SIGMA
+from warp_kernels.render import NOISE_MODE
+
+from . import budget, geometry
+
+PROBE_VERTICES = 512  # vertices the probe points are drawn from (spread over the mesh)
+
+
+def _spread(n: int, m: int) -> np.ndarray:
+    return np.unique(np.linspace(0, n - 1, min(n, m)).astype(np.int64))
+
+
+def _cyclic(points, normals, footprint):
+    """fetch(start, stop) over an endless repetition of the probe arrays."""
+    m = len(points)
+
+    def fetch(start: int, stop: int):
+        k = np.arange(start, stop) % m
+        return points[k], None if normals is None else normals[k], footprint[k]
+
+    return fetch
+
+
+def check_render(
+    noise, mode, vertices, normals, uvs, camera, samples, budget_s, field, device, cancel=None
+) -> None:
+    """413 naming `field` when `samples` noise evaluations at this camera's pixel
+    footprints would take longer than `budget_s`.
+
+    vertices, normals : (V, 3) float64; uvs : (V, 2) float64 or None; camera : the render's
+    `Camera`; mode : the render mode ("surface", "solid", "uv").
+    """
+    k = _spread(len(vertices), PROBE_VERTICES)
+    p, nrm = vertices[k], normals[k]
+    # a pixel's 1-sigma footprint at depth d is about d * tan(fov/2) / (H/2) / 2 wide
+    depth = np.linalg.norm(p - np.asarray(camera.position), axis=1)
+    radius = 0.5 * np.maximum(depth, 1e-12) * camera.pixel_scale()
+    noise_mode = NOISE_MODE[mode]
+    if noise_mode == "planar":
+        extent = float(np.ptp(vertices, axis=0).max()) or 1.0
+        scale = float(np.ptp(uvs, axis=0).max()) / extent
+        fp = np.zeros((len(k), 2, 2))
+        fp[:, 0, 0] = fp[:, 1, 1] = radius * scale
+        fetch = _cyclic(uvs[k], None, fp)
+    else:
+        fp = geometry.surface_footprints(nrm, radius)
+        fetch = _cyclic(p, nrm if noise_mode == "surface" else None, fp)
+    what = "samples (pixels x spp)"
+    budget.plan_chunks(
+        noise, samples, fetch, noise_mode, device, 1 << 20, budget_s, field, what, cancel
+    )
+
+
+def check_bake(
+    noise, mode, vertices, faces, normals, resolution, budget_s, device, cancel=None
+) -> None:
+    """413 naming `resolution` when resolution^2 texels of this noise would take longer
+    than `budget_s`; the texel footprint is that of the surface spread over the texture
+    (sqrt(area / texels) per texel side, TEXEL_SIGMA of it)."""
+    texels = resolution * resolution
+    tri = vertices[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |.| = 2 * area
+    area = 0.5 * float(np.linalg.norm(cross, axis=1).sum())
+    radius = TEXEL_SIGMA * math.sqrt(max(area, 1e-300) / texels)
+    k = _spread(len(vertices), PROBE_VERTICES)
+    nrm = normals[k]
+    fp = geometry.surface_footprints(nrm, np.full(len(k), radius))
+    fetch = _cyclic(vertices[k], nrm if mode == "surface" else None, fp)
+    budget.plan_chunks(
+        noise, texels, fetch, mode, device, 1 << 20, budget_s, "resolution", "texels", cancel
+    )
