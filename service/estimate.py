@@ -12,6 +12,7 @@ bounded by the face, pixel and sample limits.
 
 from __future__ import annotations
 
+import asyncio
 import math
 
 import numpy as np
@@ -22,6 +23,17 @@ from warp_kernels.render import NOISE_MODE
 from . import budget, geometry
 
 PROBE_VERTICES = 512  # vertices the probe points are drawn from (spread over the mesh)
+
+
+async def refuse_if_costly(scheduler, as_job: bool, check, *args) -> None:
+    """Run `check(*args, cancel=...)` (`check_render`, `check_bake`): on the worker for a
+    request answered now (it waits for the worker anyway, and the probe's timing is then
+    undisturbed), in a thread beside it for a job, whose POST answers at once (202 or
+    413) even while the worker is busy."""
+    if as_job:
+        await asyncio.to_thread(check, *args, cancel=None)
+    else:
+        await scheduler.submit(check, *args)
 
 
 def _spread(n: int, m: int) -> np.ndarray:

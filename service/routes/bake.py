@@ -60,7 +60,9 @@ async def bake_texture(request: Request) -> Response:
     decode = time.perf_counter() - t0
     as_job = params.run_async or texels > cfg.async_texels or len(faces) > cfg.async_faces
     unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
-    await st.scheduler.submit(
+    await estimate.refuse_if_costly(
+        st.scheduler,
+        as_job,
         estimate.check_bake,
         *(noise, params.mode, vertices, faces, normals, res),
         cfg.job_timeout_s if as_job else cfg.budget_s(),

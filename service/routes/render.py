@@ -105,7 +105,9 @@ async def render_mesh(request: Request) -> Response:
     pixels = cam.width * cam.height
     rows = pixels if tile is None else max(cam.width, tile // cam.width * cam.width)
     tiles = -(-pixels // rows) * params.spp  # render_mesh's whole-row tiles, per sample
-    await st.scheduler.submit(
+    await estimate.refuse_if_costly(
+        st.scheduler,
+        as_job,
         estimate.check_render,
         *(noise, params.mode, vertices, normals, uvs, camera, samples),
         cfg.job_timeout_s if as_job else cfg.budget_s(),
