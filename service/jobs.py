@@ -180,9 +180,9 @@ class JobStore:
         self._expired.pop(job.id, None)
 
     def start(self, kind: str, scheduler, work: Work, total: int = 1, owner: str = OPEN) -> Job:
-        """A new job running `work` through `scheduler`; 429 when the store or the
-        scheduler's queue is full (the queue is checked here so that the POST says so,
-        rather than a job that fails at once).
+        """A new job running `work` through `scheduler`; 429 when the store is full (or,
+        for a request that holds no slot, the queue), so that the POST says so rather than
+        a job that fails at once. The job's work holds the request's queue slot.
 
         total : the tiles the work expects to report (its progress calls correct it);
         owner : the API key's principal the job belongs to.
@@ -202,16 +202,11 @@ class JobStore:
             if wait is not None:  # a slot opens when the next held result expires
                 retry = {"Retry-After": str(max(1, math.ceil(wait)))}
             raise Problem(429, full, headers=retry)
-        if scheduler.admitted >= scheduler.queue_depth:
-            raise Problem(
-                429,
-                f"the evaluation queue is full ({scheduler.queue_depth} requests); retry later",
-                headers=retry,
-            )
+        slot = scheduler.claim()  # the request's slot: the job's work keeps it
         job = Job(secrets.token_urlsafe(12), kind, self.clock(), asyncio.get_running_loop(), owner)
         job.total = max(1, int(total))
         self._jobs[job.id] = job
-        job.task = asyncio.create_task(self._run(job, scheduler, work))
+        job.task = asyncio.create_task(self._run(job, scheduler, work, slot))
         return job
 
     def cancel(self, job: Job) -> None:
@@ -222,7 +217,7 @@ class JobStore:
             job.notify()
         self.remove(job)
 
-    async def _run(self, job: Job, scheduler, work: Work) -> None:
+    async def _run(self, job: Job, scheduler, work: Work, slot=None) -> None:
         def call(cancel: threading.Event) -> Outcome:
             def should_stop() -> bool:
                 return cancel.is_set() or job.cancel.is_set()
@@ -242,7 +237,7 @@ class JobStore:
         instance = f"/v1/jobs/{job.id}"
         start = time.perf_counter()
         try:
-            outcome = await scheduler.submit(call, timeout_s=self.timeout_s)
+            outcome = await scheduler.submit(call, timeout_s=self.timeout_s, slot=slot)
             outcome.timings["request"] = time.perf_counter() - start
         except Problem as exc:
             self._fail(job, problem_body(exc, instance))

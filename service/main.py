@@ -28,7 +28,7 @@ from .metrics import Metrics, RequestMetrics
 from .ratelimit import parse_rate
 from .routes import bake as bake_routes
 from .routes import health, jobs, noise, render, spectrum, texture
-from .scheduler import Scheduler, choose_device
+from .scheduler import Admission, Scheduler, choose_device
 
 log = logging.getLogger("service")
 
@@ -111,6 +111,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     routers = (noise, texture, spectrum, render, bake_routes, jobs, health)
     for router in (r.router for r in routers):
         app.include_router(router)
+    app.add_middleware(Admission)
     app.add_middleware(
         BodyLimit, max_bytes=settings.max_body_bytes, max_json_bytes=settings.max_json_bytes
     )

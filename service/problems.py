@@ -8,6 +8,7 @@ A body names the offending field in `errors[].field` (dotted: `noise.frequency`,
 from __future__ import annotations
 
 import inspect
+import json
 import logging
 
 from fastapi import FastAPI, Request
@@ -97,6 +98,19 @@ def problem_body(problem: Problem, instance: str) -> dict:
     if problem.field:
         body["errors"] = [{"field": problem.field, "message": problem.detail}]
     return body
+
+
+async def send_problem(scope, send, problem: Problem) -> None:
+    """Answer `problem` straight from ASGI middleware (outside the app's exception
+    handlers): the same problem+json body and headers they would write."""
+    data = json.dumps(problem_body(problem, scope.get("path", ""))).encode()
+    headers = [
+        (b"content-type", PROBLEM_JSON.encode()),
+        (b"content-length", str(len(data)).encode()),
+        *((k.lower().encode(), v.encode()) for k, v in (problem.headers or {}).items()),
+    ]
+    await send({"type": "http.response.start", "status": problem.status, "headers": headers})
+    await send({"type": "http.response.body", "body": data})
 
 
 def field_of(message: str, prefix: str = "") -> str | None:

@@ -42,7 +42,6 @@ async def bake_texture(request: Request) -> Response:
     when the mesh has none)."""
     st = state(request)
     cfg = st.settings
-    st.scheduler.refuse_if_full()
     params, fmt, data = await decoding.mesh_upload(request, BakeParams, BAKE_FORMATS)
     out_format = (
         "glb" if encoding.wants(request.headers.get("accept"), encoding.GLB) else params.format

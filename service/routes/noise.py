@@ -35,7 +35,6 @@ def _counted(request: Request, endpoint: str, n: int) -> None:
 async def evaluate_points(request: Request) -> Response:
     """Noise values at points (JSON, or multipart with .npy parts); exact core values."""
     st = state(request)
-    st.scheduler.refuse_if_full()
     params, points, normals, footprint = await decoding.read_points(request)
     mode = params.mode
     dim = 2 if mode == "planar" else 3
@@ -90,7 +89,6 @@ async def evaluate_mesh(request: Request) -> Response:
     """Noise at a mesh's vertices (with their normals in surface mode), values or mesh back."""
     st = state(request)
     cfg = st.settings
-    st.scheduler.refuse_if_full()
     params, fmt, data = await decoding.mesh_upload(request, MeshParams)
     noise = noise_build.build(
         params.noise, 3, max_octaves=cfg.max_octaves, max_impulses=cfg.max_impulses

@@ -54,7 +54,6 @@ async def render_mesh(request: Request) -> Response:
     """A ray-cast image of the uploaded mesh, each pixel's noise filtered with its footprint."""
     st = state(request)
     cfg = st.settings
-    st.scheduler.refuse_if_full()
     params, fmt, data = await decoding.mesh_upload(request, RenderParams, RENDER_FORMATS)
     noise = noise_build.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     t0 = time.perf_counter()

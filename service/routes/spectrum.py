@@ -84,7 +84,6 @@ def spectrum_grid(
 async def analyse_spectrum(request: Request) -> Response:
     """The analytic power spectrum on a frequency grid (JSON or PNG) and the variance."""
     st = state(request)
-    st.scheduler.refuse_if_full()
     data = await decoding.json_body(request)
     decoding.check_format(data, ("json", "png"))
     req = decoding.validate(SpectrumRequest, data)

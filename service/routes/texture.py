@@ -85,7 +85,6 @@ def texel_source(req: TextureRequest):
 async def render_texture(request: Request) -> Response:
     """A planar noise image (PNG 8/16-bit, EXR, TIFF) filtered with the texel footprint."""
     st = state(request)
-    st.scheduler.refuse_if_full()
     data = await decoding.json_body(request)
     decoding.check_format(data, tuple(encoding.IMAGE_TYPES))
     req = decoding.validate(TextureRequest, data)
