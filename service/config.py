@@ -99,7 +99,7 @@ class Settings(BaseSettings):
         16384.0, ge=0.0, description="Bytes/s a body must average after its first idle span."
     )
     max_connections: int = Field(
-        256, ge=1, description="Connections served at once; beyond them uvicorn answers 503."
+        256, ge=1, description="Connections served at once; beyond them 503 problem+json."
     )
     keep_alive_s: float = Field(
         5.0, gt=0.0, description="Idle seconds a kept-alive connection lives."

@@ -10,7 +10,12 @@ a byte at a time, a body trickling in) would otherwise hold its socket and memor
   and, after the first `idle_s`, requires an average of `min_rate` bytes per second; a
   slower body is a 408 naming `body`. Once the body is complete, receive() passes through
   untouched (server-sent event streams wait on it for disconnects).
-- Connections: uvicorn's `limit_concurrency` answers 503 beyond `max_connections`.
+- Connections: beyond `max_connections` open connections (or requests in flight) a
+  request is answered 503 problem+json with Retry-After and its connection closed. This is
+  uvicorn's `limit_concurrency` test, made by the protocol subclass around the app: uvicorn
+  itself answers a plain-text 503 from a module-level app it picks inside `handle_events`,
+  with no hook to replace it, so the subclass takes the limit over (uvicorn's check off)
+  and answers in the app's own format.
 
 All of them are settings: `GABORTEX_HEADER_TIMEOUT_S`, `GABORTEX_BODY_IDLE_TIMEOUT_S`,
 `GABORTEX_MIN_BODY_RATE`, `GABORTEX_MAX_CONNECTIONS`, `GABORTEX_KEEP_ALIVE_S`.
@@ -20,12 +25,15 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import time
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-from .problems import PROBLEM_BASE, PROBLEM_JSON, Problem
+from .problems import PROBLEM_BASE, PROBLEM_JSON, Problem, send_problem
+
+log = logging.getLogger("service")
 
 
 def _timeout_response(detail: str) -> bytes:
@@ -50,6 +58,13 @@ class HeaderDeadlineH11(H11Protocol):
 
     header_timeout_s: float = 10.0
     _header_timer: asyncio.TimerHandle | None = None
+
+    def __init__(self, config, server_state, app_state, _loop=None) -> None:
+        super().__init__(config, server_state, app_state, _loop)
+        self.connection_cap = self.limit_concurrency
+        self.limit_concurrency = None  # uvicorn's plain-text 503 off: `_capped` answers
+        if self.connection_cap is not None:
+            self.app = _capped(self.app, self)
 
     def connection_made(self, transport) -> None:
         super().connection_made(transport)
@@ -87,6 +102,31 @@ class HeaderDeadlineH11(H11Protocol):
         detail = f"headers: not complete within {self.header_timeout_s:g} s"
         self.transport.write(_timeout_response(detail))
         self.transport.close()
+
+
+def _capped(app, protocol: HeaderDeadlineH11):
+    """`app` behind uvicorn's concurrency test (open connections, requests in flight),
+    answering 503 problem+json beyond the cap."""
+
+    async def capped(scope, receive, send):
+        cap = protocol.connection_cap
+        # uvicorn tests before it starts the request's task; here the task is counted
+        if scope["type"] == "http" and (
+            len(protocol.connections) >= cap or len(protocol.tasks) > cap
+        ):
+            log.warning("connection cap (%d) reached: 503", cap)
+            detail = f"connections: more than this server's {cap} at once; retry later"
+            problem = Problem(
+                503,
+                detail,
+                field="connections",
+                kind="unavailable",
+                headers={"Retry-After": "1", "connection": "close"},
+            )
+            return await send_problem(scope, send, problem)
+        return await app(scope, receive, send)
+
+    return capped
 
 
 def protocol_class(header_timeout_s: float) -> type[H11Protocol]:

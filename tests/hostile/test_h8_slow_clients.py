@@ -149,8 +149,17 @@ def test_connections_beyond_the_cap_are_refused(slow_server):
     try:
         time.sleep(0.2)  # the server has accepted them
         with httpx.Client(base_url=slow_server.url, timeout=30) as c:
+            t0 = time.perf_counter()
             r = c.get("/healthz")
-        assert r.status_code == 503
+            record("item 8: 24 connections held", "503 after", f"{time.perf_counter() - t0:.3f} s")
+            v1 = c.get("/v1/info", headers={"authorization": f"Bearer {KEY_A}"})
+        for answer in (r, v1):
+            assert answer.status_code == 503
+            assert answer.headers["content-type"].startswith("application/problem+json")
+            assert answer.headers["retry-after"] == "1"
+            body = answer.json()
+            assert body["status"] == 503 and "24" in body["detail"]
+            assert body["errors"][0]["field"] == "connections"
     finally:
         for s in socks:
             s.close()
