@@ -23,6 +23,7 @@ from starlette.datastructures import UploadFile
 
 from warp_kernels import raycast
 
+from . import multipart
 from .deps import state
 from .geometry import vertex_normals
 from .limits import check_count
@@ -151,7 +152,7 @@ async def read_points(request: Request):
 
         return await asyncio.to_thread(parse)
     if ctype.startswith("multipart/form-data"):
-        form = await request.form(max_files=3, max_fields=4)
+        form = await multipart.read_form(request, max_files=3, max_fields=4)
         try:
             raw = form.get("params")
             if raw is None:
@@ -216,7 +217,7 @@ async def mesh_upload(request: Request, model: type[BaseModel], allowed_outputs=
             f"content-type: use multipart/form-data, got {ctype or '(none)'!r}",
             field="content-type",
         )
-    form = await request.form(max_files=2, max_fields=4)
+    form = await multipart.read_form(request, max_files=2, max_fields=4)
     try:
         part = form.get("mesh")
         if not isinstance(part, UploadFile):

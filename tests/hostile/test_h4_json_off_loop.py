@@ -3,9 +3,12 @@ no parsing or geometry runs on the event loop, so /healthz keeps answering meanw
 
 from __future__ import annotations
 
+import io
 import json
+import time
 
 import httpx
+import numpy as np
 import trimesh
 from hostile_helpers import Probe, record
 
@@ -69,3 +72,40 @@ def test_edge_footprints_of_a_large_mesh_are_computed_off_the_loop(server, a):
             assert r.status_code in (200, 413), r.text
     record("item 4: edge footprints on 1.3 M faces", "status", str(r.status_code))
     assert probe.health_failures == 0
+
+
+def test_a_large_multipart_upload_is_parsed_off_the_loop(server, a):
+    """A 96 MiB multipart upload (one .npy part of the wrong shape): refused 422 naming
+    points once parsed; meanwhile /healthz answers (figure: its slowest answer)."""
+    n = 96 * MiB // 16
+    points = np.lib.format.header_data_from_array_1_0(np.zeros((n, 4), dtype=np.float32))
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, points)
+    data = buf.getvalue() + bytes(16 * n)
+    params = json.dumps({"noise": {"frequency": 2.0}})
+    with Probe(server, "item 4: 96 MiB multipart upload", interval_s=0.02) as probe:
+        with httpx.Client(base_url=server.url, timeout=300, headers=a) as c:
+            t0 = time.perf_counter()
+            r = c.post(
+                "/v1/noise/points", files={"points": ("p.npy", data)}, data={"params": params}
+            )
+            answered = time.perf_counter() - t0
+    assert r.status_code == 422, r.text
+    assert r.json()["errors"][0]["field"] == "points"
+    record("item 4: 96 MiB multipart upload", "answered after", f"{answered:.2f} s")
+    assert probe.health_failures == 0
+
+
+def test_malformed_multipart_is_a_400_naming_the_body(server, a):
+    with httpx.Client(base_url=server.url, timeout=60, headers=a) as c:
+        for ctype, body in (
+            ("multipart/form-data", b"--x\r\n"),  # no boundary
+            ("multipart/form-data; boundary=x", b"--x\r\nno headers end"),
+            (
+                "multipart/form-data; boundary=x",
+                b"--x\r\ncontent-disposition: form-data\r\n\r\n1\r\n--x--\r\n",
+            ),
+        ):
+            r = c.post("/v1/noise/points", content=body, headers={"content-type": ctype})
+            assert r.status_code in (400, 422), r.text
+            assert r.headers["content-type"].startswith("application/problem+json")
