@@ -141,8 +141,8 @@ PROBLEMS = {
     413: "Too large for this server's limits: body, counts, pixels, or estimated work.",
     415: "An unsupported content type, mesh or output format.",
     422: "Invalid input; `errors[].field` names it.",
-    429: "The queue, the job store or this key's share is full; see Retry-After.",
-    503: "The time limit ran out, or the kernels are not ready.",
+    429: "The queue, the job store, this key's share or its rate is spent; see Retry-After.",
+    503: "The time limit ran out, the kernels are not ready, or the connections are all taken.",
 }
 
 
@@ -164,9 +164,9 @@ def _document_problems(schema: dict) -> None:
     schema, which this service never sends, is replaced)."""
     for path, item in schema.get("paths", {}).items():
         for method, op in item.items():
-            codes = set()
+            codes = {503}  # any request, beyond the connection cap
             if path.startswith("/v1/"):
-                codes |= {401}
+                codes |= {401, 429}  # a key's rate
             if method == "post":
                 codes |= {400, 408, 413, 415, 422, 429, 503}
             if path.startswith("/v1/jobs/"):

@@ -9,6 +9,7 @@ SERVER_ENV = {
     "GABORTEX_API_KEYS": f"{KEY_A},{KEY_B}",
     "GABORTEX_METRICS_KEY": METRICS_KEY,
     "GABORTEX_KEY_CONCURRENCY": "2",
+    "GABORTEX_KEY_RATE": "1000/second",  # schemathesis sends ~100 a second
     "GABORTEX_WORKERS": "1",
     "GABORTEX_QUEUE_DEPTH": "8",
     "GABORTEX_ASYNC_SAMPLES": "4096",
