@@ -23,7 +23,7 @@ from starlette.datastructures import UploadFile
 
 from warp_kernels import raycast
 
-from . import meshio
+from . import meshio, multipart
 from .deps import state
 from .limits import check_count
 from .problems import Problem
@@ -204,7 +204,7 @@ async def mesh_upload(request: Request, model: type[BaseModel], allowed_outputs=
             f"content-type: use multipart/form-data, got {ctype or '(none)'!r}",
             field="content-type",
         )
-    form = await request.form(max_files=2, max_fields=4)
+    form = await multipart.read_form(request, max_files=2, max_fields=4)
     try:
         part = form.get("mesh")
         if not isinstance(part, UploadFile):

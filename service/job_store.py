@@ -428,18 +428,19 @@ class RedisJobStore:
         self, kind: str, scheduler, work: Work, total: int = 1, owner: str = OPEN
     ) -> RedisJob:
         """A new job running `work` through this process's `scheduler`; 429 when the
-        shared store or the local queue is full."""
+        shared store is full (or, for a request that holds no slot, the local queue). The
+        job's work holds the request's queue slot."""
         retry = {"Retry-After": str(scheduler.retry_after())}
-        if scheduler.admitted >= scheduler.queue_depth:
-            raise Problem(
-                429,
-                f"the evaluation queue is full ({scheduler.queue_depth} requests); retry later",
-                headers=retry,
-            )
+        slot = scheduler.claim()  # the request's slot: the job's work keeps it
         job_id = secrets.token_urlsafe(12)
         total = max(1, int(total))
-        full = await self._call(self._admit_job, job_id, kind, owner, total)
+        try:
+            full = await self._call(self._admit_job, job_id, kind, owner, total)
+        except BaseException:
+            slot.release()
+            raise
         if full:
+            slot.release()
             if full == 1:
                 detail = f"too many jobs held ({self.max_jobs}); fetch or delete finished ones"
             else:
@@ -453,7 +454,7 @@ class RedisJobStore:
             raise Problem(429, detail, headers=retry)
         cancel = threading.Event()
         self._local[job_id] = cancel
-        asyncio.create_task(self._run(job_id, scheduler, work, cancel))
+        asyncio.create_task(self._run(job_id, scheduler, work, cancel, slot))
         return RedisJob(job_id, kind, owner, self.clock(), "queued", 0, total, *[None] * 4)
 
     def _set(self, job_id: str, **fields) -> None:
@@ -497,7 +498,9 @@ class RedisJobStore:
                 log.warning("job %s: lease renewal failed", job_id, exc_info=True)
             await asyncio.sleep(min(0.25, self.lease_s / 4))
 
-    async def _run(self, job_id: str, scheduler, work: Work, job_cancel: threading.Event) -> None:
+    async def _run(
+        self, job_id: str, scheduler, work: Work, job_cancel: threading.Event, slot=None
+    ) -> None:
         def call(cancel: threading.Event) -> Outcome:  # the scheduler's (time limit)
             last = [0.0]
 
@@ -522,7 +525,7 @@ class RedisJobStore:
         start = time.perf_counter()
         try:
             try:
-                outcome = await scheduler.submit(call, timeout_s=self.timeout_s)
+                outcome = await scheduler.submit(call, timeout_s=self.timeout_s, slot=slot)
                 outcome.timings["request"] = time.perf_counter() - start
             except Problem as exc:
                 error = problem_body(exc, instance)

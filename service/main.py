@@ -25,9 +25,10 @@ from .connections import BodyTimeout
 from .job_store import make_job_store
 from .limits import BodyLimit
 from .metrics import Metrics, RequestMetrics
+from .ratelimit import parse_rate
 from .routes import bake as bake_routes
 from .routes import health, jobs, noise, render, spectrum, texture
-from .scheduler import Scheduler, choose_device
+from .scheduler import Admission, Scheduler, choose_device
 
 log = logging.getLogger("service")
 
@@ -105,6 +106,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     routers = (noise, texture, spectrum, render, bake_routes, jobs, health)
     for router in (r.router for r in routers):
         app.include_router(router)
+    app.add_middleware(Admission)
     app.add_middleware(
         BodyLimit, max_bytes=settings.max_body_bytes, max_json_bytes=settings.max_json_bytes
     )
@@ -116,6 +118,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         entries=keys,
         metrics_key=settings.metrics_key,
         concurrency=settings.key_concurrency,
+        rate=parse_rate(settings.key_rate),
     )
     app.add_middleware(RequestMetrics, metrics=metrics)
     ui.install(app, __version__)

@@ -11,7 +11,7 @@ from fastapi.responses import Response
 
 from warp_kernels import bake as baking
 
-from .. import budget, decoding, encoding, evaluate, meshio, noise_build, openapi
+from .. import budget, decoding, encoding, estimate, evaluate, meshio, noise_build, openapi
 from ..deps import state
 from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
 from ..limits import check_count
@@ -55,7 +55,6 @@ async def bake_texture(request: Request) -> Response:
     when the mesh has none)."""
     st = state(request)
     cfg = st.settings
-    st.scheduler.refuse_if_full()
     params, fmt, data = await decoding.mesh_upload(request, BakeParams, BAKE_FORMATS)
     out_format = (
         "glb" if encoding.wants(request.headers.get("accept"), encoding.GLB) else params.format
@@ -68,7 +67,7 @@ async def bake_texture(request: Request) -> Response:
     mesh = await asyncio.to_thread(
         decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up
     )
-    await asyncio.to_thread(decoding.checked_mesh, mesh)
+    vertices, faces, normals, _ = await asyncio.to_thread(decoding.checked_mesh, mesh)
     scene = mesh.scene
     decode = time.perf_counter() - t0
     faced = [k for k, o in enumerate(scene.objects) if len(o.triangles)]
@@ -86,6 +85,14 @@ async def bake_texture(request: Request) -> Response:
         changes.append(f"uvs of {len(faced)} objects laid out in a {g} x {g} atlas")
     as_job = params.run_async or texels > cfg.async_texels or len(mesh.faces) > cfg.async_faces
     unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
+    await estimate.refuse_if_costly(
+        st.scheduler,
+        as_job,
+        estimate.check_bake,
+        *(noise, params.mode, vertices, faces, normals, res),
+        cfg.job_timeout_s if as_job else cfg.budget_s(),
+        st.device,
+    )
 
     def bake_one(k: int, cell: int, should_stop) -> baking.BakeResult:
         obj = scene.objects[k]

@@ -12,7 +12,7 @@ from fastapi.responses import Response
 from warp_kernels import raycast
 from warp_kernels.camera import THREE_QUARTER, Camera, frame_mesh
 
-from .. import budget, decoding, encoding, meshio, noise_build, openapi
+from .. import budget, decoding, encoding, estimate, meshio, noise_build, openapi
 from ..deps import state
 from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
 from ..limits import check_count
@@ -70,7 +70,6 @@ async def render_mesh(request: Request) -> Response:
     """A ray-cast image of the uploaded mesh, each pixel's noise filtered with its footprint."""
     st = state(request)
     cfg = st.settings
-    st.scheduler.refuse_if_full()
     params, fmt, data = await decoding.mesh_upload(request, RenderParams, RENDER_FORMATS)
     noise = noise_build.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     t0 = time.perf_counter()
@@ -120,6 +119,15 @@ async def render_mesh(request: Request) -> Response:
     pixels = cam.width * cam.height
     rows = pixels if tile is None else max(cam.width, tile // cam.width * cam.width)
     tiles = -(-pixels // rows) * params.spp  # render_mesh's whole-row tiles, per sample
+    await estimate.refuse_if_costly(
+        st.scheduler,
+        as_job,
+        estimate.check_render,
+        *(noise, params.mode, vertices, normals, uvs, camera, samples),
+        cfg.job_timeout_s if as_job else cfg.budget_s(),
+        "spp" if params.spp > 1 else "camera.width",
+        st.device,
+    )
     response = await run_or_start(request, "render", work, as_job, {"decode": decode}, tiles)
     response.headers.update(changes)  # the 202 of a job too
     st.metrics.samples.labels("render").inc(samples)
