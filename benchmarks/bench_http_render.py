@@ -94,6 +94,7 @@ def main() -> None:
 
     from service import decoding
     from warp_kernels import GaborNoise, raycast
+    from warp_kernels.camera import frame_mesh
 
     uploaded = decoding.read_mesh(mesh, "ply", 10**9, 10**9)  # as the server reads it
     lib = []
@@ -103,7 +104,7 @@ def main() -> None:
             uploaded.vertices,
             uploaded.faces,
             GaborNoise(**NOISE),
-            raycast.frame_mesh(uploaded.vertices, args.size, args.size),
+            frame_mesh(uploaded.vertices, args.size, args.size),
             spp=args.spp,
             vertex_normals=uploaded.normals,
             device=args.device,
