@@ -127,7 +127,8 @@ def test_mapped_noise_is_the_noise_at_a_p_plus_t():
     pd = p.astype(np.float64)
     m = nrm @ np.linalg.inv(A3)
     m /= np.linalg.norm(m, axis=1, keepdims=True)
-    want = g.evaluate(pd @ A3.T + T3, m, np.einsum("ij,njk->nik", A3, fp), mode="surface")
+    fp_mapped = np.einsum("ij,njk->nik", A3, fp)
+    want = g.evaluate(pd @ A3.T + T3, m, fp_mapped, mode="surface", device=DEV)
     got = mapped.evaluate(p, nrm, fp, mode="surface", device=DEV)
     np.testing.assert_array_equal(got, want)
     # on the device: the same up to one float32 rounding of the mapped inputs

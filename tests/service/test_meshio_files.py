@@ -683,7 +683,7 @@ VTK = json.load(open(os.path.join(HERE, "..", "vtk", "manifest.json")))
         ("globe.gltf", "gltf"),
     ],
 )
-def test_vtk_files_one_value_per_point(client, name, fmt):
+def test_vtk_files_one_value_per_point(client, device, name, fmt):
     path = "vtk/" + name
     r = post(client, "/v1/noise/mesh", path, {"noise": NOISE, "mode": "solid"}, NPY)
     assert r.status_code == 200, r.text
@@ -691,7 +691,9 @@ def test_vtk_files_one_value_per_point(client, name, fmt):
     points = VTK["files"][name]["points"]
     assert len(verts) == (sum(points) if isinstance(points, list) else points)
     got = from_npy(r.content)
-    np.testing.assert_allclose(got, GABOR.evaluate(verts, device="cpu"), atol=2e-5)
+    # the core on the service's device: the globe's coordinates (6.4e9) are far past
+    # float32's precision (ulp 512), where CPU and CUDA arithmetic need not agree
+    np.testing.assert_allclose(got, GABOR.evaluate(verts, device=device), atol=2e-5)
 
 
 def test_vtk_two_actors_keep_two_objects(client):
