@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from hostile_helpers import FIGURES, KEY_A, KEY_B, METRICS_KEY, Server, auth
+from hostile_helpers import FIGURES, KEY_A, KEY_B, METRICS_KEY, auth
+from server_process import Server
 
 SERVER_ENV = {
     "GABORTEX_API_KEYS": f"{KEY_A},{KEY_B}",

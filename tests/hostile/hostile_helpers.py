@@ -10,27 +10,19 @@ behaviour (statuses, bodies, the worker free within the promised time), never on
 from __future__ import annotations
 
 import contextlib
-import os
 import pathlib
 import socket
-import subprocess
-import sys
 import threading
 import time
 
 import httpx
+from server_process import Server
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 KEY_A = "hostile-key-a-0123456789abcdef"
 KEY_B = "hostile-key-b-fedcba9876543210"
 METRICS_KEY = "hostile-metrics-key"
 FIGURES: list[tuple[str, str, str]] = []  # (case, figure, value)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def auth(key: str) -> dict[str, str]:
@@ -48,56 +40,6 @@ def rss_kib(pid: int) -> int:
         if line.startswith("VmRSS:"):
             return int(line.split()[1])
     raise RuntimeError("no VmRSS")
-
-
-class Server:
-    """A `gabortex-server` subprocess on a free port with `env` on top of the CPU defaults."""
-
-    def __init__(self, env: dict[str, str]):
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        full = {
-            **os.environ,
-            "GABORTEX_DEVICE": "cpu",
-            "WARP_CACHE_PATH": os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warp_cache")),
-            **env,
-        }
-        script = pathlib.Path(sys.executable).with_name("gabortex-server")
-        cmd = [str(script)] if script.exists() else [sys.executable, "-m", "service"]
-        self.proc = subprocess.Popen(
-            [*cmd, "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
-            cwd=ROOT,
-            env=full,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )
-        self.log: list[str] = []
-        threading.Thread(target=lambda: self.log.extend(self.proc.stdout), daemon=True).start()
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def wait_ready(self, timeout: float = 600.0) -> None:
-        deadline = time.monotonic() + timeout
-        with httpx.Client(base_url=self.url, timeout=5.0) as c:
-            while time.monotonic() < deadline:
-                assert self.proc.poll() is None, "server exited:\n" + "".join(self.log)
-                try:
-                    if c.get("/readyz").status_code == 200:
-                        return
-                except httpx.TransportError:
-                    pass
-                time.sleep(0.2)  # a starting server: nothing to wait on but its socket
-        raise AssertionError("server not ready:\n" + "".join(self.log))
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
 
 
 class Probe:

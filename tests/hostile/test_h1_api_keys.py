@@ -10,7 +10,8 @@ import httpx
 import pytest
 import trimesh
 from gabortex_client import AuthenticationError, Client, _cli
-from hostile_helpers import KEY_A, KEY_B, METRICS_KEY, Probe, Server, auth, record, slow_body
+from hostile_helpers import KEY_A, KEY_B, METRICS_KEY, Probe, auth, record, slow_body
+from server_process import Server
 
 PROBLEM = "application/problem+json"
 ROUTES = [

@@ -10,7 +10,8 @@ import time
 import httpx
 import pytest
 import trimesh
-from hostile_helpers import KEY_A, Probe, Server, auth, record, worker_free_after
+from hostile_helpers import KEY_A, Probe, auth, record, worker_free_after
+from server_process import Server
 
 BUDGET_S = 2.0
 JOB_TIMEOUT_S = 4.0

@@ -12,7 +12,8 @@ import httpx
 import numpy as np
 import pytest
 import trimesh
-from hostile_helpers import KEY_A, Probe, Server, auth, record, worker_free_after
+from hostile_helpers import KEY_A, Probe, auth, record, worker_free_after
+from server_process import Server
 
 # the cases: a footprint column (54, 0, 0), a period of 0.0027
 N_COSTLY = 200_000

@@ -12,7 +12,8 @@ import time
 import httpx
 import pytest
 import trimesh
-from hostile_helpers import KEY_A, METRICS_KEY, Probe, Server, auth, record, slow_body
+from hostile_helpers import KEY_A, METRICS_KEY, Probe, auth, record, slow_body
+from server_process import Server
 
 PROBLEM = "application/problem+json"
 DEPTH = 2

@@ -12,7 +12,8 @@ import httpx
 import numpy as np
 import pytest
 import trimesh
-from hostile_helpers import KEY_A, Probe, Server, auth, record, rss_kib, worker_free_after
+from hostile_helpers import KEY_A, Probe, auth, record, rss_kib, worker_free_after
+from server_process import Server
 
 
 def instanced_glb(copies: int) -> bytes:

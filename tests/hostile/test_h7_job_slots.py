@@ -9,7 +9,8 @@ import time
 import httpx
 import pytest
 import trimesh
-from hostile_helpers import KEY_A, Probe, Server, auth, record
+from hostile_helpers import KEY_A, Probe, auth, record
+from server_process import Server
 
 TTL_S = 3.0
 MESH = trimesh.creation.icosphere(2).export(file_type="ply")

@@ -11,7 +11,8 @@ import time
 
 import httpx
 import pytest
-from hostile_helpers import KEY_A, Probe, Server, record
+from hostile_helpers import KEY_A, Probe, record
+from server_process import Server
 
 HEADER_S = 2.0
 BODY_IDLE_S = 1.0

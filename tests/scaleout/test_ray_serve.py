@@ -16,7 +16,8 @@ import time
 import httpx
 import numpy as np
 import pytest
-from scale_helpers import ROOT, Server, free_port, render_form
+from scale_helpers import ROOT, render_form
+from server_process import Server, free_port
 
 ray = pytest.importorskip("ray", reason="ray[serve] is not installed (pip install .[ray])")
 serve = pytest.importorskip("ray.serve", reason="ray[serve] is not installed")

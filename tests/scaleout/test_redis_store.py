@@ -197,7 +197,7 @@ def test_a_job_whose_owner_died_is_reported_failed(redis_server):
 
 
 def test_an_unreachable_redis_answers_503_not_500():
-    from scale_helpers import free_port
+    from server_process import free_port
 
     async def main():
         s = RedisJobStore(f"redis://127.0.0.1:{free_port()}/0", 2, 60.0, 30.0)

@@ -8,7 +8,8 @@ import time
 
 import httpx
 import pytest
-from scale_helpers import KEY_A, KEY_B, Server, auth, parse_sse, render_form
+from scale_helpers import KEY_A, KEY_B, auth, parse_sse, render_form
+from server_process import Server
 
 
 def env(redis_server, prefix: str) -> dict[str, str]:
