@@ -15,6 +15,7 @@ of distant pixels.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -28,7 +29,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import warp as wp  # noqa: E402
 
-from warp_kernels import GaborNoise, _runtime, analytic, gabor  # noqa: E402
+from warp_kernels import GaborNoise, _runtime, analytic, coherence, gabor  # noqa: E402
 
 MODES = ("planar", "solid", "surface")
 
@@ -111,29 +112,34 @@ def bench_cuda_kernel(noise, n, device, wavelengths, repeats):
             )
             if filtered:
                 kwargs.update(footprint_u=fu, footprint_v=fv)
-            noise.launch(pts, **kwargs)  # warm: module load
-            times = []
-            for _ in range(repeats):
-                start = wp.Event(device, enable_timing=True)
-                stop = wp.Event(device, enable_timing=True)
-                wp.record_event(start)
-                noise.launch(pts, **kwargs)
-                wp.record_event(stop)
-                wp.synchronize_device(device)
-                times.append(wp.get_event_elapsed_time(start, stop) / 1000.0)
-            seconds = statistics.median(times)
-            rows.append(
-                {
-                    "device": device,
-                    "what": "kernel",
-                    "mode": mode,
-                    "filtered": filtered,
-                    "n": n,
-                    "seconds": seconds,
-                    "samples_per_s": n / seconds,
-                    "spread": (max(times) - min(times)) / seconds,
-                }
-            )
+            for what in ("kernel", "kernel-in-order"):
+                # "kernel": launch as a caller would (incoherent points are sorted by cell
+                # first, `warp_kernels.coherence`); "kernel-in-order": the points as given
+                scope = coherence.coherent_points if what != "kernel" else contextlib.nullcontext
+                with scope():
+                    noise.launch(pts, **kwargs)  # warm: module load
+                    times = []
+                    for _ in range(repeats):
+                        start = wp.Event(device, enable_timing=True)
+                        stop = wp.Event(device, enable_timing=True)
+                        wp.record_event(start)
+                        noise.launch(pts, **kwargs)
+                        wp.record_event(stop)
+                        wp.synchronize_device(device)
+                        times.append(wp.get_event_elapsed_time(start, stop) / 1000.0)
+                seconds = statistics.median(times)
+                rows.append(
+                    {
+                        "device": device,
+                        "what": what,
+                        "mode": mode,
+                        "filtered": filtered,
+                        "n": n,
+                        "seconds": seconds,
+                        "samples_per_s": n / seconds,
+                        "spread": (max(times) - min(times)) / seconds,
+                    }
+                )
     return rows
 
 

@@ -9,6 +9,7 @@ import warp as wp
 from warp_kernels import (
     _runtime,
     bake,
+    coherence,
     film,
     fractal,
     gabor,
@@ -19,7 +20,7 @@ from warp_kernels import (
     wavelet,
 )
 
-MODULES = [gabor, raycast, bake, perlin, wavelet, fractal, mapping, film, shading]
+MODULES = [gabor, coherence, raycast, bake, perlin, wavelet, fractal, mapping, film, shading]
 ENTRIES = {
     gabor: ["gabor_solid_kernel", "gabor_surface_kernel", "gabor_planar_kernel"],
     raycast: ["ray_gather_hits", "ray_scatter_values"],

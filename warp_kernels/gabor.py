@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from . import _runtime, analytic
+from . import _runtime, analytic, coherence
 from .args import (
     MIN_NORMAL_LENGTH,
     MODES,
@@ -442,7 +442,7 @@ def gabor_tangent_frame(n: wp.vec3):
 # kernels: one cell loop, specialised per mode
 
 
-def gabor_kernel(mode: int):
+def gabor_kernel(mode: int, name: str | None = None, **options):
     """The noise kernel of one mode (MODE_*), generated from the one cell loop below.
 
     `wp.static` keeps only the mode's lines, so each variant compiles as a hand-written
@@ -596,7 +596,8 @@ def gabor_kernel(mode: int):
                                 total += gabor_kernel_term(omega, d, q, phase)
         values[tid] = total * f.weight
 
-    return wp.kernel(kernel, name=f"gabor_{MODES[mode]}_kernel")
+    # options: `wp.kernel`'s (launch bounds, register caps), for benchmarks of variants
+    return wp.kernel(kernel, name=name or f"gabor_{MODES[mode]}_kernel", **options)
 
 
 def gabor_stage_kernel(planar: bool):
@@ -1144,8 +1145,22 @@ class GaborNoise:
         else:
             normals = wp.zeros(1, dtype=wp.vec3, device=dev)  # placeholder: not read
         kernel = GABOR_KERNELS[MODES.index(mode)]
+        prm = self.params(dim)
+        shared = [filtered, prm, float(MAX_BOX_CELLS)]
+        if coherence.wants_order(n, dev, stream):
+            # incoherent points: evaluate them in the Morton order of their cells, so that
+            # a warp's threads walk the same cells, and scatter the values back
+            order = coherence.spatial_order(points, prm.inv_cell, dev)
+            per_point = [
+                a if a.shape[0] != n else coherence.gather(a, order, dev)
+                for a in (points, normals, footprint_u, footprint_v)
+            ]
+            sorted_values = wp.empty(n, dtype=wp.float32, device=dev)
+            _runtime.launch_points(kernel, n, per_point, shared, [sorted_values], dev)
+            coherence.scatter(sorted_values, order, values, dev)
+            wp.synchronize_device(dev)
+            return values
         per_point = [points, normals, footprint_u, footprint_v]
-        shared = [filtered, self.params(dim), float(MAX_BOX_CELLS)]
         _runtime.launch_points(kernel, n, per_point, shared, [values], dev, stream)
         return values
 
@@ -1216,4 +1231,4 @@ class GaborNoise:
 
 def load(device=None) -> None:
     """Compile and load the Gabor kernels once for `device` (before threads launch them)."""
-    _runtime.load_modules([sys.modules[__name__]], _runtime.resolve_device(device))
+    _runtime.load_modules([sys.modules[__name__], coherence], _runtime.resolve_device(device))

@@ -25,7 +25,7 @@ from collections.abc import Callable
 import numpy as np
 import warp as wp
 
-from . import _runtime, raycast
+from . import _runtime, coherence, raycast
 from .args import check_int, check_seed
 from .camera import Camera, frame_mesh
 from .film import PIXEL_SIGMA, film_positions
@@ -237,19 +237,21 @@ def noise_at_hits(noise, mode: str, ctx: TextureContext, filtered: bool, sigma_p
     if hit is None:
         return full
     pixel, p, nrm, ju, jv, uv, juv_u, juv_v = hit
-    if mode == "uv":
-        fp = (juv_u, juv_v) if filtered else (None, None)
-        v = noise.launch(uv, footprint_u=fp[0], footprint_v=fp[1], mode="planar", device=dev)
-    else:
-        fp = (ju, jv) if filtered else (None, None)
-        v = noise.launch(
-            p,
-            normals=nrm if mode == "surface" else None,
-            footprint_u=fp[0],
-            footprint_v=fp[1],
-            mode=mode,
-            device=dev,
-        )
+    # the hits are in screen order: neighbouring threads shade neighbouring points already
+    with coherence.coherent_points():
+        if mode == "uv":
+            fp = (juv_u, juv_v) if filtered else (None, None)
+            v = noise.launch(uv, footprint_u=fp[0], footprint_v=fp[1], mode="planar", device=dev)
+        else:
+            fp = (ju, jv) if filtered else (None, None)
+            v = noise.launch(
+                p,
+                normals=nrm if mode == "surface" else None,
+                footprint_u=fp[0],
+                footprint_v=fp[1],
+                mode=mode,
+                device=dev,
+            )
     raycast.scatter_values(pixel, v, full, dev)
     return full
 
