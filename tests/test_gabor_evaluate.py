@@ -113,3 +113,17 @@ def test_staging_lanes_are_reused_and_threads_share_the_pool():
     gabor._STAGING.release(lane)
     assert gabor._STAGING.acquire("cpu", ("surface", True, True), 4096) is lane
     gabor._STAGING.release(lane)
+
+
+def test_large_copies_split_across_threads_copy_every_row(monkeypatch):
+    from warp_kernels import _runtime
+
+    monkeypatch.setattr(_runtime, "cpu_threads", lambda: 3)
+    rng = np.random.default_rng(2)
+    src = rng.normal(size=(2_000_003, 3)).astype(np.float32)  # 24 MB: three parts
+    dst = np.zeros_like(src)
+    _runtime.copy_rows(dst, src)
+    np.testing.assert_array_equal(dst, src)
+    small = np.zeros((5, 3), dtype=np.float32)
+    _runtime.copy_rows(small, src[:5])
+    np.testing.assert_array_equal(small, src[:5])

@@ -17,6 +17,7 @@ import warp as wp
 _init_lock = threading.Lock()
 _initialized = False
 _pool: ThreadPoolExecutor | None = None
+_copy_pool: ThreadPoolExecutor | None = None
 _loaded: set[tuple[str, str]] = set()
 
 # A CPU chunk: big enough that launch overhead vanishes, small enough to balance cores.
@@ -51,6 +52,38 @@ def _executor() -> ThreadPoolExecutor:
         if _pool is None:
             _pool = ThreadPoolExecutor(cpu_threads(), thread_name_prefix="gabortex-cpu")
         return _pool
+
+
+# below this many bytes one thread copies: the pool's hand-off costs more than it saves
+COPY_SPLIT_BYTES = 8 << 20
+
+
+def copy_rows(dst, src) -> None:
+    """dst[...] = src for numpy arrays of one shape, large ones split by rows across threads.
+
+    One thread copies host memory at a fraction of what the memory system gives (a few
+    GB/s); numpy releases the GIL while it copies plain dtypes, so the rows of a large copy
+    (evaluate()'s staging of points, normals and footprints into pinned buffers) go
+    through a pool of their own (not the CPU-launch pool, whose threads may be the callers).
+    """
+    global _copy_pool
+    n = src.shape[0]
+    parts = min(8, cpu_threads(), max(1, src.nbytes // COPY_SPLIT_BYTES))
+    if parts <= 1 or n < parts:
+        dst[...] = src
+        return
+    with _init_lock:
+        if _copy_pool is None:
+            _copy_pool = ThreadPoolExecutor(
+                min(8, cpu_threads()), thread_name_prefix="gabortex-copy"
+            )
+    step = -(-n // parts)
+
+    def part(start: int) -> None:
+        dst[start : start + step] = src[start : start + step]
+
+    for f in [_copy_pool.submit(part, s) for s in range(0, n, step)]:
+        f.result()
 
 
 def resolve_device(device=None) -> str:

@@ -725,7 +725,7 @@ class _StagingLane:
         ):
             if a is not None:
                 m = a.shape[0]
-                buf_np[:m] = a
+                _runtime.copy_rows(buf_np[:m], a)
                 if self.cuda:
                     wp.copy(dev_buf[:m], buf[:m], stream=self.stream)
 
@@ -1065,7 +1065,7 @@ class GaborNoise:
                 if pending[i] is not None:
                     lanes[i].wait()
                     start, stop = pending[i]
-                    values[start:stop] = lanes[i].out_np[: stop - start]
+                    _runtime.copy_rows(values[start:stop], lanes[i].out_np[: stop - start])
                     pending[i] = None
 
             for k, start in enumerate(range(0, n, size)):
