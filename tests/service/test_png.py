@@ -49,9 +49,13 @@ def test_encode_sends_integer_pngs_through_it_and_compresses():
     image = pixels(256, 256, 3, np.uint8)
     data = encoding.encode(image, "png", attributes=encoding.FAST_PNG)
     assert data == png_bytes(image)
-    assert len(data) < image.nbytes  # deflate did something
     back, _ = decode_image(data, "png")
     np.testing.assert_array_equal(back, image)
+    # deflate did something: a smooth ramp (the noisy image's size depends on the zlib
+    # build and level; a ramp's does not come near its raw size with any of them)
+    ramp = np.broadcast_to(np.arange(256, dtype=np.uint8)[None, :, None], (256, 256, 3))
+    smooth = encoding.encode(np.ascontiguousarray(ramp), "png", attributes=encoding.FAST_PNG)
+    assert len(smooth) < ramp.nbytes / 4
 
 
 @pytest.mark.parametrize(
