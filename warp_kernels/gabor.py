@@ -367,44 +367,11 @@ def gabor_footprint_form(g_inv: wp.mat22, j0: Any, j1: Any, x: Any) -> float:
     return wp.dot(u, g_inv * u)
 
 
-@wp.func_native(
-    """
-#if defined(__CUDA_ARCH__)
-return 1;
-#else
-return 0;
-#endif
-"""
-)
-def gabor_cuda_build() -> int:
-    """1 in the CUDA build of a kernel, 0 in the CPU build (a constant each compiler folds)."""
-    ...
-
-
-@wp.func_native(
-    """
-#if defined(__CUDA_ARCH__)
-return __cosf(6.28318530717958647692f * a);
-#else
-return cosf(6.28318530717958647692f * a);
-#endif
-"""
-)
-def gabor_cos_sfu(a: float) -> float:
-    """cos(2 pi a) for a in [-1/2, 1/2] by the GPU's special function unit."""
-    ...
-
-
 @wp.func
 def gabor_cos_turns(t: float) -> float:
-    # cos(2 pi t). On a GPU: t - rint(t) in [-1/2, 1/2], then the special function unit's
-    # cosine (within 3.6e-7 of it on [-pi, pi]): two issued instructions, where the kernel
-    # is bound by instruction issue. On a CPU, whose library cosf is slow: t - rint(t),
-    # then cos(2 pi a) = -cos(2 pi (1/2 - a)) to [0, 1/4], where a polynomial in a^2
-    # (fitted to it, Chebyshev-weighted) is within 1.4e-7 of it in float32: no library
-    # call, no branch.
-    if gabor_cuda_build() != 0:
-        return gabor_cos_sfu(t - wp.rint(t))
+    # cos(2 pi t): t - rint(t) in [-1/2, 1/2], then cos(2 pi a) = -cos(2 pi (1/2 - a)) to
+    # [0, 1/4], where a polynomial in a^2 (fitted to it, Chebyshev-weighted) is within
+    # 1.4e-7 of it in float32: no library call, no branch
     a = wp.abs(t - wp.rint(t))
     far = a > 0.25
     a = wp.where(far, 0.5 - a, a)
