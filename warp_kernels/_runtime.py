@@ -55,7 +55,7 @@ def _executor() -> ThreadPoolExecutor:
 
 
 # below this many bytes one thread copies: the pool's hand-off costs more than it saves
-COPY_SPLIT_BYTES = 8 << 20
+COPY_SPLIT_BYTES = 2 << 20
 
 
 def copy_rows(dst, src) -> None:
