@@ -87,8 +87,10 @@ class BuiltNoise:
             return self.noise.matrix, self.noise.offset
         return None
 
-    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None):
-        return self.noise.evaluate(points, normals, footprint, mode, device)
+    def evaluate(
+        self, points, normals=None, footprint=None, mode="solid", device=None, *, output="value"
+    ):
+        return self.noise.evaluate(points, normals, footprint, mode, device, output=output)
 
     def launch(
         self,
@@ -99,11 +101,21 @@ class BuiltNoise:
         mode="solid",
         values=None,
         device=None,
+        *,
+        output="value",
     ):
-        return self.noise.launch(points, normals, footprint_u, footprint_v, mode, values, device)
+        return self.noise.launch(
+            points, normals, footprint_u, footprint_v, mode, values, device, output=output
+        )
+
+    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
+        return self.noise.outputs(mode)
 
     def variance(self, mode: str, truncated: bool = False) -> float:
         return float(self.noise.variance(mode, truncated=truncated))
+
+    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        return float(self.noise.gradient_variance(mode, truncated=truncated))
 
     def has_spectrum(self) -> bool:
         return self.noise.has_spectrum()

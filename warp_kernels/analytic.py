@@ -164,6 +164,18 @@ def tangent_frame(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t1, t2
 
 
+def tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`tangent_frame` of every row of normals (N, 3): (t1 (N, 3), t2 (N, 3)), float64."""
+    n = np.asarray(normals, dtype=np.float64)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    sign = np.where(n[:, 2] >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + n[:, 2])
+    b = n[:, 0] * n[:, 1] * a
+    t1 = np.stack([1.0 + sign * n[:, 0] * n[:, 0] * a, sign * b, -sign * n[:, 0]], axis=1)
+    t2 = np.stack([b, sign + n[:, 1] * n[:, 1] * a, -n[:, 1]], axis=1)
+    return t1, t2
+
+
 # ---------------------------------------------------------------------------------------
 # the frequency distributions
 
@@ -294,3 +306,122 @@ def filtered_variance_ratio(a: float, J: np.ndarray, omegas: np.ndarray) -> floa
     v = omegas @ J  # (K, 2): J^T omega
     quad = p * np.einsum("ki,ij,kj->k", v, G_inv, v)
     return kappa * float(np.mean(np.exp(-4.0 * math.pi**2 * quad)))
+
+
+# ---------------------------------------------------------------------------------------
+# the gradient
+
+
+def chi_cdf(k: float, dof: int) -> float:
+    """P(|X| <= k) for X ~ N(0, I_dof): the regularised gamma P(dof / 2, k^2 / 2), by
+    P(s + 1, x) = P(s, x) - x^s e^-x / Gamma(s + 1) from P(1/2, x) or P(1, x)."""
+    x = 0.5 * k * k
+    if dof % 2:
+        s, p = 0.5, math.erf(k / math.sqrt(2.0))
+    else:
+        s, p = 1.0, 1.0 - math.exp(-x)
+    while s < 0.5 * dof - 0.25:
+        p -= math.exp(s * math.log(x) - x - math.lgamma(s + 1.0)) if x > 0 else 0.0
+        s += 1.0
+    return p
+
+
+def omega_second_moment(
+    dim: int,
+    spectrum: str,
+    frequency: float,
+    direction=(1.0, 0.0, 0.0),
+    angle: float = 0.5,
+    band: float = 1.0,
+) -> np.ndarray:
+    """E[omega omega^T] (dim, dim) of the frequency distribution `omega_from_uniform` maps
+    to, in closed form.
+
+    |omega| = F0, except for `band` (F0 2^(b (u - 1/2)), u uniform:
+    E|omega|^2 = F0^2 sinh(b ln 2) / (b ln 2)). In 3D: isotropic |omega|^2 I / 3;
+    anisotropic F0^2 d d^T; hybrid (the circle normal to d) F0^2 (I - d d^T) / 2; spread
+    (cos theta = z uniform on [cos alpha, 1]) F0^2 (E[1 - z^2] (I - d d^T) / 2 + E[z^2] d d^T)
+    with E[z^2] = (1 + cos alpha + cos^2 alpha) / 3. In 2D (d the unit direction of
+    direction.xy, e its normal): isotropic |omega|^2 I / 2; anisotropic F0^2 d d^T; hybrid
+    F0^2 e e^T; spread (theta uniform within alpha of d) F0^2 (E[cos^2] d d^T + E[sin^2] e e^T)
+    with E[cos^2] = 1/2 + sin(2 alpha) / (4 alpha).
+    """
+    d = np.asarray(direction, dtype=np.float64)[:dim]
+    d = d / np.linalg.norm(d)
+    f2 = frequency * frequency
+    eye = np.eye(dim)
+    dd = np.outer(d, d)
+    if spectrum in ("isotropic", "band"):
+        m2 = f2
+        if spectrum == "band" and band > 0:
+            x = band * math.log(2.0)
+            m2 = f2 * math.sinh(x) / x
+        return m2 * eye / dim
+    if spectrum == "anisotropic":
+        return f2 * dd
+    if dim == 3:
+        if spectrum == "hybrid":
+            return f2 * (eye - dd) / 2.0
+        if spectrum == "spread":
+            c = math.cos(angle)
+            z2 = (1.0 + c + c * c) / 3.0
+            return f2 * ((1.0 - z2) * (eye - dd) / 2.0 + z2 * dd)
+    else:
+        e = np.array([-d[1], d[0]])
+        ee = np.outer(e, e)
+        if spectrum == "hybrid":
+            return f2 * ee
+        if spectrum == "spread":
+            c2 = 1.0 if angle == 0 else 0.5 + math.sin(2.0 * angle) / (4.0 * angle)
+            return f2 * (c2 * dd + (1.0 - c2) * ee)
+    raise ValueError(f"unknown spectrum {spectrum!r}")
+
+
+def gradient_covariance(
+    lam: float, a: float, omega_moment: np.ndarray, truncation: float | None = None
+) -> np.ndarray:
+    """E[grad n grad n^T] of the unfiltered noise, (n, n).
+
+    By Campbell's theorem it is lambda times the integral of the phase-averaged
+    grad g grad g^T of one kernel g = exp(-pi a^2 |x|^2) cos(2 pi omega.x + phi) (Eqn 5):
+    grad g = exp(-pi a^2 |x|^2) [-2 pi a^2 x cos - 2 pi omega sin], the cross term
+    averages out over phi, and the integrals of the Gaussian exp(-2 pi a^2 |x|^2) (of
+    variance s^2 = 1 / (4 pi a^2) per axis) against 1 and x x^T give
+    sigma_n^2 (pi a^2 I + 4 pi^2 E[omega omega^T]), sigma_n^2 the variance (Eqn 8, 11).
+    Its trace, E|grad n|^2 = sigma_n^2 (n pi a^2 + 4 pi^2 E|omega|^2), is
+    4 pi^2 * integral of |xi|^2 S(xi) over xi with S of Eqns 9, 12 (two Gaussians of
+    variance a^2 / (4 pi) per axis at +-omega: E|xi|^2 = |omega|^2 + n a^2 / (4 pi)).
+
+    `truncation` t: the kernels cut where exp(-pi a^2 |x|^2) < t keep, of the omega part,
+    the fraction `truncation_loss` keeps of the variance (the chi_n distribution's mass
+    within r / s = 2 sqrt(-ln t)), and of the x part the chi_(n+2) mass (|x|^2 weights it).
+    """
+    m = np.asarray(omega_moment, dtype=np.float64)
+    n = m.shape[0]
+    var = noise_variance(lam, a, n)
+    keep_x = keep_w = 1.0
+    if truncation is not None:
+        k = 2.0 * math.sqrt(-math.log(truncation))
+        keep_w, keep_x = chi_cdf(k, n), chi_cdf(k, n + 2)
+    return var * (math.pi * a * a * keep_x * np.eye(n) + 4.0 * math.pi**2 * keep_w * m)
+
+
+def tangential_variance(covariance3: np.ndarray, normal=None) -> float:
+    """E|P_n g|^2 for a 3D gradient of covariance Sigma: tr(P_n Sigma P_n), P_n = I - n n^T;
+    with no normal the mean over normals uniform on the sphere, (2 / 3) tr Sigma."""
+    sigma = np.asarray(covariance3, dtype=np.float64)
+    if normal is None:
+        return float(2.0 / 3.0 * np.trace(sigma))
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    p = np.eye(3) - np.outer(n, n)
+    return float(np.trace(p @ sigma @ p))
+
+
+def sphere_points(count: int) -> np.ndarray:
+    """`count` nearly uniform unit vectors (a Fibonacci lattice), (count, 3)."""
+    i = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * i / count
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = math.pi * (3.0 - math.sqrt(5.0)) * i
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)

@@ -14,6 +14,12 @@ is what `Fractal.variance` returns, and what tests hold the evaluated sums to.
 `Fractal.launch` sums the octaves on the device: each octave's launch writes float32
 values, which are accumulated in float64 with weight gain^k and rounded once, the same
 arithmetic as `evaluate`'s numpy sum.
+
+The other outputs (`noise.OUTPUTS`) are those every octave defines. The complex noise of
+the sum is the sum of the octaves' complex noises, z = sum_k gain^k z_k (Re z is the
+value), and the phase, intensity and profiles are read off that sum (not summed: the
+phase of a sum is not the sum of the phases); the gradient is sum_k gain^k grad_k. Both
+accumulate in float64 and round once, as the value does.
 """
 
 from __future__ import annotations
@@ -25,8 +31,16 @@ import warp as wp
 
 from . import _runtime
 from .args import check_float, check_inputs, check_mode, check_octaves, check_seed
-from .gabor import GaborNoise
-from .noise import check_noise, no_spectrum
+from .gabor import GaborNoise, gabor_phasor_output
+from .noise import (
+    OUTPUTS,
+    PHASOR_OUTPUTS,
+    SCALAR_OUTPUTS,
+    check_noise,
+    check_output,
+    no_spectrum,
+    phasor_output,
+)
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -91,6 +105,69 @@ def fractal_round_kernel(
 ):
     tid = wp.tid()
     values[tid] = wp.float32(total[tid])
+
+
+def fractal_accumulate_vec_kernel(vec, vecd):
+    """total += gain^k g_k for vectors (the gradient's octaves), in float64."""
+
+    def kernel(
+        octave_value: wp.array(dtype=vec),
+        weight: wp.float64,
+        # outputs
+        total: wp.array(dtype=vecd),
+    ):
+        tid = wp.tid()
+        g = vec(octave_value[tid])  # (both types named in the body: closure variables)
+        total[tid] = total[tid] + vecd(g) * weight
+
+    return wp.kernel(kernel, name=f"fractal_accumulate_{vec._length_}d_kernel")
+
+
+def fractal_round_vec_kernel(vec, vecd):
+    def kernel(
+        total: wp.array(dtype=vecd),
+        # outputs
+        values: wp.array(dtype=vec),
+    ):
+        tid = wp.tid()
+        t = vecd(total[tid])
+        values[tid] = vec(t)
+
+    return wp.kernel(kernel, name=f"fractal_round_{vec._length_}d_kernel")
+
+
+fractal_accumulate2_kernel = fractal_accumulate_vec_kernel(wp.vec2, wp.vec2d)
+fractal_accumulate3_kernel = fractal_accumulate_vec_kernel(wp.vec3, wp.vec3d)
+fractal_round2_kernel = fractal_round_vec_kernel(wp.vec2, wp.vec2d)
+fractal_round3_kernel = fractal_round_vec_kernel(wp.vec3, wp.vec3d)
+
+
+@wp.kernel
+def fractal_accumulate_complex_kernel(
+    z: wp.array(dtype=wp.vec2),
+    weight: wp.float64,
+    # outputs
+    total_re: wp.array(dtype=wp.float64),
+    total_im: wp.array(dtype=wp.float64),
+):
+    # the complex sum of octaves, in float64
+    tid = wp.tid()
+    total_re[tid] = total_re[tid] + wp.float64(z[tid][0]) * weight
+    total_im[tid] = total_im[tid] + wp.float64(z[tid][1]) * weight
+
+
+@wp.kernel
+def fractal_phasor_kernel(
+    total_re: wp.array(dtype=wp.float64),
+    total_im: wp.array(dtype=wp.float64),
+    output: int,
+    # outputs
+    values: wp.array(dtype=wp.float32),
+):
+    # z rounded once to float32, then the output read off it (gabor_phasor_output)
+    tid = wp.tid()
+    z = wp.vec2(wp.float32(total_re[tid]), wp.float32(total_im[tid]))
+    values[tid] = gabor_phasor_output(z, output)
 
 
 def load(device=None) -> None:
@@ -196,14 +273,37 @@ class Fractal:
         for layer in self.layers:
             check_noise(layer)
 
-    def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
-        """Octave sum at points: same arguments and result as `GaborNoise.evaluate`."""
+    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
+        """The outputs every octave defines (all of them for Gabor octaves)."""
         check_mode(mode)
+        each = [set(layer.outputs(mode)) for layer in self.layers]
+        return tuple(o for o in OUTPUTS if all(o in s for s in each))
+
+    def _sum(self, points, normals, footprint, mode, device, output) -> np.ndarray:
         total = 0.0
         for k, layer in enumerate(self.layers):
-            v = layer.evaluate(points, normals, footprint, mode=mode, device=device)
+            v = layer.evaluate(points, normals, footprint, mode=mode, device=device, output=output)
             total = total + v.astype(np.float64) * self.gain**k
         return np.asarray(total, dtype=np.float32)
+
+    def evaluate(
+        self,
+        points,
+        normals=None,
+        footprint=None,
+        mode: str = "solid",
+        device=None,
+        *,
+        output: str = "value",
+    ):
+        """Octave sum at points: same arguments and result as `GaborNoise.evaluate`."""
+        check_mode(mode)
+        check_output(self, output, mode)
+        args = (points, normals, footprint, mode, device)
+        if output in ("value", "quadrature", "gradient"):
+            return self._sum(*args, output)
+        # the phase, intensity and profiles of the complex sum
+        return phasor_output(self._sum(*args, "value"), self._sum(*args, "quadrature"), output)
 
     def launch(
         self,
@@ -214,16 +314,25 @@ class Fractal:
         mode: str = "solid",
         values=None,
         device=None,
+        *,
+        output: str = "value",
     ):
         """Octave sum on device arrays (as `GaborNoise.launch`), summed on the device."""
         check_mode(mode)
+        check_output(self, output, mode)
         dev = _runtime.resolve_device(device)
         n = points.shape[0]
+        vec = wp.vec3 if mode == "solid" else wp.vec2
         if values is None:
-            values = wp.empty(n, dtype=wp.float32, device=dev)
+            values = wp.empty(n, dtype=vec if output == "gradient" else wp.float32, device=dev)
         if n == 0:
             return values
         load(dev)
+        inputs = (points, normals, footprint_u, footprint_v, mode)
+        if output == "gradient":
+            return self._launch_gradient(inputs, values, vec, n, dev)
+        if output in PHASOR_OUTPUTS:
+            return self._launch_phasor(inputs, values, output, n, dev)
         total = wp.zeros(n, dtype=wp.float64, device=dev)
         octave = wp.empty(n, dtype=wp.float32, device=dev)
         for k, layer in enumerate(self.layers):
@@ -232,6 +341,62 @@ class Fractal:
             _runtime.launch_points(fractal_accumulate_kernel, n, [octave], [weight], [total], dev)
         _runtime.launch_points(fractal_round_kernel, n, [total], [], [values], dev)
         return values
+
+    def _launch_gradient(self, inputs, values, vec, n: int, dev: str):
+        accumulate, round_ = (
+            (fractal_accumulate3_kernel, fractal_round3_kernel)
+            if vec == wp.vec3
+            else (fractal_accumulate2_kernel, fractal_round2_kernel)
+        )
+        total = wp.zeros(n, dtype=wp.vec3d if vec == wp.vec3 else wp.vec2d, device=dev)
+        octave = wp.empty(n, dtype=vec, device=dev)
+        for k, layer in enumerate(self.layers):
+            layer.launch(*inputs, octave, dev, output="gradient")
+            weight = wp.float64(self.gain**k)
+            _runtime.launch_points(accumulate, n, [octave], [weight], [total], dev)
+        _runtime.launch_points(round_, n, [total], [], [values], dev)
+        return values
+
+    def _launch_phasor(self, inputs, values, output: str, n: int, dev: str):
+        re = wp.zeros(n, dtype=wp.float64, device=dev)
+        im = wp.zeros(n, dtype=wp.float64, device=dev)
+        z = wp.empty(n, dtype=wp.vec2, device=dev)
+        octave = wp.empty(n, dtype=wp.float32, device=dev)
+        for k, layer in enumerate(self.layers):
+            weight = wp.float64(self.gain**k)
+            if isinstance(layer, GaborNoise):
+                # one complex launch: `scratch` holds the octave's z afterwards
+                layer.launch(*inputs, octave, dev, output="quadrature", scratch=z)
+                _runtime.launch_points(
+                    fractal_accumulate_complex_kernel, n, [z], [weight], [re, im], dev
+                )
+            else:
+                for part, total in (("value", re), ("quadrature", im)):
+                    layer.launch(*inputs, octave, dev, output=part)
+                    _runtime.launch_points(
+                        fractal_accumulate_kernel, n, [octave], [weight], [total], dev
+                    )
+        code = SCALAR_OUTPUTS.index(output)
+        _runtime.launch_points(fractal_phasor_kernel, n, [re, im], [code], [values], dev)
+        return values
+
+    def gradient_covariance(self, mode: str = "solid", truncated: bool = False) -> np.ndarray:
+        """sum_k gain^(2k) E[grad_k grad_k^T] (solid, planar; octaves with one)."""
+        check_mode(mode)
+        return sum(
+            self.gain ** (2 * k) * layer.gradient_covariance(mode, truncated)
+            for k, layer in enumerate(self.layers)
+        )
+
+    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        """sum_k gain^(2k) E|grad_k|^2: independent zero-mean octaves."""
+        check_mode(mode)
+        return float(
+            sum(
+                self.gain ** (2 * k) * layer.gradient_variance(mode=mode, truncated=truncated)
+                for k, layer in enumerate(self.layers)
+            )
+        )
 
     def variance(self, mode: str = "solid", truncated: bool = False) -> float:
         """sum_k gain^(2k) var_k: the octaves are independent (their seeds differ)."""

@@ -39,6 +39,7 @@ from .args import (
     check_seed,
     fold_seed,
 )
+from .noise import OUTPUTS, PHASOR_OUTPUTS, SCALAR_OUTPUTS, check_output, output_width
 
 # Modes and spectra as the kernels see them. A mode picks a kernel variant at compile time
 # (`gabor_kernel`); a spectrum is a per-noise value in GaborParams.
@@ -50,6 +51,20 @@ SPECTRUM_ANISOTROPIC = wp.constant(1)
 SPECTRUM_HYBRID = wp.constant(2)
 SPECTRUM_BAND = wp.constant(3)
 SPECTRUM_SPREAD = wp.constant(4)
+# what a kernel variant sums (`gabor_kernel`'s second parameter): the value Re z, the
+# complex noise z = (Re z, Im z), or the gradient of the value
+KIND_VALUE = 0
+KIND_COMPLEX = 1
+KIND_GRADIENT = 2
+KINDS = ("value", "complex", "gradient")
+# the scalar outputs by number, as `gabor_phasor_output` reads them (noise.SCALAR_OUTPUTS)
+OUTPUT_VALUE = wp.constant(0)
+OUTPUT_QUADRATURE = wp.constant(1)
+OUTPUT_PHASE = wp.constant(2)
+OUTPUT_INTENSITY = wp.constant(3)
+OUTPUT_SINE = wp.constant(4)
+OUTPUT_SQUARE = wp.constant(5)
+OUTPUT_SAWTOOTH = wp.constant(6)
 SPECTRUM_IDS = {
     "isotropic": SPECTRUM_ISOTROPIC,
     "anisotropic": SPECTRUM_ANISOTROPIC,
@@ -383,6 +398,26 @@ def gabor_cos_turns(t: float) -> float:
 
 
 @wp.func
+def gabor_sincos_turns(t: float) -> wp.vec2:
+    # (cos, sin)(2 pi t): the cosine exactly as gabor_cos_turns computes it (the same
+    # reduction and polynomial, so Re z is the value's very number); the sine from
+    # sin(2 pi a) = sin(2 pi (1/2 - a)) on the far half and a polynomial a P(a^2) on
+    # [0, 1/4] (fitted, Chebyshev-weighted: 4e-9 off, 2e-7 in float32), sign of t - rint(t)
+    r = t - wp.rint(t)
+    a = wp.abs(r)
+    far = a > 0.25
+    a = wp.where(far, 0.5 - a, a)
+    z = a * a
+    c = 1.0 + z * (
+        -19.73920855 + z * (64.93934655 + z * (-85.4535682 + z * (60.14395234 - z * 24.98183617)))
+    )
+    s = a * (
+        6.28318519 + z * (-41.34166013 + z * (81.60126763 + z * (-76.55502809 + z * 39.57223222)))
+    )
+    return wp.vec2(wp.where(far, -c, c), wp.where(r < 0.0, -s, s))
+
+
+@wp.func
 def gabor_kernel_term(omega: Any, d: Any, q: float, phase: float) -> float:
     # Eqn 5 as it stands, q = |x|^2 / p; the phase in turns (phi / 2 pi)
     return wp.exp(-0.5 * q) * gabor_cos_turns(wp.dot(omega, d) + phase)
@@ -400,6 +435,83 @@ def gabor_filtered_term(
     # c exp(-q / 2) in one exponential
     amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * p * wp.dot(v, w) - 0.5 * q)
     return amplitude * gabor_cos_turns(wp.dot(omega_f, d) + phase)
+
+
+@wp.func
+def gabor_kernel_phasor(omega: Any, d: Any, q: float, phase: float) -> wp.vec2:
+    # the complex kernel exp(-q / 2) exp(i 2 pi (omega.x + phase)) as (Re, Im)
+    return wp.exp(-0.5 * q) * gabor_sincos_turns(wp.dot(omega, d) + phase)
+
+
+@wp.func
+def gabor_filtered_phasor(
+    f: GaborFilter, p: float, j0: Any, j1: Any, omega: Any, d: Any, q: float, phase: float
+) -> wp.vec2:
+    # the filtered complex kernel c exp(-q / 2) exp(i (2 pi omega'.x + phi)): filtering is
+    # linear, so the complex kernel filters to gabor_filtered_term's closed form, cos ->
+    # exp(i .)
+    v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
+    w = f.g_inv * v
+    omega_f = omega - j0 * w[0] - j1 * w[1]
+    amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * p * wp.dot(v, w) - 0.5 * q)
+    return amplitude * gabor_sincos_turns(wp.dot(omega_f, d) + phase)
+
+
+@wp.func
+def gabor_kernel_gradient(omega: Any, d: Any, q: float, phase: float, inv_p: float):
+    # d/dx of exp(-q / 2) cos(theta), q = |x|^2 / p, theta = 2 pi (omega.x + phase):
+    # exp(-q / 2) [-(x / p) cos(theta) - 2 pi omega sin(theta)]
+    cs = gabor_sincos_turns(wp.dot(omega, d) + phase)
+    return wp.exp(-0.5 * q) * ((-cs[0] * inv_p) * d - (2.0 * wp.pi * cs[1]) * omega)
+
+
+@wp.func
+def gabor_filtered_gradient(
+    f: GaborFilter, p: float, j0: Any, j1: Any, omega: Any, d: Any, q: float, phase: float
+):
+    # d/dx of c exp(-q / 2) cos(theta), theta = 2 pi (omega'.x + phase), q = x^T C^-1 x =
+    # (|x|^2 - u^T G^-1 u) / p with u = J^T x: dq/dx = 2 C^-1 x = 2 (x - J G^-1 u) / p and
+    # dtheta/dx = 2 pi omega', so the term's gradient is
+    # c exp(-q / 2) [-C^-1 x cos(theta) - 2 pi omega' sin(theta)]. The filtered kernel is the
+    # kernel convolved with the filter, so this is also the filtered gradient.
+    v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
+    w = f.g_inv * v
+    omega_f = omega - j0 * w[0] - j1 * w[1]
+    amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * p * wp.dot(v, w) - 0.5 * q)
+    u = f.g_inv * wp.vec2(wp.dot(j0, d), wp.dot(j1, d))
+    c_inv_d = (d - j0 * u[0] - j1 * u[1]) / p
+    cs = gabor_sincos_turns(wp.dot(omega_f, d) + phase)
+    return amplitude * (-cs[0] * c_inv_d - (2.0 * wp.pi * cs[1]) * omega_f)
+
+
+@wp.func
+def gabor_phasor_output(z: wp.vec2, output: int) -> float:
+    # a scalar output of the complex noise z = (Re, Im): noise.phasor_output's twin
+    re = z[0]
+    im = z[1]
+    if output == OUTPUT_VALUE:
+        return re
+    if output == OUTPUT_QUADRATURE:
+        return im
+    r = wp.sqrt(re * re + im * im)
+    if output == OUTPUT_INTENSITY:
+        return r
+    if output == OUTPUT_SQUARE:
+        if im >= 0.0:
+            return 1.0
+        return -1.0
+    if output == OUTPUT_SINE:
+        if r == 0.0:
+            return 0.0
+        return im / r
+    phase = float(0.0)
+    if r != 0.0:
+        phase = wp.atan2(im, re)
+    if phase <= -wp.pi:
+        phase = wp.pi  # atan2(-0, x < 0) = -pi: the range is (-pi, pi]
+    if output == OUTPUT_SAWTOOTH:
+        return phase / wp.pi
+    return phase
 
 
 @wp.func
@@ -442,8 +554,9 @@ def gabor_tangent_frame(n: wp.vec3):
 # kernels: one cell loop, specialised per mode
 
 
-def gabor_kernel(mode: int):
-    """The noise kernel of one mode (MODE_*), generated from the one cell loop below.
+def gabor_kernel(mode: int, kind: int = KIND_VALUE):
+    """The noise kernel of one mode (MODE_*) and kind (KIND_*), generated from the one cell
+    loop below.
 
     `wp.static` keeps only the mode's lines, so each variant compiles as a hand-written
     kernel would. What differs between modes: how the footprint is reduced (surface mode
@@ -451,10 +564,24 @@ def gabor_kernel(mode: int):
     cells, two position numbers per impulse), the plane that culls cells (a rank-2
     footprint's, or the slice's), and the impulse's term (surface mode slices every
     kernel, Sec. 2, and always uses the filtered form, which at J = 0 is Eqn 5).
+
+    The kind picks what each impulse adds: its value (KIND_VALUE, written as float32), its
+    complex kernel (KIND_COMPLEX, (Re, Im) as vec2) or its gradient (KIND_GRADIENT: vec3 in
+    solid mode, vec2 in planar mode and, in surface mode, in the tangent coordinates
+    (t1, t2): moving the point in the slice plane leaves dn fixed, so the derivative is
+    taken in xs alone). The value variant's lines are the ones it always had.
     """
     planar = mode == MODE_PLANAR
     surface = mode == MODE_SURFACE
     vec = wp.vec2 if planar else wp.vec3
+    value = kind == KIND_VALUE
+    phasor = kind == KIND_COMPLEX
+    if value:
+        out_t = float
+    elif phasor:
+        out_t = wp.vec2
+    else:
+        out_t = wp.vec3 if mode == MODE_SOLID else wp.vec2
 
     def kernel(
         points: wp.array(dtype=vec),
@@ -465,7 +592,7 @@ def gabor_kernel(mode: int):
         prm: GaborParams,
         max_cells: float,
         # outputs
-        values: wp.array(dtype=wp.float32),
+        values: wp.array(dtype=out_t),
     ):
         tid = wp.tid()
         # the footprint, reduced to what the impulse loop needs
@@ -502,7 +629,7 @@ def gabor_kernel(mode: int):
                 plane_n = wp.vec3(plane[0], plane[1], plane[2])
                 plane_reach = plane[3]
         if f.weight <= 0.0:
-            values[tid] = 0.0
+            values[tid] = out_t(0.0)
             return
         # the point's cell and the box of cells its support reaches (planar: z = 0)
         x = points[tid]
@@ -521,9 +648,9 @@ def gabor_kernel(mode: int):
         if wp.static(not planar):
             rz = gabor_cell_range(frac[2], f.half[2], prm.inv_cell[2])
         if gabor_box_cells(rx, ry, rz) > max_cells:
-            values[tid] = 0.0
+            values[tid] = out_t(0.0)
             return
-        total = float(0.0)
+        total = out_t(0.0)
         seed = wp.uint32(prm.seed)
         for ci in range(rx[0], rx[1] + 1):
             h_i = gabor_hash_step(seed, bi + ci, prm.period_cells[0])
@@ -588,15 +715,43 @@ def gabor_kernel(mode: int):
                             # tangential frequency omega^s and shifted phase phi^s (Sec. 2)
                             omega_s = wp.vec2(wp.dot(omega, t1), wp.dot(omega, t2))
                             phase_s = phase + dn * wp.dot(omega, n)
-                            total += gabor_filtered_term(f, prm.p, j0, j1, omega_s, xs, q, phase_s)
+                            if wp.static(value):
+                                total += gabor_filtered_term(
+                                    f, prm.p, j0, j1, omega_s, xs, q, phase_s
+                                )
+                            elif wp.static(phasor):
+                                total += gabor_filtered_phasor(
+                                    f, prm.p, j0, j1, omega_s, xs, q, phase_s
+                                )
+                            else:
+                                total += gabor_filtered_gradient(
+                                    f, prm.p, j0, j1, omega_s, xs, q, phase_s
+                                )
                         else:
                             if filtered != 0:
-                                total += gabor_filtered_term(f, prm.p, j0, j1, omega, d, q, phase)
+                                if wp.static(value):
+                                    total += gabor_filtered_term(
+                                        f, prm.p, j0, j1, omega, d, q, phase
+                                    )
+                                elif wp.static(phasor):
+                                    total += gabor_filtered_phasor(
+                                        f, prm.p, j0, j1, omega, d, q, phase
+                                    )
+                                else:
+                                    total += gabor_filtered_gradient(
+                                        f, prm.p, j0, j1, omega, d, q, phase
+                                    )
                             else:
-                                total += gabor_kernel_term(omega, d, q, phase)
+                                if wp.static(value):
+                                    total += gabor_kernel_term(omega, d, q, phase)
+                                elif wp.static(phasor):
+                                    total += gabor_kernel_phasor(omega, d, q, phase)
+                                else:
+                                    total += gabor_kernel_gradient(omega, d, q, phase, prm.inv_p)
         values[tid] = total * f.weight
 
-    return wp.kernel(kernel, name=f"gabor_{MODES[mode]}_kernel")
+    suffix = "" if value else f"_{KINDS[kind]}"
+    return wp.kernel(kernel, name=f"gabor_{MODES[mode]}{suffix}_kernel")
 
 
 def gabor_stage_kernel(planar: bool):
@@ -658,6 +813,30 @@ gabor_planar_kernel = gabor_kernel(MODE_PLANAR)
 gabor_solid_kernel = gabor_kernel(MODE_SOLID)
 gabor_surface_kernel = gabor_kernel(MODE_SURFACE)
 GABOR_KERNELS = (gabor_planar_kernel, gabor_solid_kernel, gabor_surface_kernel)  # by MODE_*
+gabor_planar_complex_kernel = gabor_kernel(MODE_PLANAR, KIND_COMPLEX)
+gabor_solid_complex_kernel = gabor_kernel(MODE_SOLID, KIND_COMPLEX)
+gabor_surface_complex_kernel = gabor_kernel(MODE_SURFACE, KIND_COMPLEX)
+gabor_planar_gradient_kernel = gabor_kernel(MODE_PLANAR, KIND_GRADIENT)
+gabor_solid_gradient_kernel = gabor_kernel(MODE_SOLID, KIND_GRADIENT)
+gabor_surface_gradient_kernel = gabor_kernel(MODE_SURFACE, KIND_GRADIENT)
+# by KIND_*, then MODE_*
+GABOR_KIND_KERNELS = (
+    GABOR_KERNELS,
+    (gabor_planar_complex_kernel, gabor_solid_complex_kernel, gabor_surface_complex_kernel),
+    (gabor_planar_gradient_kernel, gabor_solid_gradient_kernel, gabor_surface_gradient_kernel),
+)
+
+
+@wp.kernel
+def gabor_phasor_kernel(
+    z: wp.array(dtype=wp.vec2),
+    output: int,
+    # outputs
+    values: wp.array(dtype=wp.float32),
+):
+    # the finalisation of the complex variants: one scalar output of z (OUTPUT_*)
+    tid = wp.tid()
+    values[tid] = gabor_phasor_output(z[tid], output)
 
 
 # evaluate()'s staging lanes kept between calls (each holds up to ~80 MB of pinned memory)
@@ -678,7 +857,8 @@ class _StagingLane:
     staging buffers are the device buffers and there is no stream."""
 
     def __init__(self, device: str, shape: tuple, size: int):
-        mode, surface, filtered = shape
+        mode, surface, filtered = shape[:3]
+        kind = shape[3] if len(shape) > 3 else KIND_VALUE
         self.key = (device, shape, size)
         self.cuda = not device.startswith("cpu")
         self.device = device
@@ -701,9 +881,16 @@ class _StagingLane:
         self.staged_np = [None if a is None else a.numpy() for a in self.staged]
         self.on_device = [None if a is None else twin(a) for a in self.staged]
         self.columns = [wp.empty(size, dtype=vec, device=device) for _ in range(2 * filtered)]
-        self.out_host = host(size, wp.float32)
+        # the values: float32, or the gradient's vectors; complex outputs go through `scratch`
+        out_dtype = wp.float32
+        if kind == KIND_GRADIENT:
+            out_dtype = wp.vec3 if mode == "solid" else wp.vec2
+        self.out_host = host(size, out_dtype)
         self.out_np = self.out_host.numpy()
         self.out = twin(self.out_host)
+        self.scratch = (
+            wp.empty(size, dtype=wp.vec2, device=device) if kind == KIND_COMPLEX else None
+        )
         self.flags_host = host(len(VALUE_ERRORS), wp.int32)
         self.flags = twin(self.flags_host)
         self.stream = wp.Stream(device) if self.cuda else None
@@ -972,8 +1159,22 @@ class GaborNoise:
 
     # -- evaluation ----------------------------------------------------------------------
 
-    def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
-        """Noise values at points.
+    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
+        """Every output of `noise.OUTPUTS`, in every mode, filtered and unfiltered."""
+        check_mode(mode)
+        return OUTPUTS
+
+    def evaluate(
+        self,
+        points,
+        normals=None,
+        footprint=None,
+        mode: str = "solid",
+        device=None,
+        *,
+        output: str = "value",
+    ):
+        """Noise values (or another output) at points.
 
         Parameters
         ----------
@@ -984,11 +1185,15 @@ class GaborNoise:
             (Sigma_f = J J^T). None evaluates the unfiltered noise.
         mode : {"planar", "solid", "surface"}
         device : Warp device name; None means CUDA when present, else every CPU core.
+        output : one of `noise.OUTPUTS` (see `launch` for what each is, filtered)
 
         Returns
         -------
-        values : (N,) float32
+        values : (N,) float32; (N, 3) float32 for `gradient` in solid mode, (N, 2) in
+            planar mode and in surface mode (tangent frame of the normal)
         """
+        check_mode(mode)
+        check_output(self, output, mode)
         dev = _runtime.resolve_device(device)
         # float32 throughout (what the kernels read): no float64 copies of float32 input.
         # On CUDA the values are tested by the staging kernel, on the device; on the CPU (and
@@ -1006,17 +1211,17 @@ class GaborNoise:
         host.append(np.ascontiguousarray(nrm) if mode == "surface" else None)
         host.append(None if fp is None else np.ascontiguousarray(fp))  # (N, d, 2) as given
         if pts.shape[0] == 0:
-            return np.empty(0, dtype=np.float32)
+            return np.empty(_output_shape(0, output, mode), dtype=np.float32)
         if dev.startswith("cpu"):
-            return self._evaluate_resident(host, mode, dev)
-        return self._evaluate_streamed(host, mode, dev)
+            return self._evaluate_resident(host, mode, dev, output)
+        return self._evaluate_streamed(host, mode, dev, output=output)
 
     @staticmethod
     def _vector_types(mode: str) -> list:
         vec = wp.vec2 if mode == "planar" else wp.vec3
         return [vec, wp.vec3, vec]  # points, normals, footprint columns
 
-    def _evaluate_resident(self, host, mode: str, device: str) -> np.ndarray:
+    def _evaluate_resident(self, host, mode: str, device: str, output="value") -> np.ndarray:
         """One launch on Warp arrays that alias the host's (the CPU's memory is the device's)."""
         n = host[0].shape[0]
         pts, nrm, fp = host
@@ -1029,12 +1234,14 @@ class GaborNoise:
         if fp is not None:
             both = wp.array(fp, dtype=vec, device=device, copy=False)
             kw["footprint_u"], kw["footprint_v"] = both[:, 0], both[:, 1]
-        values = np.empty(n, dtype=np.float32)
-        out = wp.array(values, dtype=wp.float32, device=device, copy=False)
-        self.launch(**kw, values=out, mode=mode, device=device)
+        values = np.empty(_output_shape(n, output, mode), dtype=np.float32)
+        out = wp.array(values, dtype=_output_dtype(output, mode), device=device, copy=False)
+        self.launch(**kw, values=out, mode=mode, device=device, output=output)
         return values
 
-    def _evaluate_streamed(self, host, mode: str, device: str, chunk: int = EVAL_CHUNK):
+    def _evaluate_streamed(
+        self, host, mode: str, device: str, chunk: int = EVAL_CHUNK, output: str = "value"
+    ):
         """Chunks through two lanes (`_StagingLane`), so that one lane's copies overlap the
         other's kernels; the inputs' values are tested on the device (`gabor_stage_kernel`),
         so the host only copies. Runs on the CPU too (no streams or pinned memory; staging
@@ -1044,13 +1251,13 @@ class GaborNoise:
             C-contiguous, values not yet tested.
         """
         n = host[0].shape[0]
-        values = np.empty(n, dtype=np.float32)
+        values = np.empty(_output_shape(n, output, mode), dtype=np.float32)
         if n == 0:
             return values
         load(device)
         dim = 2 if mode == "planar" else 3
         size = min(chunk, n)
-        shape = (mode, host[1] is not None, host[2] is not None)
+        shape = (mode, host[1] is not None, host[2] is not None, _output_kind(output))
         lanes = [
             _STAGING.acquire(device, shape, _size_class(size, chunk))
             for _ in range(2 if n > size else 1)
@@ -1081,7 +1288,15 @@ class GaborNoise:
                 )
                 kw = lane.kernel_inputs(m)
                 lane.check(m)
-                self.launch(**kw, values=lane.out[:m], mode=mode, device=device, stream=lane.stream)
+                self.launch(
+                    **kw,
+                    values=lane.out[:m],
+                    mode=mode,
+                    device=device,
+                    stream=lane.stream,
+                    output=output,
+                    scratch=lane.scratch,
+                )
                 lane.download(m)
                 pending[i] = (start, stop)
             for i in range(len(lanes)):
@@ -1107,6 +1322,9 @@ class GaborNoise:
         values=None,
         device=None,
         stream=None,
+        *,
+        output: str = "value",
+        scratch=None,
     ):
         """Evaluate on Warp arrays already on `device`, with no host round trip.
 
@@ -1118,19 +1336,43 @@ class GaborNoise:
         points : wp.array of vec3 (vec2 in planar mode), length N
         normals : wp.array of vec3, surface mode only
         footprint_u, footprint_v : wp.array of vec3 (vec2), the footprint's columns, or None
-        values : wp.array of float32 (N,) to write into, or None to allocate one
+        values : wp.array of float32 (N,) to write into, or None to allocate one (for
+            `gradient`: of vec3 in solid mode, vec2 in planar and surface mode)
         stream : CUDA stream to launch on without waiting (the caller synchronises)
+        output : one of `noise.OUTPUTS`
+        scratch : wp.array of vec2, length >= N, on `device`: where the complex outputs
+            keep z between their two kernels (None allocates it; give one with `stream`)
 
         Returns
         -------
-        values : wp.array of float32 (N,)
+        values : wp.array of float32 (N,), or of vec3 / vec2 for `gradient`
+
+        Outputs
+        -------
+        The complex noise is z = sum_i c_i exp(-q_i / 2) exp(i (2 pi omega_i'.(x - x_i) +
+        phi_i)), every kernel filtered in closed form as the value's (`value` is Re z,
+        computed by its own kernel). Filtering is linear, so the filtered z is the filter
+        applied to the unfiltered complex noise, and every other output is read off it:
+        `quadrature` = Im z, `intensity` = |z|, `phase` = arg z (0 where z = 0), `sine` =
+        sin(phase) = Im z / |z|, `square` = sign(Im z) (+1 at 0), `sawtooth` = phase / pi.
+        So the filtered phase is the argument of the filtered sum, not the filtered phase:
+        where the footprint averages many oscillations, |z| shrinks towards 0 (by the
+        variance ratio, `filtered_variance_ratio`, in the mean square) while arg z stays a
+        phase in (-pi, pi], of a sum whose terms have been damped by c_i and had their
+        frequencies moved to omega_i' = C^-1 P omega_i; the intensity is the modulus of
+        that damped sum, below the filtered intensity E_filter|z| (|E z| <= E|z|).
+        `gradient` is the gradient of the (filtered) value, term by term
+        (`gabor_filtered_gradient`): the derivative commutes with the filter's
+        convolution, so it is also the filtered gradient.
         """
         check_mode(mode)
+        check_output(self, output, mode)
+        kind = _output_kind(output)
         dev = _runtime.resolve_device(device)
         dim = 2 if mode == "planar" else 3
         n = points.shape[0]
         if values is None:
-            values = wp.empty(n, dtype=wp.float32, device=dev)
+            values = wp.empty(n, dtype=_output_dtype(output, mode), device=dev)
         if n == 0:
             return values
         vec = wp.vec2 if dim == 2 else wp.vec3
@@ -1143,10 +1385,16 @@ class GaborNoise:
                 raise ValueError("normals: required in surface mode")
         else:
             normals = wp.zeros(1, dtype=wp.vec3, device=dev)  # placeholder: not read
-        kernel = GABOR_KERNELS[MODES.index(mode)]
+        kernel = GABOR_KIND_KERNELS[kind][MODES.index(mode)]
         per_point = [points, normals, footprint_u, footprint_v]
         shared = [filtered, self.params(dim), float(MAX_BOX_CELLS)]
-        _runtime.launch_points(kernel, n, per_point, shared, [values], dev, stream)
+        if kind != KIND_COMPLEX:
+            _runtime.launch_points(kernel, n, per_point, shared, [values], dev, stream)
+            return values
+        z = wp.empty(n, dtype=wp.vec2, device=dev) if scratch is None else scratch[:n]
+        _runtime.launch_points(kernel, n, per_point, shared, [z], dev, stream)
+        code = SCALAR_OUTPUTS.index(output)
+        _runtime.launch_points(gabor_phasor_kernel, n, [z], [code], [values], dev, stream)
         return values
 
     def impulses_in_cells(self, cells, dim: int = 3, capacity: int = 128, device="cpu"):
@@ -1195,6 +1443,40 @@ class GaborNoise:
             v = analytic.noise_variance(self.lam(dim), self.a, dim)
         return v * (analytic.truncation_loss(self.truncation, dim) if truncated else 1.0)
 
+    def omega_moment(self, dim: int) -> np.ndarray:
+        """E[omega omega^T] of the kernels' frequencies (`analytic.omega_second_moment`)."""
+        return analytic.omega_second_moment(
+            dim, self.spectrum, self.frequency, self.direction, self.angle, self.band
+        )
+
+    def gradient_covariance(self, mode: str = "solid", truncated: bool = False) -> np.ndarray:
+        """E[grad n grad n^T] of the unfiltered noise (`analytic.gradient_covariance`):
+        (3, 3) in solid mode, (2, 2) planar; surface mode has no frame-free one (its
+        gradient lives in each normal's tangent frame: see `gradient_variance`)."""
+        check_mode(mode)
+        if mode == "surface":
+            raise ValueError("mode: the surface gradient has no covariance of its own")
+        dim = 2 if mode == "planar" else 3
+        t = self.truncation if truncated else None
+        return analytic.gradient_covariance(self.lam(dim), self.a, self.omega_moment(dim), t)
+
+    def gradient_variance(
+        self, mode: str = "solid", truncated: bool = False, *, normal=None
+    ) -> float:
+        """E|grad n|^2 of the unfiltered noise: 4 pi^2 int |xi|^2 S(xi) dxi, in closed form
+        sigma_n^2 (n pi a^2 + 4 pi^2 E|omega|^2) (`analytic.gradient_covariance`).
+
+        Surface mode: the tangential gradient of the solid noise sliced by the plane,
+        E|P_n grad n|^2 = tr(P_n Sigma_g P_n) for `normal`, or its mean over normals
+        uniform on the sphere, (2/3) tr Sigma_g, when no normal is given. `truncated`
+        applies what the kernels lose by being cut at t (the kernels' jump at the cut is
+        not part of the gradient, which is that of the smooth part inside the support).
+        """
+        check_mode(mode)
+        if mode != "surface":
+            return float(np.trace(self.gradient_covariance(mode, truncated)))
+        return analytic.tangential_variance(self.gradient_covariance("solid", truncated), normal)
+
     def has_spectrum(self) -> bool:
         return True
 
@@ -1212,6 +1494,28 @@ class GaborNoise:
         return analytic.filtered_variance_ratio(
             self.a, np.asarray(footprint, dtype=np.float64), self.omega_quadrature(dim)
         )
+
+
+def _output_kind(output: str) -> int:
+    """The kernel variant (KIND_*) an output is computed by."""
+    if output == "value":
+        return KIND_VALUE
+    if output in PHASOR_OUTPUTS:
+        return KIND_COMPLEX
+    return KIND_GRADIENT
+
+
+def _output_dtype(output: str, mode: str):
+    """The Warp dtype of `launch`'s values for `output`."""
+    if output != "gradient":
+        return wp.float32
+    return wp.vec3 if mode == "solid" else wp.vec2
+
+
+def _output_shape(n: int, output: str, mode: str) -> tuple:
+    """The shape of `evaluate`'s result for n points."""
+    width = output_width(output, mode)
+    return (n,) if output != "gradient" else (n, width)
 
 
 def load(device=None) -> None:

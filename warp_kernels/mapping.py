@@ -10,6 +10,15 @@ with the inverse transpose, footprints (Jacobians of the film-to-surface map) wi
 and the power spectrum of the mapped noise is S(A^-T xi) / |det A| (the autocorrelation
 R(A d) has that transform). The pointwise variance does not change.
 
+Every output of the noise is one of the mapped noise (read at A p + t) except the
+gradient, which is a covector and maps back with A^T (chain rule: d/dp n(A p + t) = A^T
+(grad n)(A p + t)): solid A^T g; planar A2^T g; surface mode, where the noise gives the
+tangential gradient g2 in the frame (t1, t2) of the mapped normal m, it is lifted to
+g3 = g2_1 t1(m) + g2_2 t2(m), mapped to A^T g3, and its part in the object's tangent plane
+P_n A^T g3 is written in the object's frame tangent_frame(n) (the derivative of the mapped
+noise along an object tangent u is g3.(A u) = (A^T g3).u, and A u is tangent to the
+mapped surface).
+
 `evaluate` maps host arrays in float64 with numpy before the noise rounds them to float32
 (so an offset does not cost the points' precision). `launch` maps device arrays with the
 kernels below, which compute in float64 from the float32 inputs and round once: the same
@@ -27,9 +36,10 @@ import sys
 import numpy as np
 import warp as wp
 
-from . import _runtime
+from . import _runtime, analytic
 from .fractal import check_mode
-from .noise import check_noise
+from .gabor import gabor_tangent_frame
+from .noise import check_noise, check_output, no_gradient
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -38,6 +48,8 @@ wp.set_module_options({"enable_backward": False})
 # matrix's own size (Hadamard's bound |det A| <= prod |rows|), not absolute: a model in
 # metres scaled by 3e-10 into noise space has det 2.7e-29 and is perfectly invertible.
 SINGULAR = 1.0e-9
+# normals over which the surface mode's gradient variance is averaged
+SURFACE_NORMALS = 2000
 
 
 def is_singular(a: np.ndarray) -> bool:
@@ -89,6 +101,47 @@ def mapping_normal_kernel(
     if length > wp.float64(0.0):
         v = v / length
     m[tid] = wp.vec3(v)
+
+
+@wp.kernel
+def mapping_gradient3_kernel(
+    g: wp.array(dtype=wp.vec3),
+    a_t: wp.mat33d,
+    # outputs
+    out: wp.array(dtype=wp.vec3),
+):
+    # the gradient as a covector: A^T g in float64, rounded once
+    tid = wp.tid()
+    out[tid] = wp.vec3(a_t * wp.vec3d(g[tid]))
+
+
+@wp.kernel
+def mapping_gradient2_kernel(
+    g: wp.array(dtype=wp.vec2),
+    a_t: wp.mat22d,
+    # outputs
+    out: wp.array(dtype=wp.vec2),
+):
+    tid = wp.tid()
+    out[tid] = wp.vec2(a_t * wp.vec2d(g[tid]))
+
+
+@wp.kernel
+def mapping_surface_gradient_kernel(
+    g: wp.array(dtype=wp.vec2),  # in the frame of the mapped normal
+    mapped_normals: wp.array(dtype=wp.vec3),
+    normals: wp.array(dtype=wp.vec3),  # object space
+    a_t: wp.mat33d,
+    # outputs
+    out: wp.array(dtype=wp.vec2),
+):
+    # (t1(n), t2(n)) . A^T (g_1 t1(m) + g_2 t2(m)): the object's tangential gradient
+    tid = wp.tid()
+    s1, s2 = gabor_tangent_frame(wp.normalize(mapped_normals[tid]))
+    g3 = wp.vec3d(s1 * g[tid][0] + s2 * g[tid][1])
+    v = a_t * g3
+    t1, t2 = gabor_tangent_frame(wp.normalize(normals[tid]))
+    out[tid] = wp.vec2(wp.float32(wp.dot(wp.vec3d(t1), v)), wp.float32(wp.dot(wp.vec3d(t2), v)))
 
 
 @wp.kernel
@@ -196,13 +249,50 @@ class MappedNoise:
             footprint = np.einsum("ij,njk->nik", self.matrix, np.asarray(footprint))
         return points, normals, footprint
 
-    def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
+    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
+        """The noise's own outputs (the gradient mapped back: module docstring)."""
+        self._check_mode(mode)
+        return tuple(self.noise.outputs(mode))
+
+    def gradient_to_object(self, g, mapped_normals=None, normals=None) -> np.ndarray:
+        """The noise's gradient g (N, k) at A p + t as the mapped noise's, float64: A^T g
+        (solid, planar), or in surface mode the object tangent frame's components of
+        A^T (g_1 t1(m) + g_2 t2(m)), m the mapped normals, n the object's."""
+        g = np.asarray(g, dtype=np.float64)
+        if mapped_normals is None:
+            return g @ self.matrix  # rows: (A^T g)^T = g^T A
+        s1, s2 = analytic.tangent_frames(mapped_normals)
+        v = (g[:, :1] * s1 + g[:, 1:2] * s2) @ self.matrix
+        t1, t2 = analytic.tangent_frames(normals)
+        return np.stack([np.sum(v * t1, axis=1), np.sum(v * t2, axis=1)], axis=1)
+
+    def evaluate(
+        self,
+        points,
+        normals=None,
+        footprint=None,
+        mode: str = "solid",
+        device=None,
+        *,
+        output: str = "value",
+    ):
         """The noise at A p + t (arguments and result as in `Noise.evaluate`)."""
         self._check_mode(mode)
-        points, normals, footprint = self.to_noise_space(points, normals, footprint)
-        return self.noise.evaluate(
-            points, normals=normals, footprint=footprint, mode=mode, device=device
+        check_output(self, output, mode)
+        mapped, mapped_normals, footprint = self.to_noise_space(points, normals, footprint)
+        values = self.noise.evaluate(
+            mapped,
+            normals=mapped_normals,
+            footprint=footprint,
+            mode=mode,
+            device=device,
+            output=output,
         )
+        if output != "gradient":
+            return values
+        if mode != "surface":
+            return self.gradient_to_object(values).astype(np.float32)
+        return self.gradient_to_object(values, mapped_normals, normals).astype(np.float32)
 
     def launch(
         self,
@@ -213,13 +303,17 @@ class MappedNoise:
         mode: str = "solid",
         values=None,
         device=None,
+        *,
+        output: str = "value",
     ):
         """The noise at A p + t on device arrays (as in `Noise.launch`): points, normals and
-        footprint columns are mapped on the device, then handed to the noise's launch."""
+        footprint columns are mapped on the device, then handed to the noise's launch (the
+        gradient is mapped back on the device)."""
         self._check_mode(mode)
+        check_output(self, output, mode)
         dev = _runtime.resolve_device(device)
         if points.shape[0] == 0:
-            return self.noise.launch(points, None, None, None, mode, values, dev)
+            return self.noise.launch(points, None, None, None, mode, values, dev, output=output)
         if self.dim == 3:
             kernel, vec, a, t = mapping_affine3_kernel, wp.vec3, wp.mat33d, wp.vec3d
         else:
@@ -231,7 +325,53 @@ class MappedNoise:
             n = _run(mapping_normal_kernel, normals, [wp.mat33d(self.inverse.T)], wp.vec3, dev)
         ju = None if footprint_u is None else _run(kernel, footprint_u, [am, zero], vec, dev)
         jv = None if footprint_v is None else _run(kernel, footprint_v, [am, zero], vec, dev)
-        return self.noise.launch(p, n, ju, jv, mode, values, dev)
+        if output != "gradient":
+            return self.noise.launch(p, n, ju, jv, mode, values, dev, output=output)
+        g = self.noise.launch(p, n, ju, jv, mode, None, dev, output="gradient")
+        m = points.shape[0]
+        if values is None:
+            values = wp.empty(m, dtype=wp.vec3 if mode == "solid" else wp.vec2, device=dev)
+        if mode == "surface":
+            per_point = [g, n, normals]
+            shared = [wp.mat33d(self.matrix.T)]
+            kernel = mapping_surface_gradient_kernel
+        elif self.dim == 3:
+            per_point, shared, kernel = [g], [wp.mat33d(self.matrix.T)], mapping_gradient3_kernel
+        else:
+            per_point, shared, kernel = [g], [wp.mat22d(self.matrix.T)], mapping_gradient2_kernel
+        load(dev)
+        _runtime.launch_points(kernel, m, per_point, shared, [values], dev)
+        return values
+
+    def gradient_covariance(self, mode: str = "solid", truncated: bool = False) -> np.ndarray:
+        """E[grad grad^T] of the mapped noise (solid, planar): A^T Sigma_g A."""
+        self._check_mode(mode)
+        cov = getattr(self.noise, "gradient_covariance", None)
+        if cov is None or "gradient" not in self.noise.outputs(mode):
+            raise no_gradient(self)
+        return self.matrix.T @ cov(mode, truncated) @ self.matrix
+
+    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        """E|grad|^2 of the mapped noise: tr(A^T Sigma_g A) in solid and planar mode; in
+        surface mode E|P_n A^T P_m g|^2 averaged over object normals n uniform on the
+        sphere (m the mapped normal, g the noise's solid gradient). Needs the noise's
+        `gradient_covariance` (Gabor noise and octave sums of it have one)."""
+        self._check_mode(mode)
+        cov = getattr(self.noise, "gradient_covariance", None)
+        if cov is None or "gradient" not in self.noise.outputs(mode):
+            raise no_gradient(self)
+        if mode != "surface":
+            return float(np.trace(self.gradient_covariance(mode, truncated)))
+        sigma = cov("solid", truncated)
+        normals = analytic.sphere_points(SURFACE_NORMALS)
+        m = normals @ self.inverse  # rows: (A^-T n)^T
+        m /= np.linalg.norm(m, axis=1, keepdims=True)
+        eye = np.eye(3)
+        total = 0.0
+        for nv, mv in zip(normals, m, strict=True):
+            op = (eye - np.outer(nv, nv)) @ self.matrix.T @ (eye - np.outer(mv, mv))
+            total += float(np.trace(op @ sigma @ op.T))
+        return total / len(normals)
 
     def variance(self, mode: str = "solid", truncated: bool = False) -> float:
         """The noise's own: a change of coordinates keeps the pointwise variance."""

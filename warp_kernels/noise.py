@@ -19,6 +19,17 @@ being cut at t (noises without truncation return the same number either way).
 `power_spectrum(xi)` is the analytic spectrum S(xi) (Eqns 9, 12); only noises whose
 `has_spectrum()` is true define it (Perlin and wavelet noise have none in closed form,
 so an octave sum or a mapping of them has none either).
+
+`output` picks what is evaluated (`OUTPUTS`): the value, or one of the complex noise's
+outputs, or the gradient. Random-phase Gabor noise is the real part of a sum of complex
+kernels z = sum_i w_i exp(-pi a^2 |x - x_i|^2) exp(i (2 pi omega_i.(x - x_i) + phi_i));
+`quadrature` is Im z, `intensity` |z|, `phase` arg z in (-pi, pi] (0 where z = 0), and
+`sine`, `square`, `sawtooth` are the phasor profiles of the phase (Tricard et al. 2019):
+sin(phase), the sign of sin(phase) (+1 at 0), phase / pi. `gradient` is d value / d x:
+(N, 3) in solid mode, (N, 2) in planar mode and, in surface mode, (N, 2) in the tangent
+frame (t1, t2) = `analytic.tangent_frame(n / |n|)`. `outputs(mode)` says which of them a
+noise defines; `check_output` raises ValueError("output: ...") for any other.
+`gradient_variance(mode, truncated)` is E|grad n|^2 of the unfiltered noise.
 """
 
 from __future__ import annotations
@@ -27,20 +38,36 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from .args import check_mode
+
+SCALAR_OUTPUTS = ("value", "quadrature", "phase", "intensity", "sine", "square", "sawtooth")
+VECTOR_OUTPUTS = ("gradient",)
+OUTPUTS = SCALAR_OUTPUTS + VECTOR_OUTPUTS
+# the outputs computed from the complex noise z (the value is Re z, but has its own kernel)
+PHASOR_OUTPUTS = SCALAR_OUTPUTS[1:]
+
 
 @runtime_checkable
 class Noise(Protocol):
     """A noise field of the core (see the module docstring for the conventions)."""
 
     def evaluate(
-        self, points, normals=None, footprint=None, mode: str = "solid", device=None
+        self,
+        points,
+        normals=None,
+        footprint=None,
+        mode: str = "solid",
+        device=None,
+        *,
+        output: str = "value",
     ) -> np.ndarray:
         """Values at host points.
 
         points : (N, 3) float, or (N, 2) in planar mode
         normals : (N, 3) float, required in surface mode
         footprint : (N, 3, 2) float, or (N, 2, 2) in planar mode, optional (None: unfiltered)
-        Returns (N,) float32.
+        output : one of `outputs(mode)`
+        Returns (N,) float32, or (N, output_width(output, mode)) float32 for `gradient`.
         """
         ...
 
@@ -53,15 +80,28 @@ class Noise(Protocol):
         mode: str = "solid",
         values=None,
         device=None,
+        *,
+        output: str = "value",
     ):
         """Values at device points, on the device.
 
         points : wp.array of vec3 (vec2 in planar mode), length N
         normals : wp.array of vec3 (surface mode), or None
         footprint_u, footprint_v : wp.array of vec3 (vec2 planar): J's columns, or None
-        values : wp.array of float32 (N,) to write into, or None to allocate one
-        Returns values : wp.array of float32 (N,).
+        values : wp.array of float32 (N,) to write into, or None to allocate one; for
+            `gradient` a wp.array of vec3 (solid) or vec2 (planar, surface)
+        output : one of `outputs(mode)`
+        Returns values : wp.array of float32 (N,) (vec3 / vec2 for `gradient`).
         """
+        ...
+
+    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
+        """The outputs (of `OUTPUTS`) this noise defines in `mode`."""
+        ...
+
+    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        """E|grad n|^2 of the unfiltered noise in `mode` (the tangential gradient in surface
+        mode); raises NotImplementedError where `gradient` is not among `outputs(mode)`."""
         ...
 
     def variance(self, mode: str = "solid", truncated: bool = False) -> float:
@@ -82,8 +122,9 @@ def check_noise(noise) -> None:
     """Raise ValueError("noise: ...") unless `noise` implements `Noise`."""
     if not isinstance(noise, Noise):
         raise ValueError(
-            "noise: expected a noise object (evaluate, launch, variance, has_spectrum, "
-            f"power_spectrum: warp_kernels.noise.Noise), got {type(noise).__name__}"
+            "noise: expected a noise object (evaluate, launch, outputs, variance, "
+            "gradient_variance, has_spectrum, power_spectrum: warp_kernels.noise.Noise), "
+            f"got {type(noise).__name__}"
         )
 
 
@@ -92,4 +133,67 @@ def no_spectrum(noise) -> NotImplementedError:
     return NotImplementedError(f"{type(noise).__name__} has no analytic power spectrum")
 
 
-__all__ = ["Noise", "check_noise", "no_spectrum"]
+def no_gradient(noise) -> NotImplementedError:
+    """The error `gradient_variance` raises for a noise with no gradient output."""
+    return NotImplementedError(f"{type(noise).__name__} has no gradient output")
+
+
+def output_width(output: str, mode: str) -> int:
+    """Components of `output` per point: 1 for a scalar output; `gradient`: 3 in solid
+    mode, 2 in planar and surface mode (the tangent plane)."""
+    check_mode(mode)
+    if output in VECTOR_OUTPUTS:
+        return 3 if mode == "solid" else 2
+    if output in SCALAR_OUTPUTS:
+        return 1
+    raise ValueError(f"output: must be one of {', '.join(OUTPUTS)}, got {output!r}")
+
+
+def check_output(noise, output: str, mode: str) -> None:
+    """Raise ValueError("output: ...") unless `noise` defines `output` in `mode`."""
+    if not isinstance(output, str) or output not in OUTPUTS:
+        raise ValueError(f"output: must be one of {', '.join(OUTPUTS)}, got {output!r}")
+    defined = noise.outputs(mode)
+    if output not in defined:
+        raise ValueError(
+            f"output: {type(noise).__name__} does not define {output!r} in {mode} mode "
+            f"(it defines {', '.join(defined)})"
+        )
+
+
+def phasor_output(re, im, output: str) -> np.ndarray:
+    """One of PHASOR_OUTPUTS (or `value`) from the complex noise re + i im, in float32:
+    the numpy twin of `gabor.gabor_phasor_output` (octave sums finish with it)."""
+    re = np.asarray(re, dtype=np.float32)
+    im = np.asarray(im, dtype=np.float32)
+    if output == "value":
+        return re.copy()
+    if output == "quadrature":
+        return im.copy()
+    r = np.sqrt(re * re + im * im).astype(np.float32)
+    if output == "intensity":
+        return r
+    zero = r == 0
+    if output in ("phase", "sawtooth"):
+        ph = np.where(zero, np.float32(0), np.arctan2(im, re)).astype(np.float32)
+        ph = np.where(ph <= -np.float32(np.pi), np.float32(np.pi), ph).astype(np.float32)
+        return ph if output == "phase" else (ph / np.float32(np.pi)).astype(np.float32)
+    if output == "sine":
+        return np.where(zero, np.float32(0), im / np.where(zero, 1, r)).astype(np.float32)
+    if output == "square":
+        return np.where(im >= 0, np.float32(1), np.float32(-1)).astype(np.float32)
+    raise ValueError(f"output: not a phasor output: {output!r}")
+
+
+__all__ = [
+    "OUTPUTS",
+    "SCALAR_OUTPUTS",
+    "VECTOR_OUTPUTS",
+    "Noise",
+    "check_noise",
+    "check_output",
+    "no_gradient",
+    "no_spectrum",
+    "output_width",
+    "phasor_output",
+]

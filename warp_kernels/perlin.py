@@ -22,7 +22,7 @@ import warp as wp
 from . import _runtime, clamping, mapping
 from .args import check_float, check_mode, check_octaves, check_seed, fold_seed
 from .fractal import device_inputs, octave_variance_factor, prepare_inputs
-from .noise import no_spectrum
+from .noise import check_output, no_gradient, no_spectrum
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -136,7 +136,21 @@ class PerlinNoise:
         prm.seed = fold_seed(self.seed)
         return prm
 
-    def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
+    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
+        """The value alone (no complex form, no analytic gradient)."""
+        check_mode(mode)
+        return ("value",)
+
+    def evaluate(
+        self,
+        points,
+        normals=None,
+        footprint=None,
+        mode: str = "solid",
+        device=None,
+        *,
+        output: str = "value",
+    ):
         """Noise values at points, clamped per octave when a footprint is given.
 
         Parameters
@@ -148,11 +162,14 @@ class PerlinNoise:
             None evaluates the unclamped noise.
         mode : {"planar", "solid", "surface"}
         device : Warp device name; None means CUDA when present, else every CPU core.
+        output : "value" (the only output this noise defines: `outputs`)
 
         Returns
         -------
         values : (N,) float32
         """
+        check_mode(mode)
+        check_output(self, output, mode)
         pts, _, fp = prepare_inputs(points, normals, footprint, mode, np.float32)
         dev = _runtime.resolve_device(device)
         if pts.shape[0] == 0:
@@ -171,6 +188,8 @@ class PerlinNoise:
         mode: str = "solid",
         values=None,
         device=None,
+        *,
+        output: str = "value",
     ):
         """Noise values on device arrays (`warp_kernels.noise.Noise.launch`).
 
@@ -178,6 +197,7 @@ class PerlinNoise:
         normals are not read (the surface noise is the solid one at the surface points).
         """
         check_mode(mode)
+        check_output(self, output, mode)
         dev = _runtime.resolve_device(device)
         n = points.shape[0]
         if values is None:
@@ -213,6 +233,10 @@ class PerlinNoise:
             v = one.evaluate(pts, mode="planar" if planar else "solid", device="cpu")
             self._variance[planar] = float(np.var(v.astype(np.float64)))
         return self._variance[planar] * octave_variance_factor(self.octaves, self.gain)
+
+    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        """Not defined: this noise has no gradient output."""
+        raise no_gradient(self)
 
     def has_spectrum(self) -> bool:
         return False

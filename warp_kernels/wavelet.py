@@ -38,7 +38,7 @@ import warp as wp
 from . import _runtime, clamping, mapping
 from .args import check_float, check_int, check_mode, check_octaves, check_seed
 from .fractal import device_inputs, octave_variance_factor, prepare_inputs
-from .noise import no_spectrum
+from .noise import check_output, no_gradient, no_spectrum
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -375,7 +375,21 @@ class WaveletNoise:
             )
         return self._tiles[key]
 
-    def evaluate(self, points, normals=None, footprint=None, mode: str = "solid", device=None):
+    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
+        """The value alone (no complex form, no analytic gradient)."""
+        check_mode(mode)
+        return ("value",)
+
+    def evaluate(
+        self,
+        points,
+        normals=None,
+        footprint=None,
+        mode: str = "solid",
+        device=None,
+        *,
+        output: str = "value",
+    ):
         """Noise values at points, clamped per octave when a footprint is given.
 
         Parameters
@@ -387,11 +401,14 @@ class WaveletNoise:
             None evaluates the unclamped noise.
         mode : {"planar", "solid", "surface"}
         device : Warp device name; None means CUDA when present, else every CPU core.
+        output : "value" (the only output this noise defines: `outputs`)
 
         Returns
         -------
         values : (N,) float32
         """
+        check_mode(mode)
+        check_output(self, output, mode)
         pts, nrm, fp = prepare_inputs(points, normals, footprint, mode, np.float32)
         dev = _runtime.resolve_device(device)
         n = pts.shape[0]
@@ -410,6 +427,8 @@ class WaveletNoise:
         mode: str = "solid",
         values=None,
         device=None,
+        *,
+        output: str = "value",
     ):
         """Noise values on device arrays (`warp_kernels.noise.Noise.launch`).
 
@@ -417,6 +436,7 @@ class WaveletNoise:
         surface-mode normals are normalised in float64 first, as `evaluate` does.
         """
         check_mode(mode)
+        check_output(self, output, mode)
         dev = _runtime.resolve_device(device)
         n = points.shape[0]
         if values is None:
@@ -469,6 +489,10 @@ class WaveletNoise:
                 self._surface_variance = float(np.var(vals.astype(np.float64)))
             v = self._surface_variance
         return v * octave_variance_factor(self.octaves, self.gain)
+
+    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        """Not defined: this noise has no gradient output."""
+        raise no_gradient(self)
 
     def has_spectrum(self) -> bool:
         return False

@@ -140,7 +140,8 @@ def test_the_stoppable_noise_of_renders_and_bakes_is_a_noise_on_every_python():
     from warp_kernels.noise import Noise, check_noise
 
     stoppable = Stoppable(noise_build.build(NoiseParams(), 3), lambda: False, 1024)
-    for name in ("evaluate", "launch", "variance", "has_spectrum", "power_spectrum"):
+    names = ("evaluate", "launch", "outputs", "variance", "gradient_variance")
+    for name in (*names, "has_spectrum", "power_spectrum"):
         assert callable(inspect.getattr_static(stoppable, name)), name
     check_noise(stoppable)
     assert isinstance(stoppable, Noise)
@@ -149,3 +150,13 @@ def test_the_stoppable_noise_of_renders_and_bakes_is_a_noise_on_every_python():
         stoppable.evaluate(p, mode="solid", device="cpu"),
         noise_build.build(NoiseParams(), 3).evaluate(p, mode="solid", device="cpu"),
     )
+    # output= and the new methods reach the noise
+    built = noise_build.build(NoiseParams(), 3)
+    assert stoppable.outputs("solid") == built.outputs("solid")
+    assert stoppable.gradient_variance("solid") == built.gradient_variance("solid")
+    for output in ("phase", "gradient"):
+        np.testing.assert_array_equal(
+            stoppable.evaluate(p, mode="solid", device="cpu", output=output),
+            built.evaluate(p, mode="solid", device="cpu", output=output),
+        )
+    assert stoppable.evaluate(p[:0], mode="solid", device="cpu", output="gradient").shape == (0, 3)
