@@ -21,9 +21,17 @@ from warp_kernels import (
 
 MODULES = [gabor, raycast, bake, perlin, wavelet, fractal, mapping, film, shading]
 ENTRIES = {
-    gabor: ["gabor_solid_kernel", "gabor_surface_kernel", "gabor_planar_kernel"],
+    gabor: [
+        f"gabor_{mode}{kind}_kernel"
+        for mode in ("solid", "surface", "planar")
+        for kind in ("", "_complex", "_gradient")
+    ]
+    + ["gabor_phasor_kernel"],
+    fractal: ["fractal_phasor_kernel", "fractal_accumulate_3d_kernel"],
+    mapping: ["mapping_surface_gradient_kernel", "mapping_gradient3_kernel"],
     raycast: ["ray_gather_hits", "ray_scatter_values"],
 }
+NO_LOCAL = [gabor, fractal, mapping]
 
 
 @pytest.mark.parametrize("arch", [75, 90])
@@ -37,3 +45,8 @@ def test_kernel_modules_compile_to_ptx(arch, tmp_path):
         text = next(t for name, t in ptx.items() if module.__name__ in name)
         for entry in entries:
             assert f".entry {entry}" in text, (module.__name__, entry)
+    # the noise kernels and their output variants keep every value in registers: no
+    # per-thread stack (.local) for the cell loop's state, whatever the output kind
+    for module in NO_LOCAL:
+        text = next(t for name, t in ptx.items() if module.__name__ in name)
+        assert ".local" not in text, module.__name__

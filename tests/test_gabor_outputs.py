@@ -1,0 +1,515 @@
+"""The complex noise's outputs and the gradient (issue 15): against an exhaustive float64
+sum over impulses, finite differences, the Monte-Carlo filter, and their statistics."""
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+from gabor_reference import EPS32, reference, ulp32
+
+from warp_kernels import (
+    Fractal,
+    GaborNoise,
+    MappedNoise,
+    PerlinNoise,
+    WaveletNoise,
+    analytic,
+    gabor,
+)
+from warp_kernels.noise import (
+    OUTPUTS,
+    SCALAR_OUTPUTS,
+    VECTOR_OUTPUTS,
+    check_output,
+    output_width,
+    phasor_output,
+)
+
+MODES = ["planar", "solid", "surface"]
+
+
+def dim_of(mode):
+    return 2 if mode == "planar" else 3
+
+
+def sample(mode, n, rng, scale=2.0, footprint=None):
+    """Points (float32-exact float64), unit normals (surface), and footprints of size
+    `footprint` (None: unfiltered), tangent to the normals in surface mode."""
+    dim = dim_of(mode)
+    pts = rng.uniform(-scale, scale, (n, dim)).astype(np.float32).astype(np.float64)
+    nrm = None
+    if mode == "surface":
+        nrm = rng.normal(size=(n, 3))
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        nrm = nrm.astype(np.float32).astype(np.float64)
+    fp = None
+    if footprint is not None:
+        fp = rng.normal(size=(n, dim, 2)) * footprint
+        if mode == "surface":
+            for i in range(n):
+                t1, t2 = analytic.tangent_frame(nrm[i])
+                fp[i] = np.stack([t1, t2], 1) @ fp[i, :2]
+        fp = fp.astype(np.float32).astype(np.float64)
+    return pts, nrm, fp
+
+
+def evaluate(noise, pts, nrm, fp, mode, output):
+    return noise.evaluate(pts, nrm, fp, mode=mode, device="cpu", output=output)
+
+
+# ---------------------------------------------------------------------------------------
+# the interface
+
+
+def test_output_names_widths_and_errors():
+    assert OUTPUTS == SCALAR_OUTPUTS + VECTOR_OUTPUTS
+    assert SCALAR_OUTPUTS[0] == "value" and VECTOR_OUTPUTS == ("gradient",)
+    assert [output_width("gradient", m) for m in MODES] == [2, 3, 2]
+    assert {output_width(o, m) for o in SCALAR_OUTPUTS for m in MODES} == {1}
+    g = GaborNoise(seed=1)
+    for mode in MODES:
+        assert g.outputs(mode) == OUTPUTS
+        for o in OUTPUTS:
+            check_output(g, o, mode)
+    with pytest.raises(ValueError, match="^output:.*'normal'"):
+        check_output(g, "normal", "solid")
+    with pytest.raises(ValueError, match="^output:"):
+        output_width("bump", "solid")
+    with pytest.raises(ValueError, match="^mode:"):
+        g.outputs("volume")
+    p = np.zeros((4, 3))
+    with pytest.raises(ValueError, match="^output:"):
+        g.evaluate(p, output="Phase", device="cpu")
+    with pytest.raises(ValueError, match="^output:"):
+        g.launch(wp.zeros(4, dtype=wp.vec3, device="cpu"), device="cpu", output=3)
+
+
+@pytest.mark.parametrize(
+    "noise",
+    [
+        PerlinNoise(frequency=2.0),
+        WaveletNoise(frequency=2.0, tile_size=16),
+        Fractal(PerlinNoise(frequency=2.0), octaves=2),
+    ],
+    ids=["perlin", "wavelet", "fractal_perlin"],
+)
+def test_value_only_noises_name_output_in_their_errors(noise):
+    p = np.zeros((4, 3), dtype=np.float32)
+    for mode in ("solid", "surface"):
+        assert noise.outputs(mode) == ("value",)
+    assert evaluate(noise, p, None, None, "solid", "value").shape == (4,)
+    for output in ("phase", "gradient", "intensity"):
+        with pytest.raises(ValueError, match=f"^output: .*{output!r}"):
+            evaluate(noise, p, None, None, "solid", output)
+        with pytest.raises(ValueError, match="^output:"):
+            noise.launch(wp.array(p, dtype=wp.vec3, device="cpu"), device="cpu", output=output)
+    with pytest.raises(NotImplementedError):
+        noise.gradient_variance("solid")
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_shapes_dtypes_and_empty_input(mode):
+    g = GaborNoise(frequency=2.0, seed=2)
+    rng = np.random.default_rng(0)
+    pts, nrm, fp = sample(mode, 50, rng, footprint=0.05)
+    for output in OUTPUTS:
+        width = output_width(output, mode)
+        shape = (50,) if output != "gradient" else (50, width)
+        for footprint in (None, fp):
+            v = evaluate(g, pts, nrm, footprint, mode, output)
+            assert v.shape == shape and v.dtype == np.float32, output
+            assert np.all(np.isfinite(v))
+        empty = evaluate(g, pts[:0], None if nrm is None else nrm[:0], None, mode, output)
+        assert empty.shape == (0, *shape[1:]) and empty.dtype == np.float32
+
+
+# ---------------------------------------------------------------------------------------
+# the phasor: identities
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("filtered", [False, True])
+def test_value_quadrature_and_intensity_make_one_complex_number(mode, filtered):
+    """value^2 + quadrature^2 = intensity^2 and the profiles are functions of the phase,
+    up to float32 rounding: intensity = sqrt(re^2 + im^2) rounds three times (relative
+    error <= 2 eps in intensity^2, 3 eps with its squaring), atan2 to an ulp of pi."""
+    g = GaborNoise(frequency=3.0, spectrum="band", direction=(0.3, 0.4, 0.86), seed=4)
+    rng = np.random.default_rng(1)
+    pts, nrm, fp = sample(mode, 4000, rng, scale=20.0, footprint=0.05 if filtered else None)
+    out = {o: evaluate(g, pts, nrm, fp, mode, o).astype(np.float64) for o in SCALAR_OUTPUTS}
+    v, q, r, ph = out["value"], out["quadrature"], out["intensity"], out["phase"]
+    assert np.all(np.abs(v * v + q * q - r * r) <= 4 * EPS32 * r * r + 1e-30)
+    assert np.all((ph > -math.pi) & (ph <= np.float32(math.pi)))
+    # the phase's own rounding: two ulps of pi, plus the rounding of v and q against r
+    d_phase = 2 * ulp32(math.pi) + 4 * EPS32
+    assert np.all(np.abs(r * np.cos(ph) - v) <= r * d_phase + 1e-30)
+    assert np.all(np.abs(r * np.sin(ph) - q) <= r * d_phase + 1e-30)
+    assert np.all(np.abs(out["sine"] - np.sin(ph)) <= d_phase)
+    assert np.all(np.abs(out["sawtooth"] - ph / math.pi) <= 2 * EPS32)
+    assert np.array_equal(out["square"], np.where(q >= 0, 1.0, -1.0))
+    assert np.all(np.abs(out["sine"]) <= 1.0)
+    assert np.mean(r) > 0.5 * math.sqrt(g.variance(mode))  # the noise is not all zero
+
+
+@wp.kernel
+def _sincos_kernel(t: wp.array(dtype=float), out: wp.array(dtype=wp.vec3)):
+    tid = wp.tid()
+    cs = gabor.gabor_sincos_turns(t[tid])
+    out[tid] = wp.vec3(cs[0], cs[1], gabor.gabor_cos_turns(t[tid]))
+
+
+def test_sincos_in_turns_is_accurate_and_its_cosine_is_the_values():
+    """(cos, sin)(2 pi t) within 2.5e-7 of float64 over many turns, the cosine bit for bit
+    the value kernels' gabor_cos_turns (so Re z is the value's number)."""
+    t = np.concatenate(
+        [np.linspace(-3.0, 3.0, 200_001), np.random.default_rng(0).uniform(-50, 50, 100_000)]
+    ).astype(np.float32)
+    out = wp.empty(len(t), dtype=wp.vec3, device="cpu")
+    wp.launch(_sincos_kernel, len(t), [wp.array(t, device="cpu")], [out], device="cpu")
+    cs = out.numpy().astype(np.float64)
+    # reduced as the kernel reduces (t - rint(t) is exact in float32 here)
+    a = (t - np.rint(t)).astype(np.float64)
+    assert np.abs(cs[:, 0] - np.cos(2 * math.pi * a)).max() < 2.5e-7
+    assert np.abs(cs[:, 1] - np.sin(2 * math.pi * a)).max() < 2.5e-7
+    assert np.array_equal(cs[:, 0], cs[:, 2])
+
+
+def test_the_phasor_of_zero_is_phase_zero():
+    z = np.zeros(3, dtype=np.float32)
+    re = np.array([0.0, -1.0, -1.0], dtype=np.float32)
+    im = np.array([0.0, -0.0, 0.0], dtype=np.float32)
+    assert phasor_output(z, z, "phase").tolist() == [0.0, 0.0, 0.0]
+    assert phasor_output(z, z, "sine").tolist() == [0.0, 0.0, 0.0]
+    assert phasor_output(z, z, "square").tolist() == [1.0, 1.0, 1.0]
+    ph = phasor_output(re, im, "phase")
+    assert ph[0] == 0.0 and ph[1] == np.float32(math.pi) and ph[2] == np.float32(math.pi)
+
+
+# ---------------------------------------------------------------------------------------
+# the complex noise and the gradient against the exhaustive float64 sum
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("filtered", [False, True])
+def test_complex_noise_and_gradient_match_the_exhaustive_sum(mode, filtered):
+    """Re z, Im z and the gradient against the float64 sum over every impulse with the
+    kernels' truncation, to a tolerance derived from float32 rounding: each term's phase
+    2 pi omega'.d carries the rounding of d (2 ulps of the coordinates' size), each
+    product a few eps. A kernel right on its support's edge may be kept by one and cut
+    by the other (q <= q_max decided in float32 and float64): such points, rare, stay
+    within two kernels' worth (`edge`)."""
+    g = GaborNoise(frequency=2.0, spectrum="isotropic", seed=11)
+    rng = np.random.default_rng(2)
+    n = 120
+    # footprints a fair part of a wavelength wide, short of where the kernels fade them out
+    pts, nrm, fp = sample(mode, n, rng, scale=2.0, footprint=0.08 if filtered else None)
+    got = {o: evaluate(g, pts, nrm, fp, mode, o) for o in ("value", "quadrature", "gradient")}
+    delta = 2 * ulp32(4.0 + g.radius)
+    ratio = np.zeros((n, 3))
+    worst = np.zeros((n, 3))
+    for i in range(n):
+        nv = None if nrm is None else nrm[i]
+        ref = reference(g, pts[i], mode, nv, None if fp is None else fp[i], reach=3)
+        rel = 2 * math.pi * ref.max_freq * delta + 8 * EPS32
+        tol = 2 * ref.abs_sum * rel + 1e-6
+        tol_g = 2 * ref.grad_abs_sum * rel + 1e-5
+        edge = 2 * g.truncation * (1 + 2 * math.pi * ref.max_freq + 1 / g.radius)
+        for j, (o, want, t) in enumerate(
+            [
+                ("value", ref.z.real, tol),
+                ("quadrature", ref.z.imag, tol),
+                ("gradient", ref.gradient, tol_g),
+            ]
+        ):
+            err = np.max(np.abs(got[o][i].astype(np.float64) - want))
+            ratio[i, j] = err / t
+            worst[i, j] = err / edge
+    assert np.mean(ratio <= 1.0, axis=0).min() >= 0.98, np.mean(ratio <= 1.0, axis=0)
+    assert worst.max() <= 1.0
+    # the tolerance is not vacuous: the outputs are of order sigma, the errors far below
+    assert np.median(ratio) < 0.1
+    assert np.std(got["value"]) > 0.3 * math.sqrt(g.variance(mode))
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("filtered", [False, True])
+def test_reference_gradient_is_the_derivative_of_the_reference_value(mode, filtered):
+    """The analytic gradient of each (filtered) term against central differences of the
+    untruncated float64 sum: error O(h^2) (third derivative h^2 / 6) plus rounding."""
+    g = GaborNoise(frequency=2.0, spectrum="anisotropic", direction=(0.6, 0.8, 0.0), seed=3)
+    rng = np.random.default_rng(3)
+    pts, nrm, fp = sample(mode, 6, rng, footprint=0.08 if filtered else None)
+    h = 1e-4
+    for i in range(len(pts)):
+        nv = None if nrm is None else nrm[i]
+        J = None if fp is None else fp[i]
+        ref = reference(g, pts[i], mode, nv, J, truncate=False, reach=3)
+        axes = np.eye(dim_of(mode)) if mode != "surface" else np.stack(analytic.tangent_frame(nv))
+        for k, e in enumerate(axes):
+            plus = reference(g, pts[i] + h * e, mode, nv, J, truncate=False, reach=3).z.real
+            minus = reference(g, pts[i] - h * e, mode, nv, J, truncate=False, reach=3).z.real
+            fd = (plus - minus) / (2 * h)
+            tol = ref.third * h * h / 6 * 2 + 1e-9 * ref.abs_sum / h
+            assert abs(fd - ref.gradient[k]) <= tol, (i, k, fd, ref.gradient[k], tol)
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("filtered", [False, True])
+def test_gradient_matches_finite_differences_of_the_value(mode, filtered):
+    """The kernels' gradient against central differences of the kernels' own float32
+    values. With t = 1e-6 a kernel cut between x - h and x + h jumps by at most t; the
+    difference's error is then |v'''| h^2 / 6 + (value rounding + t) / h."""
+    g = GaborNoise(frequency=2.0, impulses=12.0, truncation=1e-6, seed=21)
+    rng = np.random.default_rng(4)
+    n = 400
+    pts, nrm, fp = sample(mode, n, rng, footprint=0.06 if filtered else None)
+    grad = evaluate(g, pts, nrm, fp, mode, "gradient").astype(np.float64)
+    h = 2e-3
+    if mode == "surface":
+        frames = analytic.tangent_frames(nrm)
+    sigma = math.sqrt(g.variance(mode))
+    # bounds of the value's size and third derivative from the impulse sums: the value
+    # sum's |terms| is a few sigma, each term's k^3 ~ (2 pi F + 3 / sqrt p)^3
+    p = analytic.envelope_variance(g.a)
+    k3 = (2 * math.pi * g.frequency + 3 / math.sqrt(p)) ** 3
+    scale = 8 * sigma
+    tol = scale * k3 * h * h / 6 + (scale * 8 * EPS32 + 4 * ulp32(4.0) * scale + 16 * 1e-6) / h
+    for k in range(grad.shape[1]):
+        e = frames[k] if mode == "surface" else np.eye(dim_of(mode))[k]
+        plus = evaluate(g, pts + h * e, nrm, fp, mode, "value").astype(np.float64)
+        minus = evaluate(g, pts - h * e, nrm, fp, mode, "value").astype(np.float64)
+        fd = (plus - minus) / (2 * h)
+        err = np.abs(fd - grad[:, k])
+        assert np.all(err <= tol), (k, err.max(), tol)
+        # and far better than that bound on most points
+        assert np.median(err) < 0.1 * tol
+    assert np.sqrt(np.mean(np.sum(grad * grad, axis=1))) > 0.3 * math.sqrt(
+        g.gradient_variance(mode)
+    )
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_filtered_gradient_is_the_monte_carlo_filtered_gradient(mode):
+    """The gradient of the filtered value is the filter applied to the unfiltered
+    gradient: the mean of grad n(x + J z), z ~ N(0, I2), within its standard error (and
+    the truncation's bias: filtering the cut kernels is not cutting the filtered ones,
+    below t per kernel with t = 1e-4)."""
+    g = GaborNoise(frequency=2.0, impulses=8.0, truncation=1e-4, seed=6)
+    rng = np.random.default_rng(5)
+    n, samples = 12, 20_000
+    pts, nrm, fp = sample(mode, n, rng, footprint=0.1)
+    want = evaluate(g, pts, nrm, fp, mode, "gradient").astype(np.float64)
+    z = rng.normal(size=(n, samples, 2))
+    off = np.einsum("nij,nsj->nsi", fp, z)
+    mc_pts = (pts[:, None, :] + off).reshape(n * samples, -1)
+    mc_nrm = None if nrm is None else np.repeat(nrm, samples, axis=0)
+    # in surface mode the offsets lie in the tangent plane: the same frame at every sample
+    gs = evaluate(g, mc_pts, mc_nrm, None, mode, "gradient").astype(np.float64)
+    gs = gs.reshape(n, samples, -1)
+    mean = gs.mean(axis=1)
+    se = gs.std(axis=1) / math.sqrt(samples)
+    bias = 8 * g.impulses * g.truncation * (2 * math.pi * g.frequency + 1 / g.radius)
+    assert np.all(np.abs(mean - want) <= 5 * se + bias), np.max(np.abs(mean - want) / se)
+    # the filter did something: the filtered gradient is smaller than the unfiltered one
+    unf = evaluate(g, pts, nrm, None, mode, "gradient")
+    assert np.mean(np.sum(want**2, 1)) < np.mean(np.sum(unf.astype(np.float64) ** 2, 1))
+
+
+# ---------------------------------------------------------------------------------------
+# statistics
+
+
+def grid_points(mode, spacing, count, rng):
+    """Points on a grid `spacing` apart (> 2 r: no impulse is shared, so the values are
+    independent), jittered, and random normals."""
+    dim = dim_of(mode)
+    side = int(math.ceil(count ** (1.0 / dim)))
+    axes = [np.arange(side) * spacing] * dim
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, dim)[:count]
+    pts = pts + rng.uniform(0, spacing, (1, dim))
+    nrm = rng.normal(size=(count, 3)) if mode == "surface" else None
+    return pts, nrm
+
+
+def ks_statistic(x, cdf):
+    x = np.sort(x)
+    n = len(x)
+    c = cdf(x)
+    return max(np.max(np.arange(1, n + 1) / n - c), np.max(c - np.arange(n) / n))
+
+
+# Kolmogorov's distribution: P(sqrt(n) D > 1.95) = 0.001
+KS_CRITICAL = 1.95
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_dense_noise_has_uniform_phase_and_rayleigh_intensity(mode):
+    """With many impulses per kernel (CLT) z is a circular complex Gaussian: arg z uniform
+    on (-pi, pi], |z| Rayleigh with sigma^2 the (truncated) variance, Re z and Im z
+    uncorrelated with the same variance."""
+    g = GaborNoise(frequency=2.0, impulses=128.0, seed=9)
+    rng = np.random.default_rng(6)
+    n = 4000
+    pts, nrm = grid_points(mode, 2.2 * g.radius, n, rng)
+    ph = evaluate(g, pts, nrm, None, mode, "phase").astype(np.float64)
+    r = evaluate(g, pts, nrm, None, mode, "intensity").astype(np.float64)
+    v = evaluate(g, pts, nrm, None, mode, "value").astype(np.float64)
+    q = evaluate(g, pts, nrm, None, mode, "quadrature").astype(np.float64)
+    var = g.variance(mode, truncated=True)
+    crit = KS_CRITICAL / math.sqrt(n)
+    assert ks_statistic(ph, lambda x: (x + math.pi) / (2 * math.pi)) < crit
+    assert ks_statistic(r, lambda x: 1 - np.exp(-x * x / (2 * var))) < crit
+    # the variance of q is var within 5 standard errors (sqrt(2 / n) for a Gaussian)
+    assert abs(np.mean(q * q) / var - 1) < 5 * math.sqrt(2 / n)
+    assert abs(np.mean(v * v) / var - 1) < 5 * math.sqrt(2 / n)
+    assert abs(np.mean(v * q)) / var < 5 / math.sqrt(n)
+
+
+@pytest.mark.parametrize(
+    "mode, spectrum",
+    [
+        ("solid", "isotropic"),
+        ("solid", "anisotropic"),
+        ("solid", "band"),
+        ("solid", "spread"),
+        ("solid", "hybrid"),
+        ("planar", "isotropic"),
+        ("planar", "spread"),
+        ("planar", "hybrid"),
+        ("surface", "isotropic"),
+        ("surface", "anisotropic"),
+    ],
+)
+def test_gradient_variance_matches_the_sample_mean(mode, spectrum):
+    g = GaborNoise(frequency=2.0, spectrum=spectrum, direction=(0.3, 0.5, 0.81), angle=0.7, seed=12)
+    rng = np.random.default_rng(7)
+    n = 6000
+    pts, nrm = grid_points(mode, 2.2 * g.radius, n, rng)
+    grad = evaluate(g, pts, nrm, None, mode, "gradient").astype(np.float64)
+    g2 = np.sum(grad * grad, axis=1)
+    se = g2.std() / math.sqrt(n)
+    want = g.gradient_variance(mode, truncated=True)
+    assert abs(g2.mean() - want) < 5 * se, (g2.mean(), want, se)
+    # the cut costs energy: the untruncated figure is larger
+    assert g.gradient_variance(mode) > want
+
+
+@pytest.mark.parametrize("spectrum", ["isotropic", "anisotropic", "band", "spread", "hybrid"])
+def test_gradient_variance_is_the_spectrum_integral(spectrum):
+    """E|grad n|^2 = 4 pi^2 int |xi|^2 S(xi) dxi, S of Eqns 9, 12, on a planar grid."""
+    g = GaborNoise(frequency=2.0, spectrum=spectrum, direction=(0.6, 0.8, 0.0), angle=0.6)
+    lim = 2.0 * g.frequency * 2 ** (0.5 * g.band) + 4 * g.a
+    k = np.linspace(-lim, lim, 241)
+    step = k[1] - k[0]
+    xi = np.stack(np.meshgrid(k, k, indexing="ij"), -1).reshape(-1, 2)
+    s = g.power_spectrum(xi)
+    integral = 4 * math.pi**2 * np.sum(np.sum(xi * xi, 1) * s) * step * step
+    assert integral == pytest.approx(g.gradient_variance("planar"), rel=2e-3)
+
+
+def test_omega_second_moment_matches_the_quadrature():
+    for dim in (2, 3):
+        for spectrum in analytic.SPECTRA:
+            args = (dim, spectrum, 2.0, (0.3, 0.5, 0.81), 0.7, 1.5)
+            om = analytic.omega_quadrature(*args, count=128)
+            want = om.T @ om / len(om)
+            got = analytic.omega_second_moment(*args)
+            np.testing.assert_allclose(got, want, atol=2e-3 * 4.0, err_msg=(dim, spectrum))
+
+
+def test_chi_cdf_matches_closed_forms():
+    for k in (0.3, 1.0, 2.4477):
+        assert analytic.chi_cdf(k, 2) == pytest.approx(1 - math.exp(-k * k / 2))
+        assert analytic.chi_cdf(k, 4) == pytest.approx(1 - math.exp(-k * k / 2) * (1 + k * k / 2))
+        for dim in (1, 2, 3):
+            t = math.exp(-k * k / 4)
+            assert analytic.chi_cdf(k, dim) == pytest.approx(analytic.truncation_loss(t, dim))
+
+
+# ---------------------------------------------------------------------------------------
+# octave sums and mappings
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_fractal_outputs_are_those_of_the_complex_sum(mode):
+    g = GaborNoise(frequency=2.0, impulses=8.0, seed=5)
+    f = Fractal(g, octaves=3, gain=0.6)
+    assert f.outputs(mode) == OUTPUTS
+    rng = np.random.default_rng(8)
+    pts, nrm, fp = sample(mode, 500, rng, footprint=0.03)
+    re = sum(
+        0.6**k * evaluate(o, pts, nrm, fp, mode, "value").astype(np.float64)
+        for k, o in enumerate(f.layers)
+    )
+    im = sum(
+        0.6**k * evaluate(o, pts, nrm, fp, mode, "quadrature").astype(np.float64)
+        for k, o in enumerate(f.layers)
+    )
+    gr = sum(
+        0.6**k * evaluate(o, pts, nrm, fp, mode, "gradient").astype(np.float64)
+        for k, o in enumerate(f.layers)
+    )
+    for output in SCALAR_OUTPUTS:
+        want = phasor_output(re.astype(np.float32), im.astype(np.float32), output)
+        np.testing.assert_array_equal(evaluate(f, pts, nrm, fp, mode, output), want)
+    np.testing.assert_array_equal(
+        evaluate(f, pts, nrm, fp, mode, "gradient"), gr.astype(np.float32)
+    )
+    want = sum(0.36**k * o.gradient_variance(mode) for k, o in enumerate(f.layers))
+    assert f.gradient_variance(mode) == pytest.approx(want)
+
+
+A3 = np.array([[1.1, 0.2, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 1.3]])
+T3 = np.array([0.3, -1.0, 2.0])
+A2 = np.array([[1.2, 0.3], [-0.2, 0.8]])
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_mapped_gradient_is_the_chain_rule(mode):
+    """MappedNoise's gradient against central differences of its own value, along the
+    object's axes (solid, planar) or the object's tangent frame (surface)."""
+    g = GaborNoise(frequency=2.0, impulses=12.0, truncation=1e-6, seed=14)
+    a, t = (A2, T3[:2]) if mode == "planar" else (A3, T3)
+    m = MappedNoise(g, a, t)
+    assert m.outputs(mode) == OUTPUTS
+    rng = np.random.default_rng(9)
+    pts, nrm, _ = sample(mode, 300, rng)
+    grad = evaluate(m, pts, nrm, None, mode, "gradient").astype(np.float64)
+    h = 1e-3
+    frames = analytic.tangent_frames(nrm) if mode == "surface" else None
+    scale = 8 * math.sqrt(g.variance(mode)) * np.linalg.norm(a, 2) ** 3
+    p = analytic.envelope_variance(g.a)
+    k3 = (2 * math.pi * g.frequency + 3 / math.sqrt(p)) ** 3
+    tol = scale * k3 * h * h / 6 + 8 * math.sqrt(g.variance(mode)) * 4e-6 / h
+    for k in range(grad.shape[1]):
+        e = frames[k] if mode == "surface" else np.eye(dim_of(mode))[k]
+        plus = evaluate(m, pts + h * e, nrm, None, mode, "value").astype(np.float64)
+        minus = evaluate(m, pts - h * e, nrm, None, mode, "value").astype(np.float64)
+        err = np.abs((plus - minus) / (2 * h) - grad[:, k])
+        assert np.all(err <= tol), (k, err.max(), tol)
+    # the definition: A^T g, or the object frame's part of A^T g3
+    mapped, mapped_n, _ = m.to_noise_space(pts, nrm)
+    base = evaluate(g, mapped, mapped_n, None, mode, "gradient").astype(np.float64)
+    if mode == "surface":
+        s1, s2 = analytic.tangent_frames(mapped_n)
+        v = (base[:, :1] * s1 + base[:, 1:] * s2) @ a
+        want = np.stack([np.sum(v * frames[0], 1), np.sum(v * frames[1], 1)], 1)
+    else:
+        want = base @ a
+    np.testing.assert_allclose(grad, want, rtol=1e-5, atol=1e-4)
+
+
+def test_mapped_gradient_variance_follows_the_map():
+    g = GaborNoise(frequency=2.0, spectrum="anisotropic", direction=(0.3, 0.5, 0.81), seed=2)
+    m = MappedNoise(g, A3, T3)
+    cov = g.gradient_covariance("solid")
+    assert m.gradient_variance("solid") == pytest.approx(np.trace(A3.T @ cov @ A3))
+    rng = np.random.default_rng(10)
+    n = 6000
+    pts, nrm = grid_points("surface", 2.2 * g.radius * 2, n, rng)
+    pts = pts @ np.linalg.inv(A3).T  # spread in noise space as the grid is
+    grad = evaluate(m, pts, nrm, None, "surface", "gradient").astype(np.float64)
+    g2 = np.sum(grad * grad, 1)
+    want = m.gradient_variance("surface", truncated=True)
+    assert abs(g2.mean() - want) < 5 * g2.std() / math.sqrt(n), (g2.mean(), want)
