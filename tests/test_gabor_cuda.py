@@ -90,3 +90,43 @@ def test_cuda_value_tests_say_what_the_cpu_says(field, row, bad):
     gpu = noise.evaluate(*good, device="cuda:0", **kw)[:1000]
     err = np.abs(gpu - noise.evaluate(*(a[:1000] for a in good), device="cpu", **kw))
     assert np.mean(err < 1e-3) > 0.99 and err.max() <= noise.truncation + 1e-3
+
+
+@pytest.mark.parametrize("output", ["quadrature", "phase", "intensity", "sine", "gradient"])
+@pytest.mark.parametrize("mode", ["planar", "solid", "surface"])
+@pytest.mark.parametrize("filtered", [False, True])
+def test_cuda_outputs_match_cpu(output, mode, filtered):
+    """The complex and gradient variants agree across devices as the value does."""
+    noise = GaborNoise(frequency=3.0, spectrum="band", direction=(0.2, 0.5, 0.84), seed=17)
+    rng = np.random.default_rng(1)
+    n = 20_000
+    dim = 2 if mode == "planar" else 3
+    points = rng.uniform(-50, 50, (n, dim))
+    normals = rng.normal(size=(n, 3))
+    footprint = None
+    if filtered:
+        footprint = rng.normal(size=(n, dim, 2)) * np.exp(rng.uniform(-6, -1, (n, 1, 1)))
+    kw = dict(normals=normals if mode == "surface" else None, footprint=footprint, mode=mode)
+    cpu = noise.evaluate(points, device="cpu", output=output, **kw).astype(np.float64)
+    gpu = noise.evaluate(points, device="cuda:0", output=output, **kw).astype(np.float64)
+    assert cpu.shape == gpu.shape and np.all(np.isfinite(gpu))
+    if output == "gradient":
+        scale = math.sqrt(noise.gradient_variance(mode if mode != "surface" else "solid"))
+        err = np.max(np.abs(cpu - gpu), axis=1)
+        # a cut kernel's gradient: t (|C^-1 d| + 2 pi |omega|), |C^-1 d| <= sqrt(q_max / p)
+        p = 1.0 / (2 * math.pi * noise.a**2)
+        reach = math.sqrt(-2 * math.log(noise.truncation) / p)
+        edge = noise.truncation * (2 * math.pi * noise.frequency * 2 + reach)
+    elif output == "phase":
+        # the phase is ill-conditioned where |z| is small: compare it where |z| is not
+        r = noise.evaluate(points, device="cpu", output="intensity", **kw)
+        big = r > 0.1 * math.sqrt(noise.variance(mode))
+        err = np.abs(np.angle(np.exp(1j * (cpu - gpu))))[big]
+        scale, edge = 1.0, 10 * noise.truncation / 0.1
+    else:
+        scale = math.sqrt(noise.variance(mode))
+        err = np.abs(cpu - gpu)
+        edge = noise.truncation
+    # equal up to float rounding, except kernels on their support's edge (one kernel each)
+    assert np.mean(err < 1e-3 * scale) > 0.999
+    assert err.max() <= 2 * edge + 1e-3 * scale

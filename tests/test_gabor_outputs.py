@@ -366,6 +366,29 @@ def test_dense_noise_has_uniform_phase_and_rayleigh_intensity(mode):
     assert abs(np.mean(v * q)) / var < 5 / math.sqrt(n)
 
 
+@pytest.mark.parametrize("mode", ["planar", "solid"])
+def test_filtering_keeps_the_phase_uniform_and_fades_the_intensity(mode):
+    """The filtered phase is arg of the filtered sum: still uniform (the phases are
+    independent and uniform, so z exp(i alpha) has the law of z); the intensity's mean
+    square is 2 sigma^2 times the filtered variance ratio (Re and Im each lose it)."""
+    g = GaborNoise(frequency=2.0, impulses=128.0, seed=19)
+    rng = np.random.default_rng(12)
+    n = 4000
+    pts, _ = grid_points(mode, 2.2 * g.radius, n, rng)
+    dim = dim_of(mode)
+    J = (np.array([[1.0, 0.3], [0.0, 0.8], [0.2, -0.4]])[:dim] * 0.25) / g.frequency
+    fp = np.tile(J, (n, 1, 1))
+    ph = evaluate(g, pts, None, fp, mode, "phase").astype(np.float64)
+    r = evaluate(g, pts, None, fp, mode, "intensity").astype(np.float64)
+    ratio = g.filtered_variance_ratio(J, mode)
+    assert 0.05 < ratio < 0.8  # the filter matters
+    assert ks_statistic(ph, lambda x: (x + math.pi) / (2 * math.pi)) < KS_CRITICAL / math.sqrt(n)
+    want = 2 * g.variance(mode, truncated=True) * ratio
+    # |z|^2 / (2 sigma_f^2) is exponential (CLT): relative standard error 1 / sqrt(n); the
+    # cut kernels' filtering differs from the untruncated ratio by a few per cent
+    assert np.mean(r * r) == pytest.approx(want, rel=5 / math.sqrt(n) + 0.04)
+
+
 @pytest.mark.parametrize(
     "mode, spectrum",
     [
@@ -400,7 +423,7 @@ def test_gradient_variance_is_the_spectrum_integral(spectrum):
     """E|grad n|^2 = 4 pi^2 int |xi|^2 S(xi) dxi, S of Eqns 9, 12, on a planar grid."""
     g = GaborNoise(frequency=2.0, spectrum=spectrum, direction=(0.6, 0.8, 0.0), angle=0.6)
     lim = 2.0 * g.frequency * 2 ** (0.5 * g.band) + 4 * g.a
-    k = np.linspace(-lim, lim, 241)
+    k = np.linspace(-lim, lim, 161)
     step = k[1] - k[0]
     xi = np.stack(np.meshgrid(k, k, indexing="ij"), -1).reshape(-1, 2)
     s = g.power_spectrum(xi)
@@ -513,3 +536,20 @@ def test_mapped_gradient_variance_follows_the_map():
     g2 = np.sum(grad * grad, 1)
     want = m.gradient_variance("surface", truncated=True)
     assert abs(g2.mean() - want) < 5 * g2.std() / math.sqrt(n), (g2.mean(), want)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_streamed_lanes_give_the_resident_outputs(mode):
+    """evaluate's CUDA path (staging lanes, chunks, the complex outputs' scratch) run on
+    the CPU gives the resident path's numbers for every output."""
+    from warp_kernels.args import check_inputs
+
+    g = GaborNoise(frequency=2.0, seed=8)
+    rng = np.random.default_rng(11)
+    pts, nrm, fp = sample(mode, 3000, rng, footprint=0.05)
+    pts32, nrm32, _, fp32 = check_inputs(pts, nrm, fp, mode, np.float32, values=False)
+    host = [np.ascontiguousarray(pts32), nrm32 if mode == "surface" else None, fp32]
+    for output in OUTPUTS:
+        want = evaluate(g, pts, nrm, fp, mode, output)
+        got = g._evaluate_streamed(host, mode, "cpu", chunk=701, output=output)
+        np.testing.assert_array_equal(got, want, err_msg=output)

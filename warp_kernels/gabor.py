@@ -13,6 +13,30 @@ again a Gabor kernel (`analytic.filtered_kernel` derives it):
 c exp(-x^T C^-1 x / 2) cos(2 pi omega'.x + phi) with C = p I + J J^T. Every matrix there
 is written through the 2x2 G = p I + J^T J (Eqn 16 with Woodbury), so the rank-2 Sigma_f
 of a surface footprint in 3D is never inverted.
+
+Outputs (`noise.OUTPUTS`). The noise is Re z of the complex noise
+z(x) = sum_i exp(-pi a^2 |x - x_i|^2) exp(i (2 pi omega_i.(x - x_i) + phi_i)). The filter
+is a convolution with the real Gaussian N(0, J J^T), linear, so it applies to z term by
+term, and a complex kernel filters to c exp(-q / 2) exp(i (2 pi omega'.x + phi)) with the
+very c, C and omega' of the real one (the real derivation only uses cos = Re exp(i .)).
+So the filtered value and quadrature are Re and Im of one filtered z, and the phase and
+intensity, non-linear in z, are read off it: arg(F z) and |F z|, not F arg z (which has
+no meaning across the branch cut) nor F |z|. What that does:
+- the intensity fades: |F z| <= F |z| (triangle inequality), and its mean square is 2
+  sigma^2 times the filtered variance ratio (`filtered_variance_ratio`), so it goes to 0
+  with the value where the footprint spans many wavelengths;
+- the phase does not fade: the phi_i are uniform and independent, so z exp(i alpha) has
+  the law of z and arg(F z) stays uniform on (-pi, pi]; it becomes the phase of a weaker
+  sum, whose kernels are damped by c_i = kappa exp(-2 pi^2 omega^T M omega) (most for
+  frequencies along the footprint, Eqn 16's M) and whose frequencies move to
+  omega_i' = C^-1 P omega_i; where |F z| is small it is ill-conditioned, as the
+  unfiltered phase is near the noise's zeros;
+- the phasor profiles (Tricard et al. 2019) are functions of that phase: `sine` =
+  Im(F z) / |F z| is continuous where F z != 0, `square` and `sawtooth` keep their jumps
+  (the filter band-limits z, not a profile of its phase).
+The gradient is that of the filtered value, d/dx (F n) = F (d n / dx): the derivative of
+each filtered term's closed form (`gabor_filtered_gradient`). Each output kind is its own
+kernel variant (`gabor_kernel(mode, kind)`); the value's variant is unchanged by them.
 """
 
 from __future__ import annotations
