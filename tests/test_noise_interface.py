@@ -19,7 +19,7 @@ from warp_kernels import (
     raycast,
 )
 from warp_kernels.camera import frame_mesh
-from warp_kernels.noise import check_noise
+from warp_kernels.noise import OUTPUTS, check_noise
 
 DEV = "cpu"
 A3 = np.array([[1.1, 0.2, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 1.3]])
@@ -83,6 +83,38 @@ def test_launch_on_device_arrays_equals_evaluate(name, mode):
         assert want.std() > 0.05
     empty = noise.launch(put(p[:0]), put(None if nrm is None else nrm[:0]), mode=mode, device=DEV)
     assert empty.shape == (0,)
+
+
+@pytest.mark.parametrize("name", [*noises(), "mapped"])
+@pytest.mark.parametrize("mode", ["planar", "solid", "surface"])
+def test_every_output_launches_as_it_evaluates(name, mode):
+    """Every output a noise defines, on device arrays and from host arrays: the same
+    numbers (an octave sum's phase is numpy's atan2 on the host, Warp's on the device:
+    within two ulps of pi; a mapped noise's inputs round once more on the device)."""
+    if name == "mapped":
+        a, t = (A3[:2, :2], T3[:2]) if mode == "planar" else (A3, T3)
+        noise = MappedNoise(GaborNoise(frequency=3.0, impulses=8.0, seed=5), a, t)
+    else:
+        noise = noises()[name]
+    p, nrm, fp = inputs(mode)
+    outputs = noise.outputs(mode)
+    assert outputs[0] == "value" and set(outputs) <= set(OUTPUTS)
+    width = 3 if mode == "solid" else 2
+    for output in outputs:
+        for footprint in (None, fp):
+            want = noise.evaluate(p, nrm, footprint, mode=mode, device=DEV, output=output)
+            fu, fv = (None, None) if footprint is None else (put(fp[:, :, 0]), put(fp[:, :, 1]))
+            got = noise.launch(put(p), put(nrm), fu, fv, mode=mode, device=DEV, output=output)
+            got = got.numpy()
+            shape = (len(p), width) if output == "gradient" else (len(p),)
+            assert got.dtype == np.float32 and got.shape == shape == want.shape, output
+            if name == "mapped":
+                scale = np.abs(want).max()
+                np.testing.assert_allclose(got, want, atol=2e-5 * scale, err_msg=output)
+            elif name == "fractal" and output in ("phase", "sawtooth"):
+                np.testing.assert_allclose(got, want, atol=5e-7, err_msg=output)
+            else:
+                np.testing.assert_array_equal(got, want, err_msg=output)
 
 
 def test_variance_truncation_and_spectrum_capability():

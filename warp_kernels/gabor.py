@@ -653,7 +653,10 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE):
                 plane_n = wp.vec3(plane[0], plane[1], plane[2])
                 plane_reach = plane[3]
         if f.weight <= 0.0:
-            values[tid] = out_t(0.0)
+            if wp.static(value):
+                values[tid] = 0.0
+            else:
+                values[tid] = out_t(0.0)
             return
         # the point's cell and the box of cells its support reaches (planar: z = 0)
         x = points[tid]
@@ -672,7 +675,10 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE):
         if wp.static(not planar):
             rz = gabor_cell_range(frac[2], f.half[2], prm.inv_cell[2])
         if gabor_box_cells(rx, ry, rz) > max_cells:
-            values[tid] = out_t(0.0)
+            if wp.static(value):
+                values[tid] = 0.0
+            else:
+                values[tid] = out_t(0.0)
             return
         total = out_t(0.0)
         seed = wp.uint32(prm.seed)
