@@ -553,3 +553,17 @@ def test_streamed_lanes_give_the_resident_outputs(mode):
         want = evaluate(g, pts, nrm, fp, mode, output)
         got = g._evaluate_streamed(host, mode, "cpu", chunk=701, output=output)
         np.testing.assert_array_equal(got, want, err_msg=output)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_evaluate_complex_is_value_and_quadrature(mode):
+    g = GaborNoise(frequency=2.0, seed=13)
+    rng = np.random.default_rng(14)
+    pts, nrm, fp = sample(mode, 2000, rng, footprint=0.05)
+    for footprint in (None, fp):
+        z = g.evaluate_complex(pts, nrm, footprint, mode=mode, device="cpu")
+        assert z.shape == (2000, 2) and z.dtype == np.float32
+        # Re z is the value kernel's number: the same cosine, the same sum
+        np.testing.assert_array_equal(z[:, 0], evaluate(g, pts, nrm, footprint, mode, "value"))
+        np.testing.assert_array_equal(z[:, 1], evaluate(g, pts, nrm, footprint, mode, "quadrature"))
+    assert g.evaluate_complex(pts[:0], None if nrm is None else nrm[:0], mode=mode).shape == (0, 2)

@@ -303,7 +303,18 @@ class Fractal:
         if output in ("value", "quadrature", "gradient"):
             return self._sum(*args, output)
         # the phase, intensity and profiles of the complex sum
-        return phasor_output(self._sum(*args, "value"), self._sum(*args, "quadrature"), output)
+        re = im = 0.0
+        for k, layer in enumerate(self.layers):
+            if isinstance(layer, GaborNoise):
+                z = layer.evaluate_complex(*args).astype(np.float64)
+                zr, zi = z[:, 0], z[:, 1]
+            else:
+                kw = dict(mode=mode, device=device)
+                zr = layer.evaluate(*args[:3], **kw, output="value").astype(np.float64)
+                zi = layer.evaluate(*args[:3], **kw, output="quadrature").astype(np.float64)
+            re = re + zr * self.gain**k
+            im = im + zi * self.gain**k
+        return phasor_output(np.asarray(re, np.float32), np.asarray(im, np.float32), output)
 
     def launch(
         self,

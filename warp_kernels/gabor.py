@@ -1225,6 +1225,37 @@ class GaborNoise:
         check_mode(mode)
         check_output(self, output, mode)
         dev = _runtime.resolve_device(device)
+        host = self._host_inputs(points, normals, footprint, mode, dev)
+        if host[0].shape[0] == 0:
+            return np.empty(_output_shape(0, output, mode), dtype=np.float32)
+        if dev.startswith("cpu"):
+            return self._evaluate_resident(host, mode, dev, output)
+        return self._evaluate_streamed(host, mode, dev, output=output)
+
+    def evaluate_complex(
+        self, points, normals=None, footprint=None, mode: str = "solid", device=None
+    ) -> np.ndarray:
+        """The complex noise z at points as (N, 2) float32 (Re z, Im z): `value` and
+        `quadrature` of one complex launch on the CPU (two passes on CUDA). What octave
+        sums add before reading the phase, intensity and profiles off the sum."""
+        check_mode(mode)
+        dev = _runtime.resolve_device(device)
+        host = self._host_inputs(points, normals, footprint, mode, dev)
+        n = host[0].shape[0]
+        z = np.empty((n, 2), dtype=np.float32)
+        if n == 0:
+            return z
+        if dev.startswith("cpu"):
+            scratch = wp.array(z, dtype=wp.vec2, device=dev, copy=False)
+            self._evaluate_resident(host, mode, dev, "quadrature", scratch=scratch)
+            return z
+        z[:, 0] = self._evaluate_streamed(host, mode, dev, output="value")
+        z[:, 1] = self._evaluate_streamed(host, mode, dev, output="quadrature")
+        return z
+
+    def _host_inputs(self, points, normals, footprint, mode: str, dev: str) -> list:
+        """[points (N, d), normals (N, 3) or None, footprint (N, d, 2) or None], float32 and
+        C-contiguous, as the evaluation paths read them."""
         # float32 throughout (what the kernels read): no float64 copies of float32 input.
         # On CUDA the values are tested by the staging kernel, on the device; on the CPU (and
         # for periodic noise, whose points are reduced here) by one pass in numpy.
@@ -1240,18 +1271,16 @@ class GaborNoise:
         host = [np.ascontiguousarray(pts, dtype=np.float32)]
         host.append(np.ascontiguousarray(nrm) if mode == "surface" else None)
         host.append(None if fp is None else np.ascontiguousarray(fp))  # (N, d, 2) as given
-        if pts.shape[0] == 0:
-            return np.empty(_output_shape(0, output, mode), dtype=np.float32)
-        if dev.startswith("cpu"):
-            return self._evaluate_resident(host, mode, dev, output)
-        return self._evaluate_streamed(host, mode, dev, output=output)
+        return host
 
     @staticmethod
     def _vector_types(mode: str) -> list:
         vec = wp.vec2 if mode == "planar" else wp.vec3
         return [vec, wp.vec3, vec]  # points, normals, footprint columns
 
-    def _evaluate_resident(self, host, mode: str, device: str, output="value") -> np.ndarray:
+    def _evaluate_resident(
+        self, host, mode: str, device: str, output="value", scratch=None
+    ) -> np.ndarray:
         """One launch on Warp arrays that alias the host's (the CPU's memory is the device's)."""
         n = host[0].shape[0]
         pts, nrm, fp = host
@@ -1266,7 +1295,7 @@ class GaborNoise:
             kw["footprint_u"], kw["footprint_v"] = both[:, 0], both[:, 1]
         values = np.empty(_output_shape(n, output, mode), dtype=np.float32)
         out = wp.array(values, dtype=_output_dtype(output, mode), device=device, copy=False)
-        self.launch(**kw, values=out, mode=mode, device=device, output=output)
+        self.launch(**kw, values=out, mode=mode, device=device, output=output, scratch=scratch)
         return values
 
     def _evaluate_streamed(
