@@ -75,6 +75,14 @@ SPECTRUM_ANISOTROPIC = wp.constant(1)
 SPECTRUM_HYBRID = wp.constant(2)
 SPECTRUM_BAND = wp.constant(3)
 SPECTRUM_SPREAD = wp.constant(4)
+SPECTRUM_IDS = {
+    "isotropic": SPECTRUM_ISOTROPIC,
+    "anisotropic": SPECTRUM_ANISOTROPIC,
+    "hybrid": SPECTRUM_HYBRID,
+    "band": SPECTRUM_BAND,
+    "spread": SPECTRUM_SPREAD,
+}
+assert tuple(SPECTRUM_IDS) == analytic.SPECTRA
 # what a kernel variant sums (`gabor_kernel`'s second parameter): the value Re z, the
 # complex noise z = (Re z, Im z), or the gradient of the value
 KIND_VALUE = 0
@@ -89,14 +97,7 @@ OUTPUT_INTENSITY = wp.constant(3)
 OUTPUT_SINE = wp.constant(4)
 OUTPUT_SQUARE = wp.constant(5)
 OUTPUT_SAWTOOTH = wp.constant(6)
-SPECTRUM_IDS = {
-    "isotropic": SPECTRUM_ISOTROPIC,
-    "anisotropic": SPECTRUM_ANISOTROPIC,
-    "hybrid": SPECTRUM_HYBRID,
-    "band": SPECTRUM_BAND,
-    "spread": SPECTRUM_SPREAD,
-}
-assert tuple(SPECTRUM_IDS) == analytic.SPECTRA
+assert SCALAR_OUTPUTS == ("value", "quadrature", "phase", "intensity", "sine", "square", "sawtooth")
 # Past this many cells in one point's neighbourhood the filtered noise is dropped (value
 # 0): only footprints hundreds of cells wide get there, where c is negligible for every
 # spectrum but the most degenerate (tests/test_gabor_filter.py measures it).
