@@ -111,18 +111,21 @@ def test_cuda_outputs_match_cpu(output, mode, filtered):
     gpu = noise.evaluate(points, device="cuda:0", output=output, **kw).astype(np.float64)
     assert cpu.shape == gpu.shape and np.all(np.isfinite(gpu))
     if output == "gradient":
-        scale = math.sqrt(noise.gradient_variance(mode if mode != "surface" else "solid"))
+        scale = math.sqrt(noise.gradient_variance(mode))
         err = np.max(np.abs(cpu - gpu), axis=1)
         # a cut kernel's gradient: t (|C^-1 d| + 2 pi |omega|), |C^-1 d| <= sqrt(q_max / p)
         p = 1.0 / (2 * math.pi * noise.a**2)
         reach = math.sqrt(-2 * math.log(noise.truncation) / p)
         edge = noise.truncation * (2 * math.pi * noise.frequency * 2 + reach)
-    elif output == "phase":
-        # the phase is ill-conditioned where |z| is small: compare it where |z| is not
+    elif output in ("phase", "sine"):
+        # ill-conditioned where |z| is small: compare where |z| > 0.1 sigma, where a kernel
+        # of amplitude <= t flipped at its support's edge moves them by at most t / |z|
+        sigma = math.sqrt(noise.variance(mode))
         r = noise.evaluate(points, device="cpu", output="intensity", **kw)
-        big = r > 0.1 * math.sqrt(noise.variance(mode))
-        err = np.abs(np.angle(np.exp(1j * (cpu - gpu))))[big]
-        scale, edge = 1.0, 10 * noise.truncation / 0.1
+        big = r > 0.1 * sigma
+        diff = np.angle(np.exp(1j * (cpu - gpu))) if output == "phase" else cpu - gpu
+        err = np.abs(diff)[big]
+        scale, edge = 1.0, noise.truncation / (0.1 * sigma)
     else:
         scale = math.sqrt(noise.variance(mode))
         err = np.abs(cpu - gpu)
