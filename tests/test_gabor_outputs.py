@@ -418,6 +418,32 @@ def test_gradient_variance_matches_the_sample_mean(mode, spectrum):
     assert g.gradient_variance(mode) > want
 
 
+@pytest.mark.parametrize(
+    "mode, spectrum",
+    [
+        ("solid", "anisotropic"),
+        ("solid", "hybrid"),
+        ("planar", "spread"),
+        ("planar", "anisotropic"),
+    ],
+)
+def test_gradient_covariance_matches_the_sample_covariance(mode, spectrum):
+    """E[grad grad^T] entry by entry (what MappedNoise maps with A^T . A), within five
+    standard errors of each entry's sample mean."""
+    g = GaborNoise(frequency=2.0, spectrum=spectrum, direction=(0.3, 0.5, 0.81), angle=0.7, seed=15)
+    rng = np.random.default_rng(13)
+    n = 6000
+    pts, _ = grid_points(mode, 2.2 * g.radius, n, rng)
+    grad = evaluate(g, pts, None, None, mode, "gradient").astype(np.float64)
+    outer = grad[:, :, None] * grad[:, None, :]
+    se = outer.std(axis=0) / math.sqrt(n)
+    want = g.gradient_covariance(mode, truncated=True)
+    assert np.all(np.abs(outer.mean(axis=0) - want) < 5 * se + 1e-9), (outer.mean(0), want)
+    # anisotropic spectra make it so: the largest and smallest eigenvalues differ
+    w = np.linalg.eigvalsh(want)
+    assert w[-1] > 2 * w[0]
+
+
 @pytest.mark.parametrize("spectrum", ["isotropic", "anisotropic", "band", "spread", "hybrid"])
 def test_gradient_variance_is_the_spectrum_integral(spectrum):
     """E|grad n|^2 = 4 pi^2 int |xi|^2 S(xi) dxi, S of Eqns 9, 12, on a planar grid."""
