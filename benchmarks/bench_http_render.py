@@ -27,7 +27,7 @@ import httpx
 import trimesh
 from bench_service_memory import start_server, wait_ready
 
-STAGES = ("decode", "bvh_build", "ray_cast", "noise", "shade", "encode", "request")
+STAGES = ("decode", "bvh_build", "ray_cast", "noise", "shade", "encode", "request", "app")
 NOISE = {"frequency": 4.0, "impulses": 16.0, "seed": 1}
 
 
@@ -45,7 +45,13 @@ def post_render(client: httpx.Client, mesh: bytes, params: dict) -> tuple[bytes,
                     break
         r = client.get(f"/v1/jobs/{job['id']}/result")
         r.raise_for_status()
-    return r.content, json.loads(r.headers["x-gabortex-timings"])
+    timings = json.loads(r.headers["x-gabortex-timings"])
+    # Server-Timing: app;dur=<ms>, the time in the app from request in to response start
+    for entry in r.headers.get("server-timing", "").split(","):
+        name, _, dur = entry.strip().partition(";dur=")
+        if name == "app" and dur:
+            timings["app"] = float(dur) / 1e3
+    return r.content, timings
 
 
 def as_job(client: httpx.Client, mesh: bytes, params: dict) -> float:
@@ -123,7 +129,11 @@ def main() -> None:
         "server-side (median ms): " + ", ".join(f"{k} {med(server[k]) * 1e3:.1f}" for k in STAGES)
     )
     in_handler = med(server["request"]) + med(server["decode"])
-    print(f"HTTP + multipart + transfer: {(wall - in_handler) * 1e3:.1f} ms")
+    print(
+        "in the app besides decode and the work (multipart, checks, camera, cost probe, "
+        f"admission): {(med(server['app']) - in_handler) * 1e3:.1f} ms"
+    )
+    print(f"HTTP outside the app (client, transfer): {(wall - med(server['app'])) * 1e3:.1f} ms")
     print(f"as a job (POST, events, result): median {med(job_walls) * 1e3:.1f} ms")
     print(f"library raycast.render in-process: median {med(lib[1:] or lib) * 1e3:.1f} ms")
     if args.out:

@@ -35,10 +35,14 @@ def launch_inputs(mode, n, device, seed=3):
 
 
 @pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("output", ["value", "phase", "gradient"])
 @pytest.mark.parametrize("mode", ["planar", "solid", "surface"])
-def test_sorted_launch_gives_the_same_values_in_the_callers_order(device, mode, monkeypatch):
+def test_sorted_launch_gives_the_same_values_in_the_callers_order(
+    device, mode, output, monkeypatch
+):
     noise = GaborNoise(frequency=2.0, seed=5)
     kw = launch_inputs(mode, 3001, device)
+    kw["output"] = output
     with coherence.coherent_points():  # in input order
         want = noise.launch(**kw, mode=mode, device=device).numpy()
     assert np.abs(want).max() > 0.3
