@@ -4,7 +4,8 @@ The cost of one noise value varies by orders of magnitude with its parameters (a
 footprint spanning many cells, a short `period`, many octaves): a fixed chunk of points
 can take milliseconds or minutes. So the service measures instead of guessing: before a
 point, vertex or texel request is evaluated, a probe of a few hundred of its own points
-(spread over the request) is timed on the worker. From it come
+(spread over the request) is timed on the worker, evaluating the request's own output
+(the phase or the gradient of the complex noise costs more than its value). From it come
 
 - the request's estimated seconds; above the budget (the request's time limit unless
   `GABORTEX_WORK_BUDGET_S` says otherwise) the request is refused with 413 naming the
@@ -60,12 +61,14 @@ def plan_chunks(
     field: str,
     what: str,
     cancel=None,
+    output: str = "value",
 ) -> int:
     """The chunk size for evaluating n points of `fetch`, or 413 when their estimated time
     exceeds `budget_s`.
 
     fetch(start, stop) -> (points, normals, footprint) in object space, as for
-    `evaluate.evaluate`; noise : the request's noise (its `evaluate` maps to noise space).
+    `evaluate.evaluate`; noise : the request's noise (its `evaluate` maps to noise space);
+    output : the output the request evaluates (the probe times that one).
     A first probe of FIRST_PROBE points refuses what is far over the budget at little
     cost; a second one of PROBE_BLOCKS x PROBE_POINTS points spread over the request
     gives the estimate and the chunk size.
@@ -77,7 +80,9 @@ def plan_chunks(
 
     def block(start: int, stop: int) -> None:
         p, nr, fp = fetch(start, stop)
-        noise.evaluate(p, nr, fp if noise.filter else None, mode=mode, device=device)
+        noise.evaluate(
+            p, nr, fp if noise.filter else None, mode=mode, device=device, output=output
+        )
 
     per_point = _seconds_per_point(block, n, 1, FIRST_PROBE)
     if per_point * n <= FIRST_MARGIN * budget_s and n > FIRST_PROBE:

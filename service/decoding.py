@@ -151,7 +151,8 @@ async def read_points(request: Request):
             points = as_array(req.points, "points")
             normals = None if req.normals is None else as_array(req.normals, "normals")
             footprint = None if req.footprint is None else as_array(req.footprint, "footprint")
-            return PointsParams(noise=req.noise, mode=req.mode), points, normals, footprint
+            params = PointsParams(noise=req.noise, mode=req.mode, output=req.output)
+            return params, points, normals, footprint
 
         return await asyncio.to_thread(parse)
     if ctype.startswith("application/x-npy"):  # one raw .npy array: service/npy_body.py

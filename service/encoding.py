@@ -6,7 +6,8 @@ without Python lists: the .npy header plus views of the raw buffer. Each mesh fo
 one writer (`ply_bytes`, `glb_bytes`, `textured_glb_bytes`), each `service.meshio`'s writer
 of a read `Scene` (objects, names, transforms and polygons go back out). OpenImageIO's Python API
 writes files, so images go through a temp file. Grey images share one documented map,
-clamp(1/2 + x / (6 sigma), 0, 1), sigma the noise's analytic standard deviation.
+clamp(1/2 + x / (6 sigma), 0, 1), sigma the noise's analytic standard deviation; the other
+outputs have theirs (`output_grey`), and gradients become normal maps (`normal_map`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import io
 import json
+import math
 import os
 import tempfile
 
@@ -75,7 +77,8 @@ def npy_parts(values: np.ndarray, part_bytes: int = 1 << 20):
 
 
 async def values_response(values: np.ndarray, accept: str | None) -> Response:
-    """(N,) float32 as .npy when Accept asks for it, else JSON {"values": [...]}.
+    """(N,) or (N, k) float32 as .npy when Accept asks for it, else JSON {"values": [...]}
+    (a list of lists for (N, k)).
 
     The .npy body streams the header and then views of the array: no copy of the values.
     """
@@ -110,6 +113,64 @@ def grey(values: np.ndarray, sigma: float) -> np.ndarray:
     return np.clip(0.5 + values.astype(np.float64) / (6.0 * sigma), 0.0, 1.0)
 
 
+# phase, sawtooth, sine and square have fixed ranges: (lo, hi) mapped to [0, 1]
+OUTPUT_RANGES = {
+    "phase": (-math.pi, math.pi),
+    "sawtooth": (-1.0, 1.0),
+    "sine": (-1.0, 1.0),
+    "square": (-1.0, 1.0),
+}
+# intensity |z| of a dense noise is Rayleigh with scale sigma (the value's standard
+# deviation): x / (3 sigma) clamped to [0, 1] leaves 1 - exp(-9/2) = 98.9 % unclipped
+INTENSITY_SIGMAS = 3.0
+
+
+def output_grey(values: np.ndarray, output: str, noise, mode: str) -> np.ndarray:
+    """A scalar output in [0, 1] for grey images and vertex colours.
+
+    value, quadrature: clamp(1/2 + x / (6 sigma), 0, 1) (`grey`; Re z and Im z share
+    sigma); intensity: clamp(x / (3 sigma), 0, 1), sigma the Rayleigh scale sqrt(variance);
+    phase: (x + pi) / (2 pi); sawtooth, sine, square: (x + 1) / 2.
+    """
+    if output in OUTPUT_RANGES:
+        lo, hi = OUTPUT_RANGES[output]
+        return np.clip((values.astype(np.float64) - lo) / (hi - lo), 0.0, 1.0)
+    sigma = noise_sigma(noise, mode, values)
+    if output == "intensity":
+        return np.clip(values.astype(np.float64) / (INTENSITY_SIGMAS * sigma), 0.0, 1.0)
+    return grey(values, sigma)
+
+
+def gradient_sigma(noise, mode: str, gradient: np.ndarray, components: int) -> float:
+    """The standard deviation of one gradient component of the unfiltered noise,
+    sqrt(E|grad n|^2 / components) (the noise's `gradient_variance`, else the gradients'
+    own mean square)."""
+    var = noise.gradient_variance(mode)
+    if not var > 0:
+        var = float(np.mean(np.sum(np.square(gradient, dtype=np.float64), axis=1))) or 1.0
+    return float(np.sqrt(var / components))
+
+
+def gradient_colors(gradient: np.ndarray, sigma: float) -> np.ndarray:
+    """(V, 3) RGB in [0, 1] of gradients (V, 3): 1/2 + g / (6 sigma) per axis, clamped."""
+    return np.clip(0.5 + gradient.astype(np.float64) / (6.0 * sigma), 0.0, 1.0)
+
+
+def normal_map(gradient: np.ndarray, strength: float) -> np.ndarray:
+    """A tangent-space normal map, (H, W, 3) in [0, 1], of a planar texture's gradient.
+
+    gradient : (H, W, 2) d value / du, d value / dv at the texture's texels, row j from
+    the top at v0 + (j + 1/2) dv (v grows down the image). The map follows OpenGL's
+    convention (Blender, glTF): +X to the image's right, +Y to its top, so the height
+    h = strength * value gives n = normalize(-dh/dx, -dh/dy, 1) with dh/dx = s dn/du and
+    dh/dy = -s dn/dv; stored as 1/2 + n / 2.
+    """
+    g = gradient.astype(np.float64)
+    n = np.stack([-strength * g[..., 0], strength * g[..., 1], np.ones(g.shape[:2])], axis=-1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return 0.5 + 0.5 * n
+
+
 def quantize(pixels: np.ndarray, bit_depth: int = 8) -> np.ndarray:
     """[0, 1] floats (clamped) as uint8 or uint16 integers, rounded to nearest."""
     top, dtype = (255, np.uint8) if bit_depth == 8 else (65535, np.uint16)
@@ -119,16 +180,36 @@ def quantize(pixels: np.ndarray, bit_depth: int = 8) -> np.ndarray:
 # -- meshes ----------------------------------------------------------------------------------
 
 
-def ply_bytes(scene: meshio.Scene, values, sigma: float) -> tuple[bytes, list[str]]:
-    """(binary PLY of the file vertices with values and the grey map, what writing changed):
+def vertex_attribute(output: str) -> tuple[str, str]:
+    """(PLY property, GLB attribute) of an output: `noise` and `_NOISE` for the value (as
+    before outputs existed), else the output's name and `_` + its name in capitals (glTF's
+    underscore for application-specific attributes); a vector's PLY property is the stem
+    of name_x, name_y, name_z."""
+    if output == "value":
+        return "noise", "_NOISE"
+    return output, "_" + output.upper()
+
+
+def vertex_colors(values: np.ndarray, output: str, noise, mode: str, components: int = 1):
+    """(V,) grey or (V, 3) RGB in [0, 1] showing an output at vertices: `output_grey` for
+    scalars, `gradient_colors` for (V, 3) world gradients of `components` core components."""
+    if values.ndim == 2:
+        return gradient_colors(values, gradient_sigma(noise, mode, values, components))
+    return output_grey(values, output, noise, mode)
+
+
+def ply_bytes(scene: meshio.Scene, values, colors, output: str = "value"):
+    """(binary PLY of the file vertices with values and colours, what writing changed):
     the file's own polygons, normals and UVs, +z up (`meshio.writers.ply_bytes`)."""
-    return meshio.ply_bytes(scene, np.asarray(values), sigma)
+    name = vertex_attribute(output)[0]
+    return meshio.ply_bytes(scene, np.asarray(values), colors, name=name)
 
 
-def glb_bytes(scene: meshio.Scene, values, sigma: float) -> tuple[bytes, list[str]]:
-    """(GLB of the scene with COLOR_0 (linear grey) and `_NOISE`, what writing changed):
-    nodes, names and transforms kept, +y up (`meshio.writers.glb_bytes`)."""
-    return meshio.glb_bytes(scene, np.asarray(values), sigma)
+def glb_bytes(scene: meshio.Scene, values, colors, output: str = "value"):
+    """(GLB of the scene with COLOR_0 (linear) and the output's attribute (`_NOISE`,
+    `_PHASE`, ...), what writing changed): nodes, names and transforms kept, +y up
+    (`meshio.writers.glb_bytes`)."""
+    return meshio.glb_bytes(scene, np.asarray(values), colors, name=vertex_attribute(output)[1])
 
 
 def textured_glb_bytes(scene: meshio.Scene, parts: dict, png: bytes) -> bytes:
@@ -202,10 +283,36 @@ def image_bytes(pixels: np.ndarray, fmt: str, bit_depth: int = 8) -> bytes:
     return encode(pixels[:, :, None].astype(np.float32), fmt, oiio.FLOAT)
 
 
-def texture_bytes(values: np.ndarray, noise, fmt: str, bit_depth: int = 8) -> bytes:
-    """A planar texture (H, W) float32: PNG through the grey map, EXR/TIFF raw."""
+GRADIENT_CHANNELS = ["gradient.u", "gradient.v"]
+NORMAL_CHANNELS = ["R", "G", "B"]
+
+
+def texture_bytes(
+    values: np.ndarray,
+    noise,
+    fmt: str,
+    bit_depth: int = 8,
+    output: str = "value",
+    strength: float = 1.0,
+) -> bytes:
+    """A planar texture's image bytes.
+
+    values : (H, W) float32 of a scalar output: PNG through `output_grey`, EXR/TIFF raw
+        (one channel); or (H, W, 2) of the gradient: EXR/TIFF float32 channels
+        gradient.u, gradient.v (raw), or with output "normal" the `normal_map` of it,
+        8/16-bit RGB PNG or float32 R, G, B EXR/TIFF (the same 1/2 + n / 2 encoding).
+    """
+    import OpenImageIO as oiio
+
+    if output == "normal":
+        rgb = normal_map(values, strength)
+        if fmt == "png":
+            return encode(quantize(rgb, bit_depth), "png")
+        return encode(rgb.astype(np.float32), fmt, oiio.FLOAT, NORMAL_CHANNELS)
+    if values.ndim == 3:
+        return encode(values.astype(np.float32), fmt, oiio.FLOAT, GRADIENT_CHANNELS)
     if fmt == "png":
-        values = grey(values, noise_sigma(noise, "planar", values))
+        values = output_grey(values, output, noise, "planar")
     return image_bytes(values, fmt, bit_depth)
 
 

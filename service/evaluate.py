@@ -12,9 +12,11 @@ import threading
 
 import numpy as np
 
+from warp_kernels.noise import VECTOR_OUTPUTS, output_width
+
 from .noise_build import BuiltNoise
 
-__all__ = ["Cancelled", "array_source", "evaluate"]
+__all__ = ["Cancelled", "array_source", "evaluate", "output_shape"]
 
 
 class Cancelled(Exception):
@@ -34,6 +36,11 @@ def array_source(points, normals=None, footprint=None):
     return fetch
 
 
+def output_shape(n: int, output: str, mode: str) -> tuple[int, ...]:
+    """(n,) for a scalar output, (n, k) for a vector one (the core's `output_width`)."""
+    return (n, output_width(output, mode)) if output in VECTOR_OUTPUTS else (n,)
+
+
 def evaluate(
     noise: BuiltNoise,
     n: int,
@@ -42,8 +49,9 @@ def evaluate(
     device: str,
     chunk: int,
     cancel: threading.Event | None = None,
+    output: str = "value",
 ) -> np.ndarray:
-    """Values of the request's noise at n points, chunk by chunk.
+    """The request's `output` of its noise at n points, chunk by chunk.
 
     fetch(start, stop) gives one chunk in object space: points (M, 3) [(M, 2) planar],
     normals (M, 3) or None, footprint (M, 3, 2) [(M, 2, 2)] or None (ignored when
@@ -51,10 +59,11 @@ def evaluate(
 
     Returns
     -------
-    values : (n,) float32; exactly what the core object's `evaluate` returns for the same
-        arrays.
+    values : (n,) float32, or (n, k) float32 for a vector output (gradient: k = 3 solid,
+        2 planar and surface); exactly what the core object's `evaluate` returns for the
+        same arrays.
     """
-    values = np.zeros(n, dtype=np.float32)
+    values = np.zeros(output_shape(n, output, mode), dtype=np.float32)
     for start in range(0, n, chunk):
         if cancel is not None and cancel.is_set():
             raise Cancelled()
@@ -63,6 +72,6 @@ def evaluate(
         if not noise.filter:
             fp = None
         values[start:stop] = noise.noise.evaluate(
-            p, normals=nr, footprint=fp, mode=mode, device=device
+            p, normals=nr, footprint=fp, mode=mode, device=device, output=output
         )
     return values

@@ -42,3 +42,26 @@ def surface_footprints(normals: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """(V, 3, 2) footprints: columns radius * t1, radius * t2 in each tangent plane."""
     t1, t2 = tangent_frames(normals)
     return np.stack([t1, t2], axis=2) * np.asarray(radius, dtype=np.float64).reshape(-1, 1, 1)
+
+
+def core_tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The core's surface tangent frame (t1, t2), each (V, 3), of normals (V, 3) (made
+    unit): `warp_kernels.analytic.tangent_frame` (Duff et al. 2017) row by row, the frame
+    the surface kernels and their 2-component gradients use."""
+    n = np.asarray(normals, dtype=np.float64)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    x, y, z = n.T
+    sign = np.where(z >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    t1 = np.column_stack([1.0 + sign * x * x * a, sign * b, -sign * x])
+    t2 = np.column_stack([b, sign + y * y * a, -y])
+    return t1, t2
+
+
+def tangent_vectors(normals: np.ndarray, components: np.ndarray) -> np.ndarray:
+    """(V, 3) t1 g1 + t2 g2: 2-component tangent vectors (V, 2) in the core's frame of
+    `normals` (V, 3) (`core_tangent_frames`) as world-space vectors."""
+    t1, t2 = core_tangent_frames(normals)
+    g = np.asarray(components, dtype=np.float64)
+    return t1 * g[:, :1] + t2 * g[:, 1:2]

@@ -8,6 +8,7 @@ Request parsing only: the type picks the core class, the parameters it does not 
 
 from __future__ import annotations
 
+import functools
 import inspect
 from dataclasses import dataclass
 
@@ -17,7 +18,7 @@ import warp_kernels
 from warp_kernels import mapping
 
 from .problems import Problem
-from .schemas import NoiseParams
+from .schemas import MODES, NoiseParams
 
 _NOISE_ARGS = (
     "frequency",
@@ -177,6 +178,33 @@ def build(
     if transform is not None:
         noise = warp_kernels.MappedNoise(noise, *transform)
     return BuiltNoise(noise, params.filter)
+
+
+def check_output(noise: BuiltNoise, output: str, mode: str, kind: str, asked=None) -> None:
+    """A 422 naming `output` unless the noise defines `output` in `mode` (the core's
+    `outputs(mode)`, asked before any work); `asked` is the output as the request named it
+    when it differs (a texture's `normal` needs the planar `gradient`)."""
+    defined = noise.outputs(mode)
+    if output not in defined:
+        name = asked or output
+        needs = f" (it needs the {output})" if asked else ""
+        raise Problem(
+            422,
+            f"output: {kind} noise has no {name!r} in {mode} mode{needs}; it has "
+            f"{', '.join(defined)}",
+            field="output",
+        )
+
+
+@functools.cache
+def outputs_by_type() -> dict[str, dict[str, list[str]]]:
+    """{noise type: {mode: outputs}} of the default noise of each available type (octave
+    sums and transforms keep their noise's outputs): what /v1/info lists."""
+    out = {}
+    for kind in available_types():
+        noise = build(NoiseParams(type=kind), 3)
+        out[kind] = {mode: list(noise.outputs(mode)) for mode in MODES}
+    return out
 
 
 def build_for_mesh(

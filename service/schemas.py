@@ -14,6 +14,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_valida
 
 from warp_kernels import analytic, raycast
 from warp_kernels.mapping import SINGULAR
+from warp_kernels.noise import OUTPUTS
 
 Finite = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 # the coordinate range of renders (float32 kernels square lengths), applied to every input
@@ -32,6 +33,21 @@ RENDER_FORMATS = ("png", "jpeg", "exr", "tiff")
 RENDER_MODES = ("surface", "solid", "uv")
 BAKE_FORMATS = ("png", "exr", "tiff", "glb")
 Mode = Literal[MODES]
+# what an answer holds: the core's outputs (warp_kernels.noise.OUTPUTS); /v1/texture also
+# makes tangent-space normal maps from the planar gradient
+TEXTURE_OUTPUTS = (*OUTPUTS, "normal")
+Output = Literal[OUTPUTS]
+OUTPUT_FIELD = (
+    "What to evaluate (each noise type's own list: /v1/info `outputs`). The noise is the "
+    "real part of a complex noise z (a sum of complex Gabor kernels, filtered like the "
+    "value): value = Re z; quadrature = Im z; intensity = |z|; phase = arg z, radians in "
+    "(-pi, pi]; the phasor profiles sine = sin(phase), square = +1 where sin(phase) >= 0 "
+    "else -1, sawtooth = phase / pi; gradient = d value / d x, a vector: 3 components in "
+    "solid mode, 2 in planar mode (d/du, d/dv) and in surface mode (along the tangents "
+    "t1, t2 of the normal: warp_kernels.analytic.tangent_frame). Filtered outputs are "
+    "those of the filtered complex noise (the phase of the filtered sum, not a filtered "
+    "phase). An output the noise does not define is a 422 naming `output`."
+)
 # the mesh file's up axis; None: the format's convention (glTF/GLB, OBJ, OFF +y; PLY, STL +z)
 Up = Literal["+x", "-x", "+y", "-y", "+z", "-z"] | None
 UP_FIELD = (
@@ -202,6 +218,7 @@ class PointsParams(BaseModel):
 
     noise: NoiseParams = Field(default_factory=NoiseParams)
     mode: Mode = "solid"
+    output: Output = Field("value", description=OUTPUT_FIELD)
 
 
 class PointsRequest(PointsParams):
@@ -213,7 +230,10 @@ class PointsRequest(PointsParams):
 
 
 class ValuesResponse(BaseModel):
-    values: list[float]
+    values: list[float] | list[list[float]] = Field(
+        description="One value per point (scalar outputs), or one list of k components "
+        "per point (gradient: k = 3 solid, 2 planar and surface)."
+    )
 
 
 class MeshParams(BaseModel):
@@ -223,12 +243,26 @@ class MeshParams(BaseModel):
     Gaussian of that 1-sigma radius in the tangent plane, object space): a number, or
     "edges" for half the mean length of the vertex's edges, so that detail finer than the
     mesh can show is averaged away instead of aliasing. Default: no filter (point values).
+
+    `output`: what each vertex gets (the values of /v1/noise/points). Values answers (JSON,
+    .npy) hold the core's arrays: (V,) or, for the gradient, (V, 3) solid and (V, 2)
+    surface (along the normal's t1, t2). Mesh answers carry a vertex attribute named after
+    the output: PLY property `noise` for the value, else the output's name (`phase`, ...);
+    GLB attribute `_NOISE` for the value, else `_` and the name in capitals (`_PHASE`, ...).
+    The gradient in a mesh file is a world-space 3-vector in the file's own frame (PLY
+    properties `gradient_x`, `gradient_y`, `gradient_z`; GLB VEC3 `_GRADIENT` in the glTF
+    scene's +y-up world, after node transforms): the solid noise's gradient in solid mode;
+    in surface mode the tangent vector t1 g1 + t2 g2, with (t1, t2) the frame of the vertex
+    normal (`warp_kernels.analytic.tangent_frame`). Vertex colours show the output: the
+    grey map of /v1/texture for scalars, 1/2 + g / (6 sigma_g) per axis for the gradient
+    (sigma_g^2 = E|grad n|^2 / k, k its core components).
     """
 
     model_config = Finite
 
     noise: NoiseParams = Field(default_factory=NoiseParams)
     mode: Literal["solid", "surface"] = "surface"
+    output: Output = Field("value", description=OUTPUT_FIELD)
     footprint: Annotated[float, Field(gt=0.0, le=1.0e6)] | Literal["edges"] | None = None
     up: Up = Field(None, description=UP_FIELD)
 
@@ -241,11 +275,27 @@ class TextureRequest(BaseModel):
     filtered with a Gaussian of 1-sigma half a texel along u and v (unless noise.filter is
     false). PNG maps a value x to clamp(1/2 + x / (6 sigma), 0, 1), sigma the analytic
     standard deviation of the unfiltered noise (all octaves); EXR and TIFF hold raw values.
+    Other outputs: see /v1/texture's description (grey maps per output, a two-channel
+    gradient, tangent-space normal maps).
     """
 
     model_config = Finite
 
     noise: NoiseParams = Field(default_factory=NoiseParams)
+    output: Literal[TEXTURE_OUTPUTS] = Field(
+        "value",
+        description="What the image holds: an output of the noise (see `PointsParams`), or "
+        "`normal`, a tangent-space normal map of the planar gradient (OpenGL convention, "
+        "+Y towards the image's top).",
+    )
+    strength: float | None = Field(
+        None,
+        gt=0.0,
+        le=1.0e6,
+        description="output normal only: the height scale s, n = normalize(-s dn/dx, "
+        "-s dn/dy, 1), x to the image's right and y to its top, in object units of the "
+        "extent (default 1).",
+    )
     width: int = Field(256, ge=1, le=65536)
     height: int = Field(256, ge=1, le=65536)
     extent: Annotated[list[Coordinate], Field(min_length=4, max_length=4)] = [0.0, 0.0, 1.0, 1.0]
@@ -258,6 +308,13 @@ class TextureRequest(BaseModel):
         u0, v0, u1, v1 = self.extent
         if not (u1 > u0 and v1 > v0):
             raise ValueError("extent: needs u1 > u0 and v1 > v0")
+        if self.strength is not None and self.output != "normal":
+            raise ValueError("strength: only for output normal")
+        if self.output == "gradient" and self.format == "png":
+            raise ValueError(
+                "format: the gradient has two channels; use exr or tiff (or output normal "
+                "for a PNG normal map)"
+            )
         return self
 
 

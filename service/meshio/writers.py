@@ -2,12 +2,15 @@
 
 - PLY (`ply_bytes`): one vertex per file vertex, in the file's order, world space, written
   +z up (PLY's convention in Blender): x y z, nx ny nz, s t (when every file vertex has one
-  UV), red green blue alpha (the grey map, display sRGB as PLY colours are read), `noise`
-  (float); the file's own polygons, untriangulated.
+  UV), red green blue alpha (the colours, display sRGB as PLY colours are read), then the
+  values (float): one property (`noise` by default), or `<name>_x`, `_y`, `_z` for a
+  world-space vector, turned with the positions; the file's own polygons, untriangulated.
 - GLB (`glb_bytes`): the scene's nodes with their names and transforms (a +z-up scene turns
   into glTF's +y up at its root nodes), one mesh per object over its split vertices with
-  POSITION, NORMAL, TEXCOORD_0, COLOR_0 (the grey map in *linear* RGB, as glTF defines
-  vertex colours), `_NOISE` (float, the file vertex's value); point clouds as POINTS.
+  POSITION, NORMAL, TEXCOORD_0, COLOR_0 (the colours in *linear* RGB, as glTF defines
+  vertex colours), and the file vertex's values as a custom attribute (glTF's leading
+  underscore; `_NOISE` by default): SCALAR, or VEC3 for a world-space vector, given in
+  the glTF scene's +y-up world (the root turn applied); point clouds as POINTS.
 - Textured GLB (`textured_glb_bytes`): the same nodes, each object over its baked UVs,
   all sharing one material whose base colour is the baked texture.
 """
@@ -22,13 +25,6 @@ from .scene import Scene, rotation_between_up
 FLOAT, UINT32 = 5126, 5125
 
 
-def grey(values: np.ndarray, sigma: float) -> np.ndarray:
-    """The documented value-to-[0, 1] map (`service.encoding.grey`, one definition)."""
-    from ..encoding import grey as encoding_grey  # encoding imports this package: not at load
-
-    return encoding_grey(np.asarray(values), sigma)
-
-
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     """IEC 61966-2-1 decoding: display sRGB in [0, 1] to linear RGB."""
     c = np.asarray(c, dtype=np.float64)
@@ -38,8 +34,18 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
 # -- PLY ---------------------------------------------------------------------------------
 
 
-def ply_bytes(scene: Scene, values: np.ndarray, sigma: float, up: str = "+z"):
-    """(binary PLY bytes, changes made on the way out) for per-file-vertex `values` (V,)."""
+def _rgb(colors: np.ndarray) -> np.ndarray:
+    """(V, 3) colours from grey (V,) or RGB (V, 3), clamped to [0, 1]."""
+    c = np.clip(np.asarray(colors, dtype=np.float64), 0.0, 1.0)
+    return np.repeat(c[:, None], 3, axis=1) if c.ndim == 1 else c
+
+
+def ply_bytes(
+    scene: Scene, values: np.ndarray, colors: np.ndarray, up: str = "+z", name: str = "noise"
+):
+    """(binary PLY bytes, changes made on the way out) for per-file-vertex `values`: (V,),
+    or (V, 3) world-space vectors (properties name_x, name_y, name_z); colors : (V,) grey
+    or (V, 3) RGB in [0, 1], display sRGB."""
     changes = []
     rot = rotation_between_up(scene.up, up)
     if not np.allclose(rot, np.eye(3)):
@@ -49,13 +55,20 @@ def ply_bytes(scene: Scene, values: np.ndarray, sigma: float, up: str = "+z"):
     uvs = _point_uvs(scene)
     if uvs is None and any(o.uvs is not None for o in scene.objects):
         changes.append("uvs dropped (a file vertex has several; GLB keeps them)")
-    g = np.round(grey(values, sigma) * 255).astype(np.uint8)
+    rgb = np.round(_rgb(colors) * 255).astype(np.uint8)
+    values = np.asarray(values)
+    if values.ndim == 2:  # a vector per vertex: turned like the positions
+        values = values @ rot.T
+        columns = [f"{name}_{axis}" for axis in "xyz"]
+    else:
+        columns = [name]
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
     if normals is not None:
         fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
     if uvs is not None:
         fields += [("s", "<f4"), ("t", "<f4")]
-    fields += [(c, "u1") for c in ("red", "green", "blue", "alpha")] + [("noise", "<f4")]
+    fields += [(c, "u1") for c in ("red", "green", "blue", "alpha")]
+    fields += [(c, "<f4") for c in columns]
     vert = np.empty(len(points), dtype=fields)
     vert["x"], vert["y"], vert["z"] = points.T
     if normals is not None:
@@ -63,9 +76,13 @@ def ply_bytes(scene: Scene, values: np.ndarray, sigma: float, up: str = "+z"):
         vert["nx"], vert["ny"], vert["nz"] = n.T
     if uvs is not None:
         vert["s"], vert["t"] = uvs.T
-    vert["red"] = vert["green"] = vert["blue"] = g
+    vert["red"], vert["green"], vert["blue"] = rgb.T
     vert["alpha"] = 255
-    vert["noise"] = values
+    if values.ndim == 2:
+        for k, c in enumerate(columns):
+            vert[c] = values[:, k]
+    else:
+        vert[name] = values
     header = [
         "ply",
         "format binary_little_endian 1.0",
@@ -192,13 +209,21 @@ def object_normals(scene: Scene, obj) -> np.ndarray:
     return n / np.where(length > 0, length, 1.0)
 
 
-def glb_bytes(scene: Scene, values: np.ndarray, sigma: float):
-    """(GLB bytes, changes made on the way out) for per-file-vertex `values` (V,)."""
+def glb_bytes(scene: Scene, values: np.ndarray, colors: np.ndarray, name: str = "_NOISE"):
+    """(GLB bytes, changes made on the way out) for per-file-vertex `values`: (V,), or
+    (V, 3) world-space vectors (a VEC3 attribute in the glTF scene's +y-up world);
+    colors : (V,) grey or (V, 3) RGB in [0, 1], display sRGB; name : the attribute, with
+    glTF's leading underscore for application-specific semantics."""
+    if not name.startswith("_"):
+        raise ValueError(f"name: custom glTF attributes start with '_', got {name!r}")
     b = _Builder()
     changes = []
     if scene.up != "+y":
         changes.append(f"up {scene.up} written as +y")
-    linear = srgb_to_linear(grey(values, sigma))
+    linear = srgb_to_linear(_rgb(colors))
+    values = np.asarray(values)
+    if values.ndim == 2:  # world vectors: into the glTF world, as the root nodes turn
+        values = values @ rotation_between_up(scene.up, "+y").T
     mesh_of_object = {}
     for k, obj in enumerate(scene.objects):
         v = values[obj.vertex].astype(np.float32)
@@ -206,10 +231,11 @@ def glb_bytes(scene: Scene, values: np.ndarray, sigma: float):
         attrs = pygltflib.Attributes(
             POSITION=b.accessor(obj.positions, "VEC3", pygltflib.ARRAY_BUFFER, bounds=True),
             COLOR_0=b.accessor(
-                np.column_stack([c, c, c, np.ones_like(c)]), "VEC4", pygltflib.ARRAY_BUFFER
+                np.column_stack([c, np.ones(len(c))]), "VEC4", pygltflib.ARRAY_BUFFER
             ),
         )
-        attrs._NOISE = b.accessor(v, "SCALAR", pygltflib.ARRAY_BUFFER)
+        kind = "VEC3" if v.ndim == 2 else "SCALAR"
+        setattr(attrs, name, b.accessor(v, kind, pygltflib.ARRAY_BUFFER))
         if len(obj.triangles):
             attrs.NORMAL = b.accessor(object_normals(scene, obj), "VEC3", pygltflib.ARRAY_BUFFER)
             if obj.uvs is not None:

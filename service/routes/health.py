@@ -44,7 +44,7 @@ async def get_metrics(request: Request) -> Response:
 
 @router.get("/v1/info", operation_id="get_info", tags=["info"])
 async def get_info(request: Request) -> dict:
-    """Version, device, auth mode (keys or open), limits and the noise types served."""
+    """Version, device, auth mode (keys or open), limits, the noise types and their outputs."""
     st = state(request)
     return {
         "version": __version__,
@@ -54,6 +54,12 @@ async def get_info(request: Request) -> dict:
         "limits": {**st.settings.limits(), "chunk_points": st.chunk},
         "noise_types": noise_build.available_types(),
         "modes": sorted(schemas.MODES),
+        # {type: {mode: outputs}}; /v1/texture adds `normal` where planar has a gradient
+        "outputs": noise_build.outputs_by_type(),
+        "texture_outputs": {
+            kind: [*modes["planar"], *(["normal"] if "gradient" in modes["planar"] else [])]
+            for kind, modes in noise_build.outputs_by_type().items()
+        },
         "mesh_formats": list(decoding.MESH_FORMATS),
         "image_formats": list(schemas.IMAGE_FORMATS),
         "render_formats": list(schemas.RENDER_FORMATS),

@@ -26,14 +26,16 @@ def _counted(request: Request, endpoint: str, n: int) -> None:
     summary="Noise at points",
     responses={
         200: {
-            "description": "Values, one per point: JSON, or .npy (float32) when Accept asks.",
+            "description": "The output at each point: (N,) for scalar outputs, (N, k) for "
+            "the gradient (k = 3 solid, 2 planar and surface); JSON (a list of lists for "
+            "(N, k)), or .npy (float32) when Accept asks.",
             "content": openapi.values_content(),
         }
     },
     openapi_extra=openapi.points_body(),
 )
 async def evaluate_points(request: Request) -> Response:
-    """Noise values at points (JSON, multipart with .npy parts, or one raw .npy of points)."""
+    """Noise outputs at points (JSON, multipart with .npy parts, or one raw .npy of points)."""
     st = state(request)
     params, points, normals, footprint = await decoding.read_points(request)
     mode = params.mode
@@ -59,14 +61,26 @@ async def evaluate_points(request: Request) -> Response:
         max_octaves=st.settings.max_octaves,
         max_impulses=st.settings.max_impulses,
     )
+    output = params.output
+    noise_build.check_output(noise, output, mode, params.noise.type)
 
     def work(cancel):
         source = evaluate.array_source(points, normals, footprint)
         budget_s = st.settings.budget_s()
         chunk = budget.plan_chunks(
-            noise, n, source, mode, st.device, st.chunk, budget_s, "points", "points", cancel
+            noise,
+            n,
+            source,
+            mode,
+            st.device,
+            st.chunk,
+            budget_s,
+            "points",
+            "points",
+            cancel,
+            output=output,
         )
-        return evaluate.evaluate(noise, n, source, mode, st.device, chunk, cancel)
+        return evaluate.evaluate(noise, n, source, mode, st.device, chunk, cancel, output)
 
     values = await st.scheduler.submit(work)
     encoding.check_finite(values, "points")
@@ -80,8 +94,10 @@ async def evaluate_points(request: Request) -> Response:
     summary="Noise at mesh vertices",
     responses={
         200: {
-            "description": "Per-vertex values (JSON or .npy), or the mesh with values and "
-            "grey colours (PLY property `noise`, GLB attribute `_NOISE`).",
+            "description": "Per-vertex outputs (JSON or .npy: (V,), or (V, k) for the "
+            "gradient), or the mesh with them and colours (PLY property `noise` for the "
+            "value, else named after the output; GLB attribute `_NOISE`, else `_PHASE`, "
+            "`_GRADIENT`, ...; the gradient as a world-space vector: see MeshParams).",
             "content": {
                 **openapi.values_content(),
                 **openapi.binary((encoding.PLY, encoding.GLB)),
@@ -92,13 +108,15 @@ async def evaluate_points(request: Request) -> Response:
     openapi_extra=openapi.mesh_body(MeshParams),
 )
 async def evaluate_mesh(request: Request) -> Response:
-    """Noise at a mesh's vertices (with their normals in surface mode), values or mesh back."""
+    """Noise outputs at a mesh's vertices (their normals in surface mode), values or mesh back."""
     st = state(request)
     cfg = st.settings
     params, fmt, data = await decoding.mesh_upload(request, MeshParams)
     noise = noise_build.build(
         params.noise, 3, max_octaves=cfg.max_octaves, max_impulses=cfg.max_impulses
     )
+    output = params.output
+    noise_build.check_output(noise, output, params.mode, params.noise.type)
     mesh = await asyncio.to_thread(
         decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up, True
     )  # one value per file vertex, in the file's order
@@ -141,8 +159,11 @@ async def evaluate_mesh(request: Request) -> Response:
             "mesh",
             "vertices",
             cancel,
+            output=output,
         )
-        return evaluate.evaluate(noise, n, source, params.mode, st.device, chunk, cancel)
+        return evaluate.evaluate(
+            noise, n, source, params.mode, st.device, chunk, cancel, output
+        )
 
     values = await st.scheduler.submit(work)
     encoding.check_finite(values, "mesh")
@@ -151,8 +172,16 @@ async def evaluate_mesh(request: Request) -> Response:
     writers = ((encoding.PLY, encoding.ply_bytes), (encoding.GLB, encoding.glb_bytes))
     for media_type, write in writers:
         if encoding.wants(accept, media_type):
-            sigma = encoding.noise_sigma(noise, params.mode, values)
-            body, written = await asyncio.to_thread(write, mesh.scene, values, sigma)
+
+            def encode(write=write):  # per-vertex arithmetic and the file: off the loop
+                attr = values
+                if values.ndim == 2 and params.mode == "surface":  # (t1, t2) -> world
+                    attr = geometry.tangent_vectors(use_normals, values)
+                k = values.shape[1] if values.ndim == 2 else 1
+                colors = encoding.vertex_colors(attr, output, noise, params.mode, k)
+                return write(mesh.scene, attr, colors, output)
+
+            body, written = await asyncio.to_thread(encode)
             headers = meshio.changes_header(mesh.scene, written)
             return Response(body, media_type=media_type, headers=headers)
     response = await encoding.values_response(values, accept)

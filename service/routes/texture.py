@@ -29,6 +29,21 @@ the standard deviation of the unfiltered noise, all octaves (sigma^2 = sum over 
 gain^(2k) Var_k: `variance("planar")` of the noise object, analytic for Gabor noise,
 measured once for Perlin and wavelet noise): +-3 sigma spans black to white. EXR and
 TIFF hold the raw float32 values, one channel.
+
+`output` picks what the image holds (the outputs of /v1/noise/points in planar mode; each
+noise type's list is in /v1/info). Grey PNGs of the scalar outputs: value and quadrature
+through the map above; intensity x as clamp(x / (3 sigma), 0, 1) (sigma, the Rayleigh
+scale of |z|, is the value's standard deviation); phase as (x + pi) / (2 pi); sawtooth,
+sine and square as (x + 1) / 2. EXR and TIFF hold the raw values. The gradient
+(d value / du, d value / dv, object units) is EXR or TIFF only: two float32 channels,
+gradient.u and gradient.v.
+
+`output: normal` is a tangent-space normal map of the height strength * value, the same
+texels and rows as the texture it sits beside, in OpenGL's convention (Blender, glTF,
+Unity): +X to the image's right (+u), +Y to its top (rows go down in v, so +Y is -v),
++Z out of the surface. n = normalize(-s dn/dx, -s dn/dy, 1) = normalize(-s dn/du,
++s dn/dv, 1), s = `strength` (default 1; only with output normal), stored as 1/2 + n / 2:
+8- or 16-bit RGB PNG, float32 R, G, B EXR or TIFF. DirectX-convention tools flip G.
 """
 
 
@@ -83,7 +98,7 @@ def texel_source(req: TextureRequest):
     openapi_extra=openapi.json_body(TextureRequest),
 )
 async def render_texture(request: Request) -> Response:
-    """A planar noise image (PNG 8/16-bit, EXR, TIFF) filtered with the texel footprint."""
+    """A planar noise image (PNG 8/16-bit, EXR, TIFF) of any output, or a normal map."""
     st = state(request)
     data = await decoding.json_body(request)
     decoding.check_format(data, tuple(encoding.IMAGE_TYPES))
@@ -100,17 +115,34 @@ async def render_texture(request: Request) -> Response:
         max_octaves=st.settings.max_octaves,
         max_impulses=st.settings.max_impulses,
     )
+    # a normal map is made of the planar gradient
+    output = "gradient" if req.output == "normal" else req.output
+    asked = req.output if req.output != output else None
+    noise_build.check_output(noise, output, "planar", req.noise.type, asked)
+    strength = 1.0 if req.strength is None else req.strength
 
     def work(cancel):
         source = texel_source(req)
         budget_s = st.settings.budget_s()
         chunk = budget.plan_chunks(
-            noise, n, source, "planar", st.device, st.chunk, budget_s, "width", "texels", cancel
+            noise,
+            n,
+            source,
+            "planar",
+            st.device,
+            st.chunk,
+            budget_s,
+            "width",
+            "texels",
+            cancel,
+            output=output,
         )
-        values = evaluate.evaluate(noise, n, source, "planar", st.device, chunk, cancel)
+        values = evaluate.evaluate(noise, n, source, "planar", st.device, chunk, cancel, output)
         encoding.check_finite(values, "extent")
-        pixels = values.reshape(req.height, req.width)
-        return encoding.texture_bytes(pixels, noise, req.format, req.bit_depth)
+        pixels = values.reshape(req.height, req.width, *values.shape[1:])
+        return encoding.texture_bytes(
+            pixels, noise, req.format, req.bit_depth, req.output, strength
+        )
 
     body = await st.scheduler.submit(work)
     st.metrics.samples.labels("texture").inc(n * req.noise.octaves)
