@@ -80,9 +80,7 @@ def plan_chunks(
 
     def block(start: int, stop: int) -> None:
         p, nr, fp = fetch(start, stop)
-        noise.evaluate(
-            p, nr, fp if noise.filter else None, mode=mode, device=device, output=output
-        )
+        noise.evaluate(p, nr, fp if noise.filter else None, mode=mode, device=device, output=output)
 
     per_point = _seconds_per_point(block, n, 1, FIRST_PROBE)
     if per_point * n <= FIRST_MARGIN * budget_s and n > FIRST_PROBE:

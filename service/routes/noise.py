@@ -161,9 +161,7 @@ async def evaluate_mesh(request: Request) -> Response:
             cancel,
             output=output,
         )
-        return evaluate.evaluate(
-            noise, n, source, params.mode, st.device, chunk, cancel, output
-        )
+        return evaluate.evaluate(noise, n, source, params.mode, st.device, chunk, cancel, output)
 
     values = await st.scheduler.submit(work)
     encoding.check_finite(values, "mesh")

@@ -422,9 +422,7 @@ def test_normal_map_exr_and_tiff_hold_half_n_plus_half(client, device):
     grad = gabor().evaluate(pts, footprint=fp, mode="planar", device=device, output="gradient")
     want = 0.5 + 0.5 * expected_normals(grad, 0.1)
     for fmt in ("exr", "tiff"):
-        r = texture(
-            client, width=16, height=10, format=fmt, output="normal", strength=0.1
-        )
+        r = texture(client, width=16, height=10, format=fmt, output="normal", strength=0.1)
         img, names = decode_image(r.content, fmt)
         assert img.dtype == np.float32 and img.shape == (10, 16, 3)
         assert names == ["R", "G", "B"]
@@ -527,8 +525,16 @@ def test_the_work_probe_times_the_requested_output():
     noise = Recording()
     p = rng_points(5000)
     budget.plan_chunks(
-        noise, len(p), lambda a, b: (p[a:b], None, None), "solid", "cpu", 1 << 16, 60.0,
-        "points", "points", output="gradient",
+        noise,
+        len(p),
+        lambda a, b: (p[a:b], None, None),
+        "solid",
+        "cpu",
+        1 << 16,
+        60.0,
+        "points",
+        "points",
+        output="gradient",
     )
     assert noise.asked and set(noise.asked) == {"gradient"}
 
