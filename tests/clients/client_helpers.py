@@ -78,16 +78,19 @@ def edge_footprints(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     return normals, np.stack([t1, t2], axis=2) * radius.reshape(-1, 1, 1)
 
 
-def texture_values(noise, width: int, height: int, extent=(0.0, 0.0, 1.0, 1.0)) -> np.ndarray:
-    """(height, width) core values of /v1/texture: texel centres, half-texel footprints."""
+def texture_values(
+    noise, width: int, height: int, extent=(0.0, 0.0, 1.0, 1.0), output: str = "value"
+) -> np.ndarray:
+    """(height, width) core values of /v1/texture ((height, width, 2) for the gradient):
+    texel centres, half-texel footprints."""
     u0, v0, u1, v1 = extent
     du, dv = (u1 - u0) / width, (v1 - v0) / height
     j, i = np.mgrid[0:height, 0:width]
     points = np.column_stack([u0 + (i.ravel() + 0.5) * du, v0 + (j.ravel() + 0.5) * dv])
     footprint = np.zeros((len(points), 2, 2))
     footprint[:, 0, 0], footprint[:, 1, 1] = 0.5 * du, 0.5 * dv
-    values = noise.evaluate(points, footprint=footprint, mode="planar", device="cpu")
-    return values.reshape(height, width)
+    values = noise.evaluate(points, footprint=footprint, mode="planar", device="cpu", output=output)
+    return values.reshape(height, width, *values.shape[1:])
 
 
 def library_render(mesh: trimesh.Trimesh, noise, width: int, height: int, **kw):

@@ -320,3 +320,70 @@ def test_the_examples_run_against_the_server(server_url, work, tmp_path):
     assert r.returncode == 1 and "broken.obj: 422" in r.stdout  # one mesh failed
     for name in ("box", "ball"):
         assert png_size((tmp_path / "out" / f"{name}.png").read_bytes()) == (32, 32)
+
+
+def test_noise_outputs_from_the_command_line(server_url, work, capsys):
+    """--noise-output: the files hold the same arrays as the library and the core."""
+    import gabortex_client as gc
+
+    g = GaborNoise(**NOISE)
+    pts = np.load(work / "pts.npy")
+    code, _, _ = run(
+        server_url,
+        "points",
+        str(work / "pts.npy"),
+        "-o",
+        str(work / "grad.npy"),
+        "--noise-output",
+        "gradient",
+        *NOISE_ARGS,
+        capsys=capsys,
+    )
+    assert code == 0
+    got = np.load(work / "grad.npy")
+    assert got.shape == (300, 3)
+    np.testing.assert_array_equal(got, g.evaluate(pts, device="cpu", output="gradient"))
+    with gc.Client(server_url) as gt:
+        np.testing.assert_array_equal(got, gt.points(pts, NOISE, output="gradient"))
+
+    code, _, _ = run(
+        server_url,
+        "vertices",
+        str(work / "small.ply"),
+        "-o",
+        str(work / "phase.ply"),
+        "--mode",
+        "solid",
+        "--noise-output",
+        "phase",
+        *NOISE_ARGS,
+        capsys=capsys,
+    )
+    assert code == 0
+    raw = trimesh.load(work / "phase.ply", process=False).metadata["_ply_raw"]["vertex"]["data"]
+    verts = np.asarray(trimesh.load(work / "small.ply", process=False).vertices)
+    np.testing.assert_array_equal(raw["phase"], g.evaluate(verts, device="cpu", output="phase"))
+
+    argv = ["texture", "-o", str(work / "n.png"), "--size", "20x12", "--noise-output", "normal"]
+    code, _, _ = run(server_url, *argv, "--strength", "0.05", *NOISE_ARGS, capsys=capsys)
+    assert code == 0
+    with gc.Client(server_url) as gt:
+        want = gt.texture(NOISE, width=20, height=12, output="normal", strength=0.05)
+    assert (work / "n.png").read_bytes() == want
+    rgb = read_image(want, ".png")
+    grad = texture_values(g, 20, 12, output="gradient")
+    n = np.stack([-0.05 * grad[..., 0], 0.05 * grad[..., 1], np.ones((12, 20))], axis=-1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    assert np.abs(rgb["G"] / 255.0 - (0.5 + 0.5 * n[..., 1])).max() <= 0.5 / 255 + 1e-6
+
+    code, out, _ = run(
+        server_url,
+        "--json",
+        "texture",
+        "-o",
+        str(work / "bad.png"),
+        "--strength",
+        "2",
+        capsys=capsys,
+    )
+    assert code == 3 and json.loads(out)["error"]["field"] == "strength"

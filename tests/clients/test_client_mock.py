@@ -651,3 +651,95 @@ def test_cli_noise_options_override_the_noise_json(tmp_path):
         "filter": False,
         "transform": {"scale": [2.0, 2.0, 1.0]},
     }
+
+
+def test_outputs_travel_in_every_request_shape():
+    """`output` rides in the JSON body, the raw .npy body's query and the multipart
+    params; (N, k) answers come back as (N, k) float32 arrays whichever way; `vertices`
+    keeps `format` for its answer (its older output="ply" still works, warned)."""
+    seen = []
+
+    def handler(request):
+        seen.append(request)
+        ctype = request.headers["content-type"]
+        if request.url.path == "/v1/texture":
+            return httpx.Response(200, content=b"PNG", headers={"content-type": "image/png"})
+        if request.url.path == "/v1/noise/mesh":
+            if request.headers["accept"] == _wire.NPY:
+                return npy_response(np.ones((4, 3), np.float32))
+            return httpx.Response(200, content=b"glTF", headers={"content-type": _wire.GLB})
+        if ctype.startswith("application/json"):
+            n = len(json.loads(request.content)["points"])
+            return httpx.Response(200, json={"values": [[1.0, 2.0, 3.0]] * n})
+        return npy_response(np.arange(300, dtype=np.float32).reshape(150, 2))
+
+    with client(handler, npy_threshold=100) as gt:
+        g = gt.points(np.zeros((5, 3)), output="gradient")
+        assert g.shape == (5, 3) and g.dtype == np.float32
+        assert json.loads(seen[-1].content)["output"] == "gradient"
+        g = gt.points(np.zeros((150, 2)), mode="planar", output="gradient")
+        assert g.shape == (150, 2) and g.dtype == np.float32
+        assert json.loads(seen[-1].url.params["params"])["output"] == "gradient"
+        gt.points(np.zeros((150, 3)), normals=np.ones((150, 3)), mode="surface", output="phase")
+        assert json.loads(multipart_fields(seen[-1])["params"])["output"] == "phase"
+        gt.points(np.zeros((5, 3)))
+        assert "output" not in json.loads(seen[-1].content)  # the service's default
+
+        ply = b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n"
+        assert gt.vertices(ply, output="gradient").shape == (4, 3)
+        assert json.loads(multipart_fields(seen[-1])["params"])["output"] == "gradient"
+        glb = gt.vertices(ply, output="phase", format="glb")
+        assert glb.media_type == _wire.GLB and seen[-1].headers["accept"] == _wire.GLB
+        assert json.loads(multipart_fields(seen[-1])["params"])["output"] == "phase"
+        with pytest.warns(DeprecationWarning, match="format="):
+            gt.vertices(ply, output="glb")
+        assert seen[-1].headers["accept"] == _wire.GLB
+        assert "output" not in json.loads(multipart_fields(seen[-1])["params"])
+        with pytest.raises(ValueError, match="format"), pytest.warns(DeprecationWarning):
+            gt.vertices(ply, output="ply", format="glb")
+        with pytest.raises(ValueError, match="format"):
+            gt.vertices(ply, format="obj")
+
+        gt.texture(output="normal", strength=0.25, format="png")
+        body = json.loads(seen[-1].content)
+        assert body["output"] == "normal" and body["strength"] == 0.25
+
+
+def test_client_outputs_are_the_service_schemas():
+    from typing import get_args
+
+    from service import schemas
+    from warp_kernels.noise import OUTPUTS
+
+    assert get_args(gc.Output) == OUTPUTS
+    assert _cli.OUTPUTS == OUTPUTS
+    assert schemas.TEXTURE_OUTPUTS == (*OUTPUTS, "normal")
+
+
+def test_cli_sends_noise_output_and_strength(tmp_path, capsys):
+    pts = tmp_path / "p.npy"
+    np.save(pts, np.zeros((4, 3)))
+    seen = []
+
+    def handler(request):
+        seen.append(request)
+        if request.url.path == "/v1/texture":
+            return httpx.Response(200, content=b"PNG", headers={"content-type": "image/png"})
+        return httpx.Response(200, json={"values": [[0.5, 0.25, 1.0]] * 4})
+
+    out = tmp_path / "g.npy"
+    argv = ["points", str(pts), "-o", str(out), "--noise-output", "gradient"]
+    assert _cli.main(argv, client=client(handler)) == 0
+    assert json.loads(seen[-1].content)["output"] == "gradient"
+    np.testing.assert_array_equal(np.load(out), np.tile(np.float32([0.5, 0.25, 1.0]), (4, 1)))
+    txt = tmp_path / "g.csv"
+    argv = ["points", str(pts), "-o", str(txt), "--noise-output", "gradient"]
+    assert _cli.main(argv, client=client(handler)) == 0
+    assert np.loadtxt(txt, delimiter=",").shape == (4, 3)
+    argv = ["texture", "-o", str(tmp_path / "n.png"), "--noise-output", "normal"]
+    assert _cli.main([*argv, "--strength", "0.5"], client=client(handler)) == 0
+    body = json.loads(seen[-1].content)
+    assert body["output"] == "normal" and body["strength"] == 0.5
+    capsys.readouterr()
+    argv = ["points", str(pts), "--noise-output", "normal"]  # not an output of points
+    assert _cli.main(argv, client=client(handler)) == 2

@@ -65,7 +65,7 @@ def test_vertices_as_values_and_as_coloured_meshes(gt, sphere):
     want = GaborNoise(**NOISE).evaluate(np.asarray(mesh.vertices), device="cpu")
     np.testing.assert_array_equal(gt.vertices(sphere, NOISE, mode="solid"), want)
     np.testing.assert_array_equal(gt.vertices(sphere.read_bytes(), NOISE, mode="solid"), want)
-    ply = gt.vertices(mesh, NOISE, mode="solid", output="ply")  # a trimesh object in
+    ply = gt.vertices(mesh, NOISE, mode="solid", format="ply")  # a trimesh object in
     assert ply.media_type == "application/x-ply"
     back = trimesh.load(io.BytesIO(ply), file_type="ply", process=False)
     np.testing.assert_array_equal(back.faces, mesh.faces)
@@ -74,7 +74,7 @@ def test_vertices_as_values_and_as_coloured_meshes(gt, sphere):
     np.testing.assert_array_equal(raw["noise"], want)
     sigma = np.sqrt(GaborNoise(**NOISE).variance("solid"))
     np.testing.assert_array_equal(raw["red"], grey(want, sigma, 255))
-    glb = gt.vertices(sphere, NOISE, output="glb", footprint="edges")
+    glb = gt.vertices(sphere, NOISE, format="glb", footprint="edges")
     assert glb.media_type == "model/gltf-binary"
     geom = list(trimesh.load(io.BytesIO(glb), file_type="glb", process=False).geometry.values())
     normals, footprint = edge_footprints(mesh)
@@ -298,3 +298,66 @@ def test_the_async_client_speaks_to_the_same_server(server_url, sphere):
     np.testing.assert_array_equal(values, want)
     assert png_size(png) == (72, 72) and seen[-1].progress == 1.0 and len(seen) >= 2
     assert spectrum.power.shape == (5, 5) and info["devices"] == ["cpu"] and ready
+
+
+def normal_map(gradient: np.ndarray, strength: float) -> np.ndarray:
+    """0.5 + n / 2, n = normalize(-s gx, -s gy, 1), y up the image (the texture's v down)."""
+    n = np.stack(
+        [-strength * gradient[..., 0], strength * gradient[..., 1], np.ones(gradient.shape[:2])],
+        axis=-1,
+    )
+    return 0.5 + 0.5 * n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+@pytest.mark.parametrize("output", ["gradient", "phase", "intensity"])
+def test_outputs_are_the_http_answers_and_the_cores(gt, server_url, output):
+    """The library's arrays for an output equal the raw HTTP answer and the core, over
+    JSON and .npy, in the core's shape ((N, 3) for the solid gradient)."""
+    import httpx
+
+    g = GaborNoise(**NOISE)
+    p = np.random.default_rng(5).uniform(-1, 1, (1200, 3))
+    want = g.evaluate(p, device="cpu", output=output)
+    body = {"noise": NOISE, "points": p[:30].tolist(), "output": output}
+    http = np.float32(httpx.post(f"{server_url}/v1/noise/points", json=body).json()["values"])
+    small = gt.points(p[:30], NOISE, output=output)  # JSON
+    assert small.shape == want[:30].shape == http.shape
+    np.testing.assert_array_equal(small, http)
+    np.testing.assert_array_equal(small, want[:30])
+    np.testing.assert_array_equal(gt.points(p, NOISE, output=output), want)  # .npy
+    q = p[:40, :2]
+    np.testing.assert_array_equal(
+        gt.points(q, NOISE, mode="planar", output=output),
+        g.evaluate(q, mode="planar", device="cpu", output=output),
+    )
+
+
+def test_vertex_outputs_and_normal_map_textures(gt, server_url, sphere):
+    import httpx
+
+    mesh = trimesh.load(sphere, process=False)
+    g = GaborNoise(**NOISE)
+    want = g.evaluate(np.asarray(mesh.vertices), device="cpu", output="gradient")
+    got = gt.vertices(sphere, NOISE, mode="solid", output="gradient")
+    assert got.shape == (len(mesh.vertices), 3)
+    np.testing.assert_array_equal(got, want)
+
+    png = gt.texture(NOISE, width=24, height=16, output="normal", strength=0.05)
+    body = {"noise": NOISE, "width": 24, "height": 16, "output": "normal", "strength": 0.05}
+    assert png == httpx.post(f"{server_url}/v1/texture", json=body).content
+    rgb = read_image(png, ".png")
+    decoded = np.stack([rgb["R"], rgb["G"], rgb["B"]], axis=-1) / 255.0
+    expected = normal_map(texture_values(g, 24, 16, output="gradient"), 0.05)
+    assert np.abs(decoded - expected).max() <= 0.5 / 255 + 1e-6
+    exr = gt.texture(NOISE, width=24, height=16, output="gradient", format="exr")
+    channels = read_image(exr, ".exr")
+    np.testing.assert_array_equal(
+        np.stack([channels["gradient.u"], channels["gradient.v"]], axis=-1),
+        texture_values(g, 24, 16, output="gradient"),
+    )
+    with pytest.raises(gc.InvalidInputError) as err:
+        gt.texture(NOISE, width=4, height=4, strength=2.0)
+    assert err.value.field == "strength"
+    with pytest.raises(gc.InvalidInputError) as err:
+        gt.points(np.zeros((2, 3)), {"type": "perlin"}, output="phase")
+    assert err.value.field == "output"

@@ -6,6 +6,7 @@ textures, analytic spectra, renders and UV bakes of meshes, long work as jobs::
     from gabortex_client import Client, Noise
     with Client("http://127.0.0.1:8000") as gt:
         values = gt.points(pts, noise=Noise(frequency=3.0), mode="solid")  # (N,) float32
+        grad = gt.points(pts, noise=Noise(frequency=3.0), output="gradient")  # (N, 3)
 
 Errors are `GabortexError`s carrying the service's problem details (`.status`, `.title`,
 `.detail`, `.field`); see `gabortex_client._exceptions` for the tree.
@@ -36,6 +37,7 @@ from ._models import (
     Light,
     Noise,
     NoiseDict,
+    Output,
     SpectrumResult,
     Transform,
 )
@@ -60,6 +62,7 @@ __all__ = [
     "Noise",
     "NoiseDict",
     "NotFoundError",
+    "Output",
     "PayloadTooLargeError",
     "ProblemError",
     "RateLimitedError",

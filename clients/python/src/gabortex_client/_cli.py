@@ -3,8 +3,10 @@
     gabortex render bunny.obj -o bunny.png --frequency 8 --spectrum anisotropic --direction 1,0,0
     gabortex bake bunny.obj -o bunny.glb --resolution 1024
     gabortex points pts.npy -o values.npy --mode solid
-    gabortex vertices mesh.ply -o colored.ply
+    gabortex points pts.npy -o grad.npy --noise-output gradient
+    gabortex vertices mesh.ply -o colored.ply --noise-output phase
     gabortex texture -o tile.png --tileable
+    gabortex texture -o normals.png --noise-output normal --strength 0.05
     gabortex spectrum -o spectrum.png --spectrum band
     gabortex info
 
@@ -189,6 +191,16 @@ def _job_options(parser: argparse.ArgumentParser) -> None:
 
 
 MESH_HELP = "OBJ, PLY, STL, OFF, GLB or glTF"
+OUTPUTS = ("value", "quadrature", "phase", "intensity", "sine", "square", "sawtooth", "gradient")
+
+
+def _noise_output(parser: argparse.ArgumentParser, extra: tuple[str, ...] = ()) -> None:
+    parser.add_argument(
+        "--noise-output",
+        choices=OUTPUTS + extra,
+        help="what to evaluate (the request's `output`; default value): phasor outputs "
+        "of the complex noise, or its gradient; `gabortex info` lists each noise type's",
+    )
 
 
 def _mesh_up(parser: argparse.ArgumentParser) -> None:
@@ -263,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--normals", help="(N, 3) normals file (surface mode)")
     p.add_argument("--footprint", help="(N, 3|2, 2) footprints file")
     p.add_argument("--transport", choices=("auto", "json", "npy"), default="auto")
+    _noise_output(p)
 
     p = command("vertices", "noise at a mesh's vertices: values, or the mesh coloured")
     p.add_argument("mesh", help=MESH_HELP)
@@ -275,6 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--mode", choices=("surface", "solid"), default="surface")
     p.add_argument("--footprint", help="filter radius (object space) or 'edges'")
+    _noise_output(p)
 
     p = command("texture", "a planar noise image (PNG, EXR, TIFF)")
     p.add_argument("-o", "--output", required=True, help="image file; the extension decides")
@@ -282,6 +296,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--extent", type=floats(4), metavar="U0,V0,U1,V1")
     p.add_argument("--tileable", action="store_true")
     p.add_argument("--bit-depth", type=int, choices=(8, 16))
+    _noise_output(p, ("normal",))
+    p.add_argument("--strength", type=float, help="normal maps: the height scale s of s * value")
 
     p = command("spectrum", "the analytic power spectrum and variance")
     p.add_argument("-o", "--output", help=".png (log image), .npy (power grid) or .json")
@@ -471,6 +487,7 @@ def cmd_points(gt: Client, args) -> dict:
         normals=normals,
         footprint=footprint,
         transport=args.transport,
+        output=args.noise_output,
     )
     if args.output is None:
         return {"values": values.tolist(), "count": len(values)}
@@ -484,8 +501,8 @@ def cmd_points(gt: Client, args) -> dict:
 
 def cmd_vertices(gt: Client, args) -> dict:
     ext = ext_of(args.output)
-    output = {".ply": "ply", ".glb": "glb"}.get(ext, "values")
-    if output == "values" and ext not in (".npy", ".txt", ".csv"):
+    answer = {".ply": "ply", ".glb": "glb"}.get(ext, "values")
+    if answer == "values" and ext not in (".npy", ".txt", ".csv"):
         raise UsageError(f"-o {args.output}: use .ply, .glb, .npy, .txt or .csv")
     footprint = args.footprint
     if footprint is not None and footprint != "edges":
@@ -498,10 +515,11 @@ def cmd_vertices(gt: Client, args) -> dict:
         noise_from(args),
         mode=args.mode,
         footprint=footprint,
-        output=output,
+        output=args.noise_output,
+        format=answer,
         up=args.mesh_up,
     )
-    if output == "values":
+    if answer == "values":
         write_values(args.output, result)
         return {"output": args.output, "count": len(result)}
     write_bytes(args.output, result)
@@ -519,6 +537,8 @@ def cmd_texture(gt: Client, args) -> dict:
         tileable=args.tileable or None,
         format=fmt,
         bit_depth=args.bit_depth,
+        output=args.noise_output,
+        strength=args.strength,
     )
     write_bytes(args.output, img)
     return {"output": args.output, "bytes": len(img), "media_type": img.media_type}

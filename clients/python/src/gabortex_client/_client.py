@@ -17,6 +17,7 @@ import email.utils
 import os
 import random
 import time
+import warnings
 from collections.abc import AsyncIterator, Callable, Iterator, Mapping, Sequence
 from typing import Any, Literal
 
@@ -42,6 +43,7 @@ from ._models import (
     Light,
     Mode,
     Noise,
+    Output,
     SpectrumResult,
     noise_dict,
     params_dict,
@@ -51,6 +53,7 @@ from ._wire import GLB, JSON, NPY, PLY, Call
 DEFAULT_URL = "http://127.0.0.1:8000"
 Progress = Callable[[Job], Any]
 Transport = Literal["auto", "json", "npy"]
+MeshAnswer = Literal["values", "ply", "glb"]
 
 
 @dataclasses.dataclass
@@ -164,13 +167,13 @@ class _Endpoints:
 
     # -- request builders ---------------------------------------------------------------
 
-    def _points_call(self, points, noise, mode, normals, footprint, transport) -> Call:
+    def _points_call(self, points, noise, mode, normals, footprint, transport, output=None) -> Call:
         arrays = {"points": _array(points, "points", 2)}
         if normals is not None:
             arrays["normals"] = _array(normals, "normals", 2)
         if footprint is not None:
             arrays["footprint"] = _array(footprint, "footprint", 3)
-        params = params_dict(noise=noise_dict(noise), mode=mode)
+        params = params_dict(noise=noise_dict(noise), mode=mode, output=output)
         if transport not in ("auto", "json", "npy"):
             raise ValueError(f"transport: expected auto, json or npy, got {transport!r}")
         binary = transport == "npy" or (
@@ -199,12 +202,17 @@ class _Endpoints:
             "POST", "/v1/noise/points", _wire.values_of, json=body, headers={"accept": JSON}
         )
 
-    def _vertices_call(self, mesh, noise, mode, footprint, output, mesh_format, up=None) -> Call:
-        accept = {"values": NPY, "ply": PLY, "glb": GLB}.get(output)
+    def _vertices_call(
+        self, mesh, noise, mode, footprint, output, format, mesh_format, up=None
+    ) -> Call:
+        output, format = _mesh_answer(output, format)
+        accept = {"values": NPY, "ply": PLY, "glb": GLB}.get(format)
         if accept is None:
-            raise ValueError(f"output: expected values, ply or glb, got {output!r}")
-        params = params_dict(noise=noise_dict(noise), mode=mode, footprint=footprint, up=up)
-        parse = _wire.values_of if output == "values" else _wire.content_of
+            raise ValueError(f"format: expected values, ply or glb, got {format!r}")
+        params = params_dict(
+            noise=noise_dict(noise), mode=mode, footprint=footprint, up=up, output=output
+        )
+        parse = _wire.values_of if format == "values" else _wire.content_of
         return Call(
             "POST",
             "/v1/noise/mesh",
@@ -257,6 +265,23 @@ class _Endpoints:
         if after is not None:
             return min(after, 5.0)
         return min(self.poll_interval * 1.5**attempt, 2.0)
+
+
+def _mesh_answer(output, format) -> tuple[str | None, str]:
+    """(the noise output, the answer's format) of a `vertices` call. `output` named the
+    answer's format before noise outputs existed: values, ply and glb there still mean
+    that (with a DeprecationWarning), and are never noise outputs."""
+    if output in ("values", "ply", "glb"):
+        warnings.warn(
+            f"vertices(output={output!r}) is now format={output!r}; output names the noise "
+            "output (value, phase, gradient, ...)",
+            DeprecationWarning,
+            stacklevel=4,
+        )
+        if format not in (None, output):
+            raise ValueError(f"format: {format!r} and the older output={output!r} disagree")
+        return None, output
+    return output, format or "values"
 
 
 def _array(value, name: str, ndim: int) -> np.ndarray:
@@ -395,16 +420,21 @@ class Client(_Endpoints):
         normals=None,
         footprint=None,
         transport: Transport = "auto",
+        output: Output | None = None,
     ) -> np.ndarray:
-        """Noise values at points, the service's exact core values.
+        """Noise values (or another output) at points, the service's exact core values.
 
         points : (N, 3) float [(N, 2) in planar mode]
         normals : (N, 3) float, required in surface mode
         footprint : (N, 3, 2) float [(N, 2, 2) planar], 1-sigma axes of a Gaussian filter
         transport : "auto" (.npy from `npy_threshold` points), "json" or "npy"
-        returns : (N,) float32
+        output : what to evaluate (default the value): value, quadrature, intensity,
+            phase, sine, square, sawtooth, gradient (those the noise defines: `info()`)
+        returns : (N,) float32, or (N, k) float32 for the gradient (k = 3 solid, 2 planar
+            and surface, along the normal's tangent frame)
         """
-        return self._run(self._points_call(points, noise, mode, normals, footprint, transport))
+        call = self._points_call(points, noise, mode, normals, footprint, transport, output)
+        return self._run(call)
 
     def vertices(
         self,
@@ -413,20 +443,25 @@ class Client(_Endpoints):
         *,
         mode: Literal["surface", "solid"] = "surface",
         footprint: float | Literal["edges"] | None = None,
-        output: Literal["values", "ply", "glb"] = "values",
+        output: Output | None = None,
+        format: MeshAnswer | None = None,
         mesh_format: str | None = None,
         up: Literal["+x", "-x", "+y", "-y", "+z", "-z"] | None = None,
     ):
-        """Noise at a mesh's vertices.
+        """Noise (or another output) at a mesh's vertices.
 
         mesh : a path, bytes, a file object or a trimesh object (OBJ, PLY, STL, OFF, GLB,
             glTF)
         footprint : filter radius around each vertex (object space), or "edges"
+        output : what to evaluate (default the value; see `points`)
+        format : "values" (default), or the coloured mesh back: "ply", "glb" (attribute
+            named after the output: PLY `noise`/`phase`/`gradient_x..z`, GLB
+            `_NOISE`/`_PHASE`/`_GRADIENT`; the gradient as a world-space vector)
         up : the file's up axis (default: the format's convention, +z for PLY and STL)
-        returns : (V,) float32 values, one per vertex of the file in its order, or the
-            coloured mesh as `Content` (ply, glb)
+        returns : (V,) float32 values, one per vertex of the file in its order ((V, k) for
+            the gradient), or the coloured mesh as `Content` (ply, glb)
         """
-        call = self._vertices_call(mesh, noise, mode, footprint, output, mesh_format, up)
+        call = self._vertices_call(mesh, noise, mode, footprint, output, format, mesh_format, up)
         return self._run(call)
 
     def texture(
@@ -439,8 +474,15 @@ class Client(_Endpoints):
         tileable: bool | None = None,
         format: Literal["png", "exr", "tiff"] | None = None,
         bit_depth: Literal[8, 16] | None = None,
+        output: Output | Literal["normal"] | None = None,
+        strength: float | None = None,
     ) -> Content:
-        """A planar noise image over extent [u0, v0, u1, v1] (PNG grey, EXR/TIFF raw)."""
+        """A planar noise image over extent [u0, v0, u1, v1] (PNG grey, EXR/TIFF raw).
+
+        output : what the image holds (default the value; see `points`): a grey PNG of a
+            scalar output, a two-channel EXR/TIFF of the gradient, or "normal": a
+            tangent-space normal map (OpenGL, +Y up) of the height strength * value
+        """
         fields = dict(
             width=width,
             height=height,
@@ -448,6 +490,8 @@ class Client(_Endpoints):
             tileable=tileable,
             format=format,
             bit_depth=bit_depth,
+            output=output,
+            strength=strength,
         )
         return self._run(self._texture_call(noise, fields))
 
@@ -746,9 +790,10 @@ class AsyncClient(_Endpoints):
         normals=None,
         footprint=None,
         transport: Transport = "auto",
+        output: Output | None = None,
     ) -> np.ndarray:
         """As `Client.points`."""
-        call = self._points_call(points, noise, mode, normals, footprint, transport)
+        call = self._points_call(points, noise, mode, normals, footprint, transport, output)
         return await self._run(call)
 
     async def vertices(
@@ -758,13 +803,14 @@ class AsyncClient(_Endpoints):
         *,
         mode="surface",
         footprint=None,
-        output="values",
+        output=None,
+        format=None,
         mesh_format=None,
         up=None,
     ):
         """As `Client.vertices`."""
         return await self._run(
-            self._vertices_call(mesh, noise, mode, footprint, output, mesh_format, up)
+            self._vertices_call(mesh, noise, mode, footprint, output, format, mesh_format, up)
         )
 
     async def texture(
@@ -777,6 +823,8 @@ class AsyncClient(_Endpoints):
         tileable=None,
         format=None,
         bit_depth=None,
+        output=None,
+        strength=None,
     ) -> Content:
         """As `Client.texture`."""
         fields = dict(
@@ -786,6 +834,8 @@ class AsyncClient(_Endpoints):
             tileable=tileable,
             format=format,
             bit_depth=bit_depth,
+            output=output,
+            strength=strength,
         )
         return await self._run(self._texture_call(noise, fields))
 

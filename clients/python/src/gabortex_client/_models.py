@@ -18,6 +18,10 @@ import numpy as np
 NoiseType = Literal["gabor", "perlin", "wavelet"]
 Spectrum = Literal["isotropic", "anisotropic", "hybrid", "band", "spread"]
 Mode = Literal["solid", "surface", "planar"]
+# the service's outputs (its `output` field; each noise type's own list: `Client.info()`)
+Output = Literal[
+    "value", "quadrature", "phase", "intensity", "sine", "square", "sawtooth", "gradient"
+]
 Vec3 = Sequence[float]
 
 TERMINAL_STATES = frozenset({"succeeded", "done", "completed", "failed", "cancelled", "expired"})

@@ -85,7 +85,8 @@ def as_float_array(value, name: str, dims: tuple[int, ...]) -> np.ndarray:
 
 
 def values_of(response: httpx.Response) -> np.ndarray:
-    """(N,) float32 values from a JSON {"values": [...]} or an .npy answer."""
+    """(N,) float32 values, or (N, k) for a vector output, from a JSON {"values": [...]}
+    (lists of k numbers for (N, k)) or an .npy answer."""
     if response.headers.get("content-type", "").startswith(NPY):
         return from_npy(response.content).astype(np.float32, copy=False)
     return np.asarray(response.json()["values"], dtype=np.float32)
