@@ -83,6 +83,26 @@ def test_points_planar_and_surface_outputs(client, device, output):
     np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize("output", ["gradient", "phase"])
+def test_octave_sums_and_transforms_keep_their_outputs(client, device, output):
+    """Octaves are the core's `Fractal`, a transform its `MappedNoise` (the gradient
+    taken back to object space): the answer equals those objects' own outputs."""
+    from warp_kernels import Fractal, MappedNoise
+
+    p = rng_points(60, seed=9)
+    noise = {
+        **NOISE,
+        "octaves": 3,
+        "gain": 0.6,
+        "transform": {"scale": [2.0, 0.5, 1.5], "offset": [0.1, 0.2, 0.3]},
+    }
+    got = as_values(post_points(client, {"noise": noise, "points": p.tolist(), "output": output}))
+    core = MappedNoise(
+        Fractal(gabor(), octaves=3, gain=0.6), np.diag([2.0, 0.5, 1.5]), np.array([0.1, 0.2, 0.3])
+    )
+    np.testing.assert_array_equal(got, core.evaluate(p, device=device, output=output))
+
+
 def test_points_npy_bodies_carry_the_output(client, device):
     """A raw .npy body (`output` in the query's params) and a multipart body with .npy
     parts both answer the (N, k) array as .npy."""
@@ -307,6 +327,25 @@ def test_glb_answers_carry_underscore_attributes(client, device):
     _, world = world_tangent_gradient(verts, normal, device)
     got = glb_attribute(r.content, "_GRADIENT")
     np.testing.assert_allclose(got, world @ turn.T, atol=1e-3 * np.abs(world).max())
+
+
+def test_mesh_file_vectors_turn_with_the_positions(client, device):
+    """An OBJ (+y up) answered as PLY (+z up): the gradient's components turn as the
+    positions do, so the vector still points along the noise's rise in the written file."""
+    mesh = trimesh.creation.icosphere(1)
+    data = export(mesh, "obj")
+    verts = file_vertices(data, "obj")
+    params = {"noise": NOISE, "mode": "solid", "output": "gradient"}
+    r = post_mesh(client, data, "m.obj", params, accept="application/x-ply")
+    assert r.status_code == 200, r.text
+    assert "up +y written as +z" in r.headers["x-gabortex-mesh-changes"]
+    raw = ply_vertex_data(r.content)
+    turn = rotation_between_up("+y", "+z")
+    written = np.column_stack([raw["x"], raw["y"], raw["z"]])
+    np.testing.assert_allclose(written, verts @ turn.T, atol=1e-6)
+    got = np.column_stack([raw["gradient_x"], raw["gradient_y"], raw["gradient_z"]])
+    want = gabor().evaluate(verts, device=device, output="gradient") @ turn.T
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-5)
 
 
 def test_mesh_output_errors(client):
