@@ -288,13 +288,13 @@ class TextureRequest(BaseModel):
         "`normal`, a tangent-space normal map of the planar gradient (OpenGL convention, "
         "+Y towards the image's top).",
     )
-    strength: float | None = Field(
-        None,
+    strength: float = Field(
+        1.0,
         gt=0.0,
         le=1.0e6,
         description="output normal only: the height scale s, n = normalize(-s dn/dx, "
         "-s dn/dy, 1), x to the image's right and y to its top, in object units of the "
-        "extent (default 1).",
+        "extent. About 1 / sqrt(E|grad n|^2) gives slopes of order one.",
     )
     width: int = Field(256, ge=1, le=65536)
     height: int = Field(256, ge=1, le=65536)
@@ -308,7 +308,7 @@ class TextureRequest(BaseModel):
         u0, v0, u1, v1 = self.extent
         if not (u1 > u0 and v1 > v0):
             raise ValueError("extent: needs u1 > u0 and v1 > v0")
-        if self.strength is not None and self.output != "normal":
+        if "strength" in self.model_fields_set and self.output != "normal":
             raise ValueError("strength: only for output normal")
         if self.output == "gradient" and self.format == "png":
             raise ValueError(

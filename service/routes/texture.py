@@ -119,7 +119,6 @@ async def render_texture(request: Request) -> Response:
     output = "gradient" if req.output == "normal" else req.output
     asked = req.output if req.output != output else None
     noise_build.check_output(noise, output, "planar", req.noise.type, asked)
-    strength = 1.0 if req.strength is None else req.strength
 
     def work(cancel):
         source = texel_source(req)
@@ -141,7 +140,7 @@ async def render_texture(request: Request) -> Response:
         encoding.check_finite(values, "extent")
         pixels = values.reshape(req.height, req.width, *values.shape[1:])
         return encoding.texture_bytes(
-            pixels, noise, req.format, req.bit_depth, req.output, strength
+            pixels, noise, req.format, req.bit_depth, req.output, req.strength
         )
 
     body = await st.scheduler.submit(work)

@@ -480,3 +480,30 @@ def test_chosen_files_are_framed(page, ui_server, tmp_path):
             timeout=60,
         )
         assert direct.status_code == 200 and direct.content == shown
+
+
+def test_a_normal_map_from_the_output_control(page, tmp_path, ui_server):
+    """The texture's `output` control comes from the schema (less the gradient, which a
+    PNG cannot hold): a normal map with a strength shows as RGB, equal to the service's
+    answer, and the command-line export makes the same bytes."""
+    choices = [
+        o.get_property("value")
+        for o in control(page, "output").find_elements(By.TAG_NAME, "option")
+    ]
+    doc = httpx.get(ui_server + "/openapi.json").json()["components"]["schemas"]
+    assert choices == [
+        o for o in doc["TextureRequest"]["properties"]["output"]["enum"] if o != "gradient"
+    ]
+    n = serial(page, "texture")
+    control(page, "output").send_keys("normal")
+    type_into(page, "strength", "0.05")
+    settled(page, "texture", n)
+    png, body = texture(page)
+    assert body["output"] == "normal" and body["strength"] == 0.05
+    assert png == httpx.post(ui_server + "/v1/texture", json=body).content
+    assert Image.open(io.BytesIO(png)).mode == "RGB"
+    cli = export(page, "cli")
+    assert "--noise-output normal" in cli and "--strength 0.05" in cli
+    env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
+    subprocess.run(shlex.split(cli), cwd=tmp_path, env=env, check=True, timeout=120)
+    assert (tmp_path / "noise.png").read_bytes() == png

@@ -545,7 +545,9 @@ async function start() {
   noiseProps.type.enum = noiseProps.type.enum.filter((t) => info.noise_types.includes(t));
   const scale = app.schemas.Transform.properties.scale;
   noiseProps.transform = { ...scale, description: "Transform scale: one number or three (x,y,z)." };
-  const texProps = app.schemas.TextureRequest.properties;
+  const texProps = structuredClone(app.schemas.TextureRequest.properties);
+  // the page shows PNGs: the gradient's two channels are an EXR download's
+  texProps.output.enum = texProps.output.enum.filter((o) => o !== "gradient");
   const onChange = () => changedAll();
   const limits = { impulses: info.limits.max_impulses, octaves: info.limits.max_octaves };
   app.controls = [

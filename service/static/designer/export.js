@@ -36,6 +36,8 @@ export function textureExports(body, origin, { keyed }) {
   if (rest.extent) cli.push(`--extent=${rest.extent.join(",")}`);
   if (rest.tileable) cli.push("--tileable");
   if (rest.bit_depth) cli.push("--bit-depth", String(rest.bit_depth));
+  if (rest.output) cli.push("--noise-output", rest.output);
+  if (rest.strength !== undefined) cli.push("--strength", String(rest.strength));
   return {
     json: JSON.stringify(body, null, 2),
     curl,
