@@ -91,7 +91,8 @@ def texel_source(req: TextureRequest):
     description=_DESCRIPTION,
     responses={
         200: {
-            "description": "The image.",
+            "description": "The image: grey PNG or one float channel (EXR, TIFF) of a "
+            "scalar output; two float channels of the gradient; RGB of a normal map.",
             "content": openapi.binary(encoding.IMAGE_TYPES.values()),
         }
     },
