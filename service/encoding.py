@@ -141,19 +141,19 @@ def output_grey(values: np.ndarray, output: str, noise, mode: str) -> np.ndarray
     return grey(values, sigma)
 
 
-def gradient_sigma(noise, mode: str, gradient: np.ndarray, components: int) -> float:
-    """The standard deviation of one gradient component of the unfiltered noise,
-    sqrt(E|grad n|^2 / components) (the noise's `gradient_variance`, else the gradients'
-    own mean square)."""
+def gradient_rms(noise, mode: str, gradient: np.ndarray) -> float:
+    """sqrt(E|grad n|^2) of the unfiltered noise in `mode` (the noise's
+    `gradient_variance`; else the gradients' own mean square)."""
     var = noise.gradient_variance(mode)
     if not var > 0:
         var = float(np.mean(np.sum(np.square(gradient, dtype=np.float64), axis=1))) or 1.0
-    return float(np.sqrt(var / components))
+    return float(np.sqrt(var))
 
 
-def gradient_colors(gradient: np.ndarray, sigma: float) -> np.ndarray:
-    """(V, 3) RGB in [0, 1] of gradients (V, 3): 1/2 + g / (6 sigma) per axis, clamped."""
-    return np.clip(0.5 + gradient.astype(np.float64) / (6.0 * sigma), 0.0, 1.0)
+def gradient_grey(gradient: np.ndarray, rms: float) -> np.ndarray:
+    """(V,) in [0, 1] of gradients (V, k): the slope clamp(|g| / (3 rms), 0, 1), the same
+    in every frame (a file's axes may differ from the request's)."""
+    return np.clip(np.linalg.norm(gradient.astype(np.float64), axis=1) / (3.0 * rms), 0.0, 1.0)
 
 
 def normal_map(gradient: np.ndarray, strength: float) -> np.ndarray:
@@ -190,11 +190,11 @@ def vertex_attribute(output: str) -> tuple[str, str]:
     return output, "_" + output.upper()
 
 
-def vertex_colors(values: np.ndarray, output: str, noise, mode: str, components: int = 1):
-    """(V,) grey or (V, 3) RGB in [0, 1] showing an output at vertices: `output_grey` for
-    scalars, `gradient_colors` for (V, 3) world gradients of `components` core components."""
+def vertex_colors(values: np.ndarray, output: str, noise, mode: str) -> np.ndarray:
+    """(V,) grey in [0, 1] showing an output at vertices: `output_grey` for scalars,
+    `gradient_grey` (the slope) for gradients."""
     if values.ndim == 2:
-        return gradient_colors(values, gradient_sigma(noise, mode, values, components))
+        return gradient_grey(values, gradient_rms(noise, mode, values))
     return output_grey(values, output, noise, mode)
 
 

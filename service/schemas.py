@@ -253,9 +253,9 @@ class MeshParams(BaseModel):
     properties `gradient_x`, `gradient_y`, `gradient_z`; GLB VEC3 `_GRADIENT` in the glTF
     scene's +y-up world, after node transforms): the solid noise's gradient in solid mode;
     in surface mode the tangent vector t1 g1 + t2 g2, with (t1, t2) the frame of the vertex
-    normal (`warp_kernels.analytic.tangent_frame`). Vertex colours show the output: the
-    grey map of /v1/texture for scalars, 1/2 + g / (6 sigma_g) per axis for the gradient
-    (sigma_g^2 = E|grad n|^2 / k, k its core components).
+    normal (`warp_kernels.analytic.tangent_frame`). Vertex colours (grey) show the output:
+    the maps of /v1/texture for scalars; for the gradient its slope, clamp(|g| / (3 g_rms),
+    0, 1), g_rms^2 = E|grad n|^2 of the unfiltered noise in the mode.
     """
 
     model_config = Finite

@@ -175,8 +175,7 @@ async def evaluate_mesh(request: Request) -> Response:
                 attr = values
                 if values.ndim == 2 and params.mode == "surface":  # (t1, t2) -> world
                     attr = geometry.tangent_vectors(use_normals, values)
-                k = values.shape[1] if values.ndim == 2 else 1
-                colors = encoding.vertex_colors(attr, output, noise, params.mode, k)
+                colors = encoding.vertex_colors(attr, output, noise, params.mode)
                 return write(mesh.scene, attr, colors, output)
 
             body, written = await asyncio.to_thread(encode)

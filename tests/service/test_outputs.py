@@ -293,10 +293,12 @@ def test_ply_gradient_is_a_world_tangent_vector_in_file_order(client, device):
     np.testing.assert_allclose(got @ normal, 0.0, atol=1e-3 * scale)  # tangent
     np.testing.assert_allclose(np.linalg.norm(got, axis=1), np.linalg.norm(g2, axis=1), rtol=1e-3)
     assert scale > 1.0
-    # colours: 1/2 + g / (6 sigma_g) per axis, sigma_g^2 = E|grad n|^2 / 2 (surface)
-    sigma_g = np.sqrt(gabor().gradient_variance("surface") / 2)
-    red = np.round(np.clip(0.5 + want[:, 0] / (6 * sigma_g), 0, 1) * 255)
-    assert np.abs(raw["red"].astype(float) - red).max() <= 1
+    # colours: the slope clamp(|g| / (3 g_rms), 0, 1), g_rms^2 = E|grad n|^2 (surface)
+    rms = np.sqrt(gabor().gradient_variance("surface"))
+    slope = np.round(np.clip(np.linalg.norm(want, axis=1) / (3 * rms), 0, 1) * 255)
+    assert np.abs(raw["red"].astype(float) - slope).max() <= 1
+    np.testing.assert_array_equal(raw["red"], raw["green"])
+    assert raw["red"].std() > 10
 
 
 def test_glb_answers_carry_underscore_attributes(client, device):
