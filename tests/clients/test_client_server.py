@@ -65,7 +65,7 @@ def test_vertices_as_values_and_as_coloured_meshes(gt, sphere):
     want = GaborNoise(**NOISE).evaluate(np.asarray(mesh.vertices), device="cpu")
     np.testing.assert_array_equal(gt.vertices(sphere, NOISE, mode="solid"), want)
     np.testing.assert_array_equal(gt.vertices(sphere.read_bytes(), NOISE, mode="solid"), want)
-    ply = gt.vertices(mesh, NOISE, mode="solid", output="ply")  # a trimesh object in
+    ply = gt.vertices(mesh, NOISE, mode="solid", format="ply")  # a trimesh object in
     assert ply.media_type == "application/x-ply"
     back = trimesh.load(io.BytesIO(ply), file_type="ply", process=False)
     np.testing.assert_array_equal(back.faces, mesh.faces)
@@ -74,7 +74,7 @@ def test_vertices_as_values_and_as_coloured_meshes(gt, sphere):
     np.testing.assert_array_equal(raw["noise"], want)
     sigma = np.sqrt(GaborNoise(**NOISE).variance("solid"))
     np.testing.assert_array_equal(raw["red"], grey(want, sigma, 255))
-    glb = gt.vertices(sphere, NOISE, output="glb", footprint="edges")
+    glb = gt.vertices(sphere, NOISE, format="glb", footprint="edges")
     assert glb.media_type == "model/gltf-binary"
     geom = list(trimesh.load(io.BytesIO(glb), file_type="glb", process=False).geometry.values())
     normals, footprint = edge_footprints(mesh)
