@@ -22,6 +22,7 @@ from pydantic import BaseModel
 from starlette.datastructures import UploadFile
 
 from warp_kernels import raycast
+from warp_kernels.mesh import smooth_normals
 
 from . import meshio, multipart
 from .deps import state
@@ -246,6 +247,9 @@ class UploadedMesh:
     uvs: np.ndarray | None
     scene: meshio.Scene
     vertex: np.ndarray
+    # with `read_mesh(device_normals=True)`: normals None, and these (S,) groups for
+    # `warp_kernels.mesh.smooth_normals`, which makes the smooth normals on the device
+    normal_groups: np.ndarray | None = None
 
 
 def _ply_counts(data: bytes) -> tuple[int, int]:
@@ -373,6 +377,7 @@ def read_mesh(
     max_faces: int,
     up: str | None = None,
     file_vertices: bool = False,
+    device_normals: bool = False,
 ) -> UploadedMesh:
     """The upload as an `UploadedMesh`, texture coordinates included when the file has them.
 
@@ -380,7 +385,8 @@ def read_mesh(
     reads the file. Counts are checked (413) from the file's headers before decoding, and
     again on the decoded mesh. up : the file's up axis (default the format's);
     file_vertices : rows at the file's own vertices in its order (values per file vertex)
-    rather than split vertices (renders, bakes).
+    rather than split vertices (renders, bakes); device_normals : leave the smooth normals
+    of a mesh without its own to the device (`normals` None, `normal_groups` set).
     """
     if not data:
         raise Problem(422, "mesh: empty upload", field="mesh")
@@ -408,15 +414,24 @@ def read_mesh(
         faced = [o.vertex[o.triangles] for o in scene.objects if len(o.triangles)]
         faces = faced[0] if len(faced) == 1 else np.concatenate(faced)
         return UploadedMesh(scene.points, scene.point_normals(), faces, None, scene, every)
-    vertices, faces, normals, uvs, vertex = scene.render_mesh()
-    return UploadedMesh(vertices, normals, faces, uvs, scene, vertex)
+    groups = scene.normal_groups() if device_normals else None
+    vertices, faces, normals, uvs, vertex = scene.render_mesh(normals=groups is None)
+    return UploadedMesh(vertices, normals, faces, uvs, scene, vertex, groups)
 
 
-def checked_mesh(mesh: UploadedMesh):
-    """(vertices, faces, normals, uvs) checked as the kernels will (422 naming `mesh`)."""
+def checked_mesh(mesh: UploadedMesh, device: str | None = None):
+    """(vertices, faces, normals, uvs) checked as the kernels will (422 naming `mesh`).
+
+    With `normal_groups` (`read_mesh(device_normals=True)`) and a device, the normals are
+    made there (`warp_kernels.mesh.smooth_normals`) and returned as a Warp array of vec3.
+    """
     if mesh.faces is None:
         raise Problem(422, "mesh: a point cloud has no surface; upload faces", field="mesh")
     try:
-        return raycast.check_mesh(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs)
+        checked = raycast.check_mesh(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs)
     except ValueError as exc:
         raise Problem(422, f"mesh: {exc}", field="mesh") from exc
+    vertices, faces, normals, uvs = checked
+    if normals is None and mesh.normal_groups is not None and device is not None:
+        normals = smooth_normals(vertices, faces, mesh.normal_groups, device=device)
+    return vertices, faces, normals, uvs

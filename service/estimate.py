@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from warp_kernels.bake import TEXEL_SIGMA
+from warp_kernels.mesh import gather_rows
 from warp_kernels.render import NOISE_MODE
 
 from . import budget, geometry
@@ -61,7 +62,8 @@ def check_render(
     `Camera`; mode : the render mode ("surface", "solid", "uv").
     """
     k = _spread(len(vertices), PROBE_VERTICES)
-    p, nrm = vertices[k], normals[k]
+    # normals made on the device stay there: only the probe's rows come back
+    p, nrm = vertices[k], gather_rows(normals, k)
     # a pixel's 1-sigma footprint at depth d is about d * tan(fov/2) / (H/2) / 2 wide
     depth = np.linalg.norm(p - np.asarray(camera.position), axis=1)
     radius = 0.5 * np.maximum(depth, 1e-12) * camera.pixel_scale()

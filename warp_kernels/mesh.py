@@ -1,13 +1,25 @@
-"""Meshes for rendering: checks of the arrays a caller gives, and the BVH on a device.
+"""Meshes for rendering: checks of the arrays a caller gives, smooth vertex normals, and the
+BVH on a device.
 
 `check_mesh` is what renders, bakes and the service accept (finite coordinates within
 +-MAX_COORDINATE, integer faces indexing the vertices, optional per-vertex normals and
-uvs); `RayMesh` uploads a checked mesh once, builds its `wp.Mesh` BVH and the
-`MeshGeometry` struct every ray launch reads.
+uvs); `smooth_normals` gives area-weighted vertex normals on the device; `RayMesh` uploads
+a checked mesh once, builds its `wp.Mesh` BVH and the `MeshGeometry` struct every ray
+launch reads.
+
+Smooth normals are the sums of the face normals n_f = (p1 - p0) x (p2 - p0) (length twice
+the face's area, so the sum is area-weighted) over the faces whose corners share a
+*group* (a split vertex's file vertex: smooth across UV seams), then normalised; a group
+on no face, or whose sum vanishes, gets +z. On the device the sums are deterministic (the
+same bits on every run and device launch): no float atomics. The corners are sorted by
+group with a stable radix sort, and the first corner of each group's run adds the run's
+face normals in corner order, one float64 sum per corner slot (slot 0 of every face, then
+slot 1, then slot 2), which is the order of `smooth_normals_reference`'s three bincounts.
 """
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -18,11 +30,130 @@ from .args import check_rows
 from .interaction import MeshGeometry
 from .raycast import MAX_DERIVATIVE_DIAGONALS
 
+wp.set_module_options({"enable_backward": False})
+
 MAX_COORDINATE = 1.0e12  # float32 kernels square lengths: keep them far from overflow
+# the BVH builder per device kind, named rather than left to Warp's default: SAH on the
+# CPU; on CUDA the LBVH (Morton codes sorted by CUB's stable radix sort, the hierarchy
+# fixed by the sorted keys, bounds by min/max: the same tree on every build)
+BVH_CONSTRUCTOR = {"cpu": "sah", "cuda": "lbvh"}
+
+
+# ---------------------------------------------------------------------------------------
+# kernels
+
+
+@wp.func
+def mesh_face_normal(p: wp.array(dtype=wp.vec3d), face: wp.vec3i) -> wp.vec3d:
+    # (p1 - p0) x (p2 - p0) component by component, as the numpy reference writes it
+    a = p[face[0]]
+    b = p[face[1]] - a
+    c = p[face[2]] - a
+    return wp.vec3d(b[1] * c[2] - b[2] * c[1], b[2] * c[0] - b[0] * c[2], b[0] * c[1] - b[1] * c[0])
+
+
+@wp.kernel
+def mesh_corner_groups(
+    faces: wp.array(dtype=wp.vec3i),
+    vertex_group: wp.array(dtype=wp.int32),
+    n_faces: int,
+    # outputs
+    corner_group: wp.array(dtype=wp.int32),
+    corner: wp.array(dtype=wp.int32),
+):
+    # corner c = k * F + f (slot-major): slot k of face f
+    tid = wp.tid()
+    k = tid / n_faces
+    f = tid - k * n_faces
+    corner_group[tid] = vertex_group[faces[f][k]]
+    corner[tid] = tid
+
+
+@wp.kernel
+def mesh_group_sums(
+    corner_group: wp.array(dtype=wp.int32),
+    corner: wp.array(dtype=wp.int32),
+    n_corners: int,
+    n_faces: int,
+    p: wp.array(dtype=wp.vec3d),
+    faces: wp.array(dtype=wp.vec3i),
+    # outputs
+    group_sum: wp.array(dtype=wp.vec3d),
+):
+    # the first corner of each group's run sums the run (sorted, stable: corner order)
+    tid = wp.tid()
+    g = corner_group[tid]
+    if tid > 0:
+        if corner_group[tid - 1] == g:
+            return
+    s0 = wp.vec3d(0.0)
+    s1 = wp.vec3d(0.0)
+    s2 = wp.vec3d(0.0)
+    j = tid
+    while j < n_corners:
+        if corner_group[j] != g:
+            break
+        c = corner[j]
+        k = c / n_faces
+        n = mesh_face_normal(p, faces[c - k * n_faces])
+        if k == 0:
+            s0 = s0 + n
+        elif k == 1:
+            s1 = s1 + n
+        else:
+            s2 = s2 + n
+        j += 1
+    group_sum[g] = ((wp.vec3d(0.0) + s0) + s1) + s2
+
+
+@wp.kernel
+def mesh_vertex_normals(
+    vertex_group: wp.array(dtype=wp.int32),
+    group_sum: wp.array(dtype=wp.vec3d),
+    # outputs
+    vertex_normal: wp.array(dtype=wp.vec3),
+):
+    tid = wp.tid()
+    s = group_sum[vertex_group[tid]]
+    ln = wp.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
+    n = wp.vec3(0.0, 0.0, 1.0)
+    if ln > wp.float64(1.0e-300):
+        n = wp.vec3(wp.float32(s[0] / ln), wp.float32(s[1] / ln), wp.float32(s[2] / ln))
+    vertex_normal[tid] = n
+
+
+@wp.kernel
+def mesh_to_float32(p: wp.array(dtype=wp.vec3d), out: wp.array(dtype=wp.vec3)):
+    tid = wp.tid()
+    out[tid] = wp.vec3(p[tid])
+
+
+@wp.kernel
+def mesh_gather_rows(
+    values: wp.array(dtype=wp.vec3),
+    index: wp.array(dtype=wp.int32),
+    # outputs
+    rows: wp.array(dtype=wp.vec3),
+):
+    tid = wp.tid()
+    rows[tid] = values[index[tid]]
+
+
+# ---------------------------------------------------------------------------------------
+# host side
+
+
+def load_stage(device=None) -> None:
+    """Compile and load the mesh kernels once for `device`."""
+    _runtime.load_modules([sys.modules[__name__]], _runtime.resolve_device(device))
 
 
 def check_mesh(vertices, faces, vertex_normals=None, uvs=None):
-    """Validated float64 vertices (V, 3), int32 faces (F, 3), normals (V, 3), uvs (V, 2)."""
+    """Validated float64 vertices (V, 3), int32 faces (F, 3), normals (V, 3), uvs (V, 2).
+
+    vertex_normals may also be a Warp array of vec3 (V,) already on a device (from
+    `smooth_normals`): its length is checked, and it is passed on as it is.
+    """
     v = check_rows("vertices", vertices, 3)
     if len(v) < 3:
         raise ValueError(f"vertices: need at least 3, got {len(v)}")
@@ -38,7 +169,11 @@ def check_mesh(vertices, faces, vertex_normals=None, uvs=None):
     if f.min() < 0 or f.max() >= len(v):
         raise ValueError(f"faces: indices must be in [0, {len(v) - 1}]")
     n = None
-    if vertex_normals is not None:
+    if isinstance(vertex_normals, wp.array):
+        if vertex_normals.dtype != wp.vec3 or vertex_normals.shape != (len(v),):
+            raise ValueError(f"vertex_normals: expected a ({len(v)},) array of vec3")
+        n = vertex_normals
+    elif vertex_normals is not None:
         n = check_rows("vertex_normals", vertex_normals, 3)
         if len(n) != len(v):
             raise ValueError(f"vertex_normals: expected {len(v)} rows to match vertices")
@@ -50,28 +185,177 @@ def check_mesh(vertices, faces, vertex_normals=None, uvs=None):
     return v, f.astype(np.int32), n, uv
 
 
+def _groups(groups, n: int) -> tuple[np.ndarray, int]:
+    """(int32 groups (n,), number of groups) from `groups` (n,) non-negative ints or None
+    (every vertex its own group)."""
+    if groups is None:
+        return np.arange(n, dtype=np.int32), n
+    g = np.asarray(groups)
+    if g.shape != (n,) or g.dtype.kind not in "iu":
+        raise ValueError(f"normal_groups: expected ({n},) integers")
+    if n == 0:
+        return g.astype(np.int32), 0
+    lo, hi = int(g.min()), int(g.max())
+    if lo < 0 or hi >= 2**31 - 1:
+        raise ValueError("normal_groups: must be in [0, 2^31 - 1)")
+    return g.astype(np.int32, copy=False), hi + 1
+
+
+def smooth_normals_device(vertices, faces, groups, n_groups: int, device: str):
+    """Smooth normals on the device from arrays already there (see `smooth_normals`).
+
+    vertices : wp.array of vec3d (S,); faces : wp.array of vec3i (F,); groups :
+    wp.array of int32 (S,), each in [0, n_groups). Returns a wp.array of vec3 (S,).
+    """
+    n_faces = faces.shape[0]
+    n_corners = 3 * n_faces
+    key = wp.empty(2 * n_corners, dtype=wp.int32, device=device)  # 2x: the sort's scratch
+    corner = wp.empty(2 * n_corners, dtype=wp.int32, device=device)
+    wp.launch(
+        mesh_corner_groups,
+        dim=n_corners,
+        inputs=[faces, groups, n_faces],
+        outputs=[key, corner],
+        device=device,
+    )
+    wp.utils.radix_sort_pairs(
+        key, corner, n_corners, end_bit=max(1, int(n_groups - 1).bit_length())
+    )
+    group_sum = wp.zeros(max(n_groups, 1), dtype=wp.vec3d, device=device)
+    wp.launch(
+        mesh_group_sums,
+        dim=n_corners,
+        inputs=[key, corner, n_corners, n_faces, vertices, faces],
+        outputs=[group_sum],
+        device=device,
+    )
+    normals = wp.empty(vertices.shape[0], dtype=wp.vec3, device=device)
+    wp.launch(
+        mesh_vertex_normals,
+        dim=vertices.shape[0],
+        inputs=[groups, group_sum],
+        outputs=[normals],
+        device=device,
+    )
+    return normals
+
+
+def smooth_normals(vertices, faces, groups=None, device=None):
+    """Area-weighted smooth vertex normals, computed on the device (module docstring).
+
+    Parameters
+    ----------
+    vertices : (S, 3) float (float64 for the sums)
+    faces : (F, 3) int indexing the vertices
+    groups : (S,) int, optional: vertices of one group share their normal, the sum over
+        the faces of every vertex in the group (default: each vertex its own group)
+    device : Warp device
+
+    Returns
+    -------
+    normals : wp.array of vec3 (S,) on `device`, unit (float32 rounding of the float64
+        unit vector); +z where the group is on no face or its sum vanishes
+    """
+    dev = _runtime.resolve_device(device)
+    load_stage(dev)
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int32)
+    g, n_groups = _groups(groups, len(v))
+    return smooth_normals_device(
+        wp.array(v, dtype=wp.vec3d, device=dev),
+        wp.array(f, dtype=wp.vec3i, device=dev),
+        wp.array(g, dtype=wp.int32, device=dev),
+        n_groups,
+        dev,
+    )
+
+
+def smooth_normals_reference(vertices, faces, groups=None) -> np.ndarray:
+    """The numpy twin of `smooth_normals`: (S, 3) float64 unit normals.
+
+    Face normals (p1 - p0) x (p2 - p0) summed per group by bincount, one sum per corner
+    slot, normalised, +z where the sum vanishes.
+    """
+    p = np.asarray(vertices, dtype=np.float64)
+    tri = np.asarray(faces, dtype=np.int64)
+    g, n_groups = _groups(groups, len(p))
+    a, b, c = (p[tri[:, k]] for k in range(3))
+    face_n = np.cross(b - a, c - a)
+    total = np.zeros((n_groups, 3))
+    for k in range(3):
+        idx = g[tri[:, k]]
+        total += np.column_stack(
+            [np.bincount(idx, weights=face_n[:, j], minlength=n_groups) for j in range(3)]
+        )
+    total = total[g]
+    length = np.linalg.norm(total, axis=1)
+    bad = ~(length > 1e-300)
+    out = total / np.where(bad, 1.0, length)[:, None]
+    out[bad] = (0.0, 0.0, 1.0)
+    return out
+
+
+def gather_rows(values, index) -> np.ndarray:
+    """values[index] as numpy (m, 3) float64, for numpy rows or a Warp array of vec3 (of
+    which only those rows come to the host)."""
+    if not isinstance(values, wp.array):
+        return np.asarray(values, dtype=np.float64)[index]
+    device = str(values.device)
+    load_stage(device)
+    k = wp.array(np.asarray(index, dtype=np.int32), dtype=wp.int32, device=device)
+    rows = wp.empty(len(k), dtype=wp.vec3, device=device)
+    wp.launch(mesh_gather_rows, dim=len(k), inputs=[values, k], outputs=[rows], device=device)
+    return rows.numpy().astype(np.float64)
+
+
 class RayMesh:
     """A mesh on a device, with its BVH: build once, render many times.
 
-    vertices : (V, 3) float; faces : (F, 3) int; vertex_normals : (V, 3), optional;
-    uvs : (V, 2), optional. `build_seconds` is the BVH build time; `geometry` is the
+    vertices : (V, 3) float; faces : (F, 3) int; vertex_normals : (V, 3), optional, or a
+    wp.array of vec3 (V,) already on `device`; uvs : (V, 2), optional; normal_groups :
+    (V,) int, optional: without vertex_normals, smooth normals over these groups are
+    computed on the device (`smooth_normals`). `build_seconds` is the BVH build time,
+    `normals_seconds` that of the smooth normals; `geometry` is the
     `interaction.MeshGeometry` the ray kernels read.
     """
 
-    def __init__(self, vertices, faces, vertex_normals=None, uvs=None, device=None):
+    def __init__(
+        self, vertices, faces, vertex_normals=None, uvs=None, device=None, normal_groups=None
+    ):
         v, f, n, uv = check_mesh(vertices, faces, vertex_normals, uvs)
         self.device = _runtime.resolve_device(device)
         dev = self.device
+        load_stage(dev)
         self.vertices_np, self.faces_np = v, f
         lo, hi = v.min(axis=0), v.max(axis=0)
         self.diagonal = max(float(np.linalg.norm(hi - lo)), 1e-12)
-        self.vertices = wp.array(v.astype(np.float32), dtype=wp.vec3, device=dev)
+        # float64 up once: the normals' sums read it, the ray kernels its float32 copy
+        vertices64 = wp.array(np.ascontiguousarray(v), dtype=wp.vec3d, device=dev)
+        self.vertices = wp.empty(len(v), dtype=wp.vec3, device=dev)
+        wp.launch(
+            mesh_to_float32, dim=len(v), inputs=[vertices64], outputs=[self.vertices], device=dev
+        )
         self.faces = wp.array(f, dtype=wp.vec3i, device=dev)
+        self.normals_seconds = 0.0
+        if n is None and normal_groups is not None:
+            g, n_groups = _groups(normal_groups, len(v))
+            start = time.perf_counter()
+            groups = wp.array(g, dtype=wp.int32, device=dev)
+            n = smooth_normals_device(vertices64, self.faces, groups, n_groups, dev)
+            wp.synchronize_device(dev)
+            self.normals_seconds = time.perf_counter() - start
         self.has_normals = n is not None
         self.has_uvs = uv is not None
-        self.normals = wp.array(
-            (n if n is not None else np.zeros((1, 3))).astype(np.float32), dtype=wp.vec3, device=dev
-        )
+        if isinstance(n, wp.array):
+            if str(n.device) != dev:
+                raise ValueError(f"vertex_normals: on {n.device}, the mesh on {dev}")
+            self.normals = n
+        else:
+            self.normals = wp.array(
+                (n if n is not None else np.zeros((1, 3))).astype(np.float32),
+                dtype=wp.vec3,
+                device=dev,
+            )
         self.uvs = wp.array(
             (uv if uv is not None else np.zeros((1, 2))).astype(np.float32),
             dtype=wp.vec2,
@@ -80,7 +364,8 @@ class RayMesh:
         indices = wp.array(f.ravel(), dtype=wp.int32, device=dev)
         wp.synchronize_device(dev)
         start = time.perf_counter()
-        self.mesh = wp.Mesh(points=self.vertices, indices=indices)
+        constructor = BVH_CONSTRUCTOR["cpu" if dev.startswith("cpu") else "cuda"]
+        self.mesh = wp.Mesh(points=self.vertices, indices=indices, bvh_constructor=constructor)
         wp.synchronize_device(dev)
         self.build_seconds = time.perf_counter() - start
         self.geometry = self._geometry()
@@ -99,4 +384,12 @@ class RayMesh:
         return geo
 
 
-__all__ = ["MAX_COORDINATE", "RayMesh", "check_mesh"]
+__all__ = [
+    "BVH_CONSTRUCTOR",
+    "MAX_COORDINATE",
+    "RayMesh",
+    "check_mesh",
+    "gather_rows",
+    "smooth_normals",
+    "smooth_normals_reference",
+]

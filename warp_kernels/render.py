@@ -92,10 +92,10 @@ class RenderResult:
 
 def load(device=None) -> None:
     """Compile and load every render stage's kernels (and the noises') once for `device`."""
-    from . import film, fractal, gabor, mapping, perlin, shading, wavelet
+    from . import film, fractal, gabor, mapping, mesh, perlin, shading, wavelet
 
     dev = _runtime.resolve_device(device)
-    modules = [raycast, film, shading, gabor, fractal, mapping, perlin, wavelet]
+    modules = [raycast, mesh, film, shading, gabor, fractal, mapping, perlin, wavelet]
     _runtime.load_modules(modules, dev)
 
 

@@ -147,28 +147,48 @@ class Scene:
             total += scatter_add(obj.vertex[tri[:, k]], face_n, len(self.points))
         return _unit_or_z(total[obj.vertex])
 
-    def render_mesh(self):
+    def render_mesh(self, normals: bool = True):
         """The faced objects as one world-space triangle mesh for the ray caster.
 
         Returns (vertices (S, 3) float64, faces (T, 3) int32, normals (S, 3) float64,
         uvs (S, 2) float64 or None (None unless every faced object has UVs), vertex (S,)
-        int64 file vertex of each row).
+        int64 file vertex of each row). normals False: None instead of smooth normals
+        where `normal_groups` can make them on the device (no object has its own).
         """
         parts = [o for o in self.objects if len(o.triangles)]
         if not parts:
             raise ValueError("a point cloud has no surface; upload faces")
+        smooth = normals or self.normal_groups() is None
         if len(parts) == 1:  # no copies for the common case
             o = parts[0]
-            return o.world_positions(), o.triangles, self.split_normals(o), o.uvs, o.vertex
+            n = self.split_normals(o) if smooth else None
+            return o.world_positions(), o.triangles, n, o.uvs, o.vertex
         offsets = np.cumsum([0] + [len(o.positions) for o in parts])
         vertices = np.concatenate([o.world_positions() for o in parts])
         faces = np.concatenate([o.triangles + off for o, off in zip(parts, offsets, strict=False)])
-        normals = np.concatenate([self.split_normals(o) for o in parts])
+        normals = np.concatenate([self.split_normals(o) for o in parts]) if smooth else None
         uvs = None
         if all(o.uvs is not None for o in parts):
             uvs = np.concatenate([o.uvs for o in parts])
         vertex = np.concatenate([o.vertex for o in parts])
         return vertices, faces.astype(np.int32), normals, uvs, vertex
+
+    def normal_groups(self) -> np.ndarray | None:
+        """(S,) int groups of `render_mesh`'s rows from which `warp_kernels.mesh`'s
+        `smooth_normals` makes the same normals as `split_normals`: one group per file
+        vertex and object (smooth across seams, not between objects); None when a faced
+        object has the file's own normals."""
+        parts = [o for o in self.objects if len(o.triangles)]
+        if not parts or any(o.normals is not None for o in parts):
+            return None
+        if len(parts) == 1:
+            return parts[0].vertex
+        groups, offset = [], 0
+        for o in parts:
+            used, inverse = np.unique(o.vertex, return_inverse=True)
+            groups.append(inverse.reshape(-1) + offset)
+            offset += len(used)
+        return np.concatenate(groups)
 
 
 def _face_normals(p: np.ndarray, tri: np.ndarray) -> np.ndarray:

@@ -74,9 +74,10 @@ async def render_mesh(request: Request) -> Response:
     noise = noise_build.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     t0 = time.perf_counter()
     mesh = await asyncio.to_thread(
-        decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up
+        decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up, False, True
     )
-    vertices, faces, normals, uvs = await asyncio.to_thread(decoding.checked_mesh, mesh)
+    # smooth normals are made on the render's device and stay there (a Warp array)
+    vertices, faces, normals, uvs = await asyncio.to_thread(decoding.checked_mesh, mesh, st.device)
     decode = time.perf_counter() - t0
     if params.mode == "uv" and uvs is None:
         raise Problem(422, "mode: uv needs a mesh with texture coordinates", field="mode")
