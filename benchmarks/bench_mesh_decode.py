@@ -6,10 +6,13 @@ PLY of the same surface in quads and triangles mixed at random (the worst case o
 run-by-run list decoding: a run ends at every change of polygon size), as binary STL, as
 GLB and as OBJ with normals (`v`, `vn`, `f v//vn`). Each is decoded by
 `service.meshio.read_mesh` (the file as read: file vertices, objects, triangles) and by
-`service.decoding.read_mesh` (plus the render mesh: split vertices, smooth normals),
-against trimesh's and plyfile's readers for reference.
+`service.decoding.read_mesh` (plus the render mesh: split vertices, smooth normals in
+numpy), by the render route's decode (`read_mesh(device_normals=True)` + `checked_mesh` on
+--device: the smooth normals made on the device, left there), against trimesh's and
+plyfile's readers for reference.
 
     python benchmarks/bench_mesh_decode.py [--subdivisions 8] [--repeat 3]
+        [--device cpu] [--formats ply,ply_mixed,stl,glb,obj]
 
 Prints one JSON object: wall and CPU seconds (best of --repeat) and MB per CPU second
 per reader and file.
@@ -25,11 +28,13 @@ import time
 
 import numpy as np
 import trimesh
+import warp as wp
 
 sys.path.insert(0, __file__.rsplit("/", 2)[0])
 
 from benchmarks.bench_render import displaced_sphere  # noqa: E402
 from service import decoding, meshio  # noqa: E402
+from warp_kernels import render  # noqa: E402
 
 
 def best(fn, repeat: int) -> tuple[float, float]:
@@ -84,17 +89,25 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--subdivisions", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--device", default="cpu", help="Warp device of the render decode")
+    ap.add_argument("--formats", default="ply,ply_mixed,stl,glb,obj")
     args = ap.parse_args()
+    formats = args.formats.split(",")
+    render.load(args.device)
     v, f, _ = displaced_sphere(args.subdivisions)
     mesh = trimesh.Trimesh(v, f, process=False)
-    files = {
-        "ply": mesh.export(file_type="ply"),
-        "stl": mesh.export(file_type="stl"),
-        "glb": trimesh.Scene(mesh).export(file_type="glb"),
-        "obj": mesh.export(file_type="obj", include_normals=True).encode(),
+    writers = {
+        "ply": lambda: mesh.export(file_type="ply"),
+        "stl": lambda: mesh.export(file_type="stl"),
+        "glb": lambda: trimesh.Scene(mesh).export(file_type="glb"),
+        "obj": lambda: mesh.export(file_type="obj", include_normals=True).encode(),
     }
-    files["ply_mixed"], sizes = mixed_quads(v, f)
+    files = {k: writers[k]() for k in formats if k in writers}
+    sizes = np.zeros(1)
+    if "ply_mixed" in formats:
+        files["ply_mixed"], sizes = mixed_quads(v, f)
     out = {
+        "device": args.device,
         "faces": len(f),
         "vertices": len(v),
         "mixed_ply_runs": int(1 + np.count_nonzero(np.diff(sizes))),
@@ -110,7 +123,14 @@ def main() -> int:
         out["cpu_seconds"][name] = round(cpu, 4)
         out["MB_per_s"][name] = round(len(files[fmt]) / cpu / 1e6, 1)
 
-    for fmt in ("ply", "ply_mixed", "stl", "glb", "obj"):
+    def render_decode(d, k):
+        """The render route's decode: normals made on the device, waited for."""
+        mesh = decoding.read_mesh(d, k, 10**8, 10**8, device_normals=True)
+        checked = decoding.checked_mesh(mesh, args.device)
+        wp.synchronize_device(args.device)
+        return checked
+
+    for fmt in formats:
         kind = "ply" if fmt.startswith("ply") else fmt
         data = files[fmt]
         record(f"meshio.read_mesh {fmt}", fmt, lambda d=data, k=kind: meshio.read_mesh(d, k))
@@ -119,13 +139,23 @@ def main() -> int:
             fmt,
             lambda d=data, k=kind: decoding.read_mesh(d, k, 10**8, 10**8),
         )
+        record(
+            f"decoding.checked_mesh {fmt} (numpy normals)",
+            fmt,
+            lambda d=data, k=kind: decoding.checked_mesh(decoding.read_mesh(d, k, 10**8, 10**8)),
+        )
+        record(
+            f"render decode {fmt} (device normals)", fmt, lambda d=data, k=kind: render_decode(d, k)
+        )
         if fmt != "ply_mixed":
             record(
                 f"trimesh.load {fmt}",
                 fmt,
                 lambda d=data, k=kind: trimesh.load(io.BytesIO(d), file_type=k, process=False),
             )
-    if args.subdivisions <= 7:  # plyfile's per-element lists: minutes at 1.31 M faces
+    if (
+        args.subdivisions <= 7 and "ply_mixed" in formats
+    ):  # plyfile's per-element lists: minutes at 1.31 M faces
         import plyfile
 
         record(

@@ -23,3 +23,4 @@ step 150 points python3 benchmarks/bench_service_memory.py --points 4000000 --fi
 step 120 render-http-512 python3 benchmarks/bench_http_render.py --size 512 --subdiv 5 --device cuda
 step 200 render-http-1024 python3 benchmarks/bench_http_render.py --size 1024 --subdiv 8 --repeat 3 --device cuda
 step 150 render-lib-1024 python3 benchmarks/bench_render.py --device cuda --size 1024 --repeat 3
+step 150 mesh-decode python3 benchmarks/bench_mesh_decode.py --device cuda --formats ply,glb --repeat 3
