@@ -12,6 +12,12 @@ point, vertex or texel request is evaluated, a probe of a few hundred of its own
 - the chunk size, so that one chunk takes about `CHUNK_S` and a cancelled or timed-out
   request frees its worker within a second.
 
+A call costs a fixed time besides its points (on CUDA: launches, staging, a synchronise;
+tens of microseconds to a millisecond, against nanoseconds a point), so that the seconds
+per point of a small probe overstate cheap points many times over. The two probes have
+different sizes, and a line through their times, t = fixed + n x per point, separates
+the two (`_fit`): the estimate is then per point x n plus fixed per chunk.
+
 Renders and bakes hand their noise evaluation to the core; `Stoppable` wraps their noise
 so that it too is evaluated in timed chunks that check for cancellation in between.
 """
@@ -36,9 +42,9 @@ MIN_CHUNK = 256
 FIRST_MARGIN = 4.0
 
 
-def _seconds_per_point(evaluate_block, n: int, blocks: int, size: int, cancel=None) -> float:
-    """Seconds per point over `blocks` blocks of `size` points spread across [0, n),
-    stopping between blocks when `cancel` is set."""
+def _block_seconds(evaluate_block, n: int, blocks: int, size: int, cancel=None):
+    """(mean seconds per call, points per call) over `blocks` calls of `size` points
+    spread across [0, n), stopping between calls when `cancel` is set."""
     size = max(1, min(n, size))
     starts = np.unique(np.linspace(0, n - size, blocks).astype(np.int64))
     t0 = time.perf_counter()
@@ -46,7 +52,21 @@ def _seconds_per_point(evaluate_block, n: int, blocks: int, size: int, cancel=No
         if cancel is not None and cancel.is_set():
             raise Cancelled()
         evaluate_block(int(s), int(s) + size)
-    return (time.perf_counter() - t0) / (size * len(starts))
+    return (time.perf_counter() - t0) / len(starts), size
+
+
+def _fit(small: tuple[float, int], large: tuple[float, int]) -> tuple[float, float]:
+    """(fixed seconds per call, seconds per point) of the line t = fixed + n x per_point
+    through two probes' (seconds, points). Where the probes cannot separate the two (equal
+    sizes; the larger no slower: noise, or a first call's one-time costs), every second
+    is put on the points, as an upper bound: (0, seconds / points of the larger)."""
+    (t_a, n_a), (t_b, n_b) = sorted([small, large], key=lambda p: p[1])
+    upper = t_b / n_b
+    if n_b <= n_a or not t_b > t_a:
+        return 0.0, upper
+    per_point = (t_b - t_a) / (n_b - n_a)
+    fixed = min(max(t_a - n_a * per_point, 0.0), t_a)
+    return fixed, per_point
 
 
 def plan_chunks(
@@ -67,8 +87,10 @@ def plan_chunks(
     fetch(start, stop) -> (points, normals, footprint) in object space, as for
     `evaluate.evaluate`; noise : the request's noise (its `evaluate` maps to noise space).
     A first probe of FIRST_PROBE points refuses what is far over the budget at little
-    cost; a second one of PROBE_BLOCKS x PROBE_POINTS points spread over the request
-    gives the estimate and the chunk size.
+    cost (when it took longer than a chunk: then the call's fixed cost is a small part);
+    a second one of PROBE_BLOCKS x PROBE_POINTS points spread over the request gives,
+    with the first, the line of fixed and per-point cost (`_fit`): the estimate and the
+    chunk size.
     """
     if n == 0:
         return max_chunk
@@ -79,15 +101,20 @@ def plan_chunks(
         p, nr, fp = fetch(start, stop)
         noise.evaluate(p, nr, fp if noise.filter else None, mode=mode, device=device)
 
-    per_point = _seconds_per_point(block, n, 1, FIRST_PROBE)
-    if per_point * n <= FIRST_MARGIN * budget_s and n > FIRST_PROBE:
+    first = _block_seconds(block, n, 1, FIRST_PROBE)
+    fixed, per_point = 0.0, first[0] / first[1]
+    # a quick first probe may be mostly the call's fixed cost: never refused on it alone
+    quick = first[0] <= CHUNK_S
+    if n > FIRST_PROBE and (quick or per_point * n <= FIRST_MARGIN * budget_s):
         # blocks of at most one chunk's time each, so that the probe stops in time too
         size = int(np.clip(CHUNK_S / max(per_point, 1e-12), 16, PROBE_POINTS))
-        per_point = _seconds_per_point(block, n, PROBE_BLOCKS, size, cancel)
+        fixed, per_point = _fit(first, _block_seconds(block, n, PROBE_BLOCKS, size, cancel))
         margin = 1.0
     else:
         margin = 1.0 if n <= FIRST_PROBE else FIRST_MARGIN
-    estimate = per_point * n
+    chunk = int(np.clip((CHUNK_S - min(fixed, CHUNK_S / 2)) / max(per_point, 1e-12), 1, 2**62))
+    chunk = int(np.clip(chunk, MIN_CHUNK, max_chunk))
+    estimate = per_point * n + fixed * -(-n // chunk)
     if estimate > margin * budget_s:
         raise Problem(
             413,
@@ -98,7 +125,7 @@ def plan_chunks(
             field=field,
             kind="too-costly",
         )
-    return int(np.clip(CHUNK_S / max(per_point, 1e-12), MIN_CHUNK, max_chunk))
+    return chunk
 
 
 class Stoppable:

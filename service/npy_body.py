@@ -5,8 +5,14 @@ looks for the boundary), the spooled temporary file it writes each part to, and
 `np.load`'s copy back out of it. A body that is the `.npy` file itself
 (`Content-Type: application/x-npy`) needs none of that: the body is read once into one
 buffer of its announced length, and the points are a numpy view of that buffer after the
-`.npy` header. Only points travel this way (the mode's other arrays need multipart); the
-`PointsParams` JSON rides in the `params` query parameter.
+`.npy` header. The `PointsParams` JSON rides in the `params` query parameter.
+
+The body is either the points alone, (N, d) numeric, or one *structured* array of N
+records whose fields are the request's arrays: `points` (d,), optionally `normals` (3,)
+and `footprint` (d, 2) (numpy: `np.dtype([("points", "<f4", (3,)), ("footprint", "<f4",
+(3, 2))])`), so that a filtered request too is one array, every input a strided view of
+the body. A field outside those three, a missing `points` or a field of another shape is
+a 422 naming the field.
 """
 
 from __future__ import annotations
@@ -50,12 +56,32 @@ async def read_body(request: Request) -> bytearray:
     return buf
 
 
-def npy_view(buf, field: str) -> np.ndarray:
+POINT_ARRAYS = ("points", "normals", "footprint")
+
+
+def _check_fields(dtype: np.dtype) -> None:
+    """A structured points body's fields: the point arrays only, numeric, points present."""
+    for name in dtype.names:
+        if name not in POINT_ARRAYS:
+            raise Problem(
+                422,
+                f"{name}: not a field of a points body (use {', '.join(POINT_ARRAYS)})",
+                field=name,
+            )
+        base = dtype.fields[name][0].base
+        if base.hasobject or base.kind not in "fiu":
+            raise Problem(422, f"{name}: expected a numeric field, got {base}", field=name)
+    if "points" not in dtype.names:
+        raise Problem(422, "points: missing (a field of the structured .npy)", field="points")
+
+
+def npy_view(buf, field: str, structured: bool = False) -> np.ndarray:
     """The numeric array an .npy file in `buf` (a bytearray or a view of one) holds, as a
     view of `buf` (no copy).
 
     Refuses (422 naming `field`) what `np.load(allow_pickle=False)` would, plus non-numeric
-    dtypes and a data length that does not match the header's shape.
+    dtypes and a data length that does not match the header's shape. structured : a
+    structured dtype of point-array fields is accepted too (`_check_fields`).
     """
     head = io.BytesIO(bytes(memoryview(buf)[: MAX_HEADER + 16]))
     try:
@@ -68,7 +94,9 @@ def npy_view(buf, field: str) -> np.ndarray:
             raise ValueError(f"unsupported .npy version {major}")
     except Exception as exc:
         raise Problem(422, f"{field}: not a readable .npy array ({exc})", field=field) from exc
-    if dtype.hasobject or dtype.kind not in "fiu":
+    if structured and dtype.names is not None:
+        _check_fields(dtype)
+    elif dtype.hasobject or dtype.kind not in "fiu":
         raise Problem(422, f"{field}: expected a numeric .npy array", field=field)
     offset = head.tell()
     count = math.prod(shape)
@@ -83,8 +111,23 @@ def npy_view(buf, field: str) -> np.ndarray:
     return flat.reshape(shape, order="F" if fortran else "C")
 
 
+def point_fields(arr: np.ndarray):
+    """(points, normals or None, footprint or None) of a points body: the array itself, or
+    the fields of a structured one (views, no copies)."""
+    if arr.dtype.names is None:
+        return arr, None, None
+    if arr.ndim != 1:
+        raise Problem(
+            422,
+            f"points: a structured .npy body is one record per point, shape (N,), got {arr.shape}",
+            field="points",
+        )
+    return tuple(arr[k] if k in arr.dtype.names else None for k in POINT_ARRAYS)
+
+
 async def read_points_npy(request: Request, max_points: int):
-    """(PointsParams, points, None, None) from an application/x-npy request."""
+    """(PointsParams, points, normals, footprint) from an application/x-npy request: the
+    points alone, or a structured array of them and their normals and footprints."""
     raw = request.query_params.get("params")
     params = (
         PointsParams()
@@ -92,15 +135,13 @@ async def read_points_npy(request: Request, max_points: int):
         else validate(PointsParams, parse_json(raw, "params"), "params")
     )
     buf = await read_body(request)
-    points = npy_view(buf, "points")
-    if points.ndim:
-        check_count(points.shape[0], max_points, "points", "points")
-    return params, points, None, None
+    arr = npy_view(buf, "points", structured=True)
+    if arr.ndim:
+        check_count(arr.shape[0], max_points, "points", "points")
+    return (params, *point_fields(arr))
 
 
 # -- multipart, parsed in memory -------------------------------------------------------------
-
-POINT_ARRAYS = ("points", "normals", "footprint")
 
 
 def split_multipart(body: bytearray, content_type: str, max_parts: int) -> dict:

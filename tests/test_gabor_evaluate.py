@@ -36,6 +36,32 @@ def test_float32_input_and_chunked_lanes_give_the_same_values(mode):
             np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize("mode", ["planar", "surface"])
+def test_strided_input_in_the_chunked_lanes(mode):
+    """The fields of one structured array (strided views, as the service's structured .npy
+    body gives them) through the two lanes: the values of contiguous arrays."""
+    noise = GaborNoise(frequency=3.0, seed=5)
+    points, normals, footprint = inputs(mode, 3001, seed=2)
+    dim = points.shape[1]
+    rec = np.zeros(
+        len(points),
+        [("footprint", "<f4", (dim, 2)), ("points", "<f4", (dim,)), ("normals", "<f4", (3,))],
+    )
+    rec["points"], rec["normals"], rec["footprint"] = points, normals, footprint
+    want = noise.evaluate(
+        np.ascontiguousarray(rec["points"]),
+        np.ascontiguousarray(rec["normals"]),
+        np.ascontiguousarray(rec["footprint"]),
+        mode=mode,
+        device="cpu",
+    )
+    assert not rec["points"].flags.c_contiguous
+    got = _streamed(noise, rec["points"], rec["normals"], rec["footprint"], mode)
+    np.testing.assert_array_equal(got, want)
+    got = noise.evaluate(rec["points"], rec["normals"], rec["footprint"], mode=mode, device="cpu")
+    np.testing.assert_array_equal(got, want)
+
+
 def test_points_past_float32_range_are_rejected():
     with pytest.raises(ValueError, match="^points: contains NaN or infinite values"):
         GaborNoise().evaluate(np.array([[1.0e39, 0.0, 0.0]]), device="cpu")
@@ -53,7 +79,7 @@ def test_input_arrays_are_not_modified():
 def _streamed(noise, points, normals, footprint, mode, chunk=701):
     """The CUDA path's host side (shape checks only, values tested by the staging kernel)."""
     pts, nrm, _, fp = check_inputs(points, normals, footprint, mode, np.float32, values=False)
-    host = [np.ascontiguousarray(pts), nrm if mode == "surface" else None, fp]
+    host = [pts, nrm if mode == "surface" else None, fp]  # any strides, as evaluate passes them
     return noise._evaluate_streamed(host, mode, "cpu", chunk=chunk)
 
 

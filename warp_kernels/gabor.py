@@ -1002,13 +1002,16 @@ class GaborNoise:
             per = self.period[:dim]
             p64 = np.asarray(points, dtype=np.float64)
             pts = np.where(per > 0, np.mod(p64, np.where(per > 0, per, 1.0)), p64)
-        host = [np.ascontiguousarray(pts, dtype=np.float32)]
-        host.append(np.ascontiguousarray(nrm) if mode == "surface" else None)
-        host.append(None if fp is None else np.ascontiguousarray(fp))  # (N, d, 2) as given
+        host = [np.asarray(pts, dtype=np.float32)]
+        host.append(nrm if mode == "surface" else None)
+        host.append(fp)  # (N, d, 2) as given
         if pts.shape[0] == 0:
             return np.empty(0, dtype=np.float32)
-        if dev.startswith("cpu"):
+        if dev.startswith("cpu"):  # Warp arrays alias the host's: contiguous ones
+            host = [None if a is None else np.ascontiguousarray(a) for a in host]
             return self._evaluate_resident(host, mode, dev)
+        # the lanes copy each chunk into their staging buffers: strided input (the fields
+        # of a structured array) needs no contiguous copy first
         return self._evaluate_streamed(host, mode, dev)
 
     @staticmethod
@@ -1041,7 +1044,7 @@ class GaborNoise:
         and device buffers are the same), where tests hold it to the resident path.
 
         host : [points (N, d), normals (N, 3) or None, footprint (N, d, 2) or None] float32,
-            C-contiguous, values not yet tested.
+            any strides, values not yet tested.
         """
         n = host[0].shape[0]
         values = np.empty(n, dtype=np.float32)

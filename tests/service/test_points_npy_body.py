@@ -67,7 +67,7 @@ def test_raw_npy_errors_name_their_field(client):
     bad[3, 1] = np.nan
     assert_problem(post_raw(client, npy(bad)), 422, "points")
     r = post_raw(client, good, {"noise": NOISE, "mode": "surface"})
-    assert_problem(r, 422, "normals")  # surface mode needs multipart
+    assert_problem(r, 422, "normals")  # surface mode needs normals: a structured body
     r = client.post(
         "/v1/noise/points",
         content=good,
@@ -76,6 +76,122 @@ def test_raw_npy_errors_name_their_field(client):
     )
     assert_problem(r, 422, "params")
     assert_problem(post_raw(client, good, {"noise": {"frequency": -1}}), 422, "noise.frequency")
+
+
+# -- one structured .npy of points, normals and footprints ------------------------------------
+
+
+def records(**fields) -> np.ndarray:
+    """A structured (N,) array with one field per keyword (name -> (N, ...) array)."""
+    n = len(next(iter(fields.values())))
+    dtype = np.dtype([(k, v.dtype, v.shape[1:]) for k, v in fields.items()])
+    out = np.empty(n, dtype=dtype)
+    for k, v in fields.items():
+        out[k] = v
+    return out
+
+
+def footprints(n: int, dim: int = 3, seed: int = 1) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-0.05, 0.05, (n, dim, 2))
+
+
+@pytest.mark.parametrize("mode", ["solid", "surface", "planar"])
+def test_structured_npy_equals_the_core_and_multipart(client, device, mode):
+    """points + footprint (+ normals in surface mode) as the fields of one array: the
+    core's values for the same arrays, and multipart's answer, to the bit."""
+    dim = 2 if mode == "planar" else 3
+    p = rng_points(2001, dim, seed=2).astype(np.float32)
+    j = footprints(2001, dim).astype(np.float32)
+    fields = {"points": p, "footprint": j}
+    if mode == "surface":
+        fields["normals"] = rng_points(2001, 3, seed=3).astype(np.float32)
+    params = {"noise": NOISE, "mode": mode}
+    r = post_raw(client, npy(records(**fields)), params)
+    assert r.status_code == 200, r.text
+    values = from_npy(r.content)
+    want = GaborNoise(**NOISE).evaluate(
+        p, normals=fields.get("normals"), footprint=j, mode=mode, device=device
+    )
+    np.testing.assert_array_equal(values, want)
+    unfiltered = GaborNoise(**NOISE).evaluate(p, normals=fields.get("normals"), mode=mode)
+    assert np.abs(values - unfiltered).max() > 1e-3  # the footprint was used
+    multi = client.post(
+        "/v1/noise/points",
+        data={"params": json.dumps(params)},
+        files={k: (f"{k}.npy", npy(v), NPY) for k, v in fields.items()},
+        headers={"accept": NPY},
+    )
+    np.testing.assert_array_equal(from_npy(multi.content), values)
+
+
+def test_structured_npy_field_order_dtypes_and_padding(client, device):
+    """Fields in any order, of any numeric dtype, with padding between them (an aligned
+    dtype) or big-endian: the same values as the plain arrays."""
+    p = rng_points(700, seed=5)
+    j = footprints(700)
+    n = rng_points(700, seed=6)
+    dtype = np.dtype(
+        [
+            ("footprint", ">f8", (3, 2)),
+            ("flag", "u1"),
+            ("normals", "<f4", (3,)),
+            ("points", "<f8", (3,)),
+        ],
+        align=True,
+    )
+    dtype = np.dtype({k: dtype.fields[k] for k in ("footprint", "normals", "points")})
+    body = np.zeros(700, dtype=dtype)
+    body["footprint"], body["normals"], body["points"] = j, n, p
+    assert body.dtype.itemsize > 48 + 12 + 24  # gaps between the fields
+    r = post_raw(client, npy(body), {"noise": NOISE, "mode": "surface"})
+    assert r.status_code == 200, r.text
+    want = GaborNoise(**NOISE).evaluate(
+        p, normals=body["normals"], footprint=j, mode="surface", device=device
+    )
+    np.testing.assert_array_equal(from_npy(r.content), want)
+
+
+def test_structured_npy_errors_name_the_field(client):
+    p = rng_points(10).astype(np.float32)
+    j = footprints(10).astype(np.float32)
+
+    def post(arr, mode="solid"):
+        return post_raw(client, npy(arr), {"noise": NOISE, "mode": mode})
+
+    assert_problem(post(records(footprint=j)), 422, "points")  # no points field
+    assert_problem(post(records(points=p, colour=p)), 422, "colour")  # not a field of ours
+    assert_problem(post(records(points=p, footprint=j[:, :, :1])), 422, "footprint")
+    assert_problem(post(records(points=np.hstack([p, p[:, :1]]))), 422, "points")  # (4,)
+    assert_problem(post(records(points=p, normals=p[:, 0]), "surface"), 422, "normals")
+    assert_problem(post(records(points=p, footprint=j), "surface"), 422, "normals")
+    assert_problem(post(records(points=p, footprint=j), "planar"), 422, "points")
+    text = np.array(["abc"] * 10)
+    assert_problem(post(records(points=p, normals=text)), 422, "normals")  # not numeric
+    nested = np.zeros(10, dtype=[("points", [("x", "f4"), ("y", "f4"), ("z", "f4")])])
+    assert_problem(post(nested), 422, "points")
+    assert_problem(post(records(points=p, footprint=j).reshape(2, 5)), 422, "points")  # 2-D
+    bad = j.copy()
+    bad[4, 1, 0] = np.inf
+    assert_problem(post(records(points=p, footprint=bad)), 422, "footprint")
+    far = p.astype(np.float64)
+    far[2, 0] = 1e300
+    assert_problem(post(records(points=far, footprint=j)), 422, "points")
+
+
+def test_structured_npy_fields_are_views_of_the_body():
+    """The fields of the body's array are numpy views of the body's buffer: no copies."""
+    from service.npy_body import npy_view, point_fields
+
+    arr = records(points=rng_points(50), footprint=footprints(50))
+    buf = bytearray(npy(arr))
+    points, normals, footprint = point_fields(npy_view(buf, "points", structured=True))
+    assert normals is None
+    for field in (points, footprint):
+        assert np.shares_memory(field, np.frombuffer(buf, np.uint8))
+    np.testing.assert_array_equal(points, arr["points"])
+    np.testing.assert_array_equal(footprint, arr["footprint"])
+    with pytest.raises(Exception, match="numeric"):  # multipart parts stay plain arrays
+        npy_view(buf, "points")
 
 
 # -- multipart, parsed in memory (service/npy_body.py) ------------------------------------

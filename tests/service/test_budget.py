@@ -1,0 +1,87 @@
+"""The work budget's probe (`service.budget.plan_chunks`): a fixed cost per call told apart
+from the cost per point, on a clock the test drives (no timing in the test itself)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from service import budget
+from service.problems import Problem
+
+
+class Clock:
+    now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class LineNoise:
+    """A noise whose `evaluate` of m points takes fixed + m x per_point on `clock`."""
+
+    filter = True
+
+    def __init__(self, clock: Clock, fixed: float, per_point: float):
+        self.clock, self.fixed, self.per_point = clock, fixed, per_point
+        self.calls: list[int] = []
+
+    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None):
+        self.calls.append(len(points))
+        self.clock.now += self.fixed + len(points) * self.per_point
+        return np.zeros(len(points), np.float32)
+
+
+@pytest.fixture
+def clock(monkeypatch) -> Clock:
+    c = Clock()
+    monkeypatch.setattr(budget.time, "perf_counter", c)
+    return c
+
+
+def fetch(start, stop):
+    return np.zeros((stop - start, 3)), None, None
+
+
+def test_fit_recovers_the_line_through_two_probes():
+    fixed, per_point = budget._fit((1e-3 + 256 * 2e-8, 256), (1e-3 + 2048 * 2e-8, 2048))
+    assert fixed == pytest.approx(1e-3, rel=1e-9) and per_point == pytest.approx(2e-8, rel=1e-9)
+    # probes in either order, the larger one smaller
+    assert budget._fit((3.0, 100), (1.0, 10)) == pytest.approx((1.0 - 10 * 2 / 90, 2 / 90))
+    # no separation: every second on the points of the larger probe (an upper bound)
+    assert budget._fit((1e-3, 256), (0.9e-3, 2048)) == (0.0, 0.9e-3 / 2048)
+    assert budget._fit((1e-3, 256), (2e-3, 256)) == (0.0, 2e-3 / 256)
+    # a line through the origin or below it: no negative fixed cost
+    assert budget._fit((1.0, 10), (10.0, 100)) == (0.0, pytest.approx(0.1))
+    assert budget._fit((1.0, 10), (20.0, 100))[0] == 0.0
+
+
+def test_a_fixed_cost_per_call_does_not_shrink_the_chunks(clock):
+    """1 ms a call and 15 ns a point (a GPU's shape): the chunk is what 0.1 s of points
+    is at 15 ns (capped), where the probe's seconds per point would have made it 20x
+    smaller; 4 M points are estimated at 4 M x 15 ns plus 1 ms per chunk."""
+    noise = LineNoise(clock, 1e-3, 15e-9)
+    n = 4_000_000
+    chunk = budget.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, 10.0, "points", "points")
+    assert noise.calls == [256, 2048, 2048]
+    assert chunk == pytest.approx((budget.CHUNK_S - 1e-3) / 15e-9, abs=2)
+    upper = (1e-3 + 2048 * 15e-9) / 2048  # what the probe's seconds per point say
+    assert budget.CHUNK_S / upper < chunk / 20
+    # the estimate: refused exactly where the line says it is over the budget
+    seconds = n * 15e-9 + 1e-3 * -(-n // chunk)
+    budget.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, seconds * 1.01, "p", "p")
+    with pytest.raises(Problem) as exc:
+        budget.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, seconds * 0.99, "p", "p")
+    assert exc.value.status == 413 and exc.value.field == "p"
+
+
+def test_costly_points_are_still_refused_by_their_cost_per_point(clock):
+    """No fixed cost, 1 ms a point: 10 k points are 10 s, over a 5 s budget (413); the
+    chunk is 100 points (0.1 s)."""
+    noise = LineNoise(clock, 0.0, 1e-3)
+    with pytest.raises(Problem) as exc:
+        budget.plan_chunks(noise, 10_000, fetch, "solid", "cpu", 1 << 20, 5.0, "points", "pts")
+    assert exc.value.status == 413
+    assert "us each" in exc.value.detail
+    chunk = budget.plan_chunks(noise, 4_000, fetch, "solid", "cpu", 1 << 20, 5.0, "p", "p")
+    assert chunk == budget.MIN_CHUNK  # 100 points of 0.1 s, raised to the smallest chunk
