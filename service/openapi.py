@@ -89,8 +89,8 @@ def mesh_body(params_model: type[BaseModel]) -> dict:
 
 
 def points_body() -> dict:
-    """The body of `POST /v1/noise/points`: JSON lists, multipart with .npy parts, or the
-    points alone as one raw .npy (its parameters in the query)."""
+    """The body of `POST /v1/noise/points`: JSON lists, multipart with .npy parts, or one
+    raw .npy of the points or of structured records (its parameters in the query)."""
     npy_part = {"type": "string", "format": "binary", "description": ".npy"}
     fields = {
         "params": {**schema_ref(PointsParams), "description": "PointsParams as JSON."},
@@ -116,9 +116,12 @@ def points_body() -> dict:
                     "schema": {
                         "type": "string",
                         "format": "binary",
-                        "description": "The points as one .npy file, (N, 3) or (N, 2) "
-                        "planar: no normals or footprint (use multipart for those); the "
-                        "PointsParams JSON in the `params` query parameter.",
+                        "description": "One .npy file: the points, (N, 3) or (N, 2) "
+                        "planar, or a structured (N,) array with the fields `points` "
+                        "(3,) or (2,), optionally `normals` (3,) and `footprint` (3, 2) "
+                        "or (2, 2) (e.g. numpy dtype [('points', '<f4', (3,)), "
+                        "('footprint', '<f4', (3, 2))]); the PointsParams JSON in the "
+                        "`params` query parameter.",
                     }
                 },
             },

@@ -64,7 +64,7 @@ def multipart_fields(request: httpx.Request) -> dict[str, bytes]:
 # -- wire formats ----------------------------------------------------------------------------
 
 
-def test_small_arrays_go_as_json_and_large_ones_as_npy_parts():
+def test_small_arrays_go_as_json_and_large_ones_as_one_npy():
     seen = []
 
     def handler(request):
@@ -73,10 +73,13 @@ def test_small_arrays_go_as_json_and_large_ones_as_npy_parts():
             n = len(json.loads(request.content)["points"])
             return httpx.Response(200, json={"values": list(np.arange(n, dtype=float))})
         if request.headers["content-type"] == _wire.NPY:
-            pts = _wire.from_npy(request.content)
-            return npy_response((pts[:, 0] * 3).astype(np.float32))
+            arr = _wire.from_npy(request.content)
+            pts = arr if arr.dtype.names is None else arr["points"]
+            return npy_response(
+                (pts[:, 0] * (3 if arr.dtype.names is None else 2)).astype(np.float32)
+            )
         pts = _wire.from_npy(multipart_fields(request)["points"])
-        return npy_response((pts[:, 0] * 2).astype(np.float32))
+        return npy_response((pts[:, 0] * 5).astype(np.float32))
 
     with client(handler, npy_threshold=100) as gt:
         small = np.zeros((99, 3))
@@ -90,16 +93,25 @@ def test_small_arrays_go_as_json_and_large_ones_as_npy_parts():
         v = gt.points(big, gc.Noise(frequency=2.0, seed=3), footprint=fp)
         assert v.dtype == np.float32
         np.testing.assert_array_equal(v, big[:, 0] * 2)
-        parts = multipart_fields(seen[1])
+        # points and footprints: one structured .npy, a field each, dtypes kept
+        assert seen[1].headers["content-type"] == "application/x-npy"
         assert seen[1].headers["accept"] == "application/x-npy"
-        assert json.loads(parts["params"]) == {
+        assert json.loads(seen[1].url.params["params"]) == {
             "noise": {"frequency": 2.0, "seed": 3},
             "mode": "solid",
         }
-        np.testing.assert_array_equal(_wire.from_npy(parts["points"]), big)  # float32 kept
-        np.testing.assert_array_equal(_wire.from_npy(parts["footprint"]), fp)
+        records = _wire.from_npy(seen[1].content)
+        assert records.dtype.names == ("points", "footprint") and records.shape == (100,)
+        assert records.dtype["points"] == np.dtype(("<f4", (3,)))  # float32 kept
+        assert records.dtype["footprint"] == np.dtype(("<f8", (3, 2)))
+        np.testing.assert_array_equal(records["points"], big)
+        np.testing.assert_array_equal(records["footprint"], fp)
         gt.points(small, normals=small, mode="surface", transport="npy")
-        assert seen[2].headers["content-type"].startswith("multipart/form-data")
+        assert _wire.from_npy(seen[2].content).dtype.names == ("points", "normals")
+        # rows that disagree go as parts: the server says which field is wrong
+        v = gt.points(big, normals=small, mode="surface")
+        np.testing.assert_array_equal(v, big[:, 0] * 5)
+        assert seen.pop().headers["content-type"].startswith("multipart/form-data")
         # points alone: the body is their .npy, the parameters ride in the query
         v = gt.points(big, gc.Noise(seed=4))
         np.testing.assert_array_equal(v, big[:, 0] * 3)

@@ -55,6 +55,13 @@ def test_points_over_json_and_npy_are_the_core_values(gt):
     n = np.tile([0.0, 0.0, 1.0], (50, 1))
     want_s = GaborNoise(**NOISE).evaluate(p[:50], normals=n, mode="surface", device="cpu")
     np.testing.assert_array_equal(gt.points(p[:50], NOISE, mode="surface", normals=n), want_s)
+    # normals and footprints with the points as one structured .npy body
+    fp = np.tile(0.05 * np.eye(3)[:, :2], (1500, 1, 1))
+    want_sf = GaborNoise(**NOISE).evaluate(
+        p, normals=n[[0] * 1500], footprint=fp, mode="surface", device="cpu"
+    )
+    got = gt.points(p, NOISE, mode="surface", normals=n[[0] * 1500], footprint=fp)
+    np.testing.assert_array_equal(got, want_sf)
     q = rng.uniform(-1, 1, (30, 2))
     want_p = GaborNoise(**NOISE).evaluate(q, mode="planar", device="cpu")
     np.testing.assert_array_equal(gt.points(q, NOISE, mode="planar"), want_p)

@@ -176,16 +176,18 @@ class _Endpoints:
         binary = transport == "npy" or (
             transport == "auto" and len(arrays["points"]) >= self.npy_threshold
         )
-        if binary and len(arrays) == 1:  # points alone: the whole body is their .npy
+        one_length = len({len(v) for v in arrays.values()}) == 1
+        if binary and one_length:  # the whole body one .npy: the points, or records of all
+            body = arrays["points"] if len(arrays) == 1 else None
             return Call(
                 "POST",
                 "/v1/noise/points",
                 _wire.values_of,
-                content=_wire.to_npy(arrays["points"]),
+                content=_wire.to_npy(body) if body is not None else _wire.to_records_npy(arrays),
                 params={"params": _wire.params_part(params)},
                 headers={"accept": NPY, "content-type": NPY},
             )
-        if binary:
+        if binary:  # rows that disagree: as parts, so that the server names the field
             return Call(
                 "POST",
                 "/v1/noise/points",

@@ -13,7 +13,7 @@ import dataclasses
 import io
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import httpx
@@ -70,6 +70,16 @@ def to_npy(arr: np.ndarray) -> bytes:
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(arr), allow_pickle=False)
     return buf.getvalue()
+
+
+def to_records_npy(arrays: Mapping[str, np.ndarray]) -> bytes:
+    """Arrays of one length as one structured .npy: a field per array (its name, dtype and
+    per-row shape), the raw body `POST /v1/noise/points` views field by field."""
+    n = len(next(iter(arrays.values())))
+    records = np.empty(n, dtype=[(k, v.dtype, v.shape[1:]) for k, v in arrays.items()])
+    for k, v in arrays.items():
+        records[k] = v
+    return to_npy(records)
 
 
 def from_npy(data: bytes) -> np.ndarray:
