@@ -5,10 +5,20 @@ copying it back, against `service/npy_body.py`: the body read once into one buff
 by python-multipart in place and the arrays viewed; and the raw application/x-npy body),
 the route's array checks, and the .npy answer.
 
+The structured body (one `.npy` of records with `points` and `footprint` fields) is
+timed beside them, and the work budget's probe (`budget.plan_chunks`: its three small
+`evaluate` calls with the core's fixed cost per call, which `--device` sets).
+
 Medians of process CPU seconds (a shared machine disturbs them less than wall-clock time).
 The body arrives in 64 KiB pieces, as uvicorn hands them on.
 
-    python benchmarks/bench_points_host.py [--points 4000000] [--filtered]
+With --server, a real `gabortex-server` (uvicorn, h11) on --device receives each body
+whole: the last point is NaN, so that the answer is a 422 after the body is received,
+parsed and checked, and no noise is evaluated: wall seconds of client + server (one
+machine), best of three.
+
+    python benchmarks/bench_points_host.py [--points 4000000] [--filtered] [--device cpu]
+        [--server]
 """
 
 from __future__ import annotations
@@ -99,6 +109,72 @@ def parse_raw(body: bytes) -> np.ndarray:
     return asyncio.run(run())
 
 
+def parse_structured(body: bytes):
+    async def run():
+        arr = npy_body.npy_view(await npy_body.read_body(FakeRequest(body)), "points", True)
+        return npy_body.point_fields(arr)
+
+    return asyncio.run(run())
+
+
+def records(**fields) -> np.ndarray:
+    out = np.empty(len(fields["points"]), [(k, v.dtype, v.shape[1:]) for k, v in fields.items()])
+    for k, v in fields.items():
+        out[k] = v
+    return out
+
+
+def probe_ms(device: str, fields: dict) -> tuple[float, float, int]:
+    """(CPU ms of plan_chunks over these arrays, wall ms of one 1-point `evaluate`: the
+    fixed cost per call, chunk size) with the default noise on `device`."""
+    from service import budget, evaluate, noise_build
+    from service.schemas import PointsParams
+    from warp_kernels import gabor
+
+    gabor.load(device)
+    noise = noise_build.build(PointsParams().noise, 3, max_octaves=8, max_impulses=64)
+    n = len(fields["points"])
+    source = evaluate.array_source(fields["points"], None, fields.get("footprint"))
+    out = {}
+
+    def plan():
+        out["chunk"] = budget.plan_chunks(
+            noise, n, source, "solid", device, 1 << 20, 1e9, "points", "points"
+        )
+
+    ms = cpu_ms(plan)
+    one = fields["points"][:1]
+    walls = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        noise.evaluate(one, device=device)
+        walls.append(time.perf_counter() - t0)
+    return ms, 1e3 * statistics.median(walls), out["chunk"]
+
+
+def server_receive(bodies: dict, device: str) -> dict:
+    """Wall ms per body through a real server, each answered 422 (its last point NaN)."""
+    from benchmarks.bench_service_memory import start_server, wait_ready
+
+    proc, url = start_server(device)
+    out = {}
+    try:
+        with httpx.Client(base_url=url, timeout=600) as client:
+            wait_ready(client, proc)
+            for name, request in bodies.items():
+                walls = []
+                for _ in range(3):
+                    t0 = time.perf_counter()
+                    r = client.post("/v1/noise/points", **request)
+                    walls.append(time.perf_counter() - t0)
+                    assert r.status_code == 422, r.text
+                out[name] = 1e3 * min(walls)
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    return out
+
+
 def old_check(arr, bound):
     """The route's checks before: isfinite and abs().max(), each an array-sized temporary."""
     if not np.isfinite(arr).all():
@@ -111,6 +187,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=4_000_000)
     ap.add_argument("--filtered", action="store_true")
+    ap.add_argument("--device", default="cpu", help="the probe's device")
+    ap.add_argument("--server", action="store_true", help="time real uvicorn receives too")
     args = ap.parse_args()
     n = args.points
     rng = np.random.default_rng(0)
@@ -124,6 +202,11 @@ def main() -> None:
     )
     body = req.read()
     raw = npy(points)
+    fields = {"points": points}
+    if args.filtered:
+        fields["footprint"] = fp
+    structured = npy(records(**fields))
+    views = parse_structured(structured)
     arrays = parse_multipart(body, req.headers["content-type"])
     values = np.zeros(n, np.float32)
     print(f"{n:,} points{' + footprints' if args.filtered else ''}, {len(body) / 1e6:.0f} MB")
@@ -145,14 +228,45 @@ def main() -> None:
         "route checks before (isfinite, abs max)": lambda: [
             old_check(a, MAX_COORDINATE) for a in arrays.values()
         ],
+        "structured x-npy body (all arrays): read + view": lambda: parse_structured(structured),
         "route checks now (min, max)": lambda: [
             decoding.check_array(a, k, a.shape[1:], n, MAX_COORDINATE) for k, a in arrays.items()
+        ],
+        "route checks, structured fields (strided)": lambda: [
+            decoding.check_array(a, k, a.shape[1:], n, MAX_COORDINATE)
+            for k, a in zip(("points", "normals", "footprint"), views, strict=True)
+            if a is not None
+        ],
+        "contiguous copies of the fields (the core's CPU path)": lambda: [
+            np.ascontiguousarray(a) for a in views if a is not None
         ],
         "values finite check (answer)": lambda: encoding.check_finite(values, "points"),
         ".npy answer: header + views": lambda: encoding.npy_parts(values),
     }
     for name, fn in stages.items():
-        print(f"  {name:45s} {cpu_ms(fn):8.1f}")
+        print(f"  {name:52s} {cpu_ms(fn):8.1f}")
+    ms, fixed_ms, chunk = probe_ms(args.device, fields)
+    print(f"  {'budget probe (plan_chunks, 3 evaluate calls)':52s} {ms:8.1f}")
+    print(f"  {'one 1-point evaluate (fixed cost per call), wall':52s} {fixed_ms:8.2f}")
+    print(f"  chunk the probe chose: {chunk:,} points")
+    if args.server:
+        bad = points.copy()
+        bad[-1] = np.nan
+        bad_fields = {**fields, "points": bad}
+        multi = {k: (f"{k}.npy", npy(v), "application/x-npy") for k, v in bad_fields.items()}
+        q = {"params": '{"mode": "solid"}'}
+        ctype = {"content-type": "application/x-npy"}
+        bodies = {
+            "multipart": {"data": q, "files": multi},
+            "structured x-npy": {
+                "content": npy(records(**bad_fields)),
+                "params": q,
+                "headers": ctype,
+            },
+        }
+        print(f"real server on {args.device}, body received, parsed, checked, 422: wall ms")
+        for name, wall in server_receive(bodies, args.device).items():
+            print(f"  {name:52s} {wall:8.1f}")
 
 
 if __name__ == "__main__":

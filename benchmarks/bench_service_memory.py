@@ -2,7 +2,9 @@
 
 Starts `gabortex-server` (a real uvicorn process) on a free port, waits for readiness,
 resets the server's peak-RSS counter (Linux `clear_refs`), posts the points as a multipart
-.npy upload asking for an .npy answer, and reports:
+.npy upload (`--body multipart`) or as one raw .npy body (`--body npy`: the points, or with
+--filtered one structured array of points and footprints), asking for an .npy answer, and
+reports:
 
 - the server's RSS before the request and its peak during it (VmHWM), and the growth
   relative to request + response bytes (the issue's aim: a few times);
@@ -10,7 +12,7 @@ resets the server's peak-RSS counter (Linux `clear_refs`), posts the points as a
   `GaborNoise.evaluate` throughput in this process on the same device (service overhead).
 
 Usage: python benchmarks/bench_service_memory.py [--points 4000000] [--filtered]
-       [--dtype float32|float64] [--device cpu] [--repeat 2]
+       [--dtype float32|float64] [--device cpu] [--repeat 2] [--body multipart|npy]
 """
 
 from __future__ import annotations
@@ -86,20 +88,45 @@ def main() -> None:
     parser.add_argument("--filtered", action="store_true", help="send a footprint too")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeat", type=int, default=2, help="best of this many timings")
+    parser.add_argument("--body", default="multipart", choices=["multipart", "npy"])
     args = parser.parse_args()
 
     rng = np.random.default_rng(0)
     points = rng.uniform(-4.0, 4.0, (args.points, 3)).astype(args.dtype)
     parts = {}
-    for name, arr in [("points", points)] + (
+    arrays = [("points", points)] + (
         [("footprint", np.tile(0.01 * np.eye(3, 2, dtype=args.dtype), (args.points, 1, 1)))]
         if args.filtered
         else []
-    ):
+    )
+    for name, arr in arrays:
         buf = io.BytesIO()
         np.save(buf, arr)
         parts[name] = (name + ".npy", buf.getvalue(), "application/x-npy")
-    request_bytes = sum(len(p[1]) for p in parts.values())
+    params = json.dumps({"noise": {}, "mode": "solid"})
+    if args.body == "npy":  # one .npy: the points, or records of points and footprints
+        records = points
+        if args.filtered:
+            records = np.empty(args.points, [(k, a.dtype, a.shape[1:]) for k, a in arrays])
+            for k, a in arrays:
+                records[k] = a
+        buf = io.BytesIO()
+        np.save(buf, records)
+        raw = buf.getvalue()
+        del records
+        request = {
+            "content": raw,
+            "params": {"params": params},
+            "headers": {"accept": "application/x-npy", "content-type": "application/x-npy"},
+        }
+        request_bytes = len(raw)
+    else:
+        request = {
+            "data": {"params": params},
+            "files": parts,
+            "headers": {"accept": "application/x-npy"},
+        }
+        request_bytes = sum(len(p[1]) for p in parts.values())
     response_bytes = 4 * args.points + 128
 
     proc, url = start_server(args.device)
@@ -121,12 +148,7 @@ def main() -> None:
             sampler = threading.Thread(target=sample, daemon=True)
             sampler.start()
             t0 = time.perf_counter()
-            r = client.post(
-                "/v1/noise/points",
-                data={"params": json.dumps({"noise": {}, "mode": "solid"})},
-                files=parts,
-                headers={"accept": "application/x-npy"},
-            )
+            r = client.post("/v1/noise/points", **request)
             wall = time.perf_counter() - t0
             done.set()
             sampler.join()
@@ -136,12 +158,7 @@ def main() -> None:
             assert values.shape == (args.points,) and values.dtype == np.float32
             for _ in range(args.repeat - 1):  # best of several: this box may be shared
                 t0 = time.perf_counter()
-                again = client.post(
-                    "/v1/noise/points",
-                    data={"params": json.dumps({"noise": {}, "mode": "solid"})},
-                    files=parts,
-                    headers={"accept": "application/x-npy"},
-                )
+                again = client.post("/v1/noise/points", **request)
                 wall = min(wall, time.perf_counter() - t0)
                 again.raise_for_status()
     finally:
@@ -167,7 +184,7 @@ def main() -> None:
         f"device: {args.device}, cores: {os.cpu_count()}, points: {args.points:,} "
         f"({args.dtype}{', filtered' if args.filtered else ''})"
     )
-    print(f"request body (npy parts): {request_bytes / MiB:8.1f} MiB")
+    print(f"request body ({args.body}):  {request_bytes / MiB:8.1f} MiB")
     print(f"response (.npy float32):  {response_bytes / MiB:8.1f} MiB")
     print(f"server RSS before:        {base_kib / 1024:8.1f} MiB")
     print(f"server peak RSS:          {hwm_kib / 1024:8.1f} MiB")

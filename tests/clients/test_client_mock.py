@@ -124,6 +124,28 @@ def test_small_arrays_go_as_json_and_large_ones_as_one_npy():
         gt.points(np.zeros(3))
 
 
+def test_a_large_body_goes_whole_with_its_length_in_pieces():
+    """Past 1 MiB the sync client hands httpx the body in views of itself (no quadratic
+    copies in httpcore's socket writes): one body, its Content-Length, not chunked."""
+    seen = []
+
+    def handler(request):
+        seen.append(request)
+        arr = _wire.from_npy(request.content)
+        return npy_response(np.zeros(len(arr), np.float32))
+
+    big = np.random.default_rng(1).uniform(size=(120_000, 3)).astype(np.float32)
+    fp = np.zeros((120_000, 3, 2), np.float32)
+    with client(handler) as gt:
+        gt.points(big, footprint=fp)
+    request = seen[0]
+    assert len(request.content) > 4 * _wire.PIECE
+    assert request.headers["content-length"] == str(len(request.content))
+    assert "transfer-encoding" not in request.headers
+    records = _wire.from_npy(request.content)
+    np.testing.assert_array_equal(records["points"], big)
+
+
 def test_noise_serialises_only_the_fields_set_and_mirrors_the_server_schema():
     from service.schemas import NoiseParams, Transform
 

@@ -346,7 +346,8 @@ class Client(_Endpoints):
         for attempt in range(attempts):
             last = attempt == attempts - 1
             try:
-                response = self._http.request(call.method, call.path, **call.request_kwargs())
+                kwargs = call.request_kwargs(pieces=True)
+                response = self._http.request(call.method, call.path, **kwargs)
             except httpx.ConnectError as exc:
                 if last:
                     raise TransportError(f"cannot connect to {self.base_url}: {exc}") from exc

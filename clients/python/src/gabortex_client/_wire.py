@@ -25,6 +25,7 @@ NPY = "application/x-npy"
 PLY = "application/x-ply"
 GLB = "model/gltf-binary"
 JSON = "application/json"
+PIECE = 1 << 20  # bytes per piece of a large raw body (`Call.request_kwargs`)
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
 MESH_TYPES = {"obj": "text/plain", "ply": PLY, "stl": "model/stl", "off": "text/plain", "glb": GLB}
 
@@ -48,15 +49,23 @@ class Call:
     headers: dict = dataclasses.field(default_factory=dict)
     jobs: bool = False
 
-    def request_kwargs(self) -> dict:
+    def request_kwargs(self, pieces: bool = False) -> dict:
+        """httpx's keyword arguments. pieces : a large raw body as 1 MiB views of itself
+        with its Content-Length (for the sync client: httpcore's sync socket writes slice
+        the rest of a whole-bytes body after every send, a copy per send that makes a
+        100 MB body take seconds on loopback)."""
         kwargs: dict = {"headers": self.headers}
+        if pieces and self.content is not None and len(self.content) > PIECE:
+            view = memoryview(self.content)
+            kwargs["headers"] = {**self.headers, "content-length": str(len(view))}
+            kwargs["content"] = [view[k : k + PIECE] for k in range(0, len(view), PIECE)]
         if self.json is not None:
             kwargs["json"] = self.json
         if self.data is not None:
             kwargs["data"] = self.data
         if self.files is not None:
             kwargs["files"] = self.files
-        if self.content is not None:
+        if self.content is not None and "content" not in kwargs:
             kwargs["content"] = self.content
         if self.params is not None:
             kwargs["params"] = self.params
