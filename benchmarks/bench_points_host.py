@@ -154,7 +154,7 @@ def probe_ms(device: str, fields: dict) -> tuple[float, float, int]:
 
 def server_receive(bodies: dict, device: str) -> dict:
     """Wall ms per body through a real server, each answered 422 (its last point NaN)."""
-    from benchmarks.bench_service_memory import start_server, wait_ready
+    from benchmarks.bench_service_memory import as_pieces, start_server, wait_ready
 
     proc, url = start_server(device)
     out = {}
@@ -165,7 +165,8 @@ def server_receive(bodies: dict, device: str) -> dict:
                 walls = []
                 for _ in range(3):
                     t0 = time.perf_counter()
-                    r = client.post("/v1/noise/points", **request)
+                    built = httpx.Request("POST", "http://x/v1/noise/points", **request)
+                    r = client.post("/v1/noise/points", **as_pieces(built))
                     walls.append(time.perf_counter() - t0)
                     assert r.status_code == 422, r.text
                 out[name] = 1e3 * min(walls)
@@ -236,6 +237,9 @@ def main() -> None:
             decoding.check_array(a, k, a.shape[1:], n, MAX_COORDINATE)
             for k, a in zip(("points", "normals", "footprint"), views, strict=True)
             if a is not None
+        ],
+        "route checks, structured, one pass (records_within)": lambda: [
+            decoding.records_within(views[0], MAX_COORDINATE)
         ],
         "contiguous copies of the fields (the core's CPU path)": lambda: [
             np.ascontiguousarray(a) for a in views if a is not None

@@ -67,6 +67,21 @@ def start_server(device: str) -> tuple[subprocess.Popen, str]:
     return proc, f"http://127.0.0.1:{port}"
 
 
+def as_pieces(request: httpx.Request) -> dict:
+    """httpx keyword arguments sending `request`'s built body in 1 MiB views with its
+    Content-Length: httpcore's sync socket writes copy the rest of a whole-bytes body after
+    every send, which made a 144 MB body take ~1.5 s of the client's time on loopback (the
+    figures before 2026-12-16 include it)."""
+    body = request.read()
+    view = memoryview(body)
+    headers = {
+        k: v for k, v in request.headers.items() if k.lower() not in ("host", "content-length")
+    }
+    headers["content-length"] = str(len(body))
+    pieces = [view[k : k + MiB] for k in range(0, len(view), MiB)]
+    return {"content": pieces, "headers": headers, "params": request.url.params}
+
+
 def wait_ready(client: httpx.Client, proc: subprocess.Popen, limit_s: float = 600) -> None:
     t0 = time.monotonic()
     while time.monotonic() - t0 < limit_s:
@@ -128,6 +143,7 @@ def main() -> None:
         }
         request_bytes = sum(len(p[1]) for p in parts.values())
     response_bytes = 4 * args.points + 128
+    request = as_pieces(httpx.Request("POST", "http://x/v1/noise/points", **request))
 
     proc, url = start_server(args.device)
     try:

@@ -87,13 +87,41 @@ def as_array(value, field: str, dtype=np.float64) -> np.ndarray:
     return arr
 
 
+def records_within(field: np.ndarray, bound: float) -> bool:
+    """True when `field` is a field of a structured (N,) array (`npy_body`'s structured
+    points body) whose records hold one float dtype throughout, and every value in them is
+    finite and within +-bound: then one contiguous min and max over the records stand for
+    every field's value test (on strided fields numpy's reductions are several times
+    slower). False says nothing: the fields are then tested one by one."""
+    rec = field.base
+    if not isinstance(rec, np.ndarray) or rec.dtype.names is None or rec.ndim != 1:
+        return False
+    if not rec.flags.c_contiguous or not rec.size:
+        return False
+    parts = [rec.dtype.fields[k] for k in rec.dtype.names]
+    base = parts[0][0].base
+    if base.kind != "f" or rec.dtype.itemsize % base.itemsize:
+        return False
+    if any(d.base != base or offset % base.itemsize for d, offset, *_ in parts):
+        return False
+    flat = rec.view(base)  # every value of every record, the gaps' bytes included
+    lo, hi = float(flat.min()), float(flat.max())
+    return bool(np.isfinite(lo) and np.isfinite(hi) and max(hi, -lo) <= bound)
+
+
 def check_array(
-    arr: np.ndarray, field: str, tail: tuple[int, ...], n: int | None, bound: float | None = None
+    arr: np.ndarray,
+    field: str,
+    tail: tuple[int, ...],
+    n: int | None,
+    bound: float | None = None,
+    values: bool = True,
 ) -> None:
     """Shape (n, *tail), finite values within +-bound (when given), else 422 naming `field`.
 
     Coordinates are bounded by the range renders use (`schemas.MAX_COORDINATE`): beyond it
-    float32 kernels overflow (1e39 is finite in float64, not in float32).
+    float32 kernels overflow (1e39 is finite in float64, not in float32). values False
+    checks the shape only (the values were tested already: `records_within`).
     """
     if arr.ndim != 1 + len(tail) or arr.shape[1:] != tail:
         want = "(N, " + ", ".join(map(str, tail)) + ")"
@@ -102,7 +130,7 @@ def check_array(
         raise Problem(
             422, f"{field}: expected {n} rows to match points, got {arr.shape[0]}", field=field
         )
-    if not arr.size:
+    if not arr.size or not values:
         return
     # min and max: NaN and inf reach them, and neither makes an array-sized temporary
     lo, hi = float(arr.min()), float(arr.max())

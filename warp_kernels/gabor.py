@@ -670,6 +670,16 @@ def _size_class(size: int, chunk: int) -> int:
     return min(chunk, 1 << max(12, (size - 1).bit_length()))
 
 
+def _rows_contiguous(a: np.ndarray) -> np.ndarray:
+    """`a` when a Warp array can alias it (each row contiguous, rows any stride apart: the
+    fields of a structured array), else a C-contiguous copy."""
+    inner = a.strides[1:]
+    packed = all(s == a.itemsize * int(np.prod(a.shape[k + 2 :])) for k, s in enumerate(inner))
+    if a.ndim >= 2 and packed and a.strides[0] > 0 and a.strides[0] % a.itemsize == 0:
+        return a
+    return np.ascontiguousarray(a)
+
+
 class _StagingLane:
     """One lane of evaluate()'s CUDA path: a stream, pinned host buffers the user's arrays
     are copied into, their device twins, the footprint's columns, the values and the
@@ -1007,8 +1017,8 @@ class GaborNoise:
         host.append(fp)  # (N, d, 2) as given
         if pts.shape[0] == 0:
             return np.empty(0, dtype=np.float32)
-        if dev.startswith("cpu"):  # Warp arrays alias the host's: contiguous ones
-            host = [None if a is None else np.ascontiguousarray(a) for a in host]
+        if dev.startswith("cpu"):  # Warp arrays alias the host's rows: any row stride
+            host = [None if a is None else _rows_contiguous(a) for a in host]
             return self._evaluate_resident(host, mode, dev)
         # the lanes copy each chunk into their staging buffers: strided input (the fields
         # of a structured array) needs no contiguous copy first

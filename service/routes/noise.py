@@ -42,14 +42,16 @@ async def evaluate_points(request: Request) -> Response:
         points = points.reshape(0, dim)
 
     def check() -> int:  # passes over up to gigabytes of arrays: not on the event loop
-        decoding.check_array(points, "points", (dim,), None, MAX_COORDINATE)
+        # a structured body's records in one pass when they pass (else field by field)
+        each = not decoding.records_within(points, MAX_COORDINATE)
+        decoding.check_array(points, "points", (dim,), None, MAX_COORDINATE, each)
         n = len(points)
         if normals is not None:
-            decoding.check_array(normals, "normals", (3,), n)
+            decoding.check_array(normals, "normals", (3,), n, None, each)
         elif mode == "surface":
             raise Problem(422, "normals: required in surface mode", field="normals")
         if footprint is not None:
-            decoding.check_array(footprint, "footprint", (dim, 2), n, MAX_COORDINATE)
+            decoding.check_array(footprint, "footprint", (dim, 2), n, MAX_COORDINATE, each)
         return n
 
     n = await asyncio.to_thread(check)

@@ -194,6 +194,26 @@ def test_structured_npy_fields_are_views_of_the_body():
         npy_view(buf, "points")
 
 
+def test_one_pass_over_the_records_stands_for_the_fields_checks():
+    """records_within: one float dtype throughout, every value finite and in bounds, else
+    False (and the fields are checked one by one, naming the bad one)."""
+    from service.decoding import records_within
+    from service.npy_body import npy_view, point_fields
+
+    def fields(arr):
+        return point_fields(npy_view(bytearray(npy(arr)), "points", structured=True))
+
+    good = records(points=rng_points(40), footprint=footprints(40))
+    assert records_within(fields(good)[0], 10.0)
+    assert not records_within(fields(good)[0], 0.5)  # out of this bound
+    bad = good.copy()
+    bad["footprint"][7, 2, 1] = np.nan
+    assert not records_within(fields(bad)[0], 10.0)
+    mixed = records(points=rng_points(40), footprint=footprints(40).astype(np.float32))
+    assert not records_within(fields(mixed)[0], 10.0)  # two dtypes: field by field
+    assert not records_within(rng_points(40), 10.0)  # a plain array
+
+
 # -- multipart, parsed in memory (service/npy_body.py) ------------------------------------
 
 
