@@ -24,3 +24,7 @@ step 120 render-http-512 python3 benchmarks/bench_http_render.py --size 512 --su
 step 200 render-http-1024 python3 benchmarks/bench_http_render.py --size 1024 --subdiv 8 --repeat 3 --device cuda
 step 150 render-lib-1024 python3 benchmarks/bench_render.py --device cuda --size 1024 --repeat 3
 step 150 mesh-decode python3 benchmarks/bench_mesh_decode.py --device cuda --formats ply,glb --repeat 3
+step 150 points-npy python3 benchmarks/bench_service_memory.py --points 4000000 --filtered --device cuda --body npy
+step 200 points-host python3 benchmarks/bench_points_host.py --points 4000000 --filtered --device cuda --server
+# determinism on the card: smooth normals, BVH builds, renders at once and as jobs
+step 300 determinism python3 -m pytest -q -p no:cacheprovider tests/test_mesh_normals.py "tests/service/test_render_bake.py::test_large_meshes_become_jobs_above_async_faces"
