@@ -57,12 +57,13 @@ def mesh_corner_groups(
     faces: wp.array(dtype=wp.vec3i),
     vertex_group: wp.array(dtype=wp.int32),
     n_faces: int,
+    offset: int,
     # outputs
     corner_group: wp.array(dtype=wp.int32),
     corner: wp.array(dtype=wp.int32),
 ):
-    # corner c = k * F + f (slot-major): slot k of face f
-    tid = wp.tid()
+    # corner c = k * F + f (slot-major): slot k of face f; offset: the CPU chunk's start
+    tid = wp.tid() + offset
     k = tid / n_faces
     f = tid - k * n_faces
     corner_group[tid] = vertex_group[faces[f][k]]
@@ -77,11 +78,12 @@ def mesh_group_sums(
     n_faces: int,
     p: wp.array(dtype=wp.vec3d),
     faces: wp.array(dtype=wp.vec3i),
+    offset: int,
     # outputs
     group_sum: wp.array(dtype=wp.vec3d),
 ):
     # the first corner of each group's run sums the run (sorted, stable: corner order)
-    tid = wp.tid()
+    tid = wp.tid() + offset
     g = corner_group[tid]
     if tid > 0:
         if corner_group[tid - 1] == g:
@@ -201,6 +203,26 @@ def _groups(groups, n: int) -> tuple[np.ndarray, int]:
     return g.astype(np.int32, copy=False), hi + 1
 
 
+def _launch_even(kernel, n: int, args, device: str) -> None:
+    """Launch `kernel` over n threads: on CUDA once; on the CPU as one launch per core, each
+    over an even share (these kernels are a few operations a thread: one launch's fixed
+    cost matters, so no finer chunks than that). args(start, stop) -> (inputs, outputs)."""
+    parts = 1 if not device.startswith("cpu") or n < 1 << 16 else _runtime.cpu_threads()
+    bounds = [n * k // parts for k in range(parts + 1)]
+
+    def run(k: int) -> None:
+        inputs, outputs = args(bounds[k], bounds[k + 1])
+        wp.launch(
+            kernel, dim=bounds[k + 1] - bounds[k], inputs=inputs, outputs=outputs, device=device
+        )
+
+    if parts == 1:
+        run(0)
+        return
+    for f in [_runtime._executor().submit(run, k) for k in range(parts)]:
+        f.result()
+
+
 def smooth_normals_device(vertices, faces, groups, n_groups: int, device: str):
     """Smooth normals on the device from arrays already there (see `smooth_normals`).
 
@@ -211,31 +233,30 @@ def smooth_normals_device(vertices, faces, groups, n_groups: int, device: str):
     n_corners = 3 * n_faces
     key = wp.empty(2 * n_corners, dtype=wp.int32, device=device)  # 2x: the sort's scratch
     corner = wp.empty(2 * n_corners, dtype=wp.int32, device=device)
-    wp.launch(
+    # on the CPU each launch is split over the cores (chunks of threads, `offset` apart);
+    # every thread writes its own outputs, so the split changes no result
+    _launch_even(
         mesh_corner_groups,
-        dim=n_corners,
-        inputs=[faces, groups, n_faces],
-        outputs=[key, corner],
-        device=device,
+        n_corners,
+        lambda a, b: ([faces, groups, n_faces, a], [key, corner]),
+        device,
     )
     wp.utils.radix_sort_pairs(
         key, corner, n_corners, end_bit=max(1, int(n_groups - 1).bit_length())
     )
     group_sum = wp.zeros(max(n_groups, 1), dtype=wp.vec3d, device=device)
-    wp.launch(
+    _launch_even(
         mesh_group_sums,
-        dim=n_corners,
-        inputs=[key, corner, n_corners, n_faces, vertices, faces],
-        outputs=[group_sum],
-        device=device,
+        n_corners,
+        lambda a, b: ([key, corner, n_corners, n_faces, vertices, faces, a], [group_sum]),
+        device,
     )
     normals = wp.empty(vertices.shape[0], dtype=wp.vec3, device=device)
-    wp.launch(
+    _launch_even(
         mesh_vertex_normals,
-        dim=vertices.shape[0],
-        inputs=[groups, group_sum],
-        outputs=[normals],
-        device=device,
+        vertices.shape[0],
+        lambda a, b: ([groups[a:b], group_sum], [normals[a:b]]),
+        device,
     )
     return normals
 
