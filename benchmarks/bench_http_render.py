@@ -25,7 +25,7 @@ import time
 
 import httpx
 import trimesh
-from bench_service_memory import start_server, wait_ready
+from bench_service_memory import as_pieces, start_server, wait_ready
 
 STAGES = ("decode", "bvh_build", "ray_cast", "noise", "shade", "encode", "request")
 NOISE = {"frequency": 4.0, "impulses": 16.0, "seed": 1}
@@ -35,7 +35,10 @@ def post_render(client: httpx.Client, mesh: bytes, params: dict) -> tuple[bytes,
     """(image bytes, server timings) of one render; a 202 (above the server's size
     threshold, or `async`) is followed through its events to the result."""
     files = {"mesh": ("sphere.ply", mesh, "application/octet-stream")}
-    r = client.post("/v1/render", files=files, data={"params": json.dumps(params)})
+    built = httpx.Request(
+        "POST", "http://x/v1/render", files=files, data={"params": json.dumps(params)}
+    )
+    r = client.post("/v1/render", **as_pieces(built))  # no quadratic send (bench_service_memory)
     r.raise_for_status()
     if r.status_code == 202:
         job = r.json()
