@@ -104,14 +104,25 @@ def parse_multipart_in_memory(body: bytes, content_type: str) -> dict:
 
 def parse_raw(body: bytes) -> np.ndarray:
     async def run():
-        return npy_body.npy_view(await npy_body.read_body(FakeRequest(body)), "points")
+        return npy_body.npy_view(await npy_body.read_body(FakeRequest(body), True), "points")
+
+    return asyncio.run(run())
+
+
+def parse_structured_bytearray(body: bytes):
+    """The structured body read into a bytearray (what `read_body` did before)."""
+
+    async def run():
+        buf = await npy_body.read_body(FakeRequest(body))
+        return npy_body.point_fields(npy_body.npy_view(buf, "points", structured=True))
 
     return asyncio.run(run())
 
 
 def parse_structured(body: bytes):
     async def run():
-        arr = npy_body.npy_view(await npy_body.read_body(FakeRequest(body)), "points", True)
+        buf = await npy_body.read_body(FakeRequest(body), array=True)
+        arr = npy_body.npy_view(buf, "points", structured=True)
         return npy_body.point_fields(arr)
 
     return asyncio.run(run())
@@ -229,6 +240,9 @@ def main() -> None:
         "route checks before (isfinite, abs max)": lambda: [
             old_check(a, MAX_COORDINATE) for a in arrays.values()
         ],
+        "structured x-npy body, read into a bytearray + view": lambda: parse_structured_bytearray(
+            structured
+        ),
         "structured x-npy body (all arrays): read + view": lambda: parse_structured(structured),
         "route checks now (min, max)": lambda: [
             decoding.check_array(a, k, a.shape[1:], n, MAX_COORDINATE) for k, a in arrays.items()

@@ -33,12 +33,17 @@ NPY = "application/x-npy"
 MAX_HEADER = 10_000
 
 
-async def read_body(request: Request) -> bytearray:
+async def read_body(request: Request, array: bool = False) -> bytearray | np.ndarray:
     """The whole body in one buffer: allocated once at Content-Length when the request
-    announces it (the body-size middleware has bounded it), grown otherwise."""
+    announces it (the body-size middleware has bounded it), grown otherwise.
+
+    array : the buffer as a uint8 numpy array rather than a bytearray (for bodies that are
+    only viewed, not searched): numpy neither zero-fills it first nor faults it in 4 KiB
+    pages (it asks for huge pages), which fills a 144 MB body 2-4x faster here.
+    """
     length = request.headers.get("content-length", "")
     if length.isdigit():
-        buf = bytearray(int(length))
+        buf = np.empty(int(length), np.uint8) if array else bytearray(int(length))
         view = memoryview(buf)
         seen = 0
         async for piece in request.stream():
@@ -107,7 +112,9 @@ def npy_view(buf, field: str, structured: bool = False) -> np.ndarray:
             f"{count * dtype.itemsize} ({shape} {dtype})",
             field=field,
         )
-    flat = np.frombuffer(buf, dtype=dtype, count=count, offset=offset)
+    # through a memoryview, so that the array's base (and a structured array's fields'
+    # base) is this array and not the buffer's own (`decoding.records_within` reads it)
+    flat = np.frombuffer(memoryview(buf), dtype=dtype, count=count, offset=offset)
     return flat.reshape(shape, order="F" if fortran else "C")
 
 
@@ -134,7 +141,7 @@ async def read_points_npy(request: Request, max_points: int):
         if raw is None
         else validate(PointsParams, parse_json(raw, "params"), "params")
     )
-    buf = await read_body(request)
+    buf = await read_body(request, array=True)
     arr = npy_view(buf, "points", structured=True)
     if arr.ndim:
         check_count(arr.shape[0], max_points, "points", "points")

@@ -200,11 +200,15 @@ def test_one_pass_over_the_records_stands_for_the_fields_checks():
     from service.decoding import records_within
     from service.npy_body import npy_view, point_fields
 
-    def fields(arr):
-        return point_fields(npy_view(bytearray(npy(arr)), "points", structured=True))
+    def fields(arr, numpy_buffer=False):
+        raw = npy(arr)
+        buf = np.frombuffer(raw, np.uint8).copy() if numpy_buffer else bytearray(raw)
+        return point_fields(npy_view(buf, "points", structured=True))
 
     good = records(points=rng_points(40), footprint=footprints(40))
     assert records_within(fields(good)[0], 10.0)
+    assert records_within(fields(good, numpy_buffer=True)[0], 10.0)  # read_body(array=True)
+    assert records_within(fields(good, numpy_buffer=True)[2], 10.0)
     assert not records_within(fields(good)[0], 0.5)  # out of this bound
     bad = good.copy()
     bad["footprint"][7, 2, 1] = np.nan
