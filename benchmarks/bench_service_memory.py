@@ -13,6 +13,7 @@ reports:
 
 Usage: python benchmarks/bench_service_memory.py [--points 4000000] [--filtered]
        [--dtype float32|float64] [--device cpu] [--repeat 2] [--body multipart|npy]
+       [--tree PATH: time that checkout's server with this client]
 """
 
 from __future__ import annotations
@@ -48,18 +49,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(device: str) -> tuple[subprocess.Popen, str]:
+def start_server(device: str, tree: pathlib.Path = ROOT) -> tuple[subprocess.Popen, str]:
+    """A `gabortex-server` on a free port, serving `tree`'s service (this checkout unless
+    told: another tree's server can be timed with this benchmark's client)."""
     port = free_port()
     env = {
         **os.environ,
         "GABORTEX_DEVICE": device,
         "WARP_CACHE_PATH": os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warp_cache")),
     }
+    if tree != ROOT:  # that tree's packages first; run from it
+        env["PYTHONPATH"] = os.pathsep.join([str(tree), env.get("PYTHONPATH", "")])
     script = pathlib.Path(sys.executable).with_name("gabortex-server")
     cmd = [str(script)] if script.exists() else [sys.executable, "-m", "service"]
     proc = subprocess.Popen(
         [*cmd, "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
-        cwd=ROOT,
+        cwd=tree,
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -104,6 +109,9 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeat", type=int, default=2, help="best of this many timings")
     parser.add_argument("--body", default="multipart", choices=["multipart", "npy"])
+    parser.add_argument(
+        "--tree", type=pathlib.Path, default=ROOT, help="the checkout whose server is timed"
+    )
     args = parser.parse_args()
 
     rng = np.random.default_rng(0)
@@ -145,7 +153,7 @@ def main() -> None:
     response_bytes = 4 * args.points + 128
     request = as_pieces(httpx.Request("POST", "http://x/v1/noise/points", **request))
 
-    proc, url = start_server(args.device)
+    proc, url = start_server(args.device, args.tree.resolve())
     try:
         with httpx.Client(base_url=url, timeout=600) as client:
             wait_ready(client, proc)

@@ -5,6 +5,7 @@
 # unpacks them). Usage: bash benchmarks/gpu_table.sh TREE OUTDIR [LABEL]
 set -uo pipefail
 tree=$(cd "$1" && pwd)
+here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)  # this script's benchmarks (the client)
 out=$2
 label=${3:-$(basename "$tree")}
 mkdir -p "$out"
@@ -24,6 +25,8 @@ step 120 render-http-512 python3 benchmarks/bench_http_render.py --size 512 --su
 step 200 render-http-1024 python3 benchmarks/bench_http_render.py --size 1024 --subdiv 8 --repeat 3 --device cuda
 step 150 render-lib-1024 python3 benchmarks/bench_render.py --device cuda --size 1024 --repeat 3
 step 150 mesh-decode python3 benchmarks/bench_mesh_decode.py --device cuda --formats ply,glb --repeat 3
+# this checkout's client (no quadratic send) against TREE's server: before/after comparable
+step 150 points-this-client python3 "$here/bench_service_memory.py" --tree "$tree" --points 4000000 --filtered --device cuda
 step 150 points-npy python3 benchmarks/bench_service_memory.py --points 4000000 --filtered --device cuda --body npy
 step 200 points-host python3 benchmarks/bench_points_host.py --points 4000000 --filtered --device cuda --server
 # determinism on the card: smooth normals, BVH builds, renders at once and as jobs
