@@ -382,7 +382,7 @@ class RayMesh:
             dtype=wp.vec2,
             device=dev,
         )
-        indices = wp.array(f.ravel(), dtype=wp.int32, device=dev)
+        indices = self.faces.view(wp.int32).flatten()  # the faces' own memory, flat
         wp.synchronize_device(dev)
         start = time.perf_counter()
         constructor = BVH_CONSTRUCTOR["cpu" if dev.startswith("cpu") else "cuda"]
