@@ -13,16 +13,18 @@ from warp_kernels import (
     fractal,
     gabor,
     mapping,
+    mesh,
     perlin,
     raycast,
     shading,
     wavelet,
 )
 
-MODULES = [gabor, raycast, bake, perlin, wavelet, fractal, mapping, film, shading]
+MODULES = [gabor, raycast, bake, perlin, wavelet, fractal, mapping, film, shading, mesh]
 ENTRIES = {
     gabor: ["gabor_solid_kernel", "gabor_surface_kernel", "gabor_planar_kernel"],
     raycast: ["ray_gather_hits", "ray_scatter_values"],
+    mesh: ["mesh_corner_groups", "mesh_group_sums", "mesh_vertex_normals"],
 }
 
 
@@ -37,3 +39,14 @@ def test_kernel_modules_compile_to_ptx(arch, tmp_path):
         text = next(t for name, t in ptx.items() if module.__name__ in name)
         for entry in entries:
             assert f".entry {entry}" in text, (module.__name__, entry)
+
+
+def test_the_smooth_normals_compile_without_fused_multiply_adds(tmp_path):
+    """The mesh module is built with fuse_fp off: no fma in its float64 arithmetic, so
+    that CUDA rounds every step as numpy does (`tests/test_mesh_normals.py`)."""
+    _runtime.init()
+    wp.compile_aot_module(mesh, arch=90, use_ptx=True, module_dir=str(tmp_path))
+    (path,) = [p for p in pathlib.Path(tmp_path).rglob("*.sm90.ptx") if "mesh" in p.name]
+    text = path.read_text()
+    assert ".entry mesh_group_sums" in text and "mul.rn.f64" in text
+    assert "fma.rn.f64" not in text

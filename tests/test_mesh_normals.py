@@ -80,19 +80,18 @@ FILES = {
 }
 
 
-def assert_within_float32_rounding(got: np.ndarray, want: np.ndarray) -> None:
-    """got (float32) is want (float64) rounded to float32, give or take one float32 ulp
-    (the float64 sums may round differently on CUDA: fused multiply-adds)."""
+def assert_float32_of(got: np.ndarray, want: np.ndarray) -> None:
+    """got (float32) is want (float64) rounded to float32: the same float64 operations in
+    the same order (the mesh module is compiled without fused multiply-adds), rounded."""
     assert got.dtype == np.float32 and got.shape == want.shape
-    ulp = np.spacing(np.abs(want).astype(np.float32))
-    np.testing.assert_array_less(np.abs(got.astype(np.float64) - want), ulp + 1e-300)
+    np.testing.assert_array_equal(got, want.astype(np.float32))
 
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("name", FILES)
 def test_device_normals_are_the_numpy_normals_of_the_fixtures(name, device):
     """read_mesh(device_normals=True) + checked_mesh on a device give the normals of the
-    numpy path (render_mesh with normals), on the CPU to the bit."""
+    numpy path (render_mesh with normals) rounded to float32, to the bit."""
     make, fmt = FILES[name]
     data = make()
     host = decoding.read_mesh(data, fmt, 10**7, 10**7)
@@ -101,10 +100,7 @@ def test_device_normals_are_the_numpy_normals_of_the_fixtures(name, device):
     np.testing.assert_array_equal(lazy.vertices, host.vertices)
     _, _, normals, _ = decoding.checked_mesh(lazy, device)
     assert isinstance(normals, wp.array) and str(normals.device) == device
-    got = normals.numpy()
-    assert_within_float32_rounding(got, host.normals)
-    if device == "cpu":
-        np.testing.assert_array_equal(got, host.normals.astype(np.float32))
+    assert_float32_of(normals.numpy(), host.normals)
     # and the kernel's numpy twin is the scene's computation
     ref = mesh.smooth_normals_reference(lazy.vertices, lazy.faces, lazy.normal_groups)
     np.testing.assert_allclose(ref, host.normals, rtol=0, atol=1e-15)
@@ -147,7 +143,7 @@ def test_degenerate_faces_and_vertices_on_no_face(device):
     v = np.vstack([v, [[1.0, 2.0, 3.0]]])  # one more, on no face at all
     got = mesh.smooth_normals(v, f, device=device).numpy()
     want = mesh.smooth_normals_reference(v, f)
-    assert_within_float32_rounding(got, want)
+    assert_float32_of(got, want)
     # collinear corners (n..n+2), a vertex only on zero-area faces, one on none: +z
     for k in (n, n + 1, n + 2, n + 3, n + 4, n + 5):
         np.testing.assert_array_equal(got[k], [0.0, 0.0, 1.0])
@@ -168,7 +164,7 @@ def test_random_groups_match_the_numpy_twin(device):
     groups = rng.integers(0, 150, size=400) * 2  # odd groups are on no vertex
     got = mesh.smooth_normals(v, f, groups, device=device).numpy()
     want = mesh.smooth_normals_reference(v, f, groups)
-    assert_within_float32_rounding(got, want)
+    assert_float32_of(got, want)
     # vertices of one group share one normal
     for g in np.unique(groups)[:20]:
         rows = got[groups == g]
@@ -211,8 +207,7 @@ def test_a_render_is_the_same_bytes_on_every_build(device):
         result = raycast.render_mesh(ray_mesh, noise, camera, "surface", spp=2)
         images.append(result.rgb8().tobytes() + result.value.tobytes())
     assert images[0] == images[1] == images[2]
-    # and the device normals are the ones a host array would give
+    # and the device normals are the numpy ones: the same render from a host array
     host = raycast.RayMesh(v, f, mesh.smooth_normals_reference(v, f), device=device)
     again = raycast.render_mesh(host, noise, camera, "surface", spp=2)
-    np.testing.assert_allclose(again.normal, result.normal, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(again.value, result.value, rtol=0, atol=1e-5)
+    assert again.rgb8().tobytes() + again.value.tobytes() == images[0]

@@ -14,7 +14,9 @@ on no face, or whose sum vanishes, gets +z. On the device the sums are determini
 same bits on every run and device launch): no float atomics. The corners are sorted by
 group with a stable radix sort, and the first corner of each group's run adds the run's
 face normals in corner order, one float64 sum per corner slot (slot 0 of every face, then
-slot 1, then slot 2), which is the order of `smooth_normals_reference`'s three bincounts.
+slot 1, then slot 2), which is the order of `smooth_normals_reference`'s three bincounts;
+compiled without floating-point contraction, so the float64 arithmetic is numpy's, step for
+step, and the normals are numpy's rounded to float32 on every device.
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ from .args import check_rows
 from .interaction import MeshGeometry
 from .raycast import MAX_DERIVATIVE_DIAGONALS
 
-wp.set_module_options({"enable_backward": False})
+# no fused multiply-adds: every float64 operation of the normals then rounds as numpy's
+# does, so that CUDA gives the numpy normals to the bit, as the CPU does
+wp.set_module_options({"enable_backward": False, "fuse_fp": False})
 
 MAX_COORDINATE = 1.0e12  # float32 kernels square lengths: keep them far from overflow
 # the BVH builder per device kind, named rather than left to Warp's default: SAH on the
