@@ -50,3 +50,5 @@ def test_the_smooth_normals_compile_without_fused_multiply_adds(tmp_path):
     text = path.read_text()
     assert ".entry mesh_group_sums" in text and "mul.rn.f64" in text
     assert "fma.rn.f64" not in text
+    # IEEE division and square root, round-to-nearest conversion to float32: numpy's
+    assert "div.rn.f64" in text and "sqrt.rn.f64" in text and "cvt.rn.f32.f64" in text
