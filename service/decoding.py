@@ -22,6 +22,7 @@ from pydantic import BaseModel
 from starlette.datastructures import UploadFile
 
 from warp_kernels import raycast
+from warp_kernels.mesh import smooth_normals
 
 from . import meshio, multipart
 from .deps import state
@@ -86,13 +87,41 @@ def as_array(value, field: str, dtype=np.float64) -> np.ndarray:
     return arr
 
 
+def records_within(field: np.ndarray, bound: float) -> bool:
+    """True when `field` is a field of a structured (N,) array (`npy_body`'s structured
+    points body) whose records hold one float dtype throughout, and every value in them is
+    finite and within +-bound: then one contiguous min and max over the records stand for
+    every field's value test (on strided fields numpy's reductions are several times
+    slower). False says nothing: the fields are then tested one by one."""
+    rec = field.base
+    if not isinstance(rec, np.ndarray) or rec.dtype.names is None or rec.ndim != 1:
+        return False
+    if not rec.flags.c_contiguous or not rec.size:
+        return False
+    parts = [rec.dtype.fields[k] for k in rec.dtype.names]
+    base = parts[0][0].base
+    if base.kind != "f" or rec.dtype.itemsize % base.itemsize:
+        return False
+    if any(d.base != base or offset % base.itemsize for d, offset, *_ in parts):
+        return False
+    flat = rec.view(base)  # every value of every record, the gaps' bytes included
+    lo, hi = float(flat.min()), float(flat.max())
+    return bool(np.isfinite(lo) and np.isfinite(hi) and max(hi, -lo) <= bound)
+
+
 def check_array(
-    arr: np.ndarray, field: str, tail: tuple[int, ...], n: int | None, bound: float | None = None
+    arr: np.ndarray,
+    field: str,
+    tail: tuple[int, ...],
+    n: int | None,
+    bound: float | None = None,
+    values: bool = True,
 ) -> None:
     """Shape (n, *tail), finite values within +-bound (when given), else 422 naming `field`.
 
     Coordinates are bounded by the range renders use (`schemas.MAX_COORDINATE`): beyond it
-    float32 kernels overflow (1e39 is finite in float64, not in float32).
+    float32 kernels overflow (1e39 is finite in float64, not in float32). values False
+    checks the shape only (the values were tested already: `records_within`).
     """
     if arr.ndim != 1 + len(tail) or arr.shape[1:] != tail:
         want = "(N, " + ", ".join(map(str, tail)) + ")"
@@ -101,7 +130,7 @@ def check_array(
         raise Problem(
             422, f"{field}: expected {n} rows to match points, got {arr.shape[0]}", field=field
         )
-    if not arr.size:
+    if not arr.size or not values:
         return
     # min and max: NaN and inf reach them, and neither makes an array-sized temporary
     lo, hi = float(arr.min()), float(arr.max())
@@ -247,6 +276,9 @@ class UploadedMesh:
     uvs: np.ndarray | None
     scene: meshio.Scene
     vertex: np.ndarray
+    # with `read_mesh(device_normals=True)`: normals None, and these (S,) groups for
+    # `warp_kernels.mesh.smooth_normals`, which makes the smooth normals on the device
+    normal_groups: np.ndarray | None = None
 
 
 def _ply_counts(data: bytes) -> tuple[int, int]:
@@ -374,6 +406,7 @@ def read_mesh(
     max_faces: int,
     up: str | None = None,
     file_vertices: bool = False,
+    device_normals: bool = False,
 ) -> UploadedMesh:
     """The upload as an `UploadedMesh`, texture coordinates included when the file has them.
 
@@ -381,7 +414,8 @@ def read_mesh(
     reads the file. Counts are checked (413) from the file's headers before decoding, and
     again on the decoded mesh. up : the file's up axis (default the format's);
     file_vertices : rows at the file's own vertices in its order (values per file vertex)
-    rather than split vertices (renders, bakes).
+    rather than split vertices (renders, bakes); device_normals : leave the smooth normals
+    of a mesh without its own to the device (`normals` None, `normal_groups` set).
     """
     if not data:
         raise Problem(422, "mesh: empty upload", field="mesh")
@@ -409,15 +443,24 @@ def read_mesh(
         faced = [o.vertex[o.triangles] for o in scene.objects if len(o.triangles)]
         faces = faced[0] if len(faced) == 1 else np.concatenate(faced)
         return UploadedMesh(scene.points, scene.point_normals(), faces, None, scene, every)
-    vertices, faces, normals, uvs, vertex = scene.render_mesh()
-    return UploadedMesh(vertices, normals, faces, uvs, scene, vertex)
+    groups = scene.normal_groups() if device_normals else None
+    vertices, faces, normals, uvs, vertex = scene.render_mesh(normals=groups is None)
+    return UploadedMesh(vertices, normals, faces, uvs, scene, vertex, groups)
 
 
-def checked_mesh(mesh: UploadedMesh):
-    """(vertices, faces, normals, uvs) checked as the kernels will (422 naming `mesh`)."""
+def checked_mesh(mesh: UploadedMesh, device: str | None = None):
+    """(vertices, faces, normals, uvs) checked as the kernels will (422 naming `mesh`).
+
+    With `normal_groups` (`read_mesh(device_normals=True)`) and a device, the normals are
+    made there (`warp_kernels.mesh.smooth_normals`) and returned as a Warp array of vec3.
+    """
     if mesh.faces is None:
         raise Problem(422, "mesh: a point cloud has no surface; upload faces", field="mesh")
     try:
-        return raycast.check_mesh(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs)
+        checked = raycast.check_mesh(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs)
     except ValueError as exc:
         raise Problem(422, f"mesh: {exc}", field="mesh") from exc
+    vertices, faces, normals, uvs = checked
+    if normals is None and mesh.normal_groups is not None and device is not None:
+        normals = smooth_normals(vertices, faces, mesh.normal_groups, device=device)
+    return vertices, faces, normals, uvs

@@ -14,13 +14,26 @@ from warp_kernels import (
     fractal,
     gabor,
     mapping,
+    mesh,
     perlin,
     raycast,
     shading,
     wavelet,
 )
 
-MODULES = [gabor, coherence, raycast, bake, perlin, wavelet, fractal, mapping, film, shading]
+MODULES = [
+    gabor,
+    coherence,
+    raycast,
+    bake,
+    perlin,
+    wavelet,
+    fractal,
+    mapping,
+    film,
+    shading,
+    mesh,
+]
 ENTRIES = {
     gabor: [
         f"gabor_{mode}{kind}_kernel"
@@ -31,6 +44,7 @@ ENTRIES = {
     fractal: ["fractal_phasor_kernel", "fractal_accumulate_3d_kernel"],
     mapping: ["mapping_surface_gradient_kernel", "mapping_gradient3_kernel"],
     raycast: ["ray_gather_hits", "ray_scatter_values"],
+    mesh: ["mesh_corner_groups", "mesh_group_sums", "mesh_vertex_normals"],
 }
 NO_LOCAL = [gabor, fractal, mapping]
 
@@ -51,3 +65,16 @@ def test_kernel_modules_compile_to_ptx(arch, tmp_path):
     for module in NO_LOCAL:
         text = next(t for name, t in ptx.items() if module.__name__ in name)
         assert ".local" not in text, module.__name__
+
+
+def test_the_smooth_normals_compile_without_fused_multiply_adds(tmp_path):
+    """The mesh module is built with fuse_fp off: no fma in its float64 arithmetic, so
+    that CUDA rounds every step as numpy does (`tests/test_mesh_normals.py`)."""
+    _runtime.init()
+    wp.compile_aot_module(mesh, arch=90, use_ptx=True, module_dir=str(tmp_path))
+    (path,) = [p for p in pathlib.Path(tmp_path).rglob("*.sm90.ptx") if "mesh" in p.name]
+    text = path.read_text()
+    assert ".entry mesh_group_sums" in text and "mul.rn.f64" in text
+    assert "fma.rn.f64" not in text
+    # IEEE division and square root, round-to-nearest conversion to float32: numpy's
+    assert "div.rn.f64" in text and "sqrt.rn.f64" in text and "cvt.rn.f32.f64" in text

@@ -881,6 +881,16 @@ def _size_class(size: int, chunk: int) -> int:
     return min(chunk, 1 << max(12, (size - 1).bit_length()))
 
 
+def _rows_contiguous(a: np.ndarray) -> np.ndarray:
+    """`a` when a Warp array can alias it (each row contiguous, rows any stride apart: the
+    fields of a structured array), else a C-contiguous copy."""
+    inner = a.strides[1:]
+    packed = all(s == a.itemsize * int(np.prod(a.shape[k + 2 :])) for k, s in enumerate(inner))
+    if a.ndim >= 2 and packed and a.strides[0] > 0 and a.strides[0] % a.itemsize == 0:
+        return a
+    return np.ascontiguousarray(a)
+
+
 class _StagingLane:
     """One lane of evaluate()'s CUDA path: a stream, pinned host buffers the user's arrays
     are copied into, their device twins, the footprint's columns, the values and the
@@ -943,7 +953,9 @@ class _StagingLane:
         ):
             if a is not None:
                 m = a.shape[0]
-                _runtime.copy_rows(buf_np[:m], a)
+                # the staging buffer is contiguous: a view of it in the chunk's shape (a
+                # footprint (m, d, 2) into its (m, 2d) rows), whatever the chunk's strides
+                _runtime.copy_rows(buf_np[:m].reshape(a.shape), a)
                 if self.cuda:
                     wp.copy(dev_buf[:m], buf[:m], stream=self.stream)
 
@@ -1256,8 +1268,8 @@ class GaborNoise:
         return z
 
     def _host_inputs(self, points, normals, footprint, mode: str, dev: str) -> list:
-        """[points (N, d), normals (N, 3) or None, footprint (N, d, 2) or None], float32 and
-        C-contiguous, as the evaluation paths read them."""
+        """[points (N, d), normals (N, 3) or None, footprint (N, d, 2) or None], float32, as
+        the evaluation paths read them: rows contiguous on the CPU, any strides on CUDA."""
         # float32 throughout (what the kernels read): no float64 copies of float32 input.
         # On CUDA the values are tested by the staging kernel, on the device; on the CPU (and
         # for periodic noise, whose points are reduced here) by one pass in numpy.
@@ -1270,9 +1282,13 @@ class GaborNoise:
             per = self.period[:dim]
             p64 = np.asarray(points, dtype=np.float64)
             pts = np.where(per > 0, np.mod(p64, np.where(per > 0, per, 1.0)), p64)
-        host = [np.ascontiguousarray(pts, dtype=np.float32)]
-        host.append(np.ascontiguousarray(nrm) if mode == "surface" else None)
-        host.append(None if fp is None else np.ascontiguousarray(fp))  # (N, d, 2) as given
+        host = [np.asarray(pts, dtype=np.float32)]
+        host.append(nrm if mode == "surface" else None)
+        host.append(fp)  # (N, d, 2) as given
+        if dev.startswith("cpu"):  # Warp arrays alias the host's rows: any row stride
+            host = [None if a is None else _rows_contiguous(a) for a in host]
+        # on CUDA the lanes copy each chunk into their staging buffers: strided input (the
+        # fields of a structured array) needs no contiguous copy first
         return host
 
     @staticmethod
@@ -1309,14 +1325,13 @@ class GaborNoise:
         and device buffers are the same), where tests hold it to the resident path.
 
         host : [points (N, d), normals (N, 3) or None, footprint (N, d, 2) or None] float32,
-            C-contiguous, values not yet tested.
+            any strides, values not yet tested.
         """
         n = host[0].shape[0]
         values = np.empty(_output_shape(n, output, mode), dtype=np.float32)
         if n == 0:
             return values
         load(device)
-        dim = 2 if mode == "planar" else 3
         size = min(chunk, n)
         shape = (mode, host[1] is not None, host[2] is not None, _output_kind(output))
         lanes = [
@@ -1345,7 +1360,7 @@ class GaborNoise:
                 lane.upload(
                     pts[start:stop],
                     None if nrm is None else nrm[start:stop],
-                    None if fp is None else fp[start:stop].reshape(m, 2 * dim),
+                    None if fp is None else fp[start:stop],  # rows of J, (m, d, 2)
                 )
                 kw = lane.kernel_inputs(m)
                 lane.check(m)

@@ -64,7 +64,7 @@ def multipart_fields(request: httpx.Request) -> dict[str, bytes]:
 # -- wire formats ----------------------------------------------------------------------------
 
 
-def test_small_arrays_go_as_json_and_large_ones_as_npy_parts():
+def test_small_arrays_go_as_json_and_large_ones_as_one_npy():
     seen = []
 
     def handler(request):
@@ -73,10 +73,13 @@ def test_small_arrays_go_as_json_and_large_ones_as_npy_parts():
             n = len(json.loads(request.content)["points"])
             return httpx.Response(200, json={"values": list(np.arange(n, dtype=float))})
         if request.headers["content-type"] == _wire.NPY:
-            pts = _wire.from_npy(request.content)
-            return npy_response((pts[:, 0] * 3).astype(np.float32))
+            arr = _wire.from_npy(request.content)
+            pts = arr if arr.dtype.names is None else arr["points"]
+            return npy_response(
+                (pts[:, 0] * (3 if arr.dtype.names is None else 2)).astype(np.float32)
+            )
         pts = _wire.from_npy(multipart_fields(request)["points"])
-        return npy_response((pts[:, 0] * 2).astype(np.float32))
+        return npy_response((pts[:, 0] * 5).astype(np.float32))
 
     with client(handler, npy_threshold=100) as gt:
         small = np.zeros((99, 3))
@@ -90,16 +93,25 @@ def test_small_arrays_go_as_json_and_large_ones_as_npy_parts():
         v = gt.points(big, gc.Noise(frequency=2.0, seed=3), footprint=fp)
         assert v.dtype == np.float32
         np.testing.assert_array_equal(v, big[:, 0] * 2)
-        parts = multipart_fields(seen[1])
+        # points and footprints: one structured .npy, a field each, dtypes kept
+        assert seen[1].headers["content-type"] == "application/x-npy"
         assert seen[1].headers["accept"] == "application/x-npy"
-        assert json.loads(parts["params"]) == {
+        assert json.loads(seen[1].url.params["params"]) == {
             "noise": {"frequency": 2.0, "seed": 3},
             "mode": "solid",
         }
-        np.testing.assert_array_equal(_wire.from_npy(parts["points"]), big)  # float32 kept
-        np.testing.assert_array_equal(_wire.from_npy(parts["footprint"]), fp)
+        records = _wire.from_npy(seen[1].content)
+        assert records.dtype.names == ("points", "footprint") and records.shape == (100,)
+        assert records.dtype["points"] == np.dtype(("<f4", (3,)))  # float32 kept
+        assert records.dtype["footprint"] == np.dtype(("<f8", (3, 2)))
+        np.testing.assert_array_equal(records["points"], big)
+        np.testing.assert_array_equal(records["footprint"], fp)
         gt.points(small, normals=small, mode="surface", transport="npy")
-        assert seen[2].headers["content-type"].startswith("multipart/form-data")
+        assert _wire.from_npy(seen[2].content).dtype.names == ("points", "normals")
+        # rows that disagree go as parts: the server says which field is wrong
+        v = gt.points(big, normals=small, mode="surface")
+        np.testing.assert_array_equal(v, big[:, 0] * 5)
+        assert seen.pop().headers["content-type"].startswith("multipart/form-data")
         # points alone: the body is their .npy, the parameters ride in the query
         v = gt.points(big, gc.Noise(seed=4))
         np.testing.assert_array_equal(v, big[:, 0] * 3)
@@ -110,6 +122,28 @@ def test_small_arrays_go_as_json_and_large_ones_as_npy_parts():
         assert json.loads(raw.url.params["params"]) == {"noise": {"seed": 4}, "mode": "solid"}
     with pytest.raises(ValueError, match="points"):
         gt.points(np.zeros(3))
+
+
+def test_a_large_body_goes_whole_with_its_length_in_pieces():
+    """Past 1 MiB the sync client hands httpx the body in views of itself (no quadratic
+    copies in httpcore's socket writes): one body, its Content-Length, not chunked."""
+    seen = []
+
+    def handler(request):
+        seen.append(request)
+        arr = _wire.from_npy(request.content)
+        return npy_response(np.zeros(len(arr), np.float32))
+
+    big = np.random.default_rng(1).uniform(size=(120_000, 3)).astype(np.float32)
+    fp = np.zeros((120_000, 3, 2), np.float32)
+    with client(handler) as gt:
+        gt.points(big, footprint=fp)
+    request = seen[0]
+    assert len(request.content) > 4 * _wire.PIECE
+    assert request.headers["content-length"] == str(len(request.content))
+    assert "transfer-encoding" not in request.headers
+    records = _wire.from_npy(request.content)
+    np.testing.assert_array_equal(records["points"], big)
 
 
 def test_noise_serialises_only_the_fields_set_and_mirrors_the_server_schema():
