@@ -46,8 +46,8 @@ def run(url, *argv, capsys):
 
 
 def test_outputs_travel_in_every_request_shape():
-    """`output` rides in the JSON body, the raw .npy body's query and the multipart
-    params; (N, k) answers come back as (N, k) float32 arrays whichever way; `vertices`
+    """`output` rides in the JSON body, the raw (plain or structured) .npy body's query and
+    the multipart params; (N, k) answers come back as (N, k) float32 arrays whichever way; `vertices`
     keeps `format` for its answer (its older output="ply" still works, warned)."""
     seen = []
 
@@ -73,7 +73,9 @@ def test_outputs_travel_in_every_request_shape():
         assert g.shape == (150, 2) and g.dtype == np.float32
         assert json.loads(seen[-1].url.params["params"])["output"] == "gradient"
         gt.points(np.zeros((150, 3)), normals=np.ones((150, 3)), mode="surface", output="phase")
-        assert json.loads(multipart_fields(seen[-1])["params"])["output"] == "phase"
+        # points with normals travel as one structured .npy, params in the query
+        assert seen[-1].headers["content-type"] == _wire.NPY
+        assert json.loads(seen[-1].url.params["params"])["output"] == "phase"
         gt.points(np.zeros((5, 3)))
         assert "output" not in json.loads(seen[-1].content)  # the service's default
 
