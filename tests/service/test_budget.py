@@ -26,7 +26,9 @@ class LineNoise:
         self.clock, self.fixed, self.per_point = clock, fixed, per_point
         self.calls: list[int] = []
 
-    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None):
+    def evaluate(
+        self, points, normals=None, footprint=None, mode="solid", device=None, output="value"
+    ):
         self.calls.append(len(points))
         self.clock.now += self.fixed + len(points) * self.per_point
         return np.zeros(len(points), np.float32)
