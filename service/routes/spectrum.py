@@ -103,19 +103,24 @@ async def analyse_spectrum(request: Request) -> Response:
         truncated = noise.variance(req.mode, truncated=True)
         if req.format == "png":
             return encoding.spectrum_png(power, req.dynamic_range), variance
-        return (axis, power, variance, truncated), variance
+        try:
+            gradient = float(noise.gradient_variance(req.mode))
+        except NotImplementedError:
+            gradient = None
+        return (axis, power, variance, truncated, gradient), variance
 
     result, variance = await st.scheduler.submit(work)
     if req.format == "png":
         return Response(
             result, media_type="image/png", headers={"X-Gabortex-Variance": repr(variance)}
         )
-    axis, power, variance, truncated = result
+    axis, power, variance, truncated, gradient = result
     return JSONResponse(
         {
             "frequencies": axis.tolist(),
             "power": power.tolist(),
             "variance": variance,
             "variance_truncated": truncated,
+            "gradient_variance": gradient,
         }
     )

@@ -47,8 +47,8 @@ def run(url, *argv, capsys):
 
 def test_outputs_travel_in_every_request_shape():
     """`output` rides in the JSON body, the raw (plain or structured) .npy body's query and
-    the multipart params; (N, k) answers come back as (N, k) float32 arrays whichever way; `vertices`
-    keeps `format` for its answer (its older output="ply" still works, warned)."""
+    the multipart params; (N, k) answers come back as (N, k) float32 arrays whichever way;
+    `vertices` keeps `format` for its answer (its older output="ply" still works, warned)."""
     seen = []
 
     def handler(request):

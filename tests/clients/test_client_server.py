@@ -124,6 +124,7 @@ def test_spectrum_grid_and_variance_are_the_analytic_ones(gt):
     core = GaborNoise(**noise)
     assert s.variance == pytest.approx(core.variance("planar"), rel=1e-12)
     assert s.variance_truncated == pytest.approx(core.variance("planar", truncated=True))
+    assert s.gradient_variance == pytest.approx(core.gradient_variance("planar"), rel=1e-12)
     assert s.frequencies.shape == (17,) and s.power.shape == (17, 17)
     xx, yy = np.meshgrid(s.frequencies, s.frequencies)
     np.testing.assert_allclose(

@@ -46,6 +46,23 @@ def test_planar_spectrum_integrates_to_the_variance(client):
     assert total == pytest.approx(body["variance"], rel=0.02)
 
 
+@pytest.mark.parametrize("spectrum_kind", ["isotropic", "anisotropic"])
+def test_gradient_variance_is_the_spectrums_second_moment(client, spectrum_kind):
+    """E|grad n|^2 = 4 pi^2 int |xi|^2 S(xi) dxi, summed over the answer's own grid (wide
+    enough that the Gaussian lobes' tails are below the Riemann sum's error), and the
+    core's closed form."""
+    noise = {**NOISE, "spectrum": spectrum_kind, "direction": [1.0, 0.5, 0.0]}
+    body = spectrum(client, noise=noise, size=81, max_frequency=12.0).json()
+    axis = np.asarray(body["frequencies"])
+    xx, yy = np.meshgrid(axis, axis)
+    step = axis[1] - axis[0]
+    second = 4 * np.pi**2 * (np.asarray(body["power"]) * (xx**2 + yy**2)).sum() * step**2
+    assert body["gradient_variance"] == pytest.approx(second, rel=0.02)
+    assert body["gradient_variance"] == pytest.approx(
+        GaborNoise(**noise).gradient_variance("planar"), rel=1e-12
+    )
+
+
 def test_octaves_and_transform_compose(client):
     noise = {**NOISE, "octaves": 3, "lacunarity": 2.0, "gain": 0.5}
     body = spectrum(client, noise=noise, size=9, max_frequency=20.0).json()

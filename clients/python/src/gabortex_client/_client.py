@@ -306,6 +306,7 @@ def _spectrum_of(response: httpx.Response) -> SpectrumResult:
         np.asarray(body["power"], dtype=np.float64),
         float(body["variance"]),
         float(body["variance_truncated"]),
+        gradient_variance=body.get("gradient_variance"),
     )
 
 

@@ -202,6 +202,7 @@ class SpectrumResult:
     variance : analytic variance of the unfiltered noise
     variance_truncated : with the truncation loss applied (None for a PNG answer)
     image : the 16-bit PNG of log10(S / max S) when format="png", else None
+    gradient_variance : E|grad n|^2 of the unfiltered noise (None for a PNG answer)
     """
 
     frequencies: np.ndarray | None
@@ -209,6 +210,7 @@ class SpectrumResult:
     variance: float
     variance_truncated: float | None = None
     image: Content | None = None
+    gradient_variance: float | None = None
 
 
 @dataclasses.dataclass
