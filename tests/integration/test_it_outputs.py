@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from it_helpers import (
     NOISE,
     NPY,
@@ -33,7 +34,7 @@ def test_the_outputs_are_one_complex_noise(client, info):
     """value = Re z, quadrature = Im z: intensity = |z|, phase = arg z, and the phasor
     profiles of that phase, at the same filtered points."""
     if "phase" not in info["outputs"]["gabor"]["solid"]:
-        return
+        pytest.skip("this server lists no phasor outputs for gabor noise")
     p = rng_points(400, seed=11)
     fp = np.tile(0.02 * np.eye(3)[:, :2], (400, 1, 1)).tolist()
     out = {o: points(client, p, o, footprint=fp) for o in info["outputs"]["gabor"]["solid"]}
@@ -120,8 +121,13 @@ def test_a_normal_map_beside_its_texture(client):
 
 
 def test_outputs_a_noise_lacks_are_refused(client, info):
-    for kind, modes in info["outputs"].items():
-        missing = [o for o in ("phase", "gradient") if o not in modes["solid"]]
+    lacking = {
+        kind: [o for o in ("phase", "gradient") if o not in modes["solid"]]
+        for kind, modes in info["outputs"].items()
+    }
+    # what /v1/info says is what the server does: gabor noise has both, some type lacks one
+    assert lacking.get("gabor") == [] and any(lacking.values()), lacking
+    for kind, missing in lacking.items():
         for output in missing:
             r = client.post(
                 "/v1/noise/points",
