@@ -32,9 +32,11 @@ import numpy as np
 import warp as wp
 
 from . import _runtime
-from .args import check_choice, check_int
+from .args import as_float, check_choice, check_int
+from .gabor import gabor_tangent_frame
 from .mesh import check_mesh
 from .noise import check_noise
+from .tangents import vertex_tangents
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -58,7 +60,12 @@ class BakeResult:
     vertices : (V', 3) float64 and faces : (F', 3) int32 of the mesh the uvs index: the
         input mesh, or xatlas' remapped one (vertices split along seams)
     vertex_map : (V',) int64, for each output vertex the input vertex it came from
-    timings : seconds: unwrap, rasterize, noise, padding, total
+    vertex_normals : (V', 3) the normals baked with (None: the faces' own)
+    timings : seconds: unwrap, rasterize, noise, padding, total (and normal_map)
+    normal_texture : (R, R, 3) float32 unit tangent-space normals (x, y, z) of a normal
+        bake (padded; (0, 0, 1) where nothing reached), or None
+    vertex_tangents : (V', 4) float64 (T, w) per vertex, the frame of `normal_texture`
+        (`tangents.vertex_tangents`), or None
     """
 
     texture: np.ndarray
@@ -71,6 +78,8 @@ class BakeResult:
     vertex_map: np.ndarray
     vertex_normals: np.ndarray | None = None
     timings: dict = field(default_factory=dict)
+    normal_texture: np.ndarray | None = None
+    vertex_tangents: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------------------
@@ -96,6 +105,21 @@ def bake_barycentric(a: wp.vec2, b: wp.vec2, c: wp.vec2, p: wp.vec2) -> wp.vec3:
     if area == 0.0:
         return wp.vec3(-1.0)
     return wp.vec3(bake_edge(b, c, p), bake_edge(c, a, p), bake_edge(a, b, p)) / area
+
+
+@wp.func
+def bake_tangent_normal(n: wp.vec3, t: wp.vec4, g: wp.vec3, strength: float) -> wp.vec3:
+    # the bumped normal normalize(n - s grad_s v) in the frame a viewer decodes it with:
+    # c such that normalize(c0 T + c1 B + c2 N) is it, B = w (N x T) (tangents.py)
+    g_s = g - wp.dot(g, n) * n
+    bumped = wp.normalize(n - strength * g_s)
+    tx = wp.vec3(t[0], t[1], t[2])
+    m = wp.matrix_from_cols(tx, t[3] * wp.cross(n, tx), n)
+    if wp.abs(wp.determinant(m)) < 1.0e-6:
+        # no usable tangent (T along N): any orthonormal frame about n
+        t1, t2 = gabor_tangent_frame(n)
+        m = wp.matrix_from_cols(t1, t2, n)
+    return wp.normalize(wp.inverse(m) * bumped)
 
 
 # ---------------------------------------------------------------------------------------
@@ -138,6 +162,8 @@ def bake_texel_kernel(
     uvs: wp.array(dtype=wp.vec2),
     vertex_normals: wp.array(dtype=wp.vec3),
     has_normals: int,
+    vertex_tangents: wp.array(dtype=wp.vec4),
+    has_tangents: int,
     resolution: int,
     sigma: float,
     # outputs
@@ -145,8 +171,10 @@ def bake_texel_kernel(
     texel_n: wp.array(dtype=wp.vec3),
     texel_j0: wp.array(dtype=wp.vec3),
     texel_j1: wp.array(dtype=wp.vec3),
+    texel_t: wp.array(dtype=wp.vec4),
 ):
-    # one covered texel: its 3D point, normal and footprint on the triangle that claimed it
+    # one covered texel: its 3D point, normal, footprint and tangent on the triangle that
+    # claimed it
     tid = wp.tid()
     k = texel_index[tid]
     tri = faces[texel_face[k] - 1]
@@ -182,11 +210,58 @@ def bake_texel_kernel(
         )
         if wp.length(ni) > 0.0:
             n = wp.normalize(ni)
+    # the tangent as a viewer reads it: interpolated, normalised, the handedness' sign
+    t = wp.vec4(0.0)
+    if has_tangents != 0:
+        ti = (
+            w[0] * vertex_tangents[tri[0]]
+            + w[1] * vertex_tangents[tri[1]]
+            + w[2] * vertex_tangents[tri[2]]
+        )
+        txyz = wp.vec3(ti[0], ti[1], ti[2])
+        if wp.length(txyz) > 0.0:
+            txyz = wp.normalize(txyz)
+        handedness = 1.0
+        if ti[3] < 0.0:
+            handedness = -1.0
+        t = wp.vec4(txyz[0], txyz[1], txyz[2], handedness)
     scale = sigma / float(resolution)
     texel_p[tid] = w[0] * p0 + w[1] * p1 + w[2] * p2
     texel_n[tid] = n
     texel_j0[tid] = dpdu * scale
     texel_j1[tid] = dpdv * scale
+    texel_t[tid] = t
+
+
+@wp.kernel
+def bake_normal_solid_kernel(
+    texel_n: wp.array(dtype=wp.vec3),
+    texel_t: wp.array(dtype=wp.vec4),
+    texel_g: wp.array(dtype=wp.vec3),
+    strength: float,
+    # outputs
+    texel_c: wp.array(dtype=wp.vec3),
+):
+    # one texel of a solid bake: the 3D gradient, projected on the tangent plane
+    tid = wp.tid()
+    texel_c[tid] = bake_tangent_normal(texel_n[tid], texel_t[tid], texel_g[tid], strength)
+
+
+@wp.kernel
+def bake_normal_surface_kernel(
+    texel_n: wp.array(dtype=wp.vec3),
+    texel_t: wp.array(dtype=wp.vec4),
+    texel_g: wp.array(dtype=wp.vec2),
+    strength: float,
+    # outputs
+    texel_c: wp.array(dtype=wp.vec3),
+):
+    # one texel of a surface bake: the gradient's 2 components in the noise's (t1, t2)
+    tid = wp.tid()
+    n = texel_n[tid]
+    t1, t2 = gabor_tangent_frame(n)
+    g = texel_g[tid][0] * t1 + texel_g[tid][1] * t2
+    texel_c[tid] = bake_tangent_normal(n, texel_t[tid], g, strength)
 
 
 @wp.kernel
@@ -328,6 +403,7 @@ def bake(
     device=None,
     unwrap_timeout: float | None = None,
     checkpoint: Callable[[], None] | None = None,
+    normal_strength: float | None = None,
 ) -> BakeResult:
     """Bake noise into a (resolution x resolution) texture in the mesh's UV space.
 
@@ -345,15 +421,27 @@ def bake(
     unwrap_timeout : seconds xatlas may take (None: no limit); past it TimeoutError
     checkpoint : called while xatlas works and between the bake's stages; raise from it to
         stop the bake (the service's cancellation and time limit)
+    normal_strength : s, optional: also bake a tangent-space normal map of the noise as a
+        height field h = s v along the normal. Each covered texel holds
+        normalize(n - s grad_s v) (grad_s v the noise's gradient projected on the tangent
+        plane; in surface mode the core's 2D gradient in its frame (t1, t2) of n) in the
+        texel's frame (T, w N x T, N): T and w interpolated from `vertex_tangents` of the
+        UVs (`tangents.py`), T normalised, as viewers decode it. Needs a noise that defines
+        the "gradient" output.
 
     Returns
     -------
-    BakeResult (texture (R, R) float32, mask, padded_mask, points, uvs, vertices, faces)
+    BakeResult (texture (R, R) float32, mask, padded_mask, points, uvs, vertices, faces,
+    normal_texture and vertex_tangents of a normal bake)
     """
     check_choice("mode", mode, MODES)
     check_noise(noise)
     res = check_int("resolution", resolution, 1, MAX_RESOLUTION)
     pad = check_int("padding", padding, 0, MAX_PADDING)
+    if normal_strength is not None:
+        normal_strength = as_float("normal_strength", normal_strength)
+        if not np.isfinite(normal_strength):
+            raise ValueError(f"normal_strength: must be finite, got {normal_strength!r}")
     v, f, nrm, uv = check_mesh(vertices, faces, vertex_normals, uvs)
     dev = _runtime.resolve_device(device)
     load(dev)
@@ -376,6 +464,15 @@ def bake(
     w_normals = wp.array(
         (nrm if nrm is not None else np.zeros((1, 3))).astype(np.float32), dtype=wp.vec3, device=dev
     )
+    tangents = None
+    if normal_strength is not None:
+        frame_normals = nrm if nrm is not None else _smooth_normals(v, f)
+        tangents = vertex_tangents(v, f, uv, frame_normals)
+    w_tangents = wp.array(
+        (tangents if tangents is not None else np.zeros((1, 4))).astype(np.float32),
+        dtype=wp.vec4,
+        device=dev,
+    )
     texel_face = wp.zeros(res * res, dtype=wp.int32, device=dev)
     wp.launch(
         bake_cover_kernel,
@@ -387,11 +484,12 @@ def bake(
     covered = np.flatnonzero(texel_face.numpy() > 0).astype(np.int32)
     n = len(covered)
     outs = [wp.empty(n, dtype=wp.vec3, device=dev) for _ in range(4)]
-    shared = [texel_face, w_vertices, w_faces, w_uvs, w_normals, int(nrm is not None), res]
-    shared.append(TEXEL_SIGMA)
+    outs.append(wp.empty(n, dtype=wp.vec4, device=dev))
+    shared = [texel_face, w_vertices, w_faces, w_uvs, w_normals, int(nrm is not None)]
+    shared += [w_tangents, int(tangents is not None), res, TEXEL_SIGMA]
     w_index = wp.array(covered, dtype=wp.int32, device=dev)
     _runtime.launch_points(bake_texel_kernel, n, [w_index], shared, outs, dev)
-    p, nn, j0, j1 = (o.numpy() for o in outs)
+    p, nn, j0, j1 = (o.numpy() for o in outs[:4])
     timings["rasterize"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -413,6 +511,18 @@ def bake(
     points[covered] = p
     padded, padded_mask = dilate(texture.reshape(res, res), mask.reshape(res, res), pad, dev)
     timings["padding"] = time.perf_counter() - t0
+
+    normal_texture = None
+    if normal_strength is not None:
+        if checkpoint is not None:
+            checkpoint()
+        t0 = time.perf_counter()
+        c = np.zeros((n, 3), dtype=np.float32)
+        if n:
+            texel_n, texel_t = outs[1], outs[4]
+            c = _tangent_normals(noise, mode, p, nn, fp, texel_n, texel_t, normal_strength, dev)
+        normal_texture = _normal_image(c, covered, res, mask.reshape(res, res), pad, dev)
+        timings["normal_map"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     return BakeResult(
         texture=padded,
@@ -425,7 +535,50 @@ def bake(
         vertex_map=vmap,
         vertex_normals=nrm,
         timings=timings,
+        normal_texture=normal_texture,
+        vertex_tangents=tangents,
     )
+
+
+def _smooth_normals(vertices, faces) -> np.ndarray:
+    """(V, 3) area-weighted vertex normals (the frame of a bake given no normals)."""
+    p = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    face_n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    total = np.zeros_like(p)
+    for k in range(3):
+        np.add.at(total, f[:, k], face_n)
+    return total
+
+
+def _tangent_normals(noise, mode, p, nn, fp, texel_n, texel_t, strength, dev) -> np.ndarray:
+    """(n, 3) float32 tangent-space bumped normals of the covered texels (the kernels')."""
+    if mode == "solid":
+        grad = noise.evaluate(p, footprint=fp, mode="solid", device=dev, output="gradient")
+        kernel, dtype = bake_normal_solid_kernel, wp.vec3
+    else:
+        grad = noise.evaluate(p, nn, footprint=fp, mode="surface", device=dev, output="gradient")
+        kernel, dtype = bake_normal_surface_kernel, wp.vec2
+    w_grad = wp.array(np.ascontiguousarray(grad, dtype=np.float32), dtype=dtype, device=dev)
+    out = wp.empty(len(p), dtype=wp.vec3, device=dev)
+    per_point = [texel_n, texel_t, w_grad]
+    _runtime.launch_points(kernel, len(p), per_point, [float(strength)], [out], dev)
+    return out.numpy()
+
+
+def _normal_image(c, covered, res: int, mask, rounds: int, dev) -> np.ndarray:
+    """(R, R, 3) unit normals: the covered texels', padded by `dilate` per component and
+    normalised again; flat (0, 0, 1) where nothing reached."""
+    image = np.zeros((res * res, 3), dtype=np.float32)
+    image[covered] = c
+    image = image.reshape(res, res, 3)
+    planes = [dilate(image[:, :, k], mask, rounds, dev)[0] for k in range(3)]
+    out = np.stack(planes, axis=-1)
+    length = np.linalg.norm(out, axis=-1, keepdims=True)
+    flat = length[:, :, 0] < 1e-12
+    out = out / np.where(flat[:, :, None], 1.0, length)
+    out[flat] = (0.0, 0.0, 1.0)
+    return out.astype(np.float32)
 
 
 def dilate(values, mask, rounds: int, device=None) -> tuple[np.ndarray, np.ndarray]:
