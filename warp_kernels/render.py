@@ -14,6 +14,10 @@ converges to the 1-sample filtered render. Filtered samples split it: positions 
 0.5/sqrt(2) and each sample filtered with 0.5/sqrt(2), whose convolution is again the
 sigma 0.5 filter, so every (spp, filtered) pair converges to the same image while more
 samples refine silhouettes.
+
+A `bump` strength b shades the normal of the surface moved by b v along n (`shading`):
+each pass then also launches the noise's "gradient" output at the hits, filtered with the
+same footprints as the value, so the bump is filtered the way the colour is.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import numpy as np
 import warp as wp
 
 from . import _runtime, raycast
-from .args import check_int, check_seed
+from .args import as_float, check_int, check_seed
 from .camera import Camera, frame_mesh
 from .film import PIXEL_SIGMA, film_positions
 from .interaction import TextureContext, context_empty
@@ -44,6 +48,7 @@ from .shading import (
     shade,
     shading,
     sums_slice,
+    surface_gradients,
 )
 
 MODES = ("surface", "solid", "uv")
@@ -121,6 +126,7 @@ def render(
     device=None,
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
+    bump: float | None = None,
 ) -> RenderResult:
     """Render a mesh wearing noise: builds the BVH, then `render_mesh`.
 
@@ -137,6 +143,9 @@ def render(
     uvs : (V, 2) float, optional: texture coordinates
     filtered : False evaluates the unfiltered noise (A/B comparisons)
     progress : called as progress(done, total) after each tile pass; raise from it to cancel
+    bump : b, optional: shade with the normals normalize(n - b grad_s v) of the surface
+        moved by b v along n (None or 0: the mesh's normals; needs a noise with the
+        "gradient" output)
 
     Returns
     -------
@@ -144,7 +153,18 @@ def render(
     """
     mesh = RayMesh(vertices, faces, vertex_normals, uvs, device=device)
     result = render_mesh(
-        mesh, noise, camera, mode, spp, colormap, light, background, filtered, seed, progress
+        mesh,
+        noise,
+        camera,
+        mode,
+        spp,
+        colormap,
+        light,
+        background,
+        filtered,
+        seed,
+        progress,
+        bump=bump,
     )
     result.timings["bvh_build"] = mesh.build_seconds
     result.timings["total"] += mesh.build_seconds
@@ -164,6 +184,7 @@ def render_mesh(
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
     tile_pixels: int | None = None,
+    bump: float | None = None,
 ) -> RenderResult:
     """Render an already built `RayMesh` (arguments as in `render`)."""
     if mode not in MODES:
@@ -173,6 +194,11 @@ def render_mesh(
     check_noise(noise)
     spp = check_int("spp", spp, 1, MAX_SPP)
     check_seed(seed)
+    if bump is not None:
+        bump = as_float("bump", bump)
+        if not math.isfinite(bump):
+            raise ValueError(f"bump: must be finite, got {bump!r}")
+    bumped = bool(bump)
     cam = camera if camera is not None else frame_mesh(mesh.vertices_np)
     if not isinstance(cam, Camera):
         raise ValueError("camera: expected a Camera")
@@ -193,7 +219,7 @@ def render_mesh(
     split = filtered and spp > 1
     pos_sigma = PIXEL_SIGMA / math.sqrt(2.0) if split else PIXEL_SIGMA
     fp_sigma = PIXEL_SIGMA / math.sqrt(2.0) if split else PIXEL_SIGMA
-    sh = shading(cm, lt, bg, noise_sigma(noise, mode), spp, dev)
+    sh = shading(cm, lt, bg, noise_sigma(noise, mode), spp, dev, bump if bumped else 0.0)
     cam_params = cam.params()
     film = pixel_sums(n_pix, dev)
     tiles = range(0, n_pix, tile_pixels)
@@ -207,9 +233,13 @@ def render_mesh(
             p_film = film_positions(cam, first, stop - first, s, spp, pos_sigma, seed, dev)
             raycast.cast(mesh.geometry, cam_params, p_film, ctx, dev)
             t1 = time.perf_counter()
-            values = noise_at_hits(noise, mode, ctx, filtered, fp_sigma, dev)
+            gradient = None
+            if bumped:
+                values, gradient = noise_at_hits(noise, mode, ctx, filtered, fp_sigma, dev, True)
+            else:
+                values = noise_at_hits(noise, mode, ctx, filtered, fp_sigma, dev)
             t2 = time.perf_counter()
-            shade(ctx, values, sh, tile, dev)
+            shade(ctx, values, sh, tile, dev, gradient)
             t3 = time.perf_counter()
             timings["ray_cast"] += t1 - t0
             timings["noise"] += t2 - t1
@@ -226,8 +256,18 @@ def render_mesh(
     return RenderResult(film, images, width, height, timings, cam)
 
 
-def noise_at_hits(noise, mode: str, ctx: TextureContext, filtered: bool, sigma_px: float, dev):
-    """Noise values at the hits of one pass, scattered back to a per-pixel Warp array.
+def noise_at_hits(
+    noise,
+    mode: str,
+    ctx: TextureContext,
+    filtered: bool,
+    sigma_px: float,
+    dev,
+    gradient: bool = False,
+):
+    """Noise values at the hits of one pass, scattered back to a per-pixel Warp array;
+    with `gradient`, (values, per-pixel world surface gradients (vec3,
+    `shading.surface_gradients`)).
 
     Hits are compacted (`raycast.gather_hits`), evaluated through the noise's `launch` and
     scattered on the device, so no per-pixel array crosses to the host (one count does).
@@ -235,23 +275,30 @@ def noise_at_hits(noise, mode: str, ctx: TextureContext, filtered: bool, sigma_p
     full = wp.zeros(ctx.mask.shape[0], dtype=wp.float32, device=dev)
     hit = raycast.gather_hits(ctx, sigma_px, dev)
     if hit is None:
+        if gradient:
+            return full, wp.zeros(ctx.mask.shape[0], dtype=wp.vec3, device=dev)
         return full
     pixel, p, nrm, ju, jv, uv, juv_u, juv_v = hit
     if mode == "uv":
         fp = (juv_u, juv_v) if filtered else (None, None)
-        v = noise.launch(uv, footprint_u=fp[0], footprint_v=fp[1], mode="planar", device=dev)
+        args = (uv,)
+        kw = {"footprint_u": fp[0], "footprint_v": fp[1], "mode": "planar", "device": dev}
     else:
         fp = (ju, jv) if filtered else (None, None)
-        v = noise.launch(
-            p,
-            normals=nrm if mode == "surface" else None,
-            footprint_u=fp[0],
-            footprint_v=fp[1],
-            mode=mode,
-            device=dev,
-        )
+        args = (p,)
+        kw = {
+            "normals": nrm if mode == "surface" else None,
+            "footprint_u": fp[0],
+            "footprint_v": fp[1],
+            "mode": mode,
+            "device": dev,
+        }
+    v = noise.launch(*args, **kw)
     raycast.scatter_values(pixel, v, full, dev)
-    return full
+    if not gradient:
+        return full
+    g = noise.launch(*args, **kw, output="gradient")
+    return full, surface_gradients(mode, pixel, nrm, g, ctx, dev)
 
 
 __all__ = ["MAX_SPP", "MODES", "RenderResult", "load", "noise_at_hits", "noise_sigma", "render"]

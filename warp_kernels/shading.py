@@ -2,7 +2,12 @@
 
 A hit's albedo is the colour map at x = v / (k sigma) (v the noise value, sigma the
 analytic standard deviation of the unfiltered noise, k the map's scale); its colour is
-albedo (ambient + intensity max(0, n . l)) (Lambert). Every sample of a pixel adds to the
+albedo (ambient + intensity max(0, n . l)) (Lambert). With a bump strength b the normal
+is that of the surface moved by h = b v along n (Blinn 1978's bump mapping, to first
+order): n' = normalize(n - b grad_s v), grad_s v the noise's gradient along the surface
+(`surface_gradients` turns the core's gradient output into it: solid mode's 3D gradient
+projected on the tangent plane, surface mode's two components in the frame (t1, t2) of
+n, uv mode's d/du, d/dv through the hit's derivatives). Every sample of a pixel adds to the
 pixel's sums (`PixelSums`: colour with weight 1/spp and background where it missed, value,
 depth, normal and the hit count), and `resolve` turns the sums into the render's images
 on the device: value and depth are means over the samples that hit, the normal the
@@ -22,6 +27,7 @@ import numpy as np
 import warp as wp
 
 from . import _runtime
+from .gabor import gabor_tangent_frame
 from .interaction import TextureContext, context_slice
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
@@ -95,6 +101,7 @@ class Shading:
     light_ambient: float
     background: wp.vec3
     weight: float  # 1 / spp
+    bump: float  # b in n' = normalize(n - b grad_s v); 0: the mesh's normals
 
 
 @wp.struct
@@ -137,6 +144,21 @@ def shade_colormap(table: wp.array(dtype=wp.vec4), count: int, x: float) -> wp.v
 
 
 @wp.func
+def shade_uv_gradient(g: wp.vec2, dpdx: wp.vec3, dpdy: wp.vec3, duvdx: wp.vec2, duvdy: wp.vec2):
+    # the tangent vector G in span(dp/dx, dp/dy) with G . dp/dx = g . duv/dx and
+    # G . dp/dy = g . duv/dy: the surface gradient of v(uv(p))
+    a00 = wp.dot(dpdx, dpdx)
+    a01 = wp.dot(dpdx, dpdy)
+    a11 = wp.dot(dpdy, dpdy)
+    det = a00 * a11 - a01 * a01
+    if det <= 1.0e-12 * a00 * a11:  # no tangent plane (degenerate derivatives)
+        return wp.vec3(0.0)
+    rx = wp.dot(g, duvdx)
+    ry = wp.dot(g, duvdy)
+    return ((a11 * rx - a01 * ry) * dpdx + (a00 * ry - a01 * rx) * dpdy) / det
+
+
+@wp.func
 def shade_byte(c: float) -> wp.uint8:
     # round(clamp(c, 0, 1) 255), halfway cases to even (numpy's round)
     return wp.uint8(int(wp.rint(wp.clamp(c, 0.0, 1.0) * 255.0)))
@@ -147,9 +169,55 @@ def shade_byte(c: float) -> wp.uint8:
 
 
 @wp.kernel
+def shade_gradient_solid_kernel(
+    hit_pixel: wp.array(dtype=wp.int32),
+    hit_n: wp.array(dtype=wp.vec3),
+    hit_g: wp.array(dtype=wp.vec3),
+    # outputs
+    pixel_gradient: wp.array(dtype=wp.vec3),
+):
+    # the 3D gradient projected on the hit's tangent plane, scattered to its pixel
+    tid = wp.tid()
+    n = hit_n[tid]
+    g = hit_g[tid]
+    pixel_gradient[hit_pixel[tid]] = g - wp.dot(g, n) * n
+
+
+@wp.kernel
+def shade_gradient_surface_kernel(
+    hit_pixel: wp.array(dtype=wp.int32),
+    hit_n: wp.array(dtype=wp.vec3),
+    hit_g: wp.array(dtype=wp.vec2),
+    # outputs
+    pixel_gradient: wp.array(dtype=wp.vec3),
+):
+    # the surface noise's 2 components in the frame (t1, t2) of the normal it was given
+    tid = wp.tid()
+    t1, t2 = gabor_tangent_frame(wp.normalize(hit_n[tid]))
+    g = hit_g[tid]
+    pixel_gradient[hit_pixel[tid]] = g[0] * t1 + g[1] * t2
+
+
+@wp.kernel
+def shade_gradient_uv_kernel(
+    hit_pixel: wp.array(dtype=wp.int32),
+    hit_g: wp.array(dtype=wp.vec2),
+    ctx: TextureContext,
+    # outputs
+    pixel_gradient: wp.array(dtype=wp.vec3),
+):
+    # the planar noise's (d/du, d/dv) through the pixel's derivatives onto the surface
+    tid = wp.tid()
+    k = hit_pixel[tid]
+    g = shade_uv_gradient(hit_g[tid], ctx.dpdx[k], ctx.dpdy[k], ctx.duvdx[k], ctx.duvdy[k])
+    pixel_gradient[k] = g
+
+
+@wp.kernel
 def shade_kernel(
     ctx: TextureContext,
     hit_value: wp.array(dtype=wp.float32),
+    hit_gradient: wp.array(dtype=wp.vec3),
     sh: Shading,
     # outputs
     film: PixelSums,
@@ -160,6 +228,8 @@ def shade_kernel(
         film.color[tid] = film.color[tid] + sh.weight * sh.background
         return
     n = ctx.n[tid]
+    if sh.bump != 0.0:
+        n = wp.normalize(n - sh.bump * hit_gradient[tid])
     albedo = shade_colormap(sh.table, sh.table_count, hit_value[tid] * sh.inv_scale)
     shade = sh.light_ambient + sh.light_intensity * wp.max(0.0, wp.dot(n, sh.light_dir))
     film.color[tid] = film.color[tid] + sh.weight * shade * albedo
@@ -231,9 +301,16 @@ def _check_rgb(name: str, value) -> np.ndarray:
 
 
 def shading(
-    colormap: Colormap, light: Light, background, sigma: float, spp: int, device: str
+    colormap: Colormap,
+    light: Light,
+    background,
+    sigma: float,
+    spp: int,
+    device: str,
+    bump: float = 0.0,
 ) -> Shading:
-    """The Shading struct of a render: noise values are mapped by x = v / (scale sigma)."""
+    """The Shading struct of a render: noise values are mapped by x = v / (scale sigma),
+    normals bumped by `bump` (0: not)."""
     sh = Shading()
     sh.table = wp.array(colormap.table(), dtype=wp.vec4, device=device)
     sh.table_count = len(colormap.stops)
@@ -243,6 +320,7 @@ def shading(
     sh.light_ambient = light.ambient
     sh.background = wp.vec3(*background)
     sh.weight = 1.0 / spp
+    sh.bump = float(bump)
     return sh
 
 
@@ -262,14 +340,49 @@ def sums_slice(film: PixelSums, start: int, stop: int) -> PixelSums:
     return part
 
 
-def shade(ctx: TextureContext, hit_value, sh: Shading, film: PixelSums, device: str) -> None:
-    """Add one sample per pixel (the texture contexts and noise values of a pass)."""
+def shade(
+    ctx: TextureContext,
+    hit_value,
+    sh: Shading,
+    film: PixelSums,
+    device: str,
+    hit_gradient=None,
+) -> None:
+    """Add one sample per pixel (the texture contexts and noise values of a pass, and with
+    a bump the per-pixel surface gradients of `surface_gradients`)."""
+    if hit_gradient is None:
+        if sh.bump != 0.0:
+            raise ValueError("bump: a bumped shading needs the surface gradients")
+        hit_gradient = wp.zeros(1, dtype=wp.vec3, device=device)  # unread placeholder
 
     def args(start: int, stop: int):
-        inputs = [context_slice(ctx, start, stop), hit_value[start:stop], sh]
+        grad = hit_gradient if hit_gradient.shape[0] == 1 else hit_gradient[start:stop]
+        inputs = [context_slice(ctx, start, stop), hit_value[start:stop], grad, sh]
         return inputs, [sums_slice(film, start, stop)]
 
     _runtime.launch_split(shade_kernel, ctx.mask.shape[0], args, device)
+
+
+def surface_gradients(mode: str, hit_pixel, hit_n, hit_g, ctx: TextureContext, device: str):
+    """Per-pixel world surface gradients grad_s v (n,) vec3 of one pass (zero off the
+    hits) from the core's "gradient" output at the compacted hits.
+
+    mode : the render's mode; hit_g : vec3 (solid) or vec2 (surface: in the frame (t1, t2)
+    of hit_n; uv: d/du, d/dv) per hit.
+    """
+    out = wp.zeros(ctx.mask.shape[0], dtype=wp.vec3, device=device)
+    count = hit_pixel.shape[0]
+    if mode == "solid":
+        inputs = [hit_pixel, hit_n, hit_g]
+        kernel = shade_gradient_solid_kernel
+    elif mode == "surface":
+        inputs = [hit_pixel, hit_n, hit_g]
+        kernel = shade_gradient_surface_kernel
+    else:
+        inputs = [hit_pixel, hit_g, ctx]
+        kernel = shade_gradient_uv_kernel
+    wp.launch(kernel, dim=count, inputs=inputs, outputs=[out], device=device)
+    return out
 
 
 def resolve(film: PixelSums, spp: int, device: str) -> dict:
@@ -342,4 +455,5 @@ __all__ = [
     "resolve_reference",
     "shade",
     "shading",
+    "surface_gradients",
 ]
