@@ -124,14 +124,27 @@ class Stoppable:
         mode="solid",
         values=None,
         device=None,
+        output="value",
     ):
         """Renders launch once per tile pass on device arrays; they stop between passes."""
         if self._should_stop():
             raise Cancelled()
-        return self._noise.launch(points, normals, footprint_u, footprint_v, mode, values, device)
+        if output == "value":  # as before the outputs: noises without `output` still work
+            return self._noise.launch(
+                points, normals, footprint_u, footprint_v, mode, values, device
+            )
+        return self._noise.launch(
+            points, normals, footprint_u, footprint_v, mode, values, device, output=output
+        )
 
     def variance(self, mode: str, truncated: bool = False) -> float:
         return self._noise.variance(mode, truncated=truncated)
+
+    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        return self._noise.gradient_variance(mode, truncated=truncated)
+
+    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
+        return self._noise.outputs(mode)
 
     def has_spectrum(self) -> bool:
         return self._noise.has_spectrum()
@@ -143,23 +156,29 @@ class Stoppable:
     def filter(self) -> bool:
         return self._noise.filter
 
-    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None):
+    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None, **kw):
+        """The wrapped noise's `evaluate` in chunks; `output=` (the core's outputs) passes
+        through, and a vector output comes back as (n, k)."""
         n = len(points)
-        out = np.empty(n, dtype=np.float32)
+        out = None
         start = 0
         while start < n:
             if self._should_stop():
                 raise Cancelled()
             stop = min(n, start + self._chunk)
             t0 = time.perf_counter()
-            out[start:stop] = self._noise.evaluate(
+            part = self._noise.evaluate(
                 points[start:stop],
                 None if normals is None else normals[start:stop],
                 None if footprint is None else footprint[start:stop],
                 mode=mode,
                 device=device,
+                **kw,
             )
+            if out is None:
+                out = np.empty((n, *np.shape(part)[1:]), dtype=np.float32)
+            out[start:stop] = part
             per_point = (time.perf_counter() - t0) / (stop - start)
             self._chunk = int(np.clip(CHUNK_S / max(per_point, 1e-12), MIN_CHUNK, self._max_chunk))
             start = stop
-        return out
+        return out if out is not None else np.empty(0, dtype=np.float32)

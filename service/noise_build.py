@@ -51,6 +51,17 @@ def noise_class(kind: str):
     return cls
 
 
+def check_gradient(noise, mode: str, field: str) -> None:
+    """A 422 naming `field` (a bake's normal_map, a render's bump) unless the noise defines
+    the core's "gradient" output in `mode` (`warp_kernels.noise.check_output`)."""
+    from warp_kernels.noise import check_output
+
+    try:
+        check_output(noise.noise if isinstance(noise, BuiltNoise) else noise, "gradient", mode)
+    except ValueError as exc:
+        raise Problem(422, f"{field}: {exc}", field=field) from exc
+
+
 def affine(transform, dim: int) -> tuple[np.ndarray, np.ndarray] | None:
     """The transform as (A (dim, dim), t (dim,)); planar mode keeps the (x, y) block."""
     if transform is None:
@@ -87,8 +98,8 @@ class BuiltNoise:
             return self.noise.matrix, self.noise.offset
         return None
 
-    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None):
-        return self.noise.evaluate(points, normals, footprint, mode, device)
+    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None, **kw):
+        return self.noise.evaluate(points, normals, footprint, mode, device, **kw)
 
     def launch(
         self,
@@ -99,8 +110,17 @@ class BuiltNoise:
         mode="solid",
         values=None,
         device=None,
+        **kw,
     ):
-        return self.noise.launch(points, normals, footprint_u, footprint_v, mode, values, device)
+        return self.noise.launch(
+            points, normals, footprint_u, footprint_v, mode, values, device, **kw
+        )
+
+    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
+        return self.noise.outputs(mode)
+
+    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        return float(self.noise.gradient_variance(mode, truncated=truncated))
 
     def variance(self, mode: str, truncated: bool = False) -> float:
         return float(self.noise.variance(mode, truncated=truncated))
