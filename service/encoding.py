@@ -131,10 +131,13 @@ def glb_bytes(scene: meshio.Scene, values, sigma: float) -> tuple[bytes, list[st
     return meshio.glb_bytes(scene, np.asarray(values), sigma)
 
 
-def textured_glb_bytes(scene: meshio.Scene, parts: dict, png: bytes) -> bytes:
-    """GLB of the scene whose objects share one material with base colour `png`; parts:
-    {object: (positions, faces, atlas uvs, normals)} (`meshio.writers.textured_glb_bytes`)."""
-    return meshio.textured_glb_bytes(scene, parts, png)
+def textured_glb_bytes(
+    scene: meshio.Scene, parts: dict, png: bytes, normal_png: bytes | None = None
+) -> bytes:
+    """GLB of the scene whose objects share one material with base colour `png` (and
+    normal texture `normal_png`); parts: {object: (positions, faces, atlas uvs, normals[,
+    tangents])} (`meshio.writers.textured_glb_bytes`)."""
+    return meshio.textured_glb_bytes(scene, parts, png, normal_png)
 
 
 # -- images ----------------------------------------------------------------------------------
@@ -244,10 +247,33 @@ def render_bytes(result, fmt: str, quality: int = 90) -> bytes:
     return encode(data, "exr", oiio.FLOAT, EXR_RENDER_CHANNELS)
 
 
-def bake_bytes(result, scene: meshio.Scene, noise, mode: str, fmt: str, bit_depth: int = 8):
+def normal_colors(normals: np.ndarray) -> np.ndarray:
+    """Tangent-space unit normals (..., 3) as normal-map colours (x, y, z) / 2 + 1/2."""
+    return 0.5 * np.asarray(normals, dtype=np.float32) + 0.5
+
+
+def bake_bytes(
+    result,
+    scene: meshio.Scene,
+    noise,
+    mode: str,
+    fmt: str,
+    bit_depth: int = 8,
+    which: str = "noise",
+):
     """A `meshio.atlas.Atlas` (the bakes of a scene's objects) as PNG (the grey map of
     /v1/texture), EXR/TIFF (raw), or GLB (the scene, objects, names and transforms kept,
-    each object over its atlas UVs, with the 8-bit grey texture as base colour)."""
+    each object over its atlas UVs, with the 8-bit grey texture as base colour, and a
+    normal bake's 8-bit normal map as normalTexture with the TANGENT of each vertex).
+
+    which : "noise" or "normal": the map a PNG, EXR or TIFF answer holds; a normal map is
+    RGB colours (x, y, z) / 2 + 1/2 (`normal_colors`): PNG 8 or 16-bit, EXR/TIFF float32.
+    """
+    if which == "normal" and fmt != "glb":
+        colors = normal_colors(result.normal_texture)
+        if fmt == "png":
+            return encode(quantize(colors, bit_depth), "png")
+        return encode(colors, fmt, channel_names=["R", "G", "B"])
     if fmt in ("exr", "tiff"):
         return image_bytes(result.texture, fmt)
     sigma = noise_sigma(noise, mode, result.texture[result.padded_mask])
@@ -255,10 +281,16 @@ def bake_bytes(result, scene: meshio.Scene, noise, mode: str, fmt: str, bit_dept
     if fmt == "png":
         return image_bytes(pixels, "png", bit_depth)
     rgb = np.repeat(quantize(pixels, 8)[:, :, None], 3, axis=2)
+    normal_png = None
+    if result.normal_texture is not None:
+        normal_png = encode(quantize(normal_colors(result.normal_texture), 8), "png")
     parts = {}
     for b in result.bakes:
         obj = scene.objects[b.obj]
         vmap = b.result.vertex_map
         normals = meshio.writers.object_normals(scene, obj)[vmap]
-        parts[b.obj] = (obj.positions[vmap], b.result.faces, result.atlas_uvs(b), normals)
-    return textured_glb_bytes(scene, parts, encode(rgb, "png"))
+        part = (obj.positions[vmap], b.result.faces, result.atlas_uvs(b), normals)
+        if normal_png is not None:
+            part += (meshio.writers.object_tangents(obj, b.result.vertex_tangents),)
+        parts[b.obj] = part
+    return textured_glb_bytes(scene, parts, encode(rgb, "png"), normal_png)

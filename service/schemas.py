@@ -22,6 +22,8 @@ MAX_COORDINATE = raycast.MAX_COORDINATE
 MAX_SCALE = 1.0e6
 # cells per period are int32 in the kernels
 MAX_PERIOD_CELLS = 2**31 - 1
+# bump and normal-map strengths (height per noise unit); far past any useful relief
+MAX_STRENGTH = 1.0e6
 Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Point3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
@@ -396,7 +398,34 @@ class RenderParams(BaseModel):
     format: Literal[RENDER_FORMATS] = "png"
     quality: int = Field(90, ge=1, le=100, description="JPEG quality.")
     up: Up = Field(None, description=UP_FIELD)
+    bump: float | None = Field(
+        None,
+        ge=-MAX_STRENGTH,
+        le=MAX_STRENGTH,
+        description="Bump mapping: shade as if the surface were displaced along its normal "
+        "by bump x the noise value (object units per noise unit), with the normal "
+        "normalize(n - bump grad_s v), grad_s v the noise's gradient along the surface. "
+        "Left out (or 0): the mesh's own normals.",
+    )
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
+
+
+class NormalMapParams(BaseModel):
+    """A tangent-space normal map of the noise read as a height field: the surface moved
+    along its normal by h = strength x the noise value (object units per noise unit), so
+    that each texel holds the normal normalize(n - strength grad_s v) (grad_s v the
+    noise's gradient along the surface, filtered with the texel's footprint like the
+    value) in the frame (T, B, N) of the mesh's UVs: T along dP/du, B = w (N x T) along
+    dP/dv (+Y up, OpenGL/glTF/Blender convention), N the vertex normal, with the
+    per-vertex tangents (T, w) the GLB answer carries as its TANGENT attribute. Encoded
+    as colour (x, y, z) / 2 + 1/2 in every format (flat: 0.5, 0.5, 1); a negative strength
+    turns the relief inside out."""
+
+    model_config = Finite
+
+    strength: float = Field(
+        1.0, ge=-MAX_STRENGTH, le=MAX_STRENGTH, description="Height per noise unit."
+    )
 
 
 class BakeParams(BaseModel):
@@ -409,6 +438,10 @@ class BakeParams(BaseModel):
     top = v 1). `format`: png (grey, the mapping of
     /v1/texture: clamp(1/2 + x / (6 sigma), 0, 1)), exr or tiff (raw float32), or glb
     (the mesh with the PNG as its base colour; also chosen by Accept: model/gltf-binary).
+    `normal_map` bakes a tangent-space normal map beside it: the GLB's material gets it as
+    its `normalTexture` (8-bit PNG) and its meshes TANGENT attributes, and `map: normal`
+    makes a png, exr or tiff answer the normal map (RGB; 8 or 16-bit PNG, float32 EXR
+    and TIFF) instead of the noise.
     """
 
     model_config = ConfigDict(
@@ -421,8 +454,22 @@ class BakeParams(BaseModel):
     padding: int = Field(4, ge=0, le=64, description="Texels of dilation past the charts.")
     format: Literal[BAKE_FORMATS] = "png"
     bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
+    normal_map: NormalMapParams | None = Field(
+        None, description="Also bake a tangent-space normal map (GLB: its normalTexture)."
+    )
+    map: Literal["noise", "normal"] = Field(
+        "noise",
+        description="png, exr, tiff: the map the answer holds; normal needs normal_map. "
+        "GLB answers hold both.",
+    )
     up: Up = Field(None, description=UP_FIELD)
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
+
+    @model_validator(mode="after")
+    def _normal_needs_a_map(self):
+        if self.map == "normal" and self.normal_map is None:
+            raise ValueError('map: "normal" needs normal_map (e.g. {"strength": 0.05})')
+        return self
 
 
 class JobStatus(BaseModel):

@@ -36,7 +36,9 @@ class ObjectBake:
 
 @dataclass
 class Atlas:
-    """texture (R, R) float32, padded_mask (R, R) bool, cells of each object, timings."""
+    """texture (R, R) float32, padded_mask (R, R) bool, cells of each object, timings;
+    normal_texture (R, R, 3) float32 tangent-space normals of a normal bake (flat
+    (0, 0, 1) outside the cells), else None."""
 
     texture: np.ndarray
     mask: np.ndarray
@@ -45,6 +47,7 @@ class Atlas:
     cell: int
     bakes: list[ObjectBake]
     timings: dict = field(default_factory=dict)
+    normal_texture: np.ndarray | None = None
 
     def atlas_uvs(self, bake: ObjectBake) -> np.ndarray:
         """(S', 2) the object's baked UVs in the atlas."""
@@ -94,6 +97,7 @@ def bake_objects(objects: list[int], bake_one, resolution: int, should_stop=None
     texture = np.zeros((resolution, resolution), dtype=np.float32)
     mask = np.zeros((resolution, resolution), dtype=bool)
     padded = np.zeros((resolution, resolution), dtype=bool)
+    normals = None
     bakes, timings = [], {}
     for k, obj in enumerate(objects):
         result = bake_one(obj, cell)
@@ -102,9 +106,14 @@ def bake_objects(objects: list[int], bake_one, resolution: int, should_stop=None
         texture[ys, xs] = result.texture
         mask[ys, xs] = result.mask
         padded[ys, xs] = result.padded_mask
+        if getattr(result, "normal_texture", None) is not None:
+            if normals is None:
+                normals = np.zeros((resolution, resolution, 3), dtype=np.float32)
+                normals[:, :, 2] = 1.0
+            normals[ys, xs] = result.normal_texture
         for stage, seconds in result.timings.items():
             timings[stage] = timings.get(stage, 0.0) + seconds
         bakes.append(ObjectBake(obj, result, row, col))
         if should_stop is not None and should_stop():
             break
-    return Atlas(texture, mask, padded, g, cell, bakes, timings)
+    return Atlas(texture, mask, padded, g, cell, bakes, timings, normals)

@@ -9,7 +9,9 @@
   POSITION, NORMAL, TEXCOORD_0, COLOR_0 (the grey map in *linear* RGB, as glTF defines
   vertex colours), `_NOISE` (float, the file vertex's value); point clouds as POINTS.
 - Textured GLB (`textured_glb_bytes`): the same nodes, each object over its baked UVs,
-  all sharing one material whose base colour is the baked texture.
+  all sharing one material whose base colour is the baked texture; a normal bake adds the
+  material's `normalTexture` and each mesh's TANGENT (the bake's own tangents, so that
+  viewers read the map in the frame it was baked in: glTF requires viewers to use them).
 """
 
 from __future__ import annotations
@@ -192,6 +194,21 @@ def object_normals(scene: Scene, obj) -> np.ndarray:
     return n / np.where(length > 0, length, 1.0)
 
 
+def object_tangents(obj, tangents: np.ndarray) -> np.ndarray:
+    """(S', 4) float32 glTF tangents in object space from a bake's world ones (T, w).
+
+    T is a surface direction, dP/du: it goes back through the inverse of the object's
+    linear part (and stays orthogonal to the normal, which goes through its transpose);
+    w is kept, so that B = w (N x T) in any space points where it did in the bake's world.
+    """
+    t = np.asarray(tangents, dtype=np.float64)
+    a = obj.world_from_object[:3, :3]
+    xyz = t[:, :3] if np.array_equal(a, np.eye(3)) else np.linalg.solve(a, t[:, :3].T).T
+    length = np.linalg.norm(xyz, axis=1, keepdims=True)
+    xyz = xyz / np.where(length > 0, length, 1.0)
+    return np.column_stack([xyz, np.where(t[:, 3] < 0, -1.0, 1.0)]).astype(np.float32)
+
+
 def glb_bytes(scene: Scene, values: np.ndarray, sigma: float):
     """(GLB bytes, changes made on the way out) for per-file-vertex `values` (V,)."""
     b = _Builder()
@@ -234,23 +251,29 @@ def _gltf_uv(uvs: np.ndarray) -> np.ndarray:
     return np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]])
 
 
-def textured_glb_bytes(scene: Scene, parts: dict, png: bytes) -> bytes:
-    """A GLB of the scene's objects wearing one baked texture.
+def textured_glb_bytes(
+    scene: Scene, parts: dict, png: bytes, normal_png: bytes | None = None
+) -> bytes:
+    """A GLB of the scene's objects wearing one baked texture (and normal map).
 
     parts : {object index: (positions (S', 3) object space, triangles (T, 3), uvs (S', 2)
-    OpenGL-style, normals (S', 3) object space)}; png : the texture's PNG bytes.
+    OpenGL-style, normals (S', 3) object space[, tangents (S', 4) object space])};
+    png : the texture's PNG bytes; normal_png : the normal map's PNG bytes, or None.
     Objects not in `parts` (point clouds) are left out; their nodes stay.
     """
     b = _Builder()
-    while len(b.blob) % 4:
-        b.blob.append(0)
-    b.gltf.bufferViews.append(
-        pygltflib.BufferView(buffer=0, byteOffset=len(b.blob), byteLength=len(png))
-    )
-    b.blob += png
-    b.gltf.images = [pygltflib.Image(bufferView=0, mimeType="image/png", name="noise")]
+    images = [("noise", png)] + ([("normal", normal_png)] if normal_png is not None else [])
+    for name, data in images:
+        while len(b.blob) % 4:
+            b.blob.append(0)
+        b.gltf.bufferViews.append(
+            pygltflib.BufferView(buffer=0, byteOffset=len(b.blob), byteLength=len(data))
+        )
+        b.blob += data
+        view = len(b.gltf.bufferViews) - 1
+        b.gltf.images.append(pygltflib.Image(bufferView=view, mimeType="image/png", name=name))
+        b.gltf.textures.append(pygltflib.Texture(source=len(b.gltf.images) - 1, sampler=0))
     b.gltf.samplers = [pygltflib.Sampler(magFilter=9729, minFilter=9987)]
-    b.gltf.textures = [pygltflib.Texture(source=0, sampler=0)]
     b.gltf.materials = [
         pygltflib.Material(
             name="noise",
@@ -259,15 +282,22 @@ def textured_glb_bytes(scene: Scene, parts: dict, png: bytes) -> bytes:
                 metallicFactor=0.0,
                 roughnessFactor=0.8,
             ),
+            normalTexture=(
+                pygltflib.NormalMaterialTexture(index=1, scale=1.0)
+                if normal_png is not None
+                else None
+            ),
         )
     ]
     mesh_of_object = {}
-    for k, (positions, triangles, uvs, normals) in parts.items():
+    for k, (positions, triangles, uvs, normals, *tangents) in parts.items():
         attrs = pygltflib.Attributes(
             POSITION=b.accessor(positions, "VEC3", pygltflib.ARRAY_BUFFER, bounds=True),
             NORMAL=b.accessor(normals, "VEC3", pygltflib.ARRAY_BUFFER),
             TEXCOORD_0=b.accessor(_gltf_uv(uvs), "VEC2", pygltflib.ARRAY_BUFFER),
         )
+        if tangents:
+            attrs.TANGENT = b.accessor(tangents[0], "VEC4", pygltflib.ARRAY_BUFFER)
         prim = pygltflib.Primitive(
             attributes=attrs,
             indices=b.accessor(

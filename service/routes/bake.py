@@ -16,6 +16,7 @@ from ..deps import state
 from ..jobs import TIMINGS_HEADER, Outcome, run_or_start
 from ..limits import check_count
 from ..meshio import atlas
+from ..noise_build import check_gradient
 from ..problems import Problem
 from ..schemas import BAKE_FORMATS, BakeParams
 
@@ -32,9 +33,10 @@ ATLAS_HEADER = "X-Gabortex-Atlas"
     description=BakeParams.__doc__,
     responses={
         200: {
-            "description": "The texture (PNG, EXR, TIFF), or with Accept: model/gltf-binary "
-            "(or format glb) the mesh as GLB with the texture as its base colour. "
-            "`X-Gabortex-Timings`: JSON seconds per stage.",
+            "description": "The texture (PNG, EXR, TIFF; with map normal the normal map), "
+            "or with Accept: model/gltf-binary (or format glb) the mesh as GLB with the "
+            "texture as its base colour (and the normal map as its normalTexture, with "
+            "TANGENT attributes). `X-Gabortex-Timings`: JSON seconds per stage.",
             "content": openapi.binary(encoding.BAKE_TYPES.values()),
             "headers": {
                 TIMINGS_HEADER: {"schema": {"type": "string"}},
@@ -94,6 +96,10 @@ async def bake_texture(request: Request) -> Response:
         st.device,
     )
 
+    strength = params.normal_map.strength if params.normal_map is not None else None
+    if strength is not None:
+        check_gradient(noise, params.mode, "normal_map")
+
     def bake_one(k: int, cell: int, should_stop) -> baking.BakeResult:
         obj = scene.objects[k]
 
@@ -115,6 +121,7 @@ async def bake_texture(request: Request) -> Response:
                 device=st.device,
                 unwrap_timeout=unwrap_timeout,
                 checkpoint=stop_point,
+                normal_strength=strength,
             )
         except TimeoutError as exc:
             raise Problem(503, f"mesh: {exc}; upload a mesh with UVs", kind="timeout") from exc
@@ -128,9 +135,13 @@ async def bake_texture(request: Request) -> Response:
         )
         if should_stop():
             raise evaluate.Cancelled()
-        t = {k: result.timings.get(k, 0.0) for k in ("unwrap", "rasterize", "noise", "padding")}
+        stages = ("unwrap", "rasterize", "noise", "padding")
+        stages += ("normal_map",) if strength is not None else ()
+        t = {k: result.timings.get(k, 0.0) for k in stages}
         start = time.perf_counter()
-        body = encoding.bake_bytes(result, scene, noise, params.mode, out_format, params.bit_depth)
+        body = encoding.bake_bytes(
+            result, scene, noise, params.mode, out_format, params.bit_depth, params.map
+        )
         t["encode"] = time.perf_counter() - start
         return Outcome(body, encoding.BAKE_TYPES[out_format], t, headers)
 

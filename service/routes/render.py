@@ -72,6 +72,9 @@ async def render_mesh(request: Request) -> Response:
     cfg = st.settings
     params, fmt, data = await decoding.mesh_upload(request, RenderParams, RENDER_FORMATS)
     noise = noise_build.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
+    if params.bump:
+        noise_mode = raycast.NOISE_MODE[params.mode]
+        noise_build.check_gradient(noise, noise_mode, "bump")
     t0 = time.perf_counter()
     mesh = await asyncio.to_thread(
         decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up
@@ -107,6 +110,7 @@ async def render_mesh(request: Request) -> Response:
             filtered=noise.filter,
             progress=progress,
             tile_pixels=tile,
+            bump=params.bump,
         )
         t = {k: result.timings[k] for k in ("ray_cast", "noise", "shade")}
         t["bvh_build"] = ray_mesh.build_seconds
