@@ -15,6 +15,7 @@ import numpy as np
 
 import warp_kernels
 from warp_kernels import mapping
+from warp_kernels.noise import check_output
 
 from .problems import Problem
 from .schemas import NoiseParams
@@ -54,8 +55,6 @@ def noise_class(kind: str):
 def check_gradient(noise, mode: str, field: str) -> None:
     """A 422 naming `field` (a bake's normal_map, a render's bump) unless the noise defines
     the core's "gradient" output in `mode` (`warp_kernels.noise.check_output`)."""
-    from warp_kernels.noise import check_output
-
     try:
         check_output(noise.noise if isinstance(noise, BuiltNoise) else noise, "gradient", mode)
     except ValueError as exc:
@@ -98,8 +97,10 @@ class BuiltNoise:
             return self.noise.matrix, self.noise.offset
         return None
 
-    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None, **kw):
-        return self.noise.evaluate(points, normals, footprint, mode, device, **kw)
+    def evaluate(
+        self, points, normals=None, footprint=None, mode="solid", device=None, *, output="value"
+    ):
+        return self.noise.evaluate(points, normals, footprint, mode, device, output=output)
 
     def launch(
         self,
@@ -110,20 +111,21 @@ class BuiltNoise:
         mode="solid",
         values=None,
         device=None,
-        **kw,
+        *,
+        output="value",
     ):
         return self.noise.launch(
-            points, normals, footprint_u, footprint_v, mode, values, device, **kw
+            points, normals, footprint_u, footprint_v, mode, values, device, output=output
         )
 
     def outputs(self, mode: str = "solid") -> tuple[str, ...]:
         return self.noise.outputs(mode)
 
-    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
-        return float(self.noise.gradient_variance(mode, truncated=truncated))
-
     def variance(self, mode: str, truncated: bool = False) -> float:
         return float(self.noise.variance(mode, truncated=truncated))
+
+    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        return float(self.noise.gradient_variance(mode, truncated=truncated))
 
     def has_spectrum(self) -> bool:
         return self.noise.has_spectrum()
