@@ -16,8 +16,22 @@ import pygltflib
 
 from warp_kernels import analytic
 
+HERE = os.path.join(os.path.dirname(__file__), "..", "fixtures", "blender")
+NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
 COMPONENTS = {5126: "<f4", 5125: "<u4", 5123: "<u2", 5121: "u1"}
 WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
+
+
+def sphere_obj(mirrored: bool = False) -> bytes:
+    """Blender's UV sphere (smart-project UVs); mirrored: u -> 1 - u (left-handed UVs)."""
+    with open(os.path.join(HERE, "sphere.obj")) as f:
+        lines = f.read().splitlines()
+    if mirrored:
+        for k, line in enumerate(lines):
+            if line.startswith("vt "):
+                u, v = map(float, line.split()[1:3])
+                lines[k] = f"vt {1.0 - u:.6f} {v:.6f}"
+    return ("\n".join(lines) + "\n").encode()
 
 
 def decode_png(data: bytes) -> np.ndarray:
@@ -219,6 +233,8 @@ def flip_tangent_w(data: bytes) -> bytes:
 
 
 __all__ = [
+    "NOISE",
+    "sphere_obj",
     "angles",
     "bumped_normals",
     "decode_png",

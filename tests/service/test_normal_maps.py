@@ -11,15 +11,16 @@ A bumped render's normals are normalize(n - b grad_s v) at its hits.
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest
 from normal_map_helpers import (
+    NOISE,
     angles,
     bumped_normals,
     decode_tangent_space,
     read_glb,
+    sphere_obj,
     surface_samples,
 )
 from svc_helpers import assert_problem, decode_image
@@ -28,25 +29,11 @@ from service import encoding
 from warp_kernels import GaborNoise, analytic, raycast
 from warp_kernels.camera import Camera
 
-HERE = os.path.join(os.path.dirname(__file__), "..", "fixtures", "blender")
-NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
 STRENGTH = 0.03
 RES = 64
 # one 8-bit step per component of c = 2 rgb / 255 - 1, turned into an angle, with room
 # for float32 arithmetic: sqrt(3) / 255 = 0.0068
 QUANTISED = 0.012
-
-
-def sphere_obj(mirrored: bool = False) -> bytes:
-    """Blender's UV sphere (smart-project UVs); mirrored: u -> 1 - u (left-handed UVs)."""
-    with open(os.path.join(HERE, "sphere.obj")) as f:
-        lines = f.read().splitlines()
-    if mirrored:
-        for k, line in enumerate(lines):
-            if line.startswith("vt "):
-                u, v = map(float, line.split()[1:3])
-                lines[k] = f"vt {1.0 - u:.6f} {v:.6f}"
-    return ("\n".join(lines) + "\n").encode()
 
 
 def post(client, route, data, name, params, accept=None):
