@@ -1,7 +1,7 @@
 """`gabortex`: the command line of the gabortex service.
 
     gabortex render bunny.obj -o bunny.png --frequency 8 --spectrum anisotropic --direction 1,0,0
-    gabortex bake bunny.obj -o bunny.glb --resolution 1024
+    gabortex bake bunny.obj -o bunny.glb --resolution 1024 --normal-map 0.02
     gabortex points pts.npy -o values.npy --mode solid
     gabortex vertices mesh.ply -o colored.ply
     gabortex texture -o tile.png --tileable
@@ -308,6 +308,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ambient", type=float)
     p.add_argument("--background", type=floats(3), metavar="R,G,B")
     p.add_argument("--quality", type=int, help="JPEG quality")
+    p.add_argument(
+        "--bump", type=float, metavar="S", help="bump-map the shading: height S x noise value"
+    )
     _job_options(p)
 
     p = command("bake", "a texture in a mesh's UV space, or the mesh as GLB wearing it")
@@ -318,6 +321,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=int)
     p.add_argument("--padding", type=int, help="texels of dilation across UV seams")
     p.add_argument("--bit-depth", type=int, choices=(8, 16))
+    p.add_argument(
+        "--normal-map",
+        type=float,
+        metavar="S",
+        help="also bake a tangent-space normal map of height S x noise value (GLB: its "
+        "normalTexture)",
+    )
+    p.add_argument(
+        "--map",
+        choices=("noise", "normal"),
+        help="the map a .png/.exr/.tiff holds (normal needs --normal-map)",
+    )
     _job_options(p)
 
     command("info", "the service's version, device, limits and formats", noise=False)
@@ -621,6 +636,7 @@ def cmd_render(gt: Client, args) -> dict:
             format=fmt,
             quality=args.quality,
             up=args.mesh_up,
+            bump=args.bump,
             as_job=args.as_job or None,
             wait=wait,
         )
@@ -647,6 +663,8 @@ def cmd_bake(gt: Client, args) -> dict:
             format=fmt,
             bit_depth=args.bit_depth,
             up=args.mesh_up,
+            normal_map=args.normal_map,
+            map=args.map,
             glb=glb,
             as_job=args.as_job or None,
             wait=wait,

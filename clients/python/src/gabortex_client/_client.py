@@ -297,6 +297,21 @@ def _render_fields(mode, camera, spp, colormap, light, background, format, quali
     )
 
 
+def _bake_fields(mode, resolution, padding, format, bit_depth, up, normal_map, map) -> dict:
+    if normal_map is not None and not isinstance(normal_map, Mapping):
+        normal_map = {"strength": normal_map}
+    return dict(
+        mode=mode,
+        resolution=resolution,
+        padding=padding,
+        format=format,
+        bit_depth=bit_depth,
+        up=up,
+        normal_map=normal_map,
+        map=map,
+    )
+
+
 class Client(_Endpoints):
     """A blocking client::
 
@@ -485,6 +500,7 @@ class Client(_Endpoints):
         format: Literal["png", "jpeg", "exr", "tiff"] | None = None,
         quality: int | None = None,
         up: Literal["+x", "-x", "+y", "-y", "+z", "-z"] | None = None,
+        bump: float | None = None,
         as_job: bool | None = None,
         wait: bool = True,
         progress: Progress | None = None,
@@ -503,13 +519,15 @@ class Client(_Endpoints):
         background : [r, g, b]
         format : png (8-bit RGB), jpeg (`quality`), tiff (16-bit), exr (float channels
             plus `noise`, Z and N.x/N.y/N.z)
+        bump : shade the surface as if moved along its normal by bump x the noise value
+            (normal normalize(n - bump grad_s v)); None or 0: the mesh's normals
 
         Large renders (or as_job=True) run as jobs; they are followed to the end and
         `progress(job)` is called at each update. Other keyword arguments go into the
         request's params as they are.
         """
         fields = _render_fields(mode, camera, spp, colormap, light, background, format, quality)
-        fields["up"] = up
+        fields.update(up=up, bump=bump)
         if as_job is not None:
             params["async"] = as_job
         call = self._render_call(mesh, noise, mesh_format, fields, params)
@@ -526,6 +544,8 @@ class Client(_Endpoints):
         format: Literal["png", "exr", "tiff", "glb"] | None = None,
         bit_depth: Literal[8, 16] | None = None,
         up: Literal["+x", "-x", "+y", "-y", "+z", "-z"] | None = None,
+        normal_map: float | Mapping | None = None,
+        map: Literal["noise", "normal"] | None = None,
         glb: bool = False,
         as_job: bool | None = None,
         wait: bool = True,
@@ -537,15 +557,14 @@ class Client(_Endpoints):
         """A resolution^2 texture in the mesh's UV space (`Content`): PNG grey, EXR/TIFF
         raw values; or the mesh as GLB with it as base colour (glb=True: Accept
         model/gltf-binary). `padding` texels of dilation across UV seams. Jobs as for
-        `render`."""
-        fields = dict(
-            mode=mode,
-            resolution=resolution,
-            padding=padding,
-            format=format,
-            bit_depth=bit_depth,
-            up=up,
-        )
+        `render`.
+
+        normal_map : a strength s (or {"strength": s}): also bake a tangent-space normal
+            map of the noise as a height field s x value; a GLB then carries it as its
+            normalTexture (with TANGENT attributes), and map="normal" makes a PNG, EXR or
+            TIFF answer the normal map instead of the noise
+        """
+        fields = _bake_fields(mode, resolution, padding, format, bit_depth, up, normal_map, map)
         if as_job is not None:
             params["async"] = as_job
         call = self._bake_call(mesh, noise, mesh_format, glb, fields, params)
@@ -823,6 +842,7 @@ class AsyncClient(_Endpoints):
         format=None,
         quality=None,
         up=None,
+        bump=None,
         as_job=None,
         wait=True,
         progress=None,
@@ -832,7 +852,7 @@ class AsyncClient(_Endpoints):
     ):
         """As `Client.render`."""
         fields = _render_fields(mode, camera, spp, colormap, light, background, format, quality)
-        fields["up"] = up
+        fields.update(up=up, bump=bump)
         if as_job is not None:
             params["async"] = as_job
         call = self._render_call(mesh, noise, mesh_format, fields, params)
@@ -849,6 +869,8 @@ class AsyncClient(_Endpoints):
         format=None,
         bit_depth=None,
         up=None,
+        normal_map=None,
+        map=None,
         glb=False,
         as_job=None,
         wait=True,
@@ -858,14 +880,7 @@ class AsyncClient(_Endpoints):
         **params,
     ):
         """As `Client.bake`."""
-        fields = dict(
-            mode=mode,
-            resolution=resolution,
-            padding=padding,
-            format=format,
-            bit_depth=bit_depth,
-            up=up,
-        )
+        fields = _bake_fields(mode, resolution, padding, format, bit_depth, up, normal_map, map)
         if as_job is not None:
             params["async"] = as_job
         call = self._bake_call(mesh, noise, mesh_format, glb, fields, params)
