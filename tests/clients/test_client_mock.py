@@ -651,3 +651,30 @@ def test_cli_noise_options_override_the_noise_json(tmp_path):
         "filter": False,
         "transform": {"scale": [2.0, 2.0, 1.0]},
     }
+
+
+def test_bump_and_normal_map_options_reach_the_request(tmp_path, capsys):
+    seen = []
+
+    def handler(request):
+        seen.append(request)
+        return httpx.Response(200, content=PNG, headers={"content-type": "image/png"})
+
+    with client(handler) as gt:
+        gt.render(b"ply\nfake", bump=0.05)
+        gt.bake(trimesh.creation.box(), normal_map=0.02, map="normal")
+        gt.bake(trimesh.creation.box(), normal_map={"strength": -0.5}, glb=True)
+    params = [json.loads(multipart_fields(r)["params"]) for r in seen]
+    assert params[0] == {"bump": 0.05}
+    assert params[1] == {"normal_map": {"strength": 0.02}, "map": "normal"}
+    assert params[2] == {"normal_map": {"strength": -0.5}}
+    mesh = tmp_path / "m.obj"
+    mesh.write_bytes(trimesh.creation.box().export(file_type="obj").encode())
+    argv = ["bake", str(mesh), "-o", str(tmp_path / "n.png"), "--normal-map", "0.03"]
+    assert _cli.main([*argv, "--map", "normal"], client=client(handler)) == 0
+    argv = ["render", str(mesh), "-o", str(tmp_path / "r.png"), "--bump", "-0.1"]
+    assert _cli.main(argv, client=client(handler)) == 0
+    bake_params = json.loads(multipart_fields(seen[3])["params"])
+    assert bake_params == {"format": "png", "normal_map": {"strength": 0.03}, "map": "normal"}
+    assert json.loads(multipart_fields(seen[4])["params"]) == {"format": "png", "bump": -0.1}
+    capsys.readouterr()

@@ -298,3 +298,23 @@ def test_the_async_client_speaks_to_the_same_server(server_url, sphere):
     np.testing.assert_array_equal(values, want)
     assert png_size(png) == (72, 72) and seen[-1].progress == 1.0 and len(seen) >= 2
     assert spectrum.power.shape == (5, 5) and info["devices"] == ["cpu"] and ready
+
+
+def test_normal_map_bakes_and_bumped_renders(gt, sphere):
+    """The normal map of map="normal" (EXR) is the GLB's normalTexture in 8 bits; a bump
+    changes the render and bump 0 does not."""
+    exr = gt.bake(sphere, NOISE, resolution=32, format="exr", normal_map=0.3, map="normal")
+    ch = read_image(exr, ".exr")
+    rgb = np.stack([ch["R"], ch["G"], ch["B"]], axis=-1).astype(np.float64)
+    c = 2.0 * rgb - 1.0
+    np.testing.assert_allclose(np.linalg.norm(c, axis=-1), 1.0, atol=1e-5)
+    assert c[..., 2].min() > 0.0 and c[..., :2].std() > 0.02
+    glb = gt.bake(sphere, NOISE, resolution=32, glb=True, normal_map={"strength": 0.3})
+    scene = trimesh.load(io.BytesIO(glb), file_type="glb")
+    material = list(scene.geometry.values())[0].visual.material
+    normal = np.asarray(material.normalTexture.convert("RGB"))
+    np.testing.assert_array_equal(normal, np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8))
+    camera = {"width": 32, "height": 32}
+    plain = gt.render(sphere, NOISE, camera=camera)
+    assert gt.render(sphere, NOISE, camera=camera, bump=0.0) == plain
+    assert gt.render(sphere, NOISE, camera=camera, bump=0.03) != plain
