@@ -7,7 +7,8 @@ away or at a grazing angle spans many cells), so it is measured, not guessed: th
 is timed at a few hundred of the mesh's own vertices with the footprint a pixel (or a
 texel) would have there, through `budget.plan_chunks`, and the count of evaluations is
 the upper bound above. Ray casting and rasterization are not in the estimate: they are
-bounded by the face, pixel and sample limits.
+bounded by the face, pixel and sample limits. A bake with a normal map or a bumped render
+evaluates the gradient beside the value: its probe times both (`with_gradient`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,20 @@ async def refuse_if_costly(scheduler, as_job: bool, check, *args) -> None:
         await asyncio.to_thread(check, *args, cancel=None)
     else:
         await scheduler.submit(check, *args)
+
+
+class with_gradient:  # noqa: N801 (reads as the function it stands for)
+    """`noise` for the probe of work that evaluates the gradient beside each value (a
+    normal-map bake, a bumped render): each probed evaluation does both."""
+
+    def __init__(self, noise):
+        self._noise = noise
+        self.filter = noise.filter
+
+    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None):
+        kw = {"mode": mode, "device": device}
+        self._noise.evaluate(points, normals, footprint, output="gradient", **kw)
+        return self._noise.evaluate(points, normals, footprint, **kw)
 
 
 def _spread(n: int, m: int) -> np.ndarray:

@@ -62,6 +62,9 @@ async def bake_texture(request: Request) -> Response:
         "glb" if encoding.wants(request.headers.get("accept"), encoding.GLB) else params.format
     )
     noise = noise_build.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
+    strength = params.normal_map.strength if params.normal_map is not None else None
+    if strength is not None:
+        check_gradient(noise, params.mode, "normal_map")
     res = params.resolution
     texels = res * res
     check_count(texels, cfg.max_image_pixels, "resolution", "texels")
@@ -86,19 +89,16 @@ async def bake_texture(request: Request) -> Response:
         g, _ = atlas.grid_for(len(faced), res)
         changes.append(f"uvs of {len(faced)} objects laid out in a {g} x {g} atlas")
     as_job = params.run_async or texels > cfg.async_texels or len(mesh.faces) > cfg.async_faces
+    probe = noise if strength is None else estimate.with_gradient(noise)
     unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
     await estimate.refuse_if_costly(
         st.scheduler,
         as_job,
         estimate.check_bake,
-        *(noise, params.mode, vertices, faces, normals, res),
+        *(probe, params.mode, vertices, faces, normals, res),
         cfg.job_timeout_s if as_job else cfg.budget_s(),
         st.device,
     )
-
-    strength = params.normal_map.strength if params.normal_map is not None else None
-    if strength is not None:
-        check_gradient(noise, params.mode, "normal_map")
 
     def bake_one(k: int, cell: int, should_stop) -> baking.BakeResult:
         obj = scene.objects[k]

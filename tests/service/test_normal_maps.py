@@ -252,3 +252,21 @@ def test_bump_zero_is_the_unbumped_render(client):
 def test_bad_bump(client, params, field):
     body = {"camera": {"width": 8, "height": 8}, **params}
     assert_problem(post(client, "/v1/render", sphere_obj(), "s.obj", body), 422, field)
+
+
+def test_the_cost_probe_of_gradient_work_times_the_gradient_too():
+    from service import estimate
+
+    calls = []
+
+    class Recorder:
+        filter = True
+
+        def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None, **kw):
+            calls.append(kw.get("output", "value"))
+            return np.zeros(len(points), dtype=np.float32)
+
+    probe = estimate.with_gradient(Recorder())
+    assert probe.filter is True
+    out = probe.evaluate(np.zeros((5, 3)), None, None, mode="solid", device="cpu")
+    assert out.shape == (5,) and calls == ["gradient", "value"]
