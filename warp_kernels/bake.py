@@ -14,6 +14,15 @@ texel with valid 8-neighbours takes their mean), so that bilinear lookups and mi
 chart borders read noise, not background. Meshes without UVs are unwrapped by xatlas, in a
 child process (it crashes on some meshes).
 
+A normal-map bake (`normal_strength` s) reads the noise as a height field h = s v along
+the normal and also evaluates the core's `gradient` output at each texel (with the same
+footprint): the bumped normal normalize(n - s grad_s v) (Blinn 1978, to first order;
+grad_s the gradient projected on the tangent plane) is written in the texel's tangent
+frame (T, w N x T, N), T and w interpolated from the per-vertex tangents of the UVs
+(`tangents.py`) as a viewer interpolates them, so that a viewer given those tangents
+(the GLB's TANGENT) decodes exactly this normal; its padding dilates each component and
+normalises again.
+
 Texture rows run top to bottom: row j holds v = 1 - (j + 0.5) / R (OpenGL-style uvs, v up,
 as trimesh loads them; glTF's image origin is the top-left corner).
 """
