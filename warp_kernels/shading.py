@@ -2,19 +2,20 @@
 
 A hit's albedo is the colour map at x = v / (k sigma) (v the noise value, sigma the
 analytic standard deviation of the unfiltered noise, k the map's scale); its colour is
-albedo (ambient + intensity max(0, n . l)) (Lambert). With a bump strength b the normal
-is that of the surface moved by h = b v along n (Blinn 1978's bump mapping, to first
-order): n' = normalize(n - b grad_s v), grad_s v the noise's gradient along the surface
+albedo (ambient + intensity max(0, n . l)) (Lambert). With a bump strength b the normal is
+that of the surface moved by h = b v along n (Blinn 1978's bump mapping, to first order):
+n' = normalize(n - b grad_s v), grad_s v the noise's gradient along the surface
 (`surface_gradients` turns the core's gradient output into it: solid mode's 3D gradient
-projected on the tangent plane, surface mode's two components in the frame (t1, t2) of
-n, uv mode's d/du, d/dv through the hit's derivatives). Every sample of a pixel adds to the
-pixel's sums (`PixelSums`: colour with weight 1/spp and background where it missed, value,
-depth, normal and the hit count), and `resolve` turns the sums into the render's images
-on the device: value and depth are means over the samples that hit, the normal the
-normalised sum, the mask the fraction of samples that hit. `quantize8` writes 8-bit RGB
-(round(clamp(c, 0, 1) 255), halfway cases to even) so that only those bytes need to leave
-the device for a PNG or JPEG. numpy twins: `colorize`, `resolve_reference`, and the
-service's `formats.quantize`.
+projected on the tangent plane, surface mode's two components in the frame (t1, t2) of n,
+uv mode's d/du, d/dv through the hit's derivatives). n is the shading normal facing the
+camera, so a face seen from behind has its relief raised towards the camera too (the
+front's relief inverted). Every sample of a pixel adds to the pixel's sums (`PixelSums`:
+colour with weight 1/spp and background where it missed, value, depth, normal and the hit
+count), and `resolve` turns the sums into the render's images on the device: value and
+depth are means over the samples that hit, the normal the normalised sum, the mask the
+fraction of samples that hit. `quantize8` writes 8-bit RGB (round(clamp(c, 0, 1) 255),
+halfway cases to even) so that only those bytes need to leave the device for a PNG or
+JPEG. numpy twins: `colorize`, `resolve_reference`, and the service's `formats.quantize`.
 """
 
 from __future__ import annotations
