@@ -93,6 +93,57 @@ def read_glb(data: bytes) -> dict:
     }
 
 
+def read_glb_objects(data: bytes) -> tuple[list[dict], np.ndarray]:
+    """Every mesh node of a baked GLB as `read_glb`'s dicts (positions, normals, tangents,
+    uvs, faces, and `matrix` its world matrix through the node hierarchy), and the shared
+    normal image (H, W, 3) uint8."""
+    gltf = pygltflib.GLTF2.load_from_bytes(data)
+    blob = gltf.binary_blob()
+
+    def array(index):
+        acc = gltf.accessors[index]
+        view = gltf.bufferViews[acc.bufferView]
+        start = (view.byteOffset or 0) + (acc.byteOffset or 0)
+        width = WIDTH[acc.type]
+        flat = np.frombuffer(
+            blob, dtype=COMPONENTS[acc.componentType], count=acc.count * width, offset=start
+        )
+        return flat.reshape(acc.count, width) if width > 1 else flat
+
+    world = {}
+
+    def walk(k, parent):
+        node = gltf.nodes[k]
+        local = np.eye(4) if node.matrix is None else np.array(node.matrix).reshape(4, 4).T
+        world[k] = parent @ local
+        for child in node.children or []:
+            walk(child, world[k])
+
+    for root in gltf.scenes[gltf.scene].nodes:
+        walk(root, np.eye(4))
+    objects = []
+    for k, node in enumerate(gltf.nodes):
+        if node.mesh is None:
+            continue
+        (prim,) = gltf.meshes[node.mesh].primitives
+        a = prim.attributes
+        objects.append(
+            {
+                "name": node.name,
+                "positions": array(a.POSITION).astype(np.float64),
+                "normals": array(a.NORMAL).astype(np.float64),
+                "tangents": array(a.TANGENT).astype(np.float64),
+                "uvs": array(a.TEXCOORD_0).astype(np.float64),
+                "faces": array(prim.indices).reshape(-1, 3).astype(np.int64),
+                "matrix": world[k],
+            }
+        )
+    texture = gltf.textures[gltf.materials[0].normalTexture.index]
+    view = gltf.bufferViews[gltf.images[texture.source].bufferView]
+    start = view.byteOffset or 0
+    return objects, decode_png(blob[start : start + view.byteLength])
+
+
 def _edge(u, v, p):
     # twice the signed area of (u, v, p) for rows p
     return (v[0] - u[0]) * (p[:, 1] - u[1]) - (v[1] - u[1]) * (p[:, 0] - u[0])
@@ -242,6 +293,7 @@ __all__ = [
     "flip_tangent_w",
     "png_rgb",
     "read_glb",
+    "read_glb_objects",
     "replace_image",
     "surface_samples",
     "texel_centres",

@@ -11,15 +11,18 @@ A bumped render's normals are normalize(n - b grad_s v) at its hits.
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
 from normal_map_helpers import (
+    HERE,
     NOISE,
     angles,
     bumped_normals,
     decode_tangent_space,
     read_glb,
+    read_glb_objects,
     sphere_obj,
     surface_samples,
 )
@@ -87,6 +90,29 @@ def test_baked_normal_map_decodes_to_the_bumped_gradient(client, device, mode, m
     flipped[:, 1] = 255 - flipped[:, 1]
     assert np.median(angles(decode_tangent_space(flipped, s["t"], s["w"], s["n"]), want)) > 0.05
     assert np.median(angles(decode_tangent_space(rgb, s["t"], -s["w"], s["n"]), want)) > 0.05
+
+
+@pytest.mark.parametrize("mode", ["solid", "surface"])
+def test_normal_map_of_transformed_objects_in_an_atlas(client, device, mode):
+    """Two objects with their own rotations and scales (the crate's is 2, 1, 0.5) share one
+    atlas: each decodes, in its world frame, to the bumped gradient normals."""
+    with open(os.path.join(HERE, "two_objects_shared.glb"), "rb") as f:
+        data = f.read()
+    params = {"noise": NOISE, "mode": mode, "resolution": 128, "normal_map": {"strength": 0.03}}
+    r = post(client, "/v1/bake", data, "two.glb", {**params, "format": "glb"})
+    assert r.status_code == 200, r.text
+    objects, image = read_glb_objects(r.content)
+    assert sorted(o["name"] for o in objects) == ["Ball", "Crate"]
+    scales = [np.linalg.svd(o["matrix"][:3, :3], compute_uv=False) for o in objects]
+    assert max(np.ptp(s) for s in scales) > 1.0  # a non-uniform scale is in the test
+    for obj in objects:
+        s = surface_samples(obj, 128)
+        assert len(s["p"]) > 500
+        want = bumped_normals(GaborNoise(**NOISE), mode, s, 0.03, device)
+        assert np.median(angles(want, s["n"])) > 0.1
+        got = decode_tangent_space(image[s["rows"], s["cols"]], s["t"], s["w"], s["n"])
+        err = angles(got, want)
+        assert err.max() < QUANTISED, (obj["name"], err.max())
 
 
 def test_normal_map_answers_in_every_format(client, device):
