@@ -13,11 +13,14 @@ if [ ! -d /tmp/site/warp ]; then
 fi
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/tmp/wcache
 nvidia-smi --query-gpu=name,clocks.sm,clocks.max.sm,driver_version --format=csv | tee "$out/gpu.txt"
-timeout 200 python3 -m pytest -q -p no:cacheprovider tests/test_gabor_cuda.py 2>&1 | tail -5 | tee "$out/pytest.txt"
+timeout 200 python3 -m pytest -q -p no:cacheprovider tests/test_gabor_cuda.py tests/test_tangents.py \
+    2>&1 | tail -5 | tee "$out/pytest.txt"
 timeout 150 python3 benchmarks/bench_noise.py --device cuda --out "$out/bench_noise.json" 2>&1 \
     | grep -v "CUDA warning" | tee "$out/bench_noise.txt"
 timeout 120 python3 benchmarks/bench_render.py --device cuda --repeat 3 --out "$out/bench_render.json" 2>&1 \
     | tail -14 | tee "$out/bench_render.txt"
+timeout 120 python3 benchmarks/bench_normal_maps.py --device cuda --json "$out/bench_normal_maps.json" \
+    2>&1 | tail -5 | tee "$out/bench_normal_maps.txt"
 timeout 90 ncu --section SpeedOfLight --kernel-name regex:gabor_ python3 benchmarks/profile_noise.py 2000000 \
     > "$out/ncu.txt" 2>&1
 grep -E "gabor_|Throughput|Duration" "$out/ncu.txt" | head -30
