@@ -20,7 +20,7 @@ timeout 150 python3 benchmarks/bench_noise.py --device cuda --out "$out/bench_no
 timeout 120 python3 benchmarks/bench_render.py --device cuda --repeat 3 --out "$out/bench_render.json" 2>&1 \
     | tail -14 | tee "$out/bench_render.txt"
 timeout 120 python3 benchmarks/bench_normal_maps.py --device cuda --json "$out/bench_normal_maps.json" \
-    2>&1 | tail -5  # printed only: $OUT brings back at most 8 files
+    2>&1 | tail -5  # the table printed, its JSON the 8th (last) file $OUT brings back
 timeout 90 ncu --section SpeedOfLight --kernel-name regex:gabor_ python3 benchmarks/profile_noise.py 2000000 \
     > "$out/ncu.txt" 2>&1
 grep -E "gabor_|Throughput|Duration" "$out/ncu.txt" | head -30
