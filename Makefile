@@ -8,7 +8,7 @@ export WARP_CACHE_PATH := $(CURDIR)/.warp_cache
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: venv serve serve-ray test mutants lint bench bench-service bench-ray clean
+.PHONY: venv serve serve-ray test test-blender mutants lint bench bench-service bench-ray clean
 
 $(STAMP): pyproject.toml clients/python/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,18 @@ test: $(STAMP)
 	  "(apt-get install -y chromium chromium-driver; .ci/run does this as root)"
 	$(BIN)/python -m pytest -q
 
+# the Blender checks (tests/service/test_blender_*.py, skipped by `make test` without bpy):
+# bpy 4.5 wants Python 3.11 and numpy < 2, so it gets its own venv, which sees the project's
+# .venv through a .pth file (its own numpy 1.26 first)
+BPY_VENV := .venv-bpy
+test-blender: $(STAMP)
+	$(PYTHON) -m venv $(BPY_VENV)
+	$(BPY_VENV)/bin/python -m pip install -q bpy==4.5.17
+	$(BIN)/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])" \
+	  > "$$($(BPY_VENV)/bin/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")/zz_project.pth"
+	PYTHONPATH=$(CURDIR):$(CURDIR)/clients/python/src $(BPY_VENV)/bin/python -m pytest -q \
+	  tests/service/test_blender_normal_map.py tests/service/test_blender_roundtrip.py
+
 # named bugs put back one at a time in a scratch copy; fails when the tests miss one
 mutants: $(STAMP)
 	$(BIN)/python tests/mutation/run_mutants.py
@@ -48,4 +60,4 @@ bench-ray: $(STAMP)
 	$(BIN)/python benchmarks/bench_ray_serve.py
 
 clean:
-	rm -rf $(VENV) .warp_cache .pytest_cache
+	rm -rf $(VENV) $(BPY_VENV) .warp_cache .pytest_cache
