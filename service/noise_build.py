@@ -16,6 +16,7 @@ import numpy as np
 
 import warp_kernels
 from warp_kernels import mapping
+from warp_kernels.noise import check_output as core_check_output
 
 from .problems import Problem
 from .schemas import MODES, NoiseParams
@@ -50,6 +51,16 @@ def noise_class(kind: str):
             kind="not-available",
         )
     return cls
+
+
+def check_gradient(noise, mode: str, field: str) -> None:
+    """A 422 naming `field` (a bake's normal_map, a render's bump) unless the noise defines
+    the core's "gradient" output in `mode` (`warp_kernels.noise.check_output`)."""
+    try:
+        core_check_output(noise.noise if isinstance(noise, BuiltNoise) else noise, "gradient", mode)
+    except ValueError as exc:
+        reason = str(exc).removeprefix("output: ")  # the field is the request's, not `output`
+        raise Problem(422, f"{field}: {reason}", field=field) from exc
 
 
 def affine(transform, dim: int) -> tuple[np.ndarray, np.ndarray] | None:

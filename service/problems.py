@@ -153,7 +153,7 @@ def validation_errors(errors) -> list[dict]:
         inner = field_of(head) if head != message else None
         if inner:
             loc.append(inner)
-            message = head
+            message = head[len(inner) + 2 :]  # the detail names the field once
         out.append({"field": ".".join(loc) or None, "message": message})
     return out
 
