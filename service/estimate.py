@@ -46,10 +46,12 @@ class with_gradient:  # noqa: N801 (reads as the function it stands for)
         self._noise = noise
         self.filter = noise.filter
 
-    def evaluate(self, points, normals=None, footprint=None, mode="solid", device=None):
+    def evaluate(
+        self, points, normals=None, footprint=None, mode="solid", device=None, output="value"
+    ):
         kw = {"mode": mode, "device": device}
         self._noise.evaluate(points, normals, footprint, output="gradient", **kw)
-        return self._noise.evaluate(points, normals, footprint, **kw)
+        return self._noise.evaluate(points, normals, footprint, output=output, **kw)
 
 
 def _spread(n: int, m: int) -> np.ndarray:
