@@ -317,6 +317,146 @@ def test_filtered_gradient_is_the_monte_carlo_filtered_gradient(mode):
 
 
 # ---------------------------------------------------------------------------------------
+# the filtered complex noise against the Monte-Carlo filter
+
+
+def tail_mass(g, mode, gradient=False):
+    """lambda int_{|x|^2 > p q_max} e(x) dx, e = exp(-|x|^2 / 2p) the kernels' envelope
+    (for the gradient e (|x| / p + 2 pi |omega|_max), a bound on a term's gradient, plus
+    the cut's jump t over the support's boundary), by a radial quadrature: the expected
+    sum over the impulses of what the cut at t removes from one kernel, so also of what
+    it removes from one filtered kernel (c <= kappa, and kappa exp(-x^T C^-1 x / 2) holds
+    the envelope's mass, its tail beyond the same q_max). Surface mode slices the 3D
+    noise: its impulses are the solid ones."""
+    dim = 3 if mode != "planar" else 2
+    p = analytic.envelope_variance(g.a)
+    r0 = math.sqrt(-2.0 * math.log(g.truncation) * p)
+    r = np.linspace(r0, r0 + 12.0 * math.sqrt(p), 4001)
+    f = np.exp(-r * r / (2.0 * p)) * (2.0 * math.pi * r if dim == 2 else 4.0 * math.pi * r * r)
+    if gradient:
+        f = f * (r / p + 2.0 * math.pi * g.frequency)  # isotropic spectra: |omega| = F
+    mass = float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(r)))
+    if gradient:
+        # and the cut's jump, e = t on the support's boundary, which moving x crosses
+        mass += g.truncation * (2.0 * math.pi * r0 if dim == 2 else 4.0 * math.pi * r0 * r0)
+    return g.lam(dim) * mass
+
+
+def footprint_samples(pts, fp, samples, rng):
+    """x + J s for s ~ N(0, I2): (n, samples, d), the filter's own distribution."""
+    s = rng.normal(size=(len(pts), samples, 2))
+    return pts[:, None, :] + np.einsum("nij,nsj->nsi", fp, s)
+
+
+def evaluate_samples(g, q, nrm, mode, output):
+    """Unfiltered `output` at sample points q (n, samples, d), each row with its point's
+    normal: (n, samples) float64 (complex128 for output="complex")."""
+    n, samples, _ = q.shape
+    flat = q.reshape(n * samples, -1)
+    nrm_s = None if nrm is None else np.repeat(nrm, samples, axis=0)
+    if output == "complex":
+        z = g.evaluate_complex(flat, nrm_s, None, mode=mode, device="cpu").astype(np.float64)
+        return (z[:, 0] + 1j * z[:, 1]).reshape(n, samples)
+    return evaluate(g, flat, nrm_s, None, mode, output).astype(np.float64).reshape(n, samples)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_filtered_complex_noise_is_the_monte_carlo_filtered_complex_noise(mode):
+    """The filtered z (value + i quadrature) against the mean of the unfiltered z over
+    x + J s, s ~ N(0, I2), footprints from a tenth of a wavelength to one. Each of Re and
+    Im within 5 of its mean's standard errors (estimated from its own samples: 2 x 40
+    comparisons a mode, a false alarm about 1e-5), plus the truncation's share (what the
+    cut removes from the kernels the samples see and from the filtered kernels: 2 x
+    `tail_mass` expected, allowed 10 times over, with t = 1e-5 far below the standard
+    error), the fade of footprints whose filtered noise falls to 2 t (10 t sigma) and
+    the float32 rounding of the samples (a few eps of the terms' sum, the points'
+    rounding times the gradient). Intensity and phase follow from the bound on
+    |dz| = |F z - mean|: ||F z| - |mean|| <= |dz| and |arg F z - arg mean| <= asin(|dz| /
+    |mean|). Each footprint size must show that the unfiltered z would fail the test, and
+    where the filter leaves energy (variance ratio > 0.05), that z = 0 would."""
+    g = GaborNoise(frequency=2.0, impulses=16.0, truncation=1e-5, seed=31)
+    rng = np.random.default_rng({"planar": 21, "solid": 22, "surface": 23}[mode])
+    wavelength = 1.0 / g.frequency
+    sigma = math.sqrt(g.variance(mode))
+    p = analytic.envelope_variance(g.a)
+    k = 2 * math.pi * g.frequency + 3 / math.sqrt(p)  # a term's gradient over its size
+    count, samples = 8, 20_000
+    for scale in [0.1, 0.25, 0.5, 0.75, 1.0]:
+        pts, nrm, fp = sample(mode, count, rng, scale=8.0, footprint=scale * wavelength)
+        want = g.evaluate_complex(pts, nrm, fp, mode=mode, device="cpu").astype(np.float64)
+        zs = evaluate_samples(g, footprint_samples(pts, fp, samples, rng), nrm, mode, "complex")
+        mean = zs.mean(axis=1)
+        se = np.stack([zs.real.std(axis=1), zs.imag.std(axis=1)], 1) / math.sqrt(samples)
+        rounding = 8 * sigma * (8 * EPS32 + k * ulp32(8.0 + 5 * scale * wavelength))
+        bias = 10 * 2 * tail_mass(g, mode) + 10 * g.truncation * sigma + rounding
+        tol = 5 * se + bias
+        err = np.abs(want - np.stack([mean.real, mean.imag], 1))
+        assert np.all(err <= tol), (scale, err / tol)
+        # the outputs read off z: intensity and phase within what |dz| allows
+        dz = np.hypot(tol[:, 0], tol[:, 1])
+        r = evaluate(g, pts, nrm, fp, mode, "intensity").astype(np.float64)
+        assert np.all(np.abs(r - np.abs(mean)) <= dz + 4 * EPS32 * r), scale
+        ph = evaluate(g, pts, nrm, fp, mode, "phase").astype(np.float64)
+        ok = np.abs(mean) > 2 * dz
+        d_phase = np.abs(np.angle(np.exp(1j * (ph - np.angle(mean)))))
+        assert np.all(d_phase[ok] <= np.arcsin(dz[ok] / np.abs(mean[ok])) + 1e-6), scale
+        # the test has power: the unfiltered z fails it, and so does 0 where energy is left
+        unf = g.evaluate_complex(pts, nrm, None, mode=mode, device="cpu").astype(np.float64)
+        assert np.max(np.abs(unf - np.stack([mean.real, mean.imag], 1)) / tol) > 2, scale
+        ratio = max(g.filtered_variance_ratio(J, mode) for J in fp)
+        if ratio > 0.05:
+            assert np.max(np.abs(np.stack([mean.real, mean.imag], 1)) / tol) > 2, scale
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_filtered_gradient_is_the_derivative_of_the_monte_carlo_filtered_value(mode):
+    """The filtered gradient against central differences, along the axes (the tangent
+    frame in surface mode), of the Monte-Carlo filtered value m(x) = mean_s n(x + J s):
+    the value kernels only, no gradient kernel. m(x + h e) - m(x - h e) takes the same s
+    on both sides, so the difference's standard error is that of its per-sample
+    differences. Tolerance: 5 of those standard errors (at most 72 comparisons a mode), the
+    difference's own error |m'''| h^2 / 6 (|m'''| <= sup |n'''|, bounded by 8 sigma k^3
+    as in test_gradient_matches_finite_differences_of_the_value), the truncation's share
+    of the gradient (2 x tail_mass(gradient=True), 10 times over), and float32 rounding:
+    of the shifted points (an ulp of |x| over 2 h times the gradient's bound 8 sigma k)
+    and of the values (8 eps of 8 sigma over h)."""
+    g = GaborNoise(frequency=2.0, impulses=16.0, truncation=1e-5, seed=33)
+    rng = np.random.default_rng({"planar": 24, "solid": 25, "surface": 26}[mode])
+    n, samples, h = 12, 20_000, 1e-3
+    sigma = math.sqrt(g.variance(mode))
+    p = analytic.envelope_variance(g.a)
+    k = 2 * math.pi * g.frequency + 3 / math.sqrt(p)
+    for scale in [0.1, 0.3]:  # footprint sigma in wavelengths
+        pts, nrm, fp = sample(mode, n, rng, footprint=scale / g.frequency)
+        want = evaluate(g, pts, nrm, fp, mode, "gradient").astype(np.float64)
+        unf = evaluate(g, pts, nrm, None, mode, "gradient").astype(np.float64)
+        q = footprint_samples(pts, fp, samples, rng)
+        x_max = float(np.abs(q).max()) + h
+        bias = (
+            8 * sigma * k**3 * h * h / 6
+            + 10 * 2 * tail_mass(g, mode, gradient=True)
+            + 8 * sigma * k * ulp32(x_max) / (2 * h)
+            + 8 * sigma * 8 * EPS32 / h
+        )
+        if mode == "surface":
+            axes = analytic.tangent_frames(nrm)
+        else:
+            axes = [np.tile(e, (n, 1)) for e in np.eye(dim_of(mode))]
+        unfiltered_fails = 0.0
+        for j, e in enumerate(axes):
+            plus = evaluate_samples(g, q + h * e[:, None, :], nrm, mode, "value")
+            minus = evaluate_samples(g, q - h * e[:, None, :], nrm, mode, "value")
+            d = (plus - minus) / (2 * h)
+            fd, se = d.mean(axis=1), d.std(axis=1) / math.sqrt(samples)
+            err = np.abs(fd - want[:, j])
+            tol = 5 * se + bias
+            assert np.all(err <= tol), (scale, j, err / tol, bias)
+            unfiltered_fails = max(unfiltered_fails, np.max(np.abs(fd - unf[:, j]) / tol))
+        # the test has power: the unfiltered gradient fails it
+        assert unfiltered_fails > 2, (scale, unfiltered_fails)
+
+
+# ---------------------------------------------------------------------------------------
 # statistics
 
 
