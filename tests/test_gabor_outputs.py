@@ -506,21 +506,29 @@ def test_dense_noise_has_uniform_phase_and_rayleigh_intensity(mode):
     assert abs(np.mean(v * q)) / var < 5 / math.sqrt(n)
 
 
-@pytest.mark.parametrize("mode", ["planar", "solid"])
+@pytest.mark.parametrize("mode", MODES)
 def test_filtering_keeps_the_phase_uniform_and_fades_the_intensity(mode):
     """The filtered phase is arg of the filtered sum: still uniform (the phases are
     independent and uniform, so z exp(i alpha) has the law of z); the intensity's mean
-    square is 2 sigma^2 times the filtered variance ratio (Re and Im each lose it)."""
+    square is 2 sigma^2 times the filtered variance ratio (Re and Im each lose it). In
+    surface mode each point's footprint is the same 2x2 one in its own tangent frame:
+    for the isotropic spectrum the ratio depends on J^T J only, the same at every point."""
     g = GaborNoise(frequency=2.0, impulses=128.0, seed=19)
     rng = np.random.default_rng(12)
     n = 4000
-    pts, _ = grid_points(mode, 2.2 * g.radius, n, rng)
+    pts, nrm = grid_points(mode, 2.2 * g.radius, n, rng)
     dim = dim_of(mode)
     J = (np.array([[1.0, 0.3], [0.0, 0.8], [0.2, -0.4]])[:dim] * 0.25) / g.frequency
     fp = np.tile(J, (n, 1, 1))
-    ph = evaluate(g, pts, None, fp, mode, "phase").astype(np.float64)
-    r = evaluate(g, pts, None, fp, mode, "intensity").astype(np.float64)
-    ratio = g.filtered_variance_ratio(J, mode)
+    if mode == "surface":
+        t1, t2 = analytic.tangent_frames(nrm)
+        fp = np.stack([t1, t2], axis=2) @ J[:2]  # (n, 3, 2), columns in the tangent plane
+    # (the ratio's quadrature over directions is rotation invariant to ~1e-4)
+    ratios = [g.filtered_variance_ratio(fp[i], mode) for i in range(0, n, 397)]
+    assert np.ptp(ratios) < 1e-3 * np.max(ratios)
+    ph = evaluate(g, pts, nrm, fp, mode, "phase").astype(np.float64)
+    r = evaluate(g, pts, nrm, fp, mode, "intensity").astype(np.float64)
+    ratio = float(np.mean(ratios))
     assert 0.05 < ratio < 0.8  # the filter matters
     assert ks_statistic(ph, lambda x: (x + math.pi) / (2 * math.pi)) < KS_CRITICAL / math.sqrt(n)
     want = 2 * g.variance(mode, truncated=True) * ratio
