@@ -657,6 +657,122 @@ def test_fractal_outputs_are_those_of_the_complex_sum(mode):
     assert f.gradient_variance(mode) == pytest.approx(want)
 
 
+def difference_error(g, mode, h, x_max):
+    """A bound on |central difference - derivative| of GaborNoise g's float32 value, as
+    test_gradient_matches_finite_differences_of_the_value derives it: the value's third
+    derivative (its impulse sum's |terms| ~ 8 sigma, each term's k^3 with
+    k = 2 pi F + 3 / sqrt p) times h^2 / 6; the rounding of the values (8 eps of 8 sigma)
+    and of the points x +- h e (an ulp of |x| times the gradient's bound 8 sigma k) over
+    2 h; and kernels cut between x - h and x + h (a jump <= t each, 16 of them) over 2 h."""
+    scale = 8 * math.sqrt(g.variance(mode))
+    k = 2 * math.pi * g.frequency + 3 / math.sqrt(analytic.envelope_variance(g.a))
+    rounding = 2 * scale * 8 * EPS32 + scale * k * ulp32(x_max) + 16 * g.truncation
+    return scale * k**3 * h * h / 6 + rounding / (2 * h)
+
+
+def fractal_sum(f, pts, nrm, fp, mode, output):
+    """sum_k gain^k (octave k's `output`) in float64, each octave evaluated on its own."""
+    return sum(
+        f.gain**k * evaluate(o, pts, nrm, fp, mode, output).astype(np.float64)
+        for k, o in enumerate(f.layers)
+    )
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("filtered", [False, True])
+def test_fractal_gradient_matches_finite_differences_of_its_value(mode, filtered):
+    """The octave sum's gradient against central differences of its own value: the
+    error bound is each octave's (`difference_error`) weighted by gain^k, plus the sum's
+    one rounding to float32 (half an ulp of a value bounded by sum_k gain^k 8 sigma_k)
+    over 2 h; most points must be far inside it."""
+    base = GaborNoise(frequency=1.0, impulses=12.0, truncation=1e-6, seed=41)
+    f = Fractal(base, octaves=3, lacunarity=2.0, gain=0.5)
+    rng = np.random.default_rng(15)
+    n, h = 400, 1e-3
+    pts, nrm, fp = sample(mode, n, rng, footprint=0.06 if filtered else None)
+    grad = evaluate(f, pts, nrm, fp, mode, "gradient").astype(np.float64)
+    x_max = float(np.abs(pts).max()) + h
+    value_bound = sum(f.gain**k * 8 * math.sqrt(o.variance(mode)) for k, o in enumerate(f.layers))
+    tol = sum(f.gain**k * difference_error(o, mode, h, x_max) for k, o in enumerate(f.layers))
+    tol += EPS32 * value_bound / (2 * h)
+    if mode == "surface":
+        axes = analytic.tangent_frames(nrm)
+    else:
+        axes = [np.tile(e, (n, 1)) for e in np.eye(dim_of(mode))]
+    for j, e in enumerate(axes):
+        plus = evaluate(f, pts + h * e, nrm, fp, mode, "value").astype(np.float64)
+        minus = evaluate(f, pts - h * e, nrm, fp, mode, "value").astype(np.float64)
+        err = np.abs((plus - minus) / (2 * h) - grad[:, j])
+        assert np.all(err <= tol), (j, err.max(), tol)
+        assert np.median(err) < 0.1 * tol
+    # the gradient is of the size the octaves give it: not all zero, not octave 0's
+    first = evaluate(f.layers[0], pts, nrm, fp, mode, "gradient").astype(np.float64)
+    rms = math.sqrt(np.mean(np.sum(grad * grad, axis=1)))
+    assert rms > 0.3 * math.sqrt(f.gradient_variance(mode))
+    assert rms > 1.2 * math.sqrt(np.mean(np.sum(first * first, axis=1)))
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("filtered", [False, True])
+def test_fractal_phasor_outputs_from_the_octaves_value_and_quadrature(mode, filtered):
+    """The octave sum's outputs against numpy's reading of z = sum_k gain^k (value_k +
+    i quadrature_k), the octaves evaluated on their own: intensity np.hypot(re, im),
+    phase np.arctan2(im, re) (the branch cut at -pi put at +pi), sine im / |z|, square
+    the sign of im (+1 at 0), sawtooth phase / pi. Tolerances from float32 rounding: z
+    rounds once to float32 (eps / 2 of each part, so of |z| and eps / 2 of the angle),
+    then |z| rounds three times (sqrt(re^2 + im^2): 2 eps in all), atan2 to two ulps of
+    pi; a phase next to the cut may land on its other side (compared modulo 2 pi)."""
+    g = GaborNoise(
+        frequency=1.5, impulses=10.0, spectrum="band", direction=(0.3, 0.4, 0.86), seed=43
+    )
+    f = Fractal(g, octaves=3, lacunarity=1.9, gain=0.6)
+    rng = np.random.default_rng(16)
+    pts, nrm, fp = sample(mode, 3000, rng, scale=20.0, footprint=0.05 if filtered else None)
+    re = fractal_sum(f, pts, nrm, fp, mode, "value")
+    im = fractal_sum(f, pts, nrm, fp, mode, "quadrature")
+    r = np.hypot(re, im)
+    phase = np.arctan2(im, re)
+    got = {o: evaluate(f, pts, nrm, fp, mode, o).astype(np.float64) for o in SCALAR_OUTPUTS}
+    # the parts: the same float64 sums, rounded once
+    assert np.all(np.abs(got["value"] - re) <= 0.5 * EPS32 * np.abs(re))
+    assert np.all(np.abs(got["quadrature"] - im) <= 0.5 * EPS32 * np.abs(im))
+    assert np.all(np.abs(got["intensity"] - r) <= 2.5 * EPS32 * r)
+    d_phase = 2 * ulp32(math.pi) + EPS32
+    assert np.all((got["phase"] > -math.pi) & (got["phase"] <= np.float32(math.pi)))
+    assert np.all(np.abs(np.angle(np.exp(1j * (got["phase"] - phase)))) <= d_phase)
+    assert np.all(np.abs(got["sine"] - im / r) <= 3 * EPS32)
+    assert np.array_equal(got["square"], np.where(im >= 0, 1.0, -1.0))
+    saw = got["sawtooth"] - phase / math.pi
+    assert np.all(np.abs(saw - 2 * np.round(saw / 2)) <= d_phase / math.pi + EPS32)
+    assert np.all((got["sawtooth"] > -1) & (got["sawtooth"] <= 1))
+    # the sum is not one octave's: the phase of the sum differs from octave 0's
+    ph0 = evaluate(f.layers[0], pts, nrm, fp, mode, "phase").astype(np.float64)
+    assert np.median(np.abs(np.angle(np.exp(1j * (ph0 - phase))))) > 0.1
+    assert np.mean(r) > 0.5 * math.sqrt(f.variance(mode))
+
+
+@pytest.mark.parametrize(
+    "mode, spectrum",
+    [("solid", "isotropic"), ("planar", "anisotropic"), ("surface", "isotropic")],
+)
+def test_fractal_gradient_variance_matches_the_sample_mean(mode, spectrum):
+    """Fractal.gradient_variance (sum_k gain^(2k) E|grad_k|^2: independent octaves)
+    against the mean of |grad|^2 over points farther apart than twice the widest octave's
+    radius (independent values), within 5 standard errors of that mean."""
+    base = GaborNoise(frequency=1.0, spectrum=spectrum, direction=(0.3, 0.5, 0.81), seed=45)
+    f = Fractal(base, octaves=3, lacunarity=2.0, gain=0.7)
+    rng = np.random.default_rng(17)
+    n = 6000
+    pts, nrm = grid_points(mode, 2.2 * max(o.radius for o in f.layers), n, rng)
+    grad = evaluate(f, pts, nrm, None, mode, "gradient").astype(np.float64)
+    g2 = np.sum(grad * grad, axis=1)
+    se = g2.std() / math.sqrt(n)
+    want = f.gradient_variance(mode, truncated=True)
+    assert abs(g2.mean() - want) < 5 * se, (g2.mean(), want, se)
+    # the high octaves carry most of it: the first octave alone is far below
+    assert f.layers[0].gradient_variance(mode, truncated=True) < 0.5 * want
+
+
 A3 = np.array([[1.1, 0.2, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 1.3]])
 T3 = np.array([0.3, -1.0, 2.0])
 A2 = np.array([[1.2, 0.3], [-0.2, 0.8]])
