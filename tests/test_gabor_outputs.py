@@ -399,7 +399,9 @@ def test_filtered_complex_noise_is_the_monte_carlo_filtered_complex_noise(mode):
         ph = evaluate(g, pts, nrm, fp, mode, "phase").astype(np.float64)
         ok = np.abs(mean) > 2 * dz
         d_phase = np.abs(np.angle(np.exp(1j * (ph - np.angle(mean)))))
-        assert np.all(d_phase[ok] <= np.arcsin(dz[ok] / np.abs(mean[ok])) + 1e-6), scale
+        # (plus atan2's own rounding in float32: two ulps of pi)
+        bound = np.arcsin(dz[ok] / np.abs(mean[ok])) + 2 * ulp32(math.pi)
+        assert np.all(d_phase[ok] <= bound), scale
         # the test has power: the unfiltered z fails it, and so does 0 where energy is left
         unf = g.evaluate_complex(pts, nrm, None, mode=mode, device="cpu").astype(np.float64)
         assert np.max(np.abs(unf - np.stack([mean.real, mean.imag], 1)) / tol) > 2, scale
