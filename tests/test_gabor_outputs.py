@@ -317,6 +317,148 @@ def test_filtered_gradient_is_the_monte_carlo_filtered_gradient(mode):
 
 
 # ---------------------------------------------------------------------------------------
+# the filtered complex noise against the Monte-Carlo filter
+
+
+def tail_mass(g, mode, gradient=False):
+    """lambda int_{|x|^2 > p q_max} e(x) dx, e = exp(-|x|^2 / 2p) the kernels' envelope
+    (for the gradient e (|x| / p + 2 pi |omega|_max), a bound on a term's gradient, plus
+    the cut's jump t over the support's boundary), by a radial quadrature: the expected
+    sum over the impulses of what the cut at t removes from one kernel, so also of what
+    it removes from one filtered kernel (c <= kappa, and kappa exp(-x^T C^-1 x / 2) holds
+    the envelope's mass, its tail beyond the same q_max). Surface mode slices the 3D
+    noise: its impulses are the solid ones."""
+    dim = 3 if mode != "planar" else 2
+    p = analytic.envelope_variance(g.a)
+    r0 = math.sqrt(-2.0 * math.log(g.truncation) * p)
+    r = np.linspace(r0, r0 + 12.0 * math.sqrt(p), 4001)
+    f = np.exp(-r * r / (2.0 * p)) * (2.0 * math.pi * r if dim == 2 else 4.0 * math.pi * r * r)
+    if gradient:
+        f = f * (r / p + 2.0 * math.pi * g.frequency)  # isotropic spectra: |omega| = F
+    mass = float(np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(r)))
+    if gradient:
+        # and the cut's jump, e = t on the support's boundary, which moving x crosses
+        mass += g.truncation * (2.0 * math.pi * r0 if dim == 2 else 4.0 * math.pi * r0 * r0)
+    return g.lam(dim) * mass
+
+
+def footprint_samples(pts, fp, samples, rng):
+    """x + J s for s ~ N(0, I2): (n, samples, d), the filter's own distribution."""
+    s = rng.normal(size=(len(pts), samples, 2))
+    return pts[:, None, :] + np.einsum("nij,nsj->nsi", fp, s)
+
+
+def evaluate_samples(g, q, nrm, mode, output):
+    """Unfiltered `output` at sample points q (n, samples, d), each row with its point's
+    normal: (n, samples) float64 (complex128 for output="complex")."""
+    n, samples, _ = q.shape
+    flat = q.reshape(n * samples, -1)
+    nrm_s = None if nrm is None else np.repeat(nrm, samples, axis=0)
+    if output == "complex":
+        z = g.evaluate_complex(flat, nrm_s, None, mode=mode, device="cpu").astype(np.float64)
+        return (z[:, 0] + 1j * z[:, 1]).reshape(n, samples)
+    return evaluate(g, flat, nrm_s, None, mode, output).astype(np.float64).reshape(n, samples)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_filtered_complex_noise_is_the_monte_carlo_filtered_complex_noise(mode):
+    """The filtered z (value + i quadrature) against the mean of the unfiltered z over
+    x + J s, s ~ N(0, I2), footprints from a tenth of a wavelength to one. Each of Re and
+    Im within 5 of its mean's standard errors (estimated from its own samples: 2 x 40
+    comparisons a mode, a false alarm about 1e-5), plus the truncation's share (what the
+    cut removes from the kernels the samples see and from the filtered kernels: 2 x
+    `tail_mass` expected, allowed 10 times over, with t = 1e-5 far below the standard
+    error), the fade of footprints whose filtered noise falls to 2 t (10 t sigma) and
+    the float32 rounding of the samples (a few eps of the terms' sum, the points'
+    rounding times the gradient). Intensity and phase follow from the bound on
+    |dz| = |F z - mean|: ||F z| - |mean|| <= |dz| and |arg F z - arg mean| <= asin(|dz| /
+    |mean|). Each footprint size must show that the unfiltered z would fail the test, and
+    where the filter leaves energy (variance ratio > 0.05), that z = 0 would."""
+    g = GaborNoise(frequency=2.0, impulses=16.0, truncation=1e-5, seed=31)
+    rng = np.random.default_rng({"planar": 21, "solid": 22, "surface": 23}[mode])
+    wavelength = 1.0 / g.frequency
+    sigma = math.sqrt(g.variance(mode))
+    p = analytic.envelope_variance(g.a)
+    k = 2 * math.pi * g.frequency + 3 / math.sqrt(p)  # a term's gradient over its size
+    count, samples = 8, 20_000
+    for scale in [0.1, 0.25, 0.5, 0.75, 1.0]:
+        pts, nrm, fp = sample(mode, count, rng, scale=8.0, footprint=scale * wavelength)
+        want = g.evaluate_complex(pts, nrm, fp, mode=mode, device="cpu").astype(np.float64)
+        zs = evaluate_samples(g, footprint_samples(pts, fp, samples, rng), nrm, mode, "complex")
+        mean = zs.mean(axis=1)
+        se = np.stack([zs.real.std(axis=1), zs.imag.std(axis=1)], 1) / math.sqrt(samples)
+        rounding = 8 * sigma * (8 * EPS32 + k * ulp32(8.0 + 5 * scale * wavelength))
+        bias = 10 * 2 * tail_mass(g, mode) + 10 * g.truncation * sigma + rounding
+        tol = 5 * se + bias
+        err = np.abs(want - np.stack([mean.real, mean.imag], 1))
+        assert np.all(err <= tol), (scale, err / tol)
+        # the outputs read off z: intensity and phase within what |dz| allows
+        dz = np.hypot(tol[:, 0], tol[:, 1])
+        r = evaluate(g, pts, nrm, fp, mode, "intensity").astype(np.float64)
+        assert np.all(np.abs(r - np.abs(mean)) <= dz + 4 * EPS32 * r), scale
+        ph = evaluate(g, pts, nrm, fp, mode, "phase").astype(np.float64)
+        ok = np.abs(mean) > 2 * dz
+        d_phase = np.abs(np.angle(np.exp(1j * (ph - np.angle(mean)))))
+        # (plus atan2's own rounding in float32: two ulps of pi)
+        bound = np.arcsin(dz[ok] / np.abs(mean[ok])) + 2 * ulp32(math.pi)
+        assert np.all(d_phase[ok] <= bound), scale
+        # the test has power: the unfiltered z fails it, and so does 0 where energy is left
+        unf = g.evaluate_complex(pts, nrm, None, mode=mode, device="cpu").astype(np.float64)
+        assert np.max(np.abs(unf - np.stack([mean.real, mean.imag], 1)) / tol) > 2, scale
+        ratio = max(g.filtered_variance_ratio(J, mode) for J in fp)
+        if ratio > 0.05:
+            assert np.max(np.abs(np.stack([mean.real, mean.imag], 1)) / tol) > 2, scale
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_filtered_gradient_is_the_derivative_of_the_monte_carlo_filtered_value(mode):
+    """The filtered gradient against central differences, along the axes (the tangent
+    frame in surface mode), of the Monte-Carlo filtered value m(x) = mean_s n(x + J s):
+    the value kernels only, no gradient kernel. m(x + h e) - m(x - h e) takes the same s
+    on both sides, so the difference's standard error is that of its per-sample
+    differences. Tolerance: 5 of those standard errors (at most 72 comparisons a mode), the
+    difference's own error |m'''| h^2 / 6 (|m'''| <= sup |n'''|, bounded by 8 sigma k^3
+    as in test_gradient_matches_finite_differences_of_the_value), the truncation's share
+    of the gradient (2 x tail_mass(gradient=True), 10 times over), and float32 rounding:
+    of the shifted points (an ulp of |x| over 2 h times the gradient's bound 8 sigma k)
+    and of the values (8 eps of 8 sigma over h)."""
+    g = GaborNoise(frequency=2.0, impulses=16.0, truncation=1e-5, seed=33)
+    rng = np.random.default_rng({"planar": 24, "solid": 25, "surface": 26}[mode])
+    n, samples, h = 12, 20_000, 1e-3
+    sigma = math.sqrt(g.variance(mode))
+    p = analytic.envelope_variance(g.a)
+    k = 2 * math.pi * g.frequency + 3 / math.sqrt(p)
+    for scale in [0.1, 0.3]:  # footprint sigma in wavelengths
+        pts, nrm, fp = sample(mode, n, rng, footprint=scale / g.frequency)
+        want = evaluate(g, pts, nrm, fp, mode, "gradient").astype(np.float64)
+        unf = evaluate(g, pts, nrm, None, mode, "gradient").astype(np.float64)
+        q = footprint_samples(pts, fp, samples, rng)
+        x_max = float(np.abs(q).max()) + h
+        bias = (
+            8 * sigma * k**3 * h * h / 6
+            + 10 * 2 * tail_mass(g, mode, gradient=True)
+            + 8 * sigma * k * ulp32(x_max) / (2 * h)
+            + 8 * sigma * 8 * EPS32 / h
+        )
+        if mode == "surface":
+            axes = analytic.tangent_frames(nrm)
+        else:
+            axes = [np.tile(e, (n, 1)) for e in np.eye(dim_of(mode))]
+        unfiltered_fails = 0.0
+        for j, e in enumerate(axes):
+            plus = evaluate_samples(g, q + h * e[:, None, :], nrm, mode, "value")
+            minus = evaluate_samples(g, q - h * e[:, None, :], nrm, mode, "value")
+            d = (plus - minus) / (2 * h)
+            fd, se = d.mean(axis=1), d.std(axis=1) / math.sqrt(samples)
+            err = np.abs(fd - want[:, j])
+            tol = 5 * se + bias
+            assert np.all(err <= tol), (scale, j, err / tol, bias)
+            unfiltered_fails = max(unfiltered_fails, np.max(np.abs(fd - unf[:, j]) / tol))
+        # the test has power: the unfiltered gradient fails it
+        assert unfiltered_fails > 2, (scale, unfiltered_fails)
+
+
+# ---------------------------------------------------------------------------------------
 # statistics
 
 
@@ -366,21 +508,29 @@ def test_dense_noise_has_uniform_phase_and_rayleigh_intensity(mode):
     assert abs(np.mean(v * q)) / var < 5 / math.sqrt(n)
 
 
-@pytest.mark.parametrize("mode", ["planar", "solid"])
+@pytest.mark.parametrize("mode", MODES)
 def test_filtering_keeps_the_phase_uniform_and_fades_the_intensity(mode):
     """The filtered phase is arg of the filtered sum: still uniform (the phases are
     independent and uniform, so z exp(i alpha) has the law of z); the intensity's mean
-    square is 2 sigma^2 times the filtered variance ratio (Re and Im each lose it)."""
+    square is 2 sigma^2 times the filtered variance ratio (Re and Im each lose it). In
+    surface mode each point's footprint is the same 2x2 one in its own tangent frame:
+    for the isotropic spectrum the ratio depends on J^T J only, the same at every point."""
     g = GaborNoise(frequency=2.0, impulses=128.0, seed=19)
     rng = np.random.default_rng(12)
     n = 4000
-    pts, _ = grid_points(mode, 2.2 * g.radius, n, rng)
+    pts, nrm = grid_points(mode, 2.2 * g.radius, n, rng)
     dim = dim_of(mode)
     J = (np.array([[1.0, 0.3], [0.0, 0.8], [0.2, -0.4]])[:dim] * 0.25) / g.frequency
     fp = np.tile(J, (n, 1, 1))
-    ph = evaluate(g, pts, None, fp, mode, "phase").astype(np.float64)
-    r = evaluate(g, pts, None, fp, mode, "intensity").astype(np.float64)
-    ratio = g.filtered_variance_ratio(J, mode)
+    if mode == "surface":
+        t1, t2 = analytic.tangent_frames(nrm)
+        fp = np.stack([t1, t2], axis=2) @ J[:2]  # (n, 3, 2), columns in the tangent plane
+    # (the ratio's quadrature over directions is rotation invariant to ~1e-4)
+    ratios = [g.filtered_variance_ratio(fp[i], mode) for i in range(0, n, 397)]
+    assert np.ptp(ratios) < 1e-3 * np.max(ratios)
+    ph = evaluate(g, pts, nrm, fp, mode, "phase").astype(np.float64)
+    r = evaluate(g, pts, nrm, fp, mode, "intensity").astype(np.float64)
+    ratio = float(np.mean(ratios))
     assert 0.05 < ratio < 0.8  # the filter matters
     assert ks_statistic(ph, lambda x: (x + math.pi) / (2 * math.pi)) < KS_CRITICAL / math.sqrt(n)
     want = 2 * g.variance(mode, truncated=True) * ratio
@@ -507,6 +657,122 @@ def test_fractal_outputs_are_those_of_the_complex_sum(mode):
     )
     want = sum(0.36**k * o.gradient_variance(mode) for k, o in enumerate(f.layers))
     assert f.gradient_variance(mode) == pytest.approx(want)
+
+
+def difference_error(g, mode, h, x_max):
+    """A bound on |central difference - derivative| of GaborNoise g's float32 value, as
+    test_gradient_matches_finite_differences_of_the_value derives it: the value's third
+    derivative (its impulse sum's |terms| ~ 8 sigma, each term's k^3 with
+    k = 2 pi F + 3 / sqrt p) times h^2 / 6; the rounding of the values (8 eps of 8 sigma)
+    and of the points x +- h e (an ulp of |x| times the gradient's bound 8 sigma k) over
+    2 h; and kernels cut between x - h and x + h (a jump <= t each, 16 of them) over 2 h."""
+    scale = 8 * math.sqrt(g.variance(mode))
+    k = 2 * math.pi * g.frequency + 3 / math.sqrt(analytic.envelope_variance(g.a))
+    rounding = 2 * scale * 8 * EPS32 + scale * k * ulp32(x_max) + 16 * g.truncation
+    return scale * k**3 * h * h / 6 + rounding / (2 * h)
+
+
+def fractal_sum(f, pts, nrm, fp, mode, output):
+    """sum_k gain^k (octave k's `output`) in float64, each octave evaluated on its own."""
+    return sum(
+        f.gain**k * evaluate(o, pts, nrm, fp, mode, output).astype(np.float64)
+        for k, o in enumerate(f.layers)
+    )
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("filtered", [False, True])
+def test_fractal_gradient_matches_finite_differences_of_its_value(mode, filtered):
+    """The octave sum's gradient against central differences of its own value: the
+    error bound is each octave's (`difference_error`) weighted by gain^k, plus the sum's
+    one rounding to float32 (half an ulp of a value bounded by sum_k gain^k 8 sigma_k)
+    over 2 h; most points must be far inside it."""
+    base = GaborNoise(frequency=1.0, impulses=12.0, truncation=1e-6, seed=41)
+    f = Fractal(base, octaves=3, lacunarity=2.0, gain=0.5)
+    rng = np.random.default_rng(15)
+    n, h = 400, 1e-3
+    pts, nrm, fp = sample(mode, n, rng, footprint=0.06 if filtered else None)
+    grad = evaluate(f, pts, nrm, fp, mode, "gradient").astype(np.float64)
+    x_max = float(np.abs(pts).max()) + h
+    value_bound = sum(f.gain**k * 8 * math.sqrt(o.variance(mode)) for k, o in enumerate(f.layers))
+    tol = sum(f.gain**k * difference_error(o, mode, h, x_max) for k, o in enumerate(f.layers))
+    tol += EPS32 * value_bound / (2 * h)
+    if mode == "surface":
+        axes = analytic.tangent_frames(nrm)
+    else:
+        axes = [np.tile(e, (n, 1)) for e in np.eye(dim_of(mode))]
+    for j, e in enumerate(axes):
+        plus = evaluate(f, pts + h * e, nrm, fp, mode, "value").astype(np.float64)
+        minus = evaluate(f, pts - h * e, nrm, fp, mode, "value").astype(np.float64)
+        err = np.abs((plus - minus) / (2 * h) - grad[:, j])
+        assert np.all(err <= tol), (j, err.max(), tol)
+        assert np.median(err) < 0.1 * tol
+    # the gradient is of the size the octaves give it: not all zero, not octave 0's
+    first = evaluate(f.layers[0], pts, nrm, fp, mode, "gradient").astype(np.float64)
+    rms = math.sqrt(np.mean(np.sum(grad * grad, axis=1)))
+    assert rms > 0.3 * math.sqrt(f.gradient_variance(mode))
+    assert rms > 1.2 * math.sqrt(np.mean(np.sum(first * first, axis=1)))
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("filtered", [False, True])
+def test_fractal_phasor_outputs_from_the_octaves_value_and_quadrature(mode, filtered):
+    """The octave sum's outputs against numpy's reading of z = sum_k gain^k (value_k +
+    i quadrature_k), the octaves evaluated on their own: intensity np.hypot(re, im),
+    phase np.arctan2(im, re) (the branch cut at -pi put at +pi), sine im / |z|, square
+    the sign of im (+1 at 0), sawtooth phase / pi. Tolerances from float32 rounding: z
+    rounds once to float32 (eps / 2 of each part, so of |z| and eps / 2 of the angle),
+    then |z| rounds three times (sqrt(re^2 + im^2): 2 eps in all), atan2 to two ulps of
+    pi; a phase next to the cut may land on its other side (compared modulo 2 pi)."""
+    g = GaborNoise(
+        frequency=1.5, impulses=10.0, spectrum="band", direction=(0.3, 0.4, 0.86), seed=43
+    )
+    f = Fractal(g, octaves=3, lacunarity=1.9, gain=0.6)
+    rng = np.random.default_rng(16)
+    pts, nrm, fp = sample(mode, 3000, rng, scale=20.0, footprint=0.05 if filtered else None)
+    re = fractal_sum(f, pts, nrm, fp, mode, "value")
+    im = fractal_sum(f, pts, nrm, fp, mode, "quadrature")
+    r = np.hypot(re, im)
+    phase = np.arctan2(im, re)
+    got = {o: evaluate(f, pts, nrm, fp, mode, o).astype(np.float64) for o in SCALAR_OUTPUTS}
+    # the parts: the same float64 sums, rounded once
+    assert np.all(np.abs(got["value"] - re) <= 0.5 * EPS32 * np.abs(re))
+    assert np.all(np.abs(got["quadrature"] - im) <= 0.5 * EPS32 * np.abs(im))
+    assert np.all(np.abs(got["intensity"] - r) <= 2.5 * EPS32 * r)
+    d_phase = 2 * ulp32(math.pi) + EPS32
+    assert np.all((got["phase"] > -math.pi) & (got["phase"] <= np.float32(math.pi)))
+    assert np.all(np.abs(np.angle(np.exp(1j * (got["phase"] - phase)))) <= d_phase)
+    assert np.all(np.abs(got["sine"] - im / r) <= 3 * EPS32)
+    assert np.array_equal(got["square"], np.where(im >= 0, 1.0, -1.0))
+    saw = got["sawtooth"] - phase / math.pi
+    assert np.all(np.abs(saw - 2 * np.round(saw / 2)) <= d_phase / math.pi + EPS32)
+    assert np.all((got["sawtooth"] > -1) & (got["sawtooth"] <= 1))
+    # the sum is not one octave's: the phase of the sum differs from octave 0's
+    ph0 = evaluate(f.layers[0], pts, nrm, fp, mode, "phase").astype(np.float64)
+    assert np.median(np.abs(np.angle(np.exp(1j * (ph0 - phase))))) > 0.1
+    assert np.mean(r) > 0.5 * math.sqrt(f.variance(mode))
+
+
+@pytest.mark.parametrize(
+    "mode, spectrum",
+    [("solid", "isotropic"), ("planar", "anisotropic"), ("surface", "isotropic")],
+)
+def test_fractal_gradient_variance_matches_the_sample_mean(mode, spectrum):
+    """Fractal.gradient_variance (sum_k gain^(2k) E|grad_k|^2: independent octaves)
+    against the mean of |grad|^2 over points farther apart than twice the widest octave's
+    radius (independent values), within 5 standard errors of that mean."""
+    base = GaborNoise(frequency=1.0, spectrum=spectrum, direction=(0.3, 0.5, 0.81), seed=45)
+    f = Fractal(base, octaves=3, lacunarity=2.0, gain=0.7)
+    rng = np.random.default_rng(17)
+    n = 6000
+    pts, nrm = grid_points(mode, 2.2 * max(o.radius for o in f.layers), n, rng)
+    grad = evaluate(f, pts, nrm, None, mode, "gradient").astype(np.float64)
+    g2 = np.sum(grad * grad, axis=1)
+    se = g2.std() / math.sqrt(n)
+    want = f.gradient_variance(mode, truncated=True)
+    assert abs(g2.mean() - want) < 5 * se, (g2.mean(), want, se)
+    # the high octaves carry most of it: the first octave alone is far below
+    assert f.layers[0].gradient_variance(mode, truncated=True) < 0.5 * want
 
 
 A3 = np.array([[1.1, 0.2, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 1.3]])
