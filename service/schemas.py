@@ -292,11 +292,13 @@ class TextureRequest(BaseModel):
     )
     strength: float = Field(
         1.0,
-        gt=0.0,
-        le=1.0e6,
+        ge=-MAX_STRENGTH,
+        le=MAX_STRENGTH,
         description="output normal only: the height scale s, n = normalize(-s dn/dx, "
         "-s dn/dy, 1), x to the image's right and y to its top, in object units of the "
-        "extent. About 1 / sqrt(E|grad n|^2) gives slopes of order one.",
+        "extent (as a bake's normal_map.strength and a render's bump: 0 is flat, a negative "
+        "strength turns the relief inside out). About 1 / sqrt(E|grad n|^2) gives slopes "
+        "of order one.",
     )
     width: int = Field(256, ge=1, le=65536)
     height: int = Field(256, ge=1, le=65536)

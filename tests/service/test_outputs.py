@@ -470,6 +470,18 @@ def test_normal_map_exr_and_tiff_hold_half_n_plus_half(client, device):
         np.testing.assert_allclose(img.reshape(-1, 3), want, atol=2e-7)
 
 
+def test_normal_map_strength_zero_is_flat_and_negative_turns_the_relief(client):
+    """As a bake's normal_map.strength and a render's bump: the map of -s is that of s with
+    its tangential components negated, and 0 is the flat normal (0, 0, 1)."""
+    body = {"width": 12, "height": 8, "format": "exr", "output": "normal"}
+    up = decode_image(texture(client, **body, strength=0.1).content, "exr")[0] * 2 - 1
+    down = decode_image(texture(client, **body, strength=-0.1).content, "exr")[0] * 2 - 1
+    flat = decode_image(texture(client, **body, strength=0.0).content, "exr")[0] * 2 - 1
+    assert np.abs(up[..., :2]).max() > 0.05
+    np.testing.assert_allclose(down, up * np.array([-1.0, -1.0, 1.0]), atol=1e-6)
+    np.testing.assert_allclose(flat.reshape(-1, 3), np.tile([0.0, 0.0, 1.0], (96, 1)), atol=1e-6)
+
+
 def test_normal_map_agrees_with_the_texture_beside_it(client):
     """The normal map against finite differences of the value texture's own pixels
     (columns to the right, rows up the image): OpenGL +Y up means G follows the height's
@@ -503,8 +515,6 @@ def test_texture_output_errors(client):
         ({"output": "gradient"}, "format"),  # PNG: one or three channels, not two
         ({"strength": 2.0}, "strength"),  # only with output normal
         ({"output": "phase", "strength": 2.0}, "strength"),
-        ({"output": "normal", "strength": 0.0}, "strength"),
-        ({"output": "normal", "strength": -1.0}, "strength"),
         ({"output": "normal", "strength": "steep"}, "strength"),
         ({"output": "normal", "strength": 1e9}, "strength"),
     ):
