@@ -153,3 +153,19 @@ def test_large_copies_split_across_threads_copy_every_row(monkeypatch):
     small = np.zeros((5, 3), dtype=np.float32)
     _runtime.copy_rows(small, src[:5])
     np.testing.assert_array_equal(small, src[:5])
+
+
+def test_staging_lanes_of_every_output_kind_are_kept_between_calls():
+    """Two lanes per output kind (value, complex, gradient) survive calls for the other
+    kinds: a lane that had to be made again would pin new host memory on CUDA."""
+    from warp_kernels import gabor
+
+    pool = gabor._StagingPool()
+    shapes = [("surface", True, True, kind) for kind in range(3)]
+    first = [[pool.acquire("cpu", shape, 4096) for _ in range(2)] for shape in shapes]
+    for lanes in first:
+        for lane in lanes:
+            pool.release(lane)
+    again = [[pool.acquire("cpu", shape, 4096) for _ in range(2)] for shape in shapes]
+    for made, kept in zip(first, again, strict=True):
+        assert {id(lane) for lane in made} == {id(lane) for lane in kept}

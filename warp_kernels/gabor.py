@@ -871,8 +871,11 @@ def gabor_phasor_kernel(
     values[tid] = gabor_phasor_output(z[tid], output)
 
 
-# evaluate()'s staging lanes kept between calls (each holds up to ~80 MB of pinned memory)
-STAGING_KEEP = 4
+# evaluate()'s staging lanes kept between calls (each holds up to ~80 MB of pinned memory):
+# two lanes for each output kind (value, complex, gradient), so that a server answering
+# requests for different outputs in turn does not pin new buffers for each (on one H200,
+# value evaluations between phase and gradient ones ran 4x slower with 4 kept)
+STAGING_KEEP = 6
 
 
 def _size_class(size: int, chunk: int) -> int:
