@@ -27,7 +27,18 @@ import httpx
 import trimesh
 from bench_service_memory import as_pieces, start_server, wait_ready
 
-STAGES = ("decode", "bvh_build", "ray_cast", "noise", "shade", "encode", "request", "app")
+STAGES = (
+    "upload",
+    "decode",
+    "estimate",
+    "bvh_build",
+    "ray_cast",
+    "noise",
+    "shade",
+    "encode",
+    "request",
+    "app",
+)
 NOISE = {"frequency": 4.0, "impulses": 16.0, "seed": 1}
 
 
@@ -131,9 +142,9 @@ def main() -> None:
     print(
         "server-side (median ms): " + ", ".join(f"{k} {med(server[k]) * 1e3:.1f}" for k in STAGES)
     )
-    in_handler = med(server["request"]) + med(server["decode"])
+    in_handler = sum(med(server[k]) for k in ("upload", "decode", "estimate", "request"))
     print(
-        "in the app besides decode and the work (multipart, checks, camera, cost probe, "
+        "in the app besides upload, decode, estimate and the work (checks, camera, "
         f"admission): {(med(server['app']) - in_handler) * 1e3:.1f} ms"
     )
     print(f"HTTP outside the app (client, transfer): {(wall - med(server['app'])) * 1e3:.1f} ms")

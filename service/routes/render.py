@@ -70,7 +70,9 @@ async def render_mesh(request: Request) -> Response:
     """A ray-cast image of the uploaded mesh, each pixel's noise filtered with its footprint."""
     st = state(request)
     cfg = st.settings
+    t_upload = time.perf_counter()
     params, fmt, data = await decoding.mesh_upload(request, RenderParams, RENDER_FORMATS)
+    upload = time.perf_counter() - t_upload
     noise = noise_build.build_for_mesh(params.noise, params.mode, cfg.max_octaves, cfg.max_impulses)
     if params.bump:
         noise_mode = raycast.NOISE_MODE[params.mode]
@@ -124,6 +126,7 @@ async def render_mesh(request: Request) -> Response:
     pixels = cam.width * cam.height
     rows = pixels if tile is None else max(cam.width, tile // cam.width * cam.width)
     tiles = -(-pixels // rows) * params.spp  # render_mesh's whole-row tiles, per sample
+    t_estimate = time.perf_counter()
     await estimate.refuse_if_costly(
         st.scheduler,
         as_job,
@@ -134,7 +137,12 @@ async def render_mesh(request: Request) -> Response:
         "spp" if params.spp > 1 else "camera.width",
         st.device,
     )
-    response = await run_or_start(request, "render", work, as_job, {"decode": decode}, tiles)
+    before = {
+        "upload": upload,  # the body read and its multipart parsed
+        "decode": decode,
+        "estimate": time.perf_counter() - t_estimate,  # the cost probe
+    }
+    response = await run_or_start(request, "render", work, as_job, before, tiles)
     response.headers.update(changes)  # the 202 of a job too
     st.metrics.samples.labels("render").inc(samples)
     return response

@@ -71,7 +71,8 @@ def test_render_png_equals_the_library_render(client, device):
     assert r.status_code == 200, r.text
     assert r.headers["content-type"] == "image/png"
     timings = json.loads(r.headers["x-gabortex-timings"])
-    assert {"decode", "bvh_build", "ray_cast", "noise", "shade", "encode"} <= set(timings)
+    stages = {"upload", "decode", "estimate", "bvh_build", "ray_cast", "noise", "shade", "encode"}
+    assert stages <= set(timings)
     assert all(v >= 0 for v in timings.values())
     got, names = decode_image(r.content, "png")
     assert got.shape == (48, 64, 3) and got.dtype == np.uint8 and names == ["R", "G", "B"]
