@@ -94,17 +94,41 @@ def bench_evaluate(noise, n, device, wavelengths, repeats):
     return rows
 
 
+def device_inputs(inputs, mode: str, device: str):
+    """`make_inputs`' arrays on the device for `mode`: points, normals, footprint columns."""
+    points, normals, footprint, planar_fp = inputs
+    vec = wp.vec2 if mode == "planar" else wp.vec3
+    pts = wp.array(points[:, :2] if mode == "planar" else points, dtype=vec, device=device)
+    nrm = wp.array(normals, dtype=wp.vec3, device=device)
+    fp = planar_fp if mode == "planar" else footprint
+    fu = wp.array(np.ascontiguousarray(fp[:, :, 0]), dtype=vec, device=device)
+    fv = wp.array(np.ascontiguousarray(fp[:, :, 1]), dtype=vec, device=device)
+    return pts, nrm, fu, fv
+
+
+def event_seconds(launch, device: str, repeats: int) -> list[float]:
+    """Seconds of each of `repeats` calls of launch() on `device`, by CUDA events, after a
+    warm call (module load, first allocations)."""
+    launch()
+    wp.synchronize_device(device)
+    times = []
+    for _ in range(repeats):
+        start = wp.Event(device, enable_timing=True)
+        stop = wp.Event(device, enable_timing=True)
+        wp.record_event(start)
+        launch()
+        wp.record_event(stop)
+        wp.synchronize_device(device)
+        times.append(wp.get_event_elapsed_time(start, stop) / 1000.0)
+    return times
+
+
 def bench_cuda_kernel(noise, n, device, wavelengths, repeats):
     """The kernel alone, arrays resident on the GPU, timed with CUDA events."""
-    points, normals, footprint, planar_fp = make_inputs(n, wavelengths, noise.frequency)
+    inputs = make_inputs(n, wavelengths, noise.frequency)
     rows = []
     for mode in MODES:
-        vec = wp.vec2 if mode == "planar" else wp.vec3
-        pts = wp.array(points[:, :2] if mode == "planar" else points, dtype=vec, device=device)
-        nrm = wp.array(normals, dtype=wp.vec3, device=device)
-        fp = planar_fp if mode == "planar" else footprint
-        fu = wp.array(np.ascontiguousarray(fp[:, :, 0]), dtype=vec, device=device)
-        fv = wp.array(np.ascontiguousarray(fp[:, :, 1]), dtype=vec, device=device)
+        pts, nrm, fu, fv = device_inputs(inputs, mode, device)
         out = wp.empty(n, dtype=wp.float32, device=device)
         for filtered in (False, True):
             kwargs = dict(
@@ -117,16 +141,9 @@ def bench_cuda_kernel(noise, n, device, wavelengths, repeats):
                 # first, `warp_kernels.coherence`); "kernel-in-order": the points as given
                 scope = coherence.coherent_points if what != "kernel" else contextlib.nullcontext
                 with scope():
-                    noise.launch(pts, **kwargs)  # warm: module load
-                    times = []
-                    for _ in range(repeats):
-                        start = wp.Event(device, enable_timing=True)
-                        stop = wp.Event(device, enable_timing=True)
-                        wp.record_event(start)
-                        noise.launch(pts, **kwargs)
-                        wp.record_event(stop)
-                        wp.synchronize_device(device)
-                        times.append(wp.get_event_elapsed_time(start, stop) / 1000.0)
+                    times = event_seconds(
+                        lambda p=pts, kw=kwargs: noise.launch(p, **kw), device, repeats
+                    )
                 seconds = statistics.median(times)
                 rows.append(
                     {

@@ -24,13 +24,16 @@ import statistics
 import sys
 import time
 
-import numpy as np
-
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import warp as wp  # noqa: E402
 
-from benchmarks.bench_noise import MODES, make_inputs  # noqa: E402
+from benchmarks.bench_noise import (  # noqa: E402
+    MODES,
+    device_inputs,
+    event_seconds,
+    make_inputs,
+)
 from warp_kernels import GaborNoise, _runtime, gabor  # noqa: E402
 from warp_kernels.noise import OUTPUTS  # noqa: E402
 
@@ -82,15 +85,10 @@ def bench_evaluate(noise, n, device, wavelengths, repeats, outputs):
 
 def bench_cuda_kernel(noise, n, device, wavelengths, repeats, outputs):
     """`launch` on resident arrays, timed with CUDA events."""
-    points, normals, footprint, planar_fp = make_inputs(n, wavelengths, noise.frequency)
+    inputs = make_inputs(n, wavelengths, noise.frequency)
     rows = []
     for mode in MODES:
-        vec = wp.vec2 if mode == "planar" else wp.vec3
-        pts = wp.array(points[:, :2] if mode == "planar" else points, dtype=vec, device=device)
-        nrm = wp.array(normals, dtype=wp.vec3, device=device)
-        fp = planar_fp if mode == "planar" else footprint
-        fu = wp.array(np.ascontiguousarray(fp[:, :, 0]), dtype=vec, device=device)
-        fv = wp.array(np.ascontiguousarray(fp[:, :, 1]), dtype=vec, device=device)
+        pts, nrm, fu, fv = device_inputs(inputs, mode, device)
         scratch = wp.empty(n, dtype=wp.vec2, device=device)
         for filtered in (False, True):
             for output in outputs:
@@ -108,17 +106,9 @@ def bench_cuda_kernel(noise, n, device, wavelengths, repeats, outputs):
                 )
                 if filtered:
                     kwargs.update(footprint_u=fu, footprint_v=fv)
-                noise.launch(pts, **kwargs)  # warm
-                wp.synchronize_device(device)
-                times = []
-                for _ in range(repeats):
-                    start = wp.Event(device, enable_timing=True)
-                    stop = wp.Event(device, enable_timing=True)
-                    wp.record_event(start)
-                    noise.launch(pts, **kwargs)
-                    wp.record_event(stop)
-                    wp.synchronize_device(device)
-                    times.append(wp.get_event_elapsed_time(start, stop) / 1000.0)
+                times = event_seconds(
+                    lambda p=pts, kw=kwargs: noise.launch(p, **kw), device, repeats
+                )
                 seconds = statistics.median(times)
                 rows.append(
                     {

@@ -11,6 +11,8 @@ import pygltflib
 import pytest
 import trimesh
 from svc_helpers import assert_problem, decode_image, from_npy, npy, rng_points
+from test_mesh import export
+from test_mesh import tilted_plane as mesh_tilted_plane
 
 from service import budget, geometry
 from service.meshio.scene import rotation_between_up
@@ -177,25 +179,8 @@ def test_outputs_a_noise_lacks_or_no_noise_has_are_422_naming_output(client):
 
 
 def tilted_plane(n: int = 7):
-    """A triangulated square in a tilted plane, and its exact unit normal."""
-    u, v = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
-    flat = np.column_stack([u.ravel(), v.ravel(), np.full(u.size, 0.3)])
-    c, s = np.cos(0.7), np.sin(0.7)
-    rot = np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ np.array(
-        [[np.cos(0.3), 0, np.sin(0.3)], [0, 1, 0], [-np.sin(0.3), 0, np.cos(0.3)]]
-    )
-    faces = []
-    for j in range(n - 1):
-        for i in range(n - 1):
-            a = j * n + i
-            faces += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
-    mesh = trimesh.Trimesh(flat @ rot.T, np.array(faces), process=False)
-    return mesh, rot @ np.array([0.0, 0.0, 1.0])
-
-
-def export(mesh, fmt: str) -> bytes:
-    data = mesh.export(file_type=fmt)
-    return data.encode() if isinstance(data, str) else data
+    """test_mesh's tilted square (exact unit normal), a little finer."""
+    return mesh_tilted_plane(n)
 
 
 def file_vertices(data: bytes, fmt: str) -> np.ndarray:
