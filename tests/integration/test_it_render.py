@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 
 import numpy as np
 import pytest
@@ -316,7 +317,14 @@ def test_async_render_job_gives_the_synchronous_bytes(client):
     result = client.get(status["result"])
     assert result.status_code == 200 and result.headers["content-type"] == "image/png"
     assert result.content == sync.content
-    assert_problem(client.get(status["result"]), 404)  # fetched results are removed
+    # fetched results are removed once the answer is sent (with a shared job store, by the
+    # replica that sent it, just after: another replica may still serve it for a moment)
+    gone = client.get(status["result"])
+    deadline = time.monotonic() + 5.0
+    while gone.status_code == 200 and time.monotonic() < deadline:
+        time.sleep(0.05)
+        gone = client.get(status["result"])
+    assert_problem(gone, 404)
     assert_problem(client.get(f"/v1/jobs/{job['id']}"), 404)
 
 
