@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warp_kernels import GaborNoise, coherence
+from warp_kernels import Fractal, GaborNoise, coherence
 
 DEVICES = [
     "cpu",
@@ -54,10 +54,43 @@ def test_sorted_launch_gives_the_same_values_in_the_callers_order(
         taken.append(order.numpy())
         return order
 
-    monkeypatch.setattr(coherence, "wants_order", lambda n, dev, stream: True)
+    force_order(monkeypatch)
     monkeypatch.setattr(coherence, "spatial_order", spy)
     got = noise.launch(**kw, mode=mode, device=device).numpy()
     assert len(taken) == 1 and not np.array_equal(taken[0], np.arange(3001))  # it did sort
+    np.testing.assert_array_equal(got, want)
+
+
+def force_order(monkeypatch):
+    """Launches of any size and device sort, as large CUDA launches do (still not inside
+    `coherent_points`, nor on a caller's stream)."""
+    real = coherence.wants_order
+    big = coherence.ORDER_MIN_POINTS
+    monkeypatch.setattr(
+        coherence, "wants_order", lambda n, dev, stream: real(big, "cuda:0", stream)
+    )
+
+
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("output", ["value", "phase", "gradient"])
+def test_an_octave_sum_sorts_once_for_all_its_octaves(device, output, monkeypatch):
+    noise = Fractal(GaborNoise(frequency=2.0, seed=5), octaves=3)
+    kw = launch_inputs("solid", 3001, device)
+    kw["output"] = output
+    with coherence.coherent_points():
+        want = noise.launch(**kw, mode="solid", device=device).numpy()
+    calls = []
+    real = coherence.spatial_order
+
+    def spy(points, inv_cell, dev):
+        calls.append(tuple(inv_cell))
+        return real(points, inv_cell, dev)
+
+    force_order(monkeypatch)
+    monkeypatch.setattr(coherence, "spatial_order", spy)
+    got = noise.launch(**kw, mode="solid", device=device).numpy()
+    finest = max(tuple(layer.params(3).inv_cell) for layer in noise.layers)
+    assert calls == [finest]  # one sort, by the finest octave's cells
     np.testing.assert_array_equal(got, want)
 
 

@@ -165,6 +165,24 @@ def spatial_order(points: wp.array, inv_cell, device: str) -> wp.array:
     return index[:n]
 
 
+def in_spatial_order(points, per_point, values, inv_cell, device: str, run) -> wp.array:
+    """`run(points, *per_point, out)` on the points sorted by `spatial_order`, the results
+    scattered back into `values` in the caller's order.
+
+    per_point : per-point device arrays (or None) that travel with the points; run
+        launches inside `coherent_points`, so that the noises it calls (an octave sum's
+        octaves) evaluate in this order rather than sort again.
+    """
+    order = spatial_order(points, inv_cell, device)
+    ordered = [None if a is None else gather(a, order, device) for a in (points, *per_point)]
+    out = wp.empty(order.shape[0], dtype=values.dtype, device=device)
+    with coherent_points():
+        run(*ordered, out)
+    scatter(out, order, values, device)
+    wp.synchronize_device(device)
+    return values
+
+
 def gather(a: wp.array, order: wp.array, device: str) -> wp.array:
     """a[order] as a new device array."""
     out = wp.empty(order.shape[0], dtype=a.dtype, device=device)

@@ -29,7 +29,7 @@ import sys
 import numpy as np
 import warp as wp
 
-from . import _runtime
+from . import _runtime, coherence
 from .args import check_float, check_inputs, check_mode, check_octaves, check_seed
 from .gabor import GaborNoise, gabor_phasor_output
 from .noise import (
@@ -339,6 +339,17 @@ class Fractal:
         if n == 0:
             return values
         load(dev)
+        cell = None
+        if coherence.wants_order(n, dev, None):
+            cell = self._finest_inv_cell(3 if mode != "planar" else 2)
+        if cell is not None:
+            # one spatial sort for every octave (each would sort alone): by the finest
+            # octave's cells, whose Morton order groups every coarser octave's cells too
+            def run(p, nrm, fu, fv, out):
+                self.launch(p, nrm, fu, fv, mode, out, dev, output=output)
+
+            per_point = (normals, footprint_u, footprint_v)
+            return coherence.in_spatial_order(points, per_point, values, cell, dev, run)
         inputs = (points, normals, footprint_u, footprint_v, mode)
         if output == "gradient":
             return self._launch_gradient(inputs, values, vec, n, dev)
@@ -352,6 +363,14 @@ class Fractal:
             _runtime.launch_points(fractal_accumulate_kernel, n, [octave], [weight], [total], dev)
         _runtime.launch_points(fractal_round_kernel, n, [total], [], [values], dev)
         return values
+
+    def _finest_inv_cell(self, dim: int):
+        """The Gabor cells' inverse size of the finest octave, or None when an octave is
+        not Gabor noise (Perlin and wavelet launches do not sort their points)."""
+        if not all(isinstance(layer, GaborNoise) for layer in self.layers):
+            return None
+        cells = [layer.params(dim).inv_cell for layer in self.layers]
+        return max(cells, key=lambda c: c[0])
 
     def _launch_gradient(self, inputs, values, vec, n: int, dev: str):
         accumulate, round_ = (

@@ -1454,6 +1454,15 @@ class GaborNoise:
             values = wp.empty(n, dtype=_output_dtype(output, mode), device=dev)
         if n == 0:
             return values
+        if coherence.wants_order(n, dev, stream):
+            # incoherent points: evaluated in the Morton order of their cells (a warp's
+            # threads then walk the same cells), the results scattered back
+            def run(p, nrm, fu, fv, out):
+                self.launch(p, nrm, fu, fv, mode, out, dev, output=output, scratch=scratch)
+
+            inputs = (normals, footprint_u, footprint_v)
+            cell = self.params(dim).inv_cell
+            return coherence.in_spatial_order(points, inputs, values, cell, dev, run)
         vec = wp.vec2 if dim == 2 else wp.vec3
         filtered = int(footprint_u is not None)
         if not filtered:
@@ -1468,25 +1477,13 @@ class GaborNoise:
         prm = self.params(dim)
         shared = [filtered, prm, float(MAX_BOX_CELLS)]
         per_point = [points, normals, footprint_u, footprint_v]
-        out, order = values, None
-        if coherence.wants_order(n, dev, stream):
-            # incoherent points: evaluate them in the Morton order of their cells, so that
-            # a warp's threads walk the same cells, and scatter the results back
-            order = coherence.spatial_order(points, prm.inv_cell, dev)
-            per_point = [
-                a if a.shape[0] != n else coherence.gather(a, order, dev) for a in per_point
-            ]
-            out = wp.empty(n, dtype=values.dtype, device=dev)
         if kind != KIND_COMPLEX:
-            _runtime.launch_points(kernel, n, per_point, shared, [out], dev, stream)
-        else:
-            z = wp.empty(n, dtype=wp.vec2, device=dev) if scratch is None else scratch[:n]
-            _runtime.launch_points(kernel, n, per_point, shared, [z], dev, stream)
-            code = SCALAR_OUTPUTS.index(output)
-            _runtime.launch_points(gabor_phasor_kernel, n, [z], [code], [out], dev, stream)
-        if order is not None:
-            coherence.scatter(out, order, values, dev)
-            wp.synchronize_device(dev)
+            _runtime.launch_points(kernel, n, per_point, shared, [values], dev, stream)
+            return values
+        z = wp.empty(n, dtype=wp.vec2, device=dev) if scratch is None else scratch[:n]
+        _runtime.launch_points(kernel, n, per_point, shared, [z], dev, stream)
+        code = SCALAR_OUTPUTS.index(output)
+        _runtime.launch_points(gabor_phasor_kernel, n, [z], [code], [values], dev, stream)
         return values
 
     def impulses_in_cells(self, cells, dim: int = 3, capacity: int = 128, device="cpu"):
