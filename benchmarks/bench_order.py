@@ -41,21 +41,6 @@ def morton3(cells: np.ndarray) -> np.ndarray:
     return key
 
 
-def timed(launch, device, repeats) -> float:
-    launch()
-    wp.synchronize_device(device)
-    times = []
-    for _ in range(repeats):
-        start = wp.Event(device, enable_timing=True)
-        stop = wp.Event(device, enable_timing=True)
-        wp.record_event(start)
-        launch()
-        wp.record_event(stop)
-        wp.synchronize_device(device)
-        times.append(wp.get_event_elapsed_time(start, stop) / 1000.0)
-    return statistics.median(times)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--device", default="cuda:0")
@@ -147,7 +132,7 @@ def main() -> None:
                 )
 
             try:
-                seconds = timed(launch, dev, args.repeats)
+                seconds = statistics.median(bench_noise.event_seconds(launch, dev, args.repeats))
             except Exception as exc:  # a variant that does not build: say so, go on
                 print(f"{label:28} {case:32} failed: {exc}")
                 continue
