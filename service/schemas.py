@@ -348,11 +348,10 @@ class SpectrumResponse(BaseModel):
     power: list[list[float]] = Field(description="S[row=xi_y][col=xi_x].")
     variance: float = Field(description="Analytic variance of the unfiltered noise.")
     variance_truncated: float = Field(description="Variance with the truncation loss applied.")
-    gradient_variance: float | None = Field(
-        None,
+    gradient_variance: float = Field(
         description=(
             "E|grad n|^2 of the unfiltered noise, 4 pi^2 int |xi|^2 S(xi) dxi (what bump and "
-            "normal maps scale by); null for noises without an analytic spectrum's gradient."
+            "normal maps scale by)."
         ),
     )
 

@@ -103,10 +103,8 @@ async def analyse_spectrum(request: Request) -> Response:
         truncated = noise.variance(req.mode, truncated=True)
         if req.format == "png":
             return encoding.spectrum_png(power, req.dynamic_range), variance
-        try:
-            gradient = float(noise.gradient_variance(req.mode))
-        except NotImplementedError:
-            gradient = None
+        # every noise with an analytic spectrum has its second moment, the gradient's
+        gradient = float(noise.gradient_variance(req.mode))
         return (axis, power, variance, truncated, gradient), variance
 
     result, variance = await st.scheduler.submit(work)
