@@ -7,17 +7,11 @@ Where `chromium` or `chromedriver` is missing every test here is skipped with th
 
 from __future__ import annotations
 
-import os
 import pathlib
 import shutil
-import socket
-import subprocess
-import sys
-import threading
-import time
 
-import httpx
 import pytest
+from server_process import Server
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / "tests" / "artifacts"
@@ -54,54 +48,16 @@ def pytest_terminal_summary(terminalreporter):
         )
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def start_server(extra_env: dict[str, str] | None = None):
-    """A `gabortex-server` on a free port (CPU), ready; returns (url, process)."""
-    port = _free_port()
-    env = {
-        **os.environ,
-        "GABORTEX_DEVICE": "cpu",
-        "GABORTEX_API_KEYS": "",
-        "WARP_CACHE_PATH": os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warp_cache")),
-        **(extra_env or {}),
-    }
-    script = pathlib.Path(sys.executable).with_name("gabortex-server")
-    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "service"]
-    proc = subprocess.Popen(
-        [*cmd, "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    log: list[str] = []
-    threading.Thread(target=lambda: log.extend(proc.stdout), daemon=True).start()
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    with httpx.Client(timeout=5) as probe:
-        while True:
-            assert proc.poll() is None and time.monotonic() < deadline, "".join(log)
-            try:
-                if probe.get(url + "/readyz").status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            time.sleep(0.2)  # polling a starting process, not waiting on the page
-    return url, proc
+    """A `gabortex-server` on a free port (CPU, open unless extra_env sets keys), ready;
+    returns (url, server)."""
+    server = Server({"GABORTEX_API_KEYS": "", **(extra_env or {})})
+    server.wait_ready(READY_TIMEOUT_S)
+    return server.url, server
 
 
-def stop_server(proc) -> None:
-    proc.terminate()
-    try:
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+def stop_server(server: Server) -> None:
+    server.stop()
 
 
 @pytest.fixture(scope="session")
