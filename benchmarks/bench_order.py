@@ -11,6 +11,7 @@ Rows:
 - each of them with `cuda_max_registers` caps and block sizes.
 
     python benchmarks/bench_order.py [--device cuda:0] [--n 4000000] [--repeats 10]
+        [--variants default,"block 128"]
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=4_000_000)
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--json", default=None)
+    ap.add_argument(
+        "--variants", default="", help="comma-separated labels to run (default: every one)"
+    )
     args = ap.parse_args()
     dev = args.device
     wp.init()
@@ -106,6 +110,9 @@ def main() -> None:
         variants.append((f"maxreg {cap}", {"cuda_max_registers": cap}, 256))
     for bounds in ((256, 3), (256, 4), (128, 8)):
         variants.append((f"launch_bounds {bounds}", {"launch_bounds": bounds}, bounds[0]))
+    if args.variants:
+        wanted = set(args.variants.split(","))
+        variants = [v for v in variants if v[0] in wanted]
     for label, options, block in variants:
         if options:
             name = "gabor_surface_" + "_".join(str(v) for v in options.values()).replace(

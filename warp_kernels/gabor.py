@@ -35,8 +35,8 @@ no meaning across the branch cut) nor F |z|. What that does:
   Im(F z) / |F z| is continuous where F z != 0, `square` and `sawtooth` keep their jumps
   (the filter band-limits z, not a profile of its phase).
 The gradient is that of the filtered value, d/dx (F n) = F (d n / dx): the derivative of
-each filtered term's closed form (`gabor_filtered_gradient`). Each output kind is its own
-kernel variant (`gabor_kernel(mode, kind)`); the value's variant is unchanged by them.
+each filtered term's closed form (`gabor_term_gradient`). Each output kind is its own
+kernel variant (`gabor_kernel(mode, kind)`), sharing the value's amplitudes and phases.
 """
 
 from __future__ import annotations
@@ -119,6 +119,8 @@ IMPULSE_KEY = wp.constant(wp.uint32(0x9E3779B9))  # 2^32 / golden ratio: spreads
 wp.set_module_options({"enable_backward": False, "fast_math": True})
 
 
+
+
 @wp.struct
 class GaborParams:
     p: float  # 1 / (2 pi a^2): exp(-pi a^2 |x|^2) = exp(-|x|^2 / 2p)
@@ -139,8 +141,14 @@ class GaborParams:
     pos_scale: wp.vec3  # cell / 2^24: 24 random bits to a position in the cell
     period_cells: wp.vec3i  # 0 on an axis that does not repeat
     cell_mean: float  # expected impulses per cell: lambda * cell volume
-    exp_neg_mean: float  # exp(-cell_mean), the Poisson probability of an empty cell
+    # the Poisson CDF at k = 0..3 and 4..7 and p_7 (`poisson_cdf_head`): most counts are
+    # read off these 8 numbers without a loop
+    cdf_lo: wp.vec4
+    cdf_hi: wp.vec4
+    p_7: float
     q_max: float  # -2 ln t: a kernel is cut where x^T C^-1 x exceeds it
+    q_max_p: float  # q_max p: the same cut on q p = d.(R d), which the loop computes
+    neg_half_inv_p: float  # -1 / 2p: exp(-q / 2) = exp(neg_half_inv_p * q p)
     slab_reach: float  # r + half a cell diagonal: how far from a flat support a cell matters
     truncation: float
     seed: int
@@ -148,11 +156,22 @@ class GaborParams:
 
 @wp.struct
 class GaborFilter:
-    """A footprint reduced to what the per-impulse loop needs (all zero: unfiltered)."""
+    """A footprint reduced to what the per-impulse loop needs (unfiltered: R = I, K = 0).
 
-    j0: wp.vec3
-    j1: wp.vec3
-    g_inv: wp.mat22  # (p I + J^T J)^-1
+    Every filtered term is c exp(-x^T C^-1 x / 2) cos(2 pi omega'.x + phi) with
+    C^-1 = (I - J G^-1 J^T) / p and omega' = (I - J G^-1 J^T) omega (Eqn 16 with
+    Woodbury, G = p I + J^T J), and c = kappa exp(-2 pi^2 p omega^T J G^-1 J^T omega).
+    All three are forms of the one symmetric H = J G^-1 J^T, so the loop keeps R = I - H
+    and K = -2 pi^2 p H: one product R d gives both the Gaussian's q p = d.(R d) and the
+    filtered phase omega'.d = omega.(R d) (R is symmetric), and c / kappa is exp of the
+    form omega^T K omega. Symmetric 3x3 matrices are kept as their diagonal and their
+    off-diagonal (xy, xz, yz); K's off-diagonal is doubled, as its form wants it.
+    """
+
+    r_diag: wp.vec3
+    r_off: wp.vec3
+    k_diag: wp.vec3
+    k_off2: wp.vec3
     kappa: float  # sqrt(det P / det C)
     weight: float  # fade to zero where the filtered noise is negligible
     half: wp.vec3  # half extents of the support's bounding box, world units
@@ -214,19 +233,32 @@ def gabor_unit(s: wp.uint32) -> float:
 
 @wp.func
 def gabor_cell_count(prm: GaborParams, h: wp.uint32) -> int:
-    # Poisson count by inversion of its CDF: one random number, about `cell_mean` steps
+    # Poisson count by inversion of its CDF, one random number: the number of CDF values
+    # below u. The first 8 are parameters (`poisson_cdf_head`), so a count below 7 is a
+    # binary search of three comparisons (no loop, no division); from 7 on the count goes
+    # on with the recurrence p_k = p_(k-1) mean / k, as every count once did.
     if prm.cell_mean >= 10.0:
         state = wp.rand_init(wp.int32(h))
         return wp.int32(wp.poisson(state, prm.cell_mean))
     u = gabor_unit(h)
-    k = int(0)
-    pk = prm.exp_neg_mean
-    cdf = pk
-    while u > cdf and k < 64:
-        k += 1
-        pk = pk * (prm.cell_mean / float(k))  # the division is off the chain through pk
+    lo = prm.cdf_lo
+    hi = prm.cdf_hi
+    upper = u > lo[3]
+    k = wp.where(upper, 4, 0)
+    two = u > wp.where(upper, hi[1], lo[1])
+    k = k + wp.where(two, 2, 0)
+    cut = wp.where(upper, wp.where(two, hi[2], hi[0]), wp.where(two, lo[2], lo[0]))
+    k = k + wp.where(u > cut, 1, 0)
+    if k < 7 or u <= hi[3]:
+        return k
+    n = int(7)
+    pk = float(prm.p_7)
+    cdf = float(hi[3])
+    while u > cdf and n < 64:
+        n += 1
+        pk = pk * (prm.cell_mean / float(n))  # the division is off the chain through pk
         cdf = cdf + pk
-    return k
+    return n
 
 
 @wp.func
@@ -377,18 +409,30 @@ def gabor_footprint(prm: GaborParams, j0: wp.vec3, j1: wp.vec3, mode: int) -> Ga
     a11 = wp.dot(j1, j1)
     g = wp.mat22(prm.p + a00, a01, a01, prm.p + a11)
     det = wp.determinant(g)
+    g_inv = wp.inverse(g)
     f = GaborFilter()
-    f.j0 = j0
-    f.j1 = j1
-    f.g_inv = wp.inverse(g)
     f.kappa = prm.p / wp.sqrt(det)
+    # H = J G^-1 J^T = j0 b0^T + j1 b1^T with (b0, b1) = (j0, j1) G^-1 (G^-1 symmetric)
+    b0 = j0 * g_inv[0, 0] + j1 * g_inv[0, 1]
+    b1 = j0 * g_inv[0, 1] + j1 * g_inv[1, 1]
+    h_diag = wp.cw_mul(j0, b0) + wp.cw_mul(j1, b1)
+    h_off = wp.vec3(
+        j0[0] * b0[1] + j1[0] * b1[1],
+        j0[0] * b0[2] + j1[0] * b1[2],
+        j0[1] * b0[2] + j1[1] * b1[2],
+    )
+    f.r_diag = wp.vec3(1.0) - h_diag
+    f.r_off = -h_off
+    k = -2.0 * wp.pi * wp.pi * prm.p
+    f.k_diag = h_diag * k
+    f.k_off2 = h_off * (2.0 * k)
     # how much of the noise survives the filter (analytic.filtered_variance_ratio)
     half_tr = 0.5 * (a00 + a11)
     disc = wp.sqrt(wp.max(0.0, half_tr * half_tr - (a00 * a11 - a01 * a01)))
     f.reach2 = prm.q_max * (prm.p + half_tr + disc)
     alpha_min = wp.max(0.0, half_tr - disc)
     v = wp.vec2(wp.dot(j0, prm.direction), wp.dot(j1, prm.direction)) * prm.frequency
-    quad = prm.p * wp.dot(v, f.g_inv * v)
+    quad = prm.p * wp.dot(v, g_inv * v)
     ratio = wp.sqrt(f.kappa * gabor_energy_bound(prm, alpha_min, quad, mode))
     f.weight = wp.smoothstep(prm.truncation, 2.0 * prm.truncation, ratio)
     # bounding box of x^T C^-1 x <= q_max, C = p I + J J^T
@@ -401,10 +445,34 @@ def gabor_footprint(prm: GaborParams, j0: wp.vec3, j1: wp.vec3, mode: int) -> Ga
 
 
 @wp.func
-def gabor_footprint_form(g_inv: wp.mat22, j0: Any, j1: Any, x: Any) -> float:
-    # u^T G^-1 u, u = J^T x: what the footprint takes off |x|^2 / p in x^T C^-1 x
-    u = wp.vec2(wp.dot(j0, x), wp.dot(j1, x))
-    return wp.dot(u, g_inv * u)
+def gabor_sym_mul(diag: wp.vec3, off: wp.vec3, v: wp.vec3) -> wp.vec3:
+    # S v for the symmetric S of diagonal `diag` and off-diagonal (xy, xz, yz) `off`
+    return wp.vec3(
+        diag[0] * v[0] + off[0] * v[1] + off[1] * v[2],
+        off[0] * v[0] + diag[1] * v[1] + off[2] * v[2],
+        off[1] * v[0] + off[2] * v[1] + diag[2] * v[2],
+    )
+
+
+@wp.func
+def gabor_sym_mul(diag: wp.vec3, off: wp.vec3, v: wp.vec2) -> wp.vec2:
+    # the planar case: S's xy block (a planar footprint has no z part)
+    return wp.vec2(diag[0] * v[0] + off[0] * v[1], off[0] * v[0] + diag[1] * v[1])
+
+
+@wp.func
+def gabor_sym_form(diag: wp.vec3, off2: wp.vec3, u: wp.vec3) -> float:
+    # u^T S u, S of diagonal `diag` and doubled off-diagonal `off2`: nine operations
+    return (
+        u[0] * (diag[0] * u[0] + off2[0] * u[1] + off2[1] * u[2])
+        + u[1] * (diag[1] * u[1] + off2[2] * u[2])
+        + diag[2] * u[2] * u[2]
+    )
+
+
+@wp.func
+def gabor_sym_form(diag: wp.vec3, off2: wp.vec3, u: wp.vec2) -> float:
+    return u[0] * (diag[0] * u[0] + off2[0] * u[1]) + diag[1] * u[1] * u[1]
 
 
 @wp.func
@@ -443,70 +511,14 @@ def gabor_sincos_turns(t: float) -> wp.vec2:
 
 
 @wp.func
-def gabor_kernel_term(omega: Any, d: Any, q: float, phase: float) -> float:
-    # Eqn 5 as it stands, q = |x|^2 / p; the phase in turns (phi / 2 pi)
-    return wp.exp(-0.5 * q) * gabor_cos_turns(wp.dot(omega, d) + phase)
-
-
-@wp.func
-def gabor_filtered_term(
-    f: GaborFilter, p: float, j0: Any, j1: Any, omega: Any, d: Any, q: float, phase: float
-) -> float:
-    # c exp(-q / 2) cos(2 pi omega'.x + phi), omega' = omega - J G^-1 J^T omega; the phase
-    # in turns (phi / 2 pi)
-    v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
-    w = f.g_inv * v
-    omega_f = omega - j0 * w[0] - j1 * w[1]
-    # c exp(-q / 2) in one exponential
-    amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * p * wp.dot(v, w) - 0.5 * q)
-    return amplitude * gabor_cos_turns(wp.dot(omega_f, d) + phase)
-
-
-@wp.func
-def gabor_kernel_phasor(omega: Any, d: Any, q: float, phase: float) -> wp.vec2:
-    # the complex kernel exp(-q / 2) exp(i 2 pi (omega.x + phase)) as (Re, Im)
-    return wp.exp(-0.5 * q) * gabor_sincos_turns(wp.dot(omega, d) + phase)
-
-
-@wp.func
-def gabor_filtered_phasor(
-    f: GaborFilter, p: float, j0: Any, j1: Any, omega: Any, d: Any, q: float, phase: float
-) -> wp.vec2:
-    # the filtered complex kernel c exp(-q / 2) exp(i (2 pi omega'.x + phi)): filtering is
-    # linear, so the complex kernel filters to gabor_filtered_term's closed form, cos ->
-    # exp(i .)
-    v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
-    w = f.g_inv * v
-    omega_f = omega - j0 * w[0] - j1 * w[1]
-    amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * p * wp.dot(v, w) - 0.5 * q)
-    return amplitude * gabor_sincos_turns(wp.dot(omega_f, d) + phase)
-
-
-@wp.func
-def gabor_kernel_gradient(omega: Any, d: Any, q: float, phase: float, inv_p: float):
-    # d/dx of exp(-q / 2) cos(theta), q = |x|^2 / p, theta = 2 pi (omega.x + phase):
-    # exp(-q / 2) [-(x / p) cos(theta) - 2 pi omega sin(theta)]
-    cs = gabor_sincos_turns(wp.dot(omega, d) + phase)
-    return wp.exp(-0.5 * q) * ((-cs[0] * inv_p) * d - (2.0 * wp.pi * cs[1]) * omega)
-
-
-@wp.func
-def gabor_filtered_gradient(
-    f: GaborFilter, p: float, j0: Any, j1: Any, omega: Any, d: Any, q: float, phase: float
-):
-    # d/dx of c exp(-q / 2) cos(theta), theta = 2 pi (omega'.x + phase), q = x^T C^-1 x =
-    # (|x|^2 - u^T G^-1 u) / p with u = J^T x: dq/dx = 2 C^-1 x = 2 (x - J G^-1 u) / p and
-    # dtheta/dx = 2 pi omega', so the term's gradient is
-    # c exp(-q / 2) [-C^-1 x cos(theta) - 2 pi omega' sin(theta)]. The filtered kernel is the
-    # kernel convolved with the filter, so this is also the filtered gradient.
-    v = wp.vec2(wp.dot(j0, omega), wp.dot(j1, omega))
-    w = f.g_inv * v
-    omega_f = omega - j0 * w[0] - j1 * w[1]
-    amplitude = f.kappa * wp.exp(-2.0 * wp.pi * wp.pi * p * wp.dot(v, w) - 0.5 * q)
-    u = f.g_inv * wp.vec2(wp.dot(j0, d), wp.dot(j1, d))
-    c_inv_d = (d - j0 * u[0] - j1 * u[1]) / p
-    cs = gabor_sincos_turns(wp.dot(omega_f, d) + phase)
-    return amplitude * (-cs[0] * c_inv_d - (2.0 * wp.pi * cs[1]) * omega_f)
+def gabor_term_gradient(rd: Any, omega_f: Any, amplitude: float, theta: float, inv_p: float):
+    # d/dx of amplitude cos(2 pi theta), amplitude = c exp(-q / 2) with q = x^T C^-1 x and
+    # theta = omega'.x + phase (turns): dq/dx = 2 C^-1 x = 2 (R d) / p and dtheta/dx =
+    # omega', so the term's gradient is amplitude [-(R d / p) cos - 2 pi omega' sin]. The
+    # filtered kernel is the kernel convolved with the filter, so this is also the filtered
+    # gradient.
+    cs = gabor_sincos_turns(theta)
+    return amplitude * ((-cs[0] * inv_p) * rd - (2.0 * wp.pi * cs[1]) * omega_f)
 
 
 @wp.func
@@ -584,29 +596,41 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
     loop below.
 
     `wp.static` keeps only the mode's lines, so each variant compiles as a hand-written
-    kernel would. What differs between modes: how the footprint is reduced (surface mode
-    takes its tangent-plane part), the cells' dimension (planar: z = 0, one layer of
-    cells, two position numbers per impulse), the plane that culls cells (a rank-2
-    footprint's, or the slice's), and the impulse's term (surface mode slices every
-    kernel, Sec. 2, and always uses the filtered form, which at J = 0 is Eqn 5).
+    kernel would. What differs between modes is the footprint and the cells, not the
+    impulse's term:
+    - surface mode slices every kernel with the tangent plane (Sec. 2, Eqn 2): the slice
+      weight w^s = exp(-pi a^2 dn^2) = exp(-dn^2 / 2p), the phase shift 2 pi dn (omega.n)
+      and the sliced kernel's filtered form in the plane's coordinates xs add up, per
+      impulse, to the solid kernel's filtered form with the footprint's tangential part
+      J_t: with (t1, t2, n) orthonormal, C_3^-1 = n n^T / p + T C_2^-1 T^T, so
+      d^T C_3^-1 d = dn^2 / p + xs^T C_2^-1 xs, omega'_3.d = omega^s'.xs + dn (omega.n),
+      and G (hence c) is the same. So a surface point is a solid point whose footprint
+      lost its normal part; unfiltered (J = 0) it is the solid noise at the point. The
+      slice shows in the culling: the support is flat, r thick along n;
+    - planar mode: z = 0, one layer of cells, two position numbers per impulse;
+    - solid mode: a rank-2 footprint's support is flat too, along J0 x J1.
 
     The kind picks what each impulse adds: its value (KIND_VALUE, written as float32), its
     complex kernel (KIND_COMPLEX, (Re, Im) as vec2) or its gradient (KIND_GRADIENT: vec3 in
     solid mode, vec2 in planar mode and, in surface mode, in the tangent coordinates
-    (t1, t2): moving the point in the slice plane leaves dn fixed, so the derivative is
-    taken in xs alone). The value variant's lines are the ones it always had.
+    (t1, t2): the world gradient of the sliced noise, projected once per point). The value
+    and complex kinds share the amplitude and the phase, so Re z is the value's number.
     """
     planar = mode == MODE_PLANAR
     surface = mode == MODE_SURFACE
     vec = wp.vec2 if planar else wp.vec3
     value = kind == KIND_VALUE
     phasor = kind == KIND_COMPLEX
+    gradient = kind == KIND_GRADIENT
     if value:
         out_t = float
+        acc_t = float
     elif phasor:
         out_t = wp.vec2
+        acc_t = wp.vec2
     else:
         out_t = wp.vec3 if mode == MODE_SOLID else wp.vec2
+        acc_t = wp.vec2 if planar else wp.vec3  # surface: world, projected at the end
 
     def kernel(
         points: wp.array(dtype=vec),
@@ -623,18 +647,21 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
         # the footprint, reduced to what the impulse loop needs
         plane_n = wp.vec3(0.0)
         plane_reach = float(1.0e30)
+        t1 = wp.vec3(0.0)
+        t2 = wp.vec3(0.0)
         if wp.static(surface):
             n = wp.normalize(normals[tid])
             t1, t2 = gabor_tangent_frame(n)
-            # the footprint in tangent coordinates (its normal part, if any, is dropped)
-            j0 = wp.vec2(0.0)
-            j1 = wp.vec2(0.0)
+            # the footprint's tangential part, in world coordinates (its normal part, if
+            # any, is dropped)
+            j0 = wp.vec3(0.0)
+            j1 = wp.vec3(0.0)
             if filtered != 0:
                 ju = footprint_u[tid]
                 jv = footprint_v[tid]
-                j0 = wp.vec2(wp.dot(t1, ju), wp.dot(t2, ju))
-                j1 = wp.vec2(wp.dot(t1, jv), wp.dot(t2, jv))
-            f = gabor_footprint(prm, t1 * j0[0] + t2 * j0[1], t1 * j1[0] + t2 * j1[1], mode)
+                j0 = t1 * wp.dot(t1, ju) + t2 * wp.dot(t2, ju)
+                j1 = t1 * wp.dot(t1, jv) + t2 * wp.dot(t2, jv)
+            f = gabor_footprint(prm, j0, j1, mode)
             # the slice reaches r along its normal, as a flat support does
             plane_n = n
             plane_reach = prm.slab_reach
@@ -681,7 +708,7 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
             else:
                 values[tid] = out_t(0.0)
             return
-        total = out_t(0.0)
+        total = acc_t(0.0)
         seed = wp.uint32(prm.seed)
         for ci in range(rx[0], rx[1] + 1):
             h_i = gabor_hash_step(seed, bi + ci, prm.period_cells[0])
@@ -715,24 +742,13 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
                         d2 = wp.dot(d, d)
                         if d2 > f.reach2:
                             continue  # outside the support's bounding sphere: no need for q
-                        # q = x^T C^-1 x = (|x|^2 - u^T G^-1 u) / p
-                        if wp.static(surface):
-                            # Sec. 2: split x - x_i into the slice plane and the distance to it
-                            dn = wp.dot(d, n)
-                            xs = wp.vec2(wp.dot(d, t1), wp.dot(d, t2))
-                            q = (
-                                wp.dot(xs, xs) - gabor_footprint_form(f.g_inv, j0, j1, xs)
-                            ) * prm.inv_p
-                            # slice weight w^s = exp(-pi a^2 dn^2) = exp(-dn^2 / 2p) joins it
-                            q = q + dn * dn * prm.inv_p
-                        else:
-                            q = d2 * prm.inv_p
-                            if filtered != 0:
-                                if wp.static(planar):
-                                    q = q - gabor_footprint_form(f.g_inv, j0, j1, d) * prm.inv_p
-                                else:
-                                    q = (d2 - gabor_footprint_form(f.g_inv, j0, j1, d)) * prm.inv_p
-                        if q > prm.q_max:
+                        # q p = d^T (p C^-1) d = d.(R d); unfiltered R = I
+                        rd = d
+                        qp = d2
+                        if filtered != 0:
+                            rd = gabor_sym_mul(f.r_diag, f.r_off, d)
+                            qp = wp.dot(d, rd)
+                        if qp > prm.q_max_p:
                             continue
                         if wp.static(planar):
                             imp2 = gabor_impulse2(prm, h, m)
@@ -742,44 +758,28 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
                             imp = gabor_impulse3(prm, h, m)
                             omega = wp.vec3(imp[0], imp[1], imp[2])
                             phase = imp[3]
-                        if wp.static(surface):
-                            # tangential frequency omega^s and shifted phase phi^s (Sec. 2)
-                            omega_s = wp.vec2(wp.dot(omega, t1), wp.dot(omega, t2))
-                            phase_s = phase + dn * wp.dot(omega, n)
-                            if wp.static(value):
-                                total += gabor_filtered_term(
-                                    f, prm.p, j0, j1, omega_s, xs, q, phase_s
-                                )
-                            elif wp.static(phasor):
-                                total += gabor_filtered_phasor(
-                                    f, prm.p, j0, j1, omega_s, xs, q, phase_s
-                                )
-                            else:
-                                total += gabor_filtered_gradient(
-                                    f, prm.p, j0, j1, omega_s, xs, q, phase_s
-                                )
+                        # c / kappa exp(-q / 2) in one exponential; omega'.d = omega.(R d)
+                        e = qp * prm.neg_half_inv_p
+                        if filtered != 0:
+                            e = e + gabor_sym_form(f.k_diag, f.k_off2, omega)
+                        amplitude = wp.exp(e)
+                        theta = wp.dot(omega, rd) + phase  # in turns
+                        if wp.static(value):
+                            total += amplitude * gabor_cos_turns(theta)
+                        elif wp.static(phasor):
+                            total += amplitude * gabor_sincos_turns(theta)
                         else:
+                            omega_f = omega
                             if filtered != 0:
-                                if wp.static(value):
-                                    total += gabor_filtered_term(
-                                        f, prm.p, j0, j1, omega, d, q, phase
-                                    )
-                                elif wp.static(phasor):
-                                    total += gabor_filtered_phasor(
-                                        f, prm.p, j0, j1, omega, d, q, phase
-                                    )
-                                else:
-                                    total += gabor_filtered_gradient(
-                                        f, prm.p, j0, j1, omega, d, q, phase
-                                    )
-                            else:
-                                if wp.static(value):
-                                    total += gabor_kernel_term(omega, d, q, phase)
-                                elif wp.static(phasor):
-                                    total += gabor_kernel_phasor(omega, d, q, phase)
-                                else:
-                                    total += gabor_kernel_gradient(omega, d, q, phase, prm.inv_p)
-        values[tid] = total * f.weight
+                                omega_f = gabor_sym_mul(f.r_diag, f.r_off, omega)
+                            total += gabor_term_gradient(
+                                rd, omega_f, amplitude, theta, prm.inv_p
+                            )
+        scale = f.kappa * f.weight
+        if wp.static(gradient and surface):
+            values[tid] = wp.vec2(wp.dot(total, t1), wp.dot(total, t2)) * scale
+        else:
+            values[tid] = total * scale
 
     suffix = "" if value else f"_{KINDS[kind]}"
     # options: `wp.kernel`'s (launch bounds, register caps), for benchmarks of variants
@@ -1069,6 +1069,20 @@ def gabor_impulses_kernel(
 # host side
 
 
+def poisson_cdf_head(mean: float) -> tuple[np.ndarray, np.float32]:
+    """The Poisson(mean) CDF at k = 0..7 and p_7, in float32, by the recurrence the
+    kernels run past k = 7 (p_k = p_(k-1) (mean / k), cdf_k = cdf_(k-1) + p_k from
+    p_0 = cdf_0 = exp(-mean)): the counts are those of the recurrence alone."""
+    f32 = np.float32
+    m = f32(mean)
+    pk = f32(math.exp(-mean))
+    head = [pk]
+    for k in range(1, 8):
+        pk = f32(pk * f32(m / f32(k)))
+        head.append(f32(head[-1] + pk))
+    return np.array(head, dtype=np.float32), pk
+
+
 class GaborNoise:
     """Random-phase Gabor noise (Eqn 10) with analytic filtering of Gaussian footprints.
 
@@ -1195,8 +1209,12 @@ class GaborNoise:
         prm.pos_scale = wp.vec3(*(cell / 16777216.0))
         prm.period_cells = wp.vec3i(*[int(c) for c in counts])
         prm.cell_mean = self.lam(dim) * float(np.prod(cell[:dim]))
-        prm.exp_neg_mean = math.exp(-prm.cell_mean)
+        head, prm.p_7 = poisson_cdf_head(prm.cell_mean)
+        prm.cdf_lo = wp.vec4(*head[:4])
+        prm.cdf_hi = wp.vec4(*head[4:])
         prm.q_max = -2.0 * math.log(self.truncation)
+        prm.q_max_p = prm.q_max * prm.p
+        prm.neg_half_inv_p = -0.5 / prm.p
         # along the normal of a flat support it reaches sqrt(q_max p) = r
         prm.slab_reach = math.sqrt(prm.q_max * prm.p) + 0.5 * float(np.linalg.norm(cell))
         prm.truncation = self.truncation
@@ -1441,7 +1459,7 @@ class GaborNoise:
         frequencies moved to omega_i' = C^-1 P omega_i; the intensity is the modulus of
         that damped sum, below the filtered intensity E_filter|z| (|E z| <= E|z|).
         `gradient` is the gradient of the (filtered) value, term by term
-        (`gabor_filtered_gradient`): the derivative commutes with the filter's
+        (`gabor_term_gradient`): the derivative commutes with the filter's
         convolution, so it is also the filtered gradient.
         """
         check_mode(mode)
