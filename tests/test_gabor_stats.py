@@ -130,6 +130,39 @@ def test_kernel_frequencies_follow_the_spectrum(spectrum):
     assert abs(np.exp(1j * phases).mean()) < 0.05
 
 
+@pytest.mark.parametrize("impulses", [4.0, 16.0, 36.0])
+def test_impulse_counts_per_cell_follow_the_poisson_law(impulses):
+    """The counts' whole law, not only their mean: a chi-square test of the histogram of
+    impulses per cell against Poisson(lambda cell^3), at cell means of about 1, 4 and 9
+    (at 9 most counts pass 7, where the kernels leave the CDF's head for its recurrence)."""
+    noise = GaborNoise(frequency=2.0, impulses=impulses, seed=3)
+    side = np.arange(-12, 12)
+    cells = np.stack(np.meshgrid(side, side, side, indexing="ij"), -1).reshape(-1, 3)
+    positions, _, _ = noise.impulses_in_cells(cells, capacity=128)
+    cell = noise.radius
+    owner = np.floor(positions / cell).astype(np.int64) - side[0]
+    flat = (owner[:, 0] * len(side) + owner[:, 1]) * len(side) + owner[:, 2]
+    counts = np.bincount(np.bincount(flat, minlength=len(cells)))
+    mean = noise.lam(3) * cell**3
+    pmf = [math.exp(-mean)]
+    while len(pmf) < len(counts) + 40:
+        pmf.append(pmf[-1] * mean / len(pmf))
+    expected = np.array(pmf) * len(cells)
+    # bins with at least 5 expected cells; the rest of either tail joins its neighbour
+    first = int(np.argmax(expected >= 5))
+    last = len(expected) - 1 - int(np.argmax(expected[::-1] >= 5))
+    seen = np.zeros(len(expected))
+    seen[: len(counts)] = counts
+    obs = np.concatenate([[seen[: first + 1].sum()], seen[first + 1 : last], [seen[last:].sum()]])
+    tail = len(cells) - expected[:last].sum()
+    exp = np.concatenate([[expected[: first + 1].sum()], expected[first + 1 : last], [tail]])
+    chi2 = float(np.sum((obs - exp) ** 2 / exp))
+    df = len(obs) - 1
+    # the chi-square quantile at p = 1e-4 (Wilson-Hilferty, z = 3.719)
+    limit = df * (1 - 2 / (9 * df) + 3.719 * math.sqrt(2 / (9 * df))) ** 3
+    assert chi2 < limit, (chi2, limit, obs, exp)
+
+
 def test_impulse_counts_are_poisson_with_density_lambda():
     noise = GaborNoise(frequency=2.0, impulses=16.0, seed=1)
     cells = np.stack(np.meshgrid(*[np.arange(-10, 10)] * 3, indexing="ij"), -1).reshape(-1, 3)

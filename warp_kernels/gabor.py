@@ -119,8 +119,6 @@ IMPULSE_KEY = wp.constant(wp.uint32(0x9E3779B9))  # 2^32 / golden ratio: spreads
 wp.set_module_options({"enable_backward": False, "fast_math": True})
 
 
-
-
 @wp.struct
 class GaborParams:
     p: float  # 1 / (2 pi a^2): exp(-pi a^2 |x|^2) = exp(-|x|^2 / 2p)
@@ -455,8 +453,8 @@ def gabor_sym_mul(diag: wp.vec3, off: wp.vec3, v: wp.vec3) -> wp.vec3:
 
 
 @wp.func
-def gabor_sym_mul(diag: wp.vec3, off: wp.vec3, v: wp.vec2) -> wp.vec2:
-    # the planar case: S's xy block (a planar footprint has no z part)
+def gabor_sym_mul(diag: wp.vec3, off: wp.vec3, v: wp.vec2) -> wp.vec2:  # noqa: F811
+    # Warp's overload for planar points: S's xy block (a planar footprint has no z part)
     return wp.vec2(diag[0] * v[0] + off[0] * v[1], off[0] * v[0] + diag[1] * v[1])
 
 
@@ -471,7 +469,8 @@ def gabor_sym_form(diag: wp.vec3, off2: wp.vec3, u: wp.vec3) -> float:
 
 
 @wp.func
-def gabor_sym_form(diag: wp.vec3, off2: wp.vec3, u: wp.vec2) -> float:
+def gabor_sym_form(diag: wp.vec3, off2: wp.vec3, u: wp.vec2) -> float:  # noqa: F811
+    # the planar overload
     return u[0] * (diag[0] * u[0] + off2[0] * u[1]) + diag[1] * u[1] * u[1]
 
 
@@ -772,9 +771,7 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
                             omega_f = omega
                             if filtered != 0:
                                 omega_f = gabor_sym_mul(f.r_diag, f.r_off, omega)
-                            total += gabor_term_gradient(
-                                rd, omega_f, amplitude, theta, prm.inv_p
-                            )
+                            total += gabor_term_gradient(rd, omega_f, amplitude, theta, prm.inv_p)
         scale = f.kappa * f.weight
         if wp.static(gradient and surface):
             values[tid] = wp.vec2(wp.dot(total, t1), wp.dot(total, t2)) * scale
