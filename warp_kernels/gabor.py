@@ -136,7 +136,6 @@ class GaborParams:
     band: float  # octaves of the `band` spectrum
     cell: wp.vec3
     inv_cell: wp.vec3
-    pos_scale: wp.vec3  # cell / 2^24: 24 random bits to a position in the cell
     period_cells: wp.vec3i  # 0 on an axis that does not repeat
     cell_mean: float  # expected impulses per cell: lambda * cell volume
     # the Poisson CDF at k = 0..3 and 4..7 and p_7 (`poisson_cdf_head`): most counts are
@@ -269,25 +268,29 @@ def gabor_cell_dist2(frac: wp.vec3, offset: wp.vec3, cell: wp.vec3) -> float:
 
 
 @wp.func
-def gabor_position(s: wp.uint32, scale: wp.vec3):
-    # the next impulse's position in its cell, scale = cell / 2^24, and the stream after
-    # it: three LCG steps at once (a, a^2, a^3 jump-ahead), so they do not wait on each
-    # other
-    s1 = s * LCG_A + LCG_C
-    s2 = s * LCG_A2 + LCG_C2
-    s3 = s * LCG_A3 + LCG_C3
-    shift = wp.uint32(8)
-    bits = wp.vec3(float(s1 >> shift), float(s2 >> shift), float(s3 >> shift))
-    return wp.cw_mul(bits, scale), s3
+def gabor_one_two(s: wp.uint32) -> float:
+    # the top 23 bits as the mantissa of a float in [1, 2): two integer operations, no
+    # conversion (the same number as the top 24 bits' in [0, 1), + 1, to 2^-24)
+    return wp.cast((s >> wp.uint32(9)) | wp.uint32(0x3F800000), float)
 
 
 @wp.func
-def gabor_position2(s: wp.uint32, scale: wp.vec3):
+def gabor_position(s: wp.uint32):
+    # the next impulse's position in its cell as b in [1, 2)^3 (the position is
+    # (b - 1) cell) and the stream after it: three LCG steps at once (a, a^2, a^3
+    # jump-ahead), so they do not wait on each other
+    s1 = s * LCG_A + LCG_C
+    s2 = s * LCG_A2 + LCG_C2
+    s3 = s * LCG_A3 + LCG_C3
+    return wp.vec3(gabor_one_two(s1), gabor_one_two(s2), gabor_one_two(s3)), s3
+
+
+@wp.func
+def gabor_position2(s: wp.uint32):
     # as gabor_position, two numbers (planar)
     s1 = s * LCG_A + LCG_C
     s2 = s * LCG_A2 + LCG_C2
-    shift = wp.uint32(8)
-    return wp.vec2(float(s1 >> shift) * scale[0], float(s2 >> shift) * scale[1]), s2
+    return wp.vec2(gabor_one_two(s1), gabor_one_two(s2)), s2
 
 
 @wp.func
@@ -725,19 +728,20 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
                             continue
                     h = gabor_hash_step(h_ij, bk + ck, prm.period_cells[2])  # gabor_cell_hash
                     count = gabor_cell_count(prm, h)
-                    # x - x_i = (frac - offset) cell - pos: cell-relative, so float32 holds
-                    # far from the origin
-                    corner = wp.cw_mul(frac - offset, prm.cell)
+                    # x - x_i = (frac - offset) cell - (b - 1) cell = corner - b cell:
+                    # cell-relative, so float32 holds far from the origin
+                    corner = wp.cw_mul(frac - offset + wp.vec3(1.0), prm.cell)
                     if wp.static(planar):
                         corner2 = wp.vec2(corner[0], corner[1])
+                        cell2 = wp.vec2(prm.cell[0], prm.cell[1])
                     s = h  # positions: the cell's stream, 2 or 3 numbers an impulse
                     for m in range(count):
                         if wp.static(planar):
-                            pos2, s = gabor_position2(s, prm.pos_scale)
-                            d = corner2 - pos2
+                            b2, s = gabor_position2(s)
+                            d = corner2 - wp.cw_mul(b2, cell2)
                         else:
-                            pos, s = gabor_position(s, prm.pos_scale)
-                            d = corner - pos
+                            b, s = gabor_position(s)
+                            d = corner - wp.cw_mul(b, prm.cell)
                         d2 = wp.dot(d, d)
                         if d2 > f.reach2:
                             continue  # outside the support's bounding sphere: no need for q
@@ -1049,14 +1053,15 @@ def gabor_impulses_kernel(
     for m in range(wp.min(count, capacity)):
         corner = wp.cw_mul(wp.vec3(float(c[0]), float(c[1]), float(c[2])), prm.cell)
         if planar != 0:
-            pos2, s = gabor_position2(s, prm.pos_scale)
+            b2, s = gabor_position2(s)
+            pos2 = wp.cw_mul(b2 - wp.vec2(1.0), wp.vec2(prm.cell[0], prm.cell[1]))
             positions[tid, m] = wp.vec3(corner[0] + pos2[0], corner[1] + pos2[1], 0.0)
             imp2 = gabor_impulse2(prm, h, m)
             omegas[tid, m] = wp.vec3(imp2[0], imp2[1], 0.0)
             phases[tid, m] = TWO_PI * imp2[2]
         else:
-            pos, s = gabor_position(s, prm.pos_scale)
-            positions[tid, m] = corner + pos
+            b, s = gabor_position(s)
+            positions[tid, m] = corner + wp.cw_mul(b - wp.vec3(1.0), prm.cell)
             imp = gabor_impulse3(prm, h, m)
             omegas[tid, m] = wp.vec3(imp[0], imp[1], imp[2])
             phases[tid, m] = TWO_PI * imp[3]
@@ -1203,7 +1208,6 @@ class GaborNoise:
         cell, counts = self._cells(dim)
         prm.cell = wp.vec3(*cell)
         prm.inv_cell = wp.vec3(*(1.0 / cell))
-        prm.pos_scale = wp.vec3(*(cell / 16777216.0))
         prm.period_cells = wp.vec3i(*[int(c) for c in counts])
         prm.cell_mean = self.lam(dim) * float(np.prod(cell[:dim]))
         head, prm.p_7 = poisson_cdf_head(prm.cell_mean)
