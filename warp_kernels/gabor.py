@@ -593,7 +593,13 @@ def gabor_tangent_frame(n: wp.vec3):
 # kernels: one cell loop, specialised per mode
 
 
-def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **options):
+def gabor_kernel(
+    mode: int,
+    kind: int = KIND_VALUE,
+    filtered: bool = True,
+    name: str | None = None,
+    **options,
+):
     """The noise kernel of one mode (MODE_*) and kind (KIND_*), generated from the one cell
     loop below.
 
@@ -611,6 +617,9 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
       slice shows in the culling: the support is flat, r thick along n;
     - planar mode: z = 0, one layer of cells, two position numbers per impulse;
     - solid mode: a rank-2 footprint's support is flat too, along J0 x J1.
+
+    `filtered` is fixed per variant too: an unfiltered point's q is |d|^2 / p and its
+    phase omega.d, without the footprint's forms (its footprint arrays are not read).
 
     The kind picks what each impulse adds: its value (KIND_VALUE, written as float32), its
     complex kernel (KIND_COMPLEX, (Re, Im) as vec2) or its gradient (KIND_GRADIENT: vec3 in
@@ -639,7 +648,7 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
         normals: wp.array(dtype=wp.vec3),  # surface mode only
         footprint_u: wp.array(dtype=vec),
         footprint_v: wp.array(dtype=vec),
-        filtered: int,
+        filtered_arg: int,  # the launch's flag, which picked this variant
         prm: GaborParams,
         max_cells: float,
         # outputs
@@ -658,7 +667,7 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
             # any, is dropped)
             j0 = wp.vec3(0.0)
             j1 = wp.vec3(0.0)
-            if filtered != 0:
+            if wp.static(filtered):
                 ju = footprint_u[tid]
                 jv = footprint_v[tid]
                 j0 = t1 * wp.dot(t1, ju) + t2 * wp.dot(t2, ju)
@@ -670,7 +679,7 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
         else:
             j0 = vec(0.0)
             j1 = vec(0.0)
-            if filtered != 0:
+            if wp.static(filtered):
                 j0 = footprint_u[tid]
                 j1 = footprint_v[tid]
             if wp.static(planar):
@@ -748,7 +757,7 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
                         # q p = d^T (p C^-1) d = d.(R d); unfiltered R = I
                         rd = d
                         qp = d2
-                        if filtered != 0:
+                        if wp.static(filtered):
                             rd = gabor_sym_mul(f.r_diag, f.r_off, d)
                             qp = wp.dot(d, rd)
                         if qp > prm.q_max_p:
@@ -763,7 +772,7 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
                             phase = imp[3]
                         # c / kappa exp(-q / 2) in one exponential; omega'.d = omega.(R d)
                         e = qp * prm.neg_half_inv_p
-                        if filtered != 0:
+                        if wp.static(filtered):
                             e = e + gabor_sym_form(f.k_diag, f.k_off2, omega)
                         amplitude = wp.exp(e)
                         theta = wp.dot(omega, rd) + phase  # in turns
@@ -773,7 +782,7 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
                             total += amplitude * gabor_sincos_turns(theta)
                         else:
                             omega_f = omega
-                            if filtered != 0:
+                            if wp.static(filtered):
                                 omega_f = gabor_sym_mul(f.r_diag, f.r_off, omega)
                             total += gabor_term_gradient(rd, omega_f, amplitude, theta, prm.inv_p)
         scale = f.kappa * f.weight
@@ -782,7 +791,7 @@ def gabor_kernel(mode: int, kind: int = KIND_VALUE, name: str | None = None, **o
         else:
             values[tid] = total * scale
 
-    suffix = "" if value else f"_{KINDS[kind]}"
+    suffix = ("" if value else f"_{KINDS[kind]}") + ("_filtered" if filtered else "")
     # options: `wp.kernel`'s (launch bounds, register caps), for benchmarks of variants
     return wp.kernel(kernel, name=name or f"gabor_{MODES[mode]}{suffix}_kernel", **options)
 
@@ -842,22 +851,14 @@ gabor_stage_planar_kernel = gabor_stage_kernel(True)
 gabor_stage_kernel3 = gabor_stage_kernel(False)
 
 
-gabor_planar_kernel = gabor_kernel(MODE_PLANAR)
-gabor_solid_kernel = gabor_kernel(MODE_SOLID)
-gabor_surface_kernel = gabor_kernel(MODE_SURFACE)
-GABOR_KERNELS = (gabor_planar_kernel, gabor_solid_kernel, gabor_surface_kernel)  # by MODE_*
-gabor_planar_complex_kernel = gabor_kernel(MODE_PLANAR, KIND_COMPLEX)
-gabor_solid_complex_kernel = gabor_kernel(MODE_SOLID, KIND_COMPLEX)
-gabor_surface_complex_kernel = gabor_kernel(MODE_SURFACE, KIND_COMPLEX)
-gabor_planar_gradient_kernel = gabor_kernel(MODE_PLANAR, KIND_GRADIENT)
-gabor_solid_gradient_kernel = gabor_kernel(MODE_SOLID, KIND_GRADIENT)
-gabor_surface_gradient_kernel = gabor_kernel(MODE_SURFACE, KIND_GRADIENT)
-# by KIND_*, then MODE_*
-GABOR_KIND_KERNELS = (
-    GABOR_KERNELS,
-    (gabor_planar_complex_kernel, gabor_solid_complex_kernel, gabor_surface_complex_kernel),
-    (gabor_planar_gradient_kernel, gabor_solid_gradient_kernel, gabor_surface_gradient_kernel),
+# by KIND_*, then MODE_*, then filtered (0, 1)
+GABOR_KIND_KERNELS = tuple(
+    tuple(tuple(gabor_kernel(mode, kind, bool(f)) for f in (0, 1)) for mode in range(3))
+    for kind in (KIND_VALUE, KIND_COMPLEX, KIND_GRADIENT)
 )
+assert (MODE_PLANAR, MODE_SOLID, MODE_SURFACE) == (0, 1, 2)
+# the filtered surface kernel (value): what renders, bakes and the benchmarks run
+gabor_surface_kernel = GABOR_KIND_KERNELS[KIND_VALUE][MODE_SURFACE][1]
 
 
 @wp.kernel
@@ -1492,7 +1493,7 @@ class GaborNoise:
                 raise ValueError("normals: required in surface mode")
         else:
             normals = wp.zeros(1, dtype=wp.vec3, device=dev)  # placeholder: not read
-        kernel = GABOR_KIND_KERNELS[kind][MODES.index(mode)]
+        kernel = GABOR_KIND_KERNELS[kind][MODES.index(mode)][filtered]
         prm = self.params(dim)
         shared = [filtered, prm, float(MAX_BOX_CELLS)]
         per_point = [points, normals, footprint_u, footprint_v]
