@@ -19,6 +19,12 @@ per point of a small probe overstate cheap points many times over. The two probe
 different sizes, and a line through their times, t = fixed + n x per point, separates
 the two (`_fit`): the estimate is then per point x n plus fixed per chunk.
 
+Renders and bakes take no chunk size from the probe (they launch per tile, or evaluate
+through `Stoppable`), only its estimate (`estimate_seconds`): where the first, quick
+probe's upper bound (every second on its points) is already far within what would change
+the answer (the budget, and the time above which the work is a job), the second probe is
+skipped: its line would lower that estimate unless the rows it adds cost more per point.
+
 Renders and bakes hand their noise evaluation to the core; `Stoppable` wraps their noise
 so that it too is evaluated in timed chunks that check for cancellation in between.
 """
@@ -70,6 +76,11 @@ def _fit(small: tuple[float, int], large: tuple[float, int]) -> tuple[float, flo
     return fixed, per_point
 
 
+# the first probe times half the request's probe rows (spread over it): it skips the
+# second probe only when its upper bound is within this share of every threshold
+FIRST_ENOUGH = 0.5
+
+
 def plan_chunks(
     noise,
     n: int,
@@ -84,7 +95,52 @@ def plan_chunks(
     output: str = "value",
 ) -> int:
     """The chunk size for evaluating n points of `fetch`, or 413 when their estimated time
-    exceeds `budget_s`.
+    exceeds `budget_s` (`_plan`)."""
+    return _plan(noise, n, fetch, mode, device, max_chunk, budget_s, field, what, cancel, output)[0]
+
+
+def estimate_seconds(
+    noise,
+    n: int,
+    fetch,
+    mode: str,
+    device: str,
+    budget_s: float,
+    field: str,
+    what: str,
+    cancel=None,
+    output: str = "value",
+    decide_s: float | None = None,
+) -> float:
+    """The estimated seconds of evaluating n points of `fetch` (arguments as for
+    `plan_chunks`), or 413 above `budget_s`: for work that takes no chunk size from it.
+
+    decide_s : another threshold the caller compares the estimate with (the seconds above
+    which work becomes a job). When the first probe is quick and its upper bound is at
+    most FIRST_ENOUGH of both thresholds, that bound is returned without the second probe.
+    """
+    enough = FIRST_ENOUGH * min(budget_s, budget_s if decide_s is None else decide_s)
+    return _plan(
+        noise, n, fetch, mode, device, 1 << 62, budget_s, field, what, cancel, output, enough
+    )[1]
+
+
+def _plan(
+    noise,
+    n: int,
+    fetch,
+    mode: str,
+    device: str,
+    max_chunk: int,
+    budget_s: float,
+    field: str,
+    what: str,
+    cancel=None,
+    output: str = "value",
+    enough_s: float | None = None,
+) -> tuple[int, float]:
+    """(chunk size, estimated seconds) for evaluating n points of `fetch`, or 413 when
+    their estimated time exceeds `budget_s`.
 
     fetch(start, stop) -> (points, normals, footprint) in object space, as for
     `evaluate.evaluate`; noise : the request's noise (its `evaluate` maps to noise space);
@@ -93,10 +149,14 @@ def plan_chunks(
     cost (when it took longer than a chunk: then the call's fixed cost is a small part);
     a second one of PROBE_BLOCKS x PROBE_POINTS points spread over the request gives,
     with the first, the line of fixed and per-point cost (`_fit`): the estimate and the
-    chunk size.
+    chunk size. enough_s : a quick first probe whose upper bound, per point x n, is at
+    most this is the answer (chunk 0: not planned). Where every point costs the same, the
+    fitted estimate is at most that bound (the call's fixed cost spread over chunks of at
+    least FIRST_PROBE points, not over each FIRST_PROBE points); the second probe raises
+    it only where the rows it adds cost more per point, which FIRST_ENOUGH leaves room for.
     """
     if n == 0:
-        return max_chunk
+        return max_chunk, 0.0
     if cancel is not None and cancel.is_set():
         raise Cancelled()
 
@@ -108,6 +168,8 @@ def plan_chunks(
     fixed, per_point = 0.0, first[0] / first[1]
     # a quick first probe may be mostly the call's fixed cost: never refused on it alone
     quick = first[0] <= CHUNK_S
+    if quick and enough_s is not None and per_point * n <= enough_s:
+        return 0, per_point * n
     if n > FIRST_PROBE and (quick or per_point * n <= FIRST_MARGIN * budget_s):
         # blocks of at most one chunk's time each, so that the probe stops in time too
         size = int(np.clip(CHUNK_S / max(per_point, 1e-12), 16, PROBE_POINTS))
@@ -128,7 +190,7 @@ def plan_chunks(
             field=field,
             kind="too-costly",
         )
-    return chunk
+    return chunk, estimate
 
 
 class Stoppable:

@@ -65,11 +65,27 @@ class Settings(BaseSettings):
         256 * MiB, ge=1, description="Render pixels x spp per request (413 beyond)."
     )
 
-    # jobs: renders and bakes above these sizes (or with "async": true) answer 202 + a job
-    async_samples: int = Field(
-        4_194_304, ge=1, description="Render pixels x spp above which a render is a job."
+    # jobs: renders and bakes above these sizes, or whose estimated work is long (or with
+    # "async": true) answer 202 + a job; the others are answered at once
+    async_samples: int | None = Field(
+        None,
+        ge=1,
+        description="Render pixels x spp above which a render is a job; unset: 4194304 on "
+        "the CPU, 16777216 on CUDA.",
     )
-    async_faces: int = Field(1_000_000, ge=1, description="Mesh faces above which it is a job.")
+    async_faces: int | None = Field(
+        None,
+        ge=1,
+        description="Mesh faces above which a render or bake is a job; unset: 1000000, "
+        "except renders on CUDA (no face threshold: their BVH build and ray cast take "
+        "milliseconds there; a bake's UV unwrap is host work on every device).",
+    )
+    async_work_s: float = Field(
+        10.0,
+        gt=0.0,
+        description="Estimated seconds of noise evaluation (the cost probe's) above which "
+        "a render or bake is a job.",
+    )
     async_texels: int = Field(
         4_194_304, ge=1, description="Bake texels (resolution^2) above which a bake is a job."
     )
@@ -156,6 +172,24 @@ class Settings(BaseSettings):
             return self.render_tile_pixels
         return 65_536 if device.startswith("cpu") else None
 
+    def async_samples_for(self, device: str) -> int:
+        """Render samples above which a render on `device` is a job."""
+        if self.async_samples is not None:
+            return self.async_samples
+        return 4_194_304 if device.startswith("cpu") else 16_777_216
+
+    def async_faces_for(self, device: str, kind: str = "render") -> int | None:
+        """Mesh faces above which a `kind` ("render", "bake") on `device` is a job (None:
+        no face threshold). On CUDA a render of the largest mesh accepted (`max_faces`)
+        builds its BVH and casts its rays in milliseconds: answered at once, the cost
+        probe's estimate still making long noise work a job; on the CPU the BVH build of
+        a million faces takes about a second."""
+        if self.async_faces is not None:
+            return self.async_faces
+        if kind == "render" and not device.startswith("cpu"):
+            return None
+        return 1_000_000
+
     def budget_s(self) -> float:
         """Estimated seconds of evaluation a request may cost (413 beyond, up front)."""
         return self.request_timeout_s if self.work_budget_s is None else self.work_budget_s
@@ -176,6 +210,7 @@ class Settings(BaseSettings):
             "async_samples",
             "async_faces",
             "async_texels",
+            "async_work_s",
             "max_jobs",
             "max_job_bytes",
             "job_ttl_s",

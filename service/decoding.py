@@ -464,3 +464,27 @@ def checked_mesh(mesh: UploadedMesh, device: str | None = None):
     if normals is None and mesh.normal_groups is not None and device is not None:
         normals = smooth_normals(vertices, faces, mesh.normal_groups, device=device)
     return vertices, faces, normals, uvs
+
+
+def ray_mesh(mesh: UploadedMesh, device: str) -> raycast.RayMesh:
+    """The upload checked (422 naming `mesh`) and on `device` as the render's `RayMesh`,
+    its BVH not yet built (`RayMesh.build`, in the worker that renders it).
+
+    Checked and uploaded once: the smooth normals of `normal_groups` are made on the device
+    from the same uploaded vertices and faces the ray kernels then read, and the estimate
+    reads the mesh's checked host arrays (`vertices_np`, `uvs_np`) and its device normals.
+    """
+    if mesh.faces is None:
+        raise Problem(422, "mesh: a point cloud has no surface; upload faces", field="mesh")
+    try:
+        return raycast.RayMesh(
+            mesh.vertices,
+            mesh.faces,
+            mesh.normals,
+            mesh.uvs,
+            device=device,
+            normal_groups=mesh.normal_groups if mesh.normals is None else None,
+            build=False,
+        )
+    except ValueError as exc:
+        raise Problem(422, f"mesh: {exc}", field="mesh") from exc

@@ -14,6 +14,7 @@ evaluates the gradient beside the value: its probe times both (`with_gradient`).
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 
 import numpy as np
@@ -27,15 +28,14 @@ from . import budget, geometry
 PROBE_VERTICES = 512  # vertices the probe points are drawn from (spread over the mesh)
 
 
-async def refuse_if_costly(scheduler, as_job: bool, check, *args) -> None:
-    """Run `check(*args, cancel=...)` (`check_render`, `check_bake`): on the worker for a
-    request answered now (it waits for the worker anyway, and the probe's timing is then
-    undisturbed), in a thread beside it for a job, whose POST answers at once (202 or
-    413) even while the worker is busy."""
+async def refuse_if_costly(scheduler, as_job: bool, check, *args, **kwargs) -> float:
+    """Run `check(*args, **kwargs, cancel=...)` (`check_render`, `check_bake`): on the
+    worker for a request answered now (it waits for the worker anyway, and the probe's
+    timing is then undisturbed), in a thread beside it for a job, whose POST answers at
+    once (202 or 413) even while the worker is busy. Returns the estimated seconds."""
     if as_job:
-        await asyncio.to_thread(check, *args, cancel=None)
-    else:
-        await scheduler.submit(check, *args)
+        return await asyncio.to_thread(check, *args, **kwargs, cancel=None)
+    return await scheduler.submit(functools.partial(check, *args, **kwargs))
 
 
 class with_gradient:  # noqa: N801 (reads as the function it stands for)
@@ -55,7 +55,10 @@ class with_gradient:  # noqa: N801 (reads as the function it stands for)
 
 
 def _spread(n: int, m: int) -> np.ndarray:
-    return np.unique(np.linspace(0, n - 1, min(n, m)).astype(np.int64))
+    """About m of n rows spread evenly, every other one first: the probe's first block
+    (`budget.FIRST_PROBE`, half of them) is then spread over the whole mesh too."""
+    k = np.unique(np.linspace(0, n - 1, min(n, m)).astype(np.int64))
+    return np.concatenate([k[0::2], k[1::2]])
 
 
 def _cyclic(points, normals, footprint):
@@ -70,10 +73,22 @@ def _cyclic(points, normals, footprint):
 
 
 def check_render(
-    noise, mode, vertices, normals, uvs, camera, samples, budget_s, field, device, cancel=None
-) -> None:
-    """413 naming `field` when `samples` noise evaluations at this camera's pixel
-    footprints would take longer than `budget_s`.
+    noise,
+    mode,
+    vertices,
+    normals,
+    uvs,
+    camera,
+    samples,
+    budget_s,
+    field,
+    device,
+    cancel=None,
+    decide_s=None,
+) -> float:
+    """The estimated seconds of `samples` noise evaluations at this camera's pixel
+    footprints; 413 naming `field` when longer than `budget_s`. decide_s : the seconds
+    above which the render becomes a job (`budget.estimate_seconds`).
 
     vertices, normals : (V, 3) float64; uvs : (V, 2) float64 or None; camera : the render's
     `Camera`; mode : the render mode ("surface", "solid", "uv").
@@ -95,17 +110,20 @@ def check_render(
         fp = geometry.surface_footprints(nrm, radius)
         fetch = _cyclic(p, nrm if noise_mode == "surface" else None, fp)
     what = "samples (pixels x spp)"
-    budget.plan_chunks(
-        noise, samples, fetch, noise_mode, device, 1 << 20, budget_s, field, what, cancel
-    )
+    return budget.estimate_seconds(
+        noise, samples, fetch, noise_mode, device, budget_s, field, what, cancel, "value",
+        decide_s,
+    )  # fmt: skip
 
 
 def check_bake(
-    noise, mode, vertices, faces, normals, resolution, budget_s, device, cancel=None
-) -> None:
-    """413 naming `resolution` when resolution^2 texels of this noise would take longer
-    than `budget_s`; the texel footprint is that of the surface spread over the texture
-    (sqrt(area / texels) per texel side, TEXEL_SIGMA of it)."""
+    noise, mode, vertices, faces, normals, resolution, budget_s, device, cancel=None,
+    decide_s=None,
+) -> float:  # fmt: skip
+    """The estimated seconds of resolution^2 texels of this noise; 413 naming `resolution`
+    when longer than `budget_s`. The texel footprint is that of the surface spread over
+    the texture (sqrt(area / texels) per texel side, TEXEL_SIGMA of it); decide_s as for
+    `check_render`."""
     texels = resolution * resolution
     tri = vertices[faces]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |.| = 2 * area
@@ -115,6 +133,7 @@ def check_bake(
     nrm = normals[k]
     fp = geometry.surface_footprints(nrm, np.full(len(k), radius))
     fetch = _cyclic(vertices[k], nrm if mode == "surface" else None, fp)
-    budget.plan_chunks(
-        noise, texels, fetch, mode, device, 1 << 20, budget_s, "resolution", "texels", cancel
-    )
+    return budget.estimate_seconds(
+        noise, texels, fetch, mode, device, budget_s, "resolution", "texels", cancel, "value",
+        decide_s,
+    )  # fmt: skip

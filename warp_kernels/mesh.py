@@ -342,16 +342,29 @@ class RayMesh:
     computed on the device (`smooth_normals`). `build_seconds` is the BVH build time,
     `normals_seconds` that of the smooth normals; `geometry` is the
     `interaction.MeshGeometry` the ray kernels read.
+
+    build False checks and uploads the mesh (and makes its normals) but leaves the BVH to
+    `build()`, which `render_mesh` calls: a server checks and uploads an upload once, while
+    it reads the request, and builds the BVH in the worker that renders it.
+    `vertices_np`, `faces_np`, `uvs_np` are the checked host arrays (float64, int32,
+    float64 or None).
     """
 
     def __init__(
-        self, vertices, faces, vertex_normals=None, uvs=None, device=None, normal_groups=None
+        self,
+        vertices,
+        faces,
+        vertex_normals=None,
+        uvs=None,
+        device=None,
+        normal_groups=None,
+        build=True,
     ):
         v, f, n, uv = check_mesh(vertices, faces, vertex_normals, uvs)
         self.device = _runtime.resolve_device(device)
         dev = self.device
         load_stage(dev)
-        self.vertices_np, self.faces_np = v, f
+        self.vertices_np, self.faces_np, self.uvs_np = v, f, uv
         lo, hi = v.min(axis=0), v.max(axis=0)
         self.diagonal = max(float(np.linalg.norm(hi - lo)), 1e-12)
         # float64 up once: the normals' sums read it, the ray kernels its float32 copy
@@ -386,6 +399,17 @@ class RayMesh:
             dtype=wp.vec2,
             device=dev,
         )
+        self.mesh = None
+        self.build_seconds = 0.0
+        self._geo = None
+        if build:
+            self.build()
+
+    def build(self) -> None:
+        """Build the BVH (once: later calls do nothing)."""
+        if self.mesh is not None:
+            return
+        dev = self.device
         indices = self.faces.view(wp.int32).flatten()  # the faces' own memory, flat
         wp.synchronize_device(dev)
         start = time.perf_counter()
@@ -393,7 +417,13 @@ class RayMesh:
         self.mesh = wp.Mesh(points=self.vertices, indices=indices, bvh_constructor=constructor)
         wp.synchronize_device(dev)
         self.build_seconds = time.perf_counter() - start
-        self.geometry = self._geometry()
+        self._geo = self._geometry()
+
+    @property
+    def geometry(self) -> MeshGeometry:
+        """The ray kernels' struct; the BVH is built first when it is not yet."""
+        self.build()
+        return self._geo
 
     def _geometry(self) -> MeshGeometry:
         """The struct the ray kernels read: built once, passed to every launch."""

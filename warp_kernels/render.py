@@ -186,7 +186,8 @@ def render_mesh(
     tile_pixels: int | None = None,
     bump: float | None = None,
 ) -> RenderResult:
-    """Render an already built `RayMesh` (arguments as in `render`)."""
+    """Render a `RayMesh` (arguments as in `render`); its BVH is built first when it is not
+    yet (`RayMesh.build`, timed in its `build_seconds`, not in these timings)."""
     if mode not in MODES:
         raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
     if mode == "uv" and not mesh.has_uvs:
@@ -207,6 +208,7 @@ def render_mesh(
     bg = _check_rgb("background", background)
     dev = mesh.device
     load(dev)
+    mesh.build()
 
     t_start = time.perf_counter()
     timings = {"bvh_build": 0.0, "ray_cast": 0.0, "noise": 0.0, "shade": 0.0}

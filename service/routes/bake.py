@@ -88,17 +88,24 @@ async def bake_texture(request: Request) -> Response:
     if len(faced) > 1:
         g, _ = atlas.grid_for(len(faced), res)
         changes.append(f"uvs of {len(faced)} objects laid out in a {g} x {g} atlas")
-    as_job = params.run_async or texels > cfg.async_texels or len(mesh.faces) > cfg.async_faces
+    faces_limit = cfg.async_faces_for(st.device, "bake")
+    as_job = (
+        params.run_async
+        or texels > cfg.async_texels
+        or (faces_limit is not None and len(mesh.faces) > faces_limit)
+    )
     probe = noise if strength is None else estimate.with_gradient(noise)
-    unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
-    await estimate.refuse_if_costly(
+    seconds = await estimate.refuse_if_costly(
         st.scheduler,
         as_job,
         estimate.check_bake,
         *(probe, params.mode, vertices, faces, normals, res),
         cfg.job_timeout_s if as_job else cfg.budget_s(),
         st.device,
+        decide_s=None if as_job else cfg.async_work_s,
     )
+    as_job = as_job or seconds > cfg.async_work_s  # long noise work: a job, as above
+    unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
 
     def bake_one(k: int, cell: int, should_stop) -> baking.BakeResult:
         obj = scene.objects[k]

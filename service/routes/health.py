@@ -51,7 +51,13 @@ async def get_info(request: Request) -> dict:
         "devices": [st.device],
         "ready": st.scheduler.ready.is_set(),
         "auth": st.auth_mode,
-        "limits": {**st.settings.limits(), "chunk_points": st.chunk},
+        "limits": {
+            **st.settings.limits(),
+            "chunk_points": st.chunk,
+            # the render thresholds on this device (bakes: `async_faces` unset is 1000000)
+            "async_samples": st.settings.async_samples_for(st.device),
+            "async_faces": st.settings.async_faces_for(st.device),
+        },
         "noise_types": noise_build.available_types(),
         "modes": sorted(schemas.MODES),
         # {type: {mode: outputs}}; /v1/texture adds `normal` where planar has a gradient

@@ -77,21 +77,27 @@ async def render_mesh(request: Request) -> Response:
     if params.bump:
         noise_mode = raycast.NOISE_MODE[params.mode]
         noise_build.check_gradient(noise, noise_mode, "bump")
-    t0 = time.perf_counter()
-    mesh = await asyncio.to_thread(
-        decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up, False, True
-    )
-    # smooth normals are made on the render's device and stay there (a Warp array)
-    vertices, faces, normals, uvs = await asyncio.to_thread(decoding.checked_mesh, mesh, st.device)
-    decode = time.perf_counter() - t0
-    if params.mode == "uv" and uvs is None:
-        raise Problem(422, "mode: uv needs a mesh with texture coordinates", field="mode")
-    up_axis = mesh.scene.up
-    changes = meshio.changes_header(mesh.scene)
     cam = params.camera
     check_count(cam.width * cam.height, cfg.max_image_pixels, "camera.width", "pixels")
     samples = cam.width * cam.height * params.spp
     check_count(samples, cfg.max_render_samples, "spp", "samples (pixels x spp)")
+
+    def decode_mesh():
+        mesh = decoding.read_mesh(
+            data, fmt, cfg.max_vertices, cfg.max_faces, params.up, False, True
+        )
+        # checked and uploaded once, its smooth normals made on the device from those
+        # arrays; the BVH is built in the worker (`work`)
+        return mesh, decoding.ray_mesh(mesh, st.device)
+
+    t0 = time.perf_counter()
+    mesh, ray_mesh = await asyncio.to_thread(decode_mesh)
+    decode = time.perf_counter() - t0
+    vertices, normals, uvs = ray_mesh.vertices_np, ray_mesh.normals, ray_mesh.uvs_np
+    if params.mode == "uv" and uvs is None:
+        raise Problem(422, "mode: uv needs a mesh with texture coordinates", field="mode")
+    up_axis = mesh.scene.up
+    changes = meshio.changes_header(mesh.scene)
     camera = await asyncio.to_thread(make_camera, cam, vertices, up_axis)
     colormap = raycast.Colormap(
         tuple((s.x, tuple(s.color)) for s in params.colormap.stops), params.colormap.scale
@@ -100,7 +106,6 @@ async def render_mesh(request: Request) -> Response:
     tile = cfg.tile_for(st.device)
 
     def work(should_stop, progress) -> Outcome:
-        ray_mesh = raycast.RayMesh(vertices, faces, normals, uvs, device=st.device)
         result = raycast.render_mesh(
             ray_mesh,
             budget.Stoppable(noise, should_stop, st.chunk),
@@ -122,12 +127,19 @@ async def render_mesh(request: Request) -> Response:
         t["encode"] = time.perf_counter() - start
         return Outcome(body, encoding.RENDER_TYPES[params.format], t, changes)
 
-    as_job = params.run_async or samples > cfg.async_samples or len(faces) > cfg.async_faces
+    # a job when asked for, when its size is long work on this device (on CUDA no face
+    # count is), or when the cost probe estimates long noise work; else answered at once
+    faces_limit = cfg.async_faces_for(st.device)
+    as_job = (
+        params.run_async
+        or samples > cfg.async_samples_for(st.device)
+        or (faces_limit is not None and len(ray_mesh.faces_np) > faces_limit)
+    )
     pixels = cam.width * cam.height
     rows = pixels if tile is None else max(cam.width, tile // cam.width * cam.width)
     tiles = -(-pixels // rows) * params.spp  # render_mesh's whole-row tiles, per sample
     t_estimate = time.perf_counter()
-    await estimate.refuse_if_costly(
+    seconds = await estimate.refuse_if_costly(
         st.scheduler,
         as_job,
         estimate.check_render,
@@ -136,7 +148,9 @@ async def render_mesh(request: Request) -> Response:
         cfg.job_timeout_s if as_job else cfg.budget_s(),
         "spp" if params.spp > 1 else "camera.width",
         st.device,
+        decide_s=None if as_job else cfg.async_work_s,
     )
+    as_job = as_job or seconds > cfg.async_work_s
     before = {
         "upload": upload,  # the body read and its multipart parsed
         "decode": decode,
