@@ -24,7 +24,7 @@ from starlette.datastructures import UploadFile
 from warp_kernels import raycast
 from warp_kernels.mesh import smooth_normals
 
-from . import meshio, multipart
+from . import meshio
 from .deps import state
 from .limits import check_count
 from .problems import Problem
@@ -226,7 +226,13 @@ async def mesh_upload(request: Request, model: type[BaseModel], allowed_outputs=
     The mesh format is the form's `format` field, else the file extension, allowlisted
     (415); `params` is `model` as JSON (defaults when left out). An output `format` inside
     params outside `allowed_outputs` is a 415 too, before validation.
+
+    The body is read once into one buffer and split in place (`npy_body.split_multipart`:
+    no spooled file written and read back, which cost a 25 MB mesh about twice the time);
+    the mesh is one copy of its part.
     """
+    from .npy_body import read_body, split_multipart
+
     ctype = request.headers.get("content-type", "")
     if not ctype.startswith("multipart/form-data"):
         raise Problem(
@@ -234,30 +240,32 @@ async def mesh_upload(request: Request, model: type[BaseModel], allowed_outputs=
             f"content-type: use multipart/form-data, got {ctype or '(none)'!r}",
             field="content-type",
         )
-    form = await multipart.read_form(request, max_files=2, max_fields=4)
-    try:
-        part = form.get("mesh")
-        if not isinstance(part, UploadFile):
+    body = await read_body(request)
+    max_json = state(request).settings.max_json_bytes
+
+    def parse():  # passes over the whole body: not on the event loop
+        parts = split_multipart(body, ctype, 6)
+        filename, mesh = parts.get("mesh", (None, None))
+        if filename is None:
             raise Problem(422, "mesh: missing (a file part)", field="mesh")
-        override = form.get("format")
-        fmt = mesh_format(part.filename, override if isinstance(override, str) else None)
-        raw = form.get("params")
-        if raw is None:
-            params = model()
-        else:
-            raw = await json_part(raw, "params", state(request).settings.max_json_bytes)
+        override = parts.get("format")
+        if override is not None:
+            override = bytes(override[1]).decode("utf-8", "replace")
+        fmt = mesh_format(filename.decode("utf-8", "replace"), override)
+        params = model()
+        if "params" in parts:
+            raw = parts["params"][1]
+            if len(raw) > max_json:
+                raise Problem(
+                    413, f"params: {len(raw)} bytes of JSON, more than {max_json}", field="params"
+                )
+            data = parse_json(bytes(raw), "params")
+            if allowed_outputs is not None:
+                check_format(data, allowed_outputs)
+            params = validate(model, data, "params")
+        return params, fmt, bytes(mesh)
 
-            def parse():  # off the event loop, like every parse
-                data = parse_json(raw, "params")
-                if allowed_outputs is not None:
-                    check_format(data, allowed_outputs)
-                return validate(model, data, "params")
-
-            params = await asyncio.to_thread(parse)
-        data = await part.read()
-    finally:
-        await form.close()
-    return params, fmt, data
+    return await asyncio.to_thread(parse)
 
 
 @dataclass

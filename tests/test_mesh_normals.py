@@ -211,3 +211,35 @@ def test_a_render_is_the_same_bytes_on_every_build(device):
     host = raycast.RayMesh(v, f, mesh.smooth_normals_reference(v, f), device=device)
     again = raycast.render_mesh(host, noise, camera, "surface", spp=2)
     assert again.rgb8().tobytes() + again.value.tobytes() == images[0]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_the_uploaded_render_mesh_is_checked_once_and_renders_as_a_fresh_one(device):
+    """`decoding.ray_mesh` (the render route's decode): the mesh checked and on the device
+    with its smooth normals, no BVH yet; the normals are `checked_mesh`'s to the bit, and
+    rendering it (its BVH built then) gives the bytes of a RayMesh built at once from the
+    file's arrays; a bad mesh is a 422 naming `mesh`."""
+    from service.problems import Problem
+
+    data = trimesh.creation.icosphere(3).export(file_type="ply")
+    lazy = decoding.read_mesh(data, "ply", 10**7, 10**7, device_normals=True)
+    ray_mesh = decoding.ray_mesh(lazy, device)
+    assert ray_mesh.mesh is None and ray_mesh.build_seconds == 0.0
+    _, _, normals, _ = decoding.checked_mesh(lazy, device)
+    np.testing.assert_array_equal(ray_mesh.normals.numpy(), normals.numpy())
+    np.testing.assert_array_equal(ray_mesh.vertices_np, lazy.vertices)
+    camera = frame_mesh(lazy.vertices, 80, 60)
+    noise = GaborNoise(frequency=4.0, impulses=8.0, seed=2)
+    got = raycast.render_mesh(ray_mesh, noise, camera, "surface")
+    assert ray_mesh.mesh is not None
+    fresh = raycast.RayMesh(lazy.vertices, lazy.faces, normals, device=device)
+    want = raycast.render_mesh(fresh, noise, camera, "surface")
+    assert got.rgb8().tobytes() + got.value.tobytes() == want.rgb8().tobytes() + (
+        want.value.tobytes()
+    )
+    assert got.mask.sum() > 1000
+    lazy.faces = lazy.faces.copy()
+    lazy.faces[0, 0] = len(lazy.vertices)  # past the last vertex
+    with pytest.raises(Problem) as exc:
+        decoding.ray_mesh(lazy, device)
+    assert exc.value.status == 422 and exc.value.field == "mesh"

@@ -87,3 +87,37 @@ def test_costly_points_are_still_refused_by_their_cost_per_point(clock):
     assert "us each" in exc.value.detail
     chunk = budget.plan_chunks(noise, 4_000, fetch, "solid", "cpu", 1 << 20, 5.0, "p", "p")
     assert chunk == budget.MIN_CHUNK  # 100 points of 0.1 s, raised to the smallest chunk
+
+
+def test_a_quick_probe_far_within_both_thresholds_skips_the_second(clock):
+    """Renders and bakes take only the estimate (`estimate_seconds`): 1 ms a call and 15 ns
+    a point, 262 k points. The first probe's bound (every second on its 256 points: 1 s)
+    is within half of a 10 s budget and of a 10 s job threshold: no second probe, that
+    bound the answer. Against a 1.5 s job threshold the bound is over half of it: the
+    second probe runs and the line's estimate (5 ms, not a job) comes back."""
+    noise = LineNoise(clock, 1e-3, 15e-9)
+    n = 262_144
+    first = (1e-3 + 256 * 15e-9) / 256
+    got = budget.estimate_seconds(noise, n, fetch, "solid", "cpu", 10.0, "p", "p", decide_s=10.0)
+    assert noise.calls == [256] and got == pytest.approx(first * n, rel=1e-9)
+    noise.calls.clear()
+    got = budget.estimate_seconds(noise, n, fetch, "solid", "cpu", 10.0, "p", "p", decide_s=1.5)
+    assert noise.calls == [256, 2048, 2048]
+    assert got == pytest.approx(n * 15e-9 + 1e-3, rel=1e-6)  # one chunk: the whole request
+    assert got < 0.01 and 0.5 * 1.5 < first * n < 1.5
+
+
+def test_the_skipped_probe_never_passes_what_the_budget_refuses(clock):
+    """A slow first probe (over a chunk's time) is never the answer, and a bound over half
+    the budget always gets the second probe: costly work is refused as by `plan_chunks`."""
+    noise = LineNoise(clock, 0.0, 1e-3)  # 256 points: 0.256 s, not quick
+    with pytest.raises(Problem) as exc:
+        budget.estimate_seconds(noise, 10_000, fetch, "solid", "cpu", 5.0, "pts", "pts")
+    assert exc.value.status == 413 and exc.value.field == "pts"
+    noise = LineNoise(clock, 0.0, 1e-4)  # quick (25.6 ms), bound 0.1 s for 1000 points
+    for budget_s, probes in ((0.25, 1), (0.15, 3)):
+        noise.calls.clear()
+        budget.estimate_seconds(noise, 1000, fetch, "solid", "cpu", budget_s, "p", "p")
+        assert len(noise.calls) == probes
+    with pytest.raises(Problem):
+        budget.estimate_seconds(noise, 1000, fetch, "solid", "cpu", 0.099, "p", "p")

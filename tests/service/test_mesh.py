@@ -288,3 +288,32 @@ def test_bad_requests_and_limits():
         small, normal = tilted_plane(4)
         r = post_mesh(c, export(small, "obj"), "m.obj", {"noise": NOISE})
         assert r.status_code == 200  # and it keeps serving
+
+
+def test_mesh_upload_parts_in_memory(client, device):
+    """Mesh bodies are split in place (`npy_body.split_multipart`): `params` as a file part
+    reads as the field does, the mesh must be a file part (422), a body of more parts than
+    the form has fields is a 413 naming the body, and one without a boundary a 400."""
+    mesh = trimesh.creation.icosphere(1)
+    data = export(mesh, "ply")
+    params = json.dumps({"noise": NOISE, "mode": "solid"}).encode()
+    want = GaborNoise(**NOISE).evaluate(reparse(data, "ply"), device=device)
+    r = client.post(
+        "/v1/noise/mesh",
+        files={"mesh": ("m.ply", data), "params": ("p.json", params)},
+        headers={"accept": "application/x-npy"},
+    )
+    assert r.status_code == 200, r.text
+    np.testing.assert_array_equal(from_npy(r.content), want)
+    r = client.post(
+        "/v1/noise/mesh", data={"mesh": "v 0 0 0", "format": "obj"}, files={"x": ("x", b"1")}
+    )
+    assert_problem(r, 422, "mesh")
+    extra = {f"x{k}": "1" for k in range(6)}
+    r = client.post("/v1/noise/mesh", files={"mesh": ("m.ply", data)}, data=extra)
+    assert_problem(r, 413, "body")
+    body = b'--b0\r\ncontent-disposition: form-data; name="mesh"; filename="m.ply"\r\n\r\n'
+    r = client.post(  # no boundary named
+        "/v1/noise/mesh", content=body + data, headers={"content-type": "multipart/form-data"}
+    )
+    assert_problem(r, 400, "body")

@@ -556,6 +556,49 @@ def test_large_meshes_become_jobs_above_async_faces(client, device):
         assert r.status_code == 200  # 80 faces: at or below the threshold, no job
 
 
+def test_renders_and_bakes_estimated_long_become_jobs(client, device):
+    """GABORTEX_ASYNC_WORK_S: a render or bake below every size threshold whose cost
+    probe estimates more noise seconds is a job (202) with the answer's bytes; under the
+    default (10 s) the same requests are answered at once (the `client` fixture's)."""
+    data = sphere_ply()
+    params = {"noise": NOISE, "camera": SMALL}
+    bake_params = {"noise": NOISE, "resolution": 16, "format": "exr"}
+    sync = post(client, "/v1/render", data, "ball.ply", params)
+    sync_bake = post(client, "/v1/bake", data, "ball.ply", bake_params)
+    assert sync.status_code == sync_bake.status_code == 200
+    with app_client(device=device, async_work_s=1e-9) as c:
+        for route, body, want in (
+            ("/v1/render", params, sync),
+            ("/v1/bake", bake_params, sync_bake),
+        ):
+            r = post(c, route, data, "ball.ply", body)
+            assert r.status_code == 202, r.text
+            job = r.json()["id"]
+            with c.stream("GET", f"/v1/jobs/{job}/events") as events:
+                assert '"state": "done"' in "".join(events.iter_text())
+            result = c.get(f"/v1/jobs/{job}/result")
+            assert result.status_code == 200 and result.content == want.content
+
+
+def test_size_thresholds_of_jobs_follow_the_device():
+    """Unset, a render on CUDA has no face threshold (its BVH build and ray cast take
+    milliseconds there) and a larger sample one; CPU renders and every bake keep a million
+    faces; a setting applies on every device. /v1/info shows the render's on its device."""
+    from service.config import Settings
+
+    unset = Settings()
+    assert unset.async_faces_for("cpu") == unset.async_faces_for("cuda:0", "bake") == 1_000_000
+    assert unset.async_faces_for("cuda:0") is None
+    assert unset.async_samples_for("cpu") == 4_194_304
+    assert unset.async_samples_for("cuda:0") == 16_777_216
+    given = Settings(async_faces=5, async_samples=7)
+    assert given.async_faces_for("cuda:0") == given.async_faces_for("cpu", "bake") == 5
+    assert given.async_samples_for("cuda:0") == 7
+    with app_client(async_samples=123) as c:
+        limits = c.get("/v1/info").json()["limits"]
+        assert limits["async_samples"] == 123 and limits["async_faces"] == 1_000_000
+
+
 def test_two_workers_evaluate_at_once():
     """GABORTEX_WORKERS=2: with one worker held by a blocked job, a request still runs (on
     the other) and answers the core's values; concurrent requests all answer correctly."""
