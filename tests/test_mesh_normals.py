@@ -243,3 +243,35 @@ def test_the_uploaded_render_mesh_is_checked_once_and_renders_as_a_fresh_one(dev
     with pytest.raises(Problem) as exc:
         decoding.ray_mesh(lazy, device)
     assert exc.value.status == 422 and exc.value.field == "mesh"
+
+
+def test_check_mesh_refuses_what_the_kernels_cannot_take():
+    """One min and max per array stand for the value tests: NaN, inf and coordinates past
+    MAX_COORDINATE anywhere are refused, faces in any integer type (or integral floats)
+    within the vertices are accepted as int32, and every other face array is refused."""
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+    f = np.array([[0, 1, 2], [1, 3, 2]])
+    for bad, message in (
+        (np.nan, "NaN or infinite"),
+        (-np.inf, "NaN or infinite"),
+        (-2 * mesh.MAX_COORDINATE, "within"),
+    ):
+        w = v.copy()
+        w[3, 1] = bad
+        with pytest.raises(ValueError, match=f"^vertices: .*{message}"):
+            mesh.check_mesh(w, f)
+    for dtype in (np.int32, np.int64, np.uint16, np.uint64, np.float32):
+        got_v, got_f, _, _ = mesh.check_mesh(v, f.astype(dtype))
+        assert got_f.dtype == np.int32 and np.array_equal(got_f, f)
+        assert got_v.dtype == np.float64 and np.array_equal(got_v, v)
+    for faces, message in (
+        (np.array([[0, 1, 4]], np.uint32), "indices must be in"),
+        (np.array([[0, -1, 2]], np.int32), "indices must be in"),
+        (np.array([[0, 1, 2.5]]), "integer"),
+        (np.zeros((0, 3), np.int32), "at least one"),
+        (np.array([[0, 1]], np.int32), "shape"),
+    ):
+        with pytest.raises(ValueError, match=f"^faces: .*{message}"):
+            mesh.check_mesh(v, faces)
+    with pytest.raises(ValueError, match="^vertices: expected shape"):
+        mesh.check_mesh(v[:, :2], f)

@@ -160,19 +160,30 @@ def check_mesh(vertices, faces, vertex_normals=None, uvs=None):
     vertex_normals may also be a Warp array of vec3 (V,) already on a device (from
     `smooth_normals`): its length is checked, and it is passed on as it is.
     """
-    v = check_rows("vertices", vertices, 3)
+    # one min and one max stand for every value test (NaN and inf reach them), without the
+    # array-sized temporaries of isfinite and abs (a million-vertex upload is checked here)
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError("vertices: not a numeric array") from exc
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"vertices: expected shape (N, 3), got {v.shape}")
     if len(v) < 3:
         raise ValueError(f"vertices: need at least 3, got {len(v)}")
-    if np.abs(v).max() > MAX_COORDINATE:
+    lo, hi = float(v.min()), float(v.max())
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        raise ValueError("vertices: contains NaN or infinite values")
+    if max(hi, -lo) > MAX_COORDINATE:
         raise ValueError(f"vertices: coordinates must be within +-{MAX_COORDINATE:g}")
     f_raw = np.asarray(faces)
     if f_raw.dtype.kind not in "iu":
         if f_raw.dtype.kind != "f" or not np.all(np.isfinite(f_raw)) or np.any(f_raw % 1 != 0):
             raise ValueError("faces: must be integer vertex indices")
-    f = check_rows("faces", f_raw, 3, np.int64)
+    # integer faces are tested in their own type (no int64 copy first)
+    f = check_rows("faces", f_raw, 3, f_raw.dtype if f_raw.dtype.kind in "iu" else np.int64)
     if len(f) == 0:
         raise ValueError("faces: need at least one face")
-    if f.min() < 0 or f.max() >= len(v):
+    if int(f.min()) < 0 or int(f.max()) >= len(v):
         raise ValueError(f"faces: indices must be in [0, {len(v) - 1}]")
     n = None
     if isinstance(vertex_normals, wp.array):
