@@ -147,8 +147,8 @@ def values_content() -> dict:
 def job_response() -> dict:
     """The 202 of a render or bake started as a job."""
     return {
-        "description": "Accepted as a job (above the size threshold, or `async`): the "
-        "JobStatus; `Location` is /v1/jobs/{id}.",
+        "description": "Accepted as a job (above a size threshold, long estimated work, "
+        "or `async`): the JobStatus; `Location` is /v1/jobs/{id}.",
         "content": {"application/json": {"schema": schema_ref(JobStatus)}},
     }
 

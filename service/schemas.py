@@ -445,8 +445,9 @@ class RenderParams(BaseModel):
     `noise.filter` is false; `spp` > 1 draws sample positions from that same filter.
     Output `format`: png (8-bit RGB, default), jpeg, tiff (16-bit RGB), exr (float32
     channels R, G, B, A = coverage, `noise` = raw value, Z = camera depth, inf on the
-    background, N.x N.y N.z = world normal). Requests above the server's size threshold
-    (pixels x spp, or faces), or with `async: true`, answer 202 with a job.
+    background, N.x N.y N.z = world normal). Requests above the server's size thresholds
+    (pixels x spp, or faces on the CPU), whose estimated noise work is long, or with
+    `async: true`, answer 202 with a job; the others are answered at once.
     """
 
     model_config = ConfigDict(
