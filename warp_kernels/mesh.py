@@ -29,6 +29,7 @@ import warp as wp
 
 from . import _runtime
 from .args import check_rows
+from .camera import bounding_box
 from .interaction import MeshGeometry
 from .raycast import MAX_DERIVATIVE_DIAGONALS
 
@@ -376,7 +377,7 @@ class RayMesh:
         dev = self.device
         load_stage(dev)
         self.vertices_np, self.faces_np, self.uvs_np = v, f, uv
-        lo, hi = v.min(axis=0), v.max(axis=0)
+        lo, hi = bounding_box(v)
         self.diagonal = max(float(np.linalg.norm(hi - lo)), 1e-12)
         # float64 up once: the normals' sums read it, the ray kernels its float32 copy
         vertices64 = wp.array(np.ascontiguousarray(v), dtype=wp.vec3d, device=dev)

@@ -10,7 +10,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
 from warp_kernels import raycast
-from warp_kernels.camera import THREE_QUARTER, Camera, frame_mesh
+from warp_kernels.camera import THREE_QUARTER, Camera, bounding_box, frame_mesh
 
 from .. import budget, decoding, encoding, estimate, meshio, noise_build, openapi
 from ..deps import state
@@ -35,7 +35,8 @@ def make_camera(cam: CameraParams, vertices, up_axis: str = "+y") -> Camera:
         return frame_mesh(vertices, cam.width, cam.height, cam.fov_deg, view=view, up=up)
     look_at = cam.look_at
     if look_at is None:
-        look_at = (0.5 * (vertices.min(axis=0) + vertices.max(axis=0))).tolist()
+        lo, hi = bounding_box(vertices)
+        look_at = (0.5 * (lo + hi)).tolist()
     return Camera(cam.position, look_at, up, cam.fov_deg, cam.width, cam.height)
 
 
