@@ -29,6 +29,7 @@ import warp as wp
 
 from . import _runtime
 from .args import check_rows
+from .camera import bounding_box
 from .interaction import MeshGeometry
 from .raycast import MAX_DERIVATIVE_DIAGONALS
 
@@ -160,19 +161,30 @@ def check_mesh(vertices, faces, vertex_normals=None, uvs=None):
     vertex_normals may also be a Warp array of vec3 (V,) already on a device (from
     `smooth_normals`): its length is checked, and it is passed on as it is.
     """
-    v = check_rows("vertices", vertices, 3)
+    # one min and one max stand for every value test (NaN and inf reach them), without the
+    # array-sized temporaries of isfinite and abs (a million-vertex upload is checked here)
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError("vertices: not a numeric array") from exc
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"vertices: expected shape (N, 3), got {v.shape}")
     if len(v) < 3:
         raise ValueError(f"vertices: need at least 3, got {len(v)}")
-    if np.abs(v).max() > MAX_COORDINATE:
+    lo, hi = float(v.min()), float(v.max())
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        raise ValueError("vertices: contains NaN or infinite values")
+    if max(hi, -lo) > MAX_COORDINATE:
         raise ValueError(f"vertices: coordinates must be within +-{MAX_COORDINATE:g}")
     f_raw = np.asarray(faces)
     if f_raw.dtype.kind not in "iu":
         if f_raw.dtype.kind != "f" or not np.all(np.isfinite(f_raw)) or np.any(f_raw % 1 != 0):
             raise ValueError("faces: must be integer vertex indices")
-    f = check_rows("faces", f_raw, 3, np.int64)
+    # integer faces are tested in their own type (no int64 copy first)
+    f = check_rows("faces", f_raw, 3, f_raw.dtype if f_raw.dtype.kind in "iu" else np.int64)
     if len(f) == 0:
         raise ValueError("faces: need at least one face")
-    if f.min() < 0 or f.max() >= len(v):
+    if int(f.min()) < 0 or int(f.max()) >= len(v):
         raise ValueError(f"faces: indices must be in [0, {len(v) - 1}]")
     n = None
     if isinstance(vertex_normals, wp.array):
@@ -342,17 +354,30 @@ class RayMesh:
     computed on the device (`smooth_normals`). `build_seconds` is the BVH build time,
     `normals_seconds` that of the smooth normals; `geometry` is the
     `interaction.MeshGeometry` the ray kernels read.
+
+    build False checks and uploads the mesh (and makes its normals) but leaves the BVH to
+    `build()`, which `render_mesh` calls: a server checks and uploads an upload once, while
+    it reads the request, and builds the BVH in the worker that renders it.
+    `vertices_np`, `faces_np`, `uvs_np` are the checked host arrays (float64, int32,
+    float64 or None).
     """
 
     def __init__(
-        self, vertices, faces, vertex_normals=None, uvs=None, device=None, normal_groups=None
+        self,
+        vertices,
+        faces,
+        vertex_normals=None,
+        uvs=None,
+        device=None,
+        normal_groups=None,
+        build=True,
     ):
         v, f, n, uv = check_mesh(vertices, faces, vertex_normals, uvs)
         self.device = _runtime.resolve_device(device)
         dev = self.device
         load_stage(dev)
-        self.vertices_np, self.faces_np = v, f
-        lo, hi = v.min(axis=0), v.max(axis=0)
+        self.vertices_np, self.faces_np, self.uvs_np = v, f, uv
+        lo, hi = bounding_box(v)
         self.diagonal = max(float(np.linalg.norm(hi - lo)), 1e-12)
         # float64 up once: the normals' sums read it, the ray kernels its float32 copy
         vertices64 = wp.array(np.ascontiguousarray(v), dtype=wp.vec3d, device=dev)
@@ -386,6 +411,17 @@ class RayMesh:
             dtype=wp.vec2,
             device=dev,
         )
+        self.mesh = None
+        self.build_seconds = 0.0
+        self._geo = None
+        if build:
+            self.build()
+
+    def build(self) -> None:
+        """Build the BVH (once: later calls do nothing)."""
+        if self.mesh is not None:
+            return
+        dev = self.device
         indices = self.faces.view(wp.int32).flatten()  # the faces' own memory, flat
         wp.synchronize_device(dev)
         start = time.perf_counter()
@@ -393,7 +429,13 @@ class RayMesh:
         self.mesh = wp.Mesh(points=self.vertices, indices=indices, bvh_constructor=constructor)
         wp.synchronize_device(dev)
         self.build_seconds = time.perf_counter() - start
-        self.geometry = self._geometry()
+        self._geo = self._geometry()
+
+    @property
+    def geometry(self) -> MeshGeometry:
+        """The ray kernels' struct; the BVH is built first when it is not yet."""
+        self.build()
+        return self._geo
 
     def _geometry(self) -> MeshGeometry:
         """The struct the ray kernels read: built once, passed to every launch."""
