@@ -529,6 +529,19 @@ def test_bake_with_a_matrix_transform_equals_baking_the_moved_mesh(client, devic
     assert np.abs(plain.texture - want.texture)[want.mask].mean() > 0.1 * sigma
 
 
+def job_result(c, route, data, body) -> bytes:
+    """The result of posting `data` to `route`, which must answer 202 (a job): followed
+    through its events to its result."""
+    r = post(c, route, data, "ball.ply", body)
+    assert r.status_code == 202, r.text
+    job = r.json()["id"]
+    with c.stream("GET", f"/v1/jobs/{job}/events") as events:
+        assert '"state": "done"' in "".join(events.iter_text())
+    result = c.get(f"/v1/jobs/{job}/result")
+    assert result.status_code == 200
+    return result.content
+
+
 def test_large_meshes_become_jobs_above_async_faces(client, device):
     """GABORTEX_ASYNC_FACES: a render or bake of a mesh with more faces is a job (202) whose
     result is the synchronous answer's bytes (on the same device: a CPU render and a CUDA
@@ -544,13 +557,7 @@ def test_large_meshes_become_jobs_above_async_faces(client, device):
             ("/v1/render", params, sync),
             ("/v1/bake", bake_params, sync_bake),
         ):
-            r = post(c, route, data, "ball.ply", body)
-            assert r.status_code == 202, r.text
-            job = r.json()["id"]
-            with c.stream("GET", f"/v1/jobs/{job}/events") as events:
-                assert '"state": "done"' in "".join(events.iter_text())
-            result = c.get(f"/v1/jobs/{job}/result")
-            assert result.status_code == 200 and result.content == want.content
+            assert job_result(c, route, data, body) == want.content
         r = post(c, "/v1/render", trimesh.creation.icosphere(1).export(file_type="ply"),
                  "small.ply", params)  # fmt: skip
         assert r.status_code == 200  # 80 faces: at or below the threshold, no job
@@ -571,13 +578,7 @@ def test_renders_and_bakes_estimated_long_become_jobs(client, device):
             ("/v1/render", params, sync),
             ("/v1/bake", bake_params, sync_bake),
         ):
-            r = post(c, route, data, "ball.ply", body)
-            assert r.status_code == 202, r.text
-            job = r.json()["id"]
-            with c.stream("GET", f"/v1/jobs/{job}/events") as events:
-                assert '"state": "done"' in "".join(events.iter_text())
-            result = c.get(f"/v1/jobs/{job}/result")
-            assert result.status_code == 200 and result.content == want.content
+            assert job_result(c, route, data, body) == want.content
 
 
 def test_size_thresholds_of_jobs_follow_the_device():
