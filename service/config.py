@@ -190,6 +190,18 @@ class Settings(BaseSettings):
             return None
         return 1_000_000
 
+    def work_limits(self, as_job: bool) -> tuple[float, float | None]:
+        """(the seconds of estimated work beyond which a render or bake is refused, 413;
+        the seconds beyond which one not yet a job becomes one, or None).
+
+        A job may run `job_timeout_s`. Work that is not a job yet becomes one when the
+        cost probe finds it longer than `async_work_s` or than the budget of an answer at
+        once (`budget_s`), so it is refused only beyond what a job may run: the same
+        request with `async: true` would be taken, and long work is what jobs are for."""
+        if as_job:
+            return self.job_timeout_s, None
+        return max(self.budget_s(), self.job_timeout_s), min(self.async_work_s, self.budget_s())
+
     def budget_s(self) -> float:
         """Estimated seconds of evaluation a request may cost (413 beyond, up front)."""
         return self.request_timeout_s if self.work_budget_s is None else self.work_budget_s

@@ -2,7 +2,7 @@
 
 Every byte a client sends is turned into Python values here, and nowhere else: JSON (a
 body or a multipart part) into a validated schema, .npy parts into numeric arrays read by
-`np.load` straight from their spooled files (no Python lists), meshes into an
+`np.load` straight from a view of their part of the body (no Python lists), meshes into an
 `UploadedMesh` through one function, `read_mesh` (the file read by `service.meshio`, its
 counts checked from the headers first). Meshes are parsed from memory with an
 allowlisted `file_type` (never the client's file name). Failures are problem+json naming
@@ -204,6 +204,10 @@ async def read_points(request: Request):
 # -- meshes ----------------------------------------------------------------------------------
 
 
+# the most characters of a client's format or file name an error message repeats
+MAX_ECHO = 40
+
+
 def mesh_format(filename: str | None, override: str | None) -> str:
     """The mesh format: the `format` field, else the file extension; allowlisted (else 415)."""
     fmt = override
@@ -211,10 +215,12 @@ def mesh_format(filename: str | None, override: str | None) -> str:
         fmt = filename.rsplit(".", 1)[1]
     fmt = (fmt or "").lower().lstrip(".")
     if fmt not in MESH_FORMATS:
+        # the client's text is echoed only as far as a format name goes: a part or file
+        # name may be as long as the body
+        shown = repr(fmt[:MAX_ECHO]) + ("..." if len(fmt) > MAX_ECHO else "") if fmt else "(none)"
         raise Problem(
             415,
-            f"format: unsupported mesh format {fmt or '(none)'!r}; use one of "
-            f"{', '.join(MESH_FORMATS)}",
+            f"format: unsupported mesh format {shown}; use one of {', '.join(MESH_FORMATS)}",
             field="format",
         )
     return fmt

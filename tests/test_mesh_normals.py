@@ -245,6 +245,28 @@ def test_the_uploaded_render_mesh_is_checked_once_and_renders_as_a_fresh_one(dev
     assert exc.value.status == 422 and exc.value.field == "mesh"
 
 
+@pytest.mark.parametrize("device", DEVICES)
+def test_a_parked_render_mesh_holds_no_device_arrays_and_renders_the_same(device):
+    """`RayMesh.park` (a render that becomes a job, before it waits in the queue): its
+    device arrays freed, kept on the host; rendering it puts them back and gives the bytes
+    of the same mesh never parked, smooth device normals included."""
+    sphere = trimesh.creation.icosphere(3)
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    camera = frame_mesh(v, 80, 60)
+    noise = GaborNoise(frequency=4.0, impulses=8.0, seed=2)
+    kept = raycast.RayMesh(v, f, device=device, normal_groups=np.arange(len(v)), build=False)
+    parked = raycast.RayMesh(v, f, device=device, normal_groups=np.arange(len(v)), build=False)
+    parked.park()
+    assert parked.vertices is None and parked.faces is None and parked.normals is None
+    got = raycast.render_mesh(parked, noise, camera, "surface")
+    want = raycast.render_mesh(kept, noise, camera, "surface")
+    assert got.mask.sum() > 1000
+    assert got.rgb8().tobytes() + got.value.tobytes() == want.rgb8().tobytes() + (
+        want.value.tobytes()
+    )
+    np.testing.assert_array_equal(parked.normals.numpy(), kept.normals.numpy())
+
+
 def test_check_mesh_refuses_what_the_kernels_cannot_take():
     """One min and max per array stand for the value tests: NaN, inf and coordinates past
     MAX_COORDINATE anywhere are refused, faces in any integer type (or integral floats)

@@ -414,14 +414,31 @@ class RayMesh:
         self.mesh = None
         self.build_seconds = 0.0
         self._geo = None
+        self._parked = None
         if build:
             self.build()
 
+    def park(self) -> None:
+        """Keep the device arrays on the host and free them on the device, until `build`
+        puts them back: a render that waits in a job queue then holds no device memory
+        (the smooth normals made on the device come back as they were, bit for bit)."""
+        if self.mesh is not None or self._parked is not None:
+            return
+        self._parked = tuple(a.numpy() for a in (self.vertices, self.faces, self.normals, self.uvs))
+        self.vertices = self.faces = self.normals = self.uvs = None
+
     def build(self) -> None:
-        """Build the BVH (once: later calls do nothing)."""
+        """Build the BVH (once: later calls do nothing); a parked mesh goes back first."""
         if self.mesh is not None:
             return
         dev = self.device
+        if self._parked is not None:
+            v, f, n, uv = self._parked
+            self.vertices = wp.array(v, dtype=wp.vec3, device=dev)
+            self.faces = wp.array(f, dtype=wp.vec3i, device=dev)
+            self.normals = wp.array(n, dtype=wp.vec3, device=dev)
+            self.uvs = wp.array(uv, dtype=wp.vec2, device=dev)
+            self._parked = None
         indices = self.faces.view(wp.int32).flatten()  # the faces' own memory, flat
         wp.synchronize_device(dev)
         start = time.perf_counter()

@@ -95,16 +95,17 @@ async def bake_texture(request: Request) -> Response:
         or (faces_limit is not None and len(mesh.faces) > faces_limit)
     )
     probe = noise if strength is None else estimate.with_gradient(noise)
+    limit_s, job_after_s = cfg.work_limits(as_job)
     seconds = await estimate.refuse_if_costly(
         st.scheduler,
         as_job,
         estimate.check_bake,
         *(probe, params.mode, vertices, faces, normals, res),
-        cfg.job_timeout_s if as_job else cfg.budget_s(),
+        limit_s,
         st.device,
-        decide_s=None if as_job else cfg.async_work_s,
+        decide_s=job_after_s,
     )
-    as_job = as_job or seconds > cfg.async_work_s  # long noise work: a job, as above
+    as_job = as_job or seconds > job_after_s  # long noise work: a job, as above
     unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
 
     def bake_one(k: int, cell: int, should_stop) -> baking.BakeResult:

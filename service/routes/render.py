@@ -140,18 +140,23 @@ async def render_mesh(request: Request) -> Response:
     rows = pixels if tile is None else max(cam.width, tile // cam.width * cam.width)
     tiles = -(-pixels // rows) * params.spp  # render_mesh's whole-row tiles, per sample
     t_estimate = time.perf_counter()
+    limit_s, job_after_s = cfg.work_limits(as_job)
     seconds = await estimate.refuse_if_costly(
         st.scheduler,
         as_job,
         estimate.check_render,
         *(estimate.with_gradient(noise) if params.bump else noise, params.mode, vertices),
         *(normals, uvs, camera, samples),
-        cfg.job_timeout_s if as_job else cfg.budget_s(),
+        limit_s,
         "spp" if params.spp > 1 else "camera.width",
         st.device,
-        decide_s=None if as_job else cfg.async_work_s,
+        decide_s=job_after_s,
     )
-    as_job = as_job or seconds > cfg.async_work_s
+    as_job = as_job or seconds > job_after_s
+    if as_job:
+        # a job may wait in the queue: its mesh waits on the host, not in device memory
+        normals = None
+        ray_mesh.park()
     before = {
         "upload": upload,  # the body read and its multipart parsed
         "decode": decode,

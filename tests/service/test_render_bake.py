@@ -581,6 +581,36 @@ def test_renders_and_bakes_estimated_long_become_jobs(client, device):
             assert job_result(c, route, data, body) == want.content
 
 
+def test_work_beyond_the_budget_of_an_answer_at_once_is_a_job_not_a_413(client, device):
+    """A render or bake estimated longer than the budget of an answer at once, but within
+    what a job may run, becomes a job (202) with the answer's bytes: the same request with
+    `async: true` would be taken. Beyond the job's time limit too it is a 413 naming the
+    field (not a 202: no job is started)."""
+    data = sphere_ply()
+    params = {"noise": NOISE, "camera": SMALL}
+    bake_params = {"noise": NOISE, "resolution": 16, "format": "exr"}
+    sync = post(client, "/v1/render", data, "ball.ply", params)
+    sync_bake = post(client, "/v1/bake", data, "ball.ply", bake_params)
+    assert sync.status_code == sync_bake.status_code == 200
+    with app_client(device=device, work_budget_s=1e-9, job_timeout_s=3600) as c:
+        assert job_result(c, "/v1/render", data, params) == sync.content
+        assert job_result(c, "/v1/bake", data, bake_params) == sync_bake.content
+    with app_client(device=device, work_budget_s=1e-9, job_timeout_s=1e-9) as c:
+        body = assert_problem(post(c, "/v1/render", data, "ball.ply", params), 413, "camera.width")
+        assert "budget" in body["detail"]
+        assert_problem(post(c, "/v1/bake", data, "ball.ply", bake_params), 413, "resolution")
+
+
+def test_a_long_format_is_not_echoed_in_full(client):
+    """The `format` part (or a file name's extension) may be as long as the body: the 415
+    repeats only its first characters."""
+    data = sphere_ply()
+    for kw in ({"format": "x" * 1_000_000}, {}):
+        name = "ball.ply" if kw else "ball." + "y" * 2_000
+        body = assert_problem(post(client, "/v1/render", data, name, {}, **kw), 415, "format")
+        assert len(body["detail"]) < 300 and "..." in body["detail"]
+
+
 def test_size_thresholds_of_jobs_follow_the_device():
     """Unset, a render on CUDA has no face threshold (its BVH build and ray cast take
     milliseconds there) and a larger sample one; CPU renders and every bake keep a million
