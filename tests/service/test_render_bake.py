@@ -529,6 +529,18 @@ def test_bake_with_a_matrix_transform_equals_baking_the_moved_mesh(client, devic
     assert np.abs(plain.texture - want.texture)[want.mask].mean() > 0.1 * sigma
 
 
+def answers_at_once(client):
+    """(mesh, render params, bake params, render answer, bake answer) of a small render
+    and bake answered at once (200) by `client`: what the job tests compare against."""
+    data = sphere_ply()
+    params = {"noise": NOISE, "camera": SMALL}
+    bake_params = {"noise": NOISE, "resolution": 16, "format": "exr"}
+    sync = post(client, "/v1/render", data, "ball.ply", params)
+    sync_bake = post(client, "/v1/bake", data, "ball.ply", bake_params)
+    assert sync.status_code == sync_bake.status_code == 200
+    return data, params, bake_params, sync, sync_bake
+
+
 def job_result(c, route, data, body) -> bytes:
     """The result of posting `data` to `route`, which must answer 202 (a job): followed
     through its events to its result."""
@@ -567,12 +579,7 @@ def test_renders_and_bakes_estimated_long_become_jobs(client, device):
     """GABORTEX_ASYNC_WORK_S: a render or bake below every size threshold whose cost
     probe estimates more noise seconds is a job (202) with the answer's bytes; under the
     default (10 s) the same requests are answered at once (the `client` fixture's)."""
-    data = sphere_ply()
-    params = {"noise": NOISE, "camera": SMALL}
-    bake_params = {"noise": NOISE, "resolution": 16, "format": "exr"}
-    sync = post(client, "/v1/render", data, "ball.ply", params)
-    sync_bake = post(client, "/v1/bake", data, "ball.ply", bake_params)
-    assert sync.status_code == sync_bake.status_code == 200
+    data, params, bake_params, sync, sync_bake = answers_at_once(client)
     with app_client(device=device, async_work_s=1e-9) as c:
         for route, body, want in (
             ("/v1/render", params, sync),
@@ -586,12 +593,7 @@ def test_work_beyond_the_budget_of_an_answer_at_once_is_a_job_not_a_413(client, 
     what a job may run, becomes a job (202) with the answer's bytes: the same request with
     `async: true` would be taken. Beyond the job's time limit too it is a 413 naming the
     field (not a 202: no job is started)."""
-    data = sphere_ply()
-    params = {"noise": NOISE, "camera": SMALL}
-    bake_params = {"noise": NOISE, "resolution": 16, "format": "exr"}
-    sync = post(client, "/v1/render", data, "ball.ply", params)
-    sync_bake = post(client, "/v1/bake", data, "ball.ply", bake_params)
-    assert sync.status_code == sync_bake.status_code == 200
+    data, params, bake_params, sync, sync_bake = answers_at_once(client)
     with app_client(device=device, work_budget_s=1e-9, job_timeout_s=3600) as c:
         assert job_result(c, "/v1/render", data, params) == sync.content
         assert job_result(c, "/v1/bake", data, bake_params) == sync_bake.content
