@@ -132,7 +132,7 @@ def main() -> None:
                 wp.launch(
                     kernel,
                     dim=n,
-                    inputs=[p, n_, u, v, 1, prm, float(gabor.MAX_BOX_CELLS)],
+                    inputs=[p, n_, u, v, prm, float(gabor.MAX_BOX_CELLS)],
                     outputs=[out],
                     device=dev,
                     block_dim=block,

@@ -648,7 +648,6 @@ def gabor_kernel(
         normals: wp.array(dtype=wp.vec3),  # surface mode only
         footprint_u: wp.array(dtype=vec),
         footprint_v: wp.array(dtype=vec),
-        filtered_arg: int,  # the launch's flag, which picked this variant
         prm: GaborParams,
         max_cells: float,
         # outputs
@@ -1495,7 +1494,7 @@ class GaborNoise:
             normals = wp.zeros(1, dtype=wp.vec3, device=dev)  # placeholder: not read
         kernel = GABOR_KIND_KERNELS[kind][MODES.index(mode)][filtered]
         prm = self.params(dim)
-        shared = [filtered, prm, float(MAX_BOX_CELLS)]
+        shared = [prm, float(MAX_BOX_CELLS)]
         per_point = [points, normals, footprint_u, footprint_v]
         if kind != KIND_COMPLEX:
             _runtime.launch_points(kernel, n, per_point, shared, [values], dev, stream)
