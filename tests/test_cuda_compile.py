@@ -2,6 +2,7 @@
 no GPU: the code generator and NVRTC accept the CUDA path that CI cannot run."""
 
 import pathlib
+import re
 
 import pytest
 import warp as wp
@@ -23,6 +24,7 @@ from warp_kernels import (
 
 MODULES = [
     gabor,
+    gabor.QUEUED_MODULE,  # what CUDA runs: the variants with their accepted impulses queued
     coherence,
     raycast,
     bake,
@@ -41,12 +43,26 @@ ENTRIES = {
         for kind in ("", "_complex", "_gradient")
     ]
     + ["gabor_phasor_kernel"],
+    gabor.QUEUED_MODULE: [
+        k.key for by_mode in gabor.GABOR_QUEUED_KERNELS for pair in by_mode for k in pair
+    ],
     fractal: ["fractal_phasor_kernel", "fractal_accumulate_3d_kernel"],
     mapping: ["mapping_surface_gradient_kernel", "mapping_gradient3_kernel"],
     raycast: ["ray_gather_hits", "ray_scatter_values"],
     mesh: ["mesh_corner_groups", "mesh_group_sums", "mesh_vertex_normals"],
 }
 NO_LOCAL = [gabor, fractal, mapping]
+
+
+def module_name(module) -> str:
+    return module if isinstance(module, str) else module.__name__
+
+
+def ptx_of(ptx: dict, module) -> str:
+    """The PTX file of `module` (its name ends in the module's name, then a hash)."""
+    pattern = re.compile(rf"wp_{re.escape(module_name(module))}_[0-9a-f]+\.sm")
+    (text,) = [t for name, t in ptx.items() if pattern.match(name)]
+    return text
 
 
 @pytest.mark.parametrize("arch", [75, 90])
@@ -57,14 +73,13 @@ def test_kernel_modules_compile_to_ptx(arch, tmp_path):
     ptx = {p.name: p.read_text() for p in pathlib.Path(tmp_path).rglob(f"*.sm{arch}.ptx")}
     assert len(ptx) == len(MODULES)
     for module, entries in ENTRIES.items():
-        text = next(t for name, t in ptx.items() if module.__name__ in name)
+        text = ptx_of(ptx, module)
         for entry in entries:
-            assert f".entry {entry}" in text, (module.__name__, entry)
+            assert f".entry {entry}" in text, (module_name(module), entry)
     # the noise kernels and their output variants keep every value in registers: no
     # per-thread stack (.local) for the cell loop's state, whatever the output kind
     for module in NO_LOCAL:
-        text = next(t for name, t in ptx.items() if module.__name__ in name)
-        assert ".local" not in text, module.__name__
+        assert ".local" not in ptx_of(ptx, module), module.__name__
 
 
 def test_the_smooth_normals_compile_without_fused_multiply_adds(tmp_path):

@@ -98,10 +98,11 @@ def resolve_device(device=None) -> str:
 
 
 def load_modules(modules: Sequence, device: str) -> None:
-    """Compile/load each Warp module for `device` once, before threads launch from it."""
+    """Compile/load each Warp module (a Python module, or a Warp module's name) for
+    `device` once, before threads launch from it."""
     init()
     for module in modules:
-        key = (module.__name__, device)
+        key = (module if isinstance(module, str) else module.__name__, device)
         if key in _loaded:
             continue
         with _init_lock:

@@ -598,6 +598,8 @@ def gabor_kernel(
     kind: int = KIND_VALUE,
     filtered: bool = True,
     name: str | None = None,
+    defer: int = 0,
+    drain: str = "layer",
     **options,
 ):
     """The noise kernel of one mode (MODE_*) and kind (KIND_*), generated from the one cell
@@ -626,7 +628,15 @@ def gabor_kernel(
     solid mode, vec2 in planar mode and, in surface mode, in the tangent coordinates
     (t1, t2): the world gradient of the sliced noise, projected once per point). The value
     and complex kinds share the amplitude and the phase, so Re z is the value's number.
+
+    `defer` > 0 queues the accepted impulses (their R d, q p, cell hash and index, up to
+    `defer` of them) and sums their terms afterwards, at the end of each x layer of cells
+    (`drain="layer"`) or of the point (`drain="point"`), and whenever the queue is full.
+    On a GPU a warp runs an impulse's term wherever any of its 32 lanes accepted that
+    impulse; queued, it runs as many terms as its busiest lane has. The terms are summed
+    in the order they were accepted, so the value is the same number either way.
     """
+    assert drain in ("layer", "point")
     planar = mode == MODE_PLANAR
     surface = mode == MODE_SURFACE
     vec = wp.vec2 if planar else wp.vec3
@@ -642,6 +652,43 @@ def gabor_kernel(
     else:
         out_t = wp.vec3 if mode == MODE_SOLID else wp.vec2
         acc_t = wp.vec2 if planar else wp.vec3  # surface: world, projected at the end
+
+    @wp.func
+    def term(
+        prm: GaborParams, f: GaborFilter, rd: Any, qp: float, h: wp.uint32, m: int, total: Any
+    ):
+        # impulse m of the cell with hash h, at x - x_i = d with rd = R d and q p = d.(R d)
+        if wp.static(planar):
+            imp2 = gabor_impulse2(prm, h, m)
+            omega = wp.vec2(imp2[0], imp2[1])
+            phase = imp2[2]
+        else:
+            imp = gabor_impulse3(prm, h, m)
+            omega = wp.vec3(imp[0], imp[1], imp[2])
+            phase = imp[3]
+        # c / kappa exp(-q / 2) in one exponential; omega'.d = omega.(R d)
+        e = qp * prm.neg_half_inv_p
+        if wp.static(filtered):
+            e = e + gabor_sym_form(f.k_diag, f.k_off2, omega)
+        amplitude = wp.exp(e)
+        theta = wp.dot(omega, rd) + phase  # in turns
+        if wp.static(value):
+            return total + amplitude * gabor_cos_turns(theta)
+        elif wp.static(phasor):
+            return total + amplitude * gabor_sincos_turns(theta)
+        else:
+            omega_f = omega
+            if wp.static(filtered):
+                omega_f = gabor_sym_mul(f.r_diag, f.r_off, omega)
+            return total + gabor_term_gradient(rd, omega_f, amplitude, theta, prm.inv_p)
+
+    queue_len = max(defer, 1)
+    Rows = wp.types.matrix(shape=(queue_len, 4), dtype=wp.float32)  # R d, then q p
+    Hashes = wp.types.vector(length=queue_len, dtype=wp.uint32)
+    Indices = wp.types.vector(length=queue_len, dtype=wp.int32)
+
+    deferred = defer > 0
+    layer_drain = deferred and drain == "layer"
 
     def kernel(
         points: wp.array(dtype=vec),
@@ -719,6 +766,11 @@ def gabor_kernel(
                 values[tid] = out_t(0.0)
             return
         total = acc_t(0.0)
+        if wp.static(deferred):
+            rows = Rows()
+            hashes = Hashes()
+            indices = Indices()
+            queued = int(0)
         seed = wp.uint32(prm.seed)
         for ci in range(rx[0], rx[1] + 1):
             h_i = gabor_hash_step(seed, bi + ci, prm.period_cells[0])
@@ -761,29 +813,30 @@ def gabor_kernel(
                             qp = wp.dot(d, rd)
                         if qp > prm.q_max_p:
                             continue
+                        if wp.static(deferred):
+                            if queued < wp.static(queue_len):
+                                if wp.static(planar):
+                                    rows[queued] = wp.vec4(rd[0], rd[1], 0.0, qp)
+                                else:
+                                    rows[queued] = wp.vec4(rd[0], rd[1], rd[2], qp)
+                                hashes[queued] = h
+                                indices[queued] = m
+                                queued += 1
+                            else:  # the queue is full: this one at once
+                                total = term(prm, f, rd, qp, h, m, total)
+                        else:
+                            total = term(prm, f, rd, qp, h, m, total)
+            # the queued terms, in the order they came: after each x layer, or the last
+            if wp.static(deferred):
+                if wp.static(layer_drain) or ci == rx[1]:
+                    for e in range(queued):
+                        row = rows[e]
                         if wp.static(planar):
-                            imp2 = gabor_impulse2(prm, h, m)
-                            omega = wp.vec2(imp2[0], imp2[1])
-                            phase = imp2[2]
+                            rq = wp.vec2(row[0], row[1])
                         else:
-                            imp = gabor_impulse3(prm, h, m)
-                            omega = wp.vec3(imp[0], imp[1], imp[2])
-                            phase = imp[3]
-                        # c / kappa exp(-q / 2) in one exponential; omega'.d = omega.(R d)
-                        e = qp * prm.neg_half_inv_p
-                        if wp.static(filtered):
-                            e = e + gabor_sym_form(f.k_diag, f.k_off2, omega)
-                        amplitude = wp.exp(e)
-                        theta = wp.dot(omega, rd) + phase  # in turns
-                        if wp.static(value):
-                            total += amplitude * gabor_cos_turns(theta)
-                        elif wp.static(phasor):
-                            total += amplitude * gabor_sincos_turns(theta)
-                        else:
-                            omega_f = omega
-                            if wp.static(filtered):
-                                omega_f = gabor_sym_mul(f.r_diag, f.r_off, omega)
-                            total += gabor_term_gradient(rd, omega_f, amplitude, theta, prm.inv_p)
+                            rq = wp.vec3(row[0], row[1], row[2])
+                        total = term(prm, f, rq, row[3], hashes[e], indices[e], total)
+                    queued = 0
         scale = f.kappa * f.weight
         if wp.static(gradient and surface):
             values[tid] = wp.vec2(wp.dot(total, t1), wp.dot(total, t2)) * scale
@@ -791,6 +844,8 @@ def gabor_kernel(
             values[tid] = total * scale
 
     suffix = ("" if value else f"_{KINDS[kind]}") + ("_filtered" if filtered else "")
+    if deferred:
+        suffix += f"_defer{defer}{drain[0]}"
     # options: `wp.kernel`'s (launch bounds, register caps), for benchmarks of variants
     return wp.kernel(kernel, name=name or f"gabor_{MODES[mode]}{suffix}_kernel", **options)
 
@@ -858,6 +913,43 @@ GABOR_KIND_KERNELS = tuple(
 assert (MODE_PLANAR, MODE_SOLID, MODE_SURFACE) == (0, 1, 2)
 # the filtered surface kernel (value): what renders, bakes and the benchmarks run
 gabor_surface_kernel = GABOR_KIND_KERNELS[KIND_VALUE][MODE_SURFACE][1]
+# The same variants with their accepted impulses queued (`gabor_kernel`'s `defer`), so
+# that a warp sums as many terms as its busiest lane accepted, not one for every impulse
+# any of its lanes accepted (`benchmarks/lane_model.py` counts 21 against 54 a warp on
+# random points sorted by cell, 18 against 21 on a render's coherent rows; drained per x
+# layer instead of per point, 32 and 23). A CPU thread is one lane: queueing only adds its
+# stores there, so the CPU runs the kernels above. A module of their own, which only CUDA
+# loads, and only where QUEUED_ON_CUDA is set: off until a GPU measurement shows the gain
+# (`bench_order.py`'s `defer` variants, `--queued` of bench_coherent.py and bench_noise.py).
+QUEUED_ON_CUDA = False
+QUEUE_LEN = 32  # a lane accepts ~16 impulses unfiltered, its warp's busiest ~21
+QUEUED_MODULE = "warp_kernels.gabor_queued"
+wp.set_module_options({"enable_backward": False, "fast_math": True}, module=QUEUED_MODULE)
+GABOR_QUEUED_KERNELS = tuple(
+    tuple(
+        tuple(
+            gabor_kernel(
+                mode,
+                kind,
+                bool(f),
+                defer=QUEUE_LEN,
+                drain="point",
+                module=QUEUED_MODULE,
+            )
+            for f in (0, 1)
+        )
+        for mode in range(3)
+    )
+    for kind in (KIND_VALUE, KIND_COMPLEX, KIND_GRADIENT)
+)
+
+
+def kernel_table(device) -> tuple:
+    """The noise kernels `device` runs, by KIND_*, MODE_* and filtered (queued on CUDA
+    where QUEUED_ON_CUDA is set)."""
+    if QUEUED_ON_CUDA and wp.get_device(device).is_cuda:
+        return GABOR_QUEUED_KERNELS
+    return GABOR_KIND_KERNELS
 
 
 @wp.kernel
@@ -1492,7 +1584,7 @@ class GaborNoise:
                 raise ValueError("normals: required in surface mode")
         else:
             normals = wp.zeros(1, dtype=wp.vec3, device=dev)  # placeholder: not read
-        kernel = GABOR_KIND_KERNELS[kind][MODES.index(mode)][filtered]
+        kernel = kernel_table(dev)[kind][MODES.index(mode)][filtered]
         prm = self.params(dim)
         shared = [prm, float(MAX_BOX_CELLS)]
         per_point = [points, normals, footprint_u, footprint_v]
@@ -1628,4 +1720,8 @@ def _output_shape(n: int, output: str, mode: str) -> tuple:
 
 def load(device=None) -> None:
     """Compile and load the Gabor kernels once for `device` (before threads launch them)."""
-    _runtime.load_modules([sys.modules[__name__], coherence], _runtime.resolve_device(device))
+    dev = _runtime.resolve_device(device)
+    modules = [sys.modules[__name__], coherence]
+    if QUEUED_ON_CUDA and wp.get_device(dev).is_cuda:
+        modules.append(QUEUED_MODULE)
+    _runtime.load_modules(modules, dev)
