@@ -24,7 +24,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import warp as wp  # noqa: E402
 
-from warp_kernels import GaborNoise, _runtime  # noqa: E402
+from warp_kernels import GaborNoise, _runtime, gabor  # noqa: E402
 
 WIDTH = 4096
 SPACING = 0.01
@@ -68,7 +68,11 @@ def main() -> None:
     ap.add_argument("--log2n", type=int, default=0, help="points = 2^log2n (24 CUDA, 18 CPU)")
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--out", default="")
+    ap.add_argument(
+        "--queued", action="store_true", help="CUDA runs the queued kernels (gabor.QUEUED_ON_CUDA)"
+    )
     args = ap.parse_args()
+    gabor.QUEUED_ON_CUDA = args.queued
     device = _runtime.resolve_device(args.device)
     log2n = args.log2n or (18 if device.startswith("cpu") else 24)
     n = 1 << log2n

@@ -201,7 +201,11 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--out", default="")
+    parser.add_argument(
+        "--queued", action="store_true", help="CUDA runs the queued kernels (gabor.QUEUED_ON_CUDA)"
+    )
     args = parser.parse_args()
+    gabor.QUEUED_ON_CUDA = args.queued
 
     _runtime.init()
     devices = []

@@ -7,8 +7,10 @@ loop, whose static instruction count is printed (innermost loops first, as they 
 `ptxas` and `cuobjdump` come from PyPI (`pip install nvidia-cuda-nvcc
 nvidia-cuda-cuobjdump`, the CUDA 13 wheels for Warp 1.19's PTX) or a CUDA toolkit.
 
-    python benchmarks/kernel_sass.py [--kernel gabor_surface_filtered_kernel] [--arch 90]
+    python benchmarks/kernel_sass.py [--direct] [--kernel NAME] [--arch 90]
         [--ptxas PATH] [--cuobjdump PATH] [--dump FILE]
+
+`cuobjdump` of CUDA 13.5 calls `nvdisasm` (PyPI `nvidia-cuda-nvdisasm`) from PATH.
 """
 
 from __future__ import annotations
@@ -45,9 +47,9 @@ def find_tool(name: str, given: str | None) -> str:
     raise SystemExit(f"{name} not found: pip install nvidia-cuda-nvcc nvidia-cuda-cuobjdump")
 
 
-def sass_of(arch: int, ptxas: str, cuobjdump: str) -> str:
+def sass_of(arch: int, ptxas: str, cuobjdump: str, module=gabor) -> str:
     with tempfile.TemporaryDirectory() as tmp:
-        (ptx,) = wp.compile_aot_module(gabor, arch=arch, use_ptx=True, module_dir=tmp)
+        (ptx,) = wp.compile_aot_module(module, arch=arch, use_ptx=True, module_dir=tmp)
         clean = os.path.join(tmp, "module.ptx")
         with open(ptx, "rb") as src, open(clean, "wb") as dst:
             dst.write(src.read().replace(b"\0", b""))  # NVRTC's PTX ends in a NUL
@@ -79,15 +81,24 @@ def loops(sass: str, kernel: str) -> list[tuple[int, int, int]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--kernel", default="gabor_surface_filtered_kernel")
+    ap.add_argument(
+        "--kernel",
+        default="",
+        help="default: the filtered surface kernel CUDA runs (its queued variant)",
+    )
+    ap.add_argument("--direct", action="store_true", help="the module of unqueued kernels")
     ap.add_argument("--arch", type=int, default=90)
     ap.add_argument("--ptxas")
     ap.add_argument("--cuobjdump")
     ap.add_argument("--dump", help="also write the module's whole SASS here")
     args = ap.parse_args()
     _runtime.init()
+    module = gabor if args.direct else gabor.QUEUED_MODULE
+    if not args.kernel:
+        table = gabor.GABOR_KIND_KERNELS if args.direct else gabor.GABOR_QUEUED_KERNELS
+        args.kernel = table[gabor.KIND_VALUE][gabor.MODE_SURFACE][1].key
     sass = sass_of(
-        args.arch, find_tool("ptxas", args.ptxas), find_tool("cuobjdump", args.cuobjdump)
+        args.arch, find_tool("ptxas", args.ptxas), find_tool("cuobjdump", args.cuobjdump), module
     )
     if args.dump:
         with open(args.dump, "w") as f:
