@@ -29,14 +29,15 @@ def small_queue_table(queue_len: int) -> tuple:
     table = [[[None, None] for _ in range(3)] for _ in range(3)]
     for kind in (gabor.KIND_VALUE, gabor.KIND_COMPLEX, gabor.KIND_GRADIENT):
         for mode in range(3):
-            table[kind][mode][1] = gabor.gabor_kernel(
-                mode,
-                kind,
-                True,
-                name=f"gabor_test_q{queue_len}_{mode}_{kind}",
-                defer=queue_len,
-                module="unique",
-            )
+            for filtered in (0, 1):
+                table[kind][mode][filtered] = gabor.gabor_kernel(
+                    mode,
+                    kind,
+                    bool(filtered),
+                    name=f"gabor_test_q{queue_len}_{mode}_{kind}_{filtered}",
+                    defer=queue_len,
+                    module="unique",
+                )
     return table
 
 
@@ -64,10 +65,13 @@ def evaluate_with(monkeypatch, table, noise, points, **kw):
 @pytest.mark.parametrize("mode", ["planar", "solid", "surface"])
 @pytest.mark.parametrize("output", ["value", "phase", "gradient"])
 @pytest.mark.parametrize("queue", ["production", "small"])
-def test_queued_kernels_sum_the_same_terms(monkeypatch, mode, output, queue):
+@pytest.mark.parametrize("filtered", [True, False])
+def test_queued_kernels_sum_the_same_terms(monkeypatch, mode, output, queue, filtered):
     noise = GaborNoise(frequency=3.0, spectrum="isotropic", seed=11)
     # footprints up to two wavelengths: wide supports, many accepted impulses a layer
     points, normals, footprint = inputs(mode, 2.0, noise.frequency)
+    if not filtered:
+        footprint = None  # the unfiltered variants, what a launch without footprints runs
     kw = dict(mode=mode, normals=normals, footprint=footprint, output=output)
     direct = noise.evaluate(points, device="cpu", **kw)
     table = gabor.GABOR_QUEUED_KERNELS if queue == "production" else small_queue_table(2)
