@@ -121,7 +121,14 @@ def main() -> None:
             name = "gabor_surface_" + "_".join(str(v) for v in options.values()).replace(
                 ", ", "_"
             ).replace("(", "").replace(")", "")
-            kernel = gabor.gabor_kernel(gabor.MODE_SURFACE, name=name, module="unique", **options)
+            # the gabor modules' options (fast math, no adjoints), as the default kernel has
+            kernel = gabor.gabor_kernel(
+                gabor.MODE_SURFACE,
+                name=name,
+                module="unique",
+                module_options={"enable_backward": False, "fast_math": True},
+                **options,
+            )
         else:
             kernel = gabor.gabor_surface_kernel
         for case, (noise, (p, n_, u, v)) in cases.items():

@@ -7,15 +7,17 @@ kernel's own cells (cell size, impulses per cell, truncation radius of `GaborNoi
 around warps of 32 points and counts, per warp: the candidates in the cells its lanes
 visit, the impulses some lane accepts, what the busiest lane accepts (a queue drained per
 point), the sum over x layers of cells of the busiest lane's in that layer (a queue
-drained per layer, as `GABOR_QUEUED_KERNELS` do) and what the average lane accepts.
+drained per layer, as `drain="layer"` does) and what the average lane accepts.
 Unfiltered supports (a ball of the truncation radius), cells culled as the kernel culls
 them (bounding sphere, and a surface point's slab along its normal).
 
     python benchmarks/lane_model.py [--warps 300]
 
-Cases: `bench_noise`'s random points sorted by cell (a warp is 32 random points of one
-cell, random normals) and `bench_coherent`'s grid (a warp is 32 neighbours 0.01 apart
-along x, normal z).
+Cases: `bench_noise`'s random points at its density, sorted by the Morton code of their
+cell as `warp_kernels.coherence` launches them (a warp is 32 consecutive points, about 20
+a cell, random normals), and `bench_coherent`'s grid (a warp is 32 neighbours 0.01 apart
+along x, normal z). A warp runs the loop by position (neighbour cell, impulse index), so
+"accepted by some lane" counts positions, not impulses.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ class Cells:
 def warp_counts(cells: Cells, points: np.ndarray, normals: np.ndarray) -> tuple:
     """(candidates, accepted by some lane, by the busiest lane, the sum over x layers of
     the busiest lane's in that layer, by the mean lane)."""
-    candidates: dict[tuple, int] = {}
+    candidates: dict[tuple, int] = {}  # loop position -> the most impulses a lane meets
     some_lane: set = set()
     per_lane = []
     per_layer = np.zeros((len(points), 3), int)  # cell size = r: every lane has 3 layers
@@ -69,13 +71,15 @@ def warp_counts(cells: Cells, points: np.ndarray, normals: np.ndarray) -> tuple:
             if abs((lo + cells.cell / 2 - x) @ n) > cells.slab:
                 continue  # beyond a flat support's slab
             found = cells.impulses(c)
-            candidates[c] = len(found)
+            # a warp runs the loop by position (which neighbour cell, which impulse m), so
+            # lanes in different cells share an iteration with different impulses
+            candidates[offset] = max(candidates.get(offset, 0), len(found))
             for m, p in enumerate(found):
                 d = x - p
                 if d @ d <= cells.r**2:
                     accepted += 1
                     per_layer[lane, offset[0]] += 1
-                    some_lane.add((c, m))
+                    some_lane.add((offset, m))
         per_lane.append(accepted)
     layers = int(per_layer.max(axis=0).sum())
     return (
@@ -87,13 +91,39 @@ def warp_counts(cells: Cells, points: np.ndarray, normals: np.ndarray) -> tuple:
     )
 
 
+def morton(cells: np.ndarray) -> np.ndarray:
+    """Morton codes of non-negative integer cells (10 bits an axis)."""
+    key = np.zeros(len(cells), np.int64)
+    for bit in range(10):
+        for axis in range(3):
+            key |= ((cells[:, axis] >> bit) & 1) << (3 * bit + axis)
+    return key
+
+
+def random_warps(cells: Cells, rng: np.random.Generator, count: int) -> list:
+    """Warps of `bench_noise`'s random points as `coherence` launches them: uniform at its
+    density (4 M points in a cube of side 20), sorted by the Morton code of their cell,
+    32 consecutive points a warp; random normals."""
+    density = 4_000_000 / 20.0**3
+    side = 1.0
+    while density * side**3 < 32 * count:
+        side *= 1.25
+    points = rng.uniform(0.0, side, (int(density * side**3), 3))
+    order = np.argsort(morton(np.floor(points / cells.cell).astype(np.int64)), kind="stable")
+    points = points[order]
+    normals = rng.normal(size=points.shape)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    starts = rng.choice(len(points) // 32, count, replace=False) * 32
+    return [(points[i : i + 32], normals[i : i + 32]) for i in starts]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--warps", type=int, default=300)
     args = ap.parse_args()
     rng = np.random.default_rng(1)
     cases = {
-        "random points sorted by cell (bench_noise)": GaborNoise(
+        "random points, Morton order (bench_noise)": GaborNoise(
             frequency=4.0, bandwidth=1.0, impulses=16.0, spectrum="isotropic"
         ),
         "coherent grid rows (bench_coherent)": GaborNoise(
@@ -107,12 +137,11 @@ def main() -> None:
     for label, noise in cases.items():
         cells = Cells(noise, rng)
         rows = []
-        for _ in range(args.warps):
+        if label.startswith("random"):
+            warps = random_warps(cells, rng, args.warps)
+        for w in range(args.warps):
             if label.startswith("random"):
-                corner = rng.integers(-50, 50, 3)
-                points = (corner + rng.random((32, 3))) * cells.cell
-                normals = rng.normal(size=(32, 3))
-                normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+                points, normals = warps[w]
             else:
                 start = rng.uniform(-20, 20, 3)
                 start[2] = 0.37

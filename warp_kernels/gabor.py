@@ -634,7 +634,9 @@ def gabor_kernel(
     (`drain="layer"`) or of the point (`drain="point"`), and whenever the queue is full.
     On a GPU a warp runs an impulse's term wherever any of its 32 lanes accepted that
     impulse; queued, it runs as many terms as its busiest lane has. The terms are summed
-    in the order they were accepted, so the value is the same number either way.
+    in the order they were accepted, so the value is the same number unless the queue was
+    full (an impulse summed at once then comes before the queued ones: a rounding-level
+    difference).
     """
     assert drain in ("layer", "point")
     planar = mode == MODE_PLANAR
@@ -915,14 +917,16 @@ assert (MODE_PLANAR, MODE_SOLID, MODE_SURFACE) == (0, 1, 2)
 gabor_surface_kernel = GABOR_KIND_KERNELS[KIND_VALUE][MODE_SURFACE][1]
 # The same variants with their accepted impulses queued (`gabor_kernel`'s `defer`), so
 # that a warp sums as many terms as its busiest lane accepted, not one for every impulse
-# any of its lanes accepted (`benchmarks/lane_model.py` counts 21 against 54 a warp on
-# random points sorted by cell, 18 against 21 on a render's coherent rows; drained per x
-# layer instead of per point, 32 and 23). A CPU thread is one lane: queueing only adds its
+# any of its lanes accepted (`benchmarks/lane_model.py`, unfiltered: 23 against 80 a warp
+# on random points in Morton order, 18 against 25 on a render's coherent rows; drained per
+# x layer instead of per point, 35 and 24). A CPU thread is one lane: queueing only adds its
 # stores there, so the CPU runs the kernels above. A module of their own, which only CUDA
 # loads, and only where QUEUED_ON_CUDA is set: off until a GPU measurement shows the gain
 # (`bench_order.py`'s `defer` variants, `--queued` of bench_coherent.py and bench_noise.py).
-QUEUED_ON_CUDA = False
-QUEUE_LEN = 32  # a lane accepts ~16 impulses unfiltered, its warp's busiest ~21
+QUEUED_ON_CUDA = False  # set before the first launch on a device (load() reads it too)
+# a lane accepts ~16 impulses unfiltered, its warp's busiest ~23; footprints a few tenths
+# of a wavelength wide and more accept more, and a full queue sums the rest at once
+QUEUE_LEN = 32
 QUEUED_MODULE = "warp_kernels.gabor_queued"
 wp.set_module_options({"enable_backward": False, "fast_math": True}, module=QUEUED_MODULE)
 GABOR_QUEUED_KERNELS = tuple(
