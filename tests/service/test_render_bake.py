@@ -558,12 +558,7 @@ def test_large_meshes_become_jobs_above_async_faces(client, device):
     """GABORTEX_ASYNC_FACES: a render or bake of a mesh with more faces is a job (202) whose
     result is the synchronous answer's bytes (on the same device: a CPU render and a CUDA
     render need not agree to the byte, their BVHs and float arithmetic differ)."""
-    data = sphere_ply()  # 320 faces
-    params = {"noise": NOISE, "camera": SMALL}
-    sync = post(client, "/v1/render", data, "ball.ply", params)
-    bake_params = {"noise": NOISE, "resolution": 16, "format": "exr"}
-    sync_bake = post(client, "/v1/bake", data, "ball.ply", bake_params)
-    assert sync.status_code == sync_bake.status_code == 200
+    data, params, bake_params, sync, sync_bake = answers_at_once(client)  # 320 faces
     with app_client(device=device, async_faces=319) as c:
         for route, body, want in (
             ("/v1/render", params, sync),
