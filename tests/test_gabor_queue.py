@@ -11,6 +11,7 @@ cells, and these footprints up to two wavelengths wide accept many more), so the
 that sums a term at once when the queue is full is taken too. A term dropped, summed
 twice or read from the wrong slot moves a value by a whole kernel's amplitude."""
 
+import functools
 import math
 
 import numpy as np
@@ -24,21 +25,10 @@ _runtime.init()
 N = 4000
 
 
+@functools.cache
 def small_queue_table(queue_len: int) -> tuple:
-    """Tables of `queue_len`-slot kernels for the variants the tests run (others None)."""
-    table = [[[None, None] for _ in range(3)] for _ in range(3)]
-    for kind in (gabor.KIND_VALUE, gabor.KIND_COMPLEX, gabor.KIND_GRADIENT):
-        for mode in range(3):
-            for filtered in (0, 1):
-                table[kind][mode][filtered] = gabor.gabor_kernel(
-                    mode,
-                    kind,
-                    bool(filtered),
-                    name=f"gabor_test_q{queue_len}_{mode}_{kind}_{filtered}",
-                    defer=queue_len,
-                    module="unique",
-                )
-    return table
+    """Every variant with a `queue_len`-slot queue drained after each x layer, built once."""
+    return gabor.kernel_variants(defer=queue_len, drain="layer", module="unique")
 
 
 def inputs(mode: str, wavelengths: float, frequency: float):
@@ -52,11 +42,8 @@ def inputs(mode: str, wavelengths: float, frequency: float):
 
 
 def evaluate_with(monkeypatch, table, noise, points, **kw):
-    for row in table:
-        for pair in row:
-            for kernel in pair:
-                if kernel is not None:
-                    wp.load_module(kernel.module, device="cpu")  # before the pool's threads
+    for module in {k.module for by_mode in table for pair in by_mode for k in pair}:
+        wp.load_module(module, device="cpu")  # before the pool's threads launch
     with monkeypatch.context() as m:
         m.setattr(gabor, "kernel_table", lambda device: table)
         return noise.evaluate(points, device="cpu", **kw)

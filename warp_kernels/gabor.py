@@ -907,11 +907,18 @@ gabor_stage_planar_kernel = gabor_stage_kernel(True)
 gabor_stage_kernel3 = gabor_stage_kernel(False)
 
 
-# by KIND_*, then MODE_*, then filtered (0, 1)
-GABOR_KIND_KERNELS = tuple(
-    tuple(tuple(gabor_kernel(mode, kind, bool(f)) for f in (0, 1)) for mode in range(3))
-    for kind in (KIND_VALUE, KIND_COMPLEX, KIND_GRADIENT)
-)
+def kernel_variants(**options) -> tuple:
+    """Every kernel variant, by KIND_*, then MODE_*, then filtered (0, 1), each built by
+    `gabor_kernel` with these options (`defer`, `drain`, `module`, ...)."""
+    return tuple(
+        tuple(
+            tuple(gabor_kernel(mode, kind, bool(f), **options) for f in (0, 1)) for mode in range(3)
+        )
+        for kind in (KIND_VALUE, KIND_COMPLEX, KIND_GRADIENT)
+    )
+
+
+GABOR_KIND_KERNELS = kernel_variants()
 assert (MODE_PLANAR, MODE_SOLID, MODE_SURFACE) == (0, 1, 2)
 # the filtered surface kernel (value): what renders, bakes and the benchmarks run
 gabor_surface_kernel = GABOR_KIND_KERNELS[KIND_VALUE][MODE_SURFACE][1]
@@ -929,23 +936,7 @@ QUEUED_ON_CUDA = False  # set before the first launch on a device (load() reads 
 QUEUE_LEN = 32
 QUEUED_MODULE = "warp_kernels.gabor_queued"
 wp.set_module_options({"enable_backward": False, "fast_math": True}, module=QUEUED_MODULE)
-GABOR_QUEUED_KERNELS = tuple(
-    tuple(
-        tuple(
-            gabor_kernel(
-                mode,
-                kind,
-                bool(f),
-                defer=QUEUE_LEN,
-                drain="point",
-                module=QUEUED_MODULE,
-            )
-            for f in (0, 1)
-        )
-        for mode in range(3)
-    )
-    for kind in (KIND_VALUE, KIND_COMPLEX, KIND_GRADIENT)
-)
+GABOR_QUEUED_KERNELS = kernel_variants(defer=QUEUE_LEN, drain="point", module=QUEUED_MODULE)
 
 
 def kernel_table(device) -> tuple:
@@ -1726,6 +1717,6 @@ def load(device=None) -> None:
     """Compile and load the Gabor kernels once for `device` (before threads launch them)."""
     dev = _runtime.resolve_device(device)
     modules = [sys.modules[__name__], coherence]
-    if QUEUED_ON_CUDA and wp.get_device(dev).is_cuda:
+    if kernel_table(dev) is GABOR_QUEUED_KERNELS:
         modules.append(QUEUED_MODULE)
     _runtime.load_modules(modules, dev)
