@@ -10,6 +10,13 @@ a byte at a time, a body trickling in) would otherwise hold its socket and memor
   and, after the first `idle_s`, requires an average of `min_rate` bytes per second; a
   slower body is a 408 naming `body`. Once the body is complete, receive() passes through
   untouched (server-sent event streams wait on it for disconnects).
+- Refused bodies: `DrainRefusedBody` (ASGI middleware) reads and drops what is left of
+  a request's body before a response that came before the body was read (401, 413, 415,
+  422 from the headers or the first part) goes out. A server that answers and closes with
+  the body still arriving makes the kernel reset the connection, and the client (or a
+  balancer in front) still writing the body gets that reset instead of the answer; nginx
+  counts it as the replica failing and answers 502. This is HTTP/1.1's lingering close
+  (RFC 9112 sec. 9.6), bounded in time and bytes.
 - Connections: beyond `max_connections` open connections (or requests in flight) a
   request is answered 503 problem+json with Retry-After and its connection closed. This is
   uvicorn's `limit_concurrency` test, made by the protocol subclass around the app: uvicorn
@@ -102,6 +109,82 @@ class HeaderDeadlineH11(H11Protocol):
         detail = f"headers: not complete within {self.header_timeout_s:g} s"
         self.transport.write(_timeout_response(detail))
         self.transport.close()
+
+
+class DrainRefusedBody:
+    """ASGI middleware: before a response starts on a request whose body has not all been
+    read, read the rest (at most `max_s` seconds and `max_bytes`) and drop it, so that the
+    client is done sending when the answer and the close come.
+
+    Not drained: a 408 (the body is what is too slow), a body declared longer than
+    `max_bytes` (such a client gets the reset; reading it would take too long), and a
+    request waiting for `100 Continue` whose body nobody asked for (reading would invite
+    it). Draining stops at a disconnect, at `max_s`, or when the body ends.
+    """
+
+    def __init__(self, app, max_s: float = 5.0, max_bytes: int = 1 << 30):
+        self.app = app
+        self.max_s = max_s
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = dict(scope.get("headers") or [])
+        length = headers.get(b"content-length", b"")
+        declared = int(length) if length.isdigit() else None
+        has_body = b"transfer-encoding" in headers or bool(declared)
+        if not has_body:
+            return await self.app(scope, receive, send)
+        expects_continue = headers.get(b"expect", b"").lower() == b"100-continue"
+        asked = False
+        complete = False
+        receiving = 0
+
+        async def tracked():
+            nonlocal asked, complete, receiving
+            asked = True
+            receiving += 1
+            try:
+                message = await receive()
+            finally:
+                receiving -= 1
+            if message["type"] != "http.request" or not message.get("more_body", False):
+                complete = True
+            return message
+
+        async def draining_send(message):
+            nonlocal complete
+            if message["type"] == "http.response.start" and not complete:
+                complete = True  # one drain, whatever it finds
+                if (
+                    message["status"] != 408
+                    and not receiving
+                    and not (expects_continue and not asked)
+                    and (declared is None or declared <= self.max_bytes)
+                ):
+                    await self._drain(receive)
+            await send(message)
+
+        await self.app(scope, tracked, draining_send)
+
+    async def _drain(self, receive) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.max_s
+        read = 0
+        while read <= self.max_bytes:
+            left = deadline - loop.time()
+            if left <= 0:
+                return
+            try:
+                message = await asyncio.wait_for(receive(), left)
+            except TimeoutError:
+                return
+            if message["type"] != "http.request":
+                return
+            read += len(message.get("body", b""))
+            if not message.get("more_body", False):
+                return
 
 
 def _capped(app, protocol: HeaderDeadlineH11):

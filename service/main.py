@@ -21,7 +21,7 @@ from warp_kernels import bake, gabor, perlin, raycast, wavelet
 from . import __version__, auth, noise_build, openapi, problems, ui
 from .config import Settings
 from .config import settings as default_settings
-from .connections import BodyTimeout
+from .connections import BodyTimeout, DrainRefusedBody
 from .job_store import make_job_store
 from .limits import BodyLimit
 from .metrics import Metrics, RequestMetrics
@@ -120,6 +120,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         concurrency=settings.key_concurrency,
         rate=parse_rate(settings.key_rate),
     )
+    app.add_middleware(DrainRefusedBody)  # outside ApiKeys: a 401 drains too
     app.add_middleware(RequestMetrics, metrics=metrics)
     ui.install(app, __version__)
     return app
