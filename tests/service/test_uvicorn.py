@@ -147,10 +147,16 @@ def _send_slowly(sock: socket.socket, data: bytes, chunk: int = 64 * 1024) -> No
 
 
 def _answer(sock: socket.socket) -> tuple[int, dict]:
+    """The status and problem body of one response (a reset, the answer lost, raises)."""
     raw = b""
-    while chunk := sock.recv(65536):  # a reset (the answer lost) raises here
+    while b"\r\n\r\n" not in raw:
+        chunk = sock.recv(65536)
+        assert chunk, f"closed before a whole answer: {raw!r}"
         raw += chunk
     head, _, body = raw.partition(b"\r\n\r\n")
+    fields = dict(line.split(b": ", 1) for line in head.split(b"\r\n")[1:])
+    while len(body) < int(fields[b"content-length"]):
+        body += sock.recv(65536)
     return int(head.split()[1]), json.loads(body)
 
 
