@@ -119,7 +119,12 @@ class DrainRefusedBody:
     Not drained: a 408 (the body is what is too slow), a body declared longer than
     `max_bytes` (such a client gets the reset; reading it would take too long), and a
     request waiting for `100 Continue` whose body nobody asked for (reading would invite
-    it). Draining stops at a disconnect, at `max_s`, or when the body ends.
+    it). Draining stops at a disconnect, at `max_s`, or when the body ends; a response whose
+    body was not read to its end closes its connection.
+
+    The connection cap's 503 (`_capped`) is answered outside this middleware, without a
+    drain: reading a body there would hold a task beyond the cap. A client still sending
+    may get a reset for it, which nginx retries on the other replica as an error.
     """
 
     def __init__(self, app, max_s: float = 5.0, max_bytes: int = 1 << 30):
@@ -157,34 +162,47 @@ class DrainRefusedBody:
             nonlocal complete
             if message["type"] == "http.response.start" and not complete:
                 complete = True  # one drain, whatever it finds
-                if (
+                drainable = (
                     message["status"] != 408
-                    and not receiving
                     and not (expects_continue and not asked)
                     and (declared is None or declared <= self.max_bytes)
-                ):
-                    await self._drain(receive)
+                )
+                # (while the app is inside receive() itself, the body is its business)
+                if not receiving and not (drainable and await self._drain(receive)):
+                    message = _closing(message)
             await send(message)
 
         await self.app(scope, tracked, draining_send)
 
-    async def _drain(self, receive) -> None:
+    async def _drain(self, receive) -> bool:
+        """Whether the body ended (or the client left) within the bounds."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.max_s
         read = 0
         while read <= self.max_bytes:
             left = deadline - loop.time()
             if left <= 0:
-                return
+                return False
             try:
                 message = await asyncio.wait_for(receive(), left)
             except TimeoutError:
-                return
+                return False
             if message["type"] != "http.request":
-                return
+                return True
             read += len(message.get("body", b""))
             if not message.get("more_body", False):
-                return
+                return True
+        return False
+
+
+def _closing(start: dict) -> dict:
+    """A response start that closes its connection: a body left unread would otherwise be
+    read and dropped by uvicorn for as long as the client sends it (no deadline applies
+    once a response is out)."""
+    headers = list(start.get("headers") or [])
+    if not any(k.lower() == b"connection" for k, _ in headers):
+        headers.append((b"connection", b"close"))
+    return {**start, "headers": headers}
 
 
 def _capped(app, protocol: HeaderDeadlineH11):

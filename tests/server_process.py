@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 import socket
@@ -76,3 +77,38 @@ class Server:
                 self.proc.wait(30)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
+
+
+def post_while_sending(
+    url: str, path: str, headers: dict[str, str], body: bytes, chunk: int = 64 * 1024
+) -> tuple[int, dict[str, str], dict]:
+    """POST `body` over a raw socket a chunk at a time, as a client (or a balancer) does
+    that is still writing when the server has already decided, then read one answer by its
+    Content-Length: (status, headers, problem). A reset (the answer lost) raises."""
+    where = httpx.URL(url)
+    head = f"POST {path} HTTP/1.1\r\nhost: x\r\n"
+    head += "".join(f"{k}: {v}\r\n" for k, v in headers.items()) + "\r\n"
+    with socket.create_connection((where.host, where.port), timeout=30) as sock:
+        sock.sendall(head.encode())
+        for k in range(0, len(body), chunk):
+            sock.sendall(body[k : k + chunk])
+            time.sleep(0.003)
+        raw = b""
+        while b"\r\n\r\n" not in raw:
+            data = sock.recv(65536)
+            assert data, f"closed before a whole answer: {raw!r}"
+            raw += data
+        head_bytes, _, content = raw.partition(b"\r\n\r\n")
+        lines = head_bytes.decode("latin-1").split("\r\n")
+        fields = {k.lower(): v for k, v in (line.split(": ", 1) for line in lines[1:])}
+        while len(content) < int(fields["content-length"]):
+            data = sock.recv(65536)
+            assert data, f"closed before a whole answer: {raw + content!r}"
+            content += data
+    return int(lines[0].split()[1]), fields, json.loads(content)
+
+
+def chunked(body: bytes, step: int = 256 * 1024) -> bytes:
+    """`body` in HTTP/1.1 chunked transfer coding."""
+    parts = (body[k : k + step] for k in range(0, len(body), step))
+    return b"".join(b"%x\r\n%s\r\n" % (len(p), p) for p in parts) + b"0\r\n\r\n"

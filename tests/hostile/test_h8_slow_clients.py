@@ -12,7 +12,7 @@ import time
 import httpx
 import pytest
 from hostile_helpers import KEY_A, Probe, record
-from server_process import Server
+from server_process import Server, post_while_sending
 
 HEADER_S = 2.0
 BODY_IDLE_S = 1.0
@@ -169,3 +169,20 @@ def test_connections_beyond_the_cap_are_refused(slow_server):
         while (r := c.get("/healthz")).status_code != 200 and time.monotonic() < deadline:
             time.sleep(0.05)  # the server sees the closed sockets
         assert r.status_code == 200
+
+
+def test_a_body_refused_for_its_key_is_answered_401_while_still_being_sent(slow_server):
+    """A 4 MB upload without a key: the 401 comes from the headers, long before the body
+    has been sent; the client still writing (its connection to close after the answer) gets
+    the 401, not a reset. The key check answers outside the body middlewares, so this holds
+    only if the refused body is drained outside it too."""
+    body = bytes(4 * 1024 * 1024)
+    headers = {
+        "content-type": "application/octet-stream",
+        "content-length": str(len(body)),
+        "connection": "close",
+    }
+    status, fields, problem = post_while_sending(slow_server.url, "/v1/render", headers, body)
+    assert status == 401
+    assert fields["content-type"].startswith("application/problem+json")
+    assert problem["status"] == 401

@@ -15,6 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 import httpx
 import numpy as np
 import pytest
+from server_process import chunked, post_while_sending
 from svc_helpers import from_npy, npy, rng_points
 
 from warp_kernels import GaborNoise
@@ -139,58 +140,21 @@ def test_oversized_body_is_413_and_serving_continues(server):
     assert np.float32(r.json()["values"][0]) == want[0]
 
 
-def _send_slowly(sock: socket.socket, data: bytes, chunk: int = 64 * 1024) -> None:
-    """A client (or a balancer) still writing its body after the server has decided."""
-    for k in range(0, len(data), chunk):
-        sock.sendall(data[k : k + chunk])
-        threading.Event().wait(0.003)
-
-
-def _answer(sock: socket.socket) -> tuple[int, dict]:
-    """The status and problem body of one response (a reset, the answer lost, raises)."""
-    raw = b""
-    while b"\r\n\r\n" not in raw:
-        chunk = sock.recv(65536)
-        assert chunk, f"closed before a whole answer: {raw!r}"
-        raw += chunk
-    head, _, body = raw.partition(b"\r\n\r\n")
-    fields = dict(line.split(b": ", 1) for line in head.split(b"\r\n")[1:])
-    while len(body) < int(fields[b"content-length"]):
-        body += sock.recv(65536)
-    return int(head.split()[1]), json.loads(body)
-
-
 @pytest.mark.parametrize("framing", ["content-length", "chunked"])
 def test_a_refused_body_still_being_sent_gets_its_413_not_a_reset(server, framing):
     """The 413 comes from the headers (Content-Length) or from the first MiB past the
-    limit (chunked), while the client has megabytes left to send: the server reads and
-    drops them before answering and closing. Answering at once made the kernel reset the
-    connection under the client's writes, and nginx in front turned that into a 502."""
+    limit (chunked), while the client has megabytes left to send and its connection is to
+    close after the answer (a replica shutting down closes them too): the server reads and
+    drops the rest before answering and closing. Answering at once made the kernel reset
+    the connection under the client's writes, and nginx in front turned that into a 502."""
     client, _, _ = server
-    host, port = client.base_url.host, client.base_url.port
     text = json.dumps({"points": [[0.5, 0.5, 0.5]] * 300_000}).encode()  # 4.5 MB > 2 MiB
+    headers = {"content-type": "application/json", "connection": "close"}
     if framing == "content-length":
-        head = f"content-length: {len(text)}\r\n"
-        body = text
+        body, headers["content-length"] = text, str(len(text))
     else:
-        head = "transfer-encoding: chunked\r\n"
-        step = 256 * 1024
-        body = (
-            b"".join(
-                b"%x\r\n%s\r\n" % (len(text[k : k + step]), text[k : k + step])
-                for k in range(0, len(text), step)
-            )
-            + b"0\r\n\r\n"
-        )
-    with socket.create_connection((host, port), timeout=30) as sock:
-        sock.sendall(
-            (
-                "POST /v1/noise/points HTTP/1.1\r\nhost: x\r\n"
-                f"content-type: application/json\r\n{head}\r\n"
-            ).encode()
-        )
-        _send_slowly(sock, body)
-        status, problem = _answer(sock)
+        body, headers["transfer-encoding"] = chunked(text), "chunked"
+    status, _, problem = post_while_sending(str(client.base_url), "/v1/noise/points", headers, body)
     assert status == 413
     assert problem["errors"][0]["field"] == "body"
     assert client.get("/readyz").status_code == 200
