@@ -24,7 +24,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import warp as wp  # noqa: E402
 
-from warp_kernels import GaborNoise, _runtime, gabor  # noqa: E402
+from warp_kernels import GaborNoise, _runtime  # noqa: E402
+from warp_kernels.noise import EvalContext  # noqa: E402
 
 WIDTH = 4096
 SPACING = 0.01
@@ -68,11 +69,7 @@ def main() -> None:
     ap.add_argument("--log2n", type=int, default=0, help="points = 2^log2n (24 CUDA, 18 CPU)")
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--out", default="")
-    ap.add_argument(
-        "--queued", action="store_true", help="CUDA runs the queued kernels (gabor.QUEUED_ON_CUDA)"
-    )
     args = ap.parse_args()
-    gabor.QUEUED_ON_CUDA = args.queued
     device = _runtime.resolve_device(args.device)
     log2n = args.log2n or (18 if device.startswith("cpu") else 24)
     n = 1 << log2n
@@ -84,10 +81,12 @@ def main() -> None:
     values = wp.empty(n, dtype=wp.float32, device=device)
     rows = []
     for filtered in (True, False):
-        kwargs = dict(normals=normals, mode="surface", values=values, device=device)
+        kwargs = dict(normals=normals, mode="surface", device=device)
         if filtered:
             kwargs.update(footprint_u=fu, footprint_v=fv)
-        times = time_launch(lambda kw=kwargs: noise.launch(points, **kw), device, args.repeats)
+        times = time_launch(
+            lambda kw=kwargs: noise.launch(EvalContext(points, **kw), values), device, args.repeats
+        )
         seconds = statistics.median(times)
         v = values.numpy()
         rows.append(

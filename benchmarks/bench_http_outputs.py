@@ -30,10 +30,10 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     from fastapi.testclient import TestClient  # noqa: E402
 
-from service import budget, evaluate, noise_build  # noqa: E402
 from service.config import Settings  # noqa: E402
 from service.main import create_app  # noqa: E402
 from service.schemas import NoiseParams  # noqa: E402
+from service.work import cost, evaluate, noise_build
 from warp_kernels.noise import OUTPUTS  # noqa: E402
 
 NOISE = {"frequency": 4.0, "impulses": 16.0, "seed": 1}
@@ -48,16 +48,16 @@ def npy(arr) -> bytes:
 def probe_us(noise, points, footprint, mode, device, output) -> float:
     """The budget's per-point estimate (microseconds), from `plan_chunks`' own probe."""
     seen = {}
-    real = budget._seconds_per_point
+    real = cost._seconds_per_point
 
     def spy(*args, **kw):
         seen["s"] = real(*args, **kw)
         return seen["s"]
 
-    budget._seconds_per_point = spy
+    cost._seconds_per_point = spy
     try:
         source = evaluate.array_source(points, None, footprint)
-        budget.plan_chunks(
+        cost.plan_chunks(
             noise,
             len(points),
             source,
@@ -70,7 +70,7 @@ def probe_us(noise, points, footprint, mode, device, output) -> float:
             output=output,
         )
     finally:
-        budget._seconds_per_point = real
+        cost._seconds_per_point = real
     return 1e6 * seen["s"]
 
 

@@ -10,7 +10,7 @@ posts an icosphere (binary PLY) for a filtered render (default 512 x 512, 1 spp,
   ray_cast, noise, shade, encode, and `request`: the time the handler spent in the
   scheduler and worker), and what is left for HTTP, multipart parsing and transfer;
 - the same render as a job (`"async": true`: 202, events until done, result), and the
-  library's own `raycast.render` in this process, for the service's overhead.
+  library's own `render.render` in this process, for the service's overhead.
 
 Usage: python benchmarks/bench_http_render.py [--size 512] [--subdiv 5] [--spp 1]
        [--format png] [--repeat 5] [--device cpu] [--out results.json]
@@ -112,15 +112,15 @@ def main() -> None:
         proc.terminate()
         proc.wait(30)
 
-    from service import decoding
-    from warp_kernels import GaborNoise, raycast
+    from service.bodies import meshes
+    from warp_kernels import GaborNoise, render
     from warp_kernels.camera import frame_mesh
 
-    uploaded = decoding.read_mesh(mesh, "ply", 10**9, 10**9)  # as the server reads it
+    uploaded = meshes.read_mesh(mesh, "ply", 10**9, 10**9)  # as the server reads it
     lib = []
     for _ in range(max(1, args.repeat // 2) + 1):
         t0 = time.perf_counter()
-        raycast.render(
+        render.render(
             uploaded.vertices,
             uploaded.faces,
             GaborNoise(**NOISE),
@@ -149,7 +149,7 @@ def main() -> None:
     )
     print(f"HTTP outside the app (client, transfer): {(wall - med(server['app'])) * 1e3:.1f} ms")
     print(f"as a job (POST, events, result): median {med(job_walls) * 1e3:.1f} ms")
-    print(f"library raycast.render in-process: median {med(lib[1:] or lib) * 1e3:.1f} ms")
+    print(f"library render.render in-process: median {med(lib[1:] or lib) * 1e3:.1f} ms")
     if args.out:
         figures = {
             "device": device,

@@ -6,7 +6,7 @@ PLY of the same surface in quads and triangles mixed at random (the worst case o
 run-by-run list decoding: a run ends at every change of polygon size), as binary STL, as
 GLB and as OBJ with normals (`v`, `vn`, `f v//vn`). Each is decoded by
 `service.meshio.read_mesh` (the file as read: file vertices, objects, triangles) and by
-`service.decoding.read_mesh` (plus the render mesh: split vertices, smooth normals in
+`service.meshes.read_mesh` (plus the render mesh: split vertices, smooth normals in
 numpy), by the render route's decode (`read_mesh(device_normals=True)` + `checked_mesh` on
 --device: the smooth normals made on the device, left there), against trimesh's and
 plyfile's readers for reference.
@@ -33,7 +33,8 @@ import warp as wp
 sys.path.insert(0, __file__.rsplit("/", 2)[0])
 
 from benchmarks.bench_render import displaced_sphere  # noqa: E402
-from service import decoding, meshio  # noqa: E402
+from service import meshio
+from service.bodies import meshes
 from warp_kernels import render  # noqa: E402
 
 
@@ -125,8 +126,8 @@ def main() -> int:
 
     def render_decode(d, k):
         """The render route's decode: normals made on the device, waited for."""
-        mesh = decoding.read_mesh(d, k, 10**8, 10**8, device_normals=True)
-        checked = decoding.checked_mesh(mesh, args.device)
+        mesh = meshes.read_mesh(d, k, 10**8, 10**8, device_normals=True)
+        checked = meshes.checked_mesh(mesh, args.device)
         wp.synchronize_device(args.device)
         return checked
 
@@ -135,14 +136,14 @@ def main() -> int:
         data = files[fmt]
         record(f"meshio.read_mesh {fmt}", fmt, lambda d=data, k=kind: meshio.read_mesh(d, k))
         record(
-            f"decoding.read_mesh {fmt}",
+            f"meshes.read_mesh {fmt}",
             fmt,
-            lambda d=data, k=kind: decoding.read_mesh(d, k, 10**8, 10**8),
+            lambda d=data, k=kind: meshes.read_mesh(d, k, 10**8, 10**8),
         )
         record(
-            f"decoding.checked_mesh {fmt} (numpy normals)",
+            f"meshes.checked_mesh {fmt} (numpy normals)",
             fmt,
-            lambda d=data, k=kind: decoding.checked_mesh(decoding.read_mesh(d, k, 10**8, 10**8)),
+            lambda d=data, k=kind: meshes.checked_mesh(meshes.read_mesh(d, k, 10**8, 10**8)),
         )
         record(
             f"render decode {fmt} (device normals)", fmt, lambda d=data, k=kind: render_decode(d, k)

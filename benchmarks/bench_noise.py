@@ -30,6 +30,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import warp as wp  # noqa: E402
 
 from warp_kernels import GaborNoise, _runtime, analytic, coherence, gabor  # noqa: E402
+from warp_kernels.noise import EvalContext  # noqa: E402
 
 MODES = ("planar", "solid", "surface")
 
@@ -131,9 +132,7 @@ def bench_cuda_kernel(noise, n, device, wavelengths, repeats):
         pts, nrm, fu, fv = device_inputs(inputs, mode, device)
         out = wp.empty(n, dtype=wp.float32, device=device)
         for filtered in (False, True):
-            kwargs = dict(
-                normals=nrm if mode == "surface" else None, mode=mode, values=out, device=device
-            )
+            kwargs = dict(normals=nrm if mode == "surface" else None, mode=mode, device=device)
             if filtered:
                 kwargs.update(footprint_u=fu, footprint_v=fv)
             for what in ("kernel", "kernel-in-order"):
@@ -142,7 +141,9 @@ def bench_cuda_kernel(noise, n, device, wavelengths, repeats):
                 scope = coherence.coherent_points if what != "kernel" else contextlib.nullcontext
                 with scope():
                     times = event_seconds(
-                        lambda p=pts, kw=kwargs: noise.launch(p, **kw), device, repeats
+                        lambda p=pts, kw=kwargs, o=out: noise.launch(EvalContext(p, **kw), o),
+                        device,
+                        repeats,
                     )
                 seconds = statistics.median(times)
                 rows.append(
@@ -201,11 +202,7 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--out", default="")
-    parser.add_argument(
-        "--queued", action="store_true", help="CUDA runs the queued kernels (gabor.QUEUED_ON_CUDA)"
-    )
     args = parser.parse_args()
-    gabor.QUEUED_ON_CUDA = args.queued
 
     _runtime.init()
     devices = []

@@ -19,7 +19,7 @@ import time
 import numpy as np
 import trimesh
 
-from warp_kernels import GaborNoise, bake, raycast
+from warp_kernels import GaborNoise, bake, render
 from warp_kernels.camera import frame_mesh
 
 
@@ -60,8 +60,8 @@ def main() -> None:
         "bake normal_map": lambda: bake.bake(
             v, f, noise, res, uvs=uv, vertex_normals=n, device=dev, normal_strength=0.02
         ),
-        "render": lambda: raycast.render(v, f, noise, cam, vertex_normals=n, device=dev).rgb8(),
-        "render bump": lambda: raycast.render(
+        "render": lambda: render.render(v, f, noise, cam, vertex_normals=n, device=dev).rgb8(),
+        "render bump": lambda: render.render(
             v, f, noise, cam, vertex_normals=n, device=dev, bump=0.02
         ).rgb8(),
     }

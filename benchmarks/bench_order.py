@@ -110,9 +110,6 @@ def main() -> None:
         variants.append((f"maxreg {cap}", {"cuda_max_registers": cap}, 256))
     for bounds in ((256, 3), (256, 4), (128, 8)):
         variants.append((f"launch_bounds {bounds}", {"launch_bounds": bounds}, bounds[0]))
-    # accepted impulses queued, their terms summed per x layer of cells or per point
-    for queue, drain in ((8, "layer"), (16, "layer"), (24, "layer"), (16, "point"), (32, "point")):
-        variants.append((f"defer {queue} {drain}", {"defer": queue, "drain": drain}, 256))
     if args.variants:
         wanted = set(args.variants.split(","))
         variants = [v for v in variants if v[0] in wanted]
@@ -130,7 +127,7 @@ def main() -> None:
                 **options,
             )
         else:
-            kernel = gabor.gabor_surface_kernel
+            kernel = gabor.surface_kernel()
         for case, (noise, (p, n_, u, v)) in cases.items():
             if label != "default" and case.startswith("random/morton +"):
                 continue

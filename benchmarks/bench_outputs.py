@@ -35,7 +35,7 @@ from benchmarks.bench_noise import (  # noqa: E402
     make_inputs,
 )
 from warp_kernels import GaborNoise, _runtime, gabor  # noqa: E402
-from warp_kernels.noise import OUTPUTS  # noqa: E402
+from warp_kernels.noise import OUTPUTS, EvalContext  # noqa: E402
 
 
 def bench_evaluate(noise, n, device, wavelengths, repeats, outputs):
@@ -99,7 +99,6 @@ def bench_cuda_kernel(noise, n, device, wavelengths, repeats, outputs):
                 kwargs = dict(
                     normals=nrm if mode == "surface" else None,
                     mode=mode,
-                    values=out,
                     device=device,
                     output=output,
                     scratch=scratch,
@@ -107,7 +106,9 @@ def bench_cuda_kernel(noise, n, device, wavelengths, repeats, outputs):
                 if filtered:
                     kwargs.update(footprint_u=fu, footprint_v=fv)
                 times = event_seconds(
-                    lambda p=pts, kw=kwargs: noise.launch(p, **kw), device, repeats
+                    lambda p=pts, kw=kwargs, o=out: noise.launch(EvalContext(p, **kw), o),
+                    device,
+                    repeats,
                 )
                 seconds = statistics.median(times)
                 rows.append(

@@ -1,12 +1,12 @@
 """Where the host's time goes in `POST /v1/noise/points` for a large .npy upload, per stage,
 without the noise kernel (whose share a GPU makes small): the request body's parsing
 (multipart as Starlette's form parser does it, spooling each part and `np.load`
-copying it back, against `service/npy_body.py`: the body read once into one buffer, split
+copying it back, against `service/bodies/points.py`: the body read once into one buffer, split
 by python-multipart in place and the arrays viewed; and the raw application/x-npy body),
 the route's array checks, and the .npy answer.
 
 The structured body (one `.npy` of records with `points` and `footprint` fields) is
-timed beside them, and the work budget's probe (`budget.plan_chunks`: its three small
+timed beside them, and the work budget's probe (`cost.plan_chunks`: its three small
 `evaluate` calls with the core's fixed cost per call, which `--device` sets).
 
 Medians of process CPU seconds (a shared machine disturbs them less than wall-clock time).
@@ -39,7 +39,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from starlette.datastructures import Headers  # noqa: E402
 from starlette.formparsers import MultiPartParser  # noqa: E402
 
-from service import decoding, encoding, npy_body  # noqa: E402
+from service.answers import encoding
+from service.bodies import arrays as body_arrays
+from service.bodies import multipart
+from service.bodies import points as npy_body
 from service.schemas import MAX_COORDINATE  # noqa: E402
 
 PIECE = 1 << 16
@@ -73,7 +76,7 @@ def parse_multipart(body: bytes, content_type: str) -> dict:
             Headers({"content-type": content_type}), pieces(body), max_files=3, max_fields=4
         )
         form = await parser.parse()
-        arrays = {k: decoding.read_npy(v.file, k) for k, v in form.items() if k != "params"}
+        arrays = {k: body_arrays.read_npy(v.file, k) for k, v in form.items() if k != "params"}
         await form.close()
         return arrays
 
@@ -81,7 +84,7 @@ def parse_multipart(body: bytes, content_type: str) -> dict:
 
 
 class FakeRequest:
-    """What `npy_body.read_body` reads of a request: its headers and its body stream."""
+    """What `multipart.read_body` reads of a request: its headers and its body stream."""
 
     def __init__(self, body: bytes):
         self.body = body
@@ -95,8 +98,8 @@ def parse_multipart_in_memory(body: bytes, content_type: str) -> dict:
     """What the service does now: the body read once, split in place, arrays viewed."""
 
     async def run():
-        buf = await npy_body.read_body(FakeRequest(body))
-        parts = npy_body.split_multipart(buf, content_type, 7)
+        buf = await multipart.read_body(FakeRequest(body))
+        parts = multipart.split_multipart(buf, content_type, 7)
         return {k: npy_body.npy_view(v[1], k) for k, v in parts.items() if k != "params"}
 
     return asyncio.run(run())
@@ -104,7 +107,7 @@ def parse_multipart_in_memory(body: bytes, content_type: str) -> dict:
 
 def parse_raw(body: bytes) -> np.ndarray:
     async def run():
-        return npy_body.npy_view(await npy_body.read_body(FakeRequest(body), True), "points")
+        return npy_body.npy_view(await multipart.read_body(FakeRequest(body), True), "points")
 
     return asyncio.run(run())
 
@@ -113,7 +116,7 @@ def parse_structured_bytearray(body: bytes):
     """The structured body read into a bytearray (what `read_body` did before)."""
 
     async def run():
-        buf = await npy_body.read_body(FakeRequest(body))
+        buf = await multipart.read_body(FakeRequest(body))
         return npy_body.point_fields(npy_body.npy_view(buf, "points", structured=True))
 
     return asyncio.run(run())
@@ -121,7 +124,7 @@ def parse_structured_bytearray(body: bytes):
 
 def parse_structured(body: bytes):
     async def run():
-        buf = await npy_body.read_body(FakeRequest(body), array=True)
+        buf = await multipart.read_body(FakeRequest(body), array=True)
         arr = npy_body.npy_view(buf, "points", structured=True)
         return npy_body.point_fields(arr)
 
@@ -138,8 +141,8 @@ def records(**fields) -> np.ndarray:
 def probe_ms(device: str, fields: dict) -> tuple[float, float, int]:
     """(CPU ms of plan_chunks over these arrays, wall ms of one 1-point `evaluate`: the
     fixed cost per call, chunk size) with the default noise on `device`."""
-    from service import budget, evaluate, noise_build
     from service.schemas import PointsParams
+    from service.work import cost, evaluate, noise_build
     from warp_kernels import gabor
 
     gabor.load(device)
@@ -149,7 +152,7 @@ def probe_ms(device: str, fields: dict) -> tuple[float, float, int]:
     out = {}
 
     def plan():
-        out["chunk"] = budget.plan_chunks(
+        out["chunk"] = cost.plan_chunks(
             noise, n, source, "solid", device, 1 << 20, 1e9, "points", "points"
         )
 
@@ -245,15 +248,15 @@ def main() -> None:
         ),
         "structured x-npy body (all arrays): read + view": lambda: parse_structured(structured),
         "route checks now (min, max)": lambda: [
-            decoding.check_array(a, k, a.shape[1:], n, MAX_COORDINATE) for k, a in arrays.items()
+            body_arrays.check_array(a, k, a.shape[1:], n, MAX_COORDINATE) for k, a in arrays.items()
         ],
         "route checks, structured fields (strided)": lambda: [
-            decoding.check_array(a, k, a.shape[1:], n, MAX_COORDINATE)
+            body_arrays.check_array(a, k, a.shape[1:], n, MAX_COORDINATE)
             for k, a in zip(("points", "normals", "footprint"), views, strict=True)
             if a is not None
         ],
         "route checks, structured, one pass (records_within)": lambda: [
-            decoding.records_within(views[0], MAX_COORDINATE)
+            body_arrays.records_within(views[0], MAX_COORDINATE)
         ],
         "contiguous copies of the fields (the core's CPU path)": lambda: [
             np.ascontiguousarray(a) for a in views if a is not None

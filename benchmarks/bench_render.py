@@ -36,9 +36,10 @@ import trimesh
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from service.png import png_bytes  # noqa: E402
-from warp_kernels import GaborNoise, _runtime, raycast  # noqa: E402
+from service.answers.png import png_bytes  # noqa: E402
+from warp_kernels import GaborNoise, _runtime, render  # noqa: E402
 from warp_kernels.camera import frame_mesh  # noqa: E402
+from warp_kernels.mesh import RayMesh  # noqa: E402
 
 
 def displaced_sphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -95,22 +96,22 @@ def main(argv=None) -> int:
     vertices, faces, normals = displaced_sphere(args.subdivisions)
     t_mesh = time.perf_counter() - t0
     t0 = time.perf_counter()
-    raycast.load(dev)
+    render.load(dev)
     t_load = time.perf_counter() - t0
     noise = GaborNoise(frequency=args.frequency, bandwidth=1.0, impulses=16.0, seed=1)
     camera = frame_mesh(vertices, width=args.size, height=args.size)
 
     # warm-up: first launches, allocator, thread pool
     small = frame_mesh(vertices, width=64, height=64)
-    warm = raycast.RayMesh(vertices, faces, normals, device=dev)
-    raycast.render_mesh(warm, noise, small)
+    warm = RayMesh(vertices, faces, normals, device=dev)
+    render.render_mesh(warm, noise, small)
 
     builds, runs, encodes, encodes_fast = [], [], [], []
     result = None
     for _ in range(max(1, args.repeat)):
-        mesh = raycast.RayMesh(vertices, faces, normals, device=dev)
+        mesh = RayMesh(vertices, faces, normals, device=dev)
         builds.append(mesh.build_seconds)
-        result = raycast.render_mesh(mesh, noise, camera)
+        result = render.render_mesh(mesh, noise, camera)
         runs.append(result.timings)
         t0 = time.perf_counter()
         png = png_bytes(result.rgb8())

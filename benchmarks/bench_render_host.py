@@ -7,7 +7,7 @@ arrays, smooth normals; on the CPU device the normals' kernels are most of it) a
 automatic camera. Each figure is the median of `--repeat` calls after a warm-up.
 
 Run from another checkout's root (its packages first on PYTHONPATH) to time that tree:
-trees from before the render mesh was checked and uploaded once (no `decoding.ray_mesh`)
+trees from before the render mesh was checked and uploaded once (no `meshes.ray_mesh`)
 are timed through their own functions (the form parser, `checked_mesh` then `RayMesh`,
 whose BVH build's seconds are left out).
 
@@ -24,9 +24,9 @@ import time
 import httpx
 import trimesh
 
-from service import decoding
-from warp_kernels import raycast
+from service.bodies import meshes
 from warp_kernels.camera import frame_mesh
+from warp_kernels.mesh import RayMesh, check_mesh
 
 
 def cpu_ms(fn, repeat: int) -> float:
@@ -49,9 +49,9 @@ def main() -> None:
     built = httpx.Request("POST", "http://x/v1/render", files=files, data={"params": "{}"})
     body, ctype = built.read(), built.headers["content-type"]
     pieces = [body[i : i + 65536] for i in range(0, len(body), 65536)]  # as uvicorn's
-    merged = hasattr(decoding, "ray_mesh")
+    merged = hasattr(meshes, "ray_mesh")
     if merged:
-        from service.npy_body import split_multipart
+        from service.bodies.multipart import split_multipart
 
         def parse() -> bytes:
             buf = bytearray(len(body))
@@ -77,19 +77,19 @@ def main() -> None:
 
     assert parse() == mesh
     out = {"multipart parse": cpu_ms(parse, args.repeat)}
-    read = (mesh, "ply", 10**8, 10**8, None, False, True)
-    m = decoding.read_mesh(*read)
-    out["read_mesh"] = cpu_ms(lambda: decoding.read_mesh(*read), args.repeat)
-    out["check_mesh"] = cpu_ms(lambda: raycast.check_mesh(m.vertices, m.faces), args.repeat)
+    read = (mesh, "ply", 10**8, 10**8, None)
+    m = meshes.read_mesh(*read, device_normals=True)
+    out["read_mesh"] = cpu_ms(lambda: meshes.read_mesh(*read, device_normals=True), args.repeat)
+    out["check_mesh"] = cpu_ms(lambda: check_mesh(m.vertices, m.faces), args.repeat)
     if merged:
-        out["mesh prep besides the BVH"] = cpu_ms(lambda: decoding.ray_mesh(m, "cpu"), args.repeat)
+        out["mesh prep besides the BVH"] = cpu_ms(lambda: meshes.ray_mesh(m, "cpu"), args.repeat)
     else:
-        v, f, n, uv = decoding.checked_mesh(m, "cpu")
+        v, f, n, uv = meshes.checked_mesh(m, "cpu")
         xs = []
         for _ in range(args.repeat + 1):
             c0 = time.process_time()
-            decoding.checked_mesh(m, "cpu")
-            ray_mesh = raycast.RayMesh(v, f, n, uv, device="cpu")
+            meshes.checked_mesh(m, "cpu")
+            ray_mesh = RayMesh(v, f, n, uv, device="cpu")
             xs.append(time.process_time() - c0 - ray_mesh.build_seconds)
         out["mesh prep besides the BVH"] = round(statistics.median(xs[1:]) * 1e3, 1)
     out["frame_mesh"] = cpu_ms(lambda: frame_mesh(m.vertices, 256, 256), args.repeat)

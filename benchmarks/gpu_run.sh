@@ -14,16 +14,10 @@ fi
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/tmp/wcache
 nvidia-smi --query-gpu=name,clocks.sm,clocks.max.sm,driver_version --format=csv | tee "$out/gpu.txt"
 timeout 200 python3 -m pytest -q -p no:cacheprovider tests/test_gabor_cuda.py tests/test_tangents.py \
-    tests/test_gabor_queue.py tests/test_coherence.py \
+    tests/test_coherence.py \
     2>&1 | tail -5 | tee "$out/pytest.txt"
 timeout 150 python3 benchmarks/bench_noise.py --device cuda --out "$out/bench_noise.json" 2>&1 \
     | grep -v "CUDA warning" | tee "$out/bench_noise.txt"
-# the queued kernels (gabor.QUEUED_ON_CUDA, off by default) against the direct ones
-timeout 150 python3 benchmarks/bench_order.py --variants "default,defer 16 layer,defer 32 point" \
-    --json "$out/bench_order_queued.json" 2>&1 | grep -v "CUDA warning" | tee "$out/bench_order.txt"
-timeout 90 python3 benchmarks/bench_coherent.py --device cuda:0 --queued 2>&1 | grep -v "CUDA warning"
-timeout 150 python3 benchmarks/bench_noise.py --device cuda --queued --out "$out/bench_noise_queued.json" \
-    2>&1 | grep -v "CUDA warning" | tail -3
 timeout 120 python3 benchmarks/bench_render.py --device cuda --repeat 3 --out "$out/bench_render.json" 2>&1 \
     | tail -14 | tee "$out/bench_render.txt"
 timeout 120 python3 benchmarks/bench_normal_maps.py --device cuda --json "$out/bench_normal_maps.json" \

@@ -7,7 +7,7 @@ loop, whose static instruction count is printed (innermost loops first, as they 
 `ptxas` and `cuobjdump` come from PyPI (`pip install nvidia-cuda-nvcc
 nvidia-cuda-cuobjdump`, the CUDA 13 wheels for Warp 1.19's PTX) or a CUDA toolkit.
 
-    python benchmarks/kernel_sass.py [--direct] [--kernel NAME] [--arch 90]
+    python benchmarks/kernel_sass.py [--kernel NAME] [--arch 90]
         [--ptxas PATH] [--cuobjdump PATH] [--dump FILE]
 
 `cuobjdump` of CUDA 13.5 calls `nvdisasm` (PyPI `nvidia-cuda-nvdisasm`) from PATH.
@@ -30,6 +30,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import warp as wp  # noqa: E402
 
 from warp_kernels import _runtime, gabor  # noqa: E402
+from warp_kernels.noise import KIND_VALUE  # noqa: E402
 
 LINE = re.compile(r"\s*/\*([0-9a-f]{4,})\*/\s+(.*?)\s*;")
 
@@ -84,19 +85,17 @@ def main() -> None:
     ap.add_argument(
         "--kernel",
         default="",
-        help="default: the filtered surface kernel CUDA runs (its queued variant)",
+        help="default: the filtered surface kernel, what renders and bakes run",
     )
-    ap.add_argument("--direct", action="store_true", help="the module of unqueued kernels")
     ap.add_argument("--arch", type=int, default=90)
     ap.add_argument("--ptxas")
     ap.add_argument("--cuobjdump")
     ap.add_argument("--dump", help="also write the module's whole SASS here")
     args = ap.parse_args()
     _runtime.init()
-    module = gabor if args.direct else gabor.QUEUED_MODULE
+    module = gabor.kernels
     if not args.kernel:
-        table = gabor.GABOR_KIND_KERNELS if args.direct else gabor.GABOR_QUEUED_KERNELS
-        args.kernel = table[gabor.KIND_VALUE][gabor.MODE_SURFACE][1].key
+        args.kernel = gabor.kernel_variants()[KIND_VALUE][gabor.MODE_SURFACE][1].key
     sass = sass_of(
         args.arch, find_tool("ptxas", args.ptxas), find_tool("cuobjdump", args.cuobjdump), module
     )

@@ -14,6 +14,7 @@ import warp as wp  # noqa: E402
 
 from benchmarks.bench_noise import make_inputs  # noqa: E402
 from warp_kernels import GaborNoise, gabor  # noqa: E402
+from warp_kernels.noise import EvalContext  # noqa: E402
 
 device = "cuda:0"
 n = int(sys.argv[1]) if len(sys.argv) > 1 else 4_000_000
@@ -27,5 +28,5 @@ for mode in ("planar", "solid", "surface"):
     fu = wp.array(np.ascontiguousarray(fp[:, :, 0]), dtype=vec, device=device)
     fv = wp.array(np.ascontiguousarray(fp[:, :, 1]), dtype=vec, device=device)
     nrm = wp.array(normals, dtype=wp.vec3, device=device) if mode == "surface" else None
-    noise.launch(pts, normals=nrm, footprint_u=fu, footprint_v=fv, mode=mode, device=device)
+    noise.launch(EvalContext(pts, nrm, fu, fv, mode=mode, device=device))
 wp.synchronize_device(device)

@@ -27,8 +27,9 @@ import time
 import numpy as np
 import trimesh
 
-from warp_kernels import GaborNoise, raycast
+from warp_kernels import GaborNoise, render
 from warp_kernels.camera import Camera
+from warp_kernels.mesh import RayMesh
 
 
 def plane_scene(size: int):
@@ -73,16 +74,16 @@ def measure(name: str, size: int, ref_spp: int, device: str) -> dict:
     make, frequency, seed = SCENES[name]
     noise = GaborNoise(frequency=frequency * size / 192, bandwidth=1.0, impulses=16.0, seed=seed)
     vertices, faces, normals, camera = make(size)
-    mesh = raycast.RayMesh(vertices, faces, normals, device=device)
-    sigma = raycast.noise_sigma(noise, "surface")
+    mesh = RayMesh(vertices, faces, normals, device=device)
+    sigma = render.noise_sigma(noise, "surface")
     t0 = time.perf_counter()
-    ref = raycast.render_mesh(mesh, noise, camera, spp=ref_spp, filtered=False)
+    ref = render.render_mesh(mesh, noise, camera, spp=ref_spp, filtered=False)
     t_ref = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fil = raycast.render_mesh(mesh, noise, camera, spp=1, filtered=True)
+    fil = render.render_mesh(mesh, noise, camera, spp=1, filtered=True)
     t_fil = time.perf_counter() - t0
     t0 = time.perf_counter()
-    unf = raycast.render_mesh(mesh, noise, camera, spp=1, filtered=False)
+    unf = render.render_mesh(mesh, noise, camera, spp=1, filtered=False)
     t_unf = time.perf_counter() - t0
     valid = (ref.mask >= 1.0) & (fil.mask >= 1.0)
     rows = {}
@@ -116,7 +117,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", default="plane,sphere")
     ap.add_argument("--out", help="write the results as JSON here")
     args = ap.parse_args(argv)
-    raycast.load(args.device)
+    render.load(args.device)
     results = [measure(s, args.size, args.ref_spp, args.device) for s in args.scenes.split(",")]
     print(f"RMSE vs {args.ref_spp}-spp unfiltered reference, units of sigma; {args.size}^2 px")
     print(

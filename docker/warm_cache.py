@@ -112,9 +112,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.serve_check and "service.main" in sys.modules:
             serve_check()
     for mod in mods if args.cuda_arch else []:
+        # a package of kernels (gabor) names its Warp modules, their kernels built
+        targets = mod.warp_modules() if hasattr(mod, "warp_modules") else [mod]
         for use_ptx in (True, False):
             t0 = time.perf_counter()
-            wp.compile_aot_module(mod, arch=args.cuda_arch, use_ptx=use_ptx)
+            for target in targets:
+                wp.compile_aot_module(target, arch=args.cuda_arch, use_ptx=use_ptx)
             kind = "ptx" if use_ptx else "cubin"
             print(
                 f"warm_cache: {mod.__name__} {kind} sm_{args.cuda_arch} "

@@ -9,7 +9,7 @@ import logging
 def main(argv: list[str] | None = None) -> None:
     import uvicorn
 
-    from .config import settings
+    from service.config import settings
 
     parser = argparse.ArgumentParser(prog="gabortex-server", description=__doc__)
     parser.add_argument("--host", default=settings.host)
@@ -18,15 +18,15 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s %(message)s")
 
-    from .connections import protocol_class
-    from .main import create_app
+    from service.edge.connections import protocol_class
+    from service.main import create_app
 
     uvicorn.run(
         create_app(settings),
         host=args.host,
         port=args.port,
         log_level=args.log_level,
-        http=protocol_class(settings.header_timeout_s),
+        http=protocol_class(settings.header_timeout_s, settings.http_protocol),
         limit_concurrency=settings.max_connections,
         timeout_keep_alive=settings.keep_alive_s,
     )

@@ -7,11 +7,12 @@ can change them without code: `GABORTEX_MAX_POINTS=1000000 gabortex-server`.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from .ratelimit import parse_rate
+from service.edge.ratelimit import parse_rate
 
 MiB = 1024 * 1024
 
@@ -29,7 +30,7 @@ class Settings(BaseSettings):
 
     # API keys (service/auth.py): none configured = open to anyone who can connect
     api_keys: str | None = Field(
-        None, description="Comma-separated API keys (or salted hashes, see service.auth)."
+        None, description="Comma-separated API keys (or salted hashes, see service.edge.auth)."
     )
     api_keys_file: Path | None = Field(
         None, description="A file of API keys or their salted hashes, one per line."
@@ -101,7 +102,7 @@ class Settings(BaseSettings):
         "memory",
         pattern=r"^(memory|rediss?://.+|unix://.+)$",
         description="Where jobs live: 'memory' (this process) or a Redis URL "
-        "(redis://host:6379/0), shared by every process that names it (service.job_store).",
+        "(redis://host:6379/0), shared by every process that names it (service.jobs.redis_store).",
     )
     job_store_prefix: str = Field(
         "gabortex", min_length=1, description="Prefix of the job store's Redis keys."
@@ -134,6 +135,11 @@ class Settings(BaseSettings):
     )
     keep_alive_s: float = Field(
         5.0, gt=0.0, description="Idle seconds a kept-alive connection lives."
+    )
+    http_protocol: Literal["auto", "httptools", "h11"] = Field(
+        "auto",
+        description="uvicorn's HTTP/1.1 parser: 'httptools' (C, receives bodies faster), "
+        "'h11' (pure Python); 'auto': httptools where installed.",
     )
 
     # scheduling

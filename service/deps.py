@@ -1,11 +1,94 @@
-"""What every router takes from the app: its shared state (settings, scheduler, device,
-metrics, jobs). Routers import this layer, never each other."""
+"""What a route takes from the app, typed: one `Runtime` (settings, scheduler, device,
+chunk, metrics, jobs), and the caller's key. Routes and the work they call ask for these
+by annotation (`st: RuntimeDep`); none of them reads `app.state`, and routers never
+import each other."""
 
 from __future__ import annotations
 
-from fastapi import Request
+from dataclasses import dataclass
+from typing import Annotated
+
+from fastapi import Depends, FastAPI, Request
+
+from service.config import Settings
+from service.edge.auth import principal_of
+from service.edge.metrics import Metrics
+from service.jobs.runner import JobStore
+from service.work import cost, evaluate
+from service.work.scheduler import Scheduler
 
 
-def state(request: Request):
-    """The app's shared state: settings, scheduler, device, chunk, metrics, jobs."""
-    return request.app.state
+@dataclass(frozen=True)
+class Runtime:
+    """Everything the routes use of the app. `device` is the Warp device the kernels run
+    on (`cpu`, `cuda:0`), chosen at start-up; `chunk` the points per evaluation chunk on
+    it (`Settings.chunk_for`)."""
+
+    settings: Settings
+    scheduler: Scheduler
+    device: str
+    chunk: int
+    metrics: Metrics
+    jobs: JobStore
+    auth_mode: str  # "keys" or "open"
+
+    def evaluate(self, noise, n: int, fetch, *, mode, output, cancel, field, what):
+        """A request's `output` at n points of `fetch` on this server's device, in chunks
+        planned against its work budget (413 naming `field`, counting `what`, over it).
+        Called in the worker (`scheduler.submit`): the plan times the noise there."""
+        chunk = cost.plan_chunks(
+            noise,
+            n,
+            fetch,
+            mode=mode,
+            device=self.device,
+            max_chunk=self.chunk,
+            budget_s=self.settings.budget_s(),
+            field=field,
+            what=what,
+            cancel=cancel,
+            output=output,
+        )
+        return evaluate.evaluate(
+            noise,
+            n,
+            fetch,
+            mode=mode,
+            device=self.device,
+            chunk=chunk,
+            cancel=cancel,
+            output=output,
+        )
+
+
+def runtime_of(app: FastAPI) -> Runtime:
+    """The app's `Runtime`, once its lifespan has started (what `main.create_app` sets)."""
+    s = app.state
+    return Runtime(
+        settings=s.settings,
+        scheduler=s.scheduler,
+        device=s.device,
+        chunk=s.chunk,
+        metrics=s.metrics,
+        jobs=s.jobs,
+        auth_mode=s.auth_mode,
+    )
+
+
+async def get_runtime(request: Request) -> Runtime:
+    # async: a plain def dependency would cost every request a hop to the thread pool
+    return runtime_of(request.app)
+
+
+async def get_jobs(request: Request) -> JobStore:
+    return request.app.state.jobs
+
+
+async def get_owner(request: Request) -> str:
+    """The API key's principal (open mode: `OPEN`): whose jobs a request may see."""
+    return principal_of(request)
+
+
+RuntimeDep = Annotated[Runtime, Depends(get_runtime)]
+JobsDep = Annotated[JobStore, Depends(get_jobs)]
+OwnerDep = Annotated[str, Depends(get_owner)]

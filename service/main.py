@@ -16,19 +16,18 @@ import numpy as np
 from fastapi import FastAPI
 
 import warp_kernels
-from warp_kernels import bake, gabor, perlin, raycast, wavelet
-
-from . import __version__, auth, noise_build, openapi, problems, ui
-from .config import Settings
-from .config import settings as default_settings
-from .connections import BodyTimeout, DrainRefusedBody
-from .job_store import make_job_store
-from .limits import BodyLimit
-from .metrics import Metrics, RequestMetrics
-from .ratelimit import parse_rate
-from .routes import bake as bake_routes
-from .routes import health, jobs, noise, render, spectrum, texture
-from .scheduler import Admission, Scheduler, choose_device
+from service import __version__, openapi, problems, ui
+from service.config import Settings
+from service.config import settings as default_settings
+from service.edge import auth
+from service.edge.metrics import Metrics
+from service.edge.stack import middleware
+from service.jobs import make_job_store
+from service.routes import bakes, health, jobs, noise, renders, spectrum, texture
+from service.work import noise_build
+from service.work.scheduler import Scheduler, choose_device
+from warp_kernels import bake, gabor, perlin, wavelet
+from warp_kernels import render as render_stages
 
 log = logging.getLogger("service")
 
@@ -36,7 +35,7 @@ log = logging.getLogger("service")
 def warm_up(device: str) -> None:
     """Load every kernel module for `device` (noise families, ray casting, baking) and
     evaluate each Gabor mode once, filtered and not, so that no request compiles anything."""
-    for module in (gabor, perlin, wavelet, raycast, bake):
+    for module in (gabor, perlin, wavelet, render_stages, bake):
         module.load(device)
     rng = np.random.default_rng(0)
     g = warp_kernels.GaborNoise()
@@ -95,6 +94,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "on this build: " + ", ".join(noise_build.available_types()) + "."
         ),
         lifespan=lifespan,
+        middleware=middleware(settings, keys, metrics),
     )
 
     openapi.install(app)
@@ -103,24 +103,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.auth_mode = "keys" if keys else "open"
     app.state.jobs = make_job_store(settings)
     problems.install(app)
-    routers = (noise, texture, spectrum, render, bake_routes, jobs, health)
+    routers = (noise, texture, spectrum, renders, bakes, jobs, health)
     for router in (r.router for r in routers):
         app.include_router(router)
-    app.add_middleware(Admission)
-    app.add_middleware(
-        BodyLimit, max_bytes=settings.max_body_bytes, max_json_bytes=settings.max_json_bytes
-    )
-    app.add_middleware(
-        BodyTimeout, idle_s=settings.body_idle_timeout_s, min_rate=settings.min_body_rate
-    )
-    app.add_middleware(
-        auth.ApiKeys,
-        entries=keys,
-        metrics_key=settings.metrics_key,
-        concurrency=settings.key_concurrency,
-        rate=parse_rate(settings.key_rate),
-    )
-    app.add_middleware(DrainRefusedBody)  # outside ApiKeys: a 401 drains too
-    app.add_middleware(RequestMetrics, metrics=metrics)
     ui.install(app, __version__)
     return app

@@ -1,6 +1,6 @@
 """The OpenAPI document's shared pieces: component schemas, request bodies, responses.
 
-The routes read their bodies themselves (JSON or multipart, decoded in `decoding`), so
+The routes read their bodies themselves (JSON or multipart, decoded in `service.bodies`), so
 FastAPI does not see their models; the bodies are written here once and referenced by
 every route that takes them (one multipart mesh body for noise, render and bake).
 """
@@ -11,10 +11,12 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic import BaseModel
 
-from .decoding import MESH_FORMATS
-from .encoding import NPY
-from .problems import PROBLEM_JSON
-from .schemas import JobStatus, PointsParams, PointsRequest, Problem, ValuesResponse
+from service import meshio
+from service.answers.encoding import NPY
+from service.bodies.meshes import MESH_FORMATS
+from service.jobs.runner import TIMINGS_HEADER
+from service.problems import PROBLEM_JSON
+from service.schemas import JobStatus, PointsParams, PointsRequest, Problem, ValuesResponse
 
 _SCHEMAS: dict[str, type[BaseModel]] = {}
 BINARY = {"schema": {"type": "string", "format": "binary"}}
@@ -153,6 +155,23 @@ def job_response() -> dict:
     }
 
 
+def mesh_work_responses(description: str, media_types, headers: dict | None = None) -> dict:
+    """The answers of a render or bake of an uploaded mesh: 200 the file in one of
+    `media_types` (with the stage timings, the mesh changes and `headers`), or 202 a job."""
+    return {
+        200: {
+            "description": description,
+            "content": binary(media_types),
+            "headers": {
+                TIMINGS_HEADER: {"schema": {"type": "string"}},
+                meshio.CHANGES_HEADER: meshio.CHANGES_DOC,
+                **(headers or {}),
+            },
+        },
+        202: job_response(),
+    }
+
+
 # the problem+json answers each kind of operation can give, beside its own
 PROBLEMS = {
     400: "A malformed request (multipart form, HTTP).",
@@ -232,8 +251,9 @@ def install(app: FastAPI) -> None:
             )
             _document_problems(schema)
             components = schema.setdefault("components", {}).setdefault("schemas", {})
-            for name, body in component_schemas().items():
-                components.setdefault(name, body)
+            # the models' own schemas, also where a response model (JobStatus) put its
+            # serialization form (which leaves out the defaults) first
+            components.update(component_schemas())
             app.openapi_schema = schema
         return app.openapi_schema
 

@@ -1,8 +1,10 @@
 """RFC 9457 problem details: every error leaves the service as `application/problem+json`.
 
 A body names the offending field in `errors[].field` (dotted: `noise.frequency`,
-`points`), so that a client can point at its own input. The core raises
-`ValueError("<field>: ...")`; `field_of` reads the field back from that prefix.
+`points`), so that a client can point at its own input. Errors are told apart by type:
+a `Problem` is answered as it says, an `ArgumentError` (the kernels' argument checks, the
+mesh readers, the service's own checks) is a 422 naming its field, and anything else is a
+bug: a logged 500.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
 import warp_kernels
+from warp_kernels.args import ArgumentError
 
 PROBLEM_JSON = "application/problem+json"
 PROBLEM_BASE = "https://gabortex.invalid/problems/"
@@ -113,28 +116,30 @@ async def send_problem(scope, send, problem: Problem) -> None:
     await send({"type": "http.response.body", "body": data})
 
 
-def field_of(message: str, prefix: str = "") -> str | None:
-    """The field a core message names: 'frequency: must be ...' -> 'frequency'."""
-    head, sep, _ = message.partition(": ")
-    if not sep or not head.replace("_", "").replace(".", "").isalnum():
-        return None
-    return prefix + head
-
-
-# the noise constructors' argument names, as the core's ValueErrors name them
+# the noise constructors' argument names, as the core's argument errors name them
 NOISE_FIELDS = {
     *inspect.signature(warp_kernels.GaborNoise).parameters,
     *inspect.signature(warp_kernels.WaveletNoise).parameters,
 }
 
 
-def value_error_problem(exc: ValueError) -> Problem:
-    """A core ValueError as a 422; noise arguments are reported under `noise.`."""
-    message = str(exc)
-    field = field_of(message)
+def error_problem(exc: Exception, instance: str) -> dict:
+    """The problem+json body of any failure of work run away from its request (a job):
+    a Problem as it says, an argument error as a 422, anything else a 500 (logged)."""
+    if isinstance(exc, Problem):
+        return problem_body(exc, instance)
+    if isinstance(exc, ArgumentError):
+        return problem_body(argument_problem(exc), instance)
+    log.error("%s failed", instance, exc_info=exc)
+    return problem_body(Problem(500, "internal error", kind="internal"), instance)
+
+
+def argument_problem(exc: ArgumentError) -> Problem:
+    """The 422 of an argument error; noise arguments are reported under `noise.`."""
+    field = exc.field
     if field in NOISE_FIELDS:
         field = "noise." + field
-    return Problem(422, message, field=field)
+    return Problem(422, str(exc), field=field)
 
 
 def _is_tag(part) -> bool:
@@ -148,12 +153,11 @@ def validation_errors(errors) -> list[dict]:
         # drop FastAPI's 'body' root and pydantic's union branch tags ('list[float]')
         loc = [str(p) for p in err.get("loc", ()) if p != "body" and not _is_tag(p)]
         message = err.get("msg", "invalid")
-        # a model-level check says which field it means: "Value error, <field>: ..."
-        head = message.removeprefix("Value error, ")
-        inner = field_of(head) if head != message else None
-        if inner:
-            loc.append(inner)
-            message = head[len(inner) + 2 :]  # the detail names the field once
+        # a model-level check says which field it means by raising an ArgumentError
+        raised = (err.get("ctx") or {}).get("error")
+        if isinstance(raised, ArgumentError) and raised.field:
+            loc.append(raised.field)
+            message = raised.detail  # the detail names the field once
         out.append({"field": ".".join(loc) or None, "message": message})
     return out
 
@@ -196,9 +200,9 @@ def install(app: FastAPI) -> None:
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
         return problem_response(422, detail, request.url.path, "invalid-input", errors)
 
-    @app.exception_handler(ValueError)
-    async def on_value_error(request: Request, exc: ValueError):
-        return await on_problem(request, value_error_problem(exc))
+    @app.exception_handler(ArgumentError)
+    async def on_argument_error(request: Request, exc: ArgumentError):
+        return await on_problem(request, argument_problem(exc))
 
     @app.exception_handler(StarletteHTTPException)
     async def on_http(request: Request, exc: StarletteHTTPException):

@@ -9,13 +9,20 @@ while it compiles. A replica takes one GPU (`num_gpus=1`) where the cluster has 
 one CPU otherwise; the replica counts (autoscaling: min/max replicas, target ongoing
 requests) come from the config file. Jobs must live in Redis (`GABORTEX_JOB_STORE`) when
 there is more than one replica: any replica then answers for any job, and a job whose
-replica died is reported failed by the next one asked (`service.job_store`).
+replica died is reported failed by the next one asked (`service.jobs.redis_store`).
 
 Ray's HTTP proxy answers 500 when a replica dies under a request; the service itself
 never does, so `retryable_failures` (installed in the proxy by
 `RAY_SERVE_HTTP_PROXY_CALLBACK_IMPORT_PATH=service.serve_app.proxy_middlewares`, which
 `gabortex-serve` sets) turns such answers into a 503 problem with Retry-After, which
 clients retry: every request here is a pure function of its body.
+
+HTTP here is Ray's proxy, not `gabortex-server`'s uvicorn: Ray Serve runs its own uvicorn
+in the proxy actor and picks its protocol itself, so `GABORTEX_HTTP_PROTOCOL` and the
+protocol classes of `service.edge.connections` (the header deadline, the connection cap
+answered 503 problem+json) do not apply; the ASGI middlewares (body deadlines, the drain
+of refused bodies, the body limit) run in each replica's app and do. Put the proxy behind
+a load balancer that bounds header time and connections.
 """
 
 from __future__ import annotations
@@ -37,9 +44,9 @@ PROXY_CALLBACK = "service.serve_app.proxy_middlewares"
 
 def build_replica_app():
     """The FastAPI app of one replica, its kernels loaded (called in the replica)."""
-    from .config import Settings
-    from .main import create_app, warm_up
-    from .scheduler import choose_device
+    from service.config import Settings
+    from service.main import create_app, warm_up
+    from service.work.scheduler import choose_device
 
     settings = Settings()
     if settings.job_store == "memory":
@@ -64,7 +71,9 @@ class Gabortex:
 
     def check_health(self) -> None:
         """Ray's health check: a replica whose kernels failed to load is replaced."""
-        failed = getattr(self.app.state.scheduler, "failed", None)
+        from service.deps import runtime_of
+
+        failed = getattr(runtime_of(self.app).scheduler, "failed", None)
         if failed:
             raise RuntimeError(f"kernels failed to load: {failed}")
 
@@ -138,7 +147,7 @@ class retryable_failures:  # noqa: N801 (an ASGI middleware class, named as Star
 
 
 def _lost_body(path: str) -> bytes:
-    from .problems import PROBLEM_BASE
+    from service.problems import PROBLEM_BASE
 
     return json.dumps(
         {

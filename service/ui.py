@@ -12,7 +12,6 @@ reads every response header without CORS `Access-Control-Expose-Headers`.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 from fastapi import FastAPI
@@ -33,31 +32,8 @@ _INDEX = """<!doctype html>
 """
 
 
-class ServerTiming:
-    """ASGI middleware: `Server-Timing: app;dur=<ms>` on every HTTP answer, the time from
-    the request's arrival to the start of its response (queue and work included)."""
-
-    def __init__(self, app):
-        self.app = app
-
-    async def __call__(self, scope, receive, send):
-        if scope["type"] != "http":
-            return await self.app(scope, receive, send)
-        start = time.perf_counter()
-
-        async def timed_send(message):
-            if message["type"] == "http.response.start":
-                ms = 1000.0 * (time.perf_counter() - start)
-                headers = list(message.get("headers") or [])
-                headers.append((b"server-timing", f"app;dur={ms:.1f}".encode()))
-                message = {**message, "headers": headers}
-            await send(message)
-
-        await self.app(scope, receive, timed_send)
-
-
 def install(app: FastAPI, version: str) -> None:
-    """Serve the designer at /ui/, an index at / and Server-Timing on every answer."""
+    """Serve the designer at /ui/ and an index at /."""
     index = _INDEX.format(version=version)
 
     @app.get("/", include_in_schema=False)
@@ -65,4 +41,3 @@ def install(app: FastAPI, version: str) -> None:
         return HTMLResponse(index)
 
     app.mount("/ui", StaticFiles(directory=STATIC, html=True), name="ui")
-    app.add_middleware(ServerTiming)

@@ -9,6 +9,7 @@ import pytest
 import warp as wp
 
 from warp_kernels import Fractal, GaborNoise, coherence
+from warp_kernels.noise import EvalContext
 
 DEVICES = [
     "cpu",
@@ -44,7 +45,7 @@ def test_sorted_launch_gives_the_same_values_in_the_callers_order(
     kw = launch_inputs(mode, 3001, device)
     kw["output"] = output
     with coherence.coherent_points():  # in input order
-        want = noise.launch(**kw, mode=mode, device=device).numpy()
+        want = noise.launch(EvalContext(**kw, mode=mode, device=device)).numpy()
     assert np.abs(want).max() > 0.3
     taken = []
     real = coherence.spatial_order
@@ -56,7 +57,7 @@ def test_sorted_launch_gives_the_same_values_in_the_callers_order(
 
     force_order(monkeypatch)
     monkeypatch.setattr(coherence, "spatial_order", spy)
-    got = noise.launch(**kw, mode=mode, device=device).numpy()
+    got = noise.launch(EvalContext(**kw, mode=mode, device=device)).numpy()
     assert len(taken) == 1 and not np.array_equal(taken[0], np.arange(3001))  # it did sort
     np.testing.assert_array_equal(got, want)
 
@@ -78,7 +79,7 @@ def test_an_octave_sum_sorts_once_for_all_its_octaves(device, output, monkeypatc
     kw = launch_inputs("solid", 3001, device)
     kw["output"] = output
     with coherence.coherent_points():
-        want = noise.launch(**kw, mode="solid", device=device).numpy()
+        want = noise.launch(EvalContext(**kw, mode="solid", device=device)).numpy()
     calls = []
     real = coherence.spatial_order
 
@@ -88,7 +89,7 @@ def test_an_octave_sum_sorts_once_for_all_its_octaves(device, output, monkeypatc
 
     force_order(monkeypatch)
     monkeypatch.setattr(coherence, "spatial_order", spy)
-    got = noise.launch(**kw, mode="solid", device=device).numpy()
+    got = noise.launch(EvalContext(**kw, mode="solid", device=device)).numpy()
     finest = max(tuple(layer.params(3).inv_cell) for layer in noise.layers)
     assert calls == [finest]  # one sort, by the finest octave's cells
     np.testing.assert_array_equal(got, want)

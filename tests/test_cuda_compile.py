@@ -21,10 +21,13 @@ from warp_kernels import (
     shading,
     wavelet,
 )
+from warp_kernels._runtime import staging
 
+# the Gabor noise's modules with their table built
+gabor.warp_modules()
 MODULES = [
-    gabor,
-    gabor.QUEUED_MODULE,  # what CUDA runs: the variants with their accepted impulses queued
+    gabor.kernels,
+    staging,
     coherence,
     raycast,
     bake,
@@ -37,21 +40,18 @@ MODULES = [
     mesh,
 ]
 ENTRIES = {
-    gabor: [
+    gabor.kernels: [
         f"gabor_{mode}{kind}_kernel"
         for mode in ("solid", "surface", "planar")
         for kind in ("", "_complex", "_gradient")
     ]
     + ["gabor_phasor_kernel"],
-    gabor.QUEUED_MODULE: [
-        k.key for by_mode in gabor.GABOR_QUEUED_KERNELS for pair in by_mode for k in pair
-    ],
     fractal: ["fractal_phasor_kernel", "fractal_accumulate_3d_kernel"],
     mapping: ["mapping_surface_gradient_kernel", "mapping_gradient3_kernel"],
-    raycast: ["ray_gather_hits", "ray_scatter_values"],
+    raycast: ["ray_gather_hits"],
     mesh: ["mesh_corner_groups", "mesh_group_sums", "mesh_vertex_normals"],
 }
-NO_LOCAL = [gabor, fractal, mapping]
+NO_LOCAL = [gabor.kernels, fractal, mapping]
 
 
 def module_name(module) -> str:

@@ -7,7 +7,7 @@ import pytest
 import warp as wp
 
 from warp_kernels import Fractal, GaborNoise, MappedNoise, _runtime
-from warp_kernels.noise import OUTPUTS
+from warp_kernels.noise import OUTPUTS, EvalContext
 
 _runtime.init()
 pytestmark = pytest.mark.skipif(not wp.is_cuda_available(), reason="no CUDA device")
@@ -41,14 +41,14 @@ def test_cuda_matches_cpu(spectrum, mode, filtered):
 def test_cuda_render_matches_cpu(mode):
     """The device-side hit compaction feeds the noise the same points as the CPU path."""
     trimesh = pytest.importorskip("trimesh")
-    from warp_kernels import raycast
+    from warp_kernels import render
 
     mesh = trimesh.creation.icosphere(subdivisions=3)
     noise = GaborNoise(frequency=6.0, seed=3)
     kw = dict(mode=mode, vertex_normals=mesh.vertex_normals)
     cam = None
     results = [
-        raycast.render(mesh.vertices, mesh.faces, noise, cam, device=d, **kw)
+        render.render(mesh.vertices, mesh.faces, noise, cam, device=d, **kw)
         for d in ("cpu", "cuda:0")
     ]
     cpu, gpu = results
@@ -182,7 +182,7 @@ def launch_on(noise, points, normals, footprint, mode, output, device):
 
     ju = None if footprint is None else footprint[:, :, 0]
     jv = None if footprint is None else footprint[:, :, 1]
-    out = noise.launch(
+    ctx = EvalContext(
         put(points, vec),
         put(normals, wp.vec3),
         put(ju, vec),
@@ -191,6 +191,7 @@ def launch_on(noise, points, normals, footprint, mode, output, device):
         device=device,
         output=output,
     )
+    out = noise.launch(ctx)
     return out.numpy().astype(np.float64)
 
 

@@ -126,7 +126,7 @@ def test_device_value_tests_report_the_first_failing_check():
 def test_staging_lanes_are_reused_and_threads_share_the_pool():
     from concurrent.futures import ThreadPoolExecutor
 
-    from warp_kernels import gabor
+    from warp_kernels._runtime import staging
 
     noise = GaborNoise(frequency=3.0, seed=5)
     cases = [inputs("surface", 2000 + 300 * k, seed=k) for k in range(4)]
@@ -135,10 +135,10 @@ def test_staging_lanes_are_reused_and_threads_share_the_pool():
         got = list(pool.map(lambda c: _streamed(noise, *c, "surface", chunk=1 << 20), cases * 3))
     for k, g in enumerate(got):
         np.testing.assert_array_equal(g, want[k % 4])
-    lane = gabor._STAGING.acquire("cpu", ("surface", True, True), 4096)
-    gabor._STAGING.release(lane)
-    assert gabor._STAGING.acquire("cpu", ("surface", True, True), 4096) is lane
-    gabor._STAGING.release(lane)
+    lane = staging.STAGING.acquire("cpu", ("surface", True, True), 4096)
+    staging.STAGING.release(lane)
+    assert staging.STAGING.acquire("cpu", ("surface", True, True), 4096) is lane
+    staging.STAGING.release(lane)
 
 
 def test_large_copies_split_across_threads_copy_every_row(monkeypatch):
@@ -158,9 +158,9 @@ def test_large_copies_split_across_threads_copy_every_row(monkeypatch):
 def test_staging_lanes_of_every_output_kind_are_kept_between_calls():
     """Two lanes per output kind (value, complex, gradient) survive calls for the other
     kinds: a lane that had to be made again would pin new host memory on CUDA."""
-    from warp_kernels import gabor
+    from warp_kernels._runtime import staging
 
-    pool = gabor._StagingPool()
+    pool = staging.StagingPool()
     shapes = [("surface", True, True, kind) for kind in range(3)]
     first = [[pool.acquire("cpu", shape, 4096) for _ in range(2)] for shape in shapes]
     for lanes in first:

@@ -15,12 +15,13 @@ from warp_kernels import (
     PerlinNoise,
     WaveletNoise,
     analytic,
-    gabor,
+    turns,
 )
 from warp_kernels.noise import (
     OUTPUTS,
     SCALAR_OUTPUTS,
     VECTOR_OUTPUTS,
+    EvalContext,
     check_output,
     output_width,
     phasor_output,
@@ -82,7 +83,7 @@ def test_output_names_widths_and_errors():
     with pytest.raises(ValueError, match="^output:"):
         g.evaluate(p, output="Phase", device="cpu")
     with pytest.raises(ValueError, match="^output:"):
-        g.launch(wp.zeros(4, dtype=wp.vec3, device="cpu"), device="cpu", output=3)
+        g.launch(EvalContext(wp.zeros(4, dtype=wp.vec3, device="cpu"), device="cpu", output=3))
 
 
 @pytest.mark.parametrize(
@@ -103,7 +104,8 @@ def test_value_only_noises_name_output_in_their_errors(noise):
         with pytest.raises(ValueError, match=f"^output: .*{output!r}"):
             evaluate(noise, p, None, None, "solid", output)
         with pytest.raises(ValueError, match="^output:"):
-            noise.launch(wp.array(p, dtype=wp.vec3, device="cpu"), device="cpu", output=output)
+            at = EvalContext(wp.array(p, dtype=wp.vec3, device="cpu"), device="cpu", output=output)
+            noise.launch(at)
     with pytest.raises(NotImplementedError):
         noise.gradient_variance("solid")
 
@@ -155,13 +157,13 @@ def test_value_quadrature_and_intensity_make_one_complex_number(mode, filtered):
 @wp.kernel
 def _sincos_kernel(t: wp.array(dtype=float), out: wp.array(dtype=wp.vec3)):
     tid = wp.tid()
-    cs = gabor.gabor_sincos_turns(t[tid])
-    out[tid] = wp.vec3(cs[0], cs[1], gabor.gabor_cos_turns(t[tid]))
+    cs = turns.sincos_turns(t[tid])
+    out[tid] = wp.vec3(cs[0], cs[1], turns.cos_turns(t[tid]))
 
 
 def test_sincos_in_turns_is_accurate_and_its_cosine_is_the_values():
     """(cos, sin)(2 pi t) within 2.5e-7 of float64 over many turns, the cosine bit for bit
-    the value kernels' gabor_cos_turns (so Re z is the value's number)."""
+    the value kernels' cos_turns (so Re z is the value's number)."""
     t = np.concatenate(
         [np.linspace(-3.0, 3.0, 200_001), np.random.default_rng(0).uniform(-50, 50, 100_000)]
     ).astype(np.float32)

@@ -15,9 +15,11 @@ import trimesh
 import warp as wp
 
 import warp_kernels
-from service import decoding, meshio
-from warp_kernels import GaborNoise, mesh, raycast
+from service import meshio
+from service.bodies import meshes
+from warp_kernels import GaborNoise, mesh, render
 from warp_kernels.camera import frame_mesh
+from warp_kernels.mesh import RayMesh
 
 FIXTURES = os.path.join(os.path.dirname(__file__), "fixtures")
 
@@ -94,11 +96,11 @@ def test_device_normals_are_the_numpy_normals_of_the_fixtures(name, device):
     numpy path (render_mesh with normals) rounded to float32, to the bit."""
     make, fmt = FILES[name]
     data = make()
-    host = decoding.read_mesh(data, fmt, 10**7, 10**7)
-    lazy = decoding.read_mesh(data, fmt, 10**7, 10**7, device_normals=True)
+    host = meshes.read_mesh(data, fmt, 10**7, 10**7)
+    lazy = meshes.read_mesh(data, fmt, 10**7, 10**7, device_normals=True)
     assert lazy.normals is None and lazy.normal_groups is not None
     np.testing.assert_array_equal(lazy.vertices, host.vertices)
-    _, _, normals, _ = decoding.checked_mesh(lazy, device)
+    _, _, normals, _ = meshes.checked_mesh(lazy, device)
     assert isinstance(normals, wp.array) and str(normals.device) == device
     assert_float32_of(normals.numpy(), host.normals)
     # and the kernel's numpy twin is the scene's computation
@@ -203,37 +205,37 @@ def test_a_render_is_the_same_bytes_on_every_build(device):
     noise = GaborNoise(frequency=4.0, impulses=8.0, seed=2)
     images = []
     for _ in range(3):
-        ray_mesh = raycast.RayMesh(v, f, device=device, normal_groups=np.arange(len(v)))
-        result = raycast.render_mesh(ray_mesh, noise, camera, "surface", spp=2)
+        ray_mesh = RayMesh(v, f, device=device, normal_groups=np.arange(len(v)))
+        result = render.render_mesh(ray_mesh, noise, camera, "surface", spp=2)
         images.append(result.rgb8().tobytes() + result.value.tobytes())
     assert images[0] == images[1] == images[2]
     # and the device normals are the numpy ones: the same render from a host array
-    host = raycast.RayMesh(v, f, mesh.smooth_normals_reference(v, f), device=device)
-    again = raycast.render_mesh(host, noise, camera, "surface", spp=2)
+    host = RayMesh(v, f, mesh.smooth_normals_reference(v, f), device=device)
+    again = render.render_mesh(host, noise, camera, "surface", spp=2)
     assert again.rgb8().tobytes() + again.value.tobytes() == images[0]
 
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_the_uploaded_render_mesh_is_checked_once_and_renders_as_a_fresh_one(device):
-    """`decoding.ray_mesh` (the render route's decode): the mesh checked and on the device
+    """`meshes.ray_mesh` (the render route's decode): the mesh checked and on the device
     with its smooth normals, no BVH yet; the normals are `checked_mesh`'s to the bit, and
     rendering it (its BVH built then) gives the bytes of a RayMesh built at once from the
     file's arrays; a bad mesh is a 422 naming `mesh`."""
     from service.problems import Problem
 
     data = trimesh.creation.icosphere(3).export(file_type="ply")
-    lazy = decoding.read_mesh(data, "ply", 10**7, 10**7, device_normals=True)
-    ray_mesh = decoding.ray_mesh(lazy, device)
+    lazy = meshes.read_mesh(data, "ply", 10**7, 10**7, device_normals=True)
+    ray_mesh = meshes.ray_mesh(lazy, device)
     assert ray_mesh.mesh is None and ray_mesh.build_seconds == 0.0
-    _, _, normals, _ = decoding.checked_mesh(lazy, device)
+    _, _, normals, _ = meshes.checked_mesh(lazy, device)
     np.testing.assert_array_equal(ray_mesh.normals.numpy(), normals.numpy())
     np.testing.assert_array_equal(ray_mesh.vertices_np, lazy.vertices)
     camera = frame_mesh(lazy.vertices, 80, 60)
     noise = GaborNoise(frequency=4.0, impulses=8.0, seed=2)
-    got = raycast.render_mesh(ray_mesh, noise, camera, "surface")
+    got = render.render_mesh(ray_mesh, noise, camera, "surface")
     assert ray_mesh.mesh is not None
-    fresh = raycast.RayMesh(lazy.vertices, lazy.faces, normals, device=device)
-    want = raycast.render_mesh(fresh, noise, camera, "surface")
+    fresh = RayMesh(lazy.vertices, lazy.faces, normals, device=device)
+    want = render.render_mesh(fresh, noise, camera, "surface")
     assert got.rgb8().tobytes() + got.value.tobytes() == want.rgb8().tobytes() + (
         want.value.tobytes()
     )
@@ -241,7 +243,7 @@ def test_the_uploaded_render_mesh_is_checked_once_and_renders_as_a_fresh_one(dev
     lazy.faces = lazy.faces.copy()
     lazy.faces[0, 0] = len(lazy.vertices)  # past the last vertex
     with pytest.raises(Problem) as exc:
-        decoding.ray_mesh(lazy, device)
+        meshes.ray_mesh(lazy, device)
     assert exc.value.status == 422 and exc.value.field == "mesh"
 
 
@@ -254,12 +256,12 @@ def test_a_parked_render_mesh_holds_no_device_arrays_and_renders_the_same(device
     v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
     camera = frame_mesh(v, 80, 60)
     noise = GaborNoise(frequency=4.0, impulses=8.0, seed=2)
-    kept = raycast.RayMesh(v, f, device=device, normal_groups=np.arange(len(v)), build=False)
-    parked = raycast.RayMesh(v, f, device=device, normal_groups=np.arange(len(v)), build=False)
+    kept = RayMesh(v, f, device=device, normal_groups=np.arange(len(v)), build=False)
+    parked = RayMesh(v, f, device=device, normal_groups=np.arange(len(v)), build=False)
     parked.park()
     assert parked.vertices is None and parked.faces is None and parked.normals is None
-    got = raycast.render_mesh(parked, noise, camera, "surface")
-    want = raycast.render_mesh(kept, noise, camera, "surface")
+    got = render.render_mesh(parked, noise, camera, "surface")
+    want = render.render_mesh(kept, noise, camera, "surface")
     assert got.mask.sum() > 1000
     assert got.rgb8().tobytes() + got.value.tobytes() == want.rgb8().tobytes() + (
         want.value.tobytes()

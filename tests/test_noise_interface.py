@@ -15,11 +15,14 @@ from warp_kernels import (
     Noise,
     PerlinNoise,
     WaveletNoise,
+    interaction,
     mapping,
+    mesh,
     raycast,
+    render,
 )
 from warp_kernels.camera import frame_mesh
-from warp_kernels.noise import OUTPUTS, check_noise
+from warp_kernels.noise import OUTPUTS, EvalContext, check_noise
 
 DEV = "cpu"
 A3 = np.array([[1.1, 0.2, 0.0], [0.0, 0.9, 0.1], [0.1, 0.0, 1.3]])
@@ -55,7 +58,7 @@ def put(a):
 
 def launch(noise, mode, p, nrm, fp):
     fu, fv = (None, None) if fp is None else (put(fp[:, :, 0]), put(fp[:, :, 1]))
-    return noise.launch(put(p), put(nrm), fu, fv, mode=mode, device=DEV).numpy()
+    return noise.launch(EvalContext(put(p), put(nrm), fu, fv, mode=mode, device=DEV)).numpy()
 
 
 def test_every_core_noise_implements_the_interface():
@@ -67,7 +70,7 @@ def test_every_core_noise_implements_the_interface():
         with pytest.raises(ValueError, match="^noise:"):
             check_noise(bad)
     with pytest.raises(ValueError, match="^noise:"):
-        raycast.render(np.eye(3), [[0, 1, 2]], object(), device=DEV)
+        render.render(np.eye(3), [[0, 1, 2]], object(), device=DEV)
 
 
 @pytest.mark.parametrize("name", list(noises()))
@@ -81,7 +84,8 @@ def test_launch_on_device_arrays_equals_evaluate(name, mode):
         assert got.dtype == np.float32 and got.shape == (len(p),)
         np.testing.assert_array_equal(got, want)
         assert want.std() > 0.05
-    empty = noise.launch(put(p[:0]), put(None if nrm is None else nrm[:0]), mode=mode, device=DEV)
+    empty_nrm = put(None if nrm is None else nrm[:0])
+    empty = noise.launch(EvalContext(put(p[:0]), empty_nrm, mode=mode, device=DEV))
     assert empty.shape == (0,)
 
 
@@ -104,7 +108,8 @@ def test_every_output_launches_as_it_evaluates(name, mode):
         for footprint in (None, fp):
             want = noise.evaluate(p, nrm, footprint, mode=mode, device=DEV, output=output)
             fu, fv = (None, None) if footprint is None else (put(fp[:, :, 0]), put(fp[:, :, 1]))
-            got = noise.launch(put(p), put(nrm), fu, fv, mode=mode, device=DEV, output=output)
+            at = EvalContext(put(p), put(nrm), fu, fv, mode=mode, device=DEV, output=output)
+            got = noise.launch(at)
             got = got.numpy()
             shape = (len(p), width) if output == "gradient" else (len(p),)
             assert got.dtype == np.float32 and got.shape == shape == want.shape, output
@@ -221,15 +226,15 @@ def test_renders_evaluate_every_noise_on_the_device_as_evaluate_would(mode):
     f = np.asarray(sphere.faces)
     uv = 0.5 + 0.4 * v[:, :2]
     cam = frame_mesh(v, 40, 32)
-    ray_mesh = raycast.RayMesh(v, f, uvs=uv, device=DEV)
+    ray_mesh = mesh.RayMesh(v, f, uvs=uv, device=DEV)
     ctx = raycast.texture_context(ray_mesh, cam)
     hit = ctx["mask"] > 0
-    fp = raycast.footprints({k: a[hit] for k, a in ctx.items()}, mode)
+    fp = interaction.footprints({k: a[hit] for k, a in ctx.items()}, mode)
     cases = {**noises(), "mapped": MappedNoise(noises()["fractal"], A3, T3)}
     if mode == "uv":
         cases["mapped"] = MappedNoise(noises()["wavelet"], A3[:2, :2], T3[:2])
     for name, noise in cases.items():
-        r = raycast.render_mesh(ray_mesh, noise, cam, mode=mode)
+        r = render.render_mesh(ray_mesh, noise, cam, mode=mode)
         if mode == "uv":
             want = noise.evaluate(ctx["uv"][hit], footprint=fp, mode="planar", device=DEV)
         else:

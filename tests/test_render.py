@@ -6,15 +6,17 @@ import numpy as np
 import pytest
 import trimesh
 
-from warp_kernels import GaborNoise, raycast
+from warp_kernels import GaborNoise, interaction, raycast, render, shading
 from warp_kernels.camera import Camera, frame_mesh
+from warp_kernels.film import film_positions, film_samples
+from warp_kernels.mesh import RayMesh
 
 DEV = "cpu"
 
 
 @pytest.fixture(scope="module", autouse=True)
 def _load():
-    raycast.load(DEV)
+    render.load(DEV)
 
 
 def plane(half=1000.0):
@@ -74,7 +76,7 @@ def test_frame_mesh_sees_the_whole_mesh_from_three_quarters():
     pos = np.array(cam.position)
     d = (pos - np.array(cam.look_at)) / np.linalg.norm(pos - np.array(cam.look_at))
     assert d[0] > 0.5 and d[2] > 0.5 and 0.3 < d[1] < 0.7
-    r = raycast.render(v, f, GaborNoise(), cam, device=DEV)
+    r = render.render(v, f, GaborNoise(), cam, device=DEV)
     assert r.mask.shape == (60, 80) and r.color.shape == (60, 80, 3)
     # fully inside, not touching the border, and filling a good part of the height
     assert r.mask[0].sum() == r.mask[-1].sum() == r.mask[:, 0].sum() == r.mask[:, -1].sum() == 0
@@ -85,7 +87,7 @@ def test_frame_mesh_sees_the_whole_mesh_from_three_quarters():
 def test_plane_depth_and_footprint_match_the_ray_plane_jacobian():
     v, f = plane()
     cam = horizon_camera(48)
-    mesh = raycast.RayMesh(v, f, device=DEV)
+    mesh = RayMesh(v, f, device=DEV)
     p_film = cam.pixel_centres()
     ctx = raycast.texture_context(mesh, cam, p_film)
     p, t = plane_hits(cam, p_film)
@@ -103,7 +105,7 @@ def test_plane_depth_and_footprint_match_the_ray_plane_jacobian():
         near = hit & (t < 50)
         np.testing.assert_allclose(ctx[name][near], dp[near], rtol=2e-3, atol=1e-5)
     # the footprint handed to the noise: J = 0.5 [dp/dx, dp/dy]
-    j = raycast.footprints({k: a[hit] for k, a in ctx.items()}, "surface")
+    j = interaction.footprints({k: a[hit] for k, a in ctx.items()}, "surface")
     np.testing.assert_allclose(j[:, :, 0], 0.5 * ctx["dpdx"][hit])
     assert j.shape == (hit.sum(), 3, 2)
 
@@ -111,7 +113,7 @@ def test_plane_depth_and_footprint_match_the_ray_plane_jacobian():
 def test_sphere_depth_normals_and_coverage_match_the_sphere():
     v, f, n = sphere(4)
     cam = Camera(position=(0.0, 0.0, 4.0), look_at=(0, 0, 0), fov_deg=40.0, width=64, height=64)
-    r = raycast.render(v, f, GaborNoise(), cam, vertex_normals=n, device=DEV)
+    r = render.render(v, f, GaborNoise(), cam, vertex_normals=n, device=DEV)
     rays = cam.rays(cam.pixel_centres())
     o, d = rays["origin"], rays["direction"]
     b = np.sum(o * d, 1)
@@ -140,7 +142,7 @@ def test_uv_differentials_of_a_fronto_parallel_quad():
     f = np.array([[0, 1, 2], [0, 2, 3]])
     uv = (v[:, :2] + 1) / 2
     cam = Camera(position=(0, 0, 3.0), look_at=(0, 0, 0), fov_deg=30.0, width=40, height=30)
-    mesh = raycast.RayMesh(v, f, uvs=uv, device=DEV)
+    mesh = RayMesh(v, f, uvs=uv, device=DEV)
     ctx = raycast.texture_context(mesh, cam)
     hit = ctx["mask"] > 0
     assert hit.mean() > 0.3
@@ -201,7 +203,7 @@ def test_render_values_are_the_noise_of_the_texture_context(mode):
     uv = (v[:, :2] + 1) * 3.0
     noise = GaborNoise(frequency=3.0, seed=2)
     cam = Camera(position=(0.5, 0.3, 3.0), look_at=(0, 0, 0), fov_deg=30.0, width=24, height=24)
-    r = raycast.render(v, f, noise, cam, mode=mode, uvs=uv, device=DEV)
+    r = render.render(v, f, noise, cam, mode=mode, uvs=uv, device=DEV)
     ref = quad_hits(v, cam)
     clear = np.abs(ref["margin"]) > 1e-3  # pixels whose centre is not on the quad's edge
     hit = ref["margin"] > 0
@@ -222,7 +224,7 @@ def test_render_values_are_the_noise_of_the_texture_context(mode):
 
     got = r.value.ravel()[hit]
     want = expect(jac)
-    sigma = raycast.noise_sigma(noise, mode)
+    sigma = render.noise_sigma(noise, mode)
     np.testing.assert_allclose(got, want, atol=1e-4 * sigma)
     assert np.abs(want).max() > 0.3 * sigma
     for column in (0, 1):
@@ -231,16 +233,16 @@ def test_render_values_are_the_noise_of_the_texture_context(mode):
         assert np.sqrt(np.mean((expect(one) - want) ** 2)) > 100 * 1e-4 * sigma
     if mode == "uv":
         with pytest.raises(ValueError, match="^uvs:"):
-            raycast.render(v, f, noise, cam, mode="uv", device=DEV)
+            render.render(v, f, noise, cam, mode="uv", device=DEV)
 
 
 def test_shading_is_the_colormap_times_lambert_plus_ambient():
     v, f, n = sphere(2)
     noise = GaborNoise(frequency=3.0, seed=1)
-    cm = raycast.Colormap(stops=((-1.0, (0.0, 0.2, 1.0)), (0.0, (1.0, 1.0, 1.0)), (1.0, (1, 0, 0))))
-    light = raycast.Light(direction=(0.0, 0.0, 1.0), intensity=0.6, ambient=0.3)
+    cm = shading.Colormap(stops=((-1.0, (0.0, 0.2, 1.0)), (0.0, (1.0, 1.0, 1.0)), (1.0, (1, 0, 0))))
+    light = shading.Light(direction=(0.0, 0.0, 1.0), intensity=0.6, ambient=0.3)
     cam = Camera(position=(0, 0, 4.0), look_at=(0, 0, 0), width=32, height=32)
-    r = raycast.render(
+    r = render.render(
         v,
         f,
         noise,
@@ -252,7 +254,7 @@ def test_shading_is_the_colormap_times_lambert_plus_ambient():
         device=DEV,
     )
     m = r.mask > 0
-    albedo = raycast.colorize(r.value, raycast.noise_sigma(noise, "surface"), cm)
+    albedo = shading.colorize(r.value, render.noise_sigma(noise, "surface"), cm)
     shade = 0.3 + 0.6 * np.clip(r.normal[..., 2], 0, None)
     np.testing.assert_allclose(r.color[m], (albedo * shade[..., None])[m], atol=1e-5)
     np.testing.assert_allclose(r.color[~m], np.tile([0.1, 0.2, 0.3], ((~m).sum(), 1)), atol=1e-6)
@@ -264,11 +266,11 @@ def test_filtering_removes_far_field_aliasing_on_the_horizon_plane():
     v, f = plane()
     cam = horizon_camera(48)
     noise = GaborNoise(frequency=2.0, seed=3)
-    mesh = raycast.RayMesh(v, f, device=DEV)
-    sigma = raycast.noise_sigma(noise, "surface")
-    ref = raycast.render_mesh(mesh, noise, cam, spp=64, filtered=False)
-    fil = raycast.render_mesh(mesh, noise, cam, spp=1, filtered=True)
-    unf = raycast.render_mesh(mesh, noise, cam, spp=1, filtered=False)
+    mesh = RayMesh(v, f, device=DEV)
+    sigma = render.noise_sigma(noise, "surface")
+    ref = render.render_mesh(mesh, noise, cam, spp=64, filtered=False)
+    fil = render.render_mesh(mesh, noise, cam, spp=1, filtered=True)
+    unf = render.render_mesh(mesh, noise, cam, spp=1, filtered=False)
     valid = ref.mask >= 1
     far = valid & (fil.depth > np.quantile(fil.depth[valid], 2 / 3))
     near = valid & (fil.depth < np.quantile(fil.depth[valid], 1 / 3))
@@ -290,11 +292,11 @@ def test_filtered_samples_split_the_pixel_filter():
     v, f = plane()
     cam = horizon_camera(32)
     noise = GaborNoise(frequency=2.0, seed=4)
-    mesh = raycast.RayMesh(v, f, device=DEV)
-    one = raycast.render_mesh(mesh, noise, cam, spp=1)
-    many = raycast.render_mesh(mesh, noise, cam, spp=16)
+    mesh = RayMesh(v, f, device=DEV)
+    one = render.render_mesh(mesh, noise, cam, spp=1)
+    many = render.render_mesh(mesh, noise, cam, spp=16)
     m = (one.mask >= 1) & (many.mask >= 1)
-    sigma = raycast.noise_sigma(noise, "surface")
+    sigma = render.noise_sigma(noise, "surface")
     err = np.sqrt(np.mean((one.value[m] - many.value[m]) ** 2)) / sigma
     assert err < 0.06
     np.testing.assert_array_less(np.abs(many.mask - one.mask), 1.0 + 1e-6)
@@ -303,21 +305,21 @@ def test_filtered_samples_split_the_pixel_filter():
 
 def test_film_samples_are_gaussian_with_the_pixel_filters_sigma():
     pixels = np.arange(4000)
-    s = np.concatenate([raycast.film_samples(pixels, k, 0.5, seed=1) for k in range(16)])
+    s = np.concatenate([film_samples(pixels, k, 0.5, seed=1) for k in range(16)])
     assert abs(float(s.mean())) < 0.01
     np.testing.assert_allclose(s.std(axis=0), 0.5, rtol=0.03)
     # a pixel's samples are low-discrepancy: their mean is much closer to 0 than iid's
-    per_pixel = np.stack([raycast.film_samples(pixels, k, 0.5, seed=1) for k in range(16)])
+    per_pixel = np.stack([film_samples(pixels, k, 0.5, seed=1) for k in range(16)])
     assert per_pixel.mean(axis=0).std() < 0.5 * 0.5 / np.sqrt(16)
 
 
 def test_film_kernel_matches_its_numpy_twin():
     cam = Camera(width=37, height=11)
     for spp, sample in ((1, 0), (8, 5)):
-        p = raycast.film_positions(cam, 100, 200, sample, spp, 0.5, 7, DEV).numpy()
+        p = film_positions(cam, 100, 200, sample, spp, 0.5, 7, DEV).numpy()
         pix = np.arange(100, 300)
         centre = np.stack([pix % 37 + 0.5, pix // 37 + 0.5], 1)
-        want = centre + (raycast.film_samples(pix, sample, 0.5, seed=7) if spp > 1 else 0)
+        want = centre + (film_samples(pix, sample, 0.5, seed=7) if spp > 1 else 0)
         np.testing.assert_allclose(p, want, atol=2e-4)
 
 
@@ -325,7 +327,7 @@ def test_non_finite_and_huge_derivatives_are_sanitized():
     # a plane seen edge-on: n . d = 0 for rays grazing it
     v, f = plane(10.0)
     cam = Camera(position=(0, 1e-4, 30.0), look_at=(0, 1e-4, 0), width=16, height=16)
-    ctx = raycast.texture_context(raycast.RayMesh(v, f, device=DEV), cam)
+    ctx = raycast.texture_context(RayMesh(v, f, device=DEV), cam)
     for k in ("dpdx", "dpdy"):
         assert np.all(np.isfinite(ctx[k]))
         assert np.linalg.norm(ctx[k], axis=1).max() <= 1e3 * np.sqrt(800) * (1 + 1e-5)
@@ -347,7 +349,7 @@ def test_bad_render_arguments_name_the_field(kwargs, field):
     v, f = plane()
     args = {"vertices": v, "faces": f, "noise": GaborNoise(), "device": DEV, **kwargs}
     with pytest.raises(ValueError, match=f"^{field}"):
-        raycast.render(**args)
+        render.render(**args)
 
 
 @pytest.mark.parametrize(
@@ -367,19 +369,19 @@ def test_bad_cameras_name_the_field(kwargs, field):
 
 def test_bad_colormaps_and_lights():
     with pytest.raises(ValueError, match="^colormap.stops"):
-        raycast.Colormap(stops=((0.0, (1, 1, 1)),))
+        shading.Colormap(stops=((0.0, (1, 1, 1)),))
     with pytest.raises(ValueError, match="^colormap.stops"):
-        raycast.Colormap(stops=((1.0, (1, 1, 1)), (0.0, (0, 0, 0))))
+        shading.Colormap(stops=((1.0, (1, 1, 1)), (0.0, (0, 0, 0))))
     with pytest.raises(ValueError, match="^light.direction"):
-        raycast.Light(direction=(0, 0, 0))
+        shading.Light(direction=(0, 0, 0))
 
 
 def test_progress_counts_tile_passes_and_can_cancel():
     v, f, n = sphere(1)
     cam = Camera(position=(0, 0, 4.0), look_at=(0, 0, 0), width=16, height=16)
-    mesh = raycast.RayMesh(v, f, n, device=DEV)
+    mesh = RayMesh(v, f, n, device=DEV)
     calls = []
-    r = raycast.render_mesh(
+    r = render.render_mesh(
         mesh,
         GaborNoise(),
         cam,
@@ -398,4 +400,4 @@ def test_progress_counts_tile_passes_and_can_cancel():
             raise Cancelled
 
     with pytest.raises(Cancelled):
-        raycast.render_mesh(mesh, GaborNoise(), cam, spp=3, tile_pixels=64, progress=cancel)
+        render.render_mesh(mesh, GaborNoise(), cam, spp=3, tile_pixels=64, progress=cancel)

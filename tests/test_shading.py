@@ -6,8 +6,8 @@ import numpy as np
 import trimesh
 import warp as wp
 
-from service import encoding
-from warp_kernels import GaborNoise, raycast, shading
+from service.answers import encoding
+from warp_kernels import GaborNoise, render, shading
 from warp_kernels.camera import frame_mesh
 
 DEV = "cpu"
@@ -59,7 +59,7 @@ def test_render_copies_back_only_what_is_read():
     m = trimesh.creation.icosphere(2)
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
     cam = frame_mesh(v, 48, 40)
-    r = raycast.render(v, f, GaborNoise(frequency=3.0), cam, spp=2, device=DEV)
+    r = render.render(v, f, GaborNoise(frequency=3.0), cam, spp=2, device=DEV)
     rgb = r.rgb8()
     assert rgb.shape == (40, 48, 3) and rgb.dtype == np.uint8
     assert not r._host  # nothing copied to the host yet

@@ -2,9 +2,10 @@
 
 import numpy as np
 import pytest
+import warp as wp
 
 import warp_kernels
-from warp_kernels import GaborNoise, bake
+from warp_kernels import GaborNoise, bake, frame
 from warp_kernels.tangents import bitangents, vertex_tangents
 
 
@@ -118,3 +119,38 @@ def test_bake_refuses_a_strength_that_is_not_finite():
     v, f, uv, n = plane()
     with pytest.raises(ValueError, match="^normal_strength:"):
         bake.bake(v, f, GaborNoise(), 8, uvs=uv, device="cpu", normal_strength=float("nan"))
+
+
+@wp.kernel
+def _tangent_basis_kernel(
+    n: wp.array(dtype=wp.vec3), t1: wp.array(dtype=wp.vec3), t2: wp.array(dtype=wp.vec3)
+):
+    tid = wp.tid()
+    a, b = frame.tangent_basis(n[tid])
+    t1[tid] = a
+    t2[tid] = b
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_the_device_tangent_frame_is_the_numpy_one(device):
+    """`frame.tangent_basis` (what the surface kernels, bakes and renders use) and its
+    numpy twins give one frame: orthonormal with the normal, continuous but at -z."""
+    rng = np.random.default_rng(4)
+    n = rng.normal(size=(4000, 3))
+    n[:4] = [[0, 0, 1], [0, 0, -1], [1, 0, 0], [0, 1e-3, -1]]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n32 = n.astype(np.float32)
+    args = [wp.array(n32, dtype=wp.vec3, device=device)]
+    out = [wp.empty(len(n), dtype=wp.vec3, device=device) for _ in range(2)]
+    wp.launch(_tangent_basis_kernel, dim=len(n), inputs=args, outputs=out, device=device)
+    t1, t2 = frame.tangent_frames(n32)
+    np.testing.assert_allclose(out[0].numpy(), t1, atol=2e-6)
+    np.testing.assert_allclose(out[1].numpy(), t2, atol=2e-6)
+    for k in (0, 1, 5):
+        a, b = frame.tangent_frame(n[k])
+        np.testing.assert_array_equal(a, frame.tangent_frames(n[k : k + 1])[0][0])
+        np.testing.assert_array_equal(b, frame.tangent_frames(n[k : k + 1])[1][0])
+    gram = np.stack([t1, t2, n32], axis=1)
+    np.testing.assert_allclose(
+        gram @ np.swapaxes(gram, 1, 2), np.broadcast_to(np.eye(3), (len(n), 3, 3)), atol=1e-6
+    )

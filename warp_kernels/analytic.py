@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 
+from .frame import tangent_frame, tangent_frames  # noqa: F401  (the frame the statistics use)
+
 SPECTRA = ("isotropic", "anisotropic", "hybrid", "band", "spread")
 
 
@@ -81,7 +83,8 @@ def truncation_loss(truncation: float, dim: int) -> float:
         return 1.0 - math.exp(-0.5 * k * k)
     if dim == 3:
         return math.erf(k / math.sqrt(2.0)) - math.sqrt(2.0 / math.pi) * k * math.exp(-0.5 * k * k)
-    raise ValueError(f"dim must be 1, 2 or 3, got {dim}")
+    # callers pass a mode's dimension: another one here is a bug, not bad input
+    raise RuntimeError(f"dim must be 1, 2 or 3, got {dim}")
 
 
 def noise_variance(lam: float, a: float, dim: int) -> float:
@@ -149,33 +152,6 @@ def sliced_power_spectrum(
     return slice_factor(a) * power_spectrum(xi2, lam3, a, omega_s)
 
 
-def tangent_frame(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """An orthonormal tangent basis (t1, t2) for a unit normal, continuous except at -z.
-
-    The same construction (Duff et al. 2017, "Building an orthonormal basis, revisited")
-    is used in the surface kernel, so the 2D coordinates agree with it.
-    """
-    n = normal / np.linalg.norm(normal)
-    sign = 1.0 if n[2] >= 0.0 else -1.0
-    a = -1.0 / (sign + n[2])
-    b = n[0] * n[1] * a
-    t1 = np.array([1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0]])
-    t2 = np.array([b, sign + n[1] * n[1] * a, -n[1]])
-    return t1, t2
-
-
-def tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """`tangent_frame` of every row of normals (N, 3): (t1 (N, 3), t2 (N, 3)), float64."""
-    n = np.asarray(normals, dtype=np.float64)
-    n = n / np.linalg.norm(n, axis=1, keepdims=True)
-    sign = np.where(n[:, 2] >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    t1 = np.stack([1.0 + sign * n[:, 0] * n[:, 0] * a, sign * b, -sign * n[:, 0]], axis=1)
-    t2 = np.stack([b, sign + n[:, 1] * n[:, 1] * a, -n[:, 1]], axis=1)
-    return t1, t2
-
-
 # ---------------------------------------------------------------------------------------
 # the frequency distributions
 
@@ -209,7 +185,8 @@ def omega_from_uniform(
         elif spectrum == "spread":
             theta = base + angle * (2.0 * u[:, 0] - 1.0)
         else:
-            raise ValueError(f"unknown spectrum {spectrum!r}")
+            # GaborNoise checked the spectrum: another one here is a bug, not bad input
+            raise RuntimeError(f"unknown spectrum {spectrum!r}")
         unit = np.stack([np.cos(theta), np.sin(theta)], axis=1)
     else:
         t1, t2 = tangent_frame(d)
@@ -229,7 +206,8 @@ def omega_from_uniform(
                 (s * np.cos(phi))[:, None] * t1 + (s * np.sin(phi))[:, None] * t2 + z[:, None] * d
             )
         else:
-            raise ValueError(f"unknown spectrum {spectrum!r}")
+            # GaborNoise checked the spectrum: another one here is a bug, not bad input
+            raise RuntimeError(f"unknown spectrum {spectrum!r}")
     magnitude = np.full(len(u), frequency)
     if spectrum == "band":
         magnitude = frequency * 2.0 ** (band * (u[:, 2] - 0.5))
@@ -374,7 +352,8 @@ def omega_second_moment(
         if spectrum == "spread":
             c2 = 1.0 if angle == 0 else 0.5 + math.sin(2.0 * angle) / (4.0 * angle)
             return f2 * (c2 * dd + (1.0 - c2) * ee)
-    raise ValueError(f"unknown spectrum {spectrum!r}")
+    # GaborNoise checked the spectrum: another one here is a bug, not bad input
+    raise RuntimeError(f"unknown spectrum {spectrum!r}")
 
 
 def gradient_covariance(

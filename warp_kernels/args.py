@@ -1,11 +1,12 @@
 """Argument checks shared by every noise, the baker and the octave sums, and seed folding.
 
-One place for them because the service turns a `ValueError` whose message starts with
-"<field>: " into an RFC 9457 problem naming that field: every check here raises exactly
-that form, and a message, once published, stays word for word as it is.
+One place for them because the service answers an `ArgumentError` as an RFC 9457 problem
+naming its `field`: every check here raises one, its message "<field>: <detail>", and a
+message, once published, stays word for word as it is.
 
-Kernels take 32-bit seeds while users may give any Python int; `fold_seed` is the one
-mapping between the two, so that a noise and its octaves agree on what a seed means.
+Kernels take 32-bit seeds while users give unsigned 64-bit ones; `fold_seed` is the one
+mapping between the two (every bit of the 64 changes the folded seed), so that a noise and
+its octaves agree on what a seed means.
 """
 
 from __future__ import annotations
@@ -18,6 +19,39 @@ import numpy as np
 # The evaluation modes every noise offers (a noise's kernels may number them: MODES[i]).
 MODES = ("planar", "solid", "surface")
 MAX_OCTAVES = 16
+# seeds are unsigned 64-bit words: the fold keeps every bit of those and would drop the
+# rest (a negative or wider int would alias an in-range seed), so those are refused
+SEED_MAX = (1 << 64) - 1
+# Each octave's frequency over the last one's, (low, high]; each amplitude likewise.
+LACUNARITY_RANGE = (1.0, 16.0)
+GAIN_RANGE = (0.0, 1.0)
+# Every noise's base frequency, (low, high].
+FREQUENCY_RANGE = (0.0, 1.0e6)
+# The Gabor noise's parameter ranges, (low, high]: what its constructor accepts, and what
+# the service's request schema states.
+GABOR_RANGES = {
+    "frequency": FREQUENCY_RANGE,
+    "bandwidth": (0.0, 8.0),
+    "impulses": (0.0, 1024.0),
+    "angle": (0.0, math.pi),
+    "truncation": (0.0, 0.999),
+    "band": (0.0, 8.0),
+}
+
+
+class ArgumentError(ValueError):
+    """An argument outside its domain: the caller's fault, never the code's.
+
+    `field` names the argument (dotted where it is nested: `camera.fov_deg`), so that a
+    caller can point at its own input without reading the message; the message reads
+    "<field>: <detail>" (just the detail when no one field is to blame). A `ValueError`, so
+    that code written against the plain type still catches it.
+    """
+
+    def __init__(self, field: str | None, detail: str):
+        super().__init__(f"{field}: {detail}" if field else detail)
+        self.field = field
+        self.detail = detail
 
 
 def as_float(name: str, value) -> float:
@@ -25,30 +59,30 @@ def as_float(name: str, value) -> float:
     try:
         return float(value)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: must be a number, got {value!r}") from exc
+        raise ArgumentError(name, f"must be a number, got {value!r}") from exc
 
 
 def check_float(name: str, value, minimum: float = 0.0, maximum: float = math.inf) -> float:
     """A finite number in the half-open interval (minimum, maximum]."""
     v = as_float(name, value)
     if not math.isfinite(v) or v <= minimum or v > maximum:
-        raise ValueError(f"{name}: must be finite and in ({minimum}, {maximum}], got {value!r}")
+        raise ArgumentError(name, f"must be finite and in ({minimum}, {maximum}], got {value!r}")
     return v
 
 
 def check_int(name: str, value, lo: int | None = None, hi: int | None = None) -> int:
     """An integer (Python or numpy, not bool), in [lo, hi] when both are given."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name}: must be an integer, got {value!r}")
+        raise ArgumentError(name, f"must be an integer, got {value!r}")
     if lo is not None and hi is not None and not lo <= int(value) <= hi:
-        raise ValueError(f"{name}: must be in [{lo}, {hi}], got {value!r}")
+        raise ArgumentError(name, f"must be in [{lo}, {hi}], got {value!r}")
     return int(value)
 
 
 def check_choice(name: str, value, choices: Sequence[str]) -> str:
     """One of `choices` (compared as given: no case folding)."""
     if value not in choices:
-        raise ValueError(f"{name}: must be one of {', '.join(choices)}, got {value!r}")
+        raise ArgumentError(name, f"must be one of {', '.join(choices)}, got {value!r}")
     return value
 
 
@@ -58,8 +92,8 @@ def check_mode(mode) -> str:
 
 
 def check_seed(seed) -> int:
-    """Any Python or numpy integer; `fold_seed` makes it a kernel seed."""
-    return check_int("seed", seed)
+    """A Python or numpy integer in [0, 2^64 - 1]; `fold_seed` makes it a kernel seed."""
+    return check_int("seed", seed, 0, SEED_MAX)
 
 
 def fold_seed(seed: int) -> int:
@@ -77,8 +111,8 @@ def fold_seed_u32(seed: int) -> int:
 def check_octaves(octaves, lacunarity, gain) -> tuple[int, float, float]:
     """A fractal sum's shape: octaves in [1, MAX_OCTAVES], lacunarity in (1, 16], gain in (0, 1]."""
     n = check_int("octaves", octaves, 1, MAX_OCTAVES)
-    lac = check_float("lacunarity", lacunarity, 1.0, 16.0)
-    g = check_float("gain", gain, 0.0, 1.0)
+    lac = check_float("lacunarity", lacunarity, *LACUNARITY_RANGE)
+    g = check_float("gain", gain, *GAIN_RANGE)
     return n, lac, g
 
 
@@ -101,15 +135,35 @@ def check_array(
         with np.errstate(over="ignore"):  # past the dtype's range: inf, rejected below
             arr = np.asarray(value, dtype=dtype)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: not a numeric array") from exc
+        raise ArgumentError(name, "not a numeric array") from exc
     if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
         want = "(N, " + ", ".join(str(s) for s in shape_tail) + ")"
-        raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
+        raise ArgumentError(name, f"expected shape {want}, got {arr.shape}")
     if n is not None and arr.shape[0] != n:
-        raise ValueError(f"{name}: expected {n} rows to match points, got {arr.shape[0]}")
+        raise ArgumentError(name, f"expected {n} rows to match points, got {arr.shape[0]}")
     if values and not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: contains NaN or infinite values")
+        raise ArgumentError(name, "contains NaN or infinite values")
     return arr
+
+
+def check_vec3(name: str, value) -> np.ndarray:
+    """3 finite numbers (a position, a direction, a colour) as float64 (3,)."""
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ArgumentError(name, f"must be 3 numbers, got {value!r}") from exc
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ArgumentError(name, f"must be 3 finite numbers, got {value!r}")
+    return v
+
+
+def check_direction(name: str, value) -> np.ndarray:
+    """3 finite numbers, not all zero, as a unit vector (float64 (3,))."""
+    d = check_array(name, [value], (3,), 1)[0]
+    length = np.linalg.norm(d)
+    if length < 1e-12:
+        raise ArgumentError(name, "must be a non-zero vector")
+    return d / length
 
 
 def check_rows(name: str, value, tail: int, dtype=np.float64) -> np.ndarray:
@@ -117,11 +171,11 @@ def check_rows(name: str, value, tail: int, dtype=np.float64) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=dtype)
     except (TypeError, ValueError, OverflowError) as exc:
-        raise ValueError(f"{name}: not a numeric array") from exc
+        raise ArgumentError(name, "not a numeric array") from exc
     if arr.ndim != 2 or arr.shape[1] != tail:
-        raise ValueError(f"{name}: expected shape (N, {tail}), got {arr.shape}")
+        raise ArgumentError(name, f"expected shape (N, {tail}), got {arr.shape}")
     if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: contains NaN or infinite values")
+        raise ArgumentError(name, "contains NaN or infinite values")
     return arr
 
 
@@ -133,6 +187,14 @@ VALUE_ERRORS = (
     "normals: contains zero-length normals",
     "footprint: contains NaN or infinite values",
 )
+
+
+def value_error(index: int) -> ArgumentError:
+    """The `ArgumentError` of `VALUE_ERRORS[index]` (a device-side test's flag)."""
+    field, _, detail = VALUE_ERRORS[index].partition(": ")
+    return ArgumentError(field, detail)
+
+
 # below this length a surface normal has no direction (its float32 length, as in the kernels)
 MIN_NORMAL_LENGTH = 1e-12
 
@@ -160,12 +222,12 @@ def check_inputs(
     nrm = lengths = None
     if mode == "surface":
         if normals is None:
-            raise ValueError("normals: required in surface mode")
+            raise ArgumentError("normals", "required in surface mode")
         nrm = check_array("normals", normals, (3,), n, normals_dtype or dtype, values)
         if values:
             lengths = np.linalg.norm(nrm, axis=1)
             if np.any(lengths < MIN_NORMAL_LENGTH):
-                raise ValueError(VALUE_ERRORS[2])
+                raise value_error(2)
     elif normals is not None:  # not uploaded, so tested here in every case
         check_array("normals", normals, (3,), n, dtype)
     fp = None

@@ -41,8 +41,8 @@ import numpy as np
 import warp as wp
 
 from . import _runtime
-from .args import as_float, check_choice, check_int
-from .gabor import gabor_tangent_frame
+from .args import ArgumentError, as_float, check_choice, check_int
+from .frame import tangent_basis
 from .mesh import check_mesh
 from .noise import check_noise
 from .tangents import vertex_tangents
@@ -126,7 +126,7 @@ def bake_tangent_normal(n: wp.vec3, t: wp.vec4, g: wp.vec3, strength: float) -> 
     m = wp.matrix_from_cols(tx, t[3] * wp.cross(n, tx), n)
     if wp.abs(wp.determinant(m)) < 1.0e-6:
         # no usable tangent (T along N): any orthonormal frame about n
-        t1, t2 = gabor_tangent_frame(n)
+        t1, t2 = tangent_basis(n)
         m = wp.matrix_from_cols(t1, t2, n)
     return wp.normalize(wp.inverse(m) * bumped)
 
@@ -242,35 +242,34 @@ def bake_texel_kernel(
     texel_t[tid] = t
 
 
-@wp.kernel
-def bake_normal_solid_kernel(
-    texel_n: wp.array(dtype=wp.vec3),
-    texel_t: wp.array(dtype=wp.vec4),
-    texel_g: wp.array(dtype=wp.vec3),
-    strength: float,
-    # outputs
-    texel_c: wp.array(dtype=wp.vec3),
-):
-    # one texel of a solid bake: the 3D gradient, projected on the tangent plane
-    tid = wp.tid()
-    texel_c[tid] = bake_tangent_normal(texel_n[tid], texel_t[tid], texel_g[tid], strength)
+def bake_normal_kernel(dim: int):
+    """The tangent-space bumped normal of one texel from the noise's gradient: dim 3, a
+    solid bake's 3D gradient; dim 2, a surface bake's 2 components in the noise's frame
+    (t1, t2) of the texel's normal, made a world vector first."""
+    vec = wp.vec3 if dim == 3 else wp.vec2
+
+    def kernel(
+        texel_n: wp.array(dtype=wp.vec3),
+        texel_t: wp.array(dtype=wp.vec4),
+        texel_g: wp.array(dtype=vec),
+        strength: float,
+        # outputs
+        texel_c: wp.array(dtype=wp.vec3),
+    ):
+        tid = wp.tid()
+        n = texel_n[tid]
+        g = vec(texel_g[tid])  # (every type named in the body: closures)
+        if wp.static(dim == 2):
+            t1, t2 = tangent_basis(n)
+            texel_c[tid] = bake_tangent_normal(n, texel_t[tid], g[0] * t1 + g[1] * t2, strength)
+        else:
+            texel_c[tid] = bake_tangent_normal(n, texel_t[tid], g, strength)
+
+    return wp.kernel(kernel, name=f"bake_normal_{'solid' if dim == 3 else 'surface'}_kernel")
 
 
-@wp.kernel
-def bake_normal_surface_kernel(
-    texel_n: wp.array(dtype=wp.vec3),
-    texel_t: wp.array(dtype=wp.vec4),
-    texel_g: wp.array(dtype=wp.vec2),
-    strength: float,
-    # outputs
-    texel_c: wp.array(dtype=wp.vec3),
-):
-    # one texel of a surface bake: the gradient's 2 components in the noise's (t1, t2)
-    tid = wp.tid()
-    n = texel_n[tid]
-    t1, t2 = gabor_tangent_frame(n)
-    g = texel_g[tid][0] * t1 + texel_g[tid][1] * t2
-    texel_c[tid] = bake_tangent_normal(n, texel_t[tid], g, strength)
+bake_normal_solid_kernel = bake_normal_kernel(3)
+bake_normal_surface_kernel = bake_normal_kernel(2)
 
 
 @wp.kernel
@@ -316,7 +315,7 @@ def load(device=None) -> None:
     from . import gabor
 
     dev = _runtime.resolve_device(device)
-    _runtime.load_modules([sys.modules[__name__], gabor], dev)
+    _runtime.load_modules([sys.modules[__name__], *gabor.warp_modules(dev)], dev)
 
 
 # xatlas runs in a child process: it is known to crash (SIGSEGV) on some meshes (upstream
@@ -353,7 +352,7 @@ def unwrap(
 
     Charts are packed for a `resolution`-texel atlas with `padding` texels between them, so
     that dilation has room to work before two charts meet. xatlas runs in a child process;
-    a crash or a failure there raises ValueError("mesh: ..."), `timeout` seconds
+    a crash or a failure there raises ArgumentError("mesh", ...), `timeout` seconds
     TimeoutError. `checkpoint` is called every CHILD_POLL_S seconds while the child works:
     whatever it raises (a cancelled request) kills the child and propagates, so a caller
     can stop an unwrap that takes minutes.
@@ -390,7 +389,7 @@ def unwrap(
                 if proc.returncode < 0
                 else f"failed (exit {proc.returncode})"
             )
-            raise ValueError(f"mesh: xatlas {how} unwrapping this mesh; upload one with UVs")
+            raise ArgumentError("mesh", f"xatlas {how} unwrapping this mesh; upload one with UVs")
         with np.load(dst) as out:
             return (
                 out["vmap"].astype(np.int64),
@@ -450,7 +449,7 @@ def bake(
     if normal_strength is not None:
         normal_strength = as_float("normal_strength", normal_strength)
         if not np.isfinite(normal_strength):
-            raise ValueError(f"normal_strength: must be finite, got {normal_strength!r}")
+            raise ArgumentError("normal_strength", f"must be finite, got {normal_strength!r}")
     v, f, nrm, uv = check_mesh(vertices, faces, vertex_normals, uvs)
     dev = _runtime.resolve_device(device)
     load(dev)

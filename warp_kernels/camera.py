@@ -23,12 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .args import check_int
+from .args import ArgumentError, check_int, check_vec3
 
 # the default three-quarter view: 45 degrees around the up axis, 30 degrees above it
 _COS30 = math.cos(math.radians(30.0))
 THREE_QUARTER = (_COS30 * math.sqrt(0.5), 0.5, _COS30 * math.sqrt(0.5))
 MAX_SIZE = 16384
+MAX_FOV_DEG = 179.0  # the vertical field of view's bound, (0, MAX_FOV_DEG]
 
 
 @wp.struct
@@ -53,16 +54,6 @@ def camera_ray_direction(cam: CameraParams, p_film: wp.vec2) -> wp.vec3:
     )
 
 
-def _vec3(name: str, value) -> np.ndarray:
-    try:
-        v = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: must be 3 numbers, got {value!r}") from exc
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"{name}: must be 3 finite numbers, got {value!r}")
-    return v
-
-
 def _size(name: str, value) -> int:
     return check_int(name, value, 1, MAX_SIZE)
 
@@ -80,7 +71,7 @@ class Camera:
     width, height : int
         Image size in pixels.
 
-    Raises ValueError("camera.<field>: ...") for degenerate cameras (eye on the target, up
+    Raises ArgumentError("camera.<field>", ...) for degenerate cameras (eye on the target, up
     along the view axis, bad sizes), so that services can name the field.
     """
 
@@ -92,20 +83,24 @@ class Camera:
     height: int = 512
 
     def __post_init__(self):
-        pos = _vec3("camera.position", self.position)
-        tgt = _vec3("camera.look_at", self.look_at)
-        up = _vec3("camera.up", self.up)
+        pos = check_vec3("camera.position", self.position)
+        tgt = check_vec3("camera.look_at", self.look_at)
+        up = check_vec3("camera.up", self.up)
         if np.linalg.norm(tgt - pos) <= 1e-9 * max(1.0, np.linalg.norm(pos)):
-            raise ValueError("camera.look_at: must differ from camera.position")
+            raise ArgumentError("camera.look_at", "must differ from camera.position")
         fwd = (tgt - pos) / np.linalg.norm(tgt - pos)
         if np.linalg.norm(up) == 0 or np.linalg.norm(np.cross(fwd, up / np.linalg.norm(up))) < 1e-6:
-            raise ValueError("camera.up: must be non-zero and not parallel to the view axis")
+            raise ArgumentError("camera.up", "must be non-zero and not parallel to the view axis")
         try:
             fov = float(self.fov_deg)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"camera.fov_deg: must be a number, got {self.fov_deg!r}") from exc
-        if not (math.isfinite(fov) and 0.0 < fov <= 179.0):
-            raise ValueError(f"camera.fov_deg: must be in (0, 179], got {self.fov_deg!r}")
+            raise ArgumentError(
+                "camera.fov_deg", f"must be a number, got {self.fov_deg!r}"
+            ) from exc
+        if not (math.isfinite(fov) and 0.0 < fov <= MAX_FOV_DEG):
+            raise ArgumentError(
+                "camera.fov_deg", f"must be in (0, {MAX_FOV_DEG:g}], got {self.fov_deg!r}"
+            )
         object.__setattr__(self, "position", tuple(pos.tolist()))
         object.__setattr__(self, "look_at", tuple(tgt.tolist()))
         object.__setattr__(self, "up", tuple(up.tolist()))
@@ -215,10 +210,10 @@ def frame_mesh(
     """
     v = np.asarray(vertices, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
-        raise ValueError(f"vertices: expected shape (N, 3) with N > 0, got {v.shape}")
+        raise ArgumentError("vertices", f"expected shape (N, 3) with N > 0, got {v.shape}")
     lo, hi = bounding_box(v)  # NaN and inf anywhere reach the bounds
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-        raise ValueError("vertices: contains NaN or infinite values")
+        raise ArgumentError("vertices", "contains NaN or infinite values")
     centre = 0.5 * (lo + hi)
     # the bounding sphere about the box centre: tighter than the box's circumsphere
     d = v - centre
@@ -229,7 +224,7 @@ def frame_mesh(
     half_v = math.radians(float(fov_deg)) / 2.0
     half_h = math.atan(math.tan(half_v) * w / h)
     dist = radius * margin / math.sin(min(half_v, half_h))
-    direction = _vec3("view", view)
+    direction = check_vec3("view", view)
     direction /= np.linalg.norm(direction)
     return Camera(
         position=tuple(centre + dist * direction),

@@ -26,7 +26,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .args import as_float
+from .args import ArgumentError, as_float
 
 # The supplement's bands, in cycles per lattice cell.
 WAVELET_BAND = (0.25, 0.5)  # "motivated by the theoretical framework of wavelet noise"
@@ -60,9 +60,9 @@ def check_band(f_min, f_max) -> tuple[float, float]:
     lo = as_float("f_min", f_min)
     hi = as_float("f_max", f_max)
     if not math.isfinite(lo) or lo < 0.0:
-        raise ValueError(f"f_min: must be finite and >= 0, got {f_min!r}")
+        raise ArgumentError("f_min", f"must be finite and >= 0, got {f_min!r}")
     if not math.isfinite(hi) or hi <= lo:
-        raise ValueError(f"f_max: must be finite and > f_min ({lo}), got {f_max!r}")
+        raise ArgumentError("f_max", f"must be finite and > f_min ({lo}), got {f_max!r}")
     return lo, hi
 
 

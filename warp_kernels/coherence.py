@@ -165,19 +165,23 @@ def spatial_order(points: wp.array, inv_cell, device: str) -> wp.array:
     return index[:n]
 
 
-def in_spatial_order(points, per_point, values, inv_cell, device: str, run) -> wp.array:
-    """`run(points, *per_point, out)` on the points sorted by `spatial_order`, the results
-    scattered back into `values` in the caller's order.
+def in_spatial_order(ctx, values, inv_cell, launch) -> wp.array:
+    """`launch(sorted_ctx, out)` on the context's points sorted by `spatial_order`, the
+    results scattered back into `values` in the caller's order.
 
-    per_point : per-point device arrays (or None) that travel with the points; run
-        launches inside `coherent_points`, so that the noises it calls (an octave sum's
-        octaves) evaluate in this order rather than sort again.
+    ctx : a `noise.EvalContext` on a resolved device; its per-point arrays (normals,
+        footprint columns) travel with the points. `launch` runs inside
+        `coherent_points`, so that the noises it calls (an octave sum's octaves) evaluate
+        in this order rather than sort again.
     """
-    order = spatial_order(points, inv_cell, device)
-    ordered = [None if a is None else gather(a, order, device) for a in (points, *per_point)]
+    device = ctx.device
+    order = spatial_order(ctx.points, inv_cell, device)
+    fields = ("points", "normals", "footprint_u", "footprint_v")
+    ordered = {f: getattr(ctx, f) for f in fields}
+    ordered = {f: None if a is None else gather(a, order, device) for f, a in ordered.items()}
     out = wp.empty(order.shape[0], dtype=values.dtype, device=device)
     with coherent_points():
-        run(*ordered, out)
+        launch(ctx.replace(**ordered), out)
     scatter(out, order, values, device)
     wp.synchronize_device(device)
     return values

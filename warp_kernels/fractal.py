@@ -30,17 +30,28 @@ import numpy as np
 import warp as wp
 
 from . import _runtime, coherence
-from .args import check_float, check_inputs, check_mode, check_octaves, check_seed
-from .gabor import GaborNoise, gabor_phasor_output
+from .args import (
+    FREQUENCY_RANGE,
+    SEED_MAX,
+    ArgumentError,
+    check_float,
+    check_inputs,
+    check_mode,
+    check_octaves,
+    check_seed,
+)
+from .gabor import GaborNoise
 from .noise import (
     OUTPUTS,
     PHASOR_OUTPUTS,
     SCALAR_OUTPUTS,
+    EvalContext,
+    NoiseBase,
     check_noise,
-    check_output,
     no_spectrum,
     phasor_output,
 )
+from .phasor import phasor_scalar
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -164,10 +175,10 @@ def fractal_phasor_kernel(
     # outputs
     values: wp.array(dtype=wp.float32),
 ):
-    # z rounded once to float32, then the output read off it (gabor_phasor_output)
+    # z rounded once to float32, then the output read off it (phasor_scalar)
     tid = wp.tid()
     z = wp.vec2(wp.float32(total_re[tid]), wp.float32(total_im[tid]))
-    values[tid] = gabor_phasor_output(z, output)
+    values[tid] = phasor_scalar(z, output)
 
 
 def load(device=None) -> None:
@@ -223,7 +234,7 @@ def _copy_octave(base, frequency: float, seed: int):
     return type(base)(**kwargs)
 
 
-class Fractal:
+class Fractal(NoiseBase):
     """sum_{k < octaves} gain^k noise_k, noise_k at frequency * lacunarity^k.
 
     Parameters
@@ -247,7 +258,7 @@ class Fractal:
         self.octaves, self.lacunarity, self.gain = check_octaves(octaves, lacunarity, gain)
         if callable(base) and not hasattr(base, "evaluate"):
             if frequency is None:
-                raise ValueError("frequency: required when base is a factory")
+                raise ArgumentError("frequency", "required when base is a factory")
             make = base
         elif isinstance(base, GaborNoise):
 
@@ -256,19 +267,21 @@ class Fractal:
 
         elif hasattr(base, "constructor_args"):
             if getattr(base, "octaves", 1) != 1:
-                raise ValueError("base: give a single-octave noise; Fractal adds the octaves")
+                raise ArgumentError("base", "give a single-octave noise; Fractal adds the octaves")
 
             def make(f, s):
                 return _copy_octave(base, f, s)
 
         else:
-            raise ValueError(f"base: not a noise object or factory: {type(base).__name__}")
+            raise ArgumentError("base", f"not a noise object or factory: {type(base).__name__}")
         f0 = base.frequency if frequency is None else frequency
-        self.frequency = check_float("frequency", f0, 0.0, 1.0e6)
+        self.frequency = check_float("frequency", f0, *FREQUENCY_RANGE)
         s0 = getattr(base, "seed", 0) if seed is None else seed
         self.seed = check_seed(s0)
+        # octave seeds wrap within the 64 bits a seed has
         self.layers = [
-            make(self.frequency * self.lacunarity**k, self.seed + k) for k in range(self.octaves)
+            make(self.frequency * self.lacunarity**k, (self.seed + k) & SEED_MAX)
+            for k in range(self.octaves)
         ]
         for layer in self.layers:
             check_noise(layer)
@@ -286,19 +299,8 @@ class Fractal:
             total = total + v.astype(np.float64) * self.gain**k
         return np.asarray(total, dtype=np.float32)
 
-    def evaluate(
-        self,
-        points,
-        normals=None,
-        footprint=None,
-        mode: str = "solid",
-        device=None,
-        *,
-        output: str = "value",
-    ):
+    def _evaluate(self, points, normals, footprint, mode: str, device, output: str):
         """Octave sum at points: same arguments and result as `GaborNoise.evaluate`."""
-        check_mode(mode)
-        check_output(self, output, mode)
         args = (points, normals, footprint, mode, device)
         if output in ("value", "quadrature", "gradient"):
             return self._sum(*args, output)
@@ -316,23 +318,11 @@ class Fractal:
             im = im + zi * self.gain**k
         return phasor_output(np.asarray(re, np.float32), np.asarray(im, np.float32), output)
 
-    def launch(
-        self,
-        points,
-        normals=None,
-        footprint_u=None,
-        footprint_v=None,
-        mode: str = "solid",
-        values=None,
-        device=None,
-        *,
-        output: str = "value",
-    ):
+    def _launch(self, ctx: EvalContext, values):
         """Octave sum on device arrays (as `GaborNoise.launch`), summed on the device."""
-        check_mode(mode)
-        check_output(self, output, mode)
-        dev = _runtime.resolve_device(device)
-        n = points.shape[0]
+        mode, output, dev = ctx.mode, ctx.output, ctx.device
+        ctx = ctx.replace(stream=None, scratch=None)
+        n = ctx.points.shape[0]
         vec = wp.vec3 if mode == "solid" else wp.vec2
         if values is None:
             values = wp.empty(n, dtype=vec if output == "gradient" else wp.float32, device=dev)
@@ -345,20 +335,15 @@ class Fractal:
         if cell is not None:
             # one spatial sort for every octave (each would sort alone): by the finest
             # octave's cells, whose Morton order groups every coarser octave's cells too
-            def run(p, nrm, fu, fv, out):
-                self.launch(p, nrm, fu, fv, mode, out, dev, output=output)
-
-            per_point = (normals, footprint_u, footprint_v)
-            return coherence.in_spatial_order(points, per_point, values, cell, dev, run)
-        inputs = (points, normals, footprint_u, footprint_v, mode)
+            return coherence.in_spatial_order(ctx, values, cell, self.launch)
         if output == "gradient":
-            return self._launch_gradient(inputs, values, vec, n, dev)
+            return self._launch_gradient(ctx, values, vec, n, dev)
         if output in PHASOR_OUTPUTS:
-            return self._launch_phasor(inputs, values, output, n, dev)
+            return self._launch_phasor(ctx, values, output, n, dev)
         total = wp.zeros(n, dtype=wp.float64, device=dev)
         octave = wp.empty(n, dtype=wp.float32, device=dev)
         for k, layer in enumerate(self.layers):
-            layer.launch(points, normals, footprint_u, footprint_v, mode, octave, dev)
+            layer.launch(ctx.replace(output="value"), octave)
             weight = wp.float64(self.gain**k)
             _runtime.launch_points(fractal_accumulate_kernel, n, [octave], [weight], [total], dev)
         _runtime.launch_points(fractal_round_kernel, n, [total], [], [values], dev)
@@ -372,7 +357,7 @@ class Fractal:
         cells = [layer.params(dim).inv_cell for layer in self.layers]
         return max(cells, key=lambda c: c[0])
 
-    def _launch_gradient(self, inputs, values, vec, n: int, dev: str):
+    def _launch_gradient(self, ctx: EvalContext, values, vec, n: int, dev: str):
         accumulate, round_ = (
             (fractal_accumulate3_kernel, fractal_round3_kernel)
             if vec == wp.vec3
@@ -381,13 +366,13 @@ class Fractal:
         total = wp.zeros(n, dtype=wp.vec3d if vec == wp.vec3 else wp.vec2d, device=dev)
         octave = wp.empty(n, dtype=vec, device=dev)
         for k, layer in enumerate(self.layers):
-            layer.launch(*inputs, octave, dev, output="gradient")
+            layer.launch(ctx.replace(output="gradient"), octave)
             weight = wp.float64(self.gain**k)
             _runtime.launch_points(accumulate, n, [octave], [weight], [total], dev)
         _runtime.launch_points(round_, n, [total], [], [values], dev)
         return values
 
-    def _launch_phasor(self, inputs, values, output: str, n: int, dev: str):
+    def _launch_phasor(self, ctx: EvalContext, values, output: str, n: int, dev: str):
         re = wp.zeros(n, dtype=wp.float64, device=dev)
         im = wp.zeros(n, dtype=wp.float64, device=dev)
         z = wp.empty(n, dtype=wp.vec2, device=dev)
@@ -396,13 +381,13 @@ class Fractal:
             weight = wp.float64(self.gain**k)
             if isinstance(layer, GaborNoise):
                 # one complex launch: `scratch` holds the octave's z afterwards
-                layer.launch(*inputs, octave, dev, output="quadrature", scratch=z)
+                layer.launch(ctx.replace(output="quadrature", scratch=z), octave)
                 _runtime.launch_points(
                     fractal_accumulate_complex_kernel, n, [z], [weight], [re, im], dev
                 )
             else:
                 for part, total in (("value", re), ("quadrature", im)):
-                    layer.launch(*inputs, octave, dev, output=part)
+                    layer.launch(ctx.replace(output=part), octave)
                     _runtime.launch_points(
                         fractal_accumulate_kernel, n, [octave], [weight], [total], dev
                     )

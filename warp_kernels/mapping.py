@@ -37,9 +37,10 @@ import numpy as np
 import warp as wp
 
 from . import _runtime, analytic
+from .args import ArgumentError
 from .fractal import check_mode
-from .gabor import gabor_tangent_frame
-from .noise import check_noise, check_output, no_gradient
+from .frame import tangent_basis, tangent_frames
+from .noise import EvalContext, NoiseBase, check_noise, no_gradient
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -62,29 +63,38 @@ def is_singular(a: np.ndarray) -> bool:
 # kernels
 
 
-@wp.kernel
-def mapping_affine3_kernel(
-    x: wp.array(dtype=wp.vec3),
-    a: wp.mat33d,
-    t: wp.vec3d,
-    # outputs
-    y: wp.array(dtype=wp.vec3),
-):
-    # y = A x + t in float64, rounded once
-    tid = wp.tid()
-    y[tid] = wp.vec3(a * wp.vec3d(x[tid]) + t)
+def mapping_linear_kernels(dim: int) -> tuple:
+    """The dim-D maps of points and gradients: y = A x + t (points; footprint columns with
+    t = 0) and the covector A^T g, each in float64 and rounded once."""
+    vec, vecd, mat = (wp.vec3, wp.vec3d, wp.mat33d) if dim == 3 else (wp.vec2, wp.vec2d, wp.mat22d)
+
+    def affine(
+        x: wp.array(dtype=vec),
+        a: mat,
+        t: vecd,
+        # outputs
+        y: wp.array(dtype=vec),
+    ):
+        tid = wp.tid()
+        y[tid] = vec(mat(a) * vecd(x[tid]) + t)  # (every type named in the body: closures)
+
+    def gradient(
+        g: wp.array(dtype=vec),
+        a_t: mat,
+        # outputs
+        out: wp.array(dtype=vec),
+    ):
+        tid = wp.tid()
+        out[tid] = vec(mat(a_t) * vecd(g[tid]))
+
+    return (
+        wp.kernel(affine, name=f"mapping_affine{dim}_kernel"),
+        wp.kernel(gradient, name=f"mapping_gradient{dim}_kernel"),
+    )
 
 
-@wp.kernel
-def mapping_affine2_kernel(
-    x: wp.array(dtype=wp.vec2),
-    a: wp.mat22d,
-    t: wp.vec2d,
-    # outputs
-    y: wp.array(dtype=wp.vec2),
-):
-    tid = wp.tid()
-    y[tid] = wp.vec2(a * wp.vec2d(x[tid]) + t)
+mapping_affine3_kernel, mapping_gradient3_kernel = mapping_linear_kernels(3)
+mapping_affine2_kernel, mapping_gradient2_kernel = mapping_linear_kernels(2)
 
 
 @wp.kernel
@@ -104,29 +114,6 @@ def mapping_normal_kernel(
 
 
 @wp.kernel
-def mapping_gradient3_kernel(
-    g: wp.array(dtype=wp.vec3),
-    a_t: wp.mat33d,
-    # outputs
-    out: wp.array(dtype=wp.vec3),
-):
-    # the gradient as a covector: A^T g in float64, rounded once
-    tid = wp.tid()
-    out[tid] = wp.vec3(a_t * wp.vec3d(g[tid]))
-
-
-@wp.kernel
-def mapping_gradient2_kernel(
-    g: wp.array(dtype=wp.vec2),
-    a_t: wp.mat22d,
-    # outputs
-    out: wp.array(dtype=wp.vec2),
-):
-    tid = wp.tid()
-    out[tid] = wp.vec2(a_t * wp.vec2d(g[tid]))
-
-
-@wp.kernel
 def mapping_surface_gradient_kernel(
     g: wp.array(dtype=wp.vec2),  # in the frame of the mapped normal
     mapped_normals: wp.array(dtype=wp.vec3),
@@ -137,10 +124,10 @@ def mapping_surface_gradient_kernel(
 ):
     # (t1(n), t2(n)) . A^T (g_1 t1(m) + g_2 t2(m)): the object's tangential gradient
     tid = wp.tid()
-    s1, s2 = gabor_tangent_frame(wp.normalize(mapped_normals[tid]))
+    s1, s2 = tangent_basis(wp.normalize(mapped_normals[tid]))
     g3 = wp.vec3d(s1 * g[tid][0] + s2 * g[tid][1])
     v = a_t * g3
-    t1, t2 = gabor_tangent_frame(wp.normalize(normals[tid]))
+    t1, t2 = tangent_basis(wp.normalize(normals[tid]))
     out[tid] = wp.vec2(wp.float32(wp.dot(wp.vec3d(t1), v)), wp.float32(wp.dot(wp.vec3d(t2), v)))
 
 
@@ -197,7 +184,7 @@ def reference_map(a, t, x) -> np.ndarray:
     return np.stack(cols, axis=1).astype(np.float32)
 
 
-class MappedNoise:
+class MappedNoise(NoiseBase):
     """`noise` read through the object-to-noise map p -> A p + t (module docstring).
 
     Parameters
@@ -213,15 +200,15 @@ class MappedNoise:
             a = np.asarray(matrix, dtype=np.float64)
             t = np.zeros(len(a)) if offset is None else np.asarray(offset, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise ValueError("transform: matrix and offset must be numbers") from exc
+            raise ArgumentError("transform", "matrix and offset must be numbers") from exc
         if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] not in (2, 3):
-            raise ValueError(f"transform: matrix must be 2x2 or 3x3, got shape {a.shape}")
+            raise ArgumentError("transform", f"matrix must be 2x2 or 3x3, got shape {a.shape}")
         if t.shape != (len(a),):
-            raise ValueError(f"transform: offset must have {len(a)} numbers, got {t.shape}")
+            raise ArgumentError("transform", f"offset must have {len(a)} numbers, got {t.shape}")
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(t))):
-            raise ValueError("transform: contains NaN or infinite values")
+            raise ArgumentError("transform", "contains NaN or infinite values")
         if is_singular(a):
-            raise ValueError("transform: singular")
+            raise ArgumentError("transform", "singular")
         det = float(np.linalg.det(a))
         self.noise = noise
         self.matrix, self.offset = a, t
@@ -233,13 +220,13 @@ class MappedNoise:
         check_mode(mode)
         dim = 2 if mode == "planar" else 3
         if dim != self.dim:
-            raise ValueError(f"mode: {mode} noise is {dim}D, this mapping is {self.dim}D")
+            raise ArgumentError("mode", f"{mode} noise is {dim}D, this mapping is {self.dim}D")
 
     def to_noise_space(self, points, normals=None, footprint=None):
         """Host arrays in noise space, float64: (A p + t, A^-T n normalised, A J)."""
         points = np.asarray(points)
         if points.ndim != 2 or points.shape[1] != self.dim:
-            raise ValueError(f"points: expected shape (N, {self.dim}), got {points.shape}")
+            raise ArgumentError("points", f"expected shape (N, {self.dim}), got {points.shape}")
         points = points @ self.matrix.T + self.offset
         if normals is not None:
             normals = np.asarray(normals) @ self.inverse  # rows: (A^-T n)^T = n^T A^-1
@@ -261,24 +248,13 @@ class MappedNoise:
         g = np.asarray(g, dtype=np.float64)
         if mapped_normals is None:
             return g @ self.matrix  # rows: (A^T g)^T = g^T A
-        s1, s2 = analytic.tangent_frames(mapped_normals)
+        s1, s2 = tangent_frames(mapped_normals)
         v = (g[:, :1] * s1 + g[:, 1:2] * s2) @ self.matrix
-        t1, t2 = analytic.tangent_frames(normals)
+        t1, t2 = tangent_frames(normals)
         return np.stack([np.sum(v * t1, axis=1), np.sum(v * t2, axis=1)], axis=1)
 
-    def evaluate(
-        self,
-        points,
-        normals=None,
-        footprint=None,
-        mode: str = "solid",
-        device=None,
-        *,
-        output: str = "value",
-    ):
+    def _evaluate(self, points, normals, footprint, mode: str, device, output: str):
         """The noise at A p + t (arguments and result as in `Noise.evaluate`)."""
-        self._check_mode(mode)
-        check_output(self, output, mode)
         mapped, mapped_normals, footprint = self.to_noise_space(points, normals, footprint)
         values = self.noise.evaluate(
             mapped,
@@ -294,26 +270,17 @@ class MappedNoise:
             return self.gradient_to_object(values).astype(np.float32)
         return self.gradient_to_object(values, mapped_normals, normals).astype(np.float32)
 
-    def launch(
-        self,
-        points,
-        normals=None,
-        footprint_u=None,
-        footprint_v=None,
-        mode: str = "solid",
-        values=None,
-        device=None,
-        *,
-        output: str = "value",
-    ):
+    def _launch(self, ctx: EvalContext, values):
         """The noise at A p + t on device arrays (as in `Noise.launch`): points, normals and
         footprint columns are mapped on the device, then handed to the noise's launch (the
         gradient is mapped back on the device)."""
-        self._check_mode(mode)
-        check_output(self, output, mode)
-        dev = _runtime.resolve_device(device)
+        mode, output, points, normals = ctx.mode, ctx.output, ctx.points, ctx.normals
+        dev = ctx.device
+        ctx = ctx.replace(stream=None, scratch=None)
         if points.shape[0] == 0:
-            return self.noise.launch(points, None, None, None, mode, values, dev, output=output)
+            return self.noise.launch(
+                EvalContext(points, mode=mode, output=output, device=dev), values
+            )
         if self.dim == 3:
             kernel, vec, a, t = mapping_affine3_kernel, wp.vec3, wp.mat33d, wp.vec3d
         else:
@@ -323,11 +290,13 @@ class MappedNoise:
         n = None
         if mode == "surface" and normals is not None:
             n = _run(mapping_normal_kernel, normals, [wp.mat33d(self.inverse.T)], wp.vec3, dev)
-        ju = None if footprint_u is None else _run(kernel, footprint_u, [am, zero], vec, dev)
-        jv = None if footprint_v is None else _run(kernel, footprint_v, [am, zero], vec, dev)
+        fu, fv = ctx.footprint
+        ju = None if fu is None else _run(kernel, fu, [am, zero], vec, dev)
+        jv = None if fv is None else _run(kernel, fv, [am, zero], vec, dev)
+        mapped = ctx.replace(points=p, normals=n, footprint_u=ju, footprint_v=jv)
         if output != "gradient":
-            return self.noise.launch(p, n, ju, jv, mode, values, dev, output=output)
-        g = self.noise.launch(p, n, ju, jv, mode, None, dev, output="gradient")
+            return self.noise.launch(mapped, values)
+        g = self.noise.launch(mapped)
         m = points.shape[0]
         if values is None:
             values = wp.empty(m, dtype=wp.vec3 if mode == "solid" else wp.vec2, device=dev)
@@ -385,7 +354,7 @@ class MappedNoise:
         """S(A^-T xi) / |det A| at frequencies xi (M, d)."""
         xi = np.atleast_2d(np.asarray(xi, dtype=np.float64))
         if xi.ndim != 2 or xi.shape[1] != self.dim:
-            raise ValueError(f"xi: expected shape (M, {self.dim}), got {xi.shape}")
+            raise ArgumentError("xi", f"expected shape (M, {self.dim}), got {xi.shape}")
         # rows: (A^-T xi)^T = xi^T A^-1
         return self.noise.power_spectrum(xi @ self.inverse) / abs(self.det)
 

@@ -28,7 +28,7 @@ import numpy as np
 import warp as wp
 
 from . import _runtime
-from .args import check_rows
+from .args import ArgumentError, check_rows
 from .camera import bounding_box
 from .interaction import MeshGeometry
 from .raycast import MAX_DERIVATIVE_DIAGONALS
@@ -166,40 +166,40 @@ def check_mesh(vertices, faces, vertex_normals=None, uvs=None):
     try:
         v = np.asarray(vertices, dtype=np.float64)
     except (TypeError, ValueError, OverflowError) as exc:
-        raise ValueError("vertices: not a numeric array") from exc
+        raise ArgumentError("vertices", "not a numeric array") from exc
     if v.ndim != 2 or v.shape[1] != 3:
-        raise ValueError(f"vertices: expected shape (N, 3), got {v.shape}")
+        raise ArgumentError("vertices", f"expected shape (N, 3), got {v.shape}")
     if len(v) < 3:
-        raise ValueError(f"vertices: need at least 3, got {len(v)}")
+        raise ArgumentError("vertices", f"need at least 3, got {len(v)}")
     lo, hi = float(v.min()), float(v.max())
     if not (np.isfinite(lo) and np.isfinite(hi)):
-        raise ValueError("vertices: contains NaN or infinite values")
+        raise ArgumentError("vertices", "contains NaN or infinite values")
     if max(hi, -lo) > MAX_COORDINATE:
-        raise ValueError(f"vertices: coordinates must be within +-{MAX_COORDINATE:g}")
+        raise ArgumentError("vertices", f"coordinates must be within +-{MAX_COORDINATE:g}")
     f_raw = np.asarray(faces)
     if f_raw.dtype.kind not in "iu":
         if f_raw.dtype.kind != "f" or not np.all(np.isfinite(f_raw)) or np.any(f_raw % 1 != 0):
-            raise ValueError("faces: must be integer vertex indices")
+            raise ArgumentError("faces", "must be integer vertex indices")
     # integer faces are tested in their own type (no int64 copy first)
     f = check_rows("faces", f_raw, 3, f_raw.dtype if f_raw.dtype.kind in "iu" else np.int64)
     if len(f) == 0:
-        raise ValueError("faces: need at least one face")
+        raise ArgumentError("faces", "need at least one face")
     if int(f.min()) < 0 or int(f.max()) >= len(v):
-        raise ValueError(f"faces: indices must be in [0, {len(v) - 1}]")
+        raise ArgumentError("faces", f"indices must be in [0, {len(v) - 1}]")
     n = None
     if isinstance(vertex_normals, wp.array):
         if vertex_normals.dtype != wp.vec3 or vertex_normals.shape != (len(v),):
-            raise ValueError(f"vertex_normals: expected a ({len(v)},) array of vec3")
+            raise ArgumentError("vertex_normals", f"expected a ({len(v)},) array of vec3")
         n = vertex_normals
     elif vertex_normals is not None:
         n = check_rows("vertex_normals", vertex_normals, 3)
         if len(n) != len(v):
-            raise ValueError(f"vertex_normals: expected {len(v)} rows to match vertices")
+            raise ArgumentError("vertex_normals", f"expected {len(v)} rows to match vertices")
     uv = None
     if uvs is not None:
         uv = check_rows("uvs", uvs, 2)
         if len(uv) != len(v):
-            raise ValueError(f"uvs: expected {len(v)} rows to match vertices")
+            raise ArgumentError("uvs", f"expected {len(v)} rows to match vertices")
     return v, f.astype(np.int32), n, uv
 
 
@@ -210,12 +210,12 @@ def _groups(groups, n: int) -> tuple[np.ndarray, int]:
         return np.arange(n, dtype=np.int32), n
     g = np.asarray(groups)
     if g.shape != (n,) or g.dtype.kind not in "iu":
-        raise ValueError(f"normal_groups: expected ({n},) integers")
+        raise ArgumentError("normal_groups", f"expected ({n},) integers")
     if n == 0:
         return g.astype(np.int32), 0
     lo, hi = int(g.min()), int(g.max())
     if lo < 0 or hi >= 2**31 - 1:
-        raise ValueError("normal_groups: must be in [0, 2^31 - 1)")
+        raise ArgumentError("normal_groups", "must be in [0, 2^31 - 1)")
     return g.astype(np.int32, copy=False), hi + 1
 
 
@@ -398,7 +398,7 @@ class RayMesh:
         self.has_uvs = uv is not None
         if isinstance(n, wp.array):
             if str(n.device) != dev:
-                raise ValueError(f"vertex_normals: on {n.device}, the mesh on {dev}")
+                raise ArgumentError("vertex_normals", f"on {n.device}, the mesh on {dev}")
             self.normals = n
         else:
             self.normals = wp.array(

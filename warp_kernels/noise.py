@@ -10,8 +10,10 @@ the core implements `Noise`: `GaborNoise`, `PerlinNoise`, `WaveletNoise`, the oc
 Two entry points evaluate the same kernels:
 
 - `evaluate` takes host arrays of any float type, checks them and returns numpy values;
-- `launch` takes Warp arrays already on the device (the renderer's hits), checks only
-  their dtypes and returns a Warp array, with no copy to the host.
+- `launch` takes an `EvalContext` of Warp arrays already on the device (the renderer's
+  hits), checks only their dtypes and returns a Warp array, with no copy to the host.
+  A wrapper (an octave sum, a mapping, the service's proxies) hands the context on,
+  changed where it changes something (`EvalContext.replace`), never restated.
 
 `variance(mode, truncated)` is the variance of the unfiltered noise, which colour maps
 and grey images normalise by; `truncated=True` applies the energy Gabor kernels lose by
@@ -28,23 +30,68 @@ kernels z = sum_i w_i exp(-pi a^2 |x - x_i|^2) exp(i (2 pi omega_i.(x - x_i) + p
 sin(phase), the sign of sin(phase) (+1 at 0), phase / pi. `gradient` is d value / d x:
 (N, 3) in solid mode, (N, 2) in planar mode and, in surface mode, (N, 2) in the tangent
 frame (t1, t2) = `analytic.tangent_frame(n / |n|)`. `outputs(mode)` says which of them a
-noise defines; `check_output` raises ValueError("output: ...") for any other.
+noise defines; `check_output` raises ArgumentError("output", ...) for any other.
 `gradient_variance(mode, truncated)` is E|grad n|^2 of the unfiltered noise.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+import dataclasses
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from .args import check_mode
+from . import _runtime
+from .args import ArgumentError, check_mode
 
 SCALAR_OUTPUTS = ("value", "quadrature", "phase", "intensity", "sine", "square", "sawtooth")
 VECTOR_OUTPUTS = ("gradient",)
 OUTPUTS = SCALAR_OUTPUTS + VECTOR_OUTPUTS
 # the outputs computed from the complex noise z (the value is Re z, but has its own kernel)
 PHASOR_OUTPUTS = SCALAR_OUTPUTS[1:]
+# what one kernel pass sums for an output (`output_kind`): the value Re z, the complex
+# noise z = (Re z, Im z) that every phasor output is read off, or the gradient
+KIND_VALUE = 0
+KIND_COMPLEX = 1
+KIND_GRADIENT = 2
+KINDS = ("value", "complex", "gradient")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalContext:
+    """What a noise sees of its points on the device (pbrt-v4's TextureEvalContext).
+
+    points : wp.array of vec3 (vec2 in planar mode), length N
+    normals : wp.array of vec3 (surface mode), or None
+    footprint_u, footprint_v : wp.array of vec3 (vec2 planar): J's columns, or None for
+        the unfiltered noise
+    mode : "planar", "solid" or "surface"
+    output : one of the noise's `outputs(mode)`
+    device : Warp device name; None means CUDA when present, else the CPU
+    stream : CUDA stream to launch on without waiting (the caller synchronises), or None
+    scratch : wp.array of vec2, length >= N, on `device`: where a complex output keeps z
+        between its kernels (None allocates it; give one with `stream`)
+    """
+
+    points: Any
+    normals: Any = None
+    footprint_u: Any = None
+    footprint_v: Any = None
+    mode: str = "solid"
+    output: str = "value"
+    device: Any = None
+    stream: Any = None
+    scratch: Any = None
+
+    @property
+    def footprint(self) -> tuple:
+        """(footprint_u, footprint_v)."""
+        return self.footprint_u, self.footprint_v
+
+    def replace(self, **changes) -> EvalContext:
+        """This context with some fields changed (a wrapper's mapped points, another
+        output, the device resolved)."""
+        return dataclasses.replace(self, **changes)
 
 
 @runtime_checkable
@@ -71,26 +118,11 @@ class Noise(Protocol):
         """
         ...
 
-    def launch(
-        self,
-        points,
-        normals=None,
-        footprint_u=None,
-        footprint_v=None,
-        mode: str = "solid",
-        values=None,
-        device=None,
-        *,
-        output: str = "value",
-    ):
-        """Values at device points, on the device.
+    def launch(self, ctx: EvalContext, values=None):
+        """Values at device points (`ctx`), on the device.
 
-        points : wp.array of vec3 (vec2 in planar mode), length N
-        normals : wp.array of vec3 (surface mode), or None
-        footprint_u, footprint_v : wp.array of vec3 (vec2 planar): J's columns, or None
         values : wp.array of float32 (N,) to write into, or None to allocate one; for
             `gradient` a wp.array of vec3 (solid) or vec2 (planar, surface)
-        output : one of `outputs(mode)`
         Returns values : wp.array of float32 (N,) (vec3 / vec2 for `gradient`).
         """
         ...
@@ -118,13 +150,73 @@ class Noise(Protocol):
         ...
 
 
+class NoiseBase:
+    """The entry points of a core noise, written once: `evaluate` and `launch` check the
+    mode (through `outputs`, so that a noise's own mode checks come first) and the output,
+    `launch` resolves the device, and each hands on to the noise's own `_evaluate` /
+    `_launch`, which may take them as checked."""
+
+    def evaluate(
+        self, points, normals=None, footprint=None, mode="solid", device=None, *, output="value"
+    ):
+        """Values at host points (`Noise.evaluate`)."""
+        self.outputs(mode)
+        check_output(self, output, mode)
+        return self._evaluate(points, normals, footprint, mode, device, output)
+
+    def launch(self, ctx: EvalContext, values=None):
+        """Values at device points (`Noise.launch`)."""
+        self.outputs(ctx.mode)
+        check_output(self, ctx.output, ctx.mode)
+        return self._launch(ctx.replace(device=_runtime.resolve_device(ctx.device)), values)
+
+    def _evaluate(self, points, normals, footprint, mode: str, device, output: str):
+        raise NotImplementedError
+
+    def _launch(self, ctx: EvalContext, values):
+        raise NotImplementedError
+
+
+class ForwardingNoise:
+    """A noise that is another one (`self.noise`) but for what a subclass overrides: every
+    method of `Noise` forwards to the wrapped noise, so that a proxy (a request's filter
+    switch, a cancellable evaluation, a cost probe) writes only what it changes."""
+
+    def __init__(self, noise):
+        self.noise = noise
+
+    def evaluate(
+        self, points, normals=None, footprint=None, mode="solid", device=None, *, output="value"
+    ):
+        return self.noise.evaluate(points, normals, footprint, mode, device, output=output)
+
+    def launch(self, ctx: EvalContext, values=None):
+        return self.noise.launch(ctx, values)
+
+    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
+        return self.noise.outputs(mode)
+
+    def variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        return float(self.noise.variance(mode, truncated=truncated))
+
+    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
+        return float(self.noise.gradient_variance(mode, truncated=truncated))
+
+    def has_spectrum(self) -> bool:
+        return self.noise.has_spectrum()
+
+    def power_spectrum(self, xi) -> np.ndarray:
+        return self.noise.power_spectrum(xi)
+
+
 def check_noise(noise) -> None:
-    """Raise ValueError("noise: ...") unless `noise` implements `Noise`."""
+    """Raise ArgumentError("noise", ...) unless `noise` implements `Noise`."""
     if not isinstance(noise, Noise):
-        raise ValueError(
-            "noise: expected a noise object (evaluate, launch, outputs, variance, "
+        raise ArgumentError(
+            "noise",
+            "expected a noise object (evaluate, launch, outputs, variance, "
             "gradient_variance, has_spectrum, power_spectrum: warp_kernels.noise.Noise), "
-            f"got {type(noise).__name__}"
+            f"got {type(noise).__name__}",
         )
 
 
@@ -146,24 +238,34 @@ def output_width(output: str, mode: str) -> int:
         return 3 if mode == "solid" else 2
     if output in SCALAR_OUTPUTS:
         return 1
-    raise ValueError(f"output: must be one of {', '.join(OUTPUTS)}, got {output!r}")
+    raise ArgumentError("output", f"must be one of {', '.join(OUTPUTS)}, got {output!r}")
 
 
 def check_output(noise, output: str, mode: str) -> None:
-    """Raise ValueError("output: ...") unless `noise` defines `output` in `mode`."""
+    """Raise ArgumentError("output", ...) unless `noise` defines `output` in `mode`."""
     if not isinstance(output, str) or output not in OUTPUTS:
-        raise ValueError(f"output: must be one of {', '.join(OUTPUTS)}, got {output!r}")
+        raise ArgumentError("output", f"must be one of {', '.join(OUTPUTS)}, got {output!r}")
     defined = noise.outputs(mode)
     if output not in defined:
-        raise ValueError(
-            f"output: {type(noise).__name__} does not define {output!r} in {mode} mode "
-            f"(it defines {', '.join(defined)})"
+        raise ArgumentError(
+            "output",
+            f"{type(noise).__name__} does not define {output!r} in {mode} mode "
+            f"(it defines {', '.join(defined)})",
         )
+
+
+def output_kind(output: str) -> int:
+    """The pass (KIND_*) that computes `output`."""
+    if output == "value":
+        return KIND_VALUE
+    if output in PHASOR_OUTPUTS:
+        return KIND_COMPLEX
+    return KIND_GRADIENT
 
 
 def phasor_output(re, im, output: str) -> np.ndarray:
     """One of PHASOR_OUTPUTS (or `value`) from the complex noise re + i im, in float32:
-    the numpy twin of `gabor.gabor_phasor_output` (octave sums finish with it)."""
+    the numpy twin of `phasor.phasor_scalar` (octave sums finish with it)."""
     re = np.asarray(re, dtype=np.float32)
     im = np.asarray(im, dtype=np.float32)
     if output == "value":
@@ -182,11 +284,14 @@ def phasor_output(re, im, output: str) -> np.ndarray:
         return np.where(zero, np.float32(0), im / np.where(zero, 1, r)).astype(np.float32)
     if output == "square":
         return np.where(im >= 0, np.float32(1), np.float32(-1)).astype(np.float32)
-    raise ValueError(f"output: not a phasor output: {output!r}")
+    raise ArgumentError("output", f"not a phasor output: {output!r}")
 
 
 __all__ = [
     "OUTPUTS",
+    "EvalContext",
+    "ForwardingNoise",
+    "NoiseBase",
     "SCALAR_OUTPUTS",
     "VECTOR_OUTPUTS",
     "Noise",

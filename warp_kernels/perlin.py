@@ -19,10 +19,10 @@ import sys
 import numpy as np
 import warp as wp
 
-from . import _runtime, clamping, mapping
-from .args import check_float, check_mode, check_octaves, check_seed, fold_seed
-from .fractal import device_inputs, octave_variance_factor, prepare_inputs
-from .noise import check_output, no_gradient, no_spectrum
+from . import _runtime, clamping
+from .args import check_mode, fold_seed
+from .fractal import octave_variance_factor
+from .lattice import LatticeNoise
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -81,7 +81,7 @@ def perlin_kernel(
     values[tid] = total
 
 
-class PerlinNoise:
+class PerlinNoise(LatticeNoise):
     """Perlin noise (Warp's `wp.noise`), fractal sums and frequency clamping.
 
     Parameters
@@ -107,113 +107,14 @@ class PerlinNoise:
         f_min: float = clamping.PERLIN_BAND[0],
         f_max: float = clamping.PERLIN_BAND[1],
     ):
-        self.frequency = check_float("frequency", frequency, 0.0, 1.0e6)
-        self.seed = check_seed(seed)
-        self.octaves, self.lacunarity, self.gain = check_octaves(octaves, lacunarity, gain)
-        self.f_min, self.f_max = clamping.check_band(f_min, f_max)
+        self._check_field(frequency, seed)
+        self._check_octaves(octaves, lacunarity, gain, f_min, f_max)
         self._variance: dict[bool, float] = {}
 
-    def constructor_args(self) -> dict:
-        return dict(
-            frequency=self.frequency,
-            seed=self.seed,
-            octaves=self.octaves,
-            lacunarity=self.lacunarity,
-            gain=self.gain,
-            f_min=self.f_min,
-            f_max=self.f_max,
-        )
-
     def params(self) -> PerlinParams:
-        _runtime.init()
-        prm = PerlinParams()
-        prm.frequency = self.frequency
-        prm.octaves = self.octaves
-        prm.lacunarity = self.lacunarity
-        prm.gain = self.gain
-        prm.f_min = self.f_min
-        prm.f_max = self.f_max
+        prm = self._octave_params(PerlinParams())
         prm.seed = fold_seed(self.seed)
         return prm
-
-    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
-        """The value alone (no complex form, no analytic gradient)."""
-        check_mode(mode)
-        return ("value",)
-
-    def evaluate(
-        self,
-        points,
-        normals=None,
-        footprint=None,
-        mode: str = "solid",
-        device=None,
-        *,
-        output: str = "value",
-    ):
-        """Noise values at points, clamped per octave when a footprint is given.
-
-        Parameters
-        ----------
-        points : (N, 3) float, or (N, 2) in planar mode
-        normals : (N, 3) float, required in surface mode (checked; the solid noise is sliced)
-        footprint : (N, 3, 2) float, or (N, 2, 2) in planar mode, optional
-            Columns are the 1-sigma axes of the Gaussian pixel filter in noise space.
-            None evaluates the unclamped noise.
-        mode : {"planar", "solid", "surface"}
-        device : Warp device name; None means CUDA when present, else every CPU core.
-        output : "value" (the only output this noise defines: `outputs`)
-
-        Returns
-        -------
-        values : (N,) float32
-        """
-        check_mode(mode)
-        check_output(self, output, mode)
-        pts, _, fp = prepare_inputs(points, normals, footprint, mode, np.float32)
-        dev = _runtime.resolve_device(device)
-        if pts.shape[0] == 0:
-            return np.zeros(0, dtype=np.float32)
-        points_d, _, fu, fv = device_inputs(pts, None, fp, dev)
-        if fp is None:
-            fu = fv = None
-        return self.launch(points_d, None, fu, fv, mode, device=dev).numpy()
-
-    def launch(
-        self,
-        points,
-        normals=None,
-        footprint_u=None,
-        footprint_v=None,
-        mode: str = "solid",
-        values=None,
-        device=None,
-        *,
-        output: str = "value",
-    ):
-        """Noise values on device arrays (`warp_kernels.noise.Noise.launch`).
-
-        Planar points and footprints may be vec2 (lifted to z = 0 on the device) or vec3;
-        normals are not read (the surface noise is the solid one at the surface points).
-        """
-        check_mode(mode)
-        check_output(self, output, mode)
-        dev = _runtime.resolve_device(device)
-        n = points.shape[0]
-        if values is None:
-            values = wp.empty(n, dtype=wp.float32, device=dev)
-        if n == 0:
-            return values
-        points = mapping.lift3(points, dev)
-        filtered = int(footprint_u is not None)
-        if filtered:
-            fu, fv = mapping.lift3(footprint_u, dev), mapping.lift3(footprint_v, dev)
-        else:
-            fu = fv = wp.zeros(1, dtype=wp.vec3, device=dev)  # placeholders
-        load(dev)
-        shared = [filtered, int(mode == "planar"), self.params()]
-        _runtime.launch_points(perlin_kernel, n, [points, fu, fv], shared, [values], dev)
-        return values
 
     def variance(self, mode: str = "solid", truncated: bool = False) -> float:
         """Variance of the unclamped noise (all octaves), measured once per dimension.
@@ -234,15 +135,12 @@ class PerlinNoise:
             self._variance[planar] = float(np.var(v.astype(np.float64)))
         return self._variance[planar] * octave_variance_factor(self.octaves, self.gain)
 
-    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
-        """Not defined: this noise has no gradient output."""
-        raise no_gradient(self)
-
-    def has_spectrum(self) -> bool:
-        return False
-
-    def power_spectrum(self, xi) -> np.ndarray:
-        raise no_spectrum(self)
+    def _launch3(self, points, normals, fu, fv, filtered: int, mode: str, values, dev: str):
+        load(dev)
+        shared = [filtered, int(mode == "planar"), self.params()]
+        _runtime.launch_points(
+            perlin_kernel, points.shape[0], [points, fu, fv], shared, [values], dev
+        )
 
 
 def load(device=None) -> None:

@@ -12,21 +12,17 @@ with (do, dd) the offset ray minus the ray, which is what the finite difference 
 and is exact for a plane. Non-finite derivatives become zero and longer ones than
 `MeshGeometry.max_derivative` are clamped. The hits of a pass are then compacted on the
 device (`ray_gather_hits`), with the footprints J = sigma [dp/dx, dp/dy] the noise filters
-with, and the noise values scattered back to their pixels (`ray_scatter_values`).
+with; the noise values go back to their pixels through `coherence.scatter`.
 
 The stages of a render live in their own modules (pbrt-v4's camera, sampler, interaction,
 texture): `camera` (rays with differentials), `film` (the pixel sampler), `interaction`
 (texture contexts), this module (ray casting), `mesh` (mesh checks and the BVH),
-`shading` (colour maps, light, resolve) and `render` (orchestration). This module also
-exposes the render's public names, so that `raycast.render(...)` keeps working:
-render, render_mesh, RenderResult, MODES, load, noise_sigma (`render`); RayMesh,
-check_mesh (`mesh`); Colormap, Light, colorize (`shading`); film_positions,
-film_samples (`film`); footprints (`interaction`); check_noise (`noise`).
+`shading` (colour maps, light, resolve) and `render` (orchestration); callers import
+each name from the stage that defines it (`render.render`, `mesh.RayMesh`, ...).
 """
 
 from __future__ import annotations
 
-import importlib
 import sys
 
 import numpy as np
@@ -46,34 +42,6 @@ MAX_DERIVATIVE_DIAGONALS = 1.0e3
 MAX_SPP = 4096  # samples per pixel of a render
 MAX_UV_DERIVATIVE = wp.constant(1.0e8)  # uv derivatives are clamped to this length
 
-# the render's public names, by the stage module that defines them (module docstring)
-_STAGE_NAMES = {
-    "render": (
-        "MODES",
-        "NOISE_MODE",
-        "RenderResult",
-        "load",
-        "noise_at_hits",
-        "noise_sigma",
-        "render",
-        "render_mesh",
-    ),
-    "mesh": ("MAX_COORDINATE", "RayMesh", "check_mesh"),
-    "shading": ("Colormap", "Light", "colorize"),
-    "film": ("PIXEL_SIGMA", "film_hash", "film_key", "film_positions", "film_samples"),
-    "interaction": ("footprints",),
-    "noise": ("check_noise",),
-}
-
-
-def __getattr__(name: str):
-    # the stage modules import this one, so their names are looked up on first use
-    for module, names in _STAGE_NAMES.items():
-        if name in names:
-            return getattr(importlib.import_module(f".{module}", __package__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 # ---------------------------------------------------------------------------------------
 # helpers
 
@@ -88,25 +56,24 @@ def ray_transfer(o: wp.vec3, d: wp.vec3, do: wp.vec3, dd: wp.vec3, t: float, n: 
     return do + t * dd + dt * d
 
 
-@wp.func
-def ray_sanitize(v: wp.vec3, max_len: float) -> wp.vec3:
-    # non-finite derivatives become zero, huge ones are clamped
-    if not (wp.isfinite(v[0]) and wp.isfinite(v[1]) and wp.isfinite(v[2])):
-        return wp.vec3(0.0)
-    ln = wp.length(v)
-    if ln > max_len:
-        return v * (max_len / ln)
-    return v
+def _make_sanitize(vec):
+    """`ray_sanitize` for one vector type: dp (vec3) and duv (vec2) derivatives alike."""
+
+    @wp.func
+    def ray_sanitize(v: vec, max_len: float):
+        # non-finite derivatives become zero, huge ones are clamped
+        if not wp.isfinite(v):
+            return vec(0.0)
+        ln = wp.length(v)
+        if ln > max_len:
+            return v * (max_len / ln)
+        return v
+
+    return ray_sanitize
 
 
-@wp.func
-def ray_sanitize2(v: wp.vec2, max_len: float) -> wp.vec2:
-    if not (wp.isfinite(v[0]) and wp.isfinite(v[1])):
-        return wp.vec2(0.0)
-    ln = wp.length(v)
-    if ln > max_len:
-        return v * (max_len / ln)
-    return v
+ray_sanitize = _make_sanitize(wp.vec3)
+ray_sanitize2 = _make_sanitize(wp.vec2)
 
 
 @wp.func
@@ -224,17 +191,6 @@ def ray_gather_hits(
     hit_juv_v[j] = sigma_px * ctx.duvdy[tid]
 
 
-@wp.kernel
-def ray_scatter_values(
-    hit_pixel: wp.array(dtype=wp.int32),
-    hit_value: wp.array(dtype=wp.float32),
-    # outputs
-    pixel_value: wp.array(dtype=wp.float32),
-):
-    tid = wp.tid()
-    pixel_value[hit_pixel[tid]] = hit_value[tid]
-
-
 # ---------------------------------------------------------------------------------------
 # host side
 
@@ -274,17 +230,6 @@ def gather_hits(ctx: TextureContext, sigma_px: float, dev: str) -> list | None:
     return hit
 
 
-def scatter_values(hit_pixel, hit_value, pixel_value, dev: str) -> None:
-    """pixel_value[hit_pixel[i]] = hit_value[i] on the device."""
-    wp.launch(
-        ray_scatter_values,
-        dim=hit_pixel.shape[0],
-        inputs=[hit_pixel, hit_value],
-        outputs=[pixel_value],
-        device=dev,
-    )
-
-
 def texture_context(mesh, camera: Camera, p_film=None) -> dict[str, np.ndarray]:
     """The texture context (pbrt-v4) of the rays through film positions, as numpy.
 
@@ -301,8 +246,4 @@ def texture_context(mesh, camera: Camera, p_film=None) -> dict[str, np.ndarray]:
     return context_numpy(ctx)
 
 
-__all__ = ["cast", "gather_hits", "load_stage", "scatter_values", "texture_context"]
-
-
-def __dir__():
-    return sorted({*globals(), *(n for names in _STAGE_NAMES.values() for n in names)})
+__all__ = ["cast", "gather_hits", "load_stage", "texture_context"]

@@ -30,18 +30,17 @@ import numpy as np
 import warp as wp
 
 from . import _runtime, coherence, raycast
-from .args import as_float, check_int, check_seed
+from .args import ArgumentError, as_float, check_int, check_seed, check_vec3
 from .camera import Camera, frame_mesh
 from .film import PIXEL_SIGMA, film_positions
 from .interaction import TextureContext, context_empty
 from .mesh import RayMesh
-from .noise import check_noise
+from .noise import EvalContext, check_noise
 from .raycast import MAX_SPP
 from .shading import (
     Colormap,
     Light,
     PixelSums,
-    _check_rgb,
     pixel_sums,
     quantize8,
     resolve,
@@ -100,7 +99,8 @@ def load(device=None) -> None:
     from . import film, fractal, gabor, mapping, mesh, perlin, shading, wavelet
 
     dev = _runtime.resolve_device(device)
-    modules = [raycast, mesh, film, shading, gabor, fractal, mapping, perlin, wavelet]
+    modules = [raycast, mesh, film, shading, *gabor.warp_modules(dev), fractal, mapping]
+    modules += [perlin, wavelet]
     _runtime.load_modules(modules, dev)
 
 
@@ -189,23 +189,23 @@ def render_mesh(
     """Render a `RayMesh` (arguments as in `render`); its BVH is built first when it is not
     yet (`RayMesh.build`, timed in its `build_seconds`, not in these timings)."""
     if mode not in MODES:
-        raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+        raise ArgumentError("mode", f"must be one of {', '.join(MODES)}, got {mode!r}")
     if mode == "uv" and not mesh.has_uvs:
-        raise ValueError("uvs: mode 'uv' needs texture coordinates")
+        raise ArgumentError("uvs", "mode 'uv' needs texture coordinates")
     check_noise(noise)
     spp = check_int("spp", spp, 1, MAX_SPP)
     check_seed(seed)
     if bump is not None:
         bump = as_float("bump", bump)
         if not math.isfinite(bump):
-            raise ValueError(f"bump: must be finite, got {bump!r}")
+            raise ArgumentError("bump", f"must be finite, got {bump!r}")
     bumped = bool(bump)
     cam = camera if camera is not None else frame_mesh(mesh.vertices_np)
     if not isinstance(cam, Camera):
-        raise ValueError("camera: expected a Camera")
+        raise ArgumentError("camera", "expected a Camera")
     cm = colormap if colormap is not None else Colormap()
     lt = light if light is not None else Light()
-    bg = _check_rgb("background", background)
+    bg = check_vec3("background", background)
     dev = mesh.device
     load(dev)
     mesh.build()
@@ -283,23 +283,15 @@ def noise_at_hits(
     pixel, p, nrm, ju, jv, uv, juv_u, juv_v = hit
     if mode == "uv":
         fp = (juv_u, juv_v) if filtered else (None, None)
-        args = (uv,)
-        kw = {"footprint_u": fp[0], "footprint_v": fp[1], "mode": "planar", "device": dev}
+        at = EvalContext(uv, None, *fp, mode="planar", device=dev)
     else:
         fp = (ju, jv) if filtered else (None, None)
-        args = (p,)
-        kw = {
-            "normals": nrm if mode == "surface" else None,
-            "footprint_u": fp[0],
-            "footprint_v": fp[1],
-            "mode": mode,
-            "device": dev,
-        }
+        at = EvalContext(p, nrm if mode == "surface" else None, *fp, mode=mode, device=dev)
     # the hits are in screen order: neighbouring threads shade neighbouring points already
     with coherence.coherent_points():
-        v = noise.launch(*args, **kw)
-        g = noise.launch(*args, **kw, output="gradient") if gradient else None
-    raycast.scatter_values(pixel, v, full, dev)
+        v = noise.launch(at)
+        g = noise.launch(at.replace(output="gradient")) if gradient else None
+    coherence.scatter(v, pixel, full, dev)  # full[pixel] = v
     if not gradient:
         return full
     return full, surface_gradients(mode, pixel, nrm, g, ctx, dev)

@@ -28,7 +28,8 @@ import numpy as np
 import warp as wp
 
 from . import _runtime
-from .gabor import gabor_tangent_frame
+from .args import ArgumentError
+from .frame import tangent_basis
 from .interaction import TextureContext, context_slice
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
@@ -51,14 +52,18 @@ class Colormap:
         try:
             arr = np.array([[float(x), *map(float, rgb)] for x, rgb in self.stops])
         except (TypeError, ValueError) as exc:
-            raise ValueError("colormap.stops: expected a list of (x, [r, g, b])") from exc
+            raise ArgumentError("colormap.stops", "expected a list of (x, [r, g, b])") from exc
         if arr.ndim != 2 or arr.shape[1] != 4 or len(arr) < 2:
-            raise ValueError("colormap.stops: need at least two (x, [r, g, b]) stops")
+            raise ArgumentError("colormap.stops", "need at least two (x, [r, g, b]) stops")
         if not np.all(np.isfinite(arr)) or np.any(np.diff(arr[:, 0]) <= 0):
-            raise ValueError("colormap.stops: positions must be finite and strictly increasing")
+            raise ArgumentError(
+                "colormap.stops", "positions must be finite and strictly increasing"
+            )
         scale = float(self.scale)
         if not (math.isfinite(scale) and scale > 0):
-            raise ValueError(f"colormap.scale: must be finite and positive, got {self.scale!r}")
+            raise ArgumentError(
+                "colormap.scale", f"must be finite and positive, got {self.scale!r}"
+            )
         object.__setattr__(self, "stops", tuple((r[0], tuple(r[1:])) for r in arr.tolist()))
         object.__setattr__(self, "scale", scale)
 
@@ -80,11 +85,11 @@ class Light:
             d = np.asarray(self.direction, dtype=np.float64)
             vals = [float(self.intensity), float(self.ambient)]
         except (TypeError, ValueError) as exc:
-            raise ValueError("light: direction must be 3 numbers, the rest numbers") from exc
+            raise ArgumentError("light", "direction must be 3 numbers, the rest numbers") from exc
         if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) == 0:
-            raise ValueError("light.direction: must be 3 finite numbers, not all zero")
+            raise ArgumentError("light.direction", "must be 3 finite numbers, not all zero")
         if not all(math.isfinite(v) and v >= 0 for v in vals):
-            raise ValueError("light.intensity, light.ambient: must be finite and >= 0")
+            raise ArgumentError(None, "light.intensity, light.ambient: must be finite and >= 0")
         object.__setattr__(self, "direction", tuple((d / np.linalg.norm(d)).tolist()))
         object.__setattr__(self, "intensity", vals[0])
         object.__setattr__(self, "ambient", vals[1])
@@ -169,34 +174,33 @@ def shade_byte(c: float) -> wp.uint8:
 # kernels
 
 
-@wp.kernel
-def shade_gradient_solid_kernel(
-    hit_pixel: wp.array(dtype=wp.int32),
-    hit_n: wp.array(dtype=wp.vec3),
-    hit_g: wp.array(dtype=wp.vec3),
-    # outputs
-    pixel_gradient: wp.array(dtype=wp.vec3),
-):
-    # the 3D gradient projected on the hit's tangent plane, scattered to its pixel
-    tid = wp.tid()
-    n = hit_n[tid]
-    g = hit_g[tid]
-    pixel_gradient[hit_pixel[tid]] = g - wp.dot(g, n) * n
+def shade_gradient_kernel(dim: int):
+    """The world surface gradient of each hit, scattered to its pixel: dim 3, the solid
+    noise's 3D gradient projected on the hit's tangent plane; dim 2, the surface noise's 2
+    components in the frame (t1, t2) of the normal it was given."""
+    vec = wp.vec3 if dim == 3 else wp.vec2
+
+    def kernel(
+        hit_pixel: wp.array(dtype=wp.int32),
+        hit_n: wp.array(dtype=wp.vec3),
+        hit_g: wp.array(dtype=vec),
+        # outputs
+        pixel_gradient: wp.array(dtype=wp.vec3),
+    ):
+        tid = wp.tid()
+        g = vec(hit_g[tid])  # (every type named in the body: closures)
+        if wp.static(dim == 2):
+            t1, t2 = tangent_basis(wp.normalize(hit_n[tid]))
+            pixel_gradient[hit_pixel[tid]] = g[0] * t1 + g[1] * t2
+        else:
+            n = hit_n[tid]
+            pixel_gradient[hit_pixel[tid]] = g - wp.dot(g, n) * n
+
+    return wp.kernel(kernel, name=f"shade_gradient_{'solid' if dim == 3 else 'surface'}_kernel")
 
 
-@wp.kernel
-def shade_gradient_surface_kernel(
-    hit_pixel: wp.array(dtype=wp.int32),
-    hit_n: wp.array(dtype=wp.vec3),
-    hit_g: wp.array(dtype=wp.vec2),
-    # outputs
-    pixel_gradient: wp.array(dtype=wp.vec3),
-):
-    # the surface noise's 2 components in the frame (t1, t2) of the normal it was given
-    tid = wp.tid()
-    t1, t2 = gabor_tangent_frame(wp.normalize(hit_n[tid]))
-    g = hit_g[tid]
-    pixel_gradient[hit_pixel[tid]] = g[0] * t1 + g[1] * t2
+shade_gradient_solid_kernel = shade_gradient_kernel(3)
+shade_gradient_surface_kernel = shade_gradient_kernel(2)
 
 
 @wp.kernel
@@ -291,16 +295,6 @@ def load(device=None) -> None:
     _runtime.load_modules([sys.modules[__name__]], _runtime.resolve_device(device))
 
 
-def _check_rgb(name: str, value) -> np.ndarray:
-    try:
-        c = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: must be 3 numbers") from exc
-    if c.shape != (3,) or not np.all(np.isfinite(c)):
-        raise ValueError(f"{name}: must be 3 finite numbers, got {value!r}")
-    return c
-
-
 def shading(
     colormap: Colormap,
     light: Light,
@@ -353,7 +347,8 @@ def shade(
     a bump the per-pixel surface gradients of `surface_gradients`)."""
     if hit_gradient is None:
         if sh.bump != 0.0:
-            raise ValueError("bump: a bumped shading needs the surface gradients")
+            # the render passes them whenever it bumps: their absence is a bug
+            raise RuntimeError("bump: a bumped shading needs the surface gradients")
         hit_gradient = wp.zeros(1, dtype=wp.vec3, device=device)  # unread placeholder
 
     def args(start: int, stop: int):

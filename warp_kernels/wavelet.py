@@ -35,10 +35,10 @@ import sys
 import numpy as np
 import warp as wp
 
-from . import _runtime, clamping, mapping
-from .args import check_float, check_int, check_mode, check_octaves, check_seed
-from .fractal import device_inputs, octave_variance_factor, prepare_inputs
-from .noise import check_output, no_gradient, no_spectrum
+from . import _runtime, clamping
+from .args import ArgumentError, check_int, check_mode
+from .fractal import octave_variance_factor
+from .lattice import LatticeNoise
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -51,6 +51,8 @@ GRAM = np.array([1.0, 26.0, 66.0, 26.0, 1.0]) / 120.0
 OCTAVE_SHIFT = (0.6180339887, 0.4142135624, 0.7320508076)
 # points and normals drawn to measure the surface-mode variance once
 VARIANCE_SAMPLES = 1 << 15
+# tile cells per axis: even (the wavelet's downsampling halves it), in [MIN_TILE, MAX_TILE]
+MIN_TILE = 8
 MAX_TILE = 128
 
 
@@ -297,8 +299,10 @@ def wavelet_kernel(
 # host side
 
 
-class WaveletNoise:
+class WaveletNoise(LatticeNoise):
     """Wavelet noise: a band-limited B-spline tile, fractal sums, frequency clamping.
+
+    Surface mode projects the solid noise along the normals (`reads_normals`).
 
     Parameters
     ----------
@@ -316,6 +320,8 @@ class WaveletNoise:
         The clamping band in cycles per lattice cell (supplement Sec. 1: 1/4, 1/2).
     """
 
+    reads_normals = True
+
     def __init__(
         self,
         frequency: float = 8.0,
@@ -327,40 +333,21 @@ class WaveletNoise:
         f_min: float = clamping.WAVELET_BAND[0],
         f_max: float = clamping.WAVELET_BAND[1],
     ):
-        self.frequency = check_float("frequency", frequency, 0.0, 1.0e6)
-        self.seed = check_seed(seed)
+        self._check_field(frequency, seed)
         check_int("tile_size", tile_size)
-        if tile_size < 8 or tile_size > MAX_TILE or tile_size % 2:
-            raise ValueError(f"tile_size: must be even and in [8, {MAX_TILE}], got {tile_size}")
+        if tile_size < MIN_TILE or tile_size > MAX_TILE or tile_size % 2:
+            raise ArgumentError(
+                "tile_size", f"must be even and in [{MIN_TILE}, {MAX_TILE}], got {tile_size}"
+            )
         self.tile_size = int(tile_size)
-        self.octaves, self.lacunarity, self.gain = check_octaves(octaves, lacunarity, gain)
-        self.f_min, self.f_max = clamping.check_band(f_min, f_max)
+        self._check_octaves(octaves, lacunarity, gain, f_min, f_max)
         self.tile = build_tile(self.tile_size, self.seed, 3)
         self.tile2 = build_tile(self.tile_size, self.seed, 2)
         self._tiles: dict[tuple[str, int], wp.array] = {}
         self._surface_variance: float | None = None
 
-    def constructor_args(self) -> dict:
-        return dict(
-            frequency=self.frequency,
-            seed=self.seed,
-            tile_size=self.tile_size,
-            octaves=self.octaves,
-            lacunarity=self.lacunarity,
-            gain=self.gain,
-            f_min=self.f_min,
-            f_max=self.f_max,
-        )
-
     def params(self) -> WaveletParams:
-        _runtime.init()
-        prm = WaveletParams()
-        prm.frequency = self.frequency
-        prm.octaves = self.octaves
-        prm.lacunarity = self.lacunarity
-        prm.gain = self.gain
-        prm.f_min = self.f_min
-        prm.f_max = self.f_max
+        prm = self._octave_params(WaveletParams())
         prm.size = self.tile_size
         prm.shift = wp.vec3(*(s * self.tile_size for s in OCTAVE_SHIFT))
         prm.taps = 3
@@ -375,88 +362,7 @@ class WaveletNoise:
             )
         return self._tiles[key]
 
-    def outputs(self, mode: str = "solid") -> tuple[str, ...]:
-        """The value alone (no complex form, no analytic gradient)."""
-        check_mode(mode)
-        return ("value",)
-
-    def evaluate(
-        self,
-        points,
-        normals=None,
-        footprint=None,
-        mode: str = "solid",
-        device=None,
-        *,
-        output: str = "value",
-    ):
-        """Noise values at points, clamped per octave when a footprint is given.
-
-        Parameters
-        ----------
-        points : (N, 3) float, or (N, 2) in planar mode
-        normals : (N, 3) float, required in surface mode (the projection direction)
-        footprint : (N, 3, 2) float, or (N, 2, 2) in planar mode, optional
-            Columns are the 1-sigma axes of the Gaussian pixel filter in noise space.
-            None evaluates the unclamped noise.
-        mode : {"planar", "solid", "surface"}
-        device : Warp device name; None means CUDA when present, else every CPU core.
-        output : "value" (the only output this noise defines: `outputs`)
-
-        Returns
-        -------
-        values : (N,) float32
-        """
-        check_mode(mode)
-        check_output(self, output, mode)
-        pts, nrm, fp = prepare_inputs(points, normals, footprint, mode, np.float32)
-        dev = _runtime.resolve_device(device)
-        n = pts.shape[0]
-        values = wp.empty(n, dtype=wp.float32, device=dev)
-        if n == 0:
-            return values.numpy()
-        self._launch(*device_inputs(pts, nrm, fp, dev), int(fp is not None), mode, values, dev)
-        return values.numpy()
-
-    def launch(
-        self,
-        points,
-        normals=None,
-        footprint_u=None,
-        footprint_v=None,
-        mode: str = "solid",
-        values=None,
-        device=None,
-        *,
-        output: str = "value",
-    ):
-        """Noise values on device arrays (`warp_kernels.noise.Noise.launch`).
-
-        Planar points and footprints may be vec2 (lifted to z = 0 on the device) or vec3;
-        surface-mode normals are normalised in float64 first, as `evaluate` does.
-        """
-        check_mode(mode)
-        check_output(self, output, mode)
-        dev = _runtime.resolve_device(device)
-        n = points.shape[0]
-        if values is None:
-            values = wp.empty(n, dtype=wp.float32, device=dev)
-        if n == 0:
-            return values
-        placeholder = wp.zeros(1, dtype=wp.vec3, device=dev)
-        if mode == "surface":
-            if normals is None:
-                raise ValueError("normals: required in surface mode")
-            normals = mapping.unit_normals(normals, dev)
-        else:
-            normals = placeholder
-        filtered = int(footprint_u is not None)
-        fu = mapping.lift3(footprint_u, dev) if filtered else placeholder
-        fv = mapping.lift3(footprint_v, dev) if filtered else placeholder
-        self._launch(mapping.lift3(points, dev), normals, fu, fv, filtered, mode, values, dev)
-        return values
-
-    def _launch(self, points, normals, fu, fv, filtered: int, mode: str, values, dev: str):
+    def _launch3(self, points, normals, fu, fv, filtered: int, mode: str, values, dev: str):
         mode_id = {"planar": 0, "solid": 1, "surface": 2}[mode]
         tile = self._device_tile(mode == "planar", dev)
         load(dev)
@@ -489,16 +395,6 @@ class WaveletNoise:
                 self._surface_variance = float(np.var(vals.astype(np.float64)))
             v = self._surface_variance
         return v * octave_variance_factor(self.octaves, self.gain)
-
-    def gradient_variance(self, mode: str = "solid", truncated: bool = False) -> float:
-        """Not defined: this noise has no gradient output."""
-        raise no_gradient(self)
-
-    def has_spectrum(self) -> bool:
-        return False
-
-    def power_spectrum(self, xi) -> np.ndarray:
-        raise no_spectrum(self)
 
 
 def load(device=None) -> None:

@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..problems import Problem
-from .errors import Limits, MeshError
-from .scene import AXES, MeshObject, Node, Scene, rotation_between_up
-from .writers import glb_bytes, ply_bytes, textured_glb_bytes
+from service.meshio.counts import check_declared
+from service.meshio.errors import Limits, MeshError, check_counts
+from service.meshio.scene import AXES, MeshObject, Node, Scene, rotation_between_up
+from service.meshio.writers import glb_bytes, ply_bytes, textured_glb_bytes
+from service.problems import Problem
 
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
 UP = {"obj": "+y", "ply": "+z", "stl": "+z", "off": "+y", "glb": "+y", "gltf": "+y"}
@@ -47,10 +48,11 @@ def read_mesh(
 
     data : the file's bytes; file_type : one of MESH_FORMATS (allowlisted by the caller);
     up : one of AXES, default the format's convention (`UP`).
-    Counts over the limits are a 413 before per-element work; anything unreadable is a
+    Counts over the limits are a 413 before per-element work (`meshio.errors` says where
+    each is checked); anything unreadable is a
     422 naming `mesh` (never a 500).
     """
-    from . import gltf, obj, ply, stl_off
+    from service.meshio import gltf, obj, ply, stl_off
 
     if file_type not in MESH_FORMATS:
         raise Problem(415, f"format: unsupported mesh format {file_type!r}", field="format")
@@ -59,6 +61,8 @@ def read_mesh(
     if not data:
         raise Problem(422, "mesh: empty upload", field="mesh")
     limits = Limits(max_vertices, max_faces)
+    # each count is checked once: here where the headers state it, else by the reader
+    reader_limits = None if check_declared(limits, data, file_type) else limits
     axis = up or UP[file_type]
     readers = {
         "obj": obj.read_obj,
@@ -69,25 +73,18 @@ def read_mesh(
         "gltf": lambda d, lim, a: gltf.read_gltf(d, lim, a, binary=False),
     }
     try:
-        scene = readers[file_type](data, limits, axis)
+        scene = readers[file_type](data, reader_limits, axis)
     except Problem:
         raise
-    except MeshError as exc:
-        raise Problem(422, f"mesh: {exc}", field="mesh") from exc
+    except MeshError as exc:  # "mesh: ..."
+        raise Problem(422, str(exc), field=exc.field) from exc
     except Exception as exc:  # a library's own error on a malformed file: still a 422
         what = f"mesh: could not read the {file_type} file ({type(exc).__name__}: {exc})"
         raise Problem(422, what, field="mesh") from exc
     if len(scene.points) == 0:
         raise Problem(422, "mesh: the file holds no vertices", field="mesh")
-    if len(scene.points) > max_vertices:
-        raise Problem(
-            413,
-            f"mesh: {len(scene.points)} vertices, more than the limit of {max_vertices}",
-            field="mesh",
-        )
-    if scene.triangle_count > max_faces:
-        what = f"mesh: {scene.triangle_count} faces, more than the limit of {max_faces}"
-        raise Problem(413, what, field="mesh")
+    if "triangulated" in scene.changes:  # triangles made from polygons: a count no header states
+        check_counts(limits, 0, scene.triangle_count)
     if not np.isfinite(scene.points).all():
         raise Problem(422, "mesh: vertices contain NaN or infinite values", field="mesh")
     return scene

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from warp_kernels.args import ArgumentError
+
 
 @dataclass
 class ObjectBake:
@@ -77,16 +79,15 @@ MAX_OBJECTS = 256  # objects baked separately (each one a bake, maybe an xatlas 
 
 
 def grid_for(objects: int, resolution: int) -> tuple[int, int]:
-    """(G, cell): the grid side and the cell size in texels; ValueError if a cell < 1 or
-    there are more than MAX_OBJECTS objects."""
+    """(G, cell): the grid side and the cell size in texels; an ArgumentError (naming
+    `resolution` or `mesh`) if a cell < 1 or there are more than MAX_OBJECTS objects."""
     if objects > MAX_OBJECTS:
-        raise ValueError(
-            f"mesh: {objects} objects, more than {MAX_OBJECTS} to bake; join them first"
-        )
+        detail = f"{objects} objects, more than {MAX_OBJECTS} to bake; join them first"
+        raise ArgumentError("mesh", detail)
     g = max(1, math.ceil(math.sqrt(objects)))
     cell = resolution // g
     if cell < 1:
-        raise ValueError(f"resolution: {resolution} texels cannot hold {objects} objects")
+        raise ArgumentError("resolution", f"{resolution} texels cannot hold {objects} objects")
     return g, cell
 
 

@@ -23,8 +23,8 @@ import warnings
 import numpy as np
 import pygltflib
 
-from .errors import MeshError, check_counts
-from .scene import MeshObject, Node, Scene
+from service.meshio.errors import MeshError, check_counts
+from service.meshio.scene import MeshObject, Node, Scene
 
 COMPONENT = {5120: "i1", 5121: "u1", 5122: "<i2", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
 WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
@@ -229,7 +229,8 @@ def _mesh_object(reader, gltf, node, world, count, limits, node_index) -> MeshOb
         attrs = prim.attributes
         if attrs is None or attrs.POSITION is None:
             raise MeshError(f"glTF: {what} has no POSITION")
-        check_counts(limits, count[0] + reader.count(attrs.POSITION), count[1])
+        if limits is not None:  # a file `meshio.counts` could not count
+            check_counts(limits, count[0] + reader.count(attrs.POSITION), count[1])
         p = reader.read(attrs.POSITION, what + " POSITION").astype(np.float64)
         if p.shape[1] != 3:
             raise MeshError(f"glTF: {what} POSITION is not VEC3")
@@ -257,7 +258,8 @@ def _mesh_object(reader, gltf, node, world, count, limits, node_index) -> MeshOb
             raise MeshError(f"glTF: {what} indices out of range")
         count[0] += len(p)
         count[1] += len(t)
-        check_counts(limits, count[0], count[1])
+        if limits is not None:
+            check_counts(limits, count[0], count[1])
         tris.append(t + vertex_base)
         vertex_base += len(p)
     if not pos:
@@ -273,16 +275,13 @@ def _mesh_object(reader, gltf, node, world, count, limits, node_index) -> MeshOb
     if uv_all is not None and not np.isfinite(uv_all).all():
         raise MeshError("glTF: TEXCOORD_0 contains NaN or infinite values")
     triangles = np.concatenate(tris).astype(np.int32)
-    return MeshObject(
-        name=node.name or mesh.name or f"mesh_{node.mesh}",
-        world_from_object=world,
-        vertex=np.arange(len(positions), dtype=np.int64),
-        positions=positions,
+    return MeshObject.whole(
+        node.name or mesh.name or f"mesh_{node.mesh}",
+        positions,
+        triangles,
         normals=normals,
         uvs=uv_all,
-        triangles=triangles,
-        polygon_sizes=np.full(len(triangles), 3, dtype=np.int32),
-        polygon_corners=triangles.reshape(-1).copy(),
+        world=world,
         node=node_index,
     )
 

@@ -13,9 +13,19 @@ import warnings
 
 import numpy as np
 
-from .errors import MeshError, check_counts
-from .polygons import groups, triangulate
-from .scene import MeshObject, Node, Scene
+from service.meshio.errors import MeshError, check_counts
+from service.meshio.polygons import groups, triangulate
+from service.meshio.scene import MeshObject, Node, Scene
+
+
+def _refuse(limits, rest: list[str], vertices: int, faces: int) -> None:
+    """The 413 of a file over the limits, with the whole file's `v` and `f` line counts
+    (what the file states), counted without keeping the lines."""
+    for raw in rest:
+        key = raw.split(None, 1)[:1]
+        vertices += key == ["v"]
+        faces += key == ["f"]
+    check_counts(limits, vertices, faces, declared=True)
 
 
 def read_obj(data: bytes, limits, up: str) -> Scene:
@@ -35,7 +45,8 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
         current = [name, []]
         objects.append(current)
 
-    for lineno, raw in enumerate(text.splitlines(), 1):
+    lines = text.splitlines()
+    for lineno, raw in enumerate(lines, 1):
         parts = raw.split(None, 1)
         if not parts or parts[0][0] == "#":
             continue
@@ -43,7 +54,7 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
         if key == "v":
             v.append(rest)
             if len(v) > limits.max_vertices:
-                check_counts(limits, len(v), 0)
+                _refuse(limits, lines[lineno:], len(v), faces_seen)
         elif key == "vt":
             vt.append(rest)
         elif key == "vn":
@@ -56,7 +67,7 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
             current[1].append(rest)
             faces_seen += 1
             if faces_seen > limits.max_faces:
-                check_counts(limits, len(v), faces_seen)
+                _refuse(limits, lines[lineno:], len(v), faces_seen)
         elif key == "o":
             has_o = True
             start(rest.strip() or f"object_{len(objects)}")
@@ -109,19 +120,7 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
         )
         nodes.append(Node(scene_objects[-1].name, np.eye(4), obj=len(scene_objects) - 1))
     if not scene_objects:  # a point cloud: every v line, no faces
-        scene_objects.append(
-            MeshObject(
-                "points",
-                np.eye(4),
-                np.arange(len(positions), dtype=np.int64),
-                positions,
-                None,
-                None,
-                np.zeros((0, 3), np.int32),
-                np.zeros(0, np.int32),
-                np.zeros(0, np.int32),
-            )
-        )
+        scene_objects.append(MeshObject.whole("points", positions, np.zeros((0, 3), np.int32)))
         nodes.append(Node("points", np.eye(4), obj=0))
     scene = Scene(positions, scene_objects, nodes, list(range(len(nodes))), up, "obj")
     for c in sorted(changes):

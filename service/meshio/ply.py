@@ -19,9 +19,9 @@ import io
 import numpy as np
 import plyfile
 
-from .errors import MeshError, check_counts
-from .polygons import triangulate
-from .scene import MeshObject, Node, Scene
+from service.meshio.errors import MeshError, check_counts
+from service.meshio.polygons import triangulate
+from service.meshio.scene import MeshObject, Node, Scene
 
 UV_NAMES = (("s", "t"), ("u", "v"), ("texture_u", "texture_v"), ("texture_s", "texture_t"))
 FACE_LISTS = ("vertex_indices", "vertex_index")
@@ -36,8 +36,9 @@ def read_ply(data: bytes, limits, up: str) -> Scene:
     elements = {e.name: e for e in header.elements}
     if "vertex" not in elements:
         raise MeshError("PLY: no vertex element")
-    n_faces = elements["face"].count if "face" in elements else 0
-    check_counts(limits, elements["vertex"].count, n_faces)
+    if limits is not None:  # a header `meshio.counts` could not read
+        n_faces = elements["face"].count if "face" in elements else 0
+        check_counts(limits, elements["vertex"].count, n_faces)
     if header.text:
         arrays = _read_ascii(data)
     else:
@@ -63,16 +64,14 @@ def read_ply(data: bytes, limits, up: str) -> Scene:
         if arr is not None and not np.isfinite(arr).all():
             raise MeshError(f"PLY: {name} contain NaN or infinite values")
     triangles = triangulate(positions, sizes, corners)
-    obj = MeshObject(
-        name=_object_name(header),
-        world_from_object=np.eye(4),
-        vertex=np.arange(len(positions), dtype=np.int64),
-        positions=positions,
+    obj = MeshObject.whole(
+        _object_name(header),
+        positions,
+        triangles,
+        sizes=sizes,
+        corners=corners,
         normals=normals,
         uvs=uvs,
-        triangles=triangles,
-        polygon_sizes=sizes.astype(np.int32),
-        polygon_corners=corners.astype(np.int32, copy=False),
     )
     scene = Scene(positions, [obj], [Node(obj.name, np.eye(4), obj=0)], [0], up, "ply")
     if len(sizes) and sizes.max() > 3:

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from warp_kernels.args import ArgumentError
+
 AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 
 
@@ -47,6 +49,39 @@ class MeshObject:
     polygon_sizes: np.ndarray
     polygon_corners: np.ndarray
     node: int = 0
+
+    @classmethod
+    def whole(
+        cls,
+        name: str,
+        positions: np.ndarray,
+        triangles: np.ndarray,
+        *,
+        sizes: np.ndarray | None = None,
+        corners: np.ndarray | None = None,
+        normals: np.ndarray | None = None,
+        uvs: np.ndarray | None = None,
+        world: np.ndarray | None = None,
+        node: int = 0,
+    ) -> MeshObject:
+        """An object whose split vertices are the file's vertices in order (every format
+        but OBJ, which splits them per corner); its polygons are the file's `sizes` and
+        `corners`, or the triangles themselves when the file has none of its own."""
+        if sizes is None:
+            sizes = np.full(len(triangles), 3, dtype=np.int32)
+            corners = triangles.reshape(-1).copy()
+        return cls(
+            name=name,
+            world_from_object=np.eye(4) if world is None else world,
+            vertex=np.arange(len(positions), dtype=np.int64),
+            positions=positions,
+            normals=normals,
+            uvs=uvs,
+            triangles=triangles,
+            polygon_sizes=sizes.astype(np.int32),
+            polygon_corners=corners.astype(np.int32, copy=False),
+            node=node,
+        )
 
     def world_positions(self) -> np.ndarray:
         """(S, 3) float64 split vertices in world space."""
@@ -157,7 +192,7 @@ class Scene:
         """
         parts = [o for o in self.objects if len(o.triangles)]
         if not parts:
-            raise ValueError("a point cloud has no surface; upload faces")
+            raise ArgumentError(None, "a point cloud has no surface; upload faces")
         smooth = normals or self.normal_groups() is None
         if len(parts) == 1:  # no copies for the common case
             o = parts[0]

@@ -12,17 +12,14 @@ import io
 
 import numpy as np
 
-from .errors import MeshError, check_counts
-from .polygons import triangulate, weld
-from .scene import MeshObject, Node, Scene
+from service.meshio.errors import MeshError, check_counts
+from service.meshio.polygons import triangulate, weld
+from service.meshio.scene import MeshObject, Node, Scene
 
 
 def read_stl(data: bytes, limits, up: str) -> Scene:
     import trimesh.exchange.stl
 
-    if len(data) >= 84 and not data.lstrip()[:5].lower() == b"solid":
-        n = int.from_bytes(data[80:84], "little")  # binary: the declared triangle count
-        check_counts(limits, 0, n)
     try:
         loaded = trimesh.exchange.stl.load_stl(io.BytesIO(data))
     except Exception as exc:
@@ -34,23 +31,13 @@ def read_stl(data: bytes, limits, up: str) -> Scene:
     if not corners:
         raise MeshError("STL: no triangles")
     flat = corners[0] if len(corners) == 1 else np.concatenate(corners)
-    check_counts(limits, 0, len(flat) // 3)
+    if limits is not None:  # ASCII (a binary file's count was checked from its header)
+        check_counts(limits, len(flat), len(flat) // 3)
     if not np.isfinite(flat).all():
         raise MeshError("STL: vertices contain NaN or infinite values")
     positions, index = weld(flat)
-    check_counts(limits, len(positions), 0)
     triangles = index.reshape(-1, 3).astype(np.int32)
-    obj = MeshObject(
-        name="mesh",
-        world_from_object=np.eye(4),
-        vertex=np.arange(len(positions), dtype=np.int64),
-        positions=positions,
-        normals=None,
-        uvs=None,
-        triangles=triangles,
-        polygon_sizes=np.full(len(triangles), 3, dtype=np.int32),
-        polygon_corners=triangles.reshape(-1).copy(),
-    )
+    obj = MeshObject.whole("mesh", positions, triangles)
     scene = Scene(positions, [obj], [Node("mesh", np.eye(4), obj=0)], [0], up, "stl")
     scene.note("welded")
     return scene
@@ -73,7 +60,8 @@ def read_off(data: bytes, limits, up: str) -> Scene:
         nv, nf = int(head[0]), int(head[1])
     except (IndexError, ValueError) as exc:
         raise MeshError("OFF: a bad count line") from exc
-    check_counts(limits, nv, nf)
+    if limits is not None:  # a count line `meshio.counts` could not read
+        check_counts(limits, nv, nf)
     body = tokens[1:]
     if len(body) < nv + nf or nv < 1 or nf < 0:
         raise MeshError(f"OFF: {nv} vertices and {nf} faces declared, fewer lines given")
@@ -88,17 +76,8 @@ def read_off(data: bytes, limits, up: str) -> Scene:
     corners = np.array([i for f in faces for i in f], dtype=np.int64)
     if len(corners) and (corners.min() < 0 or corners.max() >= nv):
         raise MeshError("OFF: face indices out of range")
-    obj = MeshObject(
-        name="mesh",
-        world_from_object=np.eye(4),
-        vertex=np.arange(nv, dtype=np.int64),
-        positions=positions,
-        normals=None,
-        uvs=None,
-        triangles=triangulate(positions, sizes, corners),
-        polygon_sizes=sizes.astype(np.int32),
-        polygon_corners=corners.astype(np.int32),
-    )
+    triangles = triangulate(positions, sizes, corners)
+    obj = MeshObject.whole("mesh", positions, triangles, sizes=sizes, corners=corners)
     scene = Scene(positions, [obj], [Node("mesh", np.eye(4), obj=0)], [0], up, "off")
     if len(sizes) and sizes.max() > 3:
         scene.note("triangulated")

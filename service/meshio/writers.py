@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import pygltflib
 
-from .scene import Scene, rotation_between_up
+from service.meshio.scene import Scene, rotation_between_up
 
 FLOAT, UINT32 = 5126, 5125
 

@@ -1,1 +1,2 @@
-"""One router per resource: noise (points, mesh), texture, spectrum, health."""
+"""One router per resource: noise (points, mesh), texture, spectrum, renders, bakes, jobs,
+health; each handler reads its body and hands the work to `service.work`."""

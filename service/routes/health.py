@@ -6,9 +6,11 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from .. import __version__, decoding, noise_build, schemas
-from ..deps import state
-from ..problems import problem_response
+from service import __version__, schemas
+from service.bodies import meshes
+from service.deps import RuntimeDep
+from service.problems import problem_response
+from service.work import noise_build
 
 router = APIRouter(tags=["health"])
 
@@ -24,11 +26,11 @@ async def get_health() -> dict:
     operation_id="get_ready",
     responses={503: {"description": "Kernels still loading (problem+json)."}},
 )
-async def get_ready(request: Request) -> Response:
+async def get_ready(request: Request, st: RuntimeDep) -> Response:
     """Ready: kernels compiled, loaded and warm (503 until then)."""
-    sched = state(request).scheduler
+    sched = st.scheduler
     if sched.ready.is_set():
-        return JSONResponse({"status": "ready", "device": state(request).device})
+        return JSONResponse({"status": "ready", "device": st.device})
     detail = f"kernels failed to load: {sched.failed}" if sched.failed else "kernels loading"
     return problem_response(
         503, detail, request.url.path, "not-ready", headers={"Retry-After": "5"}
@@ -36,16 +38,14 @@ async def get_ready(request: Request) -> Response:
 
 
 @router.get("/metrics", operation_id="get_metrics", response_class=Response)
-async def get_metrics(request: Request) -> Response:
+async def get_metrics(st: RuntimeDep) -> Response:
     """Prometheus metrics: requests, latencies, samples evaluated, queue depth, device."""
-    registry = state(request).metrics.registry
-    return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
+    return Response(generate_latest(st.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
 
 @router.get("/v1/info", operation_id="get_info", tags=["info"])
-async def get_info(request: Request) -> dict:
+async def get_info(st: RuntimeDep) -> dict:
     """Version, device, auth mode (keys or open), limits, the noise types and their outputs."""
-    st = state(request)
     return {
         "version": __version__,
         "devices": [st.device],
@@ -66,7 +66,7 @@ async def get_info(request: Request) -> dict:
             kind: [*modes["planar"], *(["normal"] if "gradient" in modes["planar"] else [])]
             for kind, modes in noise_build.outputs_by_type().items()
         },
-        "mesh_formats": list(decoding.MESH_FORMATS),
+        "mesh_formats": list(meshes.MESH_FORMATS),
         "image_formats": list(schemas.IMAGE_FORMATS),
         "render_formats": list(schemas.RENDER_FORMATS),
         "render_modes": list(schemas.RENDER_MODES),

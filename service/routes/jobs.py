@@ -8,15 +8,15 @@ follow the job until its result is fetched.
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
-from fastapi.responses import JSONResponse, Response, StreamingResponse
+from fastapi.responses import Response, StreamingResponse
 from starlette.background import BackgroundTask
 
-from .. import encoding, openapi
-from ..auth import principal_of
-from ..deps import state
-from ..jobs import timings_header
-from ..problems import Problem, problem_response
-from ..schemas import JobStatus
+from service import openapi
+from service.answers import encoding
+from service.deps import JobsDep, OwnerDep
+from service.jobs.runner import timings_header
+from service.problems import Problem, problem_response
+from service.schemas import JobStatus
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 
@@ -27,13 +27,14 @@ _STATUS = {
     },
     404: {"description": "No such job (fetched, expired, cancelled or never created)."},
 }
+_ANSWERS_STATUS = {"response_model": JobStatus, "responses": _STATUS}
 
 
-@router.get("/{job_id}", operation_id="get_job", summary="Job status", responses=_STATUS)
-async def get_job(request: Request, job_id: str) -> JSONResponse:
+@router.get("/{job_id}", operation_id="get_job", summary="Job status", **_ANSWERS_STATUS)
+async def get_job(job_id: str, jobs: JobsDep, owner: OwnerDep) -> JobStatus:
     """A job's state, progress (tiles done / total), timings and, once done, its result URL."""
-    job = await state(request).jobs.get(job_id, principal_of(request))
-    return JSONResponse(job.status())
+    job = await jobs.get(job_id, owner)
+    return job.answer()
 
 
 @router.get(
@@ -52,10 +53,9 @@ async def get_job(request: Request, job_id: str) -> JSONResponse:
         410: {"description": "The result expired."},
     },
 )
-async def get_job_result(request: Request, job_id: str) -> Response:
+async def get_job_result(request: Request, job_id: str, jobs: JobsDep, owner: OwnerDep) -> Response:
     """The finished job's result (removing the job); a failed job answers its own error."""
-    jobs = state(request).jobs
-    job = await jobs.get(job_id, principal_of(request), fetched=True)
+    job = await jobs.get(job_id, owner, fetched=True)
     if job.state == "expired":
         raise Problem(410, f"id: the result of job {job_id} expired", field="id", kind="expired")
     if job.state == "failed":
@@ -69,13 +69,8 @@ async def get_job_result(request: Request, job_id: str) -> Response:
             err.get("errors"),
         )
     if job.state != "done":
-        raise Problem(
-            409,
-            f"id: job {job_id} is {job.state} ({job.done}/{job.total} tiles); retry when done",
-            field="id",
-            kind="not-finished",
-            headers={"Retry-After": "1"},
-        )
+        detail = f"id: job {job_id} is {job.state} ({job.done}/{job.total} tiles); retry when done"
+        raise Problem(409, detail, field="id", kind="not-finished", headers={"Retry-After": "1"})
     out = await jobs.take_result(job)
     if out is None:  # another request fetched it first
         raise Problem(404, f"id: job {job_id}'s result was already fetched", field="id")
@@ -102,10 +97,9 @@ async def get_job_result(request: Request, job_id: str) -> Response:
         404: {"description": "No such job."},
     },
 )
-async def stream_job_events(request: Request, job_id: str) -> StreamingResponse:
+async def stream_job_events(job_id: str, jobs: JobsDep, owner: OwnerDep) -> StreamingResponse:
     """Progress events of a job until it ends (`progress` ..., then `done`)."""
-    jobs = state(request).jobs
-    job = await jobs.get(job_id, principal_of(request))
+    job = await jobs.get(job_id, owner)
     return StreamingResponse(
         jobs.events(job),
         media_type="text/event-stream",
@@ -113,10 +107,8 @@ async def stream_job_events(request: Request, job_id: str) -> StreamingResponse:
     )
 
 
-@router.delete("/{job_id}", operation_id="cancel_job", summary="Cancel a job", responses=_STATUS)
-async def cancel_job(request: Request, job_id: str) -> JSONResponse:
+@router.delete("/{job_id}", operation_id="cancel_job", summary="Cancel a job", **_ANSWERS_STATUS)
+async def cancel_job(job_id: str, jobs: JobsDep, owner: OwnerDep) -> JobStatus:
     """Cancel a job (its work stops at the next tile) or discard a result; removes the job."""
-    jobs = state(request).jobs
-    job = await jobs.get(job_id, principal_of(request))
-    job = await jobs.cancel(job)
-    return JSONResponse(job.status())
+    job = await jobs.cancel(await jobs.get(job_id, owner))
+    return job.answer()

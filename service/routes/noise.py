@@ -8,16 +8,20 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
-from .. import budget, decoding, encoding, evaluate, geometry, meshio, noise_build, openapi
-from ..deps import state
-from ..problems import Problem
-from ..schemas import MAX_COORDINATE, MeshParams
+from service import meshio, openapi
+from service.answers import encoding
+from service.bodies import arrays, meshes
+from service.bodies.points import read_points
+from service.deps import Runtime, RuntimeDep
+from service.problems import Problem
+from service.schemas import MAX_COORDINATE, MeshParams
+from service.work import evaluate, geometry, noise_build
 
 router = APIRouter(prefix="/v1/noise", tags=["noise"])
 
 
-def _counted(request: Request, endpoint: str, n: int) -> None:
-    state(request).metrics.samples.labels(endpoint).inc(n)
+def _counted(st: Runtime, endpoint: str, n: int) -> None:
+    st.metrics.samples.labels(endpoint).inc(n)
 
 
 @router.post(
@@ -34,29 +38,18 @@ def _counted(request: Request, endpoint: str, n: int) -> None:
     },
     openapi_extra=openapi.points_body(),
 )
-async def evaluate_points(request: Request) -> Response:
+async def evaluate_points(request: Request, st: RuntimeDep) -> Response:
     """Noise outputs at points (JSON, multipart with .npy parts, or one raw .npy of points)."""
-    st = state(request)
-    params, points, normals, footprint = await decoding.read_points(request)
+    params, points, normals, footprint = await read_points(
+        request, max_points=st.settings.max_points, max_json_bytes=st.settings.max_json_bytes
+    )
     mode = params.mode
     dim = 2 if mode == "planar" else 3
     if points.shape == (0,):  # JSON [] : no points, no values
         points = points.reshape(0, dim)
 
-    def check() -> int:  # passes over up to gigabytes of arrays: not on the event loop
-        # a structured body's records in one pass when they pass (else field by field)
-        each = not decoding.records_within(points, MAX_COORDINATE)
-        decoding.check_array(points, "points", (dim,), None, MAX_COORDINATE, each)
-        n = len(points)
-        if normals is not None:
-            decoding.check_array(normals, "normals", (3,), n, None, each)
-        elif mode == "surface":
-            raise Problem(422, "normals: required in surface mode", field="normals")
-        if footprint is not None:
-            decoding.check_array(footprint, "footprint", (dim, 2), n, MAX_COORDINATE, each)
-        return n
-
-    n = await asyncio.to_thread(check)
+    # passes over up to gigabytes of arrays: not on the event loop
+    n = await asyncio.to_thread(_checked_count, points, normals, footprint, mode=mode, dim=dim)
     noise = noise_build.build(
         params.noise,
         dim,
@@ -64,30 +57,34 @@ async def evaluate_points(request: Request) -> Response:
         max_impulses=st.settings.max_impulses,
     )
     output = params.output
-    noise_build.check_output(noise, output, mode, params.noise.type)
+    noise_build.check_output(noise, output, mode, kind=params.noise.type)
 
     def work(cancel):
         source = evaluate.array_source(points, normals, footprint)
-        budget_s = st.settings.budget_s()
-        chunk = budget.plan_chunks(
-            noise,
-            n,
-            source,
-            mode,
-            st.device,
-            st.chunk,
-            budget_s,
-            "points",
-            "points",
-            cancel,
-            output=output,
+        return st.evaluate(
+            noise, n, source, mode=mode, output=output, cancel=cancel, field="points", what="points"
         )
-        return evaluate.evaluate(noise, n, source, mode, st.device, chunk, cancel, output)
 
     values = await st.scheduler.submit(work)
     encoding.check_finite(values, "points")
-    _counted(request, "points", n * params.noise.octaves)
+    _counted(st, "points", n * params.noise.octaves)
     return await encoding.values_response(values, request.headers.get("accept"))
+
+
+def _checked_count(points, normals, footprint, *, mode: str, dim: int) -> int:
+    """The count of points, once points (N, dim), normals and footprint are checked (422
+    naming the array); normals are required in surface mode."""
+    # a structured body's records in one pass when they pass (else field by field)
+    each = not arrays.records_within(points, MAX_COORDINATE)
+    arrays.check_array(points, "points", (dim,), None, bound=MAX_COORDINATE, values=each)
+    n = len(points)
+    if normals is not None:
+        arrays.check_array(normals, "normals", (3,), n, values=each)
+    elif mode == "surface":
+        raise Problem(422, "normals: required in surface mode", field="normals")
+    if footprint is not None:
+        arrays.check_array(footprint, "footprint", (dim, 2), n, bound=MAX_COORDINATE, values=each)
+    return n
 
 
 @router.post(
@@ -109,74 +106,83 @@ async def evaluate_points(request: Request) -> Response:
     },
     openapi_extra=openapi.mesh_body(MeshParams),
 )
-async def evaluate_mesh(request: Request) -> Response:
+async def evaluate_mesh(request: Request, st: RuntimeDep) -> Response:
     """Noise outputs at a mesh's vertices (their normals in surface mode), values or mesh back."""
-    st = state(request)
     cfg = st.settings
-    params, fmt, data = await decoding.mesh_upload(request, MeshParams)
+    params, fmt, data = await meshes.mesh_upload(
+        request, MeshParams, max_json_bytes=cfg.max_json_bytes
+    )
     noise = noise_build.build(
         params.noise, 3, max_octaves=cfg.max_octaves, max_impulses=cfg.max_impulses
     )
     output = params.output
-    noise_build.check_output(noise, output, params.mode, params.noise.type)
+    noise_build.check_output(noise, output, params.mode, kind=params.noise.type)
     mesh = await asyncio.to_thread(
-        decoding.read_mesh, data, fmt, cfg.max_vertices, cfg.max_faces, params.up, True
-    )  # one value per file vertex, in the file's order
-    vertices, normals, faces = mesh.vertices, mesh.normals, mesh.faces
-    if params.mode == "surface" and normals is None:
-        raise Problem(
-            422,
-            "mode: a point cloud has no normals; use solid mode",
-            field="mode",
-        )
-    use_normals = normals if params.mode == "surface" else None
-    n = len(vertices)
+        meshes.read_within,
+        cfg,
+        data,
+        fmt,
+        up=params.up,
+        file_vertices=True,  # one value per file vertex, in the file's order
+    )
+    if params.mode == "surface" and mesh.normals is None:
+        raise Problem(422, "mode: a point cloud has no normals; use solid mode", field="mode")
+    use_normals = mesh.normals if params.mode == "surface" else None
+    n = len(mesh.vertices)
     footprint = None
-    if params.footprint is not None:
-        if faces is None:
-            raise Problem(
-                422, "footprint: a point cloud has no surface to filter over", field="footprint"
-            )
-
-        def footprints():  # geometry of up to millions of faces: not on the event loop
-            radius = (
-                0.5 * geometry.mean_edge_lengths(vertices, faces)
-                if params.footprint == "edges"
-                else np.full(n, float(params.footprint))
-            )
-            return geometry.surface_footprints(normals, radius)
-
-        footprint = await asyncio.to_thread(footprints)
+    if params.footprint is not None:  # geometry of up to millions of faces: off the loop
+        footprint = await asyncio.to_thread(_vertex_footprints, params, mesh)
 
     def work(cancel):
-        source = evaluate.array_source(vertices, use_normals, footprint)
-        chunk = budget.plan_chunks(
+        source = evaluate.array_source(mesh.vertices, use_normals, footprint)
+        return st.evaluate(
             noise,
             n,
             source,
-            params.mode,
-            st.device,
-            st.chunk,
-            cfg.budget_s(),
-            "mesh",
-            "vertices",
-            cancel,
+            mode=params.mode,
             output=output,
+            cancel=cancel,
+            field="mesh",
+            what="vertices",
         )
-        return evaluate.evaluate(noise, n, source, params.mode, st.device, chunk, cancel, output)
 
     values = await st.scheduler.submit(work)
     encoding.check_finite(values, "mesh")
-    _counted(request, "mesh", n * params.noise.octaves)
-    accept = request.headers.get("accept")
+    _counted(st, "mesh", n * params.noise.octaves)
+    return await _vertex_answer(
+        request.headers.get("accept"), mesh, values, params=params, noise=noise, normals=use_normals
+    )
+
+
+def _vertex_footprints(params: MeshParams, mesh: meshes.UploadedMesh) -> np.ndarray:
+    """The footprint at each vertex that `params.footprint` asks for; 422 naming
+    `footprint` for a point cloud, which has no surface to filter over."""
+    if mesh.faces is None:
+        raise Problem(
+            422, "footprint: a point cloud has no surface to filter over", field="footprint"
+        )
+    radius = (
+        0.5 * geometry.mean_edge_lengths(mesh.vertices, mesh.faces)
+        if params.footprint == "edges"
+        else np.full(len(mesh.vertices), float(params.footprint))
+    )
+    return geometry.surface_footprints(mesh.normals, radius)
+
+
+async def _vertex_answer(
+    accept: str | None, mesh: meshes.UploadedMesh, values, *, params: MeshParams, noise, normals
+) -> Response:
+    """The values as Accept asks: the mesh with them (PLY, GLB: per-vertex arithmetic and
+    the file made off the event loop), else JSON or .npy; the mesh changes in a header."""
+    output = params.output
     writers = ((encoding.PLY, encoding.ply_bytes), (encoding.GLB, encoding.glb_bytes))
     for media_type, write in writers:
         if encoding.wants(accept, media_type):
 
-            def encode(write=write):  # per-vertex arithmetic and the file: off the loop
+            def encode(write=write):
                 attr = values
                 if values.ndim == 2 and params.mode == "surface":  # (t1, t2) -> world
-                    attr = geometry.tangent_vectors(use_normals, values)
+                    attr = geometry.tangent_vectors(normals, values)
                 colors = encoding.vertex_colors(attr, output, noise, params.mode)
                 return write(mesh.scene, attr, colors, output)
 

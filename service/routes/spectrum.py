@@ -8,11 +8,14 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 
-from .. import decoding, encoding, evaluate, noise_build, openapi
-from ..deps import state
-from ..limits import check_count
-from ..problems import Problem
-from ..schemas import SpectrumRequest, SpectrumResponse
+from service import openapi
+from service.answers import encoding
+from service.bodies import json_body
+from service.deps import RuntimeDep
+from service.edge.limits import check_count
+from service.problems import Problem
+from service.schemas import SpectrumRequest, SpectrumResponse
+from service.work import evaluate, noise_build
 
 router = APIRouter(prefix="/v1", tags=["spectrum"])
 
@@ -81,12 +84,11 @@ def spectrum_grid(
     responses={200: {"content": {"image/png": {"schema": {"type": "string"}}}}},
     openapi_extra=openapi.json_body(SpectrumRequest),
 )
-async def analyse_spectrum(request: Request) -> Response:
+async def analyse_spectrum(request: Request, st: RuntimeDep) -> Response:
     """The analytic power spectrum on a frequency grid (JSON or PNG) and the variance."""
-    st = state(request)
-    data = await decoding.json_body(request)
-    decoding.check_format(data, ("json", "png"))
-    req = decoding.validate(SpectrumRequest, data)
+    data = await json_body.read_json(request)
+    json_body.check_format(data, ("json", "png"))
+    req = json_body.validate(SpectrumRequest, data)
     check_count(req.size, st.settings.max_spectrum_size, "size", "grid points per side")
     dim = 2 if req.mode == "planar" else 3
     noise = noise_build.build(

@@ -6,11 +6,14 @@ import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
-from .. import budget, decoding, encoding, evaluate, noise_build, openapi
-from ..deps import state
-from ..limits import check_count
-from ..problems import Problem
-from ..schemas import TextureRequest, check_gabor_range
+from service import openapi
+from service.answers import encoding
+from service.bodies import json_body
+from service.deps import RuntimeDep
+from service.edge.limits import check_count
+from service.problems import Problem
+from service.schemas import TextureRequest, check_gabor_range
+from service.work import noise_build
 
 router = APIRouter(prefix="/v1", tags=["texture"])
 
@@ -98,12 +101,11 @@ def texel_source(req: TextureRequest):
     },
     openapi_extra=openapi.json_body(TextureRequest),
 )
-async def render_texture(request: Request) -> Response:
+async def render_texture(request: Request, st: RuntimeDep) -> Response:
     """A planar noise image (PNG 8/16-bit, EXR, TIFF) of any output, or a normal map."""
-    st = state(request)
-    data = await decoding.json_body(request)
-    decoding.check_format(data, tuple(encoding.IMAGE_TYPES))
-    req = decoding.validate(TextureRequest, data)
+    data = await json_body.read_json(request)
+    json_body.check_format(data, tuple(encoding.IMAGE_TYPES))
+    req = json_body.validate(TextureRequest, data)
     n = req.width * req.height
     check_count(n, st.settings.max_image_pixels, "width", "pixels")
     period = tile_period(req, noise_build.affine(req.noise.transform, 2)) if req.tileable else None
@@ -119,29 +121,29 @@ async def render_texture(request: Request) -> Response:
     # a normal map is made of the planar gradient
     output = "gradient" if req.output == "normal" else req.output
     asked = req.output if req.output != output else None
-    noise_build.check_output(noise, output, "planar", req.noise.type, asked)
+    noise_build.check_output(noise, output, "planar", kind=req.noise.type, asked=asked)
 
     def work(cancel):
         source = texel_source(req)
-        budget_s = st.settings.budget_s()
-        chunk = budget.plan_chunks(
+        values = st.evaluate(
             noise,
             n,
             source,
-            "planar",
-            st.device,
-            st.chunk,
-            budget_s,
-            "width",
-            "texels",
-            cancel,
+            mode="planar",
             output=output,
+            cancel=cancel,
+            field="width",
+            what="texels",
         )
-        values = evaluate.evaluate(noise, n, source, "planar", st.device, chunk, cancel, output)
         encoding.check_finite(values, "extent")
         pixels = values.reshape(req.height, req.width, *values.shape[1:])
         return encoding.texture_bytes(
-            pixels, noise, req.format, req.bit_depth, req.output, req.strength
+            pixels,
+            noise,
+            req.format,
+            bit_depth=req.bit_depth,
+            output=req.output,
+            strength=req.strength,
         )
 
     body = await st.scheduler.submit(work)

@@ -95,12 +95,12 @@ def texture_values(
 
 def library_render(mesh: trimesh.Trimesh, noise, width: int, height: int, **kw):
     """The core's render of the mesh framed as the server frames it (no camera position)."""
-    from warp_kernels import raycast
+    from warp_kernels import render
     from warp_kernels.camera import frame_mesh
 
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     camera = frame_mesh(vertices, width, height)
-    return raycast.render(
+    return render.render(
         vertices,
         np.asarray(mesh.faces),
         noise,

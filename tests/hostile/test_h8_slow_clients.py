@@ -18,10 +18,12 @@ HEADER_S = 2.0
 BODY_IDLE_S = 1.0
 
 
-@pytest.fixture(scope="module")
-def slow_server():
+@pytest.fixture(scope="module", params=["httptools", "h11"])
+def slow_server(request):
+    """A server on each of uvicorn's protocols: the deadlines and the cap are theirs."""
     srv = Server(
         {
+            "GABORTEX_HTTP_PROTOCOL": request.param,
             "GABORTEX_API_KEYS": KEY_A,
             "GABORTEX_HEADER_TIMEOUT_S": str(HEADER_S),
             "GABORTEX_BODY_IDLE_TIMEOUT_S": str(BODY_IDLE_S),

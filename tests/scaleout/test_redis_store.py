@@ -9,11 +9,12 @@ import threading
 
 import pytest
 
-from service.evaluate import Cancelled
-from service.job_store import RedisJobStore
-from service.jobs import Outcome
+from service.jobs.redis_store import RedisJobStore
+from service.jobs.runner import Outcome
 from service.problems import Problem
-from service.scheduler import Scheduler
+from service.work.evaluate import Cancelled
+from service.work.scheduler import Scheduler
+from warp_kernels.args import ArgumentError
 
 
 def store(redis_server, prefix, **kw) -> RedisJobStore:
@@ -109,7 +110,7 @@ def test_time_limit_and_failures_are_shared(redis_server):
             raise Cancelled()
 
         def bad(should_stop, progress):
-            raise ValueError("frequency: must be positive")
+            raise ArgumentError("frequency", "must be positive")
 
         slow_job = await a.start("render", sch, slow)
         bad_job = await a.start("bake", sch, bad)

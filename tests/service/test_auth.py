@@ -7,8 +7,8 @@ import logging
 import pytest
 from svc_helpers import app_client, assert_problem
 
-from service import auth
 from service.config import Settings
+from service.edge import auth
 from service.main import create_app
 
 

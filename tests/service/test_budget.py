@@ -1,4 +1,4 @@
-"""The work budget's probe (`service.budget.plan_chunks`): a fixed cost per call told apart
+"""The work budget's probe (`service.cost.plan_chunks`): a fixed cost per call told apart
 from the cost per point, on a clock the test drives (no timing in the test itself)."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service import budget
 from service.problems import Problem
+from service.work import cost
 
 
 class Clock:
@@ -37,7 +37,7 @@ class LineNoise:
 @pytest.fixture
 def clock(monkeypatch) -> Clock:
     c = Clock()
-    monkeypatch.setattr(budget.time, "perf_counter", c)
+    monkeypatch.setattr(cost.time, "perf_counter", c)
     return c
 
 
@@ -46,16 +46,16 @@ def fetch(start, stop):
 
 
 def test_fit_recovers_the_line_through_two_probes():
-    fixed, per_point = budget._fit((1e-3 + 256 * 2e-8, 256), (1e-3 + 2048 * 2e-8, 2048))
+    fixed, per_point = cost._fit((1e-3 + 256 * 2e-8, 256), (1e-3 + 2048 * 2e-8, 2048))
     assert fixed == pytest.approx(1e-3, rel=1e-9) and per_point == pytest.approx(2e-8, rel=1e-9)
     # probes in either order, the larger one smaller
-    assert budget._fit((3.0, 100), (1.0, 10)) == pytest.approx((1.0 - 10 * 2 / 90, 2 / 90))
+    assert cost._fit((3.0, 100), (1.0, 10)) == pytest.approx((1.0 - 10 * 2 / 90, 2 / 90))
     # no separation: every second on the points of the larger probe (an upper bound)
-    assert budget._fit((1e-3, 256), (0.9e-3, 2048)) == (0.0, 0.9e-3 / 2048)
-    assert budget._fit((1e-3, 256), (2e-3, 256)) == (0.0, 2e-3 / 256)
+    assert cost._fit((1e-3, 256), (0.9e-3, 2048)) == (0.0, 0.9e-3 / 2048)
+    assert cost._fit((1e-3, 256), (2e-3, 256)) == (0.0, 2e-3 / 256)
     # a line through the origin or below it: no negative fixed cost
-    assert budget._fit((1.0, 10), (10.0, 100)) == (0.0, pytest.approx(0.1))
-    assert budget._fit((1.0, 10), (20.0, 100))[0] == 0.0
+    assert cost._fit((1.0, 10), (10.0, 100)) == (0.0, pytest.approx(0.1))
+    assert cost._fit((1.0, 10), (20.0, 100))[0] == 0.0
 
 
 def test_a_fixed_cost_per_call_does_not_shrink_the_chunks(clock):
@@ -64,16 +64,16 @@ def test_a_fixed_cost_per_call_does_not_shrink_the_chunks(clock):
     smaller; 4 M points are estimated at 4 M x 15 ns plus 1 ms per chunk."""
     noise = LineNoise(clock, 1e-3, 15e-9)
     n = 4_000_000
-    chunk = budget.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, 10.0, "points", "points")
+    chunk = cost.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, 10.0, "points", "points")
     assert noise.calls == [256, 2048, 2048]
-    assert chunk == pytest.approx((budget.CHUNK_S - 1e-3) / 15e-9, abs=2)
+    assert chunk == pytest.approx((cost.CHUNK_S - 1e-3) / 15e-9, abs=2)
     upper = (1e-3 + 2048 * 15e-9) / 2048  # what the probe's seconds per point say
-    assert budget.CHUNK_S / upper < chunk / 20
+    assert cost.CHUNK_S / upper < chunk / 20
     # the estimate: refused exactly where the line says it is over the budget
     seconds = n * 15e-9 + 1e-3 * -(-n // chunk)
-    budget.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, seconds * 1.01, "p", "p")
+    cost.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, seconds * 1.01, "p", "p")
     with pytest.raises(Problem) as exc:
-        budget.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, seconds * 0.99, "p", "p")
+        cost.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, seconds * 0.99, "p", "p")
     assert exc.value.status == 413 and exc.value.field == "p"
 
 
@@ -82,11 +82,11 @@ def test_costly_points_are_still_refused_by_their_cost_per_point(clock):
     chunk is 100 points (0.1 s)."""
     noise = LineNoise(clock, 0.0, 1e-3)
     with pytest.raises(Problem) as exc:
-        budget.plan_chunks(noise, 10_000, fetch, "solid", "cpu", 1 << 20, 5.0, "points", "pts")
+        cost.plan_chunks(noise, 10_000, fetch, "solid", "cpu", 1 << 20, 5.0, "points", "pts")
     assert exc.value.status == 413
     assert "us each" in exc.value.detail
-    chunk = budget.plan_chunks(noise, 4_000, fetch, "solid", "cpu", 1 << 20, 5.0, "p", "p")
-    assert chunk == budget.MIN_CHUNK  # 100 points of 0.1 s, raised to the smallest chunk
+    chunk = cost.plan_chunks(noise, 4_000, fetch, "solid", "cpu", 1 << 20, 5.0, "p", "p")
+    assert chunk == cost.MIN_CHUNK  # 100 points of 0.1 s, raised to the smallest chunk
 
 
 def test_a_quick_probe_far_within_both_thresholds_skips_the_second(clock):
@@ -98,10 +98,10 @@ def test_a_quick_probe_far_within_both_thresholds_skips_the_second(clock):
     noise = LineNoise(clock, 1e-3, 15e-9)
     n = 262_144
     first = (1e-3 + 256 * 15e-9) / 256
-    got = budget.estimate_seconds(noise, n, fetch, "solid", "cpu", 10.0, "p", "p", decide_s=10.0)
+    got = cost.estimate_seconds(noise, n, fetch, "solid", "cpu", 10.0, "p", "p", decide_s=10.0)
     assert noise.calls == [256] and got == pytest.approx(first * n, rel=1e-9)
     noise.calls.clear()
-    got = budget.estimate_seconds(noise, n, fetch, "solid", "cpu", 10.0, "p", "p", decide_s=1.5)
+    got = cost.estimate_seconds(noise, n, fetch, "solid", "cpu", 10.0, "p", "p", decide_s=1.5)
     assert noise.calls == [256, 2048, 2048]
     assert got == pytest.approx(n * 15e-9 + 1e-3, rel=1e-6)  # one chunk: the whole request
     assert got < 0.01 and 0.5 * 1.5 < first * n < 1.5
@@ -112,12 +112,12 @@ def test_the_skipped_probe_never_passes_what_the_budget_refuses(clock):
     the budget always gets the second probe: costly work is refused as by `plan_chunks`."""
     noise = LineNoise(clock, 0.0, 1e-3)  # 256 points: 0.256 s, not quick
     with pytest.raises(Problem) as exc:
-        budget.estimate_seconds(noise, 10_000, fetch, "solid", "cpu", 5.0, "pts", "pts")
+        cost.estimate_seconds(noise, 10_000, fetch, "solid", "cpu", 5.0, "pts", "pts")
     assert exc.value.status == 413 and exc.value.field == "pts"
     noise = LineNoise(clock, 0.0, 1e-4)  # quick (25.6 ms), bound 0.1 s for 1000 points
     for budget_s, probes in ((0.25, 1), (0.15, 3)):
         noise.calls.clear()
-        budget.estimate_seconds(noise, 1000, fetch, "solid", "cpu", budget_s, "p", "p")
+        cost.estimate_seconds(noise, 1000, fetch, "solid", "cpu", budget_s, "p", "p")
         assert len(noise.calls) == probes
     with pytest.raises(Problem):
-        budget.estimate_seconds(noise, 1000, fetch, "solid", "cpu", 0.099, "p", "p")
+        cost.estimate_seconds(noise, 1000, fetch, "solid", "cpu", 0.099, "p", "p")

@@ -12,7 +12,7 @@ import asyncio
 
 import pytest
 
-from service.connections import DrainRefusedBody
+from service.edge.connections import DrainRefusedBody
 
 
 def refusing_app(status: int, read_parts: int = 0):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service import encoding
+from service.answers import encoding
 from service.problems import Problem
 
 

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from svc_helpers import app_client, assert_problem, decode_image
 
-from warp_kernels import raycast
+from warp_kernels import render
 
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
 # 64 x 48 pixels in tiles of 1024: three tiles per sample pass
@@ -115,7 +115,7 @@ def test_job_lifecycle_progress_result_once(client):
 
 def test_cancel_a_running_job_stops_its_work(client, monkeypatch):
     gate, passes = threading.Event(), []
-    render_mesh = raycast.render_mesh
+    render_mesh = render.render_mesh
 
     def gated(*args, progress, **kw):
         def step(done, total):
@@ -125,7 +125,7 @@ def test_cancel_a_running_job_stops_its_work(client, monkeypatch):
 
         return render_mesh(*args, progress=step, **kw)
 
-    monkeypatch.setattr(raycast, "render_mesh", gated)
+    monkeypatch.setattr(render, "render_mesh", gated)
     job = start(client)
     with client.stream("GET", f"/v1/jobs/{job['id']}/events") as stream:
         events = []
@@ -137,7 +137,7 @@ def test_cancel_a_running_job_stops_its_work(client, monkeypatch):
                 gate.set()
     assert events[-1][0] == "done" and events[-1][1]["state"] == "cancelled"
     assert_problem(client.get(f"/v1/jobs/{job['id']}"), 404, "id")
-    monkeypatch.setattr(raycast, "render_mesh", render_mesh)
+    monkeypatch.setattr(render, "render_mesh", render_mesh)
     assert post(client).status_code == 200  # runs after the cancelled work let go
     # the render stopped at its first progress call, or sooner: between noise chunks
     assert passes in ([], [1])

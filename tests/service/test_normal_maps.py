@@ -28,9 +28,10 @@ from normal_map_helpers import (
 )
 from svc_helpers import assert_problem, decode_image
 
-from service import encoding
-from warp_kernels import GaborNoise, analytic, raycast
+from service.answers import encoding
+from warp_kernels import GaborNoise, analytic, interaction, raycast, shading
 from warp_kernels.camera import Camera
+from warp_kernels.mesh import RayMesh
 
 STRENGTH = 0.03
 RES = 64
@@ -192,10 +193,10 @@ def render_exr(client, **params) -> dict:
 
 def hit_context(device: str) -> dict:
     """The texture context of the render's pixel centres, from the library."""
-    from service import decoding
+    from service.bodies import meshes
 
-    mesh = decoding.read_mesh(sphere_obj(), "obj", 10**7, 10**7)
-    ray_mesh = raycast.RayMesh(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs, device=device)
+    mesh = meshes.read_mesh(sphere_obj(), "obj", 10**7, 10**7)
+    ray_mesh = RayMesh(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs, device=device)
     return raycast.texture_context(ray_mesh, library_camera())
 
 
@@ -208,7 +209,7 @@ def expected_bumped(device: str, mode: str, bump: float):
     noise = GaborNoise(**NOISE)
     sub = {k: v[hit] for k, v in ctx.items()}
     if mode == "uv":
-        fp = raycast.footprints(sub, "uv")
+        fp = interaction.footprints(sub, "uv")
         g = noise.evaluate(sub["uv"], footprint=fp, mode="planar", device=device, output="gradient")
         dpdx, dpdy = sub["dpdx"].astype(np.float64), sub["dpdy"].astype(np.float64)
         rx = np.sum(g * sub["duvdx"], axis=1)
@@ -221,11 +222,11 @@ def expected_bumped(device: str, mode: str, bump: float):
             :, None
         ]
     elif mode == "solid":
-        fp = raycast.footprints(sub, "solid")
+        fp = interaction.footprints(sub, "solid")
         g = noise.evaluate(p, footprint=fp, mode="solid", device=device, output="gradient")
         g_s = g - np.sum(g * n, axis=1, keepdims=True) * n
     else:
-        fp = raycast.footprints(sub, "surface")
+        fp = interaction.footprints(sub, "surface")
         g = noise.evaluate(p, n, footprint=fp, mode="surface", device=device, output="gradient")
         frames = [analytic.tangent_frame(row) for row in n]
         g_s = g[:, :1] * np.array([f[0] for f in frames]) + g[:, 1:2] * np.array(
@@ -246,7 +247,7 @@ def test_bumped_render_shades_the_bumped_normals(client, device, mode):
     tilt = angles(want, n)
     assert np.median(tilt) > 0.05
     # the colour changes where the normal does (and the light reaches either)
-    light = np.array(raycast.Light().direction)
+    light = np.array(shading.Light().direction)
     lit = (want @ light > 0.05) & (n @ light > 0.05)
     changed = np.abs(bumped["color"][hit] - plain["color"][hit]).max(axis=1) > 1e-4
     assert changed[lit & (tilt > 0.05)].mean() > 0.95
@@ -281,7 +282,7 @@ def test_bad_bump(client, params, field):
 
 
 def test_the_cost_probe_of_gradient_work_times_the_gradient_too():
-    from service import estimate
+    from service.work import cost
 
     calls = []
 
@@ -292,7 +293,7 @@ def test_the_cost_probe_of_gradient_work_times_the_gradient_too():
             calls.append(kw.get("output", "value"))
             return np.zeros(len(points), dtype=np.float32)
 
-    probe = estimate.with_gradient(Recorder())
+    probe = cost.with_gradient(Recorder())
     assert probe.filter is True
     out = probe.evaluate(np.zeros((5, 3)), None, None, mode="solid", device="cpu")
     assert out.shape == (5,) and calls == ["gradient", "value"]

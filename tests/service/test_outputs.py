@@ -14,8 +14,8 @@ from svc_helpers import assert_problem, decode_image, from_npy, npy, rng_points
 from test_mesh import export
 from test_mesh import tilted_plane as mesh_tilted_plane
 
-from service import budget, geometry
 from service.meshio.scene import rotation_between_up
+from service.work import cost, geometry
 from warp_kernels import GaborNoise, analytic
 from warp_kernels.noise import OUTPUTS, VECTOR_OUTPUTS
 
@@ -513,8 +513,8 @@ def test_texture_output_errors(client):
 
 
 def test_info_lists_each_noise_types_outputs(client):
-    from service import noise_build
     from service.schemas import NoiseParams
+    from service.work import noise_build
 
     info = client.get("/v1/info").json()
     for kind in info["noise_types"]:
@@ -560,7 +560,7 @@ class Recording:
 def test_the_work_probe_times_the_requested_output():
     noise = Recording()
     p = rng_points(5000)
-    budget.plan_chunks(
+    cost.plan_chunks(
         noise,
         len(p),
         lambda a, b: (p[a:b], None, None),
@@ -578,7 +578,7 @@ def test_the_work_probe_times_the_requested_output():
 def test_stoppable_evaluates_vector_outputs_in_chunks(device):
     g = gabor()
     p = rng_points(700, seed=8)
-    wrapped = budget.Stoppable(g, lambda: False, max_chunk=256)
+    wrapped = cost.Stoppable(g, lambda: False, max_chunk=256)
     got = wrapped.evaluate(p, mode="solid", device=device, output="gradient")
     np.testing.assert_array_equal(got, g.evaluate(p, device=device, output="gradient"))
     assert wrapped.outputs("planar") == tuple(g.outputs("planar"))

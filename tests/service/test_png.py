@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from svc_helpers import decode_image
 
-from service import encoding
-from service.png import png_bytes
+from service.answers import encoding
+from service.answers.png import png_bytes
 
 
 def pixels(h, w, c, dtype, seed=0):

@@ -180,7 +180,7 @@ def test_structured_npy_errors_name_the_field(client):
 
 def test_structured_npy_fields_are_views_of_the_body():
     """The fields of the body's array are numpy views of the body's buffer: no copies."""
-    from service.npy_body import npy_view, point_fields
+    from service.bodies.points import npy_view, point_fields
 
     arr = records(points=rng_points(50), footprint=footprints(50))
     buf = bytearray(npy(arr))
@@ -197,8 +197,8 @@ def test_structured_npy_fields_are_views_of_the_body():
 def test_one_pass_over_the_records_stands_for_the_fields_checks():
     """records_within: one float dtype throughout, every value finite and in bounds, else
     False (and the fields are checked one by one, naming the bad one)."""
-    from service.decoding import records_within
-    from service.npy_body import npy_view, point_fields
+    from service.bodies.arrays import records_within
+    from service.bodies.points import npy_view, point_fields
 
     def fields(arr, numpy_buffer=False):
         raw = npy(arr)
@@ -232,7 +232,7 @@ def multipart_body(parts: list[tuple[str, str | None, bytes]], boundary="b0undar
 
 
 def test_split_multipart_views_the_body_and_joins_split_parts():
-    from service.npy_body import split_multipart
+    from service.bodies.multipart import split_multipart
 
     p = npy(rng_points(1000))
     # data holding the boundary's first bytes: the parser hands out pieces of its own

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from service.ratelimit import Rate, TokenBuckets, parse_rate, retry_after
+from service.edge.ratelimit import Rate, TokenBuckets, parse_rate, retry_after
 
 
 def test_rates_parse_and_bad_ones_are_refused():

@@ -11,8 +11,9 @@ import pytest
 import trimesh
 from svc_helpers import app_client, assert_problem, decode_image
 
-from service import decoding, encoding
-from warp_kernels import GaborNoise, bake, raycast
+from service.answers import encoding
+from service.bodies import meshes
+from warp_kernels import GaborNoise, bake, render, shading
 from warp_kernels.camera import THREE_QUARTER, Camera, frame_mesh
 
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
@@ -23,9 +24,9 @@ def sphere_ply() -> bytes:
     return trimesh.creation.icosphere(2).export(file_type="ply")
 
 
-def uploaded(data: bytes, fmt: str) -> decoding.UploadedMesh:
+def uploaded(data: bytes, fmt: str) -> meshes.UploadedMesh:
     """The mesh exactly as the service parses it."""
-    return decoding.read_mesh(data, fmt, 10**7, 10**7)
+    return meshes.read_mesh(data, fmt, 10**7, 10**7)
 
 
 def post(client, route, data, name, params=None, accept=None, **fields):
@@ -38,12 +39,12 @@ def post(client, route, data, name, params=None, accept=None, **fields):
 # PLY and STL files are +z up (what Blender's exporters write): the automatic camera's
 # three-quarter view, its up and the default light turn from +y to +z (y -> z, z -> -y)
 Z_UP_VIEW = (THREE_QUARTER[0], -THREE_QUARTER[2], THREE_QUARTER[1])
-Z_UP_LIGHT = raycast.Light((0.45, -0.4, 0.8), 0.85, 0.2)
+Z_UP_LIGHT = shading.Light((0.45, -0.4, 0.8), 0.85, 0.2)
 
 
 def library_render(
     device, data: bytes, fmt: str, camera=None, noise=None, **kw
-) -> raycast.RenderResult:
+) -> render.RenderResult:
     mesh = uploaded(data, fmt)
     z_up = fmt in ("ply", "stl")
     if camera is None and z_up:
@@ -53,7 +54,7 @@ def library_render(
     cam = camera or frame_mesh(mesh.vertices, SMALL["width"], SMALL["height"])
     if z_up:
         kw.setdefault("light", Z_UP_LIGHT)
-    return raycast.render(
+    return render.render(
         mesh.vertices,
         mesh.faces,
         noise if noise is not None else GaborNoise(**NOISE),
@@ -138,7 +139,7 @@ def test_render_uv_mode_uses_the_mesh_uvs(client, device):
     r = post(client, "/v1/render", data, "quad.obj", {"noise": NOISE, "mode": "uv", "camera": cam})
     assert r.status_code == 200, r.text
     mesh = uploaded(data, "obj")
-    want = raycast.render(
+    want = render.render(
         mesh.vertices,
         mesh.faces,
         GaborNoise(**NOISE),

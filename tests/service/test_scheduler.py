@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from svc_helpers import app_client, assert_problem, rng_points
 
-from service import evaluate, noise_build
 from service.problems import Problem
-from service.scheduler import Scheduler
 from service.schemas import NoiseParams
+from service.work import evaluate, noise_build
+from service.work.scheduler import Scheduler
 from warp_kernels import GaborNoise
 
 
@@ -136,7 +136,7 @@ def test_the_stoppable_noise_of_renders_and_bakes_is_a_noise_on_every_python():
     checks the protocol's methods statically (no __getattr__), so each must be written out."""
     import inspect
 
-    from service.budget import Stoppable
+    from service.work.cost import Stoppable
     from warp_kernels.noise import Noise, check_noise
 
     stoppable = Stoppable(noise_build.build(NoiseParams(), 3), lambda: False, 1024)

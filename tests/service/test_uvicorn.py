@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -30,12 +31,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def server():
+@contextlib.contextmanager
+def serving(protocol: str):
     """The console script under uvicorn; its log is drained by a thread (no polling)."""
     port = free_port()
     env = {
         **os.environ,
+        "GABORTEX_HTTP_PROTOCOL": protocol,
         "GABORTEX_DEVICE": "cpu",
         "GABORTEX_QUEUE_DEPTH": "2",
         "GABORTEX_MAX_BODY_BYTES": str(2 * 1024 * 1024),
@@ -70,6 +72,25 @@ def server():
     # uvicorn shuts down gracefully, then re-raises SIGTERM for its exit status
     assert proc.wait(30) in (0, -15), "".join(log[-20:])
     assert any("Application shutdown complete" in line for line in log), "".join(log[-20:])
+
+
+@pytest.fixture(scope="module")
+def server():
+    """The server as it starts by default (httptools)."""
+    with serving("httptools") as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def h11_server():
+    with serving("h11") as s:
+        yield s
+
+
+@pytest.fixture(params=["server", "h11_server"], ids=["httptools", "h11"])
+def each_protocol(request):
+    """For the tests of connection behaviour, which the protocol classes carry."""
+    return request.getfixturevalue(request.param)
 
 
 def test_values_over_the_socket(server):
@@ -141,13 +162,13 @@ def test_oversized_body_is_413_and_serving_continues(server):
 
 
 @pytest.mark.parametrize("framing", ["content-length", "chunked"])
-def test_a_refused_body_still_being_sent_gets_its_413_not_a_reset(server, framing):
+def test_a_refused_body_still_being_sent_gets_its_413_not_a_reset(each_protocol, framing):
     """The 413 comes from the headers (Content-Length) or from the first MiB past the
     limit (chunked), while the client has megabytes left to send and its connection is to
     close after the answer (a replica shutting down closes them too): the server reads and
     drops the rest before answering and closing. Answering at once made the kernel reset
     the connection under the client's writes, and nginx in front turned that into a 502."""
-    client, _, _ = server
+    client, _, _ = each_protocol
     text = json.dumps({"points": [[0.5, 0.5, 0.5]] * 300_000}).encode()  # 4.5 MB > 2 MiB
     headers = {"content-type": "application/json", "connection": "close"}
     if framing == "content-length":
@@ -158,3 +179,72 @@ def test_a_refused_body_still_being_sent_gets_its_413_not_a_reset(server, framin
     assert status == 413
     assert problem["errors"][0]["field"] == "body"
     assert client.get("/readyz").status_code == 200
+
+
+def exchange(client: httpx.Client, data: bytes, then: bytes = b"") -> bytes:
+    """Send `data` on a raw connection (then `then` after the first answer) and read what
+    the server sends until it closes."""
+    with socket.create_connection((client.base_url.host, client.base_url.port), 30) as sock:
+        sock.sendall(data)
+        if then:
+            first = sock.recv(65536)
+            sock.sendall(then)
+        else:
+            first = b""
+        raw = first
+        while chunk := sock.recv(65536):
+            raw += chunk
+    return raw
+
+
+@pytest.mark.parametrize(
+    "request_bytes",
+    [b"GARBAGE\r\n\r\n", b"GET /healthz HTTP/1.1\r\nhost: x\r\nno colon here\r\n\r\n"],
+    ids=["request-line", "header-line"],
+)
+def test_a_malformed_request_is_400_and_closed_not_500(each_protocol, request_bytes):
+    client, proc, _ = each_protocol
+    raw = exchange(client, request_bytes)
+    assert raw.startswith(b"HTTP/1.1 400 ")
+    assert client.get("/healthz").status_code == 200
+    assert proc.poll() is None
+
+
+def test_pipelined_requests_are_answered_in_order(each_protocol):
+    client, _, _ = each_protocol
+    raw = exchange(
+        client,
+        b"GET /healthz HTTP/1.1\r\nhost: x\r\n\r\n"
+        b"GET /nowhere HTTP/1.1\r\nhost: x\r\nconnection: close\r\n\r\n",
+    )
+    assert raw.count(b"HTTP/1.1 ") == 2
+    assert raw.index(b"HTTP/1.1 200 ") < raw.index(b"HTTP/1.1 404 ")
+
+
+def test_expect_100_continue_gets_its_continue_then_the_answer(each_protocol):
+    client, _, _ = each_protocol
+    body = json.dumps({"points": [[0.1, 0.2, 0.3]]}).encode()
+    head = (
+        "POST /v1/noise/points HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\n"
+        f"content-length: {len(body)}\r\nexpect: 100-continue\r\nconnection: close\r\n\r\n"
+    ).encode()
+    raw = exchange(client, head, then=body)
+    assert raw.startswith(b"HTTP/1.1 100 Continue\r\n\r\n")
+    answer = raw.removeprefix(b"HTTP/1.1 100 Continue\r\n\r\n")
+    assert answer.startswith(b"HTTP/1.1 200 ")
+    want = GaborNoise().evaluate(np.array([[0.1, 0.2, 0.3]]), device="cpu")
+    assert np.float32(json.loads(answer.split(b"\r\n\r\n", 1)[1])["values"][0]) == want[0]
+
+
+def test_the_protocol_setting_picks_the_class():
+    from uvicorn.protocols.http.h11_impl import H11Protocol
+    from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+    from service.edge.connections import protocol_class
+
+    assert issubclass(protocol_class(1.5, "h11"), H11Protocol)
+    chosen = protocol_class(1.5)  # httptools is a dependency: 'auto' picks it
+    assert issubclass(chosen, HttpToolsProtocol) and chosen.header_timeout_s == 1.5
+    assert issubclass(protocol_class(1.5, "httptools"), HttpToolsProtocol)
+    with pytest.raises(ValueError, match="h2"):
+        protocol_class(1.5, "h2")

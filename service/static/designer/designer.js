@@ -217,19 +217,25 @@ function placeErrors() {
   showFieldErrors(app.controls, { ...app.errors, spectrum });
 }
 
+// Shows `blob` in `img` once it has loaded, then frees the object URL it replaces
+// (kept in app[urlKey]), so that a stream of updates holds one image per view.
+async function showImage(img, blob, urlKey) {
+  const url = URL.createObjectURL(blob);
+  await new Promise((resolve, reject) => {
+    img.onload = resolve;
+    img.onerror = reject;
+    img.src = url;
+  });
+  if (app[urlKey]) URL.revokeObjectURL(app[urlKey]);
+  app[urlKey] = url;
+}
+
 function updateTexture() {
   const body = textureBody();
   request("texture", "/v1/texture", { body }, async (response) => {
     const bytes = new Uint8Array(await response.arrayBuffer());
-    const url = URL.createObjectURL(new Blob([bytes], { type: "image/png" }));
     const img = $("texture-img");
-    await new Promise((resolve, reject) => {
-      img.onload = resolve;
-      img.onerror = reject;
-      img.src = url;
-    });
-    if (app.lastTextureURL) URL.revokeObjectURL(app.lastTextureURL);
-    app.lastTextureURL = url;
+    await showImage(img, new Blob([bytes], { type: "image/png" }), "lastTextureURL");
     app.lastTexture = { bytes, body };
     drawTiled(img, body.tileable);
   });
@@ -330,15 +336,7 @@ function updateRender() {
   request("render", "/v1/render", { body: form }, async (response) => {
     const blob = await response.blob();
     const bytes = new Uint8Array(await blob.arrayBuffer());
-    const img = $("render-img");
-    const url = URL.createObjectURL(blob);
-    await new Promise((resolve, reject) => {
-      img.onload = resolve;
-      img.onerror = reject;
-      img.src = url;
-    });
-    if (app.lastRenderURL) URL.revokeObjectURL(app.lastRenderURL);
-    app.lastRenderURL = url;
+    await showImage($("render-img"), blob, "lastRenderURL");
     app.lastRender = { bytes, params, mesh: mesh.name };
   });
 }

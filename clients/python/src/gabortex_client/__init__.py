@@ -12,7 +12,8 @@ Errors are `GabortexError`s carrying the service's problem details (`.status`, `
 `.detail`, `.field`); see `gabortex_client._exceptions` for the tree.
 """
 
-from ._client import DEFAULT_URL, AsyncClient, Client, Retry
+from ._base import DEFAULT_URL, Retry
+from ._client import AsyncClient, Client
 from ._exceptions import (
     AuthenticationError,
     ClientError,

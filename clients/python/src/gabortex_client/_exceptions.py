@@ -22,7 +22,10 @@ details, so that a caller can point at its own input (`err.field == "noise.frequ
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from typing import Any
+
+import httpx
 
 __all__ = [
     "GabortexError",
@@ -52,7 +55,7 @@ class GabortexError(Exception):
         title: str | None = None,
         field: str | None = None,
         type: str | None = None,
-        errors: list[dict] | None = None,
+        errors: list[dict[str, Any]] | None = None,
         response: Any = None,
     ):
         super().__init__(detail)
@@ -68,7 +71,7 @@ class GabortexError(Exception):
         head = f"{self.status} {self.title}" if self.status else (self.title or "error")
         return f"{head}: {self.detail}"
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """The problem details as a plain dict (the CLI's `--json` error output)."""
         return {
             "type": self.type,
@@ -123,7 +126,7 @@ class UnavailableError(ServerError):
 class JobError(GabortexError):
     """A job ended in `failed` or `cancelled` instead of producing a result."""
 
-    def __init__(self, detail: str, *, job: Any = None, **kwargs):
+    def __init__(self, detail: str, *, job: Any = None, **kwargs: Any) -> None:
         super().__init__(detail, **kwargs)
         self.job = job
 
@@ -131,7 +134,7 @@ class JobError(GabortexError):
 class TransportError(GabortexError):
     """No HTTP answer: the connection failed or timed out (after any retries)."""
 
-    def __init__(self, detail: str, **kwargs):
+    def __init__(self, detail: str, **kwargs: Any) -> None:
         kwargs.setdefault("title", "Transport error")
         super().__init__(detail, **kwargs)
 
@@ -147,9 +150,10 @@ _BY_STATUS: dict[int, type[ProblemError]] = {
 }
 
 
-def problem_fields(body: dict) -> dict:
+def problem_fields(body: Mapping[str, Any]) -> dict[str, Any]:
     """Keyword arguments for an exception from a problem+json body (field: first named)."""
-    errors = body.get("errors") if isinstance(body.get("errors"), list) else []
+    listed = body.get("errors")
+    errors: list[Any] = listed if isinstance(listed, list) else []
     field = next((e.get("field") for e in errors if isinstance(e, dict) and e.get("field")), None)
     return {
         "title": body.get("title"),
@@ -159,10 +163,10 @@ def problem_fields(body: dict) -> dict:
     }
 
 
-def error_from_response(response) -> ProblemError:
+def error_from_response(response: httpx.Response) -> ProblemError:
     """The exception for an httpx response with an error status (read body)."""
     status = response.status_code
-    body: dict = {}
+    body: dict[str, Any] = {}
     try:
         parsed = json.loads(response.content or b"null")
         if isinstance(parsed, dict):

@@ -10,8 +10,9 @@ its schema checks them).
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Mapping, Sequence
-from typing import Any, Literal, TypedDict
+from typing import Any, Literal, TypedDict, cast
 
 import numpy as np
 
@@ -23,12 +24,15 @@ Output = Literal[
     "value", "quadrature", "phase", "intensity", "sine", "square", "sawtooth", "gradient"
 ]
 Vec3 = Sequence[float]
+# the image formats of textures and bakes, and of renders (which add JPEG)
+ImageFormat = Literal["png", "exr", "tiff"]
+RenderFormat = Literal["png", "jpeg", "exr", "tiff"]
 
 TERMINAL_STATES = frozenset({"succeeded", "done", "completed", "failed", "cancelled", "expired"})
 SUCCESS_STATES = frozenset({"succeeded", "done", "completed"})
 
 
-def _plain(value):
+def _plain(value: Any) -> Any:
     """Tuples and numpy values as JSON-ready lists and numbers."""
     if isinstance(value, np.ndarray):
         return value.tolist()
@@ -39,16 +43,16 @@ def _plain(value):
     if isinstance(value, Mapping):
         return {k: _plain(v) for k, v in value.items() if v is not None}
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return value.to_dict()
+        return cast(Any, value).to_dict()
     return value
 
 
 class _Params:
     """A dataclass that serialises its non-None fields (nested ones too) for the wire."""
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         out = {}
-        for f in dataclasses.fields(self):
+        for f in dataclasses.fields(cast(Any, self)):
             value = getattr(self, f.name)
             if value is not None:
                 out[f.metadata.get("wire", f.name)] = _plain(value)
@@ -93,7 +97,7 @@ class Noise(_Params):
     lacunarity: float | None = None
     gain: float | None = None
     filter: bool | None = None
-    transform: Transform | Mapping | None = None
+    transform: Transform | Mapping[str, Any] | None = None
 
 
 class NoiseDict(TypedDict, total=False):
@@ -115,7 +119,7 @@ class NoiseDict(TypedDict, total=False):
     lacunarity: float
     gain: float
     filter: bool
-    transform: Mapping
+    transform: Mapping[str, Any]
 
 
 @dataclasses.dataclass
@@ -146,7 +150,7 @@ class Colormap(_Params):
     `stops` [{"x": -1, "color": [r, g, b]}, ...] (x increasing), linear between them.
     Service defaults: dark blue-grey at x = -1 to warm white at x = 1, scale 2."""
 
-    stops: Sequence[Mapping] | None = None
+    stops: Sequence[Mapping[str, Any]] | None = None
     scale: float | None = None
 
     @classmethod
@@ -155,18 +159,19 @@ class Colormap(_Params):
         return cls([{"x": float(x), "color": [float(c) for c in rgb]} for x, rgb in stops], scale)
 
 
-def noise_dict(noise: Noise | Mapping | None) -> dict:
+def noise_dict(noise: Noise | Mapping[str, Any] | None) -> dict[str, Any]:
     """The wire form of a noise argument (None: the service's defaults)."""
     if noise is None:
         return {}
     if isinstance(noise, _Params):
         return noise.to_dict()
     if isinstance(noise, Mapping):
-        return _plain(dict(noise))
+        plain: dict[str, Any] = _plain(dict(noise))
+        return plain
     raise TypeError(f"noise: expected a Noise or a dict, got {type(noise).__name__}")
 
 
-def params_dict(**fields) -> dict:
+def params_dict(**fields: Any) -> dict[str, Any]:
     """A params object without the fields left as None or empty (dataclasses serialised)."""
     out = {k: _plain(v) for k, v in fields.items() if v is not None}
     return {k: v for k, v in out.items() if v != {}}
@@ -180,15 +185,17 @@ class Content(bytes):
     """
 
     media_type: str
-    headers: dict
+    headers: dict[str, str]
 
-    def __new__(cls, data: bytes, media_type: str = "", headers: Mapping | None = None):
+    def __new__(
+        cls, data: bytes, media_type: str = "", headers: Mapping[str, str] | None = None
+    ) -> Content:
         obj = super().__new__(cls, data)
         obj.media_type = media_type
         obj.headers = dict(headers or {})
         return obj
 
-    def save(self, path) -> None:
+    def save(self, path: str | os.PathLike[str]) -> None:
         with open(path, "wb") as f:
             f.write(self)
 
@@ -226,7 +233,7 @@ class Job:
     progress: float | None = None
     done: float | None = None
     total: float | None = None
-    raw: dict = dataclasses.field(default_factory=dict)
+    raw: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def finished(self) -> bool:
@@ -237,7 +244,7 @@ class Job:
         return self.state in SUCCESS_STATES
 
     @classmethod
-    def from_json(cls, body: Mapping, job_id: str | None = None) -> Job:
+    def from_json(cls, body: Mapping[str, Any], job_id: str | None = None) -> Job:
         """A Job from the status JSON (or an SSE event's data), tolerant of the layout.
 
         Progress may come as a fraction, as a {done, total} object, or as top-level
@@ -269,6 +276,3 @@ class JobEvent:
     event: str
     data: Any
     id: str | None = None
-
-
-Json = dict[str, Any]

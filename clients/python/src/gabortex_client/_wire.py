@@ -19,7 +19,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from ._models import Content
+from ._models import Content, JobEvent
 
 NPY = "application/x-npy"
 PLY = "application/x-ply"
@@ -42,19 +42,19 @@ class Call:
     path: str
     parse: Callable[[httpx.Response], Any]
     json: Any = None
-    data: dict | None = None
-    files: dict | None = None
+    data: dict[str, Any] | None = None
+    files: dict[str, Any] | None = None
     content: bytes | None = None  # a raw body (its content-type in headers)
-    params: dict | None = None  # query parameters
-    headers: dict = dataclasses.field(default_factory=dict)
+    params: dict[str, Any] | None = None  # query parameters
+    headers: dict[str, str] = dataclasses.field(default_factory=dict)
     jobs: bool = False
 
-    def request_kwargs(self, pieces: bool = False) -> dict:
+    def request_kwargs(self, pieces: bool = False) -> dict[str, Any]:
         """httpx's keyword arguments. pieces : a large raw body as 1 MiB views of itself
         with its Content-Length (for the sync client: httpcore's sync socket writes slice
         the rest of a whole-bytes body after every send, a copy per send that makes a
         100 MB body take seconds on loopback)."""
-        kwargs: dict = {"headers": self.headers}
+        kwargs: dict[str, Any] = {"headers": self.headers}
         if pieces and self.content is not None and len(self.content) > PIECE:
             view = memoryview(self.content)
             kwargs["headers"] = {**self.headers, "content-length": str(len(view))}
@@ -92,15 +92,7 @@ def to_records_npy(arrays: Mapping[str, np.ndarray]) -> bytes:
 
 
 def from_npy(data: bytes) -> np.ndarray:
-    return np.load(io.BytesIO(data), allow_pickle=False)
-
-
-def as_float_array(value, name: str, dims: tuple[int, ...]) -> np.ndarray:
-    """A float64 array with one of the accepted ranks, checked before anything is sent."""
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim not in dims:
-        raise ValueError(f"{name}: expected an array of {' or '.join(map(str, dims))} dims")
-    return arr
+    return np.asarray(np.load(io.BytesIO(data), allow_pickle=False))
 
 
 def values_of(response: httpx.Response) -> np.ndarray:
@@ -116,7 +108,7 @@ def content_of(response: httpx.Response) -> Content:
     return Content(response.content, ctype.split(";")[0].strip(), response.headers)
 
 
-def json_of(response: httpx.Response):
+def json_of(response: httpx.Response) -> Any:
     return response.json()
 
 
@@ -149,7 +141,7 @@ def sniff_mesh_format(data: bytes) -> str | None:
 _OBJ_TOKENS = {b"v", b"vn", b"vt", b"f", b"o", b"g", b"s", b"mtllib", b"usemtl"}
 
 
-def mesh_part(mesh, format: str | None = None) -> tuple[str, bytes, str]:
+def mesh_part(mesh: Any, format: str | None = None) -> tuple[str, bytes, str]:
     """A multipart file tuple (name.ext, bytes, media type) for a mesh.
 
     mesh : a path (str or os.PathLike), bytes, a binary file object, or a trimesh
@@ -192,7 +184,7 @@ def mesh_part(mesh, format: str | None = None) -> tuple[str, bytes, str]:
     return f"mesh.{fmt}", data, MESH_TYPES[fmt]
 
 
-def params_part(params: dict) -> str:
+def params_part(params: Mapping[str, Any]) -> str:
     return json.dumps(params, separators=(",", ":"), allow_nan=False)
 
 
@@ -202,12 +194,12 @@ def params_part(params: dict) -> str:
 class SSEDecoder:
     """Incremental text/event-stream parser: feed lines, get (event, data, id) per event."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._event = ""
         self._data: list[str] = []
         self._id: str | None = None
 
-    def feed(self, line: str):
+    def feed(self, line: str) -> tuple[str, str, str | None] | None:
         """One line without its end; returns a finished (event, data, id) or None."""
         if line == "":
             if not self._data and not self._event:
@@ -227,8 +219,14 @@ class SSEDecoder:
             self._id = value
         return None
 
+    def events(self, line: str) -> list[JobEvent]:
+        """One line without its end; the job event it finishes, if any (data as JSON
+        when it parses)."""
+        out = self.feed(line)
+        return [] if out is None else [JobEvent(out[0], decode_data(out[1]), out[2])]
 
-def decode_data(data: str):
+
+def decode_data(data: str) -> Any:
     try:
         return json.loads(data)
     except ValueError:

@@ -1,0 +1,69 @@
+"""The command line's files: arrays and meshes read, results written, formats told by
+extension."""
+
+from __future__ import annotations
+
+import os
+import typing
+from typing import Any
+
+import numpy as np
+
+from .._models import Content
+from .options import UsageError
+
+IMAGE_EXT = {
+    ".png": "png",
+    ".jpg": "jpeg",
+    ".jpeg": "jpeg",
+    ".exr": "exr",
+    ".tif": "tiff",
+    ".tiff": "tiff",
+}
+
+
+def read_array(path: str, what: str) -> np.ndarray:
+    try:
+        if path.endswith(".npy"):
+            return np.asarray(np.load(path, allow_pickle=False))
+        delimiter = "," if path.endswith(".csv") else None
+        return np.loadtxt(path, delimiter=delimiter, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{what}: cannot read {path} ({exc})") from exc
+
+
+def write_values(path: str, values: np.ndarray) -> None:
+    if path.endswith(".npy"):
+        np.save(path, values)
+    else:
+        np.savetxt(path, values, delimiter="," if path.endswith(".csv") else " ")
+
+
+def ext_of(path: str) -> str:
+    return os.path.splitext(path)[1].lower()
+
+
+def image_format(path: str, allowed: Any) -> Any:
+    """The format named by `path`'s extension, one of the `allowed` Literal's."""
+    allowed = typing.get_args(allowed)
+    fmt = IMAGE_EXT.get(ext_of(path))
+    if fmt is None or fmt not in allowed:
+        raise UsageError(f"-o {path}: use one of {', '.join('.' + a for a in allowed)}")
+    return fmt
+
+
+def check_mesh(path: str) -> str:
+    if not os.path.isfile(path):
+        raise UsageError(f"mesh: no such file {path}")
+    return path
+
+
+def write_bytes(path: str, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
+
+
+def saved(path: str, data: Content) -> dict[str, Any]:
+    """Write a result to `path`; what the command prints of it."""
+    write_bytes(path, data)
+    return {"output": path, "bytes": len(data), "media_type": data.media_type}

@@ -1,0 +1,322 @@
+"""The public methods of both clients, each written once as a function returning a flow.
+
+Each function here is a method of `Client` and of `AsyncClient` (`self` is the client):
+it checks its arguments and builds its request at once, and returns the flow that sends
+it (`_base`). `Client` wraps each to run the flow blocking, `AsyncClient` to await it, so
+the two keep one signature, one docstring and one behaviour per endpoint. (`self` is
+positional-only where `**params` takes the request's other fields.)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from . import _wire
+from ._base import (
+    BaseClient,
+    Flow,
+    MeshAnswer,
+    MeshInput,
+    NoiseArg,
+    Parse,
+    Progress,
+    Transport,
+    Up,
+    job_id_of,
+)
+from ._exceptions import ProblemError
+from ._models import (
+    Camera,
+    Colormap,
+    Content,
+    ImageFormat,
+    Job,
+    Light,
+    Mode,
+    Output,
+    RenderFormat,
+    SpectrumResult,
+)
+from ._wire import GLB, Call
+
+
+def points(
+    self: BaseClient,
+    points: ArrayLike,
+    noise: NoiseArg = None,
+    *,
+    mode: Mode = "solid",
+    normals: ArrayLike | None = None,
+    footprint: ArrayLike | None = None,
+    transport: Transport = "auto",
+    output: Output | None = None,
+) -> Flow[np.ndarray]:
+    """Noise values (or another output) at points, the service's exact core values.
+
+    points : (N, 3) float [(N, 2) in planar mode]
+    normals : (N, 3) float, required in surface mode
+    footprint : (N, 3, 2) float [(N, 2, 2) planar], 1-sigma axes of a Gaussian filter
+    transport : "auto" (.npy from `npy_threshold` points), "json" or "npy"
+    output : what to evaluate (default the value): value, quadrature, intensity,
+        phase, sine, square, sawtooth, gradient (those the noise defines: `info()`)
+    returns : (N,) float32, or (N, k) float32 for the gradient (k = 3 solid, 2 planar
+        and surface, along the normal's tangent frame)
+    """
+    call = self._points_call(points, noise, mode, normals, footprint, transport, output)
+    return self._run(call)
+
+
+def vertices(
+    self: BaseClient,
+    mesh: MeshInput,
+    noise: NoiseArg = None,
+    *,
+    mode: Literal["surface", "solid"] = "surface",
+    footprint: float | Literal["edges"] | None = None,
+    output: Output | None = None,
+    format: MeshAnswer | None = None,
+    mesh_format: str | None = None,
+    up: Up | None = None,
+) -> Flow[np.ndarray | Content]:
+    """Noise (or another output) at a mesh's vertices.
+
+    mesh : a path, bytes, a file object or a trimesh object (OBJ, PLY, STL, OFF, GLB,
+        glTF)
+    footprint : filter radius around each vertex (object space), or "edges"
+    output : what to evaluate (default the value; see `points`)
+    format : "values" (default), or the coloured mesh back: "ply", "glb" (attribute
+        named after the output: PLY `noise`/`phase`/`gradient_x..z`, GLB
+        `_NOISE`/`_PHASE`/`_GRADIENT`; the gradient as a world-space vector)
+    up : the file's up axis (default: the format's convention, +z for PLY and STL)
+    returns : (V,) float32 values, one per vertex of the file in its order ((V, k) for
+        the gradient), or the coloured mesh as `Content` (ply, glb)
+    """
+    call = self._vertices_call(mesh, noise, mode, footprint, output, format, mesh_format, up)
+    return self._run(call)
+
+
+def texture(
+    self: BaseClient,
+    noise: NoiseArg = None,
+    *,
+    width: int | None = None,
+    height: int | None = None,
+    extent: Sequence[float] | None = None,
+    tileable: bool | None = None,
+    format: ImageFormat | None = None,
+    bit_depth: Literal[8, 16] | None = None,
+    output: Output | Literal["normal"] | None = None,
+    strength: float | None = None,
+) -> Flow[Content]:
+    """A planar noise image over extent [u0, v0, u1, v1] (PNG grey, EXR/TIFF raw).
+
+    output : what the image holds (default the value; see `points`): a grey PNG of a
+        scalar output, a two-channel EXR/TIFF of the gradient, or "normal": a
+        tangent-space normal map (OpenGL, +Y up) of the height strength * value
+    """
+    fields = dict(
+        width=width,
+        height=height,
+        extent=extent,
+        tileable=tileable,
+        format=format,
+        bit_depth=bit_depth,
+        output=output,
+        strength=strength,
+    )
+    return self._run(self._texture_call(noise, fields))
+
+
+def spectrum(
+    self: BaseClient,
+    noise: NoiseArg = None,
+    *,
+    mode: Literal["planar", "solid"] | None = None,
+    size: int | None = None,
+    max_frequency: float | None = None,
+    format: Literal["json", "png"] | None = None,
+    dynamic_range: float | None = None,
+) -> Flow[SpectrumResult]:
+    """The analytic power spectrum on a size x size grid and the variance."""
+    fields = dict(
+        mode=mode,
+        size=size,
+        max_frequency=max_frequency,
+        format=format,
+        dynamic_range=dynamic_range,
+    )
+    return self._run(self._spectrum_call(noise, fields))
+
+
+def render(
+    self: BaseClient,
+    /,
+    mesh: MeshInput,
+    noise: NoiseArg = None,
+    *,
+    mode: Literal["surface", "solid", "uv"] | None = None,
+    camera: Camera | Mapping[str, Any] | None = None,
+    spp: int | None = None,
+    colormap: Colormap | Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
+    light: Light | Mapping[str, Any] | None = None,
+    background: Sequence[float] | None = None,
+    format: RenderFormat | None = None,
+    quality: int | None = None,
+    up: Up | None = None,
+    bump: float | None = None,
+    as_job: bool | None = None,
+    wait: bool = True,
+    progress: Progress | None = None,
+    timeout: float | None = None,
+    mesh_format: str | None = None,
+    **params: Any,
+) -> Flow[Content | Job]:
+    """An image of the mesh wearing the noise (`Content`), or its `Job` (wait=False).
+
+    camera : `Camera` or {position, look_at, up, fov_deg, width, height}; left out,
+        the service frames the mesh from a three-quarter view about its up axis
+    up : the file's up axis (default: the format's convention, +z for PLY and STL)
+    colormap : {"stops": [{"x": -1, "color": [r, g, b]}, ...], "scale": 2}, or just
+        the list of stops (x in units of `scale` sigma)
+    light : {"direction": [x, y, z], "intensity": 0.85, "ambient": 0.2}
+    background : [r, g, b]
+    format : png (8-bit RGB), jpeg (`quality`), tiff (16-bit), exr (float channels
+        plus `noise`, Z and N.x/N.y/N.z)
+    bump : shade the surface as if moved along its normal by bump x the noise value
+        (normal normalize(n - bump grad_s v)); None or 0: the mesh's normals
+
+    Large renders (or as_job=True) run as jobs; they are followed to the end and
+    `progress(job)` is called at each update. Other keyword arguments go into the
+    request's params as they are.
+    """
+    if isinstance(colormap, Sequence) and not isinstance(colormap, str):
+        colormap = {"stops": list(colormap)}
+    fields = dict(
+        mode=mode,
+        camera=camera,
+        spp=spp,
+        colormap=colormap,
+        light=light,
+        background=background,
+        format=format,
+        quality=quality,
+        up=up,
+        bump=bump,
+    )
+    if as_job is not None:
+        params["async"] = as_job
+    call = self._mesh_job_call("/v1/render", mesh, noise, mesh_format, None, fields, params)
+    return self._run(call, wait=wait, progress=progress, timeout=timeout)
+
+
+def bake(
+    self: BaseClient,
+    /,
+    mesh: MeshInput,
+    noise: NoiseArg = None,
+    *,
+    mode: Literal["surface", "solid"] | None = None,
+    resolution: int | None = None,
+    padding: int | None = None,
+    format: ImageFormat | Literal["glb"] | None = None,
+    bit_depth: Literal[8, 16] | None = None,
+    up: Up | None = None,
+    normal_map: float | Mapping[str, Any] | None = None,
+    map: Literal["noise", "normal"] | None = None,
+    glb: bool = False,
+    as_job: bool | None = None,
+    wait: bool = True,
+    progress: Progress | None = None,
+    timeout: float | None = None,
+    mesh_format: str | None = None,
+    **params: Any,
+) -> Flow[Content | Job]:
+    """A resolution^2 texture in the mesh's UV space (`Content`): PNG grey, EXR/TIFF
+    raw values; or the mesh as GLB with it as base colour (glb=True: Accept
+    model/gltf-binary). `padding` texels of dilation across UV seams. Jobs as for
+    `render`.
+
+    normal_map : a strength s (or {"strength": s}): also bake a tangent-space normal
+        map of the noise as a height field s x value; a GLB then carries it as its
+        normalTexture (with TANGENT attributes), and map="normal" makes a PNG, EXR or
+        TIFF answer the normal map instead of the noise
+    """
+    if normal_map is not None and not isinstance(normal_map, Mapping):
+        normal_map = {"strength": normal_map}
+    fields = dict(
+        mode=mode,
+        resolution=resolution,
+        padding=padding,
+        format=format,
+        bit_depth=bit_depth,
+        up=up,
+        normal_map=normal_map,
+        map=map,
+    )
+    if as_job is not None:
+        params["async"] = as_job
+    accept = GLB if glb else None
+    call = self._mesh_job_call("/v1/bake", mesh, noise, mesh_format, accept, fields, params)
+    return self._run(call, wait=wait, progress=progress, timeout=timeout)
+
+
+def info(self: BaseClient) -> Flow[dict[str, Any]]:
+    """Version, device, limits, noise types and formats of the service."""
+    return self._run(self._get("/v1/info"))
+
+
+def health(self: BaseClient) -> Flow[dict[str, Any]]:
+    """Liveness (`{"status": "ok"}`); raises TransportError when nothing answers."""
+    return self._run(self._get("/healthz"))
+
+
+def ready(self: BaseClient) -> Flow[bool]:
+    """Whether kernels are loaded (no retries: a 503 is a plain False)."""
+    try:
+        yield from self._send(self._get("/readyz"), retry=False)
+    except ProblemError as exc:
+        if exc.status == 503:
+            return False
+        raise
+    return True
+
+
+def job(self: BaseClient, job: Job | str) -> Flow[Job]:
+    """A job's state and progress."""
+    response = yield from self._send(self._get(self._job_path(job)))
+    return Job.from_json(response.json(), job_id_of(job))
+
+
+def job_result(self: BaseClient, job: Job | str, parse: Parse = _wire.content_of) -> Flow[Any]:
+    """A finished job's result (`Content`); results survive until fetched or expired."""
+    return self._run(self._get(self._job_path(job, "/result"), parse))
+
+
+def cancel_job(self: BaseClient, job: Job | str) -> Flow[Job | None]:
+    """Cancel a job (DELETE): its work stops; returns its state when the service says."""
+    response = yield from self._send(Call("DELETE", self._job_path(job), _wire.json_of))
+    if response.content and "json" in response.headers.get("content-type", ""):
+        return Job.from_json(response.json(), job_id_of(job))
+    return None
+
+
+def wait(
+    self: BaseClient,
+    job: Job | str,
+    *,
+    progress: Progress | None = None,
+    timeout: float | None = None,
+    events: bool = True,
+    parse: Parse = _wire.content_of,
+) -> Flow[Any]:
+    """Follow a job to its end and return its result.
+
+    Follows the event stream when `events` (falling back to polling when the service
+    has none), reports each update to `progress(job)`, and raises JobError when the
+    job fails or is cancelled, TransportError after `timeout` seconds.
+    """
+    return self._wait(job, progress, timeout, events, parse)

@@ -1,0 +1,1 @@
+"""Answers: encoding results as npy, JSON, images, meshes."""

@@ -1,0 +1,1 @@
+"""Reading request bodies: JSON, points (JSON and npy), uploaded meshes."""

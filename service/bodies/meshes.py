@@ -1,0 +1,206 @@
+"""Uploaded meshes: the multipart upload (`mesh` file, `params` JSON), the format
+allowlisted, and one decoder, `read_mesh` (the file read by `service.meshio`, its counts
+checked from the headers first), into an `UploadedMesh` the kernels take. Meshes are
+parsed from memory with an allowlisted `file_type` (never the client's file name).
+Failures are problem+json naming the field: 415 for a media type or format, 422 for
+content, 413 for counts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass
+
+import numpy as np
+from fastapi import Request
+from pydantic import BaseModel
+
+from service import meshio
+from service.bodies.json_body import params_part, unsupported_type
+from service.bodies.multipart import read_body, split_multipart
+from service.config import Settings
+from service.problems import Problem
+from service.schemas import MAX_COORDINATE
+from warp_kernels.args import ArgumentError
+from warp_kernels.mesh import RayMesh, check_mesh, smooth_normals
+
+MESH_FORMATS = meshio.MESH_FORMATS
+
+
+# the most characters of a client's format or file name an error message repeats
+MAX_ECHO = 40
+
+
+def mesh_format(filename: str | None, override: str | None) -> str:
+    """The mesh format: the `format` field, else the file extension; allowlisted (else 415)."""
+    fmt = override
+    if not fmt and filename and "." in filename:
+        fmt = filename.rsplit(".", 1)[1]
+    fmt = (fmt or "").lower().lstrip(".")
+    if fmt not in MESH_FORMATS:
+        # the client's text is echoed only as far as a format name goes: a part or file
+        # name may be as long as the body
+        shown = repr(fmt[:MAX_ECHO]) + ("..." if len(fmt) > MAX_ECHO else "") if fmt else "(none)"
+        raise Problem(
+            415,
+            f"format: unsupported mesh format {shown}; use one of {', '.join(MESH_FORMATS)}",
+            field="format",
+        )
+    return fmt
+
+
+async def mesh_upload(
+    request: Request, model: type[BaseModel], allowed_outputs=None, *, max_json_bytes: int
+):
+    """(params, mesh format, mesh bytes) from a multipart `mesh` + `params` request.
+
+    The mesh format is the form's `format` field, else the file extension, allowlisted
+    (415); `params` is `model` as JSON (defaults when left out). An output `format` inside
+    params outside `allowed_outputs` is a 415 too, before validation.
+
+    The body is read once into one buffer and split in place (`multipart.split_multipart`:
+    no spooled file written and read back, which cost a 25 MB mesh about twice the time);
+    the mesh is one copy of its part.
+    """
+    ctype = request.headers.get("content-type", "")
+    if not ctype.startswith("multipart/form-data"):
+        raise unsupported_type(ctype, "use multipart/form-data")
+    body = await read_body(request)
+
+    def parse():  # passes over the whole body: not on the event loop
+        parts = split_multipart(body, ctype, 6)
+        filename, mesh = parts.get("mesh", (None, None))
+        if filename is None:
+            raise Problem(422, "mesh: missing (a file part)", field="mesh")
+        override = parts.get("format")
+        if override is not None:
+            override = bytes(override[1]).decode("utf-8", "replace")
+        fmt = mesh_format(filename.decode("utf-8", "replace"), override)
+        params = params_part(parts, model, max_json_bytes, allowed_outputs)
+        return params, fmt, bytes(mesh)
+
+    return await asyncio.to_thread(parse)
+
+
+@dataclass
+class UploadedMesh:
+    """A parsed upload: vertices (S, 3) float64 world space, normals (S, 3) or None (the
+    file's own, else area-weighted from the faces), faces (F, 3) int or None (a point
+    cloud), uvs (S, 2) float64 or None; `scene` the file as `service.meshio` read it (file
+    vertices, objects, up axis, changes) and `vertex` (S,) the file vertex of each row.
+
+    The rows are the scene's split vertices (as the ray caster and the baker take them),
+    or its file vertices in the file's order when `read_mesh` is asked for those."""
+
+    vertices: np.ndarray
+    normals: np.ndarray | None
+    faces: np.ndarray | None
+    uvs: np.ndarray | None
+    scene: meshio.Scene
+    vertex: np.ndarray
+    # with `read_mesh(device_normals=True)`: normals None, and these (S,) groups for
+    # `warp_kernels.mesh.smooth_normals`, which makes the smooth normals on the device
+    normal_groups: np.ndarray | None = None
+
+
+def read_mesh(
+    data: bytes,
+    fmt: str,
+    max_vertices: int,
+    max_faces: int,
+    up: str | None = None,
+    *,
+    file_vertices: bool = False,
+    device_normals: bool = False,
+) -> UploadedMesh:
+    """The upload as an `UploadedMesh`, texture coordinates included when the file has them.
+
+    The one mesh decoder of the service (every mesh route calls it); `service.meshio`
+    reads the file and checks each count once (413: from the file's headers before
+    decoding where the format states its counts, else as the reader goes). up : the
+    file's up axis (default the format's); file_vertices : rows at the file's own vertices
+    in its order (values per file vertex) rather than split vertices (renders, bakes);
+    device_normals : leave the smooth normals of a mesh without its own to the device
+    (`normals` None, `normal_groups` set).
+    """
+    if not data:
+        raise Problem(422, "mesh: empty upload", field="mesh")
+    scene = meshio.read_mesh(data, fmt, max_vertices=max_vertices, max_faces=max_faces, up=up)
+    if np.abs(scene.points).max() > MAX_COORDINATE:
+        raise Problem(
+            422, f"mesh: vertex coordinates must be within +-{MAX_COORDINATE:g}", field="mesh"
+        )
+    every = np.arange(len(scene.points))
+    if not scene.has_faces:
+        return UploadedMesh(scene.points, None, None, None, scene, every)
+    if file_vertices:
+        faced = [o.vertex[o.triangles] for o in scene.objects if len(o.triangles)]
+        faces = faced[0] if len(faced) == 1 else np.concatenate(faced)
+        return UploadedMesh(scene.points, scene.point_normals(), faces, None, scene, every)
+    groups = scene.normal_groups() if device_normals else None
+    vertices, faces, normals, uvs, vertex = scene.render_mesh(normals=groups is None)
+    return UploadedMesh(vertices, normals, faces, uvs, scene, vertex, groups)
+
+
+def read_within(
+    settings: Settings,
+    data: bytes,
+    fmt: str,
+    *,
+    up: str | None,
+    file_vertices: bool = False,
+    device_normals: bool = False,
+) -> UploadedMesh:
+    """`read_mesh` under the server's vertex and face limits (`Settings.max_vertices`,
+    `max_faces`): what every mesh route reads its upload with."""
+    return read_mesh(
+        data,
+        fmt,
+        max_vertices=settings.max_vertices,
+        max_faces=settings.max_faces,
+        up=up,
+        file_vertices=file_vertices,
+        device_normals=device_normals,
+    )
+
+
+def checked_mesh(mesh: UploadedMesh, device: str | None = None):
+    """(vertices, faces, normals, uvs) checked as the kernels will (422 naming `mesh`).
+
+    With `normal_groups` (`read_mesh(device_normals=True)`) and a device, the normals are
+    made there (`warp_kernels.mesh.smooth_normals`) and returned as a Warp array of vec3.
+    """
+    if mesh.faces is None:
+        raise Problem(422, "mesh: a point cloud has no surface; upload faces", field="mesh")
+    try:
+        checked = check_mesh(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs)
+    except ArgumentError as exc:
+        raise Problem(422, f"mesh: {exc}", field="mesh") from exc
+    vertices, faces, normals, uvs = checked
+    if normals is None and mesh.normal_groups is not None and device is not None:
+        normals = smooth_normals(vertices, faces, mesh.normal_groups, device=device)
+    return vertices, faces, normals, uvs
+
+
+def ray_mesh(mesh: UploadedMesh, device: str) -> RayMesh:
+    """The upload checked (422 naming `mesh`) and on `device` as the render's `RayMesh`,
+    its BVH not yet built (`RayMesh.build`, in the worker that renders it).
+
+    Checked and uploaded once: the smooth normals of `normal_groups` are made on the device
+    from the same uploaded vertices and faces the ray kernels then read, and the estimate
+    reads the mesh's checked host arrays (`vertices_np`, `uvs_np`) and its device normals.
+    """
+    if mesh.faces is None:
+        raise Problem(422, "mesh: a point cloud has no surface; upload faces", field="mesh")
+    try:
+        return RayMesh(
+            mesh.vertices,
+            mesh.faces,
+            mesh.normals,
+            mesh.uvs,
+            device=device,
+            normal_groups=mesh.normal_groups if mesh.normals is None else None,
+            build=False,
+        )
+    except ArgumentError as exc:
+        raise Problem(422, f"mesh: {exc}", field="mesh") from exc

@@ -1,0 +1,172 @@
+"""The points of `POST /v1/noise/points`: JSON, multipart with .npy parts, or one raw
+`.npy` array as the whole body.
+
+Multipart costs a large upload three times over: the parser's pass over every byte (it
+looks for the boundary), the spooled temporary file it writes each part to, and
+`np.load`'s copy back out of it. A body that is the `.npy` file itself
+(`Content-Type: application/x-npy`) needs none of that: the body is read once into one
+buffer of its announced length, and the points are a numpy view of that buffer after the
+`.npy` header. The `PointsParams` JSON rides in the `params` query parameter.
+
+The body is either the points alone, (N, d) numeric, or one *structured* array of N
+records whose fields are the request's arrays: `points` (d,), optionally `normals` (3,)
+and `footprint` (d, 2) (numpy: `np.dtype([("points", "<f4", (3,)), ("footprint", "<f4",
+(3, 2))])`), so that a filtered request too is one array, every input a strided view of
+the body. A field outside those three, a missing `points` or a field of another shape is
+a 422 naming the field.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import math
+
+import numpy as np
+from fastapi import Request
+
+from service.bodies.arrays import as_array
+from service.bodies.json_body import params_part, parse_json, unsupported_type, validate
+from service.bodies.multipart import read_body, split_multipart
+from service.edge.limits import check_count
+from service.problems import Problem
+from service.schemas import PointsParams, PointsRequest
+
+NPY = "application/x-npy"
+# an .npy header is a few hundred bytes; numpy's own reader refuses past 10000
+MAX_HEADER = 10_000
+
+
+POINT_ARRAYS = ("points", "normals", "footprint")
+
+
+def _check_fields(dtype: np.dtype) -> None:
+    """A structured points body's fields: the point arrays only, numeric, points present."""
+    for name in dtype.names:
+        if name not in POINT_ARRAYS:
+            raise Problem(
+                422,
+                f"{name}: not a field of a points body (use {', '.join(POINT_ARRAYS)})",
+                field=name,
+            )
+        base = dtype.fields[name][0].base
+        if base.hasobject or base.kind not in "fiu":
+            raise Problem(422, f"{name}: expected a numeric field, got {base}", field=name)
+    if "points" not in dtype.names:
+        raise Problem(422, "points: missing (a field of the structured .npy)", field="points")
+
+
+def npy_view(buf, field: str, structured: bool = False) -> np.ndarray:
+    """The numeric array an .npy file in `buf` (a bytearray or a view of one) holds, as a
+    view of `buf` (no copy).
+
+    Refuses (422 naming `field`) what `np.load(allow_pickle=False)` would, plus non-numeric
+    dtypes and a data length that does not match the header's shape. structured : a
+    structured dtype of point-array fields is accepted too (`_check_fields`).
+    """
+    head = io.BytesIO(bytes(memoryview(buf)[: MAX_HEADER + 16]))
+    try:
+        major, _ = np.lib.format.read_magic(head)
+        if major == 1:
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(head)
+        elif major in (2, 3):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(head)
+        else:
+            raise ValueError(f"unsupported .npy version {major}")
+    except Exception as exc:
+        raise Problem(422, f"{field}: not a readable .npy array ({exc})", field=field) from exc
+    if structured and dtype.names is not None:
+        _check_fields(dtype)
+    elif dtype.hasobject or dtype.kind not in "fiu":
+        raise Problem(422, f"{field}: expected a numeric .npy array", field=field)
+    offset = head.tell()
+    count = math.prod(shape)
+    if len(buf) - offset != count * dtype.itemsize:
+        raise Problem(
+            422,
+            f"{field}: .npy data is {len(buf) - offset} bytes, its header says "
+            f"{count * dtype.itemsize} ({shape} {dtype})",
+            field=field,
+        )
+    # through a memoryview, so that the array's base (and a structured array's fields'
+    # base) is this array and not the buffer's own (`arrays.records_within` reads it)
+    flat = np.frombuffer(memoryview(buf), dtype=dtype, count=count, offset=offset)
+    return flat.reshape(shape, order="F" if fortran else "C")
+
+
+def point_fields(arr: np.ndarray):
+    """(points, normals or None, footprint or None) of a points body: the array itself, or
+    the fields of a structured one (views, no copies)."""
+    if arr.dtype.names is None:
+        return arr, None, None
+    if arr.ndim != 1:
+        raise Problem(
+            422,
+            f"points: a structured .npy body is one record per point, shape (N,), got {arr.shape}",
+            field="points",
+        )
+    return tuple(arr[k] if k in arr.dtype.names else None for k in POINT_ARRAYS)
+
+
+async def read_points_npy(request: Request, max_points: int):
+    """(PointsParams, points, normals, footprint) from an application/x-npy request: the
+    points alone, or a structured array of them and their normals and footprints."""
+    raw = request.query_params.get("params")
+    params = (
+        PointsParams()
+        if raw is None
+        else validate(PointsParams, parse_json(raw, "params"), "params")
+    )
+    buf = await read_body(request, array=True)
+    arr = npy_view(buf, "points", structured=True)
+    if arr.ndim:
+        check_count(arr.shape[0], max_points, "points", "points")
+    return (params, *point_fields(arr))
+
+
+async def read_points_multipart(request: Request, max_points: int, max_json_bytes: int):
+    """(PointsParams, points, normals, footprint) from a multipart request of `params` JSON
+    and `.npy` parts, every array a view of the body read once (`split_multipart`)."""
+    body = await read_body(request)
+
+    def parse():  # passes over the whole body: not on the event loop
+        parts = split_multipart(body, request.headers.get("content-type", ""), 7)
+        params = params_part(parts, PointsParams, max_json_bytes)
+        arrays = {}
+        for name in POINT_ARRAYS:
+            if name not in parts:
+                continue
+            filename, data = parts[name]
+            if filename is None:
+                raise Problem(422, f"{name}: expected an .npy file part", field=name)
+            arrays[name] = npy_view(data, name)
+            if name == "points" and arrays[name].ndim:
+                check_count(arrays[name].shape[0], max_points, "points", "points")
+        if "points" not in arrays:
+            raise Problem(422, "points: missing (an .npy file part)", field="points")
+        return params, arrays["points"], arrays.get("normals"), arrays.get("footprint")
+
+    return await asyncio.to_thread(parse)
+
+
+async def read_points(request: Request, *, max_points: int, max_json_bytes: int):
+    """(PointsParams, points, normals, footprint) from a JSON or multipart request."""
+    ctype = request.headers.get("content-type", "")
+    if ctype.startswith("application/json"):
+        raw = await request.body()
+
+        def parse():  # a big JSON body takes a while to parse: not on the event loop
+            req = validate(PointsRequest, parse_json(raw, "body"))
+            check_count(len(req.points), max_points, "points", "points")
+            points = as_array(req.points, "points")
+            normals = None if req.normals is None else as_array(req.normals, "normals")
+            footprint = None if req.footprint is None else as_array(req.footprint, "footprint")
+            params = PointsParams(noise=req.noise, mode=req.mode, output=req.output)
+            return params, points, normals, footprint
+
+        return await asyncio.to_thread(parse)
+    if ctype.startswith("application/x-npy"):  # one raw .npy array
+        return await read_points_npy(request, max_points)
+    if ctype.startswith("multipart/form-data"):  # parsed in memory
+        return await read_points_multipart(request, max_points, max_json_bytes)
+    raise unsupported_type(ctype, "use application/json, multipart/form-data or application/x-npy")

@@ -1,0 +1,1 @@
+"""The edge: ASGI middleware every request passes before a route (keys, limits, timing)."""

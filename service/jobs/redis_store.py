@@ -1,0 +1,426 @@
+"""Jobs in Redis, shared by every process that names the same URL and prefix.
+
+With the in-memory store each replica behind a load balancer or on Ray Serve would know
+only its own jobs. `RedisJobStore` keeps every job's state, progress and result in Redis,
+so that a job started through one process is visible, followable, fetchable and
+cancellable through any other, with the same limits and answers (the runner,
+`service.jobs.runner.JobStore`, is shared).
+
+The work itself still runs in the process that accepted the job, through its scheduler.
+That process (the owner) holds a lease on the job (a Redis key with a short expiry,
+renewed while the work runs) and polls the job's cancel flag, so that a DELETE through
+any process stops the work at its next tile. A job whose lease lapsed while it was queued
+or running belonged to a process that died: the first reader marks it failed (503,
+`replica-lost`) and frees its slot, so no job is left running forever.
+
+Redis keys, under the prefix (`gabortex` by default):
+  {p}:job:{id}         hash: kind owner created state done total expires media_type
+                       timings error size worker (host:pid of the process running it)
+  {p}:job:{id}:result  the result's bytes
+  {p}:job:{id}:lease   the owner's lease (expires `lease_s` after its last renewal)
+  {p}:job:{id}:cancel  set by a DELETE; the owner stops at its next tile
+  {p}:held             sorted set of the ids holding a slot (score: created)
+  {p}:expiries         sorted set of finished ids by their expiry time
+  {p}:bytes            bytes of the results held
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import os
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+from service.edge.auth import OPEN
+from service.jobs.runner import JobRecord, JobStore, Outcome, StoreFull, new_id
+from service.problems import Problem, problem_body
+
+log = logging.getLogger("service")
+
+
+@dataclass
+class RedisJob(JobRecord):
+    """A job as read from Redis at one moment (what `status()` reports)."""
+
+    id: str
+    kind: str
+    owner: str
+    created: float
+    state: str
+    done: int
+    total: int
+    expires: float | None
+    error: dict | None
+    media_type: str | None
+    timings: dict | None
+
+
+# admission: a slot and the byte bound checked and taken in one step for every process
+_ADMIT = """
+if redis.call('ZCARD', KEYS[1]) >= tonumber(ARGV[1]) then return 1 end
+if tonumber(redis.call('GET', KEYS[2]) or '0') >= tonumber(ARGV[2]) then return 2 end
+redis.call('ZADD', KEYS[1], ARGV[3], ARGV[4])
+redis.call('HSET', KEYS[3], 'kind', ARGV[5], 'owner', ARGV[6], 'created', ARGV[3],
+  'state', 'queued', 'done', '0', 'total', ARGV[7], 'size', '0', 'worker', ARGV[10])
+redis.call('PEXPIRE', KEYS[3], ARGV[8])
+redis.call('SET', KEYS[4], '1', 'PX', ARGV[9])
+return 0
+"""
+
+# progress and state changes of a job still unfinished (a removed job is not recreated)
+_UPDATE = """
+local state = redis.call('HGET', KEYS[1], 'state')
+if not state or state == 'done' or state == 'failed' or state == 'cancelled'
+  or state == 'expired' or state == 'fetched' then return 0 end
+redis.call('HSET', KEYS[1], unpack(ARGV))
+return 1
+"""
+
+# the end of a job: its result (or error) stored, its bytes counted, its expiry queued
+_FINISH = """
+local state = redis.call('HGET', KEYS[1], 'state')
+if not state or state == 'done' or state == 'failed' or state == 'cancelled'
+  or state == 'expired' or state == 'fetched' then return 0 end
+if ARGV[1] == 'done' then
+  redis.call('HSET', KEYS[1], 'done', redis.call('HGET', KEYS[1], 'total'))
+end
+redis.call('HSET', KEYS[1], 'state', ARGV[1], 'expires', ARGV[2],
+  'media_type', ARGV[4], 'timings', ARGV[5], 'error', ARGV[6], 'size', ARGV[7])
+if tonumber(ARGV[7]) > 0 then
+  redis.call('SET', KEYS[2], ARGV[8])
+  redis.call('INCRBY', KEYS[3], ARGV[7])
+end
+redis.call('ZADD', KEYS[4], ARGV[2], ARGV[9])
+redis.call('PEXPIRE', KEYS[1], ARGV[10])
+redis.call('PEXPIRE', KEYS[2], ARGV[10])
+redis.call('DEL', KEYS[5])
+return 1
+"""
+
+# a done job's result handed out: the job leaves its slot at once (reads of it answer 404),
+# yet the result can be fetched again until the answer has been sent (the route then
+# removes the job), or for `grace` ms at most, should the replica sending it die
+_FETCH = """
+local state = redis.call('HGET', KEYS[1], 'state')
+if state ~= 'done' and state ~= 'fetched' then return nil end
+local body = redis.call('GET', KEYS[2])
+if not body then return nil end
+if state == 'done' then
+  if redis.call('ZREM', KEYS[3], ARGV[1]) == 1 then
+    local size = tonumber(redis.call('HGET', KEYS[1], 'size') or '0')
+    if size > 0 then redis.call('DECRBY', KEYS[4], size) end
+  end
+  redis.call('ZREM', KEYS[5], ARGV[1])
+  redis.call('HSET', KEYS[1], 'state', 'fetched')
+  redis.call('PEXPIRE', KEYS[1], ARGV[2])
+  redis.call('PEXPIRE', KEYS[2], ARGV[2])
+end
+return {body, redis.call('HGET', KEYS[1], 'media_type'), redis.call('HGET', KEYS[1], 'timings')}
+"""
+
+# a job leaves its slot (fetched, cancelled, expired): only the first caller frees it
+_RELEASE = """
+if redis.call('ZREM', KEYS[1], ARGV[1]) == 0 then return 0 end
+local size = tonumber(redis.call('HGET', KEYS[2], 'size') or '0')
+if size > 0 then redis.call('DECRBY', KEYS[3], size) end
+redis.call('ZREM', KEYS[4], ARGV[1])
+return 1
+"""
+
+
+class RedisJobStore(JobStore):
+    """Jobs in Redis, shared by every process that names the same URL and prefix.
+
+    Redis calls run in worker threads (`asyncio.to_thread`) so that a large result never
+    holds the event loop; `clock` (wall seconds) is the store's time.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        max_jobs: int,
+        ttl_s: float,
+        timeout_s: float,
+        max_bytes: int | None = None,
+        prefix: str = "gabortex",
+        clock=time.time,
+        lease_s: float = 10.0,
+        poll_s: float = 0.1,
+        refetch_s: float = 60.0,
+    ):
+        import redis  # the optional dependency, imported only where Redis is asked for
+
+        bound = max_bytes if max_bytes is not None else 2**62
+        super().__init__(max_jobs, ttl_s, timeout_s, bound, clock)
+        self.redis = redis.Redis.from_url(url, socket_timeout=10, health_check_interval=30)
+        self.prefix = prefix
+        self.lease_s = lease_s
+        self.poll_s = poll_s
+        self.refetch_s = refetch_s
+        self._admit_script = self.redis.register_script(_ADMIT)
+        self._update_script = self.redis.register_script(_UPDATE)
+        self._finish_script = self.redis.register_script(_FINISH)
+        self._release_script = self.redis.register_script(_RELEASE)
+        self._fetch_script = self.redis.register_script(_FETCH)
+        self._written: dict[str, float] = {}  # when each running job's progress was written
+        self.worker = f"{socket.gethostname()}:{os.getpid()}"  # who runs a job (operators)
+
+    async def _call(self, fn, *args):
+        """`fn(*args)` in a worker thread; Redis unreachable answers 503 + Retry-After (a
+        client retries), never a 500."""
+        import redis
+
+        try:
+            return await asyncio.to_thread(fn, *args)
+        except redis.RedisError as exc:
+            log.warning("job store: %s", exc)
+            raise Problem(
+                503,
+                "the job store is unreachable; retry later",
+                kind="job-store-unavailable",
+                headers={"Retry-After": "1"},
+            ) from exc
+
+    # -- keys ----------------------------------------------------------------------------
+    def _k(self, *parts: str) -> str:
+        return ":".join((self.prefix, *parts))
+
+    def _job(self, job_id: str) -> str:
+        return self._k("job", job_id)
+
+    def _keep_ms(self) -> int:
+        """How long Redis keeps a record at most (the store's logic expires it sooner)."""
+        return int(1000 * (self.timeout_s + 3 * self.ttl_s + 60))
+
+    # -- reading -------------------------------------------------------------------------
+    def _read(self, job_id: str) -> RedisJob | None:
+        h = self.redis.hgetall(self._job(job_id))
+        if not h:
+            return None
+        h = {k.decode(): v.decode() for k, v in h.items()}
+        return RedisJob(
+            id=job_id,
+            kind=h.get("kind", ""),
+            owner=h.get("owner", OPEN),
+            created=float(h.get("created", 0.0)),
+            state=h.get("state", "queued"),
+            done=int(h.get("done", 0)),
+            total=int(h.get("total", 1)),
+            expires=float(h["expires"]) if h.get("expires") else None,
+            error=json.loads(h["error"]) if h.get("error") else None,
+            media_type=h.get("media_type") or None,
+            timings=json.loads(h["timings"]) if h.get("timings") else None,
+        )
+
+    def _sweep(self) -> None:
+        """Expire finished jobs past their time (slot and bytes freed at once, a record
+        kept for 410s another TTL); mark jobs whose owner's lease lapsed as failed."""
+        now = self.clock()
+        for raw in self.redis.zrangebyscore(self._k("expiries"), "-inf", now):
+            job_id = raw.decode()
+            key = self._job(job_id)
+            if self._release_slot(job_id):
+                state = self.redis.hget(key, "state")
+                if state and state.decode() in ("done", "failed"):
+                    pipe = self.redis.pipeline()
+                    pipe.delete(key + ":result")
+                    pipe.hset(key, mapping={"state": "expired", "expires": now + self.ttl_s})
+                    pipe.hdel(key, "error", "media_type", "timings")
+                    pipe.pexpire(key, int(1000 * (self.ttl_s + 60)))
+                    pipe.execute()
+
+    def _release_slot(self, job_id: str) -> bool:
+        keys = [self._k("held"), self._job(job_id), self._k("bytes"), self._k("expiries")]
+        return bool(self._release_script(keys=keys, args=[job_id]))
+
+    def _lost(self, job: RedisJob) -> RedisJob:
+        """`job` failed if it is unfinished and its owner's lease lapsed (the process that
+        ran it died); the job as it stands."""
+        if job.finished or self.redis.exists(self._job(job.id) + ":lease"):
+            return job
+        instance = f"/v1/jobs/{job.id}"
+        detail = (
+            "the server process running this job stopped before it finished (the job was "
+            "lost with it); start the job again"
+        )
+        lost = Problem(503, detail, kind="replica-lost")
+        self._end(job.id, "failed", error=problem_body(lost, instance))
+        return self._read(job.id) or job
+
+    def _lookup(self, job_id: str, fetched: bool) -> RedisJob | None:
+        self._sweep()
+        job = self._read(job_id)
+        if job is not None and job.state == "expired" and self.clock() >= (job.expires or 0):
+            self.redis.delete(self._job(job_id))
+            job = None
+        if job is not None and job.state == "fetched":
+            if not fetched:
+                return None
+            job.state = "done"  # the same result asked for again: see take_result
+            return job
+        return self._lost(job) if job is not None else None
+
+    async def _find(self, job_id: str, fetched: bool) -> RedisJob | None:
+        return await self._call(self._lookup, job_id, fetched)
+
+    def __len__(self) -> int:
+        return int(self.redis.zcard(self._k("held")))
+
+    @property
+    def held_bytes(self) -> int:
+        return int(self.redis.get(self._k("bytes")) or 0)
+
+    def next_expiry_s(self) -> float | None:
+        first = self.redis.zrange(self._k("expiries"), 0, 0, withscores=True)
+        return max(0.0, first[0][1] - self.clock()) if first else None
+
+    async def _next_expiry(self) -> float | None:
+        return await self._call(self.next_expiry_s)
+
+    # -- removing ------------------------------------------------------------------------
+    def _drop(self, job_id: str) -> None:
+        key = self._job(job_id)
+        self._release_slot(job_id)
+        pipe = self.redis.pipeline()
+        pipe.set(key + ":cancel", "1", px=self._keep_ms())
+        pipe.delete(key, key + ":result", key + ":lease")
+        pipe.execute()
+
+    async def _forget(self, job: RedisJob) -> None:
+        await self._call(self._drop, job.id)
+
+    def _take(self, job_id: str) -> Outcome | None:
+        key = self._job(job_id)
+        keys = [key, key + ":result", self._k("held"), self._k("bytes"), self._k("expiries")]
+        got = self._fetch_script(keys=keys, args=[job_id, int(1000 * self.refetch_s)])
+        if got is None:
+            return None
+        body, media_type, timings = got
+        return Outcome(body, media_type.decode(), json.loads(timings or b"{}"))
+
+    async def take_result(self, job: RedisJob) -> Outcome | None:
+        """The done job's outcome, the job out of its slot (its status 404); the result
+        itself stays until `remove` (once the answer is sent) or for `refetch_s`, so that
+        an answer cut short by a replica that died can be fetched again, not lost."""
+        return await self._call(self._take, job.id)
+
+    def _abandon(self, job_id: str) -> None:
+        """Shutdown: the job is reported failed, not cancelled (nobody asked), so that its
+        client knows to start it again."""
+        detail = "the server process running this job shut down; start the job again"
+        body = problem_body(Problem(503, detail, kind="replica-lost"), f"/v1/jobs/{job_id}")
+        try:
+            self._end(job_id, "failed", error=body)
+        except Exception:  # Redis gone at shutdown: the lease lapses, readers fail it
+            log.warning("job %s: could not record its end at shutdown", job_id)
+
+    # -- running -------------------------------------------------------------------------
+    def _admit_job(self, job_id: str, kind: str, owner: str, total: int) -> int:
+        key = self._job(job_id)
+        self._sweep()
+        return int(
+            self._admit_script(
+                keys=[self._k("held"), self._k("bytes"), key, key + ":lease"],
+                args=[
+                    self.max_jobs,
+                    self.max_bytes,
+                    self.clock(),
+                    job_id,
+                    kind,
+                    owner,
+                    total,
+                    self._keep_ms(),
+                    int(1000 * self.lease_s),
+                    self.worker,
+                ],
+            )
+        )
+
+    async def _admit(self, kind: str, owner: str, total: int) -> RedisJob:
+        job_id = new_id()
+        full = await self._call(self._admit_job, job_id, kind, owner, total)
+        if full:
+            raise StoreFull("jobs" if full == 1 else "bytes")
+        return RedisJob(job_id, kind, owner, self.clock(), "queued", 0, total, *[None] * 4)
+
+    def _set(self, job_id: str, **fields) -> None:
+        args = [x for k, v in fields.items() for x in (k, v)]
+        self._update_script(keys=[self._job(job_id)], args=args)
+
+    def _end(self, job_id: str, state: str, outcome: Outcome | None = None, error=None) -> None:
+        key = self._job(job_id)
+        body = outcome.body if outcome else b""
+        self._finish_script(
+            keys=[key, key + ":result", self._k("bytes"), self._k("expiries"), key + ":lease"],
+            args=[
+                state,
+                self.clock() + self.ttl_s,
+                "",
+                outcome.media_type if outcome else "",
+                json.dumps(outcome.timings) if outcome else "",
+                json.dumps(error) if error else "",
+                len(body),
+                body,
+                job_id,
+                self._keep_ms(),
+            ],
+        )
+
+    def _beat(self, job_id: str, cancel: threading.Event) -> None:
+        """Renew the lease; a cancel flag set through any process stops the work."""
+        key = self._job(job_id)
+        pipe = self.redis.pipeline()
+        pipe.set(key + ":lease", "1", px=int(1000 * self.lease_s))
+        pipe.exists(key + ":cancel")
+        _, cancelled = pipe.execute()
+        if cancelled:
+            cancel.set()
+
+    async def _watch(self, job_id: str, cancel: threading.Event) -> None:
+        while True:
+            try:
+                await asyncio.to_thread(self._beat, job_id, cancel)
+            except Exception:  # Redis unreachable for a moment: the next beat tries again
+                log.warning("job %s: lease renewal failed", job_id, exc_info=True)
+            await asyncio.sleep(min(0.25, self.lease_s / 4))
+
+    def _running(self, job: RedisJob) -> None:
+        self._set(job.id, state="running")
+
+    def _progress(self, job: RedisJob, done: int, total: int) -> None:
+        now = time.monotonic()
+        if now - self._written.get(job.id, 0.0) >= self.poll_s or done >= total:
+            self._written[job.id] = now  # bounded Redis writes
+            self._set(job.id, done=done, total=total)
+
+    async def _finish(self, job: RedisJob, outcome, error, cancelled: bool) -> None:
+        self._written.pop(job.id, None)
+        if not cancelled:
+            state = "done" if error is None else "failed"
+            await asyncio.to_thread(self._end, job.id, state, outcome, error)
+
+    @contextlib.contextmanager
+    def _holding(self, job: RedisJob, cancel: threading.Event):
+        """The owner's lease renewed while the work runs."""
+        watcher = asyncio.create_task(self._watch(job.id, cancel))
+        try:
+            yield
+        finally:
+            watcher.cancel()
+
+    # -- events --------------------------------------------------------------------------
+    async def _updates(self, job: RedisJob, keepalive_s: float):
+        """The record read from Redis every `poll_s`."""
+        while True:
+            yield await self._call(self._read_live, job.id)
+            await asyncio.sleep(self.poll_s)
+
+    def _read_live(self, job_id: str) -> RedisJob | None:
+        self._sweep()
+        job = self._read(job_id)
+        return self._lost(job) if job is not None else None

@@ -1,0 +1,41 @@
+"""`POST /v1/render`: a ray-cast image of an uploaded mesh wearing the noise."""
+
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter, Request
+from fastapi.responses import Response
+
+from service import openapi
+from service.answers import encoding
+from service.bodies import meshes
+from service.deps import OwnerDep, RuntimeDep
+from service.schemas import RENDER_FORMATS, RenderParams
+from service.work.render import render_upload
+
+router = APIRouter(prefix="/v1", tags=["render"])
+
+
+@router.post(
+    "/render",
+    operation_id="render_mesh",
+    summary="Render a mesh wearing filtered noise",
+    description=RenderParams.__doc__,
+    responses=openapi.mesh_work_responses(
+        "The image. `X-Gabortex-Timings`: JSON seconds per stage "
+        "(decode, bvh_build, ray_cast, noise, shade, encode, request).",
+        encoding.RENDER_TYPES.values(),
+    ),
+    openapi_extra=openapi.mesh_body(RenderParams),
+)
+async def render_mesh(request: Request, st: RuntimeDep, owner: OwnerDep) -> Response:
+    """A ray-cast image of the uploaded mesh, each pixel's noise filtered with its footprint."""
+    start = time.perf_counter()
+    params, fmt, data = await meshes.mesh_upload(
+        request, RenderParams, RENDER_FORMATS, max_json_bytes=st.settings.max_json_bytes
+    )
+    upload_s = time.perf_counter() - start
+    return await render_upload(
+        params=params, fmt=fmt, data=data, upload_s=upload_s, st=st, owner=owner
+    )

@@ -1,0 +1,184 @@
+"""Warp start-up, device choice and launches split across CPU cores.
+
+Warp's CPU launches run on one thread but release the GIL, so a launch over many points is
+cut into contiguous chunks run from a thread pool. Modules are loaded once, before any
+thread launches a kernel (`load_modules`), because loading is not safe to race.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import warp as wp
+
+from ..args import ArgumentError
+
+_init_lock = threading.Lock()
+_initialized = False
+_pool: ThreadPoolExecutor | None = None
+_copy_pool: ThreadPoolExecutor | None = None
+_loaded: set[tuple[str, str]] = set()
+
+# A CPU chunk: big enough that launch overhead vanishes, small enough to balance cores.
+CPU_CHUNK = 4096
+
+
+def init() -> None:
+    """Initialise Warp once, quietly, with the kernel cache where WARP_CACHE_PATH says."""
+    global _initialized
+    with _init_lock:
+        if _initialized:
+            return
+        wp.config.log_level = wp.LOG_ERROR
+        cache = os.environ.get("WARP_CACHE_PATH")
+        if cache:
+            wp.config.kernel_cache_dir = cache
+        wp.init()
+        _initialized = True
+
+
+def cpu_threads() -> int:
+    """Worker threads for CPU launches: every core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _executor() -> ThreadPoolExecutor:
+    global _pool
+    with _init_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(cpu_threads(), thread_name_prefix="gabortex-cpu")
+        return _pool
+
+
+# below this many bytes one thread copies: the pool's hand-off costs more than it saves
+COPY_SPLIT_BYTES = 2 << 20
+
+
+def copy_rows(dst, src) -> None:
+    """dst[...] = src for numpy arrays of one shape, large ones split by rows across threads.
+
+    One thread copies host memory at a fraction of what the memory system gives (a few
+    GB/s); numpy releases the GIL while it copies plain dtypes, so the rows of a large copy
+    (evaluate()'s staging of points, normals and footprints into pinned buffers) go
+    through a pool of their own (not the CPU-launch pool, whose threads may be the callers).
+    """
+    global _copy_pool
+    n = src.shape[0]
+    parts = min(8, cpu_threads(), max(1, src.nbytes // COPY_SPLIT_BYTES))
+    if parts <= 1 or n < parts:
+        dst[...] = src
+        return
+    with _init_lock:
+        if _copy_pool is None:
+            _copy_pool = ThreadPoolExecutor(
+                min(8, cpu_threads()), thread_name_prefix="gabortex-copy"
+            )
+    step = -(-n // parts)
+
+    def part(start: int) -> None:
+        dst[start : start + step] = src[start : start + step]
+
+    for f in [_copy_pool.submit(part, s) for s in range(0, n, step)]:
+        f.result()
+
+
+def resolve_device(device=None) -> str:
+    """None means CUDA when present, else the CPU; otherwise a Warp device name."""
+    init()
+    if device is None:
+        return "cuda:0" if wp.is_cuda_available() else "cpu"
+    try:
+        return str(wp.get_device(str(device)))
+    except Exception as exc:  # Warp raises a bare RuntimeError for unknown devices
+        raise ArgumentError("device", f"unknown or unavailable device {device!r}") from exc
+
+
+def load_modules(modules: Sequence, device: str) -> None:
+    """Compile/load each Warp module (a Python module, or a Warp module's name) for
+    `device` once, before threads launch from it."""
+    init()
+    for module in modules:
+        key = (module if isinstance(module, str) else module.__name__, device)
+        if key in _loaded:
+            continue
+        with _init_lock:
+            if key not in _loaded:
+                wp.load_module(module, device=device)
+                _loaded.add(key)
+
+
+def launch_points(
+    kernel,
+    n: int,
+    per_point: Sequence,
+    shared: Sequence,
+    outputs: Sequence,
+    device: str,
+    stream=None,
+) -> None:
+    """Launch `kernel` over n points: on CUDA once, on the CPU in chunks across cores.
+
+    per_point : Warp arrays indexed by point (sliced per chunk); an array of length 1 is a
+        placeholder for an absent input and travels unsliced.
+    shared : arguments common to every point.
+    outputs : per-point output arrays (sliced per chunk).
+    stream : CUDA only: launch on this stream and return at once (the caller synchronises);
+        None launches on the device's stream and waits for the kernel.
+    """
+    if n == 0:
+        return
+    if not device.startswith("cpu") or n <= CPU_CHUNK:
+        wp.launch(
+            kernel,
+            dim=n,
+            inputs=[*per_point, *shared],
+            outputs=list(outputs),
+            device=device,
+            stream=stream if not device.startswith("cpu") else None,
+        )
+        if not device.startswith("cpu") and stream is None:
+            wp.synchronize_device(device)
+        return
+
+    def run(start: int, stop: int) -> None:
+        chunk = [a if a.shape[0] == 1 and n > 1 else a[start:stop] for a in per_point]
+        wp.launch(
+            kernel,
+            dim=stop - start,
+            inputs=[*chunk, *shared],
+            outputs=[o[start:stop] for o in outputs],
+            device=device,
+        )
+
+    size = max(256, min(CPU_CHUNK, -(-n // (4 * cpu_threads()))))
+    futures = [_executor().submit(run, s, min(n, s + size)) for s in range(0, n, size)]
+    for f in futures:
+        f.result()
+
+
+def launch_split(kernel, n: int, args: Callable[[int, int], tuple], device: str) -> None:
+    """As `launch_points`, for arguments slicing cannot reach (structs of per-point arrays):
+    args(start, stop) returns the (inputs, outputs) of points start..stop."""
+    if n == 0:
+        return
+    if not device.startswith("cpu") or n <= CPU_CHUNK:
+        inputs, outputs = args(0, n)
+        wp.launch(kernel, dim=n, inputs=inputs, outputs=outputs, device=device)
+        if not device.startswith("cpu"):
+            wp.synchronize_device(device)
+        return
+
+    def run(start: int, stop: int) -> None:
+        inputs, outputs = args(start, stop)
+        wp.launch(kernel, dim=stop - start, inputs=inputs, outputs=outputs, device=device)
+
+    size = max(256, min(CPU_CHUNK, -(-n // (4 * cpu_threads()))))
+    futures = [_executor().submit(run, s, min(n, s + size)) for s in range(0, n, size)]
+    for f in futures:
+        f.result()
