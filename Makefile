@@ -8,7 +8,7 @@ export WARP_CACHE_PATH := $(CURDIR)/.warp_cache
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: venv serve serve-ray test test-blender mutants lint bench bench-service bench-ray clean
+.PHONY: venv serve serve-ray test test-blender blender-extension mutants lint bench bench-service bench-ray clean
 
 $(STAMP): pyproject.toml clients/python/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,13 +33,19 @@ test: $(STAMP)
 # bpy 4.5 wants Python 3.11 and numpy < 2, so it gets its own venv, which sees the project's
 # .venv through a .pth file (its own numpy 1.26 first)
 BPY_VENV := .venv-bpy
-test-blender: $(STAMP)
+test-blender: blender-extension
 	$(PYTHON) -m venv $(BPY_VENV)
 	$(BPY_VENV)/bin/python -m pip install -q bpy==4.5.17
 	$(BIN)/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])" \
 	  > "$$($(BPY_VENV)/bin/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")/zz_project.pth"
 	PYTHONPATH=$(CURDIR):$(CURDIR)/clients/python/src $(BPY_VENV)/bin/python -m pytest -q \
-	  tests/service/test_blender_normal_map.py tests/service/test_blender_roundtrip.py
+	  tests/service/test_blender_normal_map.py tests/service/test_blender_roundtrip.py \
+	  tests/blender
+
+# the Blender extension (clients/blender) as an installable zip, dist/gabortex-<version>.zip,
+# with gabortex-client built from clients/python and httpx's wheels from PyPI
+blender-extension: $(STAMP)
+	$(BIN)/python clients/blender/build.py --out dist
 
 # named bugs put back one at a time in a scratch copy; fails when the tests miss one
 mutants: $(STAMP)

@@ -1,0 +1,384 @@
+"""What the extension sends and what it makes of the answers, without Blender in it.
+
+Blender's side (`blend.py`) reads a mesh into numpy arrays and writes results back; this
+module sits between those arrays and the service: mesh files in Blender's own vertex
+order (a PLY for per-vertex values, a GLB for bakes), the noise parameters of a preset
+(only the fields that differ from the service's schema defaults travel, as the designer
+page sends them), the designer page's "link to this state", a camera from Blender's
+active camera, the textures inside a baked GLB, and the service's problem details as one
+line. It imports numpy only, so that its tests need neither Blender nor a service.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import urllib.parse
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+# the OpenAPI schema's NoiseParams fields the panel offers as plain controls; the
+# others (period, tile_size: a number, a list or nothing) are typed as text, and
+# `transform` is the panel's `scale` plus the object's own transform
+TEXT_FIELDS = ("period", "tile_size")
+INT32_MAX = 2**31 - 1
+Z_UP = "+z"  # Blender's up axis: meshes go up in its coordinates, said so in `up`
+
+
+# -- mesh files ------------------------------------------------------------------------------
+
+
+@dataclass
+class MeshArrays:
+    """One object's mesh as the service reads it, in object space.
+
+    positions : (V, 3) float32, Blender's vertices in their order (PLY) or its face
+        corners (GLB: a corner's UV can differ between faces sharing a vertex)
+    normals : (V, 3) float32
+    triangles : (T, 3) uint32 over the rows above
+    uvs : (V, 2) float32 or None, Blender's (v up)
+    """
+
+    name: str
+    positions: np.ndarray
+    normals: np.ndarray
+    triangles: np.ndarray
+    uvs: np.ndarray | None = None
+
+
+def ply_bytes(mesh: MeshArrays) -> bytes:
+    """A binary PLY of the mesh: file vertex k is Blender's vertex k (the service answers
+    one value per file vertex in the file's order), +z up as Blender writes PLY."""
+    v = len(mesh.positions)
+    head = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"element vertex {v}\n"
+        "property float x\nproperty float y\nproperty float z\n"
+        "property float nx\nproperty float ny\nproperty float nz\n"
+        f"element face {len(mesh.triangles)}\n"
+        "property list uchar uint vertex_indices\nend_header\n"
+    ).encode()
+    verts = np.hstack([mesh.positions, mesh.normals]).astype("<f4")
+    faces = np.zeros(len(mesh.triangles), dtype=[("n", "u1"), ("i", "<u4", (3,))])
+    faces["n"] = 3
+    faces["i"] = mesh.triangles
+    return head + verts.tobytes() + faces.tobytes()
+
+
+def _pad4(data: bytes, fill: bytes = b"\0") -> bytes:
+    return data + fill * (-len(data) % 4)
+
+
+def glb_bytes(meshes: Sequence[MeshArrays]) -> bytes:
+    """A GLB with one node per mesh at the identity: the service sees object space as
+    it is (the object's transform travels in the noise's `transform`, see
+    `noise_params`). UVs are written with glTF's v down (1 - v)."""
+    gltf: dict[str, Any] = {
+        "asset": {"version": "2.0", "generator": "gabortex Blender extension"},
+        "scene": 0,
+        "scenes": [{"nodes": list(range(len(meshes)))}],
+        "nodes": [],
+        "meshes": [],
+        "accessors": [],
+        "bufferViews": [],
+        "buffers": [],
+    }
+    blob = bytearray()
+
+    def accessor(array: np.ndarray, kind: str, component: int, target: int) -> int:
+        offset = len(blob)
+        blob.extend(_pad4(array.tobytes()))
+        gltf["bufferViews"].append(
+            {"buffer": 0, "byteOffset": offset, "byteLength": array.nbytes, "target": target}
+        )
+        entry = {
+            "bufferView": len(gltf["bufferViews"]) - 1,
+            "componentType": component,
+            "count": len(array),
+            "type": kind,
+        }
+        if kind == "VEC3" and array.dtype == np.float32:
+            entry["min"] = array.min(axis=0).tolist()
+            entry["max"] = array.max(axis=0).tolist()
+        gltf["accessors"].append(entry)
+        return len(gltf["accessors"]) - 1
+
+    for k, mesh in enumerate(meshes):
+        attributes = {
+            "POSITION": accessor(np.ascontiguousarray(mesh.positions, "<f4"), "VEC3", 5126, 34962),
+            "NORMAL": accessor(np.ascontiguousarray(mesh.normals, "<f4"), "VEC3", 5126, 34962),
+        }
+        if mesh.uvs is not None:
+            uv = np.array(mesh.uvs, dtype="<f4")
+            uv[:, 1] = 1.0 - uv[:, 1]
+            attributes["TEXCOORD_0"] = accessor(uv, "VEC2", 5126, 34962)
+        indices = accessor(
+            np.ascontiguousarray(mesh.triangles, "<u4").ravel(), "SCALAR", 5125, 34963
+        )
+        gltf["meshes"].append({"primitives": [{"attributes": attributes, "indices": indices}]})
+        gltf["nodes"].append({"name": mesh.name, "mesh": k})
+    gltf["buffers"].append({"byteLength": len(blob)})
+    text = _pad4(json.dumps(gltf, separators=(",", ":")).encode(), b" ")
+    body = bytes(blob)
+    total = 12 + 8 + len(text) + 8 + len(body)
+    return (
+        struct.pack("<4sII", b"glTF", 2, total)
+        + struct.pack("<I4s", len(text), b"JSON")
+        + text
+        + struct.pack("<I4s", len(body), b"BIN\0")
+        + body
+    )
+
+
+def glb_images(glb: bytes) -> dict[str, bytes]:
+    """The images inside a GLB, by name (a baked answer holds `noise`, and `normal` when
+    a normal map was asked for), as the bytes of their files."""
+    magic, _, _ = struct.unpack_from("<4sII", glb, 0)
+    if magic != b"glTF":
+        raise ValueError("not a GLB answer")
+    offset, chunks = 12, {}
+    while offset < len(glb):
+        length, kind = struct.unpack_from("<I4s", glb, offset)
+        chunks[kind] = glb[offset + 8 : offset + 8 + length]
+        offset += 8 + length
+    gltf = json.loads(chunks[b"JSON"])
+    blob = chunks.get(b"BIN\0", b"")
+    out = {}
+    for k, image in enumerate(gltf.get("images", [])):
+        view = gltf["bufferViews"][image["bufferView"]]
+        start = view.get("byteOffset", 0)
+        out[image.get("name") or f"image_{k}"] = bytes(blob[start : start + view["byteLength"]])
+    return out
+
+
+# -- the noise preset --------------------------------------------------------------------------
+
+
+@dataclass
+class FieldSpec:
+    """One control of the preset, as the service's schema describes its field.
+
+    kind : "enum", "float", "int", "bool", "vector" or "text"
+    options : default, min, max, items (enum), size (vector), description
+    """
+
+    name: str
+    kind: str
+    options: dict[str, Any]
+
+
+def _non_null(prop: Mapping[str, Any]) -> Mapping[str, Any] | None:
+    """A nullable property's one schema (anyOf [X, null]), None when it has several."""
+    if "anyOf" not in prop:
+        return prop
+    kinds = [p for p in prop["anyOf"] if p.get("type") != "null"]
+    return {**prop, **kinds[0]} if len(kinds) == 1 and "$ref" not in kinds[0] else None
+
+
+def preset_fields(openapi: Mapping[str, Any], info: Mapping[str, Any]) -> list[FieldSpec]:
+    """The preset's controls from the service: NoiseParams' fields with their defaults and
+    bounds (capped by `/v1/info`'s limits), the noise types this build has, plus `scale`
+    (the designer's transform: one number or three).
+
+    Exclusive minimums become Blender's (inclusive) minimum: a value on the bound goes up
+    and the service's 422 names the field, rather than the panel inventing an epsilon.
+    """
+    schemas = openapi["components"]["schemas"]
+    limits = info.get("limits", {})
+    caps = {"impulses": limits.get("max_impulses"), "octaves": limits.get("max_octaves")}
+    specs = []
+    for name, raw in schemas["NoiseParams"]["properties"].items():
+        if name == "transform":
+            continue
+        prop = _non_null(raw)
+        description = raw.get("description", "")
+        if prop is None or name in TEXT_FIELDS or "anyOf" in raw:
+            specs.append(FieldSpec(name, "text", {"default": "", "description": description}))
+            continue
+        default = prop.get("default")
+        if "enum" in prop:
+            items = list(prop["enum"])
+            if name == "type":
+                items = [t for t in items if t in info.get("noise_types", items)]
+            specs.append(FieldSpec(name, "enum", {"items": items, "default": default}))
+            continue
+        kind = {"number": "float", "integer": "int", "boolean": "bool", "array": "vector"}[
+            prop["type"]
+        ]
+        options: dict[str, Any] = {"default": default, "description": description}
+        if kind == "vector":
+            options["size"] = prop.get("minItems", len(default))
+        if kind in ("float", "int"):
+            lo = prop.get("minimum", prop.get("exclusiveMinimum"))
+            hi = prop.get("maximum", prop.get("exclusiveMaximum"))
+            if caps.get(name) is not None:
+                hi = min(hi, caps[name]) if hi is not None else caps[name]
+            if kind == "int" and hi is not None:
+                hi = min(int(hi), INT32_MAX)  # Blender's integers are 32-bit
+            options.update({k: v for k, v in (("min", lo), ("max", hi)) if v is not None})
+        specs.append(FieldSpec(name, kind, options))
+    specs.append(
+        FieldSpec(
+            "scale",
+            "text",
+            {"default": "", "description": "Noise transform scale: a number or x,y,z"},
+        )
+    )
+    return specs
+
+
+def parse_numbers(text: str) -> float | list[float] | str | None:
+    """Numbers from "a" or "a,b,c"; None when empty; the text itself when unreadable (so
+    that the service, not the panel, says what is wrong with it)."""
+    parts = [p for p in text.replace(",", " ").split() if p]
+    if not parts:
+        return None
+    try:
+        numbers = [float(p) for p in parts]
+    except ValueError:
+        return text
+    numbers = [
+        int(x) if x.is_integer() and "." not in p else x
+        for x, p in zip(numbers, parts, strict=True)
+    ]
+    return numbers[0] if len(numbers) == 1 else numbers
+
+
+def format_numbers(value: Any) -> str:
+    if value is None:
+        return ""
+    return ",".join(str(v) for v in (value if isinstance(value, (list, tuple)) else [value]))
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, (list, tuple)) or isinstance(b, (list, tuple)):
+        return isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)) and list(a) == list(b)
+    if isinstance(a, float) or isinstance(b, float):
+        return a is not None and b is not None and math.isclose(a, b, rel_tol=1e-6)
+    return a == b
+
+
+def noise_params(
+    values: Mapping[str, Any],
+    specs: Sequence[FieldSpec],
+    space_from_file: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The request's `noise`: the fields whose values differ from the schema defaults,
+    and the transform from the file's coordinates to noise space.
+
+    values : the preset's values by field name (text fields as typed)
+    space_from_file : (4, 4), applied to the file's points before the preset's scale:
+        an object's world transform when its noise lives in world space (continuous
+        across objects), or the inverse of one when a world-space file (a preview)
+        wears the noise of that object's space; None: the file's own coordinates
+    """
+    noise: dict[str, Any] = {}
+    for spec in specs:
+        value = values.get(spec.name)
+        if spec.kind == "text":
+            value = parse_numbers(value or "")
+            if value is None:
+                continue
+        elif spec.kind == "vector":
+            value = [float(x) for x in value]
+        if spec.name == "scale" or _same(value, spec.options.get("default")):
+            continue
+        noise[spec.name] = value
+    scale = parse_numbers(values.get("scale") or "")
+    if space_from_file is None:
+        if scale is not None:
+            noise["transform"] = {"scale": scale}
+        return noise
+    s = np.ones(3) if scale is None else np.broadcast_to(np.asarray(scale, float), (3,))
+    matrix = np.diag([*s, 1.0]) @ np.asarray(space_from_file, float)
+    noise["transform"] = {"matrix": matrix.tolist()}
+    return noise
+
+
+def designer_state(link: str) -> dict[str, Any]:
+    """The noise of a designer page's "link to this state" (`.../designer/#state=<JSON>`,
+    or the JSON itself), in preset form: the designer's transform {scale} as `scale`.
+
+    Raises ValueError naming what could not be read.
+    """
+    text = link.strip()
+    if not text.startswith("{"):
+        fragment = urllib.parse.urlsplit(text).fragment or text
+        found = urllib.parse.parse_qs(fragment).get("state")
+        if not found:
+            raise ValueError("designer link: no #state=... in it")
+        text = found[0]
+    try:
+        state = json.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"designer link: the state is not JSON ({exc})") from None
+    noise = state.get("noise") if isinstance(state, dict) else None
+    if not isinstance(noise, dict):
+        raise ValueError("designer link: the state has no noise object")
+    out = {k: v for k, v in noise.items() if k != "transform"}
+    transform = noise.get("transform")
+    if isinstance(transform, dict) and transform.get("scale") is not None:
+        out["scale"] = format_numbers(transform["scale"])
+    return out
+
+
+# -- camera, colours, errors -------------------------------------------------------------------
+
+
+def camera_params(
+    world_from_camera: np.ndarray, fov_y: float, width: int, height: int
+) -> dict[str, Any]:
+    """The service's pinhole camera from Blender's: it looks down its local -z with +y
+    up; `fov_y` is the vertical field of view in radians."""
+    m = np.asarray(world_from_camera, float)
+    position = m[:3, 3]
+    forward = -m[:3, 2] / np.linalg.norm(m[:3, 2])
+    up = m[:3, 1] / np.linalg.norm(m[:3, 1])
+    return {
+        "position": position.tolist(),
+        "look_at": (position + forward).tolist(),
+        "up": up.tolist(),
+        "fov_deg": math.degrees(fov_y),
+        "width": int(width),
+        "height": int(height),
+    }
+
+
+def vertical_fov(angle: float, sensor_fit: str, width: int, height: int) -> float:
+    """Blender's camera angle (along the fitted sensor axis) as a vertical angle."""
+    horizontal = sensor_fit == "HORIZONTAL" or (sensor_fit == "AUTO" and width >= height)
+    if not horizontal:
+        return angle
+    return 2.0 * math.atan(math.tan(angle / 2.0) * height / width)
+
+
+def display_colors(values: np.ndarray) -> np.ndarray:
+    """(V, 4) float32 RGBA to look at: a scalar output grey over its own range, a gradient
+    as 1/2 + g / (2 max |g|) per axis. The float attribute keeps the exact values."""
+    v = np.asarray(values, dtype=np.float32)
+    if v.ndim == 1:
+        lo, hi = float(v.min(initial=0.0)), float(v.max(initial=0.0))
+        grey = (v - lo) / (hi - lo) if hi > lo else np.full_like(v, 0.5)
+        rgb = np.repeat(grey[:, None], 3, axis=1)
+    else:
+        scale = float(np.abs(v).max(initial=0.0)) or 1.0
+        rgb = np.zeros((len(v), 3), np.float32)
+        rgb[:, : v.shape[1]] = 0.5 + v / (2.0 * scale)
+    return np.hstack([rgb, np.ones((len(v), 1), np.float32)]).astype(np.float32)
+
+
+def problem_text(exc: BaseException) -> str:
+    """One line for the status bar from a client error: status, title, the detail (which
+    names the field: "noise.frequency: Input should be greater than 0")."""
+    status = getattr(exc, "status", None)
+    title = getattr(exc, "title", None)
+    detail = getattr(exc, "detail", None) or str(exc)
+    head = " ".join(str(x) for x in (status, title) if x)
+    field = getattr(exc, "field", None)
+    if field and field not in detail:
+        detail = f"{field}: {detail}"
+    return f"{head}: {detail}" if head else detail
