@@ -156,10 +156,7 @@ def launch_points(
             device=device,
         )
 
-    size = max(256, min(CPU_CHUNK, -(-n // (4 * cpu_threads()))))
-    futures = [_executor().submit(run, s, min(n, s + size)) for s in range(0, n, size)]
-    for f in futures:
-        f.result()
+    _run_chunks(n, run)
 
 
 def launch_split(kernel, n: int, args: Callable[[int, int], tuple], device: str) -> None:
@@ -178,7 +175,44 @@ def launch_split(kernel, n: int, args: Callable[[int, int], tuple], device: str)
         inputs, outputs = args(start, stop)
         wp.launch(kernel, dim=stop - start, inputs=inputs, outputs=outputs, device=device)
 
+    _run_chunks(n, run)
+
+
+def _run_chunks(n: int, run: Callable[[int, int], None]) -> None:
+    """run(start, stop) over n points in CPU chunks on the pool, waiting for every one
+    (a chunk's exception propagates)."""
     size = max(256, min(CPU_CHUNK, -(-n // (4 * cpu_threads()))))
     futures = [_executor().submit(run, s, min(n, s + size)) for s in range(0, n, size)]
     for f in futures:
         f.result()
+
+
+# structs of per-point arrays (`interaction.TextureContext`, `shading.PixelSums`, ...):
+# device arguments that travel as one `wp.struct`, sliced per CPU chunk by these
+
+
+def struct_fields(cls) -> dict:
+    """{name: dtype} of `cls`, a `wp.struct` whose fields are all 1-D arrays."""
+    return {name: var.type.dtype for name, var in cls.vars.items()}
+
+
+def struct_arrays(cls, n: int, device: str, alloc=wp.empty):
+    """A `cls` with n entries in every field, each allocated by `alloc` (wp.empty or
+    wp.zeros) on `device`."""
+    out = cls()
+    for name, dtype in struct_fields(cls).items():
+        setattr(out, name, alloc(n, dtype=dtype, device=device))
+    return out
+
+
+def struct_slice(cls, value, start: int, stop: int):
+    """Entries start..stop of every field of `value`, a `cls` (views, no copies)."""
+    part = cls()
+    for name in cls.vars:
+        setattr(part, name, getattr(value, name)[start:stop])
+    return part
+
+
+def struct_numpy(cls, value) -> dict:
+    """Every field of `value`, a `cls`, copied to a numpy array, keyed by name."""
+    return {name: getattr(value, name).numpy() for name in cls.vars}
