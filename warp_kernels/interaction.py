@@ -20,19 +20,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from . import _runtime
 from .film import PIXEL_SIGMA
-
-CONTEXT_FIELDS = {
-    "mask": wp.int32,
-    "p": wp.vec3,
-    "n": wp.vec3,
-    "dpdx": wp.vec3,
-    "dpdy": wp.vec3,
-    "uv": wp.vec2,
-    "duvdx": wp.vec2,
-    "duvdy": wp.vec2,
-    "depth": wp.float32,
-}
 
 
 @wp.struct
@@ -48,6 +37,25 @@ class TextureContext:
     duvdx: wp.array(dtype=wp.vec2)
     duvdy: wp.array(dtype=wp.vec2)
     depth: wp.array(dtype=wp.float32)
+
+
+CONTEXT_FIELDS = _runtime.struct_fields(TextureContext)
+
+
+@wp.struct
+class HitPoints:
+    """The hits of one pass compacted (`raycast.gather_hits`), one entry per hit: the pixel
+    it came from, p and n, the footprint columns J = sigma [dp/dx, dp/dy] (ju, jv), uv and
+    its footprint columns sigma [duv/dx, duv/dy] (juv_u, juv_v)."""
+
+    pixel: wp.array(dtype=wp.int32)
+    p: wp.array(dtype=wp.vec3)
+    n: wp.array(dtype=wp.vec3)
+    ju: wp.array(dtype=wp.vec3)
+    jv: wp.array(dtype=wp.vec3)
+    uv: wp.array(dtype=wp.vec2)
+    juv_u: wp.array(dtype=wp.vec2)
+    juv_v: wp.array(dtype=wp.vec2)
 
 
 @wp.struct
@@ -66,23 +74,17 @@ class MeshGeometry:
 
 def context_empty(n: int, device: str) -> TextureContext:
     """A TextureContext of n uninitialised entries on `device`."""
-    ctx = TextureContext()
-    for name, dtype in CONTEXT_FIELDS.items():
-        setattr(ctx, name, wp.empty(n, dtype=dtype, device=device))
-    return ctx
+    return _runtime.struct_arrays(TextureContext, n, device)
 
 
 def context_slice(ctx: TextureContext, start: int, stop: int) -> TextureContext:
     """Entries start..stop of `ctx` (views, no copies): one CPU chunk's context."""
-    part = TextureContext()
-    for name in CONTEXT_FIELDS:
-        setattr(part, name, getattr(ctx, name)[start:stop])
-    return part
+    return _runtime.struct_slice(TextureContext, ctx, start, stop)
 
 
 def context_numpy(ctx: TextureContext) -> dict[str, np.ndarray]:
     """The context as numpy arrays keyed by field name."""
-    return {name: getattr(ctx, name).numpy() for name in CONTEXT_FIELDS}
+    return _runtime.struct_numpy(TextureContext, ctx)
 
 
 def footprints(ctx: dict, mode: str, sigma_px: float = PIXEL_SIGMA) -> np.ndarray:
@@ -98,6 +100,7 @@ def footprints(ctx: dict, mode: str, sigma_px: float = PIXEL_SIGMA) -> np.ndarra
 
 __all__ = [
     "CONTEXT_FIELDS",
+    "HitPoints",
     "MeshGeometry",
     "TextureContext",
     "context_empty",

@@ -31,7 +31,14 @@ import warp as wp
 from . import _runtime
 from .args import check_rows
 from .camera import Camera, CameraParams, camera_ray_direction
-from .interaction import MeshGeometry, TextureContext, context_empty, context_numpy, context_slice
+from .interaction import (
+    HitPoints,
+    MeshGeometry,
+    TextureContext,
+    context_empty,
+    context_numpy,
+    context_slice,
+)
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -167,28 +174,21 @@ def ray_gather_hits(
     slot: wp.array(dtype=wp.int32),
     sigma_px: float,
     # outputs
-    hit_pixel: wp.array(dtype=wp.int32),
-    hit_p: wp.array(dtype=wp.vec3),
-    hit_n: wp.array(dtype=wp.vec3),
-    hit_ju: wp.array(dtype=wp.vec3),
-    hit_jv: wp.array(dtype=wp.vec3),
-    hit_uv: wp.array(dtype=wp.vec2),
-    hit_juv_u: wp.array(dtype=wp.vec2),
-    hit_juv_v: wp.array(dtype=wp.vec2),
+    hit: HitPoints,
 ):
     # compact the hits of a pass on the device (slot = exclusive scan of mask)
     tid = wp.tid()
     if ctx.mask[tid] == 0:
         return
     j = slot[tid]
-    hit_pixel[j] = tid
-    hit_p[j] = ctx.p[tid]
-    hit_n[j] = ctx.n[tid]
-    hit_ju[j] = sigma_px * ctx.dpdx[tid]
-    hit_jv[j] = sigma_px * ctx.dpdy[tid]
-    hit_uv[j] = ctx.uv[tid]
-    hit_juv_u[j] = sigma_px * ctx.duvdx[tid]
-    hit_juv_v[j] = sigma_px * ctx.duvdy[tid]
+    hit.pixel[j] = tid
+    hit.p[j] = ctx.p[tid]
+    hit.n[j] = ctx.n[tid]
+    hit.ju[j] = sigma_px * ctx.dpdx[tid]
+    hit.jv[j] = sigma_px * ctx.dpdy[tid]
+    hit.uv[j] = ctx.uv[tid]
+    hit.juv_u[j] = sigma_px * ctx.duvdx[tid]
+    hit.juv_v[j] = sigma_px * ctx.duvdy[tid]
 
 
 # ---------------------------------------------------------------------------------------
@@ -209,12 +209,12 @@ def cast(geometry: MeshGeometry, camera: CameraParams, p_film, ctx: TextureConte
     _runtime.launch_split(ray_cast_kernel, p_film.shape[0], args, dev)
 
 
-def gather_hits(ctx: TextureContext, sigma_px: float, dev: str) -> list | None:
+def gather_hits(ctx: TextureContext, sigma_px: float, dev: str) -> HitPoints | None:
     """The hits of a pass compacted on the device, or None when nothing was hit.
 
-    Returns [pixel (int32), p, n, J_u, J_v (vec3), uv, J_uv_u, J_uv_v (vec2)], count long,
-    the footprint columns sigma_px times the context's derivatives; only the count (4
-    bytes) crosses to the host.
+    Returns a `HitPoints` of count entries: pixel (int32), p, n, J_u, J_v (vec3), uv,
+    J_uv_u, J_uv_v (vec2), the footprint columns sigma_px times the context's
+    derivatives; only the count (4 bytes) crosses to the host.
     """
     n = ctx.mask.shape[0]
     slot = wp.empty(n, dtype=wp.int32, device=dev)
@@ -222,11 +222,9 @@ def gather_hits(ctx: TextureContext, sigma_px: float, dev: str) -> list | None:
     count = int(slot[n - 1 : n].numpy()[0] + ctx.mask[n - 1 : n].numpy()[0])
     if count == 0:
         return None
-    hit = [
-        wp.empty(count, dtype=dt, device=dev)
-        for dt in (wp.int32, wp.vec3, wp.vec3, wp.vec3, wp.vec3, wp.vec2, wp.vec2, wp.vec2)
-    ]
-    wp.launch(ray_gather_hits, dim=n, inputs=[ctx, slot, float(sigma_px)], outputs=hit, device=dev)
+    hit = _runtime.struct_arrays(HitPoints, count, dev)
+    inputs = [ctx, slot, float(sigma_px)]
+    wp.launch(ray_gather_hits, dim=n, inputs=inputs, outputs=[hit], device=dev)
     return hit
 
 

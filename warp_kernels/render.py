@@ -280,21 +280,21 @@ def noise_at_hits(
         if gradient:
             return full, wp.zeros(ctx.mask.shape[0], dtype=wp.vec3, device=dev)
         return full
-    pixel, p, nrm, ju, jv, uv, juv_u, juv_v = hit
     if mode == "uv":
-        fp = (juv_u, juv_v) if filtered else (None, None)
-        at = EvalContext(uv, None, *fp, mode="planar", device=dev)
+        fp = (hit.juv_u, hit.juv_v) if filtered else (None, None)
+        at = EvalContext(hit.uv, None, *fp, mode="planar", device=dev)
     else:
-        fp = (ju, jv) if filtered else (None, None)
-        at = EvalContext(p, nrm if mode == "surface" else None, *fp, mode=mode, device=dev)
+        fp = (hit.ju, hit.jv) if filtered else (None, None)
+        normals = hit.n if mode == "surface" else None
+        at = EvalContext(hit.p, normals, *fp, mode=mode, device=dev)
     # the hits are in screen order: neighbouring threads shade neighbouring points already
     with coherence.coherent_points():
         v = noise.launch(at)
         g = noise.launch(at.replace(output="gradient")) if gradient else None
-    coherence.scatter(v, pixel, full, dev)  # full[pixel] = v
+    coherence.scatter(v, hit.pixel, full, dev)  # full[pixel] = v
     if not gradient:
         return full
-    return full, surface_gradients(mode, pixel, nrm, g, ctx, dev)
+    return full, surface_gradients(mode, hit, g, ctx, dev)
 
 
 __all__ = ["MAX_SPP", "MODES", "RenderResult", "load", "noise_at_hits", "noise_sigma", "render"]

@@ -30,7 +30,7 @@ import warp as wp
 from . import _runtime
 from .args import ArgumentError
 from .frame import tangent_basis
-from .interaction import TextureContext, context_slice
+from .interaction import HitPoints, TextureContext, context_slice
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -121,13 +121,17 @@ class PixelSums:
     hits: wp.array(dtype=wp.float32)
 
 
-SUM_FIELDS = {
-    "color": wp.vec3,
-    "value": wp.float32,
-    "depth": wp.float32,
-    "normal": wp.vec3,
-    "hits": wp.float32,
-}
+SUM_FIELDS = _runtime.struct_fields(PixelSums)
+
+
+@wp.struct
+class PixelImages:
+    """The images `resolve` makes of the sums, one entry per pixel."""
+
+    value: wp.array(dtype=wp.float32)  # mean over the samples that hit (else 0)
+    depth: wp.array(dtype=wp.float32)  # mean over the samples that hit (else inf)
+    normal: wp.array(dtype=wp.vec3)  # the normalised sum (else 0)
+    mask: wp.array(dtype=wp.float32)  # the fraction of samples that hit
 
 
 # ---------------------------------------------------------------------------------------
@@ -181,8 +185,7 @@ def shade_gradient_kernel(dim: int):
     vec = wp.vec3 if dim == 3 else wp.vec2
 
     def kernel(
-        hit_pixel: wp.array(dtype=wp.int32),
-        hit_n: wp.array(dtype=wp.vec3),
+        hit: HitPoints,
         hit_g: wp.array(dtype=vec),
         # outputs
         pixel_gradient: wp.array(dtype=wp.vec3),
@@ -190,11 +193,11 @@ def shade_gradient_kernel(dim: int):
         tid = wp.tid()
         g = vec(hit_g[tid])  # (every type named in the body: closures)
         if wp.static(dim == 2):
-            t1, t2 = tangent_basis(wp.normalize(hit_n[tid]))
-            pixel_gradient[hit_pixel[tid]] = g[0] * t1 + g[1] * t2
+            t1, t2 = tangent_basis(wp.normalize(hit.n[tid]))
+            pixel_gradient[hit.pixel[tid]] = g[0] * t1 + g[1] * t2
         else:
-            n = hit_n[tid]
-            pixel_gradient[hit_pixel[tid]] = g - wp.dot(g, n) * n
+            n = hit.n[tid]
+            pixel_gradient[hit.pixel[tid]] = g - wp.dot(g, n) * n
 
     return wp.kernel(kernel, name=f"shade_gradient_{'solid' if dim == 3 else 'surface'}_kernel")
 
@@ -205,7 +208,7 @@ shade_gradient_surface_kernel = shade_gradient_kernel(2)
 
 @wp.kernel
 def shade_gradient_uv_kernel(
-    hit_pixel: wp.array(dtype=wp.int32),
+    hit: HitPoints,
     hit_g: wp.array(dtype=wp.vec2),
     ctx: TextureContext,
     # outputs
@@ -213,7 +216,7 @@ def shade_gradient_uv_kernel(
 ):
     # the planar noise's (d/du, d/dv) through the pixel's derivatives onto the surface
     tid = wp.tid()
-    k = hit_pixel[tid]
+    k = hit.pixel[tid]
     g = shade_uv_gradient(hit_g[tid], ctx.dpdx[k], ctx.dpdy[k], ctx.duvdx[k], ctx.duvdy[k])
     pixel_gradient[k] = g
 
@@ -249,10 +252,7 @@ def resolve_kernel(
     film: PixelSums,
     spp: float,
     # outputs
-    pixel_value: wp.array(dtype=wp.float32),
-    pixel_depth: wp.array(dtype=wp.float32),
-    pixel_normal: wp.array(dtype=wp.vec3),
-    pixel_mask: wp.array(dtype=wp.float32),
+    pixel: PixelImages,
 ):
     # means over the samples that hit; background: value 0, depth inf, normal 0
     tid = wp.tid()
@@ -267,10 +267,10 @@ def resolve_kernel(
     normal = wp.vec3(0.0)
     if length > 0.0:
         normal = n / length
-    pixel_value[tid] = value
-    pixel_depth[tid] = depth
-    pixel_normal[tid] = normal
-    pixel_mask[tid] = hits / spp
+    pixel.value[tid] = value
+    pixel.depth[tid] = depth
+    pixel.normal[tid] = normal
+    pixel.mask[tid] = hits / spp
 
 
 @wp.kernel
@@ -321,18 +321,12 @@ def shading(
 
 def pixel_sums(n: int, device: str) -> PixelSums:
     """Zeroed sums for n pixels."""
-    film = PixelSums()
-    for name, dtype in SUM_FIELDS.items():
-        setattr(film, name, wp.zeros(n, dtype=dtype, device=device))
-    return film
+    return _runtime.struct_arrays(PixelSums, n, device, wp.zeros)
 
 
 def sums_slice(film: PixelSums, start: int, stop: int) -> PixelSums:
     """Pixels start..stop of `film` (views): a tile's, or one CPU chunk's."""
-    part = PixelSums()
-    for name in SUM_FIELDS:
-        setattr(part, name, getattr(film, name)[start:stop])
-    return part
+    return _runtime.struct_slice(PixelSums, film, start, stop)
 
 
 def shade(
@@ -359,23 +353,23 @@ def shade(
     _runtime.launch_split(shade_kernel, ctx.mask.shape[0], args, device)
 
 
-def surface_gradients(mode: str, hit_pixel, hit_n, hit_g, ctx: TextureContext, device: str):
+def surface_gradients(mode: str, hit: HitPoints, hit_g, ctx: TextureContext, device: str):
     """Per-pixel world surface gradients grad_s v (n,) vec3 of one pass (zero off the
-    hits) from the core's "gradient" output at the compacted hits.
+    hits) from the core's "gradient" output at the compacted hits (`raycast.gather_hits`).
 
     mode : the render's mode; hit_g : vec3 (solid) or vec2 (surface: in the frame (t1, t2)
-    of hit_n; uv: d/du, d/dv) per hit.
+    of hit.n; uv: d/du, d/dv) per hit.
     """
     out = wp.zeros(ctx.mask.shape[0], dtype=wp.vec3, device=device)
-    count = hit_pixel.shape[0]
+    count = hit.pixel.shape[0]
     if mode == "solid":
-        inputs = [hit_pixel, hit_n, hit_g]
+        inputs = [hit, hit_g]
         kernel = shade_gradient_solid_kernel
     elif mode == "surface":
-        inputs = [hit_pixel, hit_n, hit_g]
+        inputs = [hit, hit_g]
         kernel = shade_gradient_surface_kernel
     else:
-        inputs = [hit_pixel, hit_g, ctx]
+        inputs = [hit, hit_g, ctx]
         kernel = shade_gradient_uv_kernel
     wp.launch(kernel, dim=count, inputs=inputs, outputs=[out], device=device)
     return out
@@ -384,18 +378,14 @@ def surface_gradients(mode: str, hit_pixel, hit_n, hit_g, ctx: TextureContext, d
 def resolve(film: PixelSums, spp: int, device: str) -> dict:
     """The images of the sums, on the device: value, depth, mask (n,), normal (n,) vec3."""
     n = film.hits.shape[0]
-    out = {
-        "value": wp.empty(n, dtype=wp.float32, device=device),
-        "depth": wp.empty(n, dtype=wp.float32, device=device),
-        "normal": wp.empty(n, dtype=wp.vec3, device=device),
-        "mask": wp.empty(n, dtype=wp.float32, device=device),
-    }
+    images = _runtime.struct_arrays(PixelImages, n, device)
 
     def args(start: int, stop: int):
-        return [sums_slice(film, start, stop), float(spp)], [a[start:stop] for a in out.values()]
+        inputs = [sums_slice(film, start, stop), float(spp)]
+        return inputs, [_runtime.struct_slice(PixelImages, images, start, stop)]
 
     _runtime.launch_split(resolve_kernel, n, args, device)
-    return out
+    return {name: getattr(images, name) for name in PixelImages.vars}
 
 
 def quantize8(color, device: str):
@@ -442,6 +432,7 @@ def colorize(values, sigma: float, colormap: Colormap | None = None) -> np.ndarr
 __all__ = [
     "Colormap",
     "Light",
+    "PixelImages",
     "PixelSums",
     "Shading",
     "colorize",
