@@ -91,6 +91,31 @@ class BakeResult:
     vertex_tangents: np.ndarray | None = None
 
 
+@wp.struct
+class BakeMesh:
+    """A triangle mesh on the device as the bake kernels read it."""
+
+    vertices: wp.array(dtype=wp.vec3)
+    faces: wp.array(dtype=wp.vec3i)
+    uvs: wp.array(dtype=wp.vec2)  # per vertex
+    normals: wp.array(dtype=wp.vec3)  # per vertex; a placeholder when has_normals is 0
+    has_normals: int
+    tangents: wp.array(dtype=wp.vec4)  # per vertex (T, w); a placeholder when has_tangents is 0
+    has_tangents: int
+
+
+@wp.struct
+class TexelContext:
+    """What a covered texel hands on (`bake_texel_kernel`), one entry per texel: the bake's
+    texture context, as a hit's `interaction.TextureContext` is a render's."""
+
+    p: wp.array(dtype=wp.vec3)  # the 3D point
+    n: wp.array(dtype=wp.vec3)  # the normal
+    j0: wp.array(dtype=wp.vec3)  # J's columns 0.5 dP/du / R and 0.5 dP/dv / R
+    j1: wp.array(dtype=wp.vec3)
+    t: wp.array(dtype=wp.vec4)  # the tangent (T, w) a viewer interpolates
+
+
 # ---------------------------------------------------------------------------------------
 # helpers
 
@@ -137,18 +162,17 @@ def bake_tangent_normal(n: wp.vec3, t: wp.vec4, g: wp.vec3, strength: float) -> 
 
 @wp.kernel
 def bake_cover_kernel(
-    faces: wp.array(dtype=wp.vec3i),
-    uvs: wp.array(dtype=wp.vec2),
+    mesh: BakeMesh,
     resolution: int,
     # outputs
     texel_face: wp.array(dtype=wp.int32),
 ):
     # one triangle: every texel centre inside its UV image claims it (face index + 1)
     tid = wp.tid()
-    tri = faces[tid]
-    a = bake_texel_xy(uvs[tri[0]], resolution)
-    b = bake_texel_xy(uvs[tri[1]], resolution)
-    c = bake_texel_xy(uvs[tri[2]], resolution)
+    tri = mesh.faces[tid]
+    a = bake_texel_xy(mesh.uvs[tri[0]], resolution)
+    b = bake_texel_xy(mesh.uvs[tri[1]], resolution)
+    c = bake_texel_xy(mesh.uvs[tri[2]], resolution)
     if bake_edge(a, b, c) == 0.0:
         return
     x0 = wp.max(0, int(wp.floor(wp.min(a[0], wp.min(b[0], c[0])) - 0.5)))
@@ -166,32 +190,22 @@ def bake_cover_kernel(
 def bake_texel_kernel(
     texel_index: wp.array(dtype=wp.int32),
     texel_face: wp.array(dtype=wp.int32),
-    vertices: wp.array(dtype=wp.vec3),
-    faces: wp.array(dtype=wp.vec3i),
-    uvs: wp.array(dtype=wp.vec2),
-    vertex_normals: wp.array(dtype=wp.vec3),
-    has_normals: int,
-    vertex_tangents: wp.array(dtype=wp.vec4),
-    has_tangents: int,
+    mesh: BakeMesh,
     resolution: int,
     sigma: float,
     # outputs
-    texel_p: wp.array(dtype=wp.vec3),
-    texel_n: wp.array(dtype=wp.vec3),
-    texel_j0: wp.array(dtype=wp.vec3),
-    texel_j1: wp.array(dtype=wp.vec3),
-    texel_t: wp.array(dtype=wp.vec4),
+    texel: TexelContext,
 ):
     # one covered texel: its 3D point, normal, footprint and tangent on the triangle that
     # claimed it
     tid = wp.tid()
     k = texel_index[tid]
-    tri = faces[texel_face[k] - 1]
+    tri = mesh.faces[texel_face[k] - 1]
     x = k % resolution
     y = k // resolution
-    uv0 = uvs[tri[0]]
-    uv1 = uvs[tri[1]]
-    uv2 = uvs[tri[2]]
+    uv0 = mesh.uvs[tri[0]]
+    uv1 = mesh.uvs[tri[1]]
+    uv2 = mesh.uvs[tri[2]]
     centre = wp.vec2(float(x) + 0.5, float(y) + 0.5)
     w = bake_barycentric(
         bake_texel_xy(uv0, resolution),
@@ -199,9 +213,9 @@ def bake_texel_kernel(
         bake_texel_xy(uv2, resolution),
         centre,
     )
-    p0 = vertices[tri[0]]
-    p1 = vertices[tri[1]]
-    p2 = vertices[tri[2]]
+    p0 = mesh.vertices[tri[0]]
+    p1 = mesh.vertices[tri[1]]
+    p2 = mesh.vertices[tri[2]]
     e0 = p0 - p2
     e1 = p1 - p2
     # [e0 e1] = [dP/du dP/dv] [f0 f1]: invert the 2x2 uv edge matrix
@@ -211,21 +225,17 @@ def bake_texel_kernel(
     dpdu = (e0 * f1[1] - e1 * f0[1]) / det
     dpdv = (e1 * f0[0] - e0 * f1[0]) / det
     n = wp.normalize(wp.cross(e0, e1))
-    if has_normals != 0:
-        ni = (
-            w[0] * vertex_normals[tri[0]]
-            + w[1] * vertex_normals[tri[1]]
-            + w[2] * vertex_normals[tri[2]]
-        )
+    if mesh.has_normals != 0:
+        ni = w[0] * mesh.normals[tri[0]] + w[1] * mesh.normals[tri[1]] + w[2] * mesh.normals[tri[2]]
         if wp.length(ni) > 0.0:
             n = wp.normalize(ni)
     # the tangent as a viewer reads it: interpolated, normalised, the handedness' sign
     t = wp.vec4(0.0)
-    if has_tangents != 0:
+    if mesh.has_tangents != 0:
         ti = (
-            w[0] * vertex_tangents[tri[0]]
-            + w[1] * vertex_tangents[tri[1]]
-            + w[2] * vertex_tangents[tri[2]]
+            w[0] * mesh.tangents[tri[0]]
+            + w[1] * mesh.tangents[tri[1]]
+            + w[2] * mesh.tangents[tri[2]]
         )
         txyz = wp.vec3(ti[0], ti[1], ti[2])
         if wp.length(txyz) > 0.0:
@@ -235,11 +245,11 @@ def bake_texel_kernel(
             handedness = -1.0
         t = wp.vec4(txyz[0], txyz[1], txyz[2], handedness)
     scale = sigma / float(resolution)
-    texel_p[tid] = w[0] * p0 + w[1] * p1 + w[2] * p2
-    texel_n[tid] = n
-    texel_j0[tid] = dpdu * scale
-    texel_j1[tid] = dpdv * scale
-    texel_t[tid] = t
+    texel.p[tid] = w[0] * p0 + w[1] * p1 + w[2] * p2
+    texel.n[tid] = n
+    texel.j0[tid] = dpdu * scale
+    texel.j1[tid] = dpdv * scale
+    texel.t[tid] = t
 
 
 def bake_normal_kernel(dim: int):
@@ -249,21 +259,20 @@ def bake_normal_kernel(dim: int):
     vec = wp.vec3 if dim == 3 else wp.vec2
 
     def kernel(
-        texel_n: wp.array(dtype=wp.vec3),
-        texel_t: wp.array(dtype=wp.vec4),
+        texel: TexelContext,
         texel_g: wp.array(dtype=vec),
         strength: float,
         # outputs
         texel_c: wp.array(dtype=wp.vec3),
     ):
         tid = wp.tid()
-        n = texel_n[tid]
+        n = texel.n[tid]
         g = vec(texel_g[tid])  # (every type named in the body: closures)
         if wp.static(dim == 2):
             t1, t2 = tangent_basis(n)
-            texel_c[tid] = bake_tangent_normal(n, texel_t[tid], g[0] * t1 + g[1] * t2, strength)
+            texel_c[tid] = bake_tangent_normal(n, texel.t[tid], g[0] * t1 + g[1] * t2, strength)
         else:
-            texel_c[tid] = bake_tangent_normal(n, texel_t[tid], g, strength)
+            texel_c[tid] = bake_tangent_normal(n, texel.t[tid], g, strength)
 
     return wp.kernel(kernel, name=f"bake_normal_{'solid' if dim == 3 else 'surface'}_kernel")
 
@@ -466,38 +475,31 @@ def bake(
         checkpoint()
 
     t0 = time.perf_counter()
-    w_vertices = wp.array(v.astype(np.float32), dtype=wp.vec3, device=dev)
-    w_faces = wp.array(f, dtype=wp.vec3i, device=dev)
-    w_uvs = wp.array(uv.astype(np.float32), dtype=wp.vec2, device=dev)
-    w_normals = wp.array(
-        (nrm if nrm is not None else np.zeros((1, 3))).astype(np.float32), dtype=wp.vec3, device=dev
-    )
     tangents = None
     if normal_strength is not None:
         frame_normals = nrm if nrm is not None else _smooth_normals(v, f)
         tangents = vertex_tangents(v, f, uv, frame_normals)
-    w_tangents = wp.array(
-        (tangents if tangents is not None else np.zeros((1, 4))).astype(np.float32),
-        dtype=wp.vec4,
-        device=dev,
-    )
+    mesh = _bake_mesh(v, f, uv, nrm, tangents, dev)
     texel_face = wp.zeros(res * res, dtype=wp.int32, device=dev)
     wp.launch(
         bake_cover_kernel,
         dim=len(f),
-        inputs=[w_faces, w_uvs, res],
+        inputs=[mesh, res],
         outputs=[texel_face],
         device=dev,
     )
     covered = np.flatnonzero(texel_face.numpy() > 0).astype(np.int32)
     n = len(covered)
-    outs = [wp.empty(n, dtype=wp.vec3, device=dev) for _ in range(4)]
-    outs.append(wp.empty(n, dtype=wp.vec4, device=dev))
-    shared = [texel_face, w_vertices, w_faces, w_uvs, w_normals, int(nrm is not None)]
-    shared += [w_tangents, int(tangents is not None), res, TEXEL_SIGMA]
+    texel = _runtime.struct_arrays(TexelContext, n, dev)
+    shared = [texel_face, mesh, res, TEXEL_SIGMA]
     w_index = wp.array(covered, dtype=wp.int32, device=dev)
-    _runtime.launch_points(bake_texel_kernel, n, [w_index], shared, outs, dev)
-    p, nn, j0, j1 = (o.numpy() for o in outs[:4])
+
+    def texel_args(start: int, stop: int):
+        inputs = [w_index[start:stop], *shared]
+        return inputs, [_runtime.struct_slice(TexelContext, texel, start, stop)]
+
+    _runtime.launch_split(bake_texel_kernel, n, texel_args, dev)
+    p, nn, j0, j1 = (getattr(texel, name).numpy() for name in ("p", "n", "j0", "j1"))
     timings["rasterize"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -527,8 +529,7 @@ def bake(
         t0 = time.perf_counter()
         c = np.zeros((n, 3), dtype=np.float32)
         if n:
-            texel_n, texel_t = outs[1], outs[4]
-            c = _tangent_normals(noise, mode, p, nn, fp, texel_n, texel_t, normal_strength, dev)
+            c = _tangent_normals(noise, mode, p, nn, fp, texel, normal_strength, dev)
         normal_texture = _normal_image(c, covered, res, mask.reshape(res, res), pad, dev)
         timings["normal_map"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
@@ -548,6 +549,26 @@ def bake(
     )
 
 
+def _bake_mesh(v, f, uv, nrm, tangents, dev: str) -> BakeMesh:
+    """The mesh on `dev` as the bake kernels read it (absent normals, tangents: length-1
+    placeholders)."""
+    mesh = BakeMesh()
+    mesh.vertices = wp.array(v.astype(np.float32), dtype=wp.vec3, device=dev)
+    mesh.faces = wp.array(f, dtype=wp.vec3i, device=dev)
+    mesh.uvs = wp.array(uv.astype(np.float32), dtype=wp.vec2, device=dev)
+    mesh.normals = wp.array(
+        (nrm if nrm is not None else np.zeros((1, 3))).astype(np.float32), dtype=wp.vec3, device=dev
+    )
+    mesh.has_normals = int(nrm is not None)
+    mesh.tangents = wp.array(
+        (tangents if tangents is not None else np.zeros((1, 4))).astype(np.float32),
+        dtype=wp.vec4,
+        device=dev,
+    )
+    mesh.has_tangents = int(tangents is not None)
+    return mesh
+
+
 def _smooth_normals(vertices, faces) -> np.ndarray:
     """(V, 3) area-weighted vertex normals (the frame of a bake given no normals)."""
     p = np.asarray(vertices, dtype=np.float64)
@@ -559,7 +580,7 @@ def _smooth_normals(vertices, faces) -> np.ndarray:
     return total
 
 
-def _tangent_normals(noise, mode, p, nn, fp, texel_n, texel_t, strength, dev) -> np.ndarray:
+def _tangent_normals(noise, mode, p, nn, fp, texel: TexelContext, strength, dev) -> np.ndarray:
     """(n, 3) float32 tangent-space bumped normals of the covered texels (the kernels')."""
     if mode == "solid":
         grad = noise.evaluate(p, footprint=fp, mode="solid", device=dev, output="gradient")
@@ -569,8 +590,12 @@ def _tangent_normals(noise, mode, p, nn, fp, texel_n, texel_t, strength, dev) ->
         kernel, dtype = bake_normal_surface_kernel, wp.vec2
     w_grad = wp.array(np.ascontiguousarray(grad, dtype=np.float32), dtype=dtype, device=dev)
     out = wp.empty(len(p), dtype=wp.vec3, device=dev)
-    per_point = [texel_n, texel_t, w_grad]
-    _runtime.launch_points(kernel, len(p), per_point, [float(strength)], [out], dev)
+
+    def args(start: int, stop: int):
+        inputs = [_runtime.struct_slice(TexelContext, texel, start, stop), w_grad[start:stop]]
+        return [*inputs, float(strength)], [out[start:stop]]
+
+    _runtime.launch_split(kernel, len(p), args, dev)
     return out.numpy()
 
 
