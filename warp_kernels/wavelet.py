@@ -185,6 +185,22 @@ def wavelet_weights(d: float) -> wp.vec3:
 
 
 @wp.func
+def wavelet_line(
+    tile: wp.array(dtype=wp.float32),
+    prm: WaveletParams,
+    total: float,
+    w_outer: float,
+    w: wp.vec3,
+    base: int,
+    start: int,
+) -> float:
+    # total plus one lattice line of the tensor product: w_outer w_i N[base + start + i]
+    for i in range(prm.taps):
+        total += w_outer * w[i] * tile[base + wavelet_wrap(start + i, prm.size)]
+    return total
+
+
+@wp.func
 def wavelet_solid(tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.vec3) -> float:
     n = prm.size
     c = wp.vec3(wp.floor(x[0] + 0.5), wp.floor(x[1] + 0.5), wp.floor(x[2] + 0.5))
@@ -200,9 +216,7 @@ def wavelet_solid(tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.ve
         row = wavelet_wrap(ci + a, n) * n
         for b in range(prm.taps):
             col = (row + wavelet_wrap(cj + b, n)) * n
-            wab = wx[a] * wy[b]
-            for e in range(prm.taps):
-                total += wab * wz[e] * tile[col + wavelet_wrap(ck + e, n)]
+            total = wavelet_line(tile, prm, total, wx[a] * wy[b], wz, col, ck)
     return total
 
 
@@ -217,8 +231,7 @@ def wavelet_planar(tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.v
     total = float(0.0)
     for a in range(prm.taps):
         row = wavelet_wrap(ci + a, n) * n
-        for b in range(prm.taps):
-            total += wx[a] * wy[b] * tile[row + wavelet_wrap(cj + b, n)]
+        total = wavelet_line(tile, prm, total, wx[a], wy, row, cj)
     return total
 
 
