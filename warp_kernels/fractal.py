@@ -96,30 +96,9 @@ def prepare_inputs(points, normals, footprint, mode: str, dtype=np.float64):
 # kernels
 
 
-@wp.kernel
-def fractal_accumulate_kernel(
-    octave_value: wp.array(dtype=wp.float32),
-    weight: wp.float64,
-    # outputs
-    total: wp.array(dtype=wp.float64),
-):
-    # total += gain^k v_k in float64, as evaluate's numpy sum
-    tid = wp.tid()
-    total[tid] = total[tid] + wp.float64(octave_value[tid]) * weight
-
-
-@wp.kernel
-def fractal_round_kernel(
-    total: wp.array(dtype=wp.float64),
-    # outputs
-    values: wp.array(dtype=wp.float32),
-):
-    tid = wp.tid()
-    values[tid] = wp.float32(total[tid])
-
-
-def fractal_accumulate_vec_kernel(vec, vecd):
-    """total += gain^k g_k for vectors (the gradient's octaves), in float64."""
+def fractal_accumulate_vec_kernel(vec, vecd, name: str):
+    """total += gain^k v_k in float64, as evaluate's numpy sum: the values' octaves (vec
+    float32) or the gradient's (vec2, vec3)."""
 
     def kernel(
         octave_value: wp.array(dtype=vec),
@@ -131,10 +110,12 @@ def fractal_accumulate_vec_kernel(vec, vecd):
         g = vec(octave_value[tid])  # (both types named in the body: closure variables)
         total[tid] = total[tid] + vecd(g) * weight
 
-    return wp.kernel(kernel, name=f"fractal_accumulate_{vec._length_}d_kernel")
+    return wp.kernel(kernel, name=name)
 
 
-def fractal_round_vec_kernel(vec, vecd):
+def fractal_round_vec_kernel(vec, vecd, name: str):
+    """The float64 sum rounded once to float32 (scalars or vectors)."""
+
     def kernel(
         total: wp.array(dtype=vecd),
         # outputs
@@ -144,13 +125,21 @@ def fractal_round_vec_kernel(vec, vecd):
         t = vecd(total[tid])
         values[tid] = vec(t)
 
-    return wp.kernel(kernel, name=f"fractal_round_{vec._length_}d_kernel")
+    return wp.kernel(kernel, name=name)
 
 
-fractal_accumulate2_kernel = fractal_accumulate_vec_kernel(wp.vec2, wp.vec2d)
-fractal_accumulate3_kernel = fractal_accumulate_vec_kernel(wp.vec3, wp.vec3d)
-fractal_round2_kernel = fractal_round_vec_kernel(wp.vec2, wp.vec2d)
-fractal_round3_kernel = fractal_round_vec_kernel(wp.vec3, wp.vec3d)
+fractal_accumulate_kernel = fractal_accumulate_vec_kernel(
+    wp.float32, wp.float64, "fractal_accumulate_kernel"
+)
+fractal_accumulate2_kernel = fractal_accumulate_vec_kernel(
+    wp.vec2, wp.vec2d, "fractal_accumulate_2d_kernel"
+)
+fractal_accumulate3_kernel = fractal_accumulate_vec_kernel(
+    wp.vec3, wp.vec3d, "fractal_accumulate_3d_kernel"
+)
+fractal_round_kernel = fractal_round_vec_kernel(wp.float32, wp.float64, "fractal_round_kernel")
+fractal_round2_kernel = fractal_round_vec_kernel(wp.vec2, wp.vec2d, "fractal_round_2d_kernel")
+fractal_round3_kernel = fractal_round_vec_kernel(wp.vec3, wp.vec3d, "fractal_round_3d_kernel")
 
 
 @wp.kernel
