@@ -57,36 +57,37 @@ def coherence_cell(x: float, inv_cell: float) -> wp.uint32:
     return wp.uint32(wp.int32(wp.floor(x * inv_cell)))
 
 
-@wp.kernel
-def coherence_keys3_kernel(
-    points: wp.array(dtype=wp.vec3),
-    inv_cell: wp.vec3,
-    keys: wp.array(dtype=wp.uint32),
-    index: wp.array(dtype=wp.int32),
-):
-    i = wp.tid()
-    x = points[i]
-    keys[i] = (
-        coherence_spread3(coherence_cell(x[0], inv_cell[0]))
-        | (coherence_spread3(coherence_cell(x[1], inv_cell[1])) << wp.uint32(1))
-        | (coherence_spread3(coherence_cell(x[2], inv_cell[2])) << wp.uint32(2))
-    )
-    index[i] = i
+def coherence_keys_kernel(dim: int):
+    """The Morton code of each point's noise cell (`dim` axes, interleaved) and the
+    identity permutation, for `spatial_order`'s sort."""
+    vec = wp.vec3 if dim == 3 else wp.vec2
+
+    def kernel(
+        points: wp.array(dtype=vec),
+        inv_cell: wp.vec3,
+        # outputs
+        keys: wp.array(dtype=wp.uint32),
+        index: wp.array(dtype=wp.int32),
+    ):
+        tid = wp.tid()
+        x = vec(points[tid])  # (every type named in the body: closures)
+        if wp.static(dim == 3):
+            keys[tid] = (
+                coherence_spread3(coherence_cell(x[0], inv_cell[0]))
+                | (coherence_spread3(coherence_cell(x[1], inv_cell[1])) << wp.uint32(1))
+                | (coherence_spread3(coherence_cell(x[2], inv_cell[2])) << wp.uint32(2))
+            )
+        else:
+            keys[tid] = coherence_spread2(coherence_cell(x[0], inv_cell[0])) | (
+                coherence_spread2(coherence_cell(x[1], inv_cell[1])) << wp.uint32(1)
+            )
+        index[tid] = tid
+
+    return wp.kernel(kernel, name=f"coherence_keys{dim}_kernel")
 
 
-@wp.kernel
-def coherence_keys2_kernel(
-    points: wp.array(dtype=wp.vec2),
-    inv_cell: wp.vec3,
-    keys: wp.array(dtype=wp.uint32),
-    index: wp.array(dtype=wp.int32),
-):
-    i = wp.tid()
-    x = points[i]
-    keys[i] = coherence_spread2(coherence_cell(x[0], inv_cell[0])) | (
-        coherence_spread2(coherence_cell(x[1], inv_cell[1])) << wp.uint32(1)
-    )
-    index[i] = i
+coherence_keys3_kernel = coherence_keys_kernel(3)
+coherence_keys2_kernel = coherence_keys_kernel(2)
 
 
 @wp.kernel
