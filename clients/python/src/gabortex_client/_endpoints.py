@@ -9,7 +9,9 @@ positional-only where `**params` takes the request's other fields.)
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import functools
+import inspect
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -42,6 +44,24 @@ from ._models import (
     SpectrumResult,
 )
 from ._wire import GLB, Call
+
+# keyword-only parameters that steer the client, not the request: the others are fields
+CLIENT_OPTIONS = frozenset({"glb", "as_job", "wait", "progress", "timeout", "mesh_format"})
+
+
+@functools.cache
+def _field_names(endpoint: Callable[..., Any]) -> tuple[str, ...]:
+    parameters = inspect.signature(endpoint).parameters.values()
+    return tuple(
+        p.name for p in parameters if p.kind is p.KEYWORD_ONLY and p.name not in CLIENT_OPTIONS
+    )
+
+
+def _fields(endpoint: Callable[..., Any], arguments: Mapping[str, Any]) -> dict[str, Any]:
+    """The request's fields of a call of `endpoint`: each keyword-only parameter but the
+    `CLIENT_OPTIONS`, in the signature's order, as `arguments` (the call's `locals()`)
+    holds it; so every keyword an endpoint takes reaches the wire under its own name."""
+    return {name: arguments[name] for name in _field_names(endpoint)}
 
 
 def points(
@@ -118,17 +138,7 @@ def texture(
         scalar output, a two-channel EXR/TIFF of the gradient, or "normal": a
         tangent-space normal map (OpenGL, +Y up) of the height strength * value
     """
-    fields = dict(
-        width=width,
-        height=height,
-        extent=extent,
-        tileable=tileable,
-        format=format,
-        bit_depth=bit_depth,
-        output=output,
-        strength=strength,
-    )
-    return self._run(self._texture_call(noise, fields))
+    return self._run(self._texture_call(noise, _fields(texture, locals())))
 
 
 def spectrum(
@@ -142,14 +152,7 @@ def spectrum(
     dynamic_range: float | None = None,
 ) -> Flow[SpectrumResult]:
     """The analytic power spectrum on a size x size grid and the variance."""
-    fields = dict(
-        mode=mode,
-        size=size,
-        max_frequency=max_frequency,
-        format=format,
-        dynamic_range=dynamic_range,
-    )
-    return self._run(self._spectrum_call(noise, fields))
+    return self._run(self._spectrum_call(noise, _fields(spectrum, locals())))
 
 
 def render(
@@ -195,18 +198,7 @@ def render(
     """
     if isinstance(colormap, Sequence) and not isinstance(colormap, str):
         colormap = {"stops": list(colormap)}
-    fields = dict(
-        mode=mode,
-        camera=camera,
-        spp=spp,
-        colormap=colormap,
-        light=light,
-        background=background,
-        format=format,
-        quality=quality,
-        up=up,
-        bump=bump,
-    )
+    fields = _fields(render, locals())
     if as_job is not None:
         params["async"] = as_job
     call = self._mesh_job_call("/v1/render", mesh, noise, mesh_format, None, fields, params)
@@ -247,16 +239,7 @@ def bake(
     """
     if normal_map is not None and not isinstance(normal_map, Mapping):
         normal_map = {"strength": normal_map}
-    fields = dict(
-        mode=mode,
-        resolution=resolution,
-        padding=padding,
-        format=format,
-        bit_depth=bit_depth,
-        up=up,
-        normal_map=normal_map,
-        map=map,
-    )
+    fields = _fields(bake, locals())
     if as_job is not None:
         params["async"] = as_job
     accept = GLB if glb else None
