@@ -141,6 +141,24 @@ def _uploads(context, mesh_file):
     return uploads, values, specs, props.client(context)
 
 
+def _per_object(label, uploads, values, specs, gt, request, apply) -> runner.Task:
+    """A task over the selected objects (`_uploads`): its work, in the task's thread, asks
+    for the preset's fields first, then calls request(task, k, name, data, noise) for each
+    object k in turn (noise: the preset's noise params in its space), and hands
+    [(name, result)] to `apply` on the main thread."""
+
+    def work(task):
+        with gt:
+            _ensure_schema(task, gt)
+            out = []
+            for k, (name, data, m) in enumerate(uploads):
+                noise = core.noise_params(values, specs, m)
+                out.append((name, request(task, k, name, data, noise)))
+            return out
+
+    return runner.Task(label, work, apply)
+
+
 def _follow(task, gt, k, n, job):
     task.following(gt, job.id)
     return gt.wait(job, progress=_job_progress(task, k, n))
@@ -160,25 +178,20 @@ class GABORTEX_OT_bake(_TaskOperator, bpy.types.Operator):
         mode, resolution = preset.mode, preset.resolution
         strength, pack = preset.normal_strength or None, preset.pack
 
-        def work(task):
-            with gt:
-                _ensure_schema(task, gt)
-                out = []
-                for k, (name, glb, m) in enumerate(uploads):
-                    job = gt.bake(
-                        glb,
-                        core.noise_params(values, specs, m),
-                        mode=mode,
-                        resolution=resolution,
-                        normal_map=strength,
-                        glb=True,
-                        as_job=True,
-                        wait=False,
-                        mesh_format="glb",
-                        up=core.Z_UP,
-                    )
-                    out.append((name, core.glb_images(_follow(task, gt, k, len(uploads), job))))
-                return out
+        def bake_one(task, k, name, glb, noise):
+            job = gt.bake(
+                glb,
+                noise,
+                mode=mode,
+                resolution=resolution,
+                normal_map=strength,
+                glb=True,
+                as_job=True,
+                wait=False,
+                mesh_format="glb",
+                up=core.Z_UP,
+            )
+            return core.glb_images(_follow(task, gt, k, len(uploads), job))
 
         def apply(results):
             for name, images in results:
@@ -191,7 +204,7 @@ class GABORTEX_OT_bake(_TaskOperator, bpy.types.Operator):
                 blend.wire_bake(bpy.data.objects[name], noise, normal)
             return f"baked {len(results)} object(s)"
 
-        return runner.Task("Bake", work, apply)
+        return _per_object("Bake", uploads, values, specs, gt, bake_one, apply)
 
 
 class GABORTEX_OT_vertex_values(_TaskOperator, bpy.types.Operator):
@@ -207,22 +220,17 @@ class GABORTEX_OT_vertex_values(_TaskOperator, bpy.types.Operator):
         )
         output, mode = preset.output, preset.mode
 
-        def work(task):
-            with gt:
-                _ensure_schema(task, gt)
-                out = []
-                for k, (name, ply, m) in enumerate(uploads):
-                    task.progress(k / len(uploads), f"{name}")
-                    v = gt.vertices(
-                        ply,
-                        core.noise_params(values, specs, m),
-                        mode=mode,
-                        output=output,
-                        mesh_format="ply",
-                        up=core.Z_UP,
-                    )
-                    out.append((name, np.asarray(v, np.float32)))
-                return out
+        def values_at(task, k, name, ply, noise):
+            task.progress(k / len(uploads), f"{name}")
+            v = gt.vertices(
+                ply,
+                noise,
+                mode=mode,
+                output=output,
+                mesh_format="ply",
+                up=core.Z_UP,
+            )
+            return np.asarray(v, np.float32)
 
         def apply(results):
             for name, v in results:
@@ -230,7 +238,7 @@ class GABORTEX_OT_vertex_values(_TaskOperator, bpy.types.Operator):
                 blend.set_vertex_values(obj, f"gabortex_{output}", v, core.display_colors(v))
             return f"{output} at the vertices of {len(results)} object(s)"
 
-        return runner.Task("Vertex values", work, apply)
+        return _per_object("Vertex values", uploads, values, specs, gt, values_at, apply)
 
 
 class GABORTEX_OT_preview(_TaskOperator, bpy.types.Operator):
