@@ -11,7 +11,8 @@ per-pixel arrays (warp.fem's `TrimeshCellArg` is the model: device arguments tra
     uv          texture coordinates, duvdx and duvdy their change per pixel step
     depth       camera-space z of the hit (inf on a miss)
 
-`MeshGeometry` is the mesh the rays are cast against (BVH id, vertex arrays, flags), with
+`HitPoints` is the same pass compacted to its hits (`raycast.gather_hits`), with the
+footprint columns the noise filters with. `MeshGeometry` is the mesh the rays are cast against (BVH id, vertex arrays, flags), with
 the clamp on derivatives that scales with the mesh. Noise and shading read only these.
 """
 
