@@ -159,7 +159,11 @@ def _per_object(label, uploads, values, specs, gt, request, apply) -> runner.Tas
     return runner.Task(label, work, apply)
 
 
-def _follow(task, gt, k, n, job):
+def _as_job(task, gt, k, n, submit, mesh, noise, **fields):
+    """`submit` (gt.render or gt.bake) for object k of n as the service's job, followed
+    to its result: the task names the job (so that cancelling reaches it) and reports its
+    progress."""
+    job = submit(mesh, noise, as_job=True, wait=False, up=core.Z_UP, **fields)
     task.following(gt, job.id)
     return gt.wait(job, progress=_job_progress(task, k, n))
 
@@ -179,19 +183,11 @@ class GABORTEX_OT_bake(_TaskOperator, bpy.types.Operator):
         strength, pack = preset.normal_strength or None, preset.pack
 
         def bake_one(task, k, name, glb, noise):
-            job = gt.bake(
-                glb,
-                noise,
-                mode=mode,
-                resolution=resolution,
-                normal_map=strength,
-                glb=True,
-                as_job=True,
-                wait=False,
-                mesh_format="glb",
-                up=core.Z_UP,
+            fields = dict(
+                mode=mode, resolution=resolution, normal_map=strength, glb=True, mesh_format="glb"
             )
-            return core.glb_images(_follow(task, gt, k, len(uploads), job))
+            baked = _as_job(task, gt, k, len(uploads), gt.bake, glb, noise, **fields)
+            return core.glb_images(baked)
 
         def apply(results):
             for name, images in results:
@@ -265,17 +261,9 @@ class GABORTEX_OT_preview(_TaskOperator, bpy.types.Operator):
         def work(task):
             with gt:
                 _ensure_schema(task, gt)
-                job = gt.render(
-                    ply,
-                    core.noise_params(values, specs, m),
-                    mode=mode,
-                    camera=camera,
-                    as_job=True,
-                    wait=False,
-                    mesh_format="ply",
-                    up=core.Z_UP,
-                )
-                return _follow(task, gt, 0, 1, job)
+                noise = core.noise_params(values, specs, m)
+                fields = dict(mode=mode, camera=camera, mesh_format="ply")
+                return _as_job(task, gt, 0, 1, gt.render, ply, noise, **fields)
 
         def apply(png):
             blend.store_image("gabortex preview", png, ".png", True, False)
