@@ -12,8 +12,9 @@ per-pixel arrays (warp.fem's `TrimeshCellArg` is the model: device arguments tra
     depth       camera-space z of the hit (inf on a miss)
 
 `HitPoints` is the same pass compacted to its hits (`raycast.gather_hits`), with the
-footprint columns the noise filters with. `MeshGeometry` is the mesh the rays are cast against (BVH id, vertex arrays, flags), with
-the clamp on derivatives that scales with the mesh. Noise and shading read only these.
+footprint columns the noise filters with. `MeshGeometry` is the mesh the rays are cast
+against (BVH id, vertex arrays, flags), with the clamp on derivatives that scales with the
+mesh. Noise and shading read only these.
 """
 
 from __future__ import annotations
