@@ -141,7 +141,29 @@ def _uploads(context, mesh_file):
     return uploads, values, specs, props.client(context)
 
 
-def _follow(task, gt, k, n, job):
+def _per_object(label, uploads, values, specs, gt, request, apply) -> runner.Task:
+    """A task over the selected objects (`_uploads`): its work, in the task's thread, asks
+    for the preset's fields first, then calls request(task, k, name, data, noise) for each
+    object k in turn (noise: the preset's noise params in its space), and hands
+    [(name, result)] to `apply` on the main thread."""
+
+    def work(task):
+        with gt:
+            _ensure_schema(task, gt)
+            out = []
+            for k, (name, data, m) in enumerate(uploads):
+                noise = core.noise_params(values, specs, m)
+                out.append((name, request(task, k, name, data, noise)))
+            return out
+
+    return runner.Task(label, work, apply)
+
+
+def _as_job(task, gt, k, n, submit, mesh, noise, **fields):
+    """`submit` (gt.render or gt.bake) for object k of n as the service's job, followed
+    to its result: the task names the job (so that cancelling reaches it) and reports its
+    progress."""
+    job = submit(mesh, noise, as_job=True, wait=False, up=core.Z_UP, **fields)
     task.following(gt, job.id)
     return gt.wait(job, progress=_job_progress(task, k, n))
 
@@ -160,25 +182,12 @@ class GABORTEX_OT_bake(_TaskOperator, bpy.types.Operator):
         mode, resolution = preset.mode, preset.resolution
         strength, pack = preset.normal_strength or None, preset.pack
 
-        def work(task):
-            with gt:
-                _ensure_schema(task, gt)
-                out = []
-                for k, (name, glb, m) in enumerate(uploads):
-                    job = gt.bake(
-                        glb,
-                        core.noise_params(values, specs, m),
-                        mode=mode,
-                        resolution=resolution,
-                        normal_map=strength,
-                        glb=True,
-                        as_job=True,
-                        wait=False,
-                        mesh_format="glb",
-                        up=core.Z_UP,
-                    )
-                    out.append((name, core.glb_images(_follow(task, gt, k, len(uploads), job))))
-                return out
+        def bake_one(task, k, name, glb, noise):
+            fields = dict(
+                mode=mode, resolution=resolution, normal_map=strength, glb=True, mesh_format="glb"
+            )
+            baked = _as_job(task, gt, k, len(uploads), gt.bake, glb, noise, **fields)
+            return core.glb_images(baked)
 
         def apply(results):
             for name, images in results:
@@ -191,7 +200,7 @@ class GABORTEX_OT_bake(_TaskOperator, bpy.types.Operator):
                 blend.wire_bake(bpy.data.objects[name], noise, normal)
             return f"baked {len(results)} object(s)"
 
-        return runner.Task("Bake", work, apply)
+        return _per_object("Bake", uploads, values, specs, gt, bake_one, apply)
 
 
 class GABORTEX_OT_vertex_values(_TaskOperator, bpy.types.Operator):
@@ -207,22 +216,17 @@ class GABORTEX_OT_vertex_values(_TaskOperator, bpy.types.Operator):
         )
         output, mode = preset.output, preset.mode
 
-        def work(task):
-            with gt:
-                _ensure_schema(task, gt)
-                out = []
-                for k, (name, ply, m) in enumerate(uploads):
-                    task.progress(k / len(uploads), f"{name}")
-                    v = gt.vertices(
-                        ply,
-                        core.noise_params(values, specs, m),
-                        mode=mode,
-                        output=output,
-                        mesh_format="ply",
-                        up=core.Z_UP,
-                    )
-                    out.append((name, np.asarray(v, np.float32)))
-                return out
+        def values_at(task, k, name, ply, noise):
+            task.progress(k / len(uploads), f"{name}")
+            v = gt.vertices(
+                ply,
+                noise,
+                mode=mode,
+                output=output,
+                mesh_format="ply",
+                up=core.Z_UP,
+            )
+            return np.asarray(v, np.float32)
 
         def apply(results):
             for name, v in results:
@@ -230,7 +234,7 @@ class GABORTEX_OT_vertex_values(_TaskOperator, bpy.types.Operator):
                 blend.set_vertex_values(obj, f"gabortex_{output}", v, core.display_colors(v))
             return f"{output} at the vertices of {len(results)} object(s)"
 
-        return runner.Task("Vertex values", work, apply)
+        return _per_object("Vertex values", uploads, values, specs, gt, values_at, apply)
 
 
 class GABORTEX_OT_preview(_TaskOperator, bpy.types.Operator):
@@ -257,17 +261,9 @@ class GABORTEX_OT_preview(_TaskOperator, bpy.types.Operator):
         def work(task):
             with gt:
                 _ensure_schema(task, gt)
-                job = gt.render(
-                    ply,
-                    core.noise_params(values, specs, m),
-                    mode=mode,
-                    camera=camera,
-                    as_job=True,
-                    wait=False,
-                    mesh_format="ply",
-                    up=core.Z_UP,
-                )
-                return _follow(task, gt, 0, 1, job)
+                noise = core.noise_params(values, specs, m)
+                fields = dict(mode=mode, camera=camera, mesh_format="ply")
+                return _as_job(task, gt, 0, 1, gt.render, ply, noise, **fields)
 
         def apply(png):
             blend.store_image("gabortex preview", png, ".png", True, False)
