@@ -224,6 +224,59 @@ def textured_glb_bytes(
 # -- images ----------------------------------------------------------------------------------
 
 
+def image_spec(data: np.ndarray, oformat, channel_names: list[str] | None, attributes: dict | None):
+    """The OpenImageIO spec of one (H, W, C) image: its pixel type, channel names (EXR),
+    alpha and depth channels, no time stamp, and any extra `attributes`."""
+    import OpenImageIO as oiio
+
+    h, w, c = data.shape
+    spec = oiio.ImageSpec(w, h, c, oformat)
+    if channel_names:
+        spec.channelnames = tuple(channel_names)
+    if channel_names and "A" in channel_names:
+        spec.alpha_channel = channel_names.index("A")
+    if channel_names and "Z" in channel_names:
+        spec.z_channel = channel_names.index("Z")
+    # no time stamp: the same request must give the same bytes (EXR and TIFF carry one)
+    spec.attribute("DateTime", "")
+    for key, value in (attributes or {}).items():
+        spec.attribute(key, value)
+    return spec
+
+
+def write_through_file(fmt: str, write) -> bytes:
+    """Bytes of the file that write(out, path) writes with an OpenImageIO ImageOutput (its
+    Python API writes only to files: a temp file, read back and removed)."""
+    import OpenImageIO as oiio
+
+    suffix = {"jpeg": ".jpg"}.get(fmt, "." + fmt)
+    fd, path = tempfile.mkstemp(suffix=suffix, prefix="gabortex-")
+    os.close(fd)
+    try:
+        out = oiio.ImageOutput.create(path)
+        if out is None:
+            raise RuntimeError(f"OpenImageIO cannot write {fmt}: {oiio.geterror()}")
+        try:
+            write(out, path)
+        finally:
+            out.close()
+            del out  # a tiled OpenEXR file is written out only when its writer goes
+        with open(path, "rb") as f:
+            return f.read()
+    finally:
+        os.remove(path)
+
+
+def _float_format(data: np.ndarray, oformat):
+    import OpenImageIO as oiio
+
+    if oformat is None:
+        oformat = {np.uint8: oiio.UINT8, np.uint16: oiio.UINT16}.get(data.dtype.type, oiio.FLOAT)
+        if oformat is oiio.FLOAT:
+            data = data.astype(np.float32)
+    return data, oformat
+
+
 def encode(
     data: np.ndarray,
     fmt: str,
@@ -237,41 +290,59 @@ def encode(
         uint8, uint16 or float32); channel_names : EXR channel names; attributes : extra
         spec attributes ("Compression": "jpeg:90").
     """
-    import OpenImageIO as oiio
-
     if fmt == "png" and oformat is None and data.dtype in (np.uint8, np.uint16):
         return png_bytes(data)  # in memory, fast deflate settings (service/png.py)
-    h, w, c = data.shape
-    if oformat is None:
-        oformat = {np.uint8: oiio.UINT8, np.uint16: oiio.UINT16}.get(data.dtype.type, oiio.FLOAT)
-        if oformat is oiio.FLOAT:
-            data = data.astype(np.float32)
-    spec = oiio.ImageSpec(w, h, c, oformat)
-    if channel_names:
-        spec.channelnames = tuple(channel_names)
-    if channel_names and "A" in channel_names:
-        spec.alpha_channel = channel_names.index("A")
-    if channel_names and "Z" in channel_names:
-        spec.z_channel = channel_names.index("Z")
-    # no time stamp: the same request must give the same bytes (EXR and TIFF carry one)
-    spec.attribute("DateTime", "")
-    for key, value in (attributes or {}).items():
-        spec.attribute(key, value)
-    suffix = {"jpeg": ".jpg"}.get(fmt, "." + fmt)
-    fd, path = tempfile.mkstemp(suffix=suffix, prefix="gabortex-")
-    os.close(fd)
-    try:
-        out = oiio.ImageOutput.create(path)
-        if out is None or not out.open(path, spec):
-            raise RuntimeError(f"OpenImageIO cannot write {fmt}: {oiio.geterror()}")
-        ok = out.write_image(np.ascontiguousarray(data))
-        out.close()
-        if not ok:
-            raise RuntimeError(f"OpenImageIO failed writing {fmt}")
-        with open(path, "rb") as f:
-            return f.read()
-    finally:
-        os.remove(path)
+    data, oformat = _float_format(data, oformat)
+    spec = image_spec(data, oformat, channel_names, attributes)
+
+    def write(out, path):
+        if not out.open(path, spec) or not out.write_image(np.ascontiguousarray(data)):
+            raise RuntimeError(f"OpenImageIO failed writing {fmt}: {out.geterror()}")
+
+    return write_through_file(fmt, write)
+
+
+MIP_TILE = 64  # texels a side of a tile of a MIP-mapped file, as maketx writes them
+
+
+def encode_mipmapped(
+    levels: list[np.ndarray],
+    fmt: str,
+    channel_names: list[str] | None = None,
+    tileable: bool = False,
+) -> bytes:
+    """A MIP chain (each level an (H, W, C) float32 array, level 0 first) as one tiled,
+    MIP-mapped OpenEXR or TIFF file, the layout texture systems read (OpenImageIO's
+    TextureSystem, and through it OSL, Arnold and RenderMan's `.tx`): 64 x 64 tiles,
+    "textureformat" "Plain Texture", and "wrapmodes" periodic for a tileable texture
+    (black otherwise, maketx's default). OpenEXR stores the levels as its own MIP levels;
+    OpenImageIO's TIFF writer as reduced-resolution subimages, which its reader (and every
+    `.tx` reader) takes for the MIP levels of one image.
+    """
+    import OpenImageIO as oiio
+
+    wrap = "periodic,periodic" if tileable else "black,black"
+    attributes = {"textureformat": "Plain Texture", "wrapmodes": wrap}
+    if fmt == "tiff":
+        attributes["tiff:write_exif"] = 0  # OpenImageIO cannot append after an Exif block
+    specs = []
+    for i, level in enumerate(levels):
+        extra = dict(attributes)
+        if fmt == "tiff" and i > 0:
+            extra["tiff:SubfileType"] = 1  # a reduced-resolution version of the first
+        spec = image_spec(level, oiio.FLOAT, channel_names, extra)
+        spec.tile_width = spec.tile_height = MIP_TILE
+        specs.append(spec)
+    append = "AppendMIPLevel" if fmt == "exr" else "AppendSubimage"
+
+    def write(out, path):
+        for i, (level, spec) in enumerate(zip(levels, specs, strict=True)):
+            if not out.open(path, spec, "Create" if i == 0 else append) or not out.write_image(
+                np.ascontiguousarray(level, dtype=np.float32)
+            ):
+                raise RuntimeError(f"OpenImageIO failed writing {fmt} level {i}: {out.geterror()}")
+
+    return write_through_file(fmt, write)
 
 
 def image_bytes(pixels: np.ndarray, fmt: str, bit_depth: int = 8) -> bytes:
@@ -290,33 +361,84 @@ GRADIENT_CHANNELS = ["gradient.u", "gradient.v"]
 NORMAL_CHANNELS = ["R", "G", "B"]
 
 
-def texture_bytes(
+def texture_pixels(
     values: np.ndarray,
     noise,
     fmt: str,
     bit_depth: int = 8,
     output: str = "value",
     strength: float = 1.0,
-) -> bytes:
-    """A planar texture's image bytes.
+) -> tuple[np.ndarray, list[str] | None]:
+    """A planar texture's pixels as its file holds them, and their channel names.
 
-    values : (H, W) float32 of a scalar output: PNG through `output_grey`, EXR/TIFF raw
-        (one channel); or (H, W, 2) of the gradient: EXR/TIFF float32 channels
-        gradient.u, gradient.v (raw), or with output "normal" the `normal_map` of it,
-        8/16-bit RGB PNG or float32 R, G, B EXR/TIFF (the same 1/2 + n / 2 encoding).
+    values : (H, W) float32 of a scalar output: PNG through `output_grey` (quantized to
+        bit_depth), EXR/TIFF raw float32 (one channel); or (H, W, 2) of the gradient:
+        EXR/TIFF float32 channels gradient.u, gradient.v (raw), or with output "normal" the
+        `normal_map` of it, 8/16-bit RGB PNG or float32 R, G, B EXR/TIFF (the same
+        1/2 + n / 2 encoding).
     """
-    import OpenImageIO as oiio
-
     if output == "normal":
         rgb = normal_map(values, strength)
         if fmt == "png":
-            return encode(quantize(rgb, bit_depth), "png")
-        return encode(rgb.astype(np.float32), fmt, oiio.FLOAT, NORMAL_CHANNELS)
+            return quantize(rgb, bit_depth), None
+        return rgb.astype(np.float32), NORMAL_CHANNELS
     if values.ndim == 3:
-        return encode(values.astype(np.float32), fmt, oiio.FLOAT, GRADIENT_CHANNELS)
+        return values.astype(np.float32), GRADIENT_CHANNELS
     if fmt == "png":
-        values = output_grey(values, output, noise, "planar")
-    return image_bytes(values, fmt, bit_depth)
+        return quantize(output_grey(values, output, noise, "planar")[:, :, None], bit_depth), None
+    return values[:, :, None].astype(np.float32), None
+
+
+def texture_bytes(values: np.ndarray, noise, fmt: str, **how) -> bytes:
+    """A planar texture's image bytes (`texture_pixels` says what they hold)."""
+    import OpenImageIO as oiio
+
+    pixels, channels = texture_pixels(values, noise, fmt, **how)
+    if fmt == "png":
+        return encode(pixels, "png")
+    return encode(pixels, fmt, oiio.FLOAT, channels)
+
+
+ZIP = "application/zip"
+
+
+def zip_bytes(files: dict[str, bytes]) -> bytes:
+    """A zip of named files, stored (images are compressed already), with fixed time stamps
+    so that the same request gives the same bytes."""
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:
+        for name, data in files.items():
+            z.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)), data)
+    return buf.getvalue()
+
+
+def mip_zip(stem: str, images: list[bytes], shapes: list[tuple], about: dict) -> bytes:
+    """A MIP chain of PNGs as a zip: `<stem>.mip<L>.png`, level 0 first, and `<stem>.json`,
+    the levels' sizes and files beside `about`."""
+    files = {f"{stem}.mip{i}.png": image for i, image in enumerate(images)}
+    levels = [
+        {"level": i, "width": w, "height": h, "file": name}
+        for i, ((h, w), name) in enumerate(zip(shapes, files, strict=True))
+    ]
+    files[f"{stem}.json"] = json.dumps({"levels": levels, **about}, indent=1).encode()
+    return zip_bytes(files)
+
+
+def texture_levels_bytes(
+    levels: list[np.ndarray], noise, fmt: str, *, tileable: bool = False, **how
+) -> tuple[bytes, str]:
+    """A planar texture's MIP chain (level 0 first) and its media type: one tiled,
+    MIP-mapped EXR or TIFF (`encode_mipmapped`), or for PNG a zip of one image a level,
+    `texture.mip<L>.png`, with `texture.json` listing the levels' sizes."""
+    if fmt != "png":
+        pixels = [texture_pixels(v, noise, fmt, **how) for v in levels]
+        return encode_mipmapped([p for p, _ in pixels], fmt, pixels[0][1], tileable), (
+            MEDIA_TYPES[fmt]
+        )
+    images = [texture_bytes(v, noise, fmt, **how) for v in levels]
+    return mip_zip("texture", images, [v.shape[:2] for v in levels], {"tileable": tileable}), ZIP
 
 
 def spectrum_png(power: np.ndarray, dynamic_range: float) -> bytes:
@@ -359,6 +481,37 @@ def normal_colors(normals: np.ndarray) -> np.ndarray:
     return 0.5 * np.asarray(normals, dtype=np.float32) + 0.5
 
 
+def bake_pixels(
+    result, sigma: float, fmt: str, bit_depth: int, which: str
+) -> tuple[np.ndarray, list[str] | None]:
+    """One baked level's pixels (H, W, C) as a PNG, EXR or TIFF holds them, and their
+    channel names: the noise (grey through sigma in PNG, raw float32 otherwise) or the
+    normal map's RGB colours."""
+    if which == "normal":
+        colors = normal_colors(result.normal_texture)
+        if fmt == "png":
+            return quantize(colors, bit_depth), None
+        return colors.astype(np.float32), NORMAL_CHANNELS
+    if fmt == "png":
+        return quantize(grey(result.texture, sigma)[:, :, None], bit_depth), None
+    return result.texture[:, :, None].astype(np.float32), None
+
+
+def bake_levels_bytes(
+    levels: list, noise, mode: str, fmt: str, bit_depth: int = 8, which: str = "noise"
+) -> tuple[bytes, str]:
+    """A bake's MIP chain (`meshio.atlas.Atlas`-like levels, level 0 first) and its media
+    type: one tiled, MIP-mapped EXR or TIFF, or for PNG a zip of `bake.mip<L>.png` and
+    `bake.json`. Every level's grey map uses level 0's sigma, so that the levels agree."""
+    base = levels[0]
+    sigma = noise_sigma(noise, mode, base.texture[base.padded_mask])
+    pixels = [bake_pixels(level, sigma, fmt, bit_depth, which) for level in levels]
+    if fmt != "png":
+        return encode_mipmapped([p for p, _ in pixels], fmt, pixels[0][1]), MEDIA_TYPES[fmt]
+    images = [encode(p, "png") for p, _ in pixels]
+    return mip_zip("bake", images, [p.shape[:2] for p, _ in pixels], {"map": which}), ZIP
+
+
 def bake_bytes(
     result,
     scene: meshio.Scene,
@@ -376,17 +529,11 @@ def bake_bytes(
     which : "noise" or "normal": the map a PNG, EXR or TIFF answer holds; a normal map is
     RGB colours (x, y, z) / 2 + 1/2 (`normal_colors`): PNG 8 or 16-bit, EXR/TIFF float32.
     """
-    if which == "normal" and fmt != "glb":
-        colors = normal_colors(result.normal_texture)
-        if fmt == "png":
-            return encode(quantize(colors, bit_depth), "png")
-        return encode(colors, fmt, channel_names=["R", "G", "B"])
-    if fmt in ("exr", "tiff"):
-        return image_bytes(result.texture, fmt)
     sigma = noise_sigma(noise, mode, result.texture[result.padded_mask])
+    if fmt != "glb":
+        pixels, channels = bake_pixels(result, sigma, fmt, bit_depth, which)
+        return encode(pixels, fmt, channel_names=channels)
     pixels = grey(result.texture, sigma)
-    if fmt == "png":
-        return image_bytes(pixels, "png", bit_depth)
     rgb = np.repeat(quantize(pixels, 8)[:, :, None], 3, axis=2)
     normal_png = None
     if result.normal_texture is not None:

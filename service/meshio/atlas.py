@@ -118,3 +118,29 @@ def bake_objects(objects: list[int], bake_one, resolution: int, should_stop=None
         if should_stop is not None and should_stop():
             break
     return Atlas(texture, mask, padded, g, cell, bakes, timings, normals)
+
+
+def averaged(level: Atlas, resolution: int) -> Atlas:
+    """The level below `level` as 2 x 2 means of its texels (an odd last row or column
+    dropped), for the coarse MIP levels of an atlas whose cells would be under a texel:
+    there the bake has no texel of its own for an object. Normals are renormalised."""
+    n = resolution
+
+    def means(a: np.ndarray) -> np.ndarray:
+        a = a[: 2 * n, : 2 * n]
+        return a.reshape(n, 2, n, 2, *a.shape[2:]).mean(axis=(1, 3))
+
+    normals = None
+    if level.normal_texture is not None:
+        normals = means(level.normal_texture)
+        normals /= np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
+    return Atlas(
+        means(level.texture).astype(np.float32),
+        means(level.mask) > 0,
+        means(level.padded_mask) > 0,
+        level.grid,
+        0,
+        [],
+        {},
+        None if normals is None else normals.astype(np.float32),
+    )

@@ -27,6 +27,18 @@ are half a texel: J = diag(du / 2, dv / 2), mapped into noise space by the trans
 `tileable` gives the noise the period (u1 - u0, v1 - v0) (through the transform, which
 must then be diagonal), so that the image repeats seamlessly at its edges.
 
+`mipmaps` answers the texture's MIP chain: level L holds max(1, width >> L) x
+max(1, height >> L) texels over the same extent, down to 1 x 1, each evaluated by the noise
+itself at its own texel centres with its own footprint J_L = diag(du_L / 2, dv_L / 2):
+Gabor noise through the paper's filter (the filtered kernel, supplement Sec. 3-4), Perlin
+and wavelet noise through frequency clamping (supplement Sec. 1), never box averages of the
+level above, which keep frequencies a coarse level cannot hold. EXR and TIFF answer one
+tiled (64 x 64), MIP-mapped file, the `.tx` layout texture systems read ("textureformat"
+"Plain Texture", "wrapmodes" periodic when tileable); PNG answers a zip of
+`texture.mip<L>.png` and `texture.json` (each level's size). With `tileable` every level
+tiles (the period is the extent). Every level's texels count in the pixel limit and the
+work budget.
+
 PNG (8- or 16-bit grey) maps a value x to clamp(1/2 + x / (6 sigma), 0, 1), where sigma is
 the standard deviation of the unfiltered noise, all octaves (sigma^2 = sum over octaves of
 gain^(2k) Var_k: `variance("planar")` of the noise object, analytic for Gabor noise,
@@ -70,21 +82,38 @@ def tile_period(req: TextureRequest, transform) -> list[float]:
     return size.tolist()
 
 
-def texel_source(req: TextureRequest):
-    """Chunks of texel centres (M, 2) and footprints (M, 2, 2) in object space."""
+def mip_sizes(width: int, height: int, mipmaps: bool) -> list[tuple[int, int]]:
+    """(width, height) of each level: the base alone, or halved (rounded down, at least 1)
+    down to 1 x 1, OpenImageIO's and OpenEXR's rounding."""
+    sizes = [(width, height)]
+    while mipmaps and sizes[-1] != (1, 1):
+        w, h = sizes[-1]
+        sizes.append((max(1, w // 2), max(1, h // 2)))
+    return sizes
+
+
+def texel_source(req: TextureRequest, sizes: list[tuple[int, int]]):
+    """Chunks of texel centres (M, 2) and footprints (M, 2, 2) in object space, the levels'
+    texels one after the other (level 0 first, each row-major from the top); each level
+    covers the whole extent, so its footprint is half its own texel."""
     u0, v0, u1, v1 = req.extent
-    du, dv = (u1 - u0) / req.width, (v1 - v0) / req.height
+    starts = np.cumsum([0] + [w * h for w, h in sizes])
+    widths = np.array([w for w, _ in sizes])
+    heights = np.array([h for _, h in sizes])
 
     def fetch(start: int, stop: int):
         k = np.arange(start, stop)
-        j, i = np.divmod(k, req.width)
+        level = np.searchsorted(starts, k, side="right") - 1
+        width = widths[level]
+        du, dv = (u1 - u0) / width, (v1 - v0) / heights[level]
+        j, i = np.divmod(k - starts[level], width)
         points = np.column_stack([u0 + (i + 0.5) * du, v0 + (j + 0.5) * dv])
         footprint = np.zeros((stop - start, 2, 2))
         footprint[:, 0, 0] = 0.5 * du
         footprint[:, 1, 1] = 0.5 * dv
         return points, None, footprint
 
-    return fetch
+    return fetch, starts
 
 
 @router.post(
@@ -96,7 +125,7 @@ def texel_source(req: TextureRequest):
         200: {
             "description": "The image: grey PNG or one float channel (EXR, TIFF) of a "
             "scalar output; two float channels of the gradient; RGB of a normal map.",
-            "content": openapi.binary(encoding.IMAGE_TYPES.values()),
+            "content": openapi.binary([*encoding.IMAGE_TYPES.values(), encoding.ZIP]),
         }
     },
     openapi_extra=openapi.json_body(TextureRequest),
@@ -106,8 +135,10 @@ async def render_texture(request: Request, st: RuntimeDep) -> Response:
     data = await json_body.read_json(request)
     json_body.check_format(data, tuple(encoding.IMAGE_TYPES))
     req = json_body.validate(TextureRequest, data)
-    n = req.width * req.height
-    check_count(n, st.settings.max_image_pixels, "width", "pixels")
+    sizes = mip_sizes(req.width, req.height, req.mipmaps)
+    check_count(req.width * req.height, st.settings.max_image_pixels, "width", "pixels")
+    n = sum(w * h for w, h in sizes)
+    check_count(n, st.settings.max_image_pixels, "mipmaps", "pixels, every level")
     period = tile_period(req, noise_build.affine(req.noise.transform, 2)) if req.tileable else None
     if period is not None and req.noise.type == "gabor":
         check_gabor_range(req.noise, period)
@@ -124,7 +155,7 @@ async def render_texture(request: Request, st: RuntimeDep) -> Response:
     noise_build.check_output(noise, output, "planar", kind=req.noise.type, asked=asked)
 
     def work(cancel):
-        source = texel_source(req)
+        source, starts = texel_source(req, sizes)
         values = st.evaluate(
             noise,
             n,
@@ -136,16 +167,18 @@ async def render_texture(request: Request, st: RuntimeDep) -> Response:
             what="texels",
         )
         encoding.check_finite(values, "extent")
-        pixels = values.reshape(req.height, req.width, *values.shape[1:])
-        return encoding.texture_bytes(
-            pixels,
-            noise,
-            req.format,
-            bit_depth=req.bit_depth,
-            output=req.output,
-            strength=req.strength,
+        levels = [
+            values[a:b].reshape(h, w, *values.shape[1:])
+            for (w, h), a, b in zip(sizes, starts[:-1], starts[1:], strict=True)
+        ]
+        how = {"bit_depth": req.bit_depth, "output": req.output, "strength": req.strength}
+        if not req.mipmaps:
+            body = encoding.texture_bytes(levels[0], noise, req.format, **how)
+            return body, encoding.IMAGE_TYPES[req.format]
+        return encoding.texture_levels_bytes(
+            levels, noise, req.format, tileable=req.tileable, **how
         )
 
-    body = await st.scheduler.submit(work)
+    body, media_type = await st.scheduler.submit(work)
     st.metrics.samples.labels("texture").inc(n * req.noise.octaves)
-    return Response(body, media_type=encoding.IMAGE_TYPES[req.format])
+    return Response(body, media_type=media_type)

@@ -54,6 +54,9 @@ class BakeParams(BaseModel):
     its `normalTexture` (8-bit PNG) and its meshes TANGENT attributes, and `map: normal`
     makes a png, exr or tiff answer the normal map (RGB; 8 or 16-bit PNG, float32 EXR
     and TIFF) instead of the noise.
+    `mipmaps` bakes the whole MIP chain, each level (the resolution halved, down to 1) a
+    bake of its own with its own texel footprints over the same UVs (see /v1/texture for
+    the files).
     """
 
     model_config = ConfigDict(
@@ -76,11 +79,21 @@ class BakeParams(BaseModel):
         description="png, exr, tiff: the map the answer holds; normal needs normal_map. "
         "GLB answers hold both.",
     )
+    mipmaps: bool = Field(
+        False,
+        description="png, exr, tiff: the MIP chain down to 1 x 1, each level baked with "
+        "its own texel footprints over the level-0 UVs (while the atlas holds one texel an "
+        "object; past that a level averages the one above): one tiled, MIP-mapped EXR or "
+        "TIFF, or a zip of `bake.mip<L>.png` and `bake.json`. Not with glb (a glTF image "
+        "holds one level; viewers make their own).",
+    )
     up: Up = Field(None, description=UP_FIELD)
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 
     @model_validator(mode="after")
     def _normal_needs_a_map(self):
+        if self.mipmaps and self.format == "glb":
+            raise ArgumentError("mipmaps", "a GLB's texture holds one level; use png, exr or tiff")
         if self.map == "normal" and self.normal_map is None:
             raise ArgumentError("map", '"normal" needs normal_map (e.g. {"strength": 0.05})')
         return self

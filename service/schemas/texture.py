@@ -56,6 +56,13 @@ class TextureRequest(BaseModel):
     height: int = Field(256, ge=1, le=65536)
     extent: Annotated[list[Coordinate], Field(min_length=4, max_length=4)] = [0.0, 0.0, 1.0, 1.0]
     tileable: bool = Field(False, description="Repeat seamlessly across the image edges.")
+    mipmaps: bool = Field(
+        False,
+        description="Answer the whole MIP chain, each level (width and height halved, "
+        "rounded down, at least 1, down to 1 x 1) evaluated by the noise with its own "
+        "texel footprint: one tiled, MIP-mapped EXR or TIFF (the `.tx` layout), or for PNG "
+        "a zip of one image a level (`texture.mip<L>.png`) and `texture.json`.",
+    )
     format: Literal[IMAGE_FORMATS] = "png"
     bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
 

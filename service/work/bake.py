@@ -27,6 +27,14 @@ from warp_kernels.args import ArgumentError
 ATLAS_HEADER = "X-Gabortex-Atlas"
 
 
+def mip_resolutions(resolution: int, mipmaps: bool) -> list[int]:
+    """Texels a side of each level: the resolution alone, or halved (rounded down) to 1."""
+    sizes = [resolution]
+    while mipmaps and sizes[-1] > 1:
+        sizes.append(sizes[-1] // 2)
+    return sizes
+
+
 async def bake_upload(
     *, params: BakeParams, fmt: str, data: bytes, out_format: str, st: Runtime, owner: str
 ) -> Response:
@@ -44,15 +52,21 @@ async def bake_upload(
     if strength is not None:
         check_gradient(noise, params.mode, "normal_map")
     res = params.resolution
-    texels = res * res
-    check_count(texels, cfg.max_image_pixels, "resolution", "texels")
+    check_count(res * res, cfg.max_image_pixels, "resolution", "texels")
+    if params.mipmaps and out_format == "glb":
+        raise Problem(
+            422, "mipmaps: a GLB's texture holds one level; use png, exr or tiff", field="mipmaps"
+        )
+    resolutions = mip_resolutions(res, params.mipmaps)
+    texels = sum(r * r for r in resolutions)
+    check_count(texels, cfg.max_image_pixels, "mipmaps", "texels, every level")
     t0 = time.perf_counter()
     mesh = await asyncio.to_thread(meshes.read_within, cfg, data, fmt, up=params.up)
     vertices, faces, normals, _ = await asyncio.to_thread(meshes.checked_mesh, mesh)
     scene = mesh.scene
     decode = time.perf_counter() - t0
     faced = [k for k, o in enumerate(scene.objects) if len(o.triangles)]
-    atlas.grid_for(len(faced), res)  # an argument error naming mesh or resolution
+    grid, _ = atlas.grid_for(len(faced), res)  # an argument error naming mesh or resolution
     changes = []
     unwrapped = [scene.objects[k].name for k in faced if scene.objects[k].uvs is None]
     if unwrapped:
@@ -78,25 +92,35 @@ async def bake_upload(
         normals=normals,
         resolution=res,
         device=st.device,
+        texels=texels,
     )
     unwrap_timeout = cfg.job_timeout_s if as_job else cfg.request_timeout_s
 
+    firsts: dict[int, baking.BakeResult] = {}  # each object's level-0 bake
+
     def bake_one(k: int, cell: int, should_stop) -> baking.BakeResult:
         obj = scene.objects[k]
+        first = firsts.get(k)
+        # coarser levels bake the level-0 mesh over its UVs (xatlas' when it unwrapped)
+        positions, triangles = obj.world_positions(), obj.triangles
+        uvs, vertex_normals = obj.uvs, scene.split_normals(obj)
+        if first is not None:
+            positions, triangles = first.vertices, first.faces
+            uvs, vertex_normals = first.uvs, first.vertex_normals
 
         def stop_point() -> None:  # xatlas and the bake's stages stop here when cancelled
             if should_stop():
                 raise evaluate.Cancelled()
 
         try:
-            return baking.bake(
-                obj.world_positions(),
-                obj.triangles,
+            result = baking.bake(
+                positions,
+                triangles,
                 cost.Stoppable(noise, should_stop, st.chunk),
                 cell,
                 params.mode,
-                uvs=obj.uvs,
-                vertex_normals=scene.split_normals(obj),
+                uvs=uvs,
+                vertex_normals=vertex_normals,
                 padding=params.padding,
                 filtered=noise.filter,
                 device=st.device,
@@ -108,29 +132,47 @@ async def bake_upload(
             raise Problem(503, f"mesh: {exc}; upload a mesh with UVs", kind="timeout") from exc
         except ArgumentError as exc:
             raise Problem(422, f"mesh: {obj.name}: {exc}", field="mesh") from exc
+        if first is None:
+            firsts[k] = result
+        return result
 
     def work(should_stop, progress) -> Outcome:
-        progress(0, 1)
-        result = atlas.bake_objects(
-            faced, lambda k, cell: bake_one(k, cell, should_stop), res, should_stop
-        )
-        if should_stop():
-            raise evaluate.Cancelled()
+        progress(0, len(resolutions))
+        levels = []
+        for level, r in enumerate(resolutions):
+            if level and grid > r:  # a texel less than an object: average the level above
+                levels.append(atlas.averaged(levels[-1], r))
+            else:
+                levels.append(
+                    atlas.bake_objects(
+                        faced, lambda k, cell: bake_one(k, cell, should_stop), r, should_stop
+                    )
+                )
+            if should_stop():
+                raise evaluate.Cancelled()
+            progress(level + 1, len(resolutions))
+        result = levels[0]
         stages = ("unwrap", "rasterize", "noise", "padding")
         stages += ("normal_map",) if strength is not None else ()
-        t = {k: result.timings.get(k, 0.0) for k in stages}
+        t = {k: sum(level.timings.get(k, 0.0) for level in levels) for k in stages}
         start = time.perf_counter()
-        body = encoding.bake_bytes(
-            result,
-            scene,
-            noise,
-            mode=params.mode,
-            fmt=out_format,
-            bit_depth=params.bit_depth,
-            which=params.map,
-        )
+        media_type = encoding.BAKE_TYPES[out_format]
+        if params.mipmaps:
+            body, media_type = encoding.bake_levels_bytes(
+                levels, noise, params.mode, out_format, params.bit_depth, params.map
+            )
+        else:
+            body = encoding.bake_bytes(
+                result,
+                scene,
+                noise,
+                mode=params.mode,
+                fmt=out_format,
+                bit_depth=params.bit_depth,
+                which=params.map,
+            )
         t["encode"] = time.perf_counter() - start
-        return Outcome(body, encoding.BAKE_TYPES[out_format], t, headers)
+        return Outcome(body, media_type, t, headers)
 
     headers = meshio.changes_header(scene, changes)
     if len(faced) > 1:

@@ -383,17 +383,17 @@ def check_render(
 
 def check_bake(
     noise, mode, vertices, faces, normals, resolution, budget_s, device, cancel=None,
-    decide_s=None,
+    decide_s=None, texels=None,
 ) -> float:  # fmt: skip
-    """The estimated seconds of resolution^2 texels of this noise; 413 naming `resolution`
-    when longer than `budget_s`. The texel footprint is that of the surface spread over
-    the texture (sqrt(area / texels) per texel side, TEXEL_SIGMA of it); decide_s as for
-    `check_render`."""
-    texels = resolution * resolution
+    """The estimated seconds of resolution^2 texels of this noise (or `texels`, a MIP
+    chain's, at level 0's footprint); 413 naming `resolution` when longer than `budget_s`.
+    The texel footprint is that of the surface spread over the texture (sqrt(area /
+    resolution^2) per texel side, TEXEL_SIGMA of it); decide_s as for `check_render`."""
+    texels = texels or resolution * resolution
     tri = vertices[faces]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |.| = 2 * area
     area = 0.5 * float(np.linalg.norm(cross, axis=1).sum())
-    radius = TEXEL_SIGMA * math.sqrt(max(area, 1e-300) / texels)
+    radius = TEXEL_SIGMA * math.sqrt(max(area, 1e-300) / (resolution * resolution))
     k = _spread(len(vertices), PROBE_VERTICES)
     nrm = normals[k]
     fp = geometry.surface_footprints(nrm, np.full(len(k), radius))

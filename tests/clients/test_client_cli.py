@@ -320,3 +320,62 @@ def test_the_examples_run_against_the_server(server_url, work, tmp_path):
     assert r.returncode == 1 and "broken.obj: 422" in r.stdout  # one mesh failed
     for name in ("box", "ball"):
         assert png_size((tmp_path / "out" / f"{name}.png").read_bytes()) == (32, 32)
+
+
+def test_mip_chains_from_the_command_line(server_url, work, capsys):
+    """--mipmaps: an .exr is one MIP-mapped file; PNG levels are unpacked into the folder
+    named by -o (texture.mip<L>.png and texture.json), each level the plain texture of its
+    size; a bake's chain likewise."""
+    import OpenImageIO as oiio
+
+    exr = str(work / "chain.exr")
+    code, out, _ = run(server_url, "texture", "-o", exr, "--size", "8x4", "--mipmaps",
+                       *NOISE_ARGS, capsys=capsys)  # fmt: skip
+    assert code == 0, out
+    inp = oiio.ImageInput.open(exr)
+    sizes = []
+    while inp.seek_subimage(0, len(sizes)):
+        sizes.append((inp.spec().width, inp.spec().height))
+    inp.close()
+    assert sizes == [(8, 4), (4, 2), (2, 1), (1, 1)]
+
+    png = work / "levels" / "tile.png"
+    png.parent.mkdir()
+    code, out, _ = run(server_url, "--json", "texture", "-o", str(png), "--size", "8x4",
+                       "--mipmaps",
+                       *NOISE_ARGS, capsys=capsys)  # fmt: skip
+    assert code == 0, out
+    folder = work / "levels" / "tile"
+    assert json.loads(out)["output"] == str(folder)
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == ["texture.json", *(f"texture.mip{i}.png" for i in range(4))]
+    assert png_size((folder / "texture.mip1.png").read_bytes()) == (4, 2)
+    code, out, _ = run(server_url, "texture", "-o", str(work / "l1.png"), "--size", "4x2",
+                       *NOISE_ARGS, capsys=capsys)  # fmt: skip
+    assert (folder / "texture.mip1.png").read_bytes() == (work / "l1.png").read_bytes()
+
+    tif = str(work / "bake.tif")
+    code, out, _ = run(server_url, "bake", str(work / "small.ply"), "-o", tif, "--resolution",
+                       "16", "--mipmaps", *NOISE_ARGS, capsys=capsys)  # fmt: skip
+    assert code == 0, out
+    inp = oiio.ImageInput.open(tif)
+    levels = 0
+    while inp.seek_subimage(0, levels):
+        levels += 1
+    inp.close()
+    assert levels == 5
+
+
+def test_a_zip_answer_with_a_path_in_a_name_is_not_unpacked(tmp_path):
+    import io
+    import zipfile
+
+    from gabortex_client import Content
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("ok.png", b"x")
+        z.writestr("../evil.png", b"y")
+    with pytest.raises(ValueError, match="evil"):
+        Content(buf.getvalue(), "application/zip").unpack(tmp_path / "out")
+    assert not (tmp_path / "evil.png").exists()

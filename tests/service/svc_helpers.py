@@ -94,3 +94,28 @@ def decode_image(data: bytes, ext: str) -> tuple[np.ndarray, list[str]]:
         return np.asarray(pixels), names
     finally:
         os.remove(path)
+
+
+def mip_levels(data: bytes, ext: str) -> tuple[list[np.ndarray], list]:
+    """Every MIP level of a file ((H, W, C) float32 each) and its spec, as OpenImageIO's
+    reader sees them; asserts they are one image's levels, not subimages."""
+    import os
+    import tempfile
+
+    import OpenImageIO as oiio
+
+    fd, path = tempfile.mkstemp(suffix="." + ext)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    try:
+        inp = oiio.ImageInput.open(path)
+        assert inp is not None, oiio.geterror()
+        levels, specs = [], []
+        while inp.seek_subimage(0, len(levels)):
+            specs.append(inp.spec().copy())
+            levels.append(inp.read_image("float"))
+        assert not inp.seek_subimage(1, 0), "the levels are one image's, not subimages"
+        inp.close()
+        return levels, specs
+    finally:
+        os.remove(path)

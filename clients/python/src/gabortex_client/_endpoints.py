@@ -107,6 +107,7 @@ def texture(
     height: int | None = None,
     extent: Sequence[float] | None = None,
     tileable: bool | None = None,
+    mipmaps: bool | None = None,
     format: ImageFormat | None = None,
     bit_depth: Literal[8, 16] | None = None,
     output: Output | Literal["normal"] | None = None,
@@ -117,12 +118,15 @@ def texture(
     output : what the image holds (default the value; see `points`): a grey PNG of a
         scalar output, a two-channel EXR/TIFF of the gradient, or "normal": a
         tangent-space normal map (OpenGL, +Y up) of the height strength * value
+    mipmaps : the whole MIP chain, each level filtered by the noise: one MIP-mapped
+        EXR/TIFF, or for PNG a zip (`Content.files()`, `Content.unpack(folder)`)
     """
     fields = dict(
         width=width,
         height=height,
         extent=extent,
         tileable=tileable,
+        mipmaps=mipmaps,
         format=format,
         bit_depth=bit_depth,
         output=output,
@@ -227,6 +231,7 @@ def bake(
     up: Up | None = None,
     normal_map: float | Mapping[str, Any] | None = None,
     map: Literal["noise", "normal"] | None = None,
+    mipmaps: bool | None = None,
     glb: bool = False,
     as_job: bool | None = None,
     wait: bool = True,
@@ -244,6 +249,8 @@ def bake(
         map of the noise as a height field s x value; a GLB then carries it as its
         normalTexture (with TANGENT attributes), and map="normal" makes a PNG, EXR or
         TIFF answer the normal map instead of the noise
+    mipmaps : the MIP chain, each level baked with its own texel footprints (PNG, EXR,
+        TIFF; not GLB), as `texture` answers it
     """
     if normal_map is not None and not isinstance(normal_map, Mapping):
         normal_map = {"strength": normal_map}
@@ -256,6 +263,7 @@ def bake(
         up=up,
         normal_map=normal_map,
         map=map,
+        mipmaps=mipmaps,
     )
     if as_job is not None:
         params["async"] = as_job

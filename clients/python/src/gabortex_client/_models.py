@@ -199,6 +199,28 @@ class Content(bytes):
         with open(path, "wb") as f:
             f.write(self)
 
+    def files(self) -> dict[str, bytes]:
+        """A zip answer's files by name (a MIP chain's levels and manifest), in order."""
+        import io
+        import zipfile
+
+        with zipfile.ZipFile(io.BytesIO(self)) as z:
+            return {name: z.read(name) for name in z.namelist()}
+
+    def unpack(self, directory: str | os.PathLike[str]) -> list[str]:
+        """Write a zip answer's files into `directory` (made if missing); their paths.
+        Only plain names are written: a name with a folder or '..' in it is refused."""
+        os.makedirs(directory, exist_ok=True)
+        paths = []
+        for name, data in self.files().items():
+            if os.path.basename(name) != name or name in ("", ".", ".."):
+                raise ValueError(f"zip answer: refusing the file name {name!r}")
+            path = os.path.join(directory, name)
+            with open(path, "wb") as f:
+                f.write(data)
+            paths.append(path)
+        return paths
+
 
 @dataclasses.dataclass
 class SpectrumResult:

@@ -64,6 +64,14 @@ def write_bytes(path: str, data: bytes) -> None:
 
 
 def saved(path: str, data: Content) -> dict[str, Any]:
-    """Write a result to `path`; what the command prints of it."""
+    """Write a result to `path`; what the command prints of it. A zip answer (a PNG MIP
+    chain) is unpacked into the folder named by `path` without its extension."""
+    if data.media_type == "application/zip":
+        folder = os.path.splitext(path)[0]
+        try:
+            files = data.unpack(folder)
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"-o {path}: cannot unpack into {folder} ({exc})") from exc
+        return {"output": folder, "files": files, "bytes": len(data)}
     write_bytes(path, data)
     return {"output": path, "bytes": len(data), "media_type": data.media_type}

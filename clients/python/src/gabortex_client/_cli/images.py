@@ -20,6 +20,11 @@ def register(command: AddCommand) -> None:
     p.add_argument("--size", type=size_arg, metavar="WxH", help="pixels (default 256x256)")
     p.add_argument("--extent", type=floats(4), metavar="U0,V0,U1,V1")
     p.add_argument("--tileable", action="store_true")
+    p.add_argument(
+        "--mipmaps",
+        action="store_true",
+        help="the MIP chain: one .exr/.tif, or PNG levels unpacked into a folder named by -o",
+    )
     p.add_argument("--bit-depth", type=int, choices=(8, 16))
     noise_output(p, ("normal",))
     p.add_argument("--strength", type=float, help="normal maps: the height scale s of s * value")
@@ -43,6 +48,7 @@ def texture(gt: Client, args: Args) -> dict[str, Any]:
         height=h,
         extent=args.extent,
         tileable=args.tileable or None,
+        mipmaps=args.mipmaps or None,
         format=fmt,
         bit_depth=args.bit_depth,
         output=args.noise_output,

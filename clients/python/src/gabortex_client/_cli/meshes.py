@@ -73,6 +73,12 @@ def register(command: AddCommand) -> None:
         choices=("noise", "normal"),
         help="the map a .png/.exr/.tiff holds (normal needs --normal-map)",
     )
+    p.add_argument(
+        "--mipmaps",
+        action="store_true",
+        default=None,
+        help="the MIP chain: one .exr/.tif, or PNG levels unpacked into a folder named by -o",
+    )
     job_options(p)
     p.set_defaults(run=bake)
 
@@ -154,6 +160,8 @@ def bake(gt: Client, args: Args) -> dict[str, Any]:
         format=fmt,
         up=args.mesh_up,
         glb=glb,
-        **picked(args, "mode", "resolution", "padding", "bit_depth", "normal_map", "map"),
+        **picked(
+            args, "mode", "resolution", "padding", "bit_depth", "normal_map", "map", "mipmaps"
+        ),
     )
     return _follow(gt, args, "bake", submit)
