@@ -512,6 +512,34 @@ def bake_levels_bytes(
     return mip_zip("bake", images, [p.shape[:2] for p, _ in pixels], {"map": which}), ZIP
 
 
+def udim_bytes(
+    tiles: dict[int, list], noise, mode: str, fmt: str, bit_depth: int, *, normal: bool,
+    about: dict,
+) -> tuple[bytes, str]:  # fmt: skip
+    """UDIM tiles (each its bake's levels, level 0 first) as a zip: `bake.<UDIM>.<ext>`,
+    with `normal` `bake_normal.<UDIM>.<ext>`, and `bake.json` (the tiles, their files and
+    sizes beside `about`). A tile of several levels is one MIP-mapped EXR or TIFF. Every
+    PNG's grey map uses the first tile's sigma, so that the tiles agree at their edges."""
+    first = next(iter(tiles.values()))[0]
+    sigma = noise_sigma(noise, mode, first.texture[first.padded_mask])
+    maps = ("noise", "normal") if normal else ("noise",)
+    files, entries = {}, []
+    for number, levels in tiles.items():
+        entry = {"udim": number, "width": levels[0].texture.shape[1],
+                 "height": levels[0].texture.shape[0], "levels": len(levels)}  # fmt: skip
+        for which in maps:
+            name = f"bake{'_normal' if which == 'normal' else ''}.{number}.{fmt}"
+            pixels = [bake_pixels(level, sigma, fmt, bit_depth, which) for level in levels]
+            if len(levels) > 1:
+                files[name] = encode_mipmapped([p for p, _ in pixels], fmt, pixels[0][1])
+            else:
+                files[name] = encode(pixels[0][0], fmt, channel_names=pixels[0][1])
+            entry["normal_file" if which == "normal" else "file"] = name
+        entries.append(entry)
+    files["bake.json"] = json.dumps({"tiles": entries, **about}, indent=1).encode()
+    return zip_bytes(files), ZIP
+
+
 def bake_bytes(
     result,
     scene: meshio.Scene,

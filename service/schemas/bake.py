@@ -87,11 +87,24 @@ class BakeParams(BaseModel):
         "TIFF, or a zip of `bake.mip<L>.png` and `bake.json`. Not with glb (a glTF image "
         "holds one level; viewers make their own).",
     )
+    udim: bool = Field(
+        False,
+        description="Bake every UDIM tile the UVs use (tile 1001 + u + 10 v, u and v in "
+        "[0, 10); each triangle in the tile of its UV centroid), each tile `resolution` "
+        "texels a side with its seams padded within it: a zip of `bake.<UDIM>.<ext>` (and "
+        "`bake_normal.<UDIM>.<ext>` with normal_map) and `bake.json` (tiles, sizes, the "
+        "noise, the mesh's changes). Every object needs UVs. Not with glb (glTF has no "
+        "UDIM); with mipmaps each EXR or TIFF tile is MIP-mapped (not PNG).",
+    )
     up: Up = Field(None, description=UP_FIELD)
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 
     @model_validator(mode="after")
     def _normal_needs_a_map(self):
+        if self.udim and self.format == "glb":
+            raise ArgumentError("udim", "glTF has no UDIM tiles; use png, exr or tiff")
+        if self.udim and self.mipmaps and self.format == "png":
+            raise ArgumentError("mipmaps", "UDIM PNG tiles hold one level; use exr or tiff")
         if self.mipmaps and self.format == "glb":
             raise ArgumentError("mipmaps", "a GLB's texture holds one level; use png, exr or tiff")
         if self.map == "normal" and self.normal_map is None:

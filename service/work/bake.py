@@ -15,7 +15,7 @@ from service.bodies import meshes
 from service.deps import Runtime
 from service.edge.limits import check_count
 from service.jobs.runner import Outcome, run_or_start
-from service.meshio import atlas
+from service.meshio import atlas, udim
 from service.problems import Problem
 from service.schemas import BakeParams
 from service.work import cost, evaluate, noise_build
@@ -53,10 +53,10 @@ async def bake_upload(
         check_gradient(noise, params.mode, "normal_map")
     res = params.resolution
     check_count(res * res, cfg.max_image_pixels, "resolution", "texels")
-    if params.mipmaps and out_format == "glb":
-        raise Problem(
-            422, "mipmaps: a GLB's texture holds one level; use png, exr or tiff", field="mipmaps"
-        )
+    if out_format == "glb" and (params.mipmaps or params.udim):
+        field = "udim" if params.udim else "mipmaps"
+        detail = "glTF has no UDIM tiles" if params.udim else "a GLB's texture holds one level"
+        raise Problem(422, f"{field}: {detail}; use png, exr or tiff", field=field)
     resolutions = mip_resolutions(res, params.mipmaps)
     texels = sum(r * r for r in resolutions)
     check_count(texels, cfg.max_image_pixels, "mipmaps", "texels, every level")
@@ -66,14 +66,19 @@ async def bake_upload(
     scene = mesh.scene
     decode = time.perf_counter() - t0
     faced = [k for k, o in enumerate(scene.objects) if len(o.triangles)]
-    grid, _ = atlas.grid_for(len(faced), res)  # an argument error naming mesh or resolution
     changes = []
-    unwrapped = [scene.objects[k].name for k in faced if scene.objects[k].uvs is None]
-    if unwrapped:
-        changes.append("uvs generated (xatlas): " + ", ".join(unwrapped))
-    if len(faced) > 1:
-        g, _ = atlas.grid_for(len(faced), res)
-        changes.append(f"uvs of {len(faced)} objects laid out in a {g} x {g} atlas")
+    tiles: list[udim.Tile] = []
+    if params.udim:
+        tiles = udim.split(scene, faced)  # argument errors naming udim or uv
+        texels *= len(tiles)
+        changes.append("uvs as UDIM tiles: " + ", ".join(str(t.udim) for t in tiles))
+    else:
+        grid, _ = atlas.grid_for(len(faced), res)  # an argument error naming mesh or resolution
+        unwrapped = [scene.objects[k].name for k in faced if scene.objects[k].uvs is None]
+        if unwrapped:
+            changes.append("uvs generated (xatlas): " + ", ".join(unwrapped))
+        if len(faced) > 1:
+            changes.append(f"uvs of {len(faced)} objects laid out in a {grid} x {grid} atlas")
     faces_limit = cfg.async_faces_for(st.device, "bake")
     as_job = (
         params.run_async
@@ -98,29 +103,20 @@ async def bake_upload(
 
     firsts: dict[int, baking.BakeResult] = {}  # each object's level-0 bake
 
-    def bake_one(k: int, cell: int, should_stop) -> baking.BakeResult:
-        obj = scene.objects[k]
-        first = firsts.get(k)
-        # coarser levels bake the level-0 mesh over its UVs (xatlas' when it unwrapped)
-        positions, triangles = obj.world_positions(), obj.triangles
-        uvs, vertex_normals = obj.uvs, scene.split_normals(obj)
-        if first is not None:
-            positions, triangles = first.vertices, first.faces
-            uvs, vertex_normals = first.uvs, first.vertex_normals
-
+    def bake_geometry(name, positions, triangles, uvs, normals, r, should_stop):
         def stop_point() -> None:  # xatlas and the bake's stages stop here when cancelled
             if should_stop():
                 raise evaluate.Cancelled()
 
         try:
-            result = baking.bake(
+            return baking.bake(
                 positions,
                 triangles,
                 cost.Stoppable(noise, should_stop, st.chunk),
-                cell,
+                r,
                 params.mode,
                 uvs=uvs,
-                vertex_normals=vertex_normals,
+                vertex_normals=normals,
                 padding=params.padding,
                 filtered=noise.filter,
                 device=st.device,
@@ -131,13 +127,25 @@ async def bake_upload(
         except TimeoutError as exc:
             raise Problem(503, f"mesh: {exc}; upload a mesh with UVs", kind="timeout") from exc
         except ArgumentError as exc:
-            raise Problem(422, f"mesh: {obj.name}: {exc}", field="mesh") from exc
-        if first is None:
-            firsts[k] = result
-        return result
+            raise Problem(422, f"mesh: {name}: {exc}", field="mesh") from exc
 
-    def work(should_stop, progress) -> Outcome:
-        progress(0, len(resolutions))
+    def bake_one(k: int, cell: int, should_stop) -> baking.BakeResult:
+        obj = scene.objects[k]
+        first = firsts.get(k)
+        if first is None:
+            result = bake_geometry(
+                obj.name, obj.world_positions(), obj.triangles, obj.uvs,
+                scene.split_normals(obj), cell, should_stop,
+            )  # fmt: skip
+            firsts[k] = result
+            return result
+        # coarser levels bake the level-0 mesh over its UVs (xatlas' when it unwrapped)
+        return bake_geometry(
+            obj.name, first.vertices, first.faces, first.uvs, first.vertex_normals, cell,
+            should_stop,
+        )  # fmt: skip
+
+    def atlas_levels(should_stop, step) -> list[atlas.Atlas]:
         levels = []
         for level, r in enumerate(resolutions):
             if level and grid > r:  # a texel less than an object: average the level above
@@ -148,22 +156,64 @@ async def bake_upload(
                         faced, lambda k, cell: bake_one(k, cell, should_stop), r, should_stop
                     )
                 )
+            step()
+        return levels
+
+    def tile_levels(should_stop, step) -> dict[int, list[baking.BakeResult]]:
+        out = {}
+        for tile in tiles:
+            out[tile.udim] = []
+            for r in resolutions:
+                out[tile.udim].append(
+                    bake_geometry(
+                        f"UDIM {tile.udim}",
+                        tile.positions,
+                        tile.triangles,
+                        tile.uvs,
+                        tile.normals,
+                        r,
+                        should_stop,
+                    )  # fmt: skip
+                )
+                step()
+        return out
+
+    def work(should_stop, progress) -> Outcome:
+        steps = len(resolutions) * (len(tiles) if tiles else 1)
+        done = [0]
+        progress(0, steps)
+
+        def step() -> None:
             if should_stop():
                 raise evaluate.Cancelled()
-            progress(level + 1, len(resolutions))
-        result = levels[0]
+            done[0] += 1
+            progress(done[0], steps)
+
+        if tiles:
+            by_tile = tile_levels(should_stop, step)
+            baked = [level for levels in by_tile.values() for level in levels]
+        else:
+            levels = atlas_levels(should_stop, step)
+            baked = levels
         stages = ("unwrap", "rasterize", "noise", "padding")
         stages += ("normal_map",) if strength is not None else ()
-        t = {k: sum(level.timings.get(k, 0.0) for level in levels) for k in stages}
+        t = {k: sum(b.timings.get(k, 0.0) for b in baked) for k in stages}
         start = time.perf_counter()
         media_type = encoding.BAKE_TYPES[out_format]
-        if params.mipmaps:
+        if tiles:
+            about = {"noise": params.noise.model_dump(mode="json", exclude_unset=True),
+                     "changes": scene.changes + changes}  # fmt: skip
+            body, media_type = encoding.udim_bytes(
+                by_tile, noise, params.mode, out_format, params.bit_depth,
+                normal=strength is not None, about=about,
+            )  # fmt: skip
+        elif params.mipmaps:
             body, media_type = encoding.bake_levels_bytes(
                 levels, noise, params.mode, out_format, params.bit_depth, params.map
             )
         else:
             body = encoding.bake_bytes(
-                result,
+                levels[0],
                 scene,
                 noise,
                 mode=params.mode,
@@ -175,7 +225,7 @@ async def bake_upload(
         return Outcome(body, media_type, t, headers)
 
     headers = meshio.changes_header(scene, changes)
-    if len(faced) > 1:
+    if len(faced) > 1 and not tiles:
         layout = atlas.layout([scene.objects[k].name for k in faced], res)
         headers[ATLAS_HEADER] = json.dumps(layout, separators=(",", ":"))
     timings = {"decode": decode}

@@ -184,6 +184,8 @@ SAMPLES = {
     "height": (17, "height"),
     "extent": ([0.0, 0.0, 2.0, 1.0], "extent"),
     "tileable": (True, "tileable"),
+    "mipmaps": (True, "mipmaps"),
+    "udim": (True, "udim"),
     "format": ("tiff", "format"),
     "bit_depth": (16, "bit_depth"),
     "strength": (0.5, "strength"),

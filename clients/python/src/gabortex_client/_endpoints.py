@@ -232,6 +232,7 @@ def bake(
     normal_map: float | Mapping[str, Any] | None = None,
     map: Literal["noise", "normal"] | None = None,
     mipmaps: bool | None = None,
+    udim: bool | None = None,
     glb: bool = False,
     as_job: bool | None = None,
     wait: bool = True,
@@ -251,6 +252,9 @@ def bake(
         TIFF answer the normal map instead of the noise
     mipmaps : the MIP chain, each level baked with its own texel footprints (PNG, EXR,
         TIFF; not GLB), as `texture` answers it
+    udim : one texture per UDIM tile the UVs use (1001 + u + 10 v): a zip of
+        `bake.<UDIM>.<ext>` (and `bake_normal.<UDIM>.<ext>`) and `bake.json`
+        (`Content.files()`, `Content.unpack(folder)`)
     """
     if normal_map is not None and not isinstance(normal_map, Mapping):
         normal_map = {"strength": normal_map}
@@ -264,6 +268,7 @@ def bake(
         normal_map=normal_map,
         map=map,
         mipmaps=mipmaps,
+        udim=udim,
     )
     if as_job is not None:
         params["async"] = as_job

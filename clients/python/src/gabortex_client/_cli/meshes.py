@@ -79,6 +79,13 @@ def register(command: AddCommand) -> None:
         default=None,
         help="the MIP chain: one .exr/.tif, or PNG levels unpacked into a folder named by -o",
     )
+    p.add_argument(
+        "--udim",
+        action="store_true",
+        default=None,
+        help="one texture per UDIM tile, unpacked into the folder named by -o "
+        "(bake.<UDIM>.<ext>, bake.json)",
+    )
     job_options(p)
     p.set_defaults(run=bake)
 
@@ -161,7 +168,15 @@ def bake(gt: Client, args: Args) -> dict[str, Any]:
         up=args.mesh_up,
         glb=glb,
         **picked(
-            args, "mode", "resolution", "padding", "bit_depth", "normal_map", "map", "mipmaps"
+            args,
+            "mode",
+            "resolution",
+            "padding",
+            "bit_depth",
+            "normal_map",
+            "map",
+            "mipmaps",
+            "udim",
         ),
     )
     return _follow(gt, args, "bake", submit)
