@@ -16,9 +16,20 @@ import numpy as np
 import warp as wp
 
 from . import _runtime, clamping, mapping
-from .args import FREQUENCY_RANGE, ArgumentError, check_float, check_mode, check_octaves, check_seed
+from .args import (
+    FREQUENCY_RANGE,
+    ArgumentError,
+    check_float,
+    check_mode,
+    check_octaves,
+    check_seed,
+)
 from .fractal import device_inputs, prepare_inputs
 from .noise import EvalContext, NoiseBase, no_gradient, no_spectrum
+from .period import check_period, check_whole_lacunarity, lattice_cells, wrap_points
+
+# a periodic lattice's cell counts, times the octaves' lacunarity, stay ints on the device
+MAX_PERIOD_CELLS = 1 << 30
 
 
 class LatticeNoise(NoiseBase):
@@ -35,6 +46,32 @@ class LatticeNoise(NoiseBase):
         """The octave sum and the clamping band (`clamping.check_band`)."""
         self.octaves, self.lacunarity, self.gain = check_octaves(octaves, lacunarity, gain)
         self.f_min, self.f_max = clamping.check_band(f_min, f_max)
+
+    def _check_period(self, period) -> None:
+        """The period (`period.check_period`), after the frequency and the octaves: a
+        periodic lattice holds whole cells (`period.lattice_cells`) in every octave, so the
+        lacunarity is a whole number and the finest octave's cell count fits an int."""
+        self.period = check_period(period)
+        if self.period is None:
+            return
+        check_whole_lacunarity(self.lacunarity, self.octaves)
+        finest = lattice_cells(self.period, self.frequency).max() * round(self.lacunarity) ** (
+            self.octaves - 1
+        )
+        if finest >= MAX_PERIOD_CELLS:
+            raise ArgumentError(
+                "period",
+                f"{finest} lattice cells a period in the finest octave, more than "
+                f"{MAX_PERIOD_CELLS - 1}: shorten the period or use fewer octaves",
+            )
+
+    def lattice_scales(self, cells: np.ndarray) -> np.ndarray:
+        """(3,) lattice cells per unit along each axis: `frequency`, or cells / period along
+        a repeating axis (the lattice stretched to hold whole cells)."""
+        if self.period is None:
+            return np.full(3, self.frequency)
+        return np.where(self.period > 0, cells / np.where(self.period > 0, self.period, 1.0),
+                        self.frequency)  # fmt: skip
 
     def _octave_params(self, prm):
         """`prm` (the kernel's parameter struct) with the octave and clamping fields every
@@ -80,7 +117,12 @@ class LatticeNoise(NoiseBase):
         -------
         values : (N,) float32
         """
-        pts, nrm, fp = prepare_inputs(points, normals, footprint, mode, np.float32)
+        if self.period is None:
+            pts, nrm, fp = prepare_inputs(points, normals, footprint, mode, np.float32)
+        else:  # reduced into the first period in float64, then rounded once
+            pts, nrm, fp = prepare_inputs(points, normals, footprint, mode, np.float64)
+            pts = wrap_points(pts, self.period).astype(np.float32)
+            fp = None if fp is None else fp.astype(np.float32)
         dev = _runtime.resolve_device(device)
         n = pts.shape[0]
         if n == 0:

@@ -23,6 +23,7 @@ from . import _runtime, clamping
 from .args import check_mode, fold_seed
 from .fractal import octave_variance_factor
 from .lattice import LatticeNoise
+from .period import lattice_cells
 
 # no adjoints: nothing here is differentiated (faster compiles, import order irrelevant)
 wp.set_module_options({"enable_backward": False})
@@ -30,6 +31,7 @@ wp.set_module_options({"enable_backward": False})
 # points drawn to measure the variance once (its standard error is about 1 %)
 VARIANCE_SAMPLES = 1 << 16
 VARIANCE_CELLS = 64.0  # the measurement spans this many lattice cells per axis
+FREE_PERIOD = wp.constant(1 << 30)  # the lattice period of an axis that does not repeat
 
 
 @wp.struct
@@ -41,16 +43,36 @@ class PerlinParams:
     f_min: float
     f_max: float
     seed: int
+    scales: wp.vec3  # lattice cells per unit along x, y, z (`LatticeNoise.lattice_scales`)
+    cells: wp.vec3i  # cells per period along x, y, z (0: free); all 0: not periodic
+
+
+@wp.func
+def perlin_period(cells: int, m: int) -> int:
+    # octave m's period in lattice cells along one axis; a free axis repeats past any point
+    if cells == 0:
+        return FREE_PERIOD
+    return cells * m
 
 
 @wp.func
 def perlin_octave(prm: PerlinParams, x: wp.vec3, k: int, planar: int) -> float:
     # octave k: its own lattice field, frequency * lacunarity^k cells per unit
     state = wp.rand_init(prm.seed, k)
-    y = x * (prm.frequency * wp.pow(prm.lacunarity, float(k)))
+    g = wp.pow(prm.lacunarity, float(k))
+    y = wp.cw_mul(x, prm.scales * g)
+    if prm.cells[0] + prm.cells[1] + prm.cells[2] == 0:
+        if planar != 0:
+            return wp.noise(state, wp.vec2(y[0], y[1]))
+        return wp.noise(state, y)
+    # periodic: Warp's pnoise wraps the lattice every cells * lacunarity^k cells (equal to
+    # wp.noise inside the first period); a free axis gets a period past any coordinate
+    m = int(g + 0.5)
+    px = perlin_period(prm.cells[0], m)
+    py = perlin_period(prm.cells[1], m)
     if planar != 0:
-        return wp.noise(state, wp.vec2(y[0], y[1]))
-    return wp.noise(state, y)
+        return wp.pnoise(state, wp.vec2(y[0], y[1]), px, py)
+    return wp.pnoise(state, y, px, py, perlin_period(prm.cells[2], m))
 
 
 @wp.kernel
@@ -95,6 +117,11 @@ class PerlinNoise(LatticeNoise):
     gain : float in (0, 1]
     f_min, f_max : float
         The clamping band in cycles per lattice cell (supplement Sec. 1: 0.25, 0.95).
+    period : float or 2-3 floats, optional
+        Makes the noise repeat exactly with this period along each axis (`period`): the
+        lattice holds round(period x frequency) whole cells a period along each repeating
+        axis (stretched by at most half a cell), every octave too (the lacunarity must
+        then be a whole number).
     """
 
     def __init__(
@@ -106,14 +133,21 @@ class PerlinNoise(LatticeNoise):
         gain: float = 0.5,
         f_min: float = clamping.PERLIN_BAND[0],
         f_max: float = clamping.PERLIN_BAND[1],
+        period=None,
     ):
         self._check_field(frequency, seed)
         self._check_octaves(octaves, lacunarity, gain, f_min, f_max)
+        self._check_period(period)
         self._variance: dict[bool, float] = {}
 
     def params(self) -> PerlinParams:
         prm = self._octave_params(PerlinParams())
         prm.seed = fold_seed(self.seed)
+        cells = np.zeros(3, dtype=np.int64)
+        if self.period is not None:
+            cells = lattice_cells(self.period, self.frequency)
+        prm.scales = wp.vec3(*self.lattice_scales(cells).tolist())
+        prm.cells = wp.vec3i(*cells.tolist())
         return prm
 
     def variance(self, mode: str = "solid", truncated: bool = False) -> float:

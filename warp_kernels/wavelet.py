@@ -30,6 +30,8 @@ tile at frequency * lacunarity^k with a fractional offset, clamped with its own 
 
 from __future__ import annotations
 
+import functools
+import math
 import sys
 
 import numpy as np
@@ -54,6 +56,7 @@ VARIANCE_SAMPLES = 1 << 15
 # tile cells per axis: even (the wavelet's downsampling halves it), in [MIN_TILE, MAX_TILE]
 MIN_TILE = 8
 MAX_TILE = 128
+PERIOD_MIN_TILE = 4  # the smallest tile a period is built with (2 coarse cells an axis)
 
 
 # ---------------------------------------------------------------------------------------
@@ -89,17 +92,28 @@ def _along(matrix: np.ndarray, tile: np.ndarray, axis: int) -> np.ndarray:
     return np.moveaxis(np.tensordot(matrix, tile, axes=([1], [axis])), 0, axis)
 
 
-def build_tile(n: int, seed: int, dim: int = 3) -> np.ndarray:
-    """The band-limited coefficient tile N, (n,) * dim float64 (steps 1-4 above)."""
+def build_tile(n, seed: int, dim: int = 3) -> np.ndarray:
+    """The band-limited coefficient tile N, float64 (steps 1-4 above): (n,) * dim, or
+    shape n (one even size an axis: a periodic noise's tile, `tile_cells`)."""
+    shape = (n,) * dim if np.isscalar(n) else tuple(int(k) for k in n)
     rng = np.random.default_rng(np.uint64(seed & 0xFFFFFFFFFFFFFFFF))
-    r = rng.standard_normal((n,) * dim)
-    p = coarse_projection(n)
+    r = rng.standard_normal(shape)
     coarse = r
-    for axis in range(dim):
-        coarse = _along(p, coarse, axis)
+    for axis, size in enumerate(shape):
+        coarse = _along(coarse_projection(size), coarse, axis)
     tile = r - coarse
-    offset = n // 2 + (1 if (n // 2) % 2 == 0 else 0)
-    return tile + np.roll(tile, -offset, axis=tuple(range(dim)))
+    offsets = tuple(-(k // 2 + (1 if (k // 2) % 2 == 0 else 0)) for k in shape)
+    return tile + np.roll(tile, offsets, axis=tuple(range(len(shape))))
+
+
+def tile_cells(cells: float) -> tuple[int, int]:
+    """(tile, period): the cells of a periodic noise's tile along one axis and the whole
+    cells it repeats in a period, for `cells` = period x frequency wanted. The tile is even
+    (the wavelet's downsampling halves it) and in [PERIOD_MIN_TILE, MAX_TILE]; a longer
+    period repeats it m times (period = m tile, as the plain noise repeats its own tile)."""
+    m = max(1, math.ceil(cells / MAX_TILE))
+    tile = min(MAX_TILE, max(PERIOD_MIN_TILE, 2 * round(cells / (2 * m))))
+    return tile, m * tile
 
 
 def tile_variance(tile: np.ndarray) -> float:
@@ -108,10 +122,9 @@ def tile_variance(tile: np.ndarray) -> float:
     The mean square over a period is N^T (G x ... x G) N / n^d (the Gram matrix of the
     periodic basis), and the mean is mean(N) because every B integrates to 1.
     """
-    g = gram_matrix(tile.shape[0])
     gn = tile
-    for axis in range(tile.ndim):
-        gn = _along(g, gn, axis)
+    for axis, size in enumerate(tile.shape):
+        gn = _along(gram_matrix(size), gn, axis)
     return float(np.sum(tile * gn) / tile.size - np.mean(tile) ** 2)
 
 
@@ -126,7 +139,7 @@ def reference_evaluate(tile: np.ndarray, x: np.ndarray, normals=None) -> np.ndar
 
     The kernels are held to this in tests.
     """
-    n, dim = tile.shape[0], tile.ndim
+    n, dim = np.array(tile.shape), tile.ndim
     out = np.zeros(len(x))
     reach = 1 if normals is None else 4
     base = np.floor(x + 0.5).astype(np.int64)
@@ -155,7 +168,8 @@ class WaveletParams:
     gain: float
     f_min: float
     f_max: float
-    size: int  # tile cells per axis
+    sizes: wp.vec3i  # tile cells along x, y, z
+    scales: wp.vec3  # lattice cells per unit along x, y, z (`LatticeNoise.lattice_scales`)
     shift: wp.vec3  # offset between octaves, lattice units
     taps: int  # 3: the quadratic B-spline's support in cells
 
@@ -186,7 +200,7 @@ def wavelet_weights(d: float) -> wp.vec3:
 
 @wp.func
 def wavelet_solid(tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.vec3) -> float:
-    n = prm.size
+    n = prm.sizes
     c = wp.vec3(wp.floor(x[0] + 0.5), wp.floor(x[1] + 0.5), wp.floor(x[2] + 0.5))
     d = x - c
     wx = wavelet_weights(d[0])
@@ -197,18 +211,18 @@ def wavelet_solid(tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.ve
     ck = int(c[2]) - 1
     total = float(0.0)
     for a in range(prm.taps):
-        row = wavelet_wrap(ci + a, n) * n
+        row = wavelet_wrap(ci + a, n[0]) * n[1]
         for b in range(prm.taps):
-            col = (row + wavelet_wrap(cj + b, n)) * n
+            col = (row + wavelet_wrap(cj + b, n[1])) * n[2]
             wab = wx[a] * wy[b]
             for e in range(prm.taps):
-                total += wab * wz[e] * tile[col + wavelet_wrap(ck + e, n)]
+                total += wab * wz[e] * tile[col + wavelet_wrap(ck + e, n[2])]
     return total
 
 
 @wp.func
 def wavelet_planar(tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.vec3) -> float:
-    n = prm.size
+    n = prm.sizes
     c = wp.vec2(wp.floor(x[0] + 0.5), wp.floor(x[1] + 0.5))
     wx = wavelet_weights(x[0] - c[0])
     wy = wavelet_weights(x[1] - c[1])
@@ -216,9 +230,9 @@ def wavelet_planar(tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.v
     cj = int(c[1]) - 1
     total = float(0.0)
     for a in range(prm.taps):
-        row = wavelet_wrap(ci + a, n) * n
+        row = wavelet_wrap(ci + a, n[0]) * n[1]
         for b in range(prm.taps):
-            total += wx[a] * wy[b] * tile[row + wavelet_wrap(cj + b, n)]
+            total += wx[a] * wy[b] * tile[row + wavelet_wrap(cj + b, n[1])]
     return total
 
 
@@ -227,7 +241,7 @@ def wavelet_projected(
     tile: wp.array(dtype=wp.float32), prm: WaveletParams, x: wp.vec3, m: wp.vec3
 ) -> float:
     # every basis function stretched by 2 along the unit normal m (module docstring)
-    n = prm.size
+    n = prm.sizes
     l1 = wp.abs(m[0]) + wp.abs(m[1]) + wp.abs(m[2])
     h = wp.vec3(
         1.5 * (1.0 + wp.abs(m[0]) * l1),
@@ -248,7 +262,8 @@ def wavelet_projected(
                 e = d - m * (0.5 * wp.dot(m, d))
                 w = wavelet_bspline(e[0]) * wavelet_bspline(e[1]) * wavelet_bspline(e[2])
                 if w > 0.0:
-                    idx = (wavelet_wrap(i, n) * n + wavelet_wrap(j, n)) * n + wavelet_wrap(k, n)
+                    ij = wavelet_wrap(i, n[0]) * n[1] + wavelet_wrap(j, n[1])
+                    idx = ij * n[2] + wavelet_wrap(k, n[2])
                     total += w * tile[idx]
     return total
 
@@ -275,12 +290,12 @@ def wavelet_kernel(
         m = wp.normalize(normals[tid])
     total = float(0.0)
     amplitude = float(1.0)
-    scale = prm.frequency
+    scale = prm.scales
     for k in range(prm.octaves):
         # Sec. 1 per octave: its Nyquist frequency is f_c / lacunarity^k
         w = clamping.clamp_weight(f_c, prm.f_min, prm.f_max)
         if w > 0.0:
-            x = points[tid] * scale + prm.shift * float(k)
+            x = wp.cw_mul(points[tid], scale) + prm.shift * float(k)
             v = float(0.0)
             if mode == 0:
                 v = wavelet_planar(tile, prm, x)
@@ -318,6 +333,13 @@ class WaveletNoise(LatticeNoise):
     gain : float in (0, 1]
     f_min, f_max : float
         The clamping band in cycles per lattice cell (supplement Sec. 1: 1/4, 1/2).
+    period : float or 2-3 floats, optional
+        Makes the noise repeat exactly with this period along each axis (`period`): the
+        tile is built to the period instead, about period x frequency cells along each
+        repeating axis (even, at least PERIOD_MIN_TILE; a period of more than MAX_TILE
+        cells repeats a tile of its own whole times; `tile_cells`), the lattice stretched
+        to fit (by at most one cell a tile); every octave repeats too (a whole-number
+        lacunarity).
     """
 
     reads_normals = True
@@ -332,6 +354,7 @@ class WaveletNoise(LatticeNoise):
         gain: float = 0.5,
         f_min: float = clamping.WAVELET_BAND[0],
         f_max: float = clamping.WAVELET_BAND[1],
+        period=None,
     ):
         self._check_field(frequency, seed)
         check_int("tile_size", tile_size)
@@ -341,14 +364,31 @@ class WaveletNoise(LatticeNoise):
             )
         self.tile_size = int(tile_size)
         self._check_octaves(octaves, lacunarity, gain, f_min, f_max)
-        self.tile = build_tile(self.tile_size, self.seed, 3)
-        self.tile2 = build_tile(self.tile_size, self.seed, 2)
+        self._check_period(period)
+        # cells of the tile and of one period along each axis (a free axis: the tile's own)
+        self.tile_shape = np.full(3, self.tile_size, dtype=np.int64)
+        self.period_cells = np.zeros(3, dtype=np.int64)
+        if self.period is not None:
+            for axis in np.flatnonzero(self.period > 0):
+                wanted = self.period[axis] * self.frequency
+                self.tile_shape[axis], self.period_cells[axis] = tile_cells(wanted)
         self._tiles: dict[tuple[str, int], wp.array] = {}
         self._surface_variance: float | None = None
 
+    @functools.cached_property
+    def tile(self) -> np.ndarray:
+        """The solid (and surface) modes' 3D tile, built on first use."""
+        return build_tile(self.tile_shape, self.seed, 3)
+
+    @functools.cached_property
+    def tile2(self) -> np.ndarray:
+        """The planar mode's 2D tile, built on first use."""
+        return build_tile(self.tile_shape[:2], self.seed, 2)
+
     def params(self) -> WaveletParams:
         prm = self._octave_params(WaveletParams())
-        prm.size = self.tile_size
+        prm.sizes = wp.vec3i(*self.tile_shape.tolist())
+        prm.scales = wp.vec3(*self.lattice_scales(self.period_cells).tolist())
         prm.shift = wp.vec3(*(s * self.tile_size for s in OCTAVE_SHIFT))
         prm.taps = 3
         return prm

@@ -25,7 +25,9 @@ filtered (unless `noise.filter` is false) with a Gaussian pixel filter whose 1-s
 are half a texel: J = diag(du / 2, dv / 2), mapped into noise space by the transform.
 
 `tileable` gives the noise the period (u1 - u0, v1 - v0) (through the transform, which
-must then be diagonal), so that the image repeats seamlessly at its edges.
+must then be diagonal), so that the image repeats seamlessly at its edges: every noise
+type and octave sum (Perlin and wavelet noise fit whole lattice cells in the period, the
+lattice stretched by at most half a cell, and need a whole-number lacunarity).
 
 `mipmaps` answers the texture's MIP chain: level L holds max(1, width >> L) x
 max(1, height >> L) texels over the same extent, down to 1 x 1, each evaluated by the noise

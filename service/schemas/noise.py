@@ -123,7 +123,11 @@ class NoiseParams(BaseModel):
     )
     truncation: float = _gabor("truncation", "Kernel cut-off t.")
     seed: int = Field(_GABOR["seed"].default, ge=0, le=2**63 - 1)
-    period: Period = Field(None, description="Repeat the noise with this period along each axis.")
+    period: Period = Field(
+        None,
+        description="Repeat the noise with this period along each axis (every type; Perlin "
+        "and wavelet noise fit whole lattice cells in it and need a whole-number lacunarity).",
+    )
     band: float = _gabor("band", "Octaves spanned by 'band'.")
     tile_size: int | None = Field(
         None,

@@ -128,8 +128,6 @@ def build(
             raise Problem(
                 422, f"{name}: not a parameter of {params.type} noise", field=f"noise.{name}"
             )
-    if period is not None and "period" not in accepted:
-        raise Problem(422, f"tileable: {params.type} noise takes no period", field="tileable")
     args = {k: getattr(params, k) for k in (*_NOISE_ARGS, "tile_size") if k in accepted}
     args = {k: v for k, v in args.items() if v is not None or k == "period"}
     if period is not None:

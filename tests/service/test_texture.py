@@ -191,9 +191,14 @@ def test_texture_errors():
         assert_problem(r, 422, "noise.transform")
         r = c.post(
             "/v1/texture",
-            json={"width": 4, "height": 4, "tileable": True, "noise": {"type": "perlin"}},
+            json={
+                "width": 4,
+                "height": 4,
+                "tileable": True,
+                "noise": {"type": "perlin", "octaves": 2, "lacunarity": 2.5},
+            },
         )
-        assert_problem(r, 422, "tileable")
+        assert_problem(r, 422, "noise.lacunarity")
         r = c.post("/v1/texture", json=[1, 2])
         assert_problem(r, 422, "body")
         r = c.post("/v1/texture", content=b"width=4", headers={"content-type": "text/plain"})

@@ -40,6 +40,7 @@ from ..noise import (
     output_kind,
     output_width,
 )
+from ..period import check_period, wrap_points
 from . import kernels
 from .impulses import SPECTRUM_IDS, GaborParams, poisson_cdf_head
 
@@ -101,30 +102,11 @@ class GaborNoise(NoiseBase):
         self.truncation = check_float("truncation", truncation, *GABOR_RANGES["truncation"])
         self.seed = check_seed(seed)
         self.band = check_float("band", band, *GABOR_RANGES["band"])
-        self.period = self._check_period(period)
+        self.period = check_period(period)
 
         self.a = analytic.gaussian_width(self.frequency, self.bandwidth)
         self.radius = analytic.kernel_radius(self.a, self.truncation)
         self._params: dict[int, GaborParams] = {}
-
-    @staticmethod
-    def _check_period(period):
-        """None, or per-axis periods (3,): one number repeats every axis alike."""
-        if period is None:
-            return None
-        try:
-            values = np.atleast_1d(np.asarray(period, dtype=np.float64))
-        except (TypeError, ValueError) as exc:
-            raise ArgumentError(
-                "period", f"must be a number or 2-3 numbers, got {period!r}"
-            ) from exc
-        if values.ndim != 1 or len(values) not in (1, 2, 3):
-            raise ArgumentError("period", f"must be a number or 2-3 numbers, got {period!r}")
-        if not np.all(np.isfinite(values)) or np.any(values <= 0):
-            raise ArgumentError("period", f"must be finite and positive, got {period!r}")
-        if len(values) == 1:
-            return np.repeat(values, 3)
-        return np.concatenate([values, np.zeros(3 - len(values))])  # 0: that axis is free
 
     # -- parameters for the kernels -----------------------------------------------------
 
@@ -249,13 +231,8 @@ class GaborNoise(NoiseBase):
         # for periodic noise, whose points are reduced here) by one pass in numpy.
         on_host = dev.startswith("cpu") or self.period is not None
         pts, nrm, _, fp = check_inputs(points, normals, footprint, mode, np.float32, on_host)
-        dim = pts.shape[1]
-        if self.period is not None:
-            # periodic noise is evaluated at x mod period, in float64: then every tile
-            # repeats the first to one float32 rounding, not to that of a large coordinate
-            per = self.period[:dim]
-            p64 = np.asarray(points, dtype=np.float64)
-            pts = np.where(per > 0, np.mod(p64, np.where(per > 0, per, 1.0)), p64)
+        if self.period is not None:  # reduced into the first period (`period.wrap_points`)
+            pts = wrap_points(np.asarray(points, dtype=np.float64), self.period)
         host = [np.asarray(pts, dtype=np.float32)]
         host.append(nrm if mode == "surface" else None)
         host.append(fp)  # (N, d, 2) as given
