@@ -171,7 +171,7 @@ def test_png_chain_is_a_zip_of_plain_textures(client):
         assert z.read(name) == plain.content, name
 
 
-@pytest.mark.parametrize("kind", ["gabor"])
+@pytest.mark.parametrize("kind", ["gabor", "perlin", "wavelet"])
 def test_tileable_chain_tiles_at_every_level(client, device, kind):
     """With tileable every level repeats with the extent (the neighbouring tiles' texels
     hold the same values) and the file says its wrap mode is periodic."""
