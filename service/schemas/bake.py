@@ -54,6 +54,9 @@ class BakeParams(BaseModel):
     its `normalTexture` (8-bit PNG) and its meshes TANGENT attributes, and `map: normal`
     makes a png, exr or tiff answer the normal map (RGB; 8 or 16-bit PNG, float32 EXR
     and TIFF) instead of the noise.
+    `mipmaps` bakes the whole MIP chain, each level (the resolution halved, down to 1) a
+    bake of its own with its own texel footprints over the same UVs (see /v1/texture for
+    the files).
     """
 
     model_config = ConfigDict(
@@ -76,11 +79,34 @@ class BakeParams(BaseModel):
         description="png, exr, tiff: the map the answer holds; normal needs normal_map. "
         "GLB answers hold both.",
     )
+    mipmaps: bool = Field(
+        False,
+        description="png, exr, tiff: the MIP chain down to 1 x 1, each level baked with "
+        "its own texel footprints over the level-0 UVs (while the atlas holds one texel an "
+        "object; past that a level averages the one above): one tiled, MIP-mapped EXR or "
+        "TIFF, or a zip of `bake.mip<L>.png` and `bake.json`. Not with glb (a glTF image "
+        "holds one level; viewers make their own).",
+    )
+    udim: bool = Field(
+        False,
+        description="Bake every UDIM tile the UVs use (tile 1001 + u + 10 v, u and v in "
+        "[0, 10); each triangle in the tile of its UV centroid), each tile `resolution` "
+        "texels a side with its seams padded within it: a zip of `bake.<UDIM>.<ext>` (and "
+        "`bake_normal.<UDIM>.<ext>` with normal_map) and `bake.json` (tiles, sizes, the "
+        "noise, the mesh's changes). Every object needs UVs. Not with glb (glTF has no "
+        "UDIM); with mipmaps each EXR or TIFF tile is MIP-mapped (not PNG).",
+    )
     up: Up = Field(None, description=UP_FIELD)
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 
     @model_validator(mode="after")
     def _normal_needs_a_map(self):
+        if self.udim and self.format == "glb":
+            raise ArgumentError("udim", "glTF has no UDIM tiles; use png, exr or tiff")
+        if self.udim and self.mipmaps and self.format == "png":
+            raise ArgumentError("mipmaps", "UDIM PNG tiles hold one level; use exr or tiff")
+        if self.mipmaps and self.format == "glb":
+            raise ArgumentError("mipmaps", "a GLB's texture holds one level; use png, exr or tiff")
         if self.map == "normal" and self.normal_map is None:
             raise ArgumentError("map", '"normal" needs normal_map (e.g. {"strength": 0.05})')
         return self

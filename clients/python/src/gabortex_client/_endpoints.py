@@ -127,6 +127,7 @@ def texture(
     height: int | None = None,
     extent: Sequence[float] | None = None,
     tileable: bool | None = None,
+    mipmaps: bool | None = None,
     format: ImageFormat | None = None,
     bit_depth: Literal[8, 16] | None = None,
     output: Output | Literal["normal"] | None = None,
@@ -137,6 +138,8 @@ def texture(
     output : what the image holds (default the value; see `points`): a grey PNG of a
         scalar output, a two-channel EXR/TIFF of the gradient, or "normal": a
         tangent-space normal map (OpenGL, +Y up) of the height strength * value
+    mipmaps : the whole MIP chain, each level filtered by the noise: one MIP-mapped
+        EXR/TIFF, or for PNG a zip (`Content.files()`, `Content.unpack(folder)`)
     """
     return self._run(self._texture_call(noise, _fields(texture, locals())))
 
@@ -219,6 +222,8 @@ def bake(
     up: Up | None = None,
     normal_map: float | Mapping[str, Any] | None = None,
     map: Literal["noise", "normal"] | None = None,
+    mipmaps: bool | None = None,
+    udim: bool | None = None,
     glb: bool = False,
     as_job: bool | None = None,
     wait: bool = True,
@@ -236,6 +241,11 @@ def bake(
         map of the noise as a height field s x value; a GLB then carries it as its
         normalTexture (with TANGENT attributes), and map="normal" makes a PNG, EXR or
         TIFF answer the normal map instead of the noise
+    mipmaps : the MIP chain, each level baked with its own texel footprints (PNG, EXR,
+        TIFF; not GLB), as `texture` answers it
+    udim : one texture per UDIM tile the UVs use (1001 + u + 10 v): a zip of
+        `bake.<UDIM>.<ext>` (and `bake_normal.<UDIM>.<ext>`) and `bake.json`
+        (`Content.files()`, `Content.unpack(folder)`)
     """
     if normal_map is not None and not isinstance(normal_map, Mapping):
         normal_map = {"strength": normal_map}

@@ -73,6 +73,19 @@ def register(command: AddCommand) -> None:
         choices=("noise", "normal"),
         help="the map a .png/.exr/.tiff holds (normal needs --normal-map)",
     )
+    p.add_argument(
+        "--mipmaps",
+        action="store_true",
+        default=None,
+        help="the MIP chain: one .exr/.tif, or PNG levels unpacked into a folder named by -o",
+    )
+    p.add_argument(
+        "--udim",
+        action="store_true",
+        default=None,
+        help="one texture per UDIM tile, unpacked into the folder named by -o "
+        "(bake.<UDIM>.<ext>, bake.json)",
+    )
     job_options(p)
     p.set_defaults(run=bake)
 
@@ -154,6 +167,16 @@ def bake(gt: Client, args: Args) -> dict[str, Any]:
         format=fmt,
         up=args.mesh_up,
         glb=glb,
-        **picked(args, "mode", "resolution", "padding", "bit_depth", "normal_map", "map"),
+        **picked(
+            args,
+            "mode",
+            "resolution",
+            "padding",
+            "bit_depth",
+            "normal_map",
+            "map",
+            "mipmaps",
+            "udim",
+        ),
     )
     return _follow(gt, args, "bake", submit)
