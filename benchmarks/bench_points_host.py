@@ -152,9 +152,8 @@ def probe_ms(device: str, fields: dict) -> tuple[float, float, int]:
     out = {}
 
     def plan():
-        out["chunk"] = cost.plan_chunks(
-            noise, n, source, "solid", device, 1 << 20, 1e9, "points", "points"
-        )
+        work = cost.Workload(noise, n, source, "solid", device, "points", "points")
+        out["chunk"] = cost.plan_chunks(work, max_chunk=1 << 20, budget_s=1e9)
 
     ms = cpu_ms(plan)
     one = fields["points"][:1]

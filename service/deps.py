@@ -36,19 +36,8 @@ class Runtime:
         """A request's `output` at n points of `fetch` on this server's device, in chunks
         planned against its work budget (413 naming `field`, counting `what`, over it).
         Called in the worker (`scheduler.submit`): the plan times the noise there."""
-        chunk = cost.plan_chunks(
-            noise,
-            n,
-            fetch,
-            mode=mode,
-            device=self.device,
-            max_chunk=self.chunk,
-            budget_s=self.settings.budget_s(),
-            field=field,
-            what=what,
-            cancel=cancel,
-            output=output,
-        )
+        work = cost.Workload(noise, n, fetch, mode, self.device, field, what, cancel, output)
+        chunk = cost.plan_chunks(work, max_chunk=self.chunk, budget_s=self.settings.budget_s())
         return evaluate.evaluate(
             noise,
             n,

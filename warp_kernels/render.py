@@ -115,20 +115,14 @@ def render(
     faces,
     noise,
     camera: Camera | None = None,
-    mode: str = "surface",
-    spp: int = 1,
-    colormap: Colormap | None = None,
-    light: Light | None = None,
-    background=(1.0, 1.0, 1.0),
+    *,
     vertex_normals=None,
     uvs=None,
-    filtered: bool = True,
     device=None,
-    seed: int = 0,
-    progress: Callable[[int, int], None] | None = None,
-    bump: float | None = None,
+    **options,
 ) -> RenderResult:
-    """Render a mesh wearing noise: builds the BVH, then `render_mesh`.
+    """Render a mesh wearing noise: builds the BVH, then `render_mesh` with `options`
+    (mode, spp, colormap, light, background, filtered, seed, progress, bump: see there).
 
     Parameters
     ----------
@@ -137,35 +131,15 @@ def render(
     noise : a `warp_kernels.noise.Noise` (GaborNoise, Fractal, PerlinNoise, WaveletNoise,
         MappedNoise), evaluated on the device through its `launch`
     camera : Camera, optional; None frames the mesh's bounding box (`camera.frame_mesh`)
-    mode : {"surface", "solid", "uv"}; "uv" needs `uvs` and evaluates planar noise in uv
-    spp : samples per pixel (Gaussian film positions; see the module docstring)
     vertex_normals : (V, 3) float, optional: smooth shading normals
-    uvs : (V, 2) float, optional: texture coordinates
-    filtered : False evaluates the unfiltered noise (A/B comparisons)
-    progress : called as progress(done, total) after each tile pass; raise from it to cancel
-    bump : b, optional: shade with the normals normalize(n - b grad_s v) of the surface
-        moved by b v along n (None or 0: the mesh's normals; needs a noise with the
-        "gradient" output)
+    uvs : (V, 2) float, optional: texture coordinates (mode "uv" needs them)
 
     Returns
     -------
     RenderResult (color (H, W, 3), value, depth, mask (H, W), normal (H, W, 3), timings)
     """
     mesh = RayMesh(vertices, faces, vertex_normals, uvs, device=device)
-    result = render_mesh(
-        mesh,
-        noise,
-        camera,
-        mode,
-        spp,
-        colormap,
-        light,
-        background,
-        filtered,
-        seed,
-        progress,
-        bump=bump,
-    )
+    result = render_mesh(mesh, noise, camera, **options)
     result.timings["bvh_build"] = mesh.build_seconds
     result.timings["total"] += mesh.build_seconds
     return result
@@ -186,8 +160,29 @@ def render_mesh(
     tile_pixels: int | None = None,
     bump: float | None = None,
 ) -> RenderResult:
-    """Render a `RayMesh` (arguments as in `render`); its BVH is built first when it is not
-    yet (`RayMesh.build`, timed in its `build_seconds`, not in these timings)."""
+    """Render a `RayMesh`; its BVH is built first when it is not yet (`RayMesh.build`, timed
+    in its `build_seconds`, not in these timings).
+
+    Parameters
+    ----------
+    mesh : RayMesh (vertices, faces, optional smooth normals and uvs, on its device)
+    noise, camera : as for `render`
+    mode : {"surface", "solid", "uv"}; "uv" needs the mesh's uvs and evaluates planar
+        noise in uv
+    spp : samples per pixel (Gaussian film positions; see the module docstring)
+    colormap, light, background : the shading (`shading.Colormap`, `shading.Light`, RGB)
+    filtered : False evaluates the unfiltered noise (A/B comparisons)
+    seed : the film positions' random stream
+    progress : called as progress(done, total) after each tile pass; raise from it to cancel
+    tile_pixels : pixels a pass (default: the whole image on CUDA, 2^18 on the CPU)
+    bump : b, optional: shade with the normals normalize(n - b grad_s v) of the surface
+        moved by b v along n (None or 0: the mesh's normals; needs a noise with the
+        "gradient" output)
+
+    Returns
+    -------
+    RenderResult (color (H, W, 3), value, depth, mask (H, W), normal (H, W, 3), timings)
+    """
     if mode not in MODES:
         raise ArgumentError("mode", f"must be one of {', '.join(MODES)}, got {mode!r}")
     if mode == "uv" and not mesh.has_uvs:

@@ -123,47 +123,21 @@ class Workload:
     output: str = "value"
 
 
-def plan_chunks(
-    noise,
-    n: int,
-    fetch,
-    mode: str,
-    device: str,
-    max_chunk: int,
-    budget_s: float,
-    field: str,
-    what: str,
-    cancel=None,
-    output: str = "value",
-) -> int:
-    """The chunk size for evaluating n points of `fetch`, or 413 when their estimated time
+def plan_chunks(work: Workload, *, max_chunk: int, budget_s: float) -> int:
+    """The chunk size for evaluating the work's points, or 413 when their estimated time
     exceeds `budget_s` (`_plan`)."""
-    work = Workload(noise, n, fetch, mode, device, field, what, cancel, output)
     return _plan(work, max_chunk=max_chunk, budget_s=budget_s)[0]
 
 
-def estimate_seconds(
-    noise,
-    n: int,
-    fetch,
-    mode: str,
-    device: str,
-    budget_s: float,
-    field: str,
-    what: str,
-    cancel=None,
-    output: str = "value",
-    decide_s: float | None = None,
-) -> float:
-    """The estimated seconds of evaluating n points of `fetch` (arguments as for
-    `plan_chunks`), or 413 above `budget_s`: for work that takes no chunk size from it.
+def estimate_seconds(work: Workload, *, budget_s: float, decide_s: float | None = None) -> float:
+    """The estimated seconds of evaluating the work's points, or 413 above `budget_s`: for
+    work that takes no chunk size from it.
 
     decide_s : another threshold the caller compares the estimate with (the seconds above
     which work becomes a job). When the first probe is quick and its upper bound is at
     most FIRST_ENOUGH of both thresholds, that bound is returned without the second probe.
     """
     enough = FIRST_ENOUGH * min(budget_s, budget_s if decide_s is None else decide_s)
-    work = Workload(noise, n, fetch, mode, device, field, what, cancel, output)
     return _plan(work, max_chunk=1 << 62, budget_s=budget_s, enough_s=enough)[1]
 
 
@@ -375,10 +349,8 @@ def check_render(
         fp = geometry.surface_footprints(nrm, radius)
         fetch = _cyclic(p, nrm if noise_mode == "surface" else None, fp)
     what = "samples (pixels x spp)"
-    return estimate_seconds(
-        noise, samples, fetch, noise_mode, device, budget_s, field, what, cancel, "value",
-        decide_s,
-    )  # fmt: skip
+    work = Workload(noise, samples, fetch, noise_mode, device, field, what, cancel)
+    return estimate_seconds(work, budget_s=budget_s, decide_s=decide_s)
 
 
 def check_bake(
@@ -398,7 +370,5 @@ def check_bake(
     nrm = normals[k]
     fp = geometry.surface_footprints(nrm, np.full(len(k), radius))
     fetch = _cyclic(vertices[k], nrm if mode == "surface" else None, fp)
-    return estimate_seconds(
-        noise, texels, fetch, mode, device, budget_s, "resolution", "texels", cancel, "value",
-        decide_s,
-    )  # fmt: skip
+    work = Workload(noise, texels, fetch, mode, device, "resolution", "texels", cancel)
+    return estimate_seconds(work, budget_s=budget_s, decide_s=decide_s)

@@ -64,16 +64,28 @@ def test_a_fixed_cost_per_call_does_not_shrink_the_chunks(clock):
     smaller; 4 M points are estimated at 4 M x 15 ns plus 1 ms per chunk."""
     noise = LineNoise(clock, 1e-3, 15e-9)
     n = 4_000_000
-    chunk = cost.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, 10.0, "points", "points")
+    chunk = cost.plan_chunks(
+        cost.Workload(noise, n, fetch, "solid", "cpu", "points", "points"),
+        max_chunk=1 << 23,
+        budget_s=10.0,
+    )
     assert noise.calls == [256, 2048, 2048]
     assert chunk == pytest.approx((cost.CHUNK_S - 1e-3) / 15e-9, abs=2)
     upper = (1e-3 + 2048 * 15e-9) / 2048  # what the probe's seconds per point say
     assert cost.CHUNK_S / upper < chunk / 20
     # the estimate: refused exactly where the line says it is over the budget
     seconds = n * 15e-9 + 1e-3 * -(-n // chunk)
-    cost.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, seconds * 1.01, "p", "p")
+    cost.plan_chunks(
+        cost.Workload(noise, n, fetch, "solid", "cpu", "p", "p"),
+        max_chunk=1 << 23,
+        budget_s=seconds * 1.01,
+    )
     with pytest.raises(Problem) as exc:
-        cost.plan_chunks(noise, n, fetch, "solid", "cpu", 1 << 23, seconds * 0.99, "p", "p")
+        cost.plan_chunks(
+            cost.Workload(noise, n, fetch, "solid", "cpu", "p", "p"),
+            max_chunk=1 << 23,
+            budget_s=seconds * 0.99,
+        )
     assert exc.value.status == 413 and exc.value.field == "p"
 
 
@@ -82,10 +94,18 @@ def test_costly_points_are_still_refused_by_their_cost_per_point(clock):
     chunk is 100 points (0.1 s)."""
     noise = LineNoise(clock, 0.0, 1e-3)
     with pytest.raises(Problem) as exc:
-        cost.plan_chunks(noise, 10_000, fetch, "solid", "cpu", 1 << 20, 5.0, "points", "pts")
+        cost.plan_chunks(
+            cost.Workload(noise, 10_000, fetch, "solid", "cpu", "points", "pts"),
+            max_chunk=1 << 20,
+            budget_s=5.0,
+        )
     assert exc.value.status == 413
     assert "us each" in exc.value.detail
-    chunk = cost.plan_chunks(noise, 4_000, fetch, "solid", "cpu", 1 << 20, 5.0, "p", "p")
+    chunk = cost.plan_chunks(
+        cost.Workload(noise, 4_000, fetch, "solid", "cpu", "p", "p"),
+        max_chunk=1 << 20,
+        budget_s=5.0,
+    )
     assert chunk == cost.MIN_CHUNK  # 100 points of 0.1 s, raised to the smallest chunk
 
 
@@ -98,10 +118,14 @@ def test_a_quick_probe_far_within_both_thresholds_skips_the_second(clock):
     noise = LineNoise(clock, 1e-3, 15e-9)
     n = 262_144
     first = (1e-3 + 256 * 15e-9) / 256
-    got = cost.estimate_seconds(noise, n, fetch, "solid", "cpu", 10.0, "p", "p", decide_s=10.0)
+    got = cost.estimate_seconds(
+        cost.Workload(noise, n, fetch, "solid", "cpu", "p", "p"), budget_s=10.0, decide_s=10.0
+    )
     assert noise.calls == [256] and got == pytest.approx(first * n, rel=1e-9)
     noise.calls.clear()
-    got = cost.estimate_seconds(noise, n, fetch, "solid", "cpu", 10.0, "p", "p", decide_s=1.5)
+    got = cost.estimate_seconds(
+        cost.Workload(noise, n, fetch, "solid", "cpu", "p", "p"), budget_s=10.0, decide_s=1.5
+    )
     assert noise.calls == [256, 2048, 2048]
     assert got == pytest.approx(n * 15e-9 + 1e-3, rel=1e-6)  # one chunk: the whole request
     assert got < 0.01 and 0.5 * 1.5 < first * n < 1.5
@@ -112,12 +136,18 @@ def test_the_skipped_probe_never_passes_what_the_budget_refuses(clock):
     the budget always gets the second probe: costly work is refused as by `plan_chunks`."""
     noise = LineNoise(clock, 0.0, 1e-3)  # 256 points: 0.256 s, not quick
     with pytest.raises(Problem) as exc:
-        cost.estimate_seconds(noise, 10_000, fetch, "solid", "cpu", 5.0, "pts", "pts")
+        cost.estimate_seconds(
+            cost.Workload(noise, 10_000, fetch, "solid", "cpu", "pts", "pts"), budget_s=5.0
+        )
     assert exc.value.status == 413 and exc.value.field == "pts"
     noise = LineNoise(clock, 0.0, 1e-4)  # quick (25.6 ms), bound 0.1 s for 1000 points
     for budget_s, probes in ((0.25, 1), (0.15, 3)):
         noise.calls.clear()
-        cost.estimate_seconds(noise, 1000, fetch, "solid", "cpu", budget_s, "p", "p")
+        cost.estimate_seconds(
+            cost.Workload(noise, 1000, fetch, "solid", "cpu", "p", "p"), budget_s=budget_s
+        )
         assert len(noise.calls) == probes
     with pytest.raises(Problem):
-        cost.estimate_seconds(noise, 1000, fetch, "solid", "cpu", 0.099, "p", "p")
+        cost.estimate_seconds(
+            cost.Workload(noise, 1000, fetch, "solid", "cpu", "p", "p"), budget_s=0.099
+        )

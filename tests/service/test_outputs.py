@@ -560,18 +560,9 @@ class Recording:
 def test_the_work_probe_times_the_requested_output():
     noise = Recording()
     p = rng_points(5000)
-    cost.plan_chunks(
-        noise,
-        len(p),
-        lambda a, b: (p[a:b], None, None),
-        "solid",
-        "cpu",
-        1 << 16,
-        60.0,
-        "points",
-        "points",
-        output="gradient",
-    )
+    fetch = lambda a, b: (p[a:b], None, None)  # noqa: E731
+    work = cost.Workload(noise, len(p), fetch, "solid", "cpu", "points", "points", None, "gradient")
+    cost.plan_chunks(work, max_chunk=1 << 16, budget_s=60.0)
     assert noise.asked and set(noise.asked) == {"gradient"}
 
 
