@@ -507,3 +507,38 @@ def test_a_normal_map_from_the_output_control(page, tmp_path, ui_server):
     env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
     subprocess.run(shlex.split(cli), cwd=tmp_path, env=env, check=True, timeout=120)
     assert (tmp_path / "noise.png").read_bytes() == png
+
+
+def test_mip_levels_show_the_services_chain(page, tmp_path, ui_server):
+    """The `mipmaps` control (from the schema) shows the chain below the texture: every
+    level down to 1 x 1, each the service's plain texture of that size (the bytes a
+    `mipmaps` answer holds for it); the texture view stays level 0, and the command-line
+    export writes the chain (unpacked into a folder)."""
+    type_into(page, "width", "64")
+    type_into(page, "height", "32")
+    n = serial(page, "texture")
+    control(page, "mipmaps", "input[type=checkbox]").click()
+    settled(page, "texture", n)
+    wait(
+        page,
+        lambda d: d.execute_script("return document.getElementById('mips').dataset.levels") == "7",
+    )
+    assert page.find_element(By.ID, "mips-box").is_displayed()
+    png, body = texture(page)
+    assert "mipmaps" not in body and Image.open(io.BytesIO(png)).size == (64, 32)
+    level3 = page.execute_script(
+        "const c = document.getElementById('mips'); const g = c.getContext('2d');"
+        "return Array.from(g.getImageData(64 + 4 + 32 + 4 + 16 + 4, 32 - 4, 8, 4).data);"
+    )
+    plain = httpx.post(ui_server + "/v1/texture", json={**body, "width": 8, "height": 4})
+    want = np.asarray(Image.open(io.BytesIO(plain.content)).convert("L"))
+    got = np.asarray(level3, dtype=np.uint8).reshape(4, 8, 4)[:, :, 0]
+    np.testing.assert_array_equal(got, want)
+    cli = export(page, "cli")
+    assert "--mipmaps" in cli
+    env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
+    subprocess.run(shlex.split(cli), cwd=tmp_path, env=env, check=True, timeout=120)
+    assert sorted(p.name for p in (tmp_path / "noise").iterdir())[:2] == [
+        "texture.json", "texture.mip0.png"
+    ]  # fmt: skip
+    assert (tmp_path / "noise" / "texture.mip0.png").read_bytes() == png

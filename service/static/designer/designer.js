@@ -87,12 +87,15 @@ function changed(values, defaults) {
 
 const noiseBody = () => changed(app.state.noise, app.noiseDefaults);
 
-function textureBody(format = "png") {
+// the /v1/texture request of the page's state; `level0` leaves mipmaps out (the views
+// show level 0, and the MIP view asks for each level as the plain texture of its size)
+function textureBody(format = "png", level0 = false) {
   const t = app.state.texture;
   const body = { noise: noiseBody(), ...changed(t, app.textureDefaults) };
   body.width = t.width ?? app.textureDefaults.width;
   body.height = t.height ?? app.textureDefaults.height;
   if (format !== "png") body.format = format;
+  if (level0) delete body.mipmaps;
   return body;
 }
 
@@ -231,14 +234,51 @@ async function showImage(img, blob, urlKey) {
 }
 
 function updateTexture() {
-  const body = textureBody();
+  const body = textureBody("png", true);
   request("texture", "/v1/texture", { body }, async (response) => {
     const bytes = new Uint8Array(await response.arrayBuffer());
     const img = $("texture-img");
     await showImage(img, new Blob([bytes], { type: "image/png" }), "lastTextureURL");
     app.lastTexture = { bytes, body };
     drawTiled(img, body.tileable);
+    await drawMips(img, body, Boolean(app.state.texture.mipmaps));
   });
+}
+
+// The MIP chain below level 0, each level the service's plain texture of its size (the
+// same bytes as that level of a `mipmaps` answer), side by side at their own sizes and
+// magnified to level 0's height beneath, nearest texel, so that coarse levels show
+// their texels. A newer texture aborts the levels still loading.
+async function drawMips(img, body, show) {
+  app.mipAbort?.abort();
+  $("mips-box").hidden = !show;
+  if (!show) return;
+  const ctl = new AbortController();
+  app.mipAbort = ctl;
+  const levels = [img];
+  let [w, h] = [body.width, body.height];
+  while (w > 1 || h > 1) {
+    [w, h] = [Math.max(1, w >> 1), Math.max(1, h >> 1)];
+    const { response } = await call("/v1/texture", { body: { ...body, width: w, height: h }, signal: ctl.signal });
+    const level = new Image();
+    await showImage(level, await response.blob(), `lastMipURL${levels.length}`);
+    if (ctl.signal.aborted) return;
+    levels.push(level);
+  }
+  const c = $("mips");
+  const H = img.naturalHeight;
+  c.width = levels.reduce((x, l) => x + l.naturalWidth + 4, 0);
+  c.height = 2 * H + 4;
+  const g = c.getContext("2d");
+  g.imageSmoothingEnabled = false;
+  let x = 0;
+  for (const l of levels) {
+    g.drawImage(l, x, H - l.naturalHeight);
+    const scale = H / l.naturalHeight;
+    g.drawImage(l, x, H + 4, Math.min(l.naturalWidth * scale, c.width - x), H);
+    x += l.naturalWidth + 4;
+  }
+  $("mips").dataset.levels = String(levels.length);
 }
 
 function drawTiled(img, tileable) {
@@ -494,7 +534,7 @@ function setupExports() {
       document.execCommand("copy");
     }
   });
-  $("dl-png").addEventListener("click", () => download("noise.png", "/v1/texture", { body: textureBody("png") }));
+  $("dl-png").addEventListener("click", () => download("noise.png", "/v1/texture", { body: textureBody("png", true) }));
   $("dl-exr").addEventListener("click", () => download("noise.exr", "/v1/texture", { body: textureBody("exr") }));
   $("dl-glb").addEventListener("click", () => {
     const { form, mesh } = meshForm({ noise: noiseBody(), format: "glb", resolution: 512 });

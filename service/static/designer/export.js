@@ -7,7 +7,9 @@ const shellQuote = (s) => "'" + String(s).replace(/'/g, "'\\''") + "'";
 export function textureExports(body, origin, { keyed }) {
   const json = JSON.stringify(body);
   const auth = keyed ? ` \\\n  -H "authorization: Bearer $GABORTEX_API_KEY"` : "";
-  const ext = body.format === "exr" ? "exr" : "png";
+  // a PNG MIP chain is a zip of one PNG a level (the CLI unpacks it into a folder)
+  const image = body.format === "exr" ? "exr" : "png";
+  const ext = image === "png" && body.mipmaps ? "zip" : image;
   const curl =
     `curl -sS --fail-with-body ${shellQuote(origin + "/v1/texture")}${auth} \\\n` +
     `  -H 'content-type: application/json' \\\n  -d ${shellQuote(json)} \\\n  -o noise.${ext}`;
@@ -27,7 +29,7 @@ export function textureExports(body, origin, { keyed }) {
     "",
   ].join("\n");
 
-  const cli = ["gabortex", "--url", shellQuote(origin), "texture", "-o", `noise.${ext}`];
+  const cli = ["gabortex", "--url", shellQuote(origin), "texture", "-o", `noise.${image}`];
   if (Object.keys(noise).length) cli.push("--noise", shellQuote(JSON.stringify(noise)));
   if (rest.width !== undefined || rest.height !== undefined) {
     cli.push("--size", `${rest.width ?? 256}x${rest.height ?? 256}`);
@@ -35,6 +37,7 @@ export function textureExports(body, origin, { keyed }) {
   // --extent=... so that a negative first number is not read as an option
   if (rest.extent) cli.push(`--extent=${rest.extent.join(",")}`);
   if (rest.tileable) cli.push("--tileable");
+  if (rest.mipmaps) cli.push("--mipmaps");
   if (rest.bit_depth) cli.push("--bit-depth", String(rest.bit_depth));
   if (rest.output) cli.push("--noise-output", rest.output);
   if (rest.strength !== undefined) cli.push("--strength", String(rest.strength));
