@@ -6,20 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from extension_env import API_KEY
-
-
-def tiles_obj() -> str:
-    """Three unit squares whose UVs sit in tiles 1001, 1002 and 1011."""
-    lines = []
-    for k, (i, j) in enumerate(((0, 0), (1, 0), (0, 1))):
-        for cx, cy in ((0, 0), (1, 0), (1, 1), (0, 1)):
-            lines += [f"v {2 * k + cx} {cy} 0", f"vt {i + 0.2 + 0.6 * cx} {j + 0.2 + 0.6 * cy}"]
-        a = 4 * k + 1
-        lines += [
-            f"f {a}/{a} {a + 1}/{a + 1} {a + 2}/{a + 2}",
-            f"f {a}/{a} {a + 2}/{a + 2} {a + 3}/{a + 3}",
-        ]
-    return "\n".join(lines) + "\n"
+from udim_meshes import quads_obj
 
 
 def test_udim_tiles_open_as_one_tiled_image(server, tmp_path):
@@ -27,7 +14,7 @@ def test_udim_tiles_open_as_one_tiled_image(server, tmp_path):
     from gabortex_client import Client
 
     mesh = tmp_path / "tiles.obj"
-    mesh.write_text(tiles_obj())
+    mesh.write_bytes(quads_obj())
     with Client(server.url, api_key=API_KEY) as gt:
         answer = gt.bake(str(mesh), {"frequency": 4.0, "seed": 3}, resolution=16, udim=True,
                          bit_depth=16)  # fmt: skip

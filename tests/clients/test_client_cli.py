@@ -383,16 +383,9 @@ def test_a_zip_answer_with_a_path_in_a_name_is_not_unpacked(tmp_path):
 
 def test_udim_bake_from_the_command_line(server_url, work, capsys):
     """--udim: the tiles unpacked into the folder named by -o, one image a tile."""
-    quads = []
-    for k, (i, j) in enumerate(((0, 0), (1, 0), (0, 1))):  # tiles 1001, 1002, 1011
-        for cx, cy in ((0, 0), (1, 0), (1, 1), (0, 1)):
-            quads += [f"v {2 * k + cx} {cy} 0", f"vt {i + 0.2 + 0.6 * cx} {j + 0.2 + 0.6 * cy}"]
-        a = 4 * k + 1
-        quads += [
-            f"f {a}/{a} {a + 1}/{a + 1} {a + 2}/{a + 2}",
-            f"f {a}/{a} {a + 2}/{a + 2} {a + 3}/{a + 3}",
-        ]
-    (work / "tiles.obj").write_text("\n".join(quads) + "\n")
+    from udim_meshes import quads_obj
+
+    (work / "tiles.obj").write_bytes(quads_obj())
     out_png = work / "udim" / "rock.png"
     out_png.parent.mkdir()
     code, out, _ = run(server_url, "--json", "bake", str(work / "tiles.obj"), "-o", str(out_png),

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
+import tempfile
 import warnings
 
 import numpy as np
@@ -74,11 +76,10 @@ def rng_points(n: int, dim: int = 3, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-1.0, 1.0, (n, dim))
 
 
-def decode_image(data: bytes, ext: str) -> tuple[np.ndarray, list[str]]:
-    """Image bytes -> ((H, W, C) array in the file's own pixel type, channel names)."""
-    import os
-    import tempfile
-
+@contextlib.contextmanager
+def image_input(data: bytes, ext: str):
+    """An OpenImageIO ImageInput over image bytes (its Python API reads files: a temp
+    file, removed afterwards)."""
     import OpenImageIO as oiio
 
     fd, path = tempfile.mkstemp(suffix="." + ext)
@@ -87,35 +88,28 @@ def decode_image(data: bytes, ext: str) -> tuple[np.ndarray, list[str]]:
     try:
         inp = oiio.ImageInput.open(path)
         assert inp is not None, oiio.geterror()
-        spec = inp.spec()
-        pixels = inp.read_image(spec.format)
-        names = list(spec.channelnames)
-        inp.close()
-        return np.asarray(pixels), names
+        try:
+            yield inp
+        finally:
+            inp.close()
     finally:
         os.remove(path)
+
+
+def decode_image(data: bytes, ext: str) -> tuple[np.ndarray, list[str]]:
+    """Image bytes -> ((H, W, C) array in the file's own pixel type, channel names)."""
+    with image_input(data, ext) as inp:
+        spec = inp.spec()
+        return np.asarray(inp.read_image(spec.format)), list(spec.channelnames)
 
 
 def mip_levels(data: bytes, ext: str) -> tuple[list[np.ndarray], list]:
     """Every MIP level of a file ((H, W, C) float32 each) and its spec, as OpenImageIO's
     reader sees them; asserts they are one image's levels, not subimages."""
-    import os
-    import tempfile
-
-    import OpenImageIO as oiio
-
-    fd, path = tempfile.mkstemp(suffix="." + ext)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    try:
-        inp = oiio.ImageInput.open(path)
-        assert inp is not None, oiio.geterror()
+    with image_input(data, ext) as inp:
         levels, specs = [], []
         while inp.seek_subimage(0, len(levels)):
             specs.append(inp.spec().copy())
             levels.append(inp.read_image("float"))
         assert not inp.seek_subimage(1, 0), "the levels are one image's, not subimages"
-        inp.close()
         return levels, specs
-    finally:
-        os.remove(path)

@@ -11,27 +11,11 @@ import pytest
 import trimesh
 from svc_helpers import assert_problem, decode_image, mip_levels
 from test_render_bake import post
+from udim_meshes import HI, LO, QUADS, quads_obj
 
 from service.answers import encoding
 
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7, "filter": False}
-# (tile column, tile row, where the quad sits in space)
-QUADS = [(0, 0, (0.0, 0.0, 0.0)), (1, 0, (2.0, 0.0, 0.5)), (0, 1, (0.0, 3.0, -1.0))]
-LO, HI = 0.15, 0.85  # each quad's UVs inside its tile
-
-
-def quads_obj(quads=QUADS) -> bytes:
-    """Unit squares (x, y in [0, 1] from each one's corner, z constant) whose UVs cover
-    [i + LO, i + HI] x [j + LO, j + HI] of tile (i, j)."""
-    lines, k = [], 0
-    for i, j, (x, y, z) in quads:
-        for cx, cy in ((0, 0), (1, 0), (1, 1), (0, 1)):
-            lines.append(f"v {x + cx} {y + cy} {z}")
-            lines.append(f"vt {i + LO + (HI - LO) * cx} {j + LO + (HI - LO) * cy}")
-        a, b, c, d = (k + 1, k + 2, k + 3, k + 4)
-        lines += [f"f {a}/{a} {b}/{b} {c}/{c}", f"f {a}/{a} {c}/{c} {d}/{d}"]
-        k += 4
-    return ("\n".join(lines) + "\n").encode()
 
 
 def tiles_of(r) -> tuple[zipfile.ZipFile, dict]:
