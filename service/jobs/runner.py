@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 from fastapi.responses import JSONResponse, Response
 
+from service.answers.headers import check_headers
 from service.edge.auth import OPEN
 from service.problems import Problem, error_problem
 from service.schemas import JobStatus
@@ -316,19 +317,31 @@ def timings_header(timings: dict) -> dict[str, str]:
 
 
 async def run_or_start(
-    st, owner: str, *, kind: str, work: Work, as_job: bool, timings: dict, tiles: int = 1
+    st,
+    owner: str,
+    *,
+    kind: str,
+    work: Work,
+    as_job: bool,
+    timings: dict,
+    tiles: int = 1,
+    headers: dict[str, str] | None = None,
 ) -> Response:
     """Run `work` now and answer its result, or start it as a job and answer 202.
 
     st : the routes' `deps.Runtime` (its jobs and scheduler); owner : the API key's
     principal a job belongs to; timings : stages already measured by the route (mesh
-    decoding), merged into the outcome's; tiles : the progress steps the work will report.
+    decoding), merged into the outcome's; tiles : the progress steps the work will report;
+    headers : what the answer carries beside its own (the mesh changes), the 202 too.
+    They are checked before a job is made: a job whose 202 could not be sent would hold
+    its slot with nobody knowing its id.
     """
     jobs, scheduler = st.jobs, st.scheduler
+    extra = check_headers(dict(headers or {}))
     if as_job:
         job = await jobs.start(kind, scheduler, _with_timings(work, timings), tiles, owner)
         return JSONResponse(
-            job.status(), status_code=202, headers={"Location": f"/v1/jobs/{job.id}"}
+            job.status(), status_code=202, headers={**extra, "Location": f"/v1/jobs/{job.id}"}
         )
     start = time.perf_counter()
 
@@ -342,7 +355,9 @@ async def run_or_start(
     outcome = await scheduler.submit(call)
     all_timings = {**timings, **outcome.timings, "request": time.perf_counter() - start}
     return Response(
-        outcome.body, media_type=outcome.media_type, headers=timings_header(all_timings)
+        outcome.body,
+        media_type=outcome.media_type,
+        headers={**extra, **timings_header(all_timings)},
     )
 
 

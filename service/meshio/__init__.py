@@ -32,7 +32,9 @@ UP = {"obj": "+y", "ply": "+z", "stl": "+z", "off": "+y", "glb": "+y", "gltf": "
 CHANGES_HEADER = "X-Gabortex-Mesh-Changes"
 CHANGES_DOC = {
     "description": "Present when reading or answering changed the input: a comma-separated "
-    "list (triangulated, welded, uvs generated (xatlas): <objects>, up +z written as +y, ...).",
+    "list (triangulated, welded, uvs generated (xatlas): <objects>, up +z written as +y, ...). "
+    "Characters outside printable ASCII, and %, are percent-encoded UTF-8 (RFC 3986); a value "
+    "longer than 1024 characters is cut and ends in ' ...[cut]'.",
     "schema": {"type": "string"},
 }
 
@@ -91,9 +93,12 @@ def read_mesh(
 
 
 def changes_header(scene: Scene, extra=()) -> dict:
-    """{X-Gabortex-Mesh-Changes: "a, b"} when reading (or answering) changed the input."""
+    """{X-Gabortex-Mesh-Changes: "a, b"} when reading (or answering) changed the input;
+    object names in it percent-encoded, the value bounded (`answers.headers.header_text`)."""
+    from service.answers.headers import header_text
+
     items = list(scene.changes) + [c for c in extra if c not in scene.changes]
-    return {CHANGES_HEADER: ", ".join(items)} if items else {}
+    return {CHANGES_HEADER: header_text(", ".join(items))} if items else {}
 
 
 __all__ = [

@@ -29,7 +29,9 @@ router = APIRouter(prefix="/v1", tags=["bake"])
         headers={
             ATLAS_HEADER: {
                 "description": "Several objects: where each one's UVs went in the "
-                'atlas, JSON [{"object", "offset": [u, v], "scale"}].',
+                'atlas, JSON [{"object", "offset": [u, v], "scale"}] with ASCII escapes; '
+                'over 1024 characters, the entries that fit, then {"cut": <entries left '
+                "out>}.",
                 "schema": {"type": "string"},
             },
         },

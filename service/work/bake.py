@@ -4,13 +4,13 @@ atlas of its objects, the cost estimate and the work a bake job runs."""
 from __future__ import annotations
 
 import asyncio
-import json
 import time
 
 from fastapi.responses import Response
 
 from service import meshio
 from service.answers import encoding
+from service.answers.headers import header_json
 from service.bodies import meshes
 from service.deps import Runtime
 from service.edge.limits import check_count
@@ -135,9 +135,10 @@ async def bake_upload(
     headers = meshio.changes_header(scene, changes)
     if len(faced) > 1:
         layout = atlas.layout([scene.objects[k].name for k in faced], res)
-        headers[ATLAS_HEADER] = json.dumps(layout, separators=(",", ":"))
+        headers[ATLAS_HEADER] = header_json(layout)
     timings = {"decode": decode}
-    response = await run_or_start(st, owner, kind="bake", work=work, as_job=as_job, timings=timings)
-    response.headers.update(headers)  # the 202 of a job too
+    response = await run_or_start(
+        st, owner, kind="bake", work=work, as_job=as_job, timings=timings, headers=headers
+    )
     st.metrics.samples.labels("bake").inc(texels)
     return response

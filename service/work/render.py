@@ -149,8 +149,14 @@ async def render_upload(
         "estimate": time.perf_counter() - t_estimate,  # the cost probe
     }
     response = await run_or_start(
-        st, owner, kind="render", work=work, as_job=as_job, timings=before, tiles=tiles
+        st,
+        owner,
+        kind="render",
+        work=work,
+        as_job=as_job,
+        timings=before,
+        tiles=tiles,
+        headers=changes,
     )
-    response.headers.update(changes)  # the 202 of a job too
     st.metrics.samples.labels("render").inc(samples)
     return response
