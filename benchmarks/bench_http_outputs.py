@@ -86,7 +86,8 @@ def main() -> None:
     footprint = np.tile(0.02 * np.eye(3)[:, :2], (args.points, 1, 1)) if args.filtered else None
     noise = noise_build.build(NoiseParams(**NOISE), 3)
     rows = []
-    with TestClient(create_app(Settings(device=args.device, work_budget_s=1e9))) as c:
+    app = create_app(Settings(device=args.device, work_budget_s=1e9))
+    with TestClient(app, base_url="http://127.0.0.1") as c:
         for output in OUTPUTS:
             params = {"params": json.dumps({"noise": NOISE, "output": output})}
             if args.filtered:

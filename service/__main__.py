@@ -21,8 +21,9 @@ def main(argv: list[str] | None = None) -> None:
     from service.edge.connections import protocol_class
     from service.main import create_app
 
+    bound = settings.model_copy(update={"host": args.host, "port": args.port})
     uvicorn.run(
-        create_app(settings),
+        create_app(bound),
         host=args.host,
         port=args.port,
         log_level=args.log_level,

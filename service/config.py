@@ -36,6 +36,19 @@ class Settings(BaseSettings):
         None, description="A file of API keys or their salted hashes, one per line."
     )
     metrics_key: str | None = Field(None, description="Bearer key /metrics needs; unset: open.")
+    # web pages (service/edge/origin.py)
+    trusted_hosts: str | None = Field(
+        None,
+        description="Comma-separated host names a request's Host may name (exact, "
+        "*.example.com, or * for any); loopback and localhost always. Unset: the bound "
+        "host, or any when bound to a wildcard address (0.0.0.0, ::). Others: 400.",
+    )
+    allowed_origins: str | None = Field(
+        None,
+        description="Comma-separated origins (https://app.example.com, or *) whose pages "
+        "may call this server (with CORS); other cross-site requests (Origin, "
+        "Sec-Fetch-Site) are a 403. The server's own pages (/ui/) are always allowed.",
+    )
     key_concurrency: int = Field(
         8, ge=1, description="POST requests in flight per API key (429 beyond)."
     )

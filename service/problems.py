@@ -29,6 +29,7 @@ log = logging.getLogger("service")
 
 _TITLES = {
     400: "Bad request",
+    403: "Forbidden",
     404: "Not found",
     405: "Method not allowed",
     406: "Not acceptable",

@@ -86,7 +86,7 @@ def post_while_sending(
     that is still writing when the server has already decided, then read one answer by its
     Content-Length: (status, headers, problem). A reset (the answer lost) raises."""
     where = httpx.URL(url)
-    head = f"POST {path} HTTP/1.1\r\nhost: x\r\n"
+    head = f"POST {path} HTTP/1.1\r\nhost: localhost\r\n"
     head += "".join(f"{k}: {v}\r\n" for k, v in headers.items()) + "\r\n"
     with socket.create_connection((where.host, where.port), timeout=30) as sock:
         sock.sendall(head.encode())

@@ -5,6 +5,10 @@ request first and the answer last):
   RequestMetrics    request counts and latencies by route and status (Prometheus)
   DrainRefusedBody  a body refused before it was read is drained, so that the client
                     reads the answer instead of a reset (outside ApiKeys: a 401 drains too)
+  SameOrigin        a Host this server answers to (400), no cross-site page unless its
+                    origin is allowed (403); redirects' Location as a path
+  CORS              for the allowed origins only (GABORTEX_ALLOWED_ORIGINS): preflights
+                    answered before ApiKeys asks them for a key
   ApiKeys           bearer keys: 401 without one, per-key concurrency and rate (429)
   BodyTimeout       a body that stalls or trickles below the minimum rate: 408
   BodyLimit         a body over the byte limits: 413 before it is read
@@ -14,8 +18,10 @@ request first and the answer last):
 from __future__ import annotations
 
 from starlette.middleware import Middleware
+from starlette.middleware.cors import CORSMiddleware
 
 from service.config import Settings
+from service.edge import origin
 from service.edge.auth import ApiKeys, KeyEntry
 from service.edge.connections import BodyTimeout, DrainRefusedBody
 from service.edge.limits import BodyLimit
@@ -27,10 +33,28 @@ from service.work.scheduler import Admission
 
 def middleware(settings: Settings, keys: list[KeyEntry], metrics: Metrics) -> list[Middleware]:
     """The stack above, outermost first (as `FastAPI(middleware=...)` takes it)."""
+    origins = origin.split_list(settings.allowed_origins)
+    cors = []
+    if origins:
+        cors = [
+            Middleware(
+                CORSMiddleware,
+                allow_origins=origins,
+                allow_methods=["GET", "HEAD", "POST", "DELETE"],
+                allow_headers=["Authorization", "Content-Type", "Accept", "Range"],
+                expose_headers=origin.EXPOSED_HEADERS,
+            )
+        ]
     return [
         Middleware(ServerTiming),
         Middleware(RequestMetrics, metrics=metrics),
         Middleware(DrainRefusedBody),
+        Middleware(
+            origin.SameOrigin,
+            hosts=origin.trusted_hosts(settings.trusted_hosts, settings.host),
+            origins=origins,
+        ),
+        *cors,
         Middleware(
             ApiKeys,
             entries=keys,

@@ -129,7 +129,8 @@ def test_a_client_leaving_mid_body_is_no_error(server, a):
         for _ in range(5):
             sock = socket.create_connection((host, int(port)))
             head = (
-                "POST /v1/noise/points HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\n"
+                "POST /v1/noise/points HTTP/1.1\r\nhost: localhost\r\n"
+                "content-type: application/json\r\n"
                 f"authorization: {a['authorization']}\r\ncontent-length: 100000\r\n\r\n"
             )
             sock.sendall(head.encode() + b'{"points": [[0.1, 0.2')

@@ -90,7 +90,7 @@ def test_an_idle_connection_gets_408_and_is_closed(slow_server):
 
 
 def test_headers_a_byte_at_a_time_get_408(slow_server):
-    request = b"GET /v1/info HTTP/1.1\r\nhost: x\r\nauthorization: Bearer " + KEY_A.encode()
+    request = b"GET /v1/info HTTP/1.1\r\nhost: localhost\r\nauthorization: Bearer " + KEY_A.encode()
     request += b"\r\n\r\n"
     stop = threading.Event()
     with Probe(slow_server, "item 8: 10 slow-header connections") as probe:
@@ -117,7 +117,8 @@ def test_headers_a_byte_at_a_time_get_408(slow_server):
 def test_a_trickling_body_gets_408_naming_the_body(slow_server):
     body = json.dumps({"points": [[0.1, 0.2, 0.3]] * 200}).encode()
     head = (
-        "POST /v1/noise/points HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\n"
+        "POST /v1/noise/points HTTP/1.1\r\nhost: localhost\r\n"
+        "content-type: application/json\r\n"
         f"authorization: Bearer {KEY_A}\r\ncontent-length: {len(body)}\r\n\r\n"
     ).encode()
     stop = threading.Event()

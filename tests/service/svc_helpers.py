@@ -43,7 +43,8 @@ DEVICES = [
 def app_client(device: str = "cpu", **overrides):
     """A TestClient around a fresh app on `device` (lifespan run: kernels loaded)."""
     settings = Settings(device=device, **overrides)
-    with TestClient(create_app(settings)) as client:
+    # a loopback Host: TestClient's own "testserver" is not a name the app answers to
+    with TestClient(create_app(settings), base_url="http://127.0.0.1") as client:
         yield client
 
 

@@ -199,7 +199,7 @@ def exchange(client: httpx.Client, data: bytes, then: bytes = b"") -> bytes:
 
 @pytest.mark.parametrize(
     "request_bytes",
-    [b"GARBAGE\r\n\r\n", b"GET /healthz HTTP/1.1\r\nhost: x\r\nno colon here\r\n\r\n"],
+    [b"GARBAGE\r\n\r\n", b"GET /healthz HTTP/1.1\r\nhost: localhost\r\nno colon here\r\n\r\n"],
     ids=["request-line", "header-line"],
 )
 def test_a_malformed_request_is_400_and_closed_not_500(each_protocol, request_bytes):
@@ -214,8 +214,8 @@ def test_pipelined_requests_are_answered_in_order(each_protocol):
     client, _, _ = each_protocol
     raw = exchange(
         client,
-        b"GET /healthz HTTP/1.1\r\nhost: x\r\n\r\n"
-        b"GET /nowhere HTTP/1.1\r\nhost: x\r\nconnection: close\r\n\r\n",
+        b"GET /healthz HTTP/1.1\r\nhost: localhost\r\n\r\n"
+        b"GET /nowhere HTTP/1.1\r\nhost: localhost\r\nconnection: close\r\n\r\n",
     )
     assert raw.count(b"HTTP/1.1 ") == 2
     assert raw.index(b"HTTP/1.1 200 ") < raw.index(b"HTTP/1.1 404 ")
@@ -225,7 +225,8 @@ def test_expect_100_continue_gets_its_continue_then_the_answer(each_protocol):
     client, _, _ = each_protocol
     body = json.dumps({"points": [[0.1, 0.2, 0.3]]}).encode()
     head = (
-        "POST /v1/noise/points HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\n"
+        "POST /v1/noise/points HTTP/1.1\r\nhost: localhost\r\n"
+        "content-type: application/json\r\n"
         f"content-length: {len(body)}\r\nexpect: 100-continue\r\nconnection: close\r\n\r\n"
     ).encode()
     raw = exchange(client, head, then=body)
