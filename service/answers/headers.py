@@ -35,19 +35,23 @@ def header_text(text: str, limit: int = MAX_HEADER_CHARS) -> str:
     return head + CUT_MARKER
 
 
+def _ascii_json(value) -> str:
+    # json's ASCII escapes leave DEL as it is, which a header may not hold either
+    return json.dumps(value, separators=(",", ":")).replace("\x7f", "\\u007f")
+
+
 def header_json(items: list[dict], limit: int = MAX_HEADER_CHARS) -> str:
     """A JSON list as a header value: ASCII escapes (`\\u00e9`, `\\n`), and when longer
     than `limit`, the first entries that fit followed by `{"cut": <entries left out>}`."""
-    whole = json.dumps(items, separators=(",", ":"))
+    whole = _ascii_json(items)
     if len(whole) <= limit:
         return whole
     kept: list[dict] = []
     for item in items:
-        trial = json.dumps([*kept, item, {"cut": len(items)}], separators=(",", ":"))
-        if len(trial) > limit:
+        if len(_ascii_json([*kept, item, {"cut": len(items)}])) > limit:
             break
         kept.append(item)
-    return json.dumps([*kept, {"cut": len(items) - len(kept)}], separators=(",", ":"))
+    return _ascii_json([*kept, {"cut": len(items) - len(kept)}])
 
 
 def check_headers(headers: dict[str, str]) -> dict[str, str]:

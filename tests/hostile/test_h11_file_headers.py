@@ -78,6 +78,7 @@ NAMES = {
     "outside latin-1": "立方体 Würfel €",
     "CR LF NUL": "a\r\nX-Injected: 1\r\n\0b",
     "percent": "100% ok",
+    "DEL": "a\x7fb",
 }
 
 
@@ -126,3 +127,13 @@ def test_a_70000_character_name_makes_a_bounded_header_marked_cut(server, a):
         assert_header_safe(atlas)
         layout = json.loads(atlas)
         assert layout[-1] == {"cut": 2}  # neither entry fits in 1024 characters
+
+
+def test_the_atlas_of_names_of_any_characters_is_ascii_json(server, a):
+    names = ["Würfel\x7f", "立方体", 'q"uote\\']
+    with httpx.Client(base_url=server.url, timeout=120, headers=a) as c:
+        r = bake(c, obj_file(names), "three.obj")
+        assert r.status_code == 200, r.text[:300]
+        atlas = r.headers[ATLAS]
+        assert_header_safe(atlas)
+        assert [e["object"] for e in json.loads(atlas)] == names
