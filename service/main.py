@@ -90,7 +90,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description=(
             "Noise values at points and mesh vertices, planar textures, analytic spectra, "
             "renders and baked textures of uploaded meshes (long ones as jobs). "
-            "Errors are RFC 9457 problem+json bodies naming the field. Noise types available "
+            "Errors are RFC 9457 problem+json bodies naming the field. HEAD is answered "
+            "wherever GET is; a method a path does not name is a 405 with Allow "
+            "(components/responses/MethodNotAllowed). Noise types available "
             "on this build: " + ", ".join(noise_build.available_types()) + "."
         ),
         lifespan=lifespan,

@@ -174,14 +174,20 @@ def mesh_work_responses(description: str, media_types, headers: dict | None = No
 
 # the problem+json answers each kind of operation can give, beside its own
 PROBLEMS = {
-    400: "A malformed request (multipart form, HTTP).",
+    400: "A malformed request (multipart form, HTTP), a Host this server does not answer "
+    "to, or more than one Authorization header.",
     401: "No API key, or not one this server knows (when it has keys).",
+    403: "A request from a web page on another origin (Origin, Sec-Fetch-Site) that "
+    "GABORTEX_ALLOWED_ORIGINS does not list.",
     404: "No such job (fetched, expired, cancelled, another key's, or never created).",
+    405: "The path does not answer this method; `Allow` lists those it does.",
     408: "The request's headers or body arrived too slowly.",
     409: "The job has not finished yet.",
     410: "The job's result expired.",
-    413: "Too large for this server's limits: body, counts, pixels, or estimated work.",
+    413: "Too large for this server's limits: body (on any method), counts, pixels, or "
+    "estimated work.",
     415: "An unsupported content type, mesh or output format.",
+    416: "The range lies outside the result.",
     422: "Invalid input; `errors[].field` names it.",
     429: "The queue, the job store, this key's share or its rate is spent; see Retry-After.",
     503: "The time limit ran out, the kernels are not ready, or the connections are all taken.",
@@ -197,6 +203,10 @@ def _problems(codes) -> dict:
         }
         if code == 429:
             response["headers"] = {"Retry-After": {"schema": {"type": "integer"}}}
+        if code == 405:
+            response["headers"] = {"Allow": {"schema": {"type": "string"}}}
+        if code == 416:
+            response["headers"] = {"Content-Range": {"schema": {"type": "string"}}}
         out[str(code)] = response
     return out
 
@@ -206,7 +216,9 @@ def _document_problems(schema: dict) -> None:
     schema, which this service never sends, is replaced)."""
     for path, item in schema.get("paths", {}).items():
         for method, op in item.items():
-            codes = {503}  # any request, beyond the connection cap
+            # any request: a bad Host or Authorization, another site's page, a body over
+            # the limits (whatever the method), beyond the connection cap
+            codes = {400, 403, 413, 503}
             if path.startswith("/v1/"):
                 codes |= {401, 429}  # a key's rate
             if method == "post":
@@ -214,7 +226,7 @@ def _document_problems(schema: dict) -> None:
             if path.startswith("/v1/jobs/"):
                 codes |= {404}
                 if path.endswith("/result"):
-                    codes |= {409, 410}
+                    codes |= {409, 410, 416}
             if path == "/metrics":
                 codes |= {401}
             if path == "/readyz":
@@ -234,6 +246,11 @@ def _document_problems(schema: dict) -> None:
     components = schema.get("components", {}).get("schemas", {})
     for name in ("HTTPValidationError", "ValidationError"):
         components.pop(name, None)
+    # a method no operation of a path names: not an operation's answer, so one shared
+    # response (HEAD is answered wherever GET is)
+    schema.setdefault("components", {}).setdefault("responses", {}).update(
+        {"MethodNotAllowed": _problems([405])["405"]}
+    )
 
 
 def install(app: FastAPI) -> None:

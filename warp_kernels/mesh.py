@@ -200,6 +200,9 @@ def check_mesh(vertices, faces, vertex_normals=None, uvs=None):
         uv = check_rows("uvs", uvs, 2)
         if len(uv) != len(v):
             raise ArgumentError("uvs", f"expected {len(v)} rows to match vertices")
+        # the kernels read uvs as float32 (texels, uv-mode noise): bounded as vertices are
+        if len(uv) and max(float(uv.max()), -float(uv.min())) > MAX_COORDINATE:
+            raise ArgumentError("uvs", f"texture coordinates must be within +-{MAX_COORDINATE:g}")
     return v, f.astype(np.int32), n, uv
 
 

@@ -70,12 +70,23 @@ def check_array(
         raise Problem(422, f"{field}: values must be within +-{bound:g}", field=field)
 
 
+def npy_problem(field: str) -> Problem:
+    """The 422 of bytes that are no .npy array, in our words: numpy's own text can hold
+    reprs of its parser's internals (`<ast.Call object at 0x...>`)."""
+    return Problem(
+        422,
+        f"{field}: not a readable .npy array (a .npy file is the magic \\x93NUMPY, a "
+        "version, a header {'descr', 'fortran_order', 'shape'} and the data)",
+        field=field,
+    )
+
+
 def read_npy(file, field: str) -> np.ndarray:
     """A numeric array from an .npy stream (no pickles, no object arrays)."""
     try:
         arr = np.load(file, allow_pickle=False)
     except Exception as exc:
-        raise Problem(422, f"{field}: not a readable .npy array ({exc})", field=field) from exc
+        raise npy_problem(field) from exc
     if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "fiu":
         raise Problem(422, f"{field}: expected a numeric .npy array", field=field)
     return arr

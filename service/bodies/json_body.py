@@ -16,8 +16,11 @@ def parse_json(raw: bytes | str, field: str):
     """JSON text -> Python value, 422 naming `field` when malformed."""
     try:
         return json.loads(raw)
+    except json.JSONDecodeError as exc:  # where, in our words
+        where = f"{exc.msg.lower()} at line {exc.lineno} column {exc.colno}"
+        raise Problem(422, f"{field}: not valid JSON ({where})", field=field) from exc
     except (ValueError, UnicodeDecodeError) as exc:
-        raise Problem(422, f"{field}: not valid JSON ({exc})", field=field) from exc
+        raise Problem(422, f"{field}: not valid JSON (not UTF-8 text)", field=field) from exc
     except RecursionError as exc:
         raise Problem(422, f"{field}: JSON nested too deeply", field=field) from exc
 

@@ -88,7 +88,8 @@ def split_multipart(body: bytearray, content_type: str, max_parts: int) -> dict:
     except Problem:
         raise
     except Exception as exc:
-        raise Problem(400, f"body: not a readable multipart body ({exc})", field="body") from exc
+        detail = "body: not a readable multipart body (parts, boundaries or part headers)"
+        raise Problem(400, detail, field="body") from exc
     out = {}
     whole = memoryview(body)
     for headers, pieces in parts:

@@ -25,7 +25,7 @@ import math
 import numpy as np
 from fastapi import Request
 
-from service.bodies.arrays import as_array
+from service.bodies.arrays import as_array, npy_problem
 from service.bodies.json_body import params_part, parse_json, unsupported_type, validate
 from service.bodies.multipart import read_body, split_multipart
 from service.edge.limits import check_count
@@ -74,7 +74,7 @@ def npy_view(buf, field: str, structured: bool = False) -> np.ndarray:
         else:
             raise ValueError(f"unsupported .npy version {major}")
     except Exception as exc:
-        raise Problem(422, f"{field}: not a readable .npy array ({exc})", field=field) from exc
+        raise npy_problem(field) from exc
     if structured and dtype.names is not None:
         _check_fields(dtype)
     elif dtype.hasobject or dtype.kind not in "fiu":

@@ -141,7 +141,12 @@ class ApiKeys:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         path = scope.get("path", "")
-        headers = dict(scope.get("headers") or [])
+        raw = scope.get("headers") or []
+        if sum(name == b"authorization" for name, _ in raw) > 1:
+            # which one counts would be a guess, and a proxy in front may guess otherwise
+            detail = "authorization: more than one Authorization header; send one"
+            return await _refuse(scope, send, 400, detail, {"connection": "close"})
+        headers = dict(raw)
         if path == "/metrics" and self.metrics and scope.get("method") in ("GET", "HEAD"):
             if match(self.metrics, bearer(headers) or "") is None:
                 return await _refuse(scope, send, 401, _detail(headers), _challenge())
@@ -190,7 +195,11 @@ def _challenge() -> dict[str, str]:
 
 
 async def _refuse(scope, send, status: int, detail: str, headers: dict[str, str]):
-    kind, title = {401: ("unauthorized", "Unauthorized"), 429: ("rate-limited", None)}[status]
+    kind, title = {
+        400: ("bad-authorization", "Bad request"),
+        401: ("unauthorized", "Unauthorized"),
+        429: ("rate-limited", None),
+    }[status]
     body = {
         "type": PROBLEM_BASE + kind,
         "title": title or "Too many requests",
@@ -198,7 +207,7 @@ async def _refuse(scope, send, status: int, detail: str, headers: dict[str, str]
         "detail": detail,
         "instance": scope.get("path", ""),
     }
-    if status == 401:
+    if status in (400, 401):
         body["errors"] = [{"field": "authorization", "message": detail}]
     data = json.dumps(body).encode()
     raw = [

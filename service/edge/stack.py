@@ -9,6 +9,7 @@ request first and the answer last):
                     origin is allowed (403); redirects' Location as a path
   CORS              for the allowed origins only (GABORTEX_ALLOWED_ORIGINS): preflights
                     answered before ApiKeys asks them for a key
+  HeadAsGet         HEAD answered where GET is: the GET's status and headers, no body
   ApiKeys           bearer keys: 401 without one, per-key concurrency and rate (429)
   BodyTimeout       a body that stalls or trickles below the minimum rate: 408
   BodyLimit         a body over the byte limits: 413 before it is read
@@ -24,6 +25,7 @@ from service.config import Settings
 from service.edge import origin
 from service.edge.auth import ApiKeys, KeyEntry
 from service.edge.connections import BodyTimeout, DrainRefusedBody
+from service.edge.head import HeadAsGet
 from service.edge.limits import BodyLimit
 from service.edge.metrics import Metrics, RequestMetrics
 from service.edge.ratelimit import parse_rate
@@ -55,6 +57,7 @@ def middleware(settings: Settings, keys: list[KeyEntry], metrics: Metrics) -> li
             origins=origins,
         ),
         *cors,
+        Middleware(HeadAsGet),
         Middleware(
             ApiKeys,
             entries=keys,

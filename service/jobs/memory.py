@@ -145,6 +145,10 @@ class MemoryJobStore(JobStore):
         held = self._jobs.pop(job.id, None)
         return held.outcome if held is not None else None
 
+    async def peek_result(self, job: Job) -> Outcome | None:
+        held = self._jobs.get(job.id)
+        return held.outcome if held is not None else None
+
     async def _updates(self, job: Job, keepalive_s: float):
         while True:
             changed = job.changed  # taken before the state is read: no change is missed

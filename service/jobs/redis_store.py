@@ -303,6 +303,20 @@ class RedisJobStore(JobStore):
         body, media_type, timings = got
         return Outcome(body, media_type.decode(), json.loads(timings or b"{}"))
 
+    def _peek(self, job_id: str) -> Outcome | None:
+        key = self._job(job_id)
+        pipe = self.redis.pipeline()
+        pipe.hmget(key, "state", "media_type", "timings")
+        pipe.get(key + ":result")
+        (state, media_type, timings), body = pipe.execute()
+        if state not in (b"done", b"fetched") or body is None:
+            return None
+        return Outcome(body, media_type.decode(), json.loads(timings or b"{}"))
+
+    async def peek_result(self, job: RedisJob) -> Outcome | None:
+        """The result as `take_result` reads it, nothing changed (a HEAD, a ranged read)."""
+        return await self._call(self._peek, job.id)
+
     async def take_result(self, job: RedisJob) -> Outcome | None:
         """The done job's outcome, the job out of its slot (its status 404); the result
         itself stays until `remove` (once the answer is sent) or for `refetch_s`, so that

@@ -173,6 +173,11 @@ class JobStore(abc.ABC):
         """The done job's outcome, the job out of its slot (None: another request took
         it)."""
 
+    @abc.abstractmethod
+    async def peek_result(self, job: JobRecord) -> Outcome | None:
+        """The done job's outcome, the job left as it is (a HEAD or a ranged read; None:
+        no result held)."""
+
     def _holding(self, job: JobRecord, cancel: threading.Event):
         """What the store keeps up while the work runs (a lease); nothing by default."""
         return contextlib.nullcontext()

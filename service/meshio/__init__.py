@@ -19,6 +19,8 @@ in the `X-Gabortex-Mesh-Changes` header.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from service.meshio.counts import check_declared
@@ -26,6 +28,8 @@ from service.meshio.errors import Limits, MeshError, check_counts
 from service.meshio.scene import AXES, MeshObject, Node, Scene, rotation_between_up
 from service.meshio.writers import glb_bytes, ply_bytes, textured_glb_bytes
 from service.problems import Problem
+
+log = logging.getLogger("service")
 
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
 UP = {"obj": "+y", "ply": "+z", "stl": "+z", "off": "+y", "glb": "+y", "gltf": "+y"}
@@ -80,8 +84,10 @@ def read_mesh(
         raise
     except MeshError as exc:  # "mesh: ..."
         raise Problem(422, str(exc), field=exc.field) from exc
-    except Exception as exc:  # a library's own error on a malformed file: still a 422
-        what = f"mesh: could not read the {file_type} file ({type(exc).__name__}: {exc})"
+    except Exception as exc:  # a library's own error on a malformed file: still a 422,
+        # in our words (a library's text can be anything: reprs of its internals)
+        log.info("mesh: %s reader failed: %s: %s", file_type, type(exc).__name__, exc)
+        what = f"mesh: not a readable {file_type} file (malformed or truncated)"
         raise Problem(422, what, field="mesh") from exc
     if len(scene.points) == 0:
         raise Problem(422, "mesh: the file holds no vertices", field="mesh")

@@ -94,7 +94,8 @@ def _parse(data: bytes, binary: bool) -> pygltflib.GLTF2:
                 json.loads(text)  # a clear error for text that is no JSON at all
                 gltf = pygltflib.GLTF2.gltf_from_json(text)
         except Exception as exc:
-            raise MeshError(f"glTF: not a readable file ({exc})") from exc
+            what = "not glTF JSON" if not binary else "not a GLB container"
+            raise MeshError(f"glTF: not a readable file ({what})") from exc
     if gltf is None:
         raise MeshError("glTF: no JSON chunk")
     return gltf

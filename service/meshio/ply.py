@@ -33,6 +33,9 @@ def read_ply(data: bytes, limits, up: str) -> Scene:
         header = plyfile.PlyData._parse_header(stream)
     except plyfile.PlyParseError as exc:
         raise MeshError(f"PLY header: {exc}") from exc
+    for element in header.elements:
+        if element.count < 0:
+            raise MeshError(f"PLY header: element {element.name} has a negative count")
     elements = {e.name: e for e in header.elements}
     if "vertex" not in elements:
         raise MeshError("PLY: no vertex element")

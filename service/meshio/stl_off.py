@@ -23,7 +23,7 @@ def read_stl(data: bytes, limits, up: str) -> Scene:
     try:
         loaded = trimesh.exchange.stl.load_stl(io.BytesIO(data))
     except Exception as exc:
-        raise MeshError(f"STL: not a readable file ({exc})") from exc
+        raise MeshError("STL: not a readable file (neither binary nor ASCII STL)") from exc
     # a binary STL (or one ASCII solid) is one dict; several ASCII solids: one each
     solids = list(loaded["geometry"].values()) if "geometry" in loaded else [loaded]
     corners = [np.asarray(g["vertices"])[np.asarray(g["faces"])] for g in solids]

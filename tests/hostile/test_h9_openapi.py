@@ -66,6 +66,7 @@ def test_allow_on_405_lists_every_method_of_the_path(server, a):
     with httpx.Client(base_url=server.url, timeout=30, headers=a) as c:
         r = c.put("/v1/jobs/abc")
         assert r.status_code == 405
-        assert set(r.headers["allow"].split(", ")) == {"GET", "DELETE"}
+        # HEAD too: answered wherever GET is (service.edge.head)
+        assert set(r.headers["allow"].split(", ")) == {"GET", "HEAD", "DELETE"}
         r = c.get("/v1/render")
         assert r.status_code == 405 and r.headers["allow"] == "POST"

@@ -154,6 +154,7 @@ def test_a_cancelled_job_frees_its_slot_at_once(client, now, running):
 
 # headers that describe one HTTP exchange, not the answer
 PER_EXCHANGE = {"content-length", "date", "server-timing"}
+ACCEPT_RANGES = "accept-ranges"  # a job's result may be read in ranges; a POST's answer not
 TIMINGS = "x-gabortex-timings"
 
 
@@ -176,6 +177,7 @@ def test_a_jobs_answer_carries_the_headers_of_the_answer_at_once(client, route, 
     assert job_r.status_code == 200
     at_once = {k: v for k, v in now_r.headers.items() if k not in PER_EXCHANGE}
     as_job = {k: v for k, v in job_r.headers.items() if k not in PER_EXCHANGE}
+    assert as_job.pop(ACCEPT_RANGES) == "bytes"
     assert set(as_job) == set(at_once)
     assert set(json.loads(as_job.pop(TIMINGS))) == set(json.loads(at_once.pop(TIMINGS)))
     assert as_job == at_once
