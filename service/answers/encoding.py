@@ -213,12 +213,12 @@ def glb_bytes(scene: meshio.Scene, values, colors, output: str = "value"):
 
 
 def textured_glb_bytes(
-    scene: meshio.Scene, parts: dict, png: bytes, normal_png: bytes | None = None
+    scene: meshio.Scene, parts: dict, png: bytes, normal_png: bytes | None = None, changes=()
 ) -> bytes:
     """GLB of the scene whose objects share one material with base colour `png` (and
     normal texture `normal_png`); parts: {object: (positions, faces, atlas uvs, normals[,
     tangents])} (`meshio.writers.textured_glb_bytes`)."""
-    return meshio.textured_glb_bytes(scene, parts, png, normal_png)
+    return meshio.textured_glb_bytes(scene, parts, png, normal_png, changes)
 
 
 # -- images ----------------------------------------------------------------------------------
@@ -367,6 +367,7 @@ def bake_bytes(
     fmt: str,
     bit_depth: int = 8,
     which: str = "noise",
+    changes=(),
 ):
     """A `meshio.atlas.Atlas` (the bakes of a scene's objects) as PNG (the grey map of
     /v1/texture), EXR/TIFF (raw), or GLB (the scene, objects, names and transforms kept,
@@ -374,7 +375,8 @@ def bake_bytes(
     normal bake's 8-bit normal map as normalTexture with the TANGENT of each vertex).
 
     which : "noise" or "normal": the map a PNG, EXR or TIFF answer holds; a normal map is
-    RGB colours (x, y, z) / 2 + 1/2 (`normal_colors`): PNG 8 or 16-bit, EXR/TIFF float32.
+    RGB colours (x, y, z) / 2 + 1/2 (`normal_colors`): PNG 8 or 16-bit, EXR/TIFF float32;
+    changes : what the bake changed (uvs generated, the atlas), kept whole in a GLB.
     """
     if which == "normal" and fmt != "glb":
         colors = normal_colors(result.normal_texture)
@@ -400,4 +402,4 @@ def bake_bytes(
         if normal_png is not None:
             part += (meshio.writers.object_tangents(obj, b.result.vertex_tangents),)
         parts[b.obj] = part
-    return textured_glb_bytes(scene, parts, encode(rgb, "png"), normal_png)
+    return textured_glb_bytes(scene, parts, encode(rgb, "png"), normal_png, changes)

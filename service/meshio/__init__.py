@@ -38,7 +38,8 @@ CHANGES_DOC = {
     "description": "Present when reading or answering changed the input: a comma-separated "
     "list (triangulated, welded, uvs generated (xatlas): <objects>, up +z written as +y, ...). "
     "Characters outside printable ASCII, and %, are percent-encoded UTF-8 (RFC 3986); a value "
-    "longer than 1024 characters is cut and ends in ' ...[cut]'.",
+    "longer than 1024 characters is cut and ends in ' ...[cut]' (a GLB answer holds the whole "
+    "list in asset.extras.gabortex.mesh_changes).",
     "schema": {"type": "string"},
 }
 

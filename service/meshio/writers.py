@@ -194,6 +194,13 @@ class _Builder:
         self.gltf.scenes = [pygltflib.Scene(nodes=list(scene.roots))]
         self.gltf.scene = 0
 
+    def note_changes(self, changes) -> None:
+        """The whole list of what reading and writing changed, in the asset's extras
+        (`{"gabortex": {"mesh_changes": [...]}}`): the X-Gabortex-Mesh-Changes header is
+        bounded, this list is not."""
+        if changes:
+            self.gltf.asset.extras = {"gabortex": {"mesh_changes": list(changes)}}
+
     def glb(self) -> bytes:
         self.gltf.buffers = [pygltflib.Buffer(byteLength=len(self.blob))]
         self.gltf.set_binary_blob(bytes(self.blob))
@@ -269,6 +276,7 @@ def glb_bytes(scene: Scene, values: np.ndarray, colors: np.ndarray, name: str = 
         b.gltf.meshes.append(pygltflib.Mesh(name=obj.name, primitives=[prim]))
         mesh_of_object[k] = len(b.gltf.meshes) - 1
     b.nodes(scene, mesh_of_object)
+    b.note_changes([*scene.changes, *(c for c in changes if c not in scene.changes)])
     return b.glb(), changes
 
 
@@ -278,13 +286,14 @@ def _gltf_uv(uvs: np.ndarray) -> np.ndarray:
 
 
 def textured_glb_bytes(
-    scene: Scene, parts: dict, png: bytes, normal_png: bytes | None = None
+    scene: Scene, parts: dict, png: bytes, normal_png: bytes | None = None, changes=()
 ) -> bytes:
     """A GLB of the scene's objects wearing one baked texture (and normal map).
 
     parts : {object index: (positions (S', 3) object space, triangles (T, 3), uvs (S', 2)
     OpenGL-style, normals (S', 3) object space[, tangents (S', 4) object space])};
-    png : the texture's PNG bytes; normal_png : the normal map's PNG bytes, or None.
+    png : the texture's PNG bytes; normal_png : the normal map's PNG bytes, or None;
+    changes : what the bake changed beside the reading (`Builder.note_changes`).
     Objects not in `parts` (point clouds) are left out; their nodes stay.
     """
     b = _Builder()
@@ -335,4 +344,5 @@ def textured_glb_bytes(
         b.gltf.meshes.append(pygltflib.Mesh(name=scene.objects[k].name, primitives=[prim]))
         mesh_of_object[k] = len(b.gltf.meshes) - 1
     b.nodes(scene, mesh_of_object)
+    b.note_changes([*scene.changes, *(c for c in changes if c not in scene.changes)])
     return b.glb()

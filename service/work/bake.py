@@ -128,6 +128,7 @@ async def bake_upload(
             fmt=out_format,
             bit_depth=params.bit_depth,
             which=params.map,
+            changes=changes,
         )
         t["encode"] = time.perf_counter() - start
         return Outcome(body, encoding.BAKE_TYPES[out_format], t, headers)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import base64
 import json
+import struct
 import urllib.parse
 
 import httpx
@@ -137,3 +138,22 @@ def test_the_atlas_of_names_of_any_characters_is_ascii_json(server, a):
         atlas = r.headers[ATLAS]
         assert_header_safe(atlas)
         assert [e["object"] for e in json.loads(atlas)] == names
+
+
+def glb_json(glb: bytes) -> dict:
+    length, kind = struct.unpack_from("<I4s", glb, 12)
+    assert kind == b"JSON"
+    return json.loads(glb[20 : 20 + length])
+
+
+def test_a_glb_answer_keeps_the_whole_list_the_header_cut(server, a):
+    long = "ü" * 70_000
+    with httpx.Client(base_url=server.url, timeout=120, headers=a) as c:
+        files = {"mesh": ("long.obj", obj_file([long, "short"]))}
+        params = {"params": json.dumps({"resolution": 16, "format": "glb"})}
+        r = c.post("/v1/bake", files=files, data=params)
+        assert r.status_code == 200, r.text[:300]
+        assert r.headers[CHANGES].endswith("...[cut]")
+        changes = glb_json(r.content)["asset"]["extras"]["gabortex"]["mesh_changes"]
+        assert changes[0] == f"uvs generated (xatlas): {long}, short"
+        assert changes[1] == "uvs of 2 objects laid out in a 2 x 2 atlas"
