@@ -98,6 +98,29 @@ def test_slots_bytes_ttl_and_the_expired_record(redis_server):
     asyncio.run(main())
 
 
+def test_a_peek_at_a_result_leaves_the_job_its_slot_and_its_bytes(redis_server):
+    """What a HEAD or a ranged read of a result reads: the result, nothing taken."""
+
+    async def main():
+        a = store(redis_server, "t5")
+        b = store(redis_server, "t5")  # another process
+        sch = await scheduler()
+        job = await a.start("render", sch, result_of(300), owner="k1")
+        await finished(a, job.id)
+        seen = await b.peek_result(await b.get(job.id, owner="k1"))
+        assert (seen.body, seen.media_type) == (b"x" * 300, "image/png")
+        assert seen.timings["ray_cast"] == 0.5
+        assert len(a) == 1 and a.held_bytes == 300  # nothing taken
+        assert (await a.get(job.id)).state == "done"
+        out = await a.take_result(await a.get(job.id, owner="k1"))
+        assert out.body == seen.body and len(b) == 0 and b.held_bytes == 0
+        await a.remove(job)
+        assert await b.peek_result(job) is None  # gone: nothing to read
+        sch.shutdown()
+
+    asyncio.run(main())
+
+
 def test_time_limit_and_failures_are_shared(redis_server):
     async def main():
         a = store(redis_server, "t2", timeout_s=0.2)
