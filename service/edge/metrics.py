@@ -65,9 +65,11 @@ class RequestMetrics:
         t0 = time.perf_counter()
 
         async def send_wrapper(message):
+            await send(message)
+            # counted once the server took the start: one it refused (a header it cannot
+            # write) left the client without an answer, and stays a 500
             if message["type"] == "http.response.start":
                 status["code"] = message["status"]
-            await send(message)
 
         try:
             await self.app(scope, receive, send_wrapper)

@@ -104,6 +104,31 @@ def test_metrics_count_requests_samples_and_device():
     assert m[("gabortex_ready", ())] == 1
 
 
+def test_an_answer_the_server_could_not_send_is_not_counted_as_sent():
+    """A response start the server refuses (a header value it cannot write): the client
+    got nothing, so the request is no 200 in the metrics."""
+    import asyncio
+
+    from service.edge.metrics import Metrics, RequestMetrics
+
+    async def app(scope, receive, send):
+        await send({"type": "http.response.start", "status": 200, "headers": []})
+
+    async def refusing_send(message):
+        raise RuntimeError("Invalid HTTP header value.")  # what uvicorn raises
+
+    metrics = Metrics()
+    scope = {"type": "http", "method": "GET", "path": "/x"}
+    with pytest.raises(RuntimeError):
+        asyncio.run(RequestMetrics(app, metrics)(scope, None, refusing_send))
+    counted = {
+        s.labels["status"]: s.value
+        for s in metrics.requests.collect()[0].samples
+        if s.name.endswith("_total")
+    }
+    assert counted == {"500": 1.0}
+
+
 def test_info_shows_limits_from_settings_and_environment(monkeypatch):
     monkeypatch.setenv("GABORTEX_MAX_POINTS", "4321")
     monkeypatch.setenv("GABORTEX_QUEUE_DEPTH", "3")
