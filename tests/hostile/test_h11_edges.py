@@ -90,7 +90,7 @@ def test_a_ranged_read_of_a_result_is_a_206_and_leaves_the_job(server, a):
         rest = c.get(url + "/result", headers={"range": "bytes=10-"})
         assert rest.status_code == 206 and len(rest.content) == size - 10
         past = c.get(url + "/result", headers={"range": f"bytes={size}-"})
-        assert_problem(past, 416, "range")
+        assert assert_problem(past, 416, "range")["title"] == "Range not satisfiable"
         assert past.headers["content-range"] == f"bytes */{size}"
         assert c.get(url).status_code == 200  # every ranged read left the job
         head = c.head(url + "/result")
