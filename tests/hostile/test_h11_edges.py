@@ -202,6 +202,7 @@ def test_problem_details_are_in_our_words(server, a):
             "glTF nodes not a list": (b'{"asset": {"version": "2.0"}, "nodes": 5}', "m.gltf"),
             "GLB truncated": (b"glTF\x02\x00\x00\x00\xff\xff\x00\x00JSON", "m.glb"),
             "STL garbage": (b"solid x\nfacet normal 0 0 banana\n", "m.stl"),
+            "PLY list count past uchar": (ply("element face 1")[:-8] + b"300 0 1 2\n", "m.ply"),
         }
         for case, (data, name) in meshes.items():
             r = mesh_post(c, "/v1/noise/mesh", data, name, {})
