@@ -12,7 +12,7 @@ import urllib.parse
 
 import httpx
 import numpy as np
-from hostile_helpers import Probe
+from hostile_helpers import Probe, record
 
 CHANGES = "x-gabortex-mesh-changes"
 ATLAS = "x-gabortex-atlas"
@@ -121,6 +121,7 @@ def test_a_70000_character_name_makes_a_bounded_header_marked_cut(server, a):
         r = bake(c, obj_file([long, "short"]), "long.obj")
         assert r.status_code == 200, r.text[:300]
         changes = r.headers[CHANGES]
+        record("item 4: a 70,000-character name", "mesh changes header", f"{len(changes)} chars")
         assert_header_safe(changes)
         assert changes.startswith("uvs generated (xatlas): nnnn")
         assert changes.endswith("...[cut]")
