@@ -19,6 +19,8 @@ in the `X-Gabortex-Mesh-Changes` header.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from service.meshio.counts import check_declared
@@ -27,12 +29,17 @@ from service.meshio.scene import AXES, MeshObject, Node, Scene, rotation_between
 from service.meshio.writers import glb_bytes, ply_bytes, textured_glb_bytes
 from service.problems import Problem
 
+log = logging.getLogger("service")
+
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
 UP = {"obj": "+y", "ply": "+z", "stl": "+z", "off": "+y", "glb": "+y", "gltf": "+y"}
 CHANGES_HEADER = "X-Gabortex-Mesh-Changes"
 CHANGES_DOC = {
     "description": "Present when reading or answering changed the input: a comma-separated "
-    "list (triangulated, welded, uvs generated (xatlas): <objects>, up +z written as +y, ...).",
+    "list (triangulated, welded, uvs generated (xatlas): <objects>, up +z written as +y, ...). "
+    "Characters outside printable ASCII, and %, are percent-encoded UTF-8 (RFC 3986); a value "
+    "longer than 1024 characters is cut and ends in ' ...[cut]' (a GLB answer holds the whole "
+    "list in asset.extras.gabortex.mesh_changes).",
     "schema": {"type": "string"},
 }
 
@@ -78,8 +85,10 @@ def read_mesh(
         raise
     except MeshError as exc:  # "mesh: ..."
         raise Problem(422, str(exc), field=exc.field) from exc
-    except Exception as exc:  # a library's own error on a malformed file: still a 422
-        what = f"mesh: could not read the {file_type} file ({type(exc).__name__}: {exc})"
+    except Exception as exc:  # a library's own error on a malformed file: still a 422,
+        # in our words (a library's text can be anything: reprs of its internals)
+        log.info("mesh: %s reader failed: %s: %s", file_type, type(exc).__name__, exc)
+        what = f"mesh: not a readable {file_type} file (malformed or truncated)"
         raise Problem(422, what, field="mesh") from exc
     if len(scene.points) == 0:
         raise Problem(422, "mesh: the file holds no vertices", field="mesh")
@@ -91,9 +100,12 @@ def read_mesh(
 
 
 def changes_header(scene: Scene, extra=()) -> dict:
-    """{X-Gabortex-Mesh-Changes: "a, b"} when reading (or answering) changed the input."""
+    """{X-Gabortex-Mesh-Changes: "a, b"} when reading (or answering) changed the input;
+    object names in it percent-encoded, the value bounded (`answers.headers.header_text`)."""
+    from service.answers.headers import header_text
+
     items = list(scene.changes) + [c for c in extra if c not in scene.changes]
-    return {CHANGES_HEADER: ", ".join(items)} if items else {}
+    return {CHANGES_HEADER: header_text(", ".join(items))} if items else {}
 
 
 __all__ = [
