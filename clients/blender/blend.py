@@ -2,20 +2,24 @@
 
 Everything here runs on the main thread. Reading (`vertex_mesh`, `corner_mesh`,
 `world_mesh`) happens before a task starts, so the thread never touches Blender data;
-writing (`set_vertex_values`, `wire_bake`, `store_image`) happens in the task's `apply`,
-all of one result at once.
+writing (`set_vertex_values`, `set_uv_map`, `store_image`, `store_tiles`, `wire_bake`)
+happens in the task's `apply`, all of one result at once.
 """
 
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import tempfile
 
 import bpy
 import numpy as np
 
+from . import core
 from .core import MeshArrays
 
+UV_MAP = "gabortex"  # the UV map of the service's unwrap, on objects baked without one
 NOISE_NODE = "gabortex noise"
 NORMAL_NODE = "gabortex normal"
 NORMAL_MAP_NODE = "gabortex normal map"
@@ -113,35 +117,112 @@ def set_vertex_values(obj, name: str, values: np.ndarray, colors: np.ndarray) ->
     me.update()
 
 
+def loop_triangle_loops(obj) -> np.ndarray:
+    """(T, 3) the loops of Blender's loop triangles, in order (what `vertex_mesh` and
+    `corner_mesh` upload as triangles)."""
+    me = obj.data
+    me.calc_loop_triangles()
+    return _read(me.loop_triangles, "loops", 3, np.int32)
+
+
+def set_uv_map(obj, name: str, corner_uvs: np.ndarray) -> None:
+    """The UV map `name` from one UV per loop-triangle corner (`core.loop_uvs`: a loop
+    two triangles share keeps the first one's), made the active and the active render
+    UV map, so that Image Texture nodes without a vector input and the Normal Map node
+    read it. Raises ValueError when the mesh no longer has as many triangles."""
+    me = obj.data
+    loops = loop_triangle_loops(obj)
+    if len(loops) != len(corner_uvs):
+        raise ValueError(
+            f"{obj.name}: {len(loops)} triangles now, {len(corner_uvs)} in the unwrapped answer"
+            " (the mesh changed while it baked; bake again)"
+        )
+    layer = me.uv_layers.get(name) or me.uv_layers.new(name=name)
+    if layer is None:
+        raise ValueError(f"{obj.name}: no room for another UV map")
+    layer.data.foreach_set("uv", core.loop_uvs(loops, corner_uvs, len(me.loops)).ravel())
+    me.uv_layers.active = layer
+    layer.active_render = True
+    me.update()
+
+
+def _images_folder() -> str | None:
+    """//gabortex/ beside the saved .blend (made if missing), None when unsaved."""
+    if not bpy.data.filepath:
+        return None
+    folder = os.path.join(os.path.dirname(bpy.data.filepath), "gabortex")
+    os.makedirs(folder, exist_ok=True)
+    return folder
+
+
+def _replacing(name: str, image: bpy.types.Image) -> bpy.types.Image:
+    """`image` named `name`, in the place of an image of that name (its users remapped),
+    so that baking again updates the material in place."""
+    old = bpy.data.images.get(name)
+    if old is not None and old != image:
+        old.user_remap(image)
+        bpy.data.images.remove(old)
+    image.name = name
+    return image
+
+
 def store_image(name: str, data: bytes, ext: str, pack: bool, data_color: bool) -> bpy.types.Image:
     """An image from a file's bytes, packed into the .blend or saved beside it (in
     //gabortex/; packed when the .blend has not been saved yet). An image of that name is
-    replaced, so that baking again updates the material in place."""
-    saved_beside = not pack and bpy.data.filepath
-    if saved_beside:
-        folder = os.path.join(os.path.dirname(bpy.data.filepath), "gabortex")
-        os.makedirs(folder, exist_ok=True)
+    replaced."""
+    folder = None if pack else _images_folder()
+    if folder is not None:
         path = os.path.join(folder, bpy.path.clean_name(name) + ext)
     else:
         handle, path = tempfile.mkstemp(suffix=ext)
         os.close(handle)
     with open(path, "wb") as f:
         f.write(data)
-    old = bpy.data.images.get(name)
     image = bpy.data.images.load(path, check_existing=False)
     if data_color:
         image.colorspace_settings.name = "Non-Color"
-    if saved_beside:
+    if folder is not None:
         image.filepath = bpy.path.relpath(path)
     else:
         image.pack()
         image.filepath = ""
         os.remove(path)
-    if old is not None:
-        old.user_remap(image)
-        bpy.data.images.remove(old)
-    image.name = name
-    return image
+    return _replacing(name, image)
+
+
+def store_tiles(name: str, tiles: dict[int, bytes], pack: bool, data_color: bool):
+    """A tiled (UDIM) image from one PNG's bytes per tile number, as `store_image` stores
+    one: the files `<clean name>.<UDIM>.png`, Blender's tile naming, either beside the .blend
+    in //gabortex/ (earlier tiles of that name removed first, so that a tile the UVs left
+    is not read back) or in a temporary folder and packed tile by tile. Blender finds the
+    tiles itself from the first one's name once the image's source is TILED."""
+    folder = None if pack else _images_folder()
+    stem = bpy.path.clean_name(name)
+    scratch = tempfile.mkdtemp(prefix="gabortex-udim-") if folder is None else None
+    where = folder if folder is not None else scratch
+    try:
+        if folder is not None:
+            pattern = re.compile(re.escape(stem) + r"\.\d{4}\.png")
+            for old in os.listdir(folder):
+                if pattern.fullmatch(old):
+                    os.remove(os.path.join(folder, old))
+        paths = {}
+        for number, data in sorted(tiles.items()):
+            paths[number] = os.path.join(where, f"{stem}.{number}.png")
+            with open(paths[number], "wb") as f:
+                f.write(data)
+        image = bpy.data.images.load(paths[min(paths)], check_existing=False)
+        image.source = "TILED"
+        if data_color:
+            image.colorspace_settings.name = "Non-Color"
+        if folder is not None:
+            image.filepath = bpy.path.relpath(os.path.join(folder, f"{stem}.<UDIM>.png"))
+        else:
+            image.pack()
+    finally:
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
+    return _replacing(name, image)
 
 
 def wire_bake(obj, noise: bpy.types.Image, normal: bpy.types.Image | None) -> None:

@@ -5,8 +5,10 @@ module sits between those arrays and the service: mesh files in Blender's own ve
 order (a PLY for per-vertex values, a GLB for bakes), the noise parameters of a preset
 (only the fields that differ from the service's schema defaults travel, as the designer
 page sends them), the designer page's "link to this state", a camera from Blender's
-active camera, the textures inside a baked GLB, and the service's problem details as one
-line. It imports numpy only, so that its tests need neither Blender nor a service.
+active camera, the textures and UVs inside a baked GLB (the service's unwrap of a mesh
+without UVs, as a UV per Blender loop), the tiles of a UDIM bake's zip, and the service's
+problem details as one line. It imports numpy only, so that its tests need neither
+Blender nor a service.
 """
 
 from __future__ import annotations
@@ -134,24 +136,138 @@ def glb_bytes(meshes: Sequence[MeshArrays]) -> bytes:
     )
 
 
-def glb_images(glb: bytes) -> dict[str, bytes]:
-    """The images inside a GLB, by name (a baked answer holds `noise`, and `normal` when
-    a normal map was asked for), as the bytes of their files."""
-    magic, _, _ = struct.unpack_from("<4sII", glb, 0)
-    if magic != b"glTF":
+def _glb_parts(glb: bytes) -> tuple[dict[str, Any], bytes]:
+    """A GLB's JSON and its binary chunk."""
+    if len(glb) < 12 or struct.unpack_from("<4s", glb, 0)[0] != b"glTF":
         raise ValueError("not a GLB answer")
     offset, chunks = 12, {}
-    while offset < len(glb):
+    while offset + 8 <= len(glb):
         length, kind = struct.unpack_from("<I4s", glb, offset)
         chunks[kind] = glb[offset + 8 : offset + 8 + length]
         offset += 8 + length
-    gltf = json.loads(chunks[b"JSON"])
-    blob = chunks.get(b"BIN\0", b"")
+    if b"JSON" not in chunks:
+        raise ValueError("GLB answer: no JSON chunk")
+    return json.loads(chunks[b"JSON"]), bytes(chunks.get(b"BIN\0", b""))
+
+
+def glb_images(glb: bytes) -> dict[str, bytes]:
+    """The images inside a GLB, by name (a baked answer holds `noise`, and `normal` when
+    a normal map was asked for), as the bytes of their files."""
+    gltf, blob = _glb_parts(glb)
     out = {}
     for k, image in enumerate(gltf.get("images", [])):
         view = gltf["bufferViews"][image["bufferView"]]
         start = view.get("byteOffset", 0)
-        out[image.get("name") or f"image_{k}"] = bytes(blob[start : start + view["byteLength"]])
+        out[image.get("name") or f"image_{k}"] = blob[start : start + view["byteLength"]]
+    return out
+
+
+_COMPONENTS = {5120: "<i1", 5121: "<u1", 5122: "<i2", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
+_WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
+
+
+def _accessor(gltf: Mapping[str, Any], blob: bytes, index: int) -> np.ndarray:
+    """An accessor's elements as (count, width) (strided views and normalised integers
+    read as glTF defines them)."""
+    acc = gltf["accessors"][index]
+    dtype, width = np.dtype(_COMPONENTS[acc["componentType"]]), _WIDTHS[acc["type"]]
+    count = acc["count"]
+    if "bufferView" not in acc:  # all zeros, as glTF says
+        return np.zeros((count, width), dtype)
+    view = gltf["bufferViews"][acc["bufferView"]]
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    stride = view.get("byteStride") or dtype.itemsize * width
+    if count and start + stride * (count - 1) + dtype.itemsize * width > len(blob):
+        raise ValueError(f"GLB answer: accessor {index} runs past the binary chunk")
+    out = np.ndarray((count, width), dtype, blob, start, (stride, dtype.itemsize))
+    if acc.get("normalized") and dtype.kind in "iu":
+        return np.maximum(out / np.iinfo(dtype).max, -1.0).astype(np.float32)
+    return out.copy()
+
+
+def glb_meshes(glb: bytes) -> list[MeshArrays]:
+    """The meshes inside a GLB in the file's order, each with its own name, as arrays
+    over its vertices: positions, normals (zeros where the file has none), triangles in
+    the file's order and the UVs (TEXCOORD_0, Blender's v up: 1 - glTF's v; None where
+    the file has none). A mesh of several triangle primitives is one, their vertices in
+    turn. What a bake's GLB answer holds after the service unwrapped an upload without
+    UVs: its triangle t is the upload's triangle t, split along the new seams."""
+    gltf, blob = _glb_parts(glb)
+    out = []
+    for k, gmesh in enumerate(gltf.get("meshes", [])):
+        positions, normals, triangles, uvs, base = [], [], [], [], 0
+        for prim in gmesh["primitives"]:
+            if prim.get("mode", 4) != 4:
+                raise ValueError(f"GLB answer: mesh {k} has a primitive of other than triangles")
+            attrs = prim["attributes"]
+            p = _accessor(gltf, blob, attrs["POSITION"]).astype(np.float32)
+            n = len(p)
+            positions.append(p)
+            normals.append(
+                _accessor(gltf, blob, attrs["NORMAL"]).astype(np.float32)
+                if "NORMAL" in attrs
+                else np.zeros((n, 3), np.float32)
+            )
+            if "TEXCOORD_0" in attrs:
+                uv = _accessor(gltf, blob, attrs["TEXCOORD_0"]).astype(np.float32)
+                uv[:, 1] = 1.0 - uv[:, 1]
+                uvs.append(uv)
+            if "indices" in prim:
+                t = _accessor(gltf, blob, prim["indices"]).reshape(-1, 3).astype(np.uint32)
+            else:
+                t = np.arange(n, dtype=np.uint32).reshape(-1, 3)
+            if t.size and int(t.max()) >= n:
+                raise ValueError(f"GLB answer: mesh {k} has an index past its vertices")
+            triangles.append(t + base)
+            base += n
+        out.append(
+            MeshArrays(
+                gmesh.get("name") or f"mesh_{k}",
+                np.concatenate(positions),
+                np.concatenate(normals),
+                np.concatenate(triangles),
+                np.concatenate(uvs) if len(uvs) == len(positions) else None,
+            )
+        )
+    return out
+
+
+def loop_uvs(loops: np.ndarray, corner_uvs: np.ndarray, count: int) -> np.ndarray:
+    """(count, 2) float32: one UV per Blender loop from one per triangle corner.
+
+    loops : (T, 3) the loop of each corner (Blender's loop triangles, in order)
+    corner_uvs : (T, 3, 2) the UV of each corner (an unwrapped answer's, v up)
+    A loop is a face's corner, and an n-gon's triangles share loops: where the service's
+    seam runs between two triangles of one face, the shared loop keeps the UV of the
+    first of them (in loop-triangle order), and the other triangle stretches across the
+    seam. Loops in no triangle (none, for faces of 3 or more corners) stay at 0.
+    """
+    flat = np.asarray(loops, np.int64).ravel()
+    uv = np.asarray(corner_uvs, np.float32).reshape(-1, 2)
+    if len(flat) != len(uv):
+        raise ValueError(f"{len(uv) // 3} corner UV triangles for {len(flat) // 3} triangles")
+    _, first = np.unique(flat, return_index=True)
+    out = np.zeros((count, 2), np.float32)
+    out[flat[first]] = uv[first]
+    return out
+
+
+def udim_tiles(files: Mapping[str, bytes]) -> dict[str, dict[int, bytes]]:
+    """A UDIM bake's zip files (`Content.files()`) by map and tile, read from its
+    `bake.json`: {"noise": {1001: png bytes, ...}, "normal": {...}} (normal only when
+    the bake has a normal map)."""
+    if "bake.json" not in files:
+        raise ValueError("UDIM answer: no bake.json in the zip")
+    manifest = json.loads(files["bake.json"])
+    out: dict[str, dict[int, bytes]] = {"noise": {}}
+    for tile in manifest.get("tiles", []):
+        for role, key in (("noise", "file"), ("normal", "normal_file")):
+            if tile.get(key):
+                if tile[key] not in files:
+                    raise ValueError(f"UDIM answer: bake.json names {tile[key]}, not in the zip")
+                out.setdefault(role, {})[int(tile["udim"])] = files[tile[key]]
+    if not out["noise"]:
+        raise ValueError("UDIM answer: no tiles")
     return out
 
 

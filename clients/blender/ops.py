@@ -168,37 +168,68 @@ def _as_job(task, gt, k, n, submit, mesh, noise, **fields):
     return gt.wait(job, progress=_job_progress(task, k, n))
 
 
+def _bake_upload(obj, udim: bool) -> bytes:
+    """What a bake sends for `obj`: its corners with their UVs of the active UV map, or,
+    for an object without a UV map, its vertex mesh without UVs, for the service to
+    unwrap (xatlas needs the shared vertices to find the charts). UDIM tiles come from
+    the artist's UVs, so a UDIM bake needs a UV map."""
+    if obj.data.uv_layers:
+        return core.glb_bytes([blend.corner_mesh(obj)])
+    if udim:
+        raise ValueError(f"{obj.name}: UDIM tiles need a UV map (or bake without UDIM)")
+    return core.glb_bytes([blend.vertex_mesh(obj)])
+
+
 class GABORTEX_OT_bake(_TaskOperator, bpy.types.Operator):
-    """Bake the noise into each selected object's UVs and wire it into its material"""
+    """Bake the noise into each selected object's UVs and wire it into its material (an
+    object without a UV map gets the service's unwrap as the UV map "gabortex")"""
 
     bl_idname = "gabortex.bake"
     bl_label = "Bake"
 
     def task(self, context):
         preset = context.scene.gabortex
-        uploads, values, specs, gt = _uploads(
-            context, lambda o: core.glb_bytes([blend.corner_mesh(o)])
-        )
+        udim = preset.udim
+        uploads, values, specs, gt = _uploads(context, lambda o: _bake_upload(o, udim))
+        unwrap = {o.name for o in _mesh_objects(context) if not o.data.uv_layers}
         mode, resolution = preset.mode, preset.resolution
         strength, pack = preset.normal_strength or None, preset.pack
 
         def bake_one(task, k, name, glb, noise):
-            fields = dict(
-                mode=mode, resolution=resolution, normal_map=strength, glb=True, mesh_format="glb"
-            )
-            baked = _as_job(task, gt, k, len(uploads), gt.bake, glb, noise, **fields)
-            return core.glb_images(baked)
+            """{"noise": image, "normal": image or absent, "uvs": (T, 3, 2) or None}: an
+            image is a PNG's bytes, or {UDIM: PNG bytes} for a UDIM bake."""
+            fields = dict(mode=mode, resolution=resolution, normal_map=strength, mesh_format="glb")
+            if udim:
+                baked = _as_job(task, gt, k, len(uploads), gt.bake, glb, noise, udim=True, **fields)
+                return {**core.udim_tiles(baked.files()), "uvs": None}
+            baked = _as_job(task, gt, k, len(uploads), gt.bake, glb, noise, glb=True, **fields)
+            uvs = None
+            if name in unwrap:  # the answer's triangle t is the upload's triangle t
+                meshes = core.glb_meshes(baked)
+                if len(meshes) != 1 or meshes[0].uvs is None:
+                    raise ValueError(f"{name}: the answer holds no unwrapped mesh")
+                uvs = meshes[0].uvs[meshes[0].triangles]
+            return {**core.glb_images(baked), "uvs": uvs}
 
         def apply(results):
-            for name, images in results:
-                noise = blend.store_image(f"{name} gabortex", images["noise"], ".png", pack, True)
+            objs = [(bpy.data.objects[name], r) for name, r in results]
+            for obj, r in objs:  # checked for all before any is written
+                n = len(blend.loop_triangle_loops(obj))
+                if r["uvs"] is not None and len(r["uvs"]) != n:
+                    raise ValueError(f"{obj.name}: the mesh changed while it baked; bake again")
+            store = blend.store_tiles if udim else blend.store_image
+            ext = () if udim else (".png",)
+            for obj, r in objs:
+                if r["uvs"] is not None:
+                    blend.set_uv_map(obj, blend.UV_MAP, r["uvs"])
+                noise = store(f"{obj.name} gabortex", r["noise"], *ext, pack, True)
                 normal = None
-                if "normal" in images:
-                    normal = blend.store_image(
-                        f"{name} gabortex normal", images["normal"], ".png", pack, True
-                    )
-                blend.wire_bake(bpy.data.objects[name], noise, normal)
-            return f"baked {len(results)} object(s)"
+                if "normal" in r:
+                    normal = store(f"{obj.name} gabortex normal", r["normal"], *ext, pack, True)
+                blend.wire_bake(obj, noise, normal)
+            unwrapped = sum(r["uvs"] is not None for _, r in objs)
+            note = f", {unwrapped} unwrapped into the UV map '{blend.UV_MAP}'" if unwrapped else ""
+            return f"baked {len(objs)} object(s){note}"
 
         return _per_object("Bake", uploads, values, specs, gt, bake_one, apply)
 

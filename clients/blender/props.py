@@ -159,6 +159,11 @@ class GabortexPreset(bpy.types.PropertyGroup):
     normal_strength: FloatProperty(
         name="Normal map", default=0.0, min=0.0, description="Height scale; 0: no normal map"
     )
+    udim: BoolProperty(
+        name="UDIM tiles",
+        default=False,
+        description="Bake one texture per UDIM tile the UVs use, as one tiled image",
+    )
     pack: BoolProperty(
         name="Pack images", default=True, description="Pack into the .blend, else save beside it"
     )

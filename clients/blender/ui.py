@@ -21,7 +21,7 @@ def draw_panel(layout, context) -> None:
     box.prop(preset, "designer_link", text="")
     box.operator("gabortex.apply_link", icon="PASTEDOWN")
     col = layout.column()
-    for name in ("space", "mode", "output", "resolution", "normal_strength", "pack"):
+    for name in ("space", "mode", "output", "resolution", "normal_strength", "udim", "pack"):
         col.prop(preset, name)
     row = layout.row(align=True)
     row.operator("gabortex.bake", icon="TEXTURE")

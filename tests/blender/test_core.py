@@ -71,6 +71,40 @@ def test_glb_images_reads_what_the_service_writes():
         core.glb_images(b"nope" + glb[4:])
 
 
+def test_glb_meshes_read_the_uvs_and_triangles_the_service_writes():
+    m = mesh(4)
+    scene = read(core.glb_bytes([m]), "glb")
+    glb = meshio.textured_glb_bytes(scene, _parts(scene), b"\x89PNG", None)
+    (got,) = core.glb_meshes(glb)
+    assert got.name == "m4" and len(got.triangles) == len(m.triangles)
+    # triangle t's corners are the upload's triangle t's, UVs back in Blender's v up
+    np.testing.assert_array_equal(got.positions[got.triangles], m.positions[m.triangles])
+    np.testing.assert_allclose(got.uvs[got.triangles], m.uvs[m.triangles], atol=1e-7)
+
+
+def test_loop_uvs_keep_the_first_triangles_uv_of_a_shared_loop():
+    # a quad's two loop triangles share loops 0 and 2; a seam between them gives those
+    # loops two UVs, and the first triangle's win
+    loops = np.array([[0, 1, 2], [0, 2, 3]])
+    corner = np.array([[[0.1, 0.1], [0.9, 0.1], [0.9, 0.9]], [[0.5, 0.5], [0.6, 0.6], [0.1, 0.9]]])
+    got = core.loop_uvs(loops, corner, 5)
+    np.testing.assert_allclose(got, [[0.1, 0.1], [0.9, 0.1], [0.9, 0.9], [0.1, 0.9], [0, 0]])
+    with pytest.raises(ValueError, match="2 corner UV triangles for 1"):
+        core.loop_uvs(loops[:1], corner, 5)
+
+
+def test_udim_tiles_follow_the_bake_json():
+    manifest = {"tiles": [{"udim": 1002, "file": "bake.1002.png", "normal_file": "n.1002.png"},
+                          {"udim": 1001, "file": "bake.1001.png"}]}  # fmt: skip
+    files = {"bake.json": json.dumps(manifest).encode(), "bake.1001.png": b"a",
+             "bake.1002.png": b"b", "n.1002.png": b"c"}  # fmt: skip
+    assert core.udim_tiles(files) == {"noise": {1001: b"a", 1002: b"b"}, "normal": {1002: b"c"}}
+    with pytest.raises(ValueError, match="names n.1002.png"):
+        core.udim_tiles({k: v for k, v in files.items() if k != "n.1002.png"})
+    with pytest.raises(ValueError, match="no bake.json"):
+        core.udim_tiles({"bake.1001.png": b"a"})
+
+
 def _parts(scene):
     return {i: (o.positions, o.triangles, o.uvs, o.normals) for i, o in enumerate(scene.objects)}
 

@@ -308,6 +308,171 @@ def test_bake_saves_beside_the_blend(ext, tmp_path):
     assert f"{objs[0].name} gabortex normal" not in bpy.data.images
 
 
+def without_uvs(add):
+    """A primitive with its UV maps removed."""
+    add()
+    obj = bpy.context.active_object
+    while obj.data.uv_layers:
+        obj.data.uv_layers.remove(obj.data.uv_layers[0])
+    return obj
+
+
+NO_UVS = {
+    "ico_sphere": lambda: without_uvs(lambda: bpy.ops.mesh.primitive_ico_sphere_add(
+        subdivisions=2, location=(0.2, -0.1, 0.3))),
+    "cube": lambda: without_uvs(lambda: bpy.ops.mesh.primitive_cube_add(
+        size=1.4, rotation=(0.3, 0.2, 0.1))),
+}  # fmt: skip
+
+
+def glb_corner_uvs(glb):
+    """(T, 3, 3) corner positions and (T, 3, 2) corner UVs (v up) of a one-mesh GLB, read
+    with pygltflib rather than the extension's reader."""
+    import pygltflib
+
+    g = pygltflib.GLTF2().load_from_bytes(glb)
+    blob = g.binary_blob()
+    (prim,) = g.meshes[0].primitives
+
+    def read(index, dtype, width):
+        acc = g.accessors[index]
+        view = g.bufferViews[acc.bufferView]
+        start = (view.byteOffset or 0) + (acc.byteOffset or 0)
+        return np.frombuffer(blob, dtype, acc.count * width, start).reshape(acc.count, width)
+
+    triangles = read(prim.indices, "<u4", 1).reshape(-1, 3)
+    uv = read(prim.attributes.TEXCOORD_0, "<f4", 2) * [1, -1] + [0, 1]
+    return read(prim.attributes.POSITION, "<f4", 3)[triangles], uv[triangles]
+
+
+@pytest.mark.parametrize("shape", NO_UVS)
+def test_an_object_without_uvs_gets_the_services_unwrap_and_its_bake(ext, gt, shape):
+    obj = NO_UVS[shape]()
+    select([obj])
+    preset = bpy.context.scene.gabortex
+    preset.resolution, preset.normal_strength, preset.mode = 48, 0.05, "solid"
+    task = run(ext, bpy.ops.gabortex.bake)
+    assert task.state == "done", task.message
+    me = obj.data
+    assert [m.name for m in me.uv_layers] == ["gabortex"]
+    assert me.uv_layers.active.name == "gabortex" and me.uv_layers["gabortex"].active_render
+    # the same upload (shared vertices, Blender's loop triangles, no UVs) asked here
+    upload = ext.core.glb_bytes([ext.blend.vertex_mesh(obj)])
+    fields = dict(mode="solid", resolution=48, normal_map=0.05, mesh_format="glb", up="+z")
+    corners, want_uv = glb_corner_uvs(gt.bake(upload, NOISE, glb=True, **fields))
+    me.calc_loop_triangles()
+    positions = np.array([tuple(v.co) for v in me.vertices], np.float32)
+    tri_vertices = np.array([tuple(t.vertices) for t in me.loop_triangles])
+    np.testing.assert_array_equal(corners, positions[tri_vertices])  # triangle t is t
+    got_uv = np.empty(len(me.loops) * 2, np.float32)
+    me.uv_layers["gabortex"].data.foreach_get("uv", got_uv)
+    got_uv = got_uv.reshape(-1, 2)
+    seen, shared = set(), 0
+    for t, tri in enumerate(me.loop_triangles):
+        for c, loop in enumerate(tri.loops):
+            if loop in seen:  # an n-gon's loop: the first triangle's UV
+                shared += 1
+                continue
+            seen.add(loop)
+            np.testing.assert_allclose(got_uv[loop], want_uv[t, c], rtol=0, atol=1e-6)
+    assert len(seen) == len(me.loops) and shared == (0 if shape == "ico_sphere" else 12)
+    assert np.ptp(got_uv, axis=0).min() > 0.5  # an atlas, not one point
+    for role, suffix in (("noise", ""), ("normal", " normal")):
+        image = bpy.data.images[f"{obj.name} gabortex{suffix}"]
+        want = gt.bake(upload, NOISE, map=role, **fields)
+        np.testing.assert_array_equal(pixels(image), png_rgb(want))
+        assert pixels(image).std() > 2
+    nodes = obj.active_material.node_tree.nodes
+    bsdf = next(n for n in nodes if n.type == "BSDF_PRINCIPLED")
+    base = bsdf.inputs["Base Color"].links[0].from_node
+    assert base.image.name == f"{obj.name} gabortex" and not base.inputs["Vector"].links
+    assert bsdf.inputs["Normal"].links[0].from_node.uv_map == "gabortex"
+
+
+def tiled_cube():
+    """A cube whose UV map spans UDIM tiles 1001 and 1002: its first three faces moved
+    one tile to the right."""
+    bpy.ops.mesh.primitive_cube_add(size=1.3, rotation=(0.2, 0.3, 0.1))
+    obj = bpy.context.active_object
+    uv = obj.data.uv_layers.active.data
+    for face in obj.data.polygons[:3]:
+        for loop in face.loop_indices:
+            uv[loop].uv = (uv[loop].uv[0] + 1.0, uv[loop].uv[1])
+    return obj
+
+
+def test_a_udim_bake_is_one_tiled_image_of_the_services_tiles(ext, gt, tmp_path):
+    obj = tiled_cube()
+    select([obj])
+    preset = bpy.context.scene.gabortex
+    preset.resolution, preset.normal_strength, preset.udim = 32, 0.05, True
+    task = run(ext, bpy.ops.gabortex.bake)
+    assert task.state == "done", task.message
+    upload = ext.core.glb_bytes([ext.blend.corner_mesh(obj)])
+    want = gt.bake(upload, NOISE, mode=preset.mode, resolution=32, normal_map=0.05, udim=True,
+                   mesh_format="glb", up="+z").files()  # fmt: skip
+    for suffix, prefix in (("", "bake"), (" normal", "bake_normal")):
+        image = bpy.data.images[f"{obj.name} gabortex{suffix}"]
+        assert image.source == "TILED" and image.colorspace_settings.name == "Non-Color"
+        assert sorted(t.number for t in image.tiles) == [1001, 1002]
+        assert all(tuple(t.size) == (32, 32) for t in image.tiles)
+        packed = {f.tile_number: f.packed_file.data for f in image.packed_files}
+        assert sorted(packed) == [1001, 1002]
+        for number in (1001, 1002):
+            tile = png_rgb(want[f"{prefix}.{number}.png"])
+            np.testing.assert_array_equal(png_rgb(packed[number]), tile)
+            assert tile.std() > 2
+        # Blender's own reading of the first tile
+        np.testing.assert_array_equal(pixels(image), png_rgb(want[f"{prefix}.1001.png"]))
+    nodes = obj.active_material.node_tree.nodes
+    bsdf = next(n for n in nodes if n.type == "BSDF_PRINCIPLED")
+    assert bsdf.inputs["Base Color"].links[0].from_node.image.name == f"{obj.name} gabortex"
+    # packed: the tiles travel in the .blend (their scratch folder is gone)
+    name = obj.name
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "tiles.blend"))
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "tiles.blend"))
+    image = bpy.data.images[f"{name} gabortex"]
+    assert sorted(t.number for t in image.tiles) == [1001, 1002]
+    np.testing.assert_array_equal(pixels(image), png_rgb(want["bake.1001.png"]))
+    packed = {f.tile_number: f.packed_file.data for f in image.packed_files}
+    np.testing.assert_array_equal(png_rgb(packed[1002]), png_rgb(want["bake.1002.png"]))
+
+
+def test_udim_tiles_saved_beside_the_blend_follow_the_uvs(ext, gt, tmp_path):
+    obj = tiled_cube()
+    select([obj])
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "scene.blend"))
+    preset = bpy.context.scene.gabortex
+    preset.resolution, preset.normal_strength, preset.udim, preset.pack = 16, 0.0, True, False
+    assert run(ext, bpy.ops.gabortex.bake).state == "done"
+    image = bpy.data.images[f"{obj.name} gabortex"]
+    assert image.packed_file is None and image.filepath.endswith(".<UDIM>.png")
+    files = sorted(p.name for p in (tmp_path / "gabortex").iterdir())
+    assert files == [f"{obj.name}_gabortex.1001.png", f"{obj.name}_gabortex.1002.png"]
+    want = gt.bake(ext.core.glb_bytes([ext.blend.corner_mesh(obj)]), NOISE, resolution=16,
+                   mode=preset.mode, udim=True, mesh_format="glb", up="+z").files()  # fmt: skip
+    for number in (1001, 1002):
+        data = (tmp_path / "gabortex" / files[number - 1001]).read_bytes()
+        np.testing.assert_array_equal(png_rgb(data), png_rgb(want[f"bake.{number}.png"]))
+    # the UVs back in tile 1001: baked again, tile 1002 is gone from the folder and image
+    uv = obj.data.uv_layers.active.data
+    for loop in range(len(uv)):
+        uv[loop].uv = (uv[loop].uv[0] % 1.0, uv[loop].uv[1])
+    assert run(ext, bpy.ops.gabortex.bake).state == "done"
+    image = bpy.data.images[f"{obj.name} gabortex"]
+    assert [t.number for t in image.tiles] == [1001]
+    assert sorted(p.name for p in (tmp_path / "gabortex").iterdir()) == files[:1]
+
+
+def test_udim_needs_a_uv_map(ext):
+    obj = NO_UVS["cube"]()
+    select([obj])
+    bpy.context.scene.gabortex.udim = True
+    with pytest.raises(RuntimeError, match="UDIM tiles need a UV map"):
+        bpy.ops.gabortex.bake()
+    assert not obj.data.uv_layers and not [i for i in bpy.data.images if "gabortex" in i.name]
+
+
 # -- preview and cancelling ------------------------------------------------------------------
 
 
