@@ -1,10 +1,10 @@
 """Gabortex for Blender: a gabortex service's filtered noise on the selected objects.
 
 Bake (the texture and its normal map wired into the material; an object without UVs
-unwrapped by the service, UDIM tiles as one tiled image), Vertex values (any output as
-attributes) and Preview render (from the active camera), with the noise preset made from
-the service's schema. The work is the service's: requests through the bundled
-`gabortex_client`, long ones as jobs followed in a thread (`runner`).
+unwrapped by the service, UDIM tiles as one tiled image), Vertex values (any output of the
+noise type as attributes) and Preview render (from the active camera), with the noise
+preset made from the service's schema. The work is the service's: requests through the
+bundled `gabortex_client`, long ones as jobs followed in a thread (`runner`).
 """
 
 from __future__ import annotations

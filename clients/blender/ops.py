@@ -245,7 +245,7 @@ class GABORTEX_OT_vertex_values(_TaskOperator, bpy.types.Operator):
         uploads, values, specs, gt = _uploads(
             context, lambda o: core.ply_bytes(blend.vertex_mesh(o))
         )
-        output, mode = preset.output, preset.mode
+        output, mode = props.output_of(preset), preset.mode
 
         def values_at(task, k, name, ply, noise):
             task.progress(k / len(uploads), f"{name}")

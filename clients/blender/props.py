@@ -26,6 +26,8 @@ from bpy.props import (
 from . import core
 
 PREFIX = "noise_"  # the preset's schema-made fields, apart from its own settings
+# every output the Output menu may offer, its index the number Blender stores (so that a
+# stored choice keeps its meaning as the menu's items change with the noise type)
 OUTPUTS = ("value", "quadrature", "phase", "intensity", "sine", "square", "sawtooth", "gradient")
 
 # what the service said about itself: {"info", "specs"}, filled by `load_schema`
@@ -62,7 +64,12 @@ def define_preset(info: dict[str, Any], specs: list[core.FieldSpec]) -> None:
         desc = o.get("description", "")
         if spec.kind == "enum":
             items = [(str(v), str(v), "") for v in o["items"]]
-            prop = EnumProperty(name=spec.name, items=items, default=str(o["default"]))
+            prop = EnumProperty(
+                name=spec.name,
+                items=items,
+                default=str(o["default"]),
+                update=_keep_output_valid if spec.name == "type" else None,
+            )
         elif spec.kind == "float":
             prop = FloatProperty(
                 name=spec.name, description=desc, default=o["default"], **_bounds(o)
@@ -78,6 +85,54 @@ def define_preset(info: dict[str, Any], specs: list[core.FieldSpec]) -> None:
         else:
             prop = StringProperty(name=spec.name, description=desc, default=o["default"])
         setattr(GabortexPreset, PREFIX + spec.name, prop)
+
+
+def outputs_for(kind: str | None, mode: str) -> list[str]:
+    """The outputs `/v1/info` lists for the noise type `kind` in `mode` (every one of
+    `OUTPUTS` until the service has been asked, or for a type it does not list)."""
+    listed = SCHEMA.get("info", {}).get("outputs", {}).get(kind or "", {}).get(mode)
+    if listed is None:
+        return list(OUTPUTS)
+    return [o for o in OUTPUTS if o in listed] + [o for o in listed if o not in OUTPUTS]
+
+
+def _noise_type(preset) -> str | None:
+    return getattr(preset, PREFIX + "type", None)
+
+
+def _output_number(output: str) -> int:
+    """What Blender stores for `output`: its index in OUTPUTS, or past them for an output
+    of a newer service (numbered in the order this session met them)."""
+    if output in OUTPUTS:
+        return OUTPUTS.index(output)
+    return len(OUTPUTS) + _NEWER_OUTPUTS.setdefault(output, len(_NEWER_OUTPUTS))
+
+
+_NEWER_OUTPUTS: dict[str, int] = {}
+# Blender keeps no reference to what an items callback returns: held here
+_OUTPUT_ITEMS: dict[tuple, list] = {}
+
+
+def output_items(preset, context) -> list[tuple]:
+    """The Output menu: the outputs of the preset's noise type and mode."""
+    key = (_noise_type(preset), preset.mode)
+    outputs = outputs_for(*key)
+    if key not in _OUTPUT_ITEMS or [i[0] for i in _OUTPUT_ITEMS[key]] != outputs:
+        _OUTPUT_ITEMS[key] = [(o, o, "", _output_number(o)) for o in outputs]
+    return _OUTPUT_ITEMS[key]
+
+
+def output_of(preset) -> str:
+    """The preset's output where its noise type and mode have it, else "value" (a choice
+    made for another type stays stored, but is not sent)."""
+    value = preset.output
+    return value if value in outputs_for(_noise_type(preset), preset.mode) else "value"
+
+
+def _keep_output_valid(preset, context) -> None:
+    """The type or mode changed: an output it does not have falls back to "value"."""
+    if output_of(preset) != preset.output:
+        preset.output = "value"
 
 
 def _bounds(options: dict[str, Any]) -> dict[str, Any]:
@@ -153,8 +208,14 @@ class GabortexPreset(bpy.types.PropertyGroup):
     mode: EnumProperty(
         name="Mode",
         items=[("solid", "Solid", "3-D noise"), ("surface", "Surface", "Along the surface")],
+        update=_keep_output_valid,
     )
-    output: EnumProperty(name="Output", items=[(o, o, "") for o in OUTPUTS])
+    output: EnumProperty(
+        name="Output",
+        items=output_items,
+        default=0,
+        description="What Vertex values evaluate (the outputs the noise type has)",
+    )
     resolution: IntProperty(name="Resolution", default=1024, min=1, max=8192)
     normal_strength: FloatProperty(
         name="Normal map", default=0.0, min=0.0, description="Height scale; 0: no normal map"

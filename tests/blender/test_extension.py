@@ -473,6 +473,26 @@ def test_udim_needs_a_uv_map(ext):
     assert not obj.data.uv_layers and not [i for i in bpy.data.images if "gabortex" in i.name]
 
 
+def test_the_output_menu_offers_what_the_noise_type_has(ext, server):
+    info = httpx.get(server.url + "/v1/info", headers={"authorization": f"Bearer {API_KEY}"}).json()
+    preset = bpy.context.scene.gabortex
+    for kind in info["noise_types"]:
+        for mode in ("solid", "surface"):
+            preset.noise_type, preset.mode = kind, mode
+            offered = [item[0] for item in ext.props.output_items(preset, bpy.context)]
+            assert sorted(offered) == sorted(info["outputs"][kind][mode])
+    outputs = info["outputs"]
+    gabor_only = [o for o in outputs["gabor"]["solid"] if o not in outputs["perlin"]["solid"]]
+    assert gabor_only  # e.g. phase: a Gabor kernel's own
+    preset.noise_type, preset.mode = "gabor", "solid"
+    preset.output = gabor_only[0]
+    assert preset.output == gabor_only[0]
+    preset.noise_type = "perlin"  # an output perlin does not have: back to value
+    assert preset.output == "value"
+    with pytest.raises(TypeError, match=f'enum "{gabor_only[0]}" not found'):
+        preset.output = gabor_only[0]
+
+
 # -- preview and cancelling ------------------------------------------------------------------
 
 
