@@ -214,8 +214,7 @@ class GABORTEX_OT_bake(_TaskOperator, bpy.types.Operator):
         def apply(results):
             objs = [(bpy.data.objects[name], r) for name, r in results]
             for obj, r in objs:  # checked for all before any is written
-                n = len(blend.loop_triangle_loops(obj))
-                if r["uvs"] is not None and len(r["uvs"]) != n:
+                if r["uvs"] is not None and len(r["uvs"]) != len(blend.loop_triangle_loops(obj)):
                     raise ValueError(f"{obj.name}: the mesh changed while it baked; bake again")
             store = blend.store_tiles if udim else blend.store_image
             ext = () if udim else (".png",)

@@ -389,6 +389,24 @@ def test_an_object_without_uvs_gets_the_services_unwrap_and_its_bake(ext, gt, sh
     assert bsdf.inputs["Normal"].links[0].from_node.uv_map == "gabortex"
 
 
+def test_a_mesh_edited_while_it_unwraps_gets_nothing(ext):
+    import bmesh
+
+    obj = NO_UVS["ico_sphere"]()
+    select([obj])
+    bpy.context.scene.gabortex.resolution = 16
+    assert bpy.ops.gabortex.bake() == {"FINISHED"}
+    task = ext.runner.TASKS[-1]
+    bm = bmesh.new()  # the artist subdivides while the service unwraps the old mesh
+    bm.from_mesh(obj.data)
+    bmesh.ops.subdivide_edges(bm, edges=bm.edges[:], cuts=1, use_grid_fill=True)
+    bm.to_mesh(obj.data)
+    bm.free()
+    task.drive(timeout=300)
+    assert task.state == "failed" and "changed while it baked" in task.error
+    assert not obj.data.uv_layers and not [i for i in bpy.data.images if "gabortex" in i.name]
+
+
 def tiled_cube():
     """A cube whose UV map spans UDIM tiles 1001 and 1002: its first three faces moved
     one tile to the right."""
