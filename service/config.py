@@ -42,7 +42,31 @@ class Settings(BaseSettings):
     key_rate: str = Field(
         "600/minute",
         description="Requests per API key (every /v1 request): N/second, N/minute or "
-        "N/hour, a token bucket of N (429 with Retry-After beyond); 'off' disables it.",
+        "N/hour, a token bucket of N (429 with Retry-After beyond); 'off' disables it. "
+        "Counted in Redis when the job store is Redis (every process shares one budget).",
+    )
+    # each key's share of what every key shares (429 with Retry-After beyond); open mode
+    # (no keys) has one key, whose share is the whole
+    key_queue_slots: int | None = Field(
+        None,
+        ge=1,
+        description="Places in the evaluation queue one API key may hold, bodies still "
+        "arriving included; unset: a quarter of queue_depth (at least 1).",
+    )
+    key_jobs: int | None = Field(
+        None,
+        ge=1,
+        description="Jobs one API key may hold, finished results included; unset: a "
+        "quarter of max_jobs (at least 1).",
+    )
+    key_active_jobs: int = Field(
+        4, ge=1, description="Jobs one API key may have queued or running at once."
+    )
+    key_event_streams: int = Field(
+        4,
+        ge=1,
+        description="Job event streams (/v1/jobs/{id}/events) one API key may hold open "
+        "at once; counted in Redis when the job store is Redis.",
     )
 
     # request size limits (413 beyond them)
@@ -144,7 +168,15 @@ class Settings(BaseSettings):
 
     # scheduling
     queue_depth: int = Field(16, ge=1, description="Requests admitted at once (429 beyond).")
-    workers: int = Field(1, ge=1, description="Evaluations run at the same time.")
+    workers: int = Field(
+        1, ge=1, description="Evaluations of requests answered at once run at the same time."
+    )
+    job_workers: int = Field(
+        1,
+        ge=1,
+        description="Jobs run at the same time, on threads of their own: jobs never take "
+        "the workers that answer requests; turns go fairly between keys.",
+    )
     request_timeout_s: float = Field(120.0, gt=0.0)
     work_budget_s: float | None = Field(
         None,
@@ -165,6 +197,14 @@ class Settings(BaseSettings):
     def _check_rate(cls, value: str) -> str:
         parse_rate(value)  # ValueError: the setting is refused at start-up
         return value
+
+    def key_slots_for(self) -> int:
+        """Places in the queue one key may hold."""
+        return self.key_queue_slots or max(1, self.queue_depth // 4)
+
+    def key_jobs_for(self) -> int:
+        """Jobs one key may hold."""
+        return self.key_jobs or max(1, self.max_jobs // 4)
 
     def chunk_for(self, device: str) -> int:
         """Points per chunk on `device`: bounded memory, yet launches big enough to pay."""
@@ -240,6 +280,11 @@ class Settings(BaseSettings):
             "chunk_points",
             "key_concurrency",
             "key_rate",
+            "key_queue_slots",
+            "key_jobs",
+            "key_active_jobs",
+            "key_event_streams",
+            "job_workers",
         )
         return {k: getattr(self, k) for k in keys}
 

@@ -21,6 +21,7 @@ from service.config import Settings
 from service.config import settings as default_settings
 from service.edge import auth
 from service.edge.metrics import Metrics
+from service.edge.ratelimit import key_limits, parse_rate
 from service.edge.stack import middleware
 from service.jobs import make_job_store
 from service.routes import bakes, health, jobs, noise, renders, spectrum, texture
@@ -52,6 +53,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or default_settings
     metrics = Metrics()
     keys = auth.load_entries(settings.api_keys, settings.api_keys_file)
+    limits = key_limits(
+        settings.job_store, parse_rate(settings.key_rate), settings.job_store_prefix
+    )
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -61,6 +65,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             settings.workers,
             settings.request_timeout_s,
             settings.startup_timeout_s,
+            key_slots=settings.key_slots_for(),
+            job_workers=settings.job_workers,
         )
         app.state.device = device
         app.state.chunk = settings.chunk_for(device)
@@ -94,13 +100,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "on this build: " + ", ".join(noise_build.available_types()) + "."
         ),
         lifespan=lifespan,
-        middleware=middleware(settings, keys, metrics),
+        middleware=middleware(settings, keys, metrics, limits),
     )
 
     openapi.install(app)
     app.state.settings = settings
     app.state.metrics = metrics
     app.state.auth_mode = "keys" if keys else "open"
+    app.state.key_limits = limits
     app.state.jobs = make_job_store(settings)
     problems.install(app)
     routers = (noise, texture, spectrum, renders, bakes, jobs, health)

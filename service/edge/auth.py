@@ -10,13 +10,17 @@ keeps the check per request cheap.
 A request presents `Authorization: Bearer <key>`. The key is hashed with every entry's
 salt and the digests are compared with `hmac.compare_digest`, all of them, whatever
 matches, so that the time taken says nothing about which entry (or which prefix) came
-close. The entry that matched is the caller's identity (`principal`): jobs belong to it.
+close. The caller's identity (`principal`, `owner_of`) is derived from the key presented,
+not from the entry it matched: a key written plain on one replica and hashed on another
+is one owner, whose jobs and budget are the same on both.
 
 With no keys configured the service runs open (said at start-up and in `/v1/info`);
 `/healthz` and `/readyz` are always open, `/metrics` unless `GABORTEX_METRICS_KEY` is set,
 and the documentation (`/docs`, `/openapi.json`) too. Each key may have at most
 `key_concurrency` requests in flight, and `key_rate` requests per period (a token bucket,
-service/ratelimit.py); beyond either the answer is 429 with Retry-After.
+service/edge/ratelimit.py); beyond either the answer is 429 with Retry-After. Both are
+counted in Redis where the job store is Redis (`ratelimit.RedisKeyLimits`), so that two
+processes do not grant a key two budgets.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from service.edge.ratelimit import Rate, TokenBuckets, retry_after
+from service.edge.ratelimit import KeyLimits, Rate, retry_after
 from service.problems import PROBLEM_BASE, PROBLEM_JSON
 
 log = logging.getLogger("service")
@@ -41,14 +45,20 @@ _SCHEME = "sha256"
 
 @dataclass(frozen=True)
 class KeyEntry:
-    """One accepted key: its salt, the digest of salt || key, and a stable id."""
+    """One accepted key: its salt and the digest of salt || key."""
 
     salt: bytes
     digest: bytes
 
-    @property
-    def principal(self) -> str:
-        return "key-" + self.digest.hex()[:16]
+
+_OWNER_SALT = b"gabortex-owner\0"
+
+
+def owner_of(key: str) -> str:
+    """The principal of a valid `key`: the same whichever form (plain or hashed, any
+    salt) the entry it matched has, on every process. An unsalted-by-entry digest is no
+    weakness here: API keys are long random tokens, and the principal is never shown."""
+    return "key-" + hashlib.sha256(_OWNER_SALT + key.encode()).hexdigest()[:24]
 
 
 def hash_key(key: str, salt: bytes | None = None) -> str:
@@ -119,7 +129,7 @@ class ApiKeys:
 
     entries : accepted keys ([] = open); metrics_key : the key `/metrics` then needs;
     concurrency : requests in flight per key (429 beyond); rate : requests per period per
-    key (None: unlimited).
+    key (None: unlimited); limits : where both are counted (this process by default).
     """
 
     def __init__(
@@ -129,13 +139,13 @@ class ApiKeys:
         metrics_key: str | None,
         concurrency: int,
         rate: Rate | None = None,
+        limits: KeyLimits | None = None,
     ):
         self.app = app
         self.entries = entries
         self.metrics = [parse_entry(metrics_key)] if metrics_key else []
         self.concurrency = concurrency
-        self.in_flight: dict[str, int] = {}
-        self.buckets = TokenBuckets(rate) if rate is not None else None
+        self.limits = limits if limits is not None else KeyLimits(rate)
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -149,16 +159,16 @@ class ApiKeys:
         if not _is_protected(path):
             return await self.app(scope, receive, send)
         if self.entries:
-            entry = match(self.entries, bearer(headers) or "")
-            if entry is None:
+            presented = bearer(headers) or ""
+            if match(self.entries, presented) is None:
                 return await _refuse(scope, send, 401, _detail(headers), _challenge())
-            principal = entry.principal
+            principal = owner_of(presented)
         else:
             principal = OPEN
         scope.setdefault("state", {})["principal"] = principal
-        wait = self.buckets.take(principal) if self.buckets is not None else 0.0
+        wait = await self.limits.take(principal)
         if wait > 0.0:
-            rate = self.buckets.rate
+            rate = self.limits.rate
             detail = (
                 f"more than {rate.count} requests per {rate.period_s:g} s for this key; "
                 f"the next is allowed in {wait:.2f} s"
@@ -167,16 +177,14 @@ class ApiKeys:
         if scope.get("method") not in ("POST", "PUT", "PATCH"):
             return await self.app(scope, receive, send)
         # work-making requests count against their key while they are answered
-        if self.in_flight.get(principal, 0) >= self.concurrency:
+        hold = await self.limits.acquire(principal, "requests", self.concurrency)
+        if hold is None:
             detail = f"too many requests in flight for this key ({self.concurrency}); retry later"
             return await _refuse(scope, send, 429, detail, {"retry-after": "1"})
-        self.in_flight[principal] = self.in_flight.get(principal, 0) + 1
         try:
             await self.app(scope, receive, send)
         finally:
-            self.in_flight[principal] -= 1
-            if not self.in_flight[principal]:
-                del self.in_flight[principal]
+            await self.limits.release(hold)
 
 
 def _detail(headers) -> str:

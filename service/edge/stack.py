@@ -20,13 +20,16 @@ from service.edge.auth import ApiKeys, KeyEntry
 from service.edge.connections import BodyTimeout, DrainRefusedBody
 from service.edge.limits import BodyLimit
 from service.edge.metrics import Metrics, RequestMetrics
-from service.edge.ratelimit import parse_rate
+from service.edge.ratelimit import KeyLimits, parse_rate
 from service.edge.timing import ServerTiming
 from service.work.scheduler import Admission
 
 
-def middleware(settings: Settings, keys: list[KeyEntry], metrics: Metrics) -> list[Middleware]:
-    """The stack above, outermost first (as `FastAPI(middleware=...)` takes it)."""
+def middleware(
+    settings: Settings, keys: list[KeyEntry], metrics: Metrics, limits: KeyLimits | None = None
+) -> list[Middleware]:
+    """The stack above, outermost first (as `FastAPI(middleware=...)` takes it); `limits`:
+    where per-key rates and counts are kept (`ratelimit.key_limits`)."""
     return [
         Middleware(ServerTiming),
         Middleware(RequestMetrics, metrics=metrics),
@@ -37,6 +40,7 @@ def middleware(settings: Settings, keys: list[KeyEntry], metrics: Metrics) -> li
             metrics_key=settings.metrics_key,
             concurrency=settings.key_concurrency,
             rate=parse_rate(settings.key_rate),
+            limits=limits,
         ),
         Middleware(
             BodyTimeout, idle_s=settings.body_idle_timeout_s, min_rate=settings.min_body_rate

@@ -20,6 +20,8 @@ def make_job_store(settings) -> JobStore:
             settings.job_ttl_s,
             settings.job_timeout_s,
             max_bytes=settings.max_job_bytes,
+            key_jobs=settings.key_jobs_for(),
+            key_active_jobs=settings.key_active_jobs,
         )
     from service.jobs.redis_store import RedisJobStore
 
@@ -31,4 +33,6 @@ def make_job_store(settings) -> JobStore:
         max_bytes=settings.max_job_bytes,
         prefix=settings.job_store_prefix,
         lease_s=settings.job_lease_s,
+        key_jobs=settings.key_jobs_for(),
+        key_active_jobs=settings.key_active_jobs,
     )

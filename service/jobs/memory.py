@@ -61,8 +61,10 @@ class MemoryJobStore(JobStore):
         timeout_s: float,
         clock=time.time,
         max_bytes: int | None = None,
+        key_jobs: int | None = None,
+        key_active_jobs: int | None = None,
     ):
-        super().__init__(max_jobs, ttl_s, timeout_s, max_bytes, clock)
+        super().__init__(max_jobs, ttl_s, timeout_s, max_bytes, clock, key_jobs, key_active_jobs)
         self._jobs: dict[str, Job] = {}
         self._expired: dict[str, Job] = {}  # records of expired jobs: no slot, no result
 
@@ -91,12 +93,16 @@ class MemoryJobStore(JobStore):
         while len(self._expired) > 16 * self.max_jobs:  # bounded whatever the traffic
             del self._expired[next(iter(self._expired))]
 
-    def next_expiry_s(self) -> float | None:
-        times = [j.expires for j in self._jobs.values() if j.finished and j.expires is not None]
+    def next_expiry_s(self, owner: str | None = None) -> float | None:
+        times = [
+            j.expires
+            for j in self._jobs.values()
+            if j.finished and j.expires is not None and owner in (None, j.owner)
+        ]
         return max(0.0, min(times) - self.clock()) if times else None
 
-    async def _next_expiry(self) -> float | None:
-        return self.next_expiry_s()
+    async def _next_expiry(self, owner: str | None = None) -> float | None:
+        return self.next_expiry_s(owner)
 
     async def _admit(self, kind: str, owner: str, total: int) -> Job:
         self.sweep()
@@ -104,6 +110,12 @@ class MemoryJobStore(JobStore):
             raise StoreFull("jobs")
         if self.max_bytes is not None and self.held_bytes >= self.max_bytes:
             raise StoreFull("bytes")
+        held, active = self.quota(owner)
+        mine = [j for j in self._jobs.values() if j.owner == owner]
+        if len(mine) >= held:
+            raise StoreFull("key-jobs")
+        if sum(not j.finished for j in mine) >= active:
+            raise StoreFull("key-active")
         job = Job(new_id(), kind, self.clock(), asyncio.get_running_loop(), owner)
         job.total = total
         self._jobs[job.id] = job

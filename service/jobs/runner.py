@@ -9,9 +9,10 @@ problem+json body, the 404 of an unknown id, and the server-sent event stream. W
 leaves to a backend is where the records live: `MemoryJobStore` (this process) and
 `RedisJobStore` (shared by every process) implement the storage methods below.
 
-A job's work runs through the same `Scheduler` as every request (admission, worker
-threads, device), under the job time limit instead of the request one, in the process
-that accepted it. Its state moves queued -> running -> done | failed | cancelled; a
+A job's work runs on the job lane of the `Scheduler` of the process that accepted it
+(threads of its own, taken in turn fairly between keys), under the job time limit instead
+of the request one; it holds no place in the request queue, so jobs never keep a request
+from being answered. Its state moves queued -> running -> done | failed | cancelled; a
 finished job keeps its result (or its error) until it is fetched, which removes the job,
 or until `job_ttl_s` passes, when the result is dropped and its slot freed at once; the id
 then reads `expired` (a small record that holds no slot) for another TTL before it
@@ -116,13 +117,25 @@ def no_such_job(job_id: str) -> Problem:
 
 class JobStore(abc.ABC):
     """The runner over a store of job records: at most `max_jobs` held and `max_bytes` of
-    results (429 beyond), results kept `ttl_s` seconds, work limited to `timeout_s`.
+    results (429 beyond), results kept `ttl_s` seconds, work limited to `timeout_s`; one
+    key holds at most `key_jobs` of them, `key_active_jobs` of those queued or running.
 
     `clock` (wall seconds) can be replaced in tests to expire jobs without waiting.
     """
 
-    def __init__(self, max_jobs: int, ttl_s: float, timeout_s: float, max_bytes: int | None, clock):
+    def __init__(
+        self,
+        max_jobs: int,
+        ttl_s: float,
+        timeout_s: float,
+        max_bytes: int | None,
+        clock,
+        key_jobs: int | None = None,
+        key_active_jobs: int | None = None,
+    ):
         self.max_jobs = max_jobs
+        self.key_jobs = min(max_jobs, key_jobs or max_jobs)
+        self.key_active_jobs = min(self.key_jobs, key_active_jobs or self.key_jobs)
         self.ttl_s = ttl_s
         self.timeout_s = timeout_s
         self.max_bytes = max_bytes
@@ -133,11 +146,13 @@ class JobStore(abc.ABC):
     # -- storage: what a backend provides -------------------------------------------------
     @abc.abstractmethod
     async def _admit(self, kind: str, owner: str, total: int) -> JobRecord:
-        """A new queued record holding a slot; StoreFull when there is none."""
+        """A new queued record holding a slot; StoreFull when there is none ("jobs",
+        "bytes"), or when `owner` holds its share (`quota`: "key-jobs", "key-active")."""
 
     @abc.abstractmethod
-    async def _next_expiry(self) -> float | None:
-        """Seconds until the next held result expires (None: none is waiting to)."""
+    async def _next_expiry(self, owner: str | None = None) -> float | None:
+        """Seconds until the next held result (of `owner`; None: of anyone) expires
+        (None: none is waiting to)."""
 
     @abc.abstractmethod
     async def _find(self, job_id: str, fetched: bool) -> JobRecord | None:
@@ -188,43 +203,66 @@ class JobStore(abc.ABC):
     async def start(
         self, kind: str, scheduler, work: Work, total: int = 1, owner: str = OPEN
     ) -> JobRecord:
-        """A new job running `work` through this process's `scheduler`; 429 when the store
-        is full (or, for a request that holds no slot, the queue), so that the POST says so
-        rather than a job that fails at once. The job's work holds the request's queue slot.
+        """A new job running `work` on this process's `scheduler`'s job lane; 429 when the
+        store is full or the key holds its share of it, so that the POST says so rather
+        than a job that fails at once. The job holds no place in the request queue.
 
         total : the tiles the work expects to report (its progress calls correct it);
         owner : the API key's principal the job belongs to.
         """
-        retry = {"Retry-After": str(scheduler.retry_after())}
-        slot = scheduler.claim()  # the request's slot: the job's work keeps it
         try:
             job = await self._admit(kind, owner, max(1, int(total)))
         except StoreFull as full:
-            slot.release()
-            wait = await self._next_expiry()
-            if wait is not None:  # a slot opens when the next held result expires
-                retry = {"Retry-After": str(max(1, math.ceil(wait)))}
-            raise Problem(429, self._full_detail(full.what), headers=retry) from None
-        except BaseException:
-            slot.release()
-            raise
+            raise Problem(
+                429,
+                self._full_detail(full.what),
+                headers={"Retry-After": str(await self._retry_after(full.what, owner, scheduler))},
+            ) from None
         cancel = threading.Event()
         self._local[job.id] = cancel
-        task = asyncio.create_task(self._run(job, scheduler, work, cancel, slot))
+        task = asyncio.create_task(self._run(job, scheduler, work, cancel))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
         return job
 
+    async def _retry_after(self, what: str, owner: str, scheduler) -> int:
+        """Seconds until the store may take a job of `owner`: its running jobs done (the
+        job lane's pace) for its share of running jobs, the next held result's expiry
+        otherwise (a result fetched frees its slot sooner)."""
+        if what == "key-active":
+            wait = scheduler.lane.wait_s(scheduler.lane.ahead_of(owner) - self.key_active_jobs + 1)
+        else:
+            wait = await self._next_expiry(owner if what == "key-jobs" else None)
+            if wait is None:  # nothing finished yet: the next job to finish
+                wait = scheduler.lane.wait_s(1)
+        return max(1, math.ceil(wait))
+
     def _full_detail(self, what: str) -> str:
         if what == "jobs":
             return f"too many jobs held ({self.max_jobs}); fetch or delete finished ones"
+        if what == "key-jobs":
+            return (
+                f"this key holds {self.key_jobs} jobs, its share of the {self.max_jobs} "
+                "held at once; fetch or delete finished ones"
+            )
+        if what == "key-active":
+            return (
+                f"this key has {self.key_active_jobs} jobs queued or running, as many as one "
+                "key may; start more when one has finished"
+            )
         return (
             f"job results hold {self.held_bytes} bytes (limit {self.max_bytes}); "
             "fetch or delete finished ones"
         )
 
-    async def _run(self, job, scheduler, work: Work, job_cancel: threading.Event, slot) -> None:
-        def call(cancel: threading.Event) -> Outcome:  # the scheduler's (time limit)
+    def quota(self, owner: str) -> tuple[int, int]:
+        """(jobs held, jobs queued or running) `owner` may have; open mode: the store's."""
+        if owner == OPEN:
+            return self.max_jobs, self.max_jobs
+        return self.key_jobs, self.key_active_jobs
+
+    async def _run(self, job, scheduler, work: Work, job_cancel: threading.Event) -> None:
+        def call(cancel: threading.Event) -> Outcome:  # the lane's (time limit)
             def should_stop() -> bool:
                 return cancel.is_set() or job_cancel.is_set()
 
@@ -243,7 +281,9 @@ class JobStore(abc.ABC):
         try:
             with self._holding(job, job_cancel):
                 try:
-                    outcome = await scheduler.submit(call, timeout_s=self.timeout_s, slot=slot)
+                    outcome = await scheduler.submit_job(
+                        call, job.owner, self.timeout_s, job_cancel
+                    )
                     outcome.timings["request"] = time.perf_counter() - start
                 except Exception as exc:
                     outcome, error = None, error_problem(exc, f"/v1/jobs/{job.id}")

@@ -57,6 +57,8 @@ async def get_info(st: RuntimeDep) -> dict:
             # the render thresholds on this device (bakes: `async_faces` unset is 1000000)
             "async_samples": st.settings.async_samples_for(st.device),
             "async_faces": st.settings.async_faces_for(st.device),
+            "key_queue_slots": st.settings.key_slots_for(),
+            "key_jobs": st.settings.key_jobs_for(),
         },
         "noise_types": noise_build.available_types(),
         "modes": sorted(schemas.MODES),

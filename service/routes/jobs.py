@@ -2,10 +2,15 @@
 
 `POST /v1/render` and `POST /v1/bake` answer 202 with a `JobStatus` and a `Location` when
 the request is above the server's size threshold or says `"async": true`; the routes here
-follow the job until its result is fetched.
+follow the job until its result is fetched. One key holds at most `key_event_streams`
+event streams open at once (429 beyond; counted in Redis with the Redis store): a stream
+is held for as long as its job runs, so without a bound one key could hold every
+connection, and with the Redis store every stream costs Redis reads.
 """
 
 from __future__ import annotations
+
+import math
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response, StreamingResponse
@@ -14,6 +19,7 @@ from starlette.background import BackgroundTask
 from service import openapi
 from service.answers import encoding
 from service.deps import JobsDep, OwnerDep
+from service.edge.auth import OPEN
 from service.jobs.runner import timings_header
 from service.problems import Problem, problem_response
 from service.schemas import JobStatus
@@ -97,14 +103,44 @@ async def get_job_result(request: Request, job_id: str, jobs: JobsDep, owner: Ow
         404: {"description": "No such job."},
     },
 )
-async def stream_job_events(job_id: str, jobs: JobsDep, owner: OwnerDep) -> StreamingResponse:
+async def stream_job_events(
+    request: Request, job_id: str, jobs: JobsDep, owner: OwnerDep
+) -> StreamingResponse:
     """Progress events of a job until it ends (`progress` ..., then `done`)."""
     job = await jobs.get(job_id, owner)
-    return StreamingResponse(
+    limits, settings = request.app.state.key_limits, request.app.state.settings
+    cap = settings.key_event_streams if owner != OPEN else settings.max_connections
+    hold = await limits.acquire(owner, "streams", cap)
+    if hold is None:
+        raise Problem(
+            429,
+            f"this key holds {cap} job event streams open, as many as one key may; close "
+            f"one, or poll GET /v1/jobs/{job_id}",
+            kind="rate-limited",
+            # a stream ends with its job: about a job's time on the lane
+            headers={"Retry-After": str(math.ceil(request.app.state.scheduler.lane.wait_s(1)))},
+        )
+    return _HeldStream(
         jobs.events(job),
+        release=lambda: limits.release(hold),
         media_type="text/event-stream",
         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
     )
+
+
+class _HeldStream(StreamingResponse):
+    """A stream that lets go of its key's hold when it ends, however (done, the client
+    gone, the server stopping)."""
+
+    def __init__(self, content, release, **kwargs):
+        super().__init__(content, **kwargs)
+        self._release = release
+
+    async def __call__(self, scope, receive, send):
+        try:
+            await super().__call__(scope, receive, send)
+        finally:
+            await self._release()
 
 
 @router.delete("/{job_id}", operation_id="cancel_job", summary="Cancel a job", **_ANSWERS_STATUS)

@@ -15,6 +15,8 @@ import threading
 import pytest
 from svc_helpers import app_client, assert_problem
 
+from service.edge.auth import OPEN
+
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
 RENDER = {"noise": NOISE, "camera": {"width": 16, "height": 16}}
 TTL = 60.0
@@ -77,7 +79,7 @@ def final(client, job_id) -> dict:
 
 
 class Held:
-    """The one worker kept busy until `release()`."""
+    """The job lane's one thread kept busy until `release()`."""
 
     def __init__(self, client):
         self.gate, started = threading.Event(), threading.Event()
@@ -86,7 +88,9 @@ class Held:
             started.set()
             self.gate.wait(30)
 
-        self.future = client.portal.start_task_soon(client.app.state.scheduler.submit, hold)
+        scheduler = client.app.state.scheduler
+        args = (scheduler.submit_job, hold, OPEN, 60.0, threading.Event())
+        self.future = client.portal.start_task_soon(*args)
         assert started.wait(30)
 
     def release(self):
@@ -123,12 +127,10 @@ def test_a_done_job_expires_at_its_ttl_and_frees_its_slot(client, now):
 def test_a_failed_job_expires_at_its_ttl_and_frees_its_slot(client, now):
     store = client.app.state.jobs
     store.timeout_s = 0.05
-    held = Held(client)  # the job waits behind it past its time limit
-    try:
-        job_id = start(client)
+    try:  # a render of many tiles: its time runs out between two of them
+        job_id = start(client, params={**RENDER, "camera": {"width": 512, "height": 512}})
         status = final(client, job_id)
     finally:
-        held.release()
         store.timeout_s = client.app.state.settings.job_timeout_s
     assert status["state"] == "failed" and status["expires"] == pytest.approx(now[0] + TTL)
     assert_slot_taken_until_the_ttl(client, now, job_id, "failed")

@@ -10,6 +10,7 @@ import pytest
 import trimesh
 from svc_helpers import app_client, assert_problem, decode_image
 
+from service.edge.auth import OPEN
 from warp_kernels import render
 
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
@@ -52,9 +53,10 @@ def parse_sse(lines):
 
 
 class Held:
-    """The single worker held busy by a task in the app's scheduler until `release()`."""
+    """The job lane's one thread (`lane`) or the request queue's one worker held busy by
+    a task in the app's scheduler until `release()`."""
 
-    def __init__(self, client):
+    def __init__(self, client, lane: bool = True):
         self.gate, self.started = threading.Event(), threading.Event()
         scheduler = client.app.state.scheduler
 
@@ -62,7 +64,11 @@ class Held:
             self.started.set()
             self.gate.wait(30)
 
-        self.future = client.portal.start_task_soon(scheduler.submit, hold)
+        if lane:
+            args = (scheduler.submit_job, hold, OPEN, 60.0, threading.Event())
+        else:
+            args = (scheduler.submit, hold)
+        self.future = client.portal.start_task_soon(*args)
         assert self.started.wait(30)
 
     def release(self):
@@ -184,12 +190,10 @@ def test_results_expire_after_the_ttl(client):
 def test_a_job_past_its_time_limit_fails_with_503(client):
     store = client.app.state.jobs
     store.timeout_s = 0.05
-    held = Held(client)  # the job waits behind this past its limit
-    try:
-        job = start(client)
+    try:  # a render of many tiles: its time runs out between two of them
+        job = start(client, {**PARAMS, "camera": {"width": 512, "height": 512}, "spp": 2})
         final = wait_done(client, job["id"])
     finally:
-        held.release()
         store.timeout_s = client.app.state.settings.job_timeout_s
     assert final["state"] == "failed" and final["error"]["status"] == 503
     assert final["result"] is None
@@ -224,7 +228,7 @@ def test_size_thresholds_make_jobs_and_the_job_limit_is_429():
 
 def test_a_full_queue_refuses_new_jobs_with_429():
     with app_client(queue_depth=1) as c:
-        held = Held(c)  # takes the one place in the queue
+        held = Held(c, lane=False)  # takes the one place in the queue
         try:
             r = post(c, params={**PARAMS, "async": True})
             assert_problem(r, 429)
