@@ -11,6 +11,14 @@ requests) come from the config file. Jobs must live in Redis (`GABORTEX_JOB_STOR
 there is more than one replica: any replica then answers for any job, and a job whose
 replica died is reported failed by the next one asked (`service.jobs.redis_store`).
 
+With the memory job store (the default) the application refuses to run more than one
+replica, rather than lose jobs to the replica that did not start them: `gabortex-serve`
+refuses a config whose replica count (or autoscaling maximum) is above one, `build`
+refuses `num_replicas` above one, and a replica started beside another (`serve run` by
+hand, autoscaling) fails to start, saying why (`claim_single_replica`). The per-key
+limits (rate, requests in flight, event streams) live where the jobs do: in Redis, they
+hold for the application as a whole.
+
 Ray's HTTP proxy answers 500 when a replica dies under a request; the service itself
 never does, so `retryable_failures` (installed in the proxy by
 `RAY_SERVE_HTTP_PROXY_CALLBACK_IMPORT_PATH=service.serve_app.proxy_middlewares`, which
@@ -40,6 +48,31 @@ log = logging.getLogger("service")
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / "deploy" / "ray" / "serve.yaml"
 PROXY_CALLBACK = "service.serve_app.proxy_middlewares"
+SINGLE_REPLICA = "gabortex-memory-job-store"  # the named actor the one replica holds
+MEMORY_ONLY_ONE = (
+    "GABORTEX_JOB_STORE=memory keeps each job in the replica that started it, so a second "
+    "replica would answer 404 for it: set GABORTEX_JOB_STORE to a Redis URL "
+    "(redis://host:6379/0) to run more than one replica, or run one (num_replicas: 1, "
+    "max_replicas: 1)"
+)
+
+
+def claim_single_replica():
+    """The named actor that says a memory-store replica is running (it lives and dies
+    with the replica that created it); RuntimeError when another replica holds it."""
+    import ray
+
+    @ray.remote(num_cpus=0)
+    class OnlyReplica:
+        def alive(self) -> bool:
+            return True
+
+    try:
+        handle = OnlyReplica.options(name=SINGLE_REPLICA, namespace="gabortex").remote()
+        ray.get(handle.alive.remote())
+    except ValueError as exc:  # the name is taken: another replica runs
+        raise RuntimeError(f"another replica is running; {MEMORY_ONLY_ONE}") from exc
+    return handle
 
 
 def build_replica_app():
@@ -49,13 +82,11 @@ def build_replica_app():
     from service.work.scheduler import choose_device
 
     settings = Settings()
-    if settings.job_store == "memory":
-        log.warning(
-            "GABORTEX_JOB_STORE=memory: jobs stay on the replica that started them; "
-            "set a Redis URL so that every replica answers for every job"
-        )
+    only = claim_single_replica() if settings.job_store == "memory" else None
     warm_up(choose_device(settings.device))  # no request reaches a replica still compiling
-    return create_app(settings)
+    app = create_app(settings)
+    app.state.single_replica = only  # held for the replica's life
+    return app
 
 
 @serve.deployment(
@@ -92,6 +123,8 @@ def build(args: dict | None = None):
     """The application `serve run` deploys (`service.serve_app:build`). `args` may hold
     `num_replicas` (a fixed count instead of the config's autoscaling)."""
     args = args or {}
+    if "num_replicas" in args and int(args["num_replicas"]) > 1 and _memory_store(os.environ):
+        raise ValueError(MEMORY_ONLY_ONE)
     options: dict = {"ray_actor_options": replica_options()}
     if "num_replicas" in args:
         options["num_replicas"] = int(args["num_replicas"])
@@ -167,11 +200,36 @@ def proxy_middlewares():
     return [Middleware(retryable_failures)]
 
 
+def _memory_store(env: dict) -> bool:
+    return env.get("GABORTEX_JOB_STORE", "memory").strip() == "memory"
+
+
+def check_config(path: str, env: dict) -> None:
+    """SystemExit, saying why, for a config that would run more than one replica of the
+    application with the memory job store (`env`: the shell's, under the config's
+    `runtime_env.env_vars`)."""
+    import yaml
+
+    config = yaml.safe_load(pathlib.Path(path).read_text()) or {}
+    for app in config.get("applications") or []:
+        app_env = {**env, **((app.get("runtime_env") or {}).get("env_vars") or {})}
+        if not _memory_store(app_env):
+            continue
+        for deployment in app.get("deployments") or []:
+            scaling = deployment.get("autoscaling_config") or {}
+            most = max(
+                int(deployment.get("num_replicas") or 1), int(scaling.get("max_replicas") or 1)
+            )
+            if most > 1:
+                sys.exit(f"gabortex-serve: {path}: up to {most} replicas; {MEMORY_ONLY_ONE}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """`gabortex-serve`: `serve run` of the config file with the proxy's middleware."""
     parser = argparse.ArgumentParser(prog="gabortex-serve", description=__doc__.split("\n")[0])
     parser.add_argument("--config", default=str(CONFIG), help="Serve config file (YAML)")
     args, rest = parser.parse_known_args(argv)
+    check_config(args.config, dict(os.environ))
     os.environ.setdefault("RAY_SERVE_HTTP_PROXY_CALLBACK_IMPORT_PATH", PROXY_CALLBACK)
     serve_cli = pathlib.Path(sys.executable).with_name("serve")
     os.execv(serve_cli, [str(serve_cli), "run", args.config, *rest])

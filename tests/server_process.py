@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
@@ -112,3 +113,18 @@ def chunked(body: bytes, step: int = 256 * 1024) -> bytes:
     """`body` in HTTP/1.1 chunked transfer coding."""
     parts = (body[k : k + step] for k in range(0, len(body), step))
     return b"".join(b"%x\r\n%s\r\n" % (len(p), p) for p in parts) + b"0\r\n\r\n"
+
+
+@contextlib.contextmanager
+def slow_body(url: str, path: str, headers: dict, first: bytes, total: int):
+    """A request whose body is sent in part (`first` of `total` bytes) and then held: the
+    request is in flight until the block ends, when the connection is closed."""
+    host, port = url.removeprefix("http://").split(":")
+    sock = socket.create_connection((host, int(port)))
+    head = [f"POST {path} HTTP/1.1", f"host: {host}", f"content-length: {total}"]
+    head += [f"{k}: {v}" for k, v in headers.items()]
+    sock.sendall(("\r\n".join(head) + "\r\n\r\n").encode() + first)
+    try:
+        yield sock
+    finally:
+        sock.close()

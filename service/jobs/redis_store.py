@@ -22,6 +22,15 @@ Redis keys, under the prefix (`gabortex` by default):
   {p}:held             sorted set of the ids holding a slot (score: created)
   {p}:expiries         sorted set of finished ids by their expiry time
   {p}:bytes            bytes of the results held
+  {p}:owner:{o}:held   sorted set of the ids of key `o` holding a slot (its share)
+  {p}:owner:{o}:active sorted set of the ids of key `o` queued or running
+  {p}:changed          pub/sub channel: the id of each job whose record changed
+
+Event streams do not poll: each process subscribes once to `{p}:changed` and wakes the
+streams of the job named; streams of one job in one process share one read, at most one
+every `stream_interval_s`, and the owner's lease is checked every `lease_s` (a lost job
+is noticed within one lease). Without the subscription (Redis restarting) streams read
+once a second until it is back.
 """
 
 from __future__ import annotations
@@ -30,6 +39,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import os
 import socket
 import threading
@@ -64,7 +74,11 @@ class RedisJob(JobRecord):
 _ADMIT = """
 if redis.call('ZCARD', KEYS[1]) >= tonumber(ARGV[1]) then return 1 end
 if tonumber(redis.call('GET', KEYS[2]) or '0') >= tonumber(ARGV[2]) then return 2 end
+if redis.call('ZCARD', KEYS[5]) >= tonumber(ARGV[11]) then return 3 end
+if redis.call('ZCARD', KEYS[6]) >= tonumber(ARGV[12]) then return 4 end
 redis.call('ZADD', KEYS[1], ARGV[3], ARGV[4])
+redis.call('ZADD', KEYS[5], ARGV[3], ARGV[4])
+redis.call('ZADD', KEYS[6], ARGV[3], ARGV[4])
 redis.call('HSET', KEYS[3], 'kind', ARGV[5], 'owner', ARGV[6], 'created', ARGV[3],
   'state', 'queued', 'done', '0', 'total', ARGV[7], 'size', '0', 'worker', ARGV[10])
 redis.call('PEXPIRE', KEYS[3], ARGV[8])
@@ -77,7 +91,8 @@ _UPDATE = """
 local state = redis.call('HGET', KEYS[1], 'state')
 if not state or state == 'done' or state == 'failed' or state == 'cancelled'
   or state == 'expired' or state == 'fetched' then return 0 end
-redis.call('HSET', KEYS[1], unpack(ARGV))
+redis.call('HSET', KEYS[1], unpack(ARGV, 3))
+redis.call('PUBLISH', ARGV[1], ARGV[2])
 return 1
 """
 
@@ -99,6 +114,9 @@ redis.call('ZADD', KEYS[4], ARGV[2], ARGV[9])
 redis.call('PEXPIRE', KEYS[1], ARGV[10])
 redis.call('PEXPIRE', KEYS[2], ARGV[10])
 redis.call('DEL', KEYS[5])
+local owner = redis.call('HGET', KEYS[1], 'owner') or ''
+redis.call('ZREM', ARGV[11] .. ':owner:' .. owner .. ':active', ARGV[9])
+redis.call('PUBLISH', ARGV[11] .. ':changed', ARGV[9])
 return 1
 """
 
@@ -111,6 +129,8 @@ if state ~= 'done' and state ~= 'fetched' then return nil end
 local body = redis.call('GET', KEYS[2])
 if not body then return nil end
 if state == 'done' then
+  local owner = redis.call('HGET', KEYS[1], 'owner') or ''
+  redis.call('ZREM', ARGV[3] .. ':owner:' .. owner .. ':held', ARGV[1])
   if redis.call('ZREM', KEYS[3], ARGV[1]) == 1 then
     local size = tonumber(redis.call('HGET', KEYS[1], 'size') or '0')
     if size > 0 then redis.call('DECRBY', KEYS[4], size) end
@@ -125,6 +145,9 @@ return {body, redis.call('HGET', KEYS[1], 'media_type'), redis.call('HGET', KEYS
 
 # a job leaves its slot (fetched, cancelled, expired): only the first caller frees it
 _RELEASE = """
+local owner = redis.call('HGET', KEYS[2], 'owner') or ''
+redis.call('ZREM', ARGV[2] .. ':owner:' .. owner .. ':held', ARGV[1])
+redis.call('ZREM', ARGV[2] .. ':owner:' .. owner .. ':active', ARGV[1])
 if redis.call('ZREM', KEYS[1], ARGV[1]) == 0 then return 0 end
 local size = tonumber(redis.call('HGET', KEYS[2], 'size') or '0')
 if size > 0 then redis.call('DECRBY', KEYS[3], size) end
@@ -152,12 +175,21 @@ class RedisJobStore(JobStore):
         lease_s: float = 10.0,
         poll_s: float = 0.1,
         refetch_s: float = 60.0,
+        key_jobs: int | None = None,
+        key_active_jobs: int | None = None,
+        stream_interval_s: float = 0.25,
     ):
         import redis  # the optional dependency, imported only where Redis is asked for
 
         bound = max_bytes if max_bytes is not None else 2**62
-        super().__init__(max_jobs, ttl_s, timeout_s, bound, clock)
+        super().__init__(max_jobs, ttl_s, timeout_s, bound, clock, key_jobs, key_active_jobs)
+        self.url = url
         self.redis = redis.Redis.from_url(url, socket_timeout=10, health_check_interval=30)
+        self.stream_interval_s = stream_interval_s
+        self._waiters: dict[str, set[asyncio.Event]] = {}  # job id -> its streams' wake-ups
+        self._reads: dict[tuple[str, bool], asyncio.Future] = {}  # reads shared by streams
+        self._listener: asyncio.Task | None = None
+        self._listening = False
         self.prefix = prefix
         self.lease_s = lease_s
         self.poll_s = poll_s
@@ -192,6 +224,9 @@ class RedisJobStore(JobStore):
 
     def _job(self, job_id: str) -> str:
         return self._k("job", job_id)
+
+    def _owner(self, owner: str, what: str) -> str:
+        return self._k("owner", owner, what)
 
     def _keep_ms(self) -> int:
         """How long Redis keeps a record at most (the store's logic expires it sooner)."""
@@ -232,11 +267,12 @@ class RedisJobStore(JobStore):
                     pipe.hset(key, mapping={"state": "expired", "expires": now + self.ttl_s})
                     pipe.hdel(key, "error", "media_type", "timings")
                     pipe.pexpire(key, int(1000 * (self.ttl_s + 60)))
+                    pipe.publish(self._k("changed"), job_id)
                     pipe.execute()
 
     def _release_slot(self, job_id: str) -> bool:
         keys = [self._k("held"), self._job(job_id), self._k("bytes"), self._k("expiries")]
-        return bool(self._release_script(keys=keys, args=[job_id]))
+        return bool(self._release_script(keys=keys, args=[job_id, self.prefix]))
 
     def _lost(self, job: RedisJob) -> RedisJob:
         """`job` failed if it is unfinished and its owner's lease lapsed (the process that
@@ -275,12 +311,16 @@ class RedisJobStore(JobStore):
     def held_bytes(self) -> int:
         return int(self.redis.get(self._k("bytes")) or 0)
 
-    def next_expiry_s(self) -> float | None:
-        first = self.redis.zrange(self._k("expiries"), 0, 0, withscores=True)
-        return max(0.0, first[0][1] - self.clock()) if first else None
+    def next_expiry_s(self, owner: str | None = None) -> float | None:
+        if owner is None:
+            first = self.redis.zrange(self._k("expiries"), 0, 0, withscores=True)
+            return max(0.0, first[0][1] - self.clock()) if first else None
+        ids = self.redis.zrange(self._owner(owner, "held"), 0, -1)
+        times = [t for t in (self.redis.zmscore(self._k("expiries"), ids) if ids else []) if t]
+        return max(0.0, min(times) - self.clock()) if times else None
 
-    async def _next_expiry(self) -> float | None:
-        return await self._call(self.next_expiry_s)
+    async def _next_expiry(self, owner: str | None = None) -> float | None:
+        return await self._call(self.next_expiry_s, owner)
 
     # -- removing ------------------------------------------------------------------------
     def _drop(self, job_id: str) -> None:
@@ -289,6 +329,7 @@ class RedisJobStore(JobStore):
         pipe = self.redis.pipeline()
         pipe.set(key + ":cancel", "1", px=self._keep_ms())
         pipe.delete(key, key + ":result", key + ":lease")
+        pipe.publish(self._k("changed"), job_id)
         pipe.execute()
 
     async def _forget(self, job: RedisJob) -> None:
@@ -297,7 +338,8 @@ class RedisJobStore(JobStore):
     def _take(self, job_id: str) -> Outcome | None:
         key = self._job(job_id)
         keys = [key, key + ":result", self._k("held"), self._k("bytes"), self._k("expiries")]
-        got = self._fetch_script(keys=keys, args=[job_id, int(1000 * self.refetch_s)])
+        args = [job_id, int(1000 * self.refetch_s), self.prefix]
+        got = self._fetch_script(keys=keys, args=args)
         if got is None:
             return None
         body, media_type, timings = got
@@ -323,9 +365,23 @@ class RedisJobStore(JobStore):
     def _admit_job(self, job_id: str, kind: str, owner: str, total: int) -> int:
         key = self._job(job_id)
         self._sweep()
+        for raw in self.redis.zrange(self._owner(owner, "active"), 0, -1):
+            job = self._read(raw.decode())  # a job whose process died leaves the key's share
+            if job is None:
+                self.redis.zrem(self._owner(owner, "active"), raw)
+            else:
+                self._lost(job)
+        held, active = self.quota(owner)
         return int(
             self._admit_script(
-                keys=[self._k("held"), self._k("bytes"), key, key + ":lease"],
+                keys=[
+                    self._k("held"),
+                    self._k("bytes"),
+                    key,
+                    key + ":lease",
+                    self._owner(owner, "held"),
+                    self._owner(owner, "active"),
+                ],
                 args=[
                     self.max_jobs,
                     self.max_bytes,
@@ -337,6 +393,8 @@ class RedisJobStore(JobStore):
                     self._keep_ms(),
                     int(1000 * self.lease_s),
                     self.worker,
+                    held,
+                    active,
                 ],
             )
         )
@@ -345,11 +403,11 @@ class RedisJobStore(JobStore):
         job_id = new_id()
         full = await self._call(self._admit_job, job_id, kind, owner, total)
         if full:
-            raise StoreFull("jobs" if full == 1 else "bytes")
+            raise StoreFull({1: "jobs", 2: "bytes", 3: "key-jobs", 4: "key-active"}[full])
         return RedisJob(job_id, kind, owner, self.clock(), "queued", 0, total, *[None] * 4)
 
     def _set(self, job_id: str, **fields) -> None:
-        args = [x for k, v in fields.items() for x in (k, v)]
+        args = [self._k("changed"), job_id, *(x for k, v in fields.items() for x in (k, v))]
         self._update_script(keys=[self._job(job_id)], args=args)
 
     def _end(self, job_id: str, state: str, outcome: Outcome | None = None, error=None) -> None:
@@ -368,6 +426,7 @@ class RedisJobStore(JobStore):
                 body,
                 job_id,
                 self._keep_ms(),
+                self.prefix,
             ],
         )
 
@@ -415,12 +474,76 @@ class RedisJobStore(JobStore):
 
     # -- events --------------------------------------------------------------------------
     async def _updates(self, job: RedisJob, keepalive_s: float):
-        """The record read from Redis every `poll_s`."""
-        while True:
-            yield await self._call(self._read_live, job.id)
-            await asyncio.sleep(self.poll_s)
+        """The record each time the job's channel message (or, every lease, the check of
+        its owner's lease) says it may have changed; at most one read every
+        `stream_interval_s`, shared by the streams of the job in this process."""
+        wake = asyncio.Event()
+        waiters = self._waiters.setdefault(job.id, set())
+        waiters.add(wake)
+        self._listen_soon()
+        check_s = min(keepalive_s, self.lease_s)
+        checked = -math.inf
+        try:
+            while True:
+                wake.clear()
+                lease = time.monotonic() - checked >= check_s
+                if lease:
+                    checked = time.monotonic()
+                yield await self._shared_read(job.id, lease)
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(wake.wait(), check_s if self._listening else 1.0)
+                await asyncio.sleep(self.stream_interval_s)  # a burst of changes: one read
+        finally:
+            waiters.discard(wake)
+            if not waiters:
+                self._waiters.pop(job.id, None)
 
-    def _read_live(self, job_id: str) -> RedisJob | None:
-        self._sweep()
+    async def _shared_read(self, job_id: str, lease: bool) -> RedisJob | None:
+        """One read of the record for every stream of the job waking at once."""
+        key = (job_id, lease)
+        read = self._reads.get(key)
+        if read is None:
+            read = asyncio.ensure_future(self._call(self._read_live, job_id, lease))
+            self._reads[key] = read
+            read.add_done_callback(lambda _: self._reads.pop(key, None))
+        return await asyncio.shield(read)
+
+    def _read_live(self, job_id: str, lease: bool = True) -> RedisJob | None:
         job = self._read(job_id)
-        return self._lost(job) if job is not None else None
+        return self._lost(job) if job is not None and lease else job
+
+    def _listen_soon(self) -> None:
+        if self._listener is None or self._listener.done():
+            self._listener = asyncio.create_task(self._listen())
+
+    async def _listen(self) -> None:
+        """While streams wait: one subscription to `{p}:changed` for all of them."""
+        import redis
+        import redis.asyncio
+
+        client = redis.asyncio.Redis.from_url(self.url, socket_connect_timeout=5)
+        try:
+            while self._waiters:
+                try:
+                    async with client.pubsub() as pubsub:
+                        await pubsub.subscribe(self._k("changed"))
+                        self._listening = True
+                        self._wake(list(self._waiters))  # what changed before it listened
+                        while self._waiters:
+                            message = await pubsub.get_message(
+                                ignore_subscribe_messages=True, timeout=1.0
+                            )
+                            if message is not None and message["type"] == "message":
+                                self._wake([message["data"].decode()])
+                except (redis.RedisError, OSError) as exc:
+                    log.warning("job events: subscription lost (%s); streams read each second", exc)
+                    self._listening = False
+                    await asyncio.sleep(1.0)
+        finally:
+            self._listening = False
+            await client.aclose()
+
+    def _wake(self, job_ids) -> None:
+        for job_id in job_ids:
+            for wake in self._waiters.get(job_id, ()):
+                wake.set()

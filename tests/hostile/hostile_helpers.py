@@ -9,14 +9,12 @@ behaviour (statuses, bodies, the worker free within the promised time), never on
 
 from __future__ import annotations
 
-import contextlib
 import pathlib
-import socket
 import threading
 import time
 
 import httpx
-from server_process import Server
+from server_process import Server, slow_body  # noqa: F401 (the cases use it)
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 KEY_A = "hostile-key-a-0123456789abcdef"
@@ -99,18 +97,3 @@ def worker_free_after(url: str, headers: dict, since: float, timeout: float = 30
             assert r.status_code in (429, 503), r.text
             assert time.monotonic() < deadline, "the worker did not become free"
             time.sleep(0.05)
-
-
-@contextlib.contextmanager
-def slow_body(url: str, path: str, headers: dict, first: bytes, total: int):
-    """A request whose body is sent in part (`first` of `total` bytes) and then held: the
-    request is in flight until the block ends, when the connection is closed."""
-    host, port = url.removeprefix("http://").split(":")
-    sock = socket.create_connection((host, int(port)))
-    head = [f"POST {path} HTTP/1.1", f"host: {host}", f"content-length: {total}"]
-    head += [f"{k}: {v}" for k, v in headers.items()]
-    sock.sendall(("\r\n".join(head) + "\r\n\r\n").encode() + first)
-    try:
-        yield sock
-    finally:
-        sock.close()

@@ -4,7 +4,7 @@ Ray Serve application (skipped, with the reason, where redis-server or ray is mi
 from __future__ import annotations
 
 import pytest
-from scale_helpers import RedisServer
+from scale_helpers import FIGURES, RedisServer
 
 
 @pytest.fixture(scope="session")
@@ -14,3 +14,11 @@ def redis_server():
         yield srv
     finally:
         srv.stop()
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not FIGURES:
+        return
+    terminalreporter.section("scale-out figures")
+    for case, figure, value in FIGURES:
+        terminalreporter.write_line(f"{case}: {figure} = {value}")

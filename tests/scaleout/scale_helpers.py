@@ -18,6 +18,12 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 KEY_A = "scaleout-key-a-0123456789abcdef"
 KEY_B = "scaleout-key-b-fedcba9876543210"
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
+FIGURES: list[tuple[str, str, str]] = []  # (case, figure, value)
+
+
+def record(case: str, figure: str, value) -> None:
+    """A figure for the terminal summary (`case: figure = value`)."""
+    FIGURES.append((case, figure, str(value)))
 
 
 def auth(key: str) -> dict[str, str]:

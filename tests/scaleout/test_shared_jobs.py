@@ -21,6 +21,7 @@ def env(redis_server, prefix: str) -> dict[str, str]:
         "GABORTEX_WORKERS": "1",
         "GABORTEX_JOB_LEASE_S": "2",
         "GABORTEX_MAX_JOBS": "3",
+        "GABORTEX_KEY_JOBS": "3",  # one key may take the whole store: its limit is shared
     }
 
 
