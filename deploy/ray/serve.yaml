@@ -5,6 +5,9 @@
 # cluster has GPUs, one CPU otherwise. GABORTEX_* settings come from the environment
 # (GABORTEX_JOB_STORE=redis://...: jobs that every replica answers for), or from
 # runtime_env.env_vars below for a cluster whose nodes do not share the shell's.
+# More than one replica needs the Redis job store: with GABORTEX_JOB_STORE=memory each job
+# lives in one replica, and gabortex-serve refuses this file (max_replicas: 2) saying so;
+# lower max_replicas to 1 to run without Redis.
 proxy_location: EveryNode
 http_options:
   host: 127.0.0.1
