@@ -27,6 +27,7 @@ def two_slots():
             "GABORTEX_METRICS_KEY": METRICS_KEY,
             "GABORTEX_QUEUE_DEPTH": str(DEPTH),
             "GABORTEX_KEY_CONCURRENCY": "64",
+            "GABORTEX_KEY_QUEUE_SLOTS": str(DEPTH),  # one key may hold the whole queue here
             "GABORTEX_WORKERS": "1",
         }
     )

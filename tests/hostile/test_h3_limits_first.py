@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import trimesh
 from hostile_helpers import KEY_A, Probe, auth, record, rss_kib, worker_free_after
-from server_process import Server
+from server_process import Server, slow_body
 
 
 def instanced_glb(copies: int) -> bytes:
@@ -99,24 +99,17 @@ def one_slot():
 
 def test_a_full_queue_answers_429_before_reading_the_mesh(one_slot):
     headers = auth(KEY_A)
-    mesh = trimesh.creation.icosphere(3).export(file_type="ply")
+    json_headers = {**headers, "content-type": "application/json"}
     big = trimesh.creation.icosphere(7).export(file_type="ply")  # ~4 MB
     with Probe(one_slot, "item 3: full queue, 4 MB meshes x 20") as probe:
-        with httpx.Client(base_url=one_slot.url, timeout=120, headers=headers) as c:
-            r = c.post(
-                "/v1/bake",
-                files={"mesh": ("ball.ply", mesh)},
-                data={
-                    "params": json.dumps(
-                        {"resolution": 2048, "noise": {"octaves": 4}, "async": True}
-                    )
-                },
-            )
-            assert r.status_code == 202, r.text
-            job = r.json()["id"]
+        with (
+            httpx.Client(base_url=one_slot.url, timeout=120, headers=headers) as c,
+            # a request whose body is still arriving holds the one place in the queue
+            slow_body(one_slot.url, "/v1/noise/points", json_headers, b'{"points": [', 1 << 20),
+        ):
             deadline = time.monotonic() + 60
-            while c.get(f"/v1/jobs/{job}").json()["state"] != "running":
-                assert time.monotonic() < deadline
+            while c.post("/v1/noise/points", json={"points": [[0, 0, 0]]}).status_code != 429:
+                assert time.monotonic() < deadline, "the held request took no place"
                 time.sleep(0.05)
             for route in ("/v1/noise/mesh", "/v1/render", "/v1/bake") * 6 + ("/v1/render",) * 2:
                 t0 = time.perf_counter()
@@ -126,7 +119,6 @@ def test_a_full_queue_answers_429_before_reading_the_mesh(one_slot):
             record(
                 "item 3: full queue", "time to a 429", f"{(time.perf_counter() - t0) * 1000:.0f} ms"
             )
-            c.delete(f"/v1/jobs/{job}")
     assert probe.health_failures == 0
 
 
@@ -136,7 +128,7 @@ def test_memory_returns_to_its_level_after_large_requests(one_slot):
     points = np.random.default_rng(0).uniform(-1, 1, (1_000_000, 3)).astype(np.float32)
     buf = io.BytesIO()
     np.save(buf, points)
-    worker_free_after(one_slot.url, auth(KEY_A), time.perf_counter())  # the last case's job
+    worker_free_after(one_slot.url, auth(KEY_A), time.perf_counter())  # the last case's request
     with Probe(one_slot, "item 3: ten 1M-point requests") as probe:
         with httpx.Client(base_url=one_slot.url, timeout=120, headers=auth(KEY_A)) as c:
             levels = []

@@ -22,6 +22,7 @@ def jobs_server():
         {
             "GABORTEX_API_KEYS": KEY_A,
             "GABORTEX_MAX_JOBS": "4",
+            "GABORTEX_KEY_JOBS": "4",  # one key may fill the store: its bounds are the case
             "GABORTEX_MAX_JOB_BYTES": str(256 * 1024),
             "GABORTEX_JOB_TTL_S": str(TTL_S),
         }

@@ -29,6 +29,7 @@ def slow_server(request):
             "GABORTEX_BODY_IDLE_TIMEOUT_S": str(BODY_IDLE_S),
             "GABORTEX_MIN_BODY_RATE": "1024",
             "GABORTEX_MAX_CONNECTIONS": "24",
+            "GABORTEX_KEY_QUEUE_SLOTS": "16",  # the one key may hold the whole queue here
         }
     )
     try:
