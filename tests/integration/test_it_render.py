@@ -348,16 +348,16 @@ def wait_running(client, job_id: str) -> None:
     "another replica's free worker",
 )
 def test_async_bake_job_and_cancel(client, info):
-    """A bake queued behind renders that hold every worker has not started, so DELETE must
-    find it queued and answer `cancelled` (the renders are checked to be still running
+    """A bake queued behind renders that hold every job worker has not started, so DELETE
+    must find it queued and answer `cancelled` (the renders are checked to be still running
     after the DELETE, which is what makes the answer certain)."""
     limits = info["limits"]
     side = min(512, int(np.sqrt(limits["max_image_pixels"])))
     spp = max(1, min(64, limits["max_render_samples"] // (side * side)))
-    assert limits["queue_depth"] > limits["workers"], limits
+    assert limits["key_active_jobs"] > limits["job_workers"], limits
     held = {"noise": NOISE, "camera": {"width": side, "height": side}, "spp": spp, "async": True}
     blockers = []
-    for _ in range(limits["workers"]):
+    for _ in range(limits["job_workers"]):
         r = post(client, "/v1/render", held, SPHERE_PLY, "sphere.ply")
         assert r.status_code == 202, r.text
         blockers.append(r.json()["id"])
