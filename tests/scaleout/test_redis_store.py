@@ -211,3 +211,58 @@ def test_an_unreachable_redis_answers_503_not_500():
         sch.shutdown()
 
     asyncio.run(main())
+
+
+def test_each_keys_share_of_the_store_holds_for_every_process(redis_server):
+    """Two processes' stores of one Redis: a key's jobs held and jobs queued or running
+    count once for both; finishing frees a running share, fetching a held one; a job whose
+    process died leaves the key's running share when the key next asks."""
+
+    async def main():
+        a = store(redis_server, "t6", max_jobs=8, key_jobs=3, key_active_jobs=2, lease_s=0.3)
+        b = store(redis_server, "t6", max_jobs=8, key_jobs=3, key_active_jobs=2, lease_s=0.3)
+        sch = await scheduler()
+        gate = threading.Event()
+
+        def held(should_stop, progress):
+            gate.wait(10)
+            return Outcome(b"x", "image/png", {})
+
+        j1 = await a.start("render", sch, held, owner="k1")
+        await b.start("render", sch, held, owner="k1")
+        with pytest.raises(Problem) as active:
+            await b.start("render", sch, result_of(1), owner="k1")
+        assert active.value.status == 429 and "queued or running" in active.value.detail
+        assert int(active.value.headers["Retry-After"]) >= 1
+        other = await b.start("render", sch, result_of(1), owner="k2")  # another key's share
+        await finished(b, other.id)
+        gate.set()
+        await finished(a, j1.id)
+        j3 = await b.start("render", sch, result_of(1), owner="k1")  # running share freed
+        await finished(a, j3.id)
+        with pytest.raises(Problem) as held_full:  # 3 held: the key's share of the store
+            await a.start("render", sch, result_of(1), owner="k1")
+        assert "this key holds 3 jobs" in held_full.value.detail
+        await b.take_result(await b.get(j1.id, owner="k1"))  # fetched: one held less
+        stuck = threading.Event()
+
+        def forever(should_stop, progress):
+            stuck.wait(10)
+            return Outcome(b"late", "image/png", {})
+
+        lost = await a.start("render", sch, forever, owner="k1")
+        await asyncio.sleep(0.1)  # running, its lease renewed
+        for task in asyncio.all_tasks():  # its process died: no more lease renewals
+            if "_watch" in repr(task.get_coro()):
+                task.cancel()
+        await asyncio.sleep(0.5)
+        # k1 holds 3 again (lost one included) but runs none: the share of the store is full
+        with pytest.raises(Problem) as again:
+            await b.start("render", sch, result_of(1), owner="k1")
+        assert "this key holds 3 jobs" in again.value.detail
+        assert (await b.get(lost.id)).state == "failed"
+        assert not b.redis.zscore(b._owner("k1", "active"), lost.id)
+        stuck.set()
+        sch.shutdown()
+
+    asyncio.run(main())
