@@ -14,7 +14,8 @@ that every process that shares it shares one budget per key. Its bucket is the s
 bucket, taken by a Lua script on Redis's clock; a count is a sorted set of holds, each
 with a lease that its process renews while it holds it, so that the holds of a process
 that died lapse. Redis unreachable: the process's own counts apply meanwhile (logged), so
-that a key is still bounded and no request fails for it.
+that a key is still bounded and no request fails for it; Redis is tried again after
+`retry_s`, so that an unreachable one costs no request its connection timeout.
 """
 
 from __future__ import annotations
@@ -179,11 +180,17 @@ class RedisKeyLimits(KeyLimits):
         self._held: set[Hold] = set()
         self._renewer: asyncio.Task | None = None
         self._warned = 0.0
+        self._down_until = 0.0  # Redis failed: counted here until then
+        self.retry_s = 5.0
 
     def _key(self, what: str, owner: str) -> str:
         return f"{self.prefix}:limit:{what}:{owner}"
 
+    def _up(self) -> bool:
+        return time.monotonic() >= self._down_until
+
     def _unreachable(self, exc: Exception) -> None:
+        self._down_until = time.monotonic() + self.retry_s
         if time.monotonic() - self._warned > 10.0:  # once in a while, not per request
             self._warned = time.monotonic()
             log.warning("key limits: Redis unreachable (%s); this process counts alone", exc)
@@ -191,6 +198,8 @@ class RedisKeyLimits(KeyLimits):
     async def take(self, owner: str) -> float:
         if self.rate is None:
             return 0.0
+        if not self._up():
+            return await super().take(owner)
         import redis
 
         try:
@@ -202,6 +211,8 @@ class RedisKeyLimits(KeyLimits):
             return await super().take(owner)
 
     async def acquire(self, owner: str, what: str, limit: int) -> Hold | None:
+        if not self._up():
+            return self._acquire_here(owner, what, limit)
         import redis
 
         token = secrets.token_hex(8)

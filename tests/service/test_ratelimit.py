@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+
 import pytest
 
 from service.edge.ratelimit import Rate, TokenBuckets, parse_rate, retry_after
@@ -40,3 +42,24 @@ def test_a_bad_rate_setting_is_refused_at_start_up():
     with pytest.raises(ValidationError, match="key_rate"):
         Settings(key_rate="many/second")
     assert Settings(key_rate="off").key_rate == "off"
+
+
+def test_shared_key_limits_count_in_this_process_while_redis_is_unreachable():
+    """No Redis where the job store says: the key is still bounded (this process's counts),
+    no request fails for it, and Redis is not asked again for a while."""
+    from server_process import free_port
+
+    from service.edge.ratelimit import RedisKeyLimits
+
+    async def main():
+        limits = RedisKeyLimits(f"redis://127.0.0.1:{free_port()}/0", Rate(2, 60.0))
+        assert [await limits.take("k") > 0 for _ in range(3)] == [False, False, True]
+        assert not limits._up()  # the next calls count here without trying Redis
+        hold = await limits.acquire("k", "requests", 1)
+        assert hold is not None and not hold.shared
+        assert await limits.acquire("k", "requests", 1) is None
+        assert await limits.acquire("other", "requests", 1) is not None
+        await limits.release(hold)
+        assert await limits.acquire("k", "requests", 1) is not None
+
+    asyncio.run(main())
