@@ -256,7 +256,10 @@ class Scheduler:
         (`Cancelled`). The time limit counts from the turn. No place in the request queue
         is held."""
         await self._wait_ready()
-        await self.lane.acquire(owner, stop)
+        try:
+            await self.lane.acquire(owner, stop)
+        except Cancelled:
+            raise Problem(503, "evaluation cancelled", kind="timeout") from None
         t0 = time.monotonic()
 
         def release(_=None):

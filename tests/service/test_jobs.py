@@ -237,3 +237,22 @@ def test_a_full_queue_refuses_new_jobs_with_429():
             held.release()
         job = start(c)
         assert wait_done(c, job["id"])["state"] == "done"
+
+
+def test_a_job_cancelled_while_it_waits_for_its_turn_leaves_the_lane(client, caplog):
+    """DELETE of a job waiting behind another: it leaves the lane at once (the next job
+    runs as soon as the lane frees), and nothing is logged as an error."""
+    held = Held(client)
+    try:
+        waiting = start(client)
+        assert client.delete(f"/v1/jobs/{waiting['id']}").json()["state"] == "cancelled"
+        lane = client.app.state.scheduler.lane
+        for _ in range(100):  # the waiter notices its cancel within a quarter second
+            if not lane.waiting:
+                break
+            threading.Event().wait(0.02)
+        assert not lane.waiting and lane.busy == 1
+    finally:
+        held.release()
+    assert wait_done(client, start(client)["id"])["state"] == "done"
+    assert not [r for r in caplog.records if r.levelname == "ERROR"]
