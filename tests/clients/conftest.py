@@ -19,6 +19,7 @@ import uvicorn
 from server_process import Server, free_port
 
 from service.config import Settings
+from service.edge.auth import OPEN
 from service.main import create_app
 
 SERVER_ENV = {
@@ -57,8 +58,9 @@ class HeldServer:
     test can take and give back, so that "a request is still running" is a fact the test
     sets up rather than a race it hopes to win.
 
-    queue depth 2 and one worker: `hold(1)` takes the worker (the next job waits in the
-    queue), `hold(2)` fills the queue (the next request is answered 429).
+    queue depth 2 and one worker: `hold(1)` takes the worker, `hold(2)` fills the queue
+    (the next request is answered 429); `hold(1, lane=True)` takes the job lane's one
+    thread (the next job waits for its turn).
     """
 
     SETTINGS = {
@@ -100,16 +102,17 @@ class HeldServer:
         self.server.should_exit = True
         self.thread.join(30)
 
-    def hold(self, slots: int) -> Hold:
+    def hold(self, slots: int, lane: bool = False) -> Hold:
         """Take `slots` admissions of the scheduler (the first `workers` of them running
-        in a worker, the rest queued behind) until the Hold is released."""
-        return Hold(self, slots)
+        in a worker, the rest queued behind), or with `lane` turns of the job lane, until
+        the Hold is released."""
+        return Hold(self, slots, lane)
 
 
 class Hold:
     """Evaluation slots taken by work that waits for `release()`."""
 
-    def __init__(self, srv: HeldServer, slots: int) -> None:
+    def __init__(self, srv: HeldServer, slots: int, lane: bool = False) -> None:
         self._free = threading.Event()
         running = threading.Event()
         scheduler = srv.app.state.scheduler
@@ -119,6 +122,15 @@ class Hold:
             self._free.wait(120)
 
         async def occupy():
+            if lane:
+                stop = threading.Event()
+                tasks = [
+                    asyncio.ensure_future(scheduler.submit_job(work, OPEN, 120.0, stop))
+                    for _ in range(slots)
+                ]
+                while scheduler.lane.busy + len(scheduler.lane.waiting) < slots:
+                    await asyncio.sleep(0)
+                return tasks
             tasks = [asyncio.ensure_future(scheduler.submit(work)) for _ in range(slots)]
             while scheduler.admitted < slots:  # each submit admits at its first step
                 await asyncio.sleep(0)

@@ -245,8 +245,8 @@ def test_jobs_from_the_command_line(server_url, work, capsys):
 
 
 def test_a_queued_job_is_cancelled_from_the_command_line(held_server, work, capsys):
-    """The server's only worker is held, so the job waits in the queue until cancelled."""
-    with held_server.hold(1):
+    """The job lane's only thread is held, so the job waits for its turn until cancelled."""
+    with held_server.hold(1, lane=True):
         code, out, _ = run(
             held_server.url,
             "--json",

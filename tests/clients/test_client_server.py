@@ -222,9 +222,9 @@ def test_a_job_can_be_polled_streamed_fetched_and_cancelled(gt, sphere):
 
 
 def test_a_queued_job_is_cancelled(held_server, sphere):
-    """With the only worker held, a job waits in the queue: cancelling it answers
-    `cancelled`, and the job is gone (also once the worker is free again)."""
-    with gc.Client(held_server.url, timeout=120) as c, held_server.hold(1):
+    """With the job lane's only thread held, a job waits for its turn: cancelling it
+    answers `cancelled`, and the job is gone (also once the lane is free again)."""
+    with gc.Client(held_server.url, timeout=120) as c, held_server.hold(1, lane=True):
         job = c.render(sphere, NOISE, camera={"width": 64, "height": 64}, as_job=True, wait=False)
         assert job.state == "queued"
         cancelled = c.cancel_job(job)
