@@ -10,6 +10,7 @@ import pytest
 import trimesh
 from svc_helpers import app_client, assert_problem, decode_image
 
+from service.edge.auth import OPEN
 from warp_kernels import render
 
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
@@ -52,9 +53,10 @@ def parse_sse(lines):
 
 
 class Held:
-    """The single worker held busy by a task in the app's scheduler until `release()`."""
+    """The job lane's one thread (`lane`) or the request queue's one worker held busy by
+    a task in the app's scheduler until `release()`."""
 
-    def __init__(self, client):
+    def __init__(self, client, lane: bool = True):
         self.gate, self.started = threading.Event(), threading.Event()
         scheduler = client.app.state.scheduler
 
@@ -62,7 +64,11 @@ class Held:
             self.started.set()
             self.gate.wait(30)
 
-        self.future = client.portal.start_task_soon(scheduler.submit, hold)
+        if lane:
+            args = (scheduler.submit_job, hold, OPEN, 60.0, threading.Event())
+        else:
+            args = (scheduler.submit, hold)
+        self.future = client.portal.start_task_soon(*args)
         assert self.started.wait(30)
 
     def release(self):
@@ -184,12 +190,10 @@ def test_results_expire_after_the_ttl(client):
 def test_a_job_past_its_time_limit_fails_with_503(client):
     store = client.app.state.jobs
     store.timeout_s = 0.05
-    held = Held(client)  # the job waits behind this past its limit
-    try:
-        job = start(client)
+    try:  # a render of many tiles: its time runs out between two of them
+        job = start(client, {**PARAMS, "camera": {"width": 512, "height": 512}, "spp": 2})
         final = wait_done(client, job["id"])
     finally:
-        held.release()
         store.timeout_s = client.app.state.settings.job_timeout_s
     assert final["state"] == "failed" and final["error"]["status"] == 503
     assert final["result"] is None
@@ -224,7 +228,7 @@ def test_size_thresholds_make_jobs_and_the_job_limit_is_429():
 
 def test_a_full_queue_refuses_new_jobs_with_429():
     with app_client(queue_depth=1) as c:
-        held = Held(c)  # takes the one place in the queue
+        held = Held(c, lane=False)  # takes the one place in the queue
         try:
             r = post(c, params={**PARAMS, "async": True})
             assert_problem(r, 429)
@@ -233,3 +237,22 @@ def test_a_full_queue_refuses_new_jobs_with_429():
             held.release()
         job = start(c)
         assert wait_done(c, job["id"])["state"] == "done"
+
+
+def test_a_job_cancelled_while_it_waits_for_its_turn_leaves_the_lane(client, caplog):
+    """DELETE of a job waiting behind another: it leaves the lane at once (the next job
+    runs as soon as the lane frees), and nothing is logged as an error."""
+    held = Held(client)
+    try:
+        waiting = start(client)
+        assert client.delete(f"/v1/jobs/{waiting['id']}").json()["state"] == "cancelled"
+        lane = client.app.state.scheduler.lane
+        for _ in range(100):  # the waiter notices its cancel within a quarter second
+            if not lane.waiting:
+                break
+            threading.Event().wait(0.02)
+        assert not lane.waiting and lane.busy == 1
+    finally:
+        held.release()
+    assert wait_done(client, start(client)["id"])["state"] == "done"
+    assert not [r for r in caplog.records if r.levelname == "ERROR"]
