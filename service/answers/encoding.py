@@ -23,6 +23,7 @@ import numpy as np
 from fastapi.responses import Response, StreamingResponse
 
 from service import meshio
+from service.answers import material as pbr
 from service.answers.png import png_bytes
 from service.problems import Problem
 from service.schemas import BAKE_FORMATS, IMAGE_FORMATS, RENDER_FORMATS
@@ -548,6 +549,9 @@ def bake_bytes(
     fmt: str,
     bit_depth: int = 8,
     which: str = "noise",
+    material=None,
+    texture_transform: dict | None = None,
+    draco: bool = False,
 ):
     """A `meshio.atlas.Atlas` (the bakes of a scene's objects) as PNG (the grey map of
     /v1/texture), EXR/TIFF (raw), or GLB (the scene, objects, names and transforms kept,
@@ -556,6 +560,9 @@ def bake_bytes(
 
     which : "noise" or "normal": the map a PNG, EXR or TIFF answer holds; a normal map is
     RGB colours (x, y, z) / 2 + 1/2 (`normal_colors`): PNG 8 or 16-bit, EXR/TIFF float32.
+    GLB only: material : (`MaterialParams`, {noise key: (its Atlas, its noise)}) for a PBR
+    material (`answers.material`); texture_transform : KHR_texture_transform's
+    {offset, rotation, scale}; draco : Draco-compressed primitives.
     """
     sigma = noise_sigma(noise, mode, result.texture[result.padded_mask])
     if fmt != "glb":
@@ -575,4 +582,15 @@ def bake_bytes(
         if normal_png is not None:
             part += (meshio.writers.object_tangents(obj, b.result.vertex_tangents),)
         parts[b.obj] = part
-    return textured_glb_bytes(scene, parts, encode(rgb, "png"), normal_png)
+    look = meshio.writers.TexturedMaterial(base_color=encode(rgb, "png"), normal=normal_png)
+    if material is not None:
+        params, atlases = material
+        greys = {"": pixels}
+        for key, (other, other_noise) in atlases.items():
+            sig = noise_sigma(other_noise, mode, other.texture[other.padded_mask])
+            greys[key] = grey(other.texture, sig)
+        look = pbr.textured_material(
+            params, greys, look.base_color, normal_png, lambda a: encode(a, "png")
+        )
+    look.texture_transform = texture_transform
+    return meshio.textured_glb_bytes(scene, parts, material=look, draco=draco)

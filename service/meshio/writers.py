@@ -19,12 +19,17 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pygltflib
 
 from service.meshio.scene import Scene, rotation_between_up
 
-FLOAT, UINT32 = 5126, 5125
+FLOAT, UINT32, UINT16 = 5126, 5125, 5123
+COMPONENT = {"<f4": FLOAT, "<u4": UINT32, "<u2": UINT16}
+# the most vertices a primitive with 16-bit indices may have (its last index 65,534)
+SHORT_VERTICES = 65535
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
@@ -152,10 +157,12 @@ class _Builder:
     def __init__(self):
         self.gltf = pygltflib.GLTF2(asset=pygltflib.Asset(generator="gabortex", version="2.0"))
         self.blob = bytearray()
+        self.used: set[str] = set()  # extensionsUsed
+        self.required: set[str] = set()  # extensionsRequired
 
-    def accessor(self, arr: np.ndarray, kind: str, target=None, bounds=False) -> int:
-        arr = np.ascontiguousarray(arr)
-        data = arr.astype("<u4" if arr.dtype.kind in "iu" else "<f4").tobytes()
+    def view(self, data: bytes, target=None) -> int:
+        """A buffer view of `data` at the next 4-byte boundary (glTF's alignment for every
+        component type; the BIN chunk's padding is zeros)."""
         while len(self.blob) % 4:
             self.blob.append(0)
         self.gltf.bufferViews.append(
@@ -164,15 +171,29 @@ class _Builder:
             )
         )
         self.blob += data
-        flat = np.frombuffer(data, dtype="<u4" if arr.dtype.kind in "iu" else "<f4")
-        flat = flat.reshape(len(arr), -1)
+        return len(self.gltf.bufferViews) - 1
+
+    def accessor(self, arr: np.ndarray, kind: str, target=None, bounds=False) -> int:
+        """A float32 or uint32 accessor of `arr` (its dtype's kind), min and max of the
+        written values with `bounds` (glTF requires them for POSITION)."""
+        arr = np.ascontiguousarray(arr)
+        dtype = "<u4" if arr.dtype.kind in "iu" else "<f4"
+        return self._accessor(arr.astype(dtype), kind, target, bounds)
+
+    def indices(self, triangles: np.ndarray, vertex_count: int) -> int:
+        """The triangles' index accessor: 16-bit while every index stays below 65,535
+        (glTF's primitive restart value for 16-bit indices), else 32-bit."""
+        dtype = "<u2" if vertex_count <= SHORT_VERTICES else "<u4"
+        flat = np.ascontiguousarray(np.asarray(triangles).reshape(-1).astype(dtype))
+        return self._accessor(flat, "SCALAR", pygltflib.ELEMENT_ARRAY_BUFFER, False)
+
+    def _accessor(self, arr: np.ndarray, kind: str, target, bounds: bool) -> int:
+        view = self.view(arr.tobytes(), target)
         acc = pygltflib.Accessor(
-            bufferView=len(self.gltf.bufferViews) - 1,
-            componentType=UINT32 if arr.dtype.kind in "iu" else FLOAT,
-            count=len(arr),
-            type=kind,
+            bufferView=view, componentType=COMPONENT[arr.dtype.str], count=len(arr), type=kind
         )
         if bounds and len(arr):
+            flat = arr.reshape(len(arr), -1)
             acc.min = flat.min(axis=0).astype(float).tolist()
             acc.max = flat.max(axis=0).astype(float).tolist()
         self.gltf.accessors.append(acc)
@@ -195,6 +216,8 @@ class _Builder:
         self.gltf.scene = 0
 
     def glb(self) -> bytes:
+        self.gltf.extensionsUsed = sorted(self.used)
+        self.gltf.extensionsRequired = sorted(self.required)
         self.gltf.buffers = [pygltflib.Buffer(byteLength=len(self.blob))]
         self.gltf.set_binary_blob(bytes(self.blob))
         return b"".join(self.gltf.save_to_bytes())
@@ -207,8 +230,17 @@ def object_normals(scene: Scene, obj) -> np.ndarray:
         n = obj.normals
     else:
         n = scene.split_normals(obj) @ obj.world_from_object[:3, :3]
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return n / np.where(length > 0, length, 1.0)
+    return unit_rows(n, (0.0, 0.0, 1.0))
+
+
+def unit_rows(v: np.ndarray, fallback) -> np.ndarray:
+    """Rows of `v` scaled to unit length; a zero or non-finite row becomes `fallback`
+    (glTF requires unit normals and tangents, even on degenerate faces)."""
+    v = np.asarray(v, dtype=np.float64)
+    length = np.linalg.norm(v, axis=1, keepdims=True)
+    good = np.isfinite(length) & (length > 0)
+    out = np.where(good, v / np.where(good, length, 1.0), np.asarray(fallback, dtype=np.float64))
+    return out
 
 
 def object_tangents(obj, tangents: np.ndarray) -> np.ndarray:
@@ -221,8 +253,7 @@ def object_tangents(obj, tangents: np.ndarray) -> np.ndarray:
     t = np.asarray(tangents, dtype=np.float64)
     a = obj.world_from_object[:3, :3]
     xyz = t[:, :3] if np.array_equal(a, np.eye(3)) else np.linalg.solve(a, t[:, :3].T).T
-    length = np.linalg.norm(xyz, axis=1, keepdims=True)
-    xyz = xyz / np.where(length > 0, length, 1.0)
+    xyz = unit_rows(xyz, (1.0, 0.0, 0.0))
     return np.column_stack([xyz, np.where(t[:, 3] < 0, -1.0, 1.0)]).astype(np.float32)
 
 
@@ -259,9 +290,7 @@ def glb_bytes(scene: Scene, values: np.ndarray, colors: np.ndarray, name: str = 
                 attrs.TEXCOORD_0 = b.accessor(_gltf_uv(obj.uvs), "VEC2", pygltflib.ARRAY_BUFFER)
             prim = pygltflib.Primitive(
                 attributes=attrs,
-                indices=b.accessor(
-                    obj.triangles.reshape(-1), "SCALAR", pygltflib.ELEMENT_ARRAY_BUFFER
-                ),
+                indices=b.indices(obj.triangles, len(obj.positions)),
                 mode=pygltflib.TRIANGLES,
             )
         else:
@@ -277,61 +306,139 @@ def _gltf_uv(uvs: np.ndarray) -> np.ndarray:
     return np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]])
 
 
-def textured_glb_bytes(
-    scene: Scene, parts: dict, png: bytes, normal_png: bytes | None = None
-) -> bytes:
-    """A GLB of the scene's objects wearing one baked texture (and normal map).
+@dataclass
+class TexturedMaterial:
+    """The one material of a textured GLB: each channel a PNG over TEXCOORD_0, or a
+    constant factor. glTF's conventions: the base colour PNG holds sRGB, its factor is
+    linear RGBA; `orm` is linear data, R occlusion, G roughness, B metallic (glTF's
+    metallicRoughnessTexture reads G and B, its occlusionTexture R, so one image serves
+    both); a channel taken from the texture has factor 1, a constant one is its factor.
+    `texture_transform` ({offset, rotation, scale}, glTF's UV space) goes on every
+    texture as KHR_texture_transform."""
 
-    parts : {object index: (positions (S', 3) object space, triangles (T, 3), uvs (S', 2)
-    OpenGL-style, normals (S', 3) object space[, tangents (S', 4) object space])};
-    png : the texture's PNG bytes; normal_png : the normal map's PNG bytes, or None.
-    Objects not in `parts` (point clouds) are left out; their nodes stay.
-    """
-    b = _Builder()
-    images = [("noise", png)] + ([("normal", normal_png)] if normal_png is not None else [])
-    for name, data in images:
-        while len(b.blob) % 4:
-            b.blob.append(0)
-        b.gltf.bufferViews.append(
-            pygltflib.BufferView(buffer=0, byteOffset=len(b.blob), byteLength=len(data))
-        )
-        b.blob += data
-        view = len(b.gltf.bufferViews) - 1
+    base_color: bytes | None = None
+    base_color_factor: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    orm: bytes | None = None
+    metallic_roughness_texture: bool = False
+    occlusion_texture: bool = False
+    roughness_factor: float = 0.8
+    metallic_factor: float = 0.0
+    normal: bytes | None = None
+    texture_transform: dict | None = None
+    name: str = "noise"
+
+
+TEXTURE_TRANSFORM = "KHR_texture_transform"
+
+
+def _material(b: _Builder, m: TexturedMaterial) -> None:
+    """The material, its images (one buffer view each, PNG) and textures, into `b`."""
+    used = set()
+
+    def texture(data: bytes, name: str) -> int:
+        view = b.view(data)
         b.gltf.images.append(pygltflib.Image(bufferView=view, mimeType="image/png", name=name))
         b.gltf.textures.append(pygltflib.Texture(source=len(b.gltf.images) - 1, sampler=0))
-    b.gltf.samplers = [pygltflib.Sampler(magFilter=9729, minFilter=9987)]
-    b.gltf.materials = [
-        pygltflib.Material(
-            name="noise",
-            pbrMetallicRoughness=pygltflib.PbrMetallicRoughness(
-                baseColorTexture=pygltflib.TextureInfo(index=0),
-                metallicFactor=0.0,
-                roughnessFactor=0.8,
-            ),
-            normalTexture=(
-                pygltflib.NormalMaterialTexture(index=1, scale=1.0)
-                if normal_png is not None
-                else None
-            ),
+        return len(b.gltf.textures) - 1
+
+    def info(cls, index: int, **extra):
+        out = cls(index=index, texCoord=0, **extra)
+        if m.texture_transform is not None:
+            out.extensions = {TEXTURE_TRANSFORM: dict(m.texture_transform)}
+            used.add(TEXTURE_TRANSFORM)
+        return out
+
+    pbr = pygltflib.PbrMetallicRoughness(
+        baseColorFactor=[float(c) for c in m.base_color_factor],
+        metallicFactor=float(m.metallic_factor),
+        roughnessFactor=float(m.roughness_factor),
+    )
+    material = pygltflib.Material(name=m.name, pbrMetallicRoughness=pbr)
+    if m.base_color is not None:
+        pbr.baseColorTexture = info(pygltflib.TextureInfo, texture(m.base_color, "base_color"))
+    if m.orm is not None:
+        orm = texture(m.orm, "occlusion_roughness_metallic")
+        if m.metallic_roughness_texture:
+            pbr.metallicRoughnessTexture = info(pygltflib.TextureInfo, orm)
+        if m.occlusion_texture:
+            material.occlusionTexture = info(pygltflib.OcclusionTextureInfo, orm, strength=1.0)
+    if m.normal is not None:
+        material.normalTexture = info(
+            pygltflib.NormalMaterialTexture, texture(m.normal, "normal"), scale=1.0
         )
-    ]
-    mesh_of_object = {}
-    for k, (positions, triangles, uvs, normals, *tangents) in parts.items():
+    if b.gltf.textures:
+        b.gltf.samplers = [pygltflib.Sampler(magFilter=9729, minFilter=9987)]
+    b.gltf.materials = [material]
+    b.used |= used
+
+
+def _triangles(b: _Builder, positions, triangles, normals, uvs, tangents, draco: bool):
+    """One textured triangle primitive's attributes and indices, plain or Draco."""
+    uv = _gltf_uv(uvs).astype(np.float32)
+    if not draco:
         attrs = pygltflib.Attributes(
             POSITION=b.accessor(positions, "VEC3", pygltflib.ARRAY_BUFFER, bounds=True),
             NORMAL=b.accessor(normals, "VEC3", pygltflib.ARRAY_BUFFER),
-            TEXCOORD_0=b.accessor(_gltf_uv(uvs), "VEC2", pygltflib.ARRAY_BUFFER),
+            TEXCOORD_0=b.accessor(uv, "VEC2", pygltflib.ARRAY_BUFFER),
         )
-        if tangents:
-            attrs.TANGENT = b.accessor(tangents[0], "VEC4", pygltflib.ARRAY_BUFFER)
+        if tangents is not None:
+            attrs.TANGENT = b.accessor(tangents, "VEC4", pygltflib.ARRAY_BUFFER)
+        return attrs, b.indices(triangles, len(positions)), None
+    from service.meshio import draco as dr
+
+    c = dr.compress(positions, triangles, normals, uv, tangents)
+    kinds = {"POSITION": "VEC3", "NORMAL": "VEC3", "TEXCOORD_0": "VEC2", "TANGENT": "VEC4"}
+    attrs = pygltflib.Attributes()
+    for name in c.ids:
+        acc = pygltflib.Accessor(componentType=FLOAT, count=c.vertex_count, type=kinds[name])
+        if name == "POSITION":
+            acc.min, acc.max = c.position_min, c.position_max
+        b.gltf.accessors.append(acc)
+        setattr(attrs, name, len(b.gltf.accessors) - 1)
+    short = c.vertex_count <= SHORT_VERTICES
+    b.gltf.accessors.append(
+        pygltflib.Accessor(
+            componentType=UINT16 if short else UINT32, count=c.index_count, type="SCALAR"
+        )
+    )
+    extension = {dr.EXTENSION: {"bufferView": b.view(c.data), "attributes": c.ids}}
+    b.used.add(dr.EXTENSION)
+    b.required.add(dr.EXTENSION)
+    return attrs, len(b.gltf.accessors) - 1, extension
+
+
+def textured_glb_bytes(
+    scene: Scene,
+    parts: dict,
+    png: bytes | None = None,
+    normal_png: bytes | None = None,
+    *,
+    material: TexturedMaterial | None = None,
+    draco: bool = False,
+) -> bytes:
+    """A GLB of the scene's objects wearing one baked material.
+
+    parts : {object index: (positions (S', 3) object space, triangles (T, 3), uvs (S', 2)
+    OpenGL-style, normals (S', 3) object space[, tangents (S', 4) object space])};
+    material : its channels; without it, the base colour `png` and the normal map
+    `normal_png` (or None) over roughness 0.8, metallic 0. draco : every primitive
+    Draco-compressed (KHR_draco_mesh_compression, required: no uncompressed fallback).
+    Objects not in `parts` (point clouds) are left out; their nodes stay.
+    """
+    b = _Builder()
+    if material is None:
+        material = TexturedMaterial(base_color=png, normal=normal_png)
+    _material(b, material)
+    mesh_of_object = {}
+    for k, (positions, triangles, uvs, normals, *tangents) in parts.items():
+        attrs, indices, extension = _triangles(
+            b, positions, triangles, normals, uvs, tangents[0] if tangents else None, draco
+        )
         prim = pygltflib.Primitive(
-            attributes=attrs,
-            indices=b.accessor(
-                np.asarray(triangles).reshape(-1), "SCALAR", pygltflib.ELEMENT_ARRAY_BUFFER
-            ),
-            material=0,
-            mode=pygltflib.TRIANGLES,
+            attributes=attrs, indices=indices, material=0, mode=pygltflib.TRIANGLES
         )
+        if extension is not None:
+            prim.extensions = extension
         b.gltf.meshes.append(pygltflib.Mesh(name=scene.objects[k].name, primitives=[prim]))
         mesh_of_object[k] = len(b.gltf.meshes) - 1
     b.nodes(scene, mesh_of_object)

@@ -13,6 +13,7 @@ from service.schemas.common import (
     Finite,
     Up,
 )
+from service.schemas.material import MaterialParams, TextureTransformParams
 from service.schemas.noise import (
     NoiseParams,
 )
@@ -57,6 +58,14 @@ class BakeParams(BaseModel):
     `mipmaps` bakes the whole MIP chain, each level (the resolution halved, down to 1) a
     bake of its own with its own texel footprints over the same UVs (see /v1/texture for
     the files).
+    GLB answers: `material` makes the material PBR, each channel a ramp of the noise
+    (positions the grey value g in [0, 1]): `base_color` sRGB colour stops (an sRGB
+    baseColorTexture), `roughness`, `metallic` and `occlusion` scalar stops of the bake's
+    noise or of their own `noise` (baked over the same UVs), packed in one linear texture
+    (R occlusion, G roughness, B metallic); a one-stop ramp is a constant factor.
+    `texture_transform` writes KHR_texture_transform on every texture; `compress: draco`
+    Draco-compresses every primitive (KHR_draco_mesh_compression, required). Every GLB
+    has 16-bit indices where a primitive has at most 65,535 vertices.
     """
 
     model_config = ConfigDict(
@@ -95,6 +104,20 @@ class BakeParams(BaseModel):
         "`bake_normal.<UDIM>.<ext>` with normal_map) and `bake.json` (tiles, sizes, the "
         "noise, the mesh's changes). Every object needs UVs. Not with glb (glTF has no "
         "UDIM); with mipmaps each EXR or TIFF tile is MIP-mapped (not PNG).",
+    )
+    material: MaterialParams | None = Field(
+        None,
+        description="GLB only: the PBR material's channels as ramps of the noise (base "
+        "colour, roughness, metallic, occlusion).",
+    )
+    texture_transform: TextureTransformParams | None = Field(
+        None, description="GLB only: KHR_texture_transform (offset, rotation, scale) on "
+        "every texture, to repeat a tileable bake over a large mesh.",
+    )  # fmt: skip
+    compress: Literal["draco"] | None = Field(
+        None,
+        description="GLB only: every primitive Draco-compressed (KHR_draco_mesh_compression, "
+        "in extensionsRequired: readers without Draco cannot open the file).",
     )
     up: Up = Field(None, description=UP_FIELD)
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")

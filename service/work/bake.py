@@ -11,6 +11,7 @@ from fastapi.responses import Response
 
 from service import meshio
 from service.answers import encoding
+from service.answers import material as pbr
 from service.bodies import meshes
 from service.deps import Runtime
 from service.edge.limits import check_count
@@ -22,6 +23,7 @@ from service.work import cost, evaluate, noise_build
 from service.work.noise_build import check_gradient
 from warp_kernels import bake as baking
 from warp_kernels.args import ArgumentError
+from warp_kernels.noise import ForwardingNoise
 
 # where each object's UVs went in a several-object atlas: JSON [{object, offset, scale}]
 ATLAS_HEADER = "X-Gabortex-Atlas"
@@ -33,6 +35,63 @@ def mip_resolutions(resolution: int, mipmaps: bool) -> list[int]:
     while mipmaps and sizes[-1] > 1:
         sizes.append(sizes[-1] // 2)
     return sizes
+
+
+GLB_OPTIONS = ("material", "texture_transform", "compress")
+
+
+def check_glb_options(params: BakeParams, out_format: str) -> None:
+    """The glTF-only options need a GLB answer (format glb or Accept model/gltf-binary)."""
+    if out_format == "glb":
+        return
+    for name in GLB_OPTIONS:
+        if getattr(params, name) is not None:
+            raise Problem(
+                422,
+                f'{name}: a glTF option; needs "format": "glb" (or Accept: model/gltf-binary)',
+                field=name,
+            )
+
+
+def channel_noises(params: BakeParams, cfg) -> dict[str, tuple[object, str]]:
+    """The material channels' own noises, built (a bad one a 422 naming its channel's
+    field, `material.roughness.noise.octaves`), one per distinct noise: {key: (noise,
+    field)}."""
+    out = {}
+    channels = params.material.channels() if params.material is not None else {}
+    for name, ramp in channels.items():
+        key = pbr.noise_key(ramp.noise)
+        if not key or key in out:
+            continue
+        field = f"material.{name}.noise"
+        try:
+            built = noise_build.build_for_mesh(
+                ramp.noise, params.mode, max_octaves=cfg.max_octaves,
+                max_impulses=cfg.max_impulses,
+            )  # fmt: skip
+        except Problem as exc:  # its field noise.X: the channel's noise.X
+            sub = (exc.field or "noise").removeprefix("noise")
+            raise Problem(exc.status, f"{field}.{exc.detail}", field=field + sub) from exc
+        out[key] = (built, field)
+    return out
+
+
+class together(ForwardingNoise):  # noqa: N801 (reads as the function it stands for)
+    """`noise` for the probe of a bake that also bakes `others` (material channels' own
+    noises) over the same texels: each probed evaluation evaluates every one of them."""
+
+    def __init__(self, noise, others: dict):
+        super().__init__(noise)
+        self.filter = noise.filter
+        self.others = [n for n, _ in others.values()]
+
+    def evaluate(
+        self, points, normals=None, footprint=None, mode="solid", device=None, output="value"
+    ):
+        kw = {"mode": mode, "device": device}
+        for other in self.others:
+            other.evaluate(points, normals, footprint, output="value", **kw)
+        return self.noise.evaluate(points, normals, footprint, output=output, **kw)
 
 
 async def bake_upload(
@@ -57,6 +116,8 @@ async def bake_upload(
         field = "udim" if params.udim else "mipmaps"
         detail = "glTF has no UDIM tiles" if params.udim else "a GLB's texture holds one level"
         raise Problem(422, f"{field}: {detail}; use png, exr or tiff", field=field)
+    check_glb_options(params, out_format)
+    others = channel_noises(params, cfg)  # {noise key: (built noise, field)}
     resolutions = mip_resolutions(res, params.mipmaps)
     texels = sum(r * r for r in resolutions)
     check_count(texels, cfg.max_image_pixels, "mipmaps", "texels, every level")
@@ -90,7 +151,7 @@ async def bake_upload(
         cfg,
         as_job,
         cost.check_bake,
-        noise=noise if strength is None else cost.with_gradient(noise),
+        noise=together(noise if strength is None else cost.with_gradient(noise), others),
         mode=params.mode,
         vertices=vertices,
         faces=faces,
@@ -103,7 +164,7 @@ async def bake_upload(
 
     firsts: dict[int, baking.BakeResult] = {}  # each object's level-0 bake
 
-    def bake_geometry(name, positions, triangles, uvs, normals, r, should_stop):
+    def bake_geometry(name, positions, triangles, uvs, normals, r, should_stop, of=None):
         def stop_point() -> None:  # xatlas and the bake's stages stop here when cancelled
             if should_stop():
                 raise evaluate.Cancelled()
@@ -112,7 +173,7 @@ async def bake_upload(
             return baking.bake(
                 positions,
                 triangles,
-                cost.Stoppable(noise, should_stop, st.chunk),
+                cost.Stoppable(noise if of is None else of, should_stop, st.chunk),
                 r,
                 params.mode,
                 uvs=uvs,
@@ -122,7 +183,7 @@ async def bake_upload(
                 device=st.device,
                 unwrap_timeout=unwrap_timeout,
                 checkpoint=stop_point,
-                normal_strength=strength,
+                normal_strength=strength if of is None else None,
             )
         except TimeoutError as exc:
             raise Problem(503, f"mesh: {exc}; upload a mesh with UVs", kind="timeout") from exc
@@ -144,6 +205,23 @@ async def bake_upload(
             obj.name, first.vertices, first.faces, first.uvs, first.vertex_normals, cell,
             should_stop,
         )  # fmt: skip
+
+    def other_atlases(should_stop, step) -> dict[str, tuple[atlas.Atlas, object]]:
+        """Each channel's own noise baked over the level-0 mesh and UVs of every object,
+        so that every texture of the material shares the first bake's atlas."""
+        out = {}
+        for key, (other, _) in others.items():
+
+            def bake_other(k, cell, other=other):
+                first = firsts[k]
+                return bake_geometry(
+                    scene.objects[k].name, first.vertices, first.faces, first.uvs,
+                    first.vertex_normals, cell, should_stop, of=other,
+                )  # fmt: skip
+
+            out[key] = (atlas.bake_objects(faced, bake_other, res, should_stop), other)
+            step()
+        return out
 
     def atlas_levels(should_stop, step) -> list[atlas.Atlas]:
         levels = []
@@ -179,7 +257,7 @@ async def bake_upload(
         return out
 
     def work(should_stop, progress) -> Outcome:
-        steps = len(resolutions) * (len(tiles) if tiles else 1)
+        steps = len(resolutions) * (len(tiles) if tiles else 1) + len(others)
         done = [0]
         progress(0, steps)
 
@@ -194,7 +272,8 @@ async def bake_upload(
             baked = [level for levels in by_tile.values() for level in levels]
         else:
             levels = atlas_levels(should_stop, step)
-            baked = levels
+            channels = other_atlases(should_stop, step)
+            baked = levels + [a for a, _ in channels.values()]
         stages = ("unwrap", "rasterize", "noise", "padding")
         stages += ("normal_map",) if strength is not None else ()
         t = {k: sum(b.timings.get(k, 0.0) for b in baked) for k in stages}
@@ -220,6 +299,11 @@ async def bake_upload(
                 fmt=out_format,
                 bit_depth=params.bit_depth,
                 which=params.map,
+                material=None if params.material is None else (params.material, channels),
+                texture_transform=(
+                    None if params.texture_transform is None else params.texture_transform.gltf()
+                ),
+                draco=params.compress == "draco",
             )
         t["encode"] = time.perf_counter() - start
         return Outcome(body, media_type, t, headers)
