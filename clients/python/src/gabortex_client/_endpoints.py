@@ -224,6 +224,9 @@ def bake(
     map: Literal["noise", "normal"] | None = None,
     mipmaps: bool | None = None,
     udim: bool | None = None,
+    material: Mapping[str, Any] | None = None,
+    texture_transform: Mapping[str, Any] | None = None,
+    compress: Literal["draco"] | None = None,
     glb: bool = False,
     as_job: bool | None = None,
     wait: bool = True,
@@ -246,6 +249,15 @@ def bake(
     udim : one texture per UDIM tile the UVs use (1001 + u + 10 v): a zip of
         `bake.<UDIM>.<ext>` (and `bake_normal.<UDIM>.<ext>`) and `bake.json`
         (`Content.files()`, `Content.unpack(folder)`)
+    material : GLB only: the PBR material's channels as ramps of the noise, e.g.
+        {"base_color": {"stops": [{"x": 0.3, "color": [0.1, 0.2, 0.6]}, {"x": 0.7,
+        "color": [0.9, 0.8, 0.1]}]}, "roughness": {"stops": [{"x": 0, "value": 0.2},
+        {"x": 1, "value": 0.9}]}, "metallic": {"stops": [...], "noise": {...}}}: stop
+        positions x the bake's grey value in [0, 1], colours sRGB, values in [0, 1]; a
+        channel's own `noise` is baked over the same UVs; one stop is a constant
+    texture_transform : GLB only: {"offset": [u, v], "rotation": radians, "scale":
+        [su, sv]} written as KHR_texture_transform on every texture
+    compress : "draco": Draco-compressed primitives (KHR_draco_mesh_compression)
     """
     if normal_map is not None and not isinstance(normal_map, Mapping):
         normal_map = {"strength": normal_map}

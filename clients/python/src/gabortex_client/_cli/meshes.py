@@ -18,6 +18,7 @@ from .options import (
     colormap_arg,
     floats,
     job_options,
+    json_arg,
     mesh_up,
     noise_from,
     picked,
@@ -86,6 +87,26 @@ def register(command: AddCommand) -> None:
         help="one texture per UDIM tile, unpacked into the folder named by -o "
         "(bake.<UDIM>.<ext>, bake.json)",
     )
+    p.add_argument(
+        "--material",
+        type=json_arg,
+        metavar="JSON|@FILE",
+        help=".glb: the PBR material's channels as ramps of the noise (base_color, "
+        "roughness, metallic, occlusion), JSON inline or @file",
+    )
+    p.add_argument(
+        "--texture-transform",
+        type=json_arg,
+        metavar="JSON|@FILE",
+        help=".glb: KHR_texture_transform, e.g. '{\"scale\": [20, 20]}'",
+    )
+    p.add_argument(
+        "--tile",
+        type=floats(2),
+        metavar="SU,SV",
+        help=".glb: repeat the textures SU x SV times (a texture transform's scale)",
+    )
+    p.add_argument("--compress", choices=("draco",), help=".glb: Draco-compressed meshes")
     job_options(p)
     p.set_defaults(run=bake)
 
@@ -160,6 +181,9 @@ def render(gt: Client, args: Args) -> dict[str, Any]:
 def bake(gt: Client, args: Args) -> dict[str, Any]:
     glb = ext_of(args.output) == ".glb"
     fmt = None if glb else image_format(args.output, ImageFormat)
+    transform = args.texture_transform
+    if args.tile is not None:
+        transform = {**(transform or {}), "scale": list(args.tile)}
     submit = functools.partial(
         gt.bake,
         check_mesh(args.mesh),
@@ -167,6 +191,7 @@ def bake(gt: Client, args: Args) -> dict[str, Any]:
         format=fmt,
         up=args.mesh_up,
         glb=glb,
+        texture_transform=transform,
         **picked(
             args,
             "mode",
@@ -177,6 +202,8 @@ def bake(gt: Client, args: Args) -> dict[str, Any]:
             "map",
             "mipmaps",
             "udim",
+            "material",
+            "compress",
         ),
     )
     return _follow(gt, args, "bake", submit)
