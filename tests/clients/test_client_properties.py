@@ -207,6 +207,9 @@ SAMPLES = {
     "padding": (3, "padding"),
     "normal_map": (2.0, "normal_map"),
     "map": ("normal", "map"),
+    "material": ({"roughness": {"stops": [{"x": 0, "value": 0.5}]}}, "material"),
+    "texture_transform": ({"scale": [4, 4]}, "texture_transform"),
+    "compress": ("draco", "compress"),
 }
 # per method: samples that differ (the vertices' footprint is a radius, its format the answer)
 METHOD_SAMPLES = {
