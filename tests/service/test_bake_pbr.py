@@ -316,6 +316,7 @@ def test_every_glb_the_service_writes_is_valid(client):
     moved = trimesh.creation.icosphere(1)
     moved.apply_translation([3, 0, 0])
     two = trimesh.Scene({"box": box, "ball": moved}).export(file_type="glb")
+    stretched = trimesh.creation.box(extents=[1.0, 0.3, 0.7123]).export(file_type="stl")
     full = {"base_color": BLUE_GOLD, "roughness": ROUGH, "metallic": METAL, "occlusion": OCCLUSION}
     bakes = [
         (quad, "q.obj", {}),
@@ -328,6 +329,8 @@ def test_every_glb_the_service_writes_is_valid(client):
         ),
         (two, "two.glb", {"normal_map": {"strength": 0.1}, "compress": "draco"}),
         (two, "two.glb", {"material": {"roughness": ROUGH}}),
+        # extents off Draco's quantization grid: the bounds are the decoded mesh's
+        (stretched, "s.stl", {"compress": "draco"}),
     ]
     for data, name, extra in bakes:
         glb = bake(client, {"noise": NOISE, "resolution": 16, "format": "glb", **extra}, data, name)
