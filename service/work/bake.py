@@ -165,6 +165,8 @@ async def bake_upload(
     firsts: dict[int, baking.BakeResult] = {}  # each object's level-0 bake
 
     def bake_geometry(name, positions, triangles, uvs, normals, r, should_stop, of=None):
+        this = noise if of is None else of  # `of`: a material channel's own noise
+
         def stop_point() -> None:  # xatlas and the bake's stages stop here when cancelled
             if should_stop():
                 raise evaluate.Cancelled()
@@ -173,13 +175,13 @@ async def bake_upload(
             return baking.bake(
                 positions,
                 triangles,
-                cost.Stoppable(noise if of is None else of, should_stop, st.chunk),
+                cost.Stoppable(this, should_stop, st.chunk),
                 r,
                 params.mode,
                 uvs=uvs,
                 vertex_normals=normals,
                 padding=params.padding,
-                filtered=noise.filter,
+                filtered=this.filter,
                 device=st.device,
                 unwrap_timeout=unwrap_timeout,
                 checkpoint=stop_point,

@@ -20,7 +20,8 @@ from warp_kernels import GaborNoise
 RES = 32
 BLUE_GOLD = {"stops": [{"x": 0.3, "color": [0.1, 0.2, 0.6]}, {"x": 0.7, "color": [0.9, 0.8, 0.1]}]}
 ROUGH = {"stops": [{"x": 0.0, "value": 0.2}, {"x": 1.0, "value": 0.9}]}
-SECOND = {"frequency": 5.0, "impulses": 8.0, "seed": 3}
+# the second noise point-sampled (filter false) under a filtered bake: its own settings hold
+SECOND = {"frequency": 5.0, "impulses": 8.0, "seed": 3, "filter": False}
 METAL = {"stops": [{"x": 0.4, "value": 0.0}, {"x": 0.6, "value": 1.0}], "noise": SECOND}
 OCCLUSION = {"stops": [{"x": 0.0, "value": 0.5}, {"x": 1.0, "value": 1.0}]}
 
@@ -44,7 +45,8 @@ def bake(client, params, data=None, name="quad.obj", accept=None):
 def grey_of(client, noise) -> np.ndarray:
     """The grey value g = clamp(1/2 + v / (6 sigma), 0, 1) of the raw EXR bake of a noise."""
     raw, _ = decode_image(bake(client, {"noise": noise, "resolution": RES, "format": "exr"}), "exr")
-    sigma = np.sqrt(GaborNoise(**noise).variance("solid"))
+    core = {k: v for k, v in noise.items() if k != "filter"}
+    sigma = np.sqrt(GaborNoise(**core).variance("solid"))
     return np.clip(0.5 + raw[:, :, 0].astype(np.float64) / (6 * sigma), 0.0, 1.0)
 
 
