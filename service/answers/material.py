@@ -65,7 +65,7 @@ def textured_material(
         m.base_color, m.base_color_factor = None, (float(r), float(g), float(b), 1.0)
     elif base is not None:
         srgb = linear_to_srgb(color_ramp(greys[""], base))
-        m.base_color = encode(quantize8(srgb))
+        m.base_color, m.base_color_name = encode(quantize8(srgb)), "base_color"
     channels = params.channels()
     varying = {k: c for k, c in channels.items() if len(c.stops) > 1}
     if "roughness" in channels:

@@ -317,6 +317,7 @@ class TexturedMaterial:
     texture as KHR_texture_transform."""
 
     base_color: bytes | None = None
+    base_color_name: str = "noise"  # the image's name: the grey noise, or a colour ramp's
     base_color_factor: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     orm: bytes | None = None
     metallic_roughness_texture: bool = False
@@ -355,7 +356,7 @@ def _material(b: _Builder, m: TexturedMaterial) -> None:
     )
     material = pygltflib.Material(name=m.name, pbrMetallicRoughness=pbr)
     if m.base_color is not None:
-        pbr.baseColorTexture = info(pygltflib.TextureInfo, texture(m.base_color, "base_color"))
+        pbr.baseColorTexture = info(pygltflib.TextureInfo, texture(m.base_color, m.base_color_name))
     if m.orm is not None:
         orm = texture(m.orm, "occlusion_roughness_metallic")
         if m.metallic_roughness_texture:

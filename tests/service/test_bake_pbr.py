@@ -138,6 +138,8 @@ def test_roughness_metallic_occlusion_share_one_linear_texture(client):
     assert np.abs(orm[..., 2] - ramp(g, METAL["stops"], "value")).max() > 0.2
     # the base colour stays the plain bake's grey noise
     grey = glb.image_of(p.baseColorTexture)
+    # under the name the Blender extension reads a bake's noise by
+    assert glb.gltf.images[glb.gltf.textures[p.baseColorTexture.index].source].name == "noise"
     assert np.abs(grey[..., 0] - g).max() <= tol
 
 
