@@ -15,6 +15,12 @@
   all sharing one material whose base colour is the baked texture; a normal bake adds the
   material's `normalTexture` and each mesh's TANGENT (the bake's own tangents, so that
   viewers read the map in the frame it was baked in: glTF requires viewers to use them).
+  A `TexturedMaterial` makes it PBR (base colour, roughness / metallic / occlusion in one
+  texture, KHR_texture_transform), and `draco` compresses every primitive (`draco.py`).
+
+Every GLB: 4-byte aligned buffer views, POSITION bounds of the written float32 values,
+unit normals and tangents (a degenerate one replaced), and 16-bit indices where a
+primitive has at most 65,535 vertices (32-bit beyond).
 """
 
 from __future__ import annotations
