@@ -89,10 +89,6 @@ class ScalarRamp(BaseModel):
         _check_stops(self.stops, 1)
         return self
 
-    @property
-    def constant(self) -> bool:
-        return len(self.stops) == 1
-
 
 class MaterialParams(BaseModel):
     """What each channel of the GLB's PBR material holds. Left out, a channel is what a
@@ -120,8 +116,7 @@ class MaterialParams(BaseModel):
 
     def channels(self) -> dict[str, ScalarRamp]:
         """The scalar channels given, by name."""
-        out = {"roughness": self.roughness, "metallic": self.metallic}
-        out["occlusion"] = self.occlusion
+        out = {"roughness": self.roughness, "metallic": self.metallic, "occlusion": self.occlusion}
         return {k: v for k, v in out.items() if v is not None}
 
 
