@@ -30,6 +30,8 @@ from service.schemas import BAKE_FORMATS, IMAGE_FORMATS, RENDER_FORMATS
 NPY = "application/x-npy"
 PLY = "application/x-ply"
 GLB = "model/gltf-binary"
+USDZ = "model/vnd.usdz+zip"
+USDA = "model/vnd.usda"
 # the media type of each output format the schemas name
 MEDIA_TYPES = {
     "png": "image/png",
@@ -40,7 +42,7 @@ MEDIA_TYPES = {
 }
 IMAGE_TYPES = {f: MEDIA_TYPES[f] for f in IMAGE_FORMATS}
 RENDER_TYPES = {f: MEDIA_TYPES[f] for f in RENDER_FORMATS}
-BAKE_TYPES = {f: MEDIA_TYPES[f] for f in BAKE_FORMATS}
+BAKE_TYPES = {**{f: MEDIA_TYPES[f] for f in BAKE_FORMATS}, "usdz": USDZ}  # usdz: by Accept
 EXR_RENDER_CHANNELS = ["R", "G", "B", "A", "noise", "Z", "N.x", "N.y", "N.z"]
 # zlib level 1 with the 'sub' row filter: half the encode time of libpng's defaults for a
 # few per cent more bytes (512 x 512 render: ~20 ms instead of ~40 ms on one CPU core)
@@ -210,6 +212,24 @@ def glb_bytes(scene: meshio.Scene, values, colors, output: str = "value"):
     `_PHASE`, ...), what writing changed): nodes, names and transforms kept, +y up
     (`meshio.writers.glb_bytes`)."""
     return meshio.glb_bytes(scene, np.asarray(values), colors, name=vertex_attribute(output)[1])
+
+
+def usd_bytes(scene: meshio.Scene, values, colors, output: str = "value", *, package: bool):
+    """(USDZ, or usda text without `package`, of the scene with displayColor and the output
+    as a vertex primvar (`noise` for the value, else the output's name, PLY's), what
+    writing changed): nodes, names and transforms kept (`meshio.usd.usd_bytes`)."""
+    from service.meshio import usd
+
+    name = vertex_attribute(output)[0]
+    return usd.usd_bytes(scene, np.asarray(values), colors, name=name, package=package)
+
+
+def usdz_bytes(scene: meshio.Scene, values, colors, output: str = "value"):
+    return usd_bytes(scene, values, colors, output, package=True)
+
+
+def usda_bytes(scene: meshio.Scene, values, colors, output: str = "value"):
+    return usd_bytes(scene, values, colors, output, package=False)
 
 
 def textured_glb_bytes(
@@ -558,6 +578,8 @@ def bake_bytes(
     RGB colours (x, y, z) / 2 + 1/2 (`normal_colors`): PNG 8 or 16-bit, EXR/TIFF float32.
     """
     sigma = noise_sigma(noise, mode, result.texture[result.padded_mask])
+    if fmt == "usdz":
+        return bake_usdz_bytes(result, scene, sigma)
     if fmt != "glb":
         pixels, channels = bake_pixels(result, sigma, fmt, bit_depth, which)
         return encode(pixels, fmt, channel_names=channels)
@@ -576,3 +598,24 @@ def bake_bytes(
             part += (meshio.writers.object_tangents(obj, b.result.vertex_tangents),)
         parts[b.obj] = part
     return textured_glb_bytes(scene, parts, encode(rgb, "png"), normal_png)
+
+
+def bake_usdz_bytes(result, scene: meshio.Scene, sigma: float) -> bytes:
+    """A bake as USDZ: the scene's nodes, each faced object a mesh over its atlas UVs
+    (welded by file vertex), bound to one UsdPreviewSurface with the GLB's textures: the
+    8-bit grey PNG as diffuseColor, a normal bake's 8-bit normal map as its normal
+    (`meshio.usd.textured_usdz_bytes`)."""
+    from service.meshio import usd
+
+    rgb = np.repeat(quantize(grey(result.texture, sigma), 8)[:, :, None], 3, axis=2)
+    normal_png = None
+    if result.normal_texture is not None:
+        normal_png = encode(quantize(normal_colors(result.normal_texture), 8), "png")
+    parts = {}
+    for b in result.bakes:
+        obj = scene.objects[b.obj]
+        vmap = b.result.vertex_map
+        normals = meshio.writers.object_normals(scene, obj)[vmap]
+        uvs = result.atlas_uvs(b)
+        parts[b.obj] = (obj.positions[vmap], b.result.faces, uvs, normals, obj.vertex[vmap])
+    return usd.textured_usdz_bytes(scene, parts, encode(rgb, "png"), normal_png)[0]

@@ -9,6 +9,7 @@ from service import openapi
 from service.answers import encoding
 from service.bodies import meshes
 from service.deps import OwnerDep, RuntimeDep
+from service.problems import Problem
 from service.schemas import BAKE_FORMATS, BakeParams
 from service.work.bake import ATLAS_HEADER, bake_upload
 
@@ -23,7 +24,10 @@ router = APIRouter(prefix="/v1", tags=["bake"])
     responses=openapi.mesh_work_responses(
         "The texture (PNG, EXR, TIFF; with map normal the normal map), or with Accept: "
         "model/gltf-binary (or format glb) the mesh as GLB with the texture as its base "
-        "colour (and the normal map as its normalTexture, with TANGENT attributes). "
+        "colour (and the normal map as its normalTexture, with TANGENT attributes); with "
+        "Accept: model/vnd.usdz+zip a USDZ of the mesh (file vertices, atlas UVs as "
+        "primvars:st) bound to a UsdPreviewSurface with the same textures (diffuseColor, "
+        "normal); model/vnd.usda is a 406 (a text layer carries no images). "
         "`X-Gabortex-Timings`: JSON seconds per stage.",
         encoding.BAKE_TYPES.values(),
         headers={
@@ -42,12 +46,23 @@ async def bake_texture(request: Request, st: RuntimeDep, owner: OwnerDep) -> Res
     params, fmt, data = await meshes.mesh_upload(
         request, BakeParams, BAKE_FORMATS, max_json_bytes=st.settings.max_json_bytes
     )
-    glb = encoding.wants(request.headers.get("accept"), encoding.GLB)
+    accept = request.headers.get("accept")
+    out_format = "glb" if encoding.wants(accept, encoding.GLB) else params.format
+    if encoding.wants(accept, encoding.USDZ):
+        out_format = "usdz"
+    elif encoding.wants(accept, encoding.USDA):
+        raise Problem(
+            406,
+            f"accept: a text USD layer cannot carry the baked textures; ask for {encoding.USDZ}"
+            " (the same stage with its textures packaged)",
+            field="accept",
+            kind="not-acceptable",
+        )
     return await bake_upload(
         params=params,
         fmt=fmt,
         data=data,
-        out_format="glb" if glb else params.format,
+        out_format=out_format,
         st=st,
         owner=owner,
     )

@@ -96,10 +96,13 @@ def _checked_count(points, normals, footprint, *, mode: str, dim: int) -> int:
             "description": "Per-vertex outputs (JSON or .npy: (V,), or (V, k) for the "
             "gradient), or the mesh with them and colours (PLY property `noise` for the "
             "value, else named after the output; GLB attribute `_NOISE`, else `_PHASE`, "
-            "`_GRADIENT`, ...; the gradient as a world-space vector: see MeshParams).",
+            "`_GRADIENT`, ...; the gradient as a world-space vector: see MeshParams), or as USD "
+            "(USDZ, or usda text): one UsdGeom Mesh per object over its file vertices (Points "
+            "for a point cloud), st and normals face-varying, displayColor and the output as "
+            "vertex primvars named as PLY's properties (`primvars:noise`, ...).",
             "content": {
                 **openapi.values_content(),
-                **openapi.binary((encoding.PLY, encoding.GLB)),
+                **openapi.binary((encoding.PLY, encoding.GLB, encoding.USDZ, encoding.USDA)),
             },
             "headers": {meshio.CHANGES_HEADER: meshio.CHANGES_DOC},
         }
@@ -175,7 +178,12 @@ async def _vertex_answer(
     """The values as Accept asks: the mesh with them (PLY, GLB: per-vertex arithmetic and
     the file made off the event loop), else JSON or .npy; the mesh changes in a header."""
     output = params.output
-    writers = ((encoding.PLY, encoding.ply_bytes), (encoding.GLB, encoding.glb_bytes))
+    writers = (
+        (encoding.PLY, encoding.ply_bytes),
+        (encoding.GLB, encoding.glb_bytes),
+        (encoding.USDZ, encoding.usdz_bytes),
+        (encoding.USDA, encoding.usda_bytes),
+    )
     for media_type, write in writers:
         if encoding.wants(accept, media_type):
 

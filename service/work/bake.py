@@ -15,7 +15,7 @@ from service.bodies import meshes
 from service.deps import Runtime
 from service.edge.limits import check_count
 from service.jobs.runner import Outcome, run_or_start
-from service.meshio import atlas, udim
+from service.meshio import atlas, udim, usd
 from service.problems import Problem
 from service.schemas import BakeParams
 from service.work import cost, evaluate, noise_build
@@ -56,6 +56,10 @@ async def bake_upload(
     if out_format == "glb" and (params.mipmaps or params.udim):
         field = "udim" if params.udim else "mipmaps"
         detail = "glTF has no UDIM tiles" if params.udim else "a GLB's texture holds one level"
+        raise Problem(422, f"{field}: {detail}; use png, exr or tiff", field=field)
+    if out_format == "usdz" and (params.mipmaps or params.udim):
+        field = "udim" if params.udim else "mipmaps"
+        detail = "a USDZ bake holds one texture of one level (no UDIM tiles, no MIP chain)"
         raise Problem(422, f"{field}: {detail}; use png, exr or tiff", field=field)
     resolutions = mip_resolutions(res, params.mipmaps)
     texels = sum(r * r for r in resolutions)
@@ -224,6 +228,8 @@ async def bake_upload(
         t["encode"] = time.perf_counter() - start
         return Outcome(body, media_type, t, headers)
 
+    if out_format == "usdz":
+        changes += usd.changes(scene)
     headers = meshio.changes_header(scene, changes)
     if len(faced) > 1 and not tiles:
         layout = atlas.layout([scene.objects[k].name for k in faced], res)
