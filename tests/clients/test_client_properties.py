@@ -221,7 +221,7 @@ METHOD_SAMPLES = {
     "bake": {"format": ("exr", "format")},
 }
 # keywords that shape the exchange, not the request's fields
-CONTROLS = {"transport", "wait", "progress", "timeout", "mesh_format", "glb"}
+CONTROLS = {"transport", "wait", "progress", "timeout", "mesh_format", "glb", "accept"}
 ROUTES = {
     "points": "/v1/noise/points",
     "vertices": "/v1/noise/mesh",

@@ -37,12 +37,12 @@ from ._exceptions import (
     problem_fields,
 )
 from ._models import Job, JobEvent, Noise, SpectrumResult, noise_dict, params_dict
-from ._wire import GLB, JSON, NPY, PLY, Call
+from ._wire import GLB, JSON, NPY, PLY, USDA, USDZ, Call
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 Progress = Callable[[Job], Any]
 Transport = Literal["auto", "json", "npy"]
-MeshAnswer = Literal["values", "ply", "glb"]
+MeshAnswer = Literal["values", "ply", "glb", "usdz", "usda"]
 Up = Literal["+x", "-x", "+y", "-y", "+z", "-z"]
 NoiseArg = Noise | Mapping[str, Any] | None
 # a path, bytes, a binary file object, or a trimesh object (see `_wire.mesh_part`)
@@ -357,9 +357,9 @@ class BaseClient:
         up: str | None = None,
     ) -> Call:
         output, answer = _mesh_answer(output, format)
-        accept = {"values": NPY, "ply": PLY, "glb": GLB}.get(answer)
+        accept = {"values": NPY, "ply": PLY, "glb": GLB, "usdz": USDZ, "usda": USDA}.get(answer)
         if accept is None:
-            raise ValueError(f"format: expected values, ply or glb, got {answer!r}")
+            raise ValueError(f"format: expected values, ply, glb, usdz or usda, got {answer!r}")
         params = params_dict(
             noise=noise_dict(noise), mode=mode, footprint=footprint, up=up, output=output
         )

@@ -43,10 +43,12 @@ from ._models import (
     RenderFormat,
     SpectrumResult,
 )
-from ._wire import GLB, Call
+from ._wire import GLB, USDA, USDZ, Call
 
 # keyword-only parameters that steer the client, not the request: the others are fields
-CLIENT_OPTIONS = frozenset({"glb", "as_job", "wait", "progress", "timeout", "mesh_format"})
+CLIENT_OPTIONS = frozenset(
+    {"glb", "accept", "as_job", "wait", "progress", "timeout", "mesh_format"}
+)
 
 
 @functools.cache
@@ -110,10 +112,12 @@ def vertices(
     output : what to evaluate (default the value; see `points`)
     format : "values" (default), or the coloured mesh back: "ply", "glb" (attribute
         named after the output: PLY `noise`/`phase`/`gradient_x..z`, GLB
-        `_NOISE`/`_PHASE`/`_GRADIENT`; the gradient as a world-space vector)
+        `_NOISE`/`_PHASE`/`_GRADIENT`; the gradient as a world-space vector), "usdz"
+        or "usda" (USD: a UsdGeom Mesh per object over its file vertices, the output as
+        the vertex primvar named as PLY's property, `primvars:noise`, ...)
     up : the file's up axis (default: the format's convention, +z for PLY and STL)
     returns : (V,) float32 values, one per vertex of the file in its order ((V, k) for
-        the gradient), or the coloured mesh as `Content` (ply, glb)
+        the gradient), or the coloured mesh as `Content` (ply, glb, usdz, usda)
     """
     call = self._vertices_call(mesh, noise, mode, footprint, output, format, mesh_format, up)
     return self._run(call)
@@ -225,6 +229,7 @@ def bake(
     mipmaps: bool | None = None,
     udim: bool | None = None,
     glb: bool = False,
+    accept: Literal["glb", "usdz", "usda"] | None = None,
     as_job: bool | None = None,
     wait: bool = True,
     progress: Progress | None = None,
@@ -236,6 +241,10 @@ def bake(
     raw values; or the mesh as GLB with it as base colour (glb=True: Accept
     model/gltf-binary). `padding` texels of dilation across UV seams. Jobs as for
     `render`.
+
+    accept : "glb" (as glb=True), or "usdz": the mesh as USDZ bound to a UsdPreviewSurface
+        with the same textures (the grey bake as diffuseColor, the normal map as its
+        normal); "usda" is refused by the service (406: a text layer holds no images)
 
     normal_map : a strength s (or {"strength": s}): also bake a tangent-space normal
         map of the noise as a height field s x value; a GLB then carries it as its
@@ -252,8 +261,10 @@ def bake(
     fields = _fields(bake, locals())
     if as_job is not None:
         params["async"] = as_job
-    accept = GLB if glb else None
-    call = self._mesh_job_call("/v1/bake", mesh, noise, mesh_format, accept, fields, params)
+    if accept not in (None, "glb", "usdz", "usda"):
+        raise ValueError(f"accept: expected glb, usdz or usda, got {accept!r}")
+    media_type = {"glb": GLB, "usdz": USDZ, "usda": USDA}.get(accept or ("glb" if glb else ""))
+    call = self._mesh_job_call("/v1/bake", mesh, noise, mesh_format, media_type, fields, params)
     return self._run(call, wait=wait, progress=progress, timeout=timeout)
 
 

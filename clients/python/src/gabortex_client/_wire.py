@@ -24,6 +24,8 @@ from ._models import Content, JobEvent
 NPY = "application/x-npy"
 PLY = "application/x-ply"
 GLB = "model/gltf-binary"
+USDZ = "model/vnd.usdz+zip"
+USDA = "model/vnd.usda"
 JSON = "application/json"
 PIECE = 1 << 20  # bytes per piece of a large raw body (`Call.request_kwargs`)
 MESH_FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")

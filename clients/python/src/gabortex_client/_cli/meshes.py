@@ -53,10 +53,10 @@ def register(command: AddCommand) -> None:
     job_options(p)
     p.set_defaults(run=render)
 
-    p = command("bake", "a texture in a mesh's UV space, or the mesh as GLB wearing it")
+    p = command("bake", "a texture in a mesh's UV space, or the mesh as GLB or USDZ wearing it")
     p.add_argument("mesh", help=MESH_HELP)
     mesh_up(p)
-    p.add_argument("-o", "--output", required=True, help=".png, .exr, .tiff or .glb")
+    p.add_argument("-o", "--output", required=True, help=".png, .exr, .tiff, .glb or .usdz")
     p.add_argument("--mode", choices=("solid", "surface"))
     p.add_argument("--resolution", type=int)
     p.add_argument("--padding", type=int, help="texels of dilation across UV seams")
@@ -158,15 +158,15 @@ def render(gt: Client, args: Args) -> dict[str, Any]:
 
 
 def bake(gt: Client, args: Args) -> dict[str, Any]:
-    glb = ext_of(args.output) == ".glb"
-    fmt = None if glb else image_format(args.output, ImageFormat)
+    accept = {".glb": "glb", ".usdz": "usdz", ".usda": "usda"}.get(ext_of(args.output))
+    fmt = None if accept else image_format(args.output, ImageFormat)
     submit = functools.partial(
         gt.bake,
         check_mesh(args.mesh),
         noise_from(args),
         format=fmt,
         up=args.mesh_up,
-        glb=glb,
+        accept=accept,
         **picked(
             args,
             "mode",

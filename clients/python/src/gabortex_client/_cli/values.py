@@ -29,7 +29,7 @@ def register(command: AddCommand) -> None:
         "-o",
         "--output",
         required=True,
-        help=".ply/.glb: the mesh with colours; .npy/.txt/.csv: values",
+        help=".ply/.glb/.usdz/.usda: the mesh with colours; .npy/.txt/.csv: values",
     )
     p.add_argument("--mode", choices=("surface", "solid"), default="surface")
     p.add_argument("--footprint", help="filter radius (object space) or 'edges'")
@@ -62,10 +62,12 @@ def points(gt: Client, args: Args) -> dict[str, Any]:
 
 def vertices(gt: Client, args: Args) -> dict[str, Any]:
     ext = ext_of(args.output)
-    answers: dict[str, MeshAnswer] = {".ply": "ply", ".glb": "glb"}
+    answers: dict[str, MeshAnswer] = {
+        ".ply": "ply", ".glb": "glb", ".usdz": "usdz", ".usda": "usda"
+    }  # fmt: skip
     answer = answers.get(ext, "values")
     if answer == "values" and ext not in (".npy", ".txt", ".csv"):
-        raise UsageError(f"-o {args.output}: use .ply, .glb, .npy, .txt or .csv")
+        raise UsageError(f"-o {args.output}: use .ply, .glb, .usdz, .usda, .npy, .txt or .csv")
     footprint = args.footprint
     if footprint is not None and footprint != "edges":
         try:
