@@ -114,6 +114,16 @@ def meshes_of(stage) -> list:
     return [UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
 
 
+def obj_corner_uvs(name: str) -> np.ndarray:
+    """(corners, 2) the `vt` of each face corner of an OBJ, in the file's order."""
+    lines = data(name).decode().splitlines()
+    vt = np.array([[float(x) for x in ln.split()[1:3]] for ln in lines if ln.startswith("vt ")])
+    corners = [
+        int(c.split("/")[1]) - 1 for ln in lines if ln.startswith("f ") for c in ln.split()[1:]
+    ]
+    return vt[corners]
+
+
 def obj_file_vertices(name: str) -> int:
     return sum(1 for line in data(name).decode().splitlines() if line.startswith("v "))
 
@@ -140,7 +150,7 @@ def test_mesh_answer_is_valid_usd_with_the_values_at_file_vertices(client, ext, 
     np.testing.assert_array_equal(np.asarray(noise.Get()), values)
     st = pv.GetPrimvar("st")
     assert st.GetInterpolation() == "faceVarying" and st.IsIndexed()
-    assert len(st.ComputeFlattened()) == counts.sum()
+    np.testing.assert_allclose(np.asarray(st.ComputeFlattened()), obj_corner_uvs(name), atol=1e-6)
     assert mesh.GetNormalsInterpolation() == "faceVarying"
     normals = np.asarray(mesh.GetNormalsAttr().Get())
     np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
