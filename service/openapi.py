@@ -177,7 +177,7 @@ PROBLEMS = {
     400: "A malformed request (multipart form, HTTP).",
     401: "No API key, or not one this server knows (when it has keys).",
     404: "No such job (fetched, expired, cancelled, another key's, or never created).",
-    406: "An Accept the answer cannot take (a text USD layer of a bake: no images).",
+    406: "An Accept the answer cannot take (usda: of a bake, or of a mesh too large for text).",
     408: "The request's headers or body arrived too slowly.",
     409: "The job has not finished yet.",
     410: "The job's result expired.",
@@ -216,7 +216,7 @@ def _document_problems(schema: dict) -> None:
                 codes |= {404}
                 if path.endswith("/result"):
                     codes |= {409, 410}
-            if path == "/v1/bake":
+            if path in ("/v1/bake", "/v1/noise/mesh"):
                 codes |= {406}
             if path == "/metrics":
                 codes |= {401}

@@ -224,6 +224,27 @@ def usd_bytes(scene: meshio.Scene, values, colors, output: str = "value", *, pac
     return usd.usd_bytes(scene, np.asarray(values), colors, name=name, package=package)
 
 
+# usda text takes ~60 bytes a face corner (normals and st per corner) and ~190 bytes of
+# memory a corner to write: past this many corners (~240 MiB of text, ~750 MiB to write
+# it) a text answer is refused for USDZ (a 1.3M-triangle sphere is 3.9M corners)
+USDA_MAX_CORNERS = 4_000_000
+
+
+def check_usda_size(accept: str | None, scene: meshio.Scene) -> None:
+    """A usda answer of a mesh too large for text is a 406 naming Accept (before the work)."""
+    if not wants(accept, USDA):
+        return
+    corners = sum(len(o.polygon_corners) or len(o.positions) for o in scene.objects)
+    if corners > USDA_MAX_CORNERS:
+        raise Problem(
+            406,
+            f"accept: a usda answer of {corners} face corners (over {USDA_MAX_CORNERS}) is "
+            f"too large as text; ask for {USDZ} (binary, the same stage)",
+            field="accept",
+            kind="not-acceptable",
+        )
+
+
 def usdz_bytes(scene: meshio.Scene, values, colors, output: str = "value"):
     return usd_bytes(scene, values, colors, output, package=True)
 

@@ -283,8 +283,14 @@ def usd_bytes(
 
 
 def text_bytes(stage) -> bytes:
-    """The stage's root layer as usda text."""
-    return stage.GetRootLayer().ExportToString().encode()
+    """The stage's root layer as usda text (written to a file and read back: one copy of
+    the text, where ExportToString holds it as a C++ string, a str and bytes at once)."""
+    with tempfile.TemporaryDirectory(prefix="gabortex-usd-") as tmp:
+        path = os.path.join(tmp, "scene.usda")
+        if not stage.GetRootLayer().Export(path):
+            raise RuntimeError("USD failed writing the stage's layer")
+        with open(path, "rb") as f:
+            return f.read()
 
 
 def package_bytes(stage, files: dict[str, bytes]) -> bytes:

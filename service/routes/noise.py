@@ -130,6 +130,7 @@ async def evaluate_mesh(request: Request, st: RuntimeDep) -> Response:
     )
     if params.mode == "surface" and mesh.normals is None:
         raise Problem(422, "mode: a point cloud has no normals; use solid mode", field="mode")
+    encoding.check_usda_size(request.headers.get("accept"), mesh.scene)
     use_normals = mesh.normals if params.mode == "surface" else None
     n = len(mesh.vertices)
     footprint = None

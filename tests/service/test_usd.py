@@ -299,3 +299,18 @@ def test_usd_answers_are_the_same_bytes_each_time(client):
     c = post(client, "/v1/noise/mesh", "suzanne.obj", {"noise": NOISE}, USDZ)
     assert c.content == post(client, "/v1/noise/mesh", "suzanne.obj", {"noise": NOISE},
                              USDZ).content  # fmt: skip
+
+
+def test_usda_of_a_mesh_too_large_for_text_is_a_406(client, monkeypatch):
+    """Past USDA_MAX_CORNERS face corners a text answer is refused (naming Accept) for
+    USDZ, which answers the same mesh."""
+    from service.answers import encoding
+
+    faces = [ln for ln in data("suzanne.obj").decode().splitlines() if ln.startswith("f ")]
+    corners = sum(len(f.split()) - 1 for f in faces)
+    monkeypatch.setattr(encoding, "USDA_MAX_CORNERS", corners - 1)
+    body = assert_problem(post(client, "/v1/noise/mesh", "suzanne.obj", {}, USDA), 406, "accept")
+    assert str(corners) in body["detail"] and USDZ in body["detail"]
+    assert post(client, "/v1/noise/mesh", "suzanne.obj", {}, USDZ).status_code == 200
+    monkeypatch.setattr(encoding, "USDA_MAX_CORNERS", corners)
+    assert post(client, "/v1/noise/mesh", "suzanne.obj", {}, USDA).status_code == 200
