@@ -314,3 +314,18 @@ def test_usda_of_a_mesh_too_large_for_text_is_a_406(client, monkeypatch):
     assert post(client, "/v1/noise/mesh", "suzanne.obj", {}, USDZ).status_code == 200
     monkeypatch.setattr(encoding, "USDA_MAX_CORNERS", corners)
     assert post(client, "/v1/noise/mesh", "suzanne.obj", {}, USDA).status_code == 200
+
+
+def test_bake_usdz_as_a_job_is_the_same_package(client):
+    """A bake job's result is the USDZ the synchronous answer gives, with its media type."""
+    params = {"noise": NOISE, "resolution": 8}
+    now = post(client, "/v1/bake", "cylinder.obj", params, USDZ)
+    r = post(client, "/v1/bake", "cylinder.obj", {**params, "async": True}, USDZ)
+    assert r.status_code == 202, r.text
+    job = r.json()
+    with client.stream("GET", f"/v1/jobs/{job['id']}/events") as stream:
+        lines = list(stream.iter_lines())
+    assert "event: done" in lines
+    result = client.get(f"/v1/jobs/{job['id']}/result")
+    assert result.status_code == 200 and result.headers["content-type"] == USDZ
+    assert result.content == now.content
