@@ -75,6 +75,7 @@ def arkit_errors(content: bytes, stage) -> list[str]:
         data_start = info.header_offset + 30 + len(info.filename) + len(info.extra)
         if data_start % 64:
             out.append(f"{info.filename}: data not 64-byte aligned")
+    has_materials = any(p.IsA(UsdShade.Material) for p in stage.Traverse())
     for prim in stage.Traverse():
         if prim.GetTypeName() not in ARKIT_PRIM_TYPES:
             out.append(f"{prim.GetPath()}: prim type {prim.GetTypeName()}")
@@ -82,7 +83,7 @@ def arkit_errors(content: bytes, stage) -> list[str]:
             shader_id = UsdShade.Shader(prim).GetIdAttr().Get()
             if shader_id not in ARKIT_SHADERS:
                 out.append(f"{prim.GetPath()}: shader {shader_id}")
-        if prim.IsA(UsdGeom.Gprim) and stage.GetPrimAtPath("/Root/Looks"):
+        if prim.IsA(UsdGeom.Gprim) and has_materials:
             if not prim.HasAPI(UsdShade.MaterialBindingAPI):
                 out.append(f"{prim.GetPath()}: no material binding")
     return out
@@ -329,3 +330,29 @@ def test_bake_usdz_as_a_job_is_the_same_package(client):
     result = client.get(f"/v1/jobs/{job['id']}/result")
     assert result.status_code == 200 and result.headers["content-type"] == USDZ
     assert result.content == now.content
+
+
+def test_any_node_names_make_valid_prims_with_the_names_as_display_names(client, tmp_path):
+    """Names USD cannot take as identifiers (empty, slashes, non-ASCII, a leading digit,
+    the root's own, a newline) become valid unique prim names; the file's names stay as
+    displayName, and every validator still passes."""
+    import pygltflib
+    import trimesh
+
+    names = ["", "a/b", "ü名前", "1st", "..", "Root", "Looks", "two\nlines", "x" * 300]
+    scene = trimesh.Scene()
+    for i, _ in enumerate(names):
+        move = trimesh.transformations.translation_matrix([2.0 * i, 0.0, 0.0])
+        scene.add_geometry(trimesh.creation.box(), geom_name=f"g{i}", node_name=f"n{i}",
+                           transform=move)  # fmt: skip
+    doc = pygltflib.GLTF2.load_from_bytes(scene.export(file_type="glb"))
+    for node in doc.nodes:
+        if node.name and node.name.startswith("n") and node.name[1:].isdigit():
+            node.name = names[int(node.name[1:])]
+    body = b"".join(doc.save_to_bytes())
+    r = post(client, "/v1/noise/mesh", "names.glb", {"mode": "solid"}, USDZ, body)
+    stage = checked(r, "usdz", tmp_path)
+    xforms = [m.GetPrim().GetParent() for m in meshes_of(stage)]
+    assert len({x.GetPath() for x in xforms}) == len(names)
+    shown = {x.GetDisplayName() or x.GetName() for x in xforms}
+    assert {n for n in names if n} <= shown
