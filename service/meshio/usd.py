@@ -20,7 +20,10 @@ turned to +y by the root's transform (the writer's change, reported).
 A bake (`textured_usdz_bytes`) adds one UsdPreviewSurface material, `/Root/Looks/noise`,
 bound to every mesh: the baked PNG as diffuseColor and, with a normal map, the normal map
 (raw colour space, scale 2 and bias -1) as its normal input; the PNGs travel inside the
-USDZ package. A text layer cannot carry images, so bakes come as USDZ only.
+USDZ package. A text layer cannot carry images, so bakes come as USDZ only. USD has no
+tangent attribute: UsdPreviewSurface readers derive the normal map's frame from st
+(Blender with MikkTSpace), the construction the bake's tangents follow
+(`warp_kernels.tangents`).
 """
 
 from __future__ import annotations
