@@ -231,8 +231,9 @@ USDA_MAX_CORNERS = 4_000_000
 
 
 def check_usda_size(accept: str | None, scene: meshio.Scene) -> None:
-    """A usda answer of a mesh too large for text is a 406 naming Accept (before the work)."""
-    if not wants(accept, USDA):
+    """A usda answer of a mesh too large for text is a 406 naming Accept (before the work);
+    an Accept that also names a mesh type written before usda (PLY, GLB, USDZ) gets that."""
+    if not wants(accept, USDA) or any(wants(accept, t) for t in (PLY, GLB, USDZ)):
         return
     corners = sum(len(o.polygon_corners) or len(o.positions) for o in scene.objects)
     if corners > USDA_MAX_CORNERS:

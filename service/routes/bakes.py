@@ -48,9 +48,9 @@ async def bake_texture(request: Request, st: RuntimeDep, owner: OwnerDep) -> Res
     )
     accept = request.headers.get("accept")
     out_format = "glb" if encoding.wants(accept, encoding.GLB) else params.format
-    if encoding.wants(accept, encoding.USDZ):
+    if out_format != "glb" and encoding.wants(accept, encoding.USDZ):
         out_format = "usdz"
-    elif encoding.wants(accept, encoding.USDA):
+    elif out_format not in ("glb", "usdz") and encoding.wants(accept, encoding.USDA):
         raise Problem(
             406,
             f"accept: a text USD layer cannot carry the baked textures; ask for {encoding.USDZ}"

@@ -293,6 +293,12 @@ def test_bake_usd_it_cannot_hold_is_a_problem(client, params, accept, status, fi
     assert_problem(r, status, field)
 
 
+def test_an_accept_naming_glb_and_usda_gets_the_glb_bake(client):
+    r = post(client, "/v1/bake", "cylinder.obj", {"noise": NOISE, "resolution": 8},
+             f"model/gltf-binary, {USDA}")  # fmt: skip
+    assert r.status_code == 200 and r.headers["content-type"] == "model/gltf-binary"
+
+
 def test_usd_answers_are_the_same_bytes_each_time(client):
     a = post(client, "/v1/bake", "cylinder.obj", {"noise": NOISE, "resolution": 8}, USDZ)
     b = post(client, "/v1/bake", "cylinder.obj", {"noise": NOISE, "resolution": 8}, USDZ)
@@ -313,6 +319,9 @@ def test_usda_of_a_mesh_too_large_for_text_is_a_406(client, monkeypatch):
     body = assert_problem(post(client, "/v1/noise/mesh", "suzanne.obj", {}, USDA), 406, "accept")
     assert str(corners) in body["detail"] and USDZ in body["detail"]
     assert post(client, "/v1/noise/mesh", "suzanne.obj", {}, USDZ).status_code == 200
+    both = f"{encoding.PLY}, {USDA}"  # PLY is answered first: no text to refuse
+    r = post(client, "/v1/noise/mesh", "suzanne.obj", {}, both)
+    assert r.status_code == 200 and r.headers["content-type"] == encoding.PLY
     monkeypatch.setattr(encoding, "USDA_MAX_CORNERS", corners)
     assert post(client, "/v1/noise/mesh", "suzanne.obj", {}, USDA).status_code == 200
 
