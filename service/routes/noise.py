@@ -176,8 +176,9 @@ def _vertex_footprints(params: MeshParams, mesh: meshes.UploadedMesh) -> np.ndar
 async def _vertex_answer(
     accept: str | None, mesh: meshes.UploadedMesh, values, *, params: MeshParams, noise, normals
 ) -> Response:
-    """The values as Accept asks: the mesh with them (PLY, GLB: per-vertex arithmetic and
-    the file made off the event loop), else JSON or .npy; the mesh changes in a header."""
+    """The values as Accept asks: the mesh with them (PLY, GLB, USDZ, usda: per-vertex
+    arithmetic and the file made off the event loop), else JSON or .npy; the mesh changes
+    in a header."""
     output = params.output
     writers = (
         (encoding.PLY, encoding.ply_bytes),
