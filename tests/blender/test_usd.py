@@ -95,3 +95,38 @@ def test_bake_usdz_imports_with_the_baked_textures(server, tmp_path):
     bump = linked_image(bsdf.inputs["Normal"])
     assert bump.colorspace_settings.name == "Non-Color"  # raw data, as a normal map is read
     np.testing.assert_allclose(blender_pixels(bump), png_pixels(normal), atol=0.5 / 255)
+
+
+def world_vertices(bpy) -> dict[str, np.ndarray]:
+    """Each mesh object's vertices in Blender's world (its +z-up frame), by object name."""
+    out = {}
+    for obj in bpy.data.objects:
+        if obj.type == "MESH":
+            m = np.array(obj.matrix_world)
+            v = np.array([x.co[:] for x in obj.data.vertices])
+            out[obj.name] = v @ m[:3, :3].T + m[:3, 3]
+    return out
+
+
+def test_usd_answer_lands_where_blenders_gltf_import_puts_the_file(server, tmp_path):
+    """A glTF of two moved objects: Blender's USD import of the USDZ answer gives each object
+    the world vertices Blender's own glTF import gives it (names, node transforms and the
+    Y-up stage all read the same way)."""
+    bpy = pytest.importorskip("bpy", reason="Blender's bpy is not installed (make test-blender)")
+    from gabortex_client import Client
+
+    name = FIXTURES / "two_objects_shared.glb"
+    with Client(server.url, api_key=API_KEY) as gt:
+        gt.vertices(str(name), NOISE, mode="solid", format="usdz").save(tmp_path / "t.usdz")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert bpy.ops.import_scene.gltf(filepath=str(name)) == {"FINISHED"}
+    want = world_vertices(bpy)
+    imported(bpy, tmp_path / "t.usdz")
+    got = world_vertices(bpy)
+    assert sorted(got) == sorted(want) and len(want) == 2
+    for k, v in want.items():
+        assert len(got[k]) == len(v)
+        np.testing.assert_allclose(
+            np.unique(np.round(got[k], 4), axis=0), np.unique(np.round(v, 4), axis=0), atol=2e-4
+        )
+        assert np.ptp(v, axis=0).max() > 0.1  # not a degenerate object
