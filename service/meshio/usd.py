@@ -188,7 +188,8 @@ def write_mesh(
 
     positions (S, 3), vertex (S,) the file vertex of each split vertex; sizes (P,) and
     corners (sum sizes,) polygons over the split vertices; normals (S, 3) and uvs (S, 2)
-    per split vertex (face-varying in the file); per_file_vertex {primvar: (V,) or (V, 3)}
+    per split vertex (face-varying in the file, st indexed, where a file vertex has
+    several split vertices; else per point); per_file_vertex {primvar: (V,) or (V, 3)}
     and colors (V, 3) indexed by file vertex.
     """
     from pxr import Sdf, UsdGeom, Vt
@@ -202,16 +203,20 @@ def write_mesh(
     fvi = np.ascontiguousarray(point[corners], dtype=np.int32)
     mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(fvi))
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    # one split vertex a point (PLY, glTF, STL, OFF): normals and st per point, a sixth
+    # of a triangle mesh's corner data and no index array (usdc's slowest part to write)
+    per_point = len(used) == len(vertex)
+    how = UsdGeom.Tokens.vertex if per_point else UsdGeom.Tokens.faceVarying
     if normals is not None:
-        n = np.ascontiguousarray(normals[corners], dtype=np.float32)
-        mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(n))
-        mesh.SetNormalsInterpolation(UsdGeom.Tokens.faceVarying)
+        n = normals[first] if per_point else normals[corners]
+        mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(n, dtype=np.float32)))
+        mesh.SetNormalsInterpolation(how)
     if uvs is not None:
-        st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
-            "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying
-        )
-        st.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(uvs, dtype=np.float32)))
-        st.SetIndices(Vt.IntArray.FromNumpy(np.ascontiguousarray(corners, dtype=np.int32)))
+        st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, how)
+        values = uvs[first] if per_point else uvs
+        st.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(values, dtype=np.float32)))
+        if not per_point:
+            st.SetIndices(Vt.IntArray.FromNumpy(np.ascontiguousarray(corners, dtype=np.int32)))
     _vertex_primvars(
         mesh.GetPrim(),
         {k: v[used] for k, v in per_file_vertex.items()},

@@ -365,3 +365,21 @@ def test_any_node_names_make_valid_prims_with_the_names_as_display_names(client,
     assert len({x.GetPath() for x in xforms}) == len(names)
     shown = {x.GetDisplayName() or x.GetName() for x in xforms}
     assert {n for n in names if n} <= shown
+
+
+def test_ply_normals_and_uvs_are_per_point_as_the_file_has_them(client, tmp_path):
+    """A PLY has one normal and UV a vertex: the mesh's normals and st are per point
+    (vertex interpolation, no index array), the file's own values in its order."""
+    import plyfile
+
+    ply = plyfile.PlyData.read(io.BytesIO(data("cylinder.ply")))["vertex"]
+    r = post(client, "/v1/noise/mesh", "cylinder.ply", {"noise": NOISE}, USDZ)
+    stage = checked(r, "usdz", tmp_path)
+    (mesh,) = meshes_of(stage)
+    assert mesh.GetNormalsInterpolation() == "vertex"
+    want = np.column_stack([ply["nx"], ply["ny"], ply["nz"]])
+    want /= np.linalg.norm(want, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.asarray(mesh.GetNormalsAttr().Get()), want, atol=1e-6)
+    st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+    assert st.GetInterpolation() == "vertex" and not st.IsIndexed()
+    np.testing.assert_allclose(np.asarray(st.Get()), np.column_stack([ply["s"], ply["t"]]))
