@@ -7,10 +7,11 @@ a child of its node:
 
 - a faced object is a UsdGeom Mesh over its *file vertices* (the points Blender and other
   importers count), with the file's own polygons (subdivisionScheme none), `normals` and
-  `primvars:st` face-varying (st indexed, so that UV seams stay seams without splitting
-  points), `primvars:displayColor` (linear RGB, as USD colours are) and the values as a
-  vertex primvar (`primvars:noise` for the value, else the output's name: a float3 in the
-  stage's world frame for the gradient);
+  `primvars:st` per point, or face-varying where a file vertex has several (st indexed,
+  so that UV seams stay seams without splitting points), `primvars:displayColor`
+  (linear RGB, as USD colours are) and the values as a vertex primvar (`primvars:noise`
+  for the value, else the output's name: a float3 in the stage's world frame for the
+  gradient);
 - a point cloud is a UsdGeom Points prim with the same vertex primvars.
 
 metersPerUnit is 1 (a mesh's units are taken for metres, as glTF does). USD's upAxis is Y
