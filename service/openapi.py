@@ -181,6 +181,7 @@ PROBLEMS = {
     "GABORTEX_ALLOWED_ORIGINS does not list.",
     404: "No such job (fetched, expired, cancelled, another key's, or never created).",
     405: "The path does not answer this method; `Allow` lists those it does.",
+    406: "An Accept the answer cannot take (usda: of a bake, or of a mesh too large for text).",
     408: "The request's headers or body arrived too slowly.",
     409: "The job has not finished yet.",
     410: "The job's result expired.",
@@ -227,6 +228,8 @@ def _document_problems(schema: dict) -> None:
                 codes |= {404}
                 if path.endswith("/result"):
                     codes |= {409, 410, 416}
+            if path in ("/v1/bake", "/v1/noise/mesh"):
+                codes |= {406}
             if path == "/metrics":
                 codes |= {401}
             if path == "/readyz":

@@ -96,10 +96,13 @@ def _checked_count(points, normals, footprint, *, mode: str, dim: int) -> int:
             "description": "Per-vertex outputs (JSON or .npy: (V,), or (V, k) for the "
             "gradient), or the mesh with them and colours (PLY property `noise` for the "
             "value, else named after the output; GLB attribute `_NOISE`, else `_PHASE`, "
-            "`_GRADIENT`, ...; the gradient as a world-space vector: see MeshParams).",
+            "`_GRADIENT`, ...; the gradient as a world-space vector: see MeshParams), or as USD "
+            "(USDZ, or usda text): one UsdGeom Mesh per object over its file vertices (Points "
+            "for a point cloud), st and normals face-varying, displayColor and the output as "
+            "vertex primvars named as PLY's properties (`primvars:noise`, ...).",
             "content": {
                 **openapi.values_content(),
-                **openapi.binary((encoding.PLY, encoding.GLB)),
+                **openapi.binary((encoding.PLY, encoding.GLB, encoding.USDZ, encoding.USDA)),
             },
             "headers": {meshio.CHANGES_HEADER: meshio.CHANGES_DOC},
         }
@@ -127,6 +130,7 @@ async def evaluate_mesh(request: Request, st: RuntimeDep) -> Response:
     )
     if params.mode == "surface" and mesh.normals is None:
         raise Problem(422, "mode: a point cloud has no normals; use solid mode", field="mode")
+    encoding.check_usda_size(request.headers.get("accept"), mesh.scene)
     use_normals = mesh.normals if params.mode == "surface" else None
     n = len(mesh.vertices)
     footprint = None
@@ -172,10 +176,16 @@ def _vertex_footprints(params: MeshParams, mesh: meshes.UploadedMesh) -> np.ndar
 async def _vertex_answer(
     accept: str | None, mesh: meshes.UploadedMesh, values, *, params: MeshParams, noise, normals
 ) -> Response:
-    """The values as Accept asks: the mesh with them (PLY, GLB: per-vertex arithmetic and
-    the file made off the event loop), else JSON or .npy; the mesh changes in a header."""
+    """The values as Accept asks: the mesh with them (PLY, GLB, USDZ, usda: per-vertex
+    arithmetic and the file made off the event loop), else JSON or .npy; the mesh changes
+    in a header."""
     output = params.output
-    writers = ((encoding.PLY, encoding.ply_bytes), (encoding.GLB, encoding.glb_bytes))
+    writers = (
+        (encoding.PLY, encoding.ply_bytes),
+        (encoding.GLB, encoding.glb_bytes),
+        (encoding.USDZ, encoding.usdz_bytes),
+        (encoding.USDA, encoding.usda_bytes),
+    )
     for media_type, write in writers:
         if encoding.wants(accept, media_type):
 
