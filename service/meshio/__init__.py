@@ -7,7 +7,7 @@ One entry to read (`read_mesh(data, file_type) -> Scene`), one writer per output
 - PLY (`ply.py`): plyfile header, numpy-view binary decoding; vertices = `vertex` elements.
 - STL (`stl_off.py`, trimesh): corners welded by equal position, first appearance first.
 - OFF (`stl_off.py`): vertices in order; polygons ear-clipped.
-- glTF / GLB (`gltf.py`, pygltflib): nodes, names, transforms; data-URI buffers only.
+- glTF / GLB (`gltf.py`): nodes (a forest), names, transforms; data-URI buffers only.
 
 Up axes (what each format's convention is, and what Blender's exporters write): glTF and
 GLB +y (the glTF spec), OBJ +y (Blender's OBJ exporter default), PLY and STL +z
@@ -19,8 +19,11 @@ in the `X-Gabortex-Mesh-Changes` header.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
+from service.meshio.clock import Stopped
 from service.meshio.counts import check_declared
 from service.meshio.errors import Limits, MeshError, check_counts
 from service.meshio.scene import AXES, MeshObject, Node, Scene, rotation_between_up
@@ -43,14 +46,21 @@ def read_mesh(
     max_vertices: int = 10**8,
     max_faces: int = 10**8,
     up: str | None = None,
+    *,
+    max_corners: int = 1024,
+    max_json_bytes: int = 2 * 1024 * 1024,
+    max_objects: int = 4096,
 ) -> Scene:
     """The upload as a `Scene`: file vertices in the file's order, objects, hierarchy.
 
     data : the file's bytes; file_type : one of MESH_FORMATS (allowlisted by the caller);
-    up : one of AXES, default the format's convention (`UP`).
+    up : one of AXES, default the format's convention (`UP`); max_corners : corners of
+    one polygon; max_json_bytes : a glTF's JSON, data-URI payloads aside; max_objects :
+    objects of one file (a glTF's JSON objects: `gltf.parse`).
     Counts over the limits are a 413 before per-element work (`meshio.errors` says where
-    each is checked); anything unreadable is a
-    422 naming `mesh` (never a 500).
+    each is checked); anything unreadable, or past the other bounds, is a 422 naming
+    `mesh` (never a 500). Each reader is linear in its input and checks counts before it
+    allocates; `clock.checkpoint` stops it when its request stops.
     """
     from service.meshio import gltf, obj, ply, stl_off
 
@@ -60,21 +70,25 @@ def read_mesh(
         raise Problem(422, f"up: must be one of {', '.join(AXES)}", field="up")
     if not data:
         raise Problem(422, "mesh: empty upload", field="mesh")
-    limits = Limits(max_vertices, max_faces)
-    # each count is checked once: here where the headers state it, else by the reader
-    reader_limits = None if check_declared(limits, data, file_type) else limits
+    limits = Limits(max_vertices, max_faces, max_corners, max_json_bytes, max_objects)
     axis = up or UP[file_type]
     readers = {
         "obj": obj.read_obj,
         "ply": ply.read_ply,
         "stl": stl_off.read_stl,
         "off": stl_off.read_off,
-        "glb": lambda d, lim, a: gltf.read_gltf(d, lim, a, binary=True),
-        "gltf": lambda d, lim, a: gltf.read_gltf(d, lim, a, binary=False),
+        "glb": gltf.read_gltf,
+        "gltf": gltf.read_gltf,
     }
     try:
-        scene = readers[file_type](data, reader_limits, axis)
-    except Problem:
+        source = data
+        if file_type in ("glb", "gltf"):  # the JSON parsed once, within its limits
+            source = gltf.parse(data, file_type == "glb", limits)
+        # each count is checked once: here where the headers state it, else by the reader
+        counted = check_declared(limits, source, file_type)
+        reader_limits = dataclasses.replace(limits, counted=counted)
+        scene = readers[file_type](source, reader_limits, axis)
+    except (Problem, Stopped):
         raise
     except MeshError as exc:  # "mesh: ..."
         raise Problem(422, str(exc), field=exc.field) from exc

@@ -1,6 +1,6 @@
 """A mesh file's vertex and face counts as its headers state them, read without decoding
-the mesh: for PLY, OFF, binary STL and glTF / GLB, the one check of the limits, made
-before any per-element work. Formats that state no counts (OBJ, ASCII STL), and headers
+the mesh: for PLY, OFF, binary STL and glTF / GLB (its parsed JSON), the one check of the
+limits, made before any per-element work. Formats that state no counts (OBJ, ASCII STL), and headers
 that cannot be read, are counted by their reader instead (`check_declared` says which)."""
 
 from __future__ import annotations
@@ -45,22 +45,7 @@ def _stl_counts(data: bytes) -> tuple[int, int]:
     raise ValueError("no declared count")
 
 
-def _glb_counts(data: bytes) -> tuple[int, int]:
-    import pygltflib
-
-    return _gltf_scene_counts(pygltflib.GLTF2.load_from_bytes(data))
-
-
-def _gltf_counts(data: bytes) -> tuple[int, int]:
-    """A .gltf's JSON (its buffers are data URIs, left encoded: only accessors are read)."""
-    import pygltflib
-
-    if data[:4] == b"glTF":  # a binary file named .gltf reads as GLB (as `meshio.gltf` does)
-        return _glb_counts(data)
-    return _gltf_scene_counts(pygltflib.GLTF2.gltf_from_json(data.decode("utf-8")))
-
-
-def _gltf_triangles(mode: int | None, count: int) -> int:
+def _gltf_triangles(mode, count: int) -> int:
     """Triangles of a primitive of `count` indices, as `meshio.gltf` assembles them."""
     if mode in (None, 4):
         return count // 3
@@ -69,50 +54,48 @@ def _gltf_triangles(mode: int | None, count: int) -> int:
     return 0  # points and lines
 
 
-def _gltf_scene_counts(gltf) -> tuple[int, int]:
+def _gltf_counts(doc) -> tuple[int, int]:
     """Vertices and faces of every mesh instance the default scene places (nodes that
-    share a mesh, or share a parent placed many times, count once per placement), which
-    is what `meshio.gltf` reads: one object per placement."""
+    share a mesh, or sit under a parent that is placed, count once per placement), which
+    is what `meshio.gltf` reads: one object per placement. `doc` is a parsed
+    `gltf.Document`, its nodes a forest (`gltf.parse` checked that): one visit a node."""
+    from service.meshio import gltf
+
+    accessors = doc.entries("accessors")
+
+    def count(index) -> int:
+        return int(accessors[index]["count"])
+
     per_mesh = []
-    for mesh in gltf.meshes or []:
+    for mesh in doc.entries("meshes"):
         v = f = 0
-        for prim in mesh.primitives or []:
-            position = prim.attributes.POSITION if prim.attributes is not None else None
-            count = gltf.accessors[position].count if position is not None else 0
-            v += count
-            if prim.indices is not None:
-                f += _gltf_triangles(prim.mode, gltf.accessors[prim.indices].count)
-            else:
-                f += _gltf_triangles(prim.mode, count)
+        for prim in mesh.get("primitives") or []:
+            position = (prim.get("attributes") or {}).get("POSITION")
+            n = count(position) if position is not None else 0
+            v += n
+            indices = prim.get("indices")
+            f += _gltf_triangles(prim.get("mode"), count(indices) if indices is not None else n)
         per_mesh.append((v, f))
-    scene = gltf.scene if gltf.scene is not None else 0
-    if gltf.scenes:
-        roots = list(gltf.scenes[scene].nodes or []) if 0 <= scene < len(gltf.scenes) else []
-    else:
-        roots = list(range(len(gltf.nodes or [])))
-    vertices = faces = visits = 0
-    stack = list(roots)
-    while stack:
-        visits += 1
-        if visits > 1_000_000:
-            raise ValueError("scene graph too large (or cyclic)")
-        node = gltf.nodes[stack.pop()]
-        if node.mesh is not None:
-            vertices += per_mesh[node.mesh][0]
-            faces += per_mesh[node.mesh][1]
-        stack.extend(node.children or [])
+    nodes = doc.entries("nodes")
+    vertices = faces = 0
+    for i, _ in gltf.walk(doc):
+        mesh = nodes[i].get("mesh")
+        if mesh is not None:
+            vertices += per_mesh[mesh][0]
+            faces += per_mesh[mesh][1]
     return vertices, faces
 
 
 _COUNTS = {"ply": _ply_counts, "off": _off_counts, "stl": _stl_counts}
-_COUNTS["glb"] = _glb_counts
+_COUNTS["glb"] = _gltf_counts
 _COUNTS["gltf"] = _gltf_counts
 
 
-def declared_counts(data: bytes, fmt: str) -> tuple[int, int] | None:
+def declared_counts(data, fmt: str) -> tuple[int, int] | None:
     """(vertices, faces) as the file's headers state them, instances included, read
     without decoding the mesh; None for a format that states no counts, or a header that
-    cannot be read (the reader then counts, and the decoder says what is wrong)."""
+    cannot be read (the reader then counts, and the decoder says what is wrong). For
+    glTF / GLB `data` is the parsed `gltf.Document`."""
     if fmt not in _COUNTS:
         return None
     try:
@@ -121,7 +104,7 @@ def declared_counts(data: bytes, fmt: str) -> tuple[int, int] | None:
         return None
 
 
-def check_declared(limits: Limits, data: bytes, fmt: str) -> bool:
+def check_declared(limits: Limits, data, fmt: str) -> bool:
     """413 when the counts the headers state exceed the limits; True when they were
     checked here (the reader then checks nothing), False when the reader must count."""
     counts = declared_counts(data, fmt)

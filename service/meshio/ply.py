@@ -6,7 +6,9 @@ decoded here from plyfile's parsed header: elements without lists are one struct
 `np.frombuffer`; an element with one list property (the faces) is walked in *runs* of
 records with the same list length, each run one strided view (a triangle mesh is one run,
 found by galloping over the counts, so 1.3 M faces decode at memory speed). ASCII bodies
-go through plyfile itself.
+are read over their bytes too (`meshio.tokens`: plyfile's ASCII reader makes Python
+objects per number). Only the `vertex` and `face` elements are kept; every element's
+count is checked against the bytes (or lines) it needs before anything of it is made.
 
 File vertices are the `vertex` elements in order. Vertex normals (nx, ny, nz) and texture
 coordinates (s, t / u, v / texture_u, texture_v, as exporters name them) are kept.
@@ -19,9 +21,11 @@ import io
 import numpy as np
 import plyfile
 
-from service.meshio.errors import MeshError, check_counts
+from service.meshio.clock import checkpoint
+from service.meshio.errors import MeshError, check_corners, check_counts
 from service.meshio.polygons import triangulate
 from service.meshio.scene import MeshObject, Node, Scene
+from service.meshio.tokens import line_starts, list_items, list_sizes, numbers_by_line
 
 UV_NAMES = (("s", "t"), ("u", "v"), ("texture_u", "texture_v"), ("texture_s", "texture_t"))
 FACE_LISTS = ("vertex_indices", "vertex_index")
@@ -36,13 +40,13 @@ def read_ply(data: bytes, limits, up: str) -> Scene:
     elements = {e.name: e for e in header.elements}
     if "vertex" not in elements:
         raise MeshError("PLY: no vertex element")
-    if limits is not None:  # a header `meshio.counts` could not read
+    if not limits.counted:  # a header `meshio.counts` could not read
         n_faces = elements["face"].count if "face" in elements else 0
         check_counts(limits, elements["vertex"].count, n_faces)
     if header.text:
-        arrays = _read_ascii(data)
+        arrays = _read_ascii(data, stream.tell(), header, limits)
     else:
-        arrays = _read_binary(data, stream.tell(), header)
+        arrays = _read_binary(data, stream.tell(), header, limits)
     vert = arrays["vertex"]
     names = vert.dtype.names or ()
     for axis in ("x", "y", "z"):
@@ -58,6 +62,8 @@ def read_ply(data: bytes, limits, up: str) -> Scene:
             uvs = np.column_stack([vert[su], vert[sv]]).astype(np.float64)
             break
     sizes, corners = arrays.get("face", (np.zeros(0, np.int64), np.zeros(0, np.int64)))
+    if len(sizes) and sizes.min() < 3:
+        raise MeshError("PLY: a face has fewer than 3 corners")
     if len(corners) and (corners.min() < 0 or corners.max() >= len(positions)):
         raise MeshError("PLY: face indices out of range")
     for name, arr in (("vertices", positions), ("normals", normals), ("uvs", uvs)):
@@ -86,19 +92,47 @@ def _object_name(header) -> str:
     return "mesh"
 
 
-def _read_ascii(data: bytes) -> dict:
-    try:
-        ply = plyfile.PlyData.read(io.BytesIO(data))
-    except (plyfile.PlyParseError, ValueError, IndexError) as exc:
-        raise MeshError(f"PLY: {exc}") from exc
-    out = {"vertex": ply["vertex"].data}
-    if "face" in ply:
-        face = ply["face"].data
-        key = _face_key(face.dtype.names)
-        lists = face[key]
-        sizes = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-        corners = np.concatenate(lists).astype(np.int64) if len(lists) else np.zeros(0, int)
-        out["face"] = (sizes, corners)
+def _read_ascii(data: bytes, offset: int, header, limits) -> dict:
+    """The `vertex` and `face` elements of an ASCII body, one record a line, read over the
+    bytes (`meshio.tokens`); the lines every element declares must be there before any
+    element is made, and elements after those two are not read."""
+    wanted = [e for e in header.elements if e.name in ("vertex", "face")]
+    last = max(header.elements.index(e) for e in wanted)
+    needed = sum(e.count for e in header.elements[: last + 1])
+    values, counts = numbers_by_line(memoryview(data)[offset:], "PLY", max_lines=needed)
+    if len(counts) < needed:
+        raise MeshError(f"PLY: the elements declare {needed} lines, the body has fewer")
+    starts = line_starts(counts)
+    out = {}
+    line = 0
+    for el in header.elements[: last + 1]:
+        rows = slice(line, line + el.count)
+        line += el.count
+        if el.name not in ("vertex", "face"):
+            continue
+        props = el.properties
+        lists = [k for k, p in enumerate(props) if isinstance(p, plyfile.PlyListProperty)]
+        if el.name == "vertex":
+            if lists:
+                raise MeshError("PLY: the vertex element has a list property")
+            if len(counts[rows]) and np.any(counts[rows] != len(props)):
+                raise MeshError("PLY: a vertex line does not hold one number per property")
+            table = values[starts[rows, None] + np.arange(len(props))]
+            vert = np.empty(el.count, dtype=[(p.name, "f8") for p in props])
+            for k, p in enumerate(props):
+                vert[p.name] = table[:, k]
+            out["vertex"] = vert
+            continue
+        if len(lists) != 1:
+            raise MeshError("PLY: the face element needs one vertex_indices list")
+        _face_key([props[lists[0]].name])
+        before, after = lists[0], len(props) - lists[0] - 1
+        sizes = list_sizes(values, starts[rows], before, "PLY faces")
+        if len(sizes) and sizes.min() < 3:
+            raise MeshError("PLY: a face has fewer than 3 corners")
+        check_corners(limits, sizes, "PLY: face")
+        items = list_items(values, counts[rows], starts[rows], sizes, before, after, "PLY faces")
+        out["face"] = (sizes, items)
     return out
 
 
@@ -109,80 +143,42 @@ def _face_key(names) -> str:
     raise MeshError("PLY: the face element has no vertex_indices list")
 
 
-def _read_binary(data: bytes, offset: int, header) -> dict:
+def _read_binary(data: bytes, offset: int, header, limits) -> dict:
+    """The `vertex` and `face` elements of a binary body. Each element's count is checked
+    against the bytes left (a record is at least its fixed part) before anything of it is
+    made; other elements are stepped over without being kept, and nothing after the last
+    of those two is read."""
     order = "<" if header.byte_order in ("<", "=") else ">"
+    wanted = [e for e in header.elements if e.name in ("vertex", "face")]
+    last = max(header.elements.index(e) for e in wanted)
     out = {}
-    for el in header.elements:
+    for el in header.elements[: last + 1]:
         props = el.properties
         lists = [p for p in props if isinstance(p, plyfile.PlyListProperty)]
+        keep = el.name in ("vertex", "face")
         if not lists:
             dtype = np.dtype([(p.name, order + p.val_dtype.lstrip("<>=|")) for p in props])
             end = offset + dtype.itemsize * el.count
             if end > len(data):
                 raise MeshError(f"PLY: the {el.name} element is truncated")
-            out[el.name] = np.frombuffer(data, dtype=dtype, count=el.count, offset=offset)
+            if keep:
+                out[el.name] = np.frombuffer(data, dtype=dtype, count=el.count, offset=offset)
             offset = end
             continue
         if len(lists) > 1:
             raise MeshError(f"PLY: element {el.name} has more than one list property")
-        sizes, corners, offset = _walk_lists(data, offset, el, order)
-        if el.name == "face":
-            if lists[0].name not in FACE_LISTS:
-                raise MeshError("PLY: the face element has no vertex_indices list")
+        if el.name == "face" and lists[0].name not in FACE_LISTS:
+            raise MeshError("PLY: the face element has no vertex_indices list")
+        if el.name == "vertex":
+            raise MeshError("PLY: the vertex element has a list property")
+        sizes, corners, offset = _walk_lists(data, offset, el, order, limits, keep)
+        if keep:
             out["face"] = (sizes, corners)
     return out
 
 
-def _by_offsets(data, offset, count, before, after, len_dt, val_dt):
-    """(sizes, items, end offset) of `count` list records from `offset`, their starts found
-    by one pass of integer additions (the only per-record Python; no item is touched)."""
-    if len_dt.itemsize != 1:
-        unpack = np.frombuffer  # multi-byte counts: read each through a 1-element view
-
-        def size_at(pos):
-            return int(unpack(data, len_dt, 1, pos)[0])
-    else:
-
-        def size_at(pos):
-            return data[pos]
-
-    fixed = before + len_dt.itemsize + after
-    starts = np.empty(count, dtype=np.int64)
-    pos, total = offset, len(data)
-    step = val_dt.itemsize
-    for k in range(count):
-        if pos + fixed > total:
-            raise MeshError("PLY: a list element is truncated")
-        starts[k] = pos
-        n = size_at(pos + before)
-        if n < 0:
-            raise MeshError("PLY: a negative list length")
-        pos += fixed + step * n
-    if pos > total:
-        raise MeshError("PLY: a list element is truncated")
-    buf = np.frombuffer(data, dtype=np.uint8)
-    head = starts + before
-    sizes = buf[head[:, None] + np.arange(len_dt.itemsize)].copy().view(len_dt).reshape(-1)
-    sizes = sizes.astype(np.int64)
-    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    items = np.empty(int(sizes.sum()), dtype=np.int32)
-    for n in np.unique(sizes):
-        rows = np.flatnonzero(sizes == n)
-        if n == 0:
-            continue
-        at = (head[rows] + len_dt.itemsize)[:, None] + step * np.arange(n)
-        raw = buf[at[..., None] + np.arange(step)].reshape(len(rows), n, step)
-        values = raw.copy().view(val_dt).reshape(len(rows), n)
-        items[first[rows, None] + np.arange(n)] = values
-    return sizes, items, pos
-
-
-def _walk_lists(data: bytes, offset: int, el, order: str):
-    """(sizes (N,), items (sum sizes,), end offset) of an element with one list property.
-
-    Records are [fixed before][count][count items][fixed after]; runs of records with the
-    same count are read as one strided view each.
-    """
+def _layout(el, order: str):
+    """(bytes before the list, after it, count dtype, item dtype) of an element's records."""
     before = after = 0
     seen = False
     lst = None
@@ -197,6 +193,82 @@ def _walk_lists(data: bytes, offset: int, el, order: str):
     val_dt = np.dtype(order + lst.val_dtype.lstrip("<>=|"))
     if len_dt.kind not in "iu" or val_dt.kind not in "iu":
         raise MeshError(f"PLY: the {el.name} list must hold integers")
+    return before, after, len_dt, val_dt
+
+
+def _by_offsets(data, offset, count, before, after, len_dt, val_dt, limits, keep):
+    """(sizes, items, end offset) of `count` list records from `offset`, their starts found
+    by one pass of integer additions (the only per-record Python; no item is touched).
+    keep False: only the end offset (an element no one reads). Items are gathered per
+    byte of an item (one index per item, not one per byte)."""
+    if len_dt.itemsize != 1:
+        unpack = np.frombuffer  # multi-byte counts: read each through a 1-element view
+
+        def size_at(pos):
+            return int(unpack(data, len_dt, 1, pos)[0])
+    else:
+
+        def size_at(pos):
+            return data[pos]
+
+    fixed = before + len_dt.itemsize + after
+    pos_dt = np.int32 if len(data) < 2**31 else np.int64
+    starts = np.empty(count if keep else 0, dtype=pos_dt)
+    pos, total = offset, len(data)
+    step = val_dt.itemsize
+    for k in range(count):
+        if k % 65536 == 0:
+            checkpoint()
+        if pos + fixed > total:
+            raise MeshError("PLY: a list element is truncated")
+        if keep:
+            starts[k] = pos
+        n = size_at(pos + before)
+        if n < 0:
+            raise MeshError("PLY: a negative list length")
+        pos += fixed + step * n
+    if pos > total:
+        raise MeshError("PLY: a list element is truncated")
+    if not keep:
+        return None, None, pos
+    buf = np.frombuffer(data, dtype=np.uint8)
+    head = starts + before
+    del starts
+    raw = np.empty((count, len_dt.itemsize), dtype=np.uint8)
+    for b in range(len_dt.itemsize):
+        raw[:, b] = buf[head + b]
+    sizes = raw.view(len_dt).reshape(-1).astype(np.int64)
+    del raw
+    if len(sizes) and sizes.min() < 3:
+        raise MeshError("PLY: a face has fewer than 3 corners")
+    check_corners(limits, sizes, "PLY: face")
+    total_items = int(sizes.sum())
+    # each item's byte offset: its record's first item, then `step` bytes per item
+    at = np.repeat((head + len_dt.itemsize).astype(np.int64), sizes)
+    del head
+    at += step * (np.arange(total_items) - np.repeat(np.cumsum(sizes) - sizes, sizes))
+    raw = np.empty((total_items, step), dtype=np.uint8)
+    for b in range(step):
+        raw[:, b] = buf[at + b]
+    del at
+    items = raw.view(val_dt).reshape(-1).astype(np.int32)
+    return sizes, items, pos
+
+
+def _walk_lists(data: bytes, offset: int, el, order: str, limits, keep: bool = True):
+    """(sizes (N,), items (sum sizes,), end offset) of an element with one list property.
+
+    Records are [fixed before][count][count items][fixed after]; runs of records with the
+    same count are read as one strided view each. The element's count is checked against
+    the bytes left first (each record holds at least its fixed part and its count).
+    """
+    before, after, len_dt, val_dt = _layout(el, order)
+    rec_min = before + len_dt.itemsize + after
+    if el.count * rec_min > len(data) - offset:
+        raise MeshError(
+            f"PLY: the {el.name} element declares {el.count} records, more than its "
+            f"{len(data) - offset} bytes can hold"
+        )
     buf = np.frombuffer(data, dtype=np.uint8)
     total = len(data)
     count = el.count
@@ -205,19 +277,24 @@ def _walk_lists(data: bytes, offset: int, el, order: str):
     while i < count:
         if len(size_runs) >= 64 and i < 32 * len(size_runs):
             # short runs (sizes mixed at random): find every record's offset in one plain
-            # loop over the counts, then read the items as views grouped by size
+            # loop over the counts, then read the items grouped by item byte
             sizes, items, offset = _by_offsets(
-                data, offset, count - i, before, after, len_dt, val_dt
+                data, offset, count - i, before, after, len_dt, val_dt, limits, keep
             )
             size_runs.append(sizes)
             item_runs.append(items)
             break
+        if len(size_runs) % 64 == 0:
+            checkpoint()
         head = offset + before
         if head + len_dt.itemsize > total:
             raise MeshError(f"PLY: the {el.name} element is truncated")
         n = int(buf[head : head + len_dt.itemsize].view(len_dt)[0])
         if n < 0:
             raise MeshError(f"PLY: a negative list length in the {el.name} element")
+        if keep and (n < 3 or n > limits.max_corners):
+            check_corners(limits, np.array([n]), "PLY: face")
+            raise MeshError("PLY: a face has fewer than 3 corners")
         rec = before + len_dt.itemsize + n * val_dt.itemsize + after
         fit = (total - offset) // rec  # records of this length that still fit the buffer
         if fit == 0:
@@ -237,17 +314,22 @@ def _walk_lists(data: bytes, offset: int, el, order: str):
             if m == count - i or m == fit:
                 break
             step *= 4
-        items = np.ndarray(
-            (run, n),
-            dtype=val_dt,
-            buffer=data,
-            offset=head + len_dt.itemsize,
-            strides=(rec, val_dt.itemsize),
-        )
-        size_runs.append(np.full(run, n, dtype=np.int64))
-        item_runs.append(items.reshape(-1).astype(np.int32))
+        if keep:
+            items = np.ndarray(
+                (run, n),
+                dtype=val_dt,
+                buffer=data,
+                offset=head + len_dt.itemsize,
+                strides=(rec, val_dt.itemsize),
+            )
+            size_runs.append(np.full(run, n, dtype=np.int64))
+            item_runs.append(items.reshape(-1).astype(np.int32))
+        else:
+            size_runs.append(None)
         offset += run * rec
         i += run
+    if not keep:
+        return None, None, offset
     if not size_runs:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), offset
     sizes = size_runs[0] if len(size_runs) == 1 else np.concatenate(size_runs)

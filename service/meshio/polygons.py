@@ -1,15 +1,28 @@
 """Polygons to triangles, and STL corners welded into shared vertices.
 
 Triangles pass through; quads are split along the diagonal that keeps both halves facing
-the quad's way (a concave quad has one such diagonal); larger polygons are projected onto
-the plane of their Newell normal and ear-clipped by mapbox-earcut, so that a concave n-gon
-(a star's cap) keeps its shape instead of being fanned from its first corner.
+the quad's way (a concave quad has one such diagonal). Larger polygons are projected onto
+the plane of their Newell normal; convex ones (every turn the same way, once around: a
+cylinder's cap) and degenerate ones (no area) are fanned from their first corner, all at
+once in numpy; the others are ear-clipped by mapbox-earcut, so that a concave n-gon (a
+star's cap) keeps its shape. Ear clipping costs up to the cube of a polygon's corners on
+rings that pass through the same point again and again (6000 such corners: a minute,
+holding the GIL), so the readers bound the corners (`errors.check_corners`), and a ring
+that repeats a corner is ear-clipped only when it is small (`EARCUT_REPEATS`; fanned
+otherwise: such a ring has no inside to keep). The loop checks `clock.checkpoint` between
+polygons.
 """
 
 from __future__ import annotations
 
 import mapbox_earcut
 import numpy as np
+
+from service.meshio.clock import checkpoint
+
+# the most corners of a ring that repeats a corner that is still ear-clipped (~0.2 ms at
+# worst); larger such rings are fanned
+EARCUT_REPEATS = 64
 
 
 def triangulate(positions: np.ndarray, sizes: np.ndarray, corners: np.ndarray) -> np.ndarray:
@@ -52,10 +65,92 @@ def triangulate(positions: np.ndarray, sizes: np.ndarray, corners: np.ndarray) -
         out[out_starts[quad]] = first
         out[out_starts[quad] + 1] = second
 
-    for k in np.flatnonzero(sizes > 4):
-        ring = corners[starts[k] : starts[k] + sizes[k]]
-        out[out_starts[k] : out_starts[k] + sizes[k] - 2] = ring[_ear_clip(positions[ring])]
+    large = np.flatnonzero(sizes > 4)
+    if len(large):
+        fan, repeats = _fan_or_clip(positions, sizes, corners, starts, large)
+        _fan(out, corners, sizes, starts, out_starts, large[fan])
+        for n, k in enumerate(large[~fan]):
+            if n % 64 == 0:
+                checkpoint()
+            ring = corners[starts[k] : starts[k] + sizes[k]]
+            rows = slice(out_starts[k], out_starts[k] + sizes[k] - 2)
+            if repeats[n] and sizes[k] > EARCUT_REPEATS:
+                out[rows] = ring[_fan_local(sizes[k])]
+            else:
+                out[rows] = ring[_ear_clip(positions[ring])]
     return out.astype(np.int32)
+
+
+def _fan_local(n: int) -> np.ndarray:
+    return np.column_stack([np.zeros(n - 2, int), np.arange(1, n - 1), np.arange(2, n)])
+
+
+def _fan(out, corners, sizes, starts, out_starts, polys) -> None:
+    """Fan triangles (first corner, i, i + 1) of `polys` into `out`, all at once."""
+    if not len(polys):
+        return
+    tris = sizes[polys] - 2
+    poly = np.repeat(np.arange(len(polys)), tris)
+    i = np.arange(int(tris.sum())) - np.repeat(np.cumsum(tris) - tris, tris)  # 0..n-3
+    base = starts[polys][poly]
+    rows = out_starts[polys][poly] + i
+    out[rows, 0] = corners[base]
+    out[rows, 1] = corners[base + 1 + i]
+    out[rows, 2] = corners[base + 2 + i]
+
+
+def _fan_or_clip(positions, sizes, corners, starts, polys):
+    """(fan, repeats) for the polygons `polys` (each of 5 or more corners): `fan` where a
+    fan from the first corner is the triangulation (convex or without area); `repeats`,
+    for the others in order, where the ring passes through one position twice.
+
+    Over all their corners at once: each corner's turn (the cross product of the edges
+    into and out of it, along the polygon's Newell normal) and its exterior angle; a
+    polygon is convex when no turn goes against the normal and the angles add up to one
+    turn (a pentagram turns the same way at every corner, twice around).
+    """
+    n = sizes[polys]
+    total = int(n.sum())
+    poly = np.repeat(np.arange(len(polys)), n)
+    first = np.cumsum(n) - n
+    local = np.arange(total) - first[poly]
+    idx = corners[starts[polys][poly] + local]
+    nxt = idx[first[poly] + (local + 1) % n[poly]]
+    prv = idx[first[poly] + (local - 1) % n[poly]]
+    p, q, r = positions[prv], positions[idx], positions[nxt]
+    normal = np.add.reduceat(np.cross(q, r), first, axis=0)
+    length = np.linalg.norm(normal, axis=1)
+    flat = ~(length > 0)
+    unit = normal / np.where(flat, 1.0, length)[:, None]
+    a, b = q - p, r - q
+    turn = (np.cross(a, b) * unit[poly]).sum(axis=1)
+    angle = np.arctan2(turn, (a * b).sum(axis=1))
+    scale = np.maximum.reduceat(np.abs(turn), first) * 1e-12
+    against = np.add.reduceat(turn < -scale[poly], first) > 0
+    winding = np.add.reduceat(angle, first) / (2 * np.pi)
+    convex = ~against & (np.abs(winding - 1.0) < 1e-3)
+    fan = flat | convex
+    # repeats: sort (polygon, position group) pairs of the rest; equal neighbours repeat
+    rest = ~fan[poly]
+    _, group = groups(_position_keys(positions))
+    m = int(group.max()) + 1
+    key = poly[rest] * m + group[idx[rest]]
+    key.sort()
+    dup = np.zeros(len(polys), dtype=bool)
+    dup[key[np.flatnonzero(key[1:] == key[:-1])] // m] = True
+    return fan, dup[~fan]
+
+
+def _position_keys(positions: np.ndarray) -> np.ndarray:
+    """A 64-bit key per row, equal for equal positions (collisions only merge groups,
+    which can only make a ring look repeating: then it is fanned, never wrong in size)."""
+    b = np.ascontiguousarray(positions, dtype=np.float64) + 0.0
+    b = b.view(np.uint64)
+    with np.errstate(over="ignore"):
+        h = b[:, 0] * np.uint64(0x9E3779B97F4A7C15)
+        h ^= b[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F) + (h >> np.uint64(29))
+        h ^= b[:, 2] * np.uint64(0x165667B19E3779F9) + (h >> np.uint64(31))
+    return h
 
 
 def _newell(p: np.ndarray) -> np.ndarray:

@@ -12,9 +12,17 @@ import io
 
 import numpy as np
 
-from service.meshio.errors import MeshError, check_counts
+from service.meshio.errors import MeshError, check_corners, check_counts
 from service.meshio.polygons import triangulate, weld
 from service.meshio.scene import MeshObject, Node, Scene
+from service.meshio.tokens import (
+    integers,
+    line_starts,
+    list_items,
+    list_sizes,
+    numbers_by_line,
+    strip_comments,
+)
 
 
 def read_stl(data: bytes, limits, up: str) -> Scene:
@@ -31,7 +39,7 @@ def read_stl(data: bytes, limits, up: str) -> Scene:
     if not corners:
         raise MeshError("STL: no triangles")
     flat = corners[0] if len(corners) == 1 else np.concatenate(corners)
-    if limits is not None:  # ASCII (a binary file's count was checked from its header)
+    if not limits.counted:  # ASCII (a binary file's count was checked from its header)
         check_counts(limits, len(flat), len(flat) // 3)
     if not np.isfinite(flat).all():
         raise MeshError("STL: vertices contain NaN or infinite values")
@@ -44,36 +52,39 @@ def read_stl(data: bytes, limits, up: str) -> Scene:
 
 
 def read_off(data: bytes, limits, up: str) -> Scene:
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise MeshError("OFF: not a text file") from exc
-    tokens = []
-    for line in text.splitlines():
-        line = line.split("#", 1)[0].strip()
-        if line:
-            tokens.append(line.split())
-    if not tokens or not tokens[0][0].upper().endswith("OFF"):
+    """OFF over its bytes (`meshio.tokens`): the counts checked against the limits and
+    against the lines the file holds before a vertex or face array is made."""
+    text = strip_comments(data)  # any byte that is not text fails as "not numbers"
+    head = text.lstrip()
+    word = head.split(None, 1)[0] if head else b""
+    if not word.upper().endswith(b"OFF"):
         raise MeshError("OFF: the file does not start with OFF")
-    head = tokens[0][1:] or (tokens.pop(1) if len(tokens) > 1 else [])
-    try:
-        nv, nf = int(head[0]), int(head[1])
-    except (IndexError, ValueError) as exc:
-        raise MeshError("OFF: a bad count line") from exc
-    if limits is not None:  # a count line `meshio.counts` could not read
+    body = memoryview(text)[len(text) - len(head) + len(word) :]
+    # the count line, then nv vertex lines and nf face lines; later lines are not read
+    first, _ = numbers_by_line(body, "OFF", max_lines=1)
+    if len(first) < 2:
+        raise MeshError("OFF: a bad count line")
+    nv, nf = integers(first[:2], "OFF count line")
+    if not limits.counted:  # a count line `meshio.counts` could not read
         check_counts(limits, nv, nf)
-    body = tokens[1:]
-    if len(body) < nv + nf or nv < 1 or nf < 0:
+    if nv < 1 or nf < 0:
+        raise MeshError("OFF: a bad count line")
+    values, counts = numbers_by_line(body, "OFF", max_lines=1 + nv + nf)
+    if len(counts) < 1 + nv + nf:
         raise MeshError(f"OFF: {nv} vertices and {nf} faces declared, fewer lines given")
-    try:
-        positions = np.array([r[:3] for r in body[:nv]], dtype=np.float64)
-        faces = [[int(x) for x in r[1 : 1 + int(r[0])]] for r in body[nv : nv + nf]]
-    except ValueError as exc:
-        raise MeshError("OFF: a vertex or face line holds something other than numbers") from exc
-    if positions.shape != (nv, 3) or not np.isfinite(positions).all():
+    starts = line_starts(counts)
+    vs, fs = starts[1 : 1 + nv], starts[1 + nv :]
+    if counts[1 : 1 + nv].min() < 3:
         raise MeshError("OFF: vertices need three finite coordinates")
-    sizes = np.array([len(f) for f in faces], dtype=np.int64)
-    corners = np.array([i for f in faces for i in f], dtype=np.int64)
+    positions = values[vs[:, None] + np.arange(3)]
+    if not np.isfinite(positions).all():
+        raise MeshError("OFF: vertices need three finite coordinates")
+    sizes = list_sizes(values, fs, 0, "OFF faces")
+    if len(sizes) and sizes.min() < 3:
+        raise MeshError("OFF: a face needs at least 3 corners")
+    check_corners(limits, sizes, "OFF: face")
+    corners = list_items(values, counts[1 + nv :], fs, sizes, 0, None, "OFF faces")
+    del values
     if len(corners) and (corners.min() < 0 or corners.max() >= nv):
         raise MeshError("OFF: face indices out of range")
     triangles = triangulate(positions, sizes, corners)

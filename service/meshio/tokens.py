@@ -1,0 +1,117 @@
+"""Text of numbers, line by line, read over the bytes with numpy: no Python object per
+token or per line (a `str.split()` of a file of one-digit lines costs about 50 times its
+size; this costs 8 bytes per number and 4 per line), in blocks of `BLOCK` bytes so that
+the masks and positions of one block are all that is held besides the result."""
+
+from __future__ import annotations
+
+import re
+import warnings
+
+import numpy as np
+
+from service.meshio.clock import checkpoint
+from service.meshio.errors import MeshError
+
+BLOCK = 1 << 20  # bytes per block (cut at a line end)
+COMMENT = re.compile(rb"#[^\n]*")
+
+
+def strip_comments(data) -> bytes:
+    """`data` without `#` comments (to the end of their line); one copy, only when any."""
+    data = bytes(data)
+    return COMMENT.sub(b"", data) if b"#" in data else data
+
+
+def numbers_by_line(data, what: str, max_lines: int | None = None):
+    """(values (N,) float64, tokens per line (L,) int32) of the non-empty lines of `data`,
+    every token a number (else `MeshError` naming `what`). max_lines : stop once that
+    many non-empty lines are read (the rest of the file is not looked at)."""
+    view = memoryview(data).cast("B")
+    values, counts = [], []
+    lines = 0
+    at = 0
+    while at < len(view) and (max_lines is None or lines < max_lines):
+        checkpoint()
+        end = min(len(view), at + BLOCK)
+        if end < len(view):  # cut after the block's last line end
+            cut = bytes(view[end - min(BLOCK, 4096) : end]).rfind(b"\n")
+            if cut >= 0:
+                end = end - min(BLOCK, 4096) + cut + 1
+            else:  # a line longer than 4 KiB: find its end further on
+                nl = bytes(view[end:]).find(b"\n")
+                end = len(view) if nl < 0 else end + nl + 1
+        block = view[at:end]
+        v, c = _block(block, what)
+        values.append(v)
+        counts.append(c)
+        lines += len(c)
+        at = end
+    if not counts:
+        return np.zeros(0), np.zeros(0, np.int32)
+    v = values[0] if len(values) == 1 else np.concatenate(values)
+    c = counts[0] if len(counts) == 1 else np.concatenate(counts)
+    if max_lines is not None and len(c) > max_lines:
+        v, c = v[: int(c[:max_lines].sum())], c[:max_lines]
+    return v, c
+
+
+def _block(block, what: str):
+    b = np.frombuffer(block, dtype=np.uint8)
+    space = b <= 32  # the separators of such text: spaces, tabs, CR, LF
+    start = ~space
+    start[1:] &= space[:-1]
+    tokens = np.flatnonzero(start)
+    del start, space
+    ends = np.flatnonzero(b == 10)
+    line = np.searchsorted(ends, tokens)  # the line of each token
+    per_line = np.bincount(line, minlength=len(ends) + 1).astype(np.int32)
+    per_line = per_line[per_line > 0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # text that is not a number: an error, not a stop
+        try:
+            values = np.fromstring(bytes(block), dtype=np.float64, sep=" ")
+        except (ValueError, DeprecationWarning) as exc:
+            raise MeshError(f"{what}: a line holds something other than numbers") from exc
+    if len(values) != len(tokens):
+        raise MeshError(f"{what}: a line holds something other than numbers")
+    return values, per_line
+
+
+def integers(values: np.ndarray, what: str) -> np.ndarray:
+    """`values` as int64, each a whole number within +-2^53 (else `MeshError`)."""
+    if len(values) and not (
+        np.all(np.abs(values) < 2.0**53) and np.array_equal(values, np.floor(values))
+    ):
+        raise MeshError(f"{what}: an index or count is not a whole number")
+    return values.astype(np.int64)
+
+
+def line_starts(counts: np.ndarray) -> np.ndarray:
+    """(L,) int64 index of each line's first value."""
+    starts = np.zeros(len(counts), dtype=np.int64)
+    np.cumsum(counts[:-1], out=starts[1:])
+    return starts
+
+
+def list_sizes(values, starts, before: int, what: str) -> np.ndarray:
+    """(L,) int64 list lengths of lines [before scalars][n][n items]...: each line's
+    value at `before` (a whole number, at least 0)."""
+    sizes = integers(values[starts + before], what)
+    if len(sizes) and sizes.min() < 0:
+        raise MeshError(f"{what}: a negative list length")
+    return sizes
+
+
+def list_items(values, counts, starts, sizes, before: int, after: int | None, what: str):
+    """(sum sizes,) int64 items of lines [before scalars][n][n items][after scalars];
+    after None: any number of values may follow the items (OFF's face colours)."""
+    need = before + 1 + sizes
+    if after is None and len(need) and np.any(counts < need):
+        raise MeshError(f"{what}: a line holds fewer numbers than its list length says")
+    if after is not None and not np.array_equal(counts, need + after):
+        raise MeshError(f"{what}: a line's list length does not match its numbers")
+    total = int(sizes.sum())
+    first = np.repeat(starts + before + 1, sizes)
+    first += np.arange(total) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    return integers(values[first], what)
