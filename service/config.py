@@ -57,6 +57,18 @@ class Settings(BaseSettings):
     max_points: int = Field(8_000_000, ge=1)
     max_vertices: int = Field(4_000_000, ge=1)
     max_faces: int = Field(8_000_000, ge=1)
+    max_polygon_corners: int = Field(
+        1024,
+        ge=4,
+        description="Corners of one polygon of an uploaded mesh (422 naming mesh beyond): "
+        "a polygon's triangulation costs grow faster than its corners.",
+    )
+    max_mesh_objects: int = Field(
+        4096,
+        ge=1,
+        description="Objects of one uploaded mesh (OBJ objects with faces, glTF meshes "
+        "placed); a glTF's JSON may hold 16 JSON objects per object (422 beyond).",
+    )
     max_image_pixels: int = Field(4096 * 4096, ge=1)
     max_spectrum_size: int = Field(256, ge=3)  # per side; the analytic grid is slow
     # parameter limits (422 beyond them)
@@ -152,6 +164,19 @@ class Settings(BaseSettings):
         description="Estimated evaluation seconds above which a points, mesh or texture "
         "request is refused (413) before it starts; unset: the request time limit.",
     )
+    decode_workers: int = Field(
+        2,
+        ge=1,
+        description="Mesh uploads decoded at once, in threads of their own (others wait "
+        "for one), so that decoding never holds up other requests' threads.",
+    )
+    decode_timeout_s: float | None = Field(
+        None,
+        gt=0.0,
+        description="Seconds one mesh upload's decoding may take (503 beyond; it stops "
+        "then, and when its client leaves); unset: the work budget (work_budget_s, else "
+        "request_timeout_s).",
+    )
     startup_timeout_s: float = Field(600.0, gt=0.0)
     chunk_points: int | None = Field(
         None,
@@ -208,6 +233,10 @@ class Settings(BaseSettings):
             return self.job_timeout_s, None
         return max(self.budget_s(), self.job_timeout_s), min(self.async_work_s, self.budget_s())
 
+    def decode_seconds(self) -> float:
+        """Seconds a mesh upload's decoding may take (503 beyond)."""
+        return self.budget_s() if self.decode_timeout_s is None else self.decode_timeout_s
+
     def budget_s(self) -> float:
         """Estimated seconds of evaluation a request may cost (413 beyond, up front)."""
         return self.request_timeout_s if self.work_budget_s is None else self.work_budget_s
@@ -220,6 +249,8 @@ class Settings(BaseSettings):
             "max_points",
             "max_vertices",
             "max_faces",
+            "max_polygon_corners",
+            "max_mesh_objects",
             "max_image_pixels",
             "max_spectrum_size",
             "max_impulses",
@@ -235,6 +266,8 @@ class Settings(BaseSettings):
             "job_timeout_s",
             "queue_depth",
             "workers",
+            "decode_workers",
+            "decode_timeout_s",
             "request_timeout_s",
             "work_budget_s",
             "chunk_points",

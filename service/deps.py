@@ -1,7 +1,7 @@
 """What a route takes from the app, typed: one `Runtime` (settings, scheduler, device,
-chunk, metrics, jobs), and the caller's key. Routes and the work they call ask for these
-by annotation (`st: RuntimeDep`); none of them reads `app.state`, and routers never
-import each other."""
+chunk, metrics, jobs, the mesh decoder), and the caller's key. Routes and the work they
+call ask for these by annotation (`st: RuntimeDep`); none of them reads `app.state`, and
+routers never import each other."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from service.edge.auth import principal_of
 from service.edge.metrics import Metrics
 from service.jobs.runner import JobStore
 from service.work import cost, evaluate
+from service.work.decoding import Decoder
 from service.work.scheduler import Scheduler
 
 
@@ -31,6 +32,7 @@ class Runtime:
     metrics: Metrics
     jobs: JobStore
     auth_mode: str  # "keys" or "open"
+    decoder: Decoder  # mesh uploads are decoded in its pool (`Decoder.run`)
 
     def evaluate(self, noise, n: int, fetch, *, mode, output, cancel, field, what):
         """A request's `output` at n points of `fetch` on this server's device, in chunks
@@ -72,6 +74,7 @@ def runtime_of(app: FastAPI) -> Runtime:
         metrics=s.metrics,
         jobs=s.jobs,
         auth_mode=s.auth_mode,
+        decoder=s.decoder,
     )
 
 

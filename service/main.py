@@ -25,6 +25,7 @@ from service.edge.stack import middleware
 from service.jobs import make_job_store
 from service.routes import bakes, health, jobs, noise, renders, spectrum, texture
 from service.work import noise_build
+from service.work.decoding import Decoder
 from service.work.scheduler import Scheduler, choose_device
 from warp_kernels import bake, gabor, perlin, wavelet
 from warp_kernels import render as render_stages
@@ -82,6 +83,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 startup.cancel()
             app.state.jobs.cancel_all()
             scheduler.shutdown()
+            app.state.decoder.shutdown()
 
     app = FastAPI(
         title="gabortex",
@@ -102,6 +104,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.metrics = metrics
     app.state.auth_mode = "keys" if keys else "open"
     app.state.jobs = make_job_store(settings)
+    app.state.decoder = Decoder(settings.decode_workers, settings.decode_seconds())
     problems.install(app)
     routers = (noise, texture, spectrum, renders, bakes, jobs, health)
     for router in (r.router for r in routers):

@@ -112,6 +112,7 @@ def read_mesh(
     *,
     file_vertices: bool = False,
     device_normals: bool = False,
+    bounds: dict | None = None,
 ) -> UploadedMesh:
     """The upload as an `UploadedMesh`, texture coordinates included when the file has them.
 
@@ -121,11 +122,14 @@ def read_mesh(
     file's up axis (default the format's); file_vertices : rows at the file's own vertices
     in its order (values per file vertex) rather than split vertices (renders, bakes);
     device_normals : leave the smooth normals of a mesh without its own to the device
-    (`normals` None, `normal_groups` set).
+    (`normals` None, `normal_groups` set); bounds : `meshio.read_mesh`'s other limits
+    (max_corners, max_json_bytes, max_objects).
     """
     if not data:
         raise Problem(422, "mesh: empty upload", field="mesh")
-    scene = meshio.read_mesh(data, fmt, max_vertices=max_vertices, max_faces=max_faces, up=up)
+    scene = meshio.read_mesh(
+        data, fmt, max_vertices=max_vertices, max_faces=max_faces, up=up, **(bounds or {})
+    )
     if np.abs(scene.points).max() > MAX_COORDINATE:
         raise Problem(
             422, f"mesh: vertex coordinates must be within +-{MAX_COORDINATE:g}", field="mesh"
@@ -151,8 +155,9 @@ def read_within(
     file_vertices: bool = False,
     device_normals: bool = False,
 ) -> UploadedMesh:
-    """`read_mesh` under the server's vertex and face limits (`Settings.max_vertices`,
-    `max_faces`): what every mesh route reads its upload with."""
+    """`read_mesh` under the server's limits (`Settings.max_vertices`, `max_faces`,
+    `max_polygon_corners`, `max_mesh_objects`, and `max_json_bytes` for a glTF's JSON):
+    what every mesh route reads its upload with, in `Runtime.decoder`'s pool."""
     return read_mesh(
         data,
         fmt,
@@ -161,6 +166,11 @@ def read_within(
         up=up,
         file_vertices=file_vertices,
         device_normals=device_normals,
+        bounds={
+            "max_corners": settings.max_polygon_corners,
+            "max_json_bytes": settings.max_json_bytes,
+            "max_objects": settings.max_mesh_objects,
+        },
     )
 
 

@@ -94,8 +94,10 @@ def _numbers(d: dict, key: str, where: str, n: int):
     v = d.get(key)
     if v is None:
         return None
-    if not isinstance(v, list) or len(v) != n or not all(
-        isinstance(x, (int, float)) and not isinstance(x, bool) for x in v
+    if (
+        not isinstance(v, list)
+        or len(v) != n
+        or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
     ):
         raise MeshError(f"glTF: {where}.{key} must be {n} numbers")
     return v

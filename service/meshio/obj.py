@@ -5,92 +5,215 @@ anything else can see the file's order and fans every polygon. Each object's spl
 are its distinct (v, vt, vn) corners, in order of first use, each mapped back to its `v`
 line. `g` names objects only in a file without `o`. Materials (`mtllib`, `usemtl`) are not
 followed: no file next to the upload is ever opened.
+
+The file is read over its bytes with numpy, a block of lines at a time (`_scan`): each
+line's keyword from its first bytes, the numbers of `v`/`vt`/`vn` lines and the corners of
+`f` lines (`v`, `v/vt`, `v//vn`, `v/vt/vn`, mixed freely, negative indices relative) as
+arrays, never a Python object per line or token; names are decoded only for the objects
+that have faces. The counts are checked (vertices, faces, corners per face, objects)
+before the arrays that hold them are made.
 """
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
-from service.meshio.errors import MeshError, check_counts
+from service.meshio.clock import checkpoint
+from service.meshio.errors import MeshError, check_corners, check_counts
 from service.meshio.polygons import groups, triangulate
 from service.meshio.scene import MeshObject, Node, Scene
+from service.meshio.tokens import BLOCK, block_numbers, integers, numbers_by_line
+
+V, VT, VN, F, O, G = 1, 2, 3, 4, 5, 6
+KEYWORD = {V: 1, VT: 2, VN: 2, F: 1}  # bytes of each keyword before its numbers
 
 
-def _refuse(limits, rest: list[str], vertices: int, faces: int) -> None:
-    """The 413 of a file over the limits, with the whole file's `v` and `f` line counts
-    (what the file states), counted without keeping the lines."""
-    for raw in rest:
-        key = raw.split(None, 1)[:1]
-        vertices += key == ["v"]
-        faces += key == ["f"]
-    check_counts(limits, vertices, faces, declared=True)
+class _Scan:
+    """What `_scan` gathers: the numbers' text of each kind, the faces, the objects."""
+
+    def __init__(self):
+        self.text = {V: [], VT: [], VN: []}  # content bytes, one line each
+        self.lines = {V: 0, VT: 0, VN: 0, F: 0}
+        self.sizes, self.corners, self.segment = [], [], []  # per face, per corner, per face
+        self.boundaries = []  # (kind, start, end) of o lines and of g lines before any o
+        self.has_o = False
+
+
+def _blocks(view):
+    """Slices of `view` of about BLOCK bytes each, cut after a line end."""
+    at = 0
+    while at < len(view):
+        end = min(len(view), at + BLOCK)
+        if end < len(view):
+            nl = bytes(view[end - 1 : end + 65536]).find(b"\n")
+            while nl < 0 and end < len(view):  # a long line: look further on
+                end = min(len(view), end + 65536)
+                nl = bytes(view[end - 1 : end + 65536]).find(b"\n")
+            end = len(view) if nl < 0 else end + nl
+        yield at, view[at:end]
+        at = end
+
+
+def _scan(data, limits) -> _Scan:
+    out = _Scan()
+    view = memoryview(data).cast("B")
+    before = {V: 0, VT: 0, VN: 0}
+    segments = 0  # boundaries so far
+    for offset, block in _blocks(view):
+        checkpoint()
+        b = np.frombuffer(block, dtype=np.uint8)
+        ends = np.flatnonzero(b == 10)
+        line_starts = np.concatenate([[0], ends + 1])
+        line_ends = np.concatenate([ends, [len(b)]])
+        space = b <= 32
+        tok = ~space
+        tok[1:] &= space[:-1]
+        tokens = np.flatnonzero(tok)
+        del tok
+        k = np.searchsorted(tokens, line_starts)
+        first = np.append(tokens, len(b))[k]  # each line's first token (or past its end)
+        has = first < line_ends
+        pad = np.concatenate([b, np.full(3, 32, np.uint8)])
+        c0, c1, c2 = pad[first], pad[first + 1], pad[first + 2]
+        kind = np.zeros(len(line_starts), dtype=np.int8)
+        kind[has & (c0 == ord("v")) & (c1 <= 32)] = V
+        kind[has & (c0 == ord("v")) & (c1 == ord("t")) & (c2 <= 32)] = VT
+        kind[has & (c0 == ord("v")) & (c1 == ord("n")) & (c2 <= 32)] = VN
+        kind[has & (c0 == ord("f")) & (c1 <= 32)] = F
+        kind[has & (c0 == ord("o")) & (c1 <= 32)] = O
+        kind[has & (c0 == ord("g")) & (c1 <= 32)] = G
+        del pad, c0, c1, c2, has, k
+        counts = {key: np.cumsum(kind == key, dtype=np.int64) for key in (V, VT, VN)}
+        n_f = int(np.count_nonzero(kind == F))
+        for key in (V, VT, VN):
+            out.lines[key] += int(counts[key][-1]) if len(kind) else 0
+        out.lines[F] += n_f
+        if out.lines[V] > limits.max_vertices or out.lines[F] > limits.max_faces:
+            _refuse(limits, view[offset + len(block) :], out.lines[V], out.lines[F])
+        # objects: o lines, and g lines before the first o, start one each
+        is_o = kind == O
+        o_before = np.cumsum(is_o) - is_o + out.has_o
+        boundary = is_o | ((kind == G) & (o_before == 0))
+        for line in np.flatnonzero(boundary):
+            out.boundaries.append((int(kind[line]), offset + int(first[line]) + 1,
+                                   offset + int(line_ends[line])))  # fmt: skip
+        seg = np.cumsum(boundary) + segments
+        segments = int(seg[-1]) if len(seg) else segments
+        out.has_o |= bool(is_o.any())
+        for key in (V, VT, VN):
+            rows = np.flatnonzero(kind == key)
+            if len(rows):
+                start = first[rows] + KEYWORD[key]
+                out.text[key].append(_cut(b, start, line_ends[rows]))
+        rows = np.flatnonzero(kind == F)
+        if len(rows):
+            text = _cut(b, first[rows] + 1, line_ends[rows])
+            rel = [counts[key][rows] + before[key] for key in (V, VT, VN)]
+            sizes, corners = _face_corners(text, len(rows), rel, limits)
+            out.sizes.append(sizes)
+            out.corners.append(corners)
+            out.segment.append(seg[rows].astype(np.int64))
+        for key in (V, VT, VN):
+            before[key] = out.lines[key]
+    return out
+
+
+def _cut(b: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bytes:
+    """The bytes [starts, ends) of each line, each ending in a line end, as one string."""
+    lengths = ends - starts
+    total = int(lengths.sum())
+    idx = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths) + np.arange(total)
+    text = np.empty(total + len(starts), dtype=np.uint8)
+    where = np.arange(total) + np.repeat(np.arange(len(starts)), lengths)
+    text[where] = b[idx]
+    text[np.cumsum(lengths) + np.arange(len(starts))] = 10
+    return text.tobytes()
+
+
+def _face_corners(text: bytes, n_lines: int, rel, limits):
+    """(sizes (F,) int64, corners (sum sizes, 3) int64 zero-based (v, vt, vn), -1 where
+    absent) of `n_lines` face lines' text (after `f`, one a line); rel : per line, the v,
+    vt and vn lines before it (what negative indices count back from)."""
+    c = np.frombuffer(text, dtype=np.uint8)
+    space = c <= 32
+    slash = c == ord("/")
+    corner = ~space
+    corner[1:] &= space[:-1]
+    corner_at = np.flatnonzero(corner)
+    number = ~space & ~slash
+    number[1:] &= space[:-1] | slash[:-1]
+    number_at = np.flatnonzero(number)
+    del corner, number
+    line_end = np.flatnonzero(c == 10)
+    line_of = np.searchsorted(line_end, corner_at)
+    sizes = np.bincount(line_of, minlength=n_lines)[:n_lines].astype(np.int64)
+    if len(sizes) and sizes.min() < 3:
+        raise MeshError("OBJ: a face needs at least 3 corners")
+    check_corners(limits, sizes, "OBJ: face")
+    slash_at = np.flatnonzero(slash)
+    of = np.searchsorted(corner_at, number_at, side="right") - 1  # each number's corner
+    comp = np.searchsorted(slash_at, number_at) - np.searchsorted(slash_at, corner_at[of])
+    per_corner = np.searchsorted(slash_at, np.append(corner_at[1:], len(c)))
+    per_corner -= np.searchsorted(slash_at, corner_at)
+    if len(per_corner) and per_corner.max() > 2 or (len(comp) and comp.max() > 2):
+        raise MeshError("OBJ: a face corner has more than three indices")
+    plain = np.frombuffer(text.replace(b"/", b" "), dtype=np.uint8)
+    values, _ = block_numbers(plain, "OBJ: f")
+    if len(values) != len(number_at):
+        raise MeshError("OBJ: a face corner is not a number")
+    index = integers(values, "OBJ: f")
+    corners = np.full((len(corner_at), 3), -1, dtype=np.int64)
+    has_v = np.zeros(len(corner_at), dtype=bool)
+    has_v[of[comp == 0]] = True
+    if not has_v.all():
+        raise MeshError("OBJ: a face corner has no vertex index")
+    line = line_of[of]
+    for k in range(3):
+        pick = comp == k
+        i = index[pick]
+        # negative: counted back from the lines read so far (-1 the last); 0 is no index
+        i = np.where(i < 0, rel[k][line[pick]] + i, i - 1)
+        if k:
+            i[i < 0] = -1  # 0 (absent) and below: no vt / vn
+        corners[of[pick], k] = i
+    return sizes, corners
 
 
 def read_obj(data: bytes, limits, up: str) -> Scene:
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        text = data.decode("latin-1")
-    v, vt, vn = [], [], []
-    objects = []  # [name, face lines (their text after "f", indices made positive)]
-    group_names = []
-    has_o = False
-    faces_seen = 0
-    current = None
-
-    def start(name: str):
-        nonlocal current
-        current = [name, []]
-        objects.append(current)
-
-    lines = text.splitlines()
-    for lineno, raw in enumerate(lines, 1):
-        parts = raw.split(None, 1)
-        if not parts or parts[0][0] == "#":
-            continue
-        key, rest = parts[0], (parts[1] if len(parts) > 1 else "")
-        if key == "v":
-            v.append(rest)
-            if len(v) > limits.max_vertices:
-                _refuse(limits, lines[lineno:], len(v), faces_seen)
-        elif key == "vt":
-            vt.append(rest)
-        elif key == "vn":
-            vn.append(rest)
-        elif key == "f":
-            if current is None:
-                start(group_names[-1] if (group_names and not has_o) else "mesh")
-            if "-" in rest:  # relative indices count back from the lines read so far
-                rest = _absolute(rest, len(v), len(vt), len(vn), lineno)
-            current[1].append(rest)
-            faces_seen += 1
-            if faces_seen > limits.max_faces:
-                _refuse(limits, lines[lineno:], len(v), faces_seen)
-        elif key == "o":
-            has_o = True
-            start(rest.strip() or f"object_{len(objects)}")
-        elif key == "g":
-            group_names.append(rest.strip() or "group")
-            if not has_o and current is not None:
-                current = None
-    if not v:
+    scan = _scan(data, limits)
+    if not scan.lines[V]:
         raise MeshError("OBJ: no vertex (v) lines")
-    positions = _floats(v, 3, "v")
-    uv_table = _floats(vt, 2, "vt") if vt else np.zeros((0, 2))
-    n_table = _floats(vn, 3, "vn") if vn else np.zeros((0, 3))
-
+    positions = _floats(scan.text[V], 3, "v", scan.lines[V])
+    uv_table = _floats(scan.text[VT], 2, "vt", scan.lines[VT])
+    n_table = _floats(scan.text[VN], 3, "vn", scan.lines[VN])
+    scan.text = None
+    if scan.sizes:
+        all_sizes = np.concatenate(scan.sizes)
+        all_corners = np.concatenate(scan.corners)
+        segment = np.concatenate(scan.segment)
+    else:
+        all_sizes = np.zeros(0, np.int64)
+        all_corners = np.zeros((0, 3), np.int64)
+        segment = np.zeros(0, np.int64)
+    scan.sizes = scan.corners = scan.segment = None
+    used, face_start = np.unique(segment, return_index=True)
+    if len(used) > limits.max_objects:
+        raise MeshError(f"OBJ: {len(used)} objects with faces, more than the limit of "
+                        f"{limits.max_objects}")  # fmt: skip
+    names = _names(data, scan, used)
+    corner_start = np.concatenate([[0], np.cumsum(all_sizes)])
     scene_objects, nodes = [], []
     changes = set()
-    for name, lines in objects:
-        if not lines:
-            continue
-        sizes, corners = _faces(lines)
+    bounds = list(face_start) + [len(all_sizes)]
+    for k, name in enumerate(names):
+        checkpoint()
+        f0, f1 = bounds[k], bounds[k + 1]
+        sizes = all_sizes[f0:f1]
+        corners = all_corners[corner_start[f0] : corner_start[f1]]
         for col, table, what in ((0, positions, "v"), (1, uv_table, "vt"), (2, n_table, "vn")):
             c = corners[:, col]
-            used = c if col == 0 else c[c >= 0]
-            if len(used) and (used.min() < 0 or used.max() >= len(table)):
+            used_c = c if col == 0 else c[c >= 0]
+            if len(used_c) and (used_c.min() < 0 or used_c.max() >= len(table)):
                 raise MeshError(f"OBJ: face indices out of range ({what})")
         first, inverse = _distinct_corners(corners, len(positions), len(uv_table), len(n_table))
         order = np.argsort(first)  # split vertices in order of first use
@@ -128,58 +251,39 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
     return scene
 
 
-def _absolute(rest: str, nv: int, nvt: int, nvn: int, lineno: int) -> str:
-    """A face line's corners with negative (relative) indices made absolute, 1-based."""
-    out = []
-    for tok in rest.split():
-        parts = tok.split("/")
-        fixed = []
-        for part, count in zip(parts, (nv, nvt, nvn), strict=False):
-            try:
-                i = int(part) if part else 0
-            except ValueError as exc:
-                raise MeshError(f"OBJ line {lineno}: bad face corner {tok!r}") from exc
-            fixed.append(str(count + 1 + i) if i < 0 else part)
-        out.append("/".join(fixed))
-    return " ".join(out)
-
-
-def _faces(lines: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    """(sizes (P,), corners (sum sizes, 3) int64 zero-based (v, vt, vn), -1 where absent)
-    of face lines with positive indices.
-
-    Corners that all look alike (`v`, `v/vt`, `v/vt/vn` or `v//vn`) are parsed as one
-    string of numbers; anything else corner by corner.
-    """
-    sizes = np.fromiter((len(ln.split()) for ln in lines), dtype=np.int64, count=len(lines))
-    if sizes.min() < 3:
-        raise MeshError("OBJ: a face needs at least 3 corners")
-    n = int(sizes.sum())
-    flat = " ".join(lines)
-    slashes = flat.count("/")
-    comps = {0: 1, n: 2, 2 * n: 3}.get(slashes)
-    if comps is not None and comps > 1 and not _slashes_per_corner(flat, n, comps - 1):
-        comps = None  # e.g. `v` corners beside `v/vt/vn` ones: corner by corner
-    if comps is not None:
-        text = flat.replace("//", "/0/").replace("/", " ")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # text that is not numbers: the slow path says
-            arr = np.fromstring(text, dtype=np.int64, sep=" ")
-        if arr.size == n * comps:
-            arr = arr.reshape(n, comps) - 1
-            corners = np.full((n, 3), -1, dtype=np.int64)
-            corners[:, :comps] = arr
-            corners[:, 1:][corners[:, 1:] < 0] = -1  # 0 (absent) and below: no vt / vn
-            return sizes, corners
-    corners = []
-    for tok in flat.split():
-        parts = tok.split("/")
+def _names(data, scan: _Scan, used: np.ndarray) -> list[str]:
+    """The names of the objects with faces (segments `used`): an `o` line's text, else
+    object_<k> (k: objects started before it, with faces or not); a `g` line's text, else
+    group; faces before any o or g: mesh."""
+    kinds = np.array([k for k, _, _ in scan.boundaries], dtype=np.int8)
+    has_faces = np.zeros(len(kinds) + 1, dtype=bool)
+    has_faces[used] = True
+    started = has_faces.copy()
+    started[1:] |= kinds == O
+    ordinal = np.cumsum(started) - started  # objects started before each segment
+    names = []
+    for s in used:
+        if s == 0:
+            names.append("mesh")
+            continue
+        kind, a, b = scan.boundaries[s - 1]
+        raw = bytes(data[a:b])
         try:
-            idx = [int(x) - 1 if x else -1 for x in parts[:3]]
-        except ValueError as exc:
-            raise MeshError(f"OBJ: bad face corner {tok!r}") from exc
-        corners.append((idx + [-1, -1])[:3])
-    return sizes, np.asarray(corners, dtype=np.int64).reshape(-1, 3)
+            text = raw.decode("utf-8").strip()
+        except UnicodeDecodeError:
+            text = raw.decode("latin-1").strip()
+        names.append(text or (f"object_{ordinal[s]}" if kind == O else "group"))
+    return names
+
+
+def _refuse(limits, rest, vertices: int, faces: int) -> None:
+    """The 413 of a file over the limits, with the whole file's `v` and `f` line counts
+    (what the file states), counted over the bytes left without keeping them."""
+    for _, block in _blocks(rest):
+        text = bytes(block)
+        vertices += text.count(b"\nv ") + text.startswith(b"v ")
+        faces += text.count(b"\nf ") + text.startswith(b"f ")
+    check_counts(limits, vertices, faces, declared=True)
 
 
 def _distinct_corners(corners: np.ndarray, nv: int, nvt: int, nvn: int):
@@ -192,36 +296,19 @@ def _distinct_corners(corners: np.ndarray, nv: int, nvt: int, nvn: int):
     return first, inverse.reshape(-1)
 
 
-def _slashes_per_corner(flat: str, n: int, k: int) -> bool:
-    """Whether each of the n whitespace-separated corners of `flat` holds exactly k '/'
-    (counted over the characters at once, not corner by corner)."""
-    b = np.frombuffer(flat.encode("utf-8", "replace"), dtype=np.uint8)
-    space = b <= 32  # the separators split() knows in such text: spaces, tabs, CR...
-    start = ~space
-    start[1:] &= space[:-1]
-    starts = np.flatnonzero(start)
-    if len(starts) != n:
-        return False
-    token = np.searchsorted(starts, np.flatnonzero(b == ord("/")), side="right") - 1
-    return bool(np.all(np.bincount(token, minlength=n) == k))
-
-
-def _floats(lines: list[str], width: int, what: str) -> np.ndarray:
+def _floats(texts: list[bytes], width: int, what: str, lines: int) -> np.ndarray:
     """(N, width) float64 from the text after `v`/`vt`/`vn` (extra columns such as w or
     vertex colours are dropped; a `vt` with one coordinate gets v = 0)."""
-    try:
-        flat = np.array(" ".join(lines).split(), dtype=np.float64)
-        if flat.size == width * len(lines):
-            out = flat.reshape(-1, width)
-        else:
-            rows = [ln.split() for ln in lines]
-            if min(len(r) for r in rows) < (1 if what == "vt" else width):
-                raise MeshError(f"OBJ: a {what} line has too few numbers")
-            out = np.array([(r + ["0"] * width)[:width] for r in rows], dtype=np.float64)
-    except ValueError as exc:
-        if isinstance(exc, MeshError):
-            raise
-        raise MeshError(f"OBJ: a {what} line holds something other than numbers") from exc
+    if not lines:
+        return np.zeros((0, width))
+    values, counts = numbers_by_line(b"".join(texts), f"OBJ: a {what} line")
+    if len(counts) != lines or (len(counts) and counts.min() < (1 if what == "vt" else width)):
+        raise MeshError(f"OBJ: a {what} line has too few numbers")
+    starts = np.zeros(len(counts), dtype=np.int64)
+    np.cumsum(counts[:-1], out=starts[1:])
+    cols = np.minimum(np.arange(width), counts[:, None] - 1)
+    out = values[starts[:, None] + cols]
+    out[np.arange(width) >= counts[:, None]] = 0.0
     if not np.isfinite(out).all():
         raise MeshError(f"OBJ: {what} values contain NaN or infinite values")
     return out

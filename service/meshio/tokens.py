@@ -42,7 +42,7 @@ def numbers_by_line(data, what: str, max_lines: int | None = None):
                 nl = bytes(view[end:]).find(b"\n")
                 end = len(view) if nl < 0 else end + nl + 1
         block = view[at:end]
-        v, c = _block(block, what)
+        v, c = block_numbers(block, what)
         values.append(v)
         counts.append(c)
         lines += len(c)
@@ -56,7 +56,8 @@ def numbers_by_line(data, what: str, max_lines: int | None = None):
     return v, c
 
 
-def _block(block, what: str):
+def block_numbers(block, what: str):
+    """(values, tokens per non-empty line) of one block (`numbers_by_line`'s step)."""
     b = np.frombuffer(block, dtype=np.uint8)
     space = b <= 32  # the separators of such text: spaces, tabs, CR, LF
     start = ~space

@@ -50,4 +50,5 @@ async def bake_texture(request: Request, st: RuntimeDep, owner: OwnerDep) -> Res
         out_format="glb" if glb else params.format,
         st=st,
         owner=owner,
+        request=request,
     )

@@ -117,13 +117,14 @@ async def evaluate_mesh(request: Request, st: RuntimeDep) -> Response:
     )
     output = params.output
     noise_build.check_output(noise, output, params.mode, kind=params.noise.type)
-    mesh = await asyncio.to_thread(
+    mesh = await st.decoder.run(
         meshes.read_within,
         cfg,
         data,
         fmt,
         up=params.up,
         file_vertices=True,  # one value per file vertex, in the file's order
+        request=request,
     )
     if params.mode == "surface" and mesh.normals is None:
         raise Problem(422, "mode: a point cloud has no normals; use solid mode", field="mode")

@@ -37,5 +37,5 @@ async def render_mesh(request: Request, st: RuntimeDep, owner: OwnerDep) -> Resp
     )
     upload_s = time.perf_counter() - start
     return await render_upload(
-        params=params, fmt=fmt, data=data, upload_s=upload_s, st=st, owner=owner
+        params=params, fmt=fmt, data=data, upload_s=upload_s, st=st, owner=owner, request=request
     )

@@ -3,7 +3,6 @@ atlas of its objects, the cost estimate and the work a bake job runs."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 import time
 
@@ -28,13 +27,21 @@ ATLAS_HEADER = "X-Gabortex-Atlas"
 
 
 async def bake_upload(
-    *, params: BakeParams, fmt: str, data: bytes, out_format: str, st: Runtime, owner: str
+    *,
+    params: BakeParams,
+    fmt: str,
+    data: bytes,
+    out_format: str,
+    st: Runtime,
+    owner: str,
+    request=None,
 ) -> Response:
     """The bake of an uploaded mesh: the answer now, or a job's 202.
 
     The mesh is decoded and checked, its faced objects laid out in one atlas, the noise
     work's cost estimated (413 above the limit), then `work` (each object baked, the atlas
-    encoded as `out_format`) runs through `run_or_start`.
+    encoded as `out_format`) runs through `run_or_start`. request : the HTTP request,
+    whose client's leaving stops the decoding.
     """
     cfg = st.settings
     noise = noise_build.build_for_mesh(
@@ -47,8 +54,12 @@ async def bake_upload(
     texels = res * res
     check_count(texels, cfg.max_image_pixels, "resolution", "texels")
     t0 = time.perf_counter()
-    mesh = await asyncio.to_thread(meshes.read_within, cfg, data, fmt, up=params.up)
-    vertices, faces, normals, _ = await asyncio.to_thread(meshes.checked_mesh, mesh)
+
+    def decode_mesh():
+        mesh = meshes.read_within(cfg, data, fmt, up=params.up)
+        return mesh, meshes.checked_mesh(mesh)
+
+    mesh, (vertices, faces, normals, _) = await st.decoder.run(decode_mesh, request=request)
     scene = mesh.scene
     decode = time.perf_counter() - t0
     faced = [k for k, o in enumerate(scene.objects) if len(o.triangles)]

@@ -49,13 +49,21 @@ def make_light(light: LightParams, up_axis: str = "+y") -> shading.Light:
 
 
 async def render_upload(
-    *, params: RenderParams, fmt: str, data: bytes, upload_s: float, st: Runtime, owner: str
+    *,
+    params: RenderParams,
+    fmt: str,
+    data: bytes,
+    upload_s: float,
+    st: Runtime,
+    owner: str,
+    request=None,
 ) -> Response:
     """The render of an uploaded mesh: the answer now, or a job's 202.
 
     The mesh is decoded and checked, the camera and light made, the noise work's cost
     estimated (413 above the limit), then `work` (ray cast, noise, shade, encode) runs
-    through `run_or_start`. upload_s : seconds the body's reading took (a timing stage).
+    through `run_or_start`. upload_s : seconds the body's reading took (a timing stage);
+    request : the HTTP request, whose client's leaving stops the decoding.
     """
     cfg = st.settings
     noise = noise_build.build_for_mesh(
@@ -76,7 +84,7 @@ async def render_upload(
         return mesh, meshes.ray_mesh(mesh, st.device)
 
     t0 = time.perf_counter()
-    mesh, ray_mesh = await asyncio.to_thread(decode_mesh)
+    mesh, ray_mesh = await st.decoder.run(decode_mesh, request=request)
     decode = time.perf_counter() - t0
     vertices, normals, uvs = ray_mesh.vertices_np, ray_mesh.normals, ray_mesh.uvs_np
     if params.mode == "uv" and uvs is None:
