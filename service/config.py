@@ -174,8 +174,8 @@ class Settings(BaseSettings):
         None,
         gt=0.0,
         description="Seconds one mesh upload's decoding may take (503 beyond; it stops "
-        "then, and when its client leaves); unset: the work budget (work_budget_s, else "
-        "request_timeout_s).",
+        "then, and when its client leaves); unset: the request time limit "
+        "(request_timeout_s).",
     )
     startup_timeout_s: float = Field(600.0, gt=0.0)
     chunk_points: int | None = Field(
@@ -235,7 +235,9 @@ class Settings(BaseSettings):
 
     def decode_seconds(self) -> float:
         """Seconds a mesh upload's decoding may take (503 beyond)."""
-        return self.budget_s() if self.decode_timeout_s is None else self.decode_timeout_s
+        if self.decode_timeout_s is None:
+            return self.request_timeout_s
+        return self.decode_timeout_s
 
     def budget_s(self) -> float:
         """Estimated seconds of evaluation a request may cost (413 beyond, up front)."""

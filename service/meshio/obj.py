@@ -162,7 +162,7 @@ def _face_corners(text: bytes, n_lines: int, rel, limits):
     if len(values) != len(number_at):
         raise MeshError("OBJ: a face corner is not a number")
     index = integers(values, "OBJ: f")
-    corners = np.full((len(corner_at), 3), -1, dtype=np.int64)
+    corners = np.full((len(corner_at), 3), -1, dtype=np.int32)
     has_v = np.zeros(len(corner_at), dtype=bool)
     has_v[of[comp == 0]] = True
     if not has_v.all():
@@ -193,7 +193,7 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
         segment = np.concatenate(scan.segment)
     else:
         all_sizes = np.zeros(0, np.int64)
-        all_corners = np.zeros((0, 3), np.int64)
+        all_corners = np.zeros((0, 3), np.int32)
         segment = np.zeros(0, np.int64)
     scan.sizes = scan.corners = scan.segment = None
     used, face_start = np.unique(segment, return_index=True)
@@ -231,11 +231,11 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
             MeshObject(
                 name=_unique(name, [o.name for o in scene_objects]),
                 world_from_object=np.eye(4),
-                vertex=keys[:, 0].copy(),
+                vertex=keys[:, 0].astype(np.int64),
                 positions=split_positions,
                 normals=normals,
                 uvs=uvs,
-                triangles=triangulate(split_positions, size_arr, local),
+                triangles=triangulate(split_positions, size_arr, local, limits),
                 polygon_sizes=size_arr,
                 polygon_corners=local.astype(np.int32),
                 node=len(nodes),
@@ -288,12 +288,30 @@ def _refuse(limits, rest, vertices: int, faces: int) -> None:
 
 def _distinct_corners(corners: np.ndarray, nv: int, nvt: int, nvn: int):
     """(first index of each distinct (v, vt, vn), group of each corner): one integer key
-    per corner (v, vt + 1, vn + 1 in mixed radix) and one sort; rows when keys overflow."""
-    if nv * (nvt + 1) * (nvn + 1) < 2**62:
-        key = (corners[:, 0] * (nvt + 1) + corners[:, 1] + 1) * (nvn + 1) + corners[:, 2] + 1
+    per corner (v, vt + 1, vn + 1 in mixed radix); where the keys span at most a few
+    times the corners, a table over them (`np.minimum.at`: a few bytes a corner, no
+    sort), else one sort; rows when keys overflow."""
+    space = nv * (nvt + 1) * (nvn + 1)
+    if space < 2**62:
+        c = corners.astype(np.int64)
+        key = (c[:, 0] * (nvt + 1) + c[:, 1] + 1) * (nvn + 1) + c[:, 2] + 1
+        del c
+        if space <= max(4 * len(key), 1 << 20) and len(key) < 2**31:
+            return _dense_groups(key, space)
         return groups(key)
     _, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
     return first, inverse.reshape(-1)
+
+
+def _dense_groups(key: np.ndarray, space: int):
+    """`polygons.groups` for keys in [0, space): the first index of each key that occurs
+    (in key order) and each key's group, from a table over the keys."""
+    n = len(key)
+    first = np.full(space, n, dtype=np.int32)
+    np.minimum.at(first, key, np.arange(n, dtype=np.int32))
+    used = first < n
+    rank = np.cumsum(used, dtype=np.int32) - 1
+    return first[used], rank[key]
 
 
 def _floats(texts: list[bytes], width: int, what: str, lines: int) -> np.ndarray:

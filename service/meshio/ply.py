@@ -69,7 +69,7 @@ def read_ply(data: bytes, limits, up: str) -> Scene:
     for name, arr in (("vertices", positions), ("normals", normals), ("uvs", uvs)):
         if arr is not None and not np.isfinite(arr).all():
             raise MeshError(f"PLY: {name} contain NaN or infinite values")
-    triangles = triangulate(positions, sizes, corners)
+    triangles = triangulate(positions, sizes, corners, limits)
     obj = MeshObject.whole(
         _object_name(header),
         positions,

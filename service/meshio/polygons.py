@@ -3,14 +3,14 @@
 Triangles pass through; quads are split along the diagonal that keeps both halves facing
 the quad's way (a concave quad has one such diagonal). Larger polygons are projected onto
 the plane of their Newell normal; convex ones (every turn the same way, once around: a
-cylinder's cap) and degenerate ones (no area) are fanned from their first corner, all at
+cylinder's cap), degenerate ones (no area) and rings that do not turn exactly once around
+(never a simple polygon: no inside to keep) are fanned from their first corner, all at
 once in numpy; the others are ear-clipped by mapbox-earcut, so that a concave n-gon (a
 star's cap) keeps its shape. Ear clipping costs up to the cube of a polygon's corners on
 rings that pass through the same point again and again (6000 such corners: a minute,
 holding the GIL), so the readers bound the corners (`errors.check_corners`), and a ring
-that repeats a corner is ear-clipped only when it is small (`EARCUT_REPEATS`; fanned
-otherwise: such a ring has no inside to keep). The loop checks `clock.checkpoint` between
-polygons.
+that repeats a corner is ear-clipped only when it is small (`EARCUT_REPEATS`). Polygons
+go in steps of bounded size, `clock.checkpoint` between them.
 """
 
 from __future__ import annotations
@@ -19,39 +19,57 @@ import mapbox_earcut
 import numpy as np
 
 from service.meshio.clock import checkpoint
+from service.meshio.errors import check_counts
 
 # the most corners of a ring that repeats a corner that is still ear-clipped (~0.2 ms at
 # worst); larger such rings are fanned
 EARCUT_REPEATS = 64
 
 
-def triangulate(positions: np.ndarray, sizes: np.ndarray, corners: np.ndarray) -> np.ndarray:
+CHUNK_CORNERS = 1 << 16  # corners per step: what a step's temporaries are sized by
+
+
+def triangulate(positions: np.ndarray, sizes: np.ndarray, corners: np.ndarray, limits=None):
     """(T, 3) int32 triangles of polygons over `positions`.
 
     positions : (S, 3) float64; sizes : (P,) int, corners per polygon (each >= 3);
-    corners : (sum sizes,) int, vertex indices polygon after polygon.
-    Triangles come polygon by polygon, in the file's order.
+    corners : (sum sizes,) int, vertex indices polygon after polygon; limits : the
+    server's (`errors.Limits`): the triangles' count is checked before they are made.
+    Triangles come polygon by polygon, in the file's order; the polygons are taken in
+    steps of about CHUNK_CORNERS corners, so that the temporaries stay that size.
     """
     sizes = np.asarray(sizes, dtype=np.int64)
     if len(sizes) == 0:
         return np.zeros((0, 3), dtype=np.int32)
     if sizes.min() < 3:
         raise ValueError("a face has fewer than 3 corners")
+    if limits is not None:
+        check_counts(limits, 0, int((sizes - 2).sum()))
     if sizes.max() == 3:  # triangles only: nothing to do but reshape
         return np.asarray(corners).reshape(-1, 3).astype(np.int32, copy=False)
-    corners = np.asarray(corners, dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    out_starts = np.concatenate([[0], np.cumsum(sizes - 2)[:-1]])
-    out = np.empty((int((sizes - 2).sum()), 3), dtype=np.int64)
+    starts = np.zeros(len(sizes), dtype=np.int64)
+    np.cumsum(sizes[:-1], out=starts[1:])
+    out_starts = starts - 2 * np.arange(len(sizes))
+    out = np.empty((int((sizes - 2).sum()), 3), dtype=np.int32)
+    # polygon steps: cut where the corners so far pass a multiple of CHUNK_CORNERS
+    cuts = np.flatnonzero(np.diff(starts // CHUNK_CORNERS, prepend=-1)) if len(starts) else []
+    cuts = list(cuts) + [len(sizes)]
+    for a, b in zip(cuts[:-1], cuts[1:], strict=False):
+        checkpoint()
+        _step(out, positions, sizes, corners, starts, out_starts, np.arange(a, b))
+    return out
 
-    tri = np.flatnonzero(sizes == 3)
+
+def _step(out, positions, sizes, corners, starts, out_starts, polys) -> None:
+    """The triangles of polygons `polys` (a step) into `out`."""
+    size = sizes[polys]
+    tri = polys[size == 3]
     if len(tri):
-        idx = starts[tri, None] + np.arange(3)
-        out[out_starts[tri]] = corners[idx]
+        out[out_starts[tri]] = corners[starts[tri, None] + np.arange(3)]
 
-    quad = np.flatnonzero(sizes == 4)
+    quad = polys[size == 4]
     if len(quad):
-        q = corners[starts[quad, None] + np.arange(4)]
+        q = np.asarray(corners[starts[quad, None] + np.arange(4)], dtype=np.int64)
         p = positions[q]
         normal = _newell(p)
         # split a-c unless one of its halves turns against the quad (then b-d is the good one)
@@ -65,20 +83,19 @@ def triangulate(positions: np.ndarray, sizes: np.ndarray, corners: np.ndarray) -
         out[out_starts[quad]] = first
         out[out_starts[quad] + 1] = second
 
-    large = np.flatnonzero(sizes > 4)
+    large = polys[size > 4]
     if len(large):
         fan, repeats = _fan_or_clip(positions, sizes, corners, starts, large)
         _fan(out, corners, sizes, starts, out_starts, large[fan])
         for n, k in enumerate(large[~fan]):
-            if n % 64 == 0:
+            if n % 16 == 0:
                 checkpoint()
-            ring = corners[starts[k] : starts[k] + sizes[k]]
+            ring = np.asarray(corners[starts[k] : starts[k] + sizes[k]], dtype=np.int64)
             rows = slice(out_starts[k], out_starts[k] + sizes[k] - 2)
             if repeats[n] and sizes[k] > EARCUT_REPEATS:
                 out[rows] = ring[_fan_local(sizes[k])]
             else:
                 out[rows] = ring[_ear_clip(positions[ring])]
-    return out.astype(np.int32)
 
 
 def _fan_local(n: int) -> np.ndarray:
@@ -128,16 +145,17 @@ def _fan_or_clip(positions, sizes, corners, starts, polys):
     scale = np.maximum.reduceat(np.abs(turn), first) * 1e-12
     against = np.add.reduceat(turn < -scale[poly], first) > 0
     winding = np.add.reduceat(angle, first) / (2 * np.pi)
-    convex = ~against & (np.abs(winding - 1.0) < 1e-3)
-    fan = flat | convex
-    # repeats: sort (polygon, position group) pairs of the rest; equal neighbours repeat
+    once = np.abs(winding - 1.0) < 1e-3
+    # fanned: convex (every turn one way, once around), without area, or turning other
+    # than once around (a simple polygon turns exactly once: such a ring has no inside)
+    fan = flat | ~once | ~against
+    # repeats: sort the rest's (polygon, position key) pairs; equal neighbours repeat
     rest = ~fan[poly]
-    _, group = groups(_position_keys(positions))
-    m = int(group.max()) + 1
-    key = poly[rest] * m + group[idx[rest]]
-    key.sort()
+    rp, rh = poly[rest], _position_keys(q[rest])
+    order = np.lexsort((rh, rp))
+    rp, rh = rp[order], rh[order]
     dup = np.zeros(len(polys), dtype=bool)
-    dup[key[np.flatnonzero(key[1:] == key[:-1])] // m] = True
+    dup[rp[1:][(rp[1:] == rp[:-1]) & (rh[1:] == rh[:-1])]] = True
     return fan, dup[~fan]
 
 

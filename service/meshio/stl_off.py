@@ -87,7 +87,7 @@ def read_off(data: bytes, limits, up: str) -> Scene:
     del values
     if len(corners) and (corners.min() < 0 or corners.max() >= nv):
         raise MeshError("OFF: face indices out of range")
-    triangles = triangulate(positions, sizes, corners)
+    triangles = triangulate(positions, sizes, corners, limits)
     obj = MeshObject.whole("mesh", positions, triangles, sizes=sizes, corners=corners)
     scene = Scene(positions, [obj], [Node("mesh", np.eye(4), obj=0)], [0], up, "off")
     if len(sizes) and sizes.max() > 3:

@@ -13,7 +13,7 @@ import numpy as np
 from service.meshio.clock import checkpoint
 from service.meshio.errors import MeshError
 
-BLOCK = 1 << 20  # bytes per block (cut at a line end)
+BLOCK = 1 << 18  # bytes per block (cut at a line end)
 COMMENT = re.compile(rb"#[^\n]*")
 
 
