@@ -87,15 +87,7 @@ def _step(out, positions, sizes, corners, starts, out_starts, polys) -> None:
     if len(large):
         fan, repeats = _fan_or_clip(positions, sizes, corners, starts, large)
         _fan(out, corners, sizes, starts, out_starts, large[fan])
-        for n, k in enumerate(large[~fan]):
-            if n % 16 == 0:
-                checkpoint()
-            ring = np.asarray(corners[starts[k] : starts[k] + sizes[k]], dtype=np.int64)
-            rows = slice(out_starts[k], out_starts[k] + sizes[k] - 2)
-            if repeats[n] and sizes[k] > EARCUT_REPEATS:
-                out[rows] = ring[_fan_local(sizes[k])]
-            else:
-                out[rows] = ring[_ear_clip(positions[ring])]
+        _clip(out, positions, sizes, corners, starts, out_starts, large[~fan], repeats)
 
 
 def _fan_local(n: int) -> np.ndarray:
@@ -181,34 +173,57 @@ def _tri_normal(a, b, c):
     return np.cross(b - a, c - a)
 
 
-def _ear_clip(ring: np.ndarray) -> np.ndarray:
-    """(n - 2, 3) local corner indices triangulating one polygon ring (n, 3)."""
-    n = len(ring)
-    normal = _newell(ring[None])[0]
-    length = np.linalg.norm(normal)
-    if not length > 0:  # degenerate (collinear corners): any fan has zero area
-        return np.column_stack([np.zeros(n - 2, int), np.arange(1, n - 1), np.arange(2, n)])
-    normal /= length
-    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+def _clip(out, positions, sizes, corners, starts, out_starts, polys, repeats) -> None:
+    """Ear-clipped triangles of `polys` into `out` (a ring that repeats a position and is
+    larger than EARCUT_REPEATS: fanned). Each ring is projected onto the plane of its
+    Newell normal, all at once; then one mapbox-earcut call per ring, `checkpoint`
+    between every few; triangles earcut turned against the normal are turned back (the
+    file's orientation kept), all at once again."""
+    if not len(polys):
+        return
+    n = sizes[polys]
+    total = int(n.sum())
+    poly = np.repeat(np.arange(len(polys)), n)
+    first = np.cumsum(n) - n
+    local = np.arange(total) - first[poly]
+    idx = np.asarray(corners[starts[polys][poly] + local], dtype=np.int64)
+    p = positions[idx]
+    normal = np.add.reduceat(np.cross(p, p[first[poly] + (local + 1) % n[poly]]), first)
+    normal /= np.linalg.norm(normal, axis=1)[:, None]  # rings with area only (not fanned)
+    helper = np.zeros_like(normal)
+    x_ok = np.abs(normal[:, 0]) < 0.9
+    helper[x_ok, 0] = 1.0
+    helper[~x_ok, 1] = 1.0
     t1 = np.cross(normal, helper)
-    t1 /= np.linalg.norm(t1)
+    t1 /= np.linalg.norm(t1, axis=1)[:, None]
     t2 = np.cross(normal, t1)
-    centred = ring - ring.mean(axis=0)
-    flat = np.column_stack([centred @ t1, centred @ t2])
-    tris = mapbox_earcut.triangulate_float64(flat, np.array([n], dtype=np.uint32))
-    tris = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-    if len(tris) != n - 2:
-        # earcut drops triangles of self-touching rings: fill up with a fan so that every
-        # polygon keeps n - 2 triangles (one per polygon slot, order preserved)
-        fan = np.column_stack([np.zeros(n - 2, int), np.arange(1, n - 1), np.arange(2, n)])
-        tris = np.concatenate([tris, fan])[: n - 2] if len(tris) < n - 2 else tris[: n - 2]
+    centred = p - (np.add.reduceat(p, first) / n[:, None])[poly]
+    flat = np.column_stack([(centred * t1[poly]).sum(axis=1), (centred * t2[poly]).sum(axis=1)])
+    del p, centred
+    tri_first = np.cumsum(n - 2) - (n - 2)
+    tris = np.empty((int((n - 2).sum()), 3), dtype=np.int64)  # rows of `flat`
+    for j in range(len(polys)):
+        if j % 64 == 0:
+            checkpoint()
+        a, m = int(first[j]), int(n[j])
+        if repeats[j] and m > EARCUT_REPEATS:
+            t = _fan_local(m)
+        else:
+            t = mapbox_earcut.triangulate_float64(flat[a : a + m], np.array([m], np.uint32))
+            t = np.asarray(t, dtype=np.int64).reshape(-1, 3)
+            if len(t) != m - 2:
+                # earcut drops triangles of self-touching rings: fill up with a fan so that
+                # every polygon keeps m - 2 triangles (one per polygon slot, order kept)
+                t = np.concatenate([t, _fan_local(m)])[: m - 2]
+        tris[tri_first[j] : tri_first[j] + m - 2] = t + a
     # earcut's winding follows the 2D frame (t1, t2), which matches the normal's: keep
     # the file's orientation by flipping where earcut turned a triangle around
-    a, b, c = flat[tris[:, 0]], flat[tris[:, 1]], flat[tris[:, 2]]
-    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    u, v, w = flat[tris[:, 0]], flat[tris[:, 1]], flat[tris[:, 2]]
+    cross = (v[:, 0] - u[:, 0]) * (w[:, 1] - u[:, 1]) - (v[:, 1] - u[:, 1]) * (w[:, 0] - u[:, 0])
     flip = cross < 0
     tris[flip] = tris[flip][:, [0, 2, 1]]
-    return tris
+    rows = np.repeat(out_starts[polys] - tri_first, n - 2) + np.arange(len(tris))
+    out[rows] = idx[tris]
 
 
 def weld(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
