@@ -138,12 +138,18 @@ def read_mesh(
     if not scene.has_faces:
         return UploadedMesh(scene.points, None, None, None, scene, every)
     if file_vertices:
-        faced = [o.vertex[o.triangles] for o in scene.objects if len(o.triangles)]
+        faced = [_file_faces(o) for o in scene.objects if len(o.triangles)]
         faces = faced[0] if len(faced) == 1 else np.concatenate(faced)
         return UploadedMesh(scene.points, scene.point_normals(), faces, None, scene, every)
     groups = scene.normal_groups() if device_normals else None
     vertices, faces, normals, uvs, vertex = scene.render_mesh(normals=groups is None)
     return UploadedMesh(vertices, normals, faces, uvs, scene, vertex, groups)
+
+
+def _file_faces(obj) -> np.ndarray:
+    """(T, 3) triangles of `obj` over its file vertices (int32 when they fit)."""
+    small = len(obj.vertex) == 0 or int(obj.vertex.max()) < 2**31
+    return (obj.vertex.astype(np.int32) if small else obj.vertex)[obj.triangles]
 
 
 def read_within(

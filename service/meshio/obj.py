@@ -34,7 +34,9 @@ class _Scan:
     def __init__(self):
         self.text = {V: [], VT: [], VN: []}  # content bytes, one line each
         self.lines = {V: 0, VT: 0, VN: 0, F: 0}
-        self.sizes, self.corners, self.segment = [], [], []  # per face, per corner, per face
+        self.sizes, self.segment = [], []  # per face
+        # per corner: v, vt and vn indices, a block at a time (None: none in the block)
+        self.corners = ([], [], [])
         self.boundaries = []  # (kind, start, end) of o lines and of g lines before any o
         self.has_o = False
 
@@ -111,7 +113,9 @@ def _scan(data, limits) -> _Scan:
             rel = [counts[key][rows] + before[key] for key in (V, VT, VN)]
             sizes, corners = _face_corners(text, len(rows), rel, limits)
             out.sizes.append(sizes)
-            out.corners.append(corners)
+            for k in range(3):
+                column = corners[:, k]
+                out.corners[k].append(column.copy() if k == 0 or column.max() >= 0 else None)
             out.segment.append(seg[rows].astype(np.int64))
         for key in (V, VT, VN):
             before[key] = out.lines[key]
@@ -189,12 +193,11 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
     scan.text = None
     if scan.sizes:
         all_sizes = np.concatenate(scan.sizes)
-        all_corners = np.concatenate(scan.corners)
         segment = np.concatenate(scan.segment)
     else:
         all_sizes = np.zeros(0, np.int64)
-        all_corners = np.zeros((0, 3), np.int32)
         segment = np.zeros(0, np.int64)
+    columns = _columns(scan.corners)  # v, vt, vn per corner (vt, vn None: none given)
     scan.sizes = scan.corners = scan.segment = None
     used, face_start = np.unique(segment, return_index=True)
     if len(used) > limits.max_objects:
@@ -209,18 +212,24 @@ def read_obj(data: bytes, limits, up: str) -> Scene:
         checkpoint()
         f0, f1 = bounds[k], bounds[k + 1]
         sizes = all_sizes[f0:f1]
-        corners = all_corners[corner_start[f0] : corner_start[f1]]
-        for col, table, what in ((0, positions, "v"), (1, uv_table, "vt"), (2, n_table, "vn")):
-            c = corners[:, col]
-            used_c = c if col == 0 else c[c >= 0]
-            if len(used_c) and (used_c.min() < 0 or used_c.max() >= len(table)):
-                raise MeshError(f"OBJ: face indices out of range ({what})")
+        cut = slice(corner_start[f0], corner_start[f1])
+        corners = [None if c is None else c[cut] for c in columns]
+        tables = (positions, uv_table, n_table)
+        for c, table, what in zip(corners, tables, ("v", "vt", "vn"), strict=True):
+            used_c = c if c is None or what == "v" else c[c >= 0]
+            if used_c is not None and len(used_c):
+                if used_c.min() < 0 or used_c.max() >= len(table):
+                    raise MeshError(f"OBJ: face indices out of range ({what})")
         first, inverse = _distinct_corners(corners, len(positions), len(uv_table), len(n_table))
         order = np.argsort(first)  # split vertices in order of first use
         rank = np.empty_like(order)
         rank[order] = np.arange(len(order))
-        keys = corners[first[order]]
+        pick = first[order]
+        keys = np.column_stack(
+            [np.full(len(pick), -1, np.int32) if c is None else c[pick] for c in corners]
+        )
         local = rank[inverse]
+        del inverse, corners
         uvs = uv_table[keys[:, 1]] if (keys[:, 1] >= 0).all() and len(uv_table) else None
         normals = n_table[keys[:, 2]] if (keys[:, 2] >= 0).all() and len(n_table) else None
         split_positions = positions[keys[:, 0]]
@@ -286,20 +295,46 @@ def _refuse(limits, rest, vertices: int, faces: int) -> None:
     check_counts(limits, vertices, faces, declared=True)
 
 
-def _distinct_corners(corners: np.ndarray, nv: int, nvt: int, nvn: int):
-    """(first index of each distinct (v, vt, vn), group of each corner): one integer key
-    per corner (v, vt + 1, vn + 1 in mixed radix); where the keys span at most a few
-    times the corners, a table over them (`np.minimum.at`: a few bytes a corner, no
-    sort), else one sort; rows when keys overflow."""
+def _columns(blocks) -> list:
+    """The v, vt and vn columns of every corner from their blocks (`_Scan.corners`): vt or
+    vn None when no corner gives one, else -1 where a corner gives none."""
+    out = []
+    lengths = [len(p) for p in blocks[0]]
+    for k, parts in enumerate(blocks):
+        if not parts:
+            out.append(np.zeros(0, np.int32) if k == 0 else None)
+        elif k and all(p is None for p in parts):
+            out.append(None)
+        else:
+            full = [
+                np.full(n, -1, np.int32) if p is None else p
+                for p, n in zip(parts, lengths, strict=True)
+            ]
+            out.append(full[0] if len(full) == 1 else np.concatenate(full))
+        blocks[k].clear()
+    return out
+
+
+def _distinct_corners(corners: list, nv: int, nvt: int, nvn: int):
+    """(first index of each distinct (v, vt, vn), group of each corner) of the columns
+    `corners` (vt, vn None: absent): one integer key per corner (v, vt + 1, vn + 1 in
+    mixed radix); where the keys span at most a few times the corners, a table over them
+    (`np.minimum.at`: a few bytes a corner, no sort), else one sort; rows when keys
+    overflow."""
     space = nv * (nvt + 1) * (nvn + 1)
+    v, vt, vn = corners
     if space < 2**62:
-        c = corners.astype(np.int64)
-        key = (c[:, 0] * (nvt + 1) + c[:, 1] + 1) * (nvn + 1) + c[:, 2] + 1
-        del c
+        key = v.astype(np.int64)
+        for c, n in ((vt, nvt), (vn, nvn)):
+            key *= n + 1
+            if c is not None:
+                key += c
+                key += 1
         if space <= max(4 * len(key), 1 << 20) and len(key) < 2**31:
             return _dense_groups(key, space)
         return groups(key)
-    _, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
+    rows = np.column_stack([np.full(len(v), -1) if c is None else c for c in corners])
+    _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
     return first, inverse.reshape(-1)
 
 

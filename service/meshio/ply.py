@@ -93,31 +93,35 @@ def _object_name(header) -> str:
 
 
 def _read_ascii(data: bytes, offset: int, header, limits) -> dict:
-    """The `vertex` and `face` elements of an ASCII body, one record a line, read over the
-    bytes (`meshio.tokens`); the lines every element declares must be there before any
-    element is made, and elements after those two are not read."""
+    """The `vertex` and `face` elements of an ASCII body, one record a line: the lines of
+    those two read over the bytes (`meshio.tokens`), the lines of other elements counted
+    and stepped over, nothing after the last of the two read. Every element's lines
+    must be there."""
     wanted = [e for e in header.elements if e.name in ("vertex", "face")]
     last = max(header.elements.index(e) for e in wanted)
-    needed = sum(e.count for e in header.elements[: last + 1])
-    values, counts = numbers_by_line(memoryview(data)[offset:], "PLY", max_lines=needed)
-    if len(counts) < needed:
-        raise MeshError(f"PLY: the elements declare {needed} lines, the body has fewer")
-    starts = line_starts(counts)
+    view = memoryview(data).cast("B")
     out = {}
-    line = 0
+    at = offset
     for el in header.elements[: last + 1]:
-        rows = slice(line, line + el.count)
-        line += el.count
+        end = _after_lines(view, at, el.count)
+        if end is None:
+            raise MeshError(f"PLY: the {el.name} element declares {el.count} lines, fewer given")
         if el.name not in ("vertex", "face"):
+            at = end
             continue
+        values, counts = numbers_by_line(view[at:end], "PLY")
+        at = end
+        if len(counts) != el.count:
+            raise MeshError(f"PLY: the {el.name} element has an empty line")
+        starts = line_starts(counts)
         props = el.properties
         lists = [k for k, p in enumerate(props) if isinstance(p, plyfile.PlyListProperty)]
         if el.name == "vertex":
             if lists:
                 raise MeshError("PLY: the vertex element has a list property")
-            if len(counts[rows]) and np.any(counts[rows] != len(props)):
+            if len(counts) and np.any(counts != len(props)):
                 raise MeshError("PLY: a vertex line does not hold one number per property")
-            table = values[starts[rows, None] + np.arange(len(props))]
+            table = values.reshape(el.count, len(props))
             vert = np.empty(el.count, dtype=[(p.name, "f8") for p in props])
             for k, p in enumerate(props):
                 vert[p.name] = table[:, k]
@@ -127,13 +131,32 @@ def _read_ascii(data: bytes, offset: int, header, limits) -> dict:
             raise MeshError("PLY: the face element needs one vertex_indices list")
         _face_key([props[lists[0]].name])
         before, after = lists[0], len(props) - lists[0] - 1
-        sizes = list_sizes(values, starts[rows], before, "PLY faces")
+        sizes = list_sizes(values, starts, before, "PLY faces")
         if len(sizes) and sizes.min() < 3:
             raise MeshError("PLY: a face has fewer than 3 corners")
         check_corners(limits, sizes, "PLY: face")
-        items = list_items(values, counts[rows], starts[rows], sizes, before, after, "PLY faces")
-        out["face"] = (sizes, items)
+        out["face"] = (sizes, list_items(values, counts, starts, sizes, before, after, "PLY"))
     return out
+
+
+def _after_lines(view, at: int, lines: int) -> int | None:
+    """The offset after `lines` more line ends from `at` (the body's end counts as one
+    for a last line without it); None when the body holds fewer lines."""
+    step = 1 << 20
+    while lines > 0:
+        if at >= len(view):
+            return None
+        chunk = bytes(view[at : at + step])
+        n = chunk.count(b"\n")
+        if n < lines:
+            lines -= n
+            at += len(chunk)
+            if at >= len(view) and lines == 1 and not chunk.endswith(b"\n"):
+                return at
+            continue
+        ends = np.flatnonzero(np.frombuffer(chunk, dtype=np.uint8) == 10)
+        return at + int(ends[lines - 1]) + 1
+    return at
 
 
 def _face_key(names) -> str:

@@ -26,7 +26,7 @@ from service.meshio.errors import check_counts
 EARCUT_REPEATS = 64
 
 
-CHUNK_CORNERS = 1 << 16  # corners per step: what a step's temporaries are sized by
+CHUNK_CORNERS = 1 << 14  # corners per step: what a step's temporaries are sized by
 
 
 def triangulate(positions: np.ndarray, sizes: np.ndarray, corners: np.ndarray, limits=None):

@@ -162,10 +162,7 @@ class Scene:
                 n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
                 total += scatter_add(obj.vertex, n, len(total))
             else:
-                tri = obj.vertex[obj.triangles]
-                face_n = _face_normals(self.points, tri)
-                for k in range(3):
-                    total += scatter_add(tri[:, k], face_n, len(total))
+                total += _summed_face_normals(self.points, obj.triangles, obj.vertex)
         return _unit_or_z(total)
 
     def split_normals(self, obj: MeshObject) -> np.ndarray:
@@ -175,11 +172,12 @@ class Scene:
             n = obj.normals @ obj.normal_matrix().T
             return _unit_or_z(n)
         p = obj.world_positions()
-        tri = obj.triangles
-        face_n = _face_normals(p, tri)
         total = np.zeros((len(self.points), 3))
-        for k in range(3):
-            total += scatter_add(obj.vertex[tri[:, k]], face_n, len(self.points))
+        for start in range(0, len(obj.triangles), FACE_STEP):
+            tri = obj.triangles[start : start + FACE_STEP]
+            face_n = _face_normals(p, tri)
+            for k in range(3):
+                total += scatter_add(obj.vertex[tri[:, k]], face_n, len(self.points))
         return _unit_or_z(total[obj.vertex])
 
     def render_mesh(self, normals: bool = True):
@@ -224,6 +222,22 @@ class Scene:
             groups.append(inverse.reshape(-1) + offset)
             offset += len(used)
         return np.concatenate(groups)
+
+
+FACE_STEP = 1 << 16  # faces per step of the normal sums: their temporaries stay that size
+
+
+def _summed_face_normals(points: np.ndarray, triangles: np.ndarray, vertex: np.ndarray):
+    """(V, 3) area-weighted face normals summed at each of the V file vertices `points`,
+    over `triangles` of split vertices (`vertex`: each one's file vertex), FACE_STEP
+    faces at a time (a step's arrays, not the whole mesh's, at ~100 bytes a face)."""
+    total = np.zeros_like(points)
+    for start in range(0, len(triangles), FACE_STEP):
+        tri = vertex[triangles[start : start + FACE_STEP]]
+        face_n = _face_normals(points, tri)
+        for k in range(3):
+            total += scatter_add(tri[:, k], face_n, len(total))
+    return total
 
 
 def _face_normals(p: np.ndarray, tri: np.ndarray) -> np.ndarray:

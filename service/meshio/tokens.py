@@ -79,13 +79,21 @@ def block_numbers(block, what: str):
     return values, per_line
 
 
+STEP = 1 << 18  # values per step of `integers` and `list_items` (their temporaries)
+
+
 def integers(values: np.ndarray, what: str) -> np.ndarray:
-    """`values` as int64, each a whole number within +-2^53 (else `MeshError`)."""
-    if len(values) and not (
-        np.all(np.abs(values) < 2.0**53) and np.array_equal(values, np.floor(values))
-    ):
-        raise MeshError(f"{what}: an index or count is not a whole number")
-    return values.astype(np.int64)
+    """`values` as int64, each a whole number within +-2^53 (else `MeshError`), STEP
+    values at a time."""
+    out = np.empty(len(values), dtype=np.int64)
+    for a in range(0, len(values), STEP):
+        v = values[a : a + STEP]
+        if not (v.min() > -(2.0**53) and v.max() < 2.0**53):
+            raise MeshError(f"{what}: an index or count is not a whole number")
+        out[a : a + STEP] = v
+        if not np.array_equal(out[a : a + STEP], v):
+            raise MeshError(f"{what}: an index or count is not a whole number")
+    return out
 
 
 def line_starts(counts: np.ndarray) -> np.ndarray:
@@ -105,14 +113,28 @@ def list_sizes(values, starts, before: int, what: str) -> np.ndarray:
 
 
 def list_items(values, counts, starts, sizes, before: int, after: int | None, what: str):
-    """(sum sizes,) int64 items of lines [before scalars][n][n items][after scalars];
-    after None: any number of values may follow the items (OFF's face colours)."""
+    """(sum sizes,) integer items (int32 where they fit, else int64) of lines [before
+    scalars][n][n items][after scalars]; after None: any number of values may follow the
+    items (OFF's face colours)."""
     need = before + 1 + sizes
     if after is None and len(need) and np.any(counts < need):
         raise MeshError(f"{what}: a line holds fewer numbers than its list length says")
     if after is not None and not np.array_equal(counts, need + after):
         raise MeshError(f"{what}: a line's list length does not match its numbers")
     total = int(sizes.sum())
-    first = np.repeat(starts + before + 1, sizes)
-    first += np.arange(total) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-    return integers(values[first], what)
+    ends = np.cumsum(sizes)
+    items = np.empty(total, dtype=np.int32 if total < 2**31 else np.int64)
+    wide = False
+    line = 0
+    while line < len(sizes):  # lines holding about STEP items at a time
+        stop = max(line + 1, int(np.searchsorted(ends, ends[line] - sizes[line] + STEP)))
+        n, e = sizes[line:stop], ends[line:stop]
+        first = int(e[0] - n[0])  # the step's first item
+        at = np.repeat(starts[line:stop] + before + 1 - (e - n - first), n)
+        at += np.arange(len(at))  # each item's value: its line's first item, then in turn
+        part = integers(values[at], what)
+        if not wide and len(part) and np.abs(part).max() >= 2**31:
+            items, wide = items.astype(np.int64), True
+        items[first : first + len(part)] = part
+        line = stop
+    return items
