@@ -22,7 +22,7 @@ from service.meshio.clock import checkpoint
 from service.meshio.errors import MeshError, check_corners, check_counts
 from service.meshio.polygons import groups, triangulate
 from service.meshio.scene import MeshObject, Node, Scene
-from service.meshio.tokens import BLOCK, block_numbers, integers, numbers_by_line
+from service.meshio.tokens import BLOCK, numbers_by_line
 
 V, VT, VN, F, O, G = 1, 2, 3, 4, 5, 6
 KEYWORD = {V: 1, VT: 2, VN: 2, F: 1}  # bytes of each keyword before its numbers
@@ -144,10 +144,14 @@ def _face_corners(text: bytes, n_lines: int, rel, limits):
     corner = ~space
     corner[1:] &= space[:-1]
     corner_at = np.flatnonzero(corner)
-    number = ~space & ~slash
-    number[1:] &= space[:-1] | slash[:-1]
+    inside = ~space & ~slash  # a number's bytes
+    number = inside.copy()
+    number[1:] &= ~inside[:-1]
     number_at = np.flatnonzero(number)
-    del corner, number
+    last = inside.copy()
+    last[:-1] &= ~inside[1:]
+    number_end = np.flatnonzero(last) + 1
+    del corner, number, inside, last
     line_end = np.flatnonzero(c == 10)
     line_of = np.searchsorted(line_end, corner_at)
     sizes = np.bincount(line_of, minlength=n_lines)[:n_lines].astype(np.int64)
@@ -161,11 +165,7 @@ def _face_corners(text: bytes, n_lines: int, rel, limits):
     per_corner -= np.searchsorted(slash_at, corner_at)
     if len(per_corner) and per_corner.max() > 2 or (len(comp) and comp.max() > 2):
         raise MeshError("OBJ: a face corner has more than three indices")
-    plain = np.frombuffer(text.replace(b"/", b" "), dtype=np.uint8)
-    values, _ = block_numbers(plain, "OBJ: f")
-    if len(values) != len(number_at):
-        raise MeshError("OBJ: a face corner is not a number")
-    index = integers(values, "OBJ: f")
+    index = _integers_at(c, number_at, number_end)
     corners = np.full((len(corner_at), 3), -1, dtype=np.int32)
     has_v = np.zeros(len(corner_at), dtype=bool)
     has_v[of[comp == 0]] = True
@@ -181,6 +181,28 @@ def _face_corners(text: bytes, n_lines: int, rel, limits):
             i[i < 0] = -1  # 0 (absent) and below: no vt / vn
         corners[of[pick], k] = i
     return sizes, corners
+
+
+def _integers_at(c: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """(N,) int64 of the decimal integers c[starts:ends] (an optional sign, then at most
+    18 digits), digit position by digit position over all of them at once (strtod, a
+    number at a time, is ten times slower); anything else is a `MeshError`."""
+    if not len(starts):
+        return np.zeros(0, dtype=np.int64)
+    sign = c[starts]
+    negative = sign == ord("-")
+    starts = starts + (negative | (sign == ord("+")))
+    length = ends - starts
+    if length.min() < 1 or length.max() > 18:
+        raise MeshError("OBJ: a face corner is not an index (a whole number)")
+    value = np.zeros(len(starts), dtype=np.int64)
+    for k in range(int(length.max())):
+        going = length > k
+        digit = c[np.where(going, starts + k, 0)].astype(np.int64) - ord("0")
+        if np.any(going & ((digit < 0) | (digit > 9))):
+            raise MeshError("OBJ: a face corner is not an index (a whole number)")
+        value = np.where(going, value * 10 + digit, value)
+    return np.where(negative, -value, value)
 
 
 def read_obj(data: bytes, limits, up: str) -> Scene:

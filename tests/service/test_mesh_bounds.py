@@ -64,7 +64,7 @@ def test_obj_vt_with_one_coordinate_and_v_with_w():
     [
         (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", "at least 3 corners"),
         (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/1/1/1 2 3\n", "more than three indices"),
-        (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 x\n", "other than numbers"),
+        (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 x\n", "not an index"),
         (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf /1 2 3\n", "no vertex index"),
         (b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n", "out of range"),
         (b"v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n", "too few numbers"),
