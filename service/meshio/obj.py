@@ -37,7 +37,9 @@ class _Scan:
         self.sizes, self.segment = [], []  # per face
         # per corner: v, vt and vn indices, a block at a time (None: none in the block)
         self.corners = ([], [], [])
-        self.boundaries = []  # (kind, start, end) of o lines and of g lines before any o
+        # o lines, and g lines before any o: their kinds and where their names start, a
+        # block at a time (arrays: a file of a million `o` lines makes no million tuples)
+        self.boundaries = ([], [])
         self.has_o = False
 
 
@@ -96,9 +98,9 @@ def _scan(data, limits) -> _Scan:
         is_o = kind == O
         o_before = np.cumsum(is_o) - is_o + out.has_o
         boundary = is_o | ((kind == G) & (o_before == 0))
-        for line in np.flatnonzero(boundary):
-            out.boundaries.append((int(kind[line]), offset + int(first[line]) + 1,
-                                   offset + int(line_ends[line])))  # fmt: skip
+        lines = np.flatnonzero(boundary)
+        out.boundaries[0].append(kind[lines])
+        out.boundaries[1].append(first[lines] + (offset + 1))
         seg = np.cumsum(boundary) + segments
         segments = int(seg[-1]) if len(seg) else segments
         out.has_o |= bool(is_o.any())
@@ -286,7 +288,8 @@ def _names(data, scan: _Scan, used: np.ndarray) -> list[str]:
     """The names of the objects with faces (segments `used`): an `o` line's text, else
     object_<k> (k: objects started before it, with faces or not); a `g` line's text, else
     group; faces before any o or g: mesh."""
-    kinds = np.array([k for k, _, _ in scan.boundaries], dtype=np.int8)
+    kinds = np.concatenate(scan.boundaries[0]) if scan.boundaries[0] else np.zeros(0, np.int8)
+    starts = np.concatenate(scan.boundaries[1]) if scan.boundaries[1] else np.zeros(0, int)
     has_faces = np.zeros(len(kinds) + 1, dtype=bool)
     has_faces[used] = True
     started = has_faces.copy()
@@ -297,13 +300,14 @@ def _names(data, scan: _Scan, used: np.ndarray) -> list[str]:
         if s == 0:
             names.append("mesh")
             continue
-        kind, a, b = scan.boundaries[s - 1]
-        raw = bytes(data[a:b])
+        a = int(starts[s - 1])
+        end = data.find(b"\n", a)
+        raw = bytes(data[a : len(data) if end < 0 else end])
         try:
             text = raw.decode("utf-8").strip()
         except UnicodeDecodeError:
             text = raw.decode("latin-1").strip()
-        names.append(text or (f"object_{ordinal[s]}" if kind == O else "group"))
+        names.append(text or (f"object_{ordinal[s]}" if kinds[s - 1] == O else "group"))
     return names
 
 
