@@ -22,7 +22,7 @@ from service.meshio.clock import checkpoint
 from service.meshio.errors import MeshError, check_corners, check_counts
 from service.meshio.polygons import groups, triangulate
 from service.meshio.scene import MeshObject, Node, Scene
-from service.meshio.tokens import BLOCK, numbers_by_line
+from service.meshio.tokens import line_blocks, numbers_by_line
 
 V, VT, VN, F, O, G = 1, 2, 3, 4, 5, 6
 KEYWORD = {V: 1, VT: 2, VN: 2, F: 1}  # bytes of each keyword before its numbers
@@ -43,27 +43,12 @@ class _Scan:
         self.has_o = False
 
 
-def _blocks(view):
-    """Slices of `view` of about BLOCK bytes each, cut after a line end."""
-    at = 0
-    while at < len(view):
-        end = min(len(view), at + BLOCK)
-        if end < len(view):
-            nl = bytes(view[end - 1 : end + 65536]).find(b"\n")
-            while nl < 0 and end < len(view):  # a long line: look further on
-                end = min(len(view), end + 65536)
-                nl = bytes(view[end - 1 : end + 65536]).find(b"\n")
-            end = len(view) if nl < 0 else end + nl
-        yield at, view[at:end]
-        at = end
-
-
 def _scan(data, limits) -> _Scan:
     out = _Scan()
     view = memoryview(data).cast("B")
     before = {V: 0, VT: 0, VN: 0}
     segments = 0  # boundaries so far
-    for offset, block in _blocks(view):
+    for offset, block in line_blocks(view):
         checkpoint()
         b = np.frombuffer(block, dtype=np.uint8)
         ends = np.flatnonzero(b == 10)
@@ -314,7 +299,7 @@ def _names(data, scan: _Scan, used: np.ndarray) -> list[str]:
 def _refuse(limits, rest, vertices: int, faces: int) -> None:
     """The 413 of a file over the limits, with the whole file's `v` and `f` line counts
     (what the file states), counted over the bytes left without keeping them."""
-    for _, block in _blocks(rest):
+    for _, block in line_blocks(rest):
         text = bytes(block)
         vertices += text.count(b"\nv ") + text.startswith(b"v ")
         faces += text.count(b"\nf ") + text.startswith(b"f ")

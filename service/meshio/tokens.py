@@ -30,23 +30,14 @@ def numbers_by_line(data, what: str, max_lines: int | None = None):
     view = memoryview(data).cast("B")
     values, counts = [], []
     lines = 0
-    at = 0
-    while at < len(view) and (max_lines is None or lines < max_lines):
+    for _, block in line_blocks(view):
+        if max_lines is not None and lines >= max_lines:
+            break
         checkpoint()
-        end = min(len(view), at + BLOCK)
-        if end < len(view):  # cut after the block's last line end
-            cut = bytes(view[end - min(BLOCK, 4096) : end]).rfind(b"\n")
-            if cut >= 0:
-                end = end - min(BLOCK, 4096) + cut + 1
-            else:  # a line longer than 4 KiB: find its end further on
-                nl = bytes(view[end:]).find(b"\n")
-                end = len(view) if nl < 0 else end + nl + 1
-        block = view[at:end]
         v, c = block_numbers(block, what)
         values.append(v)
         counts.append(c)
         lines += len(c)
-        at = end
     if not counts:
         return np.zeros(0), np.zeros(0, np.int32)
     v = values[0] if len(values) == 1 else np.concatenate(values)
@@ -54,6 +45,22 @@ def numbers_by_line(data, what: str, max_lines: int | None = None):
     if max_lines is not None and len(c) > max_lines:
         v, c = v[: int(c[:max_lines].sum())], c[:max_lines]
     return v, c
+
+
+def line_blocks(view):
+    """(offset, slice) of `view` in blocks of about BLOCK bytes, each cut after a line end
+    (a longer line is looked for further on, a window at a time)."""
+    at = 0
+    while at < len(view):
+        end = min(len(view), at + BLOCK)
+        if end < len(view):
+            nl = bytes(view[end - 1 : end + 65536]).find(b"\n")
+            while nl < 0 and end < len(view):
+                end = min(len(view), end + 65536)
+                nl = bytes(view[end - 1 : end + 65536]).find(b"\n")
+            end = len(view) if nl < 0 else end + nl
+        yield at, view[at:end]
+        at = end
 
 
 def block_numbers(block, what: str):
