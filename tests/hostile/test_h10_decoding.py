@@ -123,18 +123,27 @@ def gltf_empty_accessors(size: int) -> bytes:
     return head + b"{}," * ((size - len(head)) // 3) + b"{}]}"
 
 
-def ply_unread_element(size: int, ascii: bool) -> bytes:
-    """A PLY whose first element (no one reads it) fills the file, then one triangle."""
+def ply_ascii_faces(size: int) -> bytes:
+    """An ASCII PLY of one-digit triangles: plyfile made an array object per face."""
+    head = (
+        b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        b"property float z\n"
+    )
+    n = (size - 200) // 8
+    head += f"element face {n}\n".encode() + b"property list uchar int vertex_indices\n"
+    return head + b"end_header\n0 0 0\n1 0 0\n0 1 0\n" + b"3 0 1 2\n" * n
+
+
+def ply_unread_element(size: int) -> bytes:
+    """A binary PLY whose first element (no one reads it) fills the file: lists of 0 and
+    1 one-byte items in turn (1.5 bytes a record, no run to gallop over), then one
+    triangle."""
     tail = b"element vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
     tail += b"element face 1\nproperty list uchar int vertex_indices\nend_header\n"
-    if ascii:
-        n = size // 2
-        head = b"ply\nformat ascii 1.0\n" + f"element junk {n}\nproperty float a\n".encode()
-        return head + tail + b"1\n" * n + b"0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"
-    rec = b"\x00" + b"\x01\x00\x00\x00\x00"  # lists of 0 and 1 items: no run to gallop
+    rec = b"\x00" + b"\x01\x00"
     n = 2 * (size // len(rec))
     head = b"ply\nformat binary_little_endian 1.0\n"
-    head += f"element junk {n}\nproperty list uchar int v\n".encode()
+    head += f"element junk {n}\nproperty list uchar uchar v\n".encode()
     return head + tail + rec * (n // 2) + TRIANGLE + b"\x03" + struct.pack("<3i", 0, 1, 2)
 
 
@@ -244,23 +253,16 @@ def test_a_gltf_json_is_bounded_before_it_is_parsed(server, a):
 MEMORY_CASES = {
     "OFF of one-token lines": ("m.off", lambda: off_tokens(4 * MiB), (422,)),
     "OBJ mixing v/vt and v corners": ("m.obj", lambda: obj_mixed(4 * MiB), (200,)),
-    "ASCII PLY with an unread element": (
-        "m.ply",
-        lambda: ply_unread_element(4 * MiB, True),
-        (200,),
-    ),
-    "binary PLY with an unread element": (
-        "m.ply",
-        lambda: ply_unread_element(4 * MiB, False),
-        (200,),
-    ),
+    "ASCII PLY of one-digit triangles": ("m.ply", lambda: ply_ascii_faces(4 * MiB), (200,)),
+    "binary PLY with an unread element": ("m.ply", lambda: ply_unread_element(4 * MiB), (200,)),
 }
 
 
 @pytest.mark.parametrize("what", list(MEMORY_CASES))
 def test_memory_per_byte_is_bounded(server, a, what):
-    """4 MiB uploads that cost 35-120x their size before: read over their bytes (no
-    Python object per token), within 64 MiB + 10x their size."""
+    """4 MiB uploads that cost 35-110x their size before (Python objects per token, per
+    face or per record of an element no one reads): read over their bytes, within
+    64 MiB + 10x their size."""
     name, make, statuses = MEMORY_CASES[what]
     data = make()
     r, probe = upload(server, a, f"item 1: 4 MiB {what}", name, data)
