@@ -313,23 +313,26 @@ def one_point(url: str) -> tuple[int, float]:
         return r.status_code, time.perf_counter() - t0
 
 
-@pytest.mark.parametrize("kind", ["6000-corner OBJ", "gltf DAG", "64 KiB hexagon OBJ"])
+@pytest.mark.parametrize("kind", ["6000-corner OBJ", "gltf DAG", "512 KiB hexagon OBJ"])
 def test_six_uploads_do_not_hold_up_another_keys_request(pool_server, kind):
-    """Six uploads of key A at once (tiny hostile ones: before, each held a thread of
-    asyncio's default pool for a minute or more; or valid ones of ~0.1 s of ear clipping
-    each, queued for 2 decoding threads), then key B's one-point JSON request: answered
-    200 while they decode (figure: its latency), /healthz within 1 s."""
-    data, name, status = {
-        "6000-corner OBJ": (obj_cycle(6000, 12_000), "m.obj", 422),
-        "gltf DAG": (gltf_dag(30), "m.gltf", 422),
-        "64 KiB hexagon OBJ": (hexagons(MiB // 16), "m.obj", 200),
+    """Six uploads of key A at once, then key B's one-point JSON request: answered 200
+    (figure: its latency), /healthz within 1 s. The uploads are tiny hostile ones (before,
+    each held a thread of asyncio's default pool for a minute or more), or valid ones of
+    about a second of ear clipping each: those wait for the 2 decoding threads (the
+    later ones may reach the 3 s limit: 503), and B's request, whose JSON is parsed in
+    asyncio's default pool, is answered before the first of them (before, six decodes
+    shared that pool's six threads, and B's parsing waited for one to end)."""
+    data, name, statuses = {
+        "6000-corner OBJ": (obj_cycle(6000, 12_000), "m.obj", {422}),
+        "gltf DAG": (gltf_dag(30), "m.gltf", {422}),
+        "512 KiB hexagon OBJ": (hexagons(MiB // 2), "m.obj", {200, 503}),
     }[kind]
     case = f"item 1: six {kind} uploads + key B's one point"
 
     def post() -> tuple[int, float]:
         with httpx.Client(base_url=pool_server.url, timeout=120, headers=auth(KEY_A)) as c:
             r = c.post("/v1/noise/mesh", files={"mesh": (name, data)}, headers=NPY)
-            if r.status_code != status:
+            if r.status_code not in statuses:
                 record(case, "unexpected answer", r.text[:300])
             return r.status_code, time.perf_counter()
 
@@ -341,10 +344,13 @@ def test_six_uploads_do_not_hold_up_another_keys_request(pool_server, kind):
             answered_b = time.perf_counter()
             results = [u.result() for u in uploads]
     record(case, "key B's one-point latency", f"{latency_b * 1000:.0f} ms")
-    last = max(t for _, t in results)
-    record(case, "last upload answered after key B's", f"{last - answered_b:.2f} s")
+    first = min(t for _, t in results)
+    record(case, "first upload answered after key B's", f"{first - answered_b:.2f} s")
+    record(case, "upload statuses", " ".join(str(s) for s, _ in results))
     assert status_b == 200
-    assert [s for s, _ in results] == [status] * 6
+    assert {s for s, _ in results} <= statuses
+    if 200 in statuses:  # uploads that take their time: B does not wait for them
+        assert answered_b < first
     within_bounds(probe, 6 * len(data))
 
 
