@@ -112,6 +112,7 @@ def read_mesh(
     *,
     file_vertices: bool = False,
     device_normals: bool = False,
+    bounds: dict | None = None,
 ) -> UploadedMesh:
     """The upload as an `UploadedMesh`, texture coordinates included when the file has them.
 
@@ -121,11 +122,14 @@ def read_mesh(
     file's up axis (default the format's); file_vertices : rows at the file's own vertices
     in its order (values per file vertex) rather than split vertices (renders, bakes);
     device_normals : leave the smooth normals of a mesh without its own to the device
-    (`normals` None, `normal_groups` set).
+    (`normals` None, `normal_groups` set); bounds : `meshio.read_mesh`'s other limits
+    (max_corners, max_json_bytes, max_objects).
     """
     if not data:
         raise Problem(422, "mesh: empty upload", field="mesh")
-    scene = meshio.read_mesh(data, fmt, max_vertices=max_vertices, max_faces=max_faces, up=up)
+    scene = meshio.read_mesh(
+        data, fmt, max_vertices=max_vertices, max_faces=max_faces, up=up, **(bounds or {})
+    )
     if np.abs(scene.points).max() > MAX_COORDINATE:
         raise Problem(
             422, f"mesh: vertex coordinates must be within +-{MAX_COORDINATE:g}", field="mesh"
@@ -134,12 +138,18 @@ def read_mesh(
     if not scene.has_faces:
         return UploadedMesh(scene.points, None, None, None, scene, every)
     if file_vertices:
-        faced = [o.vertex[o.triangles] for o in scene.objects if len(o.triangles)]
+        faced = [_file_faces(o) for o in scene.objects if len(o.triangles)]
         faces = faced[0] if len(faced) == 1 else np.concatenate(faced)
         return UploadedMesh(scene.points, scene.point_normals(), faces, None, scene, every)
     groups = scene.normal_groups() if device_normals else None
     vertices, faces, normals, uvs, vertex = scene.render_mesh(normals=groups is None)
     return UploadedMesh(vertices, normals, faces, uvs, scene, vertex, groups)
+
+
+def _file_faces(obj) -> np.ndarray:
+    """(T, 3) triangles of `obj` over its file vertices (int32 when they fit)."""
+    small = len(obj.vertex) == 0 or int(obj.vertex.max()) < 2**31
+    return (obj.vertex.astype(np.int32) if small else obj.vertex)[obj.triangles]
 
 
 def read_within(
@@ -151,8 +161,9 @@ def read_within(
     file_vertices: bool = False,
     device_normals: bool = False,
 ) -> UploadedMesh:
-    """`read_mesh` under the server's vertex and face limits (`Settings.max_vertices`,
-    `max_faces`): what every mesh route reads its upload with."""
+    """`read_mesh` under the server's limits (`Settings.max_vertices`, `max_faces`,
+    `max_polygon_corners`, `max_mesh_objects`, and `max_json_bytes` for a glTF's JSON):
+    what every mesh route reads its upload with, in `Runtime.decoder`'s pool."""
     return read_mesh(
         data,
         fmt,
@@ -161,6 +172,11 @@ def read_within(
         up=up,
         file_vertices=file_vertices,
         device_normals=device_normals,
+        bounds={
+            "max_corners": settings.max_polygon_corners,
+            "max_json_bytes": settings.max_json_bytes,
+            "max_objects": settings.max_mesh_objects,
+        },
     )
 
 

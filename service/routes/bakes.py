@@ -67,4 +67,5 @@ async def bake_texture(request: Request, st: RuntimeDep, owner: OwnerDep) -> Res
         out_format=out_format,
         st=st,
         owner=owner,
+        request=request,
     )

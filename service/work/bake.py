@@ -4,6 +4,7 @@ atlas of its objects, the cost estimate and the work a bake job runs."""
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 
 from fastapi.responses import Response
@@ -95,13 +96,21 @@ class together(ForwardingNoise):  # noqa: N801 (reads as the function it stands 
 
 
 async def bake_upload(
-    *, params: BakeParams, fmt: str, data: bytes, out_format: str, st: Runtime, owner: str
+    *,
+    params: BakeParams,
+    fmt: str,
+    data: bytes,
+    out_format: str,
+    st: Runtime,
+    owner: str,
+    request=None,
 ) -> Response:
     """The bake of an uploaded mesh: the answer now, or a job's 202.
 
     The mesh is decoded and checked, its faced objects laid out in one atlas, the noise
     work's cost estimated (413 above the limit), then `work` (each object baked, the atlas
-    encoded as `out_format`) runs through `run_or_start`.
+    encoded as `out_format`) runs through `run_or_start`. request : the HTTP request,
+    whose client's leaving stops the decoding.
     """
     cfg = st.settings
     noise = noise_build.build_for_mesh(
@@ -126,8 +135,12 @@ async def bake_upload(
     texels = sum(r * r for r in resolutions)
     check_count(texels, cfg.max_image_pixels, "mipmaps", "texels, every level")
     t0 = time.perf_counter()
-    mesh = await asyncio.to_thread(meshes.read_within, cfg, data, fmt, up=params.up)
-    vertices, faces, normals, _ = await asyncio.to_thread(meshes.checked_mesh, mesh)
+
+    def decode_mesh():
+        mesh = meshes.read_within(cfg, data, fmt, up=params.up)
+        return mesh, meshes.checked_mesh(mesh)
+
+    mesh, (vertices, faces, normals, _) = await st.decoder.run(decode_mesh, request=request)
     scene = mesh.scene
     decode = time.perf_counter() - t0
     faced = [k for k, o in enumerate(scene.objects) if len(o.triangles)]
