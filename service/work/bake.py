@@ -3,8 +3,6 @@ atlas of its objects, the cost estimate and the work a bake job runs."""
 
 from __future__ import annotations
 
-import asyncio
-import json
 import time
 
 from fastapi.responses import Response
