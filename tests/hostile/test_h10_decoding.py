@@ -283,6 +283,9 @@ POOL_ENV = {
     "GABORTEX_MAX_FACES": "2000000",
     "GABORTEX_KEY_CONCURRENCY": "8",
     "GABORTEX_QUEUE_DEPTH": "16",
+    # key A may hold 8 of the 16 queue places (the default share is a quarter): the six
+    # uploads all reach the decoding pool, which is what these cases measure
+    "GABORTEX_KEY_QUEUE_SLOTS": "8",
     "GABORTEX_DECODE_WORKERS": "2",
     "GABORTEX_DECODE_TIMEOUT_S": "3",
 }
@@ -290,8 +293,8 @@ POOL_ENV = {
 
 @pytest.fixture(scope="module")
 def pool_server():
-    """A server whose keys may send 8 requests at once, decoding 2 uploads at a time, each
-    within 3 s."""
+    """A server whose keys may send 8 requests at once (and hold 8 queue places), decoding 2
+    uploads at a time, each within 3 s."""
     srv = Server(POOL_ENV)
     try:
         srv.wait_ready()
