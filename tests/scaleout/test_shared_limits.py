@@ -136,7 +136,8 @@ def test_event_streams_cost_redis_little_and_are_capped_per_key(redis_server, st
             stack.enter_context(httpx.Client(base_url=s.url, timeout=120, headers=auth(KEY_A)))
             for s in streaming
         )
-        r = c1.post("/v1/render", **render_form(384, 384, 8, as_job=True))
+        # long enough to be running through the measurement on any CPU (cancelled below)
+        r = c1.post("/v1/render", **render_form(1024, 1024, 16, as_job=True))
         assert r.status_code == 202, r.text
         job = r.json()["id"]
         opened = [
