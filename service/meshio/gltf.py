@@ -40,8 +40,12 @@ from service.meshio.scene import MeshObject, Node, Scene
 
 COMPONENT = {5120: "i1", 5121: "u1", 5122: "<i2", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
 WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
-# compressed buffers need their decoders; quantised (integer) attributes are read as floats
-UNSUPPORTED = ("KHR_draco_mesh_compression", "EXT_meshopt_compression")
+# Draco primitives are decoded through DracoPy (`draco.py`); meshopt's buffers would need
+# its decoder, of which PyPI holds no maintained build (the one binding is a young
+# independent wrapper): a 422 naming the extension. Quantised (integer) attributes are
+# read as floats.
+DRACO = "KHR_draco_mesh_compression"
+UNSUPPORTED = ("EXT_meshopt_compression",)
 DATA_URI = re.compile(rb'"data:[^"\\]*"')
 JSON_CHUNK, BIN_CHUNK = 0x4E4F534A, 0x004E4942
 # JSON objects per object the limits allow (a mesh object is a node, a mesh, its
@@ -243,7 +247,7 @@ def read_gltf(doc: Document, limits, up: str) -> Scene:
     for ext in doc.json.get("extensionsRequired", None) or []:
         if not isinstance(ext, str):
             raise MeshError("glTF: extensionsRequired must hold names")
-        if ext in UNSUPPORTED or ext.startswith(("KHR_draco", "EXT_meshopt")):
+        if ext in UNSUPPORTED or (ext.startswith(("KHR_draco", "EXT_meshopt")) and ext != DRACO):
             raise MeshError(f"glTF: required extension {ext} is not supported")
     buffers = _buffers(doc)
     for k, image in enumerate(doc.entries("images")):
@@ -411,6 +415,19 @@ class _Accessors:
             (count, width), dtype=dt, buffer=buf, offset=start, strides=(stride, dt.itemsize)
         )
 
+    def view_bytes(self, index, what: str) -> bytes:
+        """The bytes of buffer view `index` (a compressed primitive's)."""
+        view = self.doc.entry("bufferViews", index, what)
+        vwhere = f"bufferViews[{index}]"
+        b = _int(view, "buffer", vwhere, 0)
+        if not b < len(self.buffers):
+            raise MeshError(f"glTF: {what} buffer does not exist")
+        start = _int(view, "byteOffset", vwhere, 0)
+        end = start + _int(view, "byteLength", vwhere, 0)
+        if end > len(self.buffers[b]):
+            raise MeshError(f"glTF: {what} bufferView reaches past its buffer")
+        return bytes(memoryview(self.buffers[b])[start:end])
+
     def _raw(self, part: dict, dt, n: int, where: str):
         view = self.doc.entry("bufferViews", part.get("bufferView"), where)
         vwhere = f"bufferViews[{part.get('bufferView')}]"
@@ -438,28 +455,32 @@ def _mesh_object(reader, doc, node, i, world, count, limits, node_index) -> Mesh
             raise MeshError(f"glTF: {what} has no POSITION")
         if not limits.counted:  # a file `meshio.counts` could not count
             check_counts(limits, count[0] + reader.count(attrs["POSITION"], what), count[1])
-        p = reader.read(attrs["POSITION"], what + " POSITION").astype(np.float64)
+        mode = _int(prim, "mode", what, 4)
+        compressed = (prim.get("extensions") or {}).get(DRACO)
+        if compressed is not None:
+            p, normal, uv, idx = _draco_primitive(reader, compressed, attrs, what, count, limits)
+        else:
+            p = reader.read(attrs["POSITION"], what + " POSITION").astype(np.float64)
+            normal = uv = None
+            if attrs.get("NORMAL") is not None:
+                normal = reader.read(attrs["NORMAL"], what + " NORMAL", len(p)) * 1.0
+            if attrs.get("TEXCOORD_0") is not None:
+                uv = reader.read(attrs["TEXCOORD_0"], what + " TEXCOORD_0", len(p))
+            if prim.get("indices") is not None:
+                idx = reader.read(prim["indices"], what + " indices").reshape(-1).astype(np.int64)
+            else:
+                idx = np.arange(len(p), dtype=np.int64)
         if p.shape[1] != 3:
             raise MeshError(f"glTF: {what} POSITION is not VEC3")
         pos.append(p)
-        normal = None
-        if attrs.get("NORMAL") is not None:
-            normal = reader.read(attrs["NORMAL"], what + " NORMAL", len(p)) * 1.0
-            if normal.shape != (len(p), 3):
-                raise MeshError(f"glTF: {what} NORMAL does not match POSITION")
+        if normal is not None and normal.shape != (len(p), 3):
+            raise MeshError(f"glTF: {what} NORMAL does not match POSITION")
         nrm.append(normal)
-        uv = None
-        if attrs.get("TEXCOORD_0") is not None:
-            uv = reader.read(attrs["TEXCOORD_0"], what + " TEXCOORD_0", len(p))
+        if uv is not None:
             if uv.shape != (len(p), 2):
                 raise MeshError(f"glTF: {what} TEXCOORD_0 does not match POSITION")
             uv = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
         uvs.append(uv)
-        mode = _int(prim, "mode", what, 4)
-        if prim.get("indices") is not None:
-            idx = reader.read(prim["indices"], what + " indices").reshape(-1).astype(np.int64)
-        else:
-            idx = np.arange(len(p), dtype=np.int64)
         t = _triangles(idx, mode, what)
         if len(t) and (t.min() < 0 or t.max() >= len(p)):
             raise MeshError(f"glTF: {what} indices out of range")
@@ -491,6 +512,44 @@ def _mesh_object(reader, doc, node, i, world, count, limits, node_index) -> Mesh
         world=world,
         node=node_index,
     )
+
+
+def _draco_primitive(reader, ext, attrs, what: str, count, limits):
+    """(positions, normals or None, uvs or None, indices) of a KHR_draco_mesh_compression
+    primitive: its counts read from the Draco header and held to the limits before it is
+    decoded (`draco.header_counts`), the decoded mesh held to its accessors' counts (the
+    extension's rule), each attribute found by the unique id the extension names."""
+    from service.meshio import draco
+
+    where = f"{what} {DRACO}"
+    if not isinstance(ext, dict) or not isinstance(ext.get("attributes"), dict):
+        raise MeshError(f"glTF: {where} needs bufferView and attributes")
+    ids = {}
+    for name in ("POSITION", "NORMAL", "TEXCOORD_0"):
+        if name in ext["attributes"] and name in attrs:
+            ids[name] = _int(ext["attributes"], name, f"{where}.attributes", 0)
+    if "POSITION" not in ids:
+        raise MeshError(f"glTF: {where} compresses no POSITION")
+    data = reader.view_bytes(ext.get("bufferView"), where)
+    try:
+        vertices, faces = draco.header_counts(data)
+    except ValueError as exc:
+        raise MeshError(f"glTF: {where}: {exc}") from exc
+    # an edgebreaker mesh splits vertices at attribute seams: at most three a face
+    check_counts(limits, count[0] + max(vertices, min(3 * faces, 3 * vertices)), count[1] + faces)
+    checkpoint()
+    try:
+        decoded, triangles = draco.decode(data, ids)
+    except draco.DECODE_ERRORS as exc:
+        raise MeshError(f"glTF: {where}: the Draco data cannot be decoded") from exc
+    p = decoded["POSITION"]
+    declared = reader.count(attrs["POSITION"], what)
+    if len(p) != declared or len(triangles) != faces:
+        raise MeshError(
+            f"glTF: {where} decodes to {len(p)} vertices and {len(triangles)} triangles; "
+            f"its POSITION accessor says {declared}, its header {faces} triangles"
+        )
+    return p, decoded.get("NORMAL"), decoded.get("TEXCOORD_0"), triangles.reshape(-1)
 
 
 def _triangles(idx: np.ndarray, mode: int, what: str) -> np.ndarray:
