@@ -30,6 +30,7 @@ import numpy as np
 import warp as wp
 
 from . import _runtime, coherence
+from .animation import clock_kwargs
 from .args import (
     FREQUENCY_RANGE,
     SEED_MAX,
@@ -213,6 +214,8 @@ def _gabor_octave(base: GaborNoise, frequency: float, seed: int) -> GaborNoise:
         seed=seed,
         period=period,
         band=base.band,
+        speed=base.speed,  # every octave boils at the same cycles per loop ...
+        drift=tuple(base.drift),  # ... and moves with the same velocity
     )
 
 
@@ -281,26 +284,29 @@ class Fractal(NoiseBase):
         each = [set(layer.outputs(mode)) for layer in self.layers]
         return tuple(o for o in OUTPUTS if all(o in s for s in each))
 
-    def _sum(self, points, normals, footprint, mode, device, output) -> np.ndarray:
+    def _sum(self, points, normals, footprint, mode, device, output, clock) -> np.ndarray:
         total = 0.0
+        at = clock_kwargs(clock)
         for k, layer in enumerate(self.layers):
-            v = layer.evaluate(points, normals, footprint, mode=mode, device=device, output=output)
+            kw = dict(mode=mode, device=device, output=output, **at)
+            v = layer.evaluate(points, normals, footprint, **kw)
             total = total + v.astype(np.float64) * self.gain**k
         return np.asarray(total, dtype=np.float32)
 
-    def _evaluate(self, points, normals, footprint, mode: str, device, output: str):
-        """Octave sum at points: same arguments and result as `GaborNoise.evaluate`."""
+    def _evaluate(self, points, normals, footprint, mode: str, device, output: str, clock=None):
+        """Octave sum at points: same arguments and result as `GaborNoise.evaluate`; every
+        octave at the same clock (each turns its own impulses)."""
         args = (points, normals, footprint, mode, device)
         if output in ("value", "quadrature", "gradient"):
-            return self._sum(*args, output)
+            return self._sum(*args, output, clock)
         # the phase, intensity and profiles of the complex sum
         re = im = 0.0
         for k, layer in enumerate(self.layers):
             if isinstance(layer, GaborNoise):
-                z = layer.evaluate_complex(*args).astype(np.float64)
+                z = layer.evaluate_complex(*args, clock=clock).astype(np.float64)
                 zr, zi = z[:, 0], z[:, 1]
             else:
-                kw = dict(mode=mode, device=device)
+                kw = dict(mode=mode, device=device, **clock_kwargs(clock))
                 zr = layer.evaluate(*args[:3], **kw, output="value").astype(np.float64)
                 zi = layer.evaluate(*args[:3], **kw, output="quadrature").astype(np.float64)
             re = re + zr * self.gain**k

@@ -99,7 +99,14 @@ class LatticeNoise(NoiseBase):
         check_mode(mode)
         return ("value",)
 
-    def _evaluate(self, points, normals, footprint, mode: str, device, output: str):
+    def _still(self, clock) -> None:
+        """An ArgumentError naming `time` for a clock: lattice noise does not animate."""
+        if clock is not None:
+            raise ArgumentError(
+                "time", f"{type(self).__name__} does not animate (Gabor noise does)"
+            )
+
+    def _evaluate(self, points, normals, footprint, mode: str, device, output: str, clock=None):
         """Noise values at points, clamped per octave when a footprint is given.
 
         Parameters
@@ -117,6 +124,7 @@ class LatticeNoise(NoiseBase):
         -------
         values : (N,) float32
         """
+        self._still(clock)
         if self.period is None:
             pts, nrm, fp = prepare_inputs(points, normals, footprint, mode, np.float32)
         else:  # reduced into the first period in float64, then rounded once
@@ -139,6 +147,7 @@ class LatticeNoise(NoiseBase):
         surface-mode normals, where they are read, are normalised in float64 first, as
         `evaluate` does.
         """
+        self._still(ctx.clock)
         dev = ctx.device
         n = ctx.points.shape[0]
         if values is None:

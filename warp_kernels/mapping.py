@@ -37,6 +37,7 @@ import numpy as np
 import warp as wp
 
 from . import _runtime, analytic
+from .animation import clock_kwargs
 from .args import ArgumentError
 from .fractal import check_mode
 from .frame import tangent_basis, tangent_frames
@@ -253,8 +254,9 @@ class MappedNoise(NoiseBase):
         t1, t2 = tangent_frames(normals)
         return np.stack([np.sum(v * t1, axis=1), np.sum(v * t2, axis=1)], axis=1)
 
-    def _evaluate(self, points, normals, footprint, mode: str, device, output: str):
-        """The noise at A p + t (arguments and result as in `Noise.evaluate`)."""
+    def _evaluate(self, points, normals, footprint, mode: str, device, output: str, clock=None):
+        """The noise at A p + t (arguments and result as in `Noise.evaluate`); a clock is
+        the noise's own (a drift moves the pattern in noise space)."""
         mapped, mapped_normals, footprint = self.to_noise_space(points, normals, footprint)
         values = self.noise.evaluate(
             mapped,
@@ -263,6 +265,7 @@ class MappedNoise(NoiseBase):
             mode=mode,
             device=device,
             output=output,
+            **clock_kwargs(clock),
         )
         if output != "gradient":
             return values
@@ -279,7 +282,7 @@ class MappedNoise(NoiseBase):
         ctx = ctx.replace(stream=None, scratch=None)
         if points.shape[0] == 0:
             return self.noise.launch(
-                EvalContext(points, mode=mode, output=output, device=dev), values
+                EvalContext(points, mode=mode, output=output, device=dev, clock=ctx.clock), values
             )
         if self.dim == 3:
             kernel, vec, a, t = mapping_affine3_kernel, wp.vec3, wp.mat33d, wp.vec3d

@@ -32,6 +32,13 @@ sin(phase), the sign of sin(phase) (+1 at 0), phase / pi. `gradient` is d value 
 frame (t1, t2) = `analytic.tangent_frame(n / |n|)`. `outputs(mode)` says which of them a
 noise defines; `check_output` raises ArgumentError("output", ...) for any other.
 `gradient_variance(mode, truncated)` is E|grad n|^2 of the unfiltered noise.
+
+Time (`animation`): `evaluate(..., time=t, loop=T, shutter=s)` and an `EvalContext`'s
+`clock` ask for the frame at t of a noise that animates (Gabor noise: its impulses'
+phases turn k_i cycles per loop, `GaborNoise(speed=..., drift=...)`), averaged over the
+shutter. time None (the default) is the still noise; a noise that does not animate
+(Perlin, wavelet) refuses a time with an ArgumentError naming `time`. `AtTime` fixes a
+clock for every call of a noise (what the service hands renders and bakes).
 """
 
 from __future__ import annotations
@@ -42,6 +49,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from . import _runtime
+from .animation import Clock, check_clock, clock_kwargs
 from .args import ArgumentError, check_mode
 
 SCALAR_OUTPUTS = ("value", "quadrature", "phase", "intensity", "sine", "square", "sawtooth")
@@ -71,6 +79,7 @@ class EvalContext:
     stream : CUDA stream to launch on without waiting (the caller synchronises), or None
     scratch : wp.array of vec2, length >= N, on `device`: where a complex output keeps z
         between its kernels (None allocates it; give one with `stream`)
+    clock : `animation.Clock` (time, loop, shutter), or None for the still noise
     """
 
     points: Any
@@ -82,6 +91,7 @@ class EvalContext:
     device: Any = None
     stream: Any = None
     scratch: Any = None
+    clock: Clock | None = None
 
     @property
     def footprint(self) -> tuple:
@@ -107,6 +117,9 @@ class Noise(Protocol):
         device=None,
         *,
         output: str = "value",
+        time=None,
+        loop: float = 1.0,
+        shutter: float = 0.0,
     ) -> np.ndarray:
         """Values at host points.
 
@@ -114,6 +127,7 @@ class Noise(Protocol):
         normals : (N, 3) float, required in surface mode
         footprint : (N, 3, 2) float, or (N, 2, 2) in planar mode, optional (None: unfiltered)
         output : one of `outputs(mode)`
+        time, loop, shutter : the frame (`animation.check_clock`); time None: still
         Returns (N,) float32, or (N, output_width(output, mode)) float32 for `gradient`.
         """
         ...
@@ -157,20 +171,33 @@ class NoiseBase:
     `_launch`, which may take them as checked."""
 
     def evaluate(
-        self, points, normals=None, footprint=None, mode="solid", device=None, *, output="value"
+        self,
+        points,
+        normals=None,
+        footprint=None,
+        mode="solid",
+        device=None,
+        *,
+        output="value",
+        time=None,
+        loop=1.0,
+        shutter=0.0,
     ):
         """Values at host points (`Noise.evaluate`)."""
         self.outputs(mode)
         check_output(self, output, mode)
-        return self._evaluate(points, normals, footprint, mode, device, output)
+        clock = check_clock(time, loop, shutter)
+        return self._evaluate(points, normals, footprint, mode, device, output, clock)
 
     def launch(self, ctx: EvalContext, values=None):
         """Values at device points (`Noise.launch`)."""
         self.outputs(ctx.mode)
         check_output(self, ctx.output, ctx.mode)
+        if ctx.clock is not None and not isinstance(ctx.clock, Clock):
+            raise ArgumentError("time", "the context's clock must be an animation.Clock")
         return self._launch(ctx.replace(device=_runtime.resolve_device(ctx.device)), values)
 
-    def _evaluate(self, points, normals, footprint, mode: str, device, output: str):
+    def _evaluate(self, points, normals, footprint, mode: str, device, output: str, clock):
         raise NotImplementedError
 
     def _launch(self, ctx: EvalContext, values):
@@ -186,9 +213,17 @@ class ForwardingNoise:
         self.noise = noise
 
     def evaluate(
-        self, points, normals=None, footprint=None, mode="solid", device=None, *, output="value"
+        self,
+        points,
+        normals=None,
+        footprint=None,
+        mode="solid",
+        device=None,
+        *,
+        output="value",
+        **clock,
     ):
-        return self.noise.evaluate(points, normals, footprint, mode, device, output=output)
+        return self.noise.evaluate(points, normals, footprint, mode, device, output=output, **clock)
 
     def launch(self, ctx: EvalContext, values=None):
         return self.noise.launch(ctx, values)
@@ -207,6 +242,34 @@ class ForwardingNoise:
 
     def power_spectrum(self, xi) -> np.ndarray:
         return self.noise.power_spectrum(xi)
+
+
+class AtTime(ForwardingNoise):
+    """`noise` at one frame: every evaluation and launch reads it at `clock` (a call's
+    own time, if it gives one, is refused: the frame is this object's)."""
+
+    def __init__(self, noise, clock: Clock | None):
+        super().__init__(noise)
+        self.clock = clock
+
+    def evaluate(
+        self,
+        points,
+        normals=None,
+        footprint=None,
+        mode="solid",
+        device=None,
+        *,
+        output="value",
+        **clock,
+    ):
+        if clock:
+            raise ArgumentError("time", "this noise is fixed at one frame")
+        at = clock_kwargs(self.clock)
+        return self.noise.evaluate(points, normals, footprint, mode, device, output=output, **at)
+
+    def launch(self, ctx: EvalContext, values=None):
+        return self.noise.launch(ctx.replace(clock=self.clock), values)
 
 
 def check_noise(noise) -> None:
@@ -289,6 +352,7 @@ def phasor_output(re, im, output: str) -> np.ndarray:
 
 __all__ = [
     "OUTPUTS",
+    "AtTime",
     "EvalContext",
     "ForwardingNoise",
     "NoiseBase",

@@ -4,7 +4,9 @@ and its analytic statistics.
 `evaluate` checks host arrays and runs them through the device (in one launch on the CPU,
 whose memory the device's is; in chunks through the staging lanes on CUDA); `launch` runs
 the kernels on device arrays (`kernels.kernel_table`); the statistics come from
-`analytic` in closed form, which the tests hold the kernels to.
+`analytic` in closed form, which the tests hold the kernels to. A clock (time, loop,
+shutter: `animation`) turns the impulses' phases and moves the pattern; the still noise's
+parameters are cached per dimension, a frame's are a copy with its clock's fields set.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import math
 import numpy as np
 import warp as wp
 
-from .. import _runtime, analytic, coherence
+from .. import _runtime, analytic, animation, coherence
 from .._runtime.staging import STAGING, output_dtype, rows_contiguous, size_class
 from ..args import (
     GABOR_RANGES,
@@ -73,6 +75,13 @@ class GaborNoise(NoiseBase):
         Makes the noise repeat exactly with this period along each axis.
     band : float
         Width in octaves of the `band` spectrum's spread of |omega| around F0.
+    speed : float
+        E|k_i| in [0, 64]: how many cycles per loop an impulse's phase turns, on average,
+        in an evaluation with a time (`animation`); 0 keeps the phases still.
+    drift : (3,) float, optional
+        The pattern's velocity v, noise units per unit of time: a frame at t is the noise
+        at x - v t (planar mode reads x, y). It loops exactly where v T is a multiple of
+        the period.
     """
 
     def __init__(
@@ -87,6 +96,8 @@ class GaborNoise(NoiseBase):
         seed: int = 0,
         period=None,
         band: float = 1.0,
+        speed: float = 0.0,
+        drift=None,
     ):
         self.frequency = check_float("frequency", frequency, *GABOR_RANGES["frequency"])
         self.bandwidth = check_float("bandwidth", bandwidth, *GABOR_RANGES["bandwidth"])
@@ -103,6 +114,8 @@ class GaborNoise(NoiseBase):
         self.seed = check_seed(seed)
         self.band = check_float("band", band, *GABOR_RANGES["band"])
         self.period = check_period(period)
+        self.speed = animation.check_speed(speed)
+        self.drift = animation.check_drift(drift)
 
         self.a = analytic.gaussian_width(self.frequency, self.bandwidth)
         self.radius = analytic.kernel_radius(self.a, self.truncation)
@@ -125,9 +138,33 @@ class GaborNoise(NoiseBase):
                     cell[k] = self.period[k] / counts[k]
         return cell, counts
 
-    def params(self, dim: int) -> GaborParams:
-        if dim in self._params:
-            return self._params[dim]
+    def params(self, dim: int, clock: animation.Clock | None = None) -> GaborParams:
+        """The kernels' parameters of the dim-D noise (cached), or of one frame: a copy
+        whose clock fields (`_set_clock`) are the frame's."""
+        if clock is not None:
+            prm = self._make_params(dim)
+            self._set_clock(prm, dim, clock)
+            return prm
+        if dim not in self._params:
+            self._params[dim] = self._make_params(dim)
+        return self._params[dim]
+
+    def _set_clock(self, prm: GaborParams, dim: int, clock: animation.Clock) -> None:
+        """A frame's fields: tau = frac(t / T), blur = pi s / T, the drift's shift v t
+        (reduced into the period along repeating axes, in float64), and whether the
+        phases turn at all."""
+        prm.turning = int(self.speed > 0.0)
+        prm.tau = clock.tau
+        prm.blur = math.pi * clock.shutter / clock.loop
+        shift = self.drift * clock.time
+        if dim == 2:
+            shift[2] = 0.0
+        if self.period is not None:
+            per = self.period
+            shift = np.where(per > 0, np.mod(shift, np.where(per > 0, per, 1.0)), shift)
+        prm.shift = wp.vec3(*shift)
+
+    def _make_params(self, dim: int) -> GaborParams:
         _runtime.init()
         prm = GaborParams()
         prm.p = analytic.envelope_variance(self.a)
@@ -164,7 +201,14 @@ class GaborNoise(NoiseBase):
         prm.slab_reach = math.sqrt(prm.q_max * prm.p) + 0.5 * float(np.linalg.norm(cell))
         prm.truncation = self.truncation
         prm.seed = fold_seed(self.seed)
-        self._params[dim] = prm
+        # the still noise's clock: no turn, no blur, no shift
+        prm.speed = self.speed
+        q = animation.geometric_ratio(self.speed)
+        prm.inv_log_q = 1.0 / math.log(q) if q > 0.0 else 0.0
+        prm.turning = 0
+        prm.tau = 0.0
+        prm.blur = 0.0
+        prm.shift = wp.vec3(0.0)
         return prm
 
     # -- evaluation ----------------------------------------------------------------------
@@ -174,7 +218,7 @@ class GaborNoise(NoiseBase):
         check_mode(mode)
         return OUTPUTS
 
-    def _evaluate(self, points, normals, footprint, mode: str, device, output: str):
+    def _evaluate(self, points, normals, footprint, mode: str, device, output: str, clock=None):
         """Noise values (or another output) at points (`evaluate`, its mode and output
         checked).
 
@@ -188,6 +232,7 @@ class GaborNoise(NoiseBase):
         mode : {"planar", "solid", "surface"}
         device : Warp device name; None means CUDA when present, else every CPU core.
         output : one of `noise.OUTPUTS` (see `launch` for what each is, filtered)
+        clock : `animation.Clock` of the frame, or None (the still noise)
 
         Returns
         -------
@@ -199,11 +244,11 @@ class GaborNoise(NoiseBase):
         if host[0].shape[0] == 0:
             return np.empty(_output_shape(0, output, mode), dtype=np.float32)
         if dev.startswith("cpu"):
-            return self._evaluate_resident(host, mode, dev, output)
-        return self._evaluate_streamed(host, mode, dev, output=output)
+            return self._evaluate_resident(host, mode, dev, output, clock=clock)
+        return self._evaluate_streamed(host, mode, dev, output=output, clock=clock)
 
     def evaluate_complex(
-        self, points, normals=None, footprint=None, mode: str = "solid", device=None
+        self, points, normals=None, footprint=None, mode: str = "solid", device=None, clock=None
     ) -> np.ndarray:
         """The complex noise z at points as (N, 2) float32 (Re z, Im z): `value` and
         `quadrature` of one complex launch on the CPU (two passes on CUDA). What octave
@@ -217,10 +262,10 @@ class GaborNoise(NoiseBase):
             return z
         if dev.startswith("cpu"):
             scratch = wp.array(z, dtype=wp.vec2, device=dev, copy=False)
-            self._evaluate_resident(host, mode, dev, "quadrature", scratch=scratch)
+            self._evaluate_resident(host, mode, dev, "quadrature", scratch=scratch, clock=clock)
             return z
-        z[:, 0] = self._evaluate_streamed(host, mode, dev, output="value")
-        z[:, 1] = self._evaluate_streamed(host, mode, dev, output="quadrature")
+        z[:, 0] = self._evaluate_streamed(host, mode, dev, output="value", clock=clock)
+        z[:, 1] = self._evaluate_streamed(host, mode, dev, output="quadrature", clock=clock)
         return z
 
     def _host_inputs(self, points, normals, footprint, mode: str, dev: str) -> list:
@@ -248,7 +293,7 @@ class GaborNoise(NoiseBase):
         return [vec, wp.vec3, vec]  # points, normals, footprint columns
 
     def _evaluate_resident(
-        self, host, mode: str, device: str, output="value", scratch=None
+        self, host, mode: str, device: str, output="value", scratch=None, clock=None
     ) -> np.ndarray:
         """One launch on Warp arrays that alias the host's (the CPU's memory is the device's)."""
         n = host[0].shape[0]
@@ -264,12 +309,20 @@ class GaborNoise(NoiseBase):
             kw["footprint_u"], kw["footprint_v"] = both[:, 0], both[:, 1]
         values = np.empty(_output_shape(n, output, mode), dtype=np.float32)
         out = wp.array(values, dtype=output_dtype(output, mode), device=device, copy=False)
-        ctx = EvalContext(**kw, mode=mode, output=output, device=device, scratch=scratch)
+        ctx = EvalContext(
+            **kw, mode=mode, output=output, device=device, scratch=scratch, clock=clock
+        )
         self.launch(ctx, out)
         return values
 
     def _evaluate_streamed(
-        self, host, mode: str, device: str, chunk: int = EVAL_CHUNK, output: str = "value"
+        self,
+        host,
+        mode: str,
+        device: str,
+        chunk: int = EVAL_CHUNK,
+        output: str = "value",
+        clock=None,
     ):
         """Chunks through two lanes (`staging.StagingLane`), so that one lane's copies overlap the
         other's kernels; the inputs' values are tested on the device (`staging.stage_check_kernel`),
@@ -323,6 +376,7 @@ class GaborNoise(NoiseBase):
                     device=device,
                     stream=lane.stream,
                     scratch=lane.scratch,
+                    clock=clock,
                 )
                 self.launch(ctx, lane.out[:m])
                 lane.download(m)
@@ -375,6 +429,10 @@ class GaborNoise(NoiseBase):
         `gradient` is the gradient of the (filtered) value, term by term
         (`gabor_term_gradient`): the derivative commutes with the filter's
         convolution, so it is also the filtered gradient.
+
+        A clock (`ctx.clock`) evaluates the frame at its time: each term's phase turned by
+        k_i tau and its amplitude times the shutter's sinc(pi k_i s / T), the points moved
+        by -v t (`animation`); every output and the filter follow from the terms.
         """
         mode, output, stream, dev = ctx.mode, ctx.output, ctx.stream, ctx.device
         kind = output_kind(output)
@@ -401,7 +459,7 @@ class GaborNoise(NoiseBase):
         else:
             normals = wp.zeros(1, dtype=wp.vec3, device=dev)  # placeholder: not read
         kernel = kernels.kernel_table(dev)[kind][MODES.index(mode)][filtered]
-        prm = self.params(dim)
+        prm = self.params(dim, ctx.clock)
         shared = [prm, float(kernels.MAX_BOX_CELLS)]
         per_point = [points, normals, footprint_u, footprint_v]
         if kind != KIND_COMPLEX:
@@ -413,8 +471,11 @@ class GaborNoise(NoiseBase):
         _runtime.launch_points(kernels.gabor_phasor_kernel, n, [z], [code], [values], dev, stream)
         return values
 
-    def impulses_in_cells(self, cells, dim: int = 3, capacity: int = 128, device="cpu"):
-        """Every impulse of the given cells: (positions (K, 3), omegas (K, 3), phases (K,)).
+    def impulses_in_cells(
+        self, cells, dim: int = 3, capacity: int = 128, device="cpu", turns: bool = False
+    ):
+        """Every impulse of the given cells: (positions (K, 3), omegas (K, 3), phases (K,)),
+        and with `turns` their turn rates k_i (K,) float32 (`animation`) too.
 
         This is what the kernels sum; tests hand it to a slow numpy sum (`reference`).
         """
@@ -426,18 +487,20 @@ class GaborNoise(NoiseBase):
         pos = wp.zeros((m, capacity), dtype=wp.vec3, device=dev)
         om = wp.zeros((m, capacity), dtype=wp.vec3, device=dev)
         ph = wp.zeros((m, capacity), dtype=wp.float32, device=dev)
+        k = wp.zeros((m, capacity), dtype=wp.float32, device=dev)
         wp.launch(
             kernels.gabor_impulses_kernel,
             dim=m,
             inputs=[wp.array(cells, dtype=wp.vec3i, device=dev), int(dim == 2), prm, capacity],
-            outputs=[counts, pos, om, ph],
+            outputs=[counts, pos, om, ph, k],
             device=dev,
         )
         c = counts.numpy()
         if np.any(c > capacity):
             raise ArgumentError("capacity", "a cell holds more impulses than capacity")
         keep = np.arange(capacity)[None, :] < c[:, None]
-        return pos.numpy()[keep], om.numpy()[keep], ph.numpy()[keep]
+        found = pos.numpy()[keep], om.numpy()[keep], ph.numpy()[keep]
+        return (*found, k.numpy()[keep]) if turns else found
 
     # -- analytic ---------------------------------------------------------------------------
 

@@ -6,7 +6,9 @@ PRNG seeded by a hash of its integer coordinates (wrapped to a period where the 
 repeats), so a cell's impulses are the same whichever point asks for them, and no table
 is stored. The count is Poisson(lambda * cell volume) by inversion of its CDF; positions
 are uniform in the cell; frequencies follow the spectrum (`analytic.SPECTRA`, the same
-distributions as `analytic.omega_from_uniform`) and phases are uniform (Eqn 10).
+distributions as `analytic.omega_from_uniform`) and phases are uniform (Eqn 10). An
+animated noise's turn rate k_i (`gabor_turn_rate`, `animation`) comes after every other
+number of the impulse's stream, so the still noise's impulses do not change.
 """
 
 from __future__ import annotations
@@ -79,6 +81,13 @@ class GaborParams:
     slab_reach: float  # r + half a cell diagonal: how far from a flat support a cell matters
     truncation: float
     seed: int
+    # time (`animation`): the law of k_i, and a frame's clock (still: turning 0, shift 0)
+    speed: float  # E|k_i|
+    inv_log_q: float  # 1 / ln q of |k_i| - 1's geometric law (speed > 1)
+    turning: int  # 1: draw k_i and turn the phases
+    tau: float  # frac(t / T)
+    blur: float  # pi s / T: the shutter's sinc(blur k_i)
+    shift: wp.vec3  # v t: the drift's displacement
 
 
 @wp.func
@@ -232,9 +241,32 @@ def gabor_phase_magnitude(prm: GaborParams, h: wp.uint32, m: int):
 
 
 @wp.func
-def gabor_impulse3(prm: GaborParams, h: wp.uint32, m: int) -> wp.vec4:
-    # frequency and phase (omega, phi / 2 pi) of impulse m of a cell; same distributions as
-    # analytic.omega_from_uniform, drawn without trigonometry
+def gabor_turn_rate(prm: GaborParams, s: wp.uint32) -> float:
+    # k_i (cycles per loop, an integer) from the impulse's stream after all its other
+    # draws: |k| = 1 w.p. speed (speed <= 1), else 1 + floor(ln(1 - u) / ln q); +- evenly
+    s = gabor_lcg(s)
+    u = gabor_unit(s)
+    s = gabor_lcg(s)
+    k = wp.where(u < prm.speed, 1.0, 0.0)
+    if prm.speed > 1.0:
+        k = 1.0 + wp.floor(wp.log(1.0 - u) * prm.inv_log_q)
+    return wp.where(gabor_unit(s) < 0.5, -k, k)
+
+
+@wp.func
+def gabor_turn(prm: GaborParams, s: wp.uint32) -> wp.vec3:
+    # a frame's (phase turn k_i tau in turns, the shutter's sinc(pi k_i s / T), k_i)
+    k = gabor_turn_rate(prm, s)
+    kt = k * prm.tau
+    x = k * prm.blur
+    sinc = wp.where(wp.abs(x) < 1.0e-4, 1.0 - x * x / 6.0, wp.sin(x) / x)
+    return wp.vec3(kt - wp.floor(kt), sinc, k)
+
+
+@wp.func
+def gabor_impulse3(prm: GaborParams, h: wp.uint32, m: int):
+    # frequency and phase (omega, phi / 2 pi) of impulse m of a cell, and its stream after
+    # them; same distributions as analytic.omega_from_uniform, drawn without trigonometry
     head, s = gabor_phase_magnitude(prm, h, m)  # (phase in turns, |omega|)
     w = prm.direction
     if prm.spectrum != SPECTRUM_ANISOTROPIC:
@@ -256,12 +288,12 @@ def gabor_impulse3(prm: GaborParams, h: wp.uint32, m: int) -> wp.vec4:
             t = 2.0 * wp.sqrt(1.0 - rr)
             w = wp.vec3(x * t, y * t, 1.0 - 2.0 * rr)
     w = w * head[1]
-    return wp.vec4(w[0], w[1], w[2], head[0])
+    return wp.vec4(w[0], w[1], w[2], head[0]), s
 
 
 @wp.func
-def gabor_impulse2(prm: GaborParams, h: wp.uint32, m: int) -> wp.vec3:
-    # (omega, phi) of a planar impulse, as gabor_impulse3
+def gabor_impulse2(prm: GaborParams, h: wp.uint32, m: int):
+    # (omega, phi) of a planar impulse and its stream after them, as gabor_impulse3
     head, s = gabor_phase_magnitude(prm, h, m)  # (phase in turns, |omega|)
     w = prm.direction2
     if prm.spectrum == SPECTRUM_HYBRID:
@@ -278,7 +310,7 @@ def gabor_impulse2(prm: GaborParams, h: wp.uint32, m: int) -> wp.vec3:
         disk, s = gabor_unit_disk(s)
         w = wp.vec2(disk[0], disk[1]) / wp.sqrt(disk[2])
     w = w * head[1]
-    return wp.vec3(w[0], w[1], head[0])
+    return wp.vec3(w[0], w[1], head[0]), s
 
 
 def poisson_cdf_head(mean: float) -> tuple[np.ndarray, np.float32]:

@@ -50,6 +50,8 @@ from .impulses import (
     gabor_impulse3,
     gabor_position,
     gabor_position2,
+    gabor_turn,
+    gabor_turn_rate,
 )
 
 # Past this many cells in one point's neighbourhood the filtered noise is dropped (value
@@ -87,11 +89,11 @@ def _make_term(planar: bool, kind: int, filtered: bool):
     ):
         # impulse m of the cell with hash h, at x - x_i = d with rd = R d and q p = d.(R d)
         if wp.static(planar):
-            imp2 = gabor_impulse2(prm, h, m)
+            imp2, s = gabor_impulse2(prm, h, m)
             omega = wp.vec2(imp2[0], imp2[1])
             phase = imp2[2]
         else:
-            imp = gabor_impulse3(prm, h, m)
+            imp, s = gabor_impulse3(prm, h, m)
             omega = wp.vec3(imp[0], imp[1], imp[2])
             phase = imp[3]
         # c / kappa exp(-q / 2) in one exponential; omega'.d = omega.(R d)
@@ -99,6 +101,11 @@ def _make_term(planar: bool, kind: int, filtered: bool):
         if wp.static(filtered):
             e = e + gabor_sym_form(f.k_diag, f.k_off2, omega)
         amplitude = wp.exp(e)
+        if prm.turning != 0:
+            # a frame: the phase turned k_i tau, the shutter's sinc (`animation`)
+            turn = gabor_turn(prm, s)
+            phase = phase + turn[0]
+            amplitude = amplitude * turn[1]
         theta = wp.dot(omega, rd) + phase  # in turns
         if wp.static(value):
             return total + amplitude * cos_turns(theta)
@@ -267,11 +274,14 @@ def gabor_kernel(
         if f.weight <= 0.0:
             values[tid] = out_t(0.0)
             return
-        # the point's cell and the box of cells its support reaches (planar: z = 0)
+        # the point's cell and the box of cells its support reaches (planar: z = 0), the
+        # point moved back by the drift's v t (0 for the still noise)
         x = points[tid]
         if wp.static(planar):
+            x = x - wp.vec2(prm.shift[0], prm.shift[1])
             xc = wp.vec3(x[0] * prm.inv_cell[0], x[1] * prm.inv_cell[1], 0.0)
         else:
+            x = x - prm.shift
             xc = wp.cw_mul(x, prm.inv_cell)
         base = wp.vec3(wp.floor(xc[0]), wp.floor(xc[1]), wp.floor(xc[2]))
         frac = xc - base
@@ -386,6 +396,7 @@ def gabor_impulses_kernel(
     positions: wp.array2d(dtype=wp.vec3),
     omegas: wp.array2d(dtype=wp.vec3),
     phases: wp.array2d(dtype=wp.float32),
+    turns: wp.array2d(dtype=wp.float32),
 ):
     # the impulses of whole cells, for the numpy reference (tests) and for debugging
     tid = wp.tid()
@@ -400,12 +411,14 @@ def gabor_impulses_kernel(
             b2, s = gabor_position2(s)
             pos2 = wp.cw_mul(b2 - wp.vec2(1.0), wp.vec2(prm.cell[0], prm.cell[1]))
             positions[tid, m] = wp.vec3(corner[0] + pos2[0], corner[1] + pos2[1], 0.0)
-            imp2 = gabor_impulse2(prm, h, m)
+            imp2, s_imp = gabor_impulse2(prm, h, m)
             omegas[tid, m] = wp.vec3(imp2[0], imp2[1], 0.0)
             phases[tid, m] = TWO_PI * imp2[2]
+            turns[tid, m] = gabor_turn_rate(prm, s_imp)
         else:
             b, s = gabor_position(s)
             positions[tid, m] = corner + wp.cw_mul(b - wp.vec3(1.0), prm.cell)
-            imp = gabor_impulse3(prm, h, m)
+            imp, s_imp = gabor_impulse3(prm, h, m)
             omegas[tid, m] = wp.vec3(imp[0], imp[1], imp[2])
             phases[tid, m] = TWO_PI * imp[3]
+            turns[tid, m] = gabor_turn_rate(prm, s_imp)
