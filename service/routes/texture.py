@@ -8,11 +8,13 @@ from fastapi.responses import Response
 
 from service import openapi
 from service.answers import encoding
+from service.answers import frames as answer_frames
 from service.bodies import json_body
 from service.deps import RuntimeDep
 from service.edge.limits import check_count
 from service.problems import Problem
 from service.schemas import TextureRequest, check_gabor_range
+from service.work import frames as frames_work
 from service.work import noise_build
 
 router = APIRouter(prefix="/v1", tags=["texture"])
@@ -61,6 +63,15 @@ Unity): +X to the image's right (+u), +Y to its top (rows go down in v, so +Y is
 +Z out of the surface. n = normalize(-s dn/dx, -s dn/dy, 1) = normalize(-s dn/du,
 +s dn/dv, 1), s = `strength` (default 1; only with output normal), stored as 1/2 + n / 2:
 8- or 16-bit RGB PNG, float32 R, G, B EXR or TIFF. DirectX-convention tools flip G.
+
+Time: `noise.time` (with `noise.speed`, `noise.drift`, `noise.loop`, `noise.shutter`)
+gives one frame of animated Gabor noise. `frames: F` answers the whole loop, frame f at
+t0 + f T / F (t0 = noise.time or 0, T = noise.loop), each with the shutter's exact motion
+blur: a zip of F images (`texture.f0000.png`, ..., and `texture.json` with each frame's
+time), a flipbook atlas (one image, rows x columns of frames from the top left, left to
+right; `Flipbook-Rows`, `Flipbook-Columns`, `Flipbook-Frames` headers), or an animated
+WebP / APNG preview (8-bit, one loop in noise.loop seconds, looping). Every frame's
+texels count in the pixel limit and the work budget (413, or a job, as one big image).
 """
 
 
@@ -127,7 +138,13 @@ def texel_source(req: TextureRequest, sizes: list[tuple[int, int]]):
         200: {
             "description": "The image: grey PNG or one float channel (EXR, TIFF) of a "
             "scalar output; two float channels of the gradient; RGB of a normal map.",
-            "content": openapi.binary([*encoding.IMAGE_TYPES.values(), encoding.ZIP]),
+            "content": openapi.binary(
+                [
+                    *encoding.IMAGE_TYPES.values(),
+                    encoding.ZIP,
+                    *answer_frames.PREVIEW_TYPES.values(),
+                ]
+            ),
         }
     },
     openapi_extra=openapi.json_body(TextureRequest),
@@ -141,16 +158,17 @@ async def render_texture(request: Request, st: RuntimeDep) -> Response:
     check_count(req.width * req.height, st.settings.max_image_pixels, "width", "pixels")
     n = sum(w * h for w, h in sizes)
     check_count(n, st.settings.max_image_pixels, "mipmaps", "pixels, every level")
+    check_count(n * req.frames, st.settings.max_image_pixels, "frames", "pixels, every frame")
     period = tile_period(req, noise_build.affine(req.noise.transform, 2)) if req.tileable else None
     if period is not None and req.noise.type == "gabor":
         check_gabor_range(req.noise, period)
-    noise = noise_build.build(
-        req.noise,
-        2,
-        period=period,
-        max_octaves=st.settings.max_octaves,
-        max_impulses=st.settings.max_impulses,
-    )
+    limits = {"max_octaves": st.settings.max_octaves, "max_impulses": st.settings.max_impulses}
+    noise = noise_build.build(req.noise, 2, period=period, **limits)
+    times = None
+    if req.frames > 1:
+        times = frames_work.frame_times(req.noise.time, req.noise.loop, req.frames)
+        each = [noise_build.build(req.noise, 2, period=period, time=t, **limits) for t in times]
+        noise = noise_build.BuiltNoise(frames_work.SpaceTime([b.noise for b in each]), noise.filter)
     # a normal map is made of the planar gradient
     output = "gradient" if req.output == "normal" else req.output
     asked = req.output if req.output != output else None
@@ -158,6 +176,8 @@ async def render_texture(request: Request, st: RuntimeDep) -> Response:
 
     def work(cancel):
         source, starts = texel_source(req, sizes)
+        if times is not None:
+            return animation_work(source, cancel)
         values = st.evaluate(
             noise,
             n,
@@ -181,6 +201,22 @@ async def render_texture(request: Request, st: RuntimeDep) -> Response:
             levels, noise, req.format, tileable=req.tileable, **how
         )
 
-    body, media_type = await st.scheduler.submit(work)
-    st.metrics.samples.labels("texture").inc(n * req.noise.octaves)
-    return Response(body, media_type=media_type)
+    def animation_work(source, cancel):
+        values = st.evaluate(
+            noise,
+            n * req.frames,
+            frames_work.frames_source(source, n),
+            mode="planar",
+            output=output,
+            cancel=cancel,
+            field="frames",
+            what="texels (every frame)",
+        )
+        encoding.check_finite(values, "extent")
+        shape = (req.frames, req.height, req.width, *values.shape[1:])
+        how = {"bit_depth": req.bit_depth, "output": req.output, "strength": req.strength}
+        return answer_frames.animation_bytes(list(values.reshape(shape)), noise, req, times, **how)
+
+    body, media_type, *headers = await st.scheduler.submit(work)
+    st.metrics.samples.labels("texture").inc(n * req.frames * req.noise.octaves)
+    return Response(body, media_type=media_type, headers=headers[0] if headers else None)

@@ -20,7 +20,7 @@ from service.schemas.common import (
     Scale,
     Vec3,
 )
-from warp_kernels import Fractal, GaborNoise, analytic
+from warp_kernels import Fractal, GaborNoise, analytic, animation
 from warp_kernels.args import (
     GABOR_RANGES,
     GAIN_RANGE,
@@ -101,6 +101,14 @@ class NoiseParams(BaseModel):
     does not take is refused. Octaves: sum_k gain^k noise_k, octave k at frequency
     F0 lacunarity^k (Gabor: the core's `Fractal`, seed + k; Perlin and wavelet: their own
     in-kernel sums). Fields left out keep the core's defaults.
+
+    Time (Gabor noise; `warp_kernels.animation`): `time` t asks for the frame at t of a
+    noise whose impulses' phases turn `speed` cycles per `loop` T on average (an integer
+    k_i each, so the noise at t + T is the noise at t) and whose pattern moves with
+    `drift` (loops exactly where drift x loop is a multiple of the period); `shutter` s
+    averages the frame over [t - s/2, t + s/2] (motion blur, exact: each impulse's term
+    times sinc(pi k_i s / T)). Left out, the noise is today's still noise (t = 0 is it,
+    bit for bit).
     """
 
     model_config = Finite
@@ -149,6 +157,30 @@ class NoiseParams(BaseModel):
         le=GAIN_RANGE[1],
         description="Amplitude ratio of layers.",
     )
+    speed: float = Field(
+        _GABOR["speed"].default,
+        ge=0.0,
+        le=animation.MAX_SPEED,
+        description="Gabor noise: mean |k_i|, the cycles per loop an impulse's phase turns.",
+    )
+    drift: Vec3 | None = Field(
+        None, description="Gabor noise: the pattern's velocity, noise units per unit of time."
+    )
+    time: float | None = Field(
+        None,
+        ge=-animation.MAX_TIME,
+        le=animation.MAX_TIME,
+        description="The frame's time t (Gabor noise); left out: the still noise.",
+    )
+    loop: float = Field(
+        1.0, gt=0.0, le=animation.MAX_TIME, description="The loop T: the noise at t + T is at t."
+    )
+    shutter: float = Field(
+        0.0,
+        ge=0.0,
+        le=animation.MAX_TIME,
+        description="Motion blur: the frame averaged over [t - s/2, t + s/2], s <= loop.",
+    )
     filter: bool = Field(True, description="Filter with the footprint (false: point samples).")
     transform: Transform | None = None
 
@@ -159,6 +191,10 @@ class NoiseParams(BaseModel):
             raise ArgumentError("angle", "the spread spectrum needs an angle > 0")
         if self.type == "gabor":
             check_gabor_range(self, self.period)
+        if self.shutter > self.loop:
+            raise ArgumentError("shutter", f"must be at most the loop ({self.loop:g})")
+        if self.drift is not None and max(abs(v) for v in self.drift) > animation.MAX_DRIFT:
+            raise ArgumentError("drift", f"must be within +-{animation.MAX_DRIFT:g}")
         return self
 
 

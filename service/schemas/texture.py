@@ -20,6 +20,10 @@ from warp_kernels.args import (
     ArgumentError,
 )
 
+# frames of one animated texture (each counts in the pixel limit and the work budget)
+MAX_FRAMES = 1024
+ANIMATIONS = ("zip", "flipbook", "webp", "apng")
+
 
 class TextureRequest(BaseModel):
     """A planar noise image over `extent` = [u0, v0, u1, v1] in object space.
@@ -65,9 +69,31 @@ class TextureRequest(BaseModel):
     )
     format: Literal[IMAGE_FORMATS] = "png"
     bit_depth: Literal[8, 16] = Field(8, description="PNG only: 8 or 16 bits.")
+    frames: int = Field(
+        1,
+        ge=1,
+        le=MAX_FRAMES,
+        description="An animation of this many frames over one loop (Gabor noise with a "
+        "speed or a drift): frame f is the noise at time t0 + f loop / frames, t0 = "
+        "noise.time or 0, so the last frame runs into the first.",
+    )
+    animation: Literal[ANIMATIONS] = Field(
+        "zip",
+        description="How frames > 1 answer: `zip` of texture.f<NNNN>.<format> and "
+        "texture.json (times, loop, size); `flipbook`, one atlas image of rows x columns "
+        "frames, left to right and top to bottom (the layout in the Flipbook-Rows, "
+        "Flipbook-Columns and Flipbook-Frames headers); `webp` or `apng`, an animated "
+        "8-bit preview (format png) that plays the loop in `noise.loop` seconds.",
+    )
 
     @model_validator(mode="after")
     def _extent_order(self):
+        if self.frames > 1 and self.mipmaps:
+            raise ArgumentError("mipmaps", "not with frames > 1 (answer one chain a frame)")
+        if "animation" in self.model_fields_set and self.frames == 1:
+            raise ArgumentError("animation", "only with frames > 1")
+        if self.animation in ("webp", "apng") and (self.format != "png" or self.bit_depth != 8):
+            raise ArgumentError("animation", f"{self.animation} previews are 8-bit: format png")
         u0, v0, u1, v1 = self.extent
         if not (u1 > u0 and v1 > v0):
             raise ArgumentError("extent", "needs u1 > u0 and v1 > v0")

@@ -17,9 +17,9 @@ import numpy as np
 import warp_kernels
 from service.problems import Problem
 from service.schemas import MODES, NoiseParams
-from warp_kernels import mapping
+from warp_kernels import animation, mapping
 from warp_kernels.args import ArgumentError
-from warp_kernels.noise import ForwardingNoise
+from warp_kernels.noise import AtTime, ForwardingNoise
 from warp_kernels.noise import check_output as core_check_output
 
 _NOISE_ARGS = (
@@ -33,6 +33,8 @@ _NOISE_ARGS = (
     "seed",
     "period",
     "band",
+    "speed",
+    "drift",
 )
 _CLASSES = {"gabor": "GaborNoise", "perlin": "PerlinNoise", "wavelet": "WaveletNoise"}
 
@@ -101,14 +103,34 @@ class BuiltNoise(ForwardingNoise):
         return None
 
 
+def clock_of(params: NoiseParams, time=None) -> animation.Clock | None:
+    """The request's frame (`time` overrides params.time: a texture's frames), or None
+    for the still noise; a 422 naming the field it cannot be."""
+    t = params.time if time is None else time
+    try:
+        clock = animation.check_clock(t, params.loop, params.shutter)
+    except ArgumentError as exc:
+        raise Problem(422, f"noise.{exc}", field=f"noise.{exc.field}") from exc
+    if clock is not None and params.type != "gabor":
+        raise Problem(
+            422,
+            f"noise.time: {params.type} noise does not animate (gabor noise does)",
+            field="noise.time",
+        )
+    return clock
+
+
 def build(
     params: NoiseParams,
     dim: int,
     period=None,
     max_octaves: int = 16,
     max_impulses: float = float("inf"),
+    time=None,
 ) -> BuiltNoise:
-    """The core noise object for `params`; `period` (noise space) overrides params.period.
+    """The core noise object for `params`; `period` (noise space) overrides params.period,
+    `time` params.time. A frame's noise is the core's at its clock (`AtTime`), inside the
+    transform (the drift moves the pattern in noise space).
 
     Gabor octaves are the core's `Fractal` (octave k: frequency F0 lacunarity^k, seed + k,
     each filtered analytically with the same footprint); Perlin and wavelet noise sum
@@ -146,6 +168,9 @@ def build(
     except ArgumentError as exc:  # the core's own checks
         field = f"noise.{exc.field}" if exc.field and exc.field.isidentifier() else "noise"
         raise Problem(422, str(exc), field=field) from exc
+    clock = clock_of(params, time)
+    if clock is not None:
+        noise = AtTime(noise, clock)
     transform = affine(params.transform, dim)
     if transform is not None:
         noise = warp_kernels.MappedNoise(noise, *transform)
