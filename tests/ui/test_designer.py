@@ -507,3 +507,19 @@ def test_a_normal_map_from_the_output_control(page, tmp_path, ui_server):
     env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
     subprocess.run(shlex.split(cli), cwd=tmp_path, env=env, check=True, timeout=120)
     assert (tmp_path / "noise.png").read_bytes() == png
+
+
+def test_frames_play_the_loop_and_export_it(page, ui_server, shot):
+    """`frames` (from the schema) turns the texture view into the loop, played as an
+    animated WebP the service made; the exports ask for the same animation."""
+    n = serial(page, "texture")
+    type_into(page, "noise.speed", "2")
+    type_into(page, "frames", "4")
+    settled(page, "texture", n)
+    data, body = texture(page)
+    assert body["frames"] == 4 and body["animation"] == "webp" and body["noise"]["speed"] == 2
+    assert data == httpx.post(ui_server + "/v1/texture", json=body).content
+    im = Image.open(io.BytesIO(data))
+    assert im.format == "WEBP" and im.is_animated and im.n_frames == 4
+    assert '"frames":4' in export(page, "curl") and "noise.webp" in export(page, "curl")
+    shot("frames")

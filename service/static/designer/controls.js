@@ -93,7 +93,9 @@ function makeControl(path, name, prop, limit) {
     const parts = Array.from({ length: prop.minItems }, (_, k) =>
       el("input", { id: k ? `${id}-${k}` : id, type: "number", step: "any", dataset: { index: k } }),
     );
-    get = () => parts.map((p) => (p.value === "" ? p.value : Number(p.value)));
+    // all empty: left out (a vector with no default, like drift)
+    get = () =>
+      parts.every((p) => p.value === "") ? null : parts.map((p) => (p.value === "" ? p.value : Number(p.value)));
     set = (v) => parts.forEach((p, k) => (p.value = v?.[k] ?? ""));
     box.append(label, el("div", { class: "wide" }, ...parts), err);
     inputs = parts;

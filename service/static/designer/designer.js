@@ -87,12 +87,15 @@ function changed(values, defaults) {
 
 const noiseBody = () => changed(app.state.noise, app.noiseDefaults);
 
-function textureBody(format = "png") {
+// frames > 1 animate: the view plays the loop as an animated WebP, downloads take the
+// flipbook atlas (PNG, EXR) or the WebP
+function textureBody(format = "png", animation = "webp") {
   const t = app.state.texture;
   const body = { noise: noiseBody(), ...changed(t, app.textureDefaults) };
   body.width = t.width ?? app.textureDefaults.width;
   body.height = t.height ?? app.textureDefaults.height;
   if (format !== "png") body.format = format;
+  if ((body.frames ?? 1) > 1) body.animation = animation;
   return body;
 }
 
@@ -235,9 +238,10 @@ function updateTexture() {
   request("texture", "/v1/texture", { body }, async (response) => {
     const bytes = new Uint8Array(await response.arrayBuffer());
     const img = $("texture-img");
-    await showImage(img, new Blob([bytes], { type: "image/png" }), "lastTextureURL");
+    const type = response.headers.get("content-type") || "image/png";
+    await showImage(img, new Blob([bytes], { type }), "lastTextureURL");
     app.lastTexture = { bytes, body };
-    drawTiled(img, body.tileable);
+    drawTiled(img, body.tileable && !body.animation);
   });
 }
 
@@ -494,8 +498,9 @@ function setupExports() {
       document.execCommand("copy");
     }
   });
-  $("dl-png").addEventListener("click", () => download("noise.png", "/v1/texture", { body: textureBody("png") }));
-  $("dl-exr").addEventListener("click", () => download("noise.exr", "/v1/texture", { body: textureBody("exr") }));
+  $("dl-png").addEventListener("click", () => download("noise.png", "/v1/texture", { body: textureBody("png", "flipbook") }));
+  $("dl-exr").addEventListener("click", () => download("noise.exr", "/v1/texture", { body: textureBody("exr", "flipbook") }));
+  $("dl-webp").addEventListener("click", () => download("noise.webp", "/v1/texture", { body: textureBody("png", "webp") }));
   $("dl-glb").addEventListener("click", () => {
     const { form, mesh } = meshForm({ noise: noiseBody(), format: "glb", resolution: 512 });
     download(mesh.name.replace(/\.\w+$/, ".glb"), "/v1/bake", { body: form, accept: "model/gltf-binary" });
@@ -550,11 +555,11 @@ async function start() {
   const limits = { impulses: info.limits.max_impulses, octaves: info.limits.max_octaves };
   app.controls = [
     ...buildControls($("noise-controls"), noiseProps, "noise.", { limits, onChange }),
-    ...buildControls($("texture-controls"), texProps, "", { skip: ["noise", "format", "bit_depth"], onChange }),
+    ...buildControls($("texture-controls"), texProps, "", { skip: ["noise", "format", "bit_depth", "animation"], onChange }),
   ];
   for (const [k, p] of Object.entries(noiseProps)) app.noiseDefaults[k] = k === "transform" ? null : p.default;
   for (const [k, p] of Object.entries(texProps)) {
-    if (!["noise", "format", "bit_depth"].includes(k)) app.textureDefaults[k] = p.default;
+    if (!["noise", "format", "bit_depth", "animation"].includes(k)) app.textureDefaults[k] = p.default;
   }
   const note = document.createElement("p");
   note.className = "note";

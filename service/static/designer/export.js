@@ -7,7 +7,7 @@ const shellQuote = (s) => "'" + String(s).replace(/'/g, "'\\''") + "'";
 export function textureExports(body, origin, { keyed }) {
   const json = JSON.stringify(body);
   const auth = keyed ? ` \\\n  -H "authorization: Bearer $GABORTEX_API_KEY"` : "";
-  const ext = body.format === "exr" ? "exr" : "png";
+  const ext = body.animation === "webp" ? "webp" : body.format === "exr" ? "exr" : "png";
   const curl =
     `curl -sS --fail-with-body ${shellQuote(origin + "/v1/texture")}${auth} \\\n` +
     `  -H 'content-type: application/json' \\\n  -d ${shellQuote(json)} \\\n  -o noise.${ext}`;
