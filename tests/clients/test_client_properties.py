@@ -189,6 +189,8 @@ SAMPLES = {
     "format": ("tiff", "format"),
     "bit_depth": (16, "bit_depth"),
     "strength": (0.5, "strength"),
+    "frames": (4, "frames"),
+    "animation": ("flipbook", "animation"),
     "size": (65, "size"),
     "max_frequency": (7.0, "max_frequency"),
     "dynamic_range": (40.0, "dynamic_range"),

@@ -132,6 +132,8 @@ def texture(
     bit_depth: Literal[8, 16] | None = None,
     output: Output | Literal["normal"] | None = None,
     strength: float | None = None,
+    frames: int | None = None,
+    animation: Literal["zip", "flipbook", "webp", "apng"] | None = None,
 ) -> Flow[Content]:
     """A planar noise image over extent [u0, v0, u1, v1] (PNG grey, EXR/TIFF raw).
 
@@ -140,6 +142,9 @@ def texture(
         tangent-space normal map (OpenGL, +Y up) of the height strength * value
     mipmaps : the whole MIP chain, each level filtered by the noise: one MIP-mapped
         EXR/TIFF, or for PNG a zip (`Content.files()`, `Content.unpack(folder)`)
+    frames : an animation over one loop of an animated noise (`Noise.speed`, `drift`):
+        `animation` "zip" (the frames and texture.json), "flipbook" (one atlas image),
+        "webp" or "apng" (an 8-bit looping preview)
     """
     return self._run(self._texture_call(noise, _fields(texture, locals())))
 

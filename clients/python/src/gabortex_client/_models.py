@@ -78,7 +78,10 @@ class Noise(_Params):
     Service defaults: type "gabor", frequency 4 (cycles per unit), bandwidth 1 (octaves),
     impulses 16 (per kernel support), spectrum "isotropic", direction (1, 0, 0), angle 0.5
     (radians, "spread" only), truncation 0.05, seed 0, period None, band 1, tile_size None
-    (wavelet), octaves 1, lacunarity 2, gain 0.5, filter True, transform None.
+    (wavelet), octaves 1, lacunarity 2, gain 0.5, speed 0, drift None, time None (the
+    still noise), loop 1, shutter 0, filter True, transform None. Time (Gabor noise): the
+    frame at `time` of a noise whose impulses' phases turn `speed` cycles per `loop` on
+    average, moving with `drift`, motion-blurred over `shutter`.
     """
 
     type: NoiseType | None = None
@@ -96,6 +99,11 @@ class Noise(_Params):
     octaves: int | None = None
     lacunarity: float | None = None
     gain: float | None = None
+    speed: float | None = None
+    drift: Vec3 | None = None
+    time: float | None = None
+    loop: float | None = None
+    shutter: float | None = None
     filter: bool | None = None
     transform: Transform | Mapping[str, Any] | None = None
 
@@ -118,6 +126,11 @@ class NoiseDict(TypedDict, total=False):
     octaves: int
     lacunarity: float
     gain: float
+    speed: float
+    drift: Vec3
+    time: float
+    loop: float
+    shutter: float
     filter: bool
     transform: Mapping[str, Any]
 
