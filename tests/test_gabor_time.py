@@ -112,6 +112,12 @@ def test_the_noise_loops_exactly(mode, output):
         print(f"{mode} {output} t {t}: |n(t + T) - n(t)| <= {np.abs(b - a).max():.3g}")
         assert np.allclose(b, a, rtol=0, atol=8e-7 * scale)
         assert np.allclose(c, a, rtol=0, atol=8e-7 * scale)
+    # whole turns: the frames run continuously through the wrap, t -> T meets t = 0
+    near = noise.evaluate(
+        p, nrm, fp, mode, DEV, output=output, time=loop * (1 - 1e-5), loop=loop, shutter=0.2
+    )
+    start = noise.evaluate(p, nrm, fp, mode, DEV, output=output, time=0.0, loop=loop, shutter=0.2)
+    assert np.abs(near - start).max() < 1e-2 * scale
     # and the frames differ from the still noise between
     s = noise.evaluate(p, nrm, fp, mode, DEV, output=output)
     assert np.abs(a - s).max() > 0.1 * scale
