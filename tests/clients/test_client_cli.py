@@ -403,3 +403,30 @@ def test_udim_bake_from_the_command_line(server_url, work, capsys):
     names = sorted(p.name for p in folder.iterdir())
     assert names == ["bake.1001.png", "bake.1002.png", "bake.1011.png", "bake.json"]
     assert png_size((folder / "bake.1002.png").read_bytes()) == (8, 8)
+
+
+def test_animations_from_the_command_line(server_url, work, capsys):
+    """--frames: the frames unpacked into the folder named by -o (each the still texture of
+    its time), one flipbook image with --flipbook, a looping preview for -o NAME.webp."""
+    from PIL import Image
+
+    moving = [*NOISE_ARGS, "--speed", "2", "--loop", "1.5"]
+    code, out, _ = run(server_url, "--json", "texture", "-o", str(work / "boil.png"),
+                       "--size", "8x4", "--frames", "3", *moving, capsys=capsys)  # fmt: skip
+    assert code == 0, out
+    folder = work / "boil"
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == [*(f"texture.f{f:04d}.png" for f in range(3)), "texture.json"]
+    code, out, _ = run(server_url, "texture", "-o", str(work / "f1.png"), "--size", "8x4",
+                       "--time", "0.5", *moving, capsys=capsys)  # fmt: skip
+    assert (folder / "texture.f0001.png").read_bytes() == (work / "f1.png").read_bytes()
+    code, out, _ = run(server_url, "texture", "-o", str(work / "book.png"), "--size", "8x4",
+                       "--frames", "3", "--flipbook", *moving, capsys=capsys)  # fmt: skip
+    assert code == 0 and png_size((work / "book.png").read_bytes()) == (16, 8)
+    code, out, _ = run(server_url, "texture", "-o", str(work / "boil.webp"), "--size", "8x4",
+                       "--frames", "3", *moving, capsys=capsys)  # fmt: skip
+    assert code == 0, out
+    assert Image.open(work / "boil.webp").n_frames == 3
+    code, out, err = run(server_url, "texture", "-o", str(work / "still.webp"), *moving,
+                         capsys=capsys)  # fmt: skip
+    assert code == 2 and "--frames" in out + err

@@ -509,7 +509,7 @@ def test_a_normal_map_from_the_output_control(page, tmp_path, ui_server):
     assert (tmp_path / "noise.png").read_bytes() == png
 
 
-def test_frames_play_the_loop_and_export_it(page, ui_server, shot):
+def test_frames_play_the_loop_and_export_it(page, ui_server, shot, tmp_path):
     """`frames` (from the schema) turns the texture view into the loop, played as an
     animated WebP the service made; the exports ask for the same animation."""
     n = serial(page, "texture")
@@ -522,4 +522,9 @@ def test_frames_play_the_loop_and_export_it(page, ui_server, shot):
     im = Image.open(io.BytesIO(data))
     assert im.format == "WEBP" and im.is_animated and im.n_frames == 4
     assert '"frames":4' in export(page, "curl") and "noise.webp" in export(page, "curl")
+    cli = export(page, "cli")
+    assert "--frames 4" in cli and "-o noise.webp" in cli
+    env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
+    subprocess.run(shlex.split(cli), cwd=tmp_path, env=env, check=True, timeout=120)
+    assert (tmp_path / "noise.webp").read_bytes() == data
     shot("frames")

@@ -38,6 +38,8 @@ export function textureExports(body, origin, { keyed }) {
   if (rest.bit_depth) cli.push("--bit-depth", String(rest.bit_depth));
   if (rest.output) cli.push("--noise-output", rest.output);
   if (rest.strength !== undefined) cli.push("--strength", String(rest.strength));
+  if (rest.frames !== undefined) cli.push("--frames", String(rest.frames));
+  if (rest.animation === "flipbook") cli.push("--flipbook");
   return {
     json: JSON.stringify(body, null, 2),
     curl,

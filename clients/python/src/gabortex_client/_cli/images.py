@@ -28,6 +28,14 @@ def register(command: AddCommand) -> None:
     p.add_argument("--bit-depth", type=int, choices=(8, 16))
     noise_output(p, ("normal",))
     p.add_argument("--strength", type=float, help="normal maps: the height scale s of s * value")
+    p.add_argument(
+        "--frames",
+        type=int,
+        help="an animation over one loop (a noise with speed or drift): frames unpacked into "
+        "a folder named by -o, one flipbook image with --flipbook, or a looping preview "
+        "with -o NAME.webp or NAME.apng",
+    )
+    p.add_argument("--flipbook", action="store_true", help="frames as one atlas image")
     p.set_defaults(run=texture)
 
     p = command("spectrum", "the analytic power spectrum and variance")
@@ -39,8 +47,15 @@ def register(command: AddCommand) -> None:
     p.set_defaults(run=spectrum)
 
 
+PREVIEWS = {".webp": "webp", ".apng": "apng"}
+
+
 def texture(gt: Client, args: Args) -> dict[str, Any]:
-    fmt = image_format(args.output, ImageFormat)
+    preview = PREVIEWS.get(ext_of(args.output))
+    if preview and not args.frames:
+        raise UsageError(f"-o {args.output}: a {preview} preview needs --frames")
+    fmt = "png" if preview else image_format(args.output, ImageFormat)
+    animation = preview or ("flipbook" if args.flipbook else None)
     w, h = args.size or (None, None)
     img = gt.texture(
         noise_from(args),
@@ -53,6 +68,8 @@ def texture(gt: Client, args: Args) -> dict[str, Any]:
         bit_depth=args.bit_depth,
         output=args.noise_output,
         strength=args.strength,
+        frames=args.frames,
+        animation=animation,
     )
     return saved(args.output, img)
 

@@ -20,7 +20,7 @@ Args = argparse.Namespace
 # the `Noise` fields whose options pass as they are (period, filter, transform are built)
 NOISE_FIELDS = (
     "type frequency bandwidth impulses spectrum direction angle truncation seed band "
-    "tile_size octaves lacunarity gain"
+    "tile_size octaves lacunarity gain speed drift time loop shutter"
 ).split()
 
 
@@ -160,6 +160,11 @@ def noise_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--octaves", type=int)
     g.add_argument("--lacunarity", type=float)
     g.add_argument("--gain", type=float)
+    g.add_argument("--speed", type=float, help="Gabor noise: mean cycles per loop a phase turns")
+    g.add_argument("--drift", type=floats(3), metavar="X,Y,Z", help="the pattern's velocity")
+    g.add_argument("--time", type=float, help="the frame's time (left out: the still noise)")
+    g.add_argument("--loop", type=float, help="the loop T: the noise at t + T is at t")
+    g.add_argument("--shutter", type=float, help="motion blur over [t - s/2, t + s/2]")
     g.add_argument("--no-filter", action="store_true", help="point samples, no footprint")
     g.add_argument("--scale", type=floats((1, 3)), metavar="S[,S,S]", help="transform scale")
     g.add_argument("--offset", type=floats(3), metavar="X,Y,Z", help="transform offset")
