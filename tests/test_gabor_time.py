@@ -10,7 +10,7 @@ import warp as wp
 from test_gabor_stats import periodogram, radial_profile
 
 from warp_kernels import Fractal, GaborNoise, MappedNoise, PerlinNoise, WaveletNoise, animation
-from warp_kernels.args import ArgumentError
+from warp_kernels.args import ArgumentError, check_inputs
 from warp_kernels.noise import AtTime, EvalContext
 
 DEV = "cpu"
@@ -377,3 +377,20 @@ def test_lattice_noises_refuse_a_time():
         with pytest.raises(ArgumentError) as err:
             noise.launch(ctx.replace(clock=animation.Clock(0.5)))
         assert err.value.field == "time"
+
+
+@pytest.mark.parametrize("output", ["value", "phase", "gradient"])
+def test_the_chunked_lanes_take_the_clock(output):
+    # the path CUDA evaluates through (`_evaluate_streamed`), run on the CPU: the same
+    # frame as the resident launch
+    noise = animated()
+    p, nrm, fp = inputs("surface", n=3001)
+    clock = animation.check_clock(0.45, 2.0, 0.3)
+    want = noise.evaluate(
+        p, nrm, fp, "surface", DEV, output=output, time=0.45, loop=2.0, shutter=0.3
+    )
+    pts, nrm32, _, fp32 = check_inputs(p, nrm, fp, "surface", np.float32)
+    got = noise._evaluate_streamed(
+        [pts, nrm32, fp32], "surface", DEV, chunk=701, output=output, clock=clock
+    )
+    np.testing.assert_array_equal(got, want)

@@ -20,6 +20,7 @@ import warp as wp
 
 from .. import analytic
 from ..args import MODES
+from ..turns import sincos_turns
 
 # Modes and spectra as the kernels see them. A mode picks a kernel variant at compile time
 # (`kernels.gabor_kernel`); a spectrum is a per-noise value in GaborParams.
@@ -49,6 +50,7 @@ LCG_A3 = wp.constant(wp.uint32(2940799637))  # a^3
 LCG_C3 = wp.constant(wp.uint32(3519870697))  # c (a^2 + a + 1)
 UNIT_24 = wp.constant(1.0 / 16777216.0)
 IMPULSE_KEY = wp.constant(wp.uint32(0x9E3779B9))  # 2^32 / golden ratio: spreads m's bits
+INV_TWO_PI = wp.constant(1.0 / (2.0 * math.pi))
 
 
 @wp.struct
@@ -256,10 +258,12 @@ def gabor_turn_rate(prm: GaborParams, s: wp.uint32) -> float:
 @wp.func
 def gabor_turn(prm: GaborParams, s: wp.uint32) -> wp.vec3:
     # a frame's (phase turn k_i tau in turns, the shutter's sinc(pi k_i s / T), k_i)
+    # (the sine as the turns' polynomial, sin x = sin(2 pi (x / 2 pi)): no library call)
     k = gabor_turn_rate(prm, s)
     kt = k * prm.tau
     x = k * prm.blur
-    sinc = wp.where(wp.abs(x) < 1.0e-4, 1.0 - x * x / 6.0, wp.sin(x) / x)
+    sine = sincos_turns(x * INV_TWO_PI)[1]
+    sinc = wp.where(wp.abs(x) < 1.0e-4, 1.0 - x * x / 6.0, sine / x)
     return wp.vec3(kt - wp.floor(kt), sinc, k)
 
 
