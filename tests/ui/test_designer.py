@@ -542,3 +542,24 @@ def test_mip_levels_show_the_services_chain(page, tmp_path, ui_server):
         "texture.json", "texture.mip0.png"
     ]  # fmt: skip
     assert (tmp_path / "noise" / "texture.mip0.png").read_bytes() == png
+
+
+def test_frames_play_the_loop_and_export_it(page, ui_server, shot, tmp_path):
+    """`frames` (from the schema) turns the texture view into the loop, played as an
+    animated WebP the service made; the exports ask for the same animation."""
+    n = serial(page, "texture")
+    type_into(page, "noise.speed", "2")
+    type_into(page, "frames", "4")
+    settled(page, "texture", n)
+    data, body = texture(page)
+    assert body["frames"] == 4 and body["animation"] == "webp" and body["noise"]["speed"] == 2
+    assert data == httpx.post(ui_server + "/v1/texture", json=body).content
+    im = Image.open(io.BytesIO(data))
+    assert im.format == "WEBP" and im.is_animated and im.n_frames == 4
+    assert '"frames":4' in export(page, "curl") and "noise.webp" in export(page, "curl")
+    cli = export(page, "cli")
+    assert "--frames 4" in cli and "-o noise.webp" in cli
+    env = {**os.environ, "PATH": f"{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"}
+    subprocess.run(shlex.split(cli), cwd=tmp_path, env=env, check=True, timeout=120)
+    assert (tmp_path / "noise.webp").read_bytes() == data
+    shot("frames")

@@ -9,7 +9,7 @@ export function textureExports(body, origin, { keyed }) {
   const auth = keyed ? ` \\\n  -H "authorization: Bearer $GABORTEX_API_KEY"` : "";
   // a PNG MIP chain is a zip of one PNG a level (the CLI unpacks it into a folder)
   const image = body.format === "exr" ? "exr" : "png";
-  const ext = image === "png" && body.mipmaps ? "zip" : image;
+  const ext = body.animation === "webp" ? "webp" : image === "png" && body.mipmaps ? "zip" : image;
   const curl =
     `curl -sS --fail-with-body ${shellQuote(origin + "/v1/texture")}${auth} \\\n` +
     `  -H 'content-type: application/json' \\\n  -d ${shellQuote(json)} \\\n  -o noise.${ext}`;
@@ -29,7 +29,7 @@ export function textureExports(body, origin, { keyed }) {
     "",
   ].join("\n");
 
-  const cli = ["gabortex", "--url", shellQuote(origin), "texture", "-o", `noise.${image}`];
+  const cli = ["gabortex", "--url", shellQuote(origin), "texture", "-o", `noise.${body.animation === "webp" ? "webp" : image}`];
   if (Object.keys(noise).length) cli.push("--noise", shellQuote(JSON.stringify(noise)));
   if (rest.width !== undefined || rest.height !== undefined) {
     cli.push("--size", `${rest.width ?? 256}x${rest.height ?? 256}`);
@@ -41,6 +41,8 @@ export function textureExports(body, origin, { keyed }) {
   if (rest.bit_depth) cli.push("--bit-depth", String(rest.bit_depth));
   if (rest.output) cli.push("--noise-output", rest.output);
   if (rest.strength !== undefined) cli.push("--strength", String(rest.strength));
+  if (rest.frames !== undefined) cli.push("--frames", String(rest.frames));
+  if (rest.animation === "flipbook") cli.push("--flipbook");
   return {
     json: JSON.stringify(body, null, 2),
     curl,
