@@ -458,8 +458,8 @@ class GaborNoise(NoiseBase):
                 raise ArgumentError("normals", "required in surface mode")
         else:
             normals = wp.zeros(1, dtype=wp.vec3, device=dev)  # placeholder: not read
-        kernel = kernels.kernel_table(dev)[kind][MODES.index(mode)][filtered]
         prm = self.params(dim, ctx.clock)
+        kernel = kernels.kernel_table(dev, prm.turning != 0)[kind][MODES.index(mode)][filtered]
         shared = [prm, float(kernels.MAX_BOX_CELLS)]
         per_point = [points, normals, footprint_u, footprint_v]
         if kind != KIND_COMPLEX:

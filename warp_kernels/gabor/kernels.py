@@ -77,9 +77,11 @@ def _types(mode: int, kind: int) -> tuple:
 
 
 @functools.cache
-def _make_term(planar: bool, kind: int, filtered: bool):
+def _make_term(planar: bool, kind: int, filtered: bool, animated: bool):
     """The term one impulse adds, of one kind (KIND_*): its value, its complex kernel or
-    its gradient, filtered or not; 2D impulses in planar mode."""
+    its gradient, filtered or not; 2D impulses in planar mode; `animated`: its phase
+    turned and its amplitude blurred by the frame's clock (`animation`), a variant of its
+    own so that the still noise pays nothing for it."""
     value = kind == KIND_VALUE
     phasor = kind == KIND_COMPLEX
 
@@ -101,7 +103,7 @@ def _make_term(planar: bool, kind: int, filtered: bool):
         if wp.static(filtered):
             e = e + gabor_sym_form(f.k_diag, f.k_off2, omega)
         amplitude = wp.exp(e)
-        if prm.turning != 0:
+        if wp.static(animated):
             # a frame: the phase turned k_i tau, the shutter's sinc (`animation`)
             turn = gabor_turn(prm, s)
             phase = phase + turn[0]
@@ -121,9 +123,9 @@ def _make_term(planar: bool, kind: int, filtered: bool):
 
 
 @functools.cache
-def _make_cell_sum(planar: bool, kind: int, filtered: bool):
+def _make_cell_sum(planar: bool, kind: int, filtered: bool, animated: bool):
     """The terms of one cell's impulses that reach the point, added to `total`."""
-    term = _make_term(planar, kind, filtered)
+    term = _make_term(planar, kind, filtered, animated)
 
     @wp.func
     def gabor_cell_sum(
@@ -223,6 +225,7 @@ def gabor_kernel(
     kind: int = KIND_VALUE,
     filtered: bool = True,
     name: str | None = None,
+    animated: bool = False,
     **options,
 ):
     """The noise kernel of one mode (MODE_*) and kind (KIND_*): the point's support
@@ -246,6 +249,9 @@ def gabor_kernel(
 
     `filtered` is fixed per variant too: an unfiltered point's q is |d|^2 / p and its
     phase omega.d, without the footprint's forms (its footprint arrays are not read).
+    So is `animated` (a frame of turning phases, `animation`): its variants live in a
+    module of their own (ANIMATED_MODULE), so that the still noise's module keeps the
+    code and the speed it had.
 
     The kind picks what each impulse adds: its value (KIND_VALUE, written as float32), its
     complex kernel (KIND_COMPLEX, (Re, Im) as vec2) or its gradient (KIND_GRADIENT: vec3 in
@@ -257,7 +263,7 @@ def gabor_kernel(
     tangent_gradient = kind == KIND_GRADIENT and mode == MODE_SURFACE
     vec, out_t, acc_t = _types(mode, kind)
     support = _make_support(mode, filtered)
-    cell_sum = _make_cell_sum(planar, kind, filtered)
+    cell_sum = _make_cell_sum(planar, kind, filtered, animated)
 
     def kernel(
         points: wp.array(dtype=vec),
@@ -321,11 +327,16 @@ def gabor_kernel(
             values[tid] = total * scale
 
     suffix = ("" if kind == KIND_VALUE else f"_{KINDS[kind]}") + ("_filtered" if filtered else "")
+    if animated:
+        suffix += "_animated"
+        options.setdefault("module", ANIMATED_MODULE)
     # options: `wp.kernel`'s (launch bounds, register caps), for benchmarks of variants
     return wp.kernel(kernel, name=name or f"gabor_{MODES[mode]}{suffix}_kernel", **options)
 
 
 _tables: dict[tuple, tuple] = {}
+# the Warp module of the animated variants (`gabor_kernel(animated=True)`)
+ANIMATED_MODULE = __name__ + "_animated"
 _tables_lock = threading.Lock()
 
 
@@ -340,8 +351,8 @@ def _make_table(**options) -> tuple:
 
 def kernel_variants(**options) -> tuple:
     """Every kernel variant, by KIND_*, then MODE_*, then filtered (0, 1), each built by
-    `gabor_kernel` with these options (`module`, `wp.kernel`'s, ...): built the first
-    time these options are asked for, the same table after."""
+    `gabor_kernel` with these options (`animated`, `module`, `wp.kernel`'s, ...): built
+    the first time these options are asked for, the same table after."""
     key = tuple(sorted(options.items()))
     with _tables_lock:
         table = _tables.get(key)
@@ -350,9 +361,10 @@ def kernel_variants(**options) -> tuple:
     return table
 
 
-def kernel_table(device=None) -> tuple:
-    """The noise kernels every device runs, by KIND_*, MODE_* and filtered."""
-    return kernel_variants()
+def kernel_table(device=None, animated: bool = False) -> tuple:
+    """The noise kernels every device runs, by KIND_*, MODE_* and filtered: the still
+    noise's, or a frame's of turning phases (`animated`)."""
+    return kernel_variants(animated=True) if animated else kernel_variants()
 
 
 def surface_kernel():
@@ -362,9 +374,11 @@ def surface_kernel():
 
 def warp_modules(device=None) -> list:
     """The Warp modules a Gabor noise runs on `device`, with their kernels built: this
-    module (the noise kernels), the staging and the spatial order's."""
+    module (the still noise's kernels), the animated variants' module, the staging and the
+    spatial order's (all loaded at start-up, before threads launch them)."""
     kernel_variants()
-    return [sys.modules[__name__], staging, coherence]
+    kernel_variants(animated=True)
+    return [sys.modules[__name__], ANIMATED_MODULE, staging, coherence]
 
 
 def load(device=None) -> None:
