@@ -61,7 +61,9 @@ MAX_BOX_CELLS = 1 << 16
 TWO_PI = 2.0 * math.pi
 
 # no adjoints (nothing is differentiated); fast intrinsics on CUDA
-wp.set_module_options({"enable_backward": False, "fast_math": True})
+# the options of both modules, this one's and the animated variants' (ANIMATED_MODULE)
+MODULE_OPTIONS = {"enable_backward": False, "fast_math": True}
+wp.set_module_options(MODULE_OPTIONS)
 
 
 def _types(mode: int, kind: int) -> tuple:
@@ -335,8 +337,10 @@ def gabor_kernel(
 
 
 _tables: dict[tuple, tuple] = {}
-# the Warp module of the animated variants (`gabor_kernel(animated=True)`)
+# the Warp module of the animated variants (`gabor_kernel(animated=True)`), compiled as
+# this one is (fast math: the still frame at t = 0 is the still noise bit for bit)
 ANIMATED_MODULE = __name__ + "_animated"
+wp.set_module_options(MODULE_OPTIONS, module=ANIMATED_MODULE)
 _tables_lock = threading.Lock()
 
 
