@@ -212,18 +212,8 @@ class ForwardingNoise:
     def __init__(self, noise):
         self.noise = noise
 
-    def evaluate(
-        self,
-        points,
-        normals=None,
-        footprint=None,
-        mode="solid",
-        device=None,
-        *,
-        output="value",
-        **clock,
-    ):
-        return self.noise.evaluate(points, normals, footprint, mode, device, output=output, **clock)
+    def evaluate(self, points, *args, **kwargs):
+        return self.noise.evaluate(points, *args, **kwargs)
 
     def launch(self, ctx: EvalContext, values=None):
         return self.noise.launch(ctx, values)

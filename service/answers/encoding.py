@@ -615,20 +615,13 @@ def bake_bytes(
         pixels, channels = bake_pixels(result, sigma, fmt, bit_depth, which)
         return encode(pixels, fmt, channel_names=channels)
     pixels = grey(result.texture, sigma)
-    rgb = np.repeat(quantize(pixels, 8)[:, :, None], 3, axis=2)
-    normal_png = None
-    if result.normal_texture is not None:
-        normal_png = encode(quantize(normal_colors(result.normal_texture), 8), "png")
+    colour_png, normal_png = _bake_pngs(result, pixels)
     parts = {}
-    for b in result.bakes:
-        obj = scene.objects[b.obj]
-        vmap = b.result.vertex_map
-        normals = meshio.writers.object_normals(scene, obj)[vmap]
-        part = (obj.positions[vmap], b.result.faces, result.atlas_uvs(b), normals)
+    for k, (obj, b, part) in _atlas_parts(result, scene).items():
         if normal_png is not None:
             part += (meshio.writers.object_tangents(obj, b.result.vertex_tangents),)
-        parts[b.obj] = part
-    look = meshio.writers.TexturedMaterial(base_color=encode(rgb, "png"), normal=normal_png)
+        parts[k] = part
+    look = meshio.writers.TexturedMaterial(base_color=colour_png, normal=normal_png)
     if material is not None:
         params, atlases = material
         greys = {"": pixels}
@@ -649,15 +642,32 @@ def bake_usdz_bytes(result, scene: meshio.Scene, sigma: float) -> bytes:
     (`meshio.usd.textured_usdz_bytes`)."""
     from service.meshio import usd
 
-    rgb = np.repeat(quantize(grey(result.texture, sigma), 8)[:, :, None], 3, axis=2)
+    colour_png, normal_png = _bake_pngs(result, grey(result.texture, sigma))
+    parts = {
+        k: (*part, obj.vertex[b.result.vertex_map])
+        for k, (obj, b, part) in _atlas_parts(result, scene).items()
+    }
+    return usd.textured_usdz_bytes(scene, parts, colour_png, normal_png)[0]
+
+
+def _bake_pngs(result, pixels: np.ndarray) -> tuple[bytes, bytes | None]:
+    """A mesh answer's textures: the 8-bit grey `pixels` as RGB PNG, and a normal bake's
+    8-bit normal map (None without one)."""
+    rgb = np.repeat(quantize(pixels, 8)[:, :, None], 3, axis=2)
     normal_png = None
     if result.normal_texture is not None:
         normal_png = encode(quantize(normal_colors(result.normal_texture), 8), "png")
-    parts = {}
+    return encode(rgb, "png"), normal_png
+
+
+def _atlas_parts(result, scene: meshio.Scene) -> dict:
+    """{object index: (object, its bake, (positions (S', 3) object space, triangles, atlas
+    uvs, normals (S', 3) object space))}: each faced object over the split vertices its
+    bake used."""
+    out = {}
     for b in result.bakes:
         obj = scene.objects[b.obj]
         vmap = b.result.vertex_map
         normals = meshio.writers.object_normals(scene, obj)[vmap]
-        uvs = result.atlas_uvs(b)
-        parts[b.obj] = (obj.positions[vmap], b.result.faces, uvs, normals, obj.vertex[vmap])
-    return usd.textured_usdz_bytes(scene, parts, encode(rgb, "png"), normal_png)[0]
+        out[b.obj] = (obj, b, (obj.positions[vmap], b.result.faces, result.atlas_uvs(b), normals))
+    return out

@@ -394,14 +394,17 @@ class _Accessors:
             return np.maximum(out.astype(np.float64) / top, -1.0)
         return out
 
-    def _view(self, acc, where, dt, width, count, what):
-        view = self.doc.entry("bufferViews", acc.get("bufferView"), what)
-        vwhere = f"bufferViews[{acc.get('bufferView')}]"
-        b = _int(view, "buffer", vwhere, 0)
+    def _span(self, index, what: str) -> tuple[dict, bytes, int]:
+        """(buffer view `index`, its buffer, its byteOffset)."""
+        view = self.doc.entry("bufferViews", index, what)
+        b = _int(view, "buffer", f"bufferViews[{index}]", 0)
         if not b < len(self.buffers):
             raise MeshError(f"glTF: {what} buffer does not exist")
-        buf = self.buffers[b]
-        view_start = _int(view, "byteOffset", vwhere, 0)
+        return view, self.buffers[b], _int(view, "byteOffset", f"bufferViews[{index}]", 0)
+
+    def _view(self, acc, where, dt, width, count, what):
+        view, buf, view_start = self._span(acc.get("bufferView"), what)
+        vwhere = f"bufferViews[{acc.get('bufferView')}]"
         start = view_start + _int(acc, "byteOffset", where, 0)
         elem = dt.itemsize * width
         stride = _int(view, "byteStride", vwhere, 0) or elem
@@ -417,25 +420,15 @@ class _Accessors:
 
     def view_bytes(self, index, what: str) -> bytes:
         """The bytes of buffer view `index` (a compressed primitive's)."""
-        view = self.doc.entry("bufferViews", index, what)
-        vwhere = f"bufferViews[{index}]"
-        b = _int(view, "buffer", vwhere, 0)
-        if not b < len(self.buffers):
-            raise MeshError(f"glTF: {what} buffer does not exist")
-        start = _int(view, "byteOffset", vwhere, 0)
-        end = start + _int(view, "byteLength", vwhere, 0)
-        if end > len(self.buffers[b]):
+        view, buf, start = self._span(index, what)
+        end = start + _int(view, "byteLength", f"bufferViews[{index}]", 0)
+        if end > len(buf):
             raise MeshError(f"glTF: {what} bufferView reaches past its buffer")
-        return bytes(memoryview(self.buffers[b])[start:end])
+        return bytes(memoryview(buf)[start:end])
 
     def _raw(self, part: dict, dt, n: int, where: str):
-        view = self.doc.entry("bufferViews", part.get("bufferView"), where)
-        vwhere = f"bufferViews[{part.get('bufferView')}]"
-        b = _int(view, "buffer", vwhere, 0)
-        if not b < len(self.buffers):
-            raise MeshError(f"glTF: {where} buffer does not exist")
-        buf = self.buffers[b]
-        start = _int(view, "byteOffset", vwhere, 0) + _int(part, "byteOffset", where, 0)
+        _, buf, view_start = self._span(part.get("bufferView"), where)
+        start = view_start + _int(part, "byteOffset", where, 0)
         if start + n * dt.itemsize > len(buf):
             raise MeshError(f"glTF: {where} reaches past its buffer")
         return np.frombuffer(buf, dtype=dt, count=n, offset=start)

@@ -178,22 +178,11 @@ async def render_texture(request: Request, st: RuntimeDep) -> Response:
         source, starts = texel_source(req, sizes)
         if times is not None:
             return animation_work(source, cancel)
-        values = st.evaluate(
-            noise,
-            n,
-            source,
-            mode="planar",
-            output=output,
-            cancel=cancel,
-            field="width",
-            what="texels",
-        )
-        encoding.check_finite(values, "extent")
+        values = texels(n, source, cancel, "width", "texels")
         levels = [
             values[a:b].reshape(h, w, *values.shape[1:])
             for (w, h), a, b in zip(sizes, starts[:-1], starts[1:], strict=True)
         ]
-        how = {"bit_depth": req.bit_depth, "output": req.output, "strength": req.strength}
         if not req.mipmaps:
             body = encoding.texture_bytes(levels[0], noise, req.format, **how)
             return body, encoding.IMAGE_TYPES[req.format]
@@ -202,20 +191,21 @@ async def render_texture(request: Request, st: RuntimeDep) -> Response:
         )
 
     def animation_work(source, cancel):
-        values = st.evaluate(
-            noise,
-            n * req.frames,
-            frames_work.frames_source(source, n),
-            mode="planar",
-            output=output,
-            cancel=cancel,
-            field="frames",
-            what="texels (every frame)",
-        )
-        encoding.check_finite(values, "extent")
+        count = n * req.frames
+        values = texels(count, frames_work.frames_source(source, n), cancel, "frames",
+                        "texels (every frame)")  # fmt: skip
         shape = (req.frames, req.height, req.width, *values.shape[1:])
-        how = {"bit_depth": req.bit_depth, "output": req.output, "strength": req.strength}
         return answer_frames.animation_bytes(list(values.reshape(shape)), noise, req, times, **how)
+
+    def texels(count: int, source, cancel, field: str, what: str):
+        """The output at `count` texels of `source`, planned against the work budget (a 413
+        naming `field`), checked finite."""
+        values = st.evaluate(noise, count, source, mode="planar", output=output, cancel=cancel,
+                             field=field, what=what)  # fmt: skip
+        encoding.check_finite(values, "extent")
+        return values
+
+    how = {"bit_depth": req.bit_depth, "output": req.output, "strength": req.strength}
 
     body, media_type, *headers = await st.scheduler.submit(work)
     st.metrics.samples.labels("texture").inc(n * req.frames * req.noise.octaves)
