@@ -242,21 +242,10 @@ class AtTime(ForwardingNoise):
         super().__init__(noise)
         self.clock = clock
 
-    def evaluate(
-        self,
-        points,
-        normals=None,
-        footprint=None,
-        mode="solid",
-        device=None,
-        *,
-        output="value",
-        **clock,
-    ):
-        if clock:
+    def evaluate(self, points, *args, time=None, loop=None, shutter=None, **kwargs):
+        if (time, loop, shutter) != (None, None, None):
             raise ArgumentError("time", "this noise is fixed at one frame")
-        at = clock_kwargs(self.clock)
-        return self.noise.evaluate(points, normals, footprint, mode, device, output=output, **at)
+        return self.noise.evaluate(points, *args, **kwargs, **clock_kwargs(self.clock))
 
     def launch(self, ctx: EvalContext, values=None):
         return self.noise.launch(ctx.replace(clock=self.clock), values)
