@@ -340,7 +340,8 @@ def glb_corner_uvs(glb):
         start = (view.byteOffset or 0) + (acc.byteOffset or 0)
         return np.frombuffer(blob, dtype, acc.count * width, start).reshape(acc.count, width)
 
-    triangles = read(prim.indices, "<u4", 1).reshape(-1, 3)
+    index_type = {5121: "u1", 5123: "<u2", 5125: "<u4"}[g.accessors[prim.indices].componentType]
+    triangles = read(prim.indices, index_type, 1).reshape(-1, 3).astype(np.int64)
     uv = read(prim.attributes.TEXCOORD_0, "<f4", 2) * [1, -1] + [0, 1]
     return read(prim.attributes.POSITION, "<f4", 3)[triangles], uv[triangles]
 
