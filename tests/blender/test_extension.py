@@ -579,7 +579,8 @@ def _until(predicate, task, timeout=120.0):
 
 def test_a_cancelled_preview_applies_nothing_and_stops_the_job(ext, gt):
     suzanne()
-    camera((4.0, -5.0, 3.0), (0.0, 0.0, 0.0), (480, 360))
+    # large enough that the job still runs when the cancel reaches the service
+    camera((4.0, -5.0, 3.0), (0.0, 0.0, 0.0), (1280, 960))
     assert bpy.ops.gabortex.preview() == {"FINISHED"}
     task = ext.runner.TASKS[-1]
     _until(lambda: task.fraction > 0.0 and task.job_id is not None, task)
