@@ -345,6 +345,16 @@ def encode(
     return write_through_file(fmt, write)
 
 
+def mip_sizes(width: int, height: int, mipmaps: bool) -> list[tuple[int, int]]:
+    """(width, height) of each level: the base alone, or halved (rounded down, at least 1)
+    down to 1 x 1, OpenImageIO's and OpenEXR's rounding."""
+    sizes = [(width, height)]
+    while mipmaps and sizes[-1] != (1, 1):
+        w, h = sizes[-1]
+        sizes.append((max(1, w // 2), max(1, h // 2)))
+    return sizes
+
+
 MIP_TILE = 64  # texels a side of a tile of a MIP-mapped file, as maketx writes them
 
 

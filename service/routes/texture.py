@@ -95,16 +95,6 @@ def tile_period(req: TextureRequest, transform) -> list[float]:
     return size.tolist()
 
 
-def mip_sizes(width: int, height: int, mipmaps: bool) -> list[tuple[int, int]]:
-    """(width, height) of each level: the base alone, or halved (rounded down, at least 1)
-    down to 1 x 1, OpenImageIO's and OpenEXR's rounding."""
-    sizes = [(width, height)]
-    while mipmaps and sizes[-1] != (1, 1):
-        w, h = sizes[-1]
-        sizes.append((max(1, w // 2), max(1, h // 2)))
-    return sizes
-
-
 def texel_source(req: TextureRequest, sizes: list[tuple[int, int]]):
     """Chunks of texel centres (M, 2) and footprints (M, 2, 2) in object space, the levels'
     texels one after the other (level 0 first, each row-major from the top); each level
@@ -154,7 +144,7 @@ async def render_texture(request: Request, st: RuntimeDep) -> Response:
     data = await json_body.read_json(request)
     json_body.check_format(data, tuple(encoding.IMAGE_TYPES))
     req = json_body.validate(TextureRequest, data)
-    sizes = mip_sizes(req.width, req.height, req.mipmaps)
+    sizes = encoding.mip_sizes(req.width, req.height, req.mipmaps)
     check_count(req.width * req.height, st.settings.max_image_pixels, "width", "pixels")
     n = sum(w * h for w, h in sizes)
     check_count(n, st.settings.max_image_pixels, "mipmaps", "pixels, every level")

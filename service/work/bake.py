@@ -28,14 +28,6 @@ from warp_kernels.noise import ForwardingNoise
 ATLAS_HEADER = "X-Gabortex-Atlas"
 
 
-def mip_resolutions(resolution: int, mipmaps: bool) -> list[int]:
-    """Texels a side of each level: the resolution alone, or halved (rounded down) to 1."""
-    sizes = [resolution]
-    while mipmaps and sizes[-1] > 1:
-        sizes.append(sizes[-1] // 2)
-    return sizes
-
-
 GLB_OPTIONS = ("material", "texture_transform", "compress")
 
 
@@ -129,7 +121,7 @@ async def bake_upload(
         raise Problem(422, f"{field}: {detail}; use png, exr or tiff", field=field)
     check_glb_options(params, out_format)
     others = channel_noises(params, cfg)  # {noise key: (built noise, field)}
-    resolutions = mip_resolutions(res, params.mipmaps)
+    resolutions = [r for r, _ in encoding.mip_sizes(res, res, params.mipmaps)]
     texels = sum(r * r for r in resolutions)
     check_count(texels, cfg.max_image_pixels, "mipmaps", "texels, every level")
     t0 = time.perf_counter()
