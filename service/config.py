@@ -162,6 +162,37 @@ class Settings(BaseSettings):
         description="Seconds a job of the Redis store outlives its process's last sign of "
         "life; then any process reports it failed (503 replica-lost).",
     )
+    # stored meshes (POST /v1/meshes): uploaded once, rendered, baked and evaluated by id
+    mesh_ttl_s: float = Field(
+        3600.0,
+        gt=0.0,
+        description="Seconds a stored mesh lives after its upload or its last use, unless "
+        "its upload asks for another `ttl_s` (up to mesh_max_ttl_s).",
+    )
+    mesh_max_ttl_s: float = Field(
+        86400.0, gt=0.0, description="The longest `ttl_s` a mesh upload may ask for (422)."
+    )
+    key_meshes: int = Field(
+        16, ge=1, description="Stored meshes one API key may hold at once (429 beyond)."
+    )
+    key_mesh_bytes: int | None = Field(
+        None,
+        ge=1,
+        description="Bytes of stored mesh files one API key may hold at once (429 beyond; "
+        "413 for one file larger than it); unset: a quarter of max_mesh_bytes.",
+    )
+    max_mesh_bytes: int = Field(
+        1024 * MiB,
+        ge=1,
+        description="Bytes of stored mesh files held at once, every key's (429 beyond); "
+        "counted in Redis when the job store is Redis.",
+    )
+    mesh_cache_entries: int = Field(
+        4,
+        ge=0,
+        description="Stored meshes this process keeps decoded, checked and on its device "
+        "(with their BVH) for renders, the most recently used first; 0: decode each time.",
+    )
     render_tile_pixels: int | None = Field(
         None,
         ge=1,
@@ -243,6 +274,10 @@ class Settings(BaseSettings):
     def key_jobs_for(self) -> int:
         """Jobs one key may hold."""
         return self.key_jobs or max(1, self.max_jobs // 4)
+
+    def key_mesh_bytes_for(self) -> int:
+        """Bytes of stored meshes one key may hold."""
+        return self.key_mesh_bytes or max(1, self.max_mesh_bytes // 4)
 
     def chunk_for(self, device: str) -> int:
         """Points per chunk on `device`: bounded memory, yet launches big enough to pay."""
@@ -333,6 +368,12 @@ class Settings(BaseSettings):
             "key_active_jobs",
             "key_event_streams",
             "job_workers",
+            "mesh_ttl_s",
+            "mesh_max_ttl_s",
+            "key_meshes",
+            "key_mesh_bytes",
+            "max_mesh_bytes",
+            "mesh_cache_entries",
         )
         return {k: getattr(self, k) for k in keys}
 

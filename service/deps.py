@@ -1,7 +1,7 @@
 """What a route takes from the app, typed: one `Runtime` (settings, scheduler, device,
-chunk, metrics, jobs, the mesh decoder), and the caller's key. Routes and the work they
-call ask for these by annotation (`st: RuntimeDep`); none of them reads `app.state`, and
-routers never import each other."""
+chunk, metrics, jobs, the mesh decoder, the stored meshes), and the caller's key. Routes
+and the work they call ask for these by annotation (`st: RuntimeDep`); none of them reads
+`app.state`, and routers never import each other."""
 
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ from service.config import Settings
 from service.edge.auth import principal_of
 from service.edge.metrics import Metrics
 from service.jobs.runner import JobStore
+from service.meshstore import MeshStore
+from service.meshstore.decoded import DecodedMeshes
 from service.work import cost, evaluate
 from service.work.decoding import Decoder
 from service.work.scheduler import Scheduler
@@ -33,6 +35,8 @@ class Runtime:
     jobs: JobStore
     auth_mode: str  # "keys" or "open"
     decoder: Decoder  # mesh uploads are decoded in its pool (`Decoder.run`)
+    meshes: MeshStore  # stored meshes (POST /v1/meshes)
+    decoded: DecodedMeshes  # stored meshes this process holds decoded, for renders
 
     def evaluate(self, noise, n: int, fetch, *, mode, output, cancel, field, what):
         """A request's `output` at n points of `fetch` on this server's device, in chunks
@@ -64,6 +68,8 @@ def runtime_of(app: FastAPI) -> Runtime:
         jobs=s.jobs,
         auth_mode=s.auth_mode,
         decoder=s.decoder,
+        meshes=s.meshes,
+        decoded=s.decoded,
     )
 
 

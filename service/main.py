@@ -24,7 +24,9 @@ from service.edge.metrics import Metrics
 from service.edge.ratelimit import key_limits, parse_rate
 from service.edge.stack import middleware
 from service.jobs import make_job_store
-from service.routes import bakes, health, jobs, noise, renders, spectrum, texture
+from service.meshstore import make_mesh_store
+from service.meshstore.decoded import DecodedMeshes
+from service.routes import bakes, health, jobs, meshes, noise, renders, spectrum, texture
 from service.work import noise_build
 from service.work.decoding import Decoder
 from service.work.scheduler import Scheduler, choose_device
@@ -97,7 +99,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary="Filtered solid Gabor noise (Lagae & Drettakis 2011) as a service.",
         description=(
             "Noise values at points and mesh vertices, planar textures, analytic spectra, "
-            "renders and baked textures of uploaded meshes (long ones as jobs). "
+            "renders and baked textures of uploaded meshes (long ones as jobs); meshes "
+            "stored once (/v1/meshes) and named by id. "
             "Errors are RFC 9457 problem+json bodies naming the field. HEAD is answered "
             "wherever GET is; a method a path does not name is a 405 with Allow "
             "(components/responses/MethodNotAllowed). Noise types available "
@@ -114,8 +117,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.key_limits = limits
     app.state.jobs = make_job_store(settings)
     app.state.decoder = Decoder(settings.decode_workers, settings.decode_seconds())
+    app.state.meshes = make_mesh_store(settings, app.state.jobs)
+    app.state.decoded = DecodedMeshes(settings.mesh_cache_entries)
     problems.install(app)
-    routers = (noise, texture, spectrum, renders, bakes, jobs, health)
+    routers = (noise, texture, spectrum, renders, bakes, meshes, jobs, health)
     for router in (r.router for r in routers):
         app.include_router(router)
     ui.install(app, __version__)

@@ -55,12 +55,17 @@ def json_body(model: type[BaseModel]) -> dict:
 
 
 def mesh_body(params_model: type[BaseModel]) -> dict:
-    """The multipart body of every mesh route: the `mesh` file, `params` as JSON, `format`."""
+    """The multipart body of every mesh route: the `mesh` file, `params` as JSON, `format`;
+    where the parameters can name a stored mesh (`mesh_id`), also the parameters alone
+    as a JSON body, and the `mesh` part is left out with a `mesh_id`."""
     what = params_model.__name__
+    stored = "mesh_id" in params_model.model_fields
+    json_alone = {"application/json": {"schema": schema_ref(params_model)}} if stored else {}
     return {
         "requestBody": {
             "required": True,
             "content": {
+                **json_alone,
                 "multipart/form-data": {
                     "schema": {
                         "type": "object",
@@ -68,7 +73,8 @@ def mesh_body(params_model: type[BaseModel]) -> dict:
                             "mesh": {
                                 "type": "string",
                                 "format": "binary",
-                                "description": "OBJ, PLY, STL, OFF, GLB or glTF.",
+                                "description": "OBJ, PLY, STL, OFF, GLB or glTF"
+                                + (" (or `mesh_id` in params)." if stored else "."),
                             },
                             "params": {
                                 **schema_ref(params_model),
@@ -80,11 +86,11 @@ def mesh_body(params_model: type[BaseModel]) -> dict:
                                 "description": "The mesh's format; overrides the extension.",
                             },
                         },
-                        "required": ["mesh"],
+                        **({} if stored else {"required": ["mesh"]}),
                         "additionalProperties": False,
                     },
                     "encoding": {"params": {"contentType": "application/json"}},
-                }
+                },
             },
         }
     }
@@ -179,7 +185,8 @@ PROBLEMS = {
     401: "No API key, or not one this server knows (when it has keys).",
     403: "A request from a web page on another origin (Origin, Sec-Fetch-Site) that "
     "GABORTEX_ALLOWED_ORIGINS does not list.",
-    404: "No such job (fetched, expired, cancelled, another key's, or never created).",
+    404: "No such job or stored mesh (fetched, expired, cancelled or deleted, another "
+    "key's, or never created).",
     405: "The path does not answer this method; `Allow` lists those it does.",
     406: "An Accept the answer cannot take (usda: of a bake, or of a mesh too large for text).",
     408: "The request's headers or body arrived too slowly.",
@@ -224,6 +231,8 @@ def _document_problems(schema: dict) -> None:
                 codes |= {401, 429}  # a key's rate
             if method == "post":
                 codes |= {400, 408, 413, 415, 422, 429, 503}
+            if path.startswith("/v1/meshes/"):
+                codes |= {404}
             if path.startswith("/v1/jobs/"):
                 codes |= {404}
                 if path.endswith("/result"):

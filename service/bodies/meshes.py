@@ -16,9 +16,16 @@ from fastapi import Request
 from pydantic import BaseModel
 
 from service import meshio
-from service.bodies.json_body import params_part, unsupported_type
+from service.bodies.json_body import (
+    check_format,
+    params_part,
+    parse_json,
+    unsupported_type,
+    validate,
+)
 from service.bodies.multipart import read_body, split_multipart
 from service.config import Settings
+from service.meshstore import MeshStore, StoredMesh, no_such_mesh
 from service.problems import Problem
 from service.schemas import MAX_COORDINATE
 from warp_kernels.args import ArgumentError
@@ -49,37 +56,116 @@ def mesh_format(filename: str | None, override: str | None) -> str:
     return fmt
 
 
-async def mesh_upload(
-    request: Request, model: type[BaseModel], allowed_outputs=None, *, max_json_bytes: int
-):
-    """(params, mesh format, mesh bytes) from a multipart `mesh` + `params` request.
+@dataclass
+class MeshInput:
+    """A mesh request's parameters and its mesh: a file uploaded with it (`data`), or a
+    stored mesh it names by `mesh_id` (`stored`, its bytes read only when needed)."""
 
-    The mesh format is the form's `format` field, else the file extension, allowlisted
-    (415); `params` is `model` as JSON (defaults when left out). An output `format` inside
-    params outside `allowed_outputs` is a 415 too, before validation.
+    params: BaseModel
+    fmt: str
+    data: bytes | None
+    stored: StoredMesh | None = None
+
+    async def file(self, store: MeshStore, owner: str) -> bytes:
+        """The mesh file's bytes: the upload's, or the stored mesh's from `store`."""
+        if self.data is None:
+            data = await store.data(owner, self.stored.id)
+            if data is None:  # expired or deleted since the request named it
+                raise no_such_mesh(self.stored.id, "mesh_id")
+            self.data = data
+        return self.data
+
+
+async def mesh_upload(
+    request: Request,
+    model: type[BaseModel],
+    allowed_outputs=None,
+    *,
+    max_json_bytes: int,
+    store: MeshStore | None = None,
+    owner: str | None = None,
+) -> MeshInput:
+    """The parameters and the mesh of a mesh request.
+
+    Either multipart/form-data with a `mesh` file part and a `params` JSON part, or, for
+    a stored mesh, `params` naming it by `mesh_id`: multipart without a `mesh` part, or
+    the parameters as the whole JSON body. The mesh format is the form's `format` field,
+    else the file extension, allowlisted (415); a stored mesh keeps its upload's format.
+    `params` is `model` as JSON (defaults when left out); an output `format` inside params
+    outside `allowed_outputs` is a 415 too, before validation. The id is looked up in
+    `store` for `owner` (422 naming `mesh_id` when this key has no such mesh) and its life
+    renewed.
 
     The body is read once into one buffer and split in place (`multipart.split_multipart`:
     no spooled file written and read back, which cost a 25 MB mesh about twice the time);
     the mesh is one copy of its part.
     """
     ctype = request.headers.get("content-type", "")
-    if not ctype.startswith("multipart/form-data"):
-        raise unsupported_type(ctype, "use multipart/form-data")
-    body = await read_body(request)
+    names_stored = "mesh_id" in model.model_fields
+    if ctype.startswith("application/json") and names_stored:
+        source = await _json_params(request, model, allowed_outputs, max_json_bytes)
+    elif ctype.startswith("multipart/form-data"):
+        body = await read_body(request)
 
-    def parse():  # passes over the whole body: not on the event loop
-        parts = split_multipart(body, ctype, 6)
-        filename, mesh = parts.get("mesh", (None, None))
-        if filename is None:
-            raise Problem(422, "mesh: missing (a file part)", field="mesh")
-        override = parts.get("format")
-        if override is not None:
-            override = bytes(override[1]).decode("utf-8", "replace")
-        fmt = mesh_format(filename.decode("utf-8", "replace"), override)
-        params = params_part(parts, model, max_json_bytes, allowed_outputs)
-        return params, fmt, bytes(mesh)
+        def parse():  # passes over the whole body: not on the event loop
+            parts = split_multipart(body, ctype, 6)
+            params = params_part(parts, model, max_json_bytes, allowed_outputs)
+            filename, mesh = parts.get("mesh", (None, None))
+            if getattr(params, "mesh_id", None) is not None:
+                if filename is not None or mesh is not None:
+                    raise Problem(
+                        422,
+                        "mesh_id: a request names a stored mesh or uploads a mesh file, not both",
+                        field="mesh_id",
+                    )
+                return MeshInput(params, "", None)
+            if filename is None:
+                raise Problem(
+                    422, "mesh: missing (a file part, or a stored mesh's mesh_id)", field="mesh"
+                )
+            override = parts.get("format")
+            if override is not None:
+                override = bytes(override[1]).decode("utf-8", "replace")
+            fmt = mesh_format(filename.decode("utf-8", "replace"), override)
+            return MeshInput(params, fmt, bytes(mesh))
 
-    return await asyncio.to_thread(parse)
+        source = await asyncio.to_thread(parse)
+    else:
+        wanted = "use multipart/form-data"
+        if names_stored:
+            wanted += ", or application/json naming a stored mesh_id"
+        raise unsupported_type(ctype, wanted)
+    if source.data is None:
+        if store is None:
+            raise Problem(422, "mesh_id: this route takes an uploaded mesh file", field="mesh_id")
+        source.stored = await store.use(owner, source.params.mesh_id)
+        source.fmt = source.stored.format
+    return source
+
+
+async def _json_params(request: Request, model, allowed_outputs, max_bytes: int) -> MeshInput:
+    """A JSON body of parameters naming a stored mesh (no file: nothing else to send)."""
+    raw = await read_body(request)
+    if len(raw) > max_bytes:
+        raise Problem(413, f"body: {len(raw)} bytes of JSON, more than {max_bytes}", field="body")
+    data = await asyncio.to_thread(parse_json, bytes(raw), "body")
+    if isinstance(data, dict) and "mesh" in data:
+        raise Problem(
+            422,
+            "mesh: a JSON body carries no mesh file; upload it as multipart/form-data, or "
+            "name a stored mesh by mesh_id",
+            field="mesh",
+        )
+    if allowed_outputs is not None:
+        check_format(data, allowed_outputs)
+    params = validate(model, data, "body")
+    if getattr(params, "mesh_id", None) is None:
+        raise Problem(
+            422,
+            "mesh_id: required in a JSON body (or upload the mesh file as multipart/form-data)",
+            field="mesh_id",
+        )
+    return MeshInput(params, "", None)
 
 
 @dataclass

@@ -45,9 +45,15 @@ router = APIRouter(prefix="/v1", tags=["bake"])
 async def bake_texture(request: Request, st: RuntimeDep, owner: OwnerDep) -> Response:
     """A texture of the noise on the mesh's surface, padded across UV seams (xatlas UVs
     when the mesh has none)."""
-    params, fmt, data = await meshes.mesh_upload(
-        request, BakeParams, BAKE_FORMATS, max_json_bytes=st.settings.max_json_bytes
+    source = await meshes.mesh_upload(
+        request,
+        BakeParams,
+        BAKE_FORMATS,
+        max_json_bytes=st.settings.max_json_bytes,
+        store=st.meshes,
+        owner=owner,
     )
+    params = source.params
     accept = request.headers.get("accept")
     out_format = "glb" if encoding.wants(accept, encoding.GLB) else params.format
     if out_format != "glb" and encoding.wants(accept, encoding.USDZ):
@@ -62,8 +68,8 @@ async def bake_texture(request: Request, st: RuntimeDep, owner: OwnerDep) -> Res
         )
     return await bake_upload(
         params=params,
-        fmt=fmt,
-        data=data,
+        fmt=source.fmt,
+        data=await source.file(st.meshes, owner),
         out_format=out_format,
         st=st,
         owner=owner,

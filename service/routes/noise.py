@@ -12,7 +12,7 @@ from service import meshio, openapi
 from service.answers import encoding
 from service.bodies import arrays, meshes
 from service.bodies.points import read_points
-from service.deps import Runtime, RuntimeDep
+from service.deps import OwnerDep, Runtime, RuntimeDep
 from service.problems import Problem
 from service.schemas import MAX_COORDINATE, MeshParams
 from service.work import evaluate, geometry, noise_build
@@ -109,12 +109,14 @@ def _checked_count(points, normals, footprint, *, mode: str, dim: int) -> int:
     },
     openapi_extra=openapi.mesh_body(MeshParams),
 )
-async def evaluate_mesh(request: Request, st: RuntimeDep) -> Response:
+async def evaluate_mesh(request: Request, st: RuntimeDep, owner: OwnerDep) -> Response:
     """Noise outputs at a mesh's vertices (their normals in surface mode), values or mesh back."""
     cfg = st.settings
-    params, fmt, data = await meshes.mesh_upload(
-        request, MeshParams, max_json_bytes=cfg.max_json_bytes
+    source = await meshes.mesh_upload(
+        request, MeshParams, max_json_bytes=cfg.max_json_bytes, store=st.meshes, owner=owner
     )
+    params, fmt = source.params, source.fmt
+    data = await source.file(st.meshes, owner)
     noise = noise_build.build(
         params.noise, 3, max_octaves=cfg.max_octaves, max_impulses=cfg.max_impulses
     )

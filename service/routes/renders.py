@@ -30,12 +30,18 @@ router = APIRouter(prefix="/v1", tags=["render"])
     openapi_extra=openapi.mesh_body(RenderParams),
 )
 async def render_mesh(request: Request, st: RuntimeDep, owner: OwnerDep) -> Response:
-    """A ray-cast image of the uploaded mesh, each pixel's noise filtered with its footprint."""
+    """A ray-cast image of the uploaded or stored mesh, each pixel's noise filtered with
+    its footprint."""
     start = time.perf_counter()
-    params, fmt, data = await meshes.mesh_upload(
-        request, RenderParams, RENDER_FORMATS, max_json_bytes=st.settings.max_json_bytes
+    source = await meshes.mesh_upload(
+        request,
+        RenderParams,
+        RENDER_FORMATS,
+        max_json_bytes=st.settings.max_json_bytes,
+        store=st.meshes,
+        owner=owner,
     )
     upload_s = time.perf_counter() - start
     return await render_upload(
-        params=params, fmt=fmt, data=data, upload_s=upload_s, st=st, owner=owner, request=request
+        source=source, upload_s=upload_s, st=st, owner=owner, request=request
     )

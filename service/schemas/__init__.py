@@ -35,6 +35,7 @@ from service.schemas.common import (
     Up,
     Vec3,
 )
+from service.schemas.meshes import MeshInfo, MeshList, MeshUploadParams
 from service.schemas.noise import NoiseParams, Spectrum, Transform, check_gabor_range
 from service.schemas.points import MeshParams, PointsParams, PointsRequest, ValuesResponse
 from service.schemas.render import (
@@ -48,6 +49,9 @@ from service.schemas.render import (
 from service.schemas.texture import SpectrumRequest, SpectrumResponse, TextureRequest
 
 __all__ = [
+    "MeshInfo",
+    "MeshList",
+    "MeshUploadParams",
     "BAKE_FORMATS",
     "BakeParams",
     "CameraParams",

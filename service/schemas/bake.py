@@ -9,8 +9,10 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from service.schemas.common import (
     BAKE_FORMATS,
     MAX_STRENGTH,
+    MESH_ID_FIELD,
     UP_FIELD,
     Finite,
+    MeshId,
     Up,
 )
 from service.schemas.material import MaterialParams, TextureTransformParams
@@ -120,6 +122,7 @@ class BakeParams(BaseModel):
         "in extensionsRequired: readers without Draco cannot open the file).",
     )
     up: Up = Field(None, description=UP_FIELD)
+    mesh_id: MeshId = Field(None, description=MESH_ID_FIELD)
     run_async: bool = Field(False, alias="async", description="Always answer with a job.")
 
     @model_validator(mode="after")

@@ -47,6 +47,12 @@ OUTPUT_FIELD = (
 )
 # the mesh file's up axis; None: the format's convention (glTF/GLB, OBJ, OFF +y; PLY, STL +z)
 Up = Literal["+x", "-x", "+y", "-y", "+z", "-z"] | None
+MeshId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_-]+$")] | None
+MESH_ID_FIELD = (
+    "A stored mesh's id (POST /v1/meshes) instead of a `mesh` file: the request is then "
+    "its JSON alone (application/json), or multipart with `params` and no `mesh` part. "
+    "Each use renews the stored mesh's life."
+)
 UP_FIELD = (
     "The mesh file's up axis; default the format's convention: +y for glTF, GLB, OBJ and "
     "OFF, +z for PLY and STL (what Blender's exporters write). It orients the automatic "

@@ -7,10 +7,12 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, Field
 
 from service.schemas.common import (
+    MESH_ID_FIELD,
     OUTPUT_FIELD,
     UP_FIELD,
     Coordinate,
     Finite,
+    MeshId,
     Mode,
     Output,
     Up,
@@ -74,3 +76,4 @@ class MeshParams(BaseModel):
     output: Output = Field("value", description=OUTPUT_FIELD)
     footprint: Annotated[float, Field(gt=0.0, le=1.0e6)] | Literal["edges"] | None = None
     up: Up = Field(None, description=UP_FIELD)
+    mesh_id: MeshId = Field(None, description=MESH_ID_FIELD)

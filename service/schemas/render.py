@@ -8,10 +8,12 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from service.schemas.common import (
     MAX_STRENGTH,
+    MESH_ID_FIELD,
     RENDER_FORMATS,
     RENDER_MODES,
     UP_FIELD,
     Finite,
+    MeshId,
     Point3,
     Up,
     Vec3,
@@ -131,6 +133,7 @@ class RenderParams(BaseModel):
     format: Literal[RENDER_FORMATS] = "png"
     quality: int = Field(90, ge=1, le=100, description="JPEG quality.")
     up: Up = Field(None, description=UP_FIELD)
+    mesh_id: MeshId = Field(None, description=MESH_ID_FIELD)
     bump: float | None = Field(
         None,
         ge=-MAX_STRENGTH,

@@ -48,23 +48,51 @@ def make_light(light: LightParams, up_axis: str = "+y") -> shading.Light:
     return shading.Light(tuple(direction.tolist()), light.intensity, light.ambient)
 
 
+async def decoded_mesh(source: meshes.MeshInput, st: Runtime, owner: str, request=None):
+    """(UploadedMesh, RayMesh) of a render's mesh, decoded and checked in the decode pool.
+
+    An upload's is made for this render: uploaded to the device once, its smooth normals
+    made there, its BVH left to the worker. A stored mesh's is taken from this process's
+    decoded meshes (`Runtime.decoded`, by id and up axis), else decoded from the stored
+    file with its BVH built and kept there for the next render.
+    """
+    params = source.params
+    key = (source.stored.id, params.up) if source.stored is not None else None
+    held = st.decoded.get(key) if key is not None else None
+    if held is not None:
+        return held
+    data = await source.file(st.meshes, owner)
+
+    def decode_mesh():
+        mesh = meshes.read_within(st.settings, data, source.fmt, up=params.up, device_normals=True)
+        ray_mesh = meshes.ray_mesh(mesh, st.device)
+        if key is not None:
+            ray_mesh.build()
+        return mesh, ray_mesh
+
+    made = await st.decoder.run(decode_mesh, request=request)
+    if key is not None:
+        st.decoded.put(key, made)
+    return made
+
+
 async def render_upload(
     *,
-    params: RenderParams,
-    fmt: str,
-    data: bytes,
+    source: meshes.MeshInput,
     upload_s: float,
     st: Runtime,
     owner: str,
     request=None,
 ) -> Response:
-    """The render of an uploaded mesh: the answer now, or a job's 202.
+    """The render of an uploaded or stored mesh: the answer now, or a job's 202.
 
-    The mesh is decoded and checked, the camera and light made, the noise work's cost
-    estimated (413 above the limit), then `work` (ray cast, noise, shade, encode) runs
-    through `run_or_start`. upload_s : seconds the body's reading took (a timing stage);
-    request : the HTTP request, whose client's leaving stops the decoding.
+    The mesh is decoded and checked (a stored one this process holds decoded is taken as
+    it is, its BVH built), the camera and light made, the noise work's cost estimated
+    (413 above the limit), then `work` (ray cast, noise, shade, encode) runs through
+    `run_or_start`. upload_s : seconds the body's reading took (a timing stage); request :
+    the HTTP request, whose client's leaving stops the decoding.
     """
+    params: RenderParams = source.params
     cfg = st.settings
     noise = noise_build.build_for_mesh(
         params.noise, params.mode, max_octaves=cfg.max_octaves, max_impulses=cfg.max_impulses
@@ -77,15 +105,10 @@ async def render_upload(
     samples = cam.width * cam.height * params.spp
     check_count(samples, cfg.max_render_samples, "spp", "samples (pixels x spp)")
 
-    def decode_mesh():
-        mesh = meshes.read_within(cfg, data, fmt, up=params.up, device_normals=True)
-        # checked and uploaded once, its smooth normals made on the device from those
-        # arrays; the BVH is built in the worker (`work`)
-        return mesh, meshes.ray_mesh(mesh, st.device)
-
     t0 = time.perf_counter()
-    mesh, ray_mesh = await st.decoder.run(decode_mesh, request=request)
+    mesh, ray_mesh = await decoded_mesh(source, st, owner, request)
     decode = time.perf_counter() - t0
+    built = ray_mesh.mesh is not None  # a stored mesh held decoded: no BVH to build
     vertices, normals, uvs = ray_mesh.vertices_np, ray_mesh.normals, ray_mesh.uvs_np
     if params.mode == "uv" and uvs is None:
         raise Problem(422, "mode: uv needs a mesh with texture coordinates", field="mode")
@@ -114,7 +137,7 @@ async def render_upload(
             bump=params.bump,
         )
         t = {k: result.timings[k] for k in ("ray_cast", "noise", "shade")}
-        t["bvh_build"] = ray_mesh.build_seconds
+        t["bvh_build"] = 0.0 if built else ray_mesh.build_seconds
         start = time.perf_counter()
         body = encoding.render_bytes(result, params.format, params.quality)
         t["encode"] = time.perf_counter() - start
@@ -147,8 +170,9 @@ async def render_upload(
         field="spp" if params.spp > 1 else "camera.width",
         device=st.device,
     )
-    if as_job:
+    if as_job and source.stored is None:
         # a job may wait in the queue: its mesh waits on the host, not in device memory
+        # (a stored mesh's stays: other renders share it)
         normals = None
         ray_mesh.park()
     before = {

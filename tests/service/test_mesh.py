@@ -277,7 +277,10 @@ def test_bad_requests_and_limits():
         assert_problem(post_mesh(c, data, "m.ply"), 413, "mesh")
     with app_client(max_faces=40) as c:
         assert_problem(post_mesh(c, data, "m.ply"), 413, "mesh")
+        # JSON names a stored mesh; it cannot carry a file
         r = c.post("/v1/noise/mesh", json={"mesh": "x"})
+        assert_problem(r, 422, "mesh")
+        r = c.post("/v1/noise/mesh", content=b"x", headers={"content-type": "text/plain"})
         assert_problem(r, 415, "content-type")
         r = c.post("/v1/noise/mesh", data={"params": "{}"}, files={"other": ("a", b"x")})
         assert_problem(r, 422, "mesh")
