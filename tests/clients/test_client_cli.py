@@ -423,3 +423,35 @@ def test_animations_from_the_command_line(server_url, work, capsys):
     code, out, err = run(server_url, "texture", "-o", str(work / "still.webp"), *moving,
                          capsys=capsys)  # fmt: skip
     assert code == 2 and "--frames" in out + err
+
+
+def test_stored_meshes_from_the_command_line(server_url, work, capsys):
+    code, out, err = run(
+        server_url, "--json", "mesh", "store", str(work / "sphere.obj"), capsys=capsys
+    )
+    assert code == 0, err
+    stored = json.loads(out)
+    assert stored["format"] == "obj" and stored["faces"] == 320
+    code, out, _ = run(server_url, "--json", "mesh", "list", capsys=capsys)
+    assert stored["id"] in [m["id"] for m in json.loads(out)["meshes"]]
+    by_id, by_file = work / "by_id.png", work / "by_file.png"
+    args = ["--size", "40x30", *NOISE_ARGS]
+    code, _, err = run(
+        server_url, "render", f"stored:{stored['id']}", "-o", str(by_id), *args, capsys=capsys
+    )
+    assert code == 0, err
+    code, _, err = run(
+        server_url, "render", str(work / "sphere.obj"), "-o", str(by_file), *args, capsys=capsys
+    )
+    assert code == 0, err
+    assert by_id.read_bytes() == by_file.read_bytes()
+    code, out, _ = run(
+        server_url, "--json", "mesh", "delete", f"stored:{stored['id']}", capsys=capsys
+    )
+    assert code == 0 and json.loads(out) == {"mesh": stored["id"], "deleted": True}
+    code, _, err = run(
+        server_url, "render", f"stored:{stored['id']}", "-o", str(by_id), capsys=capsys
+    )
+    assert code != 0 and "no stored mesh" in err
+    code, _, err = run(server_url, "mesh", "show", capsys=capsys)
+    assert code == 2 and "needs the stored mesh's id" in err

@@ -176,7 +176,8 @@ def test_typed_parameters_and_method_keywords_follow_the_server_schemas():
         (gc.Colormap, schemas.ColormapParams),
     ):
         assert list(typed.__dataclass_fields__) == list(model.model_fields), typed
-    renamed = {"run_async": "as_job"}
+    # a stored mesh's id travels as the mesh argument (a `StoredMesh`), not a keyword
+    renamed = {"run_async": "as_job", "mesh_id": "mesh"}
     for name, model in (
         ("points", schemas.PointsRequest),
         ("vertices", schemas.MeshParams),
@@ -204,6 +205,10 @@ def test_typed_parameters_and_method_keywords_follow_the_server_schemas():
         "job_events",
         "cancel_job",
         "wait",
+        "store_mesh",
+        "stored_meshes",
+        "stored_mesh",
+        "delete_mesh",
     }
     for name in public:
         sync = inspect.signature(getattr(gc.Client, name)).parameters

@@ -269,6 +269,9 @@ def sent_fields(request: httpx.Request) -> dict:
     raise AssertionError("no params part")
 
 
+STORED = gc.StoredMesh("m-1", "ply", 10, 3, 1, 1, False, "+z", 0.0, 60.0, 60.0)
+
+
 class Sent(Exception):
     pass
 
@@ -318,4 +321,15 @@ def test_every_keyword_reaches_the_wire_and_the_wire_is_the_schema(method, opena
     if first == "points":
         fields.pop("points")
         want.discard("points")
+    if first == "mesh":  # a stored mesh's id is the mesh argument (a `StoredMesh`)
+        assert "mesh_id" in want
+        want.discard("mesh_id")
     assert set(fields) == want, (set(fields) - want, want - set(fields))
+    if first == "mesh":  # ... and then the request is JSON with the id among the fields
+        captured.clear()
+        with client(handler) as gt:
+            with pytest.raises(Sent):
+                getattr(gt, method)(STORED, **kwargs)
+        (request,) = captured
+        assert request.headers["content-type"] == "application/json"
+        assert sent_fields(request) == {**fields, "mesh_id": STORED.id}

@@ -11,6 +11,7 @@ import io
 import json
 
 import gabortex_client as gc
+import httpx
 import numpy as np
 import pytest
 import trimesh
@@ -326,3 +327,47 @@ def test_normal_map_bakes_and_bumped_renders(gt, sphere):
     plain = gt.render(sphere, NOISE, camera=camera)
     assert gt.render(sphere, NOISE, camera=camera, bump=0.0) == plain
     assert gt.render(sphere, NOISE, camera=camera, bump=0.03) != plain
+
+
+def test_a_stored_mesh_goes_where_a_mesh_goes(gt, sphere, server_url):
+    stored = gt.store_mesh(sphere, ttl_s=120)
+    assert isinstance(stored, gc.StoredMesh)
+    assert (stored.format, stored.faces, stored.ttl_s) == ("obj", 320, 120.0)
+    assert stored.id in [m.id for m in gt.stored_meshes()]
+    camera = gc.Camera(width=48, height=32)
+    assert gt.render(stored, NOISE, camera=camera) == gt.render(sphere, NOISE, camera=camera)
+    assert gt.bake(stored, NOISE, resolution=32) == gt.bake(sphere, NOISE, resolution=32)
+    np.testing.assert_array_equal(gt.vertices(stored, NOISE), gt.vertices(sphere, NOISE))
+    assert gt.stored_mesh(stored.id).expires >= stored.expires  # each use renews it
+
+    async def from_the_async_client():
+        async with gc.AsyncClient(server_url, timeout=120) as agt:
+            return await agt.render(stored, NOISE, camera=camera)
+
+    assert asyncio.run(from_the_async_client()) == gt.render(sphere, NOISE, camera=camera)
+    gt.delete_mesh(stored)
+    with pytest.raises(gc.NotFoundError):
+        gt.stored_mesh(stored)
+    with pytest.raises(gc.InvalidInputError) as gone:
+        gt.render(stored, NOISE, camera=camera)
+    assert gone.value.field == "mesh_id"
+    with pytest.raises(ValueError, match="mesh_format"):
+        gt.render(stored, NOISE, mesh_format="ply")
+
+
+def test_a_full_mesh_share_is_told_at_once_not_retried(tmp_path):
+    calls = []
+
+    def answer(request):
+        calls.append(request)
+        body = {"type": "https://gabortex.invalid/problems/meshes-full", "status": 429}
+        return httpx.Response(
+            429,
+            json=body | {"title": "Too many requests", "detail": "this key holds 16"},
+            headers={"retry-after": "3600", "content-type": "application/problem+json"},
+        )
+
+    with gc.Client("http://gt.test", transport=httpx.MockTransport(answer)) as c:
+        with pytest.raises(gc.RateLimitedError):
+            c.store_mesh(b"solid x\nendsolid x\n", mesh_format="stl")
+    assert len(calls) == 1

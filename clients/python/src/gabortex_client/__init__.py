@@ -40,6 +40,7 @@ from ._models import (
     NoiseDict,
     Output,
     SpectrumResult,
+    StoredMesh,
     Transform,
 )
 
@@ -70,6 +71,7 @@ __all__ = [
     "Retry",
     "ServerError",
     "SpectrumResult",
+    "StoredMesh",
     "Transform",
     "TransportError",
     "UnavailableError",

@@ -36,7 +36,7 @@ from ._exceptions import (
     error_from_response,
     problem_fields,
 )
-from ._models import Job, JobEvent, Noise, SpectrumResult, noise_dict, params_dict
+from ._models import Job, JobEvent, Noise, SpectrumResult, StoredMesh, noise_dict, params_dict
 from ._wire import GLB, JSON, NPY, PLY, USDA, USDZ, Call
 
 DEFAULT_URL = "http://127.0.0.1:8000"
@@ -45,8 +45,9 @@ Transport = Literal["auto", "json", "npy"]
 MeshAnswer = Literal["values", "ply", "glb", "usdz", "usda"]
 Up = Literal["+x", "-x", "+y", "-y", "+z", "-z"]
 NoiseArg = Noise | Mapping[str, Any] | None
-# a path, bytes, a binary file object, or a trimesh object (see `_wire.mesh_part`)
-MeshInput = str | os.PathLike[str] | bytes | bytearray | memoryview | Any
+# a path, bytes, a binary file object, a trimesh object (see `_wire.mesh_part`), or a
+# mesh the service keeps (`StoredMesh`: only its id is sent)
+MeshInput = str | os.PathLike[str] | bytes | bytearray | memoryview | StoredMesh | Any
 Parse = Callable[[httpx.Response], Any]
 T = TypeVar("T")
 
@@ -134,6 +135,19 @@ def retry_after(response: httpx.Response) -> float | None:
     except (TypeError, ValueError):
         return None
     return max(0.0, when.timestamp() - time.time())
+
+
+def _passing(response: httpx.Response) -> bool:
+    """Whether a 429 or 503 passes by itself: not a key's stored meshes at their share,
+    which frees only when the key deletes one or one expires (its Retry-After may be an
+    hour), so the caller hears of it at once."""
+    if response.status_code != 429 or "json" not in response.headers.get("content-type", ""):
+        return True
+    try:
+        kind = str(response.json().get("type", ""))
+    except ValueError:
+        return True
+    return not kind.endswith("/meshes-full")
 
 
 def job_id_of(job: Job | str) -> str:
@@ -264,6 +278,19 @@ def _spectrum_of(response: httpx.Response) -> SpectrumResult:
     )
 
 
+def mesh_body(mesh: MeshInput, mesh_format: str | None, params: dict[str, Any]) -> dict:
+    """A mesh request's body: a stored mesh's id in the parameters, sent as JSON; else the
+    file as the `mesh` part of a multipart form beside the `params` part."""
+    if isinstance(mesh, StoredMesh):
+        if mesh_format is not None:
+            raise ValueError("mesh_format: a stored mesh keeps the format of its upload")
+        return {"json": {**params, "mesh_id": mesh.id}}
+    return {
+        "data": {"params": _wire.params_part(params)},
+        "files": {"mesh": _wire.mesh_part(mesh, mesh_format)},
+    }
+
+
 class BaseClient:
     """Configuration, request building and the flows of both clients (no I/O).
 
@@ -368,8 +395,7 @@ class BaseClient:
             "POST",
             "/v1/noise/mesh",
             parse,
-            data={"params": _wire.params_part(params)},
-            files={"mesh": _wire.mesh_part(mesh, mesh_format)},
+            **mesh_body(mesh, mesh_format, params),
             headers={"accept": accept},
         )
 
@@ -398,8 +424,7 @@ class BaseClient:
             "POST",
             path,
             _wire.content_of,
-            data={"params": _wire.params_part(params)},
-            files={"mesh": _wire.mesh_part(mesh, mesh_format)},
+            **mesh_body(mesh, mesh_format, params),
             headers=headers,
             jobs=True,
         )
@@ -436,7 +461,7 @@ class BaseClient:
                 raise TransportError(f"{call.method} {call.path} timed out: {exc}") from exc
             except httpx.HTTPError as exc:
                 raise TransportError(f"{call.method} {call.path} failed: {exc}") from exc
-            if response.status_code in self.retry.statuses and not last:
+            if response.status_code in self.retry.statuses and not last and _passing(response):
                 yield Sleep(self.retry.delay(attempt, response))
                 continue
             if response.status_code >= 400:

@@ -42,6 +42,8 @@ from ._models import (
     Output,
     RenderFormat,
     SpectrumResult,
+    StoredMesh,
+    params_dict,
 )
 from ._wire import GLB, USDA, USDZ, Call
 
@@ -283,6 +285,61 @@ def bake(
     media_type = {"glb": GLB, "usdz": USDZ, "usda": USDA}.get(accept or ("glb" if glb else ""))
     call = self._mesh_job_call("/v1/bake", mesh, noise, mesh_format, media_type, fields, params)
     return self._run(call, wait=wait, progress=progress, timeout=timeout)
+
+
+def store_mesh(
+    self: BaseClient,
+    mesh: MeshInput,
+    *,
+    ttl_s: float | None = None,
+    mesh_format: str | None = None,
+) -> Flow[StoredMesh]:
+    """Send a mesh once and keep it on the service: the `StoredMesh` goes wherever a mesh
+    goes (`render`, `bake`, `vertices`) and only its id travels, so a tool that renders
+    one mesh many times sends it once. The service decodes and checks it now (the same
+    errors as a render's upload) and keeps it `ttl_s` after this and after each use
+    (default: the server's `mesh_ttl_s`); each key holds a bounded share (429 beyond).
+
+    mesh : a path, bytes, a file object or a trimesh object (OBJ, PLY, STL, OFF, GLB, glTF)
+    """
+    params = params_dict(ttl_s=ttl_s)
+    call = Call(
+        "POST",
+        "/v1/meshes",
+        _stored_of,
+        data={"params": _wire.params_part(params)} if params else None,
+        files={"mesh": _wire.mesh_part(mesh, mesh_format)},
+    )
+    return self._run(call)
+
+
+def stored_meshes(self: BaseClient) -> Flow[list[StoredMesh]]:
+    """The meshes the service keeps for this key, the oldest first."""
+    response = yield from self._send(self._get("/v1/meshes", lambda r: r))
+    return [StoredMesh.from_json(m) for m in response.json()["meshes"]]
+
+
+def stored_mesh(self: BaseClient, mesh: StoredMesh | str) -> Flow[StoredMesh]:
+    """A stored mesh's record now (its `expires` as the last use moved it); NotFoundError
+    when it has expired or was deleted."""
+    return self._run(self._get(f"/v1/meshes/{_mesh_id_of(mesh)}", _stored_of))
+
+
+def delete_mesh(self: BaseClient, mesh: StoredMesh | str) -> Flow[None]:
+    """Delete a stored mesh now, freeing its share; NotFoundError when there is none."""
+    yield from self._send(Call("DELETE", f"/v1/meshes/{_mesh_id_of(mesh)}", _wire.json_of))
+    return None
+
+
+def _stored_of(response) -> StoredMesh:
+    return StoredMesh.from_json(response.json())
+
+
+def _mesh_id_of(mesh: StoredMesh | str) -> str:
+    mesh_id = mesh.id if isinstance(mesh, StoredMesh) else str(mesh)
+    if not mesh_id or not all(c.isalnum() or c in "-_" for c in mesh_id):
+        raise ValueError(f"mesh: not a stored mesh id: {mesh_id!r}")
+    return mesh_id
 
 
 def info(self: BaseClient) -> Flow[dict[str, Any]]:

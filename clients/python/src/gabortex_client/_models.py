@@ -235,6 +235,32 @@ class Content(bytes):
         return paths
 
 
+@dataclasses.dataclass(frozen=True)
+class StoredMesh:
+    """A mesh kept by the service (`Client.store_mesh`): pass it where a mesh goes
+    (`render`, `bake`, `vertices`) and only its id travels. `faces` counts triangles (0:
+    a point cloud), `up` is the file format's up axis; `created` and `expires` are Unix
+    seconds, `expires` moving `ttl_s` on at each use; `raw` is the service's JSON."""
+
+    id: str
+    format: str
+    size: int
+    vertices: int
+    faces: int
+    objects: int
+    has_uvs: bool
+    up: str
+    created: float
+    expires: float
+    ttl_s: float
+    raw: dict[str, Any] = dataclasses.field(default_factory=dict, compare=False, repr=False)
+
+    @classmethod
+    def from_json(cls, body: Mapping[str, Any]) -> StoredMesh:
+        names = [f.name for f in dataclasses.fields(cls) if f.name != "raw"]
+        return cls(**{name: body[name] for name in names}, raw=dict(body))
+
+
 @dataclasses.dataclass
 class SpectrumResult:
     """The analytic power spectrum on a grid.

@@ -52,7 +52,14 @@ def image_format(path: str, allowed: Any) -> Any:
     return fmt
 
 
-def check_mesh(path: str) -> str:
+STORED = "stored:"  # a mesh argument naming a mesh the service keeps (`gabortex mesh store`)
+
+
+def check_mesh(path: str, gt: Any = None) -> Any:
+    """The mesh a command sends: a file that exists, or `stored:ID` looked up on the
+    service (so that an expired id is told before the request is built)."""
+    if path.startswith(STORED) and gt is not None:
+        return gt.stored_mesh(path[len(STORED) :])
     if not os.path.isfile(path):
         raise UsageError(f"mesh: no such file {path}")
     return path

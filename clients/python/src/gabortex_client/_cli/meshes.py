@@ -10,11 +10,12 @@ from typing import Any
 from .._client import Client
 from .._exceptions import GabortexError
 from .._models import Camera, Content, ImageFormat, Job, RenderFormat
-from .files import check_mesh, ext_of, image_format, saved
+from .files import STORED, check_mesh, ext_of, image_format, saved
 from .options import (
     MESH_HELP,
     AddCommand,
     Args,
+    UsageError,
     colormap_arg,
     floats,
     job_options,
@@ -30,6 +31,16 @@ Submit = Callable[..., "Content | Job"]
 
 
 def register(command: AddCommand) -> None:
+    p = command(
+        "mesh",
+        "meshes the service keeps: store one (then name it stored:ID), list, show, delete",
+        noise=False,
+    )
+    p.add_argument("action", choices=("store", "list", "show", "delete"))
+    p.add_argument("target", nargs="?", help="store: the mesh file; show, delete: its id")
+    p.add_argument("--ttl", type=float, help="store: seconds it lives after each use")
+    p.set_defaults(run=mesh)
+
     p = command("render", "an image of a mesh wearing the noise")
     p.add_argument("mesh", help=MESH_HELP)
     mesh_up(p)
@@ -148,6 +159,21 @@ def _camera(args: Args) -> Camera | None:
     return cam if cam.to_dict() else None
 
 
+def mesh(gt: Client, args: Args) -> dict[str, Any]:
+    if args.action == "list":
+        return {"meshes": [m.raw for m in gt.stored_meshes()]}
+    if args.target is None:
+        what = "the mesh file" if args.action == "store" else "the stored mesh's id"
+        raise UsageError(f"mesh {args.action}: needs {what}")
+    if args.action == "store":
+        return gt.store_mesh(check_mesh(args.target), ttl_s=args.ttl).raw
+    mesh_id = args.target.removeprefix(STORED)
+    if args.action == "show":
+        return gt.stored_mesh(mesh_id).raw
+    gt.delete_mesh(mesh_id)
+    return {"mesh": mesh_id, "deleted": True}
+
+
 def render(gt: Client, args: Args) -> dict[str, Any]:
     fmt = image_format(args.output, RenderFormat)
     colormap = args.colormap
@@ -166,7 +192,7 @@ def render(gt: Client, args: Args) -> dict[str, Any]:
     } or None
     submit = functools.partial(
         gt.render,
-        check_mesh(args.mesh),
+        check_mesh(args.mesh, gt),
         noise_from(args),
         camera=_camera(args),
         colormap=colormap,
@@ -186,7 +212,7 @@ def bake(gt: Client, args: Args) -> dict[str, Any]:
         transform = {**(transform or {}), "scale": list(args.tile)}
     submit = functools.partial(
         gt.bake,
-        check_mesh(args.mesh),
+        check_mesh(args.mesh, gt),
         noise_from(args),
         format=fmt,
         up=args.mesh_up,

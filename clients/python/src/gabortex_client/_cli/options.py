@@ -14,7 +14,7 @@ from typing import Any, Protocol
 from .._base import DEFAULT_URL
 from .._models import Noise, Transform
 
-MESH_HELP = "OBJ, PLY, STL, OFF, GLB or glTF"
+MESH_HELP = "OBJ, PLY, STL, OFF, GLB or glTF file, or stored:ID (see `gabortex mesh`)"
 OUTPUTS = ("value", "quadrature", "phase", "intensity", "sine", "square", "sawtooth", "gradient")
 Args = argparse.Namespace
 # the `Noise` fields whose options pass as they are (period, filter, transform are built)

@@ -75,7 +75,7 @@ def vertices(gt: Client, args: Args) -> dict[str, Any]:
         except ValueError:
             raise UsageError("--footprint: a radius or 'edges'") from None
     result = gt.vertices(
-        check_mesh(args.mesh),
+        check_mesh(args.mesh, gt),
         noise_from(args),
         mode=args.mode,
         footprint=footprint,
