@@ -10,7 +10,10 @@ posts an icosphere (binary PLY) for a filtered render (default 512 x 512, 1 spp,
   ray_cast, noise, shade, encode, and `request`: the time the handler spent in the
   scheduler and worker), and what is left for HTTP, multipart parsing and transfer;
 - the same render as a job (`"async": true`: 202, events until done, result), and the
-  library's own `render.render` in this process, for the service's overhead.
+  library's own `render.render` in this process, for the service's overhead;
+- the mesh stored once (`POST /v1/meshes`, timed) and the same render by its `mesh_id`
+  (a JSON body: no upload, no decoding, no BVH build while the server holds it decoded),
+  at once and as a job, checked to give the same image bytes.
 
 Usage: python benchmarks/bench_http_render.py [--size 512] [--subdiv 5] [--spp 1]
        [--format png] [--repeat 5] [--device cpu] [--out results.json]
@@ -42,13 +45,17 @@ STAGES = (
 NOISE = {"frequency": 4.0, "impulses": 16.0, "seed": 1}
 
 
-def post_render(client: httpx.Client, mesh: bytes, params: dict) -> tuple[bytes, dict]:
-    """(image bytes, server timings) of one render; a 202 (above the server's size
-    threshold, or `async`) is followed through its events to the result."""
-    files = {"mesh": ("sphere.ply", mesh, "application/octet-stream")}
-    built = httpx.Request(
-        "POST", "http://x/v1/render", files=files, data={"params": json.dumps(params)}
-    )
+def post_render(client: httpx.Client, mesh: bytes | None, params: dict) -> tuple[bytes, dict]:
+    """(image bytes, server timings) of one render of `mesh` (None: the stored mesh that
+    `params["mesh_id"]` names, sent as JSON); a 202 (above the server's size threshold,
+    or `async`) is followed through its events to the result."""
+    if mesh is None:
+        built = httpx.Request("POST", "http://x/v1/render", json=params)
+    else:
+        files = {"mesh": ("sphere.ply", mesh, "application/octet-stream")}
+        built = httpx.Request(
+            "POST", "http://x/v1/render", files=files, data={"params": json.dumps(params)}
+        )
     r = client.post("/v1/render", **as_pieces(built))  # no quadratic send (bench_service_memory)
     r.raise_for_status()
     if r.status_code == 202:
@@ -68,7 +75,18 @@ def post_render(client: httpx.Client, mesh: bytes, params: dict) -> tuple[bytes,
     return r.content, timings
 
 
-def as_job(client: httpx.Client, mesh: bytes, params: dict) -> float:
+def store_mesh(client: httpx.Client, mesh: bytes) -> tuple[str, float]:
+    """(the stored mesh's id, seconds its `POST /v1/meshes` took)."""
+    files = {"mesh": ("sphere.ply", mesh, "application/octet-stream")}
+    built = httpx.Request("POST", "http://x/v1/meshes", files=files)
+    t0 = time.perf_counter()
+    r = client.post("/v1/meshes", **as_pieces(built))
+    seconds = time.perf_counter() - t0
+    r.raise_for_status()
+    return r.json()["id"], seconds
+
+
+def as_job(client: httpx.Client, mesh: bytes | None, params: dict) -> float:
     """Seconds from POST to the result's last byte through the job routes."""
     t0 = time.perf_counter()
     post_render(client, mesh, {**params, "async": True})
@@ -108,6 +126,19 @@ def main() -> None:
                 for k in STAGES:
                     server[k].append(timings.get(k, 0.0))
             job_walls = [as_job(client, mesh, params) for _ in range(max(1, args.repeat // 2))]
+            mesh_id, store_s = store_mesh(client, mesh)
+            by_id = {**params, "mesh_id": mesh_id}
+            stored_walls, stored_server = [], {k: [] for k in STAGES}
+            for _ in range(args.repeat):
+                t0 = time.perf_counter()
+                stored_body, timings = post_render(client, None, by_id)
+                stored_walls.append(time.perf_counter() - t0)
+                for k in STAGES:
+                    stored_server[k].append(timings.get(k, 0.0))
+            if stored_body != body:
+                raise SystemExit("a render of the stored mesh differs from its upload's")
+            stored_jobs = [as_job(client, None, by_id) for _ in range(max(1, args.repeat // 2))]
+            client.delete(f"/v1/meshes/{mesh_id}").raise_for_status()
     finally:
         proc.terminate()
         proc.wait(30)
@@ -150,6 +181,16 @@ def main() -> None:
     print(f"HTTP outside the app (client, transfer): {(wall - med(server['app'])) * 1e3:.1f} ms")
     print(f"as a job (POST, events, result): median {med(job_walls) * 1e3:.1f} ms")
     print(f"library render.render in-process: median {med(lib[1:] or lib) * 1e3:.1f} ms")
+    print(
+        f"stored mesh: POST /v1/meshes {store_s * 1e3:.1f} ms once; then by mesh_id: HTTP "
+        f"median {med(stored_walls) * 1e3:.1f} ms, min {min(stored_walls) * 1e3:.1f} ms "
+        f"({wall / med(stored_walls):.2f}x faster than uploading it); as a job median "
+        f"{med(stored_jobs) * 1e3:.1f} ms"
+    )
+    print(
+        "stored mesh, server-side (median ms): "
+        + ", ".join(f"{k} {med(stored_server[k]) * 1e3:.1f}" for k in STAGES)
+    )
     if args.out:
         figures = {
             "device": device,
@@ -165,6 +206,13 @@ def main() -> None:
             "server_median_s": {k: med(server[k]) for k in STAGES},
             "job_median_s": med(job_walls),
             "library_median_s": med(lib[1:] or lib),
+            "stored": {
+                "store_s": store_s,
+                "http_median_s": med(stored_walls),
+                "http_min_s": min(stored_walls),
+                "server_median_s": {k: med(stored_server[k]) for k in STAGES},
+                "job_median_s": med(stored_jobs),
+            },
         }
         with open(args.out, "w") as f:
             json.dump(figures, f, indent=2)
