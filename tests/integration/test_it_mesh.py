@@ -168,7 +168,10 @@ def test_mesh_errors(client, mesh, info):
         422,
         "noise.impulses",
     )
+    # a JSON body names a stored mesh (mesh_id); it cannot carry the file
     r = client.post("/v1/noise/mesh", json={"mesh": "sphere"})
+    assert_problem(r, 422, "mesh")
+    r = client.post("/v1/noise/mesh", content=b"sphere", headers={"content-type": "text/plain"})
     assert_problem(r, 415, "content-type")
     limit = info["limits"]["max_vertices"]
     if limit > 200_000:
