@@ -37,7 +37,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import time
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
@@ -209,23 +208,20 @@ class DrainRefusedBody:
         await self.app(scope, tracked, draining_send)
 
     async def _drain(self, receive) -> bool:
-        """Whether the body ended (or the client left) within the bounds."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + self.max_s
+        """Whether the body ended (or the client left) within the bounds: one deadline for
+        the whole drain, not a timer per part."""
         read = 0
-        while read <= self.max_bytes:
-            left = deadline - loop.time()
-            if left <= 0:
-                return False
-            try:
-                message = await asyncio.wait_for(receive(), left)
-            except TimeoutError:
-                return False
-            if message["type"] != "http.request":
-                return True
-            read += len(message.get("body", b""))
-            if not message.get("more_body", False):
-                return True
+        try:
+            async with asyncio.timeout(self.max_s):
+                while read <= self.max_bytes:
+                    message = await receive()
+                    if message["type"] != "http.request":
+                        return True
+                    read += len(message.get("body", b""))
+                    if not message.get("more_body", False):
+                        return True
+        except TimeoutError:
+            return False
         return False
 
 
@@ -281,9 +277,68 @@ def protocol_class(header_timeout_s: float, http: str = "auto") -> type[_Connect
     return type(name, (base,), {"header_timeout_s": header_timeout_s})
 
 
+class _IdleClock:
+    """The `idle_s` each receive() of one body may wait, kept by one timer for the body.
+
+    A receive() notes its due time (its start plus `idle_s`) and, when no timer is armed,
+    arms one there. The timer, firing, cancels the receives still waiting past their due
+    time (the cancellation is taken back and becomes a TimeoutError, as `asyncio.timeout`
+    does) and re-arms at the earliest due time left. Parts that keep coming thus cost a dict
+    entry each and the timer fires about once per `idle_s`, where `asyncio.wait_for` made a
+    task and a timer for every part (a large body comes in thousands of them).
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, idle_s: float):
+        self._loop = loop
+        self._idle_s = idle_s
+        self._due: dict[asyncio.Task, float] = {}  # task waiting in receive() -> due time
+        self._expired: set[asyncio.Task] = set()  # cancelled by this clock
+        self._timer: asyncio.TimerHandle | None = None
+
+    async def receive(self, receive):
+        """receive()'s message, or TimeoutError once it has waited `idle_s`."""
+        task = asyncio.current_task()
+        cancelling = task.cancelling()
+        due = self._loop.time() + self._idle_s
+        self._due[task] = due
+        if self._timer is None:
+            self._timer = self._loop.call_at(due, self._fire)
+        try:
+            return await receive()
+        except asyncio.CancelledError:
+            # this clock's cancellation alone: a timeout; another one pending goes on
+            if task in self._expired and task.uncancel() <= cancelling:
+                raise TimeoutError from None
+            raise
+        finally:
+            del self._due[task]
+            self._expired.discard(task)
+
+    def _fire(self) -> None:
+        self._timer = None
+        now = self._loop.time()
+        later = None
+        for task, due in self._due.items():
+            if task in self._expired:
+                continue
+            if due <= now:
+                self._expired.add(task)
+                task.cancel()
+            elif later is None or due < later:
+                later = due
+        if later is not None:
+            self._timer = self._loop.call_at(later, self._fire)
+
+    def close(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+
 class BodyTimeout:
     """ASGI middleware: a request body that stalls (`idle_s` without a part) or trickles
-    (below `min_rate` bytes/s on average after the first `idle_s`) is a 408."""
+    (below `min_rate` bytes/s on average after the first `idle_s`) is a 408. One timer per
+    body keeps the idle deadline (`_IdleClock`)."""
 
     def __init__(self, app, idle_s: float, min_rate: float):
         self.app = app
@@ -293,16 +348,18 @@ class BodyTimeout:
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        loop = asyncio.get_running_loop()
+        clock = _IdleClock(loop, self.idle_s)
         complete = False
         seen = 0
-        start = time.monotonic()
+        start = loop.time()
 
         async def timed():
             nonlocal complete, seen
             if complete:
                 return await receive()
             try:
-                message = await asyncio.wait_for(receive(), self.idle_s)
+                message = await clock.receive(receive)
             except TimeoutError:
                 raise Problem(
                     408,
@@ -314,7 +371,7 @@ class BodyTimeout:
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 complete = not message.get("more_body", False)
-                elapsed = time.monotonic() - start
+                elapsed = loop.time() - start
                 if not complete and elapsed > self.idle_s and seen / elapsed < self.min_rate:
                     raise Problem(
                         408,
@@ -326,4 +383,7 @@ class BodyTimeout:
                     )
             return message
 
-        await self.app(scope, timed, send)
+        try:
+            await self.app(scope, timed, send)
+        finally:
+            clock.close()
