@@ -21,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import io
 import math
+import time
 
 import numpy as np
 from fastapi import Request
@@ -108,7 +109,7 @@ def point_fields(arr: np.ndarray):
     return tuple(arr[k] if k in arr.dtype.names else None for k in POINT_ARRAYS)
 
 
-async def read_points_npy(request: Request, max_points: int):
+async def read_points_npy(request: Request, max_points: int, timings: dict):
     """(PointsParams, points, normals, footprint) from an application/x-npy request: the
     points alone, or a structured array of them and their normals and footprints."""
     raw = request.query_params.get("params")
@@ -117,17 +118,24 @@ async def read_points_npy(request: Request, max_points: int):
         if raw is None
         else validate(PointsParams, parse_json(raw, "params"), "params")
     )
+    start = time.perf_counter()
     buf = await read_body(request, array=True)
+    read = time.perf_counter()
     arr = npy_view(buf, "points", structured=True)
     if arr.ndim:
         check_count(arr.shape[0], max_points, "points", "points")
+    timings["upload"], timings["parse"] = read - start, time.perf_counter() - read
     return (params, *point_fields(arr))
 
 
-async def read_points_multipart(request: Request, max_points: int, max_json_bytes: int):
+async def read_points_multipart(
+    request: Request, max_points: int, max_json_bytes: int, timings: dict
+):
     """(PointsParams, points, normals, footprint) from a multipart request of `params` JSON
     and `.npy` parts, every array a view of the body read once (`split_multipart`)."""
+    start = time.perf_counter()
     body = await read_body(request)
+    timings["upload"] = time.perf_counter() - start
 
     def parse():  # passes over the whole body: not on the event loop
         parts = split_multipart(body, request.headers.get("content-type", ""), 7)
@@ -146,14 +154,28 @@ async def read_points_multipart(request: Request, max_points: int, max_json_byte
             raise Problem(422, "points: missing (an .npy file part)", field="points")
         return params, arrays["points"], arrays.get("normals"), arrays.get("footprint")
 
-    return await asyncio.to_thread(parse)
+    return await _timed_parse(parse, timings)
 
 
-async def read_points(request: Request, *, max_points: int, max_json_bytes: int):
-    """(PointsParams, points, normals, footprint) from a JSON or multipart request."""
+async def _timed_parse(parse, timings: dict):
+    """parse() in a thread (it passes over the whole body), its seconds as `parse`."""
+    start = time.perf_counter()
+    out = await asyncio.to_thread(parse)
+    timings["parse"] = time.perf_counter() - start
+    return out
+
+
+async def read_points(request: Request, *, max_points: int, max_json_bytes: int, timings: dict):
+    """(PointsParams, points, normals, footprint) from a JSON, multipart or .npy request.
+
+    timings : gets the seconds of its stages, `upload` (the body read) and `parse` (the
+    body made into arrays), for `X-Gabortex-Timings`.
+    """
     ctype = request.headers.get("content-type", "")
     if ctype.startswith("application/json"):
+        start = time.perf_counter()
         raw = await request.body()
+        timings["upload"] = time.perf_counter() - start
 
         def parse():  # a big JSON body takes a while to parse: not on the event loop
             req = validate(PointsRequest, parse_json(raw, "body"))
@@ -164,9 +186,9 @@ async def read_points(request: Request, *, max_points: int, max_json_bytes: int)
             params = PointsParams(noise=req.noise, mode=req.mode, output=req.output)
             return params, points, normals, footprint
 
-        return await asyncio.to_thread(parse)
+        return await _timed_parse(parse, timings)
     if ctype.startswith("application/x-npy"):  # one raw .npy array
-        return await read_points_npy(request, max_points)
+        return await read_points_npy(request, max_points, timings)
     if ctype.startswith("multipart/form-data"):  # parsed in memory
-        return await read_points_multipart(request, max_points, max_json_bytes)
+        return await read_points_multipart(request, max_points, max_json_bytes, timings)
     raise unsupported_type(ctype, "use application/json, multipart/form-data or application/x-npy")

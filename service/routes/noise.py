@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import numpy as np
 from fastapi import APIRouter, Request
@@ -13,6 +14,7 @@ from service.answers import encoding
 from service.bodies import arrays, meshes
 from service.bodies.points import read_points
 from service.deps import OwnerDep, Runtime, RuntimeDep
+from service.jobs.runner import TIMINGS_HEADER, timings_header
 from service.problems import Problem
 from service.schemas import MAX_COORDINATE, MeshParams
 from service.work import evaluate, geometry, noise_build
@@ -32,17 +34,25 @@ def _counted(st: Runtime, endpoint: str, n: int) -> None:
         200: {
             "description": "The output at each point: (N,) for scalar outputs, (N, k) for "
             "the gradient (k = 3 solid, 2 planar and surface); JSON (a list of lists for "
-            "(N, k)), or .npy (float32) when Accept asks.",
+            "(N, k)), or .npy (float32) when Accept asks. `X-Gabortex-Timings`: JSON "
+            "seconds per stage (upload, parse, check, evaluate, encode, request).",
             "content": openapi.values_content(),
+            "headers": {TIMINGS_HEADER: {"schema": {"type": "string"}}},
         }
     },
     openapi_extra=openapi.points_body(),
 )
 async def evaluate_points(request: Request, st: RuntimeDep) -> Response:
     """Noise outputs at points (JSON, multipart with .npy parts, or one raw .npy of points)."""
+    start = time.perf_counter()
+    timings: dict[str, float] = {}  # upload and parse from read_points, then the route's
     params, points, normals, footprint = await read_points(
-        request, max_points=st.settings.max_points, max_json_bytes=st.settings.max_json_bytes
+        request,
+        max_points=st.settings.max_points,
+        max_json_bytes=st.settings.max_json_bytes,
+        timings=timings,
     )
+    t = time.perf_counter()
     mode = params.mode
     dim = 2 if mode == "planar" else 3
     if points.shape == (0,):  # JSON [] : no points, no values
@@ -58,6 +68,7 @@ async def evaluate_points(request: Request, st: RuntimeDep) -> Response:
     )
     output = params.output
     noise_build.check_output(noise, output, mode, kind=params.noise.type)
+    timings["check"] = time.perf_counter() - t  # the arrays' values and the noise
 
     def work(cancel):
         source = evaluate.array_source(points, normals, footprint)
@@ -65,10 +76,17 @@ async def evaluate_points(request: Request, st: RuntimeDep) -> Response:
             noise, n, source, mode=mode, output=output, cancel=cancel, field="points", what="points"
         )
 
-    values = await st.scheduler.submit(work)
+    t = time.perf_counter()
+    values = await st.scheduler.submit(work)  # its wait for a worker included
+    timings["evaluate"] = time.perf_counter() - t
+    t = time.perf_counter()
     encoding.check_finite(values, "points")
     _counted(st, "points", n * params.noise.octaves)
-    return await encoding.values_response(values, request.headers.get("accept"))
+    response = await encoding.values_response(values, request.headers.get("accept"))
+    timings["encode"] = time.perf_counter() - t  # .npy: its header (the values go as views)
+    timings["request"] = time.perf_counter() - start
+    response.headers.update(timings_header(timings))
+    return response
 
 
 def _checked_count(points, normals, footprint, *, mode: str, dim: int) -> int:

@@ -403,3 +403,45 @@ def test_random_odd_bodies_are_answered_never_500(client):
             400 <= r.status_code < 500
             and r.headers["content-type"].startswith("application/problem+json")
         ), (body, r.status_code, r.text)
+
+
+POINTS_STAGES = {"upload", "parse", "check", "evaluate", "encode", "request"}
+
+
+@pytest.mark.parametrize("body", ["json", "multipart", "npy"])
+def test_points_answers_carry_their_stage_timings(client, body):
+    """`X-Gabortex-Timings` on a points answer, as on a render's: JSON seconds per stage,
+    each a non-negative number; the stages run one after the other within the request."""
+    p = rng_points(300)
+    params = {"noise": NOISE, "mode": "solid"}
+    accept = {"accept": "application/x-npy"}
+    if body == "json":
+        r = post_json(client, {**params, "points": p.tolist()})
+    elif body == "multipart":
+        r = client.post(
+            "/v1/noise/points",
+            data={"params": json.dumps(params)},
+            files={"points": ("p.npy", npy(p), "application/x-npy")},
+            headers=accept,
+        )
+    else:
+        r = client.post(
+            "/v1/noise/points",
+            content=npy(p),
+            params={"params": json.dumps(params)},
+            headers={**accept, "content-type": "application/x-npy"},
+        )
+    assert r.status_code == 200, r.text
+    timings = json.loads(r.headers["x-gabortex-timings"])
+    assert set(timings) == POINTS_STAGES
+    for stage, seconds in timings.items():
+        assert isinstance(seconds, float) and 0.0 <= seconds < float("inf"), (stage, seconds)
+    stages = sum(v for k, v in timings.items() if k != "request")
+    assert stages <= timings["request"] + 1e-5  # (each is rounded to 1 us)
+    assert timings["evaluate"] > 0.0  # the points were evaluated in that stage
+
+
+def test_a_refused_points_body_carries_no_timings(client):
+    r = post_json(client, {"noise": NOISE, "points": [[0.0, 0.0]]})
+    assert_problem(r, 422, "points")
+    assert "x-gabortex-timings" not in r.headers
