@@ -26,6 +26,8 @@ a byte at a time, a body trickling in) would otherwise hold its socket and memor
   itself answers a plain-text 503 from a module-level app it picks inside `handle_events`,
   with no hook to replace it, so the subclass takes the limit over (uvicorn's check off)
   and answers in the app's own format.
+- Body parts: the httptools subclass hands each part on as the parser's bytes, where
+  uvicorn would copy it into a bytearray and out again (`on_body`).
 
 All of them are settings: `GABORTEX_HEADER_TIMEOUT_S`, `GABORTEX_BODY_IDLE_TIMEOUT_S`,
 `GABORTEX_MIN_BODY_RATE`, `GABORTEX_MAX_CONNECTIONS`, `GABORTEX_KEEP_ALIVE_S`, and the
@@ -142,6 +144,20 @@ if HttpToolsProtocol is not None:
         def on_headers_complete(self) -> None:
             self._cancel_header_timer()
             super().on_headers_complete()
+
+        def on_body(self, body: bytes) -> None:
+            """A body part kept as the parser's own bytes.
+
+            uvicorn adds each part to the cycle's bytearray (`+=`), and its receive()
+            copies that bytearray into the bytes it hands on: two copies of every byte of
+            a body. An empty bytes in the bytearray's place makes both free for a part
+            that arrives alone, as those of a large body do (`b"" + part` is `part`, and
+            `bytes(part)` is `part`); parts that meet before a receive() are joined once.
+            uvicorn puts a fresh bytearray back after each receive()."""
+            cycle = self.cycle
+            if cycle is not None and not cycle.body:
+                cycle.body = b""
+            super().on_body(body)
 
 
 class DrainRefusedBody:
