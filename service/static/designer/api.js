@@ -46,8 +46,9 @@ export function timingsOf(response, elapsedMs) {
 }
 
 // One request: JSON or FormData body, bearer key when set; resolves to {response, timings}
-// or throws ProblemError (problem+json or any non-2xx) / AbortError.
-export async function call(path, { body, method = "POST", signal, accept } = {}) {
+// or throws ProblemError (problem+json or any non-2xx) / AbortError. `keepalive`: the
+// request outlives the page (a delete sent as it closes).
+export async function call(path, { body, method = "POST", signal, accept, keepalive } = {}) {
   const headers = {};
   const key = apiKey();
   if (key) headers.authorization = `Bearer ${key}`;
@@ -58,7 +59,7 @@ export async function call(path, { body, method = "POST", signal, accept } = {})
     payload = JSON.stringify(body);
   }
   const start = performance.now();
-  const response = await fetch(path, { method, headers, body: payload, signal });
+  const response = await fetch(path, { method, headers, body: payload, signal, keepalive });
   const timings = timingsOf(response, performance.now() - start);
   if (!response.ok) {
     let problem = { status: response.status, title: response.statusText };

@@ -22,7 +22,7 @@ const app = {
   noiseDefaults: {},
   textureDefaults: {},
   state: null, // {noise, texture, view}
-  meshFile: null, // {blob, name, target, dist, minEl}
+  meshFile: null, // {blob, name, target, dist, minEl, store}
   errors: { texture: [], spectrum: [], render: [] },
   aborts: {},
   aborted: {}, // requests aborted, per view
@@ -179,15 +179,17 @@ function setStatus(view, text, busy = false) {
   document.getElementById(`${view}-view`).dataset.state = busy ? "busy" : text ? "error" : "ok";
 }
 
-// One view's request: the previous one aborted, errors placed beside their controls.
-async function request(view, path, options, onDone, onFail) {
+// One view's request, `send(signal)` (resolving to `call`'s answer): the previous one
+// aborted, errors placed beside their controls.
+async function request(view, send, onDone, onFail) {
   cancel(view);
   const ctl = new AbortController();
   app.aborts[view] = ctl;
   setStatus(view, "updating…", true);
   try {
-    const { response, timings } = await call(path, { ...options, signal: ctl.signal });
-    const result = await onDone(response);
+    const answer = await send(ctl.signal);
+    const { response, timings } = answer;
+    const result = await onDone(response, answer);
     if (ctl.signal.aborted) return;
     app.errors[view] = [];
     showTimings(view, timings);
@@ -238,7 +240,7 @@ async function showImage(img, blob, urlKey) {
 
 function updateTexture() {
   const body = textureBody("png", "webp", true);
-  request("texture", "/v1/texture", { body }, async (response) => {
+  request("texture", (signal) => call("/v1/texture", { body, signal }), async (response) => {
     const bytes = new Uint8Array(await response.arrayBuffer());
     const img = $("texture-img");
     const type = response.headers.get("content-type") || "image/png";
@@ -313,7 +315,7 @@ function updateSpectrum() {
   const deflt = app.schemas.SpectrumRequest.properties.size.default;
   const size = Math.min(deflt, app.info.limits.max_spectrum_size ?? deflt);
   const body = { noise: noiseBody(), mode: "planar", size };
-  request("spectrum", "/v1/spectrum", { body }, async (response) => {
+  request("spectrum", (signal) => call("/v1/spectrum", { body, signal }), async (response) => {
     const s = await response.json();
     const n = s.power.length;
     const c = $("spectrum");
@@ -341,11 +343,14 @@ function updateSpectrum() {
   });
 }
 
+// the mesh the render shows: the chosen file or a built-in, one object for as long as it
+// is chosen (it holds its stored copy)
 function currentMesh() {
   const v = app.state.view;
   if (v.mesh === "file" && app.meshFile) return app.meshFile;
   const b = BUILTIN[v.mesh] || BUILTIN.sphere;
-  return { blob: new Blob([b.text], { type: "text/plain" }), name: b.name, ...b };
+  b.blob ??= new Blob([b.text], { type: "text/plain" });
+  return b;
 }
 
 // The orbit camera around the mesh's centre; a mesh whose bounds the page cannot read
@@ -365,23 +370,124 @@ function camera(mesh) {
   return { position, look_at: t, fov_deg: mesh.fov, width: RENDER_SIZE[0], height: RENDER_SIZE[1] };
 }
 
-function meshForm(params) {
-  const mesh = currentMesh();
+// -- stored meshes -------------------------------------------------------------------------
+
+// The render's mesh is stored once (POST /v1/meshes) and named by its id, so that an orbit
+// sends a few hundred bytes of JSON instead of the file again. A mesh the service does not
+// keep (its share full, 429; a service without stored meshes) goes with each request as a
+// multipart upload, as it did before. `mesh.store` is {id, ready} from the first request
+// until another mesh is chosen; `mesh.refused` marks a mesh the service would not keep.
+
+// deletes of meshes no longer shown, in flight: a new mesh is stored after them, so that
+// a key's share holds the page's one mesh and is not found full by its own leftovers
+let dropping = Promise.resolve();
+
+function abortError() {
+  return new DOMException("the request was aborted", "AbortError");
+}
+
+// `promise`, or an AbortError as soon as `signal` aborts (the promise goes on)
+function untilAborted(promise, signal) {
+  if (!signal) return promise;
+  return new Promise((resolve, reject) => {
+    const stop = () => reject(abortError());
+    signal.addEventListener("abort", stop, { once: true });
+    promise.then(resolve, reject).finally(() => signal.removeEventListener("abort", stop));
+  });
+}
+
+// The id of `mesh`'s stored copy, storing it first (null: upload it with the request). An
+// aborted render does not abort the store: the next render of the mesh uses it.
+function stored(mesh, signal) {
+  if (signal?.aborted) return Promise.reject(abortError());
+  if (mesh.refused) return Promise.resolve(null);
+  if (!mesh.store) {
+    const store = { id: null };
+    store.ready = dropping
+      .then(() => storeMesh(mesh))
+      .then((id) => {
+        store.id = id;
+        if (!id && mesh.store === store) mesh.store = null; // tried again next time
+        return id;
+      });
+    mesh.store = store;
+  }
+  return untilAborted(mesh.store.ready, signal);
+}
+
+async function storeMesh(mesh) {
+  const form = new FormData();
+  form.append("mesh", mesh.blob, mesh.name);
+  try {
+    const { response } = await call("/v1/meshes", { body: form });
+    return (await response.json()).id;
+  } catch (err) {
+    // a full share, a file the service refuses (the upload's render then says why) or no
+    // such route: uploads from now on. A missing key or a lost connection: the render's
+    // own upload reports it, and the next render tries to store again.
+    if (err instanceof ProblemError && err.status !== 401) mesh.refused = true;
+    return null;
+  }
+}
+
+// the service no longer has the copy `id` (expired, deleted, or the service restarted)
+function forget(mesh, id) {
+  if (mesh.store?.id === id) mesh.store = null;
+}
+
+// `mesh` is no longer shown: its stored copy is deleted (best effort, errors ignored)
+function release(mesh) {
+  if (!mesh) return;
+  const store = mesh.store;
+  mesh.store = null;
+  mesh.refused = false; // chosen again, it is offered to the service again
+  if (store) dropping = Promise.all([dropping, store.ready.then((id) => id && drop(id))]);
+}
+
+function drop(id, keepalive = false) {
+  return call(`/v1/meshes/${encodeURIComponent(id)}`, { method: "DELETE", keepalive }).catch(() => {});
+}
+
+const namesMeshId = (err) =>
+  err instanceof ProblemError && err.status === 422 && err.fieldErrors.some((e) => e.field === "mesh_id");
+
+// A mesh route's request for `mesh`: JSON naming its stored copy (stored again, once, when
+// the service no longer has it), else the file and `params` as multipart. Resolves to
+// `call`'s answer and `meshId`, the stored copy it named (null: uploaded).
+async function callMesh(mesh, path, params, { signal, accept } = {}) {
+  for (let tries = 0; tries < 2; tries++) {
+    const id = await stored(mesh, signal);
+    if (!id) break;
+    try {
+      const answer = await call(path, { body: { ...params, mesh_id: id }, signal, accept });
+      return { ...answer, meshId: id };
+    } catch (err) {
+      if (!namesMeshId(err)) throw err;
+      forget(mesh, id);
+    }
+  }
   const form = new FormData();
   form.append("mesh", mesh.blob, mesh.name);
   form.append("params", JSON.stringify(params));
-  return { form, mesh };
+  return { ...(await call(path, { body: form, signal, accept })), meshId: null };
 }
+
+// a closing page frees its stored meshes at once rather than at their expiry
+window.addEventListener("pagehide", () => {
+  for (const mesh of [...Object.values(BUILTIN), app.meshFile]) {
+    if (mesh?.store?.id) drop(mesh.store.id, true);
+  }
+});
 
 function updateRender() {
   const mesh = currentMesh();
   const params = { noise: noiseBody(), mode: app.state.view.mode, camera: camera(mesh) };
-  const { form } = meshForm(params);
-  request("render", "/v1/render", { body: form }, async (response) => {
+  const send = (signal) => callMesh(mesh, "/v1/render", params, { signal });
+  request("render", send, async (response, answer) => {
     const blob = await response.blob();
     const bytes = new Uint8Array(await blob.arrayBuffer());
     await showImage($("render-img"), blob, "lastRenderURL");
-    app.lastRender = { bytes, params, mesh: mesh.name };
+    app.lastRender = { bytes, params, mesh: mesh.name, mesh_id: answer.meshId };
   });
 }
 
@@ -447,7 +553,9 @@ function setupOrbit() {
   $("mesh-file").addEventListener("change", (e) => e.target.files[0] && useFile(e.target.files[0]));
   $("render-mesh").addEventListener("change", (e) => {
     const b = BUILTIN[e.target.value];
+    const before = currentMesh();
     app.state.view.mesh = e.target.value;
+    if (currentMesh() !== before) release(before);
     if (b) Object.assign(app.state.view, { az: b.az, el: b.el, dist: b.dist });
     $("orbit-note").textContent = currentMesh().autoFrame ? "(framed by the service: no orbit)" : "";
     updateExports();
@@ -480,6 +588,8 @@ async function useFile(file) {
     const radius = Math.hypot(...box.max.map((m, k) => m - box.min[k])) / 2 || 1;
     dist = (1.15 * radius) / Math.sin((fov * Math.PI) / 360);
   }
+  release(currentMesh());
+  release(app.meshFile);
   app.meshFile = { blob: file, name: `mesh.${ext}`, target, dist, fov, minEl: -85, autoFrame: !box };
   $("orbit-note").textContent = box ? "" : `(the service frames .${ext} files: no orbit)`;
   const opt = $("render-mesh").querySelector("option[value=file]");
@@ -493,11 +603,12 @@ async function useFile(file) {
 
 // -- downloads -----------------------------------------------------------------------------
 
-async function download(name, path, options) {
+// `send()`: the request, resolving to `call`'s answer
+async function download(name, send) {
   const status = $("download-status");
   status.textContent = "";
   try {
-    const { response } = await call(path, options);
+    const { response } = await send();
     const blob = await response.blob();
     const head = new Uint8Array(await blob.slice(0, 4).arrayBuffer());
     app.lastDownload = { name, size: blob.size, type: blob.type, magic: Array.from(head) };
@@ -538,12 +649,15 @@ function setupExports() {
       document.execCommand("copy");
     }
   });
-  $("dl-png").addEventListener("click", () => download("noise.png", "/v1/texture", { body: textureBody("png", "flipbook", true) }));
-  $("dl-exr").addEventListener("click", () => download("noise.exr", "/v1/texture", { body: textureBody("exr", "flipbook") }));
-  $("dl-webp").addEventListener("click", () => download("noise.webp", "/v1/texture", { body: textureBody("png", "webp", true) }));
+  const texture = (name, body) => download(name, () => call("/v1/texture", { body }));
+  $("dl-png").addEventListener("click", () => texture("noise.png", textureBody("png", "flipbook", true)));
+  $("dl-exr").addEventListener("click", () => texture("noise.exr", textureBody("exr", "flipbook")));
+  $("dl-webp").addEventListener("click", () => texture("noise.webp", textureBody("png", "webp", true)));
   $("dl-glb").addEventListener("click", () => {
-    const { form, mesh } = meshForm({ noise: noiseBody(), format: "glb", resolution: 512 });
-    download(mesh.name.replace(/\.\w+$/, ".glb"), "/v1/bake", { body: form, accept: "model/gltf-binary" });
+    const mesh = currentMesh();
+    const params = { noise: noiseBody(), format: "glb", resolution: 512 };
+    const accept = "model/gltf-binary";
+    download(mesh.name.replace(/\.\w+$/, ".glb"), () => callMesh(mesh, "/v1/bake", params, { accept }));
   });
   $("reset").addEventListener("click", () => {
     app.state = { noise: { ...app.noiseDefaults }, texture: { ...app.textureDefaults }, view: defaultView() };
