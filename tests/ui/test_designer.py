@@ -563,3 +563,176 @@ def test_frames_play_the_loop_and_export_it(page, ui_server, shot, tmp_path):
     subprocess.run(shlex.split(cli), cwd=tmp_path, env=env, check=True, timeout=120)
     assert (tmp_path / "noise.webp").read_bytes() == data
     shot("frames")
+
+
+# -- stored meshes: the render's mesh is sent once, then named by its id ---------------------
+
+TETRAHEDRON_OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+
+# every request the page sends from now on, in window.sentRequests: its path, method, whether
+# its body is multipart, and the mesh_id a JSON body names
+SPY = """
+const sent = (window.sentRequests = []);
+const fetch0 = window.fetch;
+window.fetch = (path, options = {}) => {
+  const body = options.body;
+  const meshId = typeof body === 'string' ? (JSON.parse(body).mesh_id ?? null) : null;
+  sent.push({path: String(path), method: options.method, form: body instanceof FormData,
+             mesh_id: meshId});
+  return fetch0(path, options);
+};
+"""
+
+
+@pytest.fixture(scope="module")
+def small_share():
+    """A server (open) whose key may hold two stored meshes."""
+    url, proc = start_server({"GABORTEX_KEY_MESHES": "2"})
+    yield url
+    stop_server(proc)
+
+
+def held(url: str) -> list[dict]:
+    """The key's stored meshes, as the service lists them."""
+    answer = httpx.get(url + "/v1/meshes")
+    assert answer.status_code == 200
+    return answer.json()["meshes"]
+
+
+def empty_share(url: str) -> None:
+    for mesh in held(url):
+        assert httpx.delete(f"{url}/v1/meshes/{mesh['id']}").status_code == 204
+
+
+def sent(driver, path: str, method: str = "POST") -> list[dict]:
+    got = driver.execute_script("return window.sentRequests")
+    return [r for r in got if r["path"] == path and (r["method"] or "GET") == method]
+
+
+def last_render(driver) -> dict:
+    return driver.execute_script(
+        "const r = window.designer.lastRender; return {params: r.params, mesh: r.mesh,"
+        " mesh_id: r.mesh_id}"
+    )
+
+
+def render_after(driver, act, changed) -> dict:
+    """Do `act()`, wait for the render it starts and for `changed(last render)`."""
+    n = serial(driver, "render")
+    act()
+    settled(driver, "render", n)
+    assert driver.find_element(By.ID, "render-status").text == ""
+    wait(driver, lambda d: changed(last_render(d)))
+    return last_render(driver)
+
+
+def orbit(driver) -> dict:
+    before = last_render(driver)["params"]["camera"]["position"]
+    frame = driver.find_element(By.ID, "render-frame")
+    drag = ActionChains(driver).click_and_hold(frame).move_by_offset(40, -15).release()
+    return render_after(driver, drag.perform, lambda r: r["params"]["camera"]["position"] != before)
+
+
+def choose(driver, path: pathlib.Path) -> dict:
+    """Choose `path` with the file input; the page's render of it."""
+    before = last_render(driver)["mesh_id"]
+    chooser = driver.find_element(By.ID, "mesh-file")
+    return render_after(
+        driver,
+        lambda: chooser.send_keys(str(path)),
+        lambda r: r["mesh"] == "mesh.obj" and (r["mesh_id"] != before or before is None),
+    )
+
+
+def rendered_by_upload(url: str, data: bytes, params: dict) -> bytes:
+    """The service's render of `data` uploaded with `params` (multipart, as before)."""
+    direct = httpx.post(
+        url + "/v1/render",
+        files={"mesh": ("mesh.obj", data), "params": (None, json.dumps(params))},
+        timeout=60,
+    )
+    assert direct.status_code == 200
+    return direct.content
+
+
+def test_a_chosen_mesh_is_stored_once_and_rendered_by_id(browser, small_share, tmp_path, shot):
+    """A chosen file is uploaded once (POST /v1/meshes) and each render names it by id; a copy
+    the service lost is stored again and the render retried; choosing another mesh deletes
+    the previous one's copy, so the key holds the page's one mesh."""
+    url = small_share
+    empty_share(url)
+    open_page(browser, url + "/ui/")
+    settled(browser, "render", 0)
+    sphere = held(url)  # the built-in sphere, stored by the first render
+    assert [m["id"] for m in sphere] == [last_render(browser)["mesh_id"]]
+    assert sphere[0]["format"] == "obj" and sphere[0]["has_uvs"]
+    browser.execute_script(SPY)
+    cube = tmp_path / "cube.obj"
+    cube.write_text(CUBE_OBJ)
+    first = choose(browser, cube)
+    second = orbit(browser)
+    meshes = held(url)
+    assert len(meshes) == 1 and meshes[0]["faces"] == 12  # the cube; the sphere's deleted
+    cube_id = meshes[0]["id"]
+    assert first["mesh_id"] == second["mesh_id"] == cube_id
+    assert len(sent(browser, "/v1/meshes")) == 1  # the cube's one upload, for both renders
+    renders = sent(browser, "/v1/render")
+    assert len(renders) >= 2 and all(not r["form"] and r["mesh_id"] == cube_id for r in renders)
+    assert len(sent(browser, f"/v1/meshes/{sphere[0]['id']}", "DELETE")) == 1
+    shown = page_bytes(browser, "window.designer.lastRender.bytes")
+    assert shown == rendered_by_upload(url, CUBE_OBJ.encode(), second["params"])
+
+    # the copy gone behind the page's back (expired, or a restarted service): the next
+    # render gets a 422 naming mesh_id, stores the cube again and shows its render
+    assert httpx.delete(f"{url}/v1/meshes/{cube_id}").status_code == 204
+    third = orbit(browser)
+    meshes = held(url)
+    assert len(meshes) == 1 and meshes[0]["faces"] == 12 and meshes[0]["id"] != cube_id
+    assert third["mesh_id"] == meshes[0]["id"]
+    assert len(sent(browser, "/v1/meshes")) == 2
+    assert [r["mesh_id"] for r in sent(browser, "/v1/render")][-2:] == [cube_id, third["mesh_id"]]
+    shown = page_bytes(browser, "window.designer.lastRender.bytes")
+    assert shown == rendered_by_upload(url, CUBE_OBJ.encode(), third["params"])
+    assert "ray_cast" in browser.find_element(By.ID, "render-timings").text
+    shot("stored")
+
+    # another file: the cube's copy is deleted before the new one is stored
+    tetrahedron = tmp_path / "tetrahedron.obj"
+    tetrahedron.write_text(TETRAHEDRON_OBJ)
+    fourth = choose(browser, tetrahedron)
+    meshes = held(url)
+    assert len(meshes) == 1 and meshes[0]["faces"] == 4
+    assert fourth["mesh_id"] == meshes[0]["id"]
+    assert len(sent(browser, f"/v1/meshes/{third['mesh_id']}", "DELETE")) == 1
+
+
+def test_a_full_share_renders_by_upload(browser, small_share, tmp_path):
+    """A key whose share of stored meshes is full (429 meshes-full): the page uploads the
+    file with each render, as without stored meshes, and says nothing about it."""
+    url = small_share
+    empty_share(url)
+    theirs = []
+    for k in range(2):
+        r = httpx.post(url + "/v1/meshes", files={"mesh": (f"t{k}.obj", TETRAHEDRON_OBJ.encode())})
+        assert r.status_code == 201
+        theirs.append(r.json()["id"])
+    full = httpx.post(url + "/v1/meshes", files={"mesh": ("t.obj", TETRAHEDRON_OBJ.encode())})
+    assert full.status_code == 429 and full.json()["type"].endswith("/meshes-full")
+    open_page(browser, url + "/ui/")
+    settled(browser, "render", 0)
+    assert last_render(browser)["mesh_id"] is None  # the sphere, uploaded
+    assert browser.find_element(By.ID, "render-status").text == ""
+    browser.execute_script(SPY)
+    cube = tmp_path / "cube.obj"
+    cube.write_text(CUBE_OBJ)
+    first = choose(browser, cube)
+    second = orbit(browser)
+    assert first["mesh_id"] is None and second["mesh_id"] is None
+    assert len(sent(browser, "/v1/meshes")) == 1  # refused once, not asked again
+    renders = sent(browser, "/v1/render")
+    assert len(renders) >= 2 and all(r["form"] and r["mesh_id"] is None for r in renders)
+    assert browser.find_element(By.ID, "render-view").get_attribute("data-state") == "ok"
+    assert "ray_cast" in browser.find_element(By.ID, "render-timings").text
+    shown = page_bytes(browser, "window.designer.lastRender.bytes")
+    assert shown == rendered_by_upload(url, CUBE_OBJ.encode(), second["params"])
+    assert sorted(m["id"] for m in held(url)) == sorted(theirs)
