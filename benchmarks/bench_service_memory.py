@@ -180,11 +180,14 @@ def main() -> None:
             r.raise_for_status()
             values = np.load(io.BytesIO(r.content))
             assert values.shape == (args.points,) and values.dtype == np.float32
+            stages = r.headers.get("x-gabortex-timings")  # the server's split, where it has one
             for _ in range(args.repeat - 1):  # best of several: this box may be shared
                 t0 = time.perf_counter()
                 again = client.post("/v1/noise/points", **request)
-                wall = min(wall, time.perf_counter() - t0)
+                seconds = time.perf_counter() - t0
                 again.raise_for_status()
+                if seconds < wall:
+                    wall, stages = seconds, again.headers.get("x-gabortex-timings")
     finally:
         proc.terminate()
         proc.wait(30)
@@ -217,6 +220,9 @@ def main() -> None:
         f"{growth / (request_bytes + response_bytes):.2f} x (request + response)"
     )
     print(f"request wall time:        {wall:8.2f} s  -> {args.points / wall / 1e6:.3f} M points/s")
+    if stages:  # X-Gabortex-Timings of that request: upload, parse, check, evaluate, encode
+        split = ", ".join(f"{k} {v * 1e3:.1f}" for k, v in json.loads(stages).items())
+        print(f"server stages (ms):       {split}")
     print(
         f"core evaluate alone:      {core_s:8.2f} s  -> {args.points / core_s / 1e6:.3f} M points/s"
     )

@@ -3,18 +3,21 @@
 # source tree, so that two trees (before and after a change) run on the same machine in one
 # call. Expects warp-lang and the wheels installed under /tmp/site (benchmarks/gpu_run.sh
 # unpacks them). Usage: bash benchmarks/gpu_table.sh TREE OUTDIR [LABEL]
+# ROWS="coherent points-npy ..." runs only the steps named (default: all of them).
 set -uo pipefail
 tree=$(cd "$1" && pwd)
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)  # this script's benchmarks (the client)
 out=$2
 label=${3:-$(basename "$tree")}
 mkdir -p "$out"
-export PYTHONPATH=/tmp/site:$tree PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/tmp/wcache-$label
+# WARP_CACHE_PATH may be given: two trees whose kernels are the same then share one cache
+export PYTHONPATH=/tmp/site:$tree PYTHONUNBUFFERED=1 WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/wcache-$label}
 cd "$tree" || exit 1
 log="$out/$label.txt"
 step() {  # step SECONDS NAME CMD...: one timed step, its tail into the log
     local limit=$1 name=$2
     shift 2
+    if [ -n "${ROWS:-}" ] && [[ " $ROWS " != *" $name "* ]]; then return; fi
     echo "== $label: $name" | tee -a "$log"
     timeout "$limit" "$@" 2>&1 | grep -v "CUDA warning" | tail -n 12 | tee -a "$log"
 }
