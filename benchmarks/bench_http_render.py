@@ -75,6 +75,19 @@ def post_render(client: httpx.Client, mesh: bytes | None, params: dict) -> tuple
     return r.content, timings
 
 
+def renders(client: httpx.Client, mesh: bytes | None, params: dict, repeat: int):
+    """(the last image, each render's wall seconds, each stage's server seconds) of
+    `repeat` renders (`post_render`)."""
+    walls, server = [], {k: [] for k in STAGES}
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        body, timings = post_render(client, mesh, params)
+        walls.append(time.perf_counter() - t0)
+        for k in STAGES:
+            server[k].append(timings.get(k, 0.0))
+    return body, walls, server
+
+
 def store_mesh(client: httpx.Client, mesh: bytes) -> tuple[str, float]:
     """(the stored mesh's id, seconds its `POST /v1/meshes` took)."""
     files = {"mesh": ("sphere.ply", mesh, "application/octet-stream")}
@@ -118,23 +131,11 @@ def main() -> None:
             wait_ready(client, proc)
             device = client.get("/readyz").json()["device"]
             post_render(client, mesh, params)  # warm-up: first BVH, allocator
-            walls, server = [], {k: [] for k in STAGES}
-            for _ in range(args.repeat):
-                t0 = time.perf_counter()
-                body, timings = post_render(client, mesh, params)
-                walls.append(time.perf_counter() - t0)
-                for k in STAGES:
-                    server[k].append(timings.get(k, 0.0))
+            body, walls, server = renders(client, mesh, params, args.repeat)
             job_walls = [as_job(client, mesh, params) for _ in range(max(1, args.repeat // 2))]
             mesh_id, store_s = store_mesh(client, mesh)
             by_id = {**params, "mesh_id": mesh_id}
-            stored_walls, stored_server = [], {k: [] for k in STAGES}
-            for _ in range(args.repeat):
-                t0 = time.perf_counter()
-                stored_body, timings = post_render(client, None, by_id)
-                stored_walls.append(time.perf_counter() - t0)
-                for k in STAGES:
-                    stored_server[k].append(timings.get(k, 0.0))
+            stored_body, stored_walls, stored_server = renders(client, None, by_id, args.repeat)
             if stored_body != body:
                 raise SystemExit("a render of the stored mesh differs from its upload's")
             stored_jobs = [as_job(client, None, by_id) for _ in range(max(1, args.repeat // 2))]

@@ -156,6 +156,24 @@ return 1
 """
 
 
+async def call_redis(what: str, fn, *args, **kwargs):
+    """`fn(*args, **kwargs)` in a worker thread (a large result never holds the event
+    loop); Redis unreachable answers 503 + Retry-After (a client retries), never a 500.
+    what : the store in the message and the problem's type ("job store", "mesh store")."""
+    import redis
+
+    try:
+        return await asyncio.to_thread(fn, *args, **kwargs)
+    except redis.RedisError as exc:
+        log.warning("%s: %s", what, exc)
+        raise Problem(
+            503,
+            f"the {what} is unreachable; retry later",
+            kind=f"{what.replace(' ', '-')}-unavailable",
+            headers={"Retry-After": "1"},
+        ) from exc
+
+
 class RedisJobStore(JobStore):
     """Jobs in Redis, shared by every process that names the same URL and prefix.
 
@@ -203,20 +221,7 @@ class RedisJobStore(JobStore):
         self.worker = f"{socket.gethostname()}:{os.getpid()}"  # who runs a job (operators)
 
     async def _call(self, fn, *args):
-        """`fn(*args)` in a worker thread; Redis unreachable answers 503 + Retry-After (a
-        client retries), never a 500."""
-        import redis
-
-        try:
-            return await asyncio.to_thread(fn, *args)
-        except redis.RedisError as exc:
-            log.warning("job store: %s", exc)
-            raise Problem(
-                503,
-                "the job store is unreachable; retry later",
-                kind="job-store-unavailable",
-                headers={"Retry-After": "1"},
-            ) from exc
+        return await call_redis("job store", fn, *args)
 
     # -- keys ----------------------------------------------------------------------------
     def _k(self, *parts: str) -> str:

@@ -16,41 +16,24 @@ from __future__ import annotations
 
 import abc
 import math
-from dataclasses import asdict, dataclass
 
+from service.jobs.runner import new_id
 from service.problems import Problem
+from service.schemas.meshes import MeshInfo, MeshRecord
 
 
-@dataclass(frozen=True)
-class StoredMesh:
-    """What a stored mesh's upload was and what its decoding found: `format` the
-    allowlisted file format, `size` its bytes, `vertices` / `faces` / `objects` the file's
-    counts (faces: triangles after triangulation), `has_uvs` whether it has texture
-    coordinates, `up` the file format's up axis; times are Unix seconds, `expires` moves
-    to `ttl_s` after each use."""
+class StoredMesh(MeshRecord):
+    """A stored mesh's record (`schemas.MeshRecord`) and the key that owns it."""
 
-    id: str
     owner: str
-    format: str
-    size: int
-    vertices: int
-    faces: int
-    objects: int
-    has_uvs: bool
-    up: str
-    created: float
-    expires: float
-    ttl_s: float
 
     def fields(self) -> dict:
-        return asdict(self)
+        return self.model_dump()
 
     def answer(self) -> dict:
-        """The JSON a client reads (`schemas.meshes.MeshInfo`): the owner left out."""
-        out = self.fields()
-        del out["owner"]
-        out["url"] = f"/v1/meshes/{self.id}"
-        return out
+        """The JSON a client reads (`schemas.MeshInfo`): the owner left out, the URL in."""
+        out = self.model_dump(exclude={"owner"})
+        return MeshInfo(**out, url=f"/v1/meshes/{self.id}").model_dump()
 
 
 def no_such_mesh(mesh_id: str, field: str | None = None) -> Problem:
@@ -103,6 +86,19 @@ class MeshStore(abc.ABC):
         if ttl_s > self.max_ttl_s:
             raise Problem(422, f"ttl_s: at most {self.max_ttl_s:g} s on this server", field="ttl_s")
         return ttl_s
+
+    def record(self, owner: str, size: int, found: dict, ttl_s: float) -> StoredMesh:
+        """A new mesh's record under a new id, its life starting now."""
+        now = self.clock()
+        return StoredMesh(
+            id=new_id(),
+            owner=owner,
+            size=size,
+            created=now,
+            expires=now + ttl_s,
+            ttl_s=ttl_s,
+            **found,
+        )
 
     def refused(self, what: str, wait_s: float | None) -> Problem:
         """429 for a share that is full: `what` "key-meshes", "key-bytes" or "bytes",

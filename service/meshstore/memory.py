@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import time
 
-from service.jobs.runner import new_id
 from service.meshstore import MeshStore, StoredMesh
 
 
@@ -40,15 +39,7 @@ class MemoryMeshStore(MeshStore):
         if self.held_bytes() + len(data) > self.max_bytes:
             soonest = min((s.expires for s, _ in self._meshes.values()), default=None)
             raise self.refused("bytes", soonest - now if soonest else None)
-        stored = StoredMesh(
-            id=new_id(),
-            owner=owner,
-            size=len(data),
-            created=now,
-            expires=now + ttl_s,
-            ttl_s=ttl_s,
-            **found,
-        )
+        stored = self.record(owner, len(data), found, ttl_s)
         self._meshes[stored.id] = (stored, bytes(data))
         return stored
 
@@ -59,8 +50,7 @@ class MemoryMeshStore(MeshStore):
             return None
         stored, data = held
         if touch:
-            fields = stored.fields() | {"expires": self.clock() + stored.ttl_s}
-            stored = StoredMesh(**fields)
+            stored = stored.model_copy(update={"expires": self.clock() + stored.ttl_s})
             self._meshes[mesh_id] = (stored, data)
         return stored
 

@@ -10,16 +10,11 @@ each script, so admission, renewal and deletion are atomic across replicas.
 
 from __future__ import annotations
 
-import asyncio
 import json
-import logging
 import time
 
-from service.jobs.runner import new_id
+from service.jobs.redis_store import call_redis
 from service.meshstore import MeshStore, StoredMesh
-from service.problems import Problem
-
-log = logging.getLogger("service.meshstore")
 
 # the ids past their expiry leave the sets, the sizes and the byte count (KEYS: owner set,
 # all set, sizes hash, byte count; ARGV[1]: now in ms). Shared by the scripts below.
@@ -117,35 +112,15 @@ class RedisMeshStore(MeshStore):
         }
 
     async def _call(self, fn, *args, **kwargs):
-        """`fn` in a worker thread; Redis unreachable answers 503 + Retry-After."""
-        import redis
-
-        try:
-            return await asyncio.to_thread(fn, *args, **kwargs)
-        except redis.RedisError as exc:
-            log.warning("mesh store: %s", exc)
-            raise Problem(
-                503,
-                "the mesh store is unreachable; retry later",
-                kind="mesh-store-unavailable",
-                headers={"Retry-After": "1"},
-            ) from exc
+        return await call_redis("mesh store", fn, *args, **kwargs)
 
     @staticmethod
     def _record(raw) -> StoredMesh:
         return StoredMesh(**json.loads(raw))
 
     async def put(self, owner: str, data: bytes, found: dict, ttl_s: float) -> StoredMesh:
-        now = self.clock()
-        stored = StoredMesh(
-            id=new_id(),
-            owner=owner,
-            size=len(data),
-            created=now,
-            expires=now + ttl_s,
-            ttl_s=ttl_s,
-            **found,
-        )
+        stored = self.record(owner, len(data), found, ttl_s)
+        now = stored.created
         k = self._keys(owner, stored.id)
         ttl_ms = max(1, int(1000 * ttl_s))
         # the file first, under an id nobody knows yet: the record that makes it visible
@@ -190,11 +165,10 @@ class RedisMeshStore(MeshStore):
             return None
         if not touch or stored.owner != owner:
             return raw
-        fields = stored.fields() | {"expires": self.clock() + stored.ttl_s}
+        renewed = stored.model_copy(update={"expires": self.clock() + stored.ttl_s})
         ttl_ms = max(1, int(1000 * stored.ttl_s))
-        record = json.dumps(fields)
         keys = [k["owner"], k["all"], k["record"], k["data"]]
-        args = [int(1000 * fields["expires"]), ttl_ms, mesh_id, record]
+        args = [int(1000 * renewed.expires), ttl_ms, mesh_id, json.dumps(renewed.fields())]
         return self._touch(keys=keys, args=args)
 
     async def data(self, owner: str, mesh_id: str) -> bytes | None:

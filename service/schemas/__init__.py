@@ -35,7 +35,7 @@ from service.schemas.common import (
     Up,
     Vec3,
 )
-from service.schemas.meshes import MeshInfo, MeshList, MeshUploadParams
+from service.schemas.meshes import MeshInfo, MeshList, MeshRecord, MeshUploadParams
 from service.schemas.noise import NoiseParams, Spectrum, Transform, check_gabor_range
 from service.schemas.points import MeshParams, PointsParams, PointsRequest, ValuesResponse
 from service.schemas.render import (
@@ -51,6 +51,7 @@ from service.schemas.texture import SpectrumRequest, SpectrumResponse, TextureRe
 __all__ = [
     "MeshInfo",
     "MeshList",
+    "MeshRecord",
     "MeshUploadParams",
     "BAKE_FORMATS",
     "BakeParams",

@@ -18,13 +18,14 @@ class MeshUploadParams(BaseModel):
     )
 
 
-class MeshInfo(BaseModel):
+class MeshRecord(BaseModel):
     """A stored mesh: what its upload was and what its decoding found. `faces` counts
     triangles after triangulation (0 for a point cloud), `up` the file format's up axis;
     `created` and `expires` are Unix seconds, `expires` moving `ttl_s` on at each use."""
 
+    model_config = ConfigDict(frozen=True)
+
     id: str
-    url: str
     format: str
     size: int = Field(description="Bytes of the file.")
     vertices: int
@@ -35,6 +36,12 @@ class MeshInfo(BaseModel):
     created: float
     expires: float
     ttl_s: float
+
+
+class MeshInfo(MeshRecord):
+    """A stored mesh's record as a client reads it, with its URL."""
+
+    url: str
 
 
 class MeshList(BaseModel):

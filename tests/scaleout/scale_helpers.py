@@ -3,6 +3,7 @@ share it, and small requests whose answers are compared between processes."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pathlib
 import shutil
@@ -12,7 +13,7 @@ import time
 
 import pytest
 import trimesh
-from server_process import free_port
+from server_process import Server, free_port
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 KEY_A = "scaleout-key-a-0123456789abcdef"
@@ -98,3 +99,16 @@ class RedisServer:
         self.proc.terminate()
         self.proc.wait(10)
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def servers(*envs):
+    """Service processes, one per environment, ready; stopped at the end."""
+    started = [Server(e) for e in envs]
+    try:
+        for s in started:
+            s.wait_ready()
+        yield started
+    finally:
+        for s in started:
+            s.stop()

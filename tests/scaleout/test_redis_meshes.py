@@ -10,8 +10,7 @@ import json
 
 import httpx
 import pytest
-from scale_helpers import KEY_A, KEY_B, NOISE, auth, ball
-from server_process import Server
+from scale_helpers import KEY_A, KEY_B, NOISE, auth, ball, servers
 
 from service.meshstore.redis_store import RedisMeshStore
 from service.problems import Problem
@@ -106,14 +105,8 @@ def pair(redis_server):
         "GABORTEX_WORKERS": "1",
         "GABORTEX_KEY_MESHES": "1",
     }
-    servers = [Server(env) for _ in range(2)]
-    try:
-        for s in servers:
-            s.wait_ready()
-        yield servers
-    finally:
-        for s in servers:
-            s.stop()
+    with servers(env, env) as both:
+        yield both
 
 
 def test_a_mesh_stored_through_one_process_renders_through_the_other(pair):

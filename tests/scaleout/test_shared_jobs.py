@@ -8,7 +8,7 @@ import time
 
 import httpx
 import pytest
-from scale_helpers import KEY_A, KEY_B, auth, parse_sse, render_form
+from scale_helpers import KEY_A, KEY_B, auth, parse_sse, render_form, servers
 from server_process import Server
 
 
@@ -27,14 +27,8 @@ def env(redis_server, prefix: str) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def pair(redis_server):
-    servers = [Server(env(redis_server, "pair")) for _ in range(2)]
-    try:
-        for s in servers:
-            s.wait_ready()
-        yield servers
-    finally:
-        for s in servers:
-            s.stop()
+    with servers(env(redis_server, "pair"), env(redis_server, "pair")) as both:
+        yield both
 
 
 def clients(pair, key=KEY_A):

@@ -12,8 +12,8 @@ import time
 
 import httpx
 import pytest
-from scale_helpers import KEY_A, KEY_B, auth, record, render_form
-from server_process import Server, slow_body
+from scale_helpers import KEY_A, KEY_B, auth, record, render_form, servers
+from server_process import slow_body
 
 from service.edge.auth import hash_key
 
@@ -29,18 +29,6 @@ def base_env(redis_server, prefix: str) -> dict[str, str]:
         "GABORTEX_BODY_IDLE_TIMEOUT_S": "30",
         "GABORTEX_MIN_BODY_RATE": "1",
     }
-
-
-@contextlib.contextmanager
-def servers(*envs):
-    started = [Server(e) for e in envs]
-    try:
-        for s in started:
-            s.wait_ready()
-        yield started
-    finally:
-        for s in started:
-            s.stop()
 
 
 @pytest.fixture(scope="module")
