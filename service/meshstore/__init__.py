@@ -87,6 +87,18 @@ class MeshStore(abc.ABC):
             raise Problem(422, f"ttl_s: at most {self.max_ttl_s:g} s on this server", field="ttl_s")
         return ttl_s
 
+    async def check_room(self, owner: str, size: int) -> None:
+        """429 (`refused`) when the key's share has no room for a file of `size` bytes
+        now: asked before an upload is decoded, so that a key at its share costs no
+        decoding (`put` decides again, atomically, after it)."""
+        mine = await self.list(owner)
+        first_free = min((s.expires for s in mine), default=None)
+        wait_s = None if first_free is None else first_free - self.clock()
+        if len(mine) >= self.key_meshes:
+            raise self.refused("key-meshes", wait_s)
+        if sum(s.size for s in mine) + size > self.key_bytes:
+            raise self.refused("key-bytes", wait_s)
+
     def record(self, owner: str, size: int, found: dict, ttl_s: float) -> StoredMesh:
         """A new mesh's record under a new id, its life starting now."""
         now = self.clock()

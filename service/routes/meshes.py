@@ -47,6 +47,7 @@ async def store_mesh(request: Request, st: RuntimeDep, owner: OwnerDep) -> Respo
     source = await meshes.mesh_upload(request, MeshUploadParams, max_json_bytes=cfg.max_json_bytes)
     data = source.data
     ttl_s = st.meshes.check_upload(len(data), source.params.ttl_s)
+    await st.meshes.check_room(owner, len(data))
 
     def decode():
         # as a render decodes it, so that the first render of the default up axis finds

@@ -155,6 +155,8 @@ def test_a_key_holds_its_share_of_meshes_and_bytes():
         full = assert_problem(r, 429)
         assert full["type"].endswith("meshes-full")
         assert 3590 <= int(r.headers["retry-after"]) <= 3600  # the first mesh's expiry
+        # refused before its decoding: even a file that would not decode is a 429 here
+        assert_problem(store(c, b"not a mesh", "x.obj", headers=key("key-a")), 429)
         # another key's share is its own
         assert store(c, data, "ball.ply", headers=key("key-b")).status_code == 201
         # deleting one frees its place
