@@ -6,18 +6,21 @@ order (a PLY for per-vertex values, a GLB for bakes), the noise parameters of a 
 (only the fields that differ from the service's schema defaults travel, as the designer
 page sends them), the designer page's "link to this state", a camera from Blender's
 active camera, the textures and UVs inside a baked GLB (the service's unwrap of a mesh
-without UVs, as a UV per Blender loop), the tiles of a UDIM bake's zip, and the service's
-problem details as one line. It imports numpy only, so that its tests need neither
-Blender nor a service.
+without UVs, as a UV per Blender loop), the tiles of a UDIM bake's zip, the service's
+problem details as one line, and the preview's mesh stored on the service once and named
+by id after that. It imports numpy only (and calls the client it is handed), so that its
+tests need neither Blender nor a service.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import struct
+import threading
 import urllib.parse
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -498,3 +501,110 @@ def problem_text(exc: BaseException) -> str:
     if field and field not in detail:
         detail = f"{field}: {detail}"
     return f"{head}: {detail}" if head else detail
+
+
+# -- the stored preview mesh -------------------------------------------------------------------
+
+
+def server_key(url: str, api_key: str | None) -> tuple[str, str]:
+    """Which service and whose share a stored mesh lives in: the URL and a digest of the
+    API key (the key itself stays in the preferences)."""
+    digest = hashlib.sha256((api_key or "").encode()).hexdigest()
+    return url.rstrip("/"), digest
+
+
+def names_mesh_id(exc: BaseException) -> bool:
+    """Whether an error says the service no longer has the stored mesh a request named
+    (it expired, was deleted, or the service restarted): a 422 naming `mesh_id`, at the
+    submission or as the job's failure."""
+    if getattr(exc, "status", None) != 422:
+        return False
+    errors = [e for e in getattr(exc, "errors", None) or [] if isinstance(e, Mapping)]
+    return "mesh_id" in [getattr(exc, "field", None), *(e.get("field") for e in errors)]
+
+
+class StoredMeshes:
+    """The last mesh file each service was sent, kept there and named by id after that.
+
+    An artist previews the same objects many times, moving the camera or changing the
+    noise: the file goes up once (`store_mesh`), and each render names its id. Per server
+    (`server_key`) one mesh is held, keyed by a hash of its bytes; other bytes store the
+    new file and delete the old copy (best effort: one left behind expires). A store that
+    fails renders by upload as before: a service without the route (404/405) is not asked
+    again for the rest of the session, any other failure (a full share, a refused file, no
+    connection) is tried again at the next render. Safe to share between threads: the
+    store decision for a server is taken under one lock, the renders run outside it.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._held: dict[tuple[str, str], tuple[str, Any]] = {}  # server -> (digest, stored)
+        self._no_route: set[tuple[str, str]] = set()
+
+    def held(self, server: tuple[str, str]) -> Any | None:
+        """The `StoredMesh` held for `server`, None when none is."""
+        with self._lock:
+            entry = self._held.get(server)
+        return entry[1] if entry else None
+
+    def send(
+        self,
+        gt: Any,
+        server: tuple[str, str],
+        data: bytes,
+        mesh_format: str,
+        request: Callable[[Any, str | None], Any],
+    ) -> Any:
+        """request(mesh, mesh_format)'s answer, the mesh by its stored copy where the
+        service keeps one (mesh_format None), else the file itself (`data`, `mesh_format`).
+
+        gt : a `gabortex_client.Client` for `server`
+        A render that says the copy is gone (`names_mesh_id`) stores the file again and
+        tries once more by id; then it uploads. Other errors of `request` are raised.
+        """
+        digest = hashlib.sha256(data).hexdigest()
+        for _ in range(2):
+            stored = self._stored(gt, server, digest, data, mesh_format)
+            if stored is None:
+                break
+            try:
+                return request(stored, None)
+            except Exception as exc:
+                if not names_mesh_id(exc):
+                    raise
+                self._forget(server, stored)
+        return request(data, mesh_format)
+
+    def _stored(
+        self, gt: Any, server: tuple[str, str], digest: str, data: bytes, mesh_format: str
+    ) -> Any | None:
+        with self._lock:
+            if server in self._no_route:
+                return None
+            entry = self._held.get(server)
+            if entry is not None and entry[0] == digest:
+                return entry[1]
+            if entry is not None:  # freed first: the share may be full
+                del self._held[server]
+                try:
+                    gt.delete_mesh(entry[1])
+                except Exception:  # expired already, or unreachable: it expires there
+                    pass
+            try:
+                stored = gt.store_mesh(data, mesh_format=mesh_format)
+            except Exception as exc:
+                if getattr(exc, "status", None) in (404, 405):  # a service without the route
+                    self._no_route.add(server)
+                return None
+            self._held[server] = (digest, stored)
+            return stored
+
+    def _forget(self, server: tuple[str, str], stored: Any) -> None:
+        with self._lock:
+            entry = self._held.get(server)
+            if entry is not None and entry[1] == stored:
+                del self._held[server]
+
+
+# the previews' stored meshes for this Blender session
+PREVIEW_MESHES = StoredMeshes()

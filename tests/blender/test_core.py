@@ -15,6 +15,7 @@ import pathlib
 import sys
 import urllib.parse
 
+import httpx
 import numpy as np
 import pytest
 
@@ -189,3 +190,191 @@ def test_display_colors_and_the_problem_line():
         core.problem_text(err)
         == "422 Invalid input: noise.frequency: Input should be greater than 0"
     )
+
+
+# -- the stored preview mesh -------------------------------------------------------------------
+
+
+def mesh_part(request):
+    """The `mesh` file of a multipart request."""
+    boundary = request.headers["content-type"].split("boundary=")[1].encode()
+    for part in request.content.split(b"--" + boundary):
+        head, _, body = part.partition(b"\r\n\r\n")
+        if b'name="mesh"' in head:
+            return body.removesuffix(b"\r\n")
+    raise AssertionError("no mesh part")
+
+
+class MeshService:
+    """The mesh routes of a service, for a mock transport: `POST /v1/meshes` keeps the
+    file (or answers `store_status`), `DELETE` drops it, and `POST /v1/render` answers
+    "id <id>" for a JSON body naming a kept mesh (422 naming mesh_id for one it lacks) and
+    "file <bytes>" for a multipart upload. `calls` lists (method, path, how the mesh came)."""
+
+    def __init__(self, store_status=None):
+        self.store_status = store_status
+        self.forgetful = False  # each copy gone by the time a render names it
+        self.kept: dict[str, bytes] = {}
+        self.calls: list[tuple[str, str, str]] = []
+
+    def problem(self, status, detail, field=None, kind="about:blank"):
+        body = {"type": kind, "title": "error", "status": status, "detail": detail}
+        if field:
+            body["errors"] = [{"field": field, "message": detail}]
+        headers = {"content-type": "application/problem+json"}
+        return httpx.Response(status, json=body, headers=headers)
+
+    def __call__(self, request):
+        path, method = request.url.path, request.method
+        ctype = request.headers.get("content-type", "")
+        how = "json" if ctype.startswith("application/json") else "form"
+        self.calls.append((method, path, how if method == "POST" else ""))
+        if path == "/v1/meshes" and method == "POST":
+            if self.store_status == 429:
+                return self.problem(429, "this key holds 16", kind="https://x.invalid/meshes-full")
+            if self.store_status:
+                return self.problem(self.store_status, "no")
+            mesh_id = f"m{len(self.calls)}"
+            self.kept[mesh_id] = mesh_part(request)
+            record = dict(id=mesh_id, format="ply", size=len(self.kept[mesh_id]), vertices=3,
+                          faces=1, objects=1, has_uvs=False, up="+z", created=0.0,
+                          expires=60.0, ttl_s=60.0)  # fmt: skip
+            return httpx.Response(201, json=record)
+        if path.startswith("/v1/meshes/") and method == "DELETE":
+            if self.kept.pop(path.rsplit("/", 1)[1], None) is None:
+                return self.problem(404, "no such mesh")
+            return httpx.Response(204)
+        if path == "/v1/render":
+            if how == "json":
+                mesh_id = json.loads(request.content)["mesh_id"]
+                if self.forgetful or mesh_id not in self.kept:
+                    return self.problem(422, f"mesh_id: no stored mesh {mesh_id!r}", "mesh_id")
+                return httpx.Response(200, content=f"id {mesh_id}".encode())
+            return httpx.Response(200, content=b"file " + mesh_part(request))
+        return self.problem(404, "Not Found")
+
+    def stores(self):
+        return sum(call[:2] == ("POST", "/v1/meshes") for call in self.calls)
+
+    def renders(self):
+        return [how for method, path, how in self.calls if path == "/v1/render"]
+
+
+def preview(held, gt, data, server=("http://gt.test", "k")):
+    return bytes(held.send(gt, server, data, "ply", lambda mesh, fmt: gt.render(
+        mesh, mode="solid", mesh_format=fmt)))  # fmt: skip
+
+
+@pytest.fixture
+def service():
+    from gabortex_client import Client
+
+    fake = MeshService()
+    with Client("http://gt.test", transport=httpx.MockTransport(fake), retries=1) as gt:
+        yield fake, gt
+
+
+def test_a_mesh_rendered_again_goes_by_its_stored_id(service):
+    fake, gt = service
+    held = core.StoredMeshes()
+    first = preview(held, gt, b"ply A")
+    assert first.startswith(b"id m") and fake.stores() == 1
+    assert preview(held, gt, b"ply A") == first  # the same bytes: no second upload
+    assert fake.stores() == 1 and fake.renders() == ["json", "json"]
+    assert fake.kept == {first[3:].decode(): b"ply A"}
+    # other bytes: the new file stored, the old copy deleted first
+    second = preview(held, gt, b"ply B")
+    assert second != first and fake.stores() == 2
+    assert fake.kept == {second[3:].decode(): b"ply B"}
+    assert ("DELETE", f"/v1/meshes/{first[3:].decode()}", "") in fake.calls
+    assert held.held(("http://gt.test", "k")).id == second[3:].decode()
+    # another server (or another key) holds its own copy
+    other = preview(held, gt, b"ply B", server=("http://gt.test", "other key"))
+    assert other != second and set(fake.kept) == {second[3:].decode(), other[3:].decode()}
+
+
+def test_a_copy_gone_behind_its_back_is_stored_again_once(service):
+    fake, gt = service
+    held = core.StoredMeshes()
+    first = preview(held, gt, b"ply A")
+    fake.kept.clear()  # expired, or the service restarted
+    again = preview(held, gt, b"ply A")
+    assert again.startswith(b"id m") and again != first
+    assert fake.stores() == 2 and fake.renders() == ["json", "json", "json"]
+    # a service that loses each copy as soon as it is stored: stored again once, then
+    # the render uploads the file
+    fake.forgetful = True
+    assert preview(held, gt, b"ply C") == b"file ply C"
+    assert fake.renders()[-3:] == ["json", "json", "form"] and fake.stores() == 4
+
+
+@pytest.mark.parametrize("status", [404, 405])
+def test_a_service_without_the_route_is_not_asked_again(service, status):
+    fake, gt = service
+    fake.store_status = status
+    held = core.StoredMeshes()
+    assert preview(held, gt, b"ply A") == b"file ply A"
+    assert preview(held, gt, b"ply B") == b"file ply B"
+    assert fake.stores() == 1 and fake.renders() == ["form", "form"]
+    assert held.held(("http://gt.test", "k")) is None
+    # another service is asked
+    fake.store_status = None
+    assert preview(held, gt, b"ply B", server=("http://other.test", "k")).startswith(b"id m")
+
+
+@pytest.mark.parametrize("status", [429, 413, 422, 500, 401])
+def test_any_other_failure_to_store_uploads_and_tries_again_next_time(service, status):
+    fake, gt = service
+    fake.store_status = status
+    held = core.StoredMeshes()
+    assert preview(held, gt, b"ply A") == b"file ply A"
+    assert fake.stores() == 1  # a full share (429) is told at once, not retried
+    fake.store_status = None
+    assert preview(held, gt, b"ply A").startswith(b"id m")
+    assert fake.stores() == 2 and fake.renders() == ["form", "json"]
+
+
+def test_a_lost_connection_while_storing_uploads_and_tries_again(service):
+    import gabortex_client
+
+    fake, gt = service
+    held = core.StoredMeshes()
+    real = gt.store_mesh
+    gt.store_mesh = lambda *a, **k: (_ for _ in ()).throw(
+        gabortex_client.TransportError("cannot connect")
+    )
+    assert preview(held, gt, b"ply A") == b"file ply A"
+    gt.store_mesh = real
+    assert preview(held, gt, b"ply A").startswith(b"id m") and fake.stores() == 1
+
+
+def test_other_render_errors_are_raised_not_retried(service):
+    from gabortex_client import InvalidInputError
+
+    fake, gt = service
+    held = core.StoredMeshes()
+    preview(held, gt, b"ply A")
+
+    def refused(mesh, fmt):
+        raise InvalidInputError("noise.frequency: > 0", status=422, field="noise.frequency")
+
+    with pytest.raises(InvalidInputError, match="noise.frequency"):
+        held.send(gt, ("http://gt.test", "k"), b"ply A", "ply", refused)
+    assert fake.stores() == 1 and held.held(("http://gt.test", "k")) is not None
+
+
+def test_what_names_a_gone_mesh_and_whose_share_it_is():
+    from gabortex_client import InvalidInputError, JobError, NotFoundError
+
+    gone = InvalidInputError("mesh_id: no stored mesh", status=422, field="mesh_id")
+    assert core.names_mesh_id(gone)
+    listed = JobError("job j failed", status=422, errors=[{"field": "mesh_id"}])
+    assert core.names_mesh_id(listed)  # a job that failed on it
+    assert not core.names_mesh_id(InvalidInputError("x", status=422, field="noise.seed"))
+    assert not core.names_mesh_id(NotFoundError("no such mesh", status=404, field="mesh_id"))
+    assert not core.names_mesh_id(ValueError("mesh_id"))
+    url, key = core.server_key("http://h:1/", "secret")
+    assert url == "http://h:1" and "secret" not in key
+    assert core.server_key("http://h:1", "secret") == (url, key)
+    assert core.server_key("http://h:1", "other")[1] != key
+    assert core.server_key("http://h:1", None) == core.server_key("http://h:1", "")
