@@ -268,7 +268,8 @@ class GABORTEX_OT_vertex_values(_TaskOperator, bpy.types.Operator):
 
 
 class GABORTEX_OT_preview(_TaskOperator, bpy.types.Operator):
-    """Render the selected objects wearing the noise from the active camera"""
+    """Render the selected objects wearing the noise from the active camera (their mesh
+    is stored on the service once, and renders of the same mesh name it by id)"""
 
     bl_idname = "gabortex.preview"
     bl_label = "Preview render"
@@ -287,13 +288,19 @@ class GABORTEX_OT_preview(_TaskOperator, bpy.types.Operator):
         values, specs = props.preset_values(preset), props.SCHEMA.get("specs") or []
         mode = preset.mode
         gt = props.client(context)
+        server = core.server_key(gt.base_url, props.addon_prefs(context).api_key)
 
         def work(task):
             with gt:
                 _ensure_schema(task, gt)
                 noise = core.noise_params(values, specs, m)
-                fields = dict(mode=mode, camera=camera, mesh_format="ply")
-                return _as_job(task, gt, 0, 1, gt.render, ply, noise, **fields)
+
+                def render(mesh, mesh_format):
+                    fields = dict(mode=mode, camera=camera, mesh_format=mesh_format)
+                    return _as_job(task, gt, 0, 1, gt.render, mesh, noise, **fields)
+
+                # the same objects again send only the id of the copy the service keeps
+                return core.PREVIEW_MESHES.send(gt, server, ply, "ply", render)
 
         def apply(png):
             blend.store_image("gabortex preview", png, ".png", True, False)

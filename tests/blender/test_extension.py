@@ -569,6 +569,76 @@ def test_preview_is_the_render_from_the_active_camera(ext, gt, scene):
     np.testing.assert_array_equal(got.sum(axis=2) != got[0, 0].sum(), covered)
 
 
+def _by_upload(ext, gt, objs, cam):
+    """The preview's image as the service renders the objects' file uploaded with the
+    request, from the camera the extension makes of `cam`."""
+    scene = bpy.context.scene
+    _, width, height = ext.blend.active_camera(scene)
+    fov = ext.core.vertical_fov(cam.data.angle, cam.data.sensor_fit, width, height)
+    params = ext.core.camera_params(ext.blend.matrix_of(cam), fov, width, height)
+    ply = ext.core.ply_bytes(ext.blend.world_mesh(objs))
+    return png_rgb(gt.render(ply, NOISE, mode="solid", camera=params, mesh_format="ply"))
+
+
+def test_previews_of_the_same_objects_send_their_mesh_once(ext, gt, monkeypatch):
+    for stored in gt.stored_meshes():  # what earlier previews left for this key
+        gt.delete_mesh(stored)
+    monkeypatch.setattr(ext.core, "PREVIEW_MESHES", ext.core.StoredMeshes())
+    client = sys.modules["gabortex_client"].Client  # the class the extension's client is
+    stores, renders = [], []
+    real_store, real_render = client.store_mesh, client.render
+
+    def store_mesh(self, mesh, **kw):
+        stores.append(len(mesh))
+        return real_store(self, mesh, **kw)
+
+    def render(self, mesh, *a, **kw):
+        renders.append(mesh.id if hasattr(mesh, "id") else "upload")
+        return real_render(self, mesh, *a, **kw)
+
+    monkeypatch.setattr(client, "store_mesh", store_mesh)
+    monkeypatch.setattr(client, "render", render)
+    objs = two_objects()
+    select(objs)
+    bpy.context.scene.gabortex.space = "WORLD"
+    images = []
+    for place in ((4.0, -5.0, 3.0), (-3.0, -4.0, 4.0)):
+        cam = camera(place, (0.0, 0.0, 0.0), (64, 48))
+        task = run(ext, bpy.ops.gabortex.preview)
+        assert task.state == "done", task.message
+        got = pixels(bpy.data.images["gabortex preview"])
+        np.testing.assert_array_equal(got, _by_upload(ext, gt, objs, cam))
+        images.append(got)
+    assert (images[0] != images[1]).any()  # two cameras, two images
+    held = [m.id for m in gt.stored_meshes()]
+    assert len(stores) == 1 and len(held) == 1
+    first = held[0]
+    # both previews named the one stored copy (a JSON body, no file); this test uploads
+    assert renders == [first, "upload", first, "upload"]
+    # the copy deleted behind the extension's back: stored again, the preview as before
+    gt.delete_mesh(first)
+    task = run(ext, bpy.ops.gabortex.preview)
+    assert task.state == "done", task.message
+    np.testing.assert_array_equal(pixels(bpy.data.images["gabortex preview"]), images[1])
+    held = [m.id for m in gt.stored_meshes()]
+    assert len(stores) == 2 and len(held) == 1 and held[0] != first
+    assert renders[4:] == [first, held[0]]  # told it was gone, then by the new copy
+    # a moved object: the new mesh stored, the old copy deleted
+    objs[0].location.x += 0.4
+    bpy.context.view_layer.update()
+    task = run(ext, bpy.ops.gabortex.preview)
+    assert task.state == "done", task.message
+    got = pixels(bpy.data.images["gabortex preview"])
+    assert (got != images[1]).any()
+    np.testing.assert_array_equal(got, _by_upload(ext, gt, objs, cam))
+    now = [m.id for m in gt.stored_meshes()]
+    assert len(stores) == 3 and len(now) == 1 and now != held
+    assert renders[6:] == [now[0], "upload"]
+    with pytest.raises(Exception) as gone:
+        gt.stored_mesh(held[0])
+    assert getattr(gone.value, "status", None) == 404
+
+
 def _until(predicate, task, timeout=120.0):
     deadline = time.monotonic() + timeout
     while not predicate():
