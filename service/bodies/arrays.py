@@ -3,9 +3,50 @@ naming the field."""
 
 from __future__ import annotations
 
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from service.problems import Problem
+
+# below this many bytes one thread takes the min and max: the pool's hand-off costs more
+SPLIT_BYTES = 8 << 20
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def _threads() -> int:
+    try:
+        return max(1, min(8, len(os.sched_getaffinity(0))))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, min(8, os.cpu_count() or 1))
+
+
+def min_max(arr: np.ndarray) -> tuple[float, float]:
+    """(min, max) of every value of `arr` (NaN and inf reach them), a large contiguous
+    array's in parts across threads: numpy releases the GIL in its reductions, and one
+    thread reads a 137 MiB points body at a few GB/s, about 30 ms of a request whose
+    evaluation on a GPU takes 50 (a pool of its own: its callers may be any thread)."""
+    global _pool
+    parts = min(_threads(), arr.nbytes // SPLIT_BYTES)
+    if parts <= 1 or not arr.flags.c_contiguous:
+        return float(arr.min()), float(arr.max())
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(_threads(), thread_name_prefix="gabortex-check")
+    flat = arr.reshape(-1)
+    step = -(-flat.size // parts)
+
+    def part(start: int) -> tuple[float, float]:
+        piece = flat[start : start + step]
+        return float(piece.min()), float(piece.max())
+
+    found = [f.result() for f in [_pool.submit(part, k) for k in range(0, flat.size, step)]]
+    # NaN wins either way, as it does in numpy's own reduction
+    lows, highs = np.array([lo for lo, _ in found]), np.array([hi for _, hi in found])
+    return float(lows.min()), float(highs.max())
 
 
 def as_array(value, field: str, dtype=np.float64) -> np.ndarray:
@@ -35,7 +76,7 @@ def records_within(field: np.ndarray, bound: float) -> bool:
     if any(d.base != base or offset % base.itemsize for d, offset, *_ in parts):
         return False
     flat = rec.view(base)  # every value of every record, the gaps' bytes included
-    lo, hi = float(flat.min()), float(flat.max())
+    lo, hi = min_max(flat)
     return bool(np.isfinite(lo) and np.isfinite(hi) and max(hi, -lo) <= bound)
 
 
@@ -63,7 +104,7 @@ def check_array(
     if not arr.size or not values:
         return
     # min and max: NaN and inf reach them, and neither makes an array-sized temporary
-    lo, hi = float(arr.min()), float(arr.max())
+    lo, hi = min_max(arr)
     if arr.dtype.kind == "f" and not (np.isfinite(lo) and np.isfinite(hi)):
         raise Problem(422, f"{field}: contains NaN or infinite values", field=field)
     if bound is not None and max(hi, -lo) > bound:

@@ -218,6 +218,25 @@ def test_one_pass_over_the_records_stands_for_the_fields_checks():
     assert not records_within(rng_points(40), 10.0)  # a plain array
 
 
+@pytest.mark.parametrize("where", [0, 1_000_003, -1])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e30])
+def test_the_min_and_max_split_across_threads_see_every_value(where, bad):
+    """A large array's min and max are taken in parts on threads: a NaN, an infinity or an
+    outlier in any part (the first, a middle one, the last) reaches them as numpy's own."""
+    from service.bodies import arrays
+
+    values = np.random.default_rng(2).uniform(-3, 3, 3 * arrays.SPLIT_BYTES // 4 + 7)
+    values = values.astype(np.float32)
+    values[where] = bad
+    want = (float(values.min()), float(values.max()))
+    got = arrays.min_max(values)
+    np.testing.assert_array_equal(got, want)
+    strided = values[where % 2 :: 2]  # not contiguous: one thread, the same answer
+    np.testing.assert_array_equal(
+        arrays.min_max(strided), (float(strided.min()), float(strided.max()))
+    )
+
+
 # -- multipart, parsed in memory (service/npy_body.py) ------------------------------------
 
 
