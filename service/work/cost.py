@@ -168,6 +168,10 @@ def _plan(
         fp = fp if noise.filter else None
         noise.evaluate(p, nr, fp, mode=work.mode, device=work.device, output=work.output)
 
+    # one point off the clock first: what a noise does once, on its first use (a wavelet
+    # tile built to its period, 0.3 s for 128^3 cells; a table put on the device), is
+    # not a cost per point, and timed it would be multiplied by n
+    block(0, 1)
     first = _block_seconds(block, n, 1, FIRST_PROBE)
     fixed, per_point = 0.0, first[0] / first[1]
     # a quick first probe may be mostly the call's fixed cost: never refused on it alone

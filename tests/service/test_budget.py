@@ -69,7 +69,7 @@ def test_a_fixed_cost_per_call_does_not_shrink_the_chunks(clock):
         max_chunk=1 << 23,
         budget_s=10.0,
     )
-    assert noise.calls == [256, 2048, 2048]
+    assert noise.calls == [1, 256, 2048, 2048]
     assert chunk == pytest.approx((cost.CHUNK_S - 1e-3) / 15e-9, abs=2)
     upper = (1e-3 + 2048 * 15e-9) / 2048  # what the probe's seconds per point say
     assert cost.CHUNK_S / upper < chunk / 20
@@ -121,12 +121,12 @@ def test_a_quick_probe_far_within_both_thresholds_skips_the_second(clock):
     got = cost.estimate_seconds(
         cost.Workload(noise, n, fetch, "solid", "cpu", "p", "p"), budget_s=10.0, decide_s=10.0
     )
-    assert noise.calls == [256] and got == pytest.approx(first * n, rel=1e-9)
+    assert noise.calls == [1, 256] and got == pytest.approx(first * n, rel=1e-9)
     noise.calls.clear()
     got = cost.estimate_seconds(
         cost.Workload(noise, n, fetch, "solid", "cpu", "p", "p"), budget_s=10.0, decide_s=1.5
     )
-    assert noise.calls == [256, 2048, 2048]
+    assert noise.calls == [1, 256, 2048, 2048]
     assert got == pytest.approx(n * 15e-9 + 1e-3, rel=1e-6)  # one chunk: the whole request
     assert got < 0.01 and 0.5 * 1.5 < first * n < 1.5
 
@@ -146,8 +146,36 @@ def test_the_skipped_probe_never_passes_what_the_budget_refuses(clock):
         cost.estimate_seconds(
             cost.Workload(noise, 1000, fetch, "solid", "cpu", "p", "p"), budget_s=budget_s
         )
-        assert len(noise.calls) == probes
+        assert len(noise.calls) == 1 + probes  # the untimed first point, then the probes
     with pytest.raises(Problem):
         cost.estimate_seconds(
             cost.Workload(noise, 1000, fetch, "solid", "cpu", "p", "p"), budget_s=0.099
         )
+
+
+class OnceNoise(LineNoise):
+    """A LineNoise whose first call also pays a one-time cost (a tile built on first use)."""
+
+    def __init__(self, clock: Clock, fixed: float, per_point: float, once: float):
+        super().__init__(clock, fixed, per_point)
+        self.once = once
+
+    def evaluate(self, points, *args, **kwargs):
+        if not self.calls:
+            self.clock.now += self.once
+        return super().evaluate(points, *args, **kwargs)
+
+
+def test_a_noises_first_use_is_not_counted_per_point(clock):
+    """0.3 s on a noise's first call (a periodic wavelet tile of 128^3 cells built): the
+    estimate and the chunk are those of its cost per point, as if it had been built
+    before; timed in the first probe, 0.3 s / 256 points x 1 M would have been a 413."""
+    n = 1_000_000
+    for noise in (OnceNoise(clock, 0.0, 1e-7, 0.3), LineNoise(clock, 0.0, 1e-7)):
+        chunk, estimate = cost._plan(
+            cost.Workload(noise, n, fetch, "solid", "cpu", "points", "points"),
+            max_chunk=1 << 23,
+            budget_s=10.0,
+        )
+        assert estimate == pytest.approx(n * 1e-7, rel=1e-6)
+        assert chunk == pytest.approx(cost.CHUNK_S / 1e-7, rel=1e-6)
