@@ -178,6 +178,16 @@ def mesh_work_responses(description: str, media_types, headers: dict | None = No
     }
 
 
+def mesh_route(model: type[BaseModel], answer: str, media_types, headers=None) -> dict:
+    """`router.post` keywords of a render or bake route: `model`'s docstring as the
+    description, its answers (`mesh_work_responses`) and its multipart body (`mesh_body`)."""
+    return {
+        "description": model.__doc__,
+        "responses": mesh_work_responses(answer, media_types, headers),
+        "openapi_extra": mesh_body(model),
+    }
+
+
 # the problem+json answers each kind of operation can give, beside its own
 PROBLEMS = {
     400: "A malformed request (multipart form, HTTP), a Host this server does not answer "

@@ -143,6 +143,19 @@ async def mesh_upload(
     return source
 
 
+async def mesh_request(request: Request, st, owner: str, model, allowed_outputs=None):
+    """`mesh_upload` as every mesh route calls it: under the server's JSON limit, a
+    `mesh_id` looked up in its stored meshes for `owner`. st : the route's `Runtime`."""
+    return await mesh_upload(
+        request,
+        model,
+        allowed_outputs,
+        max_json_bytes=st.settings.max_json_bytes,
+        store=st.meshes,
+        owner=owner,
+    )
+
+
 async def _json_params(request: Request, model, allowed_outputs, max_bytes: int) -> MeshInput:
     """A JSON body of parameters naming a stored mesh (no file: nothing else to send)."""
     raw = await read_body(request)

@@ -20,8 +20,8 @@ router = APIRouter(prefix="/v1", tags=["bake"])
     "/bake",
     operation_id="bake_texture",
     summary="Bake noise into a mesh's UV space",
-    description=BakeParams.__doc__,
-    responses=openapi.mesh_work_responses(
+    **openapi.mesh_route(
+        BakeParams,
         "The texture (PNG, EXR, TIFF; with map normal the normal map), or with Accept: "
         "model/gltf-binary (or format glb) the mesh as GLB with the texture as its base "
         "colour (and the normal map as its normalTexture, with TANGENT attributes); with "
@@ -40,19 +40,11 @@ router = APIRouter(prefix="/v1", tags=["bake"])
             },
         },
     ),
-    openapi_extra=openapi.mesh_body(BakeParams),
 )
 async def bake_texture(request: Request, st: RuntimeDep, owner: OwnerDep) -> Response:
     """A texture of the noise on the mesh's surface, padded across UV seams (xatlas UVs
     when the mesh has none)."""
-    source = await meshes.mesh_upload(
-        request,
-        BakeParams,
-        BAKE_FORMATS,
-        max_json_bytes=st.settings.max_json_bytes,
-        store=st.meshes,
-        owner=owner,
-    )
+    source = await meshes.mesh_request(request, st, owner, BakeParams, BAKE_FORMATS)
     params = source.params
     accept = request.headers.get("accept")
     out_format = "glb" if encoding.wants(accept, encoding.GLB) else params.format

@@ -130,9 +130,7 @@ def _checked_count(points, normals, footprint, *, mode: str, dim: int) -> int:
 async def evaluate_mesh(request: Request, st: RuntimeDep, owner: OwnerDep) -> Response:
     """Noise outputs at a mesh's vertices (their normals in surface mode), values or mesh back."""
     cfg = st.settings
-    source = await meshes.mesh_upload(
-        request, MeshParams, max_json_bytes=cfg.max_json_bytes, store=st.meshes, owner=owner
-    )
+    source = await meshes.mesh_request(request, st, owner, MeshParams)
     params, fmt = source.params, source.fmt
     data = await source.file(st.meshes, owner)
     noise = noise_build.build(

@@ -21,26 +21,18 @@ router = APIRouter(prefix="/v1", tags=["render"])
     "/render",
     operation_id="render_mesh",
     summary="Render a mesh wearing filtered noise",
-    description=RenderParams.__doc__,
-    responses=openapi.mesh_work_responses(
+    **openapi.mesh_route(
+        RenderParams,
         "The image. `X-Gabortex-Timings`: JSON seconds per stage "
         "(decode, bvh_build, ray_cast, noise, shade, encode, request).",
         encoding.RENDER_TYPES.values(),
     ),
-    openapi_extra=openapi.mesh_body(RenderParams),
 )
 async def render_mesh(request: Request, st: RuntimeDep, owner: OwnerDep) -> Response:
     """A ray-cast image of the uploaded or stored mesh, each pixel's noise filtered with
     its footprint."""
     start = time.perf_counter()
-    source = await meshes.mesh_upload(
-        request,
-        RenderParams,
-        RENDER_FORMATS,
-        max_json_bytes=st.settings.max_json_bytes,
-        store=st.meshes,
-        owner=owner,
-    )
+    source = await meshes.mesh_request(request, st, owner, RenderParams, RENDER_FORMATS)
     upload_s = time.perf_counter() - start
     return await render_upload(
         source=source, upload_s=upload_s, st=st, owner=owner, request=request
