@@ -262,3 +262,28 @@ def test_the_openapi_document_lists_the_mesh_routes(client):
     render_body = paths["/v1/render"]["post"]["requestBody"]["content"]
     assert "application/json" in render_body and "multipart/form-data" in render_body
     assert "mesh_id" in doc["components"]["schemas"]["RenderParams"]["properties"]
+
+
+def test_the_memory_store_decides_each_share_when_it_stores():
+    """`put` holds the shares itself (the route's check before decoding is not atomic: two
+    uploads of one key may pass it together): the key's count, its bytes, the server's."""
+    import asyncio
+
+    from service.meshstore.memory import MemoryMeshStore
+    from service.problems import Problem
+
+    found = {"format": "ply", "vertices": 3, "faces": 1, "objects": 1, "has_uvs": False}
+    found["up"] = "+z"
+    limits = {"ttl_s": 10.0, "max_ttl_s": 10.0, "key_meshes": 2, "key_bytes": 100}
+    store = MemoryMeshStore(max_bytes=150, **limits)
+
+    def put(owner: str, size: int):
+        return asyncio.run(store.put(owner, b"x" * size, found, 10.0))
+
+    put("a", 10), put("a", 10)
+    put("b", 90)  # the server holds 110 of its 150 bytes
+    for owner, size, what in (("a", 10, "stored meshes"), ("b", 11, "key's"), ("c", 50, "server")):
+        with pytest.raises(Problem) as refused:
+            put(owner, size)
+        assert refused.value.status == 429 and what in refused.value.detail
+    put("c", 40)  # what fits is stored
