@@ -193,6 +193,12 @@ class Settings(BaseSettings):
         description="Stored meshes this process keeps decoded, checked and on its device "
         "(with their BVH) for renders, the most recently used first; 0: decode each time.",
     )
+    mesh_cache_bytes: int = Field(
+        1024 * MiB,
+        ge=1,
+        description="Bytes of host and device arrays (and BVHs, estimated) those decoded "
+        "meshes may hold in all; a larger mesh is decoded for each render.",
+    )
     render_tile_pixels: int | None = Field(
         None,
         ge=1,
@@ -374,6 +380,7 @@ class Settings(BaseSettings):
             "key_mesh_bytes",
             "max_mesh_bytes",
             "mesh_cache_entries",
+            "mesh_cache_bytes",
         )
         return {k: getattr(self, k) for k in keys}
 

@@ -118,7 +118,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.jobs = make_job_store(settings)
     app.state.decoder = Decoder(settings.decode_workers, settings.decode_seconds())
     app.state.meshes = make_mesh_store(settings, app.state.jobs)
-    app.state.decoded = DecodedMeshes(settings.mesh_cache_entries)
+    app.state.decoded = DecodedMeshes(settings.mesh_cache_entries, settings.mesh_cache_bytes)
     problems.install(app)
     routers = (noise, texture, spectrum, renders, bakes, meshes, jobs, health)
     for router in (r.router for r in routers):

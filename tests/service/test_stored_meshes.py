@@ -133,6 +133,35 @@ def test_a_mesh_evicted_from_the_cache_is_decoded_again_from_its_file():
         assert got.status_code == 200 and got.content == want.content
 
 
+def test_the_decoded_meshes_hold_a_bounded_number_of_bytes():
+    """`mesh_cache_bytes` bounds the arrays (and BVHs) the decoded meshes hold: a mesh
+    larger than it is decoded for each render (same bytes), smaller ones push the oldest
+    out once their sum would pass it."""
+    from service.meshstore.decoded import held_bytes
+
+    small, big = box_obj(), trimesh.creation.icosphere(4).export(file_type="ply")
+    with app_client() as probe:  # how much each costs decoded
+        sizes = []
+        for data, name in ((small, "box.obj"), (big, "ball.ply")):
+            mesh_id = store(probe, data, name).json()["id"]
+            sizes.append(held_bytes(probe.app.state.decoded.get((mesh_id, None))))
+    assert 10 * sizes[0] < sizes[1]
+    with app_client(mesh_cache_bytes=2 * sizes[0] + sizes[0] // 2) as c:
+        decoded = c.app.state.decoded
+        ids = [store(c, small, "box.obj").json()["id"]]
+        big_id = store(c, big, "ball.ply").json()["id"]
+        # larger than the bound: not held, and what was held stays
+        assert decoded.get((big_id, None)) is None and decoded.get((ids[0], None)) is not None
+        params = {"noise": NOISE, "camera": CAMERA}
+        want = upload(c, "/v1/render", big, "ball.ply", params)
+        got = c.post("/v1/render", json={**params, "mesh_id": big_id})
+        assert got.status_code == 200 and got.content == want.content
+        assert decoded.get((big_id, None)) is None and decoded.bytes == sizes[0]
+        ids += [store(c, small, "box.obj").json()["id"] for _ in range(2)]
+        held = [decoded.get((i, None)) is not None for i in ids]
+        assert held == [False, True, True] and decoded.bytes <= decoded.max_bytes
+
+
 def test_each_key_sees_only_its_own_meshes():
     with app_client(api_keys="key-a,key-b") as c:
         rec = store(c, sphere_ply(), "ball.ply", headers=key("key-a")).json()
