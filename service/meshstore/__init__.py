@@ -27,9 +27,6 @@ class StoredMesh(MeshRecord):
 
     owner: str
 
-    def fields(self) -> dict:
-        return self.model_dump()
-
     def answer(self) -> dict:
         """The JSON a client reads (`schemas.MeshInfo`): the owner left out, the URL in."""
         out = self.model_dump(exclude={"owner"})
@@ -91,7 +88,11 @@ class MeshStore(abc.ABC):
         """429 (`refused`) when the key's share has no room for a file of `size` bytes
         now: asked before an upload is decoded, so that a key at its share costs no
         decoding (`put` decides again, atomically, after it)."""
-        mine = await self.list(owner)
+        self.check_share(await self.list(owner), size)
+
+    def check_share(self, mine: list[StoredMesh], size: int) -> None:
+        """429 (`refused`) when a key holding `mine` (its live meshes) has no room for a
+        file of `size` bytes: its count or its bytes; Retry-After when its first expires."""
         first_free = min((s.expires for s in mine), default=None)
         wait_s = None if first_free is None else first_free - self.clock()
         if len(mine) >= self.key_meshes:

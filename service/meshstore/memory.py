@@ -29,16 +29,10 @@ class MemoryMeshStore(MeshStore):
 
     async def put(self, owner: str, data: bytes, found: dict, ttl_s: float) -> StoredMesh:
         self._sweep()
-        now = self.clock()
-        mine = self._of(owner)
-        first_free = min((s.expires for s in mine), default=None)
-        if len(mine) >= self.key_meshes:
-            raise self.refused("key-meshes", first_free - now)
-        if sum(s.size for s in mine) + len(data) > self.key_bytes:
-            raise self.refused("key-bytes", first_free - now if first_free else None)
+        self.check_share(self._of(owner), len(data))
         if self.held_bytes() + len(data) > self.max_bytes:
             soonest = min((s.expires for s, _ in self._meshes.values()), default=None)
-            raise self.refused("bytes", soonest - now if soonest else None)
+            raise self.refused("bytes", soonest - self.clock() if soonest else None)
         stored = self.record(owner, len(data), found, ttl_s)
         self._meshes[stored.id] = (stored, bytes(data))
         return stored

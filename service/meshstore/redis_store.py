@@ -10,7 +10,6 @@ each script, so admission, renewal and deletion are atomic across replicas.
 
 from __future__ import annotations
 
-import json
 import time
 
 from service.jobs.redis_store import call_redis
@@ -116,7 +115,7 @@ class RedisMeshStore(MeshStore):
 
     @staticmethod
     def _record(raw) -> StoredMesh:
-        return StoredMesh(**json.loads(raw))
+        return StoredMesh.model_validate_json(raw)
 
     async def put(self, owner: str, data: bytes, found: dict, ttl_s: float) -> StoredMesh:
         stored = self.record(owner, len(data), found, ttl_s)
@@ -138,7 +137,7 @@ class RedisMeshStore(MeshStore):
                 self.key_bytes,
                 self.max_bytes,
                 ttl_ms,
-                json.dumps(stored.fields()),
+                stored.model_dump_json(),
             ],
         )
         if int(answer[0]) != 0:
@@ -148,33 +147,33 @@ class RedisMeshStore(MeshStore):
         return stored
 
     async def get(self, owner: str, mesh_id: str, touch: bool = False) -> StoredMesh | None:
-        raw = await self._call(self._read, owner, mesh_id, touch)
-        if raw is None:
-            return None
-        stored = self._record(raw)
-        return stored if stored.owner == owner else None
+        return await self._call(self._read, owner, mesh_id, touch)
 
-    def _read(self, owner: str, mesh_id: str, touch: bool):
-        """The record (JSON), renewed by its own ttl_s when `touch` and it is `owner`'s."""
-        k = self._keys(owner, mesh_id)
-        raw = self.redis.get(k["record"])
+    def _live(self, raw, owner: str) -> StoredMesh | None:
+        """The record in `raw` (JSON, or None) when it is `owner`'s and has not expired by
+        its own time (which decides, not Redis's)."""
         if raw is None:
             return None
         stored = self._record(raw)
-        if stored.expires <= self.clock():  # the record's time decides, not Redis's
-            return None
-        if not touch or stored.owner != owner:
-            return raw
+        return stored if stored.owner == owner and stored.expires > self.clock() else None
+
+    def _read(self, owner: str, mesh_id: str, touch: bool) -> StoredMesh | None:
+        """`owner`'s record, renewed by its own ttl_s when `touch`."""
+        k = self._keys(owner, mesh_id)
+        stored = self._live(self.redis.get(k["record"]), owner)
+        if stored is None or not touch:
+            return stored
         renewed = stored.model_copy(update={"expires": self.clock() + stored.ttl_s})
         ttl_ms = max(1, int(1000 * stored.ttl_s))
         keys = [k["owner"], k["all"], k["record"], k["data"]]
-        args = [int(1000 * renewed.expires), ttl_ms, mesh_id, json.dumps(renewed.fields())]
-        return self._touch(keys=keys, args=args)
+        args = [int(1000 * renewed.expires), ttl_ms, mesh_id, renewed.model_dump_json()]
+        return renewed if self._touch(keys=keys, args=args) is not None else None
 
     async def data(self, owner: str, mesh_id: str) -> bytes | None:
-        if await self.get(owner, mesh_id) is None:
-            return None
-        return await self._call(self.redis.get, self._keys(owner, mesh_id)["data"])
+        """The file, read with its record in one round trip."""
+        k = self._keys(owner, mesh_id)
+        raw, data = await self._call(self.redis.mget, [k["record"], k["data"]])
+        return data if self._live(raw, owner) is not None else None
 
     async def delete(self, owner: str, mesh_id: str) -> bool:
         k = self._keys(owner, mesh_id)
@@ -188,7 +187,6 @@ class RedisMeshStore(MeshStore):
             if not ids:
                 return []
             raws = self.redis.mget([self._k("mesh", i.decode()) for i in ids])
-            return [self._record(r) for r in raws if r is not None]
+            return [s for s in (self._live(r, owner) for r in raws) if s is not None]
 
-        held = [s for s in await self._call(read) if s.owner == owner]
-        return sorted(held, key=lambda s: s.created)
+        return sorted(await self._call(read), key=lambda s: s.created)
