@@ -56,18 +56,26 @@ async def read_json(request: Request):
     return await asyncio.to_thread(parse_json, raw, "body")
 
 
+def sized_json(raw, field: str, max_bytes: int):
+    """JSON text of at most `max_bytes` (413 naming `field` beyond) as Python values."""
+    if len(raw) > max_bytes:
+        raise Problem(413, f"{field}: {len(raw)} bytes of JSON, more than {max_bytes}", field=field)
+    return parse_json(bytes(raw), field)
+
+
+def params_of(data, model: type[BaseModel], field: str, allowed_outputs=None):
+    """Parsed JSON as `model`; an output `format` outside `allowed_outputs` is a 415
+    before validation."""
+    if allowed_outputs is not None:
+        check_format(data, allowed_outputs)
+    return validate(model, data, field)
+
+
 def params_part(parts: dict, model: type[BaseModel], max_bytes: int, allowed_outputs=None):
     """The `params` JSON part of a multipart body as `model` (its defaults when there is
     none): 413 above `max_bytes`, then parsed and validated as a JSON body is; an output
     `format` outside `allowed_outputs` is a 415 before validation."""
     if "params" not in parts:
         return model()
-    raw = parts["params"][1]
-    if len(raw) > max_bytes:
-        raise Problem(
-            413, f"params: {len(raw)} bytes of JSON, more than {max_bytes}", field="params"
-        )
-    data = parse_json(bytes(raw), "params")
-    if allowed_outputs is not None:
-        check_format(data, allowed_outputs)
-    return validate(model, data, "params")
+    data = sized_json(parts["params"][1], "params", max_bytes)
+    return params_of(data, model, "params", allowed_outputs)

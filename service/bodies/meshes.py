@@ -16,13 +16,7 @@ from fastapi import Request
 from pydantic import BaseModel
 
 from service import meshio
-from service.bodies.json_body import (
-    check_format,
-    params_part,
-    parse_json,
-    unsupported_type,
-    validate,
-)
+from service.bodies.json_body import params_of, params_part, sized_json, unsupported_type
 from service.bodies.multipart import read_body, split_multipart
 from service.config import Settings
 from service.meshstore import MeshStore, StoredMesh, no_such_mesh
@@ -159,9 +153,7 @@ async def mesh_request(request: Request, st, owner: str, model, allowed_outputs=
 async def _json_params(request: Request, model, allowed_outputs, max_bytes: int) -> MeshInput:
     """A JSON body of parameters naming a stored mesh (no file: nothing else to send)."""
     raw = await read_body(request)
-    if len(raw) > max_bytes:
-        raise Problem(413, f"body: {len(raw)} bytes of JSON, more than {max_bytes}", field="body")
-    data = await asyncio.to_thread(parse_json, bytes(raw), "body")
+    data = await asyncio.to_thread(sized_json, raw, "body", max_bytes)
     if isinstance(data, dict) and "mesh" in data:
         raise Problem(
             422,
@@ -169,9 +161,7 @@ async def _json_params(request: Request, model, allowed_outputs, max_bytes: int)
             "name a stored mesh by mesh_id",
             field="mesh",
         )
-    if allowed_outputs is not None:
-        check_format(data, allowed_outputs)
-    params = validate(model, data, "body")
+    params = params_of(data, model, "body", allowed_outputs)
     if getattr(params, "mesh_id", None) is None:
         raise Problem(
             422,
