@@ -302,9 +302,16 @@ def text_bytes(stage) -> bytes:
             return f.read()
 
 
+# the modification time every file of a package is stamped with: USD's zip writer records
+# each file's own, so files written for each answer made its bytes change every 2 seconds
+# (the zip's resolution); 2000-01-01 UTC is a valid zip date in every time zone
+PACKAGE_MTIME = 946_684_800
+
+
 def package_bytes(stage, files: dict[str, bytes]) -> bytes:
     """A USDZ package: the stage's root layer as binary usdc first, then `files` (package
-    paths the layer's assets name), stored 64-byte aligned by USD's own zip writer."""
+    paths the layer's assets name), stored 64-byte aligned by USD's own zip writer, each
+    with the same time (`PACKAGE_MTIME`), so that one request gives the same bytes."""
     from pxr import Sdf
 
     with tempfile.TemporaryDirectory(prefix="gabortex-usd-") as tmp:
@@ -321,6 +328,7 @@ def package_bytes(stage, files: dict[str, bytes]) -> bytes:
         out = os.path.join(tmp, "scene.usdz")
         writer = Sdf.ZipFileWriter.CreateNew(out)
         for local, name in written:
+            os.utime(local, (PACKAGE_MTIME, PACKAGE_MTIME))
             writer.AddFile(local, name)
         if not writer.Save():
             raise RuntimeError("USD failed writing the package")

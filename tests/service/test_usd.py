@@ -300,7 +300,12 @@ def test_an_accept_naming_glb_and_usda_gets_the_glb_bake(client):
 
 
 def test_usd_answers_are_the_same_bytes_each_time(client):
+    """Byte for byte, also across one of the zip's 2-second time steps (each file of a
+    package is stamped with one fixed time, not the time it was written)."""
+    import time
+
     a = post(client, "/v1/bake", "cylinder.obj", {"noise": NOISE, "resolution": 8}, USDZ)
+    time.sleep(2.1)
     b = post(client, "/v1/bake", "cylinder.obj", {"noise": NOISE, "resolution": 8}, USDZ)
     assert a.status_code == 200 and a.content == b.content
     c = post(client, "/v1/noise/mesh", "suzanne.obj", {"noise": NOISE}, USDZ)
