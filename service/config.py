@@ -266,6 +266,13 @@ class Settings(BaseSettings):
         description="Points per evaluation chunk; unset: 262144 on the CPU, 4194304 on CUDA "
         "(one launch per chunk there, so bigger chunks keep the GPU busy).",
     )
+    part_points: int = Field(
+        524_288,
+        ge=0,
+        description="A raw .npy body of POST /v1/noise/points with more points than this "
+        "is evaluated in parts of this many while the rest of it arrives (its receipt and "
+        "its evaluation overlap); 0: every body is read to its end first.",
+    )
 
     @field_validator("key_rate")
     @classmethod
@@ -367,6 +374,7 @@ class Settings(BaseSettings):
             "request_timeout_s",
             "work_budget_s",
             "chunk_points",
+            "part_points",
             "key_concurrency",
             "key_rate",
             "key_queue_slots",

@@ -38,12 +38,21 @@ class Runtime:
     meshes: MeshStore  # stored meshes (POST /v1/meshes)
     decoded: DecodedMeshes  # stored meshes this process holds decoded, for renders
 
-    def evaluate(self, noise, n: int, fetch, *, mode, output, cancel, field, what):
+    def plan(self, noise, n: int, fetch, *, mode, output, cancel, field, what, rows=None) -> int:
+        """The chunk size for a request's n points of `fetch` on this server's device,
+        planned against its work budget (413 naming `field`, counting `what`, over it;
+        `cost.plan_chunks`). rows : the first rows of `fetch` there are yet (None: all)."""
+        work = cost.Workload(noise, n, fetch, mode, self.device, field, what, cancel, output, rows)
+        return cost.plan_chunks(work, max_chunk=self.chunk, budget_s=self.settings.budget_s())
+
+    def evaluate(self, noise, n: int, fetch, *, mode, output, cancel, field, what, chunk=None):
         """A request's `output` at n points of `fetch` on this server's device, in chunks
-        planned against its work budget (413 naming `field`, counting `what`, over it).
-        Called in the worker (`scheduler.submit`): the plan times the noise there."""
-        work = cost.Workload(noise, n, fetch, mode, self.device, field, what, cancel, output)
-        chunk = cost.plan_chunks(work, max_chunk=self.chunk, budget_s=self.settings.budget_s())
+        planned against its work budget (`plan`; chunk : planned already). Called in the
+        worker (`scheduler.submit`): the plan times the noise there."""
+        if chunk is None:
+            chunk = self.plan(
+                noise, n, fetch, mode=mode, output=output, cancel=cancel, field=field, what=what
+            )
         return evaluate.evaluate(
             noise,
             n,

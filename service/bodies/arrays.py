@@ -64,7 +64,14 @@ def records_within(field: np.ndarray, bound: float) -> bool:
     finite and within +-bound: then one contiguous min and max over the records stand for
     every field's value test (on strided fields numpy's reductions are several times
     slower). False says nothing: the fields are then tested one by one."""
-    rec = field.base
+    return records_pass(field.base, bound)
+
+
+def records_pass(rec, bound: float) -> bool:
+    """True when `rec` is a structured (N,) array whose records hold one float dtype
+    throughout and every value in them is finite and within +-bound (one contiguous min
+    and max); False says nothing (`records_within`). What a part of a body's records is
+    tested with: a field's base is the whole body's."""
     if not isinstance(rec, np.ndarray) or rec.dtype.names is None or rec.ndim != 1:
         return False
     if not rec.flags.c_contiguous or not rec.size:

@@ -9,28 +9,60 @@ from fastapi import Request
 from service.problems import Problem
 
 
-async def read_body(request: Request, array: bool = False) -> bytearray | np.ndarray:
-    """The whole body in one buffer: allocated once at Content-Length when the request
-    announces it (the body-size middleware has bounded it), grown otherwise.
+class BodyBuffer:
+    """A body of announced length (Content-Length; the body-size middleware has bounded
+    it) read part by part into one buffer allocated once, so that a reader may use the
+    body's start while the rest arrives (`fill` up to a byte count).
 
     array : the buffer as a uint8 numpy array rather than a bytearray (for bodies that are
     only viewed, not searched): numpy neither zero-fills it first nor faults it in 4 KiB
     pages (it asks for huge pages), which fills a 144 MB body 2-4x faster here.
     """
-    length = request.headers.get("content-length", "")
-    if length.isdigit():
-        buf = np.empty(int(length), np.uint8) if array else bytearray(int(length))
-        view = memoryview(buf)
-        seen = 0
-        async for piece in request.stream():
-            end = seen + len(piece)
-            if end > len(buf):
+
+    def __init__(self, request: Request, length: int, array: bool = False):
+        self.buf = np.empty(length, np.uint8) if array else bytearray(length)
+        self.seen = 0  # bytes of the body in `buf` so far
+        self._view = memoryview(self.buf)
+        self._parts = request.stream().__aiter__()
+
+    async def fill(self, upto: int) -> int:
+        """Read parts until `upto` bytes (at most the body's length) are in; the bytes in.
+        A body that ends short of its length, or goes past it, is a 400."""
+        upto = min(upto, len(self.buf))
+        while self.seen < upto:
+            try:
+                piece = await self._parts.__anext__()
+            except StopAsyncIteration:
+                raise Problem(400, "body: shorter than its Content-Length", field="body") from None
+            end = self.seen + len(piece)
+            if end > len(self.buf):
                 raise Problem(400, "body: longer than its Content-Length", field="body")
-            view[seen:end] = piece
-            seen = end
-        if seen != len(buf):
-            raise Problem(400, "body: shorter than its Content-Length", field="body")
-        return buf
+            self._view[self.seen : end] = piece
+            self.seen = end
+        return self.seen
+
+    async def finish(self) -> None:
+        """Read the rest, to the stream's end (a 400 where it ends short or runs past)."""
+        await self.fill(len(self.buf))
+        async for piece in self._parts:  # the stream's last (empty) part
+            if piece:
+                raise Problem(400, "body: longer than its Content-Length", field="body")
+
+
+def announced_length(request: Request) -> int | None:
+    """The body's Content-Length, or None (chunked)."""
+    length = request.headers.get("content-length", "")
+    return int(length) if length.isdigit() else None
+
+
+async def read_body(request: Request, array: bool = False) -> bytearray | np.ndarray:
+    """The whole body in one buffer: allocated once at Content-Length when the request
+    announces it (`BodyBuffer`; array: a uint8 numpy array), grown otherwise."""
+    length = announced_length(request)
+    if length is not None:
+        body = BodyBuffer(request, length, array)
+        await body.finish()
+        return body.buf
     buf = bytearray()
     async for piece in request.stream():
         buf += piece

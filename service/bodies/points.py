@@ -28,7 +28,7 @@ from fastapi import Request
 
 from service.bodies.arrays import as_array, npy_problem
 from service.bodies.json_body import params_part, parse_json, unsupported_type, validate
-from service.bodies.multipart import read_body, split_multipart
+from service.bodies.multipart import BodyBuffer, announced_length, read_body, split_multipart
 from service.edge.limits import check_count
 from service.problems import Problem
 from service.schemas import PointsParams, PointsRequest
@@ -36,6 +36,7 @@ from service.schemas import PointsParams, PointsRequest
 NPY = "application/x-npy"
 # an .npy header is a few hundred bytes; numpy's own reader refuses past 10000
 MAX_HEADER = 10_000
+NPY_HEADER_BYTES = MAX_HEADER + 16  # what `npy_view` reads for the header, at most
 
 
 POINT_ARRAYS = ("points", "normals", "footprint")
@@ -57,15 +58,17 @@ def _check_fields(dtype: np.dtype) -> None:
         raise Problem(422, "points: missing (a field of the structured .npy)", field="points")
 
 
-def npy_view(buf, field: str, structured: bool = False) -> np.ndarray:
+def npy_view(buf, field: str, structured: bool = False, offset: bool = False):
     """The numeric array an .npy file in `buf` (a bytearray or a view of one) holds, as a
     view of `buf` (no copy).
 
     Refuses (422 naming `field`) what `np.load(allow_pickle=False)` would, plus non-numeric
     dtypes and a data length that does not match the header's shape. structured : a
-    structured dtype of point-array fields is accepted too (`_check_fields`).
+    structured dtype of point-array fields is accepted too (`_check_fields`). Only the
+    first NPY_HEADER_BYTES are read (the data's length is `buf`'s): the rest of `buf` may
+    still be arriving. offset : return (array, the data's offset in `buf`).
     """
-    head = io.BytesIO(bytes(memoryview(buf)[: MAX_HEADER + 16]))
+    head = io.BytesIO(bytes(memoryview(buf)[:NPY_HEADER_BYTES]))
     try:
         major, _ = np.lib.format.read_magic(head)
         if major == 1:
@@ -80,19 +83,20 @@ def npy_view(buf, field: str, structured: bool = False) -> np.ndarray:
         _check_fields(dtype)
     elif dtype.hasobject or dtype.kind not in "fiu":
         raise Problem(422, f"{field}: expected a numeric .npy array", field=field)
-    offset = head.tell()
+    start = head.tell()
     count = math.prod(shape)
-    if len(buf) - offset != count * dtype.itemsize:
+    if len(buf) - start != count * dtype.itemsize:
         raise Problem(
             422,
-            f"{field}: .npy data is {len(buf) - offset} bytes, its header says "
+            f"{field}: .npy data is {len(buf) - start} bytes, its header says "
             f"{count * dtype.itemsize} ({shape} {dtype})",
             field=field,
         )
     # through a memoryview, so that the array's base (and a structured array's fields'
     # base) is this array and not the buffer's own (`arrays.records_within` reads it)
-    flat = np.frombuffer(memoryview(buf), dtype=dtype, count=count, offset=offset)
-    return flat.reshape(shape, order="F" if fortran else "C")
+    flat = np.frombuffer(memoryview(buf), dtype=dtype, count=count, offset=start)
+    arr = flat.reshape(shape, order="F" if fortran else "C")
+    return (arr, start) if offset else arr
 
 
 def point_fields(arr: np.ndarray):
@@ -109,9 +113,50 @@ def point_fields(arr: np.ndarray):
     return tuple(arr[k] if k in arr.dtype.names else None for k in POINT_ARRAYS)
 
 
-async def read_points_npy(request: Request, max_points: int, timings: dict):
+class ArrivingPoints:
+    """A raw `.npy` points body whose rows are used as they arrive: `arr` is a view of the
+    whole body's buffer, of which the first `parts` rows are in (rows past them are
+    not yet written). C-ordered rows arrive one after another, so the points of a long
+    body can be evaluated part by part while the rest of it is still on the wire."""
+
+    def __init__(self, body: BodyBuffer, arr: np.ndarray, offset: int):
+        self.body = body
+        self.arr = arr
+        self.n = arr.shape[0]
+        self._offset = offset
+        self._row_bytes = arr.dtype.itemsize * math.prod(arr.shape[1:])
+
+    async def parts(self, size: int):
+        """Yield (start, stop) of each next `size` rows once they are all in (the last part
+        may be shorter); the body is read to its end before the last part is yielded."""
+        start = 0
+        while start < self.n:
+            stop = min(self.n, start + size)
+            if stop == self.n:
+                await self.body.finish()
+            else:
+                await self.body.fill(self._offset + stop * self._row_bytes)
+            yield start, stop
+            start = stop
+
+
+def arrives_in_parts(arr: np.ndarray, part_points: int) -> bool:
+    """Whether an .npy body's array is worth evaluating as it arrives: rows in C order,
+    more than one part of `part_points` rows (0: never)."""
+    return 0 < part_points < (arr.shape[0] if arr.ndim else 0) and (
+        arr.ndim == 1 or arr.flags.c_contiguous
+    )
+
+
+async def read_points_npy(request: Request, max_points: int, timings: dict, part_points: int = 0):
     """(PointsParams, points, normals, footprint) from an application/x-npy request: the
-    points alone, or a structured array of them and their normals and footprints."""
+    points alone, or a structured array of them and their normals and footprints.
+
+    part_points : a body of more than this many C-ordered rows (and a Content-Length) is
+    not read to its end here: `points` is then an `ArrivingPoints` (normals and footprint
+    None), whose array's rows the caller evaluates as they arrive. Its header is read and
+    checked first either way, its count too (413 before the rest is read).
+    """
     raw = request.query_params.get("params")
     params = (
         PointsParams()
@@ -119,12 +164,25 @@ async def read_points_npy(request: Request, max_points: int, timings: dict):
         else validate(PointsParams, parse_json(raw, "params"), "params")
     )
     start = time.perf_counter()
-    buf = await read_body(request, array=True)
-    read = time.perf_counter()
-    arr = npy_view(buf, "points", structured=True)
+    length = announced_length(request)
+    if length is None:  # chunked: no buffer to fill in place, the whole body first
+        buf = await read_body(request, array=True)
+        body, read = None, time.perf_counter()
+    else:
+        body = BodyBuffer(request, length, array=True)
+        await body.fill(NPY_HEADER_BYTES)  # the header's bytes, or the whole of a short body
+        buf, read = body.buf, time.perf_counter()
+    arr, offset = npy_view(buf, "points", structured=True, offset=True)
     if arr.ndim:
         check_count(arr.shape[0], max_points, "points", "points")
-    timings["upload"], timings["parse"] = read - start, time.perf_counter() - read
+    parsed = time.perf_counter() - read
+    if body is not None and arrives_in_parts(arr, part_points):
+        point_fields(arr)  # its fields checked before the rest is read
+        timings["parse"] = parsed
+        return params, ArrivingPoints(body, arr, offset), None, None
+    if body is not None:
+        await body.finish()
+    timings["upload"], timings["parse"] = time.perf_counter() - start - parsed, parsed
     return (params, *point_fields(arr))
 
 
@@ -165,11 +223,19 @@ async def _timed_parse(parse, timings: dict):
     return out
 
 
-async def read_points(request: Request, *, max_points: int, max_json_bytes: int, timings: dict):
+async def read_points(
+    request: Request,
+    *,
+    max_points: int,
+    max_json_bytes: int,
+    timings: dict,
+    part_points: int = 0,
+):
     """(PointsParams, points, normals, footprint) from a JSON, multipart or .npy request.
 
     timings : gets the seconds of its stages, `upload` (the body read) and `parse` (the
-    body made into arrays), for `X-Gabortex-Timings`.
+    body made into arrays), for `X-Gabortex-Timings`. part_points : a long .npy body's
+    points arrive as an `ArrivingPoints` (`read_points_npy`).
     """
     ctype = request.headers.get("content-type", "")
     if ctype.startswith("application/json"):
@@ -188,7 +254,7 @@ async def read_points(request: Request, *, max_points: int, max_json_bytes: int,
 
         return await _timed_parse(parse, timings)
     if ctype.startswith("application/x-npy"):  # one raw .npy array
-        return await read_points_npy(request, max_points, timings)
+        return await read_points_npy(request, max_points, timings, part_points)
     if ctype.startswith("multipart/form-data"):  # parsed in memory
         return await read_points_multipart(request, max_points, max_json_bytes, timings)
     raise unsupported_type(ctype, "use application/json, multipart/form-data or application/x-npy")

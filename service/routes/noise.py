@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 
 import numpy as np
@@ -12,7 +13,7 @@ from fastapi.responses import Response
 from service import meshio, openapi
 from service.answers import encoding
 from service.bodies import arrays, meshes
-from service.bodies.points import read_points
+from service.bodies.points import ArrivingPoints, point_fields, read_points
 from service.deps import OwnerDep, Runtime, RuntimeDep
 from service.jobs.runner import TIMINGS_HEADER, timings_header
 from service.problems import Problem
@@ -51,15 +52,20 @@ async def evaluate_points(request: Request, st: RuntimeDep) -> Response:
         max_points=st.settings.max_points,
         max_json_bytes=st.settings.max_json_bytes,
         timings=timings,
+        part_points=st.settings.part_points,
     )
     t = time.perf_counter()
     mode = params.mode
     dim = 2 if mode == "planar" else 3
-    if points.shape == (0,):  # JSON [] : no points, no values
-        points = points.reshape(0, dim)
-
-    # passes over up to gigabytes of arrays: not on the event loop
-    n = await asyncio.to_thread(_checked_count, points, normals, footprint, mode=mode, dim=dim)
+    arriving = points if isinstance(points, ArrivingPoints) else None
+    if arriving is not None:  # the shapes now; each part's values as it comes
+        points, normals, footprint = point_fields(arriving.arr)
+        n = _checked_count(points, normals, footprint, mode=mode, dim=dim, values=False)
+    else:
+        if points.shape == (0,):  # JSON [] : no points, no values
+            points = points.reshape(0, dim)
+        # passes over up to gigabytes of arrays: not on the event loop
+        n = await asyncio.to_thread(_checked_count, points, normals, footprint, mode=mode, dim=dim)
     noise = noise_build.build(
         params.noise,
         dim,
@@ -77,7 +83,11 @@ async def evaluate_points(request: Request, st: RuntimeDep) -> Response:
         )
 
     t = time.perf_counter()
-    values = await st.scheduler.submit(work)  # its wait for a worker included
+    if arriving is None:
+        values = await st.scheduler.submit(work)  # its wait for a worker included
+    else:
+        fields = (points, normals, footprint)
+        values = await _evaluate_arriving(st, arriving, fields, noise, mode, output, timings)
     timings["evaluate"] = time.perf_counter() - t
     t = time.perf_counter()
     encoding.check_finite(values, "points")
@@ -89,11 +99,73 @@ async def evaluate_points(request: Request, st: RuntimeDep) -> Response:
     return response
 
 
-def _checked_count(points, normals, footprint, *, mode: str, dim: int) -> int:
+async def _evaluate_arriving(
+    st: Runtime, arriving: ArrivingPoints, fields, noise, mode: str, output: str, timings: dict
+) -> np.ndarray:
+    """The output at the points of a body still arriving, each part of `part_points`
+    rows evaluated in the worker as soon as it is in, while the event loop reads the next.
+
+    The first part is probed for the whole body's cost (`Runtime.plan` over the rows in:
+    a 413 before the rest is read) and every part waits for that plan. Each part's values
+    are tested in its worker before it is evaluated (422 naming the array; with a
+    structured body, a part's records in one test). A failed part, a 413 or a body that
+    stops (408, 400, the client gone) ends the reading and every part not yet evaluated.
+    Sets `upload` in `timings`: the seconds until the body's last byte was in.
+    """
+    start = time.perf_counter()
+    points, normals, footprint = fields  # views of the body's buffer, shapes checked
+    n = arriving.n
+    values = np.empty(evaluate.output_shape(n, output, mode), dtype=np.float32)
+    stop_all = threading.Event()  # a part failed, or the body did: the rest do nothing
+    planned: list[int] = []
+
+    def part(a: int, b: int, cancel):
+        if stop_all.is_set():
+            raise evaluate.Cancelled()
+        _checked_values(arriving.arr, points, normals, footprint, a, b)
+
+        def fetch(i: int, j: int):
+            return (
+                points[a + i : a + j],
+                None if normals is None else normals[a + i : a + j],
+                None if footprint is None else footprint[a + i : a + j],
+            )
+
+        kw = {"mode": mode, "output": output, "cancel": cancel, "field": "points", "what": "points"}
+        if not planned:  # the first part: the plan for all n, drawn from its rows
+            planned.append(st.plan(noise, n, fetch, rows=b - a, **kw))
+        values[a:b] = st.evaluate(noise, b - a, fetch, chunk=planned[0], **kw)
+
+    async def after(first: asyncio.Task | None, a: int, b: int):
+        if first is not None:
+            await first  # its plan (or its error) first
+        await st.scheduler.submit(part, a, b)
+
+    tasks: list[asyncio.Task] = []
+    try:
+        async for a, b in arriving.parts(st.settings.part_points):
+            tasks.append(asyncio.ensure_future(after(tasks[0] if tasks else None, a, b)))
+            for task in tasks:  # a part that failed ends the reading now
+                if task.done() and not task.cancelled() and task.exception() is not None:
+                    raise task.exception()
+        timings["upload"] = time.perf_counter() - start
+        for task in tasks:
+            await task
+    except BaseException:
+        stop_all.set()
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        raise
+    return values
+
+
+def _checked_count(points, normals, footprint, *, mode: str, dim: int, values: bool = True) -> int:
     """The count of points, once points (N, dim), normals and footprint are checked (422
-    naming the array); normals are required in surface mode."""
+    naming the array); normals are required in surface mode. values False: the shapes only
+    (the values are tested part by part: `_checked_values`)."""
     # a structured body's records in one pass when they pass (else field by field)
-    each = not arrays.records_within(points, MAX_COORDINATE)
+    each = values and not arrays.records_within(points, MAX_COORDINATE)
     arrays.check_array(points, "points", (dim,), None, bound=MAX_COORDINATE, values=each)
     n = len(points)
     if normals is not None:
@@ -103,6 +175,20 @@ def _checked_count(points, normals, footprint, *, mode: str, dim: int) -> int:
     if footprint is not None:
         arrays.check_array(footprint, "footprint", (dim, 2), n, bound=MAX_COORDINATE, values=each)
     return n
+
+
+def _checked_values(arr, points, normals, footprint, a: int, b: int) -> None:
+    """The values of rows [a, b) of a points body whose shapes are checked (422 naming the
+    array): a structured body's records in one test when they pass it, else array by array."""
+    if arrays.records_pass(arr[a:b], MAX_COORDINATE):
+        return
+    for name, field, bound in (
+        ("points", points, MAX_COORDINATE),
+        ("normals", normals, None),
+        ("footprint", footprint, MAX_COORDINATE),
+    ):
+        if field is not None:
+            arrays.check_array(field[a:b], name, field.shape[1:], None, bound=bound)
 
 
 @router.post(

@@ -110,7 +110,9 @@ class Workload:
 
     fetch(start, stop) -> (points, normals, footprint) in object space, as for
     `evaluate.evaluate`; noise : the request's noise (its `evaluate` maps to noise space);
-    output : the output the request evaluates (the probe times that one)."""
+    output : the output the request evaluates (the probe times that one); rows : the
+    first rows fetch can give yet (a body still arriving), the probe's points drawn from
+    them, or None: all n."""
 
     noise: object
     n: int
@@ -121,6 +123,7 @@ class Workload:
     what: str
     cancel: threading.Event | None = None
     output: str = "value"
+    rows: int | None = None
 
 
 def plan_chunks(work: Workload, *, max_chunk: int, budget_s: float) -> int:
@@ -171,8 +174,9 @@ def _plan(
     # one point off the clock first: what a noise does once, on its first use (a wavelet
     # tile built to its period, 0.3 s for 128^3 cells; a table put on the device), is
     # not a cost per point, and timed it would be multiplied by n
+    span = n if work.rows is None else max(1, min(n, work.rows))  # rows the probe may read
     block(0, 1)
-    first = _block_seconds(block, n, 1, FIRST_PROBE)
+    first = _block_seconds(block, span, 1, FIRST_PROBE)
     fixed, per_point = 0.0, first[0] / first[1]
     # a quick first probe may be mostly the call's fixed cost: never refused on it alone
     quick = first[0] <= CHUNK_S
@@ -181,7 +185,7 @@ def _plan(
     if n > FIRST_PROBE and (quick or per_point * n <= FIRST_MARGIN * budget_s):
         # blocks of at most one chunk's time each, so that the probe stops in time too
         size = int(np.clip(CHUNK_S / max(per_point, 1e-12), 16, PROBE_POINTS))
-        fixed, per_point = _fit(first, _block_seconds(block, n, PROBE_BLOCKS, size, cancel))
+        fixed, per_point = _fit(first, _block_seconds(block, span, PROBE_BLOCKS, size, cancel))
         margin = 1.0
     else:
         margin = 1.0 if n <= FIRST_PROBE else FIRST_MARGIN

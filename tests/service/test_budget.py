@@ -179,3 +179,24 @@ def test_a_noises_first_use_is_not_counted_per_point(clock):
         )
         assert estimate == pytest.approx(n * 1e-7, rel=1e-6)
         assert chunk == pytest.approx(cost.CHUNK_S / 1e-7, rel=1e-6)
+
+
+def test_a_body_still_arriving_is_probed_in_its_rows_in_for_its_whole_count(clock):
+    """`rows`: the probe reads only the first rows (those of a body's first part), yet the
+    estimate is for all n, and a 413 names the whole count."""
+    n, rows = 1_000_000, 5_000
+    reads: list[tuple[int, int]] = []
+
+    def first_rows(start, stop):
+        reads.append((start, stop))
+        return np.zeros((stop - start, 3)), None, None
+
+    noise = LineNoise(clock, 0.0, 1e-7)
+    work = cost.Workload(noise, n, first_rows, "solid", "cpu", "points", "points", rows=rows)
+    _, estimate = cost._plan(work, max_chunk=1 << 23, budget_s=10.0)
+    assert max(stop for _, stop in reads) <= rows and len(reads) >= 3
+    assert max(stop for _, stop in reads) > rows // 2  # spread over the rows, not the first few
+    assert estimate == pytest.approx(n * 1e-7, rel=1e-6)
+    with pytest.raises(Problem) as exc:
+        cost._plan(work, max_chunk=1 << 23, budget_s=0.01)
+    assert exc.value.status == 413 and f"{n} points" in exc.value.detail
