@@ -169,3 +169,105 @@ def test_staging_lanes_of_every_output_kind_are_kept_between_calls():
     again = [[pool.acquire("cpu", shape, 4096) for _ in range(2)] for shape in shapes]
     for made, kept in zip(first, again, strict=True):
         assert {id(lane) for lane in made} == {id(lane) for lane in kept}
+
+
+def _records(points, normals, footprint, dtype=None):
+    """points, normals, footprint as the float32 fields of one structured array."""
+    dim = points.shape[1]
+    dtype = dtype or [
+        ("footprint", "<f4", (dim, 2)),
+        ("points", "<f4", (dim,)),
+        ("normals", "<f4", (3,)),
+    ]
+    rec = np.zeros(len(points), dtype)
+    rec["points"], rec["normals"], rec["footprint"] = points, normals, footprint
+    return rec
+
+
+def test_record_rows_finds_the_fields_of_one_array_of_records():
+    from warp_kernels._runtime import record_rows
+
+    points, normals, footprint = inputs("surface", 50, seed=3)
+    rec = _records(points, normals, footprint)
+    flat, stride, offsets = record_rows([rec["points"], None, rec["footprint"]])
+    assert stride == rec.dtype.itemsize == 48 and offsets == [24, None, 0]
+    assert len(flat) == 49 * 48 + 36  # from the footprint's first value to the last point
+    raw = rec.view(np.uint8)
+    np.testing.assert_array_equal(flat, raw[: len(flat)])
+    row = flat[7 * 48 : 8 * 48].view(np.float32)
+    np.testing.assert_array_equal(row[6:9], rec["points"][7])  # a field read at its offset
+    # separate arrays, another dtype, a row mostly gaps, unpacked rows: no records
+    f32 = [a.astype(np.float32) for a in (points, normals)]
+    assert record_rows(f32) is None
+    assert record_rows([rec["points"].astype(np.float64)]) is None
+    wide = np.zeros((50, 100), np.float32)
+    assert record_rows([wide[:, :3]]) is None  # 400-byte rows for 12 bytes of points
+    assert record_rows([wide[:, ::2][:, :3]]) is None  # values not packed in a row
+    assert record_rows([np.zeros((0, 3), np.float32)]) is None
+
+
+@pytest.mark.parametrize("mode", ["planar", "solid", "surface"])
+@pytest.mark.parametrize("padded", [False, True])
+def test_records_copied_whole_give_the_values_of_separate_arrays(mode, padded, monkeypatch):
+    """Records through the lanes in one copy per chunk (with gaps between the fields, and
+    a chunk that ends inside the buffer): the values of contiguous arrays, the records
+    path taken and the input not written."""
+    from warp_kernels._runtime import staging
+
+    noise = GaborNoise(frequency=3.0, seed=9)
+    points, normals, footprint = inputs(mode, 3001, seed=4)
+    dim = points.shape[1]
+    dtype = None
+    if padded:
+        dtype = np.dtype(
+            [
+                ("flag", "u1"),
+                ("points", "<f4", (dim,)),
+                ("normals", "<f4", (3,)),
+                ("footprint", "<f4", (dim, 2)),
+            ],
+            align=True,
+        )
+    rec = _records(points, normals, footprint, dtype)
+    before = rec.copy()
+    want = noise.evaluate(
+        *(np.ascontiguousarray(rec[k]) for k in ("points", "normals", "footprint")),
+        mode=mode,
+        device="cpu",
+    )
+    calls = []
+    upload = staging.StagingLane.upload_records
+
+    def counted(self, rows, m, stride, offsets):
+        calls.append((len(rows), m, stride))
+        return upload(self, rows, m, stride, offsets)
+
+    monkeypatch.setattr(staging.StagingLane, "upload_records", counted)
+    got = _streamed(noise, rec["points"], rec["normals"], rec["footprint"], mode, chunk=1000)
+    np.testing.assert_array_equal(got, want)
+    assert [m for _, m, _ in calls] == [1000, 1000, 1000, 1]
+    assert all(stride == rec.dtype.itemsize for _, _, stride in calls)
+    np.testing.assert_array_equal(rec, before)
+
+
+@pytest.mark.parametrize(
+    "mode, field, row, bad",
+    [
+        ("solid", "points", 2500, np.nan),
+        ("surface", "normals", 10, 0.0),
+        ("planar", "footprint", 1999, np.inf),
+    ],
+)
+def test_records_copied_whole_are_tested_as_the_host_tests_them(mode, field, row, bad):
+    noise = GaborNoise(frequency=3.0, seed=2)
+    rec = _records(*inputs(mode, 3001, seed=6))
+    if bad == 0.0:
+        rec[field][row] = 0.0
+    else:
+        rec[field][(row, 0) if field != "footprint" else (row, 1, 1)] = bad
+    args = (rec["points"], rec["normals"], rec["footprint"])
+    with pytest.raises(ValueError) as host_error:
+        noise.evaluate(*args, mode=mode, device="cpu")
+    with pytest.raises(ValueError) as device_error:
+        _streamed(noise, *args, mode=mode, chunk=1000)
+    assert str(device_error.value) == str(host_error.value)

@@ -12,6 +12,7 @@ import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
 import warp as wp
 
 from ..args import ArgumentError
@@ -58,6 +59,49 @@ def _executor() -> ThreadPoolExecutor:
 
 # below this many bytes one thread copies: the pool's hand-off costs more than it saves
 COPY_SPLIT_BYTES = 2 << 20
+# records whose rows hold more than this many times the fields' own bytes are not copied
+# whole (`record_rows`): the gaps would cost more than the fields' strided copies
+RECORD_SLACK = 2
+
+
+def record_rows(arrays: Sequence) -> tuple[np.ndarray, int, list] | None:
+    """The bytes that hold every row of `arrays` when they are float32 fields of one array
+    of records (rows `stride` bytes apart in one buffer, each row's values packed, as the
+    fields of a structured array are): (a flat uint8 view from the first field's first
+    value to the last row's last value, the stride, each array's byte offset in a row of
+    that span or None where the array is None); else None.
+
+    What lets a chunk of records travel as one contiguous copy (memcpy speed, split across
+    threads) where each strided field's copy is several times slower per byte. Arrays in
+    separate buffers never qualify: their rows could not lie within one stride.
+    """
+    present = [a for a in arrays if a is not None]
+    if not present or present[0].ndim < 2:
+        return None
+    n, stride = present[0].shape[0], present[0].strides[0]
+    if n == 0 or stride <= 0 or stride % 4:
+        return None
+    starts = []
+    for a in present:
+        inner = a.strides[1:]
+        packed = all(st == 4 * int(np.prod(a.shape[k + 2 :])) for k, st in enumerate(inner))
+        if a.dtype != np.float32 or a.shape[0] != n or a.strides[0] != stride or not packed:
+            return None
+        starts.append(a.__array_interface__["data"][0])
+    low = min(starts)
+    width = max(p + a[0].nbytes for p, a in zip(starts, present, strict=True)) - low
+    used = sum(a[0].nbytes for a in present)
+    if width > stride or any((p - low) % 4 for p in starts) or stride > RECORD_SLACK * used:
+        return None
+    first = present[starts.index(low)]
+    as_bytes = first.reshape(n, -1).view(np.uint8)  # rows of the first field, as bytes
+    if as_bytes.strides[0] != stride:  # reshaped into a copy: not the records' own bytes
+        return None
+    flat = np.lib.stride_tricks.as_strided(
+        as_bytes, shape=((n - 1) * stride + width,), strides=(1,)
+    )
+    offsets = iter(p - low for p in starts)
+    return flat, stride, [None if a is None else next(offsets) for a in arrays]
 
 
 def copy_rows(dst, src) -> None:

@@ -146,6 +146,10 @@ class StagingLane:
         self.flags_host = host(len(VALUE_ERRORS), wp.int32)
         self.flags = twin(self.flags_host)
         self.stream = wp.Stream(device) if self.cuda else None
+        # records copied whole (`upload_records`): pinned bytes and their device twin, grown
+        # to the largest chunk of records seen; the chunk's fields as strided views of them
+        self.records_host = self.records_device = None
+        self.fields = None
         # placeholders for absent inputs (length 1: `launch_points` does not slice)
         self.none_vec = wp.zeros(1, dtype=vec, device=device)
         self.none_n = wp.zeros(1, dtype=wp.vec3, device=device)
@@ -156,8 +160,48 @@ class StagingLane:
         if self.cuda:
             wp.copy(self.flags, self.flags_host, stream=self.stream)
 
+    def upload_records(self, rows: np.ndarray, m: int, stride: int, offsets) -> None:
+        """Copy one chunk of records (`record_rows`: rows, the flat bytes of its m rows)
+        into pinned bytes and on to the device in one piece; its fields become strided
+        views of the device bytes, which `check` and `kernel_inputs` use in place of the
+        staging buffers (points, normals, footprint rows in order of `offsets`)."""
+        size = len(rows)
+        if self.records_host is None or self.records_host.shape[0] < size:
+            self.records_host = wp.empty(size, dtype=wp.uint8, device="cpu", pinned=self.cuda)
+            self.records_device = (
+                wp.empty(size, dtype=wp.uint8, device=self.device)
+                if self.cuda
+                else self.records_host
+            )
+        copy_rows(self.records_host.numpy()[:size], rows)
+        if self.cuda:
+            wp.copy(self.records_device[:size], self.records_host[:size], stream=self.stream)
+        base = self.records_device.ptr
+        vec = wp.vec2 if self.dim == 2 else wp.vec3
+        kinds = [(vec, (m,)), (wp.vec3, (m,)), (wp.float32, (m, 2 * self.dim))]
+        self.fields = [
+            None
+            if off is None
+            else wp.array(
+                ptr=base + off,
+                dtype=dtype,
+                shape=shape,
+                strides=(stride,) if len(shape) == 1 else (stride, 4),
+                device=self.device,
+            )
+            for off, (dtype, shape) in zip(offsets, kinds, strict=True)
+        ]
+
+    def _inputs(self, m: int) -> list:
+        """The chunk's points, normals and footprint rows on the device: the record views
+        of `upload_records`, else the staging buffers' twins."""
+        if self.fields is not None:
+            return self.fields
+        return [None if a is None else a[:m] for a in self.on_device]
+
     def upload(self, *arrays) -> None:
         """Copy one chunk's host arrays into the staging buffers and on to the device."""
+        self.fields = None
         for a, buf, buf_np, dev_buf in zip(
             arrays, self.staged, self.staged_np, self.on_device, strict=True
         ):
@@ -171,12 +215,12 @@ class StagingLane:
 
     def check(self, m: int) -> None:
         """Test the chunk's values on the device (`stage_check_kernel`)."""
-        pts, nrm, rows = self.on_device
+        pts, nrm, rows = self._inputs(m)
         fu, fv = self.columns if self.filtered else (self.none_vec, self.none_vec)
         per_point = [
-            pts[:m],
-            self.none_n if nrm is None else nrm[:m],
-            self.none_rows if rows is None else rows[:m],
+            pts,
+            self.none_n if nrm is None else nrm,
+            self.none_rows if rows is None else rows,
             fu[:m] if self.filtered else fu,
             fv[:m] if self.filtered else fv,
         ]
@@ -186,10 +230,10 @@ class StagingLane:
 
     def kernel_inputs(self, m: int) -> dict:
         """launch() keyword arguments for the chunk's first m points."""
-        pts, nrm, _ = self.on_device
-        kw = {"points": pts[:m]}
+        pts, nrm, _ = self._inputs(m)
+        kw = {"points": pts}
         if nrm is not None:
-            kw["normals"] = nrm[:m]
+            kw["normals"] = nrm
         if self.filtered:
             kw["footprint_u"], kw["footprint_v"] = self.columns[0][:m], self.columns[1][:m]
         return kw

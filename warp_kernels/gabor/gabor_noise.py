@@ -326,8 +326,10 @@ class GaborNoise(NoiseBase):
     ):
         """Chunks through two lanes (`staging.StagingLane`), so that one lane's copies overlap the
         other's kernels; the inputs' values are tested on the device (`staging.stage_check_kernel`),
-        so the host only copies. Runs on the CPU too (no streams or pinned memory; staging
-        and device buffers are the same), where tests hold it to the resident path.
+        so the host only copies: the fields of one array of records (a structured .npy body's)
+        as each chunk's rows of bytes in one piece (`_runtime.record_rows`), else array by
+        array. Runs on the CPU too (no streams or pinned memory; staging and device buffers
+        are the same), where tests hold it to the resident path.
 
         host : [points (N, d), normals (N, 3) or None, footprint (N, d, 2) or None] float32,
             any strides, values not yet tested.
@@ -344,6 +346,7 @@ class GaborNoise(NoiseBase):
             for _ in range(2 if n > size else 1)
         ]
         pending = [None] * len(lanes)
+        records = _runtime.record_rows(host)  # fields of one array of records: copied whole
         try:
             for lane in lanes:
                 lane.reset_flags()
@@ -362,11 +365,18 @@ class GaborNoise(NoiseBase):
                 stop = min(n, start + size)
                 m = stop - start
                 pts, nrm, fp = host
-                lane.upload(
-                    pts[start:stop],
-                    None if nrm is None else nrm[start:stop],
-                    None if fp is None else fp[start:stop],  # rows of J, (m, d, 2)
-                )
+                if records is not None:
+                    rows, stride, offsets = records
+                    span = (m - 1) * stride + (len(rows) - (n - 1) * stride)
+                    lane.upload_records(
+                        rows[start * stride : start * stride + span], m, stride, offsets
+                    )
+                else:
+                    lane.upload(
+                        pts[start:stop],
+                        None if nrm is None else nrm[start:stop],
+                        None if fp is None else fp[start:stop],  # rows of J, (m, d, 2)
+                    )
                 kw = lane.kernel_inputs(m)
                 lane.check(m)
                 ctx = EvalContext(
