@@ -267,7 +267,7 @@ class Settings(BaseSettings):
         "(one launch per chunk there, so bigger chunks keep the GPU busy).",
     )
     part_points: int = Field(
-        524_288,
+        1_048_576,
         ge=0,
         description="A raw .npy body of POST /v1/noise/points with more points than this "
         "is evaluated in parts of this many while the rest of it arrives (its receipt and "
