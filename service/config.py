@@ -266,6 +266,13 @@ class Settings(BaseSettings):
         description="Points per evaluation chunk; unset: 262144 on the CPU, 4194304 on CUDA "
         "(one launch per chunk there, so bigger chunks keep the GPU busy).",
     )
+    body_buffer_bytes: int = Field(
+        256 * MiB,
+        ge=0,
+        description="Bytes of buffers for raw .npy points bodies of 8 MiB or more kept "
+        "between requests: a new buffer's pages are mapped and zeroed when the body first "
+        "touches them, which costs more than the copy into them; 0: none kept.",
+    )
     part_points: int = Field(
         1_048_576,
         ge=0,
@@ -375,6 +382,7 @@ class Settings(BaseSettings):
             "work_budget_s",
             "chunk_points",
             "part_points",
+            "body_buffer_bytes",
             "key_concurrency",
             "key_rate",
             "key_queue_slots",

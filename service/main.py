@@ -17,6 +17,7 @@ from fastapi import FastAPI
 
 import warp_kernels
 from service import __version__, openapi, problems, ui
+from service.bodies.buffers import BodyBuffers
 from service.config import Settings
 from service.config import settings as default_settings
 from service.edge import auth
@@ -119,6 +120,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.decoder = Decoder(settings.decode_workers, settings.decode_seconds())
     app.state.meshes = make_mesh_store(settings, app.state.jobs)
     app.state.decoded = DecodedMeshes(settings.mesh_cache_entries, settings.mesh_cache_bytes)
+    app.state.body_buffers = BodyBuffers(settings.body_buffer_bytes)
     problems.install(app)
     routers = (noise, texture, spectrum, renders, bakes, meshes, jobs, health)
     for router in (r.router for r in routers):

@@ -19,8 +19,14 @@ class BodyBuffer:
     pages (it asks for huge pages), which fills a 144 MB body 2-4x faster here.
     """
 
-    def __init__(self, request: Request, length: int, array: bool = False):
-        self.buf = np.empty(length, np.uint8) if array else bytearray(length)
+    def __init__(self, request: Request, length: int, array: bool = False, buffers=None):
+        """buffers : the `BodyBuffers` a numpy buffer comes from (held by the request)."""
+        if not array:
+            self.buf = bytearray(length)
+        elif buffers is None:
+            self.buf = np.empty(length, np.uint8)
+        else:
+            self.buf = buffers.take(length, request.scope)
         self.seen = 0  # bytes of the body in `buf` so far
         self._view = memoryview(self.buf)
         self._parts = request.stream().__aiter__()

@@ -169,7 +169,8 @@ async def read_points_npy(request: Request, max_points: int, timings: dict, part
         buf = await read_body(request, array=True)
         body, read = None, time.perf_counter()
     else:
-        body = BodyBuffer(request, length, array=True)
+        state = getattr(request.scope.get("app"), "state", None)
+        body = BodyBuffer(request, length, array=True, buffers=getattr(state, "body_buffers", None))
         await body.fill(NPY_HEADER_BYTES)  # the header's bytes, or the whole of a short body
         buf, read = body.buf, time.perf_counter()
     arr, offset = npy_view(buf, "points", structured=True, offset=True)

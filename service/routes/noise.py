@@ -45,6 +45,13 @@ def _counted(st: Runtime, endpoint: str, n: int) -> None:
 )
 async def evaluate_points(request: Request, st: RuntimeDep) -> Response:
     """Noise outputs at points (JSON, multipart with .npy parts, or one raw .npy of points)."""
+    try:
+        return await _points_answer(request, st)
+    finally:  # the body's buffer is kept for the next request (`BodyBuffers`)
+        request.app.state.body_buffers.give_back(request.scope)
+
+
+async def _points_answer(request: Request, st: Runtime) -> Response:
     start = time.perf_counter()
     timings: dict[str, float] = {}  # upload and parse from read_points, then the route's
     params, points, normals, footprint = await read_points(

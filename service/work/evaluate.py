@@ -62,7 +62,20 @@ def evaluate(
         2 planar and surface); exactly what the core object's `evaluate` returns for the
         same arrays.
     """
-    values = np.zeros(output_shape(n, output, mode), dtype=np.float32)
+    if 0 < n <= chunk:  # one chunk: the core's own array, not a copy of it
+        if cancel is not None and cancel.is_set():
+            raise Cancelled()
+        p, nr, fp = fetch(0, n)
+        values = noise.noise.evaluate(
+            p,
+            normals=nr,
+            footprint=None if not noise.filter else fp,
+            mode=mode,
+            device=device,
+            output=output,
+        )
+        return np.asarray(values, dtype=np.float32).reshape(output_shape(n, output, mode))
+    values = np.empty(output_shape(n, output, mode), dtype=np.float32)  # every row written
     for start in range(0, n, chunk):
         if cancel is not None and cancel.is_set():
             raise Cancelled()
