@@ -278,8 +278,16 @@ class Settings(BaseSettings):
         ge=0,
         description="A raw .npy body of POST /v1/noise/points with more points than this "
         "is evaluated in parts of this many while the rest of it arrives (its receipt and "
-        "its evaluation overlap); 0: every body is read to its end first.",
+        "its evaluation overlap); 0: every body is read to its end first; else at least "
+        "1024 (smaller parts cost more in hand-offs than they overlap).",
     )
+
+    @field_validator("part_points")
+    @classmethod
+    def _check_part(cls, value: int) -> int:
+        if 0 < value < 1024:
+            raise ValueError("part_points: 0 (off) or at least 1024")
+        return value
 
     @field_validator("key_rate")
     @classmethod

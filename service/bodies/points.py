@@ -79,6 +79,8 @@ def npy_view(buf, field: str, structured: bool = False, offset: bool = False):
             raise ValueError(f"unsupported .npy version {major}")
     except Exception as exc:
         raise npy_problem(field) from exc
+    if not all(isinstance(d, int) and d >= 0 for d in shape):  # numpy's reader lets -1 by
+        raise Problem(422, f"{field}: an .npy shape of negative lengths {shape}", field=field)
     if structured and dtype.names is not None:
         _check_fields(dtype)
     elif dtype.hasobject or dtype.kind not in "fiu":
@@ -115,7 +117,7 @@ def point_fields(arr: np.ndarray):
 
 class ArrivingPoints:
     """A raw `.npy` points body whose rows are used as they arrive: `arr` is a view of the
-    whole body's buffer, of which the first `parts` rows are in (rows past them are
+    whole body's buffer, of which the rows `arrive` waited for are in (rows past them are
     not yet written). C-ordered rows arrive one after another, so the points of a long
     body can be evaluated part by part while the rest of it is still on the wire."""
 
@@ -126,18 +128,12 @@ class ArrivingPoints:
         self._offset = offset
         self._row_bytes = arr.dtype.itemsize * math.prod(arr.shape[1:])
 
-    async def parts(self, size: int):
-        """Yield (start, stop) of each next `size` rows once they are all in (the last part
-        may be shorter); the body is read to its end before the last part is yielded."""
-        start = 0
-        while start < self.n:
-            stop = min(self.n, start + size)
-            if stop == self.n:
-                await self.body.finish()
-            else:
-                await self.body.fill(self._offset + stop * self._row_bytes)
-            yield start, stop
-            start = stop
+    async def arrive(self, stop: int) -> None:
+        """Read the body until its first `stop` rows are in (to its end for the last)."""
+        if stop >= self.n:
+            await self.body.finish()
+        else:
+            await self.body.fill(self._offset + stop * self._row_bytes)
 
 
 def arrives_in_parts(arr: np.ndarray, part_points: int) -> bool:

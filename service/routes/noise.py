@@ -123,11 +123,12 @@ async def _evaluate_arriving(
     points, normals, footprint = fields  # views of the body's buffer, shapes checked
     n = arriving.n
     values = np.empty(evaluate.output_shape(n, output, mode), dtype=np.float32)
-    stop_all = threading.Event()  # a part failed, or the body did: the rest do nothing
+    stop_all = threading.Event()  # a part failed, or the body did: the rest stop
     planned: list[int] = []
 
     def part(a: int, b: int, cancel):
-        if stop_all.is_set():
+        stop = _Either(cancel, stop_all)  # a part running when another fails stops too
+        if stop.is_set():
             raise evaluate.Cancelled()
         _checked_values(arriving.arr, points, normals, footprint, a, b)
 
@@ -138,7 +139,7 @@ async def _evaluate_arriving(
                 None if footprint is None else footprint[a + i : a + j],
             )
 
-        kw = {"mode": mode, "output": output, "cancel": cancel, "field": "points", "what": "points"}
+        kw = {"mode": mode, "output": output, "cancel": stop, "field": "points", "what": "points"}
         if not planned:  # the first part: the plan for all n, drawn from its rows
             planned.append(st.plan(noise, n, fetch, rows=b - a, **kw))
         values[a:b] = st.evaluate(noise, b - a, fetch, chunk=planned[0], **kw)
@@ -148,23 +149,53 @@ async def _evaluate_arriving(
             await first  # its plan (or its error) first
         await st.scheduler.submit(part, a, b)
 
+    loop = asyncio.get_running_loop()
+    failed = loop.create_future()  # the first part's error: it ends the reading at once
+
+    def note_failure(task: asyncio.Task) -> None:
+        if not failed.done() and not task.cancelled() and task.exception() is not None:
+            failed.set_exception(task.exception())
+
     tasks: list[asyncio.Task] = []
+    reading: asyncio.Task | None = None
+    size = st.settings.part_points
     try:
-        async for a, b in arriving.parts(st.settings.part_points):
-            tasks.append(asyncio.ensure_future(after(tasks[0] if tasks else None, a, b)))
-            for task in tasks:  # a part that failed ends the reading now
-                if task.done() and not task.cancelled() and task.exception() is not None:
-                    raise task.exception()
+        for a in range(0, n, size):
+            b = min(n, a + size)
+            reading = asyncio.ensure_future(arriving.arrive(b))
+            await asyncio.wait({reading, failed}, return_when=asyncio.FIRST_COMPLETED)
+            if failed.done():
+                failed.result()  # raises the part's error (the reading is cancelled below)
+            reading.result()  # the body's own error: 408, 400, the client gone
+            task = asyncio.ensure_future(after(tasks[0] if tasks else None, a, b))
+            task.add_done_callback(note_failure)
+            tasks.append(task)
         timings["upload"] = time.perf_counter() - start
         for task in tasks:
             await task
     except BaseException:
         stop_all.set()
-        for task in tasks:
-            task.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
+        for pending in [*tasks, reading]:
+            if pending is not None:
+                pending.cancel()
+        await asyncio.gather(*tasks, *([reading] if reading else []), return_exceptions=True)
         raise
+    finally:
+        if failed.done():
+            failed.exception()  # retrieved (it was raised, or a later part's is moot)
+        else:
+            failed.cancel()
     return values
+
+
+class _Either:
+    """A cancel flag set when either of two events is (`threading.Event.is_set`)."""
+
+    def __init__(self, first: threading.Event, second: threading.Event):
+        self._events = (first, second)
+
+    def is_set(self) -> bool:
+        return any(e.is_set() for e in self._events)
 
 
 def _checked_count(points, normals, footprint, *, mode: str, dim: int, values: bool = True) -> int:

@@ -40,6 +40,8 @@ def test_small_bodies_and_bodies_over_the_bound_get_buffers_of_their_own():
     pool.give_back({TAKEN: [held[1].base]})
     assert pool.kept_bytes() <= 32 * MiB  # the older one dropped past the bound
     assert BodyBuffers(0).take(20 * MiB, scope) is not None and TAKEN not in scope
+    # a block rounded up past the bound (48 MiB for 36) would push every other one out
+    assert len(BodyBuffers(40 * MiB).take(36 * MiB, scope)) == 36 * MiB and TAKEN not in scope
 
 
 def post(client, arr, params):

@@ -6,6 +6,7 @@ started; over a real socket, the first part is evaluated before the body's end i
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import socket
 import threading
@@ -25,7 +26,7 @@ from warp_kernels import GaborNoise
 
 NOISE = {"frequency": 3.0, "impulses": 8.0, "seed": 7}
 NPY = "application/x-npy"
-PART = 1000  # points per part: bodies of a few thousand points come in several
+PART = 1024  # points per part (the least there is): bodies of a few thousand come in several
 
 
 @pytest.fixture(scope="module", params=DEVICES)
@@ -179,9 +180,14 @@ def free_port() -> int:
 
 @pytest.fixture(scope="module")
 def server(device):
+    with serve(Settings(device=device, part_points=PART, body_idle_timeout_s=1.0)) as s:
+        yield s
+
+
+@contextlib.contextmanager
+def serve(settings: Settings):
     """The app under uvicorn's httptools protocol on a loopback port, in a thread."""
     pytest.importorskip("httptools")
-    settings = Settings(device=device, part_points=PART, body_idle_timeout_s=1.0)
     app = create_app(settings)
     port = free_port()
     config = uvicorn.Config(
@@ -281,3 +287,25 @@ def test_a_body_that_stops_ends_its_parts_and_the_server_serves_on(server, how, 
             headers={"content-type": NPY, "accept": NPY},
         )
     assert r.status_code == 200, r.text
+
+
+def test_a_part_that_fails_is_answered_while_the_body_still_arrives(device):
+    """The first part's probe finds the body over the budget while the client, the first
+    part and a little more sent, waits: the answer is that 413 (after the refused body's drain gives up
+    on the rest), not the 408 of a body that stalled while the route read on."""
+    settings = Settings(
+        device=device, part_points=PART, body_idle_timeout_s=2.0, work_budget_s=0.01
+    )
+    costly = {"noise": {**NOISE, "impulses": 32.0, "octaves": 4}}
+    p = rng_points(6 * PART, seed=13).astype(np.float32)
+    j = np.full((len(p), 3, 2), 0.2, np.float32)
+    body = npy(records(points=p, footprint=j))
+    with serve(settings) as (_, port, _url):
+        head = request_head(port, len(body), costly)
+        with socket.create_connection(("127.0.0.1", port), timeout=30) as s:
+            s.sendall(head + body[: len(body) // 5])  # 1.2 of its 6 parts
+            answer = b""
+            while chunk := s.recv(65536):
+                answer += chunk
+    assert answer.startswith(b"HTTP/1.1 413"), answer[:300]
+    assert b"too-costly" in answer

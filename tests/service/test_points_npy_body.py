@@ -76,6 +76,10 @@ def test_raw_npy_errors_name_their_field(client):
     )
     assert_problem(r, 422, "params")
     assert_problem(post_raw(client, good, {"noise": {"frequency": -1}}), 422, "noise.frequency")
+    # numpy's header reader takes negative lengths: a 422, not the reshape's error
+    head = "{'descr': '<f4', 'fortran_order': False, 'shape': (-1, -3), }".ljust(117) + "\n"
+    negative = b"\x93NUMPY\x01\x00" + len(head).to_bytes(2, "little") + head.encode() + bytes(12)
+    assert_problem(post_raw(client, negative), 422, "points")
 
 
 # -- one structured .npy of points, normals and footprints ------------------------------------
