@@ -291,8 +291,9 @@ def test_a_body_that_stops_ends_its_parts_and_the_server_serves_on(server, how, 
 
 def test_a_part_that_fails_is_answered_while_the_body_still_arrives(device):
     """The first part's probe finds the body over the budget while the client, the first
-    part and a little more sent, waits: the answer is that 413 (after the refused body's drain gives up
-    on the rest), not the 408 of a body that stalled while the route read on."""
+    part and a little more sent, waits: the answer is that 413 (after the refused body's
+    drain gives up on the rest), not the 408 of a body that stalled while the route read
+    on."""
     settings = Settings(
         device=device, part_points=PART, body_idle_timeout_s=2.0, work_budget_s=0.01
     )
