@@ -10,6 +10,7 @@ from typing import Annotated
 
 from fastapi import Depends, FastAPI, Request
 
+from service.bodies.buffers import BodyBuffers
 from service.config import Settings
 from service.edge.auth import principal_of
 from service.edge.metrics import Metrics
@@ -37,6 +38,7 @@ class Runtime:
     decoder: Decoder  # mesh uploads are decoded in its pool (`Decoder.run`)
     meshes: MeshStore  # stored meshes (POST /v1/meshes)
     decoded: DecodedMeshes  # stored meshes this process holds decoded, for renders
+    body_buffers: BodyBuffers  # large body buffers kept between requests
 
     def plan(self, noise, n: int, fetch, *, mode, output, cancel, field, what, rows=None) -> int:
         """The chunk size for a request's n points of `fetch` on this server's device,
@@ -79,6 +81,7 @@ def runtime_of(app: FastAPI) -> Runtime:
         decoder=s.decoder,
         meshes=s.meshes,
         decoded=s.decoded,
+        body_buffers=s.body_buffers,
     )
 
 

@@ -11,15 +11,15 @@ TAKEN = "gabortex.body_buffers"  # the scope's list of the buffers a request too
 
 class BodyBuffers:
     """Buffers for large bodies read into one piece (a raw .npy points body), kept between
-        requests up to `keep_bytes` in all.
+    requests up to `keep_bytes` in all.
 
-        A new buffer is new memory: the kernel maps and zeroes each of its pages when the
-        body's copy first touches it, and on a GPU machine that took most of the receipt of a
-        137 MiB body (the faults, not the copy). A kept buffer has its pages. A request's
-        buffers come back when it ends (`give_back`); a worker of a request that ended early (a
-        time limit) may still read one while the next request fills it, and its values then
-        go to nobody. Bodies under MIN_BYTES, or whose block (STEP bytes at a time) would be over
-    `keep_bytes`, get a buffer of their own.
+    A new buffer is new memory: the kernel maps and zeroes each of its pages when the
+    body's copy first touches it, and on a GPU machine that took most of the receipt of a
+    137 MiB body (the faults, not the copy). A kept buffer has its pages. A request's
+    buffers come back when it ends (`give_back`); a worker of a request that ended early (a
+    time limit) may still read one while the next request fills it, and its values then
+    go to nobody. Bodies under MIN_BYTES, or whose block (STEP bytes at a time) would be
+    over `keep_bytes`, get a buffer of their own.
     """
 
     MIN_BYTES = 8 << 20

@@ -124,6 +124,7 @@ class ArrivingPoints:
     def __init__(self, body: BodyBuffer, arr: np.ndarray, offset: int):
         self.body = body
         self.arr = arr
+        self.fields = point_fields(arr)  # (points, normals, footprint): views, checked
         self.n = arr.shape[0]
         self._offset = offset
         self._row_bytes = arr.dtype.itemsize * math.prod(arr.shape[1:])
@@ -144,14 +145,17 @@ def arrives_in_parts(arr: np.ndarray, part_points: int) -> bool:
     )
 
 
-async def read_points_npy(request: Request, max_points: int, timings: dict, part_points: int = 0):
+async def read_points_npy(
+    request: Request, max_points: int, timings: dict, part_points: int = 0, buffers=None
+):
     """(PointsParams, points, normals, footprint) from an application/x-npy request: the
     points alone, or a structured array of them and their normals and footprints.
 
     part_points : a body of more than this many C-ordered rows (and a Content-Length) is
     not read to its end here: `points` is then an `ArrivingPoints` (normals and footprint
     None), whose array's rows the caller evaluates as they arrive. Its header is read and
-    checked first either way, its count too (413 before the rest is read).
+    checked first either way, its count too (413 before the rest is read). buffers : the
+    `BodyBuffers` a body with a Content-Length is read into (None: a buffer of its own).
     """
     raw = request.query_params.get("params")
     params = (
@@ -165,8 +169,7 @@ async def read_points_npy(request: Request, max_points: int, timings: dict, part
         buf = await read_body(request, array=True)
         body, read = None, time.perf_counter()
     else:
-        state = getattr(request.scope.get("app"), "state", None)
-        body = BodyBuffer(request, length, array=True, buffers=getattr(state, "body_buffers", None))
+        body = BodyBuffer(request, length, array=True, buffers=buffers)
         await body.fill(NPY_HEADER_BYTES)  # the header's bytes, or the whole of a short body
         buf, read = body.buf, time.perf_counter()
     arr, offset = npy_view(buf, "points", structured=True, offset=True)
@@ -174,9 +177,9 @@ async def read_points_npy(request: Request, max_points: int, timings: dict, part
         check_count(arr.shape[0], max_points, "points", "points")
     parsed = time.perf_counter() - read
     if body is not None and arrives_in_parts(arr, part_points):
-        point_fields(arr)  # its fields checked before the rest is read
+        arriving = ArrivingPoints(body, arr, offset)  # its fields checked before the rest
         timings["parse"] = parsed
-        return params, ArrivingPoints(body, arr, offset), None, None
+        return params, arriving, None, None
     if body is not None:
         await body.finish()
     timings["upload"], timings["parse"] = time.perf_counter() - start - parsed, parsed
@@ -227,12 +230,13 @@ async def read_points(
     max_json_bytes: int,
     timings: dict,
     part_points: int = 0,
+    buffers=None,
 ):
     """(PointsParams, points, normals, footprint) from a JSON, multipart or .npy request.
 
     timings : gets the seconds of its stages, `upload` (the body read) and `parse` (the
-    body made into arrays), for `X-Gabortex-Timings`. part_points : a long .npy body's
-    points arrive as an `ArrivingPoints` (`read_points_npy`).
+    body made into arrays), for `X-Gabortex-Timings`. part_points, buffers : a long .npy
+    body's points arrive as an `ArrivingPoints`, in a kept buffer (`read_points_npy`).
     """
     ctype = request.headers.get("content-type", "")
     if ctype.startswith("application/json"):
@@ -251,7 +255,7 @@ async def read_points(
 
         return await _timed_parse(parse, timings)
     if ctype.startswith("application/x-npy"):  # one raw .npy array
-        return await read_points_npy(request, max_points, timings, part_points)
+        return await read_points_npy(request, max_points, timings, part_points, buffers)
     if ctype.startswith("multipart/form-data"):  # parsed in memory
         return await read_points_multipart(request, max_points, max_json_bytes, timings)
     raise unsupported_type(ctype, "use application/json, multipart/form-data or application/x-npy")

@@ -13,7 +13,7 @@ from fastapi.responses import Response
 from service import meshio, openapi
 from service.answers import encoding
 from service.bodies import arrays, meshes
-from service.bodies.points import ArrivingPoints, point_fields, read_points
+from service.bodies.points import ArrivingPoints, read_points
 from service.deps import OwnerDep, Runtime, RuntimeDep
 from service.jobs.runner import TIMINGS_HEADER, timings_header
 from service.problems import Problem
@@ -48,7 +48,7 @@ async def evaluate_points(request: Request, st: RuntimeDep) -> Response:
     try:
         return await _points_answer(request, st)
     finally:  # the body's buffer is kept for the next request (`BodyBuffers`)
-        request.app.state.body_buffers.give_back(request.scope)
+        st.body_buffers.give_back(request.scope)
 
 
 async def _points_answer(request: Request, st: Runtime) -> Response:
@@ -60,13 +60,14 @@ async def _points_answer(request: Request, st: Runtime) -> Response:
         max_json_bytes=st.settings.max_json_bytes,
         timings=timings,
         part_points=st.settings.part_points,
+        buffers=st.body_buffers,
     )
     t = time.perf_counter()
     mode = params.mode
     dim = 2 if mode == "planar" else 3
     arriving = points if isinstance(points, ArrivingPoints) else None
     if arriving is not None:  # the shapes now; each part's values as it comes
-        points, normals, footprint = point_fields(arriving.arr)
+        points, normals, footprint = arriving.fields
         n = _checked_count(points, normals, footprint, mode=mode, dim=dim, values=False)
     else:
         if points.shape == (0,):  # JSON [] : no points, no values
@@ -93,8 +94,7 @@ async def _points_answer(request: Request, st: Runtime) -> Response:
     if arriving is None:
         values = await st.scheduler.submit(work)  # its wait for a worker included
     else:
-        fields = (points, normals, footprint)
-        values = await _evaluate_arriving(st, arriving, fields, noise, mode, output, timings)
+        values = await _evaluate_arriving(st, arriving, noise, mode, output, timings)
     timings["evaluate"] = time.perf_counter() - t
     t = time.perf_counter()
     encoding.check_finite(values, "points")
@@ -107,7 +107,7 @@ async def _points_answer(request: Request, st: Runtime) -> Response:
 
 
 async def _evaluate_arriving(
-    st: Runtime, arriving: ArrivingPoints, fields, noise, mode: str, output: str, timings: dict
+    st: Runtime, arriving: ArrivingPoints, noise, mode: str, output: str, timings: dict
 ) -> np.ndarray:
     """The output at the points of a body still arriving, each part of `part_points`
     rows evaluated in the worker as soon as it is in, while the event loop reads the next.
@@ -120,7 +120,7 @@ async def _evaluate_arriving(
     Sets `upload` in `timings`: the seconds until the body's last byte was in.
     """
     start = time.perf_counter()
-    points, normals, footprint = fields  # views of the body's buffer, shapes checked
+    points, normals, footprint = arriving.fields  # views of the body's buffer, shapes checked
     n = arriving.n
     values = np.empty(evaluate.output_shape(n, output, mode), dtype=np.float32)
     stop_all = threading.Event()  # a part failed, or the body did: the rest stop
