@@ -347,6 +347,9 @@ class GaborNoise(NoiseBase):
         ]
         pending = [None] * len(lanes)
         records = _runtime.record_rows(host)  # fields of one array of records: copied whole
+        if records is not None:
+            rows, stride, offsets = records
+            width = len(rows) - (n - 1) * stride  # one row's span, first field to last
         try:
             for lane in lanes:
                 lane.reset_flags()
@@ -366,8 +369,7 @@ class GaborNoise(NoiseBase):
                 m = stop - start
                 pts, nrm, fp = host
                 if records is not None:
-                    rows, stride, offsets = records
-                    span = (m - 1) * stride + (len(rows) - (n - 1) * stride)
+                    span = (m - 1) * stride + width
                     lane.upload_records(
                         rows[start * stride : start * stride + span], m, stride, offsets
                     )
