@@ -99,17 +99,27 @@ def _streamed(noise, points, normals, footprint, mode, chunk=701):
 def test_device_value_tests_say_what_the_host_says(mode, field, row, bad):
     noise = GaborNoise(frequency=3.0, seed=2)
     arrays = dict(zip(("points", "normals", "footprint"), inputs(mode, 5003), strict=True))
-    if field == "normals" and bad == 0.0:
+    _spoil(arrays, field, row, bad)
+    args = (arrays["points"], arrays["normals"], arrays["footprint"])
+    assert _same_error(noise, args, mode).startswith(f"{field}: contains ")
+
+
+def _spoil(arrays, field: str, row: int, bad: float) -> None:
+    """One bad value in `arrays[field]` at `row` (0.0: the whole row, a zero normal)."""
+    if bad == 0.0:
         arrays[field][row] = 0.0
     else:
         arrays[field][(row, 0) if field != "footprint" else (row, 1, 1)] = bad
-    args = (arrays["points"], arrays["normals"], arrays["footprint"])
+
+
+def _same_error(noise, args, mode: str, chunk: int = 701) -> str:
+    """The message of the host's value test, once the device's (`_streamed`) is the same."""
     with pytest.raises(ValueError) as host_error:
         noise.evaluate(*args, mode=mode, device="cpu")
     with pytest.raises(ValueError) as device_error:
-        _streamed(noise, *args, mode=mode)
+        _streamed(noise, *args, mode=mode, chunk=chunk)
     assert str(device_error.value) == str(host_error.value)
-    assert str(device_error.value).startswith(f"{field}: contains ")
+    return str(host_error.value)
 
 
 def test_device_value_tests_report_the_first_failing_check():
@@ -261,13 +271,5 @@ def test_records_copied_whole_give_the_values_of_separate_arrays(mode, padded, m
 def test_records_copied_whole_are_tested_as_the_host_tests_them(mode, field, row, bad):
     noise = GaborNoise(frequency=3.0, seed=2)
     rec = _records(*inputs(mode, 3001, seed=6))
-    if bad == 0.0:
-        rec[field][row] = 0.0
-    else:
-        rec[field][(row, 0) if field != "footprint" else (row, 1, 1)] = bad
-    args = (rec["points"], rec["normals"], rec["footprint"])
-    with pytest.raises(ValueError) as host_error:
-        noise.evaluate(*args, mode=mode, device="cpu")
-    with pytest.raises(ValueError) as device_error:
-        _streamed(noise, *args, mode=mode, chunk=1000)
-    assert str(device_error.value) == str(host_error.value)
+    _spoil(rec, field, row, bad)
+    _same_error(noise, (rec["points"], rec["normals"], rec["footprint"]), mode, chunk=1000)
